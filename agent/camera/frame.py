@@ -1,0 +1,74 @@
+"""What a camera hands the agent: a frame and the patch of ground it shows."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+class FrameError(ValueError):
+    """A camera frame that cannot be used (wrong shape, dtype, or empty)."""
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The axis-aligned square of ground a nadir frame covers, in field metres.
+
+    The camera looks straight down with its image top edge facing north (+y).
+    """
+
+    center_x_m: float
+    center_y_m: float
+    side_m: float
+
+    @property
+    def center_m(self) -> tuple[float, float]:
+        return (self.center_x_m, self.center_y_m)
+
+    @property
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)``."""
+        h = self.side_m / 2.0
+        return (
+            self.center_x_m - h,
+            self.center_x_m + h,
+            self.center_y_m - h,
+            self.center_y_m + h,
+        )
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One image and where it was taken.
+
+    ``image`` is ``H × W × 3`` uint8 RGB; row 0 is the north edge of the footprint, column 0 the
+    west edge. ``time_s`` is the mission clock at capture.
+    """
+
+    image: np.ndarray
+    footprint: Footprint
+    time_s: float
+
+
+class Camera(Protocol):
+    """A downward-looking camera. ``capture`` returns the frame at the vehicle's present pose."""
+
+    async def capture(self) -> Frame: ...
+
+
+def footprint_side_m(alt_m: float, fov_deg: float) -> float:
+    """Side of the square ground footprint of a nadir camera: ``2·H·tan(FOV/2)``."""
+    if alt_m <= 0:
+        raise ValueError(f"expected alt_m > 0, got {alt_m}")
+    if not 0.0 < fov_deg < 180.0:
+        raise ValueError(f"expected fov_deg in (0, 180), got {fov_deg}")
+    return 2.0 * alt_m * float(np.tan(np.radians(fov_deg) / 2.0))
+
+
+def footprint_side_px(alt_m: float, fov_deg: float, gsd_m: float) -> float:
+    """The paper's ``N = 2·H·tan(FOV/2) / GSD`` (≈ 399 px at 7 m, 33°, 1.04 cm/px)."""
+    if gsd_m <= 0:
+        raise ValueError(f"expected gsd_m > 0, got {gsd_m}")
+    return footprint_side_m(alt_m, fov_deg) / gsd_m
