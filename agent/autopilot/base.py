@@ -55,6 +55,14 @@ class Autopilot(Protocol):
         """The mission clock."""
         ...
 
+    async def charge_compute(self, compute_s: float) -> None:
+        """Account for ``compute_s`` seconds the vehicle hovered while the agent computed.
+
+        Simulated backends advance their clock by that much; real-time backends return at once,
+        since the time has already passed on the vehicle's clock.
+        """
+        ...
+
     async def return_to_launch(self) -> None:
         """Fly back to the launch point and land; returns once landed."""
         ...

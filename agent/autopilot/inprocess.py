@@ -58,9 +58,11 @@ class InProcessAutopilot:
         self._vehicle.fly_to(x_m, y_m, alt_m)
         await asyncio.sleep(0)
 
-    async def hold(self, dt_s: float) -> None:
-        """Hover for ``dt_s`` simulated seconds."""
-        self._vehicle.hold(dt_s)
+    async def charge_compute(self, compute_s: float) -> None:
+        """Hover for ``compute_s`` simulated seconds: the clock stands still while the agent computes."""
+        if compute_s < 0:
+            raise ValueError(f"expected compute_s >= 0, got {compute_s}")
+        self._vehicle.hold(compute_s)
         await asyncio.sleep(0)
 
     async def state(self) -> VehicleState:
