@@ -1,0 +1,45 @@
+"""What the agent knows of the field it maps: its extent, its mask on the planner grid, the start.
+
+In the simulator this comes from the field's label image; over a real vehicle it comes from the
+field polygon in the mission file. The GP and the planner see nothing else of the field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.mapping.grid import Grid
+
+
+@dataclass(frozen=True)
+class MissionArea:
+    """``field_mask`` is ``grid.shape`` bool: cells whose centre is inside the field."""
+
+    width_m: float
+    height_m: float
+    grid: Grid
+    field_mask: np.ndarray
+    start_m: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        if self.field_mask.shape != self.grid.shape:
+            raise ValueError(f"expected field_mask of shape {self.grid.shape}, got {self.field_mask.shape}")
+        if not self.field_mask.any():
+            raise ValueError("the field mask holds no cell of the grid")
+
+    def contains(self, xy_m: np.ndarray) -> np.ndarray:
+        """``(n, 2)`` points → ``(n,)`` bool: inside the grid and in a field cell."""
+        xy = np.atleast_2d(np.asarray(xy_m, dtype=float))
+        x0, x1, y0, y1 = self.grid.extent_m
+        inside = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+        iy, ix = self.grid.cell_of(xy)
+        return inside & self.field_mask[iy, ix]
+
+    def field_centre_m(self) -> tuple[float, float]:
+        """The field cell nearest the centroid of the field mask (inside even for a curved field)."""
+        centers = self.grid.centers_m()[self.field_mask.ravel()]
+        centroid = centers.mean(axis=0)
+        nearest = centers[np.argmin(np.sum((centers - centroid) ** 2, axis=1))]
+        return (float(nearest[0]), float(nearest[1]))

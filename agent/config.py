@@ -1,0 +1,216 @@
+"""The mission file: schema, the paper's defaults, and validation errors a user can act on.
+
+A mission is YAML. Every key has a default taken from the paper, so an empty file (or no file)
+is the default mission: a synthetic field flown with the receding-horizon planner.
+Relative paths in a mission file are relative to the file's own folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+
+
+class ConfigError(ValueError):
+    """A mission file that cannot be flown. ``problems`` lists one message per bad key."""
+
+    def __init__(self, problems: list[str], *, source: str = "mission") -> None:
+        self.problems = problems
+        self.source = source
+        lines = "\n".join(f"  - {p}" for p in problems)
+        super().__init__(f"{source}: {len(problems)} problem(s):\n{lines}")
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class SyntheticFieldConfig(_Section):
+    """The built-in field generator: crop rows plus clustered weed patches."""
+
+    seed: int = 0
+    size_m: tuple[PositiveFloat, PositiveFloat] = (60.0, 40.0)
+    gsd_m: PositiveFloat | None = None
+    n_patches: Annotated[int, Field(ge=0)] = 12
+    patch_radius_m: PositiveFloat = 3.0
+    weed_density: Annotated[float, Field(gt=0, le=1)] = 0.3
+    row_spacing_m: PositiveFloat = 0.5
+    row_heading_deg: float = 0.0
+
+    @field_validator("size_m")
+    @classmethod
+    def _size_range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if max(v) > 2000.0:
+            raise ValueError(f"each side must be at most 2000 m, got {list(v)}")
+        if min(v) < 10.0:
+            raise ValueError(f"each side must be at least 10 m, got {list(v)}")
+        return v
+
+
+class FieldConfig(_Section):
+    """Either a WeedMap-style label image (``image`` + ``gsd_m``) or ``synthetic``."""
+
+    image: Path | None = None
+    gsd_m: PositiveFloat = 0.0104
+    synthetic: SyntheticFieldConfig | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "FieldConfig":
+        if self.image is not None and self.synthetic is not None:
+            raise ValueError("give either 'image' or 'synthetic', not both")
+        if self.image is None and self.synthetic is None:
+            object.__setattr__(self, "synthetic", SyntheticFieldConfig())
+        return self
+
+
+class VehicleConfig(_Section):
+    alt_m: PositiveFloat = 7.0
+    speed_m_s: PositiveFloat = 2.0
+    start_m: tuple[float, float] | None = None  # None: the centre of the field mask
+
+    @field_validator("alt_m")
+    @classmethod
+    def _alt_range(cls, v: float) -> float:
+        if v > 120.0:
+            raise ValueError(f"must be at most 120 m, got {v}")
+        return v
+
+
+class CameraConfig(_Section):
+    fov_deg: float = 33.0
+    resolution_px: Annotated[int, Field(ge=8, le=8192)] | None = None  # None: one pixel per GSD
+    cells_per_side: Annotated[int, Field(ge=1, le=64)] = 1
+
+    @field_validator("fov_deg")
+    @classmethod
+    def _fov_range(cls, v: float) -> float:
+        if not 0.0 < v < 180.0:
+            raise ValueError(f"must be in (0, 180) degrees, got {v}")
+        return v
+
+
+class HyperConfig(_Section):
+    method: Literal["map"] = "map"
+    max_iter: Annotated[int, Field(ge=1)] = 100
+
+
+class GPConfig(_Section):
+    refit_every: Annotated[int, Field(ge=1)] = 10
+    jitter: PositiveFloat = 1e-6
+    grid_cells: Literal[32, 64, 128, 256] = 128
+    hyper: HyperConfig = HyperConfig()
+
+
+class QuadtreeConfig(_Section):
+    max_depth: Annotated[int, Field(ge=1, le=10)] = 6
+    mean_tol: PositiveFloat = 0.02
+    var_tol: PositiveFloat = 0.1
+
+
+class RepresentationConfig(_Section):
+    kind: Literal["quadtree"] = "quadtree"
+    quadtree: QuadtreeConfig = QuadtreeConfig()
+    fallback_samples: Annotated[int, Field(ge=0)] = 10
+    fallback_cells_per_side: Annotated[int, Field(ge=2, le=64)] = 8
+
+
+class LawnmowerConfig(_Section):
+    overlap: Annotated[float, Field(ge=0, lt=1)] = 0.0
+
+
+class PlannerConfig(_Section):
+    kind: Literal["ipp", "lawnmower"] = "ipp"
+    horizon: Annotated[int, Field(ge=1, le=8)] = 4
+    lambda_cost: Annotated[float, Field(ge=0)] = 0.15
+    lambda_visit: Annotated[float, Field(ge=0)] = 400.0
+    max_paths: Annotated[int, Field(ge=1)] = 20000
+    lawnmower: LawnmowerConfig = LawnmowerConfig()
+
+
+class MetricsConfig(_Section):
+    rmse_points: Annotated[int, Field(ge=10, le=1_000_000)] = 5000
+
+
+class MissionConfig(_Section):
+    """A whole mission. ``source_dir`` is where relative paths were resolved from."""
+
+    name: str = "default"
+    seed: int = 0
+    budget_s: PositiveFloat = 2400.0
+    accounting: Literal["serial", "overlapped"] = "serial"
+    field: FieldConfig = FieldConfig()
+    vehicle: VehicleConfig = VehicleConfig()
+    camera: CameraConfig = CameraConfig()
+    gp: GPConfig = GPConfig()
+    representation: RepresentationConfig = RepresentationConfig()
+    planner: PlannerConfig = PlannerConfig()
+    metrics: MetricsConfig = MetricsConfig()
+    output_dir: Path = Path("runs")
+
+    def to_yaml(self) -> str:
+        """The mission as resolved: every key, defaults included, paths absolute."""
+        data = self.model_dump(mode="json")
+        return yaml.safe_dump(data, sort_keys=False)
+
+
+def _describe(error: dict[str, Any]) -> str:
+    loc = ".".join(str(p) for p in error["loc"] if not str(p).startswith("function-after"))
+    kind = error["type"]
+    value = error.get("input")
+    if kind == "extra_forbidden":
+        parent, _, key = loc.rpartition(".")
+        model: type[BaseModel] = MissionConfig
+        for part in parent.split(".") if parent else []:
+            annotation = model.model_fields[part].annotation
+            candidates = [a for a in getattr(annotation, "__args__", (annotation,)) if isinstance(a, type)]
+            model = next(c for c in candidates if issubclass(c, BaseModel))
+        allowed = ", ".join(model.model_fields)
+        where = f" in '{parent}'" if parent else ""
+        return f"unknown key '{key}'{where}; allowed keys: {allowed}"
+    shown = repr(value) if not isinstance(value, dict) else "a mapping"
+    message = error["msg"].removeprefix("Value error, ")
+    return f"{loc or '(top level)'}: {shown} is not allowed: {message}"
+
+
+def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None = None) -> MissionConfig:
+    """Validate a mission given as parsed YAML. Raises ``ConfigError`` naming each bad key."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError([f"the file must hold a mapping of keys, got {type(data).__name__}"], source=source)
+    try:
+        mission = MissionConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError([_describe(e) for e in exc.errors()], source=source) from None
+    base = base_dir if base_dir is not None else Path.cwd()
+    updates: dict[str, Any] = {}
+    if mission.field.image is not None:
+        image = mission.field.image if mission.field.image.is_absolute() else base / mission.field.image
+        updates["field"] = mission.field.model_copy(update={"image": image.resolve()})
+    if not mission.output_dir.is_absolute():
+        updates["output_dir"] = (Path.cwd() / mission.output_dir).resolve()
+    return mission.model_copy(update=updates)
+
+
+def load_mission(path: str | Path | None = None) -> MissionConfig:
+    """Read and validate a mission file; ``None`` gives the default mission."""
+    if path is None:
+        return parse_mission({}, source="default mission")
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError([f"no such file: {p}"], source=str(p))
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError([f"not valid YAML{where}: {problem}"], source=str(p)) from None
+    except UnicodeDecodeError:
+        raise ConfigError(["not a text file"], source=str(p)) from None
+    return parse_mission(data, source=str(p), base_dir=p.parent.resolve())

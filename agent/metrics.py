@@ -1,0 +1,105 @@
+"""Per-step mission figures: weed and map coverage, RMSE, mean posterior variance, distance, time.
+
+Coverage is counted at the ground truth's own resolution (pixels), so it is exact. The ground truth
+exists only in simulation; over a real vehicle the mission runs with ``truth=None`` and records the
+figures that need none (variance, distance, time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from agent.camera.frame import Footprint
+from agent.mapping.grid import Grid
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What the metrics need of a simulated field.
+
+    ``weed_px`` and ``field_px`` are bool masks at the truth's resolution; ``footprint_px`` maps a
+    footprint to the ``(rows, cols)`` slices it covers there. ``eval_points_m`` are the fixed random
+    points of the RMSE and ``eval_truth`` the true weed fraction at each of them.
+    """
+
+    weed_px: np.ndarray
+    field_px: np.ndarray
+    footprint_px: Callable[[Footprint], tuple[slice, slice]]
+    eval_points_m: np.ndarray
+    eval_truth: np.ndarray
+
+
+class CoverageTally:
+    """Which truth pixels some footprint has seen, with running counts of weed and field pixels."""
+
+    def __init__(self, truth: GroundTruth) -> None:
+        self._truth = truth
+        self._seen = np.zeros(truth.weed_px.shape, dtype=bool)
+        self._weed_total = int(np.count_nonzero(truth.weed_px))
+        self._field_total = int(np.count_nonzero(truth.field_px))
+        self._weed_seen = 0
+        self._field_seen = 0
+
+    def add(self, footprint: Footprint) -> None:
+        rows, cols = self._truth.footprint_px(footprint)
+        fresh = ~self._seen[rows, cols]
+        self._weed_seen += int(np.count_nonzero(fresh & self._truth.weed_px[rows, cols]))
+        self._field_seen += int(np.count_nonzero(fresh & self._truth.field_px[rows, cols]))
+        self._seen[rows, cols] = True
+
+    @property
+    def weed_coverage_pct(self) -> float:
+        return 100.0 * self._weed_seen / self._weed_total if self._weed_total else 100.0
+
+    @property
+    def map_coverage_pct(self) -> float:
+        return 100.0 * self._field_seen / self._field_total if self._field_total else 100.0
+
+
+def sample_grid(grid: Grid, values: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of a grid map (``grid.shape``) at ``(n, 2)`` points in field metres."""
+    x0, y0 = grid.origin_m
+    cols = (points_m[:, 0] - x0) / grid.cell_m - 0.5
+    rows = (points_m[:, 1] - y0) / grid.cell_m - 0.5
+    return map_coordinates(np.asarray(values, float), [rows, cols], order=1, mode="nearest")
+
+
+def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """Root-mean-square error between two arrays of the same shape."""
+    if estimate.shape != truth.shape:
+        raise ValueError(f"expected matching shapes, got {estimate.shape} and {truth.shape}")
+    return float(np.sqrt(np.mean((np.asarray(estimate) - np.asarray(truth)) ** 2)))
+
+
+def mean_variance(var_map: np.ndarray, field_mask: np.ndarray) -> float:
+    """Mean posterior variance over the field cells."""
+    return float(np.mean(var_map[field_mask]))
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """The figures recorded after each step. Coverage and RMSE are ``None`` without ground truth."""
+
+    step: int
+    time_s: float
+    budget_used_s: float
+    n_observations: int
+    x_m: float
+    y_m: float
+    distance_m: float
+    weed_coverage_pct: float | None
+    map_coverage_pct: float | None
+    rmse: float | None
+    mean_variance: float
+    gp_s: float
+    representation_s: float
+    planning_s: float
+    charged_compute_s: float
+    travel_s: float
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        return asdict(self)
