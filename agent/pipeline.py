@@ -1,0 +1,134 @@
+"""The compute of one mission step, pure: map state in, new map state and a decision out.
+
+``update`` folds a frame into the map (GP and coverage mask); ``think`` refits hyperparameters
+when due, builds the representation and plans the next waypoint. The loop decides when each runs
+and which of their measured time is charged to the budget.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agent.area import MissionArea
+from agent.camera.frame import Footprint, Frame
+from agent.camera.segmentation import observations
+from agent.config import MissionConfig
+from agent.mapping.gp import GPMap, Hyperparameters, UnitFrame
+from agent.mapping.hyper import fit_map
+from agent.mapping.representations.base import Partition
+from agent.mapping.representations.quadtree import QuadtreeSettings, build_quadtree
+from agent.mapping.representations.sparse_grid import build_sparse_grid
+from agent.planning.coverage import CoverageMask
+from agent.planning.ipp import Plan, PlannerSettings, plan_next
+
+
+@dataclass(frozen=True)
+class MapState:
+    """Everything the agent has learnt so far. ``frames`` counts frames folded in."""
+
+    gp: GPMap
+    coverage: CoverageMask
+    unit: UnitFrame
+    frames: int = 0
+    frames_at_refit: int = 0
+
+    @classmethod
+    def initial(cls, area: MissionArea, mission: MissionConfig) -> "MapState":
+        unit = UnitFrame.for_extent(area.width_m, area.height_m)
+        grid_unit = unit.to_unit(area.grid.centers_m())
+        gp = GPMap.create(grid_unit, Hyperparameters.prior_median(), jitter=mission.gp.jitter)
+        return cls(gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit)
+
+    def mean_map(self, area: MissionArea) -> np.ndarray:
+        return np.asarray(self.gp.grid_mean).reshape(area.grid.shape)
+
+    def var_map(self, area: MissionArea) -> np.ndarray:
+        return np.asarray(self.gp.grid_var).reshape(area.grid.shape)
+
+
+@dataclass(frozen=True)
+class Thought:
+    """What ``think`` decided, with the time each stage took (seconds of compute)."""
+
+    state: MapState
+    partition: Partition | None
+    plan: Plan | None
+    refit_s: float
+    representation_s: float
+    planning_s: float
+
+
+def update(state: MapState, frame: Frame, *, cells_per_side: int) -> tuple[MapState, np.ndarray, np.ndarray]:
+    """Fold one frame into the map. Returns the new state and the samples taken from the frame."""
+    xy_m, weed = observations(frame, cells_per_side)
+    gp = state.gp.add(state.unit.to_unit(xy_m), weed)
+    coverage = state.coverage.mark(frame.footprint)
+    return replace(state, gp=gp, coverage=coverage, frames=state.frames + 1), xy_m, weed
+
+
+def refit_due(state: MapState, mission: MissionConfig) -> bool:
+    return state.gp.n >= 2 and state.frames - state.frames_at_refit >= mission.gp.refit_every
+
+
+def refit(state: MapState, mission: MissionConfig) -> MapState:
+    """Re-estimate the hyperparameters on all observations and refactor the GP."""
+    hyper = fit_map(
+        state.gp.X_unit, state.gp.y, init=state.gp.hyper, max_iter=mission.gp.hyper.max_iter
+    )
+    return replace(state, gp=state.gp.refit(hyper), frames_at_refit=state.frames)
+
+
+def represent(state: MapState, area: MissionArea, mission: MissionConfig) -> Partition:
+    """The discrete representation of the current posterior (the sparse grid while it is young)."""
+    rep = mission.representation
+    mean, var = state.mean_map(area), state.var_map(area)
+    if state.frames < rep.fallback_samples:
+        return build_sparse_grid(area.grid, mean, var, cells_per_side=rep.fallback_cells_per_side)
+    q = rep.quadtree
+    settings = QuadtreeSettings(max_depth=q.max_depth, mean_tol=q.mean_tol, var_tol=q.var_tol)
+    return build_quadtree(area.grid, mean, var, settings)
+
+
+def think(
+    state: MapState,
+    area: MissionArea,
+    mission: MissionConfig,
+    *,
+    position_m: tuple[float, float],
+    pending: Footprint | None = None,
+    plan: bool = True,
+) -> Thought:
+    """Refit when due, build the representation and plan from ``position_m``.
+
+    ``pending`` is a footprint the vehicle is about to see (overlapped accounting plans the next
+    leg while flying this one); the planner treats it as covered. ``plan=False`` (the lawnmower)
+    only refits.
+    """
+    t0 = time.perf_counter()
+    if refit_due(state, mission):
+        state = refit(state, mission)
+    t1 = time.perf_counter()
+    if not plan:
+        return Thought(state, None, None, t1 - t0, 0.0, 0.0)
+    partition = represent(state, area, mission)
+    t2 = time.perf_counter()
+    coverage = state.coverage if pending is None else state.coverage.mark(pending)
+    p = mission.planner
+    settings = PlannerSettings(
+        horizon=p.horizon, lambda_cost=p.lambda_cost, lambda_visit=p.lambda_visit, max_paths=p.max_paths
+    )
+    gp, unit = state.gp, state.unit
+    decision = plan_next(
+        np.asarray(position_m, dtype=float),
+        partition,
+        area.field_mask,
+        lambda points_m: gp.covariance(unit.to_unit(points_m)),
+        gp.hyper.noise_var,
+        coverage,
+        settings,
+    )
+    t3 = time.perf_counter()
+    return Thought(state, partition, decision, t1 - t0, t2 - t1, t3 - t2)

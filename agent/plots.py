@@ -1,0 +1,86 @@
+"""PNG figures of a mission: metric curves, the trajectory over the field, the final posterior."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from agent.mapping.grid import Grid  # noqa: E402
+from agent.metrics import StepMetrics  # noqa: E402
+
+_CURVES = (
+    ("weed_coverage_pct", "weed coverage (%)"),
+    ("map_coverage_pct", "map coverage (%)"),
+    ("rmse", "RMSE (weed fraction)"),
+    ("mean_variance", "mean posterior variance"),
+)
+
+
+def plot_metrics(runs: dict[str, Sequence[StepMetrics]], path: Path) -> None:
+    """The four metric curves against mission time, one line per run."""
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
+    for ax, (key, label) in zip(axes.ravel(), _CURVES):
+        for name, steps in runs.items():
+            t = [s.budget_used_s for s in steps]
+            v = [getattr(s, key) for s in steps]
+            if all(x is None for x in v):
+                continue
+            ax.plot(t, [np.nan if x is None else x for x in v], label=name)
+        ax.set_xlabel("mission time (s)")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    if len(runs) > 1:
+        axes[0, 0].legend()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_trajectory(
+    background_rgb: np.ndarray,
+    extent_m: tuple[float, float, float, float],
+    trajectory_m: np.ndarray,
+    path: Path,
+    *,
+    footprint_m: float | None = None,
+) -> None:
+    """The path flown over the field: start green, end red; ``background_rgb`` row 0 is south."""
+    fig, ax = plt.subplots(figsize=(8, 8), constrained_layout=True)
+    ax.imshow(background_rgb, origin="lower", extent=extent_m, interpolation="nearest")
+    if len(trajectory_m):
+        ax.plot(trajectory_m[:, 0], trajectory_m[:, 1], "-", color="#ffd23f", lw=1.2, alpha=0.9)
+        ax.plot(trajectory_m[:, 0], trajectory_m[:, 1], ".", color="#ffd23f", ms=3)
+        ax.plot(*trajectory_m[0], "o", color="#2ecc40", ms=10, mec="white", label="start")
+        ax.plot(*trajectory_m[-1], "s", color="#ff4136", ms=9, mec="white", label="end")
+        ax.legend(loc="upper right")
+    title = f"{len(trajectory_m)} positions"
+    if footprint_m:
+        title += f", footprint {footprint_m:.2f} m"
+    ax.set_title(title)
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_posterior(grid: Grid, mean_map: np.ndarray, var_map: np.ndarray, field_mask: np.ndarray, path: Path) -> None:
+    """The final posterior mean and variance over the field (cells outside the field greyed out)."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), constrained_layout=True)
+    for ax, data, title, cmap in (
+        (axes[0], mean_map, "posterior mean (weed fraction)", "magma"),
+        (axes[1], var_map, "posterior variance", "viridis"),
+    ):
+        shown = np.ma.masked_where(~field_mask, data)
+        im = ax.imshow(shown, origin="lower", extent=grid.extent_m, cmap=cmap, interpolation="nearest")
+        ax.set_facecolor("#cccccc")
+        ax.set_title(title)
+        ax.set_xlabel("x east (m)")
+        ax.set_ylabel("y north (m)")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,113 @@
+"""The end of a run: summary figures, and the files a run directory holds besides its log."""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from agent.area import MissionArea
+from agent.journal import Journal
+from agent.loop import MissionResult
+from agent.metrics import StepMetrics
+from agent.plots import plot_metrics, plot_posterior, plot_trajectory
+
+CHECKPOINTS_S = (60, 120, 300, 600, 1200, 2400)
+COVERAGE_LEVELS_PCT = (50, 80, 95)
+
+
+def value_at(steps: Sequence[StepMetrics], key: str, t_s: float) -> float | None:
+    """The last recorded value of ``key`` at or before mission time ``t_s``."""
+    last = None
+    for s in steps:
+        if s.budget_used_s > t_s:
+            break
+        last = getattr(s, key)
+    return last
+
+
+def time_to_reach(steps: Sequence[StepMetrics], key: str, level: float) -> float | None:
+    """The first mission time at which ``key`` reached ``level``; ``None`` if it never did."""
+    for s in steps:
+        v = getattr(s, key)
+        if v is not None and v >= level:
+            return s.budget_used_s
+    return None
+
+
+def stage_times(steps: Sequence[StepMetrics]) -> dict[str, dict[str, float]]:
+    """Per-step compute time of each stage: median, 95th percentile and total, in seconds."""
+    out = {}
+    for key in ("gp_s", "representation_s", "planning_s", "charged_compute_s", "travel_s"):
+        v = np.array([getattr(s, key) for s in steps], dtype=float)
+        out[key] = {
+            "median": float(np.median(v)) if len(v) else 0.0,
+            "p95": float(np.percentile(v, 95)) if len(v) else 0.0,
+            "total": float(v.sum()),
+        }
+    step_compute = np.array([s.gp_s + s.representation_s + s.planning_s for s in steps], dtype=float)
+    out["step_compute_s"] = {
+        "median": float(np.median(step_compute)) if len(step_compute) else 0.0,
+        "p95": float(np.percentile(step_compute, 95)) if len(step_compute) else 0.0,
+        "total": float(step_compute.sum()),
+    }
+    return out
+
+
+def summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
+    steps = result.steps
+    last = steps[-1] if steps else None
+    stages = stage_times(steps)
+    return {
+        "stop_reason": result.stop_reason,
+        "steps": len(steps),
+        "observations": last.n_observations if last else 0,
+        "budget_s": budget_s,
+        "budget_used_s": result.budget_used_s,
+        "compute_share_of_budget_pct": 100.0 * stages["charged_compute_s"]["total"] / budget_s,
+        "distance_m": last.distance_m if last else 0.0,
+        "weed_coverage_pct": last.weed_coverage_pct if last else None,
+        "map_coverage_pct": last.map_coverage_pct if last else None,
+        "rmse": last.rmse if last else None,
+        "mean_variance": last.mean_variance if last else None,
+        "wall_s": result.wall_s,
+        "stage_times_s": stages,
+        "at_time_s": {
+            str(t): {
+                "weed_coverage_pct": value_at(steps, "weed_coverage_pct", t),
+                "map_coverage_pct": value_at(steps, "map_coverage_pct", t),
+                "rmse": value_at(steps, "rmse", t),
+            }
+            for t in CHECKPOINTS_S
+        },
+        "time_to_weed_coverage_s": {
+            str(level): time_to_reach(steps, "weed_coverage_pct", level) for level in COVERAGE_LEVELS_PCT
+        },
+        "hyperparameters": {
+            "signal_var": result.state.gp.hyper.signal_var,
+            "lengthscale": result.state.gp.hyper.lengthscale,
+            "noise_var": result.state.gp.hyper.noise_var,
+        },
+    }
+
+
+def write_outputs(
+    journal: Journal,
+    result: MissionResult,
+    area: MissionArea,
+    summary: dict[str, Any],
+    *,
+    background_rgb: np.ndarray,
+    footprint_m: float,
+    name: str,
+) -> None:
+    """``summary.json``, the final maps (``maps.npz``) and the PNG plots of a run."""
+    journal.write_summary(summary)
+    mean, var = result.state.mean_map(area), result.state.var_map(area)
+    journal.save_arrays("maps", posterior_mean=mean, posterior_variance=var, field_mask=area.field_mask,
+                        trajectory_m=result.trajectory_m)
+    plot_metrics({name: result.steps}, journal.path / "metrics.png")
+    extent = (0.0, area.width_m, 0.0, area.height_m)
+    plot_trajectory(background_rgb, extent, result.trajectory_m, journal.path / "trajectory.png",
+                    footprint_m=footprint_m)
+    plot_posterior(area.grid, mean, var, area.field_mask, journal.path / "posterior.png")

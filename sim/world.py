@@ -1,0 +1,118 @@
+"""The built-in simulated world of a mission: the field, the vehicle, the camera, the ground truth.
+
+``build_world`` turns a validated mission into everything the loop needs to fly it on the
+in-process simulator, and checks what only the field can tell (the start inside the field).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.area import MissionArea
+from agent.autopilot.inprocess import InProcessAutopilot
+from agent.camera.frame import footprint_side_m
+from agent.config import ConfigError, MissionConfig
+from agent.mapping.grid import Grid
+from agent.metrics import GroundTruth
+from sim.camera import SimulatedCamera
+from sim.field import Field, FieldError
+from sim.vehicle import KinematicVehicle
+
+
+@dataclass(frozen=True)
+class World:
+    field: Field
+    area: MissionArea
+    truth: GroundTruth
+
+
+@dataclass(frozen=True)
+class SimulatedFlight:
+    world: World
+    vehicle: KinematicVehicle
+    autopilot: InProcessAutopilot
+    camera: SimulatedCamera
+
+
+def load_field(mission: MissionConfig) -> Field:
+    """The mission's field; a bad image or generator setting becomes a ``ConfigError``."""
+    f = mission.field
+    try:
+        if f.image is not None:
+            return Field.from_label_image(f.image, f.gsd_m)
+        s = f.synthetic
+        assert s is not None
+        return Field.synthetic(
+            seed=s.seed,
+            size_m=s.size_m,
+            gsd_m=s.gsd_m,
+            n_patches=s.n_patches,
+            patch_radius_m=s.patch_radius_m,
+            weed_density=s.weed_density,
+            row_spacing_m=s.row_spacing_m,
+            row_heading_deg=s.row_heading_deg,
+        )
+    except FieldError as exc:
+        raise ConfigError([f"field: {exc}"]) from None
+
+
+def build_world(mission: MissionConfig, field: Field | None = None) -> World:
+    """Field, mission area (grid, mask, start) and ground truth for metrics."""
+    field = field if field is not None else load_field(mission)
+    grid = Grid.covering(field.width_m, field.height_m, cells=mission.gp.grid_cells)
+    mask = field.mask_on_grid(grid)
+    if not mask.any():
+        raise ConfigError([f"field: the field mask covers no cell of the {grid.nx}x{grid.ny} grid"])
+    probe = MissionArea(field.width_m, field.height_m, grid, mask, (0.0, 0.0))
+    if mission.vehicle.start_m is None:
+        start = probe.field_centre_m()
+    else:
+        start = (float(mission.vehicle.start_m[0]), float(mission.vehicle.start_m[1]))
+        if not bool(field.contains(np.asarray([start]))[0]):
+            raise ConfigError([
+                f"vehicle.start_m: {list(start)} is outside the field; the field spans x 0..{field.width_m:.1f} m, "
+                f"y 0..{field.height_m:.1f} m and only its labelled region counts"
+            ])
+    area = MissionArea(field.width_m, field.height_m, grid, mask, start)
+    points = field.random_points(mission.metrics.rmse_points, seed=mission.seed)
+    window_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg) / mission.camera.cells_per_side
+    truth = GroundTruth(
+        weed_px=field.weed_mask,
+        field_px=field.field_mask,
+        footprint_px=field.footprint_slices,
+        eval_points_m=points,
+        eval_truth=field.truth_fraction(points, window_m),
+    )
+    return World(field=field, area=area, truth=truth)
+
+
+def simulated_flight(mission: MissionConfig, world: World) -> SimulatedFlight:
+    """The in-process kinematic vehicle at the start point, its autopilot and its camera."""
+    vehicle = KinematicVehicle(start_xy_m=world.area.start_m, speed_m_s=mission.vehicle.speed_m_s)
+    camera = SimulatedCamera(
+        world.field,
+        lambda: (vehicle.x_m, vehicle.y_m, vehicle.alt_m, vehicle.time_s),
+        fov_deg=mission.camera.fov_deg,
+        resolution_px=mission.camera.resolution_px,
+    )
+    return SimulatedFlight(world=world, vehicle=vehicle, autopilot=InProcessAutopilot(vehicle), camera=camera)
+
+
+def field_preview(field: Field, *, max_px: int = 900) -> np.ndarray:
+    """A small RGB picture of the field (row 0 south): weed red, crop green, outside the field grey."""
+    import cv2
+
+    rows, cols = field.labels.shape
+    scale = min(1.0, max_px / max(rows, cols))
+    size = (max(1, round(cols * scale)), max(1, round(rows * scale)))
+    weed = cv2.resize((field.labels == 2).astype(np.uint8) * 255, size, interpolation=cv2.INTER_AREA)
+    crop = cv2.resize((field.labels == 1).astype(np.uint8) * 255, size, interpolation=cv2.INTER_AREA)
+    inside = cv2.resize(field.field_mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
+    rgb = np.full((size[1], size[0], 3), 60, dtype=np.uint8)
+    rgb[inside] = (25, 18, 12)
+    boost = lambda a: np.clip(a.astype(np.int32) * 4, 0, 255).astype(np.uint8)  # noqa: E731
+    rgb[..., 0] = np.maximum(rgb[..., 0], boost(weed))
+    rgb[..., 1] = np.maximum(rgb[..., 1], (boost(crop) * 0.6).astype(np.uint8))
+    return rgb
