@@ -1,0 +1,47 @@
+# The default mission, written out: what `weedmap-agent run` flies with no file.
+# Every value is the paper's default unless noted.
+name: default
+seed: 0
+budget_s: 2400.0            # one battery, 40 min
+accounting: serial          # serial: compute is charged to the budget (the paper); overlapped: plan while flying
+field:
+  synthetic:                # the built-in generator: crop rows plus clustered weed patches
+    seed: 0
+    size_m: [60.0, 40.0]
+    n_patches: 12
+    patch_radius_m: 3.0
+    weed_density: 0.3
+    row_spacing_m: 0.5
+    row_heading_deg: 0.0
+vehicle:
+  alt_m: 7.0
+  speed_m_s: 2.0
+  start_m: null             # null: the centre of the field
+camera:
+  fov_deg: 33.0             # both axes: a square footprint of 4.15 m at 7 m
+  resolution_px: null       # null: one pixel per ground sample
+  cells_per_side: 1         # 1: one sample per frame (the paper); k: k x k sub-cell samples
+gp:
+  refit_every: 10           # frames between hyperparameter refits
+  jitter: 1.0e-06
+  grid_cells: 128           # posterior grid: 128 x 128 cells over the field's larger side
+  hyper:
+    method: map
+    max_iter: 100
+representation:
+  kind: quadtree
+  quadtree:
+    max_depth: 6
+    mean_tol: 0.02          # split while the posterior mean varies more than this inside a cell
+    var_tol: 0.1            # ... or the variance varies more than this fraction of its maximum
+  fallback_samples: 10      # a sparse grid of candidates until this many frames are in
+  fallback_cells_per_side: 8
+planner:
+  kind: ipp
+  horizon: 4
+  lambda_cost: 0.15         # per metre of path
+  lambda_visit: 400.0       # times the fraction of the path's waypoints already seen
+  max_paths: 20000
+metrics:
+  rmse_points: 5000
+output_dir: runs
