@@ -1,0 +1,93 @@
+from pathlib import Path
+
+import pytest
+import yaml
+
+from agent.config import ConfigError, MissionConfig, load_mission, parse_mission
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "missions"
+
+
+def problems(data) -> list[str]:
+    with pytest.raises(ConfigError) as info:
+        parse_mission(data)
+    return info.value.problems
+
+
+def test_defaults_are_the_papers():
+    m = load_mission(None)
+    assert m.vehicle.alt_m == 7.0 and m.vehicle.speed_m_s == 2.0
+    assert m.camera.fov_deg == 33.0 and m.budget_s == 2400.0
+    assert m.planner.horizon == 4 and m.planner.lambda_cost == 0.15 and m.planner.lambda_visit == 400.0
+    assert m.gp.refit_every == 10 and m.gp.jitter == 1e-6
+    assert m.representation.kind == "quadtree" and m.planner.kind == "ipp"
+    assert m.accounting == "serial"
+    assert m.field.synthetic is not None and m.field.image is None
+
+
+def test_default_example_file_matches_the_embedded_default():
+    from_file = load_mission(EXAMPLES / "default.yaml").model_dump(exclude={"output_dir"})
+    assert from_file == MissionConfig().model_dump(exclude={"output_dir"})
+
+
+@pytest.mark.parametrize(
+    "data, key, hint",
+    [
+        ({"bogus": 1}, "bogus", "allowed keys"),
+        ({"vehicle": {"sped_m_s": 2}}, "sped_m_s", "speed_m_s"),
+        ({"vehicle": {"speed_m_s": -1}}, "vehicle.speed_m_s", "greater than 0"),
+        ({"vehicle": {"speed_m_s": 0}}, "vehicle.speed_m_s", "greater than 0"),
+        ({"budget_s": 0}, "budget_s", "greater than 0"),
+        ({"budget_s": -5}, "budget_s", "greater than 0"),
+        ({"camera": {"fov_deg": 180}}, "camera.fov_deg", "(0, 180)"),
+        ({"camera": {"fov_deg": 0}}, "camera.fov_deg", "(0, 180)"),
+        ({"vehicle": {"alt_m": "high"}}, "vehicle.alt_m", "valid number"),
+        ({"planner": {"kind": "astar"}}, "planner.kind", "'ipp' or 'lawnmower'"),
+        ({"accounting": "lazy"}, "accounting", "'serial' or 'overlapped'"),
+        ({"field": {"image": "a.png", "synthetic": {}}}, "field", "not both"),
+        ({"field": {"gsd_m": -0.01, "image": "a.png"}}, "field.gsd_m", "greater than 0"),
+        ({"gp": {"grid_cells": 100}}, "gp.grid_cells", "32"),
+        ({"planner": {"lawnmower": {"overlap": 1.0}}}, "planner.lawnmower.overlap", "less than 1"),
+    ],
+)
+def test_bad_values_name_key_value_and_what_is_allowed(data, key, hint):
+    found = problems(data)
+    assert len(found) == 1, found
+    assert key in found[0] and hint in found[0], found[0]
+
+
+def test_several_problems_are_reported_together():
+    found = problems({"budget_s": -1, "vehicle": {"speed_m_s": 0}})
+    assert len(found) == 2
+
+
+def test_not_a_mapping():
+    assert "mapping" in problems([1, 2])[0]
+
+
+def test_bad_yaml_names_the_line(tmp_path):
+    p = tmp_path / "m.yaml"
+    p.write_text("budget_s: 10\nvehicle: [oops\n")
+    with pytest.raises(ConfigError) as info:
+        load_mission(p)
+    assert "line" in str(info.value) and str(p) in str(info.value)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_mission(tmp_path / "nope.yaml")
+
+
+def test_image_path_is_relative_to_the_mission_file(tmp_path):
+    sub = tmp_path / "m"
+    sub.mkdir()
+    (sub / "m.yaml").write_text(yaml.safe_dump({"field": {"image": "../f.png", "gsd_m": 0.01}}))
+    m = load_mission(sub / "m.yaml")
+    assert m.field.image == (tmp_path / "f.png").resolve()
+
+
+def test_resolved_yaml_round_trips(tmp_path):
+    m = load_mission(EXAMPLES / "small_synthetic.yaml")
+    p = tmp_path / "resolved.yaml"
+    p.write_text(m.to_yaml())
+    assert load_mission(p) == m
