@@ -1,0 +1,87 @@
+"""Full 2400 s missions on WeedMap field 000: the receding-horizon planner and the lawnmower.
+
+Prints wall time, steps, per-stage compute per step (median, p95), weed coverage / map coverage /
+RMSE at 60…2400 s, the time to reach 50/80/95 % weed coverage, the share of the budget charged to
+compute, and the step compute (GP update + representation + plan) around 500 observations.
+
+    python bench/mission.py [--budget-s 2400] [--accounting serial|overlapped] [--runs 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agent.config import load_mission
+from agent.loop import fly_mission
+from agent.report import CHECKPOINTS_S, COVERAGE_LEVELS_PCT, summarize
+from sim.world import build_world, simulated_flight
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = {
+    "ipp": ROOT / "examples" / "missions" / "weedmap000.yaml",
+    "lawnmower": ROOT / "examples" / "missions" / "weedmap000_lawnmower.yaml",
+}
+
+
+def fly_once(path: Path, *, budget_s: float, accounting: str, world=None):
+    mission = load_mission(path)
+    mission = mission.model_copy(update={"budget_s": budget_s, "accounting": accounting})
+    world = world or build_world(mission)
+    flight = simulated_flight(mission, world)
+    t0 = time.perf_counter()
+    result = asyncio.run(fly_mission(
+        mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth,
+    ))
+    return time.perf_counter() - t0, result, summarize(result, budget_s), world
+
+
+def fmt(v, spec=".1f"):
+    return "   n/a" if v is None else format(v, spec)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budget-s", type=float, default=2400.0)
+    parser.add_argument("--accounting", choices=["serial", "overlapped"], default="serial")
+    parser.add_argument("--runs", type=int, default=1, help="missions per planner (wall time is their median)")
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+    args = parser.parse_args()
+    out = {}
+    world = None
+    for name, path in MISSIONS.items():
+        walls, summary, result = [], None, None
+        for _ in range(args.runs):
+            wall, result, summary, world = fly_once(path, budget_s=args.budget_s, accounting=args.accounting, world=world)
+            walls.append(wall)
+        st = summary["stage_times_s"]
+        print(f"\n== {name} ({args.accounting} accounting, budget {args.budget_s:.0f} s) ==")
+        print(f"wall time: {statistics.median(walls):.1f} s (median of {len(walls)}); simulated steps: {summary['steps']}; "
+              f"observations: {summary['observations']}; stop: {summary['stop_reason']}; distance {summary['distance_m']:.0f} m")
+        for key in ("gp_s", "representation_s", "planning_s", "step_compute_s"):
+            print(f"  {key:18s} median {st[key]['median']*1e3:8.2f} ms   p95 {st[key]['p95']*1e3:8.2f} ms   total {st[key]['total']:7.1f} s")
+        print(f"  compute charged to the budget: {summary['compute_share_of_budget_pct']:.1f} % "
+              f"({st['charged_compute_s']['total']:.1f} s of {args.budget_s:.0f} s)")
+        near = [s.gp_s + s.representation_s + s.planning_s for s in result.steps if 450 <= s.n_observations <= 550]
+        if near:
+            print(f"  step compute at 450-550 observations: median {np.median(near)*1e3:.1f} ms, "
+                  f"p95 {np.percentile(near, 95)*1e3:.1f} ms over {len(near)} steps")
+        print("  t (s)   weed cov %   map cov %    RMSE")
+        for t in CHECKPOINTS_S:
+            row = summary["at_time_s"][str(t)]
+            print(f"  {t:5d}   {fmt(row['weed_coverage_pct']):>9s}   {fmt(row['map_coverage_pct']):>9s}   {fmt(row['rmse'], '.4f'):>7s}")
+        reach = summary["time_to_weed_coverage_s"]
+        print("  time to weed coverage: " + ", ".join(f"{lvl} %: {fmt(reach[str(lvl)], '.0f')} s" for lvl in COVERAGE_LEVELS_PCT))
+        out[name] = {"wall_s": walls, **summary}
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

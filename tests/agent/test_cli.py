@@ -1,0 +1,62 @@
+import json
+from pathlib import Path
+
+import yaml
+
+from agent.cli import main
+
+SMALL = {
+    "name": "cli",
+    "budget_s": 60.0,
+    "field": {"synthetic": {"seed": 2, "size_m": [30.0, 20.0], "n_patches": 3}},
+    "gp": {"grid_cells": 32},
+}
+
+
+def write(tmp_path: Path, data) -> Path:
+    p = tmp_path / "mission.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def test_run_writes_the_run_directory(tmp_path, capsys):
+    mission = write(tmp_path, SMALL)
+    assert main(["run", str(mission), "--output-dir", str(tmp_path / "runs"), "--quiet"]) == 0
+    (run,) = (tmp_path / "runs").iterdir()
+    for name in ("mission.yaml", "log.jsonl", "summary.json", "metrics.png", "trajectory.png", "posterior.png", "maps.npz"):
+        assert (run / name).is_file(), name
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["steps"] == len((run / "log.jsonl").read_text().splitlines())
+    assert summary["budget_used_s"] <= 62.0
+    resolved = yaml.safe_load((run / "mission.yaml").read_text())
+    assert resolved["vehicle"]["alt_m"] == 7.0 and resolved["budget_s"] == 60.0
+    assert "mission summary" in capsys.readouterr().out
+
+
+def test_validate_accepts_a_good_file(tmp_path, capsys):
+    assert main(["validate", str(write(tmp_path, SMALL))]) == 0
+    assert "ok" in capsys.readouterr().err
+
+
+def test_bad_input_gets_a_message_not_a_traceback(tmp_path, capsys):
+    cases = [
+        ({**SMALL, "vehicle": {"speed_m_s": -2}}, "vehicle.speed_m_s"),
+        ({**SMALL, "camera": {"fov_deg": 190}}, "camera.fov_deg"),
+        ({**SMALL, "vehicle": {"start_m": [500.0, 5.0]}}, "outside the field"),
+        ({"field": {"image": str(tmp_path / "missing.png")}}, "missing.png"),
+    ]
+    for data, needle in cases:
+        assert main(["validate", str(write(tmp_path, data))]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and "Traceback" not in err, err
+
+
+def test_image_with_no_labelled_pixels(tmp_path, capsys):
+    import cv2
+    import numpy as np
+
+    img = tmp_path / "black.png"
+    cv2.imwrite(str(img), np.zeros((50, 50, 3), dtype=np.uint8))
+    assert main(["validate", str(write(tmp_path, {"field": {"image": str(img), "gsd_m": 0.01}}))]) == 2
+    err = capsys.readouterr().err
+    assert "black.png" in err and "label" in err.lower()

@@ -1,0 +1,96 @@
+"""End-to-end missions on the built-in simulator (small field, short budget)."""
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from agent.config import parse_mission
+from agent.journal import Journal, read_log
+from agent.loop import fly_mission
+from sim.world import build_world, simulated_flight
+
+SMALL = {
+    "name": "e2e",
+    "seed": 3,
+    "budget_s": 120.0,
+    "field": {"synthetic": {"seed": 3, "size_m": [30.0, 30.0], "n_patches": 5, "patch_radius_m": 2.5}},
+    "gp": {"grid_cells": 64},
+}
+
+
+def fly(data: dict, tmp_path=None):
+    mission = parse_mission(data)
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    journal = Journal.create(tmp_path, name="e2e") if tmp_path is not None else None
+    result = asyncio.run(fly_mission(
+        mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
+        truth=world.truth, journal=journal,
+    ))
+    if journal is not None:
+        journal.close()
+    return mission, world, flight, result, journal
+
+
+@pytest.fixture(scope="module")
+def serial_run(tmp_path_factory):
+    return fly(SMALL, tmp_path_factory.mktemp("runs"))
+
+
+def test_budget_is_respected(serial_run):
+    mission, _, flight, result, _ = serial_run
+    assert result.stop_reason in ("budget", "return reserve")
+    # Every step was taken inside the budget, and the flight home fits in it too (the last step's
+    # compute is the only thing charged after the reserve check).
+    assert all(s.budget_used_s <= mission.budget_s for s in result.steps)
+    assert result.budget_used_s <= mission.budget_s + 2.0
+    assert flight.vehicle.alt_m == 0.0
+    assert np.allclose(result.trajectory_m[-1], result.trajectory_m[0])
+
+
+def test_coverage_never_decreases_and_errors_fall(serial_run):
+    _, _, _, result, _ = serial_run
+    steps = result.steps
+    assert len(steps) >= 10
+    weed = [s.weed_coverage_pct for s in steps]
+    cover = [s.map_coverage_pct for s in steps]
+    assert all(b >= a for a, b in zip(weed, weed[1:]))
+    assert all(b >= a for a, b in zip(cover, cover[1:]))
+    assert cover[-1] > cover[0] and weed[-1] > 0
+    assert steps[-1].rmse < steps[0].rmse
+    assert steps[-1].mean_variance < steps[0].mean_variance
+
+
+def test_trajectory_stays_inside_the_field(serial_run):
+    _, world, _, result, _ = serial_run
+    assert world.area.contains(result.trajectory_m).all()
+    assert world.field.contains(result.trajectory_m).all()
+
+
+def test_every_step_and_observation_is_journaled(serial_run):
+    _, _, _, result, journal = serial_run
+    records = read_log(journal.path / "log.jsonl")
+    assert len(records) == len(result.steps)
+    n_obs = sum(len(r["observations"]["weed_fraction"]) for r in records)
+    assert n_obs == result.state.gp.n
+    assert all("plan" in r for r in records)
+
+
+def test_overlapped_accounting_charges_less_compute():
+    _, _, _, serial, _ = fly(SMALL)
+    _, _, _, overlapped, _ = fly({**SMALL, "accounting": "overlapped"})
+    charged = lambda r: sum(s.charged_compute_s for s in r.steps)  # noqa: E731
+    compute = lambda r: sum(s.gp_s + s.representation_s + s.planning_s for s in r.steps)  # noqa: E731
+    assert charged(serial) == pytest.approx(compute(serial), rel=1e-9)
+    assert charged(overlapped) < compute(overlapped)
+    assert overlapped.steps[-1].map_coverage_pct > overlapped.steps[0].map_coverage_pct
+
+
+def test_lawnmower_baseline_flies_lanes_inside_the_budget():
+    mission, world, _, result, _ = fly({**SMALL, "planner": {"kind": "lawnmower"}})
+    assert result.stop_reason in ("budget", "return reserve", "lawnmower complete")
+    assert result.budget_used_s <= mission.budget_s + 2.0
+    assert world.area.contains(result.trajectory_m).all()
+    cover = [s.map_coverage_pct for s in result.steps]
+    assert all(b >= a for a, b in zip(cover, cover[1:])) and cover[-1] > 10.0
