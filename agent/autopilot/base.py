@@ -15,6 +15,24 @@ class AutopilotError(RuntimeError):
     """A command the vehicle refused or could not complete; the message says why."""
 
 
+class LinkLostError(AutopilotError):
+    """No heartbeat from the autopilot for longer than the backend's link timeout.
+
+    Raised by a command that was waiting on the vehicle; nothing more was sent. The vehicle's own
+    failsafe governs it meanwhile; ``VehicleState.link_ok`` says when the link is back."""
+
+
+class PilotOverrideError(AutopilotError):
+    """The vehicle left the mode the agent commands in (a pilot or the autopilot took over).
+
+    Raised at once by a command in progress; the agent sends nothing more until
+    ``VehicleState.in_control`` is true again."""
+
+
+class OutsideGeofenceError(AutopilotError):
+    """A waypoint outside the field polygon plus margin, or outside the altitude limits: not sent."""
+
+
 @dataclass(frozen=True)
 class VehicleState:
     """A telemetry snapshot in the field frame."""
@@ -26,6 +44,12 @@ class VehicleState:
     armed: bool
     in_air: bool
     battery_remaining_pct: float | None = None
+    mode: str | None = None
+    """The autopilot's flight mode name (e.g. ``GUIDED``), when the backend knows it."""
+    link_ok: bool = True
+    """False while the autopilot's heartbeat is missing."""
+    in_control: bool = True
+    """True while the vehicle is in the mode the agent commands in (GUIDED, PX4 Hold/Offboard)."""
 
     @property
     def xy_m(self) -> tuple[float, float]:

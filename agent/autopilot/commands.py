@@ -1,0 +1,187 @@
+"""MAVLink commands with acknowledgement: COMMAND_LONG / COMMAND_INT -> COMMAND_ACK.
+
+Each command waits ``timeout_s`` for its COMMAND_ACK and is re-sent (``confirmation`` counting
+up) at most ``retries`` times. ``MAV_RESULT_IN_PROGRESS`` extends the wait. Any other result but
+``ACCEPTED`` raises ``CommandRefusedError`` carrying the result and the autopilot's own words
+(the STATUSTEXTs it sent while handling the command, e.g. ``PreArm: Need Position Estimate``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from agent.autopilot.base import AutopilotError
+from agent.autopilot.codec import MAVLinkMessage, mavlink2
+from agent.autopilot.link import MavlinkLink
+
+REASON_GRACE_S = 0.05  # status texts trailing a refusal are still its reason
+
+
+def command_name(command: int) -> str:
+    entry = mavlink2.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+def result_name(result: int) -> str:
+    entry = mavlink2.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
+class CommandRefusedError(AutopilotError):
+    """The autopilot answered a command with a result other than ACCEPTED."""
+
+    def __init__(self, command: int, result: int, reasons: Sequence[str]) -> None:
+        self.command = command
+        self.result = result
+        self.reasons = tuple(reasons)
+        why = "; ".join(self.reasons) if self.reasons else "the autopilot gave no reason"
+        super().__init__(f"{command_name(command)} refused with {result_name(result)}: {why}")
+
+    @property
+    def result_name(self) -> str:
+        return result_name(self.result)
+
+
+class CommandTimeoutError(AutopilotError):
+    """No COMMAND_ACK after every retry."""
+
+
+@dataclass(frozen=True)
+class Target:
+    """The component commands go to (the autopilot: component 1 on ArduPilot and PX4)."""
+
+    system_id: int
+    component_id: int = mavlink2.MAV_COMP_ID_AUTOPILOT1
+
+
+def _silence_hint(link: MavlinkLink) -> str:
+    c = link.codec.counters
+    if not link.codec.signing and c.signed_seen > 0:
+        return (
+            " The autopilot signs its messages (MAVLink 2 signing) and most likely ignores unsigned commands:"
+            " give the agent the signing key file."
+        )
+    if link.codec.signing and c.signature_rejects > 0:
+        return f" {c.signature_rejects} message(s) from the link failed our signature check: is it the autopilot's key?"
+    return ""
+
+
+async def _command(
+    link: MavlinkLink,
+    target: Target,
+    command: int,
+    make: Callable[[int], MAVLinkMessage],
+    *,
+    timeout_s: float,
+    retries: int,
+    in_progress_timeout_s: float,
+) -> MAVLinkMessage:
+    if timeout_s <= 0 or retries < 0:
+        raise ValueError(f"expected timeout_s > 0 and retries >= 0, got {timeout_s}, {retries}")
+    me_sys, me_comp = link.codec.system_id, link.codec.component_id
+
+    def is_ack(msg: MAVLinkMessage) -> bool:
+        return (
+            msg.get_type() == "COMMAND_ACK"
+            and msg.command == command
+            and msg.get_srcSystem() == target.system_id
+            and getattr(msg, "target_system", 0) in (0, me_sys)
+            and getattr(msg, "target_component", 0) in (0, me_comp)
+        )
+
+    acks: asyncio.Queue[MAVLinkMessage] = asyncio.Queue()
+    remove = link.add_listener(lambda m: acks.put_nowait(m) if is_ack(m) else None)
+    sent_s = link.clock()
+    try:
+        for attempt in range(retries + 1):
+            link.send(make(min(attempt, 255)))
+            wait_s = timeout_s
+            while True:
+                try:
+                    async with asyncio.timeout(wait_s):
+                        ack = await acks.get()
+                except TimeoutError:
+                    break
+                if ack.result == mavlink2.MAV_RESULT_IN_PROGRESS:
+                    wait_s = in_progress_timeout_s
+                    continue
+                if ack.result == mavlink2.MAV_RESULT_ACCEPTED:
+                    return ack
+                await asyncio.sleep(REASON_GRACE_S)
+                reasons = [
+                    st.text
+                    for st in link.statustexts
+                    if st.system_id == target.system_id and st.received_s >= sent_s
+                ]
+                raise CommandRefusedError(command, int(ack.result), reasons)
+    finally:
+        remove()
+    raise CommandTimeoutError(
+        f"{command_name(command)}: no COMMAND_ACK from system {target.system_id} after {retries + 1} tries"
+        f" {timeout_s:g} s apart.{_silence_hint(link)}"
+    )
+
+
+async def command_long(
+    link: MavlinkLink,
+    target: Target,
+    command: int,
+    params: Sequence[float] = (),
+    *,
+    timeout_s: float = 1.0,
+    retries: int = 3,
+    in_progress_timeout_s: float = 10.0,
+) -> MAVLinkMessage:
+    """Send COMMAND_LONG (up to 7 params, the rest 0) and return its accepting COMMAND_ACK."""
+    if len(params) > 7:
+        raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
+    p = [float(v) for v in params] + [0.0] * (7 - len(params))
+
+    def make(confirmation: int) -> MAVLinkMessage:
+        return link.mav.command_long_encode(target.system_id, target.component_id, command, confirmation, *p)
+
+    return await _command(
+        link, target, command, make, timeout_s=timeout_s, retries=retries, in_progress_timeout_s=in_progress_timeout_s
+    )
+
+
+async def command_int(
+    link: MavlinkLink,
+    target: Target,
+    command: int,
+    *,
+    frame: int,
+    params: Sequence[float] = (),
+    x: int = 0,
+    y: int = 0,
+    z: float = 0.0,
+    timeout_s: float = 1.0,
+    retries: int = 3,
+    in_progress_timeout_s: float = 10.0,
+) -> MAVLinkMessage:
+    """Send COMMAND_INT (params 1-4, x/y as degE7 integers, z) and return its accepting COMMAND_ACK."""
+    if len(params) > 4:
+        raise ValueError(f"COMMAND_INT takes at most 4 params, got {len(params)}")
+    p = [float(v) for v in params] + [0.0] * (4 - len(params))
+
+    def make(_confirmation: int) -> MAVLinkMessage:
+        return link.mav.command_int_encode(
+            target.system_id, target.component_id, frame, command, 0, 0, *p, int(x), int(y), float(z)
+        )
+
+    return await _command(
+        link, target, command, make, timeout_s=timeout_s, retries=retries, in_progress_timeout_s=in_progress_timeout_s
+    )
+
+
+async def set_message_interval(link: MavlinkLink, target: Target, message_id: int, rate_hz: float, **kw: float) -> None:
+    """Ask for ``message_id`` at ``rate_hz`` (0 stops it) with MAV_CMD_SET_MESSAGE_INTERVAL."""
+    interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
+    await command_long(link, target, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, interval_us), **kw)  # type: ignore[arg-type]
+
+
+async def request_message(link: MavlinkLink, target: Target, message_id: int, **kw: float) -> None:
+    """Ask for one ``message_id`` now with MAV_CMD_REQUEST_MESSAGE."""
+    await command_long(link, target, mavlink2.MAV_CMD_REQUEST_MESSAGE, (message_id,), **kw)  # type: ignore[arg-type]
