@@ -1,0 +1,167 @@
+"""Receding-horizon informative path planning over the leaves of a discrete representation.
+
+One planning step (the paper's §"Planning Algorithm"):
+
+1. Candidates: the centroids of the partition's leaves that lie inside the field mask (a
+   centroid whose grid cell is outside the mask is dropped). When none lies inside, each leaf
+   that holds field cells contributes the in-field cell centre nearest to the centroid of its
+   in-field cells.
+2. Graph: a Delaunay graph over the candidates. The UAV's leaf is found through
+   ``partition.index_map``; its candidate is the start node. When the UAV's leaf has no
+   candidate, the UAV position itself is added to the triangulation as the start node, so it is
+   joined to its Delaunay neighbours among the candidates.
+3. Paths: every simple path of ``horizon`` steps from the start node.
+4. Utility of each path, in one batched computation over all paths:
+
+       U = ½ log det(I + Σ_f / σ_n²) − λ_cost · length_m − λ_visit · v̄
+
+   ``Σ_f`` is the posterior covariance of f at the waypoints after the start node; the length is
+   that of the polyline UAV position → waypoints (what the vehicle would fly); ``v̄`` is the
+   mean coverage-mask value under the waypoints.
+5. The best path's first waypoint is the one to fly to (ties go to the first path).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from agent.mapping.representations.base import Partition
+from agent.planning.coverage import CoverageMask
+from agent.planning.graph import CandidateGraph
+from agent.planning.paths import enumerate_paths
+from agent.planning.utility import mutual_information, path_length_m, revisit_fraction
+
+
+class PlanningError(RuntimeError):
+    """No plan can be made (e.g. the field mask holds no cell to fly to)."""
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """The paper's planner parameters: horizon (steps), λ_cost (per metre), λ_visit, path cap."""
+
+    horizon: int = 4
+    lambda_cost: float = 0.15
+    lambda_visit: float = 400.0
+    max_paths: int = 20000
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise ValueError(f"expected horizon >= 1, got {self.horizon}")
+        if not self.lambda_cost >= 0:
+            raise ValueError(f"expected lambda_cost >= 0, got {self.lambda_cost}")
+        if not self.lambda_visit >= 0:
+            raise ValueError(f"expected lambda_visit >= 0, got {self.lambda_visit}")
+        if self.max_paths < 1:
+            raise ValueError(f"expected max_paths >= 1, got {self.max_paths}")
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """The chosen path and its utility terms.
+
+    ``waypoint_m`` (``(2,)``) is where to fly next; ``path_m`` (``(d+1, 2)``) is the UAV position
+    followed by the best path's ``d`` waypoints; ``utility = information − λ_cost·cost_m −
+    λ_visit·revisit``; ``n_candidates`` counts the in-field candidates (not the UAV's own node)
+    and ``n_paths`` the paths scored.
+    """
+
+    waypoint_m: np.ndarray
+    path_m: np.ndarray
+    utility: float
+    information: float
+    cost_m: float
+    revisit: float
+    n_candidates: int
+    n_paths: int
+
+
+def candidate_positions(partition: Partition, field_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate viewpoints ``(C, 2)`` in field metres and the leaf id of each ``(C,)``.
+
+    See step 1 of the module docstring. Raises ``PlanningError`` when the mask has no cell.
+    """
+    grid = partition.grid
+    mask = np.asarray(field_mask, dtype=bool)
+    if mask.shape != grid.shape:
+        raise ValueError(f"expected field_mask of shape {grid.shape}, got {mask.shape}")
+    iy, ix = grid.cell_of(partition.centroids_m)
+    inside = mask[iy, ix]
+    if inside.any():
+        leaves = np.flatnonzero(inside)
+        return partition.centroids_m[leaves], leaves
+    cells = np.flatnonzero(mask.ravel())
+    if cells.size == 0:
+        raise PlanningError("no candidate viewpoint: the field mask has no cell inside the field")
+    labels = partition.index_map.ravel()[cells]
+    centres = grid.centers_m()[cells]
+    n = partition.n_leaves
+    counts = np.bincount(labels, minlength=n)
+    cx = np.bincount(labels, weights=centres[:, 0], minlength=n)
+    cy = np.bincount(labels, weights=centres[:, 1], minlength=n)
+    centroid = np.stack([cx, cy], axis=1)[labels] / counts[labels, None]
+    dist2 = np.sum((centres - centroid) ** 2, axis=1)
+    order = np.lexsort((dist2, labels))
+    first = order[np.r_[True, labels[order][1:] != labels[order][:-1]]]
+    return centres[first], labels[first]
+
+
+def plan_next(
+    position_m: np.ndarray,
+    partition: Partition,
+    field_mask: np.ndarray,
+    covariance: Callable[[np.ndarray], np.ndarray],
+    noise_var: float,
+    coverage: CoverageMask,
+    settings: PlannerSettings = PlannerSettings(),
+) -> Plan:
+    """The next waypoint from UAV position ``position_m`` (``(2,)`` field metres).
+
+    ``field_mask`` is ``partition.grid.shape`` bool; ``covariance(points_m)`` maps ``(k, 2)``
+    field-metre points to their ``(k, k)`` posterior covariance of f and is called once;
+    ``noise_var`` is σ_n² in the same units. Raises ``PlanningError`` when there is no candidate.
+    """
+    position = np.asarray(position_m, dtype=float).reshape(2)
+    if not np.isfinite(position).all():
+        raise ValueError(f"expected a finite position_m, got {position}")
+    candidates, leaves = candidate_positions(partition, field_mask)
+    n_candidates = candidates.shape[0]
+    iy, ix = partition.grid.cell_of(position[None, :])
+    own = np.flatnonzero(leaves == partition.index_map[iy[0], ix[0]])
+    if own.size:
+        nodes, start = candidates, int(own[0])
+    else:
+        nodes, start = np.vstack([candidates, position]), n_candidates
+    graph = CandidateGraph.build(nodes)
+    paths = enumerate_paths(graph, start, settings.horizon, max_paths=settings.max_paths)
+    # Waypoints after the start; a lone candidate that is the UAV's own leaf is the only target.
+    waypoints = paths[:, 1:] if paths.shape[1] > 1 else paths
+
+    used, local = np.unique(waypoints, return_inverse=True)
+    local = local.reshape(waypoints.shape)
+    cov = np.asarray(covariance(nodes[used]), dtype=float)
+    if cov.shape != (used.size, used.size):
+        raise ValueError(
+            f"expected covariance() to return shape {(used.size, used.size)}, got {cov.shape}"
+        )
+    information = mutual_information(cov, local, noise_var)
+    flown = np.concatenate(
+        [np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1
+    )
+    cost_m = path_length_m(flown)
+    revisit = revisit_fraction(coverage, nodes[waypoints])
+    utility = information - settings.lambda_cost * cost_m - settings.lambda_visit * revisit
+    best = int(np.argmax(utility))
+    return Plan(
+        waypoint_m=flown[best, 1].copy(),
+        path_m=flown[best].copy(),
+        utility=float(utility[best]),
+        information=float(information[best]),
+        cost_m=float(cost_m[best]),
+        revisit=float(revisit[best]),
+        n_candidates=int(n_candidates),
+        n_paths=int(paths.shape[0]),
+    )
