@@ -1,0 +1,561 @@
+"""The kinematic vehicle behind a real MAVLink endpoint, behaving like ArduCopter 4.x SITL where
+the agent can tell (or like PX4, with ``flavour="px4"``).
+
+What it does as ArduCopter does: HEARTBEAT with MAV_AUTOPILOT_ARDUPILOTMEGA and Copter custom
+modes at 1 Hz; no other telemetry until a peer asks with SET_MESSAGE_INTERVAL (or
+REQUEST_DATA_STREAM), unless ``default_stream_hz`` is set; arming refused with a ``PreArm:``
+STATUSTEXT for the first ``prearm_s`` seconds; home and position only after ``gps_lock_s``;
+any mode while disarmed, but GUIDED/LOITER/RTL need a position once armed; NAV_TAKEOFF in
+GUIDED; SET_POSITION_TARGET_GLOBAL_INT and DO_REPOSITION in GUIDED; DO_CHANGE_SPEED; RTL
+(climb to RTL_ALT, return, descend) and LAND, disarming on touchdown, and disarming after
+``disarm_delay_s`` armed on the ground; COMMAND_ACK for every command, MAV_RESULT_UNSUPPORTED for
+those it does not know; a battery that drains with armed time; time_boot_ms runs ``speedup``
+times faster than the wall clock.
+
+Fault switches for tests: ``drop_link(s)``, ``pilot_mode(name)``, ``refuse(command, ...)`` and
+``MavlinkVehicleServer.send_raw(garbage)``. ``CopterSim`` holds no I/O: ``handle(msg)`` and
+``step(dt_s)`` drive it, and everything it says goes through ``send``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from agent.autopilot.codec import MAVLinkMessage, MavlinkCodec, mavlink2
+from agent.autopilot.endpoint import parse_endpoint
+from agent.autopilot.flavour import ARDUCOPTER, PX4
+from agent.autopilot.link import MavlinkLink
+from agent.autopilot.transport import open_transport
+from agent.geo import GeoFrame
+from sim.vehicle import KinematicVehicle
+
+m2 = mavlink2
+
+# Behaviour of each flight mode the simulator flies.
+_BEHAVIOUR = {
+    "ardupilot": {"GUIDED": "guided", "LOITER": "hold", "POSHOLD": "hold", "ALT_HOLD": "hold", "STABILIZE": "hold",
+                  "BRAKE": "hold", "RTL": "rtl", "SMART_RTL": "rtl", "LAND": "land"},
+    "px4": {"AUTO_LOITER": "guided", "AUTO_TAKEOFF": "guided", "POSCTL": "hold", "ALTCTL": "hold", "MANUAL": "hold",
+            "STABILIZED": "hold", "AUTO_RTL": "rtl", "AUTO_LAND": "land"},
+}
+_POSITION_MODES = {"LOITER", "POSHOLD", "POSCTL"}  # besides every guided/rtl mode: need a position once armed
+_STREAMS = ("GLOBAL_POSITION_INT", "HOME_POSITION", "SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME")
+_STREAM_IDS = {getattr(m2, f"MAVLINK_MSG_ID_{n}"): n for n in _STREAMS}
+FORCE_MAGIC = 21196  # param2 of COMPONENT_ARM_DISARM that skips checks
+
+
+@dataclass
+class SimSettings:
+    """Everything a user or test may tune. Times are in vehicle seconds."""
+
+    home_lat_deg: float = -35.363262  # ArduPilot SITL's default home (CMAC)
+    home_lon_deg: float = 149.165237
+    home_alt_m: float = 584.0  # AMSL
+    start_xy_m: tuple[float, float] = (0.0, 0.0)  # east/north of home where the vehicle boots
+    speed_m_s: float = 2.0
+    climb_m_s: float = 1.0
+    rtl_alt_m: float = 15.0  # ArduCopter RTL_ALT default
+    gps_lock_s: float = 2.0
+    prearm_s: float = 5.0
+    prearm_reason: str = "PreArm: Need Position Estimate"
+    disarm_delay_s: float = 10.0
+    battery_capacity_s: float = 3000.0  # armed seconds from 100 % to 0 %
+    default_stream_hz: float = 0.0
+    flavour: str = "ardupilot"
+    system_id: int = 1
+    component_id: int = 1
+
+
+@dataclass
+class _Refusal:
+    result: int
+    reason: str
+    times: int | None
+
+
+class CopterSim:
+    """The vehicle's state machine. ``send`` receives every message it emits."""
+
+    def __init__(self, settings: SimSettings, send: Callable[[MAVLinkMessage], None]) -> None:
+        if settings.flavour not in _BEHAVIOUR:
+            raise ValueError(f"expected flavour 'ardupilot' or 'px4', got {settings.flavour!r}")
+        self.s = settings
+        self.flavour = PX4 if settings.flavour == "px4" else ARDUCOPTER
+        self._behaviour = _BEHAVIOUR[settings.flavour]
+        self._send_out = send
+        self.mav = m2.MAVLink(None, srcSystem=settings.system_id, srcComponent=settings.component_id)
+        self.geo = GeoFrame(settings.home_lat_deg, settings.home_lon_deg, settings.home_alt_m)
+        self.vehicle = KinematicVehicle(settings.start_xy_m, settings.speed_m_s, settings.climb_m_s)
+        self.boot_s = 0.0
+        self.armed = False
+        self.mode = "STABILIZE" if settings.flavour == "ardupilot" else "POSCTL"
+        self.home_set = False
+        self.rtl_phase = ""
+        self.px4_takeoff_alt_m = 2.5  # PX4's MIS_TAKEOFF_ALT default
+        self.battery_used_s = 0.0
+        self.drop_until_s = -1.0
+        self.commands_seen: list[tuple[str, int]] = []  # (message type, command or 0), for tests
+        self.setpoints: list[tuple[float, float, float]] = []  # every goto target accepted (east, north, alt)
+        self._intervals: dict[int, float] = {}
+        self._due: dict[int, float] = {}
+        self._next_heartbeat_s = 0.0
+        self._on_ground_since_s = 0.0
+        self._refusals: dict[int, _Refusal] = {}
+        self._last_xyz = self.vehicle.position_m
+        self._vel = (0.0, 0.0, 0.0)
+        if settings.default_stream_hz > 0:
+            for mid in _STREAM_IDS:
+                self._intervals[mid] = 1.0 / settings.default_stream_hz
+
+    # ---- fault switches -----------------------------------------------------------------
+    def drop_link(self, duration_s: float) -> None:
+        """Say nothing and hear nothing for ``duration_s`` vehicle seconds."""
+        self.drop_until_s = self.boot_s + duration_s
+
+    def pilot_mode(self, name: str) -> None:
+        """Switch mode as a pilot's RC switch would: no checks, no ACK."""
+        self._enter_mode(self.flavour.mode_name(self.flavour.custom_mode(name)))
+
+    def refuse(self, command: int, result: int = m2.MAV_RESULT_DENIED, reason: str = "", times: int | None = None) -> None:
+        """Answer ``command`` with ``result`` (and a STATUSTEXT ``reason``), ``times`` times or for ever."""
+        self._refusals[command] = _Refusal(result, reason, times)
+
+    # ---- state --------------------------------------------------------------------------
+    @property
+    def link_up(self) -> bool:
+        return self.boot_s >= self.drop_until_s
+
+    @property
+    def alt_m(self) -> float:
+        return self.vehicle.alt_m
+
+    @property
+    def in_air(self) -> bool:
+        return self.vehicle.alt_m > 0.05 or (self.vehicle.target is not None and self.vehicle.target[2] > 0.05 and self.armed)
+
+    @property
+    def position_ok(self) -> bool:
+        return self.boot_s >= self.s.gps_lock_s
+
+    @property
+    def battery_pct(self) -> float:
+        return max(0.0, 100.0 * (1.0 - self.battery_used_s / self.s.battery_capacity_s))
+
+    def behaviour(self) -> str:
+        return self._behaviour.get(self.mode, "hold")
+
+    def _send(self, msg: MAVLinkMessage) -> None:
+        if self.link_up:
+            self._send_out(msg)
+
+    def statustext(self, severity: int, text: str) -> None:
+        self._send(self.mav.statustext_encode(severity, text.encode()[:50]))
+
+    # ---- time ---------------------------------------------------------------------------
+    def step(self, dt_s: float) -> None:
+        """Let ``dt_s`` vehicle seconds pass: fly, land, drain, and stream what is due."""
+        if dt_s <= 0:
+            return
+        self.boot_s += dt_s
+        if self.armed:
+            self.battery_used_s += dt_s
+        if not self.home_set and self.position_ok:
+            self.home_set = True
+        self._fly(dt_s)
+        x, y, z = self.vehicle.position_m
+        self._vel = tuple((a - b) / dt_s for a, b in zip((x, y, z), self._last_xyz))  # type: ignore[assignment]
+        self._last_xyz = (x, y, z)
+        self._stream()
+
+    def _fly(self, dt_s: float) -> None:
+        v, b = self.vehicle, self.behaviour()
+        if not self.armed:
+            v.target = None
+        elif b == "rtl":
+            self._rtl_step()
+        v.advance(dt_s)
+        if self.flavour is PX4 and self.mode == "AUTO_TAKEOFF" and v.at_target:
+            self.mode = "AUTO_LOITER"
+        if self.armed and b in ("land", "rtl") and v.alt_m <= 0.0 and v.at_target and self.rtl_phase in ("", "descend"):
+            self._disarm("Land complete")
+        if self.armed and not self.in_air:
+            if self.boot_s - self._on_ground_since_s >= self.s.disarm_delay_s:
+                self._disarm("Disarming: not flying")
+        else:
+            self._on_ground_since_s = self.boot_s
+
+    def _rtl_step(self) -> None:
+        v = self.vehicle
+        hx, hy = self.s.start_xy_m
+        if self.rtl_phase == "climb" and v.at_target:
+            self.rtl_phase = "return"
+            v.set_target(hx, hy, v.alt_m)
+        elif self.rtl_phase == "return" and v.at_target:
+            self.rtl_phase = "descend"
+            v.set_target(hx, hy, 0.0)
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self.vehicle.target = None
+        self.rtl_phase = ""
+        self.statustext(m2.MAV_SEVERITY_INFO, why)
+
+    def _enter_mode(self, name: str) -> None:
+        self.mode = name
+        v, b = self.vehicle, self._behaviour.get(name, "hold")
+        self.rtl_phase = ""
+        if not self.armed:
+            return
+        if b in ("guided", "hold"):
+            v.set_target(*v.position_m)  # stop where we are
+        elif b == "land":
+            v.set_target(v.x_m, v.y_m, 0.0)
+        elif b == "rtl":
+            self.rtl_phase = "climb"
+            v.set_target(v.x_m, v.y_m, max(v.alt_m, self.s.rtl_alt_m))
+
+    # ---- telemetry ----------------------------------------------------------------------
+    def _stream(self) -> None:
+        if self.boot_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = self.boot_s + 1.0
+            self._send(self.heartbeat())
+        for mid, interval_s in list(self._intervals.items()):
+            if self.boot_s >= self._due.get(mid, 0.0):
+                self._due[mid] = self.boot_s + interval_s
+                msg = self.telemetry(_STREAM_IDS[mid])
+                if msg is not None:
+                    self._send(msg)
+
+    def heartbeat(self) -> MAVLinkMessage:
+        base = m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m2.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.behaviour() == "guided":
+            base |= m2.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.armed:
+            base |= m2.MAV_MODE_FLAG_SAFETY_ARMED
+        status = m2.MAV_STATE_ACTIVE if self.armed else m2.MAV_STATE_STANDBY
+        return self.mav.heartbeat_encode(
+            m2.MAV_TYPE_QUADROTOR, self.flavour.autopilot_type, base, self.flavour.custom_mode(self.mode), status
+        )
+
+    def telemetry(self, name: str) -> MAVLinkMessage | None:
+        """One message of a streamed kind, or None when there is nothing to say yet."""
+        ms = round(self.boot_s * 1000) & 0xFFFFFFFF
+        if name == "GLOBAL_POSITION_INT":
+            if not self.position_ok:
+                return None
+            x, y, z = self.vehicle.position_m
+            lat, lon = self.geo.field_to_wgs84(x, y)
+            vx, vy, vz = self._vel
+            hdg = int(math.degrees(math.atan2(vx, vy)) % 360 * 100) if math.hypot(vx, vy) > 0.1 else 65535
+            return self.mav.global_position_int_encode(
+                ms, round(float(lat) * 1e7), round(float(lon) * 1e7), round((self.s.home_alt_m + z) * 1000),
+                round(z * 1000), round(vy * 100), round(vx * 100), round(-vz * 100), hdg,
+            )
+        if name == "HOME_POSITION":
+            if not self.home_set:
+                return None
+            lat, lon = self.geo.field_to_wgs84(*self.s.start_xy_m)
+            return self.mav.home_position_encode(
+                round(float(lat) * 1e7), round(float(lon) * 1e7), round(self.s.home_alt_m * 1000),
+                0, 0, 0, [1, 0, 0, 0], 0, 0, 0, int(self.boot_s * 1e6),
+            )
+        pct = self.battery_pct
+        volt_mv = round(12600 - 2100 * (1 - pct / 100))
+        current_ca = 1500 if self.armed else 50
+        if name == "SYS_STATUS":
+            return self.mav.sys_status_encode(0, 0, 0, 100, volt_mv, current_ca, round(pct), 0, 0, 0, 0, 0, 0)
+        if name == "BATTERY_STATUS":
+            cells = [volt_mv] + [65535] * 9
+            return self.mav.battery_status_encode(0, 0, 0, 2500, cells, current_ca, -1, -1, round(pct))
+        if name == "EXTENDED_SYS_STATE":
+            return self.mav.extended_sys_state_encode(m2.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+        return self.mav.system_time_encode(0, ms)  # SYSTEM_TIME
+
+    def landed_state(self) -> int:
+        if not self.in_air:
+            return m2.MAV_LANDED_STATE_ON_GROUND
+        target = self.vehicle.target
+        if target is not None and target[2] < self.vehicle.alt_m and self.behaviour() in ("land", "rtl") and self.rtl_phase != "climb":
+            return m2.MAV_LANDED_STATE_LANDING
+        if target is not None and target[2] > self.vehicle.alt_m and self.vehicle.alt_m < 1.0:
+            return m2.MAV_LANDED_STATE_TAKEOFF
+        return m2.MAV_LANDED_STATE_IN_AIR
+
+    # ---- incoming -----------------------------------------------------------------------
+    def handle(self, msg: MAVLinkMessage) -> None:
+        """React to one message from a peer (ignored while the link is dropped)."""
+        if not self.link_up:
+            return
+        mtype = msg.get_type()
+        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
+            self.commands_seen.append((mtype, int(msg.command)))
+            result = self._command(msg)
+            self._send(self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        elif mtype == "SET_MODE":
+            self.commands_seen.append((mtype, 0))
+            result = self._set_mode(self.flavour.mode_name(int(msg.custom_mode)))
+            self._send(self.mav.command_ack_encode(m2.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        elif mtype == "SET_POSITION_TARGET_GLOBAL_INT":
+            self.commands_seen.append((mtype, 0))
+            self._position_target(msg)
+        elif mtype == "REQUEST_DATA_STREAM":
+            rate = float(msg.req_message_rate) if msg.start_stop else 0.0
+            for mid in _STREAM_IDS:
+                self._set_interval(mid, 1.0 / rate if rate > 0 else -1.0)
+        elif mtype in ("PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_LIST"):
+            self._param(msg)
+
+    def _command(self, msg: MAVLinkMessage) -> int:
+        cmd = int(msg.command)
+        refusal = self._refusals.get(cmd)
+        if refusal is not None:
+            if refusal.times is not None:
+                refusal.times -= 1
+                if refusal.times <= 0:
+                    del self._refusals[cmd]
+            if refusal.reason:
+                self.statustext(m2.MAV_SEVERITY_CRITICAL, refusal.reason)
+            return refusal.result
+        p = [float(getattr(msg, f"param{i}")) for i in range(1, 5)]
+        if msg.get_type() == "COMMAND_LONG":
+            p += [float(msg.param5), float(msg.param6), float(msg.param7)]
+            lat, lon, alt, frame = p[4], p[5], p[6], m2.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        else:
+            lat, lon, alt, frame = msg.x / 1e7, msg.y / 1e7, float(msg.z), int(msg.frame)
+            p += [lat, lon, alt]
+        if cmd == m2.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._arm(p[0] == 1.0, p[1] == FORCE_MAGIC)
+        if cmd == m2.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return m2.MAV_RESULT_DENIED
+            return self._set_mode(self.flavour.mode_name(self.flavour.mode_from_set_mode_params(p[1], p[2])))
+        if cmd == m2.MAV_CMD_NAV_TAKEOFF:
+            return self._takeoff(p[6])
+        if cmd == m2.MAV_CMD_DO_CHANGE_SPEED:
+            if p[1] > 0:
+                self.vehicle.speed_m_s = p[1]
+                return m2.MAV_RESULT_ACCEPTED
+            return m2.MAV_RESULT_ACCEPTED if p[1] == -1 else m2.MAV_RESULT_FAILED
+        if cmd == m2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self._set_mode(self.flavour.rtl_mode)
+        if cmd == m2.MAV_CMD_NAV_LAND:
+            return self._set_mode(self.flavour.land_mode)
+        if cmd == m2.MAV_CMD_DO_REPOSITION:
+            return self._reposition(lat, lon, alt, frame, int(p[1]) & m2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+        if cmd == m2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(int(p[0]), p[1] / 1e6 if p[1] > 0 else p[1])
+        if cmd == m2.MAV_CMD_REQUEST_MESSAGE:
+            return self._request_message(int(p[0]))
+        if cmd == m2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._request_message(m2.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        return m2.MAV_RESULT_UNSUPPORTED
+
+    def _arm(self, arm: bool, force: bool) -> int:
+        if not arm:
+            if self.in_air and not force:
+                return m2.MAV_RESULT_FAILED
+            if self.armed:
+                self._disarm("Disarming motors")
+            return m2.MAV_RESULT_ACCEPTED
+        if self.armed:
+            return m2.MAV_RESULT_ACCEPTED
+        if not force and self.boot_s < self.s.prearm_s:
+            self.statustext(m2.MAV_SEVERITY_CRITICAL, self.s.prearm_reason)
+            return m2.MAV_RESULT_FAILED
+        if not force and self.behaviour() in ("rtl", "land"):
+            self.statustext(m2.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
+            return m2.MAV_RESULT_FAILED
+        self.armed = True
+        self._on_ground_since_s = self.boot_s
+        self.vehicle.set_target(*self.vehicle.position_m)
+        return m2.MAV_RESULT_ACCEPTED
+
+    def _set_mode(self, name: str) -> int:
+        if name not in self._behaviour:
+            self.statustext(m2.MAV_SEVERITY_WARNING, f"Mode change to {name} failed: not in this simulator")
+            return m2.MAV_RESULT_FAILED
+        needs_position = self._behaviour[name] in ("guided", "rtl") or name in _POSITION_MODES
+        if self.armed and needs_position and not self.position_ok:
+            self.statustext(m2.MAV_SEVERITY_WARNING, f"Mode change to {name} failed: requires position")
+            return m2.MAV_RESULT_FAILED
+        if name != self.mode:
+            self._enter_mode(name)
+        return m2.MAV_RESULT_ACCEPTED
+
+    def _takeoff(self, alt_param: float) -> int:
+        px4 = self.flavour is PX4
+        if not self.armed or self.in_air or (not px4 and self.behaviour() != "guided") or (px4 and self.behaviour() in ("rtl", "land")):
+            return m2.MAV_RESULT_FAILED
+        if px4:  # PX4 takes AMSL, and NaN means its MIS_TAKEOFF_ALT
+            alt_m = alt_param - self.s.home_alt_m if math.isfinite(alt_param) else self.px4_takeoff_alt_m
+        else:
+            alt_m = alt_param
+        if not alt_m > 0:
+            return m2.MAV_RESULT_FAILED
+        if px4:
+            self.mode = "AUTO_TAKEOFF"
+        self.vehicle.set_target(self.vehicle.x_m, self.vehicle.y_m, alt_m)
+        return m2.MAV_RESULT_ACCEPTED
+
+    def _local(self, lat: float, lon: float, alt: float, frame: int) -> tuple[float, float, float]:
+        x, y = self.geo.wgs84_to_field(lat, lon)
+        if frame in (m2.MAV_FRAME_GLOBAL, m2.MAV_FRAME_GLOBAL_INT):
+            alt -= self.s.home_alt_m
+        return float(x), float(y), alt if math.isfinite(alt) else self.vehicle.alt_m
+
+    def _reposition(self, lat: float, lon: float, alt: float, frame: int, change_mode: int) -> int:
+        if not (self.armed and self.in_air and self.position_ok):
+            return m2.MAV_RESULT_FAILED
+        if self.behaviour() != "guided":
+            if not change_mode:
+                return m2.MAV_RESULT_DENIED
+            self._enter_mode(self.flavour.guided_mode)
+        target = self._local(lat, lon, alt, frame)
+        self.setpoints.append(target)
+        self.vehicle.set_target(*target)
+        return m2.MAV_RESULT_ACCEPTED
+
+    def _position_target(self, msg: MAVLinkMessage) -> None:
+        pos_ignored = m2.POSITION_TARGET_TYPEMASK_X_IGNORE | m2.POSITION_TARGET_TYPEMASK_Y_IGNORE | m2.POSITION_TARGET_TYPEMASK_Z_IGNORE
+        if self.flavour is PX4 or self.behaviour() != "guided" or not self.armed or not self.in_air:
+            return  # ArduCopter ignores position targets outside GUIDED
+        if int(msg.type_mask) & pos_ignored:
+            return
+        target = self._local(msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt), int(msg.coordinate_frame))
+        self.setpoints.append(target)
+        self.vehicle.set_target(*target)
+
+    def _set_interval(self, message_id: int, interval_s: float) -> int:
+        if message_id not in _STREAM_IDS:
+            return m2.MAV_RESULT_FAILED
+        if interval_s < 0:
+            self._intervals.pop(message_id, None)
+        else:
+            self._intervals[message_id] = interval_s if interval_s > 0 else 1.0  # 0: "default rate"
+            self._due[message_id] = self.boot_s
+        return m2.MAV_RESULT_ACCEPTED
+
+    def _request_message(self, message_id: int) -> int:
+        if message_id == m2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (m2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | m2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                    | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT | m2.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+            self._send(self.mav.autopilot_version_encode(caps, 0x04050000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1))
+            return m2.MAV_RESULT_ACCEPTED
+        name = _STREAM_IDS.get(message_id)
+        msg = self.telemetry(name) if name else None
+        if msg is None:
+            return m2.MAV_RESULT_FAILED
+        self._send(msg)
+        return m2.MAV_RESULT_ACCEPTED
+
+    # ---- parameters (the few that matter to a mission) ---------------------------------
+    def _params(self) -> dict[str, tuple[Callable[[], float], Callable[[float], None]]]:
+        def set_rtl(v: float, scale: float) -> None:
+            self.s.rtl_alt_m = v * scale
+
+        def set_speed(v: float, scale: float) -> None:
+            self.vehicle.speed_m_s = v * scale
+
+        if self.flavour is PX4:
+            return {
+                "RTL_RETURN_ALT": (lambda: self.s.rtl_alt_m, lambda v: set_rtl(v, 1.0)),
+                "MIS_TAKEOFF_ALT": (lambda: self.px4_takeoff_alt_m, lambda v: setattr(self, "px4_takeoff_alt_m", v)),
+                "MPC_XY_CRUISE": (lambda: self.vehicle.speed_m_s, lambda v: set_speed(v, 1.0)),
+            }
+        return {
+            "RTL_ALT": (lambda: self.s.rtl_alt_m * 100, lambda v: set_rtl(v, 0.01)),
+            "WPNAV_SPEED": (lambda: self.vehicle.speed_m_s * 100, lambda v: set_speed(v, 0.01)),
+        }
+
+    def _param(self, msg: MAVLinkMessage) -> None:
+        table = self._params()
+        names = list(table)
+        mtype = msg.get_type()
+        if mtype == "PARAM_REQUEST_LIST":
+            wanted = names
+        else:
+            pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            if mtype == "PARAM_REQUEST_READ" and msg.param_index >= 0:
+                wanted = names[msg.param_index : msg.param_index + 1]
+            else:
+                wanted = [pid] if pid in table else []
+            if mtype == "PARAM_SET" and wanted:
+                table[pid][1](float(msg.param_value))
+        for name in wanted:
+            self._send(self.mav.param_value_encode(name.encode(), float(table[name][0]()), m2.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)))
+
+
+class MavlinkVehicleServer:
+    """A ``CopterSim`` on one or more MAVLink endpoints, its clock ``speedup`` times the wall clock."""
+
+    def __init__(
+        self, listen: str | Sequence[str], *, speedup: float = 1.0, tick_hz: float = 100.0,
+        signing_key: bytes | None = None, **settings: object,
+    ) -> None:
+        if not speedup > 0 or not tick_hz > 0:
+            raise ValueError(f"expected speedup > 0 and tick_hz > 0, got {speedup}, {tick_hz}")
+        self.urls = [listen] if isinstance(listen, str) else list(listen)
+        self.speedup, self.tick_hz, self._key = speedup, tick_hz, signing_key
+        self.sim = CopterSim(SimSettings(**settings), self._broadcast)  # type: ignore[arg-type]
+        self.links: list[MavlinkLink] = []
+        self._task: asyncio.Task[None] | None = None
+
+    def _broadcast(self, msg: MAVLinkMessage) -> None:
+        for link in self.links:
+            link.send(msg)
+
+    def send_raw(self, data: bytes) -> None:
+        """Put raw bytes on every link (garbage, truncated frames) for robustness tests."""
+        for link in self.links:
+            if link.transport is not None:
+                link.transport.send(data)
+
+    async def start(self) -> MavlinkVehicleServer:
+        s = self.sim.s
+        for url in self.urls:
+            codec = MavlinkCodec(system_id=s.system_id, component_id=s.component_id, signing_key=self._key)
+            link = MavlinkLink(codec)
+            link.transport = await open_transport(parse_endpoint(url), link.receive)
+            link.add_listener(self.sim.handle)
+            self.links.append(link)
+        self._task = asyncio.create_task(self._run(), name="mavlink vehicle")
+        return self
+
+    async def _run(self) -> None:
+        last = time.monotonic()
+        self.sim.step(1e-6)
+        while True:
+            await asyncio.sleep(1.0 / self.tick_hz)
+            now = time.monotonic()
+            self.sim.step((now - last) * self.speedup)
+            last = now
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+        for link in self.links:
+            await link.close()
+
+    async def __aenter__(self) -> MavlinkVehicleServer:
+        return await self.start()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+
+async def serve(
+    listen: str | Sequence[str], *, speedup: float = 1.0, home_lat_deg: float = -35.363262,
+    home_lon_deg: float = 149.165237, home_alt_m: float = 584.0, **settings: object,
+) -> None:
+    """Run the MAVLink simulator until cancelled (``weedmap-agent sim --listen URL --speedup N``)."""
+    async with MavlinkVehicleServer(
+        listen, speedup=speedup, home_lat_deg=home_lat_deg, home_lon_deg=home_lon_deg, home_alt_m=home_alt_m, **settings
+    ):
+        await asyncio.Event().wait()

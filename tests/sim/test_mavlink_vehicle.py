@@ -1,0 +1,252 @@
+"""The MAVLink simulator's state machine in memory, then once over loopback UDP with pymavlink."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from agent.autopilot.codec import MAVLinkMessage, mavlink2 as m2
+from agent.autopilot.flavour import ARDUCOPTER, PX4
+from agent.geo import GeoFrame
+from sim.mavlink_vehicle import CopterSim, MavlinkVehicleServer, SimSettings
+
+GCS = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+_RX = m2.MAVLink(None)
+
+
+def wire(msg: MAVLinkMessage) -> MAVLinkMessage:
+    """The message as the simulator receives it: packed by the ground station, parsed back."""
+    (out,) = _RX.parse_buffer(msg.pack(GCS)) or []
+    return out
+
+
+class Harness:
+    def __init__(self, **kw: object) -> None:
+        self.out: list[MAVLinkMessage] = []
+        self.sim = CopterSim(SimSettings(**kw), self.out.append)  # type: ignore[arg-type]
+
+    def run(self, seconds: float, dt_s: float = 0.05) -> None:
+        for _ in range(round(seconds / dt_s)):
+            self.sim.step(dt_s)
+
+    def command(self, command: int, *params: float) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.sim.handle(wire(GCS.command_long_encode(1, 1, command, 0, *p)))
+        acks = [m for m in self.out if m.get_type() == "COMMAND_ACK" and m.command == command]
+        assert acks, f"no COMMAND_ACK for {command}"
+        assert (acks[-1].target_system, acks[-1].target_component) == (255, 190)
+        return int(acks[-1].result)
+
+    def texts(self) -> list[str]:
+        return [m.text for m in self.out if m.get_type() == "STATUSTEXT"]
+
+    def of(self, mtype: str) -> list[MAVLinkMessage]:
+        return [m for m in self.out if m.get_type() == mtype]
+
+    def set_mode(self, name: str) -> int:
+        return self.command(m2.MAV_CMD_DO_SET_MODE, *ARDUCOPTER.set_mode_params(name))
+
+
+def test_heartbeat_only_until_asked() -> None:
+    h = Harness()
+    h.run(3.0)
+    assert {m.get_type() for m in h.out} == {"HEARTBEAT"}
+    assert len(h.of("HEARTBEAT")) == 3  # 1 Hz of vehicle time
+    hb = h.of("HEARTBEAT")[0]
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)
+    assert h.command(m2.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 200_000) == m2.MAV_RESULT_ACCEPTED
+    h.out.clear()
+    h.run(1.0)
+    gpi = h.of("GLOBAL_POSITION_INT")
+    assert 4 <= len(gpi) <= 6  # 5 Hz
+    assert gpi[-1].time_boot_ms == pytest.approx(3900, abs=110)  # the last one of 3.0 .. 4.0 s
+    assert h.command(m2.MAV_CMD_SET_MESSAGE_INTERVAL, 33, -1) == m2.MAV_RESULT_ACCEPTED
+    h.out.clear()
+    h.run(1.0)
+    assert not h.of("GLOBAL_POSITION_INT")
+    assert h.command(m2.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5) == m2.MAV_RESULT_FAILED
+
+
+def test_default_stream_rate() -> None:
+    h = Harness(default_stream_hz=2.0, gps_lock_s=0.0)
+    h.run(2.0)
+    assert 3 <= len(h.of("GLOBAL_POSITION_INT")) <= 5 and h.of("SYS_STATUS") and h.of("HOME_POSITION")
+
+
+def test_prearm_refusal_then_arm_takeoff_goto_rtl() -> None:
+    h = Harness(prearm_s=5.0, gps_lock_s=2.0)
+    h.run(1.0)
+    assert h.set_mode("GUIDED") == m2.MAV_RESULT_ACCEPTED  # any mode while disarmed
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_FAILED
+    assert "PreArm: Need Position Estimate" in h.texts()
+    assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7) == m2.MAV_RESULT_FAILED  # not armed
+    h.run(4.5)
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED
+    assert h.sim.heartbeat().base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED
+    assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7) == m2.MAV_RESULT_ACCEPTED
+    h.run(7.5)
+    assert h.sim.alt_m == pytest.approx(7.0)
+    assert h.command(m2.MAV_CMD_DO_CHANGE_SPEED, 1, 2, -1) == m2.MAV_RESULT_ACCEPTED
+    # A position target 20 m north, 10 m east, relative altitude.
+    lat, lon = h.sim.geo.field_to_wgs84(10.0, 20.0)
+    mask = 0b110111111000
+    h.sim.handle(wire(GCS.set_position_target_global_int_encode(0, 1, 1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask,
+                                                           round(float(lat) * 1e7), round(float(lon) * 1e7), 7.0, 0, 0, 0, 0, 0, 0, 0, 0)))
+    h.run(math.hypot(10, 20) / 2.0 + 0.1)
+    x, y, z = h.sim.vehicle.position_m
+    assert (x, y, z) == pytest.approx((10.0, 20.0, 7.0), abs=0.02)
+    h.command(m2.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 1e5)
+    h.run(0.2)
+    gpi = h.of("GLOBAL_POSITION_INT")[-1]
+    x2, y2 = h.sim.geo.wgs84_to_field(gpi.lat / 1e7, gpi.lon / 1e7)
+    assert (float(x2), float(y2), gpi.relative_alt / 1000) == pytest.approx((10.0, 20.0, 7.0), abs=0.02)
+    assert gpi.alt == pytest.approx((584.0 + 7.0) * 1000, abs=2)
+    # RTL: climb to RTL_ALT 15 m, fly home, descend, disarm.
+    assert h.command(m2.MAV_CMD_NAV_RETURN_TO_LAUNCH) == m2.MAV_RESULT_ACCEPTED
+    assert ARDUCOPTER.mode_name(h.sim.heartbeat().custom_mode) == "RTL"
+    h.run(8.0 + 0.1)
+    assert h.sim.alt_m == pytest.approx(15.0)
+    h.run(math.hypot(10, 20) / 2.0 + 15.0 + 0.2)
+    assert h.sim.vehicle.position_m == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+    assert not h.sim.armed and "Land complete" in h.texts()
+
+
+def test_guided_needs_position_once_armed_and_auto_disarm() -> None:
+    h = Harness(prearm_s=1.0, gps_lock_s=30.0, disarm_delay_s=10.0)
+    h.run(1.5)
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED  # armed in STABILIZE
+    assert h.set_mode("GUIDED") == m2.MAV_RESULT_FAILED
+    assert "Mode change to GUIDED failed: requires position" in h.texts()
+    h.run(10.1)
+    assert not h.sim.armed  # nobody took off
+
+
+def test_takeoff_refused_outside_guided_and_unknown_command() -> None:
+    h = Harness(prearm_s=0.0, gps_lock_s=0.0)
+    h.run(0.1)
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED
+    assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7) == m2.MAV_RESULT_FAILED  # STABILIZE
+    assert h.command(m2.MAV_CMD_DO_SET_CAM_TRIGG_DIST, 1) == m2.MAV_RESULT_UNSUPPORTED
+
+
+def test_fault_switches() -> None:
+    h = Harness(prearm_s=0.0, gps_lock_s=0.0)
+    h.run(0.1)
+    h.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: refused for the test", times=1)
+    h.set_mode("GUIDED")
+    h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7) == m2.MAV_RESULT_DENIED
+    assert "Takeoff: refused for the test" in h.texts()
+    assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7) == m2.MAV_RESULT_ACCEPTED
+    h.run(8.0)
+    # The pilot takes over: LOITER, the vehicle stops, position targets are ignored.
+    h.sim.pilot_mode("LOITER")
+    assert ARDUCOPTER.mode_name(h.sim.heartbeat().custom_mode) == "LOITER"
+    lat, lon = h.sim.geo.field_to_wgs84(30.0, 0.0)
+    h.sim.handle(wire(GCS.set_position_target_global_int_encode(0, 1, 1, 6, 0b110111111000, round(float(lat) * 1e7), round(float(lon) * 1e7), 7.0, 0, 0, 0, 0, 0, 0, 0, 0)))
+    h.run(2.0)
+    assert h.sim.vehicle.x_m == pytest.approx(0.0)
+    # The link drops: nothing out, nothing in, for 3 vehicle seconds.
+    h.sim.drop_link(3.0)
+    h.out.clear()
+    h.sim.handle(wire(GCS.command_long_encode(1, 1, m2.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)))
+    h.run(2.9)
+    assert h.out == [] and h.sim.mode == "LOITER"
+    h.run(1.1)  # heartbeats keep their 1 Hz schedule
+    assert h.of("HEARTBEAT")
+
+
+def test_battery_drains_with_armed_time() -> None:
+    h = Harness(prearm_s=0.0, gps_lock_s=0.0, battery_capacity_s=100.0)
+    h.run(0.1)
+    h.set_mode("GUIDED")
+    h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5)
+    h.run(25.0)
+    assert h.sim.battery_pct == pytest.approx(75.0, abs=0.2)
+    h.command(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_SYS_STATUS)
+    assert h.of("SYS_STATUS")[-1].battery_remaining == 75
+
+
+def test_px4_flavour_modes_takeoff_and_reposition() -> None:
+    h = Harness(flavour="px4", prearm_s=0.0, gps_lock_s=0.0)
+    h.run(0.1)
+    hb = h.sim.heartbeat()
+    assert hb.autopilot == m2.MAV_AUTOPILOT_PX4 and PX4.mode_name(hb.custom_mode) == "POSCTL"
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED
+    assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 584.0 + 7.0) == m2.MAV_RESULT_ACCEPTED
+    assert h.sim.mode == "AUTO_TAKEOFF"
+    h.run(7.1)
+    assert h.sim.mode == "AUTO_LOITER" and h.sim.alt_m == pytest.approx(7.0)
+    lat, lon = h.sim.geo.field_to_wgs84(-6.0, 8.0)
+    h.sim.handle(wire(GCS.command_int_encode(1, 1, m2.MAV_FRAME_GLOBAL_INT, m2.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, math.nan,
+                                        round(float(lat) * 1e7), round(float(lon) * 1e7), 584.0 + 7.0)))
+    assert h.of("COMMAND_ACK")[-1].result == m2.MAV_RESULT_ACCEPTED
+    h.run(5.1)
+    assert h.sim.vehicle.position_m == pytest.approx((-6.0, 8.0, 7.0), abs=0.02)
+    assert h.command(m2.MAV_CMD_DO_SET_MODE, *PX4.set_mode_params("AUTO_LAND")) == m2.MAV_RESULT_ACCEPTED
+    h.run(7.2)
+    assert not h.sim.armed and h.sim.alt_m == 0.0
+
+
+def test_parameters() -> None:
+    h = Harness()
+    h.sim.handle(wire(GCS.param_set_encode(1, 1, b"RTL_ALT", 700.0, m2.MAV_PARAM_TYPE_REAL32)))
+    assert h.sim.s.rtl_alt_m == pytest.approx(7.0)
+    pv = h.of("PARAM_VALUE")[-1]
+    assert (pv.param_id, pv.param_value) == ("RTL_ALT", 700.0)
+    h.sim.handle(wire(GCS.param_request_list_encode(1, 1)))
+    assert {p.param_id for p in h.of("PARAM_VALUE")} == {"RTL_ALT", "WPNAV_SPEED"}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_served_over_udp_to_a_pymavlink_ground_station() -> None:
+    """mavutil (as a ground station would use it) sees heartbeats, streams and the speed-up."""
+    port = free_udp_port()
+
+    async def run() -> tuple[int, list[int]]:
+        async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=10.0):
+            conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+            try:
+                hb = None
+                deadline = time.monotonic() + 5.0
+                while hb is None and time.monotonic() < deadline:
+                    hb = conn.recv_match(type="HEARTBEAT", blocking=False)
+                    await asyncio.sleep(0.01)
+                assert hb is not None
+                conn.mav.command_long_send(1, 1, m2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 2, 100_000, 0, 0, 0, 0, 0)
+                times: list[int] = []
+                t0 = time.monotonic()
+                while time.monotonic() - t0 < 1.0:
+                    msg = conn.recv_match(type="SYSTEM_TIME", blocking=False)
+                    if msg is not None:
+                        times.append(int(msg.time_boot_ms))
+                    await asyncio.sleep(0.005)
+                return int(hb.autopilot), times
+            finally:
+                conn.close()
+
+    autopilot, times = asyncio.run(run())
+    assert autopilot == m2.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert len(times) > 20
+    span_s = (times[-1] - times[0]) / 1000
+    assert 6.0 < span_s < 11.0  # ~10 vehicle seconds in ~1 wall second
+
+
+def test_geo_of_home() -> None:
+    h = Harness(gps_lock_s=0.0, home_lat_deg=47.3977, home_lon_deg=8.5456, home_alt_m=488.0, start_xy_m=(3.0, 4.0))
+    h.run(0.1)
+    h.command(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_HOME_POSITION)
+    home = h.of("HOME_POSITION")[-1]
+    lat, lon = GeoFrame(47.3977, 8.5456).field_to_wgs84(3.0, 4.0)
+    assert (home.latitude, home.longitude, home.altitude) == (round(float(lat) * 1e7), round(float(lon) * 1e7), 488000)
