@@ -1,0 +1,375 @@
+"""The GP posterior of the weed map, kept up to date on a fixed evaluation grid.
+
+The model is the paper's (§"Gaussian Process"): zero mean, Matérn 3/2 kernel, training
+covariance ``K = K_M32(X, X) + (σn² + ε) I`` with jitter ``ε = 1e-6``, all in normalised [0, 1]
+field coordinates (``UnitFrame``). With the lower Cholesky factor ``L L^T = K``:
+
+    z = L⁻¹ y,   A = L⁻¹ K(X, G)   (N × M, G the M grid points)
+    mean(G) = A^T z,   var(G) = σf² − Σ_rows A²          (latent f, no noise)
+
+Adding k points appends k rows to ``L``, ``z`` and ``A`` (a block Cholesky update):
+
+    B = L⁻¹ K(X, X_new),   L₂₂ L₂₂^T = K(X_new, X_new) + (σn² + ε) I − B^T B
+    A_new = L₂₂⁻¹ (K(X_new, G) − B^T A),   z_new = L₂₂⁻¹ (y_new − B^T z)
+    mean += A_new^T z_new,   var −= Σ_rows A_new²
+
+so one point costs O(N·M) (one pass over ``A``) and never copies the N × M state: ``GPMap`` is
+immutable, and the maps derived from each other share append-only buffers with spare capacity.
+A map writes only rows past its own ``n``, and only when no other map has claimed them; otherwise
+(or when the buffers are full) it copies its rows into new buffers of doubled capacity. Rows a
+map can see are never written again, so maps may be read and extended from several threads.
+
+If a Cholesky factor fails (not positive definite, e.g. duplicate points with a tiny noise
+variance) the map is refactored with the jitter escalated tenfold until it succeeds; ``jitter``
+reports the value in use. Grid variances are clipped at 0.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import blas, solve_triangular
+
+from agent.mapping.kernel import bucket_size, matern32_np, pad_points, padded_cholesky
+from agent.mapping.units import UnitFrame
+
+__all__ = ["GPInputError", "GPMap", "GPNumericalError", "Hyperparameters", "UnitFrame"]
+
+DEFAULT_JITTER = 1e-6
+_MIN_CAPACITY = 32
+_MAX_ESCALATIONS = 16
+# A pivot d² of a Cholesky factor is at least σn² + ε in exact arithmetic; below half of that, or
+# below 1e-11 σf² (where roundoff in d² = k(x, x) + σn² + ε − |b|² swamps it), the factor failed.
+_PIVOT_FRACTION = 0.5
+_PIVOT_FLOOR = 1e-11
+
+
+class GPInputError(ValueError):
+    """Observations or query points of the wrong shape or with non-finite values."""
+
+
+class GPNumericalError(RuntimeError):
+    """The Cholesky factor could not be formed even after escalating the jitter."""
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    """GP hyperparameters in normalised-coordinate units (variances of the weed fraction)."""
+
+    signal_var: float
+    lengthscale: float
+    noise_var: float
+
+    def __post_init__(self) -> None:
+        for name in ("signal_var", "lengthscale", "noise_var"):
+            value = float(getattr(self, name))
+            if not (np.isfinite(value) and value > 0.0):
+                raise ValueError(f"expected {name} finite and > 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def prior_median(cls) -> "Hyperparameters":
+        """The medians of the paper's priors: σf² = 1, ℓ = 0.05, σn² = e⁻³."""
+        return cls(signal_var=1.0, lengthscale=0.05, noise_var=float(np.exp(-3.0)))
+
+    def log_array(self) -> np.ndarray:
+        """``[log σf², log ℓ, log σn²]`` (3,)."""
+        return np.log([self.signal_var, self.lengthscale, self.noise_var])
+
+    @classmethod
+    def from_log_array(cls, theta: np.ndarray) -> "Hyperparameters":
+        """Inverse of ``log_array``."""
+        s, l, n = np.exp(np.asarray(theta, dtype=float))
+        return cls(signal_var=float(s), lengthscale=float(l), noise_var=float(n))
+
+
+class _Buffers:
+    """Append-only storage shared by a chain of maps: rows ``[0, n_used)`` are written once."""
+
+    __slots__ = ("x", "y", "z", "a", "l", "n_used", "_lock")
+
+    def __init__(self, capacity: int, m: int) -> None:
+        self.x = np.zeros((capacity, 2))
+        self.y = np.zeros(capacity)
+        self.z = np.zeros(capacity)
+        self.a = np.empty((capacity, m))
+        self.l = np.zeros((capacity, capacity))
+        self.n_used = 0
+        self._lock = threading.Lock()
+
+    @property
+    def capacity(self) -> int:
+        return self.y.shape[0]
+
+    def claim(self, n: int, k: int) -> bool:
+        """Reserve rows ``[n, n + k)`` for the map with ``n`` rows, if nobody wrote past ``n``."""
+        with self._lock:
+            if self.n_used == n and n + k <= self.capacity:
+                self.n_used = n + k
+                return True
+            return False
+
+    def copy_rows(self, n: int, capacity: int) -> "_Buffers":
+        """New buffers holding rows ``[0, n)`` of these, with ``n_used = n``."""
+        new = _Buffers(capacity, self.a.shape[1])
+        new.x[:n], new.y[:n], new.z[:n] = self.x[:n], self.y[:n], self.z[:n]
+        new.a[:n] = self.a[:n]
+        new.l[:n, :n] = self.l[:n, :n]
+        new.n_used = n
+        return new
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    view = a.view()
+    view.setflags(write=False)
+    return view
+
+
+def _points(name: str, x: np.ndarray) -> np.ndarray:
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise GPInputError(f"expected {name} of shape (n, 2), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int((~np.isfinite(arr)).sum())
+        raise GPInputError(f"expected finite {name}, found {bad} non-finite values")
+    return np.ascontiguousarray(arr)
+
+
+def _trsm_rows(l_lower: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Overwrite the C-contiguous ``b (n, m)`` with ``L⁻¹ b`` (``L`` C-contiguous lower, (n, n))."""
+    if b.size == 0:
+        return b
+    # b^T is Fortran-ordered (m, n): solve X · L^T = b^T in place, X = (L⁻¹ b)^T.
+    out = blas.dtrsm(1.0, l_lower.T, b.T, side=1, lower=0, trans_a=0, overwrite_b=1)
+    if not np.shares_memory(out, b):
+        b[...] = out.T
+    return b
+
+
+def _pivots_ok(l_factor: np.ndarray, diag_var: float, signal_var: float) -> bool:
+    d = np.diagonal(l_factor)
+    least = max(_PIVOT_FRACTION * diag_var, _PIVOT_FLOOR * signal_var)
+    return bool(np.all(np.isfinite(l_factor)) and np.all(d * d >= least))
+
+
+def _escalate(jitter: float, signal_var: float) -> float:
+    return max(10.0 * jitter, 1e-10 * signal_var)
+
+
+class GPMap:
+    """Immutable GP posterior that also keeps the posterior mean/variance on M grid points.
+
+    Build one with ``GPMap.create``; ``add`` and ``refit`` return new maps and leave this one valid.
+    """
+
+    __slots__ = ("_grid", "_hyper", "_jitter", "_base_jitter", "_buf", "_n", "_mean", "_var", "_lc")
+
+    def __init__(self, grid: np.ndarray, hyper: Hyperparameters, jitter: float, base_jitter: float,
+                 buf: _Buffers, n: int, mean: np.ndarray, var: np.ndarray) -> None:
+        self._grid, self._hyper, self._jitter, self._base_jitter = grid, hyper, jitter, base_jitter
+        self._buf, self._n = buf, n
+        self._mean, self._var = _read_only(mean), _read_only(var)
+        self._lc: np.ndarray | None = None
+
+    # -- construction -------------------------------------------------------------------------
+    @classmethod
+    def create(cls, grid_unit: np.ndarray, hyper: Hyperparameters, *,
+               jitter: float = DEFAULT_JITTER) -> "GPMap":
+        """The prior (no data) on grid points ``grid_unit (M, 2)``: mean 0, variance σf²."""
+        grid = _read_only(_points("grid_unit", grid_unit).copy())
+        if grid.shape[0] == 0:
+            raise GPInputError("expected at least one grid point, got grid_unit of shape (0, 2)")
+        if not (np.isfinite(jitter) and jitter >= 0.0):
+            raise ValueError(f"expected jitter finite and >= 0, got {jitter!r}")
+        m = grid.shape[0]
+        return cls(grid, hyper, float(jitter), float(jitter), _Buffers(_MIN_CAPACITY, m), 0,
+                   np.zeros(m), np.full(m, hyper.signal_var))
+
+    @classmethod
+    def _factorised(cls, grid: np.ndarray, x: np.ndarray, y: np.ndarray, hyper: Hyperparameters,
+                    base_jitter: float, jitter: float) -> "GPMap":
+        """A full factorisation of ``(x, y)``, escalating the jitter from ``jitter`` if needed."""
+        n, m = x.shape[0], grid.shape[0]
+        sf2, ell, sn2 = hyper.signal_var, hyper.lengthscale, hyper.noise_var
+        capacity = max(_MIN_CAPACITY, n + max(64, n // 2))
+        buf = _Buffers(capacity, m)
+        if n == 0:
+            return cls(grid, hyper, jitter, base_jitter, buf, 0, np.zeros(m), np.full(m, sf2))
+        x_pad, _, mask = pad_points(x, y, bucket_size(n))
+        for _ in range(_MAX_ESCALATIONS):
+            l_pad = np.asarray(padded_cholesky(x_pad, mask, sf2, ell, sn2 + jitter))
+            if _pivots_ok(l_pad[:n, :n], sn2 + jitter, sf2):
+                break
+            jitter = _escalate(jitter, sf2)
+        else:
+            raise GPNumericalError(
+                f"Cholesky of K failed for n = {n} points even with jitter {jitter:.3g} "
+                f"(signal_var {sf2:.3g}, noise_var {sn2:.3g})"
+            )
+        lc = np.ascontiguousarray(l_pad[:n, :n])
+        buf.l[:n, :n] = lc
+        buf.x[:n], buf.y[:n] = x, y
+        a = buf.a[:n]
+        matern32_np(x, grid, sf2, ell, out=a)
+        _trsm_rows(lc, a)
+        z = solve_triangular(lc, y, lower=True, check_finite=False)
+        buf.z[:n] = z
+        buf.n_used = n
+        mean = a.T @ z
+        var = np.maximum(sf2 - np.einsum("ij,ij->j", a, a), 0.0)
+        out = cls(grid, hyper, jitter, base_jitter, buf, n, mean, var)
+        out._lc = lc
+        return out
+
+    # -- state --------------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of observations."""
+        return self._n
+
+    @property
+    def X_unit(self) -> np.ndarray:
+        """Observation locations ``(n, 2)`` in unit coordinates (read-only)."""
+        return _read_only(self._buf.x[: self._n])
+
+    @property
+    def y(self) -> np.ndarray:
+        """Observed values ``(n,)`` (read-only)."""
+        return _read_only(self._buf.y[: self._n])
+
+    @property
+    def hyper(self) -> Hyperparameters:
+        return self._hyper
+
+    @property
+    def jitter(self) -> float:
+        """The jitter ε in use (the requested one unless a Cholesky failure escalated it)."""
+        return self._jitter
+
+    @property
+    def grid_unit(self) -> np.ndarray:
+        """The evaluation grid ``(M, 2)`` in unit coordinates (read-only)."""
+        return self._grid
+
+    @property
+    def grid_mean(self) -> np.ndarray:
+        """Posterior mean of the latent f on the grid, ``(M,)`` (read-only)."""
+        return self._mean
+
+    @property
+    def grid_var(self) -> np.ndarray:
+        """Posterior variance of the latent f on the grid (no noise), ``(M,)``, >= 0 (read-only)."""
+        return self._var
+
+    @property
+    def log_marginal_likelihood(self) -> float:
+        """``log p(y | X, θ)`` of the observations under the current factor (0.0 for n = 0)."""
+        n = self._n
+        if n == 0:
+            return 0.0
+        z = self._buf.z[:n]
+        logdet_half = float(np.sum(np.log(np.diagonal(self._lower()))))
+        return float(-0.5 * z @ z - logdet_half - 0.5 * n * np.log(2.0 * np.pi))
+
+    def __repr__(self) -> str:
+        return f"GPMap(n={self._n}, m={self._grid.shape[0]}, hyper={self._hyper}, jitter={self._jitter:.3g})"
+
+    def _lower(self) -> np.ndarray:
+        """C-contiguous copy of this map's ``L (n, n)``, made once per map."""
+        if self._lc is None:
+            self._lc = np.ascontiguousarray(self._buf.l[: self._n, : self._n])
+        return self._lc
+
+    # -- updates ------------------------------------------------------------------------------
+    def add(self, X_unit: np.ndarray, y: np.ndarray) -> "GPMap":
+        """The posterior after ``k`` more observations ``X_unit (k, 2)``, ``y (k,)``."""
+        x_new = _points("X_unit", X_unit)
+        y_new = np.asarray(y, dtype=np.float64).reshape(-1)
+        k = x_new.shape[0]
+        if y_new.shape != (k,):
+            raise GPInputError(f"expected y of shape ({k},) to match X_unit, got {np.shape(y)}")
+        if not np.all(np.isfinite(y_new)):
+            bad = int((~np.isfinite(y_new)).sum())
+            raise GPInputError(f"expected finite y, found {bad} non-finite values")
+        if k == 0:
+            return self
+        n, buf, hyp = self._n, self._buf, self._hyper
+        sf2, ell, dv = hyp.signal_var, hyp.lengthscale, hyp.noise_var + self._jitter
+        x_old, a_old, z_old = buf.x[:n], buf.a[:n], buf.z[:n]
+        lc = self._lower()
+
+        b = matern32_np(x_old, x_new, sf2, ell)  # (n, k) → L⁻¹ K(X, X_new)
+        _trsm_rows(lc, b)
+        s = matern32_np(x_new, x_new, sf2, ell) - b.T @ b
+        s[np.diag_indices(k)] += dv
+        try:
+            l22 = np.linalg.cholesky(s)
+            ok = _pivots_ok(l22, dv, sf2)
+        except np.linalg.LinAlgError:
+            ok = False
+        if not ok:
+            x_all = np.concatenate([x_old, x_new])
+            y_all = np.concatenate([buf.y[:n], y_new])
+            return GPMap._factorised(self._grid, x_all, y_all, hyp, self._base_jitter,
+                                     _escalate(self._jitter, sf2))
+
+        a_new = matern32_np(x_new, self._grid, sf2, ell)  # (k, M)
+        if n > 0:
+            a_new -= b.T @ a_old
+        l22c = np.ascontiguousarray(l22)
+        _trsm_rows(l22c, a_new)
+        z_new = solve_triangular(l22c, y_new - b.T @ z_old, lower=True, check_finite=False)
+        mean = self._mean + a_new.T @ z_new
+        var = np.maximum(self._var - np.einsum("ij,ij->j", a_new, a_new), 0.0)
+
+        if buf.claim(n, k):
+            target = buf
+        else:
+            capacity = max(2 * buf.capacity, n + k, _MIN_CAPACITY)
+            if buf.n_used > n and n + k <= buf.capacity:
+                capacity = buf.capacity  # branching off an older map: same size suffices
+            target = buf.copy_rows(n, capacity)
+            target.n_used = n + k
+        target.x[n : n + k], target.y[n : n + k], target.z[n : n + k] = x_new, y_new, z_new
+        target.a[n : n + k] = a_new
+        target.l[n : n + k, :n] = b.T
+        target.l[n : n + k, n : n + k] = l22c
+        return GPMap(self._grid, hyp, self._jitter, self._base_jitter, target, n + k, mean, var)
+
+    def refit(self, hyper: Hyperparameters) -> "GPMap":
+        """The posterior of the same observations under ``hyper``: a full refactor (base jitter)."""
+        n = self._n
+        return GPMap._factorised(self._grid, self._buf.x[:n].copy(), self._buf.y[:n].copy(),
+                                 hyper, self._base_jitter, self._base_jitter)
+
+    # -- queries ------------------------------------------------------------------------------
+    def _solve_cross(self, q: np.ndarray) -> np.ndarray:
+        """``V = L⁻¹ K(X, Q)`` (n, m)."""
+        n = self._n
+        v = matern32_np(self._buf.x[:n], q, self._hyper.signal_var, self._hyper.lengthscale)
+        return _trsm_rows(self._lower(), v)
+
+    def predict(self, Q_unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and variance (>= 0) of the latent f at ``Q_unit (m, 2)``: two ``(m,)``."""
+        q = _points("Q_unit", Q_unit)
+        sf2 = self._hyper.signal_var
+        if self._n == 0:
+            return np.zeros(q.shape[0]), np.full(q.shape[0], sf2)
+        v = self._solve_cross(q)
+        mean = v.T @ self._buf.z[: self._n]
+        var = np.maximum(sf2 - np.einsum("ij,ij->j", v, v), 0.0)
+        return mean, var
+
+    def covariance(self, Q_unit: np.ndarray) -> np.ndarray:
+        """Posterior covariance ``(m, m)`` of the latent f at ``Q_unit (m, 2)`` (symmetric, diag >= 0)."""
+        q = _points("Q_unit", Q_unit)
+        cov = matern32_np(q, q, self._hyper.signal_var, self._hyper.lengthscale)
+        if self._n > 0:
+            v = self._solve_cross(q)
+            cov -= v.T @ v
+            cov = 0.5 * (cov + cov.T)
+        d = np.diag_indices(q.shape[0])
+        cov[d] = np.maximum(cov[d], 0.0)
+        return cov
