@@ -233,3 +233,19 @@ class Geofence:
         why = self.violation(x_m, y_m, alt_m)
         if why is not None:
             raise GeofenceError(why)
+
+
+@dataclass(frozen=True)
+class AtHome:
+    """A field placed "at the vehicle's home position": the mission's start point is home.
+
+    Resolved into a ``GeoFrame`` once the autopilot has reported its home."""
+
+    start_xy_m: tuple[float, float] = (0.0, 0.0)
+    heading_deg: float = 0.0
+
+    def resolve(self, home_lat_deg: float, home_lon_deg: float, home_alt_m: float) -> GeoFrame:
+        return GeoFrame.at_home(home_lat_deg, home_lon_deg, home_alt_m, start_xy_m=self.start_xy_m, heading_deg=self.heading_deg)
+
+
+Placement = GeoFrame | AtHome

@@ -411,10 +411,9 @@ class CopterSim:
     def _reposition(self, lat: float, lon: float, alt: float, frame: int, change_mode: int) -> int:
         if not (self.armed and self.in_air and self.position_ok):
             return m2.MAV_RESULT_FAILED
-        if self.behaviour() != "guided":
-            if not change_mode:
-                return m2.MAV_RESULT_DENIED
-            self._enter_mode(self.flavour.guided_mode)
+        if self.behaviour() != "guided" and not change_mode:
+            return m2.MAV_RESULT_DENIED
+        self.mode = self.flavour.guided_mode  # PX4 flies repositions in Hold, ends a takeoff too
         target = self._local(lat, lon, alt, frame)
         self.setpoints.append(target)
         self.vehicle.set_target(*target)

@@ -56,7 +56,7 @@ class Target:
     component_id: int = mavlink2.MAV_COMP_ID_AUTOPILOT1
 
 
-def _silence_hint(link: MavlinkLink) -> str:
+def silence_hint(link: MavlinkLink) -> str:
     c = link.codec.counters
     if not link.codec.signing and c.signed_seen > 0:
         return (
@@ -120,7 +120,7 @@ async def _command(
         remove()
     raise CommandTimeoutError(
         f"{command_name(command)}: no COMMAND_ACK from system {target.system_id} after {retries + 1} tries"
-        f" {timeout_s:g} s apart.{_silence_hint(link)}"
+        f" {timeout_s:g} s apart.{silence_hint(link)}"
     )
 
 

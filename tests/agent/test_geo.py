@@ -168,3 +168,10 @@ def test_geofence_rectangle() -> None:
     assert fence.distance_outside_m(-3.0, -4.0) == pytest.approx(5.0)
     with pytest.raises(ValueError, match="at least 3"):
         Geofence(((0.0, 0.0), (1.0, 1.0)))
+
+
+def test_at_home_placement_resolves() -> None:
+    from agent.geo import AtHome
+
+    frame = AtHome(start_xy_m=(5.0, 6.0), heading_deg=12.0).resolve(47.0, 8.0, 400.0)
+    assert frame == GeoFrame(47.0, 8.0, 400.0, 12.0, (5.0, 6.0))

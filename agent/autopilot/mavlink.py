@@ -1,0 +1,352 @@
+"""The ``Autopilot`` protocol over MAVLink (pymavlink's parser inside asyncio), for ArduPilot
+Copter and PX4, told apart by the autopilot's HEARTBEAT.
+
+ArduPilot Copter, as a companion computer should fly it: GUIDED first, while disarmed, confirmed
+from the next HEARTBEAT's custom_mode; then arm, retrying while the pre-arm checks fail (GPS and
+EKF take ~40 s after boot) and relaying the autopilot's STATUSTEXT reasons; MAV_CMD_NAV_TAKEOFF to
+the relative altitude; MAV_CMD_DO_CHANGE_SPEED; each waypoint as SET_POSITION_TARGET_GLOBAL_INT
+(MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, position-only type mask); arrival from GLOBAL_POSITION_INT
+within a tolerance; RTL or LAND at the end.
+
+PX4: arm in its current mode, MAV_CMD_NAV_TAKEOFF (AMSL altitude), each waypoint as
+MAV_CMD_DO_REPOSITION in COMMAND_INT (it flies them in Hold), RTL or LAND by command.
+
+Manners: every wait has a timeout; a heartbeat gap longer than ``heartbeat_timeout_s`` raises
+``LinkLostError`` from whatever was waiting; leaving the agent's mode raises
+``PilotOverrideError`` at once; nothing is sent while either holds. The mission clock is the
+autopilot's ``time_boot_ms``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+from agent.autopilot.base import (
+    AutopilotError,
+    LinkLostError,
+    OutsideGeofenceError,
+    PilotOverrideError,
+    VehicleState,
+)
+from agent.autopilot.codec import MAVLinkMessage, mavlink2 as m2
+from agent.autopilot.commands import (
+    CommandRefusedError,
+    Target,
+    command_int,
+    command_long,
+    request_message,
+    set_message_interval,
+    silence_hint,
+)
+from agent.autopilot.flavour import ARDUCOPTER, Flavour, flavour_of
+from agent.autopilot.link import MavlinkLink
+from agent.autopilot.telemetry import Telemetry
+from agent.geo import AtHome, GeoFrame, Geofence, GeofenceError
+
+log = logging.getLogger(__name__)
+
+POSITION_ONLY_MASK = 0b110111111000  # ignore velocity, acceleration, yaw and yaw rate
+STREAMS_HZ = {  # what we ask for, besides GLOBAL_POSITION_INT at telemetry_hz
+    m2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    m2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    m2.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    m2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+}
+
+
+@dataclass(frozen=True)
+class MavlinkOptions:
+    """How the backend talks and waits. Wall-clock seconds unless said otherwise."""
+
+    system_id: int = 1
+    component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+    signing_key: bytes | None = None
+    speed_m_s: float = 2.0
+    telemetry_hz: float = 10.0  # GLOBAL_POSITION_INT, in the autopilot's time
+    finish: Literal["rtl", "land"] = "rtl"
+    heartbeat_timeout_s: float = 3.0
+    connect_timeout_s: float = 30.0  # first autopilot heartbeat
+    ready_timeout_s: float = 120.0  # home position and a position fix
+    arm_timeout_s: float = 120.0  # keep retrying while the pre-arm checks fail
+    arm_retry_s: float = 2.0
+    mode_timeout_s: float = 3.0  # a mode change confirmed by HEARTBEAT
+    arrival_tolerance_m: float = 0.5
+    alt_tolerance_m: float = 0.3
+    setpoint_resend_s: float = 2.0  # SET_POSITION_TARGET has no ACK: repeat it until arrival
+    command_timeout_s: float = 1.0
+    command_retries: int = 3
+    flight_timeout_s: float = 900.0  # the longest a single goto/takeoff/landing may take
+
+
+class MavlinkAutopilot:
+    """``Autopilot`` over a MAVLink connection string (``udpin:0.0.0.0:14550``, ``tcp:...``, ``serial:...``)."""
+
+    def __init__(
+        self, url: str, *, placement: GeoFrame | AtHome, fence: Geofence | None = None,
+        options: MavlinkOptions = MavlinkOptions(), on_status: Callable[[str], None] | None = None,
+    ) -> None:
+        self.url, self.options, self.fence = url, options, fence
+        self._placement = placement
+        self._on_status = on_status
+        self.geo: GeoFrame | None = placement if isinstance(placement, GeoFrame) else None
+        self.link: MavlinkLink | None = None
+        self.target: Target | None = None
+        self.flavour: Flavour = ARDUCOPTER
+        self.tm = Telemetry()
+        self._changed = asyncio.Event()
+
+    # ---- plumbing -----------------------------------------------------------------------
+    def _status(self, text: str) -> None:
+        log.info("%s", text)
+        if self._on_status is not None:
+            self._on_status(text)
+
+    def _on_message(self, msg: MAVLinkMessage) -> None:
+        if self.target is None or (msg.get_srcSystem(), msg.get_srcComponent()) != (self.target.system_id, self.target.component_id):
+            return
+        self.tm.update(msg)
+        if msg.get_type() == "STATUSTEXT":
+            self._status(f"{self.flavour.name}: {self.link.statustexts[-1].text}")  # type: ignore[union-attr]
+        self._changed.set()
+
+    def _require_link(self) -> tuple[MavlinkLink, Target]:
+        if self.link is None or self.target is None:
+            raise AutopilotError("not connected: call connect() first")
+        return self.link, self.target
+
+    @property
+    def link_ok(self) -> bool:
+        if self.link is None or self.target is None:
+            return False
+        return self.link.heartbeat_age_s(self.target.system_id, self.target.component_id) <= self.options.heartbeat_timeout_s
+
+    @property
+    def mode(self) -> str | None:
+        return None if self.tm.custom_mode is None else self.flavour.mode_name(self.tm.custom_mode)
+
+    @property
+    def in_control(self) -> bool:
+        return self.mode in self.flavour.agent_modes
+
+    def _kw(self) -> dict[str, float]:
+        return {"timeout_s": self.options.command_timeout_s, "retries": self.options.command_retries}
+
+    async def _wait_until(self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None) -> None:
+        """Wake on every message from the autopilot until ``done()``; ``check()`` may raise.
+        A heartbeat gap raises ``LinkLostError``; ``timeout_s`` raises ``AutopilotError``."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while not done():
+            if not self.link_ok:
+                raise LinkLostError(f"{what}: no heartbeat from the autopilot for over {self.options.heartbeat_timeout_s:g} s")
+            if check is not None:
+                check()
+            left = deadline - loop.time()
+            if left <= 0:
+                raise AutopilotError(f"{what}: not done after {timeout_s:g} s (mode {self.mode}, armed {self.tm.armed})")
+            self._changed.clear()
+            try:
+                async with asyncio.timeout(min(left, 0.25)):
+                    await self._changed.wait()
+            except TimeoutError:
+                pass
+
+    def _check_control(self, what: str) -> Callable[[], None]:
+        def check() -> None:
+            if not self.in_control:
+                raise PilotOverrideError(f"{what}: the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})")
+            if not self.tm.armed:
+                raise AutopilotError(f"{what}: the vehicle disarmed")
+
+        return check
+
+    # ---- protocol -----------------------------------------------------------------------
+    async def connect(self) -> None:
+        o = self.options
+        self.link = link = await MavlinkLink.open(self.url, system_id=o.system_id, component_id=o.component_id, signing_key=o.signing_key)
+        link.add_listener(self._on_message)
+        try:
+            hb = await link.wait_for(
+                lambda m: m.get_type() == "HEARTBEAT" and m.autopilot != m2.MAV_AUTOPILOT_INVALID, timeout_s=o.connect_timeout_s
+            )
+        except TimeoutError:
+            raise AutopilotError(f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {link.describe()}.{silence_hint(link)}") from None
+        self.target = Target(hb.get_srcSystem(), hb.get_srcComponent())
+        self.flavour = flavour_of(int(hb.autopilot))
+        self.tm.update(hb)
+        self._status(f"found {self.flavour.name} system {self.target.system_id} in {self.mode} on {self.url}")
+        await set_message_interval(link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw())
+        for mid, hz in STREAMS_HZ.items():
+            try:
+                await set_message_interval(link, self.target, mid, hz, **self._kw())
+            except CommandRefusedError as exc:
+                log.warning("%s", exc)
+
+        async def ask_home() -> None:
+            while True:
+                try:
+                    await request_message(link, self.target, m2.MAVLINK_MSG_ID_HOME_POSITION, **self._kw())  # type: ignore[arg-type]
+                except AutopilotError:
+                    pass
+                await asyncio.sleep(2.0)
+
+        asker = asyncio.create_task(ask_home())
+        try:
+            await self._wait_until(lambda: self.tm.has_home and self.tm.has_position, timeout_s=o.ready_timeout_s, what="waiting for home and position")
+        finally:
+            asker.cancel()
+        if self.geo is None:
+            assert isinstance(self._placement, AtHome)
+            self.geo = self._placement.resolve(self.tm.home_lat_deg, self.tm.home_lon_deg, self.tm.home_alt_m)
+        self._status(f"home {self.tm.home_lat_deg:.7f}, {self.tm.home_lon_deg:.7f}, {self.tm.home_alt_m:.1f} m AMSL")
+
+    async def set_mode(self, name: str) -> None:
+        """Ask for a flight mode and wait for the HEARTBEAT that shows it."""
+        link, target = self._require_link()
+        wanted = self.flavour.custom_mode(name)
+        await command_long(link, target, m2.MAV_CMD_DO_SET_MODE, self.flavour.set_mode_params(name), **self._kw())
+        await self._wait_until(lambda: self.tm.custom_mode == wanted, timeout_s=self.options.mode_timeout_s, what=f"mode {name}")
+
+    async def _arm(self) -> None:
+        link, target = self._require_link()
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.options.arm_timeout_s
+        while not self.tm.armed:
+            try:
+                await command_long(link, target, m2.MAV_CMD_COMPONENT_ARM_DISARM, (1,), **self._kw())
+            except CommandRefusedError as exc:
+                if loop.time() + self.options.arm_retry_s > deadline:
+                    raise AutopilotError(f"arming still refused after {self.options.arm_timeout_s:g} s: {exc}") from exc
+                self._status(f"arming refused ({'; '.join(exc.reasons) or exc.result_name}); retrying in {self.options.arm_retry_s:g} s")
+                await asyncio.sleep(self.options.arm_retry_s)
+                continue
+            await self._wait_until(lambda: self.tm.armed, timeout_s=self.options.mode_timeout_s, what="arming")
+
+    async def takeoff(self, alt_m: float) -> None:
+        link, target = self._require_link()
+        geo = self.geo
+        assert geo is not None
+        if not alt_m > 0:
+            raise AutopilotError(f"takeoff altitude must be > 0 m, got {alt_m}")
+        if self.tm.armed and self.tm.in_air:
+            x, y = self._xy()
+            await self.goto(x, y, alt_m)
+            return
+        px4 = self.flavour is not ARDUCOPTER
+        if not px4 and self.mode != self.flavour.guided_mode:
+            await self.set_mode(self.flavour.guided_mode)  # while disarmed: ArduCopter skips its mode checks
+        await self._arm()
+        if not px4 and not self.in_control:
+            raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
+        alt_param = self.tm.home_alt_m + alt_m if px4 else alt_m
+        nan = math.nan if px4 else 0.0
+        await command_long(link, target, m2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, nan, nan, nan, alt_param), **self._kw())
+        self._status(f"taking off to {alt_m:g} m")
+        if px4:  # PX4 enters its takeoff mode on the command: wait for the HEARTBEAT that shows it
+            await self._wait_until(lambda: self.in_control, timeout_s=self.options.mode_timeout_s, what="takeoff mode")
+        await self._wait_until(
+            lambda: self.tm.rel_alt_m >= alt_m - self.options.alt_tolerance_m, timeout_s=self.options.flight_timeout_s,
+            what="takeoff", check=self._check_control("takeoff"),
+        )
+        await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1), **self._kw())
+
+    def _xy(self) -> tuple[float, float]:
+        assert self.geo is not None
+        x, y = self.geo.wgs84_to_field(self.tm.lat_deg, self.tm.lon_deg)
+        return float(x), float(y)
+
+    def _send_setpoint(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        link, target = self._require_link()
+        ms = (self.tm.time_boot_ms or 0) & 0xFFFFFFFF
+        link.send(link.mav.set_position_target_global_int_encode(
+            ms, target.system_id, target.component_id, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_MASK,
+            round(lat_deg * 1e7), round(lon_deg * 1e7), alt_m, 0, 0, 0, 0, 0, 0, 0, 0,
+        ))
+
+    async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
+        link, target = self._require_link()
+        assert self.geo is not None
+        if self.fence is not None:
+            try:
+                self.fence.check(x_m, y_m, alt_m)
+            except GeofenceError as exc:
+                raise OutsideGeofenceError(f"waypoint not sent: {exc}") from exc
+        if not self.link_ok:
+            raise LinkLostError(f"goto ({x_m:.1f}, {y_m:.1f}): no heartbeat from the autopilot; nothing sent")
+        self._check_control("goto")()
+        lat, lon = (float(v) for v in self.geo.field_to_wgs84(x_m, y_m))
+        if self.flavour is ARDUCOPTER:
+            self._send_setpoint(lat, lon, alt_m)
+        else:
+            await command_int(
+                link, target, m2.MAV_CMD_DO_REPOSITION, frame=m2.MAV_FRAME_GLOBAL_INT,
+                params=(-1, m2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan),
+                x=round(lat * 1e7), y=round(lon * 1e7), z=self.tm.home_alt_m + alt_m, **self._kw(),
+            )
+        loop = asyncio.get_running_loop()
+        last_sent = loop.time()
+        tol_m, alt_tol_m = self.options.arrival_tolerance_m, self.options.alt_tolerance_m
+
+        def arrived() -> bool:
+            x, y = self._xy()
+            return math.hypot(x - x_m, y - y_m) <= tol_m and abs(self.tm.rel_alt_m - alt_m) <= alt_tol_m
+
+        def check() -> None:
+            nonlocal last_sent
+            self._check_control("goto")()
+            if self.flavour is ARDUCOPTER and loop.time() - last_sent >= self.options.setpoint_resend_s:
+                self._send_setpoint(lat, lon, alt_m)
+                last_sent = loop.time()
+
+        await self._wait_until(arrived, timeout_s=self.options.flight_timeout_s, what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})", check=check)
+
+    async def state(self) -> VehicleState:
+        x, y = self._xy() if self.geo is not None and self.tm.has_position else (math.nan, math.nan)
+        return VehicleState(
+            x_m=x, y_m=y, alt_m=self.tm.rel_alt_m, time_s=await self.time_s(), armed=self.tm.armed, in_air=self.tm.in_air,
+            battery_remaining_pct=self.tm.battery_pct, mode=self.mode, link_ok=self.link_ok, in_control=self.in_control,
+        )
+
+    async def time_s(self) -> float:
+        return 0.0 if self.tm.time_boot_ms is None else self.tm.time_boot_ms / 1000.0
+
+    async def charge_compute(self, compute_s: float) -> None:
+        """Real time: the vehicle hovered while we computed, and its clock already shows it."""
+        if compute_s < 0:
+            raise ValueError(f"expected compute_s >= 0, got {compute_s}")
+
+    async def return_to_launch(self) -> None:
+        """RTL (or LAND, per ``options.finish``) and wait until the autopilot disarms on the ground."""
+        link, target = self._require_link()
+        if not self.tm.armed:
+            return
+        if self.flavour is ARDUCOPTER:
+            await self.set_mode(self.flavour.rtl_mode if self.options.finish == "rtl" else self.flavour.land_mode)
+        else:
+            cmd = m2.MAV_CMD_NAV_RETURN_TO_LAUNCH if self.options.finish == "rtl" else m2.MAV_CMD_NAV_LAND
+            await command_long(link, target, cmd, (0, 0, 0, math.nan), **self._kw())
+        self._status(f"{self.options.finish.upper()}: returning and landing")
+        landing = {self.flavour.rtl_mode, self.flavour.land_mode, "SMART_RTL"}
+        await self._wait_until(lambda: self.mode in landing, timeout_s=self.options.mode_timeout_s, what="landing mode")
+
+        def check() -> None:
+            if self.mode not in landing and self.tm.armed:
+                raise PilotOverrideError(f"return to launch: the vehicle left {self.options.finish.upper()} (now {self.mode})")
+
+        await self._wait_until(
+            lambda: not self.tm.armed and not self.tm.in_air, timeout_s=self.options.flight_timeout_s, what="return to launch", check=check
+        )
+        seen = self.tm.positions  # one more position report, so that state() shows the touchdown
+        with contextlib.suppress(AutopilotError):
+            await self._wait_until(lambda: self.tm.positions > seen, timeout_s=self.options.mode_timeout_s, what="final position")
+        self._status("landed and disarmed")
+
+    async def close(self) -> None:
+        if self.link is not None:
+            await self.link.close()

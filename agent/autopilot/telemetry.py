@@ -1,0 +1,76 @@
+"""What the autopilot last said about itself, updated one MAVLink message at a time (no I/O).
+
+Units at the wire are MAVLink's (degE7, mm, cdeg); here they are degrees and metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from agent.autopilot.codec import MAVLinkMessage, mavlink2
+
+
+@dataclass
+class Telemetry:
+    autopilot_type: int | None = None
+    custom_mode: int | None = None
+    base_mode: int = 0
+    heartbeats: int = 0
+    lat_deg: float = math.nan
+    lon_deg: float = math.nan
+    alt_amsl_m: float = math.nan
+    rel_alt_m: float = math.nan
+    positions: int = 0
+    time_boot_ms: int | None = None
+    home_lat_deg: float = math.nan
+    home_lon_deg: float = math.nan
+    home_alt_m: float = math.nan
+    landed_state: int | None = None
+    battery_pct: float | None = None
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def has_home(self) -> bool:
+        return math.isfinite(self.home_lat_deg)
+
+    @property
+    def has_position(self) -> bool:
+        return self.positions > 0
+
+    @property
+    def in_air(self) -> bool:
+        """From EXTENDED_SYS_STATE when the autopilot sends it, else armed and above 0.3 m."""
+        if self.landed_state not in (None, mavlink2.MAV_LANDED_STATE_UNDEFINED):
+            return self.landed_state != mavlink2.MAV_LANDED_STATE_ON_GROUND
+        return self.armed and self.rel_alt_m > 0.3
+
+    def update(self, msg: MAVLinkMessage) -> None:
+        """Fold one message from the autopilot into the snapshot."""
+        mtype = msg.get_type()
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None and mtype != "SET_POSITION_TARGET_GLOBAL_INT":
+            self.time_boot_ms = int(boot_ms)
+        if mtype == "HEARTBEAT":
+            self.autopilot_type = int(msg.autopilot)
+            self.custom_mode = int(msg.custom_mode)
+            self.base_mode = int(msg.base_mode)
+            self.heartbeats += 1
+        elif mtype == "GLOBAL_POSITION_INT":
+            self.lat_deg, self.lon_deg = msg.lat / 1e7, msg.lon / 1e7
+            self.alt_amsl_m, self.rel_alt_m = msg.alt / 1000.0, msg.relative_alt / 1000.0
+            self.positions += 1
+        elif mtype == "HOME_POSITION":
+            self.home_lat_deg, self.home_lon_deg = msg.latitude / 1e7, msg.longitude / 1e7
+            self.home_alt_m = msg.altitude / 1000.0
+        elif mtype == "EXTENDED_SYS_STATE":
+            self.landed_state = int(msg.landed_state)
+        elif mtype == "SYS_STATUS":
+            if msg.battery_remaining >= 0:
+                self.battery_pct = float(msg.battery_remaining)
+        elif mtype == "BATTERY_STATUS":
+            if msg.battery_remaining >= 0 and msg.id == 0:
+                self.battery_pct = float(msg.battery_remaining)

@@ -1,0 +1,289 @@
+"""The pymavlink backend end to end over loopback UDP against the MAVLink simulator.
+
+The simulator runs 20x faster than the wall clock, so each flight takes a few wall seconds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+import time
+from collections.abc import AsyncIterator
+
+import pytest
+from pymavlink import mavutil
+
+from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError
+from agent.autopilot.codec import mavlink2 as m2
+from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
+from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
+from agent.geo import AtHome, GeoFrame, Geofence
+from sim.mavlink_vehicle import MavlinkVehicleServer
+
+SPEEDUP = 20.0
+FAST = MavlinkOptions(arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=30.0)
+SETPOINT = "SET_POSITION_TARGET_GLOBAL_INT"
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.asynccontextmanager
+async def flight(
+    *, options: MavlinkOptions = FAST, placement: GeoFrame | AtHome = AtHome((5.0, 5.0)), fence: Geofence | None = None,
+    extra_listen: tuple[str, ...] = (), key: bytes | None = None, **sim: object,
+) -> AsyncIterator[tuple[MavlinkVehicleServer, MavlinkAutopilot, list[str]]]:
+    """The simulator sending to a fresh port, and the agent listening there (as with ArduPilot SITL)."""
+    port = free_udp_port()
+    sim.setdefault("prearm_s", 0.0)
+    sim.setdefault("gps_lock_s", 0.0)
+    statuses: list[str] = []
+    async with MavlinkVehicleServer([f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, signing_key=key, **sim) as server:
+        ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", placement=placement, fence=fence, options=options, on_status=statuses.append)
+        try:
+            yield server, ap, statuses
+        finally:
+            await ap.close()
+
+
+def setpoints(server: MavlinkVehicleServer) -> int:
+    return sum(1 for t, _ in server.sim.commands_seen if t == SETPOINT)
+
+
+def test_takeoff_gotos_rtl_with_a_ground_station_watching() -> None:
+    gcs_port = free_udp_port()
+
+    async def run() -> tuple[list[tuple[float, float, float]], list[int], float]:
+        async with flight(extra_listen=(f"udpin:127.0.0.1:{gcs_port}",)) as (server, ap, statuses):
+            gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+            seen: list[int] = []
+
+            async def watch() -> None:
+                while True:
+                    gcs.mav.heartbeat_send(m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                    while (msg := gcs.recv_match(type="HEARTBEAT", blocking=False)) is not None:
+                        seen.append(int(msg.custom_mode))
+                    await asyncio.sleep(0.02)
+
+            watcher = asyncio.create_task(watch())
+            try:
+                while not seen:  # the ground station is up first
+                    await asyncio.sleep(0.02)
+                await ap.connect()
+                t0 = await ap.time_s()
+                await ap.takeoff(7.0)
+                visited = []
+                for x, y in [(15.0, 5.0), (15.0, 15.0), (5.0, 15.0)]:
+                    await ap.goto(x, y, 7.0)
+                    s = await ap.state()
+                    assert s.in_control and s.link_ok and s.armed and s.in_air and s.mode == "GUIDED"
+                    visited.append((s.x_m, s.y_m, s.alt_m))
+                await ap.return_to_launch()
+                flown_s = await ap.time_s() - t0
+                final = await ap.state()
+                assert not final.armed and not final.in_air
+                assert (final.x_m, final.y_m, final.alt_m) == pytest.approx((5.0, 5.0, 0.0), abs=0.05)
+                assert any("found ArduPilot" in s for s in statuses) and "landed and disarmed" in statuses
+                return visited, seen, flown_s
+            finally:
+                watcher.cancel()
+                gcs.close()
+
+    visited, seen, flown_s = asyncio.run(run())
+    for (x, y, alt), want in zip(visited, [(15.0, 5.0), (15.0, 15.0), (5.0, 15.0)]):
+        assert abs(x - want[0]) <= 0.5 and abs(y - want[1]) <= 0.5 and alt == pytest.approx(7.0, abs=0.3)
+    # The GCS saw the vehicle throughout: STABILIZE, GUIDED and RTL heartbeats, 1 Hz of vehicle time.
+    assert {0, 4, 6} <= set(seen)
+    assert len(seen) >= 0.8 * flown_s
+    # 7 m climb + 30 m legs at 2 m/s + RTL (8 m up, 14 m back, 15 m down): ~60 s of vehicle time.
+    assert 50.0 < flown_s < 75.0
+
+
+def test_arming_refused_until_prearm_passes() -> None:
+    async def run() -> tuple[list[str], float]:
+        async with flight(prearm_s=10.0) as (server, ap, statuses):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            return statuses, await ap.time_s()
+
+    statuses, t = asyncio.run(run())
+    refusals = [s for s in statuses if s.startswith("arming refused (PreArm: Need Position Estimate)")]
+    assert len(refusals) >= 2
+    assert t >= 10.0 + 7.0 - 0.5  # armed after 10 s, then climbed 7 m at 1 m/s
+
+
+def test_takeoff_refused_is_a_typed_error_and_nothing_flies() -> None:
+    async def run() -> tuple[CommandRefusedError, MavlinkVehicleServer]:
+        async with flight() as (server, ap, _):
+            server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
+            await ap.connect()
+            with pytest.raises(CommandRefusedError) as info:
+                await ap.takeoff(7.0)
+            await asyncio.sleep(0.3)
+            assert server.sim.alt_m == 0.0 and setpoints(server) == 0
+            return info.value, server
+
+    err, _ = asyncio.run(run())
+    assert err.command == m2.MAV_CMD_NAV_TAKEOFF and err.result == m2.MAV_RESULT_DENIED
+    assert "Takeoff: rejected by the test" in str(err)
+
+
+def test_garbage_and_truncated_bytes_are_counted_and_ignored() -> None:
+    async def run() -> tuple[int, int, tuple[float, float]]:
+        async with flight() as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            hb = server.sim.heartbeat().pack(m2.MAVLink(None, srcSystem=1, srcComponent=1))
+            for _ in range(20):
+                server.send_raw(b"\x00\x01garbage\xff" * 3)
+                server.send_raw(hb[:7])  # a datagram ending inside a frame
+                server.send_raw(bytes(range(256)))
+            await ap.goto(12.0, 5.0, 7.0)
+            s = await ap.state()
+            c = ap.link.codec.counters  # type: ignore[union-attr]
+            return c.bad_data, c.truncated, (s.x_m, s.y_m)
+
+    bad, truncated, xy = asyncio.run(run())
+    assert bad >= 20 and truncated >= 20
+    assert xy == pytest.approx((12.0, 5.0), abs=0.5)
+
+
+def test_pilot_takes_over_then_hands_back() -> None:
+    async def run() -> None:
+        async with flight() as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            goto = asyncio.create_task(ap.goto(45.0, 5.0, 7.0))  # 20 s of flight
+            await asyncio.sleep(0.2)
+            server.sim.pilot_mode("LOITER")
+            t_switch = time.monotonic()
+            with pytest.raises(PilotOverrideError, match="LOITER"):
+                await goto
+            assert time.monotonic() - t_switch < 0.5  # the next heartbeat, 1 s of vehicle time
+            sent = setpoints(server)
+            with pytest.raises(PilotOverrideError):
+                await ap.goto(5.0, 5.0, 7.0)
+            await asyncio.sleep(0.3)
+            assert setpoints(server) == sent  # nothing was sent while the pilot had it
+            s = await ap.state()
+            assert not s.in_control and s.mode == "LOITER"
+            server.sim.pilot_mode("GUIDED")
+            while not (await ap.state()).in_control:
+                await asyncio.sleep(0.02)
+            await ap.goto(5.0, 5.0, 7.0)
+            assert setpoints(server) > sent
+
+    asyncio.run(run())
+
+
+def test_link_loss_raises_and_the_flight_resumes() -> None:
+    async def run() -> None:
+        opts = MavlinkOptions(arm_retry_s=0.1, heartbeat_timeout_s=0.5, flight_timeout_s=30.0)
+        async with flight(options=opts) as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            goto = asyncio.create_task(ap.goto(25.0, 5.0, 7.0))
+            await asyncio.sleep(0.1)
+            server.sim.drop_link(1.5 * SPEEDUP)  # 1.5 wall seconds
+            with pytest.raises(LinkLostError):
+                await goto
+            assert not (await ap.state()).link_ok
+            with pytest.raises(LinkLostError, match="nothing sent"):
+                await ap.goto(5.0, 5.0, 7.0)
+            while not (await ap.state()).link_ok:
+                await asyncio.sleep(0.05)
+            await ap.goto(25.0, 5.0, 7.0)  # the autopilot kept flying to the last target meanwhile
+            assert (await ap.state()).x_m == pytest.approx(25.0, abs=0.5)
+
+    asyncio.run(run())
+
+
+def test_geofence_blocks_a_waypoint_before_it_is_sent() -> None:
+    async def run() -> None:
+        fence = Geofence.rectangle(20.0, 20.0, margin_m=2.0, min_alt_m=3.0, max_alt_m=10.0)
+        async with flight(fence=fence) as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            before = setpoints(server)
+            with pytest.raises(OutsideGeofenceError, match="outside the field"):
+                await ap.goto(30.0, 5.0, 7.0)
+            with pytest.raises(OutsideGeofenceError, match="altitude"):
+                await ap.goto(10.0, 10.0, 25.0)
+            assert setpoints(server) == before
+            await ap.goto(21.0, 5.0, 7.0)  # inside the margin
+
+    asyncio.run(run())
+
+
+def test_field_placed_by_origin_and_heading() -> None:
+    """A GeoFrame placement: field (0, 10) with heading 90 is 10 m east of the origin."""
+    async def run() -> tuple[float, float]:
+        geo = GeoFrame(-35.363262, 149.165237, 584.0, heading_deg=90.0)
+        async with flight(placement=geo) as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            await ap.goto(0.0, 10.0, 7.0)
+            return server.sim.vehicle.x_m, server.sim.vehicle.y_m  # simulator: east/north of home
+
+    east, north = asyncio.run(run())
+    assert (east, north) == pytest.approx((10.0, 0.0), abs=0.5)
+
+
+def test_px4_conventions() -> None:
+    async def run() -> list[tuple[str, int]]:
+        async with flight(flavour="px4") as (server, ap, statuses):
+            await ap.connect()
+            assert ap.flavour.name == "PX4"
+            await ap.takeoff(7.0)
+            await ap.goto(15.0, 5.0, 7.0)
+            s = await ap.state()
+            assert s.mode == "AUTO_LOITER" and s.in_control
+            assert (s.x_m, s.y_m) == pytest.approx((15.0, 5.0), abs=0.5)
+            await ap.return_to_launch()
+            assert not (await ap.state()).armed
+            return server.sim.commands_seen
+
+    seen = asyncio.run(run())
+    assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen
+    assert ("COMMAND_LONG", m2.MAV_CMD_NAV_RETURN_TO_LAUNCH) in seen
+    assert not any(t == SETPOINT for t, _ in seen)
+
+
+def test_signed_link() -> None:
+    key = bytes(range(1, 33))
+
+    async def run() -> None:
+        opts = MavlinkOptions(arm_retry_s=0.1, signing_key=key, flight_timeout_s=30.0)
+        async with flight(options=opts, key=key) as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            await ap.goto(8.0, 5.0, 7.0)
+            assert ap.link.codec.counters.signature_rejects == 0  # type: ignore[union-attr]
+
+    asyncio.run(run())
+
+
+def test_unsigned_agent_against_a_signing_autopilot_says_so() -> None:
+    async def run() -> None:
+        opts = MavlinkOptions(command_timeout_s=0.1, command_retries=1)
+        async with flight(options=opts, key=bytes(range(32))) as (_, ap, _):
+            with pytest.raises(CommandTimeoutError, match="signing key"):
+                await ap.connect()
+
+    asyncio.run(run())
+
+
+def test_no_autopilot_is_a_clear_error() -> None:
+    async def run() -> None:
+        ap = MavlinkAutopilot(f"udpin:127.0.0.1:{free_udp_port()}", placement=AtHome(), options=MavlinkOptions(connect_timeout_s=0.3))
+        try:
+            with pytest.raises(AutopilotError, match="no autopilot heartbeat within 0.3 s on udpin"):
+                await ap.connect()
+        finally:
+            await ap.close()
+
+    asyncio.run(run())
