@@ -1,0 +1,307 @@
+"""The ``Autopilot`` protocol over MAVSDK 4.x (the native binding: ``Mavsdk(Configuration)``,
+``add_any_connection``, ``first_autopilot``, then its action and telemetry plugins).
+
+Meant for PX4 users, and it flies ArduPilot too: MAVSDK maps "Offboard" to GUIDED and sends
+MAV_CMD_DO_REPOSITION for ``goto_location``. Telemetry rates are asked for explicitly
+(``set_rate_*``): ArduPilot streams nothing to a new peer otherwise and positions stay NaN.
+``goto_location`` takes an AMSL altitude: the mission's relative altitude plus the home altitude.
+The raw HEARTBEAT and GLOBAL_POSITION_INT (through the mavlink_direct plugin) give the same mode
+names, link watchdog and ``time_boot_ms`` clock as the pymavlink backend.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError, VehicleState
+from agent.autopilot.codec import mavlink2 as m2
+from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
+from agent.autopilot.endpoint import parse_endpoint
+from agent.autopilot.flavour import ARDUCOPTER, PX4, Flavour
+from agent.autopilot.mavlink import MavlinkOptions
+from agent.geo import AtHome, GeoFrame, Geofence, GeofenceError
+
+log = logging.getLogger(__name__)
+
+_RESULTS = {  # MAVSDK's action results as the MAV_RESULT the autopilot most likely sent
+    ActionResult.COMMAND_DENIED: m2.MAV_RESULT_DENIED,
+    ActionResult.COMMAND_DENIED_LANDED_STATE_UNKNOWN: m2.MAV_RESULT_DENIED,
+    ActionResult.COMMAND_DENIED_NOT_LANDED: m2.MAV_RESULT_DENIED,
+    ActionResult.UNSUPPORTED: m2.MAV_RESULT_UNSUPPORTED,
+    ActionResult.BUSY: m2.MAV_RESULT_TEMPORARILY_REJECTED,
+}
+
+
+class MavsdkAutopilot:
+    """``Autopilot`` over MAVSDK; ``url`` in our connection-string form (``udpin:0.0.0.0:14540``)."""
+
+    def __init__(
+        self, url: str, *, placement: GeoFrame | AtHome, fence: Geofence | None = None,
+        options: MavlinkOptions = MavlinkOptions(), on_status: Callable[[str], None] | None = None,
+    ) -> None:
+        if options.signing_key is not None:
+            raise AutopilotError("MAVLink 2 signing is not available through MAVSDK here: use the pymavlink backend")
+        self.url, self.options, self.fence = url, options, fence
+        self._endpoint = parse_endpoint(url)
+        self._placement = placement
+        self._on_status = on_status
+        self.geo: GeoFrame | None = placement if isinstance(placement, GeoFrame) else None
+        self.flavour: Flavour = ARDUCOPTER
+        self._mavsdk: Mavsdk | None = None
+        self._action: ActionAsync | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._changed = asyncio.Event()
+        self._texts: deque[tuple[float, str]] = deque(maxlen=64)
+        self._sysid = 0
+        self.lat_deg = self.lon_deg = self.rel_alt_m = math.nan
+        self.positions = 0
+        self.home: tuple[float, float, float] | None = None
+        self.armed = self.in_air = False
+        self.custom_mode: int | None = None
+        self.battery_pct: float | None = None
+        self.time_boot_ms: int | None = None
+        self._heartbeat_s = -math.inf
+
+    # ---- plumbing -----------------------------------------------------------------------
+    def _status(self, text: str) -> None:
+        log.info("%s", text)
+        if self._on_status is not None:
+            self._on_status(text)
+
+    def _follow(self, stream: AsyncIterator[Any], apply: Callable[[Any], None]) -> None:
+        async def run() -> None:
+            async for item in stream:
+                apply(item)
+                self._changed.set()
+
+        self._tasks.append(asyncio.create_task(run()))
+
+    def _on_raw(self, msg: Any) -> None:
+        if msg.system_id != self._sysid or msg.component_id != m2.MAV_COMP_ID_AUTOPILOT1:
+            return
+        fields = json.loads(msg.fields_json)
+        if msg.message_name == "HEARTBEAT":
+            self._heartbeat_s = time.monotonic()
+            self.custom_mode = int(fields["custom_mode"])
+        elif "time_boot_ms" in fields:
+            self.time_boot_ms = int(fields["time_boot_ms"])
+
+    def _on_position(self, p: Any) -> None:
+        self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
+        self.positions += 1
+
+    def _on_home(self, h: Any) -> None:
+        if math.isfinite(h.latitude_deg):
+            self.home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
+
+    def _on_text(self, t: Any) -> None:
+        self._texts.append((time.monotonic(), t.text))
+        self._status(f"{self.flavour.name}: {t.text}")
+
+    @property
+    def link_ok(self) -> bool:
+        return time.monotonic() - self._heartbeat_s <= self.options.heartbeat_timeout_s
+
+    @property
+    def mode(self) -> str | None:
+        return None if self.custom_mode is None else self.flavour.mode_name(self.custom_mode)
+
+    @property
+    def in_control(self) -> bool:
+        return self.mode in self.flavour.agent_modes
+
+    def _act(self) -> ActionAsync:
+        if self._action is None:
+            raise AutopilotError("not connected: call connect() first")
+        return self._action
+
+    async def _do(self, what: str, command: int, call: Callable[[], Any]) -> None:
+        """One MAVSDK action; its failure becomes our typed errors with the autopilot's words."""
+        since = time.monotonic()
+        try:
+            await call()
+        except ActionError as exc:
+            if exc.result in (ActionResult.TIMEOUT, ActionResult.NO_SYSTEM, ActionResult.CONNECTION_ERROR):
+                raise CommandTimeoutError(f"{what}: {exc.result.name} from MAVSDK") from exc
+            await asyncio.sleep(0.05)
+            reasons = [text for t, text in self._texts if t >= since] or [f"MAVSDK: {exc.result.name}"]
+            raise CommandRefusedError(command, _RESULTS.get(exc.result, m2.MAV_RESULT_FAILED), reasons) from exc
+
+    async def _wait_until(self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while not done():
+            if not self.link_ok:
+                raise LinkLostError(f"{what}: no heartbeat from the autopilot for over {self.options.heartbeat_timeout_s:g} s")
+            if check is not None:
+                check()
+            if loop.time() >= deadline:
+                raise AutopilotError(f"{what}: not done after {timeout_s:g} s (mode {self.mode}, armed {self.armed})")
+            self._changed.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(min(deadline - loop.time(), 0.25)):
+                    await self._changed.wait()
+
+    def _check_control(self, what: str) -> None:
+        if not self.in_control:
+            raise PilotOverrideError(f"{what}: the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})")
+        if not self.armed:
+            raise AutopilotError(f"{what}: the vehicle disarmed")
+
+    # ---- protocol -----------------------------------------------------------------------
+    async def connect(self) -> None:
+        o = self.options
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        config.system_id, config.component_id = o.system_id, o.component_id
+        self._mavsdk = Mavsdk(config)
+        await self._mavsdk.add_any_connection(self._endpoint.mavsdk_url())
+        system = await self._mavsdk.first_autopilot(o.connect_timeout_s)
+        if system is None:
+            raise AutopilotError(f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {self._endpoint.mavsdk_url()} (MAVSDK)")
+        self._sysid = await system.get_system_id()
+        self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
+        self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
+        tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
+        self._action = ActionAsync(system)
+        self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw)
+        self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw)
+        self._follow(tel.subscribe_position(), self._on_position)
+        self._follow(tel.subscribe_home(), self._on_home)
+        self._follow(tel.subscribe_armed(), lambda a: setattr(self, "armed", bool(a)))
+        self._follow(tel.subscribe_in_air(), lambda a: setattr(self, "in_air", bool(a)))
+        self._follow(tel.subscribe_battery(), lambda b: setattr(self, "battery_pct", b.remaining_percent if math.isfinite(b.remaining_percent) else None))
+        self._follow(tel.subscribe_status_text(), self._on_text)
+        await tel.set_rate_position(o.telemetry_hz)
+        for set_rate, hz in ((tel.set_rate_home, 0.5), (tel.set_rate_in_air, 2.0), (tel.set_rate_landed_state, 2.0), (tel.set_rate_battery, 1.0)):
+            try:
+                await set_rate(hz)
+            except Exception as exc:  # a rate the autopilot refuses is not fatal; the position rate is
+                log.warning("MAVSDK %s: %s", getattr(set_rate, "__name__", "set_rate"), exc)
+        await self._wait_until(lambda: self.custom_mode is not None, timeout_s=o.connect_timeout_s, what="first heartbeat")
+        self._status(f"found {self.flavour.name} system {self._sysid} in {self.mode} on {self.url} (MAVSDK)")
+        await self._wait_until(
+            lambda: self.home is not None and math.isfinite(self.lat_deg), timeout_s=o.ready_timeout_s, what="waiting for home and position"
+        )
+        assert self.home is not None
+        if self.geo is None:
+            assert isinstance(self._placement, AtHome)
+            self.geo = self._placement.resolve(*self.home)
+        self._status(f"home {self.home[0]:.7f}, {self.home[1]:.7f}, {self.home[2]:.1f} m AMSL")
+
+    def _xy(self) -> tuple[float, float]:
+        assert self.geo is not None
+        x, y = self.geo.wgs84_to_field(self.lat_deg, self.lon_deg)
+        return float(x), float(y)
+
+    async def takeoff(self, alt_m: float) -> None:
+        act, o = self._act(), self.options
+        if not alt_m > 0:
+            raise AutopilotError(f"takeoff altitude must be > 0 m, got {alt_m}")
+        if self.armed and self.in_air:
+            await self.goto(*self._xy(), alt_m)
+            return
+        await act.set_takeoff_altitude(alt_m)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + o.arm_timeout_s
+        while not self.armed:
+            try:
+                await self._do("arm", m2.MAV_CMD_COMPONENT_ARM_DISARM, act.arm)
+            except CommandRefusedError as exc:
+                if loop.time() + o.arm_retry_s > deadline:
+                    raise AutopilotError(f"arming still refused after {o.arm_timeout_s:g} s: {exc}") from exc
+                self._status(f"arming refused ({'; '.join(exc.reasons)}); retrying in {o.arm_retry_s:g} s")
+                await asyncio.sleep(o.arm_retry_s)
+                continue
+            await self._wait_until(lambda: self.armed, timeout_s=o.mode_timeout_s, what="arming")
+        await self._do("takeoff", m2.MAV_CMD_NAV_TAKEOFF, act.takeoff)
+        self._status(f"taking off to {alt_m:g} m")
+        await self._wait_until(lambda: self.in_control, timeout_s=o.mode_timeout_s, what="takeoff mode")
+        await self._wait_until(
+            lambda: self.rel_alt_m >= alt_m - o.alt_tolerance_m, timeout_s=o.flight_timeout_s, what="takeoff",
+            check=lambda: self._check_control("takeoff"),
+        )
+        await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
+
+    async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
+        act, o = self._act(), self.options
+        assert self.geo is not None and self.home is not None
+        if self.fence is not None:
+            try:
+                self.fence.check(x_m, y_m, alt_m)
+            except GeofenceError as exc:
+                raise OutsideGeofenceError(f"waypoint not sent: {exc}") from exc
+        if not self.link_ok:
+            raise LinkLostError(f"goto ({x_m:.1f}, {y_m:.1f}): no heartbeat from the autopilot; nothing sent")
+        self._check_control("goto")
+        lat, lon = (float(v) for v in self.geo.field_to_wgs84(x_m, y_m))
+        amsl_m = self.home[2] + alt_m
+        await self._do("goto", m2.MAV_CMD_DO_REPOSITION, lambda: act.goto_location(lat, lon, amsl_m, math.nan))
+
+        def arrived() -> bool:
+            x, y = self._xy()
+            return math.hypot(x - x_m, y - y_m) <= o.arrival_tolerance_m and abs(self.rel_alt_m - alt_m) <= o.alt_tolerance_m
+
+        await self._wait_until(
+            arrived, timeout_s=o.flight_timeout_s, what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})", check=lambda: self._check_control("goto")
+        )
+
+    async def state(self) -> VehicleState:
+        x, y = self._xy() if self.geo is not None and math.isfinite(self.lat_deg) else (math.nan, math.nan)
+        return VehicleState(
+            x_m=x, y_m=y, alt_m=self.rel_alt_m, time_s=await self.time_s(), armed=self.armed, in_air=self.in_air,
+            battery_remaining_pct=self.battery_pct, mode=self.mode, link_ok=self.link_ok, in_control=self.in_control,
+        )
+
+    async def time_s(self) -> float:
+        return 0.0 if self.time_boot_ms is None else self.time_boot_ms / 1000.0
+
+    async def charge_compute(self, compute_s: float) -> None:
+        """Real time: the vehicle hovered while we computed, and its clock already shows it."""
+        if compute_s < 0:
+            raise ValueError(f"expected compute_s >= 0, got {compute_s}")
+
+    async def return_to_launch(self) -> None:
+        act, o = self._act(), self.options
+        if not self.armed:
+            return
+        if o.finish == "rtl":
+            await self._do("return to launch", m2.MAV_CMD_NAV_RETURN_TO_LAUNCH, act.return_to_launch)
+        else:
+            await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
+        self._status(f"{o.finish.upper()}: returning and landing")
+        landing = {self.flavour.rtl_mode, self.flavour.land_mode, "SMART_RTL"}
+        await self._wait_until(lambda: self.mode in landing, timeout_s=o.mode_timeout_s, what="landing mode")
+
+        def check() -> None:
+            if self.mode not in landing and self.armed:
+                raise PilotOverrideError(f"return to launch: the vehicle left {o.finish.upper()} (now {self.mode})")
+
+        await self._wait_until(lambda: not self.armed and not self.in_air, timeout_s=o.flight_timeout_s, what="return to launch", check=check)
+        seen = self.positions  # one more position report, so that state() shows the touchdown
+        with contextlib.suppress(AutopilotError):
+            await self._wait_until(lambda: self.positions > seen, timeout_s=o.mode_timeout_s, what="final position")
+        self._status("landed and disarmed")
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._tasks.clear()
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None

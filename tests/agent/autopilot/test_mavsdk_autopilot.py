@@ -1,0 +1,83 @@
+"""The MAVSDK backend: the real MAVSDK 4.x library over loopback UDP against the MAVLink simulator."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+from collections.abc import AsyncIterator
+
+import pytest
+
+from agent.autopilot.codec import mavlink2 as m2
+from agent.autopilot.commands import CommandRefusedError
+from agent.autopilot.mavlink import MavlinkOptions
+from agent.autopilot.mavsdk import MavsdkAutopilot
+from agent.geo import AtHome
+from sim.mavlink_vehicle import MavlinkVehicleServer
+
+FAST = MavlinkOptions(arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=30.0)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.asynccontextmanager
+async def flight(**sim: object) -> AsyncIterator[tuple[MavlinkVehicleServer, MavsdkAutopilot, list[str]]]:
+    port = free_udp_port()
+    sim.setdefault("prearm_s", 0.0)
+    sim.setdefault("gps_lock_s", 0.0)
+    statuses: list[str] = []
+    async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=20.0, **sim) as server:
+        ap = MavsdkAutopilot(f"udpin:127.0.0.1:{port}", placement=AtHome((5.0, 5.0)), options=FAST, on_status=statuses.append)
+        try:
+            yield server, ap, statuses
+        finally:
+            await ap.close()
+
+
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_takeoff_gotos_rtl(flavour: str) -> None:
+    async def run() -> tuple[list[tuple[float, float, float, str | None]], float, list[tuple[str, int]]]:
+        async with flight(flavour=flavour, prearm_s=4.0) as (server, ap, statuses):
+            await ap.connect()
+            t0 = await ap.time_s()
+            await ap.takeoff(7.0)
+            assert any(s.startswith("arming refused (PreArm: Need Position Estimate)") for s in statuses)
+            visited = []
+            for x, y in [(15.0, 5.0), (15.0, 15.0)]:
+                await ap.goto(x, y, 7.0)
+                s = await ap.state()
+                assert s.in_control and s.link_ok and s.armed and s.in_air
+                visited.append((s.x_m, s.y_m, s.alt_m, s.mode))
+            await ap.return_to_launch()
+            final = await ap.state()
+            assert not final.armed and not final.in_air
+            assert (final.x_m, final.y_m, final.alt_m) == pytest.approx((5.0, 5.0, 0.0), abs=0.05)
+            return visited, await ap.time_s() - t0, server.sim.commands_seen
+
+    visited, flown_s, seen = asyncio.run(run())
+    guided = "GUIDED" if flavour == "ardupilot" else "AUTO_LOITER"
+    for (x, y, alt, mode), want in zip(visited, [(15.0, 5.0), (15.0, 15.0)]):
+        assert abs(x - want[0]) <= 0.5 and abs(y - want[1]) <= 0.5 and alt == pytest.approx(7.0, abs=0.3) and mode == guided
+    assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen  # MAVSDK's goto_location
+    assert ("COMMAND_LONG", m2.MAV_CMD_SET_MESSAGE_INTERVAL) in seen  # the rates we asked for
+    assert 30.0 < flown_s < 80.0
+
+
+def test_takeoff_refused_is_a_typed_error() -> None:
+    async def run() -> CommandRefusedError:
+        async with flight() as (server, ap, _):
+            server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
+            await ap.connect()
+            with pytest.raises(CommandRefusedError) as info:
+                await ap.takeoff(7.0)
+            assert server.sim.alt_m == 0.0
+            return info.value
+
+    err = asyncio.run(run())
+    assert err.command == m2.MAV_CMD_NAV_TAKEOFF and err.result == m2.MAV_RESULT_DENIED
+    assert "Takeoff: rejected by the test" in str(err)
