@@ -92,10 +92,10 @@ class Partition:
         centers = grid.centers_m()
         cx = np.bincount(flat, weights=centers[:, 0], minlength=n) / counts
         cy = np.bincount(flat, weights=centers[:, 1], minlength=n) / counts
-        mean = np.bincount(flat, weights=np.asarray(mean_map, float).ravel(), minlength=n) / counts
+        mean = _leaf_means(flat, np.asarray(mean_map, float).ravel(), counts)
         var = None
         if var_map is not None:
-            var = np.bincount(flat, weights=np.asarray(var_map, float).ravel(), minlength=n) / counts
+            var = _leaf_means(flat, np.asarray(var_map, float).ravel(), counts)
         centroids = np.stack([cx, cy], axis=1)
         if snap_centroids:
             centroids = snap_centroids_into_leaves(grid, labels, centroids)
@@ -145,6 +145,9 @@ def check_maps(
 def compact_labels(labels: np.ndarray) -> np.ndarray:
     """Renumber an integer labelling to ``0 … n-1`` in order of first label value, same shape."""
     flat = np.asarray(labels).ravel()
+    if flat.size and flat.min() >= 0 and flat.max() < 8 * flat.size + 1024:
+        present = np.bincount(flat) > 0
+        return (np.cumsum(present) - 1)[flat].reshape(np.shape(labels)).astype(np.int32)
     _, inverse = np.unique(flat, return_inverse=True)
     return inverse.reshape(np.shape(labels)).astype(np.int32)
 
@@ -174,6 +177,18 @@ def snap_centroids_into_leaves(
     snapped = centroids_m.copy()
     snapped[own[order[first]]] = centers[nearest]
     return snapped
+
+
+def _leaf_means(flat: np.ndarray, values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Per-leaf mean of ``values``, summed relative to one member value of each leaf.
+
+    Summing offsets from a member value is better conditioned than summing raw values, and
+    makes the mean of a constant leaf exactly that constant (so ``render`` returns a constant
+    map bit for bit).
+    """
+    ref = np.empty(counts.size)
+    ref[flat] = values
+    return ref + np.bincount(flat, weights=values - ref[flat], minlength=counts.size) / counts
 
 
 def _leaves_fill_boxes(index_map: np.ndarray, n: int) -> bool:
