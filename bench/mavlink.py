@@ -1,0 +1,133 @@
+"""MAVLink link-layer figures: messages parsed per second, command round trip on loopback, and a
+short flight against the MAVLink simulator at a speed-up.
+
+    python bench/mavlink.py [--messages 20000] [--commands 50] [--legs 10] [--speedup 20]
+
+Prints figures only (no assertions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import socket
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agent.autopilot.codec import MavlinkCodec, mavlink2 as m2  # noqa: E402
+from agent.autopilot.commands import Target, command_long  # noqa: E402
+from agent.autopilot.link import MavlinkLink  # noqa: E402
+from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions  # noqa: E402
+from agent.geo import AtHome  # noqa: E402
+from sim.mavlink_vehicle import MavlinkVehicleServer  # noqa: E402
+
+
+def telemetry_frames(n: int, key: bytes | None) -> list[bytes]:
+    """A mix like an autopilot's stream: positions, attitude, status, heartbeats."""
+    tx = MavlinkCodec(system_id=1, component_id=1, signing_key=key, signing_timestamp=1 if key else None)
+    mav = tx.mav
+    makers = [
+        lambda i: mav.global_position_int_encode(i, -353632620 + i, 1491652370, 591000, 7000, 200, 0, 0, 9000),
+        lambda i: mav.attitude_encode(i, 0.01, -0.02, 1.5, 0.0, 0.0, 0.0),
+        lambda i: mav.sys_status_encode(0, 0, 0, 100, 12000, 1500, 80, 0, 0, 0, 0, 0, 0),
+        lambda i: mav.heartbeat_encode(2, 3, 217, 4, 4),
+    ]
+    return [tx.encode(makers[i % 4](i)) for i in range(n)]
+
+
+def parse_rate(frames: list[bytes], *, datagram: bool, key: bytes | None) -> float:
+    rx = MavlinkCodec(system_id=1, component_id=191, signing_key=key, signing_timestamp=0 if key else None)
+    if datagram:
+        t0 = time.perf_counter()
+        for f in frames:
+            rx.feed(f, datagram=True)
+    else:
+        blob = b"".join(frames)
+        t0 = time.perf_counter()
+        for i in range(0, len(blob), 4096):
+            rx.feed(blob[i : i + 4096])
+    dt = time.perf_counter() - t0
+    assert rx.counters.messages_in == len(frames), rx.counters
+    return len(frames) / dt
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def round_trips(n: int) -> list[float]:
+    port = free_udp_port()
+    async with MavlinkVehicleServer(f"udpin:127.0.0.1:{port}", speedup=1.0):
+        link = await MavlinkLink.open(f"udpout:127.0.0.1:{port}", heartbeat_hz=1.0)
+        try:
+            await link.wait_for(lambda m: m.get_type() == "HEARTBEAT", timeout_s=5.0)
+            out = []
+            for _ in range(n):
+                t0 = time.perf_counter()
+                await command_long(link, Target(1), m2.MAV_CMD_DO_CHANGE_SPEED, (1, 2.0, -1))
+                out.append(time.perf_counter() - t0)
+            return out
+        finally:
+            await link.close()
+
+
+async def flight(legs: int, speedup: float) -> tuple[float, float]:
+    """Takeoff, ``legs`` random 5-20 m gotos in a 40 m field, RTL: (vehicle seconds, wall seconds)."""
+    port = free_udp_port()
+    rng = np.random.default_rng(0)
+    async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=speedup, prearm_s=0.0, gps_lock_s=0.0, rtl_alt_m=7.0):
+        ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", placement=AtHome((20.0, 20.0)), options=MavlinkOptions(flight_timeout_s=120.0))
+        try:
+            await ap.connect()
+            w0, t0 = time.perf_counter(), await ap.time_s()
+            await ap.takeoff(7.0)
+            for _ in range(legs):
+                x, y = rng.uniform(0.0, 40.0, 2)
+                await ap.goto(float(x), float(y), 7.0)
+            await ap.return_to_launch()
+            return await ap.time_s() - t0, time.perf_counter() - w0
+        finally:
+            await ap.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--messages", type=int, default=20000)
+    parser.add_argument("--commands", type=int, default=50)
+    parser.add_argument("--legs", type=int, default=10)
+    parser.add_argument("--speedup", type=float, default=20.0)
+    args = parser.parse_args()
+
+    key = bytes(range(32))
+    for signed in (False, True):
+        frames = telemetry_frames(args.messages, key if signed else None)
+        label = "signed" if signed else "unsigned"
+        for datagram in (True, False):
+            rates = [parse_rate(frames, datagram=datagram, key=key if signed else None) for _ in range(3)]
+            how = "one frame per datagram" if datagram else "4 KiB stream chunks"
+            print(f"parse, {label:8s} {how:22s}: {statistics.median(rates):10,.0f} messages/s")
+
+    rtt = asyncio.run(round_trips(args.commands))
+    rtt_ms = sorted(t * 1e3 for t in rtt)
+    print(
+        f"COMMAND_LONG -> COMMAND_ACK on loopback UDP ({args.commands} runs): median {statistics.median(rtt_ms):.2f} ms,"
+        f" p95 {rtt_ms[int(0.95 * (len(rtt_ms) - 1))]:.2f} ms, min {rtt_ms[0]:.2f} ms"
+    )
+
+    vehicle_s, wall_s = asyncio.run(flight(args.legs, args.speedup))
+    print(
+        f"flight of {args.legs} legs at x{args.speedup:g}: {vehicle_s:.1f} s vehicle time in {wall_s:.2f} s wall"
+        f" (effective x{vehicle_s / wall_s:.1f})"
+    )
+
+
+if __name__ == "__main__":
+    main()
