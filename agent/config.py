@@ -108,6 +108,7 @@ class GPConfig(_Section):
 
 class QuadtreeConfig(_Section):
     max_depth: Annotated[int, Field(ge=1, le=10)] = 6
+    min_leaf_m: PositiveFloat | None = None  # None: the camera footprint's side
     mean_tol: PositiveFloat = 0.02
     var_tol: PositiveFloat = 0.1
 

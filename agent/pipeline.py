@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from agent.area import MissionArea
-from agent.camera.frame import Footprint, Frame
+from agent.camera.frame import Footprint, Frame, footprint_side_m
 from agent.camera.segmentation import observations
 from agent.config import MissionConfig
 from agent.mapping.gp import GPMap, Hyperparameters, UnitFrame
@@ -88,8 +88,21 @@ def represent(state: MapState, area: MissionArea, mission: MissionConfig) -> Par
     if state.frames < rep.fallback_samples:
         return build_sparse_grid(area.grid, mean, var, cells_per_side=rep.fallback_cells_per_side)
     q = rep.quadtree
-    settings = QuadtreeSettings(max_depth=q.max_depth, mean_tol=q.mean_tol, var_tol=q.var_tol)
+    settings = QuadtreeSettings(max_depth=quadtree_depth(area, mission), mean_tol=q.mean_tol, var_tol=q.var_tol)
     return build_quadtree(area.grid, mean, var, settings)
+
+
+def quadtree_depth(area: MissionArea, mission: MissionConfig) -> int:
+    """The deepest quadtree level whose leaves are about ``min_leaf_m`` (the footprint) on a side.
+
+    Leaves are candidate viewpoints: much smaller than a footprint, every path of a few steps
+    stays inside ground already seen and the revisit penalty leaves the planner nowhere to go.
+    """
+    q = mission.representation.quadtree
+    leaf_m = q.min_leaf_m or footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
+    side_m = area.grid.cell_m * area.grid.nx
+    depth = int(round(np.log2(max(side_m / leaf_m, 1.0))))
+    return int(np.clip(depth, 1, q.max_depth))
 
 
 def think(

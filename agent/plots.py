@@ -53,10 +53,14 @@ def plot_trajectory(
     fig, ax = plt.subplots(figsize=(8, 8), constrained_layout=True)
     ax.imshow(background_rgb, origin="lower", extent=extent_m, interpolation="nearest")
     if len(trajectory_m):
-        ax.plot(trajectory_m[:, 0], trajectory_m[:, 1], "-", color="#ffd23f", lw=1.2, alpha=0.9)
-        ax.plot(trajectory_m[:, 0], trajectory_m[:, 1], ".", color="#ffd23f", ms=3)
-        ax.plot(*trajectory_m[0], "o", color="#2ecc40", ms=10, mec="white", label="start")
-        ax.plot(*trajectory_m[-1], "s", color="#ff4136", ms=9, mec="white", label="end")
+        # The last point is the landing after the return to launch: drawn dashed.
+        flown = trajectory_m[:-1] if len(trajectory_m) > 1 else trajectory_m
+        ax.plot(flown[:, 0], flown[:, 1], "-", color="#ffd23f", lw=1.2, alpha=0.9)
+        ax.plot(flown[:, 0], flown[:, 1], ".", color="#ffd23f", ms=3)
+        if len(trajectory_m) > 1:
+            ax.plot(trajectory_m[-2:, 0], trajectory_m[-2:, 1], "--", color="white", lw=1.0, label="return to launch")
+        ax.plot(*flown[0], "o", color="#2ecc40", ms=10, mec="white", label="start")
+        ax.plot(*flown[-1], "s", color="#ff4136", ms=9, mec="white", label="end")
         ax.legend(loc="upper right")
     title = f"{len(trajectory_m)} positions"
     if footprint_m:

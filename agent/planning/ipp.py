@@ -2,10 +2,8 @@
 
 One planning step (the paper's §"Planning Algorithm"):
 
-1. Candidates: the centroids of the partition's leaves that lie inside the field mask (a
-   centroid whose grid cell is outside the mask is dropped). When none lies inside, each leaf
-   that holds field cells contributes the in-field cell centre nearest to the centroid of its
-   in-field cells.
+1. Candidates: one per leaf that holds field cells: its centroid when that lies inside the
+   field mask, else the in-field cell centre nearest to the centroid of its in-field cells.
 2. Graph: a Delaunay graph over the candidates. The UAV's leaf is found through
    ``partition.index_map``; its candidate is the start node. When the UAV's leaf has no
    candidate, the UAV position itself is added to the triangulation as the start node, so it is
@@ -82,20 +80,20 @@ class Plan:
 def candidate_positions(partition: Partition, field_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Candidate viewpoints ``(C, 2)`` in field metres and the leaf id of each ``(C,)``.
 
-    See step 1 of the module docstring. Raises ``PlanningError`` when the mask has no cell.
+    Every leaf with a cell in the field gives one candidate: its centroid when that lies in the
+    field, else its in-field cell nearest the centroid of its in-field cells (so the field's edges,
+    where leaves straddle the boundary, get viewpoints too). Raises ``PlanningError`` when the mask
+    has no cell.
     """
     grid = partition.grid
     mask = np.asarray(field_mask, dtype=bool)
     if mask.shape != grid.shape:
         raise ValueError(f"expected field_mask of shape {grid.shape}, got {mask.shape}")
-    iy, ix = grid.cell_of(partition.centroids_m)
-    inside = mask[iy, ix]
-    if inside.any():
-        leaves = np.flatnonzero(inside)
-        return partition.centroids_m[leaves], leaves
     cells = np.flatnonzero(mask.ravel())
     if cells.size == 0:
         raise PlanningError("no candidate viewpoint: the field mask has no cell inside the field")
+    iy, ix = grid.cell_of(partition.centroids_m)
+    centroid_inside = mask[iy, ix]
     labels = partition.index_map.ravel()[cells]
     centres = grid.centers_m()[cells]
     n = partition.n_leaves
@@ -106,7 +104,11 @@ def candidate_positions(partition: Partition, field_mask: np.ndarray) -> tuple[n
     dist2 = np.sum((centres - centroid) ** 2, axis=1)
     order = np.lexsort((dist2, labels))
     first = order[np.r_[True, labels[order][1:] != labels[order][:-1]]]
-    return centres[first], labels[first]
+    leaves = labels[first]
+    points = centres[first].copy()
+    keep = centroid_inside[leaves]
+    points[keep] = partition.centroids_m[leaves[keep]]
+    return points, leaves
 
 
 def plan_next(
