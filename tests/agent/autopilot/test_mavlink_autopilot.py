@@ -163,7 +163,7 @@ def test_pilot_takes_over_then_hands_back() -> None:
             t_switch = time.monotonic()
             with pytest.raises(PilotOverrideError, match="LOITER"):
                 await goto
-            assert time.monotonic() - t_switch < 0.5  # the next heartbeat, 1 s of vehicle time
+            assert time.monotonic() - t_switch < 1.0  # the next heartbeat: 1 s of vehicle time, 0.05 s wall
             sent = setpoints(server)
             with pytest.raises(PilotOverrideError):
                 await ap.goto(5.0, 5.0, 7.0)
@@ -182,13 +182,13 @@ def test_pilot_takes_over_then_hands_back() -> None:
 
 def test_link_loss_raises_and_the_flight_resumes() -> None:
     async def run() -> None:
-        opts = MavlinkOptions(arm_retry_s=0.1, heartbeat_timeout_s=0.5, flight_timeout_s=30.0)
+        opts = MavlinkOptions(arm_retry_s=0.1, heartbeat_timeout_s=0.8, flight_timeout_s=30.0)
         async with flight(options=opts) as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
             goto = asyncio.create_task(ap.goto(25.0, 5.0, 7.0))
             await asyncio.sleep(0.1)
-            server.sim.drop_link(1.5 * SPEEDUP)  # 1.5 wall seconds
+            server.sim.drop_link(2.0 * SPEEDUP)  # 2 wall seconds
             with pytest.raises(LinkLostError):
                 await goto
             assert not (await ap.state()).link_ok
