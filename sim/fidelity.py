@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import csv
 import time
-from dataclasses import asdict, dataclass, field as dc_field
+from dataclasses import dataclass, field as dc_field
 from pathlib import Path
 
 import numpy as np
@@ -87,6 +87,12 @@ class Trial:
 
 def grid_map(field: Field, settings: FidelitySettings, seed: int) -> tuple[Grid, np.ndarray]:
     """The GP posterior mean ``(grid_cells, grid_cells)`` from one random sampling of ``field``."""
+    grid, mean, _ = grid_maps(field, settings, seed)
+    return grid, mean
+
+
+def grid_maps(field: Field, settings: FidelitySettings, seed: int) -> tuple[Grid, np.ndarray, np.ndarray]:
+    """Grid, posterior mean and posterior variance (``grid.shape``) of one random sampling."""
     rng = np.random.default_rng(seed)
     xy = rng.uniform([0.0, 0.0], [field.width_m, field.height_m], size=(settings.n_samples, 2))
     y = field.truth_fraction(xy, settings.crop_px * field.gsd_m)
@@ -96,8 +102,10 @@ def grid_map(field: Field, settings: FidelitySettings, seed: int) -> tuple[Grid,
     grid = Grid.covering(field.width_m, field.height_m, cells=settings.grid_cells)
     gp = GPMap.create(frame.to_unit(grid.centers_m()[:1]), hyper).add(x_unit, y)
     centres = frame.to_unit(grid.centers_m())
-    mean = np.concatenate([gp.predict(chunk)[0] for chunk in np.array_split(centres, 16)])
-    return grid, mean.reshape(grid.shape)
+    parts = [gp.predict(chunk) for chunk in np.array_split(centres, max(1, centres.shape[0] // 4096))]
+    mean = np.concatenate([p[0] for p in parts]).reshape(grid.shape)
+    var = np.concatenate([p[1] for p in parts]).reshape(grid.shape)
+    return grid, mean, var
 
 
 def to_255(image: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -241,8 +249,3 @@ def run_fidelity(
     title = (f"{field.name}: {trials} trial(s), {settings.n_samples} samples of "
              f"{settings.crop_px} px, {settings.grid_cells}² grid map")
     return write_outputs(rows, first, Path(out_dir), title=title)
-
-
-def settings_dict(settings: FidelitySettings) -> dict:
-    """``settings`` as plain data (for a run record)."""
-    return asdict(settings)
