@@ -114,8 +114,15 @@ class QuadtreeConfig(_Section):
 
 
 class RepresentationConfig(_Section):
-    kind: Literal["quadtree"] = "quadtree"
+    """``kind`` picks the representation; each kind's own section overrides its settings."""
+
+    kind: Literal["quadtree", "voronoi", "wedgelet", "bsp_lse", "bsp_region", "hexagon"] = "quadtree"
     quadtree: QuadtreeConfig = QuadtreeConfig()
+    voronoi: dict[str, Any] = {}
+    wedgelet: dict[str, Any] = {}
+    bsp_lse: dict[str, Any] = {}
+    bsp_region: dict[str, Any] = {}
+    hexagon: dict[str, Any] = {}
     fallback_samples: Annotated[int, Field(ge=0)] = 10
     fallback_cells_per_side: Annotated[int, Field(ge=2, le=64)] = 8
 
@@ -130,11 +137,78 @@ class PlannerConfig(_Section):
     lambda_cost: Annotated[float, Field(ge=0)] = 0.15
     lambda_visit: Annotated[float, Field(ge=0)] = 400.0
     max_paths: Annotated[int, Field(ge=1)] = 20000
+    candidate_spacing_m: PositiveFloat | None = None  # None: half the camera footprint's side
     lawnmower: LawnmowerConfig = LawnmowerConfig()
 
 
 class MetricsConfig(_Section):
     rmse_points: Annotated[int, Field(ge=10, le=1_000_000)] = 5000
+
+
+class OriginConfig(_Section):
+    """Where the field origin (field x = 0, y = 0) is on Earth: WGS84 degrees, altitude AMSL in m."""
+
+    lat_deg: Annotated[float, Field(gt=-90, lt=90)]
+    lon_deg: Annotated[float, Field(ge=-180, le=180)]
+    alt_m: float = 0.0
+
+
+class AutopilotConfig(_Section):
+    """A MAVLink autopilot to fly (``connect`` null: the built-in simulator) and where the field is.
+
+    ``placement: at_home`` puts the mission's start point (``vehicle.start_m``) at the vehicle's
+    home position; ``placement: origin`` puts field (0, 0) at ``origin``. ``heading_deg`` is the
+    compass bearing of the field's +y axis (0: x east, y north).
+    """
+
+    connect: str | None = None
+    backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
+    system_id: Annotated[int, Field(ge=1, le=255)] = 1
+    component_id: Annotated[int, Field(ge=0, le=255)] = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+    signing_key_file: Path | None = None
+    placement: Literal["at_home", "origin"] = "at_home"
+    origin: OriginConfig | None = None
+    heading_deg: Annotated[float, Field(ge=-360, le=360)] = 0.0
+    end_action: Literal["rtl", "land"] = "rtl"
+
+    @model_validator(mode="after")
+    def _placement(self) -> "AutopilotConfig":
+        if self.placement == "origin" and self.origin is None:
+            raise ValueError("placement 'origin' needs 'origin: {lat_deg, lon_deg, alt_m}'")
+        if self.placement == "at_home" and self.origin is not None:
+            raise ValueError("'origin' is given but placement is 'at_home': set 'placement: origin' or drop 'origin'")
+        return self
+
+
+class FailsafeConfig(_Section):
+    """What the agent does when things go wrong, whatever the backend.
+
+    Link times are wall-clock seconds (a lost link has no vehicle clock); the geofence is the
+    field polygon (``fence_polygon_m``, or the outline of the field) grown by ``geofence_margin_m``,
+    with waypoints at the mission altitude inside ``[min_alt_m, max_alt_m]`` above home.
+    """
+
+    heartbeat_timeout_s: PositiveFloat = 3.0
+    link_lost_give_up_s: PositiveFloat = 30.0
+    on_pilot_override: Literal["resume", "end"] = "resume"
+    battery_reserve_pct: Annotated[float, Field(ge=0, lt=100)] = 15.0
+    geofence_margin_m: Annotated[float, Field(ge=0)] = 5.0
+    min_alt_m: Annotated[float, Field(ge=0)] = 2.0
+    max_alt_m: PositiveFloat = 30.0
+    fence_polygon_m: list[tuple[float, float]] | None = None
+
+    @field_validator("fence_polygon_m")
+    @classmethod
+    def _polygon(cls, v: list[tuple[float, float]] | None) -> list[tuple[float, float]] | None:
+        if v is not None and len(v) < 3:
+            raise ValueError(f"a polygon needs at least 3 [x, y] vertices, got {len(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _alt_band(self) -> "FailsafeConfig":
+        if self.min_alt_m > self.max_alt_m:
+            raise ValueError(f"min_alt_m {self.min_alt_m} is above max_alt_m {self.max_alt_m}")
+        return self
 
 
 class MissionConfig(_Section):
@@ -151,7 +225,19 @@ class MissionConfig(_Section):
     representation: RepresentationConfig = RepresentationConfig()
     planner: PlannerConfig = PlannerConfig()
     metrics: MetricsConfig = MetricsConfig()
+    autopilot: AutopilotConfig = AutopilotConfig()
+    failsafe: FailsafeConfig = FailsafeConfig()
     output_dir: Path = Path("runs")
+
+    @model_validator(mode="after")
+    def _altitude_within_failsafe_limits(self) -> "MissionConfig":
+        f, alt = self.failsafe, self.vehicle.alt_m
+        if not f.min_alt_m <= alt <= f.max_alt_m:
+            raise ValueError(
+                f"vehicle.alt_m {alt} m is outside failsafe altitude limits [{f.min_alt_m}, {f.max_alt_m}] m: "
+                "every waypoint would be refused"
+            )
+        return self
 
     def to_yaml(self) -> str:
         """The mission as resolved: every key, defaults included, paths absolute."""
@@ -195,6 +281,9 @@ def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None =
         updates["field"] = mission.field.model_copy(update={"image": image.resolve()})
     if not mission.output_dir.is_absolute():
         updates["output_dir"] = (Path.cwd() / mission.output_dir).resolve()
+    key = mission.autopilot.signing_key_file
+    if key is not None and not key.is_absolute():
+        updates["autopilot"] = mission.autopilot.model_copy(update={"signing_key_file": (base / key).resolve()})
     return mission.model_copy(update=updates)
 
 

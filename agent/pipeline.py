@@ -9,20 +9,25 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from agent.area import MissionArea
 from agent.camera.frame import Footprint, Frame, footprint_side_m
 from agent.camera.segmentation import observations
-from agent.config import MissionConfig
+from agent.config import ConfigError, MissionConfig
 from agent.mapping.gp import GPMap, Hyperparameters, UnitFrame
 from agent.mapping.hyper import fit_map
-from agent.mapping.representations.base import Partition
+from agent.mapping.representations.base import Partition, RepresentationError
 from agent.mapping.representations.quadtree import QuadtreeSettings, build_quadtree
+from agent.mapping.representations.registry import build_representation, make_settings
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import Plan, PlannerSettings, plan_next
+
+
+MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
 
 
 @dataclass(frozen=True)
@@ -34,13 +39,17 @@ class MapState:
     unit: UnitFrame
     frames: int = 0
     frames_at_refit: int = 0
+    rep_settings: Any = None
 
     @classmethod
     def initial(cls, area: MissionArea, mission: MissionConfig) -> "MapState":
         unit = UnitFrame.for_extent(area.width_m, area.height_m)
         grid_unit = unit.to_unit(area.grid.centers_m())
         gp = GPMap.create(grid_unit, Hyperparameters.prior_median(), jitter=mission.gp.jitter)
-        return cls(gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit)
+        return cls(
+            gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit,
+            rep_settings=representation_settings(area, mission),
+        )
 
     def mean_map(self, area: MissionArea) -> np.ndarray:
         return np.asarray(self.gp.grid_mean).reshape(area.grid.shape)
@@ -81,15 +90,37 @@ def refit(state: MapState, mission: MissionConfig) -> MapState:
     return replace(state, gp=state.gp.refit(hyper), frames_at_refit=state.frames)
 
 
+def representation_settings(area: MissionArea, mission: MissionConfig) -> Any:
+    """The settings object of the mission's representation; ``ConfigError`` if its section is bad."""
+    rep = mission.representation
+    if rep.kind == "quadtree":
+        q = rep.quadtree
+        return QuadtreeSettings(max_depth=quadtree_depth(area, mission), mean_tol=q.mean_tol, var_tol=q.var_tol)
+    try:
+        return make_settings(rep.kind, getattr(rep, rep.kind))
+    except (RepresentationError, ValueError) as exc:
+        raise ConfigError([f"representation.{rep.kind}: {exc}"]) from None
+
+
 def represent(state: MapState, area: MissionArea, mission: MissionConfig) -> Partition:
     """The discrete representation of the current posterior (the sparse grid while it is young)."""
     rep = mission.representation
     mean, var = state.mean_map(area), state.var_map(area)
     if state.frames < rep.fallback_samples:
         return build_sparse_grid(area.grid, mean, var, cells_per_side=rep.fallback_cells_per_side)
-    q = rep.quadtree
-    settings = QuadtreeSettings(max_depth=quadtree_depth(area, mission), mean_tol=q.mean_tol, var_tol=q.var_tol)
-    return build_quadtree(area.grid, mean, var, settings)
+    settings = state.rep_settings if state.rep_settings is not None else representation_settings(area, mission)
+    if rep.kind == "quadtree":
+        return build_quadtree(area.grid, mean, var, settings)
+    return build_representation(rep.kind, area.grid, mean, var, settings)
+
+
+def planner_settings(mission: MissionConfig) -> PlannerSettings:
+    p = mission.planner
+    spacing_m = p.candidate_spacing_m or footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg) / 2.0
+    return PlannerSettings(
+        horizon=p.horizon, lambda_cost=p.lambda_cost, lambda_visit=p.lambda_visit, max_paths=p.max_paths,
+        candidate_spacing_m=spacing_m,
+    )
 
 
 def quadtree_depth(area: MissionArea, mission: MissionConfig) -> int:
@@ -129,19 +160,20 @@ def think(
     partition = represent(state, area, mission)
     t2 = time.perf_counter()
     coverage = state.coverage if pending is None else state.coverage.mark(pending)
-    p = mission.planner
-    settings = PlannerSettings(
-        horizon=p.horizon, lambda_cost=p.lambda_cost, lambda_visit=p.lambda_visit, max_paths=p.max_paths
-    )
+    settings = planner_settings(mission)
     gp, unit = state.gp, state.unit
-    decision = plan_next(
-        np.asarray(position_m, dtype=float),
-        partition,
-        area.field_mask,
-        lambda points_m: gp.covariance(unit.to_unit(points_m)),
-        gp.hyper.noise_var,
-        coverage,
-        settings,
-    )
+    here = np.asarray(position_m, dtype=float)
+
+    def covariance(points_m: np.ndarray) -> np.ndarray:
+        return gp.covariance(unit.to_unit(points_m))
+
+    decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings)
+    if np.hypot(*(decision.waypoint_m - here)) < MIN_STEP_FRACTION * settings.candidate_spacing_m:
+        # The representation offers no move (one leaf over a smooth map, say): the sparse grid does.
+        partition = build_sparse_grid(
+            area.grid, state.mean_map(area), state.var_map(area),
+            cells_per_side=mission.representation.fallback_cells_per_side,
+        )
+        decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings)
     t3 = time.perf_counter()
     return Thought(state, partition, decision, t1 - t0, t2 - t1, t3 - t2)

@@ -45,8 +45,11 @@ class PlannerSettings:
     lambda_cost: float = 0.15
     lambda_visit: float = 400.0
     max_paths: int = 20000
+    candidate_spacing_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.candidate_spacing_m is not None and not self.candidate_spacing_m > 0:
+            raise ValueError(f"expected candidate_spacing_m > 0 or None, got {self.candidate_spacing_m}")
         if self.horizon < 1:
             raise ValueError(f"expected horizon >= 1, got {self.horizon}")
         if not self.lambda_cost >= 0:
@@ -111,6 +114,20 @@ def candidate_positions(partition: Partition, field_mask: np.ndarray) -> tuple[n
     return points, leaves
 
 
+def thin_candidates(points_m: np.ndarray, priority: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Indices of the candidates kept when at most one may stand in each ``spacing_m`` square.
+
+    Representations with many small leaves (BSP region, hexagons, …) put candidates closer than
+    a footprint: every short path then stays over ground already seen. Per square of a lattice
+    of side ``spacing_m`` the candidate of highest ``priority`` (e.g. leaf variance) is kept.
+    """
+    cells = np.floor(np.asarray(points_m) / spacing_m).astype(np.int64)
+    order = np.lexsort((-np.asarray(priority, dtype=float), cells[:, 1], cells[:, 0]))
+    sorted_cells = cells[order]
+    first = np.r_[True, np.any(sorted_cells[1:] != sorted_cells[:-1], axis=1)]
+    return np.sort(order[first])
+
+
 def plan_next(
     position_m: np.ndarray,
     partition: Partition,
@@ -130,6 +147,10 @@ def plan_next(
     if not np.isfinite(position).all():
         raise ValueError(f"expected a finite position_m, got {position}")
     candidates, leaves = candidate_positions(partition, field_mask)
+    if settings.candidate_spacing_m is not None:
+        priority = partition.variance[leaves] if partition.variance is not None else partition.areas_m2[leaves]
+        keep = thin_candidates(candidates, priority, settings.candidate_spacing_m)
+        candidates, leaves = candidates[keep], leaves[keep]
     n_candidates = candidates.shape[0]
     iy, ix = partition.grid.cell_of(position[None, :])
     own = np.flatnonzero(leaves == partition.index_map[iy[0], ix[0]])
