@@ -2,11 +2,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 
 from agent.cli import main
-
-WEEDMAP = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "weedmap" / "000_gt.png"
 
 
 def label_image(path: Path) -> Path:
