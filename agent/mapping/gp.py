@@ -22,6 +22,11 @@ map can see are never written again, so maps may be read and extended from sever
 If a Cholesky factor fails (not positive definite, e.g. duplicate points with a tiny noise
 variance) the map is refactored with the jitter escalated tenfold until it succeeds; ``jitter``
 reports the value in use. Grid variances are clipped at 0.
+
+``L`` lives in a square buffer with spare capacity, so solves with it run blockwise on strided
+views (``_forward_solve``) rather than copying its ``n × n`` block each step. ``A`` may be stored
+in float32 (``grid_dtype``): a step then reads half the memory (the step's cost is one pass over
+``A``), for errors of ~1e-6 in the grid mean and variance; everything else stays float64.
 """
 
 from __future__ import annotations
@@ -44,6 +49,9 @@ _MAX_ESCALATIONS = 16
 # below 1e-11 σf² (where roundoff in d² = k(x, x) + σn² + ε − |b|² swamps it), the factor failed.
 _PIVOT_FRACTION = 0.5
 _PIVOT_FLOOR = 1e-11
+_SOLVE_BLOCK = 256  # rows per block of the forward substitution on the strided L buffer
+_GRID_CHUNK = 2048  # grid columns per chunk when A is formed from scratch
+GRID_DTYPES = (np.float64, np.float32)
 
 
 class GPInputError(ValueError):
@@ -90,11 +98,11 @@ class _Buffers:
 
     __slots__ = ("x", "y", "z", "a", "l", "n_used", "_lock")
 
-    def __init__(self, capacity: int, m: int) -> None:
+    def __init__(self, capacity: int, m: int, dtype: type = np.float64) -> None:
         self.x = np.zeros((capacity, 2))
         self.y = np.zeros(capacity)
         self.z = np.zeros(capacity)
-        self.a = np.empty((capacity, m))
+        self.a = np.empty((capacity, m), dtype=dtype)
         self.l = np.zeros((capacity, capacity))
         self.n_used = 0
         self._lock = threading.Lock()
@@ -113,7 +121,7 @@ class _Buffers:
 
     def copy_rows(self, n: int, capacity: int) -> "_Buffers":
         """New buffers holding rows ``[0, n)`` of these, with ``n_used = n``."""
-        new = _Buffers(capacity, self.a.shape[1])
+        new = _Buffers(capacity, self.a.shape[1], self.a.dtype.type)
         new.x[:n], new.y[:n], new.z[:n] = self.x[:n], self.y[:n], self.z[:n]
         new.a[:n] = self.a[:n]
         new.l[:n, :n] = self.l[:n, :n]
@@ -148,6 +156,32 @@ def _trsm_rows(l_lower: np.ndarray, b: np.ndarray) -> np.ndarray:
     return b
 
 
+def _forward_solve(l_buf: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:
+    """Overwrite ``b (n, k)`` with ``L⁻¹ b``, ``L = l_buf[:n, :n]`` lower, by row blocks.
+
+    The off-diagonal blocks are used as strided views (BLAS takes the leading dimension), so
+    nothing of size ``n × n`` is copied.
+    """
+    for j0 in range(0, n, _SOLVE_BLOCK):
+        j1 = min(n, j0 + _SOLVE_BLOCK)
+        if j0:
+            b[j0:j1] -= l_buf[j0:j1, :j0] @ b[:j0]
+        b[j0:j1] = solve_triangular(l_buf[j0:j1, j0:j1], b[j0:j1], lower=True,
+                                    check_finite=False)
+    return b
+
+
+def rows_times(v: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """``v @ a`` for a few rows ``v (k, n)`` and a large ``a (n, M)``, as float64 ``(k, M)``.
+
+    For k <= 3 one matrix-vector product per row: OpenBLAS's GEMM with so few rows is slower
+    than that many passes over ``a`` (measured: 2 rows 1.4x, 8 rows 0.6x the time of k passes).
+    """
+    if v.shape[0] <= 3:
+        return np.stack([row @ a for row in v]).astype(np.float64, copy=False)
+    return (v @ a).astype(np.float64, copy=False)
+
+
 def _pivots_ok(l_factor: np.ndarray, diag_var: float, signal_var: float) -> bool:
     d = np.diagonal(l_factor)
     least = max(_PIVOT_FRACTION * diag_var, _PIVOT_FLOOR * signal_var)
@@ -164,37 +198,42 @@ class GPMap:
     Build one with ``GPMap.create``; ``add`` and ``refit`` return new maps and leave this one valid.
     """
 
-    __slots__ = ("_grid", "_hyper", "_jitter", "_base_jitter", "_buf", "_n", "_mean", "_var", "_lc")
+    __slots__ = ("_grid", "_hyper", "_jitter", "_base_jitter", "_buf", "_n", "_mean", "_var")
 
     def __init__(self, grid: np.ndarray, hyper: Hyperparameters, jitter: float, base_jitter: float,
                  buf: _Buffers, n: int, mean: np.ndarray, var: np.ndarray) -> None:
         self._grid, self._hyper, self._jitter, self._base_jitter = grid, hyper, jitter, base_jitter
         self._buf, self._n = buf, n
         self._mean, self._var = _read_only(mean), _read_only(var)
-        self._lc: np.ndarray | None = None
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
     def create(cls, grid_unit: np.ndarray, hyper: Hyperparameters, *,
-               jitter: float = DEFAULT_JITTER) -> "GPMap":
-        """The prior (no data) on grid points ``grid_unit (M, 2)``: mean 0, variance σf²."""
+               jitter: float = DEFAULT_JITTER, grid_dtype: type = np.float64) -> "GPMap":
+        """The prior (no data) on grid points ``grid_unit (M, 2)``: mean 0, variance σf².
+
+        ``grid_dtype`` (``np.float64`` or ``np.float32``) is the storage type of ``A (N, M)``.
+        """
         grid = _read_only(_points("grid_unit", grid_unit).copy())
         if grid.shape[0] == 0:
             raise GPInputError("expected at least one grid point, got grid_unit of shape (0, 2)")
         if not (np.isfinite(jitter) and jitter >= 0.0):
             raise ValueError(f"expected jitter finite and >= 0, got {jitter!r}")
+        if grid_dtype not in GRID_DTYPES:
+            raise ValueError(f"expected grid_dtype np.float64 or np.float32, got {grid_dtype!r}")
         m = grid.shape[0]
-        return cls(grid, hyper, float(jitter), float(jitter), _Buffers(_MIN_CAPACITY, m), 0,
-                   np.zeros(m), np.full(m, hyper.signal_var))
+        return cls(grid, hyper, float(jitter), float(jitter),
+                   _Buffers(_MIN_CAPACITY, m, grid_dtype), 0, np.zeros(m),
+                   np.full(m, hyper.signal_var))
 
     @classmethod
     def _factorised(cls, grid: np.ndarray, x: np.ndarray, y: np.ndarray, hyper: Hyperparameters,
-                    base_jitter: float, jitter: float) -> "GPMap":
+                    base_jitter: float, jitter: float, dtype: type) -> "GPMap":
         """A full factorisation of ``(x, y)``, escalating the jitter from ``jitter`` if needed."""
         n, m = x.shape[0], grid.shape[0]
         sf2, ell, sn2 = hyper.signal_var, hyper.lengthscale, hyper.noise_var
         capacity = max(_MIN_CAPACITY, n + max(64, n // 2))
-        buf = _Buffers(capacity, m)
+        buf = _Buffers(capacity, m, dtype)
         if n == 0:
             return cls(grid, hyper, jitter, base_jitter, buf, 0, np.zeros(m), np.full(m, sf2))
         x_pad, _, mask = pad_points(x, y, bucket_size(n))
@@ -211,17 +250,20 @@ class GPMap:
         lc = np.ascontiguousarray(l_pad[:n, :n])
         buf.l[:n, :n] = lc
         buf.x[:n], buf.y[:n] = x, y
-        a = buf.a[:n]
-        matern32_np(x, grid, sf2, ell, out=a)
-        _trsm_rows(lc, a)
         z = solve_triangular(lc, y, lower=True, check_finite=False)
         buf.z[:n] = z
         buf.n_used = n
-        mean = a.T @ z
-        var = np.maximum(sf2 - np.einsum("ij,ij->j", a, a), 0.0)
-        out = cls(grid, hyper, jitter, base_jitter, buf, n, mean, var)
-        out._lc = lc
-        return out
+        mean, var = np.empty(m), np.empty(m)
+        chunk = np.empty((n, min(m, _GRID_CHUNK)))
+        for c0 in range(0, m, _GRID_CHUNK):  # A = L⁻¹ K(X, G), a chunk of columns at a time
+            c1 = min(m, c0 + _GRID_CHUNK)
+            a = chunk if c1 - c0 == chunk.shape[1] else np.empty((n, c1 - c0))
+            matern32_np(x, grid[c0:c1], sf2, ell, out=a)
+            _trsm_rows(lc, a)
+            buf.a[:n, c0:c1] = a
+            mean[c0:c1] = a.T @ z
+            var[c0:c1] = sf2 - np.einsum("ij,ij->j", a, a)
+        return cls(grid, hyper, jitter, base_jitter, buf, n, mean, np.maximum(var, 0.0))
 
     # -- state --------------------------------------------------------------------------------
     @property
@@ -270,17 +312,16 @@ class GPMap:
         if n == 0:
             return 0.0
         z = self._buf.z[:n]
-        logdet_half = float(np.sum(np.log(np.diagonal(self._lower()))))
+        logdet_half = float(np.sum(np.log(np.diagonal(self._buf.l)[:n])))
         return float(-0.5 * z @ z - logdet_half - 0.5 * n * np.log(2.0 * np.pi))
 
     def __repr__(self) -> str:
         return f"GPMap(n={self._n}, m={self._grid.shape[0]}, hyper={self._hyper}, jitter={self._jitter:.3g})"
 
-    def _lower(self) -> np.ndarray:
-        """C-contiguous copy of this map's ``L (n, n)``, made once per map."""
-        if self._lc is None:
-            self._lc = np.ascontiguousarray(self._buf.l[: self._n, : self._n])
-        return self._lc
+    @property
+    def grid_dtype(self) -> type:
+        """Storage type of ``A`` (``np.float64`` or ``np.float32``)."""
+        return self._buf.a.dtype.type
 
     # -- updates ------------------------------------------------------------------------------
     def add(self, X_unit: np.ndarray, y: np.ndarray) -> "GPMap":
@@ -298,10 +339,9 @@ class GPMap:
         n, buf, hyp = self._n, self._buf, self._hyper
         sf2, ell, dv = hyp.signal_var, hyp.lengthscale, hyp.noise_var + self._jitter
         x_old, a_old, z_old = buf.x[:n], buf.a[:n], buf.z[:n]
-        lc = self._lower()
 
         b = matern32_np(x_old, x_new, sf2, ell)  # (n, k) → L⁻¹ K(X, X_new)
-        _trsm_rows(lc, b)
+        _forward_solve(buf.l, n, b)
         s = matern32_np(x_new, x_new, sf2, ell) - b.T @ b
         s[np.diag_indices(k)] += dv
         try:
@@ -313,11 +353,11 @@ class GPMap:
             x_all = np.concatenate([x_old, x_new])
             y_all = np.concatenate([buf.y[:n], y_new])
             return GPMap._factorised(self._grid, x_all, y_all, hyp, self._base_jitter,
-                                     _escalate(self._jitter, sf2))
+                                     _escalate(self._jitter, sf2), self.grid_dtype)
 
         a_new = matern32_np(x_new, self._grid, sf2, ell)  # (k, M)
         if n > 0:
-            a_new -= b.T @ a_old
+            a_new -= rows_times(np.ascontiguousarray(b.T, dtype=a_old.dtype), a_old)
         l22c = np.ascontiguousarray(l22)
         _trsm_rows(l22c, a_new)
         z_new = solve_triangular(l22c, y_new - b.T @ z_old, lower=True, check_finite=False)
@@ -342,14 +382,14 @@ class GPMap:
         """The posterior of the same observations under ``hyper``: a full refactor (base jitter)."""
         n = self._n
         return GPMap._factorised(self._grid, self._buf.x[:n].copy(), self._buf.y[:n].copy(),
-                                 hyper, self._base_jitter, self._base_jitter)
+                                 hyper, self._base_jitter, self._base_jitter, self.grid_dtype)
 
     # -- queries ------------------------------------------------------------------------------
     def _solve_cross(self, q: np.ndarray) -> np.ndarray:
         """``V = L⁻¹ K(X, Q)`` (n, m)."""
         n = self._n
         v = matern32_np(self._buf.x[:n], q, self._hyper.signal_var, self._hyper.lengthscale)
-        return _trsm_rows(self._lower(), v)
+        return _forward_solve(self._buf.l, n, v)
 
     def predict(self, Q_unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and variance (>= 0) of the latent f at ``Q_unit (m, 2)``: two ``(m,)``."""

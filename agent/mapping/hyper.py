@@ -1,6 +1,7 @@
-"""Hyperparameters of the GP: the paper's priors, the log posterior, and its mode (MAP) by L-BFGS.
+"""Hyperparameters of the GP: the paper's priors, the log posterior, and its mode (MAP).
 
-Priors (the paper's eqs. 4-6), each a LogNormal of the variable itself, in unit coordinates:
+Priors (the paper's eqs. 4-6, ``priors.PRIORS``), each a LogNormal of the variable itself, in
+unit coordinates:
 
     σf² ~ LogNormal(0, 0.5),   ℓ ~ LogNormal(log 0.05, 0.2),   σn² ~ LogNormal(−3, 0.3)
 
@@ -16,10 +17,14 @@ Two densities are used, and kept apart by name:
   prior_median`` and an empty map use. (Without the Jacobian the no-data mode would be
   ``exp(μ − σ²)``: σf² = 0.78, ℓ = 0.048, σn² = 0.046.)
 
-The likelihood is computed on data padded to a size bucket (``kernel.bucket_size``) with masked
-points that leave it unchanged, and ``jax.jit`` compiles it once per bucket. L-BFGS-B searches
-within ±10 prior standard deviations of each prior median (in log space), which keeps every
-evaluation finite and excludes only ~1e-23 of each prior's mass.
+The jax version is computed on data padded to a size bucket (``kernel.bucket_size``) with masked
+points that leave it unchanged, and ``jax.jit`` compiles it once per bucket; ``objective.
+LogDensity`` is the same function in closed form with LAPACK (value, gradient and Hessian).
+
+``fit_map`` finds the mode within ``priors.LOG_BOUNDS`` (±10 prior standard deviations). The
+default ``backend="numpy"`` runs Newton's method with the exact Hessian (box-projected, with a
+backtracking line search), which from the previous refit's estimate converges in 2-4
+evaluations; ``backend="jax"`` runs L-BFGS-B on jax gradients (kept as the reference).
 """
 
 from __future__ import annotations
@@ -31,42 +36,23 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.linalg import lapack
 from scipy.optimize import minimize
-from scipy.spatial.distance import cdist
 
 from agent.mapping.gp import DEFAULT_JITTER, GPInputError, Hyperparameters
-from agent.mapping.kernel import SQRT3, bucket_size, masked_gram, pad_points
+from agent.mapping.kernel import bucket_size, masked_gram, pad_points
+from agent.mapping.objective import LogDensity
+from agent.mapping.priors import (  # noqa: F401  (re-exported)
+    LENGTHSCALE_PRIOR,
+    LOG_BOUNDS,
+    NOISE_VAR_PRIOR,
+    PRIORS,
+    SIGNAL_VAR_PRIOR,
+    LogNormalPrior,
+)
 
 _LOG_2PI = math.log(2.0 * math.pi)
-_BOUND_SIGMAS = 10.0
 Backend = Literal["jax", "numpy"]
 _REJECTED = 1e30  # objective value reported where the density is not finite
-
-
-@dataclass(frozen=True)
-class LogNormalPrior:
-    """``v ~ LogNormal(mu, sigma)``: ``log v ~ Normal(mu, sigma)``."""
-
-    mu: float
-    sigma: float
-
-    def log_pdf(self, v: jax.Array | float) -> jax.Array:
-        """Log density of the variable ``v > 0`` itself (includes the ``−log v`` term)."""
-        log_v = jnp.log(v)
-        return (-log_v - math.log(self.sigma) - 0.5 * _LOG_2PI
-                - 0.5 * ((log_v - self.mu) / self.sigma) ** 2)
-
-    @property
-    def median(self) -> float:
-        return math.exp(self.mu)
-
-
-SIGNAL_VAR_PRIOR = LogNormalPrior(0.0, 0.5)
-LENGTHSCALE_PRIOR = LogNormalPrior(math.log(0.05), 0.2)
-NOISE_VAR_PRIOR = LogNormalPrior(-3.0, 0.3)
-PRIORS = (SIGNAL_VAR_PRIOR, LENGTHSCALE_PRIOR, NOISE_VAR_PRIOR)  # order of Hyperparameters.log_array
-LOG_BOUNDS = tuple((p.mu - _BOUND_SIGMAS * p.sigma, p.mu + _BOUND_SIGMAS * p.sigma) for p in PRIORS)
 
 
 def masked_log_marginal_likelihood(
@@ -109,66 +95,18 @@ def _neg_density_and_grad(theta, x_pad, y_pad, mask, jitter):
     return jax.value_and_grad(lambda t: -log_density_log_params(t, x_pad, y_pad, mask, jitter))(theta)
 
 
-_PRIOR_MU = np.array([p.mu for p in PRIORS])
-_PRIOR_SIGMA = np.array([p.sigma for p in PRIORS])
-
-
-def neg_density_and_grad_numpy(
-    theta: np.ndarray, x: np.ndarray, y: np.ndarray, jitter: float
-) -> tuple[float, np.ndarray]:
-    """``−log_density_log_params`` and its gradient ``(3,)`` on unpadded data, with LAPACK.
-
-    The same function as the jax one, in closed form: with ``W = α α^T − K⁻¹`` (``α = K⁻¹ y``),
-    ``∂ log p(y)/∂θ_j = ½ Σ W ⊙ ∂K/∂θ_j``, where ``∂K/∂log σf² = K_M32``,
-    ``∂K/∂log ℓ = σf² s² e^{−s}`` (``s = √3 r/ℓ``) and ``∂K/∂log σn² = σn² I``; the prior and
-    the Jacobian add ``−(θ − μ)/σ²``. Returns ``(inf, 0)`` if K is not positive definite.
-    """
-    z = (theta - _PRIOR_MU) / _PRIOR_SIGMA
-    log_prior_theta = float(np.sum(-np.log(_PRIOR_SIGMA) - 0.5 * _LOG_2PI - 0.5 * z * z))
-    grad_prior = -z / _PRIOR_SIGMA
-    if len(y) == 0:
-        return -log_prior_theta, -grad_prior
-    with np.errstate(over="ignore", invalid="ignore"):
-        lml, grad_lml = _lml_and_grad_numpy(theta, x, y, jitter)
-    if not (np.isfinite(lml) and np.all(np.isfinite(grad_lml))):
-        return np.inf, np.zeros(3)
-    return -(lml + log_prior_theta), -(grad_lml + grad_prior)
-
-
-def _lml_and_grad_numpy(
-    theta: np.ndarray, x: np.ndarray, y: np.ndarray, jitter: float
-) -> tuple[float, np.ndarray]:
-    sf2, ell, sn2 = np.exp(theta)
-    s = cdist(x, x)
-    s *= SQRT3 / ell
-    e = np.exp(-s)
-    k_f = sf2 * (1.0 + s) * e
-    k = k_f.copy()
-    k[np.diag_indices_from(k)] += sn2 + jitter
-    chol, info = lapack.dpotrf(k, lower=1, clean=1)
-    if info != 0:
-        return -np.inf, np.zeros(3)
-    alpha, _ = lapack.dpotrs(chol, y, lower=1)
-    k_inv, info = lapack.dpotri(chol, lower=1)
-    if info != 0:
-        return -np.inf, np.zeros(3)
-    k_inv = np.tril(k_inv) + np.tril(k_inv, -1).T
-    w = np.outer(alpha, alpha)
-    w -= k_inv
-    lml = -0.5 * y @ alpha - np.sum(np.log(np.diagonal(chol))) - 0.5 * len(y) * _LOG_2PI
-    e *= s
-    e *= s
-    grad_lml = 0.5 * np.array([np.vdot(w, k_f), sf2 * np.vdot(w, e), sn2 * np.trace(w)])
-    return float(lml), grad_lml
-
-
-def _padded(x_unit: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _validated(x_unit: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x_unit, dtype=np.float64)
     yv = np.asarray(y, dtype=np.float64).reshape(-1)
     if x.ndim != 2 or x.shape[1] != 2 or yv.shape != (x.shape[0],):
         raise GPInputError(f"expected X_unit (n, 2) and y (n,), got {x.shape} and {np.shape(y)}")
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(yv))):
         raise GPInputError("expected finite X_unit and y, found non-finite values")
+    return x, yv
+
+
+def _padded(x_unit: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    x, yv = _validated(x_unit, y)
     return pad_points(x, yv, bucket_size(x.shape[0]))
 
 
@@ -195,6 +133,66 @@ class MapFit:
     n_eval: int
     converged: bool
     fell_back: bool  # True if the optimiser failed and the start point was returned
+    # Laplace approximation: the inverse of −∇² log density at the estimate (3, 3) in log space,
+    # or None where it is not positive definite (an estimate on the box edge, or jax backend).
+    cov: np.ndarray | None = None
+
+
+def _laplace_cov(hess: np.ndarray | None) -> np.ndarray | None:
+    """``(−H)⁻¹`` if ``−H`` is symmetric positive definite, else None."""
+    if hess is None or not np.all(np.isfinite(hess)):
+        return None
+    try:
+        chol = np.linalg.cholesky(-0.5 * (hess + hess.T))
+    except np.linalg.LinAlgError:
+        return None
+    inv = np.linalg.inv(chol)
+    return inv.T @ inv
+
+
+def newton_mode(
+    density: LogDensity, theta0: np.ndarray, *, max_iter: int, tol: float = 1e-9
+) -> tuple[np.ndarray, float, np.ndarray, int, bool]:
+    """Maximise ``density`` inside ``LOG_BOUNDS`` by Newton's method with the exact Hessian.
+
+    Each iteration takes the Newton step on the coordinates not held at a bound (the Hessian
+    made negative definite by flipping/flooring its eigenvalues, the step capped at 2 in log
+    space) with a backtracking line search, projecting onto the box. It stops when the Newton
+    decrement ``½ gᵀ(−H)⁻¹g`` is below ``tol·max(1, |f|)``. Returns ``(θ, f, H, iterations,
+    converged)`` at the best point evaluated; ``f = −inf`` if ``theta0`` itself is infeasible.
+    """
+    lo, hi = np.array(LOG_BOUNDS).T
+    theta = np.clip(np.asarray(theta0, dtype=np.float64), lo, hi)
+    f, g, h = density.evaluate(theta, hessian=True)
+    if not math.isfinite(f):
+        return theta, f, h, 0, False
+    for it in range(1, int(max_iter) + 1):
+        free = ~(((theta <= lo) & (g < 0)) | ((theta >= hi) & (g > 0)))
+        step = np.zeros(3)
+        if np.any(free):
+            hf = -h[np.ix_(free, free)]  # curvature of −f on the free coordinates
+            w, v = np.linalg.eigh(0.5 * (hf + hf.T))
+            w = np.maximum(np.abs(w), 1e-8 * max(1.0, float(np.max(np.abs(w)))))
+            step[free] = v @ ((v.T @ g[free]) / w)
+        decrement = 0.5 * float(g @ step)
+        if decrement <= tol * max(1.0, abs(f)):
+            return theta, f, h, it - 1, True
+        norm = float(np.max(np.abs(step)))
+        if norm > 2.0:
+            step *= 2.0 / norm
+        t = 1.0
+        for _ in range(30):
+            trial = np.clip(theta + t * step, lo, hi)
+            ft, gt, ht = density.evaluate(trial, hessian=True)
+            if math.isfinite(ft) and ft >= f + 1e-4 * float(g @ (trial - theta)):
+                break
+            t *= 0.5
+        else:
+            return theta, f, h, it, False
+        if np.array_equal(trial, theta):
+            return theta, f, h, it, True
+        theta, f, g, h = trial, ft, gt, ht
+    return theta, f, h, int(max_iter), False
 
 
 def fit_map_result(
@@ -204,30 +202,41 @@ def fit_map_result(
     init: Hyperparameters | None = None,
     max_iter: int = 100,
     jitter: float = DEFAULT_JITTER,
-    backend: Backend = "jax",
+    backend: Backend = "numpy",
 ) -> MapFit:
-    """``fit_map`` with diagnostics; see ``fit_map``."""
+    """``fit_map`` with diagnostics and the Laplace covariance; see ``fit_map``."""
     if backend not in ("jax", "numpy"):
         raise ValueError(f"expected backend 'jax' or 'numpy', got {backend!r}")
-    x_pad, y_pad, mask = _padded(X_unit, y)
-    n = int(mask.sum())
+    x, yv = _validated(X_unit, y)
+    n = x.shape[0]
     median = Hyperparameters.prior_median()
-    if n == 0:
-        theta = median.log_array()
-        value = float(log_prior(jnp.asarray(theta)) + theta.sum())
-        return MapFit(median, value, 0, 0, True, False)
     lo, hi = np.array(LOG_BOUNDS).T
     start = init or median
     theta0 = np.clip(start.log_array(), lo, hi)
+    density = LogDensity(x, yv, jitter=jitter)
+    if n == 0:
+        theta = median.log_array()
+        value, _, hess = density.evaluate(theta, hessian=True)
+        return MapFit(median, value, 0, 1, True, False, _laplace_cov(hess))
+    if backend == "numpy":
+        theta, value, hess, n_iter, converged = newton_mode(density, theta0, max_iter=max_iter)
+        if converged and math.isfinite(value):
+            return MapFit(Hyperparameters.from_log_array(theta), value, n_iter, density.n_evals,
+                          True, False, _laplace_cov(hess))
+        # Newton failed (a flat or non-convex stretch): L-BFGS-B from the best point it reached
+        if math.isfinite(value):
+            theta0 = theta
+    x_pad, y_pad, mask = pad_points(x, yv, bucket_size(n)) if backend == "jax" else (None,) * 3
     evals = [0]
 
     def objective(theta: np.ndarray) -> tuple[float, np.ndarray]:
         evals[0] += 1
         if backend == "jax":
             value, grad = _neg_density_and_grad(jnp.asarray(theta), x_pad, y_pad, mask, float(jitter))
+            value, grad = float(value), np.asarray(grad, dtype=np.float64)
         else:
-            value, grad = neg_density_and_grad_numpy(theta, x_pad[:n], y_pad[:n], float(jitter))
-        value, grad = float(value), np.asarray(grad, dtype=np.float64)
+            value, grad = density.value_and_grad(theta)
+            value, grad = -value, -grad
         if not (np.isfinite(value) and np.all(np.isfinite(grad))):
             return _REJECTED, np.zeros(3)  # the line search backs off from here
         return value, grad
@@ -241,14 +250,20 @@ def fit_map_result(
             best, best_value = np.asarray(res.x), float(res.fun)
     except (ValueError, FloatingPointError, np.linalg.LinAlgError):
         res = None
-    fell_back = best is theta0
+    fell_back = best is theta0 and best_value >= _REJECTED
+    if fell_back:
+        return MapFit(start, -math.inf, 0, evals[0] + density.n_evals, False, True, None)
+    cov = None
+    if backend == "numpy":
+        cov = _laplace_cov(density.evaluate(best, hessian=True)[2])
     return MapFit(
-        hyper=start if fell_back else Hyperparameters.from_log_array(best),
+        hyper=Hyperparameters.from_log_array(best),
         log_density=-best_value,
         n_iter=int(res.nit) if res is not None else 0,
-        n_eval=evals[0],
+        n_eval=evals[0] + density.n_evals,
         converged=bool(res is not None and res.success),
-        fell_back=fell_back,
+        fell_back=False,
+        cov=cov,
     )
 
 
@@ -259,16 +274,17 @@ def fit_map(
     init: Hyperparameters | None = None,
     max_iter: int = 100,
     jitter: float = DEFAULT_JITTER,
-    backend: Backend = "jax",
+    backend: Backend = "numpy",
 ) -> Hyperparameters:
-    """Posterior mode of the hyperparameters in log space, by L-BFGS-B.
+    """Posterior mode of the hyperparameters in log space, inside ``LOG_BOUNDS``.
 
     ``X_unit (n, 2)`` in unit coordinates, ``y (n,)``. Starts at ``init`` (default: the prior
-    median); ``n = 0`` gives the prior median. ``backend="jax"`` evaluates the objective with
-    ``jax.value_and_grad`` of ``log_density_log_params``, jitted per padded size bucket;
-    ``"numpy"`` uses the closed-form gradient with LAPACK (same function, 3-5x faster on a
-    2-core CPU at N = 500-1000, no compilation). Never NaN: if the optimiser fails or ends worse
-    than where it started, the start point is returned.
+    median); ``n = 0`` gives the prior median. ``backend="numpy"`` (default): Newton's method on
+    ``objective.LogDensity`` (closed-form gradient and Hessian with LAPACK, no compilation),
+    falling back to L-BFGS-B if it does not converge; ``"jax"``: L-BFGS-B on
+    ``jax.value_and_grad`` of ``log_density_log_params``, jitted per padded size bucket. Both
+    find the same mode. Never NaN: if the density is not finite anywhere the optimiser looks,
+    the start point is returned.
     """
     return fit_map_result(X_unit, y, init=init, max_iter=max_iter, jitter=jitter,
                           backend=backend).hyper

@@ -16,9 +16,9 @@ from agent.mapping.hyper import (
     log_density_log_params,
     log_posterior,
     masked_log_marginal_likelihood,
-    neg_density_and_grad_numpy,
 )
 from agent.mapping.kernel import matern32_np, pad_points
+from agent.mapping.objective import LogDensity
 
 JITTER = 1e-6
 
@@ -79,21 +79,32 @@ def test_padding_does_not_change_the_objective(small):
 
 
 def test_numpy_objective_equals_jax_autodiff(small):
+    """Value, gradient and Hessian of LogDensity against jax autodiff of the padded density."""
     x, y = small
     xp, yp, mask = pad_points(x, y, 32)
-    theta = np.log([0.6, 0.09, 0.04])
-    value, grad = jax.jit(jax.value_and_grad(log_density_log_params))(
-        jnp.asarray(theta), xp, yp, mask, JITTER)
-    nvalue, ngrad = neg_density_and_grad_numpy(theta, x, y, JITTER)
-    assert -nvalue == pytest.approx(float(value), rel=1e-11)
-    np.testing.assert_allclose(-ngrad, np.asarray(grad), rtol=1e-8)
+    density = LogDensity(x, y, jitter=JITTER)
+    for theta in (np.log([0.6, 0.09, 0.04]), np.log([2.0, 0.03, 0.2]), np.log([0.05, 0.2, 0.005])):
+        t = jnp.asarray(theta)
+        value, grad = jax.value_and_grad(log_density_log_params)(t, xp, yp, mask, JITTER)
+        hess = jax.hessian(log_density_log_params)(t, xp, yp, mask, JITTER)
+        nvalue, ngrad, nhess = density.evaluate(theta, hessian=True)
+        assert nvalue == pytest.approx(float(value), rel=1e-11)
+        np.testing.assert_allclose(ngrad, np.asarray(grad), rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(nhess, np.asarray(hess), rtol=1e-7, atol=1e-8)
+        np.testing.assert_array_equal(nhess, nhess.T)
+        assert density.value_and_grad(theta)[0] == nvalue
+    # three identical locations, no jitter and a vanishing noise variance: K is singular, and
+    # the density reports -inf, not NaN
+    dup = LogDensity(np.zeros((3, 2)), np.ones(3), jitter=0.0)
+    value, grad, hess = dup.evaluate(np.array([0.0, np.log(0.05), -80.0]), hessian=True)
+    assert value == -np.inf and np.all(grad == 0) and np.all(hess == 0)
 
 
 def test_no_data_gives_the_prior_median():
     h = fit_map(np.zeros((0, 2)), np.zeros(0), init=Hyperparameters(2.0, 0.2, 0.1))
     assert h == Hyperparameters.prior_median()
     # the prior median is the mode of the log-space prior the fit maximises
-    value, grad = neg_density_and_grad_numpy(h.log_array(), np.zeros((0, 2)), np.zeros(0), JITTER)
+    _, grad = LogDensity(np.zeros((0, 2)), np.zeros(0), jitter=JITTER).value_and_grad(h.log_array())
     np.testing.assert_allclose(grad, 0.0, atol=1e-12)
 
 
@@ -106,7 +117,7 @@ def test_fit_map_recovers_known_hyperparameters():
     """
     truth = Hyperparameters(signal_var=0.5, lengthscale=0.08, noise_var=0.02)
     x, y = sample_gp(truth, 300, seed=0)
-    fit = fit_map_result(x, y)
+    fit = fit_map_result(x, y, backend="jax")
     h = fit.hyper
     assert fit.converged and not fit.fell_back
     assert abs(h.lengthscale / truth.lengthscale - 1) < 0.3
@@ -117,12 +128,19 @@ def test_fit_map_recovers_known_hyperparameters():
     assert log_posterior(x, y, h) + np.sum(h.log_array()) >= log_posterior(x, y, truth) + np.sum(
         truth.log_array())
     assert log_posterior(x, y, h) > log_posterior(x, y, Hyperparameters.prior_median())
-    # the numpy backend finds the same optimum; a warm start converges quickly to it
-    hn = fit_map(x, y, backend="numpy")
-    np.testing.assert_allclose(hn.log_array(), h.log_array(), atol=1e-4)
-    warm = fit_map_result(x, y, init=h, backend="numpy")
-    assert warm.n_eval <= 6
-    np.testing.assert_allclose(warm.hyper.log_array(), h.log_array(), atol=1e-4)
+    # the numpy backend (Newton, the default) finds the same optimum, with a Laplace covariance
+    newton = fit_map_result(x, y)
+    assert newton.converged and not newton.fell_back and newton.n_eval <= 12
+    np.testing.assert_allclose(newton.hyper.log_array(), h.log_array(), atol=1e-4)
+    assert newton.log_density >= fit.log_density - 1e-6
+    _, grad = LogDensity(x, y, jitter=JITTER).value_and_grad(newton.hyper.log_array())
+    np.testing.assert_allclose(grad, 0.0, atol=1e-3)
+    assert newton.cov is not None and np.all(np.linalg.eigvalsh(newton.cov) > 0)
+    # a warm start from the fit on 10 fewer points converges in a few evaluations
+    prev = fit_map(x[:-10], y[:-10])
+    warm = fit_map_result(x, y, init=prev)
+    assert warm.converged and warm.n_eval <= 4
+    np.testing.assert_allclose(warm.hyper.log_array(), newton.hyper.log_array(), atol=1e-4)
 
 
 def test_degenerate_data_never_gives_nan(small):
