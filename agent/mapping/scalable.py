@@ -1,0 +1,217 @@
+"""One GP map interface whatever N is: the exact ``GPMap`` up to a size, ``SparseGPMap`` above.
+
+``make_gp`` builds a ``ScalableGP``; the pipeline uses it like a ``GPMap`` (``add``, ``refit``,
+``grid_mean``, ``grid_var``, ``predict``, ``covariance``, ``n``, ``X_unit``, ``y``, ``hyper``).
+The representation is chosen whenever the map is rebuilt from scratch, i.e. at ``refit``: exact
+for ``n <= sparse_above``, sparse (inducing points from ``lattice_inducing`` for the new
+lengthscale) above. ``add`` never changes it, except that an exact map past
+``2 · sparse_above`` points switches at once, so cost stays bounded if refits stop.
+
+Refits off the loop (``rebase``): take ``snapshot = gp`` and fit hyperparameters on
+``snapshot.X_unit, snapshot.y`` in a worker, then ``refitted = snapshot.refit(hyper)`` there too;
+meanwhile the loop keeps adding to its own map. When the worker is done,
+``rebase(refitted, current)`` adds to ``refitted`` the observations ``current`` gained since the
+snapshot. Maps are immutable and their buffers append-only, so this is safe across threads.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from agent.mapping.gp import DEFAULT_JITTER, GRID_DTYPES, GPInputError, GPMap, Hyperparameters
+from agent.mapping.sparse import SparseGPMap, lattice_inducing
+
+__all__ = ["GPPosterior", "ScalableGP", "SparsePolicy", "make_gp", "rebase"]
+
+
+class GPPosterior(Protocol):
+    """What the pipeline and the planner read from a GP map (``GPMap``, ``SparseGPMap``, ...)."""
+
+    @property
+    def n(self) -> int: ...
+    @property
+    def X_unit(self) -> np.ndarray: ...
+    @property
+    def y(self) -> np.ndarray: ...
+    @property
+    def hyper(self) -> Hyperparameters: ...
+    @property
+    def grid_mean(self) -> np.ndarray: ...
+    @property
+    def grid_var(self) -> np.ndarray: ...
+    def predict(self, Q_unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def covariance(self, Q_unit: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class SparsePolicy:
+    """When and how to go sparse. ``sparse_above=None``: always exact.
+
+    ``grid_shape (ny, nx)`` is the shape of the evaluation grid (row-major ``[iy, ix]``), needed
+    to place inducing points on its lattice; ``region (ny, nx)`` bool optionally restricts them
+    (e.g. to the field mask, dilated by a few lengthscales). ``grid_dtype`` is the storage type of
+    the large ``N × M`` (exact) or ``m × M`` (sparse) matrix.
+    """
+
+    sparse_above: int | None = None
+    grid_shape: tuple[int, int] | None = None
+    spacing_per_lengthscale: float = 0.5
+    max_inducing: int = 2048
+    region: np.ndarray | None = None
+    grid_dtype: type = np.float32
+
+    def __post_init__(self) -> None:
+        if self.sparse_above is not None:
+            if int(self.sparse_above) != self.sparse_above or self.sparse_above < 1:
+                raise ValueError(f"expected sparse_above an integer >= 1 or None, "
+                                 f"got {self.sparse_above!r}")
+            if self.grid_shape is None:
+                raise ValueError("expected grid_shape (ny, nx) with sparse_above, got None")
+        if self.grid_dtype not in GRID_DTYPES:
+            raise ValueError(f"expected grid_dtype np.float64 or np.float32, got {self.grid_dtype!r}")
+        if self.spacing_per_lengthscale <= 0 or self.max_inducing < 1:
+            raise ValueError(f"expected spacing_per_lengthscale > 0 and max_inducing >= 1, got "
+                             f"{self.spacing_per_lengthscale!r}, {self.max_inducing!r}")
+
+    def wants_sparse(self, n: int) -> bool:
+        return self.sparse_above is not None and n > self.sparse_above
+
+
+class ScalableGP:
+    """An immutable GP map that is exact or sparse by its size; see the module docstring."""
+
+    __slots__ = ("_impl", "_policy")
+
+    def __init__(self, impl: GPMap | SparseGPMap, policy: SparsePolicy) -> None:
+        self._impl, self._policy = impl, policy
+
+    def _sparse_from(self, impl: GPMap | SparseGPMap, hyper: Hyperparameters) -> SparseGPMap:
+        p = self._policy
+        assert p.grid_shape is not None  # checked by SparsePolicy
+        z = lattice_inducing(impl.grid_unit, p.grid_shape, hyper.lengthscale,
+                             spacing_per_lengthscale=p.spacing_per_lengthscale,
+                             max_points=p.max_inducing, region=p.region)
+        if isinstance(impl, SparseGPMap):
+            return impl.refit(hyper, inducing_unit=z)
+        return SparseGPMap.fit(impl.grid_unit, hyper, z, impl.X_unit, impl.y,
+                               jitter=impl.jitter, grid_dtype=p.grid_dtype)
+
+    # -- updates ------------------------------------------------------------------------------
+    def add(self, X_unit: np.ndarray, y: np.ndarray) -> "ScalableGP":
+        """The map after more observations (see ``GPMap.add``)."""
+        impl = self._impl.add(X_unit, y)
+        p = self._policy
+        if (isinstance(impl, GPMap) and p.sparse_above is not None
+                and impl.n > 2 * p.sparse_above):
+            impl = self._sparse_from(impl, impl.hyper)
+        return ScalableGP(impl, p)
+
+    def refit(self, hyper: Hyperparameters) -> "ScalableGP":
+        """The map of the same observations under ``hyper``, exact or sparse by ``n``."""
+        impl, p = self._impl, self._policy
+        if p.wants_sparse(impl.n):
+            return ScalableGP(self._sparse_from(impl, hyper), p)
+        if isinstance(impl, GPMap):
+            return ScalableGP(impl.refit(hyper), p)
+        exact = GPMap.create(impl.grid_unit, hyper, jitter=impl.jitter, grid_dtype=p.grid_dtype)
+        return ScalableGP(exact.add(impl.X_unit, impl.y) if impl.n else exact, p)
+
+    # -- state and queries (delegated) --------------------------------------------------------
+    @property
+    def impl(self) -> GPMap | SparseGPMap:
+        """The map underneath."""
+        return self._impl
+
+    @property
+    def is_sparse(self) -> bool:
+        return isinstance(self._impl, SparseGPMap)
+
+    @property
+    def policy(self) -> SparsePolicy:
+        return self._policy
+
+    @property
+    def n(self) -> int:
+        return self._impl.n
+
+    @property
+    def X_unit(self) -> np.ndarray:
+        return self._impl.X_unit
+
+    @property
+    def y(self) -> np.ndarray:
+        return self._impl.y
+
+    @property
+    def hyper(self) -> Hyperparameters:
+        return self._impl.hyper
+
+    @property
+    def jitter(self) -> float:
+        return self._impl.jitter
+
+    @property
+    def grid_unit(self) -> np.ndarray:
+        return self._impl.grid_unit
+
+    @property
+    def grid_mean(self) -> np.ndarray:
+        return self._impl.grid_mean
+
+    @property
+    def grid_var(self) -> np.ndarray:
+        return self._impl.grid_var
+
+    def predict(self, Q_unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._impl.predict(Q_unit)
+
+    def covariance(self, Q_unit: np.ndarray) -> np.ndarray:
+        return self._impl.covariance(Q_unit)
+
+    def __repr__(self) -> str:
+        return f"ScalableGP({self._impl!r})"
+
+
+def make_gp(
+    grid_unit: np.ndarray,
+    hyper: Hyperparameters,
+    *,
+    jitter: float = DEFAULT_JITTER,
+    sparse_above: int | None = None,
+    grid_shape: tuple[int, int] | None = None,
+    grid_dtype: type = np.float32,
+    inducing_region: np.ndarray | None = None,
+    spacing_per_lengthscale: float = 0.5,
+    max_inducing: int = 2048,
+) -> ScalableGP:
+    """The prior map on ``grid_unit (M, 2)``, exact up to ``sparse_above`` observations.
+
+    ``grid_shape (ny, nx)`` is required with ``sparse_above``. ``grid_dtype=np.float32`` halves
+    the memory a step reads (errors ~1e-6 in the maps); pass ``np.float64`` for reference runs.
+    """
+    policy = SparsePolicy(sparse_above=sparse_above, grid_shape=grid_shape,
+                          spacing_per_lengthscale=spacing_per_lengthscale,
+                          max_inducing=max_inducing, region=inducing_region,
+                          grid_dtype=grid_dtype)
+    if grid_shape is not None and int(np.prod(grid_shape)) != np.shape(grid_unit)[0]:
+        raise GPInputError(f"expected grid_shape to hold {np.shape(grid_unit)[0]} points, "
+                           f"got {grid_shape}")
+    return ScalableGP(GPMap.create(grid_unit, hyper, jitter=jitter, grid_dtype=grid_dtype), policy)
+
+
+def rebase(refitted: ScalableGP, current: ScalableGP) -> ScalableGP:
+    """``refitted`` (a refit of an earlier state of ``current``) plus what ``current`` added since.
+
+    Raises ``GPInputError`` if ``refitted``'s observations are not the first ones of ``current``.
+    """
+    n = refitted.n
+    if current.n < n or not (np.array_equal(current.X_unit[:n], refitted.X_unit)
+                             and np.array_equal(current.y[:n], refitted.y)):
+        raise GPInputError(f"expected the refitted map's {n} observations to be the first ones "
+                           f"of the current map's {current.n}")
+    if current.n == n:
+        return refitted
+    return refitted.add(current.X_unit[n:], current.y[n:])

@@ -1,0 +1,380 @@
+"""A sparse GP map for thousands of observations: inducing points on a sub-lattice of the grid.
+
+The approximation is Titsias' variational free energy (VFE) posterior with ``m`` inducing points
+``Z`` (for given hyperparameters its predictive equals the projected-process/DTC one). In the
+whitened form, with ``Lu Luᵀ = K(Z, Z) + ε_u I``, ``σ² = σn² + ε`` and ``a_i = Lu⁻¹ k_Z(x_i)/σ``:
+
+    B = I + Σ_i a_i a_iᵀ,   S = B⁻¹,   u = Σ_i a_i y_i / σ,   c = S u
+    W = Lu⁻¹ K(Z, G)   (m × M, fixed per refit)
+    mean(G) = Wᵀ c,    var(G) = σf² − Σ_rows W² + Σ_rows (B^{-½} W)²
+
+Adding ``k`` points is a rank-k downdate of ``S`` (Woodbury; ``B`` has eigenvalues >= 1, so this
+is benign): ``H = S a R⁻ᵀ`` with ``R Rᵀ = I + aᵀ S a``, ``S ← S − H Hᵀ``. It costs one pass over
+``S_r`` (``S`` at the last refit, m × m) and one over ``W``: the grid update is
+``mean += Wᵀ Δc``, ``var −= Σ_j (Wᵀ H_j)²``, so a step is O(m·M + m²) whatever N is. ``S`` is kept
+as ``S_r − Hs Hsᵀ`` with the rows ``Hs`` appended since the refit (folded into a new ``S_r``
+when there are more than m/4), so maps stay immutable and share append-only buffers like
+``GPMap``. ``W`` may be stored in float32 (``grid_dtype``).
+
+Inducing points (``lattice_inducing``) sit on every ``s``-th grid cell centre, ``s`` chosen so the
+spacing is at most ``spacing_per_lengthscale · ℓ`` (default ½: Matérn 3/2 needs it; at ℓ
+spacing the map is visibly smoothed), capped at ``max_points`` by widening the spacing.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+from scipy.linalg import lapack, solve_triangular
+
+from agent.mapping.gp import (
+    DEFAULT_JITTER,
+    GRID_DTYPES,
+    GPInputError,
+    GPNumericalError,
+    Hyperparameters,
+    _points,
+    _read_only,
+    _trsm_rows,
+    rows_times,
+)
+from agent.mapping.kernel import matern32_np
+
+__all__ = ["SparseGPMap", "lattice_inducing"]
+
+_INDUCING_JITTER = 1e-6  # relative to σf², on the diagonal of K(Z, Z)
+_GRID_CHUNK = 2048
+_MIN_CAPACITY = 64
+
+
+def lattice_inducing(
+    grid_unit: np.ndarray,
+    grid_shape: tuple[int, int],
+    lengthscale: float,
+    *,
+    spacing_per_lengthscale: float = 0.5,
+    max_points: int = 2048,
+    region: np.ndarray | None = None,
+) -> np.ndarray:
+    """Inducing points ``(m, 2)``: every ``s``-th centre of the ``(ny, nx)`` grid ``grid_unit``.
+
+    ``grid_unit (ny·nx, 2)`` row-major over ``[iy, ix]`` with square cells. ``s`` is the largest
+    stride whose spacing is <= ``spacing_per_lengthscale · lengthscale``, raised until at most
+    ``max_points`` remain. ``region`` (``(ny, nx)`` bool), if given, keeps only lattice points in
+    it (e.g. the field mask, dilated by a few lengthscales).
+    """
+    ny, nx = grid_shape
+    g = np.asarray(grid_unit, dtype=np.float64)
+    if g.shape != (ny * nx, 2):
+        raise GPInputError(f"expected grid_unit of shape ({ny * nx}, 2) for grid_shape "
+                           f"{grid_shape}, got {g.shape}")
+    if region is not None and np.shape(region) != (ny, nx):
+        raise GPInputError(f"expected region of shape {(ny, nx)}, got {np.shape(region)}")
+    if not (lengthscale > 0 and spacing_per_lengthscale > 0 and max_points >= 1):
+        raise ValueError(f"expected lengthscale, spacing_per_lengthscale > 0 and max_points "
+                         f">= 1, got {lengthscale}, {spacing_per_lengthscale}, {max_points}")
+    g = g.reshape(ny, nx, 2)
+    cell = float(np.hypot(*(g[0, 1] - g[0, 0]))) if nx > 1 else float(np.hypot(*(g[1, 0] - g[0, 0])))
+    stride = max(1, int(math.floor(spacing_per_lengthscale * lengthscale / cell)))
+    keep = np.ones((ny, nx), bool) if region is None else np.asarray(region, bool)
+    while True:
+        rows = np.arange(stride // 2, ny, stride)
+        cols = np.arange(stride // 2, nx, stride)
+        sel = np.zeros((ny, nx), bool)
+        sel[np.ix_(rows, cols)] = True
+        sel &= keep
+        if sel.sum() <= max_points or stride >= max(ny, nx):
+            break
+        stride += 1
+    z = g[sel]
+    if z.shape[0] == 0:  # an empty region: one point at the grid centre keeps the maths valid
+        z = g.reshape(-1, 2).mean(axis=0, keepdims=True)
+    return z
+
+
+class _Rows:
+    """Append-only storage of a chain of sparse maps: points, and ``H`` rows since the refit."""
+
+    __slots__ = ("x", "y", "h", "n0", "n_used", "_lock")
+
+    def __init__(self, capacity: int, m: int, n0: int) -> None:
+        self.x = np.zeros((capacity, 2))
+        self.y = np.zeros(capacity)
+        self.h = np.zeros((max(capacity - n0, 1), m))  # row i − n0 holds H of point i >= n0
+        self.n0 = n0
+        self.n_used = 0
+        self._lock = threading.Lock()
+
+    def claim(self, n: int, k: int) -> bool:
+        with self._lock:
+            if self.n_used == n and n + k <= self.x.shape[0]:
+                self.n_used = n + k
+                return True
+            return False
+
+    def copy_rows(self, n: int, capacity: int) -> "_Rows":
+        new = _Rows(capacity, self.h.shape[1], self.n0)
+        new.x[:n], new.y[:n] = self.x[:n], self.y[:n]
+        new.h[: n - self.n0] = self.h[: n - self.n0]
+        new.n_used = n
+        return new
+
+
+class _Basis:
+    """What a refit fixes: inducing points, ``Lu``, ``W`` and the residual prior variance."""
+
+    __slots__ = ("grid", "z", "hyper", "lu", "w", "resid", "sigma")
+
+    def __init__(self, grid: np.ndarray, z: np.ndarray, hyper: Hyperparameters, jitter: float,
+                 dtype: type) -> None:
+        sf2, ell = hyper.signal_var, hyper.lengthscale
+        m, big_m = z.shape[0], grid.shape[0]
+        kuu = matern32_np(z, z, sf2, ell)
+        eps = _INDUCING_JITTER * sf2
+        for _ in range(12):
+            k = kuu.copy()
+            k[np.diag_indices(m)] += eps
+            lu, info = lapack.dpotrf(k, lower=1, clean=1)
+            if info == 0 and np.all(np.diagonal(lu) > 0):
+                break
+            eps *= 10.0
+        else:
+            raise GPNumericalError(f"Cholesky of K(Z, Z) failed for m = {m} inducing points")
+        self.grid, self.z, self.hyper = grid, z, hyper
+        self.lu = np.ascontiguousarray(lu)
+        self.sigma = math.sqrt(hyper.noise_var + jitter)
+        self.w = np.empty((m, big_m), dtype=dtype)
+        self.resid = np.empty(big_m)
+        chunk = np.empty((m, min(big_m, _GRID_CHUNK)))
+        for c0 in range(0, big_m, _GRID_CHUNK):
+            c1 = min(big_m, c0 + _GRID_CHUNK)
+            w = chunk if c1 - c0 == chunk.shape[1] else np.empty((m, c1 - c0))
+            matern32_np(z, grid[c0:c1], sf2, ell, out=w)
+            _trsm_rows(self.lu, w)
+            self.w[:, c0:c1] = w
+            self.resid[c0:c1] = np.maximum(sf2 - np.einsum("ij,ij->j", w, w), 0.0)
+
+    def whiten(self, x: np.ndarray) -> np.ndarray:
+        """``a = Lu⁻¹ K(Z, x) / σ`` (m, k)."""
+        a = matern32_np(self.z, x, self.hyper.signal_var, self.hyper.lengthscale)
+        return _trsm_rows(self.lu, a) / self.sigma
+
+
+class SparseGPMap:
+    """Immutable VFE posterior on M grid points with ``m`` inducing points; ``GPMap``'s interface.
+
+    Build one with ``SparseGPMap.create``; ``add`` and ``refit`` return new maps.
+    """
+
+    __slots__ = ("_basis", "_jitter", "_rows", "_n", "_s_r", "_u", "_c", "_mean", "_var",
+                 "_dtype")
+
+    def __init__(self, basis: _Basis, jitter: float, rows: _Rows, n: int, s_r: np.ndarray,
+                 u: np.ndarray, c: np.ndarray, mean: np.ndarray, var: np.ndarray,
+                 dtype: type) -> None:
+        self._basis, self._jitter, self._rows, self._n = basis, jitter, rows, n
+        self._s_r, self._u, self._c = s_r, u, c
+        self._mean, self._var, self._dtype = _read_only(mean), _read_only(var), dtype
+
+    @classmethod
+    def create(cls, grid_unit: np.ndarray, hyper: Hyperparameters, inducing_unit: np.ndarray, *,
+               jitter: float = DEFAULT_JITTER, grid_dtype: type = np.float32) -> "SparseGPMap":
+        """The prior on ``grid_unit (M, 2)`` with inducing points ``inducing_unit (m, 2)``."""
+        return cls.fit(grid_unit, hyper, inducing_unit, np.zeros((0, 2)), np.zeros(0),
+                       jitter=jitter, grid_dtype=grid_dtype)
+
+    @classmethod
+    def fit(cls, grid_unit: np.ndarray, hyper: Hyperparameters, inducing_unit: np.ndarray,
+            X_unit: np.ndarray, y: np.ndarray, *, jitter: float = DEFAULT_JITTER,
+            grid_dtype: type = np.float32) -> "SparseGPMap":
+        """The posterior of observations ``X_unit (n, 2)``, ``y (n,)``, factorised from scratch."""
+        grid = _read_only(_points("grid_unit", grid_unit).copy())
+        if grid.shape[0] == 0:
+            raise GPInputError("expected at least one grid point, got grid_unit of shape (0, 2)")
+        if not (np.isfinite(jitter) and jitter >= 0.0):
+            raise ValueError(f"expected jitter finite and >= 0, got {jitter!r}")
+        if grid_dtype not in GRID_DTYPES:
+            raise ValueError(f"expected grid_dtype np.float64 or np.float32, got {grid_dtype!r}")
+        x = _points("X_unit", X_unit).copy()
+        yv = np.asarray(y, dtype=np.float64).reshape(-1).copy()
+        if yv.shape != (x.shape[0],) or not np.all(np.isfinite(yv)):
+            raise GPInputError(f"expected finite y of shape ({x.shape[0]},), got {np.shape(y)}")
+        return cls._factorised(grid, _points("inducing_unit", inducing_unit).copy(), x, yv,
+                               hyper, float(jitter), grid_dtype)
+
+    @classmethod
+    def _factorised(cls, grid: np.ndarray, z: np.ndarray, x: np.ndarray, y: np.ndarray,
+                    hyper: Hyperparameters, jitter: float, dtype: type) -> "SparseGPMap":
+        if z.shape[0] == 0:
+            raise GPInputError("expected at least one inducing point, got shape (0, 2)")
+        basis = _Basis(grid, z, hyper, jitter, dtype)
+        n, m = x.shape[0], z.shape[0]
+        rows = _Rows(max(_MIN_CAPACITY, n + max(64, n // 2)), m, n)
+        rows.x[:n], rows.y[:n], rows.n_used = x, y, n
+        lb = None
+        if n == 0:
+            s_r, u = np.eye(m), np.zeros(m)
+        else:
+            a = basis.whiten(x)  # (m, n)
+            b = a @ a.T
+            b[np.diag_indices(m)] += 1.0  # B = I + A Aᵀ: eigenvalues >= 1, always factorisable
+            lb, info = lapack.dpotrf(b, lower=1, clean=1)
+            s_r, info_inv = lapack.dpotri(lb, lower=1)
+            if info != 0 or info_inv != 0:
+                raise GPNumericalError(f"factorising I + A Aᵀ failed (m = {m}, n = {n})")
+            s_r = np.tril(s_r) + np.tril(s_r, -1).T
+            u = a @ y / basis.sigma
+        c = s_r @ u
+        mean, var = np.empty(grid.shape[0]), np.empty(grid.shape[0])
+        for c0 in range(0, grid.shape[0], _GRID_CHUNK):
+            c1 = min(grid.shape[0], c0 + _GRID_CHUNK)
+            w = np.asarray(basis.w[:, c0:c1], dtype=np.float64)
+            mean[c0:c1] = w.T @ c
+            if lb is None:
+                var[c0:c1] = basis.resid[c0:c1] + np.einsum("ij,ij->j", w, w)
+            else:
+                v = solve_triangular(lb, w, lower=True, check_finite=False)
+                var[c0:c1] = basis.resid[c0:c1] + np.einsum("ij,ij->j", v, v)
+        return cls(basis, jitter, rows, n, s_r, u, c, mean, np.maximum(var, 0.0), dtype)
+
+    # -- state --------------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        return self._n
+
+    @property
+    def X_unit(self) -> np.ndarray:
+        return _read_only(self._rows.x[: self._n])
+
+    @property
+    def y(self) -> np.ndarray:
+        return _read_only(self._rows.y[: self._n])
+
+    @property
+    def hyper(self) -> Hyperparameters:
+        return self._basis.hyper
+
+    @property
+    def jitter(self) -> float:
+        return self._jitter
+
+    @property
+    def grid_unit(self) -> np.ndarray:
+        return self._basis.grid
+
+    @property
+    def inducing_unit(self) -> np.ndarray:
+        """The inducing points ``(m, 2)`` (read-only)."""
+        return _read_only(self._basis.z)
+
+    @property
+    def grid_mean(self) -> np.ndarray:
+        return self._mean
+
+    @property
+    def grid_var(self) -> np.ndarray:
+        return self._var
+
+    @property
+    def grid_dtype(self) -> type:
+        return self._dtype
+
+    def __repr__(self) -> str:
+        return (f"SparseGPMap(n={self._n}, m={self._basis.z.shape[0]}, "
+                f"M={self._basis.grid.shape[0]}, hyper={self.hyper})")
+
+    def _hs(self) -> np.ndarray:
+        """The rows ``H`` appended since ``S_r`` (t, m)."""
+        rows = self._rows
+        return rows.h[: self._n - rows.n0]
+
+    def _s_times(self, v: np.ndarray) -> np.ndarray:
+        """``S v`` for ``v (m, j)``, with ``S = S_r − Hsᵀ Hs``."""
+        hs = self._hs()
+        out = self._s_r @ v
+        if hs.shape[0]:
+            out -= hs.T @ (hs @ v)
+        return out
+
+    # -- updates ------------------------------------------------------------------------------
+    def add(self, X_unit: np.ndarray, y: np.ndarray) -> "SparseGPMap":
+        """The posterior after ``k`` more observations ``X_unit (k, 2)``, ``y (k,)``."""
+        x_new = _points("X_unit", X_unit)
+        y_new = np.asarray(y, dtype=np.float64).reshape(-1)
+        k = x_new.shape[0]
+        if y_new.shape != (k,):
+            raise GPInputError(f"expected y of shape ({k},) to match X_unit, got {np.shape(y)}")
+        if not np.all(np.isfinite(y_new)):
+            bad = int((~np.isfinite(y_new)).sum())
+            raise GPInputError(f"expected finite y, found {bad} non-finite values")
+        if k == 0:
+            return self
+        basis, n, rows = self._basis, self._n, self._rows
+        m = basis.z.shape[0]
+        if n > rows.n0 and n - rows.n0 + k > m // 4:  # fold the low-rank rows into S_r first
+            return self._folded().add(x_new, y_new)
+        a = basis.whiten(x_new)  # (m, k)
+        g = self._s_times(a)  # S a, one pass over S_r
+        c_mat = a.T @ g
+        c_mat[np.diag_indices(k)] += 1.0
+        r = np.linalg.cholesky(0.5 * (c_mat + c_mat.T))  # R Rᵀ = I + aᵀ S a
+        h = solve_triangular(r, g.T, lower=True, check_finite=False)  # (k, m): S a = hᵀ Rᵀ
+        u_new = self._u + a @ y_new / basis.sigma
+        # c' = S' u' = c + S a y/σ − hᵀ h u' = c + hᵀ γ, so the mean moves along the same rows
+        gamma = r.T @ y_new / basis.sigma - h @ u_new
+        c_new = self._c + h.T @ gamma
+        hw = rows_times(h.astype(self._dtype), basis.w)  # (k, M)
+        mean = self._mean + gamma @ hw
+        var = np.maximum(self._var - np.einsum("ij,ij->j", hw, hw), 0.0)
+        target = rows
+        if not rows.claim(n, k):
+            target = rows.copy_rows(n, max(2 * rows.x.shape[0], n + k))
+            target.n_used = n + k
+        target.x[n : n + k], target.y[n : n + k] = x_new, y_new
+        target.h[n - target.n0 : n - target.n0 + k] = h
+        return SparseGPMap(basis, self._jitter, target, n + k, self._s_r, u_new, c_new, mean,
+                           var, self._dtype)
+
+    def _folded(self) -> "SparseGPMap":
+        """The same posterior with ``S`` stored as a new ``S_r`` (no low-rank rows)."""
+        n, hs = self._n, self._hs()
+        s_r = self._s_r - hs.T @ hs
+        rows = _Rows(max(_MIN_CAPACITY, n + max(64, n // 2)), self._basis.z.shape[0], n)
+        rows.x[:n], rows.y[:n], rows.n_used = self._rows.x[:n], self._rows.y[:n], n
+        return SparseGPMap(self._basis, self._jitter, rows, n, s_r, self._u, self._c,
+                           self._mean, self._var, self._dtype)
+
+    def refit(self, hyper: Hyperparameters, *,
+              inducing_unit: np.ndarray | None = None) -> "SparseGPMap":
+        """The posterior of the same observations under ``hyper`` (and new inducing points)."""
+        z = self._basis.z if inducing_unit is None else _points("inducing_unit", inducing_unit)
+        n = self._n
+        return SparseGPMap._factorised(self._basis.grid, z.copy(), self._rows.x[:n].copy(),
+                                       self._rows.y[:n].copy(), hyper, self._jitter, self._dtype)
+
+    # -- queries ------------------------------------------------------------------------------
+    def _whitened_query(self, q: np.ndarray) -> np.ndarray:
+        b = self._basis
+        return _trsm_rows(b.lu, matern32_np(b.z, q, b.hyper.signal_var, b.hyper.lengthscale))
+
+    def predict(self, Q_unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and variance (>= 0) of the latent f at ``Q_unit (q, 2)``: two ``(q,)``."""
+        q = _points("Q_unit", Q_unit)
+        w = self._whitened_query(q)
+        sf2 = self.hyper.signal_var
+        var = sf2 - np.einsum("ij,ij->j", w, w) + np.einsum("ij,ij->j", w, self._s_times(w))
+        return w.T @ self._c, np.maximum(var, 0.0)
+
+    def covariance(self, Q_unit: np.ndarray) -> np.ndarray:
+        """Posterior covariance ``(q, q)`` of the latent f at ``Q_unit (q, 2)``."""
+        q = _points("Q_unit", Q_unit)
+        b = self._basis
+        w = self._whitened_query(q)
+        cov = matern32_np(q, q, b.hyper.signal_var, b.hyper.lengthscale) - w.T @ w
+        cov += w.T @ self._s_times(w)
+        cov = 0.5 * (cov + cov.T)
+        d = np.diag_indices(q.shape[0])
+        cov[d] = np.maximum(cov[d], 0.0)
+        return cov

@@ -1,0 +1,179 @@
+"""The sparse (VFE) GP map against a plain numpy reference and the exact GP; the exact/sparse switch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.mapping.gp import GPInputError, GPMap, Hyperparameters
+from agent.mapping.kernel import matern32_np
+from agent.mapping.scalable import ScalableGP, make_gp, rebase
+from agent.mapping.sparse import SparseGPMap, lattice_inducing
+
+JITTER = 1e-6
+
+
+def grid_points(cells: int) -> np.ndarray:
+    side = (np.arange(cells) + 0.5) / cells
+    gx, gy = np.meshgrid(side, side)
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+def vfe_ref(x, y, z, q, h: Hyperparameters):
+    """Titsias' VFE predictive written out: Σ = (Kuu + σ⁻² Kuf Kfu)⁻¹, mean and covariance at q."""
+    s2 = h.noise_var + JITTER
+    k = lambda a, b: matern32_np(a, b, h.signal_var, h.lengthscale)  # noqa: E731
+    kuu = k(z, z) + 1e-6 * h.signal_var * np.eye(len(z))
+    kuf, kqu = k(z, x), k(q, z)
+    sigma = np.linalg.inv(kuu + kuf @ kuf.T / s2)
+    mean = kqu @ sigma @ kuf @ y / s2
+    cov = k(q, q) - kqu @ np.linalg.solve(kuu, kqu.T) + kqu @ sigma @ kqu.T
+    return mean, cov
+
+
+def sample_gp(h: Hyperparameters, n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    x = rng.random((n, 2))
+    k = matern32_np(x, x, h.signal_var, h.lengthscale) + h.noise_var * np.eye(n)
+    return x, np.linalg.cholesky(k) @ rng.standard_normal(n)
+
+
+HYPER = Hyperparameters(signal_var=0.3, lengthscale=0.15, noise_var=0.02)
+
+
+@pytest.fixture(scope="module")
+def small():
+    grid = grid_points(12)
+    z = lattice_inducing(grid, (12, 12), HYPER.lengthscale)
+    x, y = sample_gp(HYPER, 60, seed=1)
+    return grid, z, x, y
+
+
+# -- inducing points --------------------------------------------------------------------------
+def test_lattice_spacing_cap_and_region():
+    grid = grid_points(64)  # cell 1/64
+    z = lattice_inducing(grid, (64, 64), 0.08)  # 0.5·ℓ = 0.04 → stride 2 → 32 × 32
+    assert z.shape == (1024, 2)
+    spacing = np.diff(np.unique(z[:, 0]))
+    np.testing.assert_allclose(spacing, 2 / 64)
+    assert spacing[0] <= 0.5 * 0.08
+    assert np.all(np.isin(z.round(12), grid.round(12)).all(axis=1))  # on grid centres
+    capped = lattice_inducing(grid, (64, 64), 0.08, max_points=300)  # stride 4 → 256
+    assert capped.shape[0] <= 300 and capped.shape[0] == 256
+    region = np.zeros((64, 64), bool)
+    region[:, :32] = True  # west half
+    west = lattice_inducing(grid, (64, 64), 0.08, region=region)
+    assert west.shape[0] == 512 and np.all(west[:, 0] < 0.5)
+    with pytest.raises(GPInputError, match="grid_shape"):
+        lattice_inducing(grid, (32, 64), 0.08)
+    with pytest.raises(GPInputError, match="region of shape"):
+        lattice_inducing(grid, (64, 64), 0.08, region=np.ones((8, 8), bool))
+
+
+# -- the posterior ----------------------------------------------------------------------------
+def test_incremental_sparse_posterior_matches_vfe_reference(small):
+    grid, z, x, y = small
+    sp = SparseGPMap.create(grid, HYPER, z, grid_dtype=np.float64)
+    assert sp.n == 0
+    np.testing.assert_allclose(sp.grid_mean, 0.0, atol=1e-12)
+    np.testing.assert_allclose(sp.grid_var, HYPER.signal_var, rtol=1e-9)
+    m = z.shape[0]
+    # blocks of 1, 3 and 7 points; past m/4 rank-k rows the factor is folded into S_r
+    cuts = [0, 1, 4, 11, 18, 25, 33, 40, 47, 54, 60]
+    assert cuts[-1] > m // 4
+    for lo, hi in zip(cuts, cuts[1:]):
+        sp = sp.add(x[lo:hi], y[lo:hi])
+        mean, cov = vfe_ref(x[:hi], y[:hi], z, grid, HYPER)
+        np.testing.assert_allclose(sp.grid_mean, mean, atol=1e-9)
+        np.testing.assert_allclose(sp.grid_var, np.diag(cov), atol=1e-9)
+    q = np.random.default_rng(2).random((9, 2))
+    mean, cov = vfe_ref(x, y, z, q, HYPER)
+    pm, pv = sp.predict(q)
+    np.testing.assert_allclose(pm, mean, atol=1e-9)
+    np.testing.assert_allclose(pv, np.diag(cov), atol=1e-9)
+    np.testing.assert_allclose(sp.covariance(q), cov, atol=1e-9)
+    # a refit from scratch gives the same map; the state is immutable
+    new = Hyperparameters(0.5, 0.1, 0.05)
+    refit = sp.refit(new)
+    mean_new, cov_new = vfe_ref(x, y, z, grid, new)
+    np.testing.assert_allclose(refit.grid_mean, mean_new, atol=1e-9)
+    np.testing.assert_allclose(refit.grid_var, np.diag(cov_new), atol=1e-9)
+    np.testing.assert_allclose(sp.grid_mean, vfe_ref(x, y, z, grid, HYPER)[0], atol=1e-9)
+    np.testing.assert_array_equal(refit.X_unit, x)
+    with pytest.raises(ValueError):
+        refit.grid_mean[0] = 1.0
+
+
+def test_branching_and_float32_storage(small):
+    grid, z, x, y = small
+    base = SparseGPMap.create(grid, HYPER, z, grid_dtype=np.float64).add(x[:20], y[:20])
+    a = base.add(x[20:30], y[20:30])
+    b = base.add(x[30:35], y[30:35])  # branches off base after a claimed its rows
+    np.testing.assert_allclose(b.grid_mean, vfe_ref(np.vstack([x[:20], x[30:35]]),
+                                                    np.concatenate([y[:20], y[30:35]]),
+                                                    z, grid, HYPER)[0], atol=1e-9)
+    np.testing.assert_allclose(a.grid_mean, vfe_ref(x[:30], y[:30], z, grid, HYPER)[0], atol=1e-9)
+    assert base.n == 20 and a.n == 30 and b.n == 25
+    f32 = SparseGPMap.create(grid, HYPER, z, grid_dtype=np.float32)
+    for i in range(0, 60, 6):
+        f32 = f32.add(x[i : i + 6], y[i : i + 6])
+    ref_mean, ref_cov = vfe_ref(x, y, z, grid, HYPER)
+    assert f32.grid_dtype is np.float32
+    np.testing.assert_allclose(f32.grid_mean, ref_mean, atol=1e-5)
+    np.testing.assert_allclose(f32.grid_var, np.diag(ref_cov), atol=1e-5)
+
+
+def test_sparse_map_matches_the_exact_gp_at_moderate_n():
+    """N = 400 from a known GP, 48 × 48 grid, inducing spacing ½ℓ (576 points).
+
+    Tolerances (fractions of the prior σf and σf²): mean RMS 0.07, max 0.35; variance RMS 0.03,
+    max 0.15. Measured: 0.047-0.053 / 0.24-0.30 and 0.020-0.022 / 0.11-0.12 over three seeds.
+    """
+    h = Hyperparameters(signal_var=0.3, lengthscale=0.08, noise_var=0.02)
+    grid = grid_points(48)
+    x, y = sample_gp(h, 400, seed=0)
+    z = lattice_inducing(grid, (48, 48), h.lengthscale)
+    assert z.shape[0] == 576
+    sparse = SparseGPMap.fit(grid, h, z, x, y)
+    exact = GPMap.create(grid, h).add(x, y)
+    sd = np.sqrt(h.signal_var)
+    dm, dv = sparse.grid_mean - exact.grid_mean, sparse.grid_var - exact.grid_var
+    assert np.sqrt(np.mean(dm**2)) < 0.07 * sd and np.max(np.abs(dm)) < 0.35 * sd
+    assert np.sqrt(np.mean(dv**2)) < 0.03 * h.signal_var
+    assert np.max(np.abs(dv)) < 0.15 * h.signal_var
+
+
+# -- the switch -------------------------------------------------------------------------------
+def test_scalable_gp_switches_at_refit_and_rebases(small):
+    grid, _, x, y = small
+    gp = make_gp(grid, HYPER, sparse_above=30, grid_shape=(12, 12), grid_dtype=np.float64)
+    assert isinstance(gp, ScalableGP) and not gp.is_sparse
+    gp = gp.add(x[:40], y[:40])
+    assert not gp.is_sparse and gp.n == 40  # add keeps the representation...
+    snapshot = gp
+    gp = gp.add(x[40:50], y[40:50])
+    refitted = snapshot.refit(HYPER)  # ...refit chooses by n
+    assert refitted.is_sparse and refitted.n == 40
+    z = refitted.impl.inducing_unit
+    np.testing.assert_allclose(refitted.grid_mean, vfe_ref(x[:40], y[:40], z, grid, HYPER)[0],
+                               atol=1e-9)
+    rebased = rebase(refitted, gp)
+    assert rebased.is_sparse and rebased.n == 50
+    np.testing.assert_allclose(rebased.grid_mean, vfe_ref(x[:50], y[:50], z, grid, HYPER)[0],
+                               atol=1e-9)
+    np.testing.assert_array_equal(rebased.X_unit, x[:50])
+    with pytest.raises(GPInputError, match="first ones"):
+        rebase(gp.add(x[:1], y[:1]).refit(HYPER), snapshot)
+    # past 2·sparse_above an exact map goes sparse at once; a refit below the limit goes exact
+    big = make_gp(grid, HYPER, sparse_above=10, grid_shape=(12, 12)).add(x[:25], y[:25])
+    assert big.is_sparse
+    small_gp = make_gp(grid, HYPER, sparse_above=100, grid_shape=(12, 12)).add(x, y)
+    assert not small_gp.is_sparse and not small_gp.refit(HYPER).is_sparse
+    exact_again = ScalableGP(refitted.impl, make_gp(grid, HYPER).policy).refit(HYPER)
+    assert not exact_again.is_sparse
+    np.testing.assert_allclose(exact_again.grid_mean, GPMap.create(grid, HYPER).add(
+        x[:40], y[:40]).grid_mean, atol=1e-5)
+    with pytest.raises(ValueError, match="grid_shape"):
+        make_gp(grid, HYPER, sparse_above=10)
+    with pytest.raises(GPInputError, match="grid_shape"):
+        make_gp(grid, HYPER, sparse_above=10, grid_shape=(10, 10))
