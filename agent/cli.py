@@ -1,7 +1,8 @@
-"""``weedmap-agent``: fly a mission, check a mission file.
+"""``weedmap-agent``: fly a mission, check a mission file, run the MAVLink simulator.
 
 This is the composition root: it reads the mission, builds the world it flies in (the built-in
-simulator unless told otherwise), runs the loop and writes the run directory.
+simulator unless a MAVLink autopilot is named with ``--connect`` or ``autopilot.connect``), runs
+the loop and writes the run directory.
 """
 
 from __future__ import annotations
@@ -9,15 +10,25 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import dataclasses
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from agent.camera.frame import footprint_side_m
+from agent.autopilot.base import AutopilotError
 from agent.config import ConfigError, MissionConfig, load_mission
+
+if TYPE_CHECKING:
+    from agent.area import MissionArea
+    from agent.autopilot.base import Autopilot
+    from agent.autopilot.mavlink import MavlinkOptions
+    from agent.geo import AtHome, GeoFrame
 
 console = Console(stderr=True)
 
@@ -26,10 +37,65 @@ def _load(path: str | None) -> MissionConfig:
     return load_mission(Path(path) if path else None)
 
 
+def placement(mission: MissionConfig, area: MissionArea) -> GeoFrame | AtHome:
+    """Where the mission's field is on Earth: at the vehicle's home (the start point is home) or
+    with field (0, 0) at ``autopilot.origin``."""
+    from agent.geo import AtHome, GeoFrame
+
+    a = mission.autopilot
+    if a.placement == "origin":
+        assert a.origin is not None
+        return GeoFrame(a.origin.lat_deg, a.origin.lon_deg, a.origin.alt_m, a.heading_deg)
+    return AtHome(area.start_m, a.heading_deg)
+
+
+def mission_autopilot(
+    mission: MissionConfig, area: MissionArea, *, options: MavlinkOptions | None = None,
+    on_status: Callable[[str], None] | None = None,
+) -> Autopilot:
+    """The (unconnected) MAVLink backend the mission's ``autopilot`` section names; ``options``
+    overrides the defaults of the waits (the section's ids, speed, end action and heartbeat
+    timeout always apply). The geofence is the loop's, not the backend's: one check, in one place."""
+    from agent.autopilot.connect_string import open_autopilot
+    from agent.autopilot.mavlink import MavlinkOptions
+
+    a = mission.autopilot
+    if a.connect is None:
+        raise ConfigError(["autopilot.connect: no connection string (give one, or --connect)"])
+    opts = dataclasses.replace(
+        options if options is not None else MavlinkOptions(),
+        system_id=a.system_id, component_id=a.component_id, speed_m_s=mission.vehicle.speed_m_s,
+        finish=a.end_action, heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
+    )
+    return open_autopilot(
+        a.connect, placement=placement(mission, area), backend=a.backend, signing_key_file=a.signing_key_file,
+        options=opts, on_status=on_status,
+    )
+
+
+def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> MissionConfig:
+    """The mission with ``--connect`` / ``--backend`` folded into its ``autopilot`` section."""
+    from agent.autopilot.endpoint import EndpointError, parse_endpoint
+
+    update = {}
+    if getattr(args, "connect", None):
+        update["connect"] = args.connect
+    if getattr(args, "backend", None):
+        update["backend"] = args.backend
+    if update:
+        mission = mission.model_copy(update={"autopilot": mission.autopilot.model_copy(update=update)})
+    if mission.autopilot.connect is not None:
+        try:
+            parse_endpoint(mission.autopilot.connect)
+        except EndpointError as exc:
+            raise ConfigError([f"autopilot.connect: {exc}"]) from None
+    return mission
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     from sim.world import build_world
 
-    mission = _load(args.mission)
+    mission = _with_connection(_load(args.mission), args)
     world = build_world(mission)
     a = world.area
     console.print(
@@ -37,6 +103,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         f"{int(a.field_mask.sum())} of {a.grid.size} grid cells in the field, start at "
         f"({a.start_m[0]:.1f}, {a.start_m[1]:.1f}) m, planner {mission.planner.kind}, "
         f"budget {mission.budget_s:.0f} s ({mission.accounting})"
+        + (f", autopilot {mission.autopilot.connect} ({mission.autopilot.backend})" if mission.autopilot.connect else "")
     )
     return 0
 
@@ -61,13 +128,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     from agent.journal import Journal
     from agent.loop import fly_mission
     from agent.report import summarize, write_outputs
-    from sim.world import build_world, field_preview, simulated_flight
+    from sim.world import autopilot_flight, build_world, field_preview, simulated_flight
 
-    mission = _load(args.mission)
+    mission = _with_connection(_load(args.mission), args)
     if args.output_dir:
         mission = mission.model_copy(update={"output_dir": Path(args.output_dir).resolve()})
     world = build_world(mission)
-    flight = simulated_flight(mission, world)
+    if mission.autopilot.connect is not None:
+        on_status = lambda text: console.print(f"[cyan]autopilot[/cyan] {text}")  # noqa: E731
+        flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=on_status))
+        console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
+    else:
+        flight = simulated_flight(mission, world)
     journal = Journal.create(mission.output_dir, name=mission.name)
     journal.write_mission(mission.to_yaml())
     console.print(f"run directory: {journal.path}")
@@ -86,11 +158,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         weed = "-" if m.weed_coverage_pct is None else f"{m.weed_coverage_pct:5.1f} %"
         progress.update(task, completed=min(m.budget_used_s, mission.budget_s), weed=weed)
 
+    def on_event(event) -> None:
+        console.print(f"[yellow]{event.kind}[/yellow] at {event.time_s:.0f} s: {event.message}")
+
     try:
         with progress:
             result = asyncio.run(fly_mission(
                 mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
-                truth=world.truth, journal=journal, on_step=on_step,
+                truth=world.truth, journal=journal, on_step=on_step, on_event=on_event,
             ))
     finally:
         journal.close()
@@ -106,6 +181,50 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _home(text: str) -> tuple[float, float, float]:
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT (degrees, degrees, metres AMSL), got {text!r}") from None
+    if not (-90 < lat < 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"latitude must be in (-90, 90) and longitude in [-180, 180], got {text!r}")
+    return lat, lon, alt
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from agent.autopilot.endpoint import EndpointError, parse_endpoint
+    from agent.geo import GeoFrame
+    from sim.mavlink_vehicle import serve
+    from sim.world import build_world
+
+    listen = args.listen or ["udpout:127.0.0.1:14550"]
+    try:
+        for url in listen:
+            parse_endpoint(url)
+    except EndpointError as exc:
+        raise ConfigError([f"--listen: {exc}"]) from None
+    lat, lon, alt = args.home if args.home else (-35.363262, 149.165237, 584.0)  # ArduPilot SITL's CMAC
+    where = "--home" if args.home else "ArduPilot SITL's default home"
+    if args.field:
+        mission = _load(args.field)
+        if mission.autopilot.placement == "origin":  # boot at the mission's start point on Earth
+            o = mission.autopilot.origin
+            assert o is not None
+            start = build_world(mission).area.start_m
+            geo = GeoFrame(o.lat_deg, o.lon_deg, o.alt_m, mission.autopilot.heading_deg)
+            lat, lon = (float(v) for v in geo.field_to_wgs84(*start))
+            alt, where = o.alt_m, f"the start point of {args.field}"
+    console.print(
+        f"MAVLink simulator ({args.flavour} conventions) on {', '.join(listen)} at x{args.speedup:g}, home "
+        f"{lat:.7f}, {lon:.7f}, {alt:.1f} m AMSL ({where}); Ctrl-C to stop"
+    )
+    try:
+        asyncio.run(serve(listen, speedup=args.speedup, home_lat_deg=lat, home_lon_deg=lon, home_alt_m=alt, flavour=args.flavour))
+    except KeyboardInterrupt:
+        console.print("simulator stopped")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="weedmap-agent", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -113,10 +232,24 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("mission", nargs="?", help="mission YAML file")
     run.add_argument("--output-dir", help="where run directories go (overrides output_dir)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--connect", metavar="URL", help="fly a MAVLink autopilot: udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
+                     "serial:/dev/ttyACM0:921600 (overrides autopilot.connect)")
+    run.add_argument("--backend", choices=["pymavlink", "mavsdk"], help="MAVLink backend (overrides autopilot.backend)")
     run.set_defaults(func=cmd_run)
     val = sub.add_parser("validate", help="check a mission file without flying")
     val.add_argument("mission", help="mission YAML file")
     val.set_defaults(func=cmd_validate)
+    sim = sub.add_parser("sim", help="run the MAVLink simulator (the kinematic vehicle behind a MAVLink endpoint) until Ctrl-C")
+    sim.add_argument("--listen", action="append", metavar="URL",
+                     help="endpoint to serve, repeatable (default udpout:127.0.0.1:14550, where the agent listens)")
+    sim.add_argument("--speedup", type=float, default=1.0, help="vehicle clock / wall clock (default 1)")
+    sim.add_argument("--home", type=_home, metavar="LAT,LON,ALT", help="home position (default ArduPilot SITL's)")
+    sim.add_argument("--field", metavar="MISSION.yaml", help="boot at that mission's start point (when it places its field by origin)")
+    sim.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot", help="autopilot conventions (default ardupilot)")
+    sim.set_defaults(func=cmd_sim)
+    from sim.evaluation_cli import register
+
+    register(sub)
     return parser
 
 
@@ -128,9 +261,26 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         console.print(f"[red]error[/red] {exc}")
         return 2
+    except AutopilotError as exc:
+        console.print(f"[red]autopilot error[/red] {exc}")
+        return 3
+    except BaseExceptionGroup as group:  # from the mission's task group
+        leaves = _leaves(group)
+        if not all(isinstance(e, AutopilotError) for e in leaves):
+            raise
+        for exc in leaves:
+            console.print(f"[red]autopilot error[/red] {exc}")
+        return 3
     except KeyboardInterrupt:
         console.print("interrupted; the run directory keeps every step logged so far")
         return 130
+
+
+def _leaves(group: BaseExceptionGroup) -> list[BaseException]:
+    out: list[BaseException] = []
+    for exc in group.exceptions:
+        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
+    return out
 
 
 if __name__ == "__main__":

@@ -2,6 +2,10 @@
 
 ``build_world`` turns a validated mission into everything the loop needs to fly it on the
 in-process simulator, and checks what only the field can tell (the start inside the field).
+``autopilot_flight`` flies the same world through any ``Autopilot`` (the MAVLink simulator,
+ArduPilot or PX4 SITL): the camera is still the simulated orthomosaic camera over the field, posed
+by the autopilot's latest telemetry (already in the field frame), and the ground truth for the
+metrics still comes from the field.
 """
 
 from __future__ import annotations
@@ -11,8 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.area import MissionArea
+from agent.autopilot.base import Autopilot, VehicleState
 from agent.autopilot.inprocess import InProcessAutopilot
-from agent.camera.frame import footprint_side_m
+from agent.camera.frame import Frame, FrameError, footprint_side_m
 from agent.config import ConfigError, MissionConfig
 from agent.mapping.grid import Grid
 from agent.metrics import GroundTruth
@@ -98,6 +103,52 @@ def simulated_flight(mission: MissionConfig, world: World) -> SimulatedFlight:
         resolution_px=mission.camera.resolution_px,
     )
     return SimulatedFlight(world=world, vehicle=vehicle, autopilot=InProcessAutopilot(vehicle), camera=camera)
+
+
+class TelemetryCamera:
+    """The simulated camera over ``field``, posed at each capture by ``autopilot.state()``.
+
+    A frame needs a fresh pose: while the autopilot's link is down the capture raises
+    ``FrameError`` (the loop skips the frame). ``frames_captured`` counts the frames returned.
+    """
+
+    def __init__(self, field: Field, autopilot: Autopilot, *, fov_deg: float, resolution_px: int | None = None) -> None:
+        self._autopilot = autopilot
+        self._state: VehicleState | None = None
+        self._camera = SimulatedCamera(field, self._pose, fov_deg=fov_deg, resolution_px=resolution_px)
+        self.frames_captured = 0
+
+    def _pose(self) -> tuple[float, float, float, float]:
+        s = self._state
+        if s is None:
+            raise FrameError("no pose yet: capture() asks the autopilot first")
+        return (s.x_m, s.y_m, s.alt_m, s.time_s)
+
+    @property
+    def fov_deg(self) -> float:
+        return self._camera.fov_deg
+
+    async def capture(self) -> Frame:
+        state = await self._autopilot.state()
+        if not state.link_ok:
+            raise FrameError("no telemetry from the autopilot: the camera's pose is unknown")
+        self._state = state
+        frame = await self._camera.capture()
+        self.frames_captured += 1
+        return frame
+
+
+@dataclass(frozen=True)
+class AutopilotFlight:
+    world: World
+    autopilot: Autopilot
+    camera: TelemetryCamera
+
+
+def autopilot_flight(mission: MissionConfig, world: World, autopilot: Autopilot) -> AutopilotFlight:
+    """The mission's world flown through ``autopilot``, with the telemetry-posed camera."""
+    camera = TelemetryCamera(world.field, autopilot, fov_deg=mission.camera.fov_deg, resolution_px=mission.camera.resolution_px)
+    return AutopilotFlight(world=world, autopilot=autopilot, camera=camera)
 
 
 def field_preview(field: Field, *, max_px: int = 900) -> np.ndarray:

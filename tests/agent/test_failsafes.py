@@ -1,0 +1,206 @@
+"""The loop's failsafes and manners, each fault injected into the MAVLink simulator over loopback
+UDP while a real mission flies (20x speed-up: a 120 s mission takes about 6 wall seconds)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+import yaml
+from mavlink_harness import SMALL, SPEEDUP, fly_over_mavlink, free_udp_port, setpoints, wait_until
+
+from agent.autopilot.codec import mavlink2 as m2
+from agent.autopilot.commands import CommandRefusedError
+from agent.cli import main
+from agent.geo import Geofence
+
+
+def landed_at_start(flown) -> bool:
+    x, y, z = flown.server.sim.vehicle.position_m  # east/north of home, and home is the start point
+    return not flown.server.sim.armed and z == 0.0 and math.hypot(x, y) < 0.1
+
+
+def assert_nothing_lost(flown) -> None:
+    """Every frame the camera took is in the journal and in the GP."""
+    n_frames = flown.flight.camera.frames_captured
+    assert n_frames > 0
+    assert flown.observations == n_frames * flown.mission.camera.cells_per_side**2 == flown.result.state.gp.n
+
+
+def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:
+    drop: dict[str, float] = {}
+
+    async def during(server, flight, steps, events) -> None:
+        await wait_until(lambda: len(steps) >= 8)
+        drop["frames"] = flight.camera.frames_captured
+        server.sim.drop_link(5.0 * SPEEDUP)  # 5 wall seconds, 100 vehicle seconds
+
+    data = {**SMALL, "budget_s": 200.0, "failsafe": {"heartbeat_timeout_s": 1.0}}
+    flown = asyncio.run(fly_over_mavlink(data, tmp_path, during=during))
+    kinds = [e.kind for e in flown.events]
+    assert "link lost" in kinds and "link back" in kinds and kinds.index("link lost") < kinds.index("link back")
+    # Nothing was decided, sent or captured between losing the link and getting it back.
+    i_lost = next(i for i, r in enumerate(flown.records) if r.get("event") == "link lost")
+    i_back = next(i for i, r in enumerate(flown.records) if r.get("event") == "link back")
+    assert i_back == i_lost + 1
+    back = flown.events[kinds.index("link back")]
+    assert back.time_s - flown.events[kinds.index("link lost")].time_s >= 0.0
+    assert_nothing_lost(flown)
+    assert flown.flight.camera.frames_captured > drop["frames"] + 3  # it flew on afterwards
+    assert flown.result.stop_reason in ("budget", "return reserve")
+    assert flown.records[i_back + 1].get("note") == "resumed after link loss"
+    assert landed_at_start(flown)
+
+
+def test_link_lost_for_good_ends_the_mission_without_commanding(tmp_path) -> None:
+    async def during(server, flight, steps, events) -> None:
+        await wait_until(lambda: len(steps) >= 5)
+        server.sim.drop_link(4.0 * SPEEDUP)
+
+    data = {**SMALL, "failsafe": {"heartbeat_timeout_s": 0.5, "link_lost_give_up_s": 1.0}}
+    flown = asyncio.run(fly_over_mavlink(data, tmp_path, during=during))
+    assert flown.result.stop_reason == "link lost"
+    kinds = [e.kind for e in flown.events]
+    assert kinds[-3:] == ["link lost", "link given up", "no return commanded"]
+    assert "autopilot's own failsafe" in flown.events[-1].message
+    assert not any(t == "COMMAND_LONG" and c == m2.MAV_CMD_DO_SET_MODE for t, c in flown.server.sim.commands_seen[-3:])
+    assert_nothing_lost(flown)
+
+
+def test_pilot_takes_over_and_hands_back(tmp_path) -> None:
+    seen: dict[str, int] = {}
+
+    async def during(server, flight, steps, events) -> None:
+        await wait_until(lambda: len(steps) >= 6)
+        server.sim.pilot_mode("LOITER")
+        await wait_until(lambda: any(e.kind == "pilot override" for e in events))
+        seen["at_override"] = setpoints(server)
+        await asyncio.sleep(1.0)  # 20 vehicle seconds in LOITER
+        seen["before_guided"] = setpoints(server)
+        seen["steps"] = len(steps)
+        server.sim.pilot_mode("GUIDED")
+
+    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, during=during))
+    assert seen["before_guided"] == seen["at_override"]  # not one waypoint while the pilot had it
+    assert setpoints(flown.server) > seen["before_guided"]  # and on it went once GUIDED was back
+    assert len(flown.result.steps) > seen["steps"] + 3
+    kinds = [e.kind for e in flown.events]
+    assert kinds.index("pilot override") < kinds.index("control back")
+    assert flown.result.stop_reason in ("budget", "return reserve")
+    assert_nothing_lost(flown)
+    assert landed_at_start(flown)
+
+
+def test_pilot_takes_over_and_the_policy_says_end(tmp_path) -> None:
+    async def during(server, flight, steps, events) -> None:
+        await wait_until(lambda: len(steps) >= 4)
+        server.sim.pilot_mode("LOITER")
+
+    data = {**SMALL, "failsafe": {"on_pilot_override": "end"}}
+    flown = asyncio.run(fly_over_mavlink(data, tmp_path, during=during))
+    assert flown.result.stop_reason == "pilot override"
+    assert flown.events[-1].kind == "no return commanded"
+    # The agent left the vehicle to the pilot: still in LOITER, in the air, no mode change asked for.
+    assert flown.server.sim.mode == "LOITER" and flown.server.sim.armed and flown.server.sim.alt_m > 6.0
+    after = flown.server.sim.commands_seen[-3:]
+    assert not any(c == m2.MAV_CMD_DO_SET_MODE for _, c in after)
+    assert_nothing_lost(flown)
+
+
+def test_arming_refused_for_10_s_then_armed(tmp_path) -> None:
+    flown = asyncio.run(fly_over_mavlink({**SMALL, "budget_s": 60.0}, tmp_path, prearm_s=10.0))
+    refusals = [s for s in flown.statuses if s.startswith("arming refused (PreArm: Need Position Estimate)")]
+    assert len(refusals) >= 2
+    first = flown.result.steps[0]
+    assert first.time_s >= 10.0 + 7.0 - 0.1  # armed after 10 s, then climbed 7 m at 1 m/s
+    assert len(flown.result.steps) >= 5 and flown.result.stop_reason in ("budget", "return reserve")
+    assert landed_at_start(flown)
+
+
+def test_takeoff_refused_is_a_clear_error_and_nothing_flies(tmp_path) -> None:
+    seen = {}
+
+    def setup(server, flight) -> None:
+        server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
+        seen.update(server=server, flight=flight)
+
+    with pytest.raises(CommandRefusedError, match="Takeoff: rejected by the test") as info:
+        asyncio.run(fly_over_mavlink(SMALL, tmp_path, setup=setup))
+    assert info.value.command == m2.MAV_CMD_NAV_TAKEOFF and info.value.result == m2.MAV_RESULT_DENIED
+    server, flight = seen["server"], seen["flight"]
+    assert server.sim.alt_m == 0.0 and setpoints(server) == 0 and flight.camera.frames_captured == 0
+    (run,) = tmp_path.glob("*-mavlink")
+    assert (run / "log.jsonl").read_text() == ""
+
+
+def test_takeoff_refused_through_the_cli(tmp_path, capsys) -> None:
+    from sim.mavlink_vehicle import MavlinkVehicleServer
+
+    port = free_udp_port()
+    mission = tmp_path / "mission.yaml"
+    mission.write_text(yaml.safe_dump({**SMALL, "budget_s": 30.0}))
+
+    async def run() -> int:
+        async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=SPEEDUP, prearm_s=0.0, gps_lock_s=0.0) as server:
+            server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
+            return await asyncio.to_thread(
+                main, ["run", str(mission), "--connect", f"udpin:127.0.0.1:{port}", "--output-dir", str(tmp_path / "runs"), "--quiet"]
+            )
+
+    assert asyncio.run(run()) == 3
+    err = capsys.readouterr().err
+    assert "autopilot error" in err and "Takeoff: rejected by the test" in err and "Traceback" not in err
+
+
+def test_garbage_and_truncated_bytes_on_the_link(tmp_path) -> None:
+    async def during(server, flight, steps, events) -> None:
+        hb = server.sim.heartbeat().pack(m2.MAVLink(None, srcSystem=1, srcComponent=1))
+        while True:
+            server.send_raw(b"\x00\x01garbage\xff" * 3)
+            server.send_raw(hb[:7])  # a datagram ending inside a frame
+            server.send_raw(bytes(range(256)))
+            await asyncio.sleep(0.02)
+
+    flown = asyncio.run(fly_over_mavlink({**SMALL, "budget_s": 60.0}, tmp_path, during=during))
+    c = flown.flight.autopilot.link.codec.counters
+    assert c.bad_data >= 100 and c.truncated >= 100
+    assert flown.result.stop_reason in ("budget", "return reserve") and not flown.events
+    assert flown.result.steps[-1].weed_coverage_pct > 0
+    assert_nothing_lost(flown)
+    assert landed_at_start(flown)
+
+
+def test_waypoints_outside_the_geofence_are_never_sent(tmp_path) -> None:
+    # The fence keeps the western 16 m of the 30 m field; the planner wants the east too.
+    polygon = [[0.0, 0.0], [16.0, 0.0], [16.0, 30.0], [0.0, 30.0]]
+    data = {**SMALL, "vehicle": {"start_m": [8.0, 15.0]},
+            "failsafe": {"fence_polygon_m": polygon, "geofence_margin_m": 0.5}}
+    flown = asyncio.run(fly_over_mavlink(data, tmp_path))
+    fence = Geofence(tuple(map(tuple, polygon)), margin_m=0.5)
+    blocked = flown.journal_events("waypoint blocked")
+    assert blocked, "the planner never proposed a waypoint outside the fence"
+    assert all(not fence.contains(*r["waypoint_m"], 7.0) for r in blocked)
+    # What reached the vehicle: every target inside the fence (simulator east/north of home = start).
+    sent = np.asarray(flown.server.sim.setpoints)
+    assert len(sent) > 10
+    field_xy = sent[:, :2] + np.asarray([8.0, 15.0])
+    assert all(fence.contains(x, y, 7.0) for x, y in field_xy)
+    assert np.allclose(sent[:, 2], 7.0, atol=0.01)
+    for r in blocked:
+        assert np.min(np.hypot(*(field_xy - np.asarray(r["waypoint_m"])).T)) > 0.5
+    assert flown.result.stop_reason in ("budget", "return reserve")
+    assert_nothing_lost(flown)
+
+
+def test_battery_reserve_returns_to_launch(tmp_path) -> None:
+    # 1 % of battery per armed second: the 40 % reserve is reached 60 s after arming.
+    data = {**SMALL, "failsafe": {"battery_reserve_pct": 40.0}}
+    flown = asyncio.run(fly_over_mavlink(data, tmp_path, battery_capacity_s=100.0))
+    assert flown.result.stop_reason == "battery reserve"
+    assert flown.events[-1].kind == "battery reserve"
+    assert 55.0 < flown.result.steps[-1].budget_used_s < 65.0 < flown.mission.budget_s
+    assert ("COMMAND_LONG", m2.MAV_CMD_DO_SET_MODE) in flown.server.sim.commands_seen[-4:]  # RTL
+    assert landed_at_start(flown)
+    assert_nothing_lost(flown)

@@ -1,0 +1,149 @@
+"""The same mission flown in-process and over MAVLink (pymavlink and MAVSDK) against the MAVLink
+simulator on loopback UDP at 20x, with a ground station watching; and the CLI's ``sim`` and
+``run --connect`` together.
+
+How "the same coverage" is judged: over MAVLink the mission clock is the vehicle's, so at 20x each
+step's compute (~15 ms here, more on a loaded machine) and command latency cost ~0.3-0.8 vehicle
+seconds of hover that the in-process clock never sees, and a 120 s mission takes 10-30 % fewer
+frames. The comparison is therefore at equal frames: after the MAVLink run's last frame, its weed
+and map coverage must match the in-process run's after the same number of frames within
+TOLERANCE_PCT points. The loop plans from the waypoint it arrived at, so both runs fly the same
+path (measured difference: 0.02 points) until the planner meets a near-tie (utilities within
+~1e-3) that the telemetry's millimetre offsets break the other way; in the runs where that came
+early the difference was up to 8 points.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mavlink_harness import SMALL, fly_over_mavlink, free_udp_port
+from pymavlink import mavutil
+
+from agent.autopilot.codec import mavlink2 as m2
+from agent.cli import main
+from agent.config import parse_mission
+from agent.journal import read_log
+from agent.loop import fly_mission
+from sim.world import build_world, simulated_flight
+
+TOLERANCE_PCT = 10.0
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def in_process():
+    """The reference: the same mission on the in-process simulator (this also warms JAX up)."""
+    mission = parse_mission(SMALL)
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    return asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth))
+
+
+def check_against_reference(flown, reference) -> None:
+    result, ref = flown.result, reference
+    assert result.stop_reason in ("budget", "return reserve")
+    assert result.budget_used_s <= flown.mission.budget_s + 2.0
+    n = min(len(result.steps), len(ref.steps))
+    same_frames = ref.steps[n - 1]
+    assert abs(result.steps[n - 1].weed_coverage_pct - same_frames.weed_coverage_pct) <= TOLERANCE_PCT
+    assert abs(result.steps[n - 1].map_coverage_pct - same_frames.map_coverage_pct) <= TOLERANCE_PCT
+    assert len(result.steps) >= 0.5 * len(ref.steps)  # the vehicle-clock cost of compute stays moderate
+    print(f"\nweed coverage over MAVLink {result.steps[-1].weed_coverage_pct:.1f} % after {len(result.steps)} frames; "
+          f"in-process {same_frames.weed_coverage_pct:.1f} % after as many, {ref.steps[-1].weed_coverage_pct:.1f} % "
+          f"after all its {len(ref.steps)}")
+    # Every frame is in the journal; coverage only grows; the path stays in the field.
+    assert flown.observations == flown.flight.camera.frames_captured == result.state.gp.n
+    w = [s.weed_coverage_pct for s in result.steps]
+    assert all(b >= a for a, b in zip(w, w[1:]))
+    assert flown.world.area.contains(result.trajectory_m).all()
+    # The geo chain, both ways: what the vehicle was told (its east/north of home, home = start)
+    # is what the planner chose, and the frames were taken where the vehicle was.
+    start = np.asarray(flown.world.area.start_m)
+    planned = np.asarray([r["next_waypoint_m"] for r in flown.records if "next_waypoint_m" in r])
+    flown_to = np.asarray([p[:2] for p in flown.server.sim.setpoints]) + start
+    assert len(planned) == len(result.steps) - 1
+    dist = np.hypot(*(flown_to[:, None, :] - planned[None, :, :]).transpose(2, 0, 1))
+    assert dist.min(axis=1).max() < 0.02  # every target sent is a planned waypoint (to 2 cm)
+    positions = np.asarray([[s.x_m, s.y_m] for s in result.steps[1:]])
+    assert np.abs(positions - planned[: len(positions)]).max() < 0.06  # arrived within the tolerance
+    x, y, z = flown.server.sim.vehicle.position_m
+    assert not flown.server.sim.armed and z == 0.0 and math.hypot(x, y) < 0.1  # home, landed
+
+
+def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_process, tmp_path) -> None:
+    gcs_port = free_udp_port()
+    heard: dict[str, list] = {"heartbeats": [], "positions": []}
+
+    async def ground_station(server, flight, steps, events) -> None:
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+        try:
+            while True:
+                gcs.mav.heartbeat_send(m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                while (msg := gcs.recv_match(blocking=False)) is not None:
+                    if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1:
+                        heard["heartbeats"].append((time.monotonic(), int(msg.custom_mode), int(msg.base_mode)))
+                    elif msg.get_type() == "GLOBAL_POSITION_INT":
+                        heard["positions"].append((msg.time_boot_ms, msg.lat, msg.lon, msg.relative_alt))
+                await asyncio.sleep(0.01)
+        finally:
+            gcs.close()
+
+    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, during=ground_station, extra_listen=(f"udpin:127.0.0.1:{gcs_port}",)))
+    check_against_reference(flown, in_process)
+    # The ground station saw the vehicle throughout: 1 Hz heartbeats of vehicle time (20 Hz wall)
+    # with no gap over half a wall second, GUIDED (4) and RTL (6), and its positions to touchdown.
+    beats = heard["heartbeats"]
+    flown_s = flown.result.budget_used_s
+    assert len(beats) >= 0.8 * flown_s
+    assert {4, 6} <= {mode for _, mode, _ in beats}
+    gaps = np.diff([t for t, _, _ in beats])
+    assert gaps.max() < 0.5, gaps.max()
+    boot_ms = np.asarray([p[0] for p in heard["positions"]])
+    assert heard["positions"][-1][3] == 0 and len(boot_ms) > 2 * flown_s
+    assert np.diff(boot_ms).max() < 2000, np.diff(boot_ms).max()  # never 2 vehicle seconds without a position
+
+
+def test_mavsdk_mission_matches_in_process(in_process, tmp_path) -> None:
+    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, backend="mavsdk"))
+    check_against_reference(flown, in_process)
+    assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in flown.server.sim.commands_seen  # MAVSDK's goto_location
+
+
+def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
+    port = free_udp_port()
+    mission = tmp_path / "mission.yaml"
+    mission.write_text(yaml.safe_dump({**SMALL, "budget_s": 60.0}))
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "agent.cli", "sim", "--listen", f"udpout:127.0.0.1:{port}", "--speedup", "20", "--home", "47.3977,8.5456,488"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    try:
+        code = main(["run", str(mission), "--connect", f"udpin:127.0.0.1:{port}", "--output-dir", str(tmp_path / "runs"), "--quiet"])
+    finally:
+        sim.send_signal(signal.SIGINT)
+        out, err = sim.communicate(timeout=20)
+    assert code == 0
+    (run,) = (tmp_path / "runs").iterdir()
+    records = read_log(run / "log.jsonl")
+    resolved = yaml.safe_load((run / "mission.yaml").read_text())
+    assert resolved["autopilot"]["connect"] == f"udpin:127.0.0.1:{port}"
+    assert len(records) >= 10 and (run / "summary.json").is_file()
+    cli_err = capsys.readouterr().err
+    assert "flying over MAVLink (pymavlink)" in cli_err and "home 47.39770" in cli_err and "landed and disarmed" in cli_err
+    assert sim.returncode == 0 and "simulator stopped" in err and "at x20" in err, (out, err)
+
+
+def test_sim_refuses_a_bad_endpoint(capsys) -> None:
+    assert main(["sim", "--listen", "udp-ish:nowhere"]) == 2
+    assert "--listen" in capsys.readouterr().err
