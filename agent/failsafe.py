@@ -1,5 +1,6 @@
-"""The agent's manners as a companion computer: the geofence every waypoint passes, the policy for
-a lost link, a pilot taking over and a low battery, and what the loop records when one of them acts.
+"""The agent's manners as a companion computer: ``Commander`` is everything the mission says to the
+vehicle, with the geofence every waypoint passes and the policy for a lost link, a pilot taking
+over and a low battery; every event is journaled beside the mission's steps.
 
 The loop applies these whatever the backend (the in-process simulator, pymavlink, MAVSDK):
 
@@ -10,11 +11,16 @@ The loop applies these whatever the backend (the in-process simulator, pymavlink
   mission ends and the autopilot's own failsafe governs the vehicle;
 - the pilot leaves the agent's mode: nothing is commanded; ``resume`` waits for the mode to come
   back, ``end`` ends the mission without commanding anything;
-- the battery at or below ``battery_reserve_pct``: return to launch.
+- the battery at or below ``battery_reserve_pct``: return to launch;
+- the end of a mission commands the return only while the agent has the link and the vehicle.
 """
 
 from __future__ import annotations
 
+import asyncio
+import logging
+import math
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -22,8 +28,22 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from agent.area import MissionArea
+from agent.autopilot.base import (
+    Autopilot,
+    AutopilotError,
+    LinkLostError,
+    OutsideGeofenceError,
+    PilotOverrideError,
+    VehicleState,
+)
 from agent.config import FailsafeConfig, MissionConfig
 from agent.geo import Geofence
+from agent.journal import Journal
+
+log = logging.getLogger(__name__)
+
+COMMAND_TIMEOUT_S = 120.0  # wall clock, for a reply from the backend
+TAKEOFF_TIMEOUT_S = 300.0  # the backends' own, shorter timeouts speak first, with their reasons
 
 
 @dataclass(frozen=True)
@@ -46,6 +66,9 @@ class FailsafePolicy:
     @classmethod
     def from_config(cls, cfg: FailsafeConfig) -> FailsafePolicy:
         return cls(cfg.link_lost_give_up_s, cfg.on_pilot_override, cfg.battery_reserve_pct)
+
+    def battery_low(self, s: VehicleState) -> bool:
+        return s.battery_remaining_pct is not None and s.battery_remaining_pct <= self.battery_reserve_pct
 
 
 class MissionOver(Exception):
@@ -97,3 +120,188 @@ def exclude_around(area: MissionArea, xy_m: tuple[float, float], radius_m: float
     if not mask.any():
         return None
     return replace(area, field_mask=mask)
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One commanded waypoint: the vehicle seconds it took, the straight-line distance between
+    where it started and ended, whether the vehicle moved and arrived, and why not."""
+
+    travel_s: float
+    distance_m: float
+    moved: bool
+    arrived: bool
+    note: str | None = None
+    blocked: str | None = None  # the geofence's reason, when the waypoint was not sent
+
+
+class Commander:
+    """What the mission says to the vehicle, and when it keeps quiet."""
+
+    def __init__(
+        self, autopilot: Autopilot, *, fence: Geofence, policy: FailsafePolicy, alt_m: float, speed_m_s: float,
+        journal: Journal | None = None, on_event: Callable[[MissionEvent], None] | None = None,
+    ) -> None:
+        self.autopilot = autopilot
+        self.fence = fence
+        self.policy = policy
+        self.alt_m = alt_m
+        self.speed_m_s = speed_m_s
+        self.journal = journal
+        self.on_event = on_event
+        self.events: list[MissionEvent] = []
+
+    async def vehicle(self) -> VehicleState:
+        async with asyncio.timeout(COMMAND_TIMEOUT_S):
+            return await self.autopilot.state()
+
+    async def position(self) -> tuple[float, float]:
+        s = await self.vehicle()
+        return (s.x_m, s.y_m)
+
+    async def now_s(self) -> float:
+        async with asyncio.timeout(COMMAND_TIMEOUT_S):
+            return await self.autopilot.time_s()
+
+    async def event(self, kind: str, message: str, **data: Any) -> None:
+        """Record what a failsafe did: the journal, ``events``, the log and ``on_event``."""
+        event = MissionEvent(await self.now_s(), kind, message, dict(data))
+        self.events.append(event)
+        log.info("%s: %s", kind, message)
+        if self.journal is not None:
+            self.journal.append({"kind": "event", "event": kind, "time_s": event.time_s, "message": message, **data})
+        if self.on_event is not None:
+            self.on_event(event)
+
+    async def connect(self) -> None:
+        async with asyncio.timeout(TAKEOFF_TIMEOUT_S):
+            await self.autopilot.connect()
+
+    async def take_off(self) -> float:
+        """Arm and climb to the mission altitude; returns the mission time of lift-off, where the
+        budget starts (waiting for the autopilot's pre-arm checks is not flight time). A refusal
+        raises: nothing has flown, and there is nothing to undo."""
+        t_ground = await self.now_s()
+
+        async def watch() -> None:
+            nonlocal t_ground
+            while True:
+                s = await self.autopilot.state()
+                if s.alt_m > 0.1:
+                    return
+                t_ground = max(t_ground, s.time_s)
+                await asyncio.sleep(self.policy.poll_s)
+
+        watcher = asyncio.create_task(watch())
+        try:
+            async with asyncio.timeout(TAKEOFF_TIMEOUT_S):
+                await self.autopilot.takeoff(self.alt_m)
+        finally:
+            watcher.cancel()
+        return t_ground
+
+    async def goto(
+        self, target_m: tuple[float, float], *, budget_left_s: Callable[[float], float],
+        in_passing: Callable[[VehicleState], Awaitable[None]] | None = None,
+    ) -> Leg:
+        """Command one waypoint, the only place waypoints are sent from: the geofence check just
+        before sending, then the flight, riding out a lost link or a pilot in charge by the policy
+        (``MissionOver`` when it says to end; ``in_passing`` sees the vehicle meanwhile)."""
+        why = self.fence.violation(target_m[0], target_m[1], self.alt_m)
+        if why is None:
+            start = await self.position()
+            t0 = await self.now_s()
+            note = None
+            try:
+                async with asyncio.timeout(COMMAND_TIMEOUT_S + math.dist(start, target_m) / self.speed_m_s):
+                    await self.autopilot.goto(target_m[0], target_m[1], self.alt_m)
+            except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
+                why = str(exc)
+            except (LinkLostError, PilotOverrideError) as exc:
+                await self._ride_out(exc, budget_left_s, in_passing)
+                note = "resumed after link loss" if isinstance(exc, LinkLostError) else "resumed after pilot override"
+            except AutopilotError as exc:
+                await self.event("autopilot error", str(exc))
+                raise MissionOver("autopilot error", str(exc)) from exc
+            if why is None:
+                end = await self.position()
+                return Leg(await self.now_s() - t0, math.dist(start, end), moved=True, arrived=note is None, note=note)
+        await self.event("waypoint blocked", f"not sent: {why}", waypoint_m=list(target_m))
+        return Leg(0.0, 0.0, moved=False, arrived=False, note="waypoint blocked", blocked=why)
+
+    async def _ride_out(
+        self, cause: AutopilotError, budget_left_s: Callable[[float], float],
+        in_passing: Callable[[VehicleState], Awaitable[None]] | None,
+    ) -> None:
+        """Command nothing until the agent may fly again: the link is back and the vehicle is in
+        the agent's mode. Raises ``MissionOver`` when the policy says to end."""
+        loop = asyncio.get_running_loop()
+        lost_since: float | None = None
+        overridden = False
+        if isinstance(cause, LinkLostError):
+            lost_since = loop.time()
+            await self.event("link lost", f"{cause}; no waypoint is sent until it is back")
+        else:
+            overridden = True
+            await self._override(str(cause), (await self.vehicle()).mode)
+        while True:
+            s = await self.vehicle()
+            if not s.link_ok:
+                if lost_since is None:
+                    lost_since = loop.time()
+                    await self.event("link lost", "no heartbeat from the autopilot; no waypoint is sent until it is back")
+                if loop.time() - lost_since > self.policy.link_lost_give_up_s:
+                    message = (f"no heartbeat for {loop.time() - lost_since:.0f} s: the agent gives up; "
+                               "the autopilot's own failsafe governs the vehicle")
+                    await self.event("link given up", message)
+                    raise MissionOver("link lost", message)
+            else:
+                if lost_since is not None:
+                    await self.event("link back", f"heartbeat back after {loop.time() - lost_since:.1f} s")
+                    lost_since = None
+                if s.in_control:
+                    if overridden:
+                        await self.event("control back", f"the vehicle is in {s.mode} again: the mission resumes")
+                    return
+                if not overridden:
+                    overridden = True
+                    await self._override(f"the vehicle left the agent's mode (now {s.mode})", s.mode)
+                if budget_left_s(s.time_s) <= 0:
+                    raise MissionOver("budget", "the budget ran out while the pilot had the vehicle")
+                if self.policy.battery_low(s):
+                    raise MissionOver("battery reserve", f"battery at {s.battery_remaining_pct:.0f} % while the pilot had the vehicle")
+                if in_passing is not None:
+                    await in_passing(s)
+            await asyncio.sleep(self.policy.poll_s)
+
+    async def _override(self, why: str, mode: str | None) -> None:
+        what = "resumes when it comes back" if self.policy.on_pilot_override == "resume" else "ends"
+        await self.event("pilot override", f"{why}: nothing is commanded; the mission {what}", mode=mode)
+        if self.policy.on_pilot_override == "end":
+            raise MissionOver("pilot override", f"the pilot has the vehicle ({mode})")
+
+    async def battery_reserve_reached(self) -> bool:
+        """True (and journaled) when the battery is at or below the reserve."""
+        s = await self.vehicle()
+        if not self.policy.battery_low(s):
+            return False
+        await self.event("battery reserve", f"battery at {s.battery_remaining_pct:.0f} %, reserve "
+                         f"{self.policy.battery_reserve_pct:g} %: returning to launch")
+        return True
+
+    async def finish(self, reason: str, *, timeout_s: float) -> None:
+        """Return to launch (or land), but only while the agent may command the vehicle."""
+        s = await self.vehicle()
+        if not s.link_ok:
+            await self.event("no return commanded", f"mission over ({reason}) without a link: the autopilot's own "
+                             "failsafe brings the vehicle home")
+            return
+        if not s.in_control:
+            await self.event("no return commanded", f"mission over ({reason}) while the pilot has the vehicle "
+                             f"({s.mode}): nothing is commanded")
+            return
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self.autopilot.return_to_launch()
+        except (LinkLostError, PilotOverrideError) as exc:
+            await self.event("return interrupted", f"{exc}: nothing more is commanded")

@@ -25,11 +25,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.area import MissionArea
-from agent.autopilot.base import Autopilot, AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError, VehicleState
+from agent.autopilot.base import Autopilot, VehicleState
 from agent.camera.frame import Camera, Footprint, Frame, FrameError, footprint_side_m
 from agent.camera.segmentation import validate_frame
 from agent.config import MissionConfig
-from agent.failsafe import FailsafePolicy, MissionEvent, MissionOver, exclude_around, mission_fence
+from agent.failsafe import Commander, FailsafePolicy, Leg, MissionEvent, MissionOver, exclude_around, mission_fence
 from agent.geo import Geofence
 from agent.journal import Journal
 from agent.mapping.representations.base import Partition
@@ -41,7 +41,6 @@ log = logging.getLogger(__name__)
 
 CAPTURE_TIMEOUT_S = 10.0
 COMMAND_TIMEOUT_S = 120.0
-CONNECT_TIMEOUT_S = 300.0  # the backends' own, shorter timeouts speak first, with their reasons
 
 
 @dataclass(frozen=True)
@@ -56,16 +55,6 @@ class MissionResult:
     budget_used_s: float
     wall_s: float
     events: list[MissionEvent] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class _Leg:
-    """One commanded waypoint: vehicle seconds it took, whether the vehicle moved and arrived."""
-
-    travel_s: float
-    moved: bool
-    arrived: bool
-    note: str | None = None  # why it did not simply arrive
 
 
 class _Budget:
@@ -111,14 +100,16 @@ class Mission:
         self.truth = truth
         self.journal = journal
         self.on_step = on_step
-        self.on_event = on_event
-        self.fence = fence if fence is not None else mission_fence(mission, area)
-        self.policy = failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe)
+        self.commander = Commander(
+            autopilot,
+            fence=fence if fence is not None else mission_fence(mission, area),
+            policy=failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe),
+            alt_m=mission.vehicle.alt_m, speed_m_s=mission.vehicle.speed_m_s, journal=journal, on_event=on_event,
+        )
         self.state = MapState.initial(area, mission)
         self.tally = CoverageTally(truth) if truth is not None else None
         self.steps: list[StepMetrics] = []
         self.trajectory: list[tuple[float, float]] = []
-        self.events: list[MissionEvent] = []
         self.partition: Partition | None = None
         self.distance_m = 0.0
         self.footprint_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
@@ -126,17 +117,11 @@ class Mission:
 
     # -- the outside world -------------------------------------------------------------------
 
-    async def _vehicle(self) -> VehicleState:
-        async with asyncio.timeout(COMMAND_TIMEOUT_S):
-            return await self.autopilot.state()
-
     async def _position(self) -> tuple[float, float]:
-        s = await self._vehicle()
-        return (s.x_m, s.y_m)
+        return await self.commander.position()
 
     async def _now_s(self) -> float:
-        async with asyncio.timeout(COMMAND_TIMEOUT_S):
-            return await self.autopilot.time_s()
+        return await self.commander.now_s()
 
     async def _capture(self) -> Frame | None:
         try:
@@ -149,96 +134,19 @@ class Mission:
         self._last_frame_xy = frame.footprint.center_m
         return frame
 
-    async def _event(self, kind: str, message: str, **data: object) -> None:
-        """Record what a failsafe did: the journal, the result, the log and ``on_event``."""
-        event = MissionEvent(await self._now_s(), kind, message, dict(data))
-        self.events.append(event)
-        log.info("%s: %s", kind, message)
-        if self.journal is not None:
-            self.journal.append({"kind": "event", "event": kind, "time_s": event.time_s, "message": message, **data})
-        if self.on_event is not None:
-            self.on_event(event)
-
-    async def _goto(self, budget: _Budget, target_m: tuple[float, float]) -> _Leg:
-        """Command one waypoint, the only place waypoints are sent from: the geofence check just
-        before sending, then the flight, riding out a lost link or a pilot in charge by the
-        failsafe policy (``MissionOver`` when it says to end). Returns the leg on the mission clock."""
-        alt_m = self.cfg.vehicle.alt_m
-        why = self.fence.violation(target_m[0], target_m[1], alt_m)
-        if why is not None:
-            await self._blocked(target_m, why)
-            return _Leg(0.0, moved=False, arrived=False, note="waypoint blocked")
-        start = await self._position()
-        t0 = await self._now_s()
-        note = None
-        try:
-            async with asyncio.timeout(COMMAND_TIMEOUT_S + math.dist(start, target_m) / self.cfg.vehicle.speed_m_s):
-                await self.autopilot.goto(target_m[0], target_m[1], alt_m)
-        except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
-            await self._blocked(target_m, str(exc))
-            return _Leg(0.0, moved=False, arrived=False, note="waypoint blocked")
-        except (LinkLostError, PilotOverrideError) as exc:
-            await self._ride_out(budget, exc)
-            note = "resumed after link loss" if isinstance(exc, LinkLostError) else "resumed after pilot override"
-        end = await self._position()
-        self.distance_m += math.dist(start, end)
-        return _Leg(await self._now_s() - t0, moved=True, arrived=note is None, note=note)
-
-    async def _blocked(self, target_m: tuple[float, float], why: str) -> None:
-        """A waypoint the fence refused: journaled, never sent, and its ground taken off the plan."""
-        await self._event("waypoint blocked", f"not sent: {why}", waypoint_m=list(target_m))
-        area = exclude_around(self.plan_area, target_m, self.footprint_m)
-        if area is None:
-            raise MissionOver("no admissible waypoint", "every candidate viewpoint lies outside the geofence")
-        self.plan_area = area
-
-    async def _ride_out(self, budget: _Budget, cause: AutopilotError) -> None:
-        """Command nothing until the agent may fly again: the link is back and the vehicle is in
-        the agent's mode. Frames keep coming in while the pose is known and the vehicle moves.
-        Raises ``MissionOver`` when the policy says to end."""
-        loop = asyncio.get_running_loop()
-        lost_since: float | None = None
-        overridden = False
-        if isinstance(cause, LinkLostError):
-            lost_since = loop.time()
-            await self._event("link lost", f"{cause}; no waypoint is sent until it is back")
-        else:
-            overridden = True
-            await self._override(str(cause), (await self._vehicle()).mode)
-        while True:
-            s = await self._vehicle()
-            if not s.link_ok:
-                if lost_since is None:
-                    lost_since = loop.time()
-                    await self._event("link lost", "no heartbeat from the autopilot; no waypoint is sent until it is back")
-                if loop.time() - lost_since > self.policy.link_lost_give_up_s:
-                    message = (f"no heartbeat for {loop.time() - lost_since:.0f} s: the agent gives up; "
-                               "the autopilot's own failsafe governs the vehicle")
-                    await self._event("link given up", message)
-                    raise MissionOver("link lost", message)
-            else:
-                if lost_since is not None:
-                    await self._event("link back", f"heartbeat back after {loop.time() - lost_since:.1f} s")
-                    lost_since = None
-                if s.in_control:
-                    if overridden:
-                        await self._event("control back", f"the vehicle is in {s.mode} again: the mission resumes")
-                    return
-                if not overridden:
-                    overridden = True
-                    await self._override(f"the vehicle left the agent's mode (now {s.mode})", s.mode)
-                if budget.left_s(s.time_s) <= 0:
-                    raise MissionOver("budget", "the budget ran out while the pilot had the vehicle")
-                if self._battery_low(s):
-                    raise MissionOver("battery reserve", f"battery at {s.battery_remaining_pct:.0f} % while the pilot had the vehicle")
-                await self._observe_in_passing(budget, s)
-            await asyncio.sleep(self.policy.poll_s)
-
-    async def _override(self, why: str, mode: str | None) -> None:
-        what = "resumes when it comes back" if self.policy.on_pilot_override == "resume" else "ends"
-        await self._event("pilot override", f"{why}: nothing is commanded; the mission {what}", mode=mode)
-        if self.policy.on_pilot_override == "end":
-            raise MissionOver("pilot override", f"the pilot has the vehicle ({mode})")
+    async def _goto(self, budget: _Budget, target_m: tuple[float, float]) -> Leg:
+        """Fly to a waypoint through the commander (geofence, failsafes); a blocked waypoint takes
+        its ground off the plan, so the planner moves on."""
+        leg = await self.commander.goto(
+            target_m, budget_left_s=budget.left_s, in_passing=lambda s: self._observe_in_passing(budget, s)
+        )
+        if leg.blocked is not None:
+            area = exclude_around(self.plan_area, target_m, self.footprint_m)
+            if area is None:
+                raise MissionOver("no admissible waypoint", "every candidate viewpoint lies outside the geofence")
+            self.plan_area = area
+        self.distance_m += leg.distance_m
+        return leg
 
     async def _observe_in_passing(self, budget: _Budget, s: VehicleState) -> None:
         """While someone else flies: a frame whenever the vehicle has moved a footprint's side."""
@@ -250,19 +158,13 @@ class Mission:
             self._record(budget, await self._now_s(), s.xy_m, frame, samples, gp_s, None, 0.0, 0.0, None,
                          note="observed while not in control")
 
-    def _battery_low(self, s: VehicleState) -> bool:
-        return s.battery_remaining_pct is not None and s.battery_remaining_pct <= self.policy.battery_reserve_pct
-
     async def _stop_reason(self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float] | None) -> str | None:
         """Why the mission must end before flying to ``target_m``, or None to fly on."""
         if budget.left_s(now_s) <= 0:
             return "budget"
         if target_m is not None and not self._reserve_ok(budget, now_s, here_m, target_m):
             return "return reserve"
-        s = await self._vehicle()
-        if self._battery_low(s):
-            await self._event("battery reserve", f"battery at {s.battery_remaining_pct:.0f} %, reserve "
-                              f"{self.policy.battery_reserve_pct:g} %: returning to launch")
+        if await self.commander.battery_reserve_reached():
             return "battery reserve"
         return None
 
@@ -364,16 +266,15 @@ class Mission:
     async def run(self) -> MissionResult:
         wall0 = time.perf_counter()
         try:
-            async with asyncio.timeout(CONNECT_TIMEOUT_S):
-                await self.autopilot.connect()
-            budget = _Budget(self.cfg.budget_s, await self._take_off())
+            await self.commander.connect()
+            budget = _Budget(self.cfg.budget_s, await self.commander.take_off())
             reason = "error"
             try:
                 async with asyncio.TaskGroup() as tg:
                     flight = tg.create_task(self._fly(budget, tg))
                 reason = flight.result()
             finally:
-                await self._finish(reason)
+                await self.commander.finish(reason, timeout_s=COMMAND_TIMEOUT_S + self.cfg.budget_s)
             self.trajectory.append(await self._position())
             now_s = await self._now_s()
         finally:
@@ -386,46 +287,8 @@ class Mission:
             partition=self.partition,
             budget_used_s=budget.used_s(now_s),
             wall_s=time.perf_counter() - wall0,
-            events=self.events,
+            events=self.commander.events,
         )
-
-    async def _take_off(self) -> float:
-        """Arm and climb to the mission altitude; returns the mission time of lift-off, where the
-        budget starts (waiting for the autopilot's pre-arm checks is not flight time). A refusal
-        raises: nothing has flown, and there is nothing to undo."""
-        t_ground = await self._now_s()
-
-        async def watch() -> None:
-            nonlocal t_ground
-            while True:
-                s = await self.autopilot.state()
-                if s.alt_m > 0.1:
-                    return
-                t_ground = max(t_ground, s.time_s)
-                await asyncio.sleep(self.policy.poll_s)
-
-        watcher = asyncio.create_task(watch())
-        try:
-            async with asyncio.timeout(CONNECT_TIMEOUT_S):
-                await self.autopilot.takeoff(self.cfg.vehicle.alt_m)
-        finally:
-            watcher.cancel()
-        return t_ground
-
-    async def _finish(self, reason: str) -> None:
-        """Return to launch (or land), but only while the agent may command the vehicle."""
-        s = await self._vehicle()
-        if not s.link_ok:
-            await self._event("no return commanded", f"mission over ({reason}) without a link: the autopilot's own failsafe brings the vehicle home")
-            return
-        if not s.in_control:
-            await self._event("no return commanded", f"mission over ({reason}) while the pilot has the vehicle ({s.mode}): nothing is commanded")
-            return
-        try:
-            async with asyncio.timeout(COMMAND_TIMEOUT_S + self.cfg.budget_s):
-                await self.autopilot.return_to_launch()
-        except (LinkLostError, PilotOverrideError) as exc:
-            await self._event("return interrupted", f"{exc}: nothing more is commanded")
 
     async def _fly(self, budget: _Budget, tg: asyncio.TaskGroup) -> str:
         try:
