@@ -1,0 +1,332 @@
+"""The paper's hyperparameter refit: NumPyro's No-U-Turn Sampler on the GP's log posterior.
+
+The model is exactly the paper's (``hyper``/``priors``): zero mean, Matérn 3/2, ``K = K_M32 +
+(σn² + 1e-6) I``, LogNormal priors, unit coordinates. NUTS samples ``θ = (log σf², log ℓ,
+log σn²)`` with the potential ``U(θ) = −log_density_log_params(θ)`` restricted to
+``priors.LOG_BOUNDS`` (``+inf`` outside, which NUTS treats as a divergence and never accepts),
+and the estimate is the posterior mean or median of the samples of (σf², ℓ, σn²).
+
+What makes it cheap, each measured (``bench/gp.py``):
+
+- **The potential in closed form with LAPACK** (``objective.LogDensity``, the same function as
+  the jax one): 4-5x faster per gradient than jax autodiff through a Cholesky on 2 cores.
+  NumPyro's jitted NUTS calls it through ``jax.pure_callback`` with a ``custom_vjp``; the data
+  live on the Python side behind an integer handle, so the sampler compiles **once per
+  configuration** (warm-up and sample counts), not once per data size. ``potential="jax"``
+  uses ``log_density_log_params`` on data padded to size buckets instead (compiled per bucket).
+- **A cold start at the Laplace approximation**: the MAP estimate (Newton, a few evaluations)
+  as the initial point and the inverse Hessian there as the initial dense inverse mass matrix,
+  then NumPyro's windowed adaptation of step size and mass matrix over ``num_warmup`` steps.
+- **Warm starts**: a refit continues from the previous refit's last sample with its step size
+  and mass matrix (``NutsWarmState``), and runs ``warm_warmup`` steps of burn-in without
+  adaptation, then ``num_samples``. Between refits the step size is nudged towards the target
+  acceptance rate and the mass matrix moves halfway to the covariance of the last samples, so
+  each run is a fixed-kernel MCMC while the sampler keeps tracking a posterior that narrows as
+  N grows.
+- One chain, dense mass matrix (three correlated parameters), ``max_tree_depth`` capped.
+- ``max_points``: above it, the fit uses an evenly spaced subset of the observations (in the
+  order they were taken). Off by default; it bounds the cost at thousands of points.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+import time
+from dataclasses import dataclass
+from functools import partial
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from numpyro.diagnostics import effective_sample_size
+from numpyro.infer.hmc import hmc
+
+from agent.mapping.gp import DEFAULT_JITTER, Hyperparameters
+from agent.mapping.hyper import _validated, fit_map_result, log_density_log_params
+from agent.mapping.kernel import bucket_size, pad_points
+from agent.mapping.objective import LogDensity
+from agent.mapping.priors import LOG_BOUNDS, PRIOR_SIGMA
+
+__all__ = ["NutsDiagnostics", "NutsFit", "NutsWarmState", "fit_nuts", "subsample_indices"]
+
+Summary = Literal["mean", "median"]
+Potential = Literal["numpy", "jax"]
+_LO = jnp.asarray(np.array(LOG_BOUNDS)[:, 0])
+_HI = jnp.asarray(np.array(LOG_BOUNDS)[:, 1])
+_TARGET_ACCEPT = 0.8
+
+
+@dataclass(frozen=True)
+class NutsWarmState:
+    """What a refit hands the next one: the chain's last state and the sampler's tuning.
+
+    ``z (3,)`` the last sample of ``θ``; ``inverse_mass_matrix (3, 3)``; ``key_data`` the chain's
+    PRNG key (``jax.random.key_data``) so successive refits continue one random stream.
+    """
+
+    z: np.ndarray
+    step_size: float
+    inverse_mass_matrix: np.ndarray
+    key_data: np.ndarray
+    refits: int  # how many runs this chain has done
+
+
+@dataclass(frozen=True)
+class NutsDiagnostics:
+    """How a run went. ``samples`` are ``θ = log(σf², ℓ, σn²)``, shape ``(num_samples, 3)``."""
+
+    warm: bool
+    n_points: int  # observations the fit used (fewer than given if max_points subsampled)
+    num_warmup: int
+    num_samples: int
+    step_size: float
+    mean_accept_prob: float
+    num_divergent: int
+    mean_tree_steps: float  # leapfrog steps per sample, sampling phase
+    num_gradient_evals: int  # potential evaluations, all phases (numpy potential; else leapfrogs)
+    ess: np.ndarray  # (3,) effective sample size of each log-parameter
+    wall_s: float
+    samples: np.ndarray
+
+
+@dataclass(frozen=True)
+class NutsFit:
+    """The estimate, the state for the next warm start, and the run's diagnostics."""
+
+    hyper: Hyperparameters
+    warm_state: NutsWarmState
+    diagnostics: NutsDiagnostics
+
+
+# -- the potential ----------------------------------------------------------------------------
+_REGISTRY: dict[int, LogDensity] = {}
+_REGISTRY_LOCK = threading.Lock()
+_HANDLES = itertools.count(1)
+
+
+def _register(density: LogDensity) -> int:
+    with _REGISTRY_LOCK:
+        handle = next(_HANDLES) % (2**31 - 1)
+        _REGISTRY[handle] = density
+    return handle
+
+
+def _potential_host(theta: np.ndarray, handle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``U(θ)`` and ``∇U`` on the host for the data behind ``handle``; ``+inf`` outside the box."""
+    density = _REGISTRY[int(handle)]
+    t = np.asarray(theta, dtype=np.float64)
+    lo, hi = np.asarray(_LO), np.asarray(_HI)
+    if not (np.all(t >= lo) and np.all(t <= hi)):
+        return np.array(np.inf), np.zeros(3)
+    value, grad = density.value_and_grad(t)
+    if not math.isfinite(value):
+        return np.array(np.inf), np.zeros(3)
+    return np.array(-value), -np.asarray(grad, dtype=np.float64)
+
+
+_SHAPES = (jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((3,), jnp.float64))
+
+
+@jax.custom_vjp
+def _potential(theta: jax.Array, handle: jax.Array) -> jax.Array:
+    return jax.pure_callback(_potential_host, _SHAPES, theta, handle)[0]
+
+
+def _potential_fwd(theta, handle):
+    value, grad = jax.pure_callback(_potential_host, _SHAPES, theta, handle)
+    return value, grad
+
+
+def _potential_bwd(grad, cotangent):
+    return cotangent * grad, None
+
+
+_potential.defvjp(_potential_fwd, _potential_bwd)
+
+
+def _numpy_potential_gen(handle: jax.Array):
+    return lambda theta: _potential(theta, handle)
+
+
+def _jax_potential_gen(x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: jax.Array):
+    def potential(theta: jax.Array) -> jax.Array:
+        inside = jnp.all((theta >= _LO) & (theta <= _HI))
+        safe = jnp.where(inside, theta, jnp.clip(theta, _LO, _HI))
+        value = -log_density_log_params(safe, x_pad, y_pad, mask, jitter)
+        return jnp.where(inside & jnp.isfinite(value), value, jnp.inf)
+
+    return potential
+
+
+# -- the chain --------------------------------------------------------------------------------
+def _chain(potential_fn_gen, model_args, key, z0, step_size, inverse_mass_matrix, *,
+           num_warmup: int, num_samples: int, adapt: bool, max_tree_depth: int):
+    init_kernel, sample_kernel = hmc(potential_fn_gen=potential_fn_gen, algo="NUTS")
+    state = init_kernel(z0, num_warmup, step_size=step_size,
+                        inverse_mass_matrix=inverse_mass_matrix, adapt_step_size=adapt,
+                        adapt_mass_matrix=adapt, dense_mass=True,
+                        target_accept_prob=_TARGET_ACCEPT, max_tree_depth=max_tree_depth,
+                        model_args=model_args, rng_key=key)
+
+    def step(s, _):
+        s = sample_kernel(s, model_args=model_args)
+        return s, (s.z, s.num_steps, s.accept_prob, s.diverging)
+
+    state, trace = jax.lax.scan(step, state, None, length=num_warmup + num_samples)
+    return (state.z, state.adapt_state.step_size, state.adapt_state.inverse_mass_matrix,
+            state.rng_key, trace)
+
+
+_STATIC = ("num_warmup", "num_samples", "adapt", "max_tree_depth")
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _numpy_chain(handle, key, z0, step_size, inverse_mass_matrix, **static):
+    return _chain(_numpy_potential_gen, (handle,), key, z0, step_size, inverse_mass_matrix,
+                  **static)
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _jax_chain(x_pad, y_pad, mask, jitter, key, z0, step_size, inverse_mass_matrix, **static):
+    return _chain(_jax_potential_gen, (x_pad, y_pad, mask, jitter), key, z0, step_size,
+                  inverse_mass_matrix, **static)
+
+
+def subsample_indices(n: int, max_points: int | None) -> np.ndarray:
+    """Indices of at most ``max_points`` of ``n`` observations, evenly spaced in their order."""
+    if max_points is None or n <= max_points:
+        return np.arange(n)
+    if max_points < 1:
+        raise ValueError(f"expected max_points >= 1 or None, got {max_points}")
+    return np.unique(np.round(np.linspace(0, n - 1, max_points)).astype(int))
+
+
+def _default_inverse_mass(n: int) -> np.ndarray:
+    """Prior covariance shrunk like a posterior of ``n`` points: a start for the mass matrix."""
+    return np.diag(PRIOR_SIGMA**2 / max(1.0, math.sqrt(n)))
+
+
+def _next_inverse_mass(previous: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    """Halfway from ``previous`` to the (Stan-regularised) covariance of ``samples``."""
+    s = samples.shape[0]
+    if s < 10:
+        return previous
+    cov = np.cov(samples, rowvar=False)
+    cov = (s / (s + 5.0)) * cov + 1e-3 * (5.0 / (s + 5.0)) * np.eye(3)
+    out = 0.5 * (previous + cov)
+    try:
+        np.linalg.cholesky(out)
+    except np.linalg.LinAlgError:
+        return previous
+    return out
+
+
+def fit_nuts(
+    X_unit: np.ndarray,
+    y: np.ndarray,
+    *,
+    num_warmup: int = 200,
+    num_samples: int = 100,
+    warm_warmup: int = 10,
+    summary: Summary = "mean",
+    warm: NutsWarmState | None = None,
+    seed: int = 0,
+    jitter: float = DEFAULT_JITTER,
+    max_tree_depth: int = 8,
+    max_points: int | None = None,
+    potential: Potential = "numpy",
+) -> NutsFit:
+    """Sample the hyperparameter posterior with NUTS and summarise it.
+
+    ``X_unit (n, 2)`` in unit coordinates, ``y (n,)``; ``n = 0`` samples the prior. Cold
+    (``warm=None``): starts at the MAP estimate with its Laplace covariance as the initial
+    inverse mass matrix and adapts step size and mass matrix over ``num_warmup`` steps (PRNG
+    from ``seed``). Warm: continues ``warm`` (its last sample, tuning and PRNG stream) with
+    ``warm_warmup`` burn-in steps and no adaptation. Then ``num_samples`` samples; ``summary``
+    picks their mean or median. Compiles once per (warm-up, samples, adapt, depth) combination
+    (a few seconds); later calls with the same settings reuse it. Never NaN: if the chain fails
+    the estimate falls back to the MAP estimate.
+    """
+    if summary not in ("mean", "median"):
+        raise ValueError(f"expected summary 'mean' or 'median', got {summary!r}")
+    if potential not in ("numpy", "jax"):
+        raise ValueError(f"expected potential 'numpy' or 'jax', got {potential!r}")
+    for name, value, least in (("num_warmup", num_warmup, 0), ("num_samples", num_samples, 1),
+                               ("warm_warmup", warm_warmup, 0), ("max_tree_depth", max_tree_depth, 1)):
+        if int(value) != value or value < least:
+            raise ValueError(f"expected {name} an integer >= {least}, got {value!r}")
+    t_start = time.perf_counter()
+    x, yv = _validated(X_unit, y)
+    idx = subsample_indices(x.shape[0], max_points)
+    x, yv = x[idx], yv[idx]
+    n = x.shape[0]
+
+    map_fit = None
+    if warm is None:
+        map_fit = fit_map_result(x, yv, jitter=jitter)
+        z0 = map_fit.hyper.log_array()
+        inv_mass = map_fit.cov if map_fit.cov is not None else _default_inverse_mass(n)
+        step0, key = 1.0, jax.random.key(seed)
+        warmup, adapt = int(num_warmup), True
+    else:
+        z0 = np.clip(np.asarray(warm.z, dtype=np.float64), *np.array(LOG_BOUNDS).T)
+        inv_mass, step0 = np.asarray(warm.inverse_mass_matrix, dtype=np.float64), warm.step_size
+        key = jax.random.wrap_key_data(jnp.asarray(warm.key_data))
+        warmup, adapt = int(warm_warmup), False
+    static = dict(num_warmup=warmup, num_samples=int(num_samples), adapt=adapt,
+                  max_tree_depth=int(max_tree_depth))
+    density = LogDensity(x, yv, jitter=jitter)
+    args = (key, jnp.asarray(z0), jnp.asarray(step0, dtype=jnp.float64), jnp.asarray(inv_mass))
+    if potential == "numpy":
+        handle = _register(density)
+        try:
+            out = _numpy_chain(jnp.asarray(handle, dtype=jnp.int32), *args, **static)
+            out = jax.block_until_ready(out)
+        finally:
+            with _REGISTRY_LOCK:
+                _REGISTRY.pop(handle, None)
+    else:
+        x_pad, y_pad, mask = pad_points(x, yv, bucket_size(n))
+        out = jax.block_until_ready(
+            _jax_chain(x_pad, y_pad, mask, jnp.asarray(jitter), *args, **static))
+    z_last, step_size, inv_mass_new, key_out, (zs, steps, accept, diverging) = out
+    zs, steps = np.asarray(zs), np.asarray(steps)
+    accept, diverging = np.asarray(accept), np.asarray(diverging)
+    samples = zs[warmup:]
+    accept_mean = float(np.mean(accept[warmup:]))
+    step_size = float(step_size)
+    inv_mass_new = np.asarray(inv_mass_new)
+
+    finite = bool(np.all(np.isfinite(samples)) and math.isfinite(step_size) and step_size > 0)
+    if finite:
+        values = np.exp(samples)
+        est = values.mean(axis=0) if summary == "mean" else np.median(values, axis=0)
+        hyper = Hyperparameters(*map(float, est))
+    else:
+        map_fit = map_fit or fit_map_result(x, yv, jitter=jitter)
+        hyper, step_size = map_fit.hyper, 0.5 * step0
+        samples, z_last, inv_mass_new = np.zeros((0, 3)), map_fit.hyper.log_array(), inv_mass
+    if not adapt and finite:
+        # between runs: nudge the step size towards the target acceptance, and move the mass
+        # matrix halfway to the covariance of these samples
+        step_size *= float(np.clip(math.exp(accept_mean - _TARGET_ACCEPT), 0.5, 1.5))
+        inv_mass_new = _next_inverse_mass(inv_mass, samples)
+    ess = (np.asarray(effective_sample_size(samples[None])) if samples.shape[0] >= 4
+           else np.zeros(3))
+    diagnostics = NutsDiagnostics(
+        warm=warm is not None, n_points=n, num_warmup=warmup, num_samples=int(num_samples),
+        step_size=step_size, mean_accept_prob=accept_mean,
+        num_divergent=int(np.sum(diverging)), mean_tree_steps=float(np.mean(steps[warmup:])),
+        num_gradient_evals=density.n_evals if potential == "numpy" else int(np.sum(steps)),
+        ess=ess, wall_s=time.perf_counter() - t_start, samples=samples,
+    )
+    state = NutsWarmState(
+        z=np.asarray(z_last, dtype=np.float64), step_size=step_size,
+        inverse_mass_matrix=inv_mass_new, key_data=np.asarray(jax.random.key_data(key_out)),
+        refits=(warm.refits + 1) if warm is not None else 1,
+    )
+    return NutsFit(hyper=hyper, warm_state=state, diagnostics=diagnostics)
+
