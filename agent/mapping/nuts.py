@@ -57,6 +57,7 @@ Potential = Literal["numpy", "jax"]
 _LO = jnp.asarray(np.array(LOG_BOUNDS)[:, 0])
 _HI = jnp.asarray(np.array(LOG_BOUNDS)[:, 1])
 _TARGET_ACCEPT = 0.8
+_START_INSET = 0.1  # prior standard deviations between a cold start and the box's walls
 
 
 @dataclass(frozen=True)
@@ -267,7 +268,10 @@ def fit_nuts(
     map_fit = None
     if warm is None:
         map_fit = fit_map_result(x, yv, jitter=jitter)
-        z0 = map_fit.hyper.log_array()
+        # start a little inside the box: a mode on its edge (all-zero data) would pin the chain
+        lo, hi = np.array(LOG_BOUNDS).T
+        z0 = np.clip(map_fit.hyper.log_array(), lo + _START_INSET * PRIOR_SIGMA,
+                     hi - _START_INSET * PRIOR_SIGMA)
         inv_mass = map_fit.cov if map_fit.cov is not None else _default_inverse_mass(n)
         step0, key = 1.0, jax.random.key(seed)
         warmup, adapt = int(num_warmup), True
