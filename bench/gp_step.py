@@ -1,6 +1,6 @@
 """Micro-benchmark of one GP step: add(), covariance(), predict(), refit(), fit_map().
 
-    python bench/gp_step.py [--n 500] [--cells 128] [--queries 300] [--repeats 7]
+    python bench/gp_step.py [--n 500] [--cells 128] [--queries 300] [--repeats 7] [--float32]
 
 Prints the median (and min) wall time of each operation over ``--repeats`` runs, after one
 warm-up call (JAX compilation is reported separately). No assertions: figures only.
@@ -37,6 +37,7 @@ def main() -> None:
     parser.add_argument("--cells", type=int, default=128, help="grid cells per side (M = cells²)")
     parser.add_argument("--queries", type=int, default=300, help="points for covariance()")
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--float32", action="store_true", help="store the N × M grid state in float32")
     args = parser.parse_args()
 
     rng = np.random.default_rng(0)
@@ -48,10 +49,12 @@ def main() -> None:
     hyper = Hyperparameters.prior_median()
     q = rng.random((args.queries, 2))
     print(f"M = {grid.shape[0]} grid points, N = {args.n} observations, "
-          f"{args.queries} query points, median (min) of {args.repeats} runs")
+          f"{args.queries} query points, median (min) of {args.repeats} runs; "
+          f"numpy fit = Newton, jax fit = L-BFGS-B")
 
     t0 = time.perf_counter()
-    base = GPMap.create(grid, hyper).add(x[: args.n], y[: args.n])
+    dtype = np.float32 if args.float32 else np.float64
+    base = GPMap.create(grid, hyper, grid_dtype=dtype).add(x[: args.n], y[: args.n])
     print(f"  first build (incl. JAX compile)  {1e3 * (time.perf_counter() - t0):8.1f} ms")
     base = base.refit(hyper)  # compiled now; fresh buffers with spare capacity
 

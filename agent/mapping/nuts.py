@@ -50,7 +50,8 @@ from agent.mapping.kernel import bucket_size, pad_points
 from agent.mapping.objective import LogDensity
 from agent.mapping.priors import LOG_BOUNDS, PRIOR_SIGMA
 
-__all__ = ["NutsDiagnostics", "NutsFit", "NutsWarmState", "fit_nuts", "subsample_indices"]
+__all__ = ["NutsDiagnostics", "NutsFit", "NutsWarmState", "fit_nuts", "precompile_nuts",
+           "subsample_indices"]
 
 Summary = Literal["mean", "median"]
 Potential = Literal["numpy", "jax"]
@@ -334,3 +335,24 @@ def fit_nuts(
     )
     return NutsFit(hyper=hyper, warm_state=state, diagnostics=diagnostics)
 
+
+
+def precompile_nuts(
+    *,
+    num_warmup: int = 200,
+    num_samples: int = 100,
+    warm_warmup: int = 10,
+    max_tree_depth: int = 8,
+) -> float:
+    """Compile the cold and warm chains of these settings now (e.g. before take-off).
+
+    Runs ``fit_nuts`` on three dummy points, cold then warm; later refits with the same settings
+    and the numpy potential (any data size) start without compiling. Returns the seconds spent.
+    """
+    t0 = time.perf_counter()
+    settings = dict(num_warmup=num_warmup, num_samples=num_samples, warm_warmup=warm_warmup,
+                    max_tree_depth=max_tree_depth)
+    x = np.array([[0.2, 0.2], [0.5, 0.6], [0.8, 0.3]])
+    first = fit_nuts(x, np.zeros(3), **settings)
+    fit_nuts(x, np.zeros(3), warm=first.warm_state, **settings)
+    return time.perf_counter() - t0

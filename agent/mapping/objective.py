@@ -93,11 +93,13 @@ class LogDensity:
         n, y = self.n, self.y
         sf2, ell, sn2 = np.exp(theta)
         dv = sn2 + self.jitter
-        s = self._r * (SQRT3 / ell)
-        e = np.exp(-s)
+        c = SQRT3 / ell
+        e = np.multiply(self._r, -c)
+        np.exp(e, out=e)
+        e *= sf2  # σf² e^{−s}
+        s = np.multiply(self._r, c)
         k = s + 1.0
         k *= e
-        k *= sf2
         k.flat[:: n + 1] += dv
         # K is symmetric, so its C-ordered buffer is also K in Fortran order: factor the
         # "upper" triangle, i.e. K = Uᵀ U with U = Lᵀ, without a copy.
@@ -113,8 +115,7 @@ class LogDensity:
             return None
         k_inv_lower = k_inv.T  # C-ordered view: the lower triangle of K⁻¹, zeros above
         d = s * s
-        d *= e
-        d *= sf2  # D = ∂K/∂log ℓ, zero on the diagonal
+        d *= e  # D = ∂K/∂log ℓ = σf² s² e^{−s}, zero on the diagonal
         ya, aa = float(y @ alpha), float(alpha @ alpha)
         tr_inv = float(np.trace(k_inv))
         d_alpha = d @ alpha

@@ -16,6 +16,7 @@ from agent.mapping.nuts import (
     _register,
     _REGISTRY,
     fit_nuts,
+    precompile_nuts,
     subsample_indices,
 )
 from agent.mapping.objective import LogDensity
@@ -121,6 +122,15 @@ def test_no_data_samples_the_prior():
     ess = np.maximum(fit.diagnostics.ess, 10.0)
     se = np.array([0.5, 0.2, 0.3]) / np.sqrt(ess)
     assert np.all(np.abs(samples.mean(axis=0) - PRIOR_MU) < 4 * se)
+
+
+def test_precompile_leaves_nothing_to_compile(data):
+    x, y = data
+    precompile_nuts(**SETTINGS)
+    compiled = _numpy_chain._cache_size()
+    cold = fit_nuts(x[:30], y[:30], **SETTINGS)
+    fit_nuts(x[:40], y[:40], warm=cold.warm_state, **SETTINGS)
+    assert _numpy_chain._cache_size() == compiled
 
 
 def test_subsampling_and_argument_checks(data):

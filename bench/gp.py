@@ -1,0 +1,198 @@
+"""GP benchmark: hyperparameter refits (NUTS, MAP), one incremental update, the grid posterior.
+
+    python bench/gp.py [--quick] [--sizes 100 500 1000 2000] [--cells 128]
+
+At each N (observations drawn from the paper's GP model with known hyperparameters, at random
+points of the unit square) it prints the median wall time of:
+
+- NUTS refit, cold (Laplace start + ``num_warmup`` adaptation + samples) and warm (continuing
+  the chain of the refit at N − 10), with ``fit_nuts``'s defaults; the compile time of each
+  configuration is printed once, separately;
+- MAP refit, cold (from the prior median) and warm (from the estimate at N − 10), Newton;
+- one incremental update (``add`` of one point, grid mean and variance included) on a
+  ``cells²``-point grid: exact float64, exact float32, sparse float32 (inducing spacing ½ℓ);
+- the grid posterior from scratch (a refit's factorisation + mean and variance on the grid);
+- the naive baseline: a textbook NumPyro model (``MultivariateNormal(0, K)`` likelihood), 200
+  warm-up + 200 samples, cold, compile included (N <= 500; ``--quick`` skips N = 500).
+
+Repeats: 3 for the fast rows (updates, MAP), 2 for NUTS warm, 1 for NUTS cold at N >= 1000
+and for the naive baseline; exact NUTS at N = 2000 runs once and only without ``--quick``
+(``max_points=500`` subsampling is shown beside it). No assertions: figures only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agent.mapping.gp import GPMap, Hyperparameters  # noqa: E402
+from agent.mapping.hyper import fit_map_result, log_density_log_params  # noqa: E402
+from agent.mapping.kernel import bucket_size, matern32, matern32_np, pad_points  # noqa: E402
+from agent.mapping.nuts import fit_nuts  # noqa: E402
+from agent.mapping.objective import LogDensity  # noqa: E402
+from agent.mapping.sparse import SparseGPMap, lattice_inducing  # noqa: E402
+
+TRUTH = Hyperparameters(signal_var=0.1, lengthscale=0.05, noise_var=0.01)
+
+
+def timed(fn, repeats: int) -> tuple[float, object]:
+    """Median wall time [s] of ``repeats`` calls, and the last result."""
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def naive_nuts(x: np.ndarray, y: np.ndarray, seed: int = 0) -> np.ndarray:
+    """The textbook NumPyro model of the paper's GP, 200 + 200 NUTS, cold; posterior means."""
+    import jax
+    import jax.numpy as jnp
+    import numpyro
+    import numpyro.distributions as dist
+    from numpyro.infer import MCMC, NUTS
+
+    def model(x, y):
+        sf2 = numpyro.sample("sf2", dist.LogNormal(0.0, 0.5))
+        ell = numpyro.sample("ell", dist.LogNormal(jnp.log(0.05), 0.2))
+        sn2 = numpyro.sample("sn2", dist.LogNormal(-3.0, 0.3))
+        k = matern32(x, x, sf2, ell) + (sn2 + 1e-6) * jnp.eye(x.shape[0])
+        numpyro.sample("obs", dist.MultivariateNormal(jnp.zeros(x.shape[0]), covariance_matrix=k),
+                       obs=y)
+
+    mcmc = MCMC(NUTS(model), num_warmup=200, num_samples=200, progress_bar=False)
+    mcmc.run(jax.random.key(seed), jnp.asarray(x), jnp.asarray(y))
+    s = mcmc.get_samples()
+    return np.array([float(s[k].mean()) for k in ("sf2", "ell", "sn2")])
+
+
+def potential_costs(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """One value-and-gradient of the log density [ms]: closed form (numpy) vs jax autodiff."""
+    import jax
+    import jax.numpy as jnp
+
+    theta = TRUTH.log_array()
+    density = LogDensity(x, y, jitter=1e-6)
+    t_np, _ = timed(lambda: density.value_and_grad(theta), 5)
+    xp, yp, mask = pad_points(x, y, bucket_size(len(y)))
+    fn = jax.jit(jax.value_and_grad(log_density_log_params))
+    jax.block_until_ready(fn(jnp.asarray(theta), xp, yp, mask, 1e-6))
+    t_jax, _ = timed(lambda: jax.block_until_ready(fn(jnp.asarray(theta), xp, yp, mask, 1e-6)), 5)
+    return 1e3 * t_np, 1e3 * t_jax
+
+
+def add_cost(gp, x: np.ndarray, y: np.ndarray, repeats: int) -> float:
+    """Median time [ms] of adding one point at a time along a chain (the loop's pattern)."""
+    chain = [gp]
+    it = iter(range(len(y)))
+
+    def one():
+        i = next(it)
+        chain.append(chain[-1].add(x[i : i + 1], y[i : i + 1]))
+
+    one()  # the first add after a refit claims the buffers
+    t, _ = timed(one, repeats)
+    return 1e3 * t
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[100, 500, 1000, 2000])
+    parser.add_argument("--cells", type=int, default=128, help="grid cells per side (M = cells²)")
+    parser.add_argument("--quick", action="store_true",
+                        help="skip the naive baseline at N = 500 and exact NUTS at N = 2000")
+    args = parser.parse_args()
+
+    n_max = max(args.sizes) + 20
+    rng = np.random.default_rng(0)
+    x = rng.random((n_max, 2))
+    k = matern32_np(x, x, TRUTH.signal_var, TRUTH.lengthscale) + TRUTH.noise_var * np.eye(n_max)
+    y = np.linalg.cholesky(k) @ rng.standard_normal(n_max)
+    side = (np.arange(args.cells) + 0.5) / args.cells
+    gx, gy = np.meshgrid(side, side)
+    grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "default")
+    print(f"# GP benchmark: M = {grid.shape[0]} grid cells, truth {TRUTH}, "
+          f"OPENBLAS_NUM_THREADS={threads}, {os.cpu_count()} CPUs visible")
+
+    t0 = time.perf_counter()
+    warm_up = fit_nuts(x[:3], y[:3])
+    t_cold_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fit_nuts(x[:3], y[:3], warm=warm_up.warm_state)
+    t_warm_compile = time.perf_counter() - t0
+    print(f"NUTS compile (+ a 3-point run): cold configuration {t_cold_compile:.1f} s, "
+          f"warm {t_warm_compile:.1f} s (once per process and configuration)\n")
+
+    header = ("| N | NUTS cold [s] | NUTS warm [s] (leapfrogs) | MAP cold [s] | MAP warm [s] | "
+              "add f64 [ms] | add f32 [ms] | add sparse [ms] (m) | grid post. exact [ms] | "
+              "grid post. sparse [ms] | naive NUTS [s] |")
+    rows, notes = [], []
+    for n in args.sizes:
+        xs, ys = x[:n], y[:n]
+        # NUTS
+        slow = n >= 1000
+        if n >= 2000 and args.quick:
+            cold_txt = warm_txt = "skipped"
+        else:
+            t_cold, cold = timed(lambda: fit_nuts(xs, ys, seed=1), 1 if slow else 2)
+            prev = fit_nuts(x[: n - 10], y[: n - 10], seed=2) if not slow else cold
+            t_warm, warm = timed(lambda: fit_nuts(xs, ys, warm=prev.warm_state), 1 if slow else 2)
+            cold_txt = f"{t_cold:.2f}"
+            warm_txt = f"{t_warm:.2f} ({warm.diagnostics.num_gradient_evals})"
+        if n >= 1000:
+            t_sub, sub = timed(lambda: fit_nuts(xs, ys, seed=1, max_points=500), 1)
+            t_subw, _ = timed(lambda: fit_nuts(xs, ys, warm=sub.warm_state, max_points=500), 1)
+            notes.append(f"N = {n}: NUTS with max_points=500: cold {t_sub:.2f} s, "
+                         f"warm {t_subw:.2f} s")
+        # MAP
+        t_mcold, mcold = timed(lambda: fit_map_result(xs, ys), 3 if n <= 1000 else 1)
+        prev_map = fit_map_result(x[: n - 10], y[: n - 10]).hyper
+        t_mwarm, mwarm = timed(lambda: fit_map_result(xs, ys, init=prev_map), 3)
+        # updates and grid posterior
+        hyper = mwarm.hyper
+        extra_x, extra_y = x[n : n + 10], y[n : n + 10]
+        t_ex, exact64 = timed(lambda: GPMap.create(grid, hyper).add(xs, ys).refit(hyper), 1)
+        t_ex, exact64 = timed(lambda: exact64.refit(hyper), 2)
+        add64 = add_cost(exact64, extra_x, extra_y, 5)
+        del exact64
+        exact32 = GPMap.create(grid, hyper, grid_dtype=np.float32).add(xs, ys).refit(hyper)
+        add32 = add_cost(exact32, extra_x, extra_y, 5)
+        del exact32
+        z = lattice_inducing(grid, (args.cells, args.cells), hyper.lengthscale)
+        t_sp, sparse = timed(lambda: SparseGPMap.fit(grid, hyper, z, xs, ys), 2)
+        add_sp = add_cost(sparse, extra_x, extra_y, 5)
+        del sparse
+        naive_txt = "-"
+        if n <= 500 and not (args.quick and n >= 500):
+            t_naive, _ = timed(lambda: naive_nuts(xs, ys), 1)
+            naive_txt = f"{t_naive:.1f}"
+        p_np, p_jax = potential_costs(xs, ys)
+        notes.append(f"N = {n}: one log-density value+gradient: numpy/LAPACK {p_np:.1f} ms, "
+                     f"jax autodiff (padded to {bucket_size(n)}) {p_jax:.1f} ms; "
+                     f"MAP {mcold.n_eval} / {mwarm.n_eval} evaluations cold / warm")
+        rows.append(f"| {n} | {cold_txt} | {warm_txt} | {t_mcold:.3f} | {t_mwarm:.3f} | "
+                    f"{add64:.2f} | {add32:.2f} | {add_sp:.2f} ({len(z)}) | {1e3 * t_ex:.0f} | "
+                    f"{1e3 * t_sp:.0f} | {naive_txt} |")
+        print(rows[-1], flush=True)
+    print()
+    print(header)
+    print("|" + "---|" * (header.count("|") - 1))
+    for r in rows:
+        print(r)
+    print()
+    for note in notes:
+        print(note)
+
+
+if __name__ == "__main__":
+    main()
