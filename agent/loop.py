@@ -174,11 +174,13 @@ class Mission:
     # -- bookkeeping -------------------------------------------------------------------------
 
     def _reserve_ok(self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float]) -> bool:
-        """Whether flying to ``target_m`` still leaves the time to return to the start and land."""
+        """Whether flying to ``target_m`` still leaves the time to think there once more (the longest
+        hover of the last ``refit_every`` steps: a refit may come next), return to the start and land."""
         v = self.cfg.vehicle
         leg_s = math.dist(here_m, target_m) / v.speed_m_s
         home_s = math.dist(target_m, self.area.start_m) / v.speed_m_s + v.alt_m  # descent at ~1 m/s
-        return leg_s + home_s <= budget.left_s(now_s)
+        hover_s = max((s.charged_compute_s for s in self.steps[-self.cfg.gp.refit_every:]), default=0.0)
+        return leg_s + hover_s + home_s <= budget.left_s(now_s)
 
     def _record(
         self,

@@ -1,9 +1,12 @@
-"""MAVLink link-layer figures: messages parsed per second, command round trip on loopback, and a
-short flight against the MAVLink simulator at a speed-up.
+"""MAVLink link-layer figures: messages parsed per second, command round trip on loopback, a
+short flight against the MAVLink simulator at a speed-up, and a whole mission flown over MAVLink.
 
     python bench/mavlink.py [--messages 20000] [--commands 50] [--legs 10] [--speedup 20]
+                            [--mission examples/missions/default.yaml] [--budget 2400] [--backend pymavlink]
+                            [--accounting serial|overlapped]
 
-Prints figures only (no assertions).
+``--mission none`` skips the mission (it takes budget / speedup wall seconds and more). Prints
+figures only (no assertions).
 """
 
 from __future__ import annotations
@@ -24,8 +27,12 @@ from agent.autopilot.codec import MavlinkCodec, mavlink2 as m2  # noqa: E402
 from agent.autopilot.commands import Target, command_long  # noqa: E402
 from agent.autopilot.link import MavlinkLink  # noqa: E402
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions  # noqa: E402
+from agent.cli import mission_autopilot  # noqa: E402
+from agent.config import load_mission  # noqa: E402
 from agent.geo import AtHome  # noqa: E402
+from agent.loop import fly_mission  # noqa: E402
 from sim.mavlink_vehicle import MavlinkVehicleServer  # noqa: E402
+from sim.world import autopilot_flight, build_world  # noqa: E402
 
 
 def telemetry_frames(n: int, key: bytes | None) -> list[bytes]:
@@ -98,12 +105,38 @@ async def flight(legs: int, speedup: float) -> tuple[float, float]:
             await ap.close()
 
 
+async def mission(path: str, budget_s: float, speedup: float, backend: str, accounting: str | None) -> dict[str, float | str]:
+    """The mission file flown over loopback UDP against the MAVLink simulator (ArduCopter
+    conventions, its usual 5 s of pre-arm refusals, RTL_ALT set to the mission altitude)."""
+    port = free_udp_port()
+    m = load_mission(path)
+    m = m.model_copy(update={"budget_s": budget_s, "accounting": accounting or m.accounting, "autopilot": m.autopilot.model_copy(update={"connect": f"udpin:127.0.0.1:{port}", "backend": backend})})
+    world = build_world(m)
+    async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=speedup, rtl_alt_m=m.vehicle.alt_m):
+        flight = autopilot_flight(m, world, mission_autopilot(m, world.area, options=MavlinkOptions(arm_retry_s=0.2)))
+        w0 = time.perf_counter()
+        result = await fly_mission(m, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
+        wall_s = time.perf_counter() - w0
+    steps = result.steps
+    compute_s = sum(s.gp_s + s.representation_s + s.planning_s for s in steps)
+    hover_s = sum(s.charged_compute_s for s in steps)
+    return {
+        "wall_s": wall_s, "budget_used_s": result.budget_used_s, "steps": len(steps), "stop": result.stop_reason,
+        "weed_pct": steps[-1].weed_coverage_pct or 0.0, "map_pct": steps[-1].map_coverage_pct or 0.0,
+        "compute_s": compute_s, "hover_s": hover_s,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--messages", type=int, default=20000)
     parser.add_argument("--commands", type=int, default=50)
     parser.add_argument("--legs", type=int, default=10)
     parser.add_argument("--speedup", type=float, default=20.0)
+    parser.add_argument("--mission", default=str(Path(__file__).resolve().parents[1] / "examples" / "missions" / "default.yaml"))
+    parser.add_argument("--budget", type=float, default=2400.0, help="mission budget, vehicle seconds")
+    parser.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink")
+    parser.add_argument("--accounting", choices=["serial", "overlapped"], help="override the mission's accounting")
     args = parser.parse_args()
 
     key = bytes(range(32))
@@ -127,6 +160,16 @@ def main() -> None:
         f"flight of {args.legs} legs at x{args.speedup:g}: {vehicle_s:.1f} s vehicle time in {wall_s:.2f} s wall"
         f" (effective x{vehicle_s / wall_s:.1f})"
     )
+
+    if args.mission != "none":
+        r = asyncio.run(mission(args.mission, args.budget, args.speedup, args.backend, args.accounting))
+        print(
+            f"mission {Path(args.mission).name} ({args.accounting or 'its own'} accounting), {args.budget:.0f} s budget over MAVLink"
+            f" ({args.backend}) at x{args.speedup:g}:"
+            f" {r['wall_s']:.1f} s wall from connect to touchdown, {r['budget_used_s']:.0f} s of budget used, {r['steps']} steps,"
+            f" stop: {r['stop']}; weed coverage {r['weed_pct']:.1f} %, map coverage {r['map_pct']:.1f} %;"
+            f" compute {r['compute_s']:.1f} s wall cost {r['hover_s']:.0f} s of hover on the vehicle clock"
+        )
 
 
 if __name__ == "__main__":
