@@ -63,3 +63,37 @@ def group_error(channels_flat: np.ndarray, labels_flat: np.ndarray, n: int) -> t
         ss = np.bincount(labels_flat, weights=chan * chan, minlength=n)
         mse += np.maximum(ss - s * s / safe, 0.0) / safe
     return counts, mse
+
+
+def dyadic_leaf_count(channels: np.ndarray, min_side_px: int = 2) -> int:
+    """Leaves of the quadtree that splits a dyadic square while it is not homogeneous.
+
+    ``channels`` ``(C, ny, nx)`` as ``scaled_channels`` makes them (homogeneous: summed
+    within-square variance ≤ 1). The root is the smallest power-of-two square holding the grid;
+    squares are clipped to the grid, and no square is split below ``min_side_px``. Only the
+    count is formed (from block sums, without building the tree): it measures how many
+    homogeneous leaves the map needs, for representations that take a leaf count.
+    """
+    n_chan, ny, nx = channels.shape
+    side = 1 << int(np.ceil(np.log2(max(ny, nx, 1))))
+    pad = ((0, side - ny), (0, side - nx))
+    s = np.stack([np.pad(c, pad) for c in channels])
+    ss = s * s
+    n = np.pad(np.ones((ny, nx)), pad)
+    levels: list[tuple[np.ndarray, np.ndarray]] = []
+    k = 1
+    while side // k >= max(min_side_px, 1):
+        b = side // k
+        cnt = n.reshape(k, b, k, b).sum(axis=(1, 3))
+        tot = s.reshape(n_chan, k, b, k, b).sum(axis=(2, 4))
+        sq = ss.reshape(n_chan, k, b, k, b).sum(axis=(2, 4))
+        safe = np.maximum(cnt, 1.0)
+        levels.append((cnt, np.maximum(sq - tot * tot / safe, 0.0).sum(axis=0) / safe))
+        k *= 2
+    active = np.ones((1, 1), dtype=bool)
+    leaves = 0
+    for i, (cnt, var) in enumerate(levels):
+        split = active & (var > 1.0) if i + 1 < len(levels) else np.zeros_like(active)
+        leaves += int(np.count_nonzero(active & ~split & (cnt > 0)))
+        active = split.repeat(2, axis=0).repeat(2, axis=1)
+    return max(leaves, 1)

@@ -104,6 +104,39 @@ class LineSearch:
         return _cuts_of_sorted(proj[order], self.channels[:, pix[order]], counts, min_px, c, s)
 
 
+def two_piece_sse_bound(channels: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """A lower bound ``(n_groups,)`` on the squared error of any split of each group into two parts.
+
+    ``channels`` ``(C, m)``, ``group`` ``(m,)`` in ``0 … n_groups-1``. Per channel, the best
+    two-part split of a group's values ignoring where the pixels lie (sort the values, best
+    split point of the sorted list: 1-D two-means) is no worse than any straight cut; the sum
+    over channels bounds the multi-channel error of every cut from below. One sort per channel
+    instead of one per orientation: a cheap test that no line can make a group homogeneous.
+    """
+    out = np.zeros(n_groups)
+    counts = np.bincount(group, minlength=n_groups)
+    nonempty = np.flatnonzero(counts)
+    cnt = counts[nonempty]
+    starts = np.cumsum(cnt) - cnt
+    length = int(cnt.sum())
+    if length == 0:
+        return out
+    n_left = (np.arange(length) - np.repeat(starts, cnt)).astype(float)
+    n_right = np.repeat(cnt, cnt) - n_left
+    for chan in channels:
+        v = chan[np.lexsort((chan, group))]
+        excl = np.cumsum(v) - v
+        left = excl - np.repeat(excl[starts], cnt)
+        total = np.add.reduceat(v, starts)
+        right = np.repeat(total, cnt) - left
+        with np.errstate(divide="ignore", invalid="ignore"):
+            gain = np.where(n_left > 0, left * left / n_left + right * right / n_right,
+                            np.repeat(total * total / cnt, cnt))
+        best = np.maximum.reduceat(gain, starts)
+        out[nonempty] += np.maximum(np.add.reduceat(v * v, starts) - best, 0.0)
+    return out
+
+
 def _no_cuts(n: int) -> Cuts:
     return Cuts(sse=np.full(n, np.inf), cos=np.ones(n), sin=np.zeros(n), rho_px=np.zeros(n))
 

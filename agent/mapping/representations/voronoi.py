@@ -12,6 +12,12 @@ removes one whose mass is below ``(1 − h/2)·T`` (its area merges into the nei
 iteration neither splits nor removes (stable) or after ``max_iterations``. Grids larger than
 ``lbg_max_side_px`` are stippled on a block-pooled density, then labelled at full resolution.
 
+The number of cells follows the map (``n_cells=None``, the default): as many as a quadtree needs
+for every leaf to meet the homogeneity test the top-down representations share
+(``homogeneity.py``: the paper's 2e-4 on the mean, and the variance when given), counted from
+block sums without building the tree (``homogeneity.dyadic_leaf_count``). A flat map gets one
+cell, a map with many edges and ramps gets thousands; the LBG density then decides where they go.
+
 Labelling: exact nearest seed with ``scipy.spatial.cKDTree`` on the CPU, or jump flooding in
 JAX (``jfa.py``, the paper's GPU method); ``labeller="auto"`` uses jump flooding when JAX has a
 GPU. Both agree up to ties (see ``jfa.py``).
@@ -31,6 +37,11 @@ from agent.mapping.representations.base import (
     check_maps,
     compact_labels,
 )
+from agent.mapping.representations.homogeneity import (
+    check_threshold,
+    dyadic_leaf_count,
+    scaled_channels,
+)
 
 LABELLERS = ("auto", "kdtree", "jfa")
 
@@ -39,13 +50,18 @@ LABELLERS = ("auto", "kdtree", "jfa")
 class VoronoiSettings:
     """Voronoi parameters (the paper gives none; these are documented defaults).
 
-    ``n_cells``: target number of cells. ``density_floor``, ``gradient_weight``, ``mean_weight``,
+    ``n_cells``: target number of cells; ``None`` sets it from the map (module docstring) with
+    ``mean_threshold``, ``var_threshold`` (as in ``homogeneity.py``) and ``min_cell_side_px``
+    (the smallest square the count splits down to). ``density_floor``, ``gradient_weight``, ``mean_weight``,
     ``variance_weight``: the density terms above (the variance term only with a variance map).
     ``hysteresis`` and ``hysteresis_step``: LBG's ``h`` at the start and its growth per
     iteration. ``seed``: the RNG seed of the initial stipples.
     """
 
-    n_cells: int = 512
+    n_cells: int | None = None
+    mean_threshold: float = 2e-4
+    var_threshold: float | None = 1e-3
+    min_cell_side_px: int = 2
     density_floor: float = 0.1
     gradient_weight: float = 1.0
     mean_weight: float = 0.25
@@ -58,8 +74,13 @@ class VoronoiSettings:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.n_cells < 1:
-            raise RepresentationError(f"expected n_cells >= 1, got {self.n_cells}")
+        if self.n_cells is not None and self.n_cells < 1:
+            raise RepresentationError(f"expected n_cells >= 1 or None, got {self.n_cells}")
+        check_threshold("mean_threshold", self.mean_threshold)
+        if self.var_threshold is not None:
+            check_threshold("var_threshold", self.var_threshold)
+        if self.min_cell_side_px < 1:
+            raise RepresentationError(f"expected min_cell_side_px >= 1, got {self.min_cell_side_px}")
         if self.labeller not in LABELLERS:
             raise RepresentationError(f"expected labeller in {LABELLERS}, got {self.labeller!r}")
         if not self.density_floor > 0:
@@ -85,8 +106,9 @@ def build_voronoi(
     The descriptor holds the ``seeds`` ``(n_leaves, 2)`` in grid pixels (float32).
     """
     mean, var = check_maps(grid, mean_map, var_map)
+    n_cells = settings.n_cells if settings.n_cells is not None else adaptive_cell_count(mean, var, settings)
     density = interest_density(mean, var, settings)
-    seeds = lbg_stipples(density, settings)
+    seeds = lbg_stipples(density, settings, n_cells)
     labels, seeds = voronoi_labels(grid.shape, seeds, settings.labeller)
     return Partition.from_index_map(
         grid, labels, mean, var, snap_centroids=True, descriptor={"seeds": seeds.astype(np.float32)}
@@ -103,19 +125,31 @@ def interest_density(mean: np.ndarray, var: np.ndarray | None, settings: Voronoi
     return density
 
 
-def lbg_stipples(density: np.ndarray, settings: VoronoiSettings) -> np.ndarray:
-    """Weighted LBG stipples ``(S, 2)`` of ``density`` in grid pixels, one per grid cell at most."""
+def adaptive_cell_count(mean: np.ndarray, var: np.ndarray | None, settings: VoronoiSettings) -> int:
+    """The number of cells the map needs (module docstring): ≥ 1, at most one per grid cell."""
+    chans = scaled_channels(mean, var, settings.mean_threshold, settings.var_threshold)
+    return min(dyadic_leaf_count(chans, settings.min_cell_side_px), mean.size)
+
+
+def lbg_stipples(density: np.ndarray, settings: VoronoiSettings, n_cells: int | None = None) -> np.ndarray:
+    """Weighted LBG stipples ``(S, 2)`` of ``density`` in grid pixels, one per grid cell at most.
+
+    ``n_cells``: the target count (default ``settings.n_cells``; one of the two must be set).
+    """
+    n_cells = settings.n_cells if n_cells is None else n_cells
+    if n_cells is None or n_cells < 1:
+        raise RepresentationError(f"expected a target cell count >= 1, got {n_cells}")
     ny, nx = density.shape
     factor = int(np.ceil(max(ny, nx) / settings.lbg_max_side_px))
     mass, xy = _pooled(density, factor)
     rng = np.random.default_rng(settings.seed)
-    target = mass.sum() / settings.n_cells
-    n0 = min(settings.n_cells, mass.size)
+    target = mass.sum() / n_cells
+    n0 = min(n_cells, mass.size)
     start = rng.choice(mass.size, size=n0, replace=False, p=mass / mass.sum())
     seeds = xy[start] + rng.uniform(-0.25, 0.25, size=(n0, 2)) * factor
     h = settings.hysteresis
     for _ in range(settings.max_iterations):
-        lab = cKDTree(seeds).query(xy)[1]
+        lab = cKDTree(seeds, balanced_tree=False, compact_nodes=False).query(xy)[1]
         m = np.bincount(lab, weights=mass, minlength=seeds.shape[0])
         live = m > 0
         safe = np.where(live, m, 1.0)

@@ -7,7 +7,10 @@ for its best straight dividing line — ``n_orientations`` orientations in [0, �
 pixel resolution (``lines.LineSearch``) — and when the two halves together meet the threshold
 (their summed squared error per cell is at most the homogeneity threshold) the square becomes
 two wedge leaves; otherwise it splits into four and the children are treated the same way, down
-to ``min_side_px``. Leaves are therefore squares or the two halves of a square cut by a line.
+to ``min_side_px``. Squares that no two-part split of their values could make homogeneous
+(``lines.two_piece_sse_bound``, a lower bound on every line's error) skip the line search: the
+result is the same, the large squares of the first levels cost one sort instead of one per
+orientation. Leaves are therefore squares or the two halves of a square cut by a line.
 
 Homogeneity is the shared test of ``homogeneity.py`` (mean, and variance when given).
 """
@@ -26,7 +29,9 @@ from agent.mapping.representations.base import (
     compact_labels,
 )
 from agent.mapping.representations.homogeneity import group_error, scaled_channels
-from agent.mapping.representations.lines import LineSearch, far_side, pixel_xy
+from agent.mapping.representations.lines import LineSearch, far_side, pixel_xy, two_piece_sse_bound
+
+_BOUND_MARGIN = 1e-6  # relative slack on the lower bound, against rounding in the sums
 
 
 @dataclass(frozen=True)
@@ -94,8 +99,13 @@ def build_wedgelet(
         leaf_square = mse <= 1.0
         last = level >= settings.max_depth or side // 2 < settings.min_side_px
         wedge = np.zeros(n_blocks, dtype=bool)
-        if side >= settings.min_wedge_side_px and np.any(~leaf_square):
-            todo = ~leaf_square[block]
+        hopeful = ~leaf_square
+        if side >= settings.min_wedge_side_px and np.any(hopeful):
+            # no line can make a square homogeneous when even the best value split cannot
+            bound = two_piece_sse_bound(flat[:, active], block, n_blocks)
+            hopeful &= bound <= counts * (1.0 + _BOUND_MARGIN)
+        if side >= settings.min_wedge_side_px and np.any(hopeful):
+            todo = hopeful[block]
             sub_blocks, sub_group = np.unique(block[todo], return_inverse=True)
             cuts = search.best(active[todo], sub_group, sub_blocks.size)
             fits = cuts.sse / counts[sub_blocks] <= 1.0

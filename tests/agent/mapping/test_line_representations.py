@@ -9,7 +9,8 @@ from scipy.ndimage import gaussian_filter
 from agent.mapping.grid import Grid
 from agent.mapping.representations.bsp_lse import BspLseSettings, build_bsp_lse, leaves_from_lines
 from agent.mapping.representations.homogeneity import group_error, scaled_channels
-from agent.mapping.representations.lines import LineSearch, far_side, pixel_xy
+from agent.mapping.representations import wedgelet
+from agent.mapping.representations.lines import LineSearch, far_side, pixel_xy, two_piece_sse_bound
 from agent.mapping.representations.wedgelet import (
     WedgeletSettings,
     build_wedgelet,
@@ -126,3 +127,33 @@ def test_wedgelet_single_straight_edge_is_one_wedge_when_the_angle_is_sampled() 
     part = build_wedgelet(GRID, edge, None)
     assert part.n_leaves == 2
     np.testing.assert_array_equal(part.render(), edge)
+
+
+def test_two_piece_bound_is_the_best_value_split_and_below_every_line() -> None:
+    rng = np.random.default_rng(4)
+    shape = (12, 14)
+    xy = pixel_xy(shape)
+    vals = rng.normal(size=(2, xy.shape[0]))
+    group = rng.integers(0, 4, size=xy.shape[0])
+    bound = two_piece_sse_bound(vals, group, 5)
+    assert bound[4] == 0.0  # an empty group
+    cuts = LineSearch(xy, vals, np.arange(12) * np.pi / 12).best(np.arange(xy.shape[0]), group, 5)
+    for g in range(4):
+        total = 0.0
+        for chan in vals[:, group == g]:
+            v = np.sort(chan)
+            total += min(np.sum((v[:k] - v[:k].mean()) ** 2) + np.sum((v[k:] - v[k:].mean()) ** 2)
+                         for k in range(1, v.size))
+        assert bound[g] == pytest.approx(total)
+        assert bound[g] <= cuts.sse[g] + 1e-9
+
+
+def test_wedgelet_skips_hopeless_searches_without_changing_the_partition(monkeypatch) -> None:
+    mean, var = _smooth(7), gaussian_filter(np.random.default_rng(8).random((N, N)), 6.0)
+    mean = mean + _oblique_edge(0.6) * 0.5
+    fast = [build_wedgelet(GRID, mean, v) for v in (None, var)]
+    monkeypatch.setattr(wedgelet, "_BOUND_MARGIN", np.inf)  # every square searched
+    for part, v in zip(fast, (None, var)):
+        slow = build_wedgelet(GRID, mean, v)
+        pairs = np.unique(np.stack([part.index_map.ravel(), slow.index_map.ravel()]), axis=1)
+        assert pairs.shape[1] == part.n_leaves == slow.n_leaves > 10

@@ -8,9 +8,11 @@ from scipy.spatial import cKDTree
 
 from agent.mapping.grid import Grid
 from agent.mapping.representations.base import RepresentationError
+from agent.mapping.representations.homogeneity import dyadic_leaf_count, scaled_channels
 from agent.mapping.representations.jfa import jump_flood_labels
 from agent.mapping.representations.voronoi import (
     VoronoiSettings,
+    adaptive_cell_count,
     build_voronoi,
     interest_density,
     lbg_stipples,
@@ -88,3 +90,39 @@ def test_voronoi_labels_drop_seeds_without_cells() -> None:
     np.testing.assert_array_equal(used, seeds[[0, 2, 3]])
     assert labels.max() + 1 == 3
     assert np.bincount(labels.ravel()).min() > 0
+
+
+def _reference_leaf_count(chans: np.ndarray, y0: int, x0: int, side: int, min_side: int) -> int:
+    """Recursive quadtree over the square at ``(y0, x0)``, clipped to the grid."""
+    block = chans[:, y0 : y0 + side, x0 : x0 + side]
+    if block.shape[1] == 0 or block.shape[2] == 0:
+        return 0
+    if block.reshape(block.shape[0], -1).var(axis=1).sum() <= 1.0 or side // 2 < min_side:
+        return 1
+    h = side // 2
+    return sum(_reference_leaf_count(chans, y0 + dy, x0 + dx, h, min_side) for dy in (0, h) for dx in (0, h))
+
+
+def test_dyadic_leaf_count_matches_a_recursive_quadtree() -> None:
+    mean = _blob_map()
+    var = np.random.default_rng(3).random(SHAPE) * 0.1
+    for v, min_side in ((None, 2), (var, 2), (None, 1), (var, 4)):
+        chans = scaled_channels(mean, v, 2e-4, 1e-3)
+        assert dyadic_leaf_count(chans, min_side) == _reference_leaf_count(chans, 0, 0, 128, min_side)
+
+
+def test_cell_count_follows_the_map() -> None:
+    flat = build_voronoi(GRID, np.full(SHAPE, 0.3), None)
+    assert flat.n_leaves == 1 and np.all(flat.render() == 0.3)
+    blob = _blob_map()
+    settings = VoronoiSettings(labeller="kdtree")
+    one, two = blob, blob + np.roll(blob, (30, -40), axis=(0, 1))
+    n_one, n_two = adaptive_cell_count(one, None, settings), adaptive_cell_count(two, None, settings)
+    assert n_one == dyadic_leaf_count(scaled_channels(one, None, 2e-4, None)) and n_two > 1.5 * n_one
+    parts = [build_voronoi(GRID, m, None, settings) for m in (one, two)]
+    assert abs(parts[0].n_leaves - n_one) < 0.2 * n_one and abs(parts[1].n_leaves - n_two) < 0.2 * n_two
+    # the count meets the paper's homogeneity on average: mean squared error near the threshold
+    for part, m in zip(parts, (one, two)):
+        assert np.mean((part.render() - m) ** 2) < 2 * 2e-4
+    with pytest.raises(RepresentationError, match="n_cells"):
+        VoronoiSettings(n_cells=0)
