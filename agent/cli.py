@@ -238,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=cmd_run)
     val = sub.add_parser("validate", help="check a mission file without flying")
     val.add_argument("mission", help="mission YAML file")
+    val.add_argument("--connect", metavar="URL", help="check this connection string too (overrides autopilot.connect)")
+    val.add_argument("--backend", choices=["pymavlink", "mavsdk"], help="MAVLink backend (overrides autopilot.backend)")
     val.set_defaults(func=cmd_validate)
     sim = sub.add_parser("sim", help="run the MAVLink simulator (the kinematic vehicle behind a MAVLink endpoint) until Ctrl-C")
     sim.add_argument("--listen", action="append", metavar="URL",

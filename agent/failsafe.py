@@ -44,6 +44,8 @@ log = logging.getLogger(__name__)
 
 COMMAND_TIMEOUT_S = 120.0  # wall clock, for a reply from the backend
 TAKEOFF_TIMEOUT_S = 300.0  # the backends' own, shorter timeouts speak first, with their reasons
+LEG_SLACK = 2.0  # a leg may take this many times its straight-line time at cruise speed ...
+LEG_MARGIN_S = 20.0  # ... plus this (vehicle seconds: acceleration, a slow arrival), before the waypoint is re-sent
 
 
 @dataclass(frozen=True)
@@ -213,8 +215,7 @@ class Commander:
             t0 = await self.now_s()
             note = None
             try:
-                async with asyncio.timeout(COMMAND_TIMEOUT_S + math.dist(start, target_m) / self.speed_m_s):
-                    await self.autopilot.goto(target_m[0], target_m[1], self.alt_m)
+                await self._fly_to(target_m, LEG_SLACK * math.dist(start, target_m) / self.speed_m_s + LEG_MARGIN_S)
             except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
                 why = str(exc)
             except (LinkLostError, PilotOverrideError) as exc:
@@ -228,6 +229,32 @@ class Commander:
                 return Leg(await self.now_s() - t0, math.dist(start, end), moved=True, arrived=note is None, note=note)
         await self.event("waypoint blocked", f"not sent: {why}", waypoint_m=list(target_m))
         return Leg(0.0, 0.0, moved=False, arrived=False, note="waypoint blocked", blocked=why)
+
+    async def _fly_to(self, target_m: tuple[float, float], leg_limit_s: float) -> None:
+        """The backend's goto, bounded on the vehicle clock: not there after ``leg_limit_s``
+        vehicle seconds (a target the autopilot dropped), the waypoint is sent once more, then
+        it is an ``AutopilotError``. The backend's own errors pass through."""
+        wall_limit_s = COMMAND_TIMEOUT_S + leg_limit_s
+        for attempt in range(2):
+            t0 = await self.now_s()
+            flying = asyncio.create_task(self.autopilot.goto(target_m[0], target_m[1], self.alt_m))
+            try:
+                async with asyncio.timeout(wall_limit_s):
+                    while not flying.done():
+                        await asyncio.wait({flying}, timeout=self.policy.poll_s)
+                        if not flying.done() and await self.now_s() - t0 > leg_limit_s:
+                            break
+                if flying.done():
+                    return flying.result()
+            finally:
+                if not flying.done():
+                    flying.cancel()
+                    await asyncio.gather(flying, return_exceptions=True)
+            if attempt == 0:
+                await self.event("waypoint re-sent", f"not at ({target_m[0]:.1f}, {target_m[1]:.1f}) after "
+                                 f"{leg_limit_s:.0f} s: sent again", waypoint_m=list(target_m))
+        raise AutopilotError(f"the vehicle did not reach ({target_m[0]:.1f}, {target_m[1]:.1f}) m within "
+                             f"{leg_limit_s:.0f} s of vehicle time, twice")
 
     async def _ride_out(
         self, cause: AutopilotError, budget_left_s: Callable[[float], float],

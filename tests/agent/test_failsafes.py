@@ -14,7 +14,15 @@ from mavlink_harness import SMALL, SPEEDUP, fly_over_mavlink, free_udp_port, set
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError
 from agent.cli import main
+from agent.config import ConfigError, parse_mission
+from agent.failsafe import exclude_around, field_outline_m, mission_fence
 from agent.geo import Geofence
+from sim.world import build_world
+
+
+def repositions(server) -> int:
+    """MAV_CMD_DO_REPOSITION commands received: how MAVSDK's goto_location reaches ArduPilot."""
+    return sum(1 for t, c in server.sim.commands_seen if c == m2.MAV_CMD_DO_REPOSITION)
 
 
 def landed_at_start(flown) -> bool:
@@ -69,22 +77,31 @@ def test_link_lost_for_good_ends_the_mission_without_commanding(tmp_path) -> Non
     assert_nothing_lost(flown)
 
 
-def test_pilot_takes_over_and_hands_back(tmp_path) -> None:
+# Not MAVSDK: its goto_location asks ArduPilot for GUIDED (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), so a
+# waypoint sent in the heartbeat period after the pilot's switch takes the vehicle back.
+@pytest.mark.parametrize(
+    ("backend", "flight"),
+    [("pymavlink", {}), ("pymavlink", {"accounting": "overlapped"}), ("pymavlink", {"planner": {"kind": "lawnmower"}})],
+    ids=["serial", "overlapped", "lawnmower"],
+)
+def test_pilot_takes_over_and_hands_back(tmp_path, backend, flight) -> None:
     seen: dict[str, int] = {}
 
     async def during(server, flight, steps, events) -> None:
         await wait_until(lambda: len(steps) >= 6)
         server.sim.pilot_mode("LOITER")
         await wait_until(lambda: any(e.kind == "pilot override" for e in events))
-        seen["at_override"] = setpoints(server)
+        sent = setpoints if backend == "pymavlink" else repositions
+        seen["at_override"] = sent(server)
         await asyncio.sleep(1.0)  # 20 vehicle seconds in LOITER
-        seen["before_guided"] = setpoints(server)
+        seen["before_guided"] = sent(server)
         seen["steps"] = len(steps)
         server.sim.pilot_mode("GUIDED")
 
-    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, during=during))
+    flown = asyncio.run(fly_over_mavlink({**SMALL, **flight}, tmp_path, backend=backend, during=during))
+    sent = setpoints if backend == "pymavlink" else repositions
     assert seen["before_guided"] == seen["at_override"]  # not one waypoint while the pilot had it
-    assert setpoints(flown.server) > seen["before_guided"]  # and on it went once GUIDED was back
+    assert sent(flown.server) > seen["before_guided"]  # and on it went once GUIDED was back
     assert len(flown.result.steps) > seen["steps"] + 3
     kinds = [e.kind for e in flown.events]
     assert kinds.index("pilot override") < kinds.index("control back")
@@ -204,3 +221,58 @@ def test_battery_reserve_returns_to_launch(tmp_path) -> None:
     assert ("COMMAND_LONG", m2.MAV_CMD_DO_SET_MODE) in flown.server.sim.commands_seen[-4:]  # RTL
     assert landed_at_start(flown)
     assert_nothing_lost(flown)
+
+
+def test_failsafe_and_autopilot_sections_are_validated() -> None:
+    cases = [
+        ({"failsafe": {"on_pilot_override": "fight"}}, "failsafe.on_pilot_override"),
+        ({"failsafe": {"max_alt_m": 5.0}}, "outside failsafe altitude limits [2.0, 5.0]"),
+        ({"failsafe": {"min_alt_m": 10.0, "max_alt_m": 8.0}}, "min_alt_m 10.0 is above max_alt_m 8.0"),
+        ({"failsafe": {"fence_polygon_m": [[0, 0], [1, 1]]}}, "at least 3"),
+        ({"failsafe": {"battery_reserve_pct": 100}}, "failsafe.battery_reserve_pct"),
+        ({"autopilot": {"placement": "origin"}}, "needs 'origin"),
+        ({"autopilot": {"origin": {"lat_deg": 47.0, "lon_deg": 8.0}}}, "placement is 'at_home'"),
+        ({"autopilot": {"placement": "origin", "origin": {"lat_deg": 95.0, "lon_deg": 8.0}}}, "autopilot.origin.lat_deg"),
+        ({"autopilot": {"backend": "dronekit"}}, "autopilot.backend"),
+        ({"autopilot": {"sysid": 3}}, "unknown key 'sysid' in 'autopilot'"),
+    ]
+    for data, needle in cases:
+        with pytest.raises(ConfigError) as info:
+            parse_mission(data)
+        assert needle in str(info.value), (needle, str(info.value))
+
+
+def test_validate_names_a_bad_connection_string(tmp_path, capsys) -> None:
+    mission = tmp_path / "mission.yaml"
+    mission.write_text(yaml.safe_dump({**SMALL, "autopilot": {"connect": "udp-ish:nowhere"}}))
+    assert main(["validate", str(mission)]) == 2
+    err = capsys.readouterr().err
+    assert "autopilot.connect" in err and "udpin:HOST:PORT" in err
+    assert main(["validate", str(mission), "--connect", "tcp:127.0.0.1:5760"]) == 0
+    assert "autopilot tcp:127.0.0.1:5760 (pymavlink)" in capsys.readouterr().err
+
+
+def test_mission_fence_is_the_field_outline_plus_margin() -> None:
+    mission = parse_mission({**SMALL, "failsafe": {"geofence_margin_m": 2.0, "max_alt_m": 10.0}})
+    area = build_world(mission).area
+    fence = mission_fence(mission, area)
+    assert (fence.margin_m, fence.min_alt_m, fence.max_alt_m) == (2.0, 2.0, 10.0)
+    # The synthetic field fills its 30 m square: the outline is that square, to half a grid cell.
+    xs, ys = zip(*field_outline_m(area))
+    assert min(xs) == pytest.approx(0.0, abs=0.3) and max(xs) == pytest.approx(30.0, abs=0.3)
+    assert min(ys) == pytest.approx(0.0, abs=0.3) and max(ys) == pytest.approx(30.0, abs=0.3)
+    assert fence.contains(15.0, 15.0, 7.0) and fence.contains(31.5, 15.0, 7.0)
+    assert not fence.contains(33.0, 15.0, 7.0) and not fence.contains(15.0, 15.0, 12.0)
+    custom = mission_fence(parse_mission({**SMALL, "failsafe": {"fence_polygon_m": [[0, 0], [10, 0], [0, 10]]}}), area)
+    assert custom.polygon_xy_m == ((0.0, 0.0), (10.0, 0.0), (0.0, 10.0))
+
+
+def test_exclude_around_takes_a_disc_of_cells_off_the_plan() -> None:
+    area = build_world(parse_mission(SMALL)).area
+    less = exclude_around(area, (15.0, 15.0), 3.0)
+    assert less is not None
+    removed = area.field_mask & ~less.field_mask
+    centres = area.grid.centers_m().reshape(*area.grid.shape, 2)[removed]
+    assert np.hypot(centres[:, 0] - 15.0, centres[:, 1] - 15.0).max() <= 3.0
+    assert removed.sum() == pytest.approx(math.pi * 3.0**2 / area.grid.cell_m**2, rel=0.1)
+    assert exclude_around(area, (15.0, 15.0), 100.0) is None  # nothing left to fly to
