@@ -121,11 +121,19 @@ def test_mavsdk_mission_matches_in_process(in_process, tmp_path) -> None:
 
 
 def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
+    """``sim --field`` boots the vehicle at the start point of a field placed by origin and heading;
+    ``run --connect`` flies that mission there, and lands where it took off."""
+    from agent.geo import GeoFrame
+
     port = free_udp_port()
+    origin = {"lat_deg": 47.3977, "lon_deg": 8.5456, "alt_m": 488.0}
+    data = {**SMALL, "budget_s": 60.0, "autopilot": {"placement": "origin", "origin": origin, "heading_deg": 30.0}}
     mission = tmp_path / "mission.yaml"
-    mission.write_text(yaml.safe_dump({**SMALL, "budget_s": 60.0}))
+    mission.write_text(yaml.safe_dump(data))
+    start = build_world(parse_mission(data)).area.start_m
+    home_lat, home_lon = GeoFrame(47.3977, 8.5456, 488.0, 30.0).field_to_wgs84(*start)
     sim = subprocess.Popen(
-        [sys.executable, "-m", "agent.cli", "sim", "--listen", f"udpout:127.0.0.1:{port}", "--speedup", "20", "--home", "47.3977,8.5456,488"],
+        [sys.executable, "-m", "agent.cli", "sim", "--listen", f"udpout:127.0.0.1:{port}", "--speedup", "20", "--field", str(mission)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
     try:
@@ -139,11 +147,20 @@ def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
     resolved = yaml.safe_load((run / "mission.yaml").read_text())
     assert resolved["autopilot"]["connect"] == f"udpin:127.0.0.1:{port}"
     assert len(records) >= 10 and (run / "summary.json").is_file()
+    steps = [r for r in records if r["kind"] == "step"]
+    assert (steps[0]["x_m"], steps[0]["y_m"]) == pytest.approx(start, abs=0.05)  # took off at the start point
+    xy = np.asarray([[r["x_m"], r["y_m"]] for r in steps])
+    assert (xy >= -0.5).all() and (xy <= 30.5).all()  # flew over the field, in the field frame
     cli_err = capsys.readouterr().err
-    assert "flying over MAVLink (pymavlink)" in cli_err and "home 47.39770" in cli_err and "landed and disarmed" in cli_err
-    assert sim.returncode == 0 and "simulator stopped" in err and "at x20" in err, (out, err)
+    assert "flying over MAVLink (pymavlink)" in cli_err and "landed and disarmed" in cli_err
+    wire_lat, wire_lon = round(float(home_lat) * 1e7) / 1e7, round(float(home_lon) * 1e7) / 1e7  # HOME_POSITION is in degE7
+    assert f"home {wire_lat:.7f}, {wire_lon:.7f}" in cli_err  # the agent heard the home the simulator booted at
+    assert sim.returncode == 0 and "simulator stopped" in err and "at x20" in err and "the start point of" in err, (out, err)
 
 
-def test_sim_refuses_a_bad_endpoint(capsys) -> None:
+def test_sim_refuses_a_bad_endpoint_or_home(capsys) -> None:
     assert main(["sim", "--listen", "udp-ish:nowhere"]) == 2
     assert "--listen" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        main(["sim", "--home", "47.4,8.5"])
+    assert info.value.code == 2 and "expected LAT,LON,ALT" in capsys.readouterr().err
