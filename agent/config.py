@@ -94,15 +94,35 @@ class CameraConfig(_Section):
         return v
 
 
+class NutsConfig(_Section):
+    """NUTS refits: a cold chain adapts over ``num_warmup`` steps; later refits continue the last
+    chain (its step size and mass matrix) after ``warm_warmup`` steps; ``summary`` of the samples."""
+
+    num_warmup: Annotated[int, Field(ge=1)] = 200
+    num_samples: Annotated[int, Field(ge=1)] = 100
+    warm_warmup: Annotated[int, Field(ge=0)] = 10
+    summary: Literal["mean", "median"] = "mean"
+    max_tree_depth: Annotated[int, Field(ge=1, le=12)] = 8
+
+
 class HyperConfig(_Section):
-    method: Literal["map"] = "map"
+    """``map``: the posterior mode of the paper's model (Newton / L-BFGS); ``nuts``: the paper's sampler.
+
+    ``background``: refits run in a worker while the loop keeps planning with the last
+    hyperparameters, and are swapped in when ready.
+    """
+
+    method: Literal["map", "nuts"] = "map"
     max_iter: Annotated[int, Field(ge=1)] = 100
+    nuts: NutsConfig = NutsConfig()
+    background: bool = False
 
 
 class GPConfig(_Section):
     refit_every: Annotated[int, Field(ge=1)] = 10
     jitter: PositiveFloat = 1e-6
     grid_cells: Literal[32, 64, 128, 256] = 128
+    sparse_above: Annotated[int, Field(ge=10)] | None = 1500  # None: always the exact GP
     hyper: HyperConfig = HyperConfig()
 
 

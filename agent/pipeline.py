@@ -17,11 +17,13 @@ from agent.area import MissionArea
 from agent.camera.frame import Footprint, Frame, footprint_side_m
 from agent.camera.segmentation import observations
 from agent.config import ConfigError, MissionConfig
-from agent.mapping.gp import GPMap, Hyperparameters, UnitFrame
+from agent.mapping.gp import Hyperparameters, UnitFrame
 from agent.mapping.hyper import fit_map
+from agent.mapping.nuts import NutsWarmState, fit_nuts
 from agent.mapping.representations.base import Partition, RepresentationError
 from agent.mapping.representations.quadtree import QuadtreeSettings, build_quadtree
 from agent.mapping.representations.registry import build_representation, make_settings
+from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import Plan, PlannerSettings, plan_next
@@ -34,18 +36,23 @@ MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no
 class MapState:
     """Everything the agent has learnt so far. ``frames`` counts frames folded in."""
 
-    gp: GPMap
+    gp: ScalableGP
     coverage: CoverageMask
     unit: UnitFrame
     frames: int = 0
     frames_at_refit: int = 0
     rep_settings: Any = None
+    nuts_warm: NutsWarmState | None = None
 
     @classmethod
     def initial(cls, area: MissionArea, mission: MissionConfig) -> "MapState":
         unit = UnitFrame.for_extent(area.width_m, area.height_m)
         grid_unit = unit.to_unit(area.grid.centers_m())
-        gp = GPMap.create(grid_unit, Hyperparameters.prior_median(), jitter=mission.gp.jitter)
+        gp = make_gp(
+            grid_unit, Hyperparameters.prior_median(), jitter=mission.gp.jitter,
+            sparse_above=mission.gp.sparse_above, grid_shape=area.grid.shape,
+            inducing_region=area.field_mask,
+        )
         return cls(
             gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit,
             rep_settings=representation_settings(area, mission),
@@ -82,12 +89,33 @@ def refit_due(state: MapState, mission: MissionConfig) -> bool:
     return state.gp.n >= 2 and state.frames - state.frames_at_refit >= mission.gp.refit_every
 
 
+def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperparameters, NutsWarmState | None]:
+    """The mission's hyperparameter fit on every observation so far, and the chain to continue."""
+    h = mission.gp.hyper
+    if h.method == "nuts":
+        fit = fit_nuts(
+            state.gp.X_unit, state.gp.y,
+            num_warmup=h.nuts.num_warmup, num_samples=h.nuts.num_samples, warm_warmup=h.nuts.warm_warmup,
+            summary=h.nuts.summary, max_tree_depth=h.nuts.max_tree_depth, warm=state.nuts_warm,
+            seed=mission.seed + state.frames, jitter=mission.gp.jitter,
+        )
+        return fit.hyper, fit.warm_state
+    hyper = fit_map(state.gp.X_unit, state.gp.y, init=state.gp.hyper, max_iter=h.max_iter, jitter=mission.gp.jitter)
+    return hyper, None
+
+
 def refit(state: MapState, mission: MissionConfig) -> MapState:
     """Re-estimate the hyperparameters on all observations and refactor the GP."""
-    hyper = fit_map(
-        state.gp.X_unit, state.gp.y, init=state.gp.hyper, max_iter=mission.gp.hyper.max_iter
+    hyper, warm = fit_hyperparameters(state, mission)
+    return replace(state, gp=state.gp.refit(hyper), frames_at_refit=state.frames, nuts_warm=warm)
+
+
+def adopt_refit(refitted: MapState, current: MapState) -> MapState:
+    """A refit made off the loop from an earlier state, with what ``current`` observed since."""
+    return replace(
+        current, gp=rebase(refitted.gp, current.gp), frames_at_refit=refitted.frames_at_refit,
+        nuts_warm=refitted.nuts_warm,
     )
-    return replace(state, gp=state.gp.refit(hyper), frames_at_refit=state.frames)
 
 
 def representation_settings(area: MissionArea, mission: MissionConfig) -> Any:
