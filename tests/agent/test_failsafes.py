@@ -98,7 +98,7 @@ def test_pilot_takes_over_and_hands_back(tmp_path, backend, flight) -> None:
         seen["steps"] = len(steps)
         server.sim.pilot_mode("GUIDED")
 
-    flown = asyncio.run(fly_over_mavlink({**SMALL, **flight}, tmp_path, backend=backend, during=during))
+    flown = asyncio.run(fly_over_mavlink({**SMALL, "budget_s": 90.0, **flight}, tmp_path, backend=backend, during=during))
     sent = setpoints if backend == "pymavlink" else repositions
     assert seen["before_guided"] == seen["at_override"]  # not one waypoint while the pilot had it
     assert sent(flown.server) > seen["before_guided"]  # and on it went once GUIDED was back
@@ -192,7 +192,7 @@ def test_garbage_and_truncated_bytes_on_the_link(tmp_path) -> None:
 def test_waypoints_outside_the_geofence_are_never_sent(tmp_path) -> None:
     # The fence keeps the western 16 m of the 30 m field; the planner wants the east too.
     polygon = [[0.0, 0.0], [16.0, 0.0], [16.0, 30.0], [0.0, 30.0]]
-    data = {**SMALL, "vehicle": {"start_m": [8.0, 15.0]},
+    data = {**SMALL, "budget_s": 90.0, "vehicle": {"start_m": [8.0, 15.0]},
             "failsafe": {"fence_polygon_m": polygon, "geofence_margin_m": 0.5}}
     flown = asyncio.run(fly_over_mavlink(data, tmp_path))
     fence = Geofence(tuple(map(tuple, polygon)), margin_m=0.5)
