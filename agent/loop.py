@@ -7,10 +7,12 @@ the vehicle's clock (travel) and, by the mission's ``accounting``, with compute 
 and charges only the part that outlasts the flight. Over MAVLink the clock is the autopilot's
 ``time_boot_ms``: compute time passes on it by itself while the vehicle hovers.
 
-Every waypoint passes the geofence in ``_goto``, the one place waypoints are sent from, and the
-failsafes (``agent.failsafe``) act there too: a lost link or a pilot in charge stops all commands
-until the policy says to resume or to end; the battery reserve ends the mission like the budget
-does. The end of a mission commands the return only while the agent is in control of the vehicle.
+Everything said to the vehicle goes through ``agent.failsafe.Commander``: every waypoint passes
+the geofence there, just before it is sent, and the failsafes act there too (a lost link or a
+pilot in charge stops all commands until the policy says to resume or to end; the return is
+commanded only while the agent has the vehicle). A blocked waypoint takes its ground off the
+planner's candidates; the battery reserve ends the mission like the budget does. The loop plans
+from the waypoint the vehicle arrived at, so telemetry's centimetre noise does not steer the plan.
 """
 
 from __future__ import annotations
