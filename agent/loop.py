@@ -22,7 +22,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -36,7 +36,8 @@ from agent.geo import Geofence
 from agent.journal import Journal
 from agent.mapping.representations.base import Partition
 from agent.metrics import CoverageTally, GroundTruth, StepMetrics, mean_variance, rmse, sample_grid
-from agent.pipeline import MapState, Thought, think, update
+from agent.mapping.nuts import precompile_nuts
+from agent.pipeline import MapState, Thought, adopt_refit, refit_due, think, timed_refit, update
 from agent.planning.lawnmower import lawnmower_waypoints
 
 log = logging.getLogger(__name__)
@@ -71,6 +72,31 @@ class _Budget:
 
     def left_s(self, now_s: float) -> float:
         return self.budget_s - self.used_s(now_s)
+
+
+class _BackgroundRefit:
+    """Hyperparameter refits in a worker thread while the loop flies on with the last ones.
+
+    A refit starts from a snapshot of the map; when it is done, the observations gathered since
+    are added on top of it (``adopt_refit``) and the loop carries on with the new map.
+    """
+
+    def __init__(self, mission: MissionConfig, tg: asyncio.TaskGroup) -> None:
+        self._mission = mission
+        self._tg = tg
+        self._task: asyncio.Task[tuple[MapState, float]] | None = None
+
+    def start_if_due(self, state: MapState) -> None:
+        if self._task is None and refit_due(state, self._mission):
+            self._task = self._tg.create_task(asyncio.to_thread(timed_refit, state, self._mission))
+
+    def collect(self, current: MapState) -> tuple[MapState, float]:
+        """``current`` with a finished refit adopted, and that refit's compute seconds."""
+        if self._task is None or not self._task.done():
+            return current, 0.0
+        refitted, seconds = self._task.result()
+        self._task = None
+        return adopt_refit(refitted, current), seconds
 
 
 class Mission:
@@ -113,6 +139,7 @@ class Mission:
         self.steps: list[StepMetrics] = []
         self.trajectory: list[tuple[float, float]] = []
         self.partition: Partition | None = None
+        self.refitter: _BackgroundRefit | None = None
         self.distance_m = 0.0
         self.footprint_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
         self._last_frame_xy: tuple[float, float] | None = None
@@ -171,7 +198,13 @@ class Mission:
         return None
 
     async def _think(self, here_m: tuple[float, float], **kwargs: object) -> Thought:
-        return await asyncio.to_thread(think, self.state, self.plan_area, self.cfg, position_m=here_m, **kwargs)
+        adopted_s = 0.0
+        if self.refitter is not None:
+            self.state, adopted_s = self.refitter.collect(self.state)
+            self.refitter.start_if_due(self.state)
+            kwargs["refit_here"] = False
+        thought = await asyncio.to_thread(think, self.state, self.plan_area, self.cfg, position_m=here_m, **kwargs)
+        return replace(thought, background_refit_s=adopted_s)
 
     # -- bookkeeping -------------------------------------------------------------------------
 
@@ -220,7 +253,7 @@ class Mission:
             map_coverage_pct=map_cov,
             rmse=err,
             mean_variance=mean_variance(var_map, area.field_mask),
-            gp_s=gp_s + (thought.refit_s if thought else 0.0),
+            gp_s=gp_s + (thought.refit_s + thought.background_refit_s if thought else 0.0),
             representation_s=thought.representation_s if thought else 0.0,
             planning_s=thought.planning_s if thought else 0.0,
             charged_compute_s=charged_s,
@@ -271,6 +304,12 @@ class Mission:
         wall0 = time.perf_counter()
         try:
             await self.commander.connect()
+            h = self.cfg.gp.hyper
+            if h.method == "nuts":  # compile the sampler on the ground, before the budget starts
+                await asyncio.to_thread(
+                    precompile_nuts, num_warmup=h.nuts.num_warmup, num_samples=h.nuts.num_samples,
+                    warm_warmup=h.nuts.warm_warmup, max_tree_depth=h.nuts.max_tree_depth,
+                )
             budget = _Budget(self.cfg.budget_s, await self.commander.take_off())
             reason = "error"
             try:
@@ -295,6 +334,8 @@ class Mission:
         )
 
     async def _fly(self, budget: _Budget, tg: asyncio.TaskGroup) -> str:
+        if self.cfg.gp.hyper.background:
+            self.refitter = _BackgroundRefit(self.cfg, tg)
         try:
             if self.cfg.planner.kind == "lawnmower":
                 return await self._fly_lawnmower(budget)
@@ -319,7 +360,9 @@ class Mission:
             here = await self._position()
             thought = await self._think(at or here)
             self.state, self.partition = thought.state, thought.partition
-            await self.autopilot.charge_compute(gp_s + thought.refit_s + thought.representation_s + thought.planning_s)
+            await self.autopilot.charge_compute(
+                gp_s + thought.refit_s + thought.background_refit_s + thought.representation_s + thought.planning_s
+            )
             now_s = await self._now_s()
             target = self._waypoint(thought)
             stop = await self._stop_reason(budget, now_s, at or here, target)
@@ -388,7 +431,8 @@ class Mission:
             here = await self._position()
             thought = await self._think(here, plan=False)
             self.state = thought.state
-            await self.autopilot.charge_compute(gp_s + thought.refit_s)
+            background_s = thought.background_refit_s if self.cfg.accounting == "serial" else 0.0
+            await self.autopilot.charge_compute(gp_s + thought.refit_s + background_s)
             now_s = await self._now_s()
             target = None if k >= len(waypoints) else (float(waypoints[k][0]), float(waypoints[k][1]))
             stop = None if target is None else await self._stop_reason(budget, now_s, here, target)

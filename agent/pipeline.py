@@ -75,6 +75,7 @@ class Thought:
     refit_s: float
     representation_s: float
     planning_s: float
+    background_refit_s: float = 0.0  # a refit made off the loop, adopted at this step
 
 
 def update(state: MapState, frame: Frame, *, cells_per_side: int) -> tuple[MapState, np.ndarray, np.ndarray]:
@@ -108,6 +109,13 @@ def refit(state: MapState, mission: MissionConfig) -> MapState:
     """Re-estimate the hyperparameters on all observations and refactor the GP."""
     hyper, warm = fit_hyperparameters(state, mission)
     return replace(state, gp=state.gp.refit(hyper), frames_at_refit=state.frames, nuts_warm=warm)
+
+
+def timed_refit(state: MapState, mission: MissionConfig) -> tuple[MapState, float]:
+    """``refit`` and the seconds it took (for a worker thread)."""
+    t0 = time.perf_counter()
+    refitted = refit(state, mission)
+    return refitted, time.perf_counter() - t0
 
 
 def adopt_refit(refitted: MapState, current: MapState) -> MapState:
@@ -172,15 +180,16 @@ def think(
     position_m: tuple[float, float],
     pending: Footprint | None = None,
     plan: bool = True,
+    refit_here: bool = True,
 ) -> Thought:
     """Refit when due, build the representation and plan from ``position_m``.
 
     ``pending`` is a footprint the vehicle is about to see (overlapped accounting plans the next
     leg while flying this one); the planner treats it as covered. ``plan=False`` (the lawnmower)
-    only refits.
+    only refits. ``refit_here=False`` leaves refits to a worker off the loop.
     """
     t0 = time.perf_counter()
-    if refit_due(state, mission):
+    if refit_here and refit_due(state, mission):
         state = refit(state, mission)
     t1 = time.perf_counter()
     if not plan:

@@ -94,3 +94,25 @@ def test_lawnmower_baseline_flies_lanes_inside_the_budget():
     assert world.area.contains(result.trajectory_m).all()
     cover = [s.map_coverage_pct for s in result.steps]
     assert all(b >= a for a, b in zip(cover, cover[1:])) and cover[-1] > 10.0
+
+
+def test_background_refits_are_adopted_and_charged_in_serial_accounting():
+    data = {**SMALL, "gp": {**SMALL["gp"], "hyper": {"background": True}}}
+    _, _, _, result, _ = fly(data)
+    refits = [s for s in result.steps if s.gp_s > 0 and s.n_observations > 10]
+    # A refit made off the loop was adopted: new hyperparameters, and the frame count it covered.
+    assert result.state.gp.hyper != type(result.state.gp.hyper).prior_median()
+    assert result.state.frames_at_refit >= 10
+    # Every frame is in the map, refit or not.
+    assert result.state.gp.n == result.steps[-1].n_observations == len(result.steps)
+    assert refits and sum(s.charged_compute_s for s in result.steps) >= sum(
+        s.gp_s + s.representation_s + s.planning_s for s in result.steps) * 0.99
+
+
+def test_nuts_refits_fly_a_mission():
+    data = {**SMALL, "budget_s": 60.0, "gp": {**SMALL["gp"], "hyper": {"method": "nuts", "nuts": {"num_warmup": 30, "num_samples": 20}}}}
+    _, _, _, result, _ = fly(data)
+    h = result.state.gp.hyper
+    assert result.state.frames_at_refit >= 10
+    assert np.isfinite([h.signal_var, h.lengthscale, h.noise_var]).all()
+    assert h != type(h).prior_median()
