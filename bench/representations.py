@@ -63,11 +63,12 @@ REGIMES = {
 }
 FEATURES = ("weed_coverage_pct", "n_patches", "largest_patch_pct", "mean_patch_px",
             "std_patch_px", "dbscan_n_clusters", "dbscan_mean_cluster_px")
-FAMILY = {"quadtree": "tree", "wedgelet": "tree", "voronoi": "region", "bsp_region": "region"}
+FAMILY = {"quadtree": "tree", "wedgelet": "tree", "voronoi": "region", "bsp_region": "region"}  # Table 5
 
 
 def timing_table(field: Field, repeats: int) -> str:
-    lines = [f"### build time [ms], median of {repeats} warm builds, this machine", "",
+    lines = [f"### build time [ms], median of {repeats} warm builds: wall / CPU of this process "
+             "(the machine is shared; CPU time is what the build itself used)", "",
              "| representation | 128² image | 128² image+var | 256² image | 256² image+var | target | paper |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     maps = {}
@@ -80,12 +81,14 @@ def timing_table(field: Field, repeats: int) -> str:
             grid, image, var = maps[cells]
             for v in (None, var):
                 build_representation(name, grid, image, v)  # warm-up (imports, JIT)
-                times = []
+                wall, cpu = [], []
                 for _ in range(repeats):
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     part = build_representation(name, grid, image, v)
-                    times.append(time.perf_counter() - t0)
-                cols.append(f"{1e3 * statistics.median(times):.0f} ({part.n_leaves} leaves)")
+                    wall.append(time.perf_counter() - t0)
+                    cpu.append(time.process_time() - c0)
+                cols.append(f"{1e3 * statistics.median(wall):.0f} / {1e3 * statistics.median(cpu):.0f} "
+                            f"({part.n_leaves} leaves)")
         lines.append(f"| {name} | {' | '.join(cols)} | ≤ {1e3 * TARGETS_S[name]:.0f} | "
                      f"{1e3 * PAPER_TABLE3[name][0]:.0f} |")
     return "\n".join(lines) + "\n"
@@ -138,16 +141,25 @@ def regimes(trials: int, out: Path) -> str:
         write_outputs(result, first, out / f"regime{i}", title=f"{regime} ({field.name})")
         score = composite_scores(summarise(result))
         best = max(score, key=score.get)
-        agree = FAMILY.get(best) == FAMILY.get(rec.representation)
+        # Table 5 chooses between two families: does the recommended one score above the other?
+        fam = {f: max(score[n] for n in NAMES if FAMILY.get(n) == f) for f in ("tree", "region")}
+        better = max(fam, key=fam.get)
+        agree = better == FAMILY[rec.representation]
+        avoided = ", ".join(f"{a} {'worst' if score[a] == min(score.values()) else 'not worst'}"
+                            for a in rec.avoid) or "—"
         rows.append(f"| {regime} | {f.weed_coverage_pct:.1f} | {f.n_patches} | {f.largest_patch_pct:.0f} | "
                     f"{f.patch_cv:.1f} | {f.dbscan_n_clusters} | {rec.representation} "
                     f"({', '.join(rec.conditions) or 'no condition'}) | "
-                    + " | ".join(f"{score[n]:.2f}" for n in NAMES) + f" | {best} | {'yes' if agree else 'no'} |")
+                    + " | ".join(f"{score[n]:.2f}" for n in NAMES)
+                    + f" | {best} | {better} ({fam['tree']:.2f} vs {fam['region']:.2f}) | "
+                    f"{'yes' if agree else 'no'} | {avoided} |")
         feats.append([getattr(f, k) for k in FEATURES])
         scores.append([score[n] for n in NAMES])
     head = ("| regime | coverage % | patches | largest % | size CV | DBSCAN clusters | recommended | "
-            + " | ".join(NAMES) + " | best | same family |")
-    lines = ["### guidance regimes: composite score (1 = best of the six)", "", head,
+            + " | ".join(NAMES) + " | best | better family (tree vs region) | recommendation right | avoided |")
+    lines = ["### guidance regimes: composite score (1 = best of the six)", "",
+             "tree = quadtree or wedgelet, region = BSP region or Voronoi (Table 5's two choices); "
+             "'recommendation right': the recommended family's best member scores above the other's.", "", head,
              "| " + " | ".join(["---"] * (head.count("|") - 1)) + " |", *rows, "",
              "### Spearman ρ between features and composite scores", "",
              "Our score: higher = better. The paper's Table 4 reads lower = better, so its signs",

@@ -167,8 +167,11 @@ def dbscan_labels(points: np.ndarray, eps: float, min_samples: int) -> np.ndarra
 class GuidanceThresholds:
     """Where a feature counts as "high" for the paper's conditions (our documented defaults).
 
-    The paper's Table 5 states conditions without numbers; these are set against WeedMap field
-    000 (which meets none of them) and our synthetic regimes (see ``bench/representations.py``).
+    The paper's Table 5 states conditions without numbers; these are ours, set against WeedMap
+    field 000 and our synthetic regimes (``bench/representations.py``). Field 000 (5.8 % weed,
+    largest patch 48 % of the weed, just under "dominant") meets two: many disjoint clusters
+    (78 DBSCAN clusters, ≈ 500 per ha) and highly variable patch sizes (std/mean ≈ 12.5); see
+    ``docs/representations.md`` for how the advice fares against our measurements.
     """
 
     high_coverage_pct: float = 15.0
