@@ -16,7 +16,7 @@ on the paper's scale, found by trying the candidates on ``000_gt.png``, see
   own background (``field_only``). The paper's remark that BSP-LSE may win "since the
   orthomosaics were captured at a roughly 45° tilt … diagonal regions" only makes sense if the
   tilted field edge is in the image, and with it our Hamming distances and MSEs land on the
-  paper's (quadtree HD ≈ 500 vs 566, MSE ≈ 45 vs 102); without it every method's HD is ≥ 1400
+  paper's (quadtree HD 487 vs 566, MSE 40 vs 102); without it every method's HD is ≥ 1550
   of 4096 (near the 2048 of unrelated images) and every MSE ≤ 35, and the paper's MSEs, all
   ≈ 100–130 whatever the method, have no common source.
 * Value scale. Inside the field the posterior mean is min–max scaled to [0, 1] (0 = the
@@ -28,19 +28,19 @@ on the paper's scale, found by trying the candidates on ``000_gt.png``, see
   (equivalently: 8-bit values held in a uint16 array, compared with scikit-image's default
   range for that type, 65535). Only a data range ~255 times the images' range puts 1 − SSIM
   on the paper's 1e-5…1e-4 scale: with the textbook range (the images' own, 1) our 1 − SSIM is
-  0.02–0.2, and no resolution or background fraction brings it down 1000-fold. The textbook
+  0.02–0.15, and no resolution or background fraction brings it down 1000-fold. The textbook
   value is reported beside it (``one_minus_ssim_unit``). The paper's own rows cannot all come
-  from one image pair per trial under any single data range (its BSP-LSE row has 20× the
-  quadtree's 1 − SSIM at the same MSE, which the SSIM formula forbids), so this fixes the scale,
-  not every figure.
+  from one image pair per trial under any single data range (1 − SSIM ≤ MSE / C1, so its BSP-LSE
+  row needs a range ≤ 46 800 on the 0–255 scale, under which its quadtree row, at the same MSE,
+  could not be below 5e-5 instead of 2.3e-5), so this fixes the scale, not every figure.
 * pHash size. ``imagehash.phash`` with ``hash_size`` 64 (4096 bits): the paper's distances reach
   2071, so its hash had at least 46² bits; 64² is the next size imagehash's square hashes take,
   and 2048 is then the distance of unrelated images.
 * Resolution. ``grid_cells`` 256 (24 cm cells on field 000): the GP's mean varies over metres
-  (MAP length scale 7–11 m on 000), so 256² resolves it; pHash 64 works on a 256² image, so the map is hashed
-  as it is; and the build-time targets hold there. The paper's 11.94 MB grid map is about
-  1.5 M float64 cells (≈ 1220²); at 1024² our HD and MSE move little, quadtree's 1 − SSIM
-  doubles (its leaves stop at ``max_depth``), and wedgelet and BSP-LSE take 10–30 s.
+  (MAP length scale 7–11 m on 000), so 256² resolves it; pHash 64 works on a 256² image, so
+  the map is hashed as it is; and the build-time targets hold there. The paper's 11.94 MB grid
+  map is about 1.5 M float64 cells (≈ 1220²); at 1024² our HD and MSE move little, quadtree's
+  1 − SSIM doubles (its leaves stop at ``max_depth``), and wedgelet and BSP-LSE take 5 and 23 s.
 * Samples. ``n_samples`` 400 crops per trial (the paper gives no number).
 * GP. The project's Matérn 3/2 GP with MAP hyperparameters (``agent.mapping.hyper.fit_map``);
   the paper's study kriged with an exponential variogram.
