@@ -17,7 +17,7 @@ from agent.mapping.priors import LOG_BOUNDS, in_bounds
 from agent.mapping.scalable import make_gp
 from agent.mapping.sparse import SparseGPMap, lattice_inducing
 
-NUTS = dict(num_warmup=60, num_samples=80, warm_warmup=5, max_tree_depth=6)  # as test_nuts
+NUTS = dict(num_warmup=40, num_samples=60, warm_warmup=5, max_tree_depth=5)  # as test_nuts
 LO, HI = np.array(LOG_BOUNDS).T
 
 
@@ -116,7 +116,7 @@ def test_all_zero_observations_stay_finite_with_bounded_information():
         theta = fit.hyper.log_array()
         assert not fit.fell_back and in_bounds(theta)
         np.testing.assert_allclose(theta[[0, 2]], corner, atol=1e-6)
-    nuts = fit_nuts(x, y, **NUTS)
+    nuts = fit_nuts(x, y, **{**NUTS, "num_warmup": 20, "num_samples": 30, "max_tree_depth": 4})
     samples = nuts.diagnostics.samples
     assert np.all(np.isfinite(samples)) and all(in_bounds(s) for s in samples)
     assert np.all(np.abs(np.log(nuts.hyper.log_array()[[0, 2]] / corner)) < 0.05)

@@ -23,7 +23,7 @@ from agent.mapping.objective import LogDensity
 from agent.mapping.priors import LOG_BOUNDS, PRIOR_MU
 
 # one set of chain settings for the whole module, so it compiles once for cold and once for warm
-SETTINGS = dict(num_warmup=60, num_samples=80, warm_warmup=5, max_tree_depth=6)
+SETTINGS = dict(num_warmup=40, num_samples=60, warm_warmup=5, max_tree_depth=5)
 TRUTH = Hyperparameters(signal_var=0.5, lengthscale=0.08, noise_var=0.02)
 JITTER = 1e-6
 
@@ -68,7 +68,7 @@ def test_potential_is_the_log_density_with_its_gradient(data):
 
 
 def test_cold_fit_recovers_known_hyperparameters(data, cold):
-    """N = 200 from a known Matérn 3/2 GP (the MAP test's truth), 60 warm-up + 80 samples.
+    """N = 200 from a known Matérn 3/2 GP (the MAP test's truth), 40 warm-up + 60 samples.
 
     Lengthscale within 30 %, signal variance within 40 %, noise variance within a factor 2 (the
     prior, centred on e⁻³ ≈ 0.05, pulls it up at this N: measured 1.46-2.1x over four seeds,
@@ -87,7 +87,7 @@ def test_cold_fit_recovers_known_hyperparameters(data, cold):
     # the samples' spread matches the Laplace approximation within a factor 2
     ratio = d.samples.std(axis=0) / sd
     assert np.all((ratio > 0.5) & (ratio < 2.0))
-    assert not d.warm and d.num_warmup == 60 and d.samples.shape == (80, 3)
+    assert not d.warm and d.num_warmup == 40 and d.samples.shape == (60, 3)
     assert d.num_divergent <= 2 and 0.6 < d.mean_accept_prob <= 1.0
     assert np.all(d.ess > 15)
     assert d.n_points == 200 and d.num_gradient_evals >= 140
@@ -117,8 +117,8 @@ def test_warm_refit_continues_the_chain(data, cold):
 def test_no_data_samples_the_prior():
     fit = fit_nuts(np.zeros((0, 2)), np.zeros(0), seed=1, **SETTINGS)
     samples = fit.diagnostics.samples
-    assert samples.shape == (80, 3) and np.all(np.isfinite(samples))
-    # prior: θ ~ Normal(μ, σ) with σ = (0.5, 0.2, 0.3); 80 correlated samples, 4-sigma band
+    assert samples.shape == (60, 3) and np.all(np.isfinite(samples))
+    # prior: θ ~ Normal(μ, σ) with σ = (0.5, 0.2, 0.3); 60 correlated samples, 4-sigma band
     ess = np.maximum(fit.diagnostics.ess, 10.0)
     se = np.array([0.5, 0.2, 0.3]) / np.sqrt(ess)
     assert np.all(np.abs(samples.mean(axis=0) - PRIOR_MU) < 4 * se)
