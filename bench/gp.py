@@ -1,6 +1,6 @@
 """GP benchmark: hyperparameter refits (NUTS, MAP), one incremental update, the grid posterior.
 
-    python bench/gp.py [--quick] [--sizes 100 500 1000 2000] [--cells 128]
+    python bench/gp.py [--quick | --full] [--sizes 100 500 1000 2000] [--cells 128]
 
 At each N (observations drawn from the paper's GP model with known hyperparameters, at random
 points of the unit square) it prints the median wall time of:
@@ -12,12 +12,14 @@ points of the unit square) it prints the median wall time of:
 - one incremental update (``add`` of one point, grid mean and variance included) on a
   ``cells²``-point grid: exact float64, exact float32, sparse float32 (inducing spacing ½ℓ);
 - the grid posterior from scratch (a refit's factorisation + mean and variance on the grid);
+- NUTS warm with ``potential="jax"`` (the jitted log density on padded data) at N <= 500;
 - the naive baseline: a textbook NumPyro model (``MultivariateNormal(0, K)`` likelihood), 200
   warm-up + 200 samples, cold, compile included (N <= 500; ``--quick`` skips N = 500).
 
-Repeats: 3 for the fast rows (updates, MAP), 2 for NUTS warm, 1 for NUTS cold at N >= 1000
-and for the naive baseline; exact NUTS at N = 2000 runs once and only without ``--quick``
-(``max_points=500`` subsampling is shown beside it). No assertions: figures only.
+Repeats: 5 for an update, 3 for MAP (1 cold at N = 2000), 2 for NUTS at N <= 500 and for the
+grid posterior, 1 for NUTS at N >= 1000 and for the naive baseline. Exact NUTS runs at
+N = 2000 only with ``--full`` (minutes) and at N >= 1000 not with ``--quick``; NUTS with
+``max_points=500`` subsampling is shown beside it at N >= 1000. No assertions: figures only.
 """
 
 from __future__ import annotations
@@ -109,7 +111,8 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 500, 1000, 2000])
     parser.add_argument("--cells", type=int, default=128, help="grid cells per side (M = cells²)")
     parser.add_argument("--quick", action="store_true",
-                        help="skip the naive baseline at N = 500 and exact NUTS at N = 2000")
+                        help="skip the naive baseline at N = 500 and exact NUTS at N >= 1000")
+    parser.add_argument("--full", action="store_true", help="run exact NUTS at N = 2000 too")
     args = parser.parse_args()
 
     n_max = max(args.sizes) + 20
@@ -141,7 +144,7 @@ def main() -> None:
         xs, ys = x[:n], y[:n]
         # NUTS
         slow = n >= 1000
-        if n >= 2000 and args.quick:
+        if (n >= 2000 and not args.full) or (n >= 1000 and args.quick):
             cold_txt = warm_txt = "skipped"
         else:
             t_cold, cold = timed(lambda: fit_nuts(xs, ys, seed=1), 1 if slow else 2)
@@ -176,6 +179,13 @@ def main() -> None:
         if n <= 500 and not (args.quick and n >= 500):
             t_naive, _ = timed(lambda: naive_nuts(xs, ys), 1)
             naive_txt = f"{t_naive:.1f}"
+        if n <= 500 and not (args.quick and n > 100):
+            jax_warm = dict(warm=prev.warm_state, potential="jax")
+            t_first, _ = timed(lambda: fit_nuts(xs, ys, **jax_warm), 1)
+            t_jaxpot, jfit = timed(lambda: fit_nuts(xs, ys, **jax_warm), 1)
+            notes.append(f"N = {n}: NUTS warm with the jax potential (padded, compiled per "
+                         f"bucket): {t_jaxpot:.2f} s ({jfit.diagnostics.num_gradient_evals} "
+                         f"leapfrogs), first call incl. compile {t_first:.2f} s")
         p_np, p_jax = potential_costs(xs, ys)
         notes.append(f"N = {n}: one log-density value+gradient: numpy/LAPACK {p_np:.1f} ms, "
                      f"jax autodiff (padded to {bucket_size(n)}) {p_jax:.1f} ms; "
