@@ -31,6 +31,7 @@ in float32 (``grid_dtype``): a step then reads half the memory (the step's cost 
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass
 
@@ -171,12 +172,26 @@ def _forward_solve(l_buf: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:
     return b
 
 
+def flush_tiny(x: np.ndarray) -> np.ndarray:
+    """Zero, in place, the entries of ``x`` below √(smallest normal) of its dtype; returns ``x``.
+
+    A product of two such entries would be subnormal, and subnormal arithmetic makes the grid
+    pass 1.5-3x slower on x86 (measured with float32: far-away kernel values are ~1e-20). The
+    values dropped (< 1.1e-19 in float32, < 1.5e-154 in float64) change nothing measurable.
+    """
+    limit = math.sqrt(float(np.finfo(x.dtype).tiny))
+    x[np.abs(x) < limit] = 0.0
+    return x
+
+
 def rows_times(v: np.ndarray, a: np.ndarray) -> np.ndarray:
     """``v @ a`` for a few rows ``v (k, n)`` and a large ``a (n, M)``, as float64 ``(k, M)``.
 
-    For k <= 3 one matrix-vector product per row: OpenBLAS's GEMM with so few rows is slower
-    than that many passes over ``a`` (measured: 2 rows 1.4x, 8 rows 0.6x the time of k passes).
+    ``v`` is cast to ``a``'s dtype and its tiny entries flushed (``flush_tiny``; ``a`` is stored
+    flushed). For k <= 3 one matrix-vector product per row: OpenBLAS's GEMM with so few rows is
+    slower than that many passes over ``a`` (measured: 2 rows 1.4x, 8 rows 0.6x the time).
     """
+    v = flush_tiny(np.array(v, dtype=a.dtype, order="C"))
     if v.shape[0] <= 3:
         return np.stack([row @ a for row in v]).astype(np.float64, copy=False)
     return (v @ a).astype(np.float64, copy=False)
@@ -261,6 +276,7 @@ class GPMap:
             matern32_np(x, grid[c0:c1], sf2, ell, out=a)
             _trsm_rows(lc, a)
             buf.a[:n, c0:c1] = a
+            flush_tiny(buf.a[:n, c0:c1])
             mean[c0:c1] = a.T @ z
             var[c0:c1] = sf2 - np.einsum("ij,ij->j", a, a)
         return cls(grid, hyper, jitter, base_jitter, buf, n, mean, np.maximum(var, 0.0))
@@ -357,7 +373,7 @@ class GPMap:
 
         a_new = matern32_np(x_new, self._grid, sf2, ell)  # (k, M)
         if n > 0:
-            a_new -= rows_times(np.ascontiguousarray(b.T, dtype=a_old.dtype), a_old)
+            a_new -= rows_times(b.T, a_old)
         l22c = np.ascontiguousarray(l22)
         _trsm_rows(l22c, a_new)
         z_new = solve_triangular(l22c, y_new - b.T @ z_old, lower=True, check_finite=False)
@@ -374,6 +390,7 @@ class GPMap:
             target.n_used = n + k
         target.x[n : n + k], target.y[n : n + k], target.z[n : n + k] = x_new, y_new, z_new
         target.a[n : n + k] = a_new
+        flush_tiny(target.a[n : n + k])
         target.l[n : n + k, :n] = b.T
         target.l[n : n + k, n : n + k] = l22c
         return GPMap(self._grid, hyp, self._jitter, self._base_jitter, target, n + k, mean, var)

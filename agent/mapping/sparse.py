@@ -38,6 +38,7 @@ from agent.mapping.gp import (
     _points,
     _read_only,
     _trsm_rows,
+    flush_tiny,
     rows_times,
 )
 from agent.mapping.kernel import matern32_np
@@ -154,6 +155,7 @@ class _Basis:
             matern32_np(z, grid[c0:c1], sf2, ell, out=w)
             _trsm_rows(self.lu, w)
             self.w[:, c0:c1] = w
+            flush_tiny(self.w[:, c0:c1])
             self.resid[c0:c1] = np.maximum(sf2 - np.einsum("ij,ij->j", w, w), 0.0)
 
     def whiten(self, x: np.ndarray) -> np.ndarray:
@@ -325,7 +327,7 @@ class SparseGPMap:
         # c' = S' u' = c + S a y/σ − hᵀ h u' = c + hᵀ γ, so the mean moves along the same rows
         gamma = r.T @ y_new / basis.sigma - h @ u_new
         c_new = self._c + h.T @ gamma
-        hw = rows_times(h.astype(self._dtype), basis.w)  # (k, M)
+        hw = rows_times(h, basis.w)  # (k, M)
         mean = self._mean + gamma @ hw
         var = np.maximum(self._var - np.einsum("ij,ij->j", hw, hw), 0.0)
         target = rows
