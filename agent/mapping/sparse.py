@@ -13,7 +13,7 @@ is benign): ``H = S a R⁻ᵀ`` with ``R Rᵀ = I + aᵀ S a``, ``S ← S − H 
 ``S_r`` (``S`` at the last refit, m × m) and one over ``W``: the grid update is
 ``mean += Wᵀ Δc``, ``var −= Σ_j (Wᵀ H_j)²``, so a step is O(m·M + m²) whatever N is. ``S`` is kept
 as ``S_r − Hs Hsᵀ`` with the rows ``Hs`` appended since the refit (folded into a new ``S_r``
-when there are more than m/4), so maps stay immutable and share append-only buffers like
+when there are more than m/16), so maps stay immutable and share append-only buffers like
 ``GPMap``. ``W`` may be stored in float32 (``grid_dtype``).
 
 Inducing points (``lattice_inducing``) sit on every ``s``-th grid cell centre, ``s`` chosen so the
@@ -27,7 +27,7 @@ import math
 import threading
 
 import numpy as np
-from scipy.linalg import lapack, solve_triangular
+from scipy.linalg import blas, lapack, solve_triangular
 
 from agent.mapping.gp import (
     DEFAULT_JITTER,
@@ -161,6 +161,9 @@ class _Basis:
     def whiten(self, x: np.ndarray) -> np.ndarray:
         """``a = Lu⁻¹ K(Z, x) / σ`` (m, k)."""
         a = matern32_np(self.z, x, self.hyper.signal_var, self.hyper.lengthscale)
+        if a.shape[1] == 1:  # a triangular matrix-vector solve: 3x faster than dtrsm here
+            # lu.T is Lᵀ in Fortran order: solve (Lᵀ)ᵀ v = L v = k
+            return blas.dtrsv(self.lu.T, a[:, 0], lower=0, trans=1)[:, None] / self.sigma
         return _trsm_rows(self.lu, a) / self.sigma
 
 
@@ -315,7 +318,7 @@ class SparseGPMap:
             return self
         basis, n, rows = self._basis, self._n, self._rows
         m = basis.z.shape[0]
-        if n > rows.n0 and n - rows.n0 + k > m // 4:  # fold the low-rank rows into S_r first
+        if n > rows.n0 and n - rows.n0 + k > m // 16:  # fold the low-rank rows into S_r first
             return self._folded().add(x_new, y_new)
         a = basis.whiten(x_new)  # (m, k)
         g = self._s_times(a)  # S a, one pass over S_r

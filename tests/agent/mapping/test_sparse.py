@@ -78,9 +78,9 @@ def test_incremental_sparse_posterior_matches_vfe_reference(small):
     np.testing.assert_allclose(sp.grid_mean, 0.0, atol=1e-12)
     np.testing.assert_allclose(sp.grid_var, HYPER.signal_var, rtol=1e-9)
     m = z.shape[0]
-    # blocks of 1, 3 and 7 points; past m/4 rank-k rows the factor is folded into S_r
+    # blocks of 1, 3 and 7 points; past m/16 rank-k rows the factor is folded into S_r
     cuts = [0, 1, 4, 11, 18, 25, 33, 40, 47, 54, 60]
-    assert cuts[-1] > m // 4
+    assert cuts[-1] > m // 16
     for lo, hi in zip(cuts, cuts[1:]):
         sp = sp.add(x[lo:hi], y[lo:hi])
         mean, cov = vfe_ref(x[:hi], y[:hi], z, grid, HYPER)
