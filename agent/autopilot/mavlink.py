@@ -286,7 +286,7 @@ class MavlinkAutopilot:
         else:
             await command_int(
                 link, target, m2.MAV_CMD_DO_REPOSITION, frame=m2.MAV_FRAME_GLOBAL_INT,
-                params=(-1, m2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, math.nan),
+                params=(-1, 0, 0, math.nan),  # flags 0: never a mode change (the pilot may have switched)
                 x=round(lat * 1e7), y=round(lon * 1e7), z=self.tm.home_alt_m + alt_m, **self._kw(),
             )
         loop = asyncio.get_running_loop()

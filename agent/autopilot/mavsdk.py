@@ -1,12 +1,16 @@
 """The ``Autopilot`` protocol over MAVSDK 4.x (the native binding: ``Mavsdk(Configuration)``,
 ``add_any_connection``, ``first_autopilot``, then its action and telemetry plugins).
 
-Meant for PX4 users, and it flies ArduPilot too: MAVSDK maps "Offboard" to GUIDED and sends
-MAV_CMD_DO_REPOSITION for ``goto_location``. Telemetry rates are asked for explicitly
-(``set_rate_*``): ArduPilot streams nothing to a new peer otherwise and positions stay NaN.
-``goto_location`` takes an AMSL altitude: the mission's relative altitude plus the home altitude.
-The raw HEARTBEAT and GLOBAL_POSITION_INT (through the mavlink_direct plugin) give the same mode
-names, link watchdog and ``time_boot_ms`` clock as the pymavlink backend.
+Meant for PX4 users, and it flies ArduPilot too. Waypoints go as MAV_CMD_DO_REPOSITION in a
+COMMAND_INT through the mavlink_direct plugin rather than ``action.goto_location``: that one sets
+MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, so a waypoint sent just after the pilot switched to LOITER
+would put the vehicle back in GUIDED and fight the pilot. Ours sends the flags as 0, and the
+autopilot refuses it outside GUIDED (ArduPilot) or Hold (PX4). Its altitude is AMSL
+(MAV_FRAME_GLOBAL), like ``goto_location``'s: the mission's relative altitude plus the home
+altitude. Telemetry rates are asked for explicitly (``set_rate_*``): ArduPilot streams nothing
+to a new peer otherwise and positions stay NaN. The raw HEARTBEAT and GLOBAL_POSITION_INT (through
+the mavlink_direct plugin) give the same mode names, link watchdog and ``time_boot_ms`` clock as
+the pymavlink backend.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
-from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkDirectError, MavlinkDirectResult, MavlinkMessage
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError, VehicleState
@@ -62,6 +66,7 @@ class MavsdkAutopilot:
         self.flavour: Flavour = ARDUCOPTER
         self._mavsdk: Mavsdk | None = None
         self._action: ActionAsync | None = None
+        self._direct: MavlinkDirectAsync | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._changed = asyncio.Event()
         self._texts: deque[tuple[float, str]] = deque(maxlen=64)
@@ -175,7 +180,7 @@ class MavsdkAutopilot:
         self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
-        self._action = ActionAsync(system)
+        self._action, self._direct = ActionAsync(system), direct
         self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw)
         self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw)
         self._follow(tel.subscribe_position(), self._on_position)
@@ -248,7 +253,7 @@ class MavsdkAutopilot:
         self._check_control("goto")
         lat, lon = (float(v) for v in self.geo.field_to_wgs84(x_m, y_m))
         amsl_m = self.home[2] + alt_m
-        await self._do("goto", m2.MAV_CMD_DO_REPOSITION, lambda: act.goto_location(lat, lon, amsl_m, math.nan))
+        await self._reposition(lat, lon, amsl_m)
 
         def arrived() -> bool:
             x, y = self._xy()
@@ -257,6 +262,43 @@ class MavsdkAutopilot:
         await self._wait_until(
             arrived, timeout_s=o.flight_timeout_s, what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})", check=lambda: self._check_control("goto")
         )
+
+    async def _reposition(self, lat_deg: float, lon_deg: float, amsl_m: float) -> None:
+        """MAV_CMD_DO_REPOSITION without the change-mode flag; a refusal is a ``CommandRefusedError``."""
+        if self._direct is None:
+            raise AutopilotError("not connected: call connect() first")
+        fields = {
+            "target_system": self._sysid, "target_component": m2.MAV_COMP_ID_AUTOPILOT1,
+            "frame": m2.MAV_FRAME_GLOBAL, "command": m2.MAV_CMD_DO_REPOSITION, "current": 0, "autocontinue": 0,
+            "param1": -1.0,  # ground speed: keep the one set at takeoff
+            "param2": 0.0,  # MAV_DO_REPOSITION_FLAGS: no mode change
+            "param3": 0.0, "param4": 0.0,
+            "x": round(lat_deg * 1e7), "y": round(lon_deg * 1e7), "z": amsl_m,
+        }
+        command = MavlinkMessage(
+            message_name="COMMAND_INT", system_id=self.options.system_id, component_id=self.options.component_id,
+            target_system_id=self._sysid, target_component_id=m2.MAV_COMP_ID_AUTOPILOT1, fields_json=json.dumps(fields),
+        )
+        since = time.monotonic()
+        try:
+            async with asyncio.timeout(self.options.command_timeout_s * (self.options.command_retries + 1)):
+                ack = await self._direct.send_command(command)
+        except TimeoutError as exc:
+            raise CommandTimeoutError("goto: no COMMAND_ACK for MAV_CMD_DO_REPOSITION (MAVSDK)") from exc
+        except MavlinkDirectError as exc:
+            if exc.result in (MavlinkDirectResult.TIMEOUT, MavlinkDirectResult.NO_SYSTEM, MavlinkDirectResult.CONNECTION_ERROR):
+                raise CommandTimeoutError(f"goto: {exc.result.name} from MAVSDK") from exc
+            raise AutopilotError(f"goto: MAVSDK could not send MAV_CMD_DO_REPOSITION: {exc.result.name}") from exc
+        result = int(json.loads(ack.fields_json).get("result", m2.MAV_RESULT_FAILED))
+        if result == m2.MAV_RESULT_ACCEPTED:
+            return
+        # Refused because the pilot switched modes a moment ago? The next heartbeat tells.
+        with contextlib.suppress(AutopilotError):
+            await self._wait_until(lambda: not self.in_control, timeout_s=self.options.heartbeat_timeout_s, what="mode after a refused goto")
+        if not self.in_control:
+            raise PilotOverrideError(f"goto: refused, the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})")
+        reasons = [text for t, text in self._texts if t >= since] or [f"MAV_RESULT {result}"]
+        raise CommandRefusedError(m2.MAV_CMD_DO_REPOSITION, result, reasons)
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and math.isfinite(self.lat_deg) else (math.nan, math.nan)

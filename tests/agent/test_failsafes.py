@@ -21,7 +21,7 @@ from sim.world import build_world
 
 
 def repositions(server) -> int:
-    """MAV_CMD_DO_REPOSITION commands received: how MAVSDK's goto_location reaches ArduPilot."""
+    """MAV_CMD_DO_REPOSITION commands received: how the MAVSDK backend sends waypoints."""
     return sum(1 for t, c in server.sim.commands_seen if c == m2.MAV_CMD_DO_REPOSITION)
 
 
@@ -77,12 +77,11 @@ def test_link_lost_for_good_ends_the_mission_without_commanding(tmp_path) -> Non
     assert_nothing_lost(flown)
 
 
-# Not MAVSDK: its goto_location asks ArduPilot for GUIDED (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), so a
-# waypoint sent in the heartbeat period after the pilot's switch takes the vehicle back.
 @pytest.mark.parametrize(
     ("backend", "flight"),
-    [("pymavlink", {}), ("pymavlink", {"accounting": "overlapped"}), ("pymavlink", {"planner": {"kind": "lawnmower"}})],
-    ids=["serial", "overlapped", "lawnmower"],
+    [("pymavlink", {}), ("pymavlink", {"accounting": "overlapped"}), ("pymavlink", {"planner": {"kind": "lawnmower"}}),
+     ("mavsdk", {})],
+    ids=["serial", "overlapped", "lawnmower", "mavsdk"],
 )
 def test_pilot_takes_over_and_hands_back(tmp_path, backend, flight) -> None:
     seen: dict[str, int] = {}

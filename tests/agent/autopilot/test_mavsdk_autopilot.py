@@ -9,6 +9,7 @@ from collections.abc import AsyncIterator
 
 import pytest
 
+from agent.autopilot.base import PilotOverrideError
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError
 from agent.autopilot.mavlink import MavlinkOptions
@@ -63,7 +64,7 @@ def test_takeoff_gotos_rtl(flavour: str) -> None:
     guided = "GUIDED" if flavour == "ardupilot" else "AUTO_LOITER"
     for (x, y, alt, mode), want in zip(visited, [(15.0, 5.0), (15.0, 15.0)]):
         assert abs(x - want[0]) <= 0.5 and abs(y - want[1]) <= 0.5 and alt == pytest.approx(7.0, abs=0.3) and mode == guided
-    assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen  # MAVSDK's goto_location
+    assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen  # the waypoints
     assert ("COMMAND_LONG", m2.MAV_CMD_SET_MESSAGE_INTERVAL) in seen  # the rates we asked for
     assert 30.0 < flown_s < 80.0
 
@@ -81,3 +82,26 @@ def test_takeoff_refused_is_a_typed_error() -> None:
     err = asyncio.run(run())
     assert err.command == m2.MAV_CMD_NAV_TAKEOFF and err.result == m2.MAV_RESULT_DENIED
     assert "Takeoff: rejected by the test" in str(err)
+
+
+def test_a_waypoint_sent_just_after_the_pilot_took_over_leaves_the_pilot_in_charge() -> None:
+    """The pilot switches to LOITER; the next heartbeat has not reached the agent, so the waypoint
+    goes out. Without MAVSDK's change-mode flag the vehicle refuses it and stays in LOITER."""
+
+    async def run() -> tuple[str, str, int]:
+        async with flight() as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            await ap.goto(10.0, 5.0, 7.0)
+            server.sim.pilot_mode("LOITER")
+            before = sum(1 for _, c in server.sim.commands_seen if c == m2.MAV_CMD_DO_REPOSITION)
+            with pytest.raises(PilotOverrideError) as info:
+                await ap.goto(15.0, 5.0, 7.0)  # no await in between: the agent still believes GUIDED
+            sent = sum(1 for _, c in server.sim.commands_seen if c == m2.MAV_CMD_DO_REPOSITION) - before
+            await asyncio.sleep(0.2)  # a few vehicle seconds: nothing takes the vehicle back
+            return server.sim.mode, str(info.value), sent
+
+    mode, message, sent = asyncio.run(run())
+    assert sent == 1  # it did go out, and was refused
+    assert mode == "LOITER"
+    assert "LOITER" in message
