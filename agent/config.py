@@ -96,13 +96,16 @@ class CameraConfig(_Section):
 
 class NutsConfig(_Section):
     """NUTS refits: a cold chain adapts over ``num_warmup`` steps; later refits continue the last
-    chain (its step size and mass matrix) after ``warm_warmup`` steps; ``summary`` of the samples."""
+    chain (its step size and mass matrix) after ``warm_warmup`` steps; ``summary`` of the samples.
+    ``max_points`` caps the observations the sampler sees (an even subsample along the flight):
+    each gradient costs O(N³), and the hyperparameters change little past a few hundred points."""
 
     num_warmup: Annotated[int, Field(ge=1)] = 200
     num_samples: Annotated[int, Field(ge=1)] = 100
     warm_warmup: Annotated[int, Field(ge=0)] = 10
     summary: Literal["mean", "median"] = "mean"
     max_tree_depth: Annotated[int, Field(ge=1, le=12)] = 8
+    max_points: Annotated[int, Field(ge=10)] | None = None  # None: every observation; else an even subsample
 
 
 class HyperConfig(_Section):

@@ -37,6 +37,7 @@ from agent.journal import Journal
 from agent.mapping.representations.base import Partition
 from agent.metrics import CoverageTally, GroundTruth, StepMetrics, mean_variance, rmse, sample_grid
 from agent.mapping.nuts import precompile_nuts
+from agent.mapping.threads import compute_threads
 from agent.pipeline import MapState, Thought, adopt_refit, refit_due, think, timed_refit, update
 from agent.planning.lawnmower import lawnmower_waypoints
 
@@ -463,8 +464,10 @@ async def fly_mission(
     on_event: Callable[[MissionEvent], None] | None = None,
 ) -> MissionResult:
     """Fly one mission and return its result; each step and failsafe event is journaled as it
-    happens. ``fence`` and ``failsafe`` default to the mission file's own."""
-    return await Mission(
-        mission, autopilot=autopilot, camera=camera, area=area, truth=truth, journal=journal, on_step=on_step,
-        fence=fence, failsafe=failsafe, on_event=on_event,
-    ).run()
+    happens. ``fence`` and ``failsafe`` default to the mission file's own. The map's compute
+    runs under ``compute_threads`` (BLAS in one thread, grid passes over the cores)."""
+    with compute_threads():
+        return await Mission(
+            mission, autopilot=autopilot, camera=camera, area=area, truth=truth, journal=journal, on_step=on_step,
+            fence=fence, failsafe=failsafe, on_event=on_event,
+        ).run()

@@ -97,7 +97,7 @@ def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperp
         fit = fit_nuts(
             state.gp.X_unit, state.gp.y,
             num_warmup=h.nuts.num_warmup, num_samples=h.nuts.num_samples, warm_warmup=h.nuts.warm_warmup,
-            summary=h.nuts.summary, max_tree_depth=h.nuts.max_tree_depth, warm=state.nuts_warm,
+            summary=h.nuts.summary, max_tree_depth=h.nuts.max_tree_depth, max_points=h.nuts.max_points, warm=state.nuts_warm,
             seed=mission.seed + state.frames, jitter=mission.gp.jitter,
         )
         return fit.hyper, fit.warm_state

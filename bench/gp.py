@@ -19,12 +19,18 @@ points of the unit square) it prints the median wall time of:
 Repeats: 5 for an update, 3 for MAP (1 cold at N = 2000), 2 for NUTS at N <= 500 and for the
 grid posterior, 1 for NUTS at N >= 1000 and for the naive baseline. Exact NUTS runs at
 N = 2000 only with ``--full`` (minutes) and at N >= 1000 not with ``--quick``; NUTS with
-``max_points=500`` subsampling is shown beside it at N >= 1000. No assertions: figures only.
+``max_points=500`` subsampling is shown beside it at N >= 1000. The timings run under
+``compute_threads``, as a mission's do.
+
+Then (unless ``--no-mission``) it flies the full 2400 s weedmap000 mission with MAP refits, fits
+the hyperparameters on all its observations with MAP and with NUTS (all points, and 500), and
+prints the final map RMSE under each. No assertions: figures only.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import os
 import statistics
 import sys
@@ -33,14 +39,20 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
+from agent.config import load_mission  # noqa: E402
+from agent.loop import fly_mission  # noqa: E402
 from agent.mapping.gp import GPMap, Hyperparameters  # noqa: E402
 from agent.mapping.hyper import fit_map_result, log_density_log_params  # noqa: E402
 from agent.mapping.kernel import bucket_size, matern32, matern32_np, pad_points  # noqa: E402
 from agent.mapping.nuts import fit_nuts  # noqa: E402
 from agent.mapping.objective import LogDensity  # noqa: E402
 from agent.mapping.sparse import SparseGPMap, lattice_inducing  # noqa: E402
+from agent.mapping.threads import compute_threads  # noqa: E402
+from agent.metrics import rmse, sample_grid  # noqa: E402
+from sim.world import build_world, simulated_flight  # noqa: E402
 
 TRUTH = Hyperparameters(signal_var=0.1, lengthscale=0.05, noise_var=0.01)
 
@@ -113,6 +125,8 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true",
                         help="skip the naive baseline at N = 500 and exact NUTS at N >= 1000")
     parser.add_argument("--full", action="store_true", help="run exact NUTS at N = 2000 too")
+    parser.add_argument("--no-mission", action="store_true",
+                        help="skip the full weedmap000 mission and its NUTS-vs-MAP map RMSE")
     args = parser.parse_args()
 
     n_max = max(args.sizes) + 20
@@ -123,9 +137,15 @@ def main() -> None:
     side = (np.arange(args.cells) + 0.5) / args.cells
     gx, gy = np.meshgrid(side, side)
     grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    threads = os.environ.get("OPENBLAS_NUM_THREADS", "default")
-    print(f"# GP benchmark: M = {grid.shape[0]} grid cells, truth {TRUTH}, "
-          f"OPENBLAS_NUM_THREADS={threads}, {os.cpu_count()} CPUs visible")
+    print(f"# GP benchmark: M = {grid.shape[0]} grid cells, truth {TRUTH}, {os.cpu_count()} CPUs visible, "
+          f"run as a mission runs (compute_threads: BLAS in one thread, grid passes over the cores)")
+    with compute_threads():
+        table(args, x, y, grid)
+    if not args.no_mission:
+        mission_rmse()
+
+
+def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
 
     t0 = time.perf_counter()
     warm_up = fit_nuts(x[:3], y[:3])
@@ -202,6 +222,44 @@ def main() -> None:
     print()
     for note in notes:
         print(note)
+
+
+def mission_rmse() -> None:
+    """Fly the full weedmap000 mission (MAP refits, the default), then fit the hyperparameters
+    on all its observations with MAP and with NUTS, and print the map RMSE under each."""
+    mission = load_mission(ROOT / "examples" / "missions" / "weedmap000.yaml")
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    t0 = time.perf_counter()
+    with compute_threads():
+        result = asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera,
+                                         area=world.area, truth=world.truth))
+        wall = time.perf_counter() - t0
+        state, area, truth = result.state, world.area, world.truth
+        x, y = np.asarray(state.gp.X_unit), np.asarray(state.gp.y)
+        nuts = mission.gp.hyper.nuts
+        settings = dict(num_warmup=nuts.num_warmup, num_samples=nuts.num_samples, summary=nuts.summary,
+                        max_tree_depth=nuts.max_tree_depth, seed=mission.seed)
+        fits = {
+            "MAP (Newton, cold)": lambda: fit_map_result(x, y).hyper,
+            f"NUTS {nuts.num_warmup}+{nuts.num_samples}, all {len(y)} points": lambda: fit_nuts(x, y, **settings).hyper,
+            f"NUTS {nuts.num_warmup}+{nuts.num_samples}, max_points=500": lambda: fit_nuts(x, y, max_points=500, **settings).hyper,
+        }
+        print(f"\n# weedmap000, full {mission.budget_s:.0f} s mission with MAP refits: {len(y)} observations, "
+              f"{wall:.0f} s wall, its final RMSE {result.steps[-1].rmse:.4f}")
+        print("| hyperparameters | fit [s] | σf² | ℓ (unit) | σn² | final map RMSE |")
+        print("|---|---|---|---|---|---|")
+        rmses = {}
+        for name, fit in fits.items():
+            t_fit, hyper = timed(fit, 1)
+            gp = state.gp.refit(hyper)
+            mean_map = np.asarray(gp.grid_mean).reshape(area.grid.shape)
+            rmses[name] = rmse(sample_grid(area.grid, mean_map, truth.eval_points_m), truth.eval_truth)
+            print(f"| {name} | {t_fit:.1f} | {hyper.signal_var:.4f} | {hyper.lengthscale:.4f} | "
+                  f"{hyper.noise_var:.5f} | {rmses[name]:.5f} |", flush=True)
+    names = list(rmses)
+    print(f"MAP's RMSE against NUTS's (all points): {100 * (rmses[names[0]] / rmses[names[1]] - 1):+.2f} %; "
+          f"against NUTS on 500 points: {100 * (rmses[names[0]] / rmses[names[2]] - 1):+.2f} %")
 
 
 if __name__ == "__main__":

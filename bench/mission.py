@@ -5,6 +5,7 @@ RMSE at 60…2400 s, the time to reach 50/80/95 % weed coverage, the share of th
 compute, and the step compute (GP update + representation + plan) around 500 observations.
 
     python bench/mission.py [--budget-s 2400] [--accounting serial|overlapped] [--runs 1]
+                            [--hyper map|nuts] [--background] [--nuts-max-points N] [--only ipp|lawnmower]
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.config import load_mission
+from agent.config import load_mission, parse_mission
 from agent.loop import fly_mission
 from agent.report import CHECKPOINTS_S, COVERAGE_LEVELS_PCT, summarize
 from sim.world import build_world, simulated_flight
@@ -30,9 +31,21 @@ MISSIONS = {
 }
 
 
-def fly_once(path: Path, *, budget_s: float, accounting: str, world=None):
+def with_hyper(mission, hyper: dict | None):
+    """``mission`` with ``gp.hyper`` settings overridden (validated as the YAML would be)."""
+    if not hyper:
+        return mission
+    data = mission.model_dump(mode="json")
+    data["gp"]["hyper"] = {**data["gp"]["hyper"], **hyper}
+    if "nuts" in hyper:
+        data["gp"]["hyper"]["nuts"] = {**mission.gp.hyper.nuts.model_dump(mode="json"), **hyper["nuts"]}
+    return parse_mission(data, source="bench overrides")
+
+
+def fly_once(path: Path, *, budget_s: float, accounting: str, world=None, hyper: dict | None = None):
     mission = load_mission(path)
     mission = mission.model_copy(update={"budget_s": budget_s, "accounting": accounting})
+    mission = with_hyper(mission, hyper)
     world = world or build_world(mission)
     flight = simulated_flight(mission, world)
     t0 = time.perf_counter()
@@ -52,13 +65,25 @@ def main() -> None:
     parser.add_argument("--accounting", choices=["serial", "overlapped"], default="serial")
     parser.add_argument("--runs", type=int, default=1, help="missions per planner (wall time is their median)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--hyper", choices=["map", "nuts"], default="map", help="gp.hyper.method")
+    parser.add_argument("--background", action="store_true", help="gp.hyper.background: refits off the loop")
+    parser.add_argument("--nuts-max-points", type=int, help="gp.hyper.nuts.max_points")
+    parser.add_argument("--only", choices=list(MISSIONS), help="fly one planner only")
     args = parser.parse_args()
+    hyper: dict = {"method": args.hyper, "background": args.background}
+    if args.nuts_max_points is not None:
+        hyper["nuts"] = {"max_points": args.nuts_max_points}
+    print(f"# gp.hyper: {hyper}")
     out = {}
     world = None
     for name, path in MISSIONS.items():
+        if args.only and name != args.only:
+            continue
         walls, summary, result = [], None, None
         for _ in range(args.runs):
-            wall, result, summary, world = fly_once(path, budget_s=args.budget_s, accounting=args.accounting, world=world)
+            wall, result, summary, world = fly_once(
+                path, budget_s=args.budget_s, accounting=args.accounting, world=world, hyper=hyper,
+            )
             walls.append(wall)
         st = summary["stage_times_s"]
         print(f"\n== {name} ({args.accounting} accounting, budget {args.budget_s:.0f} s) ==")

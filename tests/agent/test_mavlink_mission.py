@@ -117,7 +117,7 @@ def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_
 def test_mavsdk_mission_matches_in_process(in_process, tmp_path) -> None:
     flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, backend="mavsdk"))
     check_against_reference(flown, in_process)
-    assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in flown.server.sim.commands_seen  # MAVSDK's goto_location
+    assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in flown.server.sim.commands_seen  # the backend's waypoints
 
 
 def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
