@@ -91,6 +91,8 @@ def main() -> None:
               f"observations: {summary['observations']}; stop: {summary['stop_reason']}; distance {summary['distance_m']:.0f} m")
         for key in ("gp_s", "representation_s", "planning_s", "step_compute_s"):
             print(f"  {key:18s} median {st[key]['median']*1e3:8.2f} ms   p95 {st[key]['p95']*1e3:8.2f} ms   total {st[key]['total']:7.1f} s")
+        h = result.state.gp.hyper
+        print(f"  final hyperparameters: σf² {h.signal_var:.4f}, ℓ {h.lengthscale:.4f} (unit), σn² {h.noise_var:.5f}")
         print(f"  compute charged to the budget: {summary['compute_share_of_budget_pct']:.1f} % "
               f"({st['charged_compute_s']['total']:.1f} s of {args.budget_s:.0f} s)")
         near = [s.gp_s + s.representation_s + s.planning_s for s in result.steps if 450 <= s.n_observations <= 550]
