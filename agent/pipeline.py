@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 from agent.area import MissionArea
 from agent.camera.frame import Footprint, Frame, footprint_side_m
@@ -30,6 +31,7 @@ from agent.planning.ipp import Plan, PlannerSettings, plan_next
 
 
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
+INDUCING_MARGIN_CELLS = 3  # the sparse GP's inducing points reach this far past the field edge
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,7 @@ class MapState:
         gp = make_gp(
             grid_unit, Hyperparameters.prior_median(), jitter=mission.gp.jitter,
             sparse_above=mission.gp.sparse_above, grid_shape=area.grid.shape,
-            inducing_region=area.field_mask,
+            inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
         )
         return cls(
             gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit,
