@@ -184,8 +184,9 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
         # updates and grid posterior
         hyper = mwarm.hyper
         extra_x, extra_y = x[n : n + 10], y[n : n + 10]
-        t_ex, exact64 = timed(lambda: GPMap.create(grid, hyper).add(xs, ys).refit(hyper), 1)
-        t_ex, exact64 = timed(lambda: exact64.refit(hyper), 2)
+        first64 = GPMap.create(grid, hyper).add(xs, ys)
+        t_ex, exact64 = timed(lambda f=first64: f.refit(hyper), 2)
+        del first64
         add64 = add_cost(exact64, extra_x, extra_y, 5)
         del exact64
         exact32 = GPMap.create(grid, hyper, grid_dtype=np.float32).add(xs, ys).refit(hyper)

@@ -30,7 +30,6 @@ from typing import Literal
 from agent.autopilot.base import (
     AutopilotError,
     LinkLostError,
-    OutsideGeofenceError,
     PilotOverrideError,
     VehicleState,
 )
@@ -47,7 +46,8 @@ from agent.autopilot.commands import (
 from agent.autopilot.flavour import ARDUCOPTER, Flavour, flavour_of
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.telemetry import Telemetry
-from agent.geo import AtHome, GeoFrame, Geofence, GeofenceError
+from agent.autopilot.waits import check_waypoint, wait_until
+from agent.geo import AtHome, GeoFrame, Geofence
 
 log = logging.getLogger(__name__)
 
@@ -138,24 +138,12 @@ class MavlinkAutopilot:
         return {"timeout_s": self.options.command_timeout_s, "retries": self.options.command_retries}
 
     async def _wait_until(self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None) -> None:
-        """Wake on every message from the autopilot until ``done()``; ``check()`` may raise.
-        A heartbeat gap raises ``LinkLostError``; ``timeout_s`` raises ``AutopilotError``."""
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while not done():
-            if not self.link_ok:
-                raise LinkLostError(f"{what}: no heartbeat from the autopilot for over {self.options.heartbeat_timeout_s:g} s")
-            if check is not None:
-                check()
-            left = deadline - loop.time()
-            if left <= 0:
-                raise AutopilotError(f"{what}: not done after {timeout_s:g} s (mode {self.mode}, armed {self.tm.armed})")
-            self._changed.clear()
-            try:
-                async with asyncio.timeout(min(left, 0.25)):
-                    await self._changed.wait()
-            except TimeoutError:
-                pass
+        """Wake on every message from the autopilot until ``done()`` (``waits.wait_until``)."""
+        await wait_until(
+            done, self._changed, timeout_s=timeout_s, what=what, link_ok=lambda: self.link_ok,
+            heartbeat_timeout_s=self.options.heartbeat_timeout_s, check=check,
+            describe=lambda: f"mode {self.mode}, armed {self.tm.armed}",
+        )
 
     def _check_control(self, what: str) -> Callable[[], None]:
         def check() -> None:
@@ -272,11 +260,7 @@ class MavlinkAutopilot:
     async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
         link, target = self._require_link()
         assert self.geo is not None
-        if self.fence is not None:
-            try:
-                self.fence.check(x_m, y_m, alt_m)
-            except GeofenceError as exc:
-                raise OutsideGeofenceError(f"waypoint not sent: {exc}") from exc
+        check_waypoint(self.fence, x_m, y_m, alt_m)
         if not self.link_ok:
             raise LinkLostError(f"goto ({x_m:.1f}, {y_m:.1f}): no heartbeat from the autopilot; nothing sent")
         self._check_control("goto")()

@@ -30,13 +30,14 @@ from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkDirectError, MavlinkDirectResult, MavlinkMessage
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError, VehicleState
+from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError, VehicleState
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.flavour import ARDUCOPTER, PX4, Flavour
 from agent.autopilot.mavlink import MavlinkOptions
-from agent.geo import AtHome, GeoFrame, Geofence, GeofenceError
+from agent.autopilot.waits import check_waypoint, wait_until
+from agent.geo import AtHome, GeoFrame, Geofence
 
 log = logging.getLogger(__name__)
 
@@ -146,19 +147,11 @@ class MavsdkAutopilot:
             raise CommandRefusedError(command, _RESULTS.get(exc.result, m2.MAV_RESULT_FAILED), reasons) from exc
 
     async def _wait_until(self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + timeout_s
-        while not done():
-            if not self.link_ok:
-                raise LinkLostError(f"{what}: no heartbeat from the autopilot for over {self.options.heartbeat_timeout_s:g} s")
-            if check is not None:
-                check()
-            if loop.time() >= deadline:
-                raise AutopilotError(f"{what}: not done after {timeout_s:g} s (mode {self.mode}, armed {self.armed})")
-            self._changed.clear()
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(min(deadline - loop.time(), 0.25)):
-                    await self._changed.wait()
+        await wait_until(
+            done, self._changed, timeout_s=timeout_s, what=what, link_ok=lambda: self.link_ok,
+            heartbeat_timeout_s=self.options.heartbeat_timeout_s, check=check,
+            describe=lambda: f"mode {self.mode}, armed {self.armed}",
+        )
 
     def _check_control(self, what: str) -> None:
         if not self.in_control:
@@ -241,13 +234,10 @@ class MavsdkAutopilot:
         await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
 
     async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
-        act, o = self._act(), self.options
+        o = self.options
+        self._act()  # connected?
         assert self.geo is not None and self.home is not None
-        if self.fence is not None:
-            try:
-                self.fence.check(x_m, y_m, alt_m)
-            except GeofenceError as exc:
-                raise OutsideGeofenceError(f"waypoint not sent: {exc}") from exc
+        check_waypoint(self.fence, x_m, y_m, alt_m)
         if not self.link_ok:
             raise LinkLostError(f"goto ({x_m:.1f}, {y_m:.1f}): no heartbeat from the autopilot; nothing sent")
         self._check_control("goto")

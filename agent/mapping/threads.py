@@ -6,7 +6,9 @@ OpenBLAS's own threading gains nothing on the first and oversubscribes the cores
 threads call BLAS at once (a background refit beside the loop, NUTS's potential beside the
 grid pass): measured on 2 cores, 5-25x slower. So a mission runs under ``compute_threads``:
 BLAS limited to one thread, and ``parallel_map`` spreading the grid passes over a small pool
-of ``grid_workers()`` threads (numpy releases the GIL inside BLAS).
+of ``grid_workers()`` threads (numpy releases the GIL inside BLAS). Hyperparameter fits run
+in one BLAS thread too: on these 2 cores OpenBLAS's two threads made a MAP fit at N = 1000
+slower, not faster (0.90 s against 0.60 s).
 
 Outside ``compute_threads`` nothing changes: ``grid_workers()`` is 1 and BLAS keeps its own
 threads, so library users get plain numpy behaviour.

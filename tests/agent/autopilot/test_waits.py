@@ -1,0 +1,64 @@
+"""The backends' shared wait loop and waypoint fence check."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError
+from agent.autopilot.waits import check_waypoint, wait_until
+from agent.geo import Geofence
+
+
+def wait(done, changed, **kw):
+    kw.setdefault("timeout_s", 1.0)
+    kw.setdefault("link_ok", lambda: True)
+    return wait_until(done, changed, what="test wait", heartbeat_timeout_s=3.0,
+                      describe=lambda: "mode GUIDED, armed True", **kw)
+
+
+def test_returns_when_telemetry_makes_it_done() -> None:
+    async def run() -> float:
+        changed, state = asyncio.Event(), {"alt": 0.0}
+
+        async def climb() -> None:
+            for alt in (2.0, 5.0, 7.0):
+                await asyncio.sleep(0.01)
+                state["alt"] = alt
+                changed.set()
+
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(climb())
+            await wait(lambda: state["alt"] >= 7.0, changed)
+        return loop.time() - t0
+
+    assert asyncio.run(run()) < 0.2  # woken by the events, not by the 0.25 s poll
+
+
+def test_timeout_names_what_and_the_vehicle_state() -> None:
+    with pytest.raises(AutopilotError, match=r"test wait: not done after 0.05 s \(mode GUIDED, armed True\)"):
+        asyncio.run(wait(lambda: False, asyncio.Event(), timeout_s=0.05))
+
+
+def test_link_loss_and_check_raise_at_once() -> None:
+    with pytest.raises(LinkLostError, match="no heartbeat from the autopilot for over 3 s"):
+        asyncio.run(wait(lambda: False, asyncio.Event(), link_ok=lambda: False))
+
+    def pilot() -> None:
+        raise PilotOverrideError("left GUIDED")
+
+    with pytest.raises(PilotOverrideError, match="left GUIDED"):
+        asyncio.run(wait(lambda: False, asyncio.Event(), check=pilot))
+
+
+def test_waypoint_fence_check() -> None:
+    fence = Geofence(((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), margin_m=1.0, min_alt_m=2.0, max_alt_m=20.0)
+    check_waypoint(fence, 5.0, 5.0, 7.0)
+    check_waypoint(None, 500.0, 500.0, 7.0)
+    with pytest.raises(OutsideGeofenceError, match="waypoint not sent"):
+        check_waypoint(fence, 15.0, 5.0, 7.0)
+    with pytest.raises(OutsideGeofenceError, match="waypoint not sent"):
+        check_waypoint(fence, 5.0, 5.0, 30.0)
