@@ -166,3 +166,23 @@ def test_optimiser_failure_falls_back_to_init(small):
         fit_map(x, np.full(20, np.nan))
     with pytest.raises(ValueError, match="backend"):
         fit_map(x, huge, backend="torch")  # type: ignore[arg-type]
+
+
+def test_float32_hessian_product_at_large_n_leaves_the_estimate(monkeypatch) -> None:
+    """From N = 256 on the Hessian's K⁻¹D product runs in float32: the Hessian moves by ~1e-6
+    relative, the value and gradient not at all, and the MAP estimate stays put."""
+    from agent.mapping import objective
+
+    truth = Hyperparameters(signal_var=0.2, lengthscale=0.06, noise_var=0.02)
+    x, y = sample_gp(truth, 300, seed=5)
+    theta = np.log([0.25, 0.05, 0.03])
+    f32 = LogDensity(x, y, jitter=JITTER).evaluate(theta, hessian=True)
+    fit32 = fit_map_result(x, y)
+    monkeypatch.setattr(objective, "_HESSIAN_F32_ABOVE", 10**9)
+    f64 = LogDensity(x, y, jitter=JITTER).evaluate(theta, hessian=True)
+    fit64 = fit_map_result(x, y)
+    assert f32[0] == f64[0]
+    np.testing.assert_array_equal(f32[1], f64[1])
+    np.testing.assert_allclose(f32[2], f64[2], rtol=1e-5, atol=1e-6 * np.abs(f64[2]).max())
+    assert not np.array_equal(f32[2], f64[2])  # the float32 product did run
+    np.testing.assert_allclose(fit32.hyper.log_array(), fit64.hyper.log_array(), atol=1e-7)
