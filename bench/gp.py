@@ -16,7 +16,7 @@ points of the unit square) it prints the median wall time of:
 - the naive baseline: a textbook NumPyro model (``MultivariateNormal(0, K)`` likelihood), 200
   warm-up + 200 samples, cold, compile included (N <= 500; ``--quick`` skips N = 500).
 
-Repeats: 5 for an update, 3 for MAP (1 cold at N = 2000), 2 for NUTS at N <= 500 and for the
+Repeats: 25 for an update, 3 for MAP (1 cold at N = 2000), 2 for NUTS at N <= 500 and for the
 grid posterior, 1 for NUTS at N >= 1000 and for the naive baseline. Exact NUTS runs at
 N = 2000 only with ``--full`` (minutes) and at N >= 1000 not with ``--quick``; NUTS with
 ``max_points=500`` subsampling is shown beside it at N >= 1000. The timings run under
@@ -129,7 +129,7 @@ def main() -> None:
                         help="skip the full weedmap000 mission and its NUTS-vs-MAP map RMSE")
     args = parser.parse_args()
 
-    n_max = max(args.sizes) + 20
+    n_max = max(args.sizes) + 40
     rng = np.random.default_rng(0)
     x = rng.random((n_max, 2))
     k = matern32_np(x, x, TRUTH.signal_var, TRUTH.lengthscale) + TRUTH.noise_var * np.eye(n_max)
@@ -183,18 +183,18 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
         t_mwarm, mwarm = timed(lambda: fit_map_result(xs, ys, init=prev_map), 3)
         # updates and grid posterior
         hyper = mwarm.hyper
-        extra_x, extra_y = x[n : n + 10], y[n : n + 10]
+        extra_x, extra_y = x[n : n + 30], y[n : n + 30]
         first64 = GPMap.create(grid, hyper).add(xs, ys)
         t_ex, exact64 = timed(lambda f=first64: f.refit(hyper), 2)
         del first64
-        add64 = add_cost(exact64, extra_x, extra_y, 5)
+        add64 = add_cost(exact64, extra_x, extra_y, 25)
         del exact64
         exact32 = GPMap.create(grid, hyper, grid_dtype=np.float32).add(xs, ys).refit(hyper)
-        add32 = add_cost(exact32, extra_x, extra_y, 5)
+        add32 = add_cost(exact32, extra_x, extra_y, 25)
         del exact32
         z = lattice_inducing(grid, (args.cells, args.cells), hyper.lengthscale)
         t_sp, sparse = timed(lambda: SparseGPMap.fit(grid, hyper, z, xs, ys), 2)
-        add_sp = add_cost(sparse, extra_x, extra_y, 5)
+        add_sp = add_cost(sparse, extra_x, extra_y, 25)
         del sparse
         naive_txt = "-"
         if n <= 500 and not (args.quick and n >= 500):
