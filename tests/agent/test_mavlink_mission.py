@@ -37,7 +37,12 @@ from agent.journal import read_log
 from agent.loop import fly_mission
 from sim.world import build_world, simulated_flight
 
-TOLERANCE_PCT = 10.0
+# Over MAVLink a frame is taken where telemetry puts the vehicle on arrival (within the 5 cm
+# arrival tolerance, varying run to run), in-process exactly at the waypoint. The maps differ by
+# that much, and where two candidate paths are a near-tie the planner can take the other one:
+# usually the coverage after as many frames is equal to 0.1 %, and after such a flip it has been
+# up to 11 points apart.
+TOLERANCE_PCT = 15.0
 ROOT = Path(__file__).resolve().parents[2]
 
 
