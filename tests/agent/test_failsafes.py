@@ -45,7 +45,9 @@ def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:
         drop["frames"] = flight.camera.frames_captured
         server.sim.drop_link(5.0 * SPEEDUP)  # 5 wall seconds, 100 vehicle seconds
 
-    data = {**SMALL, "budget_s": 200.0, "failsafe": {"heartbeat_timeout_s": 1.0}}
+    # The drop costs 100 s of the budget; with serial accounting at x20 a slow second of compute
+    # (a first compile under load) costs 20 more, so leave room to fly on afterwards.
+    data = {**SMALL, "budget_s": 300.0, "failsafe": {"heartbeat_timeout_s": 1.0}}
     flown = asyncio.run(fly_over_mavlink(data, tmp_path, during=during))
     kinds = [e.kind for e in flown.events]
     assert "link lost" in kinds and "link back" in kinds and kinds.index("link lost") < kinds.index("link back")
