@@ -218,6 +218,34 @@ def rows_times(v: np.ndarray, a: np.ndarray) -> np.ndarray:
     return out.astype(np.float64, copy=False)
 
 
+def whitened_grid(
+    l_lower: np.ndarray, x: np.ndarray, grid: np.ndarray, signal_var: float, lengthscale: float,
+    out: np.ndarray, z: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Fill ``out (n, M)`` with ``L⁻¹ K(x, grid)`` (flushed, in ``out``'s dtype), ``_GRID_CHUNK``
+    grid columns at a time, the chunks spread over ``threads.grid_workers()``.
+
+    Returns, from the float64 chunks, ``Σ_rows (L⁻¹K)²`` per column ``(M,)`` and, with ``z (n,)``,
+    ``(L⁻¹K)ᵀ z`` ``(M,)`` (else None): the variance reduction and the mean of a posterior whose
+    factor is ``L``. ``l_lower`` is C-contiguous lower ``(n, n)``.
+    """
+    m = grid.shape[0]
+    sumsq = np.empty(m)
+    proj = None if z is None else np.empty(m)
+
+    def columns(cols: slice) -> None:
+        a = matern32_np(x, grid[cols], signal_var, lengthscale)
+        _trsm_rows(l_lower, a)
+        out[:, cols] = a
+        flush_tiny(out[:, cols])
+        sumsq[cols] = np.einsum("ij,ij->j", a, a)
+        if proj is not None:
+            proj[cols] = a.T @ z
+
+    threads.parallel_map(columns, [slice(c0, min(m, c0 + _GRID_CHUNK)) for c0 in range(0, m, _GRID_CHUNK)])
+    return sumsq, proj
+
+
 def _pivots_ok(l_factor: np.ndarray, diag_var: float, signal_var: float) -> bool:
     d = np.diagonal(l_factor)
     least = max(_PIVOT_FRACTION * diag_var, _PIVOT_FLOOR * signal_var)
@@ -289,18 +317,8 @@ class GPMap:
         z = solve_triangular(lc, y, lower=True, check_finite=False)
         buf.z[:n] = z
         buf.n_used = n
-        mean, var = np.empty(m), np.empty(m)
-
-        def columns(cols: slice) -> None:  # A = L⁻¹ K(X, G) for a chunk of grid columns
-            a = matern32_np(x, grid[cols], sf2, ell)
-            _trsm_rows(lc, a)
-            buf.a[:n, cols] = a
-            flush_tiny(buf.a[:n, cols])
-            mean[cols] = a.T @ z
-            var[cols] = sf2 - np.einsum("ij,ij->j", a, a)
-
-        threads.parallel_map(columns, [slice(c0, min(m, c0 + _GRID_CHUNK)) for c0 in range(0, m, _GRID_CHUNK)])
-        return cls(grid, hyper, jitter, base_jitter, buf, n, mean, np.maximum(var, 0.0))
+        sumsq, mean = whitened_grid(lc, x, grid, sf2, ell, buf.a[:n], z)
+        return cls(grid, hyper, jitter, base_jitter, buf, n, mean, np.maximum(sf2 - sumsq, 0.0))
 
     # -- state --------------------------------------------------------------------------------
     @property

@@ -38,8 +38,8 @@ from agent.mapping.gp import (
     _points,
     _read_only,
     _trsm_rows,
-    flush_tiny,
     rows_times,
+    whitened_grid,
 )
 from agent.mapping.kernel import matern32_np
 
@@ -147,16 +147,8 @@ class _Basis:
         self.lu = np.ascontiguousarray(lu)
         self.sigma = math.sqrt(hyper.noise_var + jitter)
         self.w = np.empty((m, big_m), dtype=dtype)
-        self.resid = np.empty(big_m)
-        chunk = np.empty((m, min(big_m, _GRID_CHUNK)))
-        for c0 in range(0, big_m, _GRID_CHUNK):
-            c1 = min(big_m, c0 + _GRID_CHUNK)
-            w = chunk if c1 - c0 == chunk.shape[1] else np.empty((m, c1 - c0))
-            matern32_np(z, grid[c0:c1], sf2, ell, out=w)
-            _trsm_rows(self.lu, w)
-            self.w[:, c0:c1] = w
-            flush_tiny(self.w[:, c0:c1])
-            self.resid[c0:c1] = np.maximum(sf2 - np.einsum("ij,ij->j", w, w), 0.0)
+        sumsq, _ = whitened_grid(self.lu, z, grid, sf2, ell, self.w)
+        self.resid = np.maximum(sf2 - sumsq, 0.0)
 
     def whiten(self, x: np.ndarray) -> np.ndarray:
         """``a = Lu⁻¹ K(Z, x) / σ`` (m, k)."""
