@@ -175,9 +175,7 @@ def _constrained_kruskal(a: np.ndarray, b: np.ndarray, hi: np.ndarray, lo: np.nd
     parent = list(range(n))
     size = [1] * n
     h0, l0 = hi[0].tolist(), lo[0].tolist()
-    two = hi.shape[0] == 2
-    # with one channel the second is a constant 0, which never breaks the range
-    h1, l1 = (hi[1].tolist(), lo[1].tolist()) if two else ([0.0] * n, [0.0] * n)
+    h1, l1 = hi[1].tolist(), lo[1].tolist()
     for x, y in zip(a.tolist(), b.tolist()):
         while parent[x] != x:
             parent[x] = parent[parent[x]]
