@@ -143,8 +143,12 @@ class MavsdkAutopilot:
             if exc.result in (ActionResult.TIMEOUT, ActionResult.NO_SYSTEM, ActionResult.CONNECTION_ERROR):
                 raise CommandTimeoutError(f"{what}: {exc.result.name} from MAVSDK") from exc
             await asyncio.sleep(0.05)
-            reasons = [text for t, text in self._texts if t >= since] or [f"MAVSDK: {exc.result.name}"]
+            reasons = self._reasons_since(since, f"MAVSDK: {exc.result.name}")
             raise CommandRefusedError(command, _RESULTS.get(exc.result, m2.MAV_RESULT_FAILED), reasons) from exc
+
+    def _reasons_since(self, since: float, fallback: str) -> list[str]:
+        """The autopilot's STATUSTEXTs since ``since`` (monotonic s), or ``[fallback]``."""
+        return [text for t, text in self._texts if t >= since] or [fallback]
 
     async def _wait_until(self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None) -> None:
         await wait_until(
@@ -287,8 +291,7 @@ class MavsdkAutopilot:
             await self._wait_until(lambda: not self.in_control, timeout_s=self.options.heartbeat_timeout_s, what="mode after a refused goto")
         if not self.in_control:
             raise PilotOverrideError(f"goto: refused, the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})")
-        reasons = [text for t, text in self._texts if t >= since] or [f"MAV_RESULT {result}"]
-        raise CommandRefusedError(m2.MAV_CMD_DO_REPOSITION, result, reasons)
+        raise CommandRefusedError(m2.MAV_CMD_DO_REPOSITION, result, self._reasons_since(since, f"MAV_RESULT {result}"))
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and math.isfinite(self.lat_deg) else (math.nan, math.nan)
