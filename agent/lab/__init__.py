@@ -1,0 +1,1 @@
+"""Experiments at scale: sweep files, missions as Ray tasks, the results table and the figures."""

@@ -1,0 +1,456 @@
+"""The sweep file: a base mission and the axes it varies, expanded into validated runs.
+
+A sweep is YAML::
+
+    name: planners                       # the sweep directory's default name
+    base: ../missions/weedmap000.yaml    # a mission file, or an inline mission mapping
+    axes:                                # each a mission key with a list of values: the cross product
+      planner.kind: [ipp, lawnmower, oracle, random]
+      budget_s: [900]
+    zip:                                 # groups of axes that vary together (equal lengths)
+      - {field.synthetic.seed: [1, 2], field.synthetic.size_m: [[60, 40], [200, 200]]}
+    starts: {random: 10, seed: 0}        # random in-field start points, per field
+    run_timeout_s: 1800                  # a run still flying after this long fails
+
+Every axis value is checked against the mission schema on its own (the message names the axis,
+the value and the mission key's own message), then every combination, all before any run
+starts. Relative paths in the base mission are relative to the base file, those in axis values
+to the sweep file. A run's identity is a hash of its resolved mission, so the same mission in
+two sweeps, or twice in one, is one run.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, get_args, get_origin
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from agent.config import ConfigError, MissionConfig, parse_mission
+
+MAX_RUNS = 100_000
+PATH_KEYS = (("field", "image"), ("autopilot", "signing_key_file"))
+# Axes whose values are repetitions of one experiment (pooled into mean ± std), not conditions.
+REPLICATE_KEYS = ("seed", "vehicle.start_m", "field.synthetic.seed")
+BASELINE_PLANNERS_IGNORE = ("representation", "planner.horizon", "planner.lambda_cost", "planner.lambda_visit",
+                            "planner.max_paths", "planner.candidate_spacing_m")
+
+
+class StartsConfig(BaseModel):
+    """``random`` start points drawn uniformly over each field (seeded by ``seed``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    random: Annotated[int, Field(ge=1, le=10_000)]
+    seed: int = 0
+
+
+class SweepFile(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=100)] | None = None
+    base: str | dict[str, Any] | None = None
+    axes: dict[str, list[Any]] = {}
+    zip: list[dict[str, list[Any]]] = []
+    starts: StartsConfig | None = None
+    run_timeout_s: Annotated[float, Field(gt=0, le=7 * 86400)] = 3600.0
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One mission of a sweep. ``axes`` holds the value of every axis for this run (JSON-safe)."""
+
+    run_id: str
+    mission: MissionConfig
+    axes: dict[str, Any]
+    method: str
+    field_label: str
+
+    @property
+    def start_m(self) -> tuple[float, float] | None:
+        s = self.mission.vehicle.start_m
+        return None if s is None else (float(s[0]), float(s[1]))
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    name: str
+    source: str
+    runs: list[PlannedRun]
+    axis_keys: list[str]
+    run_timeout_s: float
+
+    def describe(self) -> dict[str, Any]:
+        """The resolved sweep as plain data (written to the sweep directory as ``sweep.yaml``)."""
+        return {
+            "name": self.name,
+            "source": self.source,
+            "run_timeout_s": self.run_timeout_s,
+            "axes": self.axis_keys,
+            "runs": [
+                {"run_id": r.run_id, "method": r.method, "field": r.field_label, "axes": r.axes} for r in self.runs
+            ],
+        }
+
+
+# -- mission keys ---------------------------------------------------------------------------------
+
+
+def _submodel(annotation: Any) -> type[BaseModel] | None:
+    for a in get_args(annotation) or (annotation,):
+        if isinstance(a, type) and issubclass(a, BaseModel):
+            return a
+    return None
+
+
+def _is_mapping(annotation: Any) -> bool:
+    return any(get_origin(a) is dict or a is dict for a in (get_args(annotation) or ()) + (annotation,))
+
+
+def check_key(key: str) -> str | None:
+    """Why ``key`` (dotted, e.g. ``planner.kind``) is not a mission key, or None when it is."""
+    if not key or any(not p for p in key.split(".")):
+        return f"'{key}' is not a dotted mission key such as planner.kind"
+    model: type[BaseModel] = MissionConfig
+    parts = key.split(".")
+    for i, part in enumerate(parts):
+        where = ".".join(parts[:i])
+        if part not in model.model_fields:
+            allowed = ", ".join(model.model_fields)
+            return f"unknown mission key '{part}'" + (f" in '{where}'" if where else "") + f"; allowed keys: {allowed}"
+        annotation = model.model_fields[part].annotation
+        sub = _submodel(annotation)
+        if sub is not None:
+            model = sub
+            continue
+        if _is_mapping(annotation):
+            return None  # a free-form section (e.g. representation.voronoi): its kind checks it
+        if i < len(parts) - 1:
+            return f"'{'.'.join(parts[: i + 1])}' is a value, not a section, so '{key}' names nothing"
+    return None
+
+
+def set_path(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
+    """A deep copy of ``data`` with the dotted ``key`` set to ``value`` (sections made as needed)."""
+    out = copy.deepcopy(data)
+    node = out
+    parts = key.split(".")
+    for part in parts[:-1]:
+        if not isinstance(node.get(part), dict):
+            node[part] = {}
+        node = node[part]
+    node[parts[-1]] = copy.deepcopy(value)
+    return out
+
+
+def _absolute_paths(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
+    """``data`` with its path-valued keys made absolute against ``base_dir``."""
+    out = copy.deepcopy(data)
+    for section, key in PATH_KEYS:
+        node = out.get(section)
+        if isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute():
+            node[key] = str((base_dir / node[key]).resolve())
+    return out
+
+
+def _axis_value(key: str, value: Any, base_dir: Path) -> Any:
+    """An axis value with any path in it made absolute against the sweep file's folder."""
+    probe = _absolute_paths(set_path({}, key, value), base_dir)
+    node: Any = probe
+    for part in key.split("."):
+        node = node[part]
+    return node
+
+
+# -- loading --------------------------------------------------------------------------------------
+
+
+def _describe(error: dict[str, Any]) -> str:
+    loc = ".".join(str(p) for p in error["loc"])
+    message = error["msg"].removeprefix("Value error, ")
+    if error["type"] == "extra_forbidden":
+        return f"unknown key '{loc}'; allowed keys: {', '.join(SweepFile.model_fields)}"
+    value = error.get("input")
+    shown = "a mapping" if isinstance(value, dict) else repr(value)
+    return f"{loc}: {shown} is not allowed: {message}"
+
+
+def _read_yaml(path: Path) -> Any:
+    if not path.is_file():
+        raise ConfigError([f"no such file: {path}"], source=str(path))
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError([f"not valid YAML{where}: {getattr(exc, 'problem', None) or exc}"], source=str(path)) from None
+    except UnicodeDecodeError:
+        raise ConfigError(["not a text file"], source=str(path)) from None
+
+
+def load_sweep(path: str | Path) -> SweepPlan:
+    """Read, validate and expand a sweep file. Raises ``ConfigError`` naming every problem."""
+    p = Path(path)
+    data = _read_yaml(p)
+    return parse_sweep(data, source=str(p), base_dir=p.parent.resolve(), default_name=p.stem)
+
+
+def parse_sweep(data: Any, *, source: str = "sweep", base_dir: Path, default_name: str = "sweep") -> SweepPlan:
+    """Validate and expand parsed sweep YAML. Raises ``ConfigError`` before any run is made."""
+    if not isinstance(data, dict):
+        raise ConfigError([f"a sweep file must hold a mapping of keys, got {type(data).__name__}"], source=source)
+    try:
+        sweep = SweepFile.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError([_describe(e) for e in exc.errors()], source=source) from None
+    base = _base_mission(sweep.base, base_dir, source)
+    dims, keys = _dimensions(sweep, base, base_dir, source)
+    combos = [dict(itertools.chain.from_iterable(d.items() for d in combo)) for combo in itertools.product(*dims)]
+    if sweep.starts is not None:
+        combos = _with_starts(combos, base, sweep.starts, base_dir, source)
+        keys = keys + ["vehicle.start_m"]
+    if len(combos) > MAX_RUNS:
+        raise ConfigError([f"the sweep expands to {len(combos)} runs; at most {MAX_RUNS} are allowed"], source=source)
+    name = sweep.name or default_name
+    runs = _runs(combos, base, keys, name, source, base_dir)
+    _check_fields(runs, source)
+    return SweepPlan(name=name, source=source, runs=runs, axis_keys=keys, run_timeout_s=sweep.run_timeout_s)
+
+
+def _base_mission(base: str | dict[str, Any] | None, base_dir: Path, source: str) -> dict[str, Any]:
+    if base is None:
+        data: Any = {}
+        folder = base_dir
+    elif isinstance(base, str):
+        path = Path(base) if Path(base).is_absolute() else base_dir / base
+        data = _read_yaml(path) or {}
+        folder = path.parent.resolve()
+    else:
+        data, folder = base, base_dir
+    if not isinstance(data, dict):
+        raise ConfigError([f"base: a mission must be a mapping of keys, got {type(data).__name__}"], source=source)
+    data = _absolute_paths(data, folder)
+    try:
+        parse_mission(data, source="base mission", base_dir=folder)
+    except ConfigError as exc:
+        raise ConfigError([f"base mission: {p}" for p in exc.problems], source=source) from None
+    return data
+
+
+def _dimensions(
+    sweep: SweepFile, base: dict[str, Any], base_dir: Path, source: str
+) -> tuple[list[list[dict[str, Any]]], list[str]]:
+    """One list of assignments per axis or zip group, each value already checked on its own."""
+    problems: list[str] = []
+    groups: list[dict[str, list[Any]]] = [{k: v} for k, v in sweep.axes.items()] + list(sweep.zip)
+    seen: set[str] = set()
+    dims: list[list[dict[str, Any]]] = []
+    for g, group in enumerate(groups):
+        label = "axis" if g < len(sweep.axes) else f"zip group {g - len(sweep.axes) + 1}, axis"
+        if not group:
+            problems.append(f"zip group {g - len(sweep.axes) + 1}: empty; give at least one axis")
+            continue
+        lengths = {k: len(v) for k, v in group.items()}
+        if len(set(lengths.values())) > 1:
+            problems.append(f"zip group {g - len(sweep.axes) + 1}: axes of different lengths {lengths}; they vary together")
+        for key, values in group.items():
+            if key in seen:
+                problems.append(f"{label} '{key}': given twice; each mission key may be one axis only")
+            seen.add(key)
+            bad = check_key(key)
+            if bad is not None:
+                problems.append(f"{label} '{key}': {bad}")
+                continue
+            if key == "vehicle.start_m" and sweep.starts is not None:
+                problems.append(f"{label} '{key}': give either this axis or 'starts', not both")
+            if not values:
+                problems.append(f"{label} '{key}': an empty list of values; give at least one")
+            for value in values:
+                try:
+                    parse_mission(set_path(base, key, _axis_value(key, value, base_dir)), source="", base_dir=base_dir)
+                except ConfigError as exc:
+                    problems += [f"{label} '{key}', value {_show(value)}: {p}" for p in exc.problems]
+        n = min(lengths.values()) if lengths else 0
+        dims.append([{k: _axis_value(k, group[k][i], base_dir) for k in group} for i in range(n)])
+    if problems:
+        raise ConfigError(problems, source=source)
+    return dims, [k for group in groups for k in group]
+
+
+def _show(value: Any) -> str:
+    return "a mapping" if isinstance(value, dict) else repr(value)
+
+
+def _mission(base: dict[str, Any], assignment: dict[str, Any], base_dir: Path, source: str = "") -> MissionConfig:
+    data = base
+    for key in sorted(assignment, key=lambda k: k.count(".")):  # a section first, then keys inside it
+        data = set_path(data, key, assignment[key])
+    return parse_mission(data, source=source, base_dir=base_dir)
+
+
+def _with_starts(
+    combos: list[dict[str, Any]], base: dict[str, Any], starts: StartsConfig, base_dir: Path, source: str
+) -> list[dict[str, Any]]:
+    """Each combination once per random start point of its field (the same points for every
+    combination on the same field)."""
+    cache: dict[str, np.ndarray] = {}
+    out = []
+    for combo in combos:
+        mission = _mission(base, combo, base_dir)
+        key = json.dumps(mission.field.model_dump(mode="json"), sort_keys=True)
+        if key not in cache:
+            cache[key] = _random_starts(mission, starts, source)
+        for xy in cache[key]:
+            out.append({**combo, "vehicle.start_m": [round(float(xy[0]), 2), round(float(xy[1]), 2)]})
+    return out
+
+
+def _random_starts(mission: MissionConfig, starts: StartsConfig, source: str) -> np.ndarray:
+    s = mission.field.synthetic
+    if mission.field.image is None and s is not None:  # a synthetic field is field everywhere
+        rng = np.random.default_rng(starts.seed)
+        w, h = s.size_m
+        return rng.uniform((0.0, 0.0), (w, h), size=(starts.random, 2))
+    from sim.world import load_field
+
+    try:
+        field = load_field(mission)
+    except ConfigError as exc:
+        raise ConfigError([f"starts: {p}" for p in exc.problems], source=source) from None
+    return field.random_points(starts.random, seed=starts.seed)
+
+
+def canonical_mission(mission: MissionConfig) -> dict[str, Any]:
+    """What makes a run: the resolved mission less its name and output folder, and, for a
+    baseline planner, less the receding-horizon settings it never reads."""
+    data = mission.model_dump(mode="json")
+    data.pop("name")
+    data.pop("output_dir")
+    if mission.planner.kind != "ipp":
+        default = MissionConfig().model_dump(mode="json")
+        data["representation"] = default["representation"]
+        for key in ("horizon", "lambda_cost", "lambda_visit", "max_paths", "candidate_spacing_m"):
+            data["planner"][key] = default["planner"][key]
+    return data
+
+
+def run_id(mission: MissionConfig) -> str:
+    blob = json.dumps(canonical_mission(mission), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _runs(
+    combos: list[dict[str, Any]], base: dict[str, Any], keys: list[str], name: str, source: str, base_dir: Path
+) -> list[PlannedRun]:
+    problems: list[str] = []
+    runs: dict[str, PlannedRun] = {}
+    for combo in combos:
+        try:
+            mission = _mission(base, combo, base_dir)
+        except ConfigError as exc:
+            shown = ", ".join(f"{k}={_show(v)}" for k, v in combo.items())
+            problems += [f"run with {shown}: {p}" for p in exc.problems]
+            continue
+        rid = run_id(mission)
+        if rid in runs:
+            continue
+        mission = mission.model_copy(update={"name": f"{name}-{rid[:8]}"})
+        runs[rid] = PlannedRun(
+            run_id=rid, mission=mission, axes=json.loads(json.dumps(combo)),
+            method=method_label(mission, combo), field_label="",
+        )
+        if len(problems) > 20:
+            break
+    if problems:
+        raise ConfigError(problems, source=source)
+    labels = field_labels([r.mission for r in runs.values()])
+    return [
+        PlannedRun(run_id=r.run_id, mission=r.mission, axes=r.axes, method=r.method, field_label=labels[i])
+        for i, r in enumerate(runs.values())
+    ]
+
+
+def method_label(mission: MissionConfig, combo: dict[str, Any]) -> str:
+    """What a run compares: the planner (with its representation for the IPP) and the value of
+    every other axis that is neither a replicate (seed, start point) nor the field."""
+    kind = mission.planner.kind
+    parts = [f"{kind}/{mission.representation.kind}" if kind == "ipp" else kind]
+    for key in sorted(combo):
+        if key in REPLICATE_KEYS or key.split(".")[0] == "field" or key in ("planner.kind", "representation.kind"):
+            continue
+        if kind != "ipp" and key.startswith(BASELINE_PLANNERS_IGNORE):
+            continue
+        parts.append(f"{key.rsplit('.', 1)[-1]}={_compact(combo[key])}")
+    return " ".join(parts)
+
+
+def _compact(value: Any) -> str:
+    return value if isinstance(value, str) else json.dumps(value, separators=(",", ":"))
+
+
+def _field_family(mission: MissionConfig) -> dict[str, Any]:
+    data = mission.field.model_dump(mode="json")
+    if isinstance(data.get("synthetic"), dict):
+        data["synthetic"].pop("seed", None)
+    return data
+
+
+def field_labels(missions: list[MissionConfig]) -> list[str]:
+    """A short name for each mission's field family: the image's name, or the generator's
+    regime and size (synthetic seeds are replicates of one family). Distinct families that would
+    share a name get ``#2``, ``#3``…"""
+    names: dict[str, str] = {}
+    taken: dict[str, int] = {}
+    out = []
+    for m in missions:
+        family = json.dumps(_field_family(m), sort_keys=True)
+        if family not in names:
+            if m.field.image is not None:
+                label = Path(m.field.image).stem
+            else:
+                s = m.field.synthetic
+                assert s is not None
+                regime = getattr(s, "regime", None) or "default"
+                label = f"synthetic {regime} {s.size_m[0]:g}x{s.size_m[1]:g} m"
+            taken[label] = taken.get(label, 0) + 1
+            names[family] = label if taken[label] == 1 else f"{label} #{taken[label]}"
+        out.append(names[family])
+    return out
+
+
+def _check_fields(runs: list[PlannedRun], source: str) -> None:
+    """Image fields are read once each: every run's start must lie in its field."""
+    from sim.world import build_world, load_field
+
+    problems: list[str] = []
+    fields: dict[str, Any] = {}
+    for r in runs:
+        if r.mission.field.image is None:
+            continue
+        key = json.dumps(r.mission.field.model_dump(mode="json"), sort_keys=True)
+        if key not in fields:
+            try:
+                fields[key] = load_field(r.mission)
+            except ConfigError as exc:
+                problems += [f"field {r.field_label}: {p}" for p in exc.problems]
+                fields[key] = None
+        field = fields[key]
+        if field is None:
+            continue
+        start = r.start_m
+        if start is None:
+            try:
+                build_world(r.mission, field=field)
+            except ConfigError as exc:
+                problems += [f"run {r.run_id} ({r.method}, {r.field_label}): {p}" for p in exc.problems]
+        elif not bool(field.contains(np.asarray([start]))[0]):
+            problems.append(
+                f"run {r.run_id} ({r.method}, {r.field_label}): vehicle.start_m {list(start)} is outside the field"
+            )
+    if problems:
+        raise ConfigError(problems[:50], source=source)
