@@ -9,8 +9,9 @@ and pooled over fields; replicates (start points, seeds) make the spread.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -19,7 +19,13 @@ import yaml
 
 from agent.journal import read_log
 from agent.lab import aggregate as agg
-from agent.lab.figures import plot_curves, plot_time_breakdown, plot_trajectories, slug, stack_paths
+from agent.lab.figures import (
+    plot_curves,
+    plot_time_breakdown,
+    plot_trajectories,
+    slug,
+    stack_paths,
+)
 from agent.lab.results import CHECKPOINTS_S, read_table
 
 STAGES = ("gp", "representation", "planning", "travel")

@@ -11,8 +11,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from agent.metrics import StepMetrics
 from agent.report import COVERAGE_LEVELS_PCT, stage_times, time_to_reach, value_at

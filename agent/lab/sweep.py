@@ -20,6 +20,7 @@ import logging
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,6 +103,8 @@ def _start_ray(address: str | None, max_parallel: int | None) -> bool:
     if ray.is_initialized():
         return False
     runtime_env = {"env_vars": dict(ONE_THREAD_ENV)}
+    # Ray starts its processes with fork + exec, which is safe beside JAX's threads.
+    warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
     if address is None:
         ray.init(
             num_cpus=max_parallel or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,

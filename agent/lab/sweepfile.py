@@ -430,7 +430,14 @@ def _check_fields(runs: list[PlannedRun], source: str) -> None:
     problems: list[str] = []
     fields: dict[str, Any] = {}
     for r in runs:
-        if r.mission.field.image is None:
+        s = r.mission.field.synthetic
+        if r.mission.field.image is None and s is not None:  # field everywhere in its rectangle
+            start = r.start_m
+            if start is not None and not (0.0 <= start[0] <= s.size_m[0] and 0.0 <= start[1] <= s.size_m[1]):
+                problems.append(
+                    f"run {r.run_id} ({r.method}, {r.field_label}): vehicle.start_m {list(start)} is outside the "
+                    f"field, which spans x 0..{s.size_m[0]:g} m, y 0..{s.size_m[1]:g} m"
+                )
             continue
         key = json.dumps(r.mission.field.model_dump(mode="json"), sort_keys=True)
         if key not in fields:

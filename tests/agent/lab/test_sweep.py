@@ -1,0 +1,115 @@
+"""A tiny sweep on a real local Ray: the table, the skip on rerun, a failed run recorded."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+
+from agent.lab.results import read_table
+from agent.lab.sweep import run_sweep
+from agent.lab.sweepfile import parse_sweep
+
+ray = pytest.importorskip("ray")
+
+BASE = {
+    "budget_s": 25.0,
+    "field": {"synthetic": {"seed": 1, "size_m": [30.0, 30.0], "n_patches": 4}},
+    "gp": {"grid_cells": 32},
+}
+TINY = {"name": "tiny", "base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "seed": [0, 1]},
+        "starts": {"random": 2, "seed": 0}}
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    from agent.lab.run import ONE_THREAD_ENV
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, object_store_memory=128 * 1024 * 1024,
+             runtime_env={"env_vars": dict(ONE_THREAD_ENV)})
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def tiny_sweep(local_ray, tmp_path_factory):
+    plan = parse_sweep(TINY, base_dir=Path("."))
+    out = tmp_path_factory.mktemp("tiny")
+    seen = []
+    outcome = run_sweep(plan, out, on_progress=seen.append)
+    return plan, out, outcome, seen
+
+
+def test_a_tiny_sweep_writes_one_row_and_one_run_directory_per_run(tiny_sweep):
+    plan, out, outcome, seen = tiny_sweep
+    assert len(plan.runs) == 8
+    assert (outcome.done, outcome.failed, outcome.skipped, outcome.interrupted) == (8, 0, 0, False)
+    assert seen[-1].done == 8 and seen[-1].running == 0
+    rows = read_table(out / "results.csv")
+    assert [r["run_id"] for r in rows] == [r.run_id for r in plan.runs]
+    by_id = {r.run_id: r for r in plan.runs}
+    for row in rows:
+        run = by_id[row["run_id"]]
+        assert row["status"] == "ok" and row["error"] is None
+        assert row["planner.kind"] == run.mission.planner.kind and row["seed"] == run.mission.seed
+        assert row["vehicle.start_m"] == list(run.start_m)
+        assert row["method"] == run.method and row["field"] == "synthetic default 30x30 m"
+        assert 0 < row["budget_used_s"] <= 25.0 + 1.0 and row["steps"] >= 1
+        assert row["wall_s"] > 0 and row["host"]
+        folder = out / "runs" / row["run_id"]
+        summary = json.loads((folder / "summary.json").read_text())
+        assert summary["steps"] == row["steps"]
+        steps = [json.loads(line) for line in (folder / "log.jsonl").read_text().splitlines()]
+        assert len([s for s in steps if s["kind"] == "step"]) == row["steps"]
+        assert (folder / "mission.yaml").read_text() == run.mission.to_yaml()
+    described = yaml.safe_load((out / "sweep.yaml").read_text())
+    assert [r["run_id"] for r in described["runs"]] == [r.run_id for r in plan.runs]
+
+
+def test_a_rerun_flies_only_what_is_missing_or_torn(tiny_sweep, tmp_path):
+    plan, out, _, _ = tiny_sweep
+    shutil.copytree(out, tmp_path, dirs_exist_ok=True)
+    again = run_sweep(plan, tmp_path)
+    assert (again.done, again.failed, again.skipped) == (0, 0, 8)
+    # A sweep killed mid-way leaves runs missing or torn: the rerun flies exactly those.
+    shutil.rmtree(tmp_path / "runs" / plan.runs[0].run_id)
+    (tmp_path / "runs" / plan.runs[5].run_id / "result.json").write_text('{"run_id": "')
+    resumed = run_sweep(plan, tmp_path)
+    assert (resumed.done, resumed.failed, resumed.skipped) == (2, 0, 6)
+    assert len(read_table(tmp_path / "results.csv")) == 8
+
+
+def test_the_report_draws_every_figure_and_tables_every_method(tiny_sweep, tmp_path):
+    from agent.lab.report import write_report
+
+    _, out, _, _ = tiny_sweep
+    written = write_report(out, tmp_path)
+    names = {p.name for p in written}
+    for stem in ("curves", "time", "trajectories"):
+        assert f"{stem}_synthetic_default_30x30_m.png" in names and f"{stem}_synthetic_default_30x30_m.svg" in names
+    assert all(p.stat().st_size > 5000 for p in written if p.suffix in (".png", ".svg"))
+    report = (tmp_path / "report.md").read_text()
+    assert "8 runs finished, 0 failed" in report
+    table = [line for line in report.splitlines() if line.startswith(("| ipp/quadtree", "| lawnmower"))]
+    assert len(table) == 2 and all(line.split("|")[2].strip() == "4" for line in table)
+    assert "t80 ÷ lawnmower" in report
+
+
+def test_a_failing_run_is_recorded_with_its_error_and_the_sweep_goes_on(local_ray, tmp_path):
+    # A full-battery mission cannot be flown within a 0.5 s run timeout; the small one can.
+    sweep = {"name": "timeouts", "base": {**BASE, "budget_s": 20.0}, "run_timeout_s": 0.5,
+             "axes": {"budget_s": [2400.0]}}
+    plan = parse_sweep(sweep, base_dir=Path("."))
+    outcome = run_sweep(plan, tmp_path)
+    assert (outcome.done, outcome.failed) == (0, 1)
+    (row,) = read_table(tmp_path / "results.csv")
+    assert row["status"] == "failed"
+    assert "still flying after 0.5 s" in row["error"]
+    folder = tmp_path / "runs" / row["run_id"]
+    assert (folder / "mission.yaml").is_file()  # what the run had written is kept
+    assert json.loads((folder / "result.json").read_text())["status"] == "failed"
+
+    # A failed run is flown again by the next run of the sweep (here it fails again, the same way).
+    again = run_sweep(plan, tmp_path)
+    assert (again.done, again.failed, again.skipped) == (0, 1, 0)
