@@ -74,8 +74,12 @@ def mission_autopilot(
 
 
 def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> MissionConfig:
-    """The mission with ``--connect`` / ``--backend`` folded into its ``autopilot`` section."""
+    """The mission with ``--connect`` / ``--backend`` folded into its ``autopilot`` section.
+
+    Refused (``ConfigError``) before anything connects: a bad connection string, and the oracle
+    baseline over MAVLink (it needs the simulator's ground truth)."""
     from agent.autopilot.endpoint import EndpointError, parse_endpoint
+    from agent.planning.oracle import ORACLE_NEEDS_SIMULATOR
 
     update = {}
     if getattr(args, "connect", None):
@@ -85,18 +89,28 @@ def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> Missio
     if update:
         mission = mission.model_copy(update={"autopilot": mission.autopilot.model_copy(update=update)})
     if mission.autopilot.connect is not None:
+        problems = []
         try:
             parse_endpoint(mission.autopilot.connect)
         except EndpointError as exc:
-            raise ConfigError([f"autopilot.connect: {exc}"]) from None
+            problems.append(f"autopilot.connect: {exc}")
+        if mission.planner.kind == "oracle":
+            problems.append(ORACLE_NEEDS_SIMULATOR)
+        if problems:
+            raise ConfigError(problems)
     return mission
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from sim.world import build_world
+    from rich.markup import escape
+
+    from sim.world import build_world, load_field
 
     mission = _with_connection(_load(args.mission), args)
-    world = build_world(mission)
+    field = load_field(mission)
+    for warning in field.warnings:  # before the checks that a wrong mask can fail
+        console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
+    world = build_world(mission, field)
     a = world.area
     console.print(
         f"[green]ok[/green] {args.mission or 'default mission'}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
@@ -125,17 +139,28 @@ def _summary_table(summary: dict) -> Table:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from rich.markup import escape
+
     from agent.journal import Journal
     from agent.loop import fly_mission
     from agent.report import summarize, write_outputs
-    from sim.world import autopilot_flight, build_world, field_preview, simulated_flight
+    from sim.world import (
+        autopilot_flight,
+        build_world,
+        field_preview,
+        load_field,
+        simulated_flight,
+    )
 
     mission = _with_connection(_load(args.mission), args)
     if args.output_dir:
         mission = mission.model_copy(update={"output_dir": Path(args.output_dir).resolve()})
-    world = build_world(mission)
+    field = load_field(mission)
+    for warning in field.warnings:  # before the checks that a wrong mask can fail
+        console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
+    world = build_world(mission, field)
     if mission.autopilot.connect is not None:
-        on_status = lambda text: console.print(f"[cyan]autopilot[/cyan] {text}")  # noqa: E731
+        on_status = lambda text: console.print(f"[cyan]autopilot[/cyan] {text}")
         flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=on_status))
         console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
     else:
@@ -249,9 +274,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--field", metavar="MISSION.yaml", help="boot at that mission's start point (when it places its field by origin)")
     sim.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot", help="autopilot conventions (default ardupilot)")
     sim.set_defaults(func=cmd_sim)
+    from agent.lab.cli import register as register_lab
     from sim.evaluation_cli import register
 
     register(sub)
+    register_lab(sub)
     return parser
 
 

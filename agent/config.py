@@ -11,7 +11,16 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    ValidationError,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 
@@ -30,17 +39,55 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
 
+SYNTHETIC_WEED_DEFAULTS = {"n_patches": 12, "patch_radius_m": 3.0, "weed_density": 0.3}
+
+
 class SyntheticFieldConfig(_Section):
-    """The built-in field generator: crop rows plus clustered weed patches."""
+    """The built-in field generator: crop rows plus clustered weed patches.
+
+    ``regime`` (null: the settings below, today's field) names a weed layout whose settings
+    scale with ``size_m`` (``sim.synthetic`` documents them). Beside a regime, ``n_patches``,
+    ``patch_radius_m`` and ``weed_density`` are null unless given, and a value given replaces
+    the regime's; without one, null means 12, 3.0 and 0.3.
+    """
 
     seed: int = 0
     size_m: tuple[PositiveFloat, PositiveFloat] = (60.0, 40.0)
     gsd_m: PositiveFloat | None = None
-    n_patches: Annotated[int, Field(ge=0)] = 12
-    patch_radius_m: PositiveFloat = 3.0
-    weed_density: Annotated[float, Field(gt=0, le=1)] = 0.3
+    regime: Literal["patchy", "dispersed", "one_dominant", "sparse", "uniform"] | None = None
+    n_patches: Annotated[int, Field(ge=0)] | None = None
+    patch_radius_m: PositiveFloat | None = None
+    weed_density: Annotated[float, Field(gt=0, le=1)] | None = None
     row_spacing_m: PositiveFloat = 0.5
     row_heading_deg: float = 0.0
+
+    @model_validator(mode="after")
+    def _weed_defaults(self) -> SyntheticFieldConfig:
+        if self.regime is None:
+            for key, value in SYNTHETIC_WEED_DEFAULTS.items():
+                if getattr(self, key) is None:
+                    object.__setattr__(self, key, value)
+        return self
+
+    def weed_overrides(self) -> dict[str, float | int]:
+        """The weed settings that replace the regime's: given explicitly and not null
+        (without a regime: all three, defaults included)."""
+        keys = SYNTHETIC_WEED_DEFAULTS
+        if self.regime is not None:
+            keys = {k: v for k, v in keys.items() if k in self.model_fields_set}
+        return {k: getattr(self, k) for k in keys if getattr(self, k) is not None}
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # beside a regime, a weed setting not given is written as null (the regime's), so a
+        # resolved mission file reads back as the same field
+        data = handler(self)
+        if self.regime is not None:
+            given = self.weed_overrides()
+            for key in SYNTHETIC_WEED_DEFAULTS:
+                if key in data and key not in given:
+                    data[key] = None
+        return data
 
     @field_validator("size_m")
     @classmethod
@@ -53,14 +100,19 @@ class SyntheticFieldConfig(_Section):
 
 
 class FieldConfig(_Section):
-    """Either a WeedMap-style label image (``image`` + ``gsd_m``) or ``synthetic``."""
+    """Either a WeedMap-style label image (``image`` + ``gsd_m``) or ``synthetic``.
+
+    ``closing_m``: the closing kernel of the image's field mask, m; null: one row spacing of the
+    image itself, measured in pixels (so it does not depend on ``gsd_m``).
+    """
 
     image: Path | None = None
     gsd_m: PositiveFloat = 0.0104
+    closing_m: PositiveFloat | None = None
     synthetic: SyntheticFieldConfig | None = None
 
     @model_validator(mode="after")
-    def _one_source(self) -> "FieldConfig":
+    def _one_source(self) -> FieldConfig:
         if self.image is not None and self.synthetic is not None:
             raise ValueError("give either 'image' or 'synthetic', not both")
         if self.image is None and self.synthetic is None:
@@ -155,7 +207,9 @@ class LawnmowerConfig(_Section):
 
 
 class PlannerConfig(_Section):
-    kind: Literal["ipp", "lawnmower"] = "ipp"
+    # ipp: the receding-horizon planner; lawnmower, random and oracle: the baselines (the
+    # oracle knows the simulator's ground truth and is refused over MAVLink)
+    kind: Literal["ipp", "lawnmower", "oracle", "random"] = "ipp"
     horizon: Annotated[int, Field(ge=1, le=8)] = 4
     lambda_cost: Annotated[float, Field(ge=0)] = 0.15
     lambda_visit: Annotated[float, Field(ge=0)] = 400.0

@@ -23,6 +23,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 
@@ -30,16 +31,41 @@ from agent.area import MissionArea
 from agent.autopilot.base import Autopilot, VehicleState
 from agent.camera.frame import Camera, Footprint, Frame, FrameError, footprint_side_m
 from agent.camera.segmentation import validate_frame
-from agent.config import MissionConfig
-from agent.failsafe import Commander, FailsafePolicy, Leg, MissionEvent, MissionOver, exclude_around, mission_fence
+from agent.config import ConfigError, MissionConfig
+from agent.failsafe import (
+    Commander,
+    FailsafePolicy,
+    Leg,
+    MissionEvent,
+    MissionOver,
+    exclude_around,
+    mission_fence,
+)
 from agent.geo import Geofence
 from agent.journal import Journal
-from agent.mapping.representations.base import Partition
-from agent.metrics import CoverageTally, GroundTruth, StepMetrics, mean_variance, rmse, sample_grid
 from agent.mapping.nuts import precompile_nuts
+from agent.mapping.representations.base import Partition
 from agent.mapping.threads import compute_threads
-from agent.pipeline import MapState, Thought, adopt_refit, refit_due, think, timed_refit, update
+from agent.metrics import (
+    CoverageTally,
+    GroundTruth,
+    StepMetrics,
+    mean_variance,
+    rmse,
+    sample_grid,
+)
+from agent.pipeline import (
+    MapState,
+    Thought,
+    adopt_refit,
+    refit_due,
+    think,
+    timed_refit,
+    update,
+)
 from agent.planning.lawnmower import lawnmower_waypoints
+from agent.planning.oracle import ORACLE_NEEDS_SIMULATOR, OracleWaypoints
+from agent.planning.random_waypoints import RandomWaypoints
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +99,84 @@ class _Budget:
 
     def left_s(self, now_s: float) -> float:
         return self.budget_s - self.used_s(now_s)
+
+
+class WaypointSource(Protocol):
+    """Where a baseline flies next: the lawnmower's route, random field cells, the oracle.
+
+    ``observed`` hears every frame as it is taken; ``next_waypoint`` is asked from where the
+    vehicle is (None: the route is done, the mission ends with ``stop_reason``); ``leg_done``
+    hears how the leg to that waypoint went (``moved`` False: the geofence blocked it).
+    ``charges_compute``: the time of these calls is the step's planning time, charged to the
+    budget like the other stages (False for a route computed before take-off).
+    """
+
+    stop_reason: str
+    charges_compute: bool
+
+    def observed(self, footprint: Footprint) -> None: ...
+
+    def next_waypoint(self, here_m: tuple[float, float]) -> tuple[float, float] | None: ...
+
+    def leg_done(self, target_m: tuple[float, float], *, arrived: bool, moved: bool) -> None: ...
+
+
+class WaypointList:
+    """A route computed before take-off, flown in order: an interrupted leg is flown again, a
+    blocked waypoint skipped."""
+
+    charges_compute = False
+
+    def __init__(self, waypoints_m: np.ndarray, *, stop_reason: str) -> None:
+        self.waypoints_m = np.asarray(waypoints_m, dtype=float).reshape(-1, 2)
+        self.stop_reason = stop_reason
+        self._k = 0
+
+    def observed(self, footprint: Footprint) -> None:
+        pass
+
+    def next_waypoint(self, here_m: tuple[float, float]) -> tuple[float, float] | None:
+        if self._k >= len(self.waypoints_m):
+            return None
+        return (float(self.waypoints_m[self._k][0]), float(self.waypoints_m[self._k][1]))
+
+    def leg_done(self, target_m: tuple[float, float], *, arrived: bool, moved: bool) -> None:
+        if arrived or not moved:
+            self._k += 1
+
+
+BASELINES = ("lawnmower", "random", "oracle")
+ORACLE_NEEDS_TRUTH = (
+    "planner.kind: 'oracle' flies to the weed it knows from the simulator's ground truth, "
+    "and this mission has none (truth=None)"
+)
+
+
+def baseline_source(mission: MissionConfig, area: MissionArea, truth: GroundTruth | None) -> WaypointSource:
+    """The waypoint source of the mission's baseline planner (``planner.kind`` in ``BASELINES``).
+
+    The oracle needs the simulator's ground truth: without it (or with ``autopilot.connect``
+    set) it is a ``ConfigError``."""
+    kind = mission.planner.kind
+    side_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
+    if kind == "lawnmower":
+        route = lawnmower_waypoints(
+            area.grid, area.field_mask, footprint_side_m=side_m, overlap=mission.planner.lawnmower.overlap,
+            start_m=np.asarray(area.start_m),
+        )
+        return WaypointList(route, stop_reason="lawnmower complete")
+    if kind == "random":
+        return RandomWaypoints(area.grid, area.field_mask, seed=mission.seed)
+    if kind == "oracle":
+        if mission.autopilot.connect is not None:
+            raise ConfigError([ORACLE_NEEDS_SIMULATOR])
+        if truth is None:
+            raise ConfigError([ORACLE_NEEDS_TRUTH])
+        return OracleWaypoints(
+            truth, gsd_m=area.width_m / truth.weed_px.shape[1], footprint_side_m=side_m,
+            speed_m_s=mission.vehicle.speed_m_s, allowed=area.contains,
+        )
+    raise ValueError(f"planner.kind {kind!r} is not a baseline (one of {', '.join(BASELINES)})")
 
 
 class _BackgroundRefit:
@@ -144,6 +248,8 @@ class Mission:
         self.distance_m = 0.0
         self.footprint_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
         self._last_frame_xy: tuple[float, float] | None = None
+        self.waypoints = baseline_source(mission, area, truth) if mission.planner.kind in BASELINES else None
+        self._source_s = 0.0  # compute of the waypoint source since the last step
 
     # -- the outside world -------------------------------------------------------------------
 
@@ -162,6 +268,11 @@ class Mission:
             log.warning("frame skipped: %s", exc)
             return None
         self._last_frame_xy = frame.footprint.center_m
+        if self.waypoints is not None:
+            t0 = time.perf_counter()
+            self.waypoints.observed(frame.footprint)
+            if self.waypoints.charges_compute:
+                self._source_s += time.perf_counter() - t0
         return frame
 
     async def _goto(self, budget: _Budget, target_m: tuple[float, float]) -> Leg:
@@ -338,8 +449,8 @@ class Mission:
         if self.cfg.gp.hyper.background:
             self.refitter = _BackgroundRefit(self.cfg, tg)
         try:
-            if self.cfg.planner.kind == "lawnmower":
-                return await self._fly_lawnmower(budget)
+            if self.waypoints is not None:
+                return await self._fly_baseline(budget, self.waypoints)
             if self.cfg.accounting == "overlapped":
                 return await self._fly_overlapped(budget, tg)
             return await self._fly_serial(budget)
@@ -416,15 +527,10 @@ class Mission:
             self.partition = thought.partition
             await self.autopilot.charge_compute(compute_s)
 
-    async def _fly_lawnmower(self, budget: _Budget) -> str:
-        waypoints = lawnmower_waypoints(
-            self.area.grid,
-            self.area.field_mask,
-            footprint_side_m=self.footprint_m,
-            overlap=self.cfg.planner.lawnmower.overlap,
-            start_m=np.asarray(self.area.start_m),
-        )
-        travel_s, note, k = 0.0, None, 0
+    async def _fly_baseline(self, budget: _Budget, source: WaypointSource) -> str:
+        """The baselines' loop (lawnmower, random, oracle): a frame at each waypoint the source
+        gives, the GP updated (and refitted) every frame for the map's figures, no planning on it."""
+        travel_s, note = 0.0, None
         frame = await self._capture()
         while True:
             t0 = await self._now_s()
@@ -433,19 +539,22 @@ class Mission:
             thought = await self._think(here, plan=False)
             self.state = thought.state
             background_s = thought.background_refit_s if self.cfg.accounting == "serial" else 0.0
-            await self.autopilot.charge_compute(gp_s + thought.refit_s + background_s)
+            p0 = time.perf_counter()
+            target = source.next_waypoint(here)
+            if source.charges_compute:
+                thought = replace(thought, planning_s=self._source_s + time.perf_counter() - p0)
+                self._source_s = 0.0
+            await self.autopilot.charge_compute(gp_s + thought.refit_s + background_s + thought.planning_s)
             now_s = await self._now_s()
-            target = None if k >= len(waypoints) else (float(waypoints[k][0]), float(waypoints[k][1]))
             stop = None if target is None else await self._stop_reason(budget, now_s, here, target)
             self._record(budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s,
                          None if stop else target, note)
             if target is None:
-                return "lawnmower complete"
+                return source.stop_reason
             if stop:
                 return stop
             leg = await self._goto(budget, target)
-            if leg.arrived or not leg.moved:  # an interrupted lane is flown again; a blocked point skipped
-                k += 1
+            source.leg_done(target, arrived=leg.arrived, moved=leg.moved)
             travel_s, note = leg.travel_s, leg.note
             frame = await self._capture() if leg.moved else None
 

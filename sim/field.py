@@ -16,6 +16,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.ndimage import map_coordinates
 
 from agent.camera.frame import Footprint
 from agent.mapping.grid import Grid
@@ -23,6 +24,9 @@ from agent.mapping.grid import Grid
 BACKGROUND, CROP, WEED = 0, 1, 2
 PALETTE_RGB = np.array([[0, 0, 0], [0, 255, 0], [255, 0, 0]], dtype=np.uint8)
 MAX_CROP_PX = 64_000_000  # largest footprint window (pixels) rgb_crop will build
+ROW_SPECTRUM_SIDE_PX = 1024  # the label image is pooled to about this side to find its rows
+ROW_PROMINENCE = 100.0  # rows: the spectrum's peak over the median power at its frequency
+MASK_HULL_WARNING = 0.5  # warn when the field mask covers less than this of the labels' hull
 
 
 class FieldError(ValueError):
@@ -56,19 +60,161 @@ def _closed_filled(labelled: np.ndarray, kernel_px: int) -> np.ndarray:
     return filled.astype(bool)
 
 
+def row_spacing_px(labelled: np.ndarray) -> float | None:
+    """Centre-to-centre spacing of the crop rows of a label image, pixels; None without rows.
+
+    ``labelled`` (rows, cols) uint8, 1 where labelled. The labels' bounding box is pooled to
+    about ``ROW_SPECTRUM_SIDE_PX`` a side and Hann-windowed. Rows, whatever their heading, make
+    a sharp peak in its power spectrum: they count when the strongest frequency (a period of at
+    least 3 px that fits 3 times in the box) holds more than ``ROW_PROMINENCE`` times the median
+    power of the frequencies as fine as it (patches and scattered plants stay under 30, WeedMap
+    000's rows are at 12,000). That peak may be a harmonic (thin rows make a comb of equally
+    strong ones), but it points across the rows, and along that direction the autocorrelation
+    has a ridge at every multiple of the spacing: the first one is the spacing. Rows that
+    pooling blurs or hides (under 12 pooled pixels apart, or none found) are looked for again
+    on a full-resolution window of that side around the labels' centroid.
+    """
+    rows_any = np.flatnonzero(labelled.any(axis=1))
+    cols_any = np.flatnonzero(labelled.any(axis=0))
+    if rows_any.size == 0:
+        return None
+    box = labelled[rows_any[0] : rows_any[-1] + 1, cols_any[0] : cols_any[-1] + 1]
+    h, w = box.shape
+    if min(h, w) < 16:
+        return None
+    spacing = _spectral_spacing_px(box)
+    scale = max(h, w) / ROW_SPECTRUM_SIDE_PX
+    if scale > 1.0 and (spacing is None or spacing < 12.0 * scale):
+        m = cv2.moments(box, binaryImage=True)
+        half = ROW_SPECTRUM_SIDE_PX // 2
+        r = int(np.clip(m["m01"] / m["m00"] - half, 0, max(0, h - 2 * half)))
+        c = int(np.clip(m["m10"] / m["m00"] - half, 0, max(0, w - 2 * half)))
+        window = box[r : r + 2 * half, c : c + 2 * half]
+        if window.any() and min(window.shape) >= 16:
+            spacing = _spectral_spacing_px(window) or spacing
+    return spacing
+
+
+def _spectral_spacing_px(box: np.ndarray) -> float | None:
+    """``row_spacing_px`` on one image (uint8, 1 labelled), pooled to ``ROW_SPECTRUM_SIDE_PX``."""
+    h, w = box.shape
+    scale = max(1.0, max(h, w) / ROW_SPECTRUM_SIDE_PX)
+    img = box * np.uint8(255)  # pooled in 8 bits: a float copy of a large image is slow
+    if scale > 1.0:
+        size = (max(1, round(w / scale)), max(1, round(h / scale)))
+        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    img = img.astype(np.float32)
+    sy, sx = h / img.shape[0], w / img.shape[1]  # original pixels per pooled pixel
+    img = (img - img.mean()) * np.outer(np.hanning(img.shape[0]), np.hanning(img.shape[1]))
+    power = np.abs(np.fft.rfft2(img)) ** 2
+    fy = np.fft.fftfreq(img.shape[0])[:, None] / sy  # cycles per original pixel
+    fx = np.fft.rfftfreq(img.shape[1])[None, :] / sx
+    freq = np.hypot(fx, fy)
+    with np.errstate(divide="ignore"):
+        period = 1.0 / freq
+    allowed = (period >= max(3.0, 2.5 * scale)) & (period <= min(h, w) / 3.0)
+    if not allowed.any():
+        return None
+    iy, ix = np.unravel_index(np.argmax(np.where(allowed, power, 0.0)), power.shape)
+    ring = allowed & (np.abs(freq - freq[iy, ix]) <= 1.5 / (max(img.shape) * max(sx, sy)))
+    if not power[iy, ix] > ROW_PROMINENCE * float(np.median(power[ring])):
+        return None
+    # the autocorrelation along the peak's direction, in quarter pooled pixels
+    acf = np.fft.fftshift(np.fft.irfft2(power, s=img.shape))
+    ky = iy if iy <= img.shape[0] // 2 else iy - img.shape[0]  # signed row frequency
+    u = np.array([ky / img.shape[0], ix / img.shape[1]])
+    u /= np.hypot(*u)
+    t = np.arange(0.0, min(img.shape) / 2.0, 0.25)
+    centre = np.array([img.shape[0] // 2, img.shape[1] // 2], float)
+    profile = map_coordinates(acf, centre[:, None] + u[:, None] * t[None, :], order=1, mode="nearest")
+    profile = profile / profile[0]
+    lag_px = t * float(np.hypot(u[0] * sy, u[1] * sx))  # original pixels
+    low = int(np.argmax(np.diff(profile) > 0))  # the first minimum after the central peak
+    end = int(np.searchsorted(lag_px, min(h, w) / 3.0))
+    if low == 0 or end <= low + 1:
+        return None
+    top = low + int(np.argmax(profile[low:end]))
+    depth = profile[top] - profile[low]
+    if depth < 0.1 * (1.0 - profile[low]):
+        return None
+    # the first ridge: the first local maximum at least half as high as the highest one
+    p = profile
+    peaks = np.flatnonzero((p[1:-1] >= p[:-2]) & (p[1:-1] >= p[2:])) + 1
+    peaks = peaks[(peaks > low) & (peaks <= top) & (p[peaks] - p[low] >= 0.5 * depth)]
+    k = int(peaks[0]) if peaks.size else top
+    a, b, c = p[k - 1], p[k], p[min(k + 1, p.size - 1)]
+    shift = 0.5 * (a - c) / (a - 2.0 * b + c) if a - 2.0 * b + c < 0 else 0.0  # the parabola's top
+    spacing = float(np.interp(k + shift, np.arange(t.size), lag_px))
+    return spacing if spacing >= 3.0 else None
+
+
+def component_gap_px(labelled: np.ndarray) -> float | None:
+    """Median, over the labelled regions (8-connected), of the distance from each to the
+    nearest other one, pixels (centre to centre); None with fewer than two regions.
+
+    Every pixel takes the region nearest to it (a distance transform); two neighbouring pixels
+    of different regions ``a``, ``b`` at distances ``da``, ``db`` put them ``da + db + 1`` apart.
+    """
+    n, comp = cv2.connectedComponents(labelled, connectivity=8)
+    if n <= 2:
+        return None
+    dist, near = cv2.distanceTransformWithLabels(
+        (labelled == 0).view(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    r, c = np.nonzero(labelled)  # the labelled pixels, numbered 1.. in raster order
+    owner = np.concatenate([[0], comp[r, c]]).astype(np.int32)[near]
+    del near, comp, r, c
+    best = np.full(n, np.inf)
+    for a, b, da, db in (
+        (owner[:, :-1], owner[:, 1:], dist[:, :-1], dist[:, 1:]),
+        (owner[:-1, :], owner[1:, :], dist[:-1, :], dist[1:, :]),
+    ):
+        edge = a != b
+        gap = da[edge] + db[edge] + 1.0
+        np.minimum.at(best, a[edge], gap)
+        np.minimum.at(best, b[edge], gap)
+    best = best[1:][np.isfinite(best[1:])]
+    return float(np.median(best)) if best.size else None
+
+
+def auto_closing_px(labelled: np.ndarray) -> tuple[int, str]:
+    """The closing kernel a label image's own spacing asks for, pixels, and where it came from.
+
+    One row spacing (``row_spacing_px``): the gap between two rows is narrower than that at
+    any heading. Without rows, the typical gap between labelled regions
+    (``component_gap_px``). A single region needs no closing (1 px). Odd, at least 1.
+    """
+    spacing = row_spacing_px(labelled)
+    if spacing is not None:
+        return max(1, round(spacing)) | 1, f"one row spacing, {spacing:.1f} px"
+    gap = component_gap_px(labelled)
+    if gap is not None:
+        return max(1, round(gap)) | 1, f"the median gap between labelled regions, {gap:.1f} px"
+    return 1, "a single labelled region"
+
+
+def _hull_px(labelled: np.ndarray) -> int:
+    """Pixels inside the convex hull of the labelled pixels."""
+    contours, _ = cv2.findContours(labelled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    hull = cv2.convexHull(np.concatenate(contours))
+    return int(np.count_nonzero(cv2.fillConvexPoly(np.zeros_like(labelled), hull, 1)))
+
+
 @dataclass(frozen=True, eq=False)
 class Field:
     """A label image over the field and its mask; see the module docstring for the frame.
 
     ``labels`` (rows, cols) uint8: 0 background, 1 crop, 2 weed, row 0 = south.
     ``field_mask`` (rows, cols) bool: the labelled region, closed and filled (map coverage counts it).
-    Both arrays are made read-only.
+    Both arrays are made read-only. ``warnings``: what a user should know about the field (a
+    field mask much smaller than its labels' extent), one sentence each.
     """
 
     labels: np.ndarray
     field_mask: np.ndarray
     gsd_m: float
     name: str
+    warnings: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         labels, mask = self.labels, self.field_mask
@@ -90,20 +236,26 @@ class Field:
                 f"{getattr(mask, 'dtype', type(mask).__name__)} {getattr(mask, 'shape', '')}"
             )
         object.__setattr__(self, "gsd_m", _gsd(self.gsd_m, f"field {self.name!r}"))
+        object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
         labels.setflags(write=False)
         mask.setflags(write=False)
 
     # ---------------------------------------------------------------- construction
 
     @classmethod
-    def from_label_image(cls, path: str | Path, gsd_m: float, *, closing_m: float = 0.5) -> "Field":
+    def from_label_image(
+        cls, path: str | Path, gsd_m: float, *, closing_m: float | None = None
+    ) -> Field:
         """Read a WeedMap-style RGB label PNG: weed red (255,0,0), crop green (0,255,0), rest black.
 
         The image's row 0 is north; it is flipped so ``labels[0]`` is south. A pixel is weed when
         R ≥ 128 > G, B and crop when G ≥ 128 > R, B. The field mask is the labelled region closed
-        with a ``closing_m`` square kernel, outer contours filled. Raises ``FieldError`` for a
-        missing or unreadable file, an image that is not 3-channel 8-bit, no labelled pixel, or
-        ``gsd_m`` ≤ 0.
+        with a square kernel, outer contours filled. The kernel is ``closing_m`` metres, or, with
+        ``closing_m`` None, measured on the image in pixels (``auto_closing_px``: one row
+        spacing), so it is the same whatever ``gsd_m`` says. A mask covering less than half of
+        the labelled pixels' convex hull (rows the closing did not bridge) puts a warning in
+        ``warnings``. Raises ``FieldError`` for a missing or unreadable file, an image that is not
+        3-channel 8-bit, no labelled pixel, ``gsd_m`` ≤ 0 or ``closing_m`` ≤ 0.
         """
         p = Path(path)
         gsd = _gsd(gsd_m, f"label image {p}")
@@ -133,9 +285,32 @@ class Field:
             raise FieldError(
                 f"label image {p}: no labelled pixels (expected weed (255,0,0) or crop (0,255,0))"
             )
-        closing_px = round(_gsd(closing_m, f"label image {p} closing_m") / gsd)
+        if closing_m is None:
+            closing_px, how = auto_closing_px(labelled)
+        else:
+            try:
+                c = float(closing_m)
+            except (TypeError, ValueError):
+                c = float("nan")
+            if not math.isfinite(c) or c <= 0.0:
+                raise FieldError(
+                    f"label image {p}: closing_m must be a finite number > 0 (metres), got {closing_m!r}"
+                )
+            closing_px = min(round(c / gsd), 2 * max(labels.shape) + 1)
+            how = f"closing_m {c:g} m"
         mask = _closed_filled(labelled, closing_px)
-        return cls(labels=labels, field_mask=mask, gsd_m=gsd, name=p.stem)
+        hull_px = _hull_px(labelled)
+        mask_px = int(np.count_nonzero(mask))
+        warnings: list[str] = []
+        if mask_px < MASK_HULL_WARNING * hull_px:
+            k = max(1, closing_px) | 1
+            warnings.append(
+                f"label image {p.name}: the field mask covers {100.0 * mask_px / hull_px:.0f} % of "
+                f"the labelled region's convex hull; its closing ({k} px = {k * gsd:.3g} m, "
+                f"from {how}) may not bridge the gaps between the crop rows: set field.closing_m "
+                "to about the row spacing in metres"
+            )
+        return cls(labels=labels, field_mask=mask, gsd_m=gsd, name=p.stem, warnings=tuple(warnings))
 
     @classmethod
     def synthetic(
@@ -144,36 +319,53 @@ class Field:
         seed: int,
         size_m: tuple[float, float],
         gsd_m: float | None = None,
-        n_patches: int = 12,
-        patch_radius_m: float = 3.0,
-        weed_density: float = 0.3,
+        n_patches: int | None = None,
+        patch_radius_m: float | None = None,
+        weed_density: float | None = None,
         row_spacing_m: float = 0.5,
         row_width_m: float = 0.08,
         row_heading_deg: float = 0.0,
         plant_radius_m: float = 0.04,
-    ) -> "Field":
+        regime: str | None = None,
+        dominant_radius_m: float | None = None,
+        isolated_weeds_per_m2: float | None = None,
+    ) -> Field:
         """A seeded synthetic field of ``size_m = (width_m, height_m)``; the whole image is field.
 
         Crop rows every ``row_spacing_m`` along compass heading ``row_heading_deg`` (0 = rows run
         north), ``row_width_m`` wide, made of plants of radius ~``plant_radius_m``; ``n_patches``
         weed patches of radius ~``patch_radius_m`` whose plants cover about ``weed_density`` of
         the patch; a few isolated weeds. ``gsd_m`` None ⇒ ``max(0.0104, max(size_m) / 4000)``.
-        Raises ``FieldError`` for a parameter out of range.
-        """
-        from sim.synthetic import synthetic_layout
 
+        ``regime`` (``patchy``, ``dispersed``, ``one_dominant``, ``sparse``, ``uniform``) picks
+        the weed settings of that layout, scaled to the field (table in ``sim.synthetic``); the
+        weed keywords given here (not None) replace the regime's. Without a regime, None means
+        the generator's defaults: 12 patches of 3 m at density 0.3, no dominant patch, 0.005
+        isolated weeds per m². Raises ``FieldError`` for a parameter out of range.
+        """
+        from sim.synthetic import regime_settings, synthetic_layout
+
+        weeds = regime_settings(
+            regime, size_m, n_patches=n_patches, patch_radius_m=patch_radius_m,
+            weed_density=weed_density, plant_radius_m=plant_radius_m,
+        )  # fmt: skip
+        if dominant_radius_m is not None:
+            weeds["dominant_radius_m"] = dominant_radius_m
+        if isolated_weeds_per_m2 is not None:
+            weeds["isolated_weeds_per_m2"] = isolated_weeds_per_m2
         layout = synthetic_layout(
-            seed=seed, size_m=size_m, gsd_m=gsd_m, n_patches=n_patches,
-            patch_radius_m=patch_radius_m, weed_density=weed_density,
+            seed=seed, size_m=size_m, gsd_m=gsd_m,
             row_spacing_m=row_spacing_m, row_width_m=row_width_m,
             row_heading_deg=row_heading_deg, plant_radius_m=plant_radius_m,
+            **weeds,  # type: ignore[arg-type]
         )  # fmt: skip
         w, h = size_m
+        kind = f"synthetic-{regime}" if regime is not None else "synthetic"
         return cls(
             labels=layout.labels,
             field_mask=np.ones(layout.labels.shape, dtype=bool),
             gsd_m=layout.gsd_m,
-            name=f"synthetic-seed{seed}-{float(w):g}x{float(h):g}m",
+            name=f"{kind}-seed{seed}-{float(w):g}x{float(h):g}m",
         )
 
     # ---------------------------------------------------------------- sizes

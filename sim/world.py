@@ -42,22 +42,25 @@ class SimulatedFlight:
 
 
 def load_field(mission: MissionConfig) -> Field:
-    """The mission's field; a bad image or generator setting becomes a ``ConfigError``."""
+    """The mission's field; a bad image or generator setting becomes a ``ConfigError``.
+
+    A synthetic ``regime`` supplies the weed settings, and the ones the mission gives beside
+    it replace the regime's. What the field warns about is in ``Field.warnings``.
+    """
     f = mission.field
     try:
         if f.image is not None:
-            return Field.from_label_image(f.image, f.gsd_m)
+            return Field.from_label_image(f.image, f.gsd_m, closing_m=f.closing_m)
         s = f.synthetic
         assert s is not None
         return Field.synthetic(
             seed=s.seed,
             size_m=s.size_m,
             gsd_m=s.gsd_m,
-            n_patches=s.n_patches,
-            patch_radius_m=s.patch_radius_m,
-            weed_density=s.weed_density,
+            regime=s.regime,
             row_spacing_m=s.row_spacing_m,
             row_heading_deg=s.row_heading_deg,
+            **s.weed_overrides(),
         )
     except FieldError as exc:
         raise ConfigError([f"field: {exc}"]) from None

@@ -42,12 +42,15 @@ def test_default_example_file_matches_the_embedded_default():
         ({"camera": {"fov_deg": 180}}, "camera.fov_deg", "(0, 180)"),
         ({"camera": {"fov_deg": 0}}, "camera.fov_deg", "(0, 180)"),
         ({"vehicle": {"alt_m": "high"}}, "vehicle.alt_m", "valid number"),
-        ({"planner": {"kind": "astar"}}, "planner.kind", "'ipp' or 'lawnmower'"),
+        ({"planner": {"kind": "astar"}}, "planner.kind", "'ipp', 'lawnmower', 'oracle' or 'random'"),
         ({"accounting": "lazy"}, "accounting", "'serial' or 'overlapped'"),
         ({"field": {"image": "a.png", "synthetic": {}}}, "field", "not both"),
         ({"field": {"gsd_m": -0.01, "image": "a.png"}}, "field.gsd_m", "greater than 0"),
         ({"gp": {"grid_cells": 100}}, "gp.grid_cells", "32"),
         ({"planner": {"lawnmower": {"overlap": 1.0}}}, "planner.lawnmower.overlap", "less than 1"),
+        ({"field": {"synthetic": {"regime": "clumpy"}}}, "field.synthetic.regime",
+         "'patchy', 'dispersed', 'one_dominant', 'sparse' or 'uniform'"),
+        ({"field": {"image": "a.png", "closing_m": 0}}, "field.closing_m", "greater than 0"),
     ],
 )
 def test_bad_values_name_key_value_and_what_is_allowed(data, key, hint):
@@ -91,3 +94,28 @@ def test_resolved_yaml_round_trips(tmp_path):
     p = tmp_path / "resolved.yaml"
     p.write_text(m.to_yaml())
     assert load_mission(p) == m
+
+
+def test_synthetic_regime_keeps_only_the_weed_keys_given():
+    plain = parse_mission({}).field
+    assert plain.closing_m is None
+    s = plain.synthetic
+    assert s.regime is None and (s.n_patches, s.patch_radius_m, s.weed_density) == (12, 3.0, 0.3)
+    assert s.weed_overrides() == {"n_patches": 12, "patch_radius_m": 3.0, "weed_density": 0.3}
+    m = parse_mission({"field": {"synthetic": {"regime": "sparse", "n_patches": 7, "weed_density": None}}})
+    s = m.field.synthetic
+    assert s.regime == "sparse" and s.weed_overrides() == {"n_patches": 7}
+    assert (s.patch_radius_m, s.weed_density) == (None, None)  # null: the regime's
+
+
+def test_a_regime_mission_round_trips_through_its_resolved_yaml(tmp_path):
+    m = parse_mission({"field": {"synthetic": {"regime": "one_dominant", "patch_radius_m": 0.8}}})
+    dumped = yaml.safe_load(m.to_yaml())["field"]["synthetic"]
+    assert dumped["n_patches"] is None and dumped["weed_density"] is None and dumped["patch_radius_m"] == 0.8
+    p = tmp_path / "resolved.yaml"
+    p.write_text(m.to_yaml())
+    again = load_mission(p)
+    assert again == m and again.field.synthetic.weed_overrides() == {"patch_radius_m": 0.8}
+    # a regime set on a copy of a default section: the defaults it was filled with are not "given"
+    copy = parse_mission({}).field.synthetic.model_copy(update={"regime": "uniform"})
+    assert copy.weed_overrides() == {} and copy.model_dump()["n_patches"] is None

@@ -12,7 +12,13 @@ import pytest
 
 from agent.camera.frame import Footprint
 from agent.mapping.grid import Grid
-from sim.field import Field, FieldError
+from sim.field import (
+    Field,
+    FieldError,
+    auto_closing_px,
+    component_gap_px,
+    row_spacing_px,
+)
 from sim.synthetic import default_gsd_m, synthetic_layout
 
 REAL_GT = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "weedmap" / "000_gt.png"
@@ -69,12 +75,15 @@ def test_label_image_is_flipped_so_row_zero_is_south(corner_field: Field) -> Non
     assert f.truth_fraction(np.array([[5.5, 0.25]]), 0.5)[0] == 0.0
 
 
-def test_field_mask_closes_gaps_and_fills_holes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("closing_m", [0.5, None])
+def test_field_mask_closes_gaps_and_fills_holes(tmp_path: Path, closing_m: float | None) -> None:
     rgb = np.zeros((40, 40, 3), np.uint8)
     rgb[10:30, 10] = rgb[10:30, 29] = rgb[10, 10:30] = rgb[29, 10:30] = GREEN  # a square outline
-    rgb[10, 15:17] = rgb[20:22, 29] = 0  # two 2-px gaps, narrower than the 0.5 m (5 px) kernel
+    # two 2-px gaps, narrower than the 0.5 m (5 px) kernel, and than the automatic one: no rows,
+    # so the median gap between the labelled regions (3 px centre to centre, a 3 px kernel)
+    rgb[10, 15:17] = rgb[20:22, 29] = 0
     rgb[35, 35] = RED  # a lone weed outside it
-    f = Field.from_label_image(write_rgb(tmp_path / "ring.png", rgb), 0.1)
+    f = Field.from_label_image(write_rgb(tmp_path / "ring.png", rgb), 0.1, closing_m=closing_m)
     expected = np.zeros((40, 40), bool)
     expected[10:30, 10:30] = True
     expected[35, 35] = True
@@ -343,17 +352,121 @@ def test_synthetic_parameter_validation(kwargs: dict, pattern: str) -> None:
 # ------------------------------------------------------------------ WeedMap field 000
 
 
-@pytest.mark.skipif(not REAL_GT.is_file(), reason=f"WeedMap ground truth not found at {REAL_GT}")
-def test_weedmap_000_weed_fraction_and_field_area() -> None:
-    f = Field.from_label_image(REAL_GT, 0.0104)
+needs_000 = pytest.mark.skipif(not REAL_GT.is_file(), reason=f"WeedMap ground truth not found at {REAL_GT}")
+
+
+@pytest.fixture(scope="module")
+def weedmap000() -> Field:
+    """WeedMap 000 at its own GSD, read once for the module (a few seconds)."""
+    return Field.from_label_image(REAL_GT, 0.0104)
+
+
+@needs_000
+def test_weedmap_000_weed_fraction_and_field_area(weedmap000: Field) -> None:
+    f = weedmap000
     assert f.labels.shape == (5854, 5995)
     weed_pct = 100.0 * f.n_weed_px / f.labels.size
     crop_pct = 100.0 * np.count_nonzero(f.labels == 1) / f.labels.size
     print(f"WeedMap 000: weed {weed_pct:.3f} %, crop {crop_pct:.3f} %, field {f.field_area_m2:.0f} m^2")
     assert weed_pct == pytest.approx(2.34, abs=0.02)
     assert crop_pct == pytest.approx(2.52, abs=0.02)
-    assert 1500.0 < f.field_area_m2 < 1700.0  # ~1,600 m^2 closed and filled (measured 1,547)
+    # ~1,600 m^2 closed and filled: 1,547 with the former fixed 0.5 m kernel (49 px), 1,556
+    # with the automatic one (one row spacing, 52.7 px: 53 px)
+    assert f.field_area_m2 == pytest.approx(1546.9, rel=0.01)
+    assert f.warnings == ()
     pts = f.random_points(5000, seed=0)
     assert f.contains(pts).all()
     truth = f.truth_fraction(pts, 4.15)
     assert 0.0 < truth.mean() < 0.2 and math.isfinite(truth.max())
+
+
+@needs_000
+def test_weedmap_000_mask_follows_its_rows_at_any_gsd(weedmap000: Field) -> None:
+    """Read at 3x its GSD (rows 1.6 m apart in field metres), 000 keeps the same mask: the
+    automatic closing is one row spacing in pixels. A fixed 0.5 m kernel (17 px there) left
+    about a quarter of it."""
+    coarse = Field.from_label_image(REAL_GT, 0.0312)
+    fine_frac, coarse_frac = weedmap000.field_mask.mean(), coarse.field_mask.mean()
+    print(f"field mask: {100 * fine_frac:.2f} % of the image at 0.0104 m/px, {100 * coarse_frac:.2f} % at 0.0312")
+    assert coarse_frac == pytest.approx(fine_frac, rel=0.03)
+    assert 0.40 < fine_frac < 0.42  # the strip: 41 % of the image
+    assert coarse.warnings == () and weedmap000.warnings == ()
+    assert coarse.field_area_m2 == pytest.approx(9 * weedmap000.field_area_m2, rel=0.03)
+    labelled = (weedmap000.labels > 0).view(np.uint8)
+    assert row_spacing_px(labelled) == pytest.approx(52.7, abs=1.0)  # 0.55 m rows at 1.04 cm/px
+
+
+def rows_image(spacing_px: int = 60, width_px: int = 4, angle_deg: float = 0.0) -> np.ndarray:
+    """480 x 640 RGB, north up: crop rows ``width_px`` wide every ``spacing_px`` inside a
+    400 x 560 px rectangle (black around it), turned by ``angle_deg``, and a few weeds on them."""
+    labels = np.zeros((480, 640), np.uint8)
+    for c in range(40, 600, spacing_px):
+        labels[40:440, c : c + width_px] = 1
+    labels[200:210, 100:104] = 2
+    if angle_deg:
+        rot = cv2.getRotationMatrix2D((320.0, 240.0), angle_deg, 1.0)
+        labels = cv2.warpAffine(labels, rot, (640, 480), flags=cv2.INTER_NEAREST)
+    return np.array([[0, 0, 0], GREEN, RED], np.uint8)[labels]
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 37.0])
+def test_row_spacing_is_measured_at_any_heading(angle_deg: float) -> None:
+    labelled = (rows_image(angle_deg=angle_deg).any(axis=2)).astype(np.uint8)
+    assert row_spacing_px(labelled) == pytest.approx(60.0, abs=2.0)
+    assert auto_closing_px(labelled)[0] in range(59, 63)
+
+
+def test_no_rows_no_spacing() -> None:
+    rng = np.random.default_rng(0)
+    blobs = np.zeros((600, 600), np.uint8)
+    for _ in range(80):
+        cv2.circle(blobs, (int(rng.integers(0, 600)), int(rng.integers(0, 600))), int(rng.integers(2, 15)), 1, -1)
+    assert row_spacing_px(blobs) is None
+    two = np.zeros((50, 50), np.uint8)
+    two[10:20, 5:10] = two[10:20, 20:25] = 1  # 10 background columns between them: 11 px apart
+    assert row_spacing_px(two) is None and component_gap_px(two) == pytest.approx(11.0)
+    assert auto_closing_px(two)[0] == 11
+    one = np.zeros((50, 50), np.uint8)
+    one[10:20, 5:10] = 1
+    assert component_gap_px(one) is None and auto_closing_px(one)[0] == 1
+
+
+def test_rows_far_apart_the_automatic_closing_bridges_and_a_tiny_one_warns(tmp_path: Path) -> None:
+    png = write_rgb(tmp_path / "rows.png", rows_image(spacing_px=60))
+    for gsd_m in (0.01, 0.03):  # rows 0.6 m or 1.8 m apart: the same mask
+        auto = Field.from_label_image(png, gsd_m)
+        assert auto.warnings == ()
+        covered = auto.field_mask[40:440, 40:580].mean()
+        assert covered > 0.98 and auto.field_mask.sum() < 1.02 * 400 * 544
+    tiny = Field.from_label_image(png, 0.01, closing_m=0.05)  # 5 px: the 56 px gaps stay open
+    assert tiny.field_mask.mean() < 0.1
+    assert len(tiny.warnings) == 1
+    assert "rows.png" in tiny.warnings[0] and "covers 7 % of" in tiny.warnings[0]
+    assert "closing_m" in tiny.warnings[0] and "5 px = 0.05 m" in tiny.warnings[0]
+    assert Field.synthetic(seed=0, size_m=(10.0, 10.0), gsd_m=0.05).warnings == ()
+
+
+def test_closing_m_must_be_positive(tmp_path: Path) -> None:
+    good = write_rgb(tmp_path / "good.png", corner_image())
+    for bad in (0.0, -1.0, float("inf"), "wide"):
+        with pytest.raises(FieldError, match=r"good\.png: closing_m must be a finite number > 0"):
+            Field.from_label_image(good, 0.1, closing_m=bad)  # type: ignore[arg-type]
+
+
+def test_validate_prints_the_field_warning(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from agent.cli import main
+
+    write_rgb(tmp_path / "rows.png", rows_image(spacing_px=60))
+    mission = tmp_path / "m.yaml"
+    # start on the first row (x 0.41 m, y 2.4 m): inside even the rows-only mask
+    mission.write_text(
+        "field: {image: rows.png, gsd_m: 0.01, closing_m: 0.05}\n"
+        "vehicle: {start_m: [0.41, 2.4], alt_m: 2.0}\n"
+        "failsafe: {min_alt_m: 1.0}\n"
+    )
+    assert main(["validate", str(mission)]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "field.closing_m" in err and "ok" in err
+    mission.write_text("field: {image: rows.png, gsd_m: 0.01}\n")
+    assert main(["validate", str(mission)]) == 0
+    assert "warning" not in capsys.readouterr().err
