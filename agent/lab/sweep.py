@@ -139,8 +139,8 @@ def run_sweep(
     todo: list[PlannedRun] = []
     for run in plan.runs:
         row = finished(out_dir, run)
-        if row is not None:
-            rows[run.run_id] = row
+        if row is not None:  # the plan names what a run compares: its labels may have changed since
+            rows[run.run_id] = {**row, **run.axes, "method": run.method, "field": run.field_label}
         else:
             todo.append(run)
             previous = _previous_row(out_dir, run)

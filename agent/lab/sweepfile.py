@@ -377,11 +377,12 @@ def _runs(
 
 def method_label(mission: MissionConfig, combo: dict[str, Any]) -> str:
     """What a run compares: the planner (with its representation for the IPP) and the value of
-    every other axis that is neither a replicate (seed, start point) nor the field."""
+    every other axis that is neither a replicate (seed, start point) nor a condition of the
+    field (the field itself, the budget: see ``field_labels``)."""
     kind = mission.planner.kind
     parts = [f"{kind}/{mission.representation.kind}" if kind == "ipp" else kind]
     for key in sorted(combo):
-        if key in REPLICATE_KEYS or key.split(".")[0] == "field" or key in ("planner.kind", "representation.kind"):
+        if key in REPLICATE_KEYS or key.split(".")[0] == "field" or key in ("planner.kind", "representation.kind", "budget_s"):
             continue
         if kind != "ipp" and key.startswith(BASELINE_PLANNERS_IGNORE):
             continue
@@ -402,13 +403,19 @@ def _field_family(mission: MissionConfig) -> dict[str, Any]:
 
 def field_labels(missions: list[MissionConfig]) -> list[str]:
     """A short name for each mission's field family: the image's name, or the generator's
-    regime and size (synthetic seeds are replicates of one family). Distinct families that would
-    share a name get ``#2``, ``#3``…"""
+    regime and size (synthetic seeds are replicates of one family), with the budget when the
+    sweep flies one family on several. Distinct families that would share a name get ``#2``…"""
     names: dict[str, str] = {}
     taken: dict[str, int] = {}
+    budgets: dict[str, set[float]] = {}
+    for m in missions:
+        budgets.setdefault(json.dumps(_field_family(m), sort_keys=True), set()).add(m.budget_s)
     out = []
     for m in missions:
         family = json.dumps(_field_family(m), sort_keys=True)
+        several = len(budgets[family]) > 1
+        if several:
+            family += f"@{m.budget_s:g}"
         if family not in names:
             if m.field.image is not None:
                 label = Path(m.field.image).stem
@@ -417,6 +424,8 @@ def field_labels(missions: list[MissionConfig]) -> list[str]:
                 assert s is not None
                 regime = getattr(s, "regime", None) or "default"
                 label = f"synthetic {regime} {s.size_m[0]:g}x{s.size_m[1]:g} m"
+            if several:
+                label += f", {m.budget_s:g} s"
             taken[label] = taken.get(label, 0) + 1
             names[family] = label if taken[label] == 1 else f"{label} #{taken[label]}"
         out.append(names[family])

@@ -147,3 +147,12 @@ def test_the_cli_lists_a_plan_and_refuses_a_bad_sweep_without_a_traceback(tmp_pa
     assert refused.returncode == 2
     assert "axis 'planner.kind', value 'glider'" in refused.stderr
     assert "Traceback" not in refused.stderr
+
+
+def test_a_budget_is_a_condition_of_the_field_not_a_method():
+    plan = parse_sweep({"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "budget_s": [30, 60]}},
+                       base_dir=Path("."))
+    assert {r.method for r in plan.runs} == {"ipp/quadtree", "lawnmower"}
+    assert {r.field_label for r in plan.runs} == {"synthetic default 30x30 m, 30 s", "synthetic default 30x30 m, 60 s"}
+    one = parse_sweep({"base": BASE, "axes": {"planner.kind": ["ipp"], "budget_s": [30]}}, base_dir=Path("."))
+    assert {r.field_label for r in one.runs} == {"synthetic default 30x30 m"}
