@@ -206,10 +206,22 @@ class LawnmowerConfig(_Section):
     overlap: Annotated[float, Field(ge=0, lt=1)] = 0.0
 
 
+class WeedObjectiveConfig(_Section):
+    """The weed-seeking objective (``agent.planning.weed_gain``): κ weighs the posterior std,
+    ``floor`` values unseen ground per m², ``frame_s`` is what a frame costs beyond its flight."""
+
+    kappa: Annotated[float, Field(ge=0, le=100)] = 1.0
+    floor: Annotated[float, Field(ge=0, le=100)] = 0.01
+    frame_s: Annotated[float, Field(gt=0, le=600)] = 1.0
+
+
 class PlannerConfig(_Section):
     # ipp: the receding-horizon planner; lawnmower, random and oracle: the baselines (the
     # oracle knows the simulator's ground truth and is refused over MAVLink)
     kind: Literal["ipp", "lawnmower", "oracle", "random"] = "ipp"
+    # paper: MI − λ_cost·length − λ_visit·revisit; weed: expected weed newly seen per second
+    objective: Literal["paper", "weed"] = "paper"
+    weed: WeedObjectiveConfig = WeedObjectiveConfig()
     horizon: Annotated[int, Field(ge=1, le=8)] = 4
     lambda_cost: Annotated[float, Field(ge=0)] = 0.15
     lambda_visit: Annotated[float, Field(ge=0)] = 400.0

@@ -70,6 +70,7 @@ from agent.planning.random_waypoints import RandomWaypoints
 log = logging.getLogger(__name__)
 
 CAPTURE_TIMEOUT_S = 10.0
+MAP_COMPLETE = "map complete"  # the planner found no field cell left unseen
 COMMAND_TIMEOUT_S = 120.0
 
 
@@ -391,7 +392,7 @@ class Mission:
                 record["plan"] = {
                     "waypoint_m": p.waypoint_m, "utility": p.utility, "information": p.information,
                     "cost_m": p.cost_m, "revisit": p.revisit, "n_candidates": p.n_candidates,
-                    "n_paths": p.n_paths,
+                    "n_paths": p.n_paths, "gain_m2": p.gain_m2,
                 }
             if waypoint is not None:
                 record["next_waypoint_m"] = waypoint
@@ -458,9 +459,17 @@ class Mission:
             return over.reason
 
     @staticmethod
-    def _waypoint(thought: Thought) -> tuple[float, float]:
-        assert thought.plan is not None
+    def _waypoint(thought: Thought) -> tuple[float, float] | None:
+        """Where the plan goes next; None when the planner found nothing left to see."""
+        if thought.plan is None:
+            return None
         return (float(thought.plan.waypoint_m[0]), float(thought.plan.waypoint_m[1]))
+
+    async def _ending(self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float] | None) -> str | None:
+        """Why the mission ends before flying to the planned ``target_m``, or None to fly on."""
+        if target_m is None:
+            return MAP_COMPLETE
+        return await self._stop_reason(budget, now_s, here_m, target_m)
 
     async def _fly_serial(self, budget: _Budget) -> str:
         travel_s, note = 0.0, None
@@ -477,11 +486,11 @@ class Mission:
             )
             now_s = await self._now_s()
             target = self._waypoint(thought)
-            stop = await self._stop_reason(budget, now_s, at or here, target)
+            stop = await self._ending(budget, now_s, at or here, target)
             self._record(budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s,
                          None if stop else target, note)
-            if stop:
-                return stop
+            if stop or target is None:
+                return stop or MAP_COMPLETE
             leg = await self._goto(budget, target)
             travel_s, note = leg.travel_s, leg.note
             if leg.moved:
@@ -500,11 +509,11 @@ class Mission:
         while True:
             now_s = await self._now_s()
             target = self._waypoint(thought)
-            stop = await self._stop_reason(budget, now_s, here, target)
+            stop = await self._ending(budget, now_s, here, target)
             self._record(budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s,
                          None if stop else target, note)
-            if stop:
-                return stop
+            if stop or target is None:
+                return stop or MAP_COMPLETE
             # Fly this leg while planning the next one from where this leg ends.
             ahead = tg.create_task(self._think(target, pending=self._pending_footprint(target)))
             leg = await self._goto(budget, target)

@@ -19,6 +19,7 @@ from agent.camera.frame import Footprint, Frame, footprint_side_m
 from agent.camera.segmentation import observations
 from agent.config import ConfigError, MissionConfig
 from agent.mapping.gp import Hyperparameters, UnitFrame
+from agent.mapping.grid import Grid
 from agent.mapping.hyper import fit_map
 from agent.mapping.nuts import NutsWarmState, fit_nuts
 from agent.mapping.representations.base import Partition, RepresentationError
@@ -27,11 +28,35 @@ from agent.mapping.representations.registry import build_representation, make_se
 from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
-from agent.planning.ipp import Plan, PlannerSettings, plan_next
+from agent.planning.ipp import Plan, PlannerSettings, PlanningError, WeedObjective, plan_next
+from agent.planning.weed_gain import GainMap, WeedGainSettings
 
 
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
+FINE_CELLS_PER_FOOTPRINT = 24  # the weed objective's coverage raster: cells per footprint side
+MAX_FINE_FACTOR = 8  # ... at most this many per planner cell and axis
 INDUCING_MARGIN_CELLS = 3  # the sparse GP's inducing points reach this far past the field edge
+
+
+@dataclass(frozen=True, eq=False)
+class FineCoverage:
+    """The ground the frames have seen on a raster ``factor`` times finer than the planner grid
+    (cells of about a 24th of the footprint), so the weed objective's "unseen" matches what the
+    camera saw to a few centimetres; ``field`` is the field mask on that raster."""
+
+    mask: CoverageMask
+    factor: int
+    field: np.ndarray
+
+    @classmethod
+    def empty(cls, grid: Grid, field_mask: np.ndarray, footprint_side_m: float) -> "FineCoverage":
+        k = int(np.clip(np.ceil(grid.cell_m / (footprint_side_m / FINE_CELLS_PER_FOOTPRINT)), 1, MAX_FINE_FACTOR))
+        fine = Grid(origin_m=grid.origin_m, cell_m=grid.cell_m / k, shape=(grid.ny * k, grid.nx * k))
+        field = np.repeat(np.repeat(np.asarray(field_mask, bool), k, axis=0), k, axis=1)
+        return cls(mask=CoverageMask.empty(fine), factor=k, field=field)
+
+    def mark(self, footprint: Footprint) -> "FineCoverage":
+        return FineCoverage(mask=self.mask.mark(footprint), factor=self.factor, field=self.field)
 
 
 @dataclass(frozen=True)
@@ -45,6 +70,8 @@ class MapState:
     frames_at_refit: int = 0
     rep_settings: Any = None
     nuts_warm: NutsWarmState | None = None
+    fine: FineCoverage | None = None  # what the weed objective counts as seen
+
 
     @classmethod
     def initial(cls, area: MissionArea, mission: MissionConfig) -> "MapState":
@@ -55,9 +82,11 @@ class MapState:
             sparse_above=mission.gp.sparse_above, grid_shape=area.grid.shape,
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
         )
+        side_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
         return cls(
             gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit,
             rep_settings=representation_settings(area, mission),
+            fine=FineCoverage.empty(area.grid, area.field_mask, side_m) if mission.planner.objective == "weed" else None,
         )
 
     def mean_map(self, area: MissionArea) -> np.ndarray:
@@ -85,7 +114,8 @@ def update(state: MapState, frame: Frame, *, cells_per_side: int) -> tuple[MapSt
     xy_m, weed = observations(frame, cells_per_side)
     gp = state.gp.add(state.unit.to_unit(xy_m), weed)
     coverage = state.coverage.mark(frame.footprint)
-    return replace(state, gp=gp, coverage=coverage, frames=state.frames + 1), xy_m, weed
+    fine = None if state.fine is None else state.fine.mark(frame.footprint)
+    return replace(state, gp=gp, coverage=coverage, fine=fine, frames=state.frames + 1), xy_m, weed
 
 
 def refit_due(state: MapState, mission: MissionConfig) -> bool:
@@ -161,6 +191,27 @@ def planner_settings(mission: MissionConfig) -> PlannerSettings:
     )
 
 
+def weed_objective(
+    state: MapState, area: MissionArea, mission: MissionConfig, pending: Footprint | None
+) -> WeedObjective | None:
+    """The weed-seeking objective's inputs when the mission plans with it, else None: the gain
+    on the fine coverage raster, the planner cells with ground still unseen."""
+    p = mission.planner
+    if p.objective != "weed" or state.fine is None:
+        return None
+    fine = state.fine if pending is None else state.fine.mark(pending)
+    settings = WeedGainSettings(kappa=p.weed.kappa, floor=p.weed.floor, frame_s=p.weed.frame_s)
+    k = fine.factor
+    up = lambda a: np.repeat(np.repeat(a, k, axis=0), k, axis=1)  # noqa: E731
+    unseen_fine = fine.field & ~fine.mask.seen
+    gain = GainMap.build(fine.mask.grid, up(state.mean_map(area)), up(state.var_map(area)), unseen_fine, settings)
+    unseen = unseen_fine.reshape(area.grid.ny, k, area.grid.nx, k).any(axis=(1, 3))
+    return WeedObjective(
+        gain=gain, footprint_side_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
+        speed_m_s=mission.vehicle.speed_m_s, settings=settings, grid=area.grid, unseen=unseen,
+    )
+
+
 def quadtree_depth(area: MissionArea, mission: MissionConfig) -> int:
     """The deepest quadtree level whose leaves are about ``min_leaf_m`` (the footprint) on a side.
 
@@ -206,13 +257,21 @@ def think(
     def covariance(points_m: np.ndarray) -> np.ndarray:
         return gp.covariance(unit.to_unit(points_m))
 
-    decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings)
+    weed = weed_objective(state, area, mission, pending)
+    try:
+        decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings,
+                             weed=weed)
+    except PlanningError:
+        if weed is None:
+            raise
+        return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)  # nothing left unseen
     if np.hypot(*(decision.waypoint_m - here)) < MIN_STEP_FRACTION * settings.candidate_spacing_m:
         # The representation offers no move (one leaf over a smooth map, say): the sparse grid does.
         partition = build_sparse_grid(
             area.grid, state.mean_map(area), state.var_map(area),
             cells_per_side=mission.representation.fallback_cells_per_side,
         )
-        decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings)
+        decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings,
+                             weed=weed)
     t3 = time.perf_counter()
     return Thought(state, partition, decision, t1 - t0, t2 - t1, t3 - t2)

@@ -39,8 +39,8 @@ MAX_RUNS = 100_000
 PATH_KEYS = (("field", "image"), ("autopilot", "signing_key_file"))
 # Axes whose values are repetitions of one experiment (pooled into mean ± std), not conditions.
 REPLICATE_KEYS = ("seed", "vehicle.start_m", "field.synthetic.seed")
-BASELINE_PLANNERS_IGNORE = ("representation", "planner.horizon", "planner.lambda_cost", "planner.lambda_visit",
-                            "planner.max_paths", "planner.candidate_spacing_m")
+IPP_ONLY_PLANNER_KEYS = ("horizon", "lambda_cost", "lambda_visit", "max_paths", "candidate_spacing_m", "objective", "weed")
+BASELINE_PLANNERS_IGNORE = ("representation", *(f"planner.{k}" for k in IPP_ONLY_PLANNER_KEYS))
 
 
 class StartsConfig(BaseModel):
@@ -334,7 +334,7 @@ def canonical_mission(mission: MissionConfig) -> dict[str, Any]:
     if mission.planner.kind != "ipp":
         default = MissionConfig().model_dump(mode="json")
         data["representation"] = default["representation"]
-        for key in ("horizon", "lambda_cost", "lambda_visit", "max_paths", "candidate_spacing_m"):
+        for key in IPP_ONLY_PLANNER_KEYS:
             data["planner"][key] = default["planner"][key]
     return data
 

@@ -26,11 +26,13 @@ from typing import Callable
 
 import numpy as np
 
+from agent.mapping.grid import Grid
 from agent.mapping.representations.base import Partition
 from agent.planning.coverage import CoverageMask
 from agent.planning.graph import CandidateGraph
 from agent.planning.paths import enumerate_paths
 from agent.planning.utility import mutual_information, path_length_m, revisit_fraction
+from agent.planning.weed_gain import GainMap, WeedGainSettings, lattice_goals, rate
 
 
 class PlanningError(RuntimeError):
@@ -78,6 +80,20 @@ class Plan:
     revisit: float
     n_candidates: int
     n_paths: int
+    gain_m2: float | None = None  # the weed objective's expected weed area newly seen (m²)
+
+
+@dataclass(frozen=True, eq=False)
+class WeedObjective:
+    """What the weed-seeking objective needs beside the graph (``agent.planning.weed_gain``):
+    the gain map, the footprint side, the speed, its settings and the cells still unseen."""
+
+    gain: GainMap
+    footprint_side_m: float
+    speed_m_s: float
+    settings: WeedGainSettings
+    grid: Grid
+    unseen: np.ndarray  # grid.shape bool: planner cells with field ground still unseen
 
 
 def candidate_positions(partition: Partition, field_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,12 +152,15 @@ def plan_next(
     noise_var: float,
     coverage: CoverageMask,
     settings: PlannerSettings = PlannerSettings(),
+    weed: WeedObjective | None = None,
 ) -> Plan:
     """The next waypoint from UAV position ``position_m`` (``(2,)`` field metres).
 
     ``field_mask`` is ``partition.grid.shape`` bool; ``covariance(points_m)`` maps ``(k, 2)``
     field-metre points to their ``(k, k)`` posterior covariance of f and is called once;
-    ``noise_var`` is σ_n² in the same units. Raises ``PlanningError`` when there is no candidate.
+    ``noise_var`` is σ_n² in the same units. With ``weed`` the paths are scored by the
+    weed-seeking objective instead of the paper's utility (``weed_plan``). Raises
+    ``PlanningError`` when there is no candidate.
     """
     position = np.asarray(position_m, dtype=float).reshape(2)
     if not np.isfinite(position).all():
@@ -162,6 +181,8 @@ def plan_next(
     paths = enumerate_paths(graph, start, settings.horizon, max_paths=settings.max_paths)
     # Waypoints after the start; a lone candidate that is the UAV's own leaf is the only target.
     waypoints = paths[:, 1:] if paths.shape[1] > 1 else paths
+    if weed is not None:
+        return weed_plan(position, nodes, waypoints, n_candidates, weed)
 
     used, local = np.unique(waypoints, return_inverse=True)
     local = local.reshape(waypoints.shape)
@@ -187,4 +208,36 @@ def plan_next(
         revisit=float(revisit[best]),
         n_candidates=int(n_candidates),
         n_paths=int(paths.shape[0]),
+    )
+
+
+def weed_plan(
+    position: np.ndarray, nodes: np.ndarray, waypoints: np.ndarray, n_candidates: int, weed: WeedObjective
+) -> Plan:
+    """The best of the receding-horizon paths over the graph and of single hops to any goal on
+    the field (every candidate, and a lattice at the footprint's side over the unseen ground),
+    all scored as expected weed newly seen per second. The hops let the vehicle leave a
+    neighbourhood it has finished for the best ground anywhere, and the lattice leaves no unseen
+    gap without a goal. Raises ``PlanningError`` when nothing is left unseen."""
+    side, s = weed.footprint_side_m, weed.settings
+    goals = np.vstack([nodes[:n_candidates], lattice_goals(weed.grid, weed.unseen, side)])
+    goal_gain = weed.gain.footprint_gain(goals, side)
+    if not np.any(goal_gain > 0):
+        raise PlanningError("nothing left to see: every field cell has been seen")
+    hop_m = np.hypot(*(goals - position).T)
+    hop_rate = rate(goal_gain, hop_m, 1, weed.speed_m_s, s.frame_s)
+    flown = np.concatenate([np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1)
+    cost_m = path_length_m(flown)
+    gain = weed.gain.path_gain(nodes[waypoints], side)
+    path_rate = rate(gain, cost_m, waypoints.shape[1], weed.speed_m_s, s.frame_s)
+    best_path, best_hop = int(np.argmax(path_rate)), int(np.argmax(hop_rate))
+    if hop_rate[best_hop] > path_rate[best_path]:
+        path_m = np.stack([position, goals[best_hop]])
+        utility, g, c = float(hop_rate[best_hop]), float(goal_gain[best_hop]), float(hop_m[best_hop])
+    else:
+        path_m = flown[best_path].copy()
+        utility, g, c = float(path_rate[best_path]), float(gain[best_path]), float(cost_m[best_path])
+    return Plan(
+        waypoint_m=path_m[1].copy(), path_m=path_m, utility=utility, information=0.0, cost_m=c, revisit=0.0,
+        n_candidates=int(n_candidates), n_paths=int(waypoints.shape[0] + goals.shape[0]), gain_m2=g,
     )

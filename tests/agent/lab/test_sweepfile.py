@@ -156,3 +156,9 @@ def test_a_budget_is_a_condition_of_the_field_not_a_method():
     assert {r.field_label for r in plan.runs} == {"synthetic default 30x30 m, 30 s", "synthetic default 30x30 m, 60 s"}
     one = parse_sweep({"base": BASE, "axes": {"planner.kind": ["ipp"], "budget_s": [30]}}, base_dir=Path("."))
     assert {r.field_label for r in one.runs} == {"synthetic default 30x30 m"}
+
+
+def test_the_objective_is_compared_for_the_ipp_and_ignored_by_the_baselines():
+    plan = parse_sweep({"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "planner.objective": ["paper", "weed"]}},
+                       base_dir=Path("."))
+    assert sorted(r.method for r in plan.runs) == ["ipp/quadtree objective=paper", "ipp/quadtree objective=weed", "lawnmower"]

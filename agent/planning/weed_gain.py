@@ -1,0 +1,133 @@
+"""The weed-seeking objective: the weed a path is expected to find, per second it takes.
+
+The gain density of a planner-grid cell c is
+
+    g(c) = A_c · (max(μ_c, 0) + κ·σ_c + β)   if c is in the field and not yet seen, else 0,
+
+with μ the posterior mean weed fraction, σ the posterior standard deviation of f, A_c the
+cell's area (m²), κ the weight of what the map does not know yet and β a floor that values
+unseen ground for itself (a flat posterior still pulls the vehicle to ground it has not seen).
+So g counts expected weed area (m²) on ground no frame has covered, and a footprint entirely
+seen gains exactly 0. A waypoint w gains G(w) = Σ g over the cells whose centres lie in its
+footprint; a path P = (w₁ … w_d) gains
+
+    G(P) = Σ_k G(w_k) − Σ_{i<j} G(w_i ∩ w_j)
+
+(inclusion–exclusion to pairs: ground two footprints share counts once), and its utility is
+the rate
+
+    U(P) = G(P) / (L(P) / v + d · t_frame),
+
+L the polyline length from the vehicle through the waypoints, v the speed and t_frame the time a
+frame costs beyond the flight (capture, compute). Every box sum is one lookup in a summed-area
+table of g, so all paths are scored at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.mapping.grid import Grid
+
+
+@dataclass(frozen=True)
+class WeedGainSettings:
+    """κ (weight of the posterior std), β (floor per m² of unseen ground), t_frame (s)."""
+
+    kappa: float = 1.0
+    floor: float = 0.01
+    frame_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("kappa", "floor"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"expected {name} >= 0, got {getattr(self, name)}")
+        if not self.frame_s > 0:
+            raise ValueError(f"expected frame_s > 0, got {self.frame_s}")
+
+
+@dataclass(frozen=True, eq=False)
+class GainMap:
+    """The summed-area table of the gain density on ``grid`` (``(ny + 1, nx + 1)``)."""
+
+    grid: Grid
+    table: np.ndarray
+
+    @classmethod
+    def build(
+        cls, grid: Grid, mean: np.ndarray, var: np.ndarray, unseen: np.ndarray, settings: WeedGainSettings
+    ) -> "GainMap":
+        """``mean``, ``var`` (posterior of f) and ``unseen`` (field cells no frame has covered)
+        are ``grid.shape`` arrays."""
+        for name, a in (("mean", mean), ("var", var), ("unseen", unseen)):
+            if np.shape(a) != grid.shape:
+                raise ValueError(f"expected {name} of shape {grid.shape}, got {np.shape(a)}")
+        density = np.maximum(np.asarray(mean, float), 0.0) + settings.kappa * np.sqrt(np.maximum(var, 0.0))
+        g = np.where(np.asarray(unseen, bool), (density + settings.floor) * grid.cell_m**2, 0.0)
+        table = np.zeros((grid.ny + 1, grid.nx + 1))
+        table[1:, 1:] = g.cumsum(axis=0).cumsum(axis=1)
+        return cls(grid=grid, table=table)
+
+    def box_sum(self, x0_m: np.ndarray, x1_m: np.ndarray, y0_m: np.ndarray, y1_m: np.ndarray) -> np.ndarray:
+        """Gain of the cells whose centres lie inside each box ``[x0, x1] × [y0, y1]`` (the rule of
+        ``Grid.box_slices``), for arrays of boxes of any shape; empty boxes gain 0."""
+        g = self.grid
+        ox, oy = g.origin_m
+        c0 = np.clip(np.ceil((np.asarray(x0_m) - ox) / g.cell_m - 0.5), 0, g.nx).astype(np.intp)
+        c1 = np.clip(np.floor((np.asarray(x1_m) - ox) / g.cell_m - 0.5) + 1, 0, g.nx).astype(np.intp)
+        r0 = np.clip(np.ceil((np.asarray(y0_m) - oy) / g.cell_m - 0.5), 0, g.ny).astype(np.intp)
+        r1 = np.clip(np.floor((np.asarray(y1_m) - oy) / g.cell_m - 0.5) + 1, 0, g.ny).astype(np.intp)
+        c1, r1 = np.maximum(c1, c0), np.maximum(r1, r0)
+        t = self.table
+        return t[r1, c1] - t[r0, c1] - t[r1, c0] + t[r0, c0]
+
+    def footprint_gain(self, centres_m: np.ndarray, side_m: float) -> np.ndarray:
+        """``(...)`` gain of north-up square footprints of ``side_m`` at ``centres_m`` (``(..., 2)``)."""
+        c = np.asarray(centres_m, dtype=float)
+        h = side_m / 2.0
+        return self.box_sum(c[..., 0] - h, c[..., 0] + h, c[..., 1] - h, c[..., 1] + h)
+
+    def path_gain(self, points_m: np.ndarray, side_m: float) -> np.ndarray:
+        """``(P,)`` gain of paths of waypoints ``points_m`` (``(P, d, 2)``), shared ground once
+        (to pairs)."""
+        pts = np.asarray(points_m, dtype=float)
+        if pts.ndim != 3 or pts.shape[2] != 2:
+            raise ValueError(f"expected points_m of shape (P, d, 2), got {pts.shape}")
+        total = self.footprint_gain(pts, side_m).sum(axis=1)
+        d = pts.shape[1]
+        h = side_m / 2.0
+        for i in range(d):
+            for j in range(i + 1, d):
+                a, b = pts[:, i], pts[:, j]
+                x0 = np.maximum(a[:, 0], b[:, 0]) - h
+                x1 = np.minimum(a[:, 0], b[:, 0]) + h
+                y0 = np.maximum(a[:, 1], b[:, 1]) - h
+                y1 = np.minimum(a[:, 1], b[:, 1]) + h
+                overlap = (x0 < x1) & (y0 < y1)
+                total -= np.where(overlap, self.box_sum(x0, np.maximum(x1, x0), y0, np.maximum(y1, y0)), 0.0)
+        return np.maximum(total, 0.0)
+
+
+def rate(gain: np.ndarray, length_m: np.ndarray, n_frames: int | np.ndarray, speed_m_s: float, frame_s: float) -> np.ndarray:
+    """Gain per second: ``gain / (length / speed + frames · frame_s)``."""
+    return np.asarray(gain) / (np.asarray(length_m) / speed_m_s + np.asarray(n_frames) * frame_s)
+
+
+def lattice_goals(grid: Grid, unseen: np.ndarray, spacing_m: float) -> np.ndarray:
+    """``(G, 2)`` goals on a lattice of ``spacing_m`` over the grid, one per lattice square that
+    holds an unseen field cell (at that square's unseen cell nearest its centre), so the goals
+    tile whatever is left unseen at no more than ``spacing_m``."""
+    cells = np.flatnonzero(np.asarray(unseen, bool).ravel())
+    if cells.size == 0:
+        return np.zeros((0, 2))
+    centres = grid.centers_m()[cells]
+    ox, oy = grid.origin_m
+    sq = np.floor((centres - (ox, oy)) / spacing_m).astype(np.int64)
+    mid = (sq + 0.5) * spacing_m + (ox, oy)
+    d2 = np.sum((centres - mid) ** 2, axis=1)
+    order = np.lexsort((d2, sq[:, 1], sq[:, 0]))
+    s = sq[order]
+    first = np.r_[True, np.any(s[1:] != s[:-1], axis=1)]
+    return centres[order[first]]

@@ -1,0 +1,97 @@
+import asyncio
+
+import numpy as np
+import pytest
+
+from agent.config import parse_mission
+from agent.loop import MAP_COMPLETE, fly_mission
+from agent.mapping.grid import Grid
+from agent.planning.ipp import PlanningError, WeedObjective, weed_plan
+from agent.planning.weed_gain import GainMap, WeedGainSettings, lattice_goals, rate
+from sim.world import build_world, simulated_flight
+
+GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))
+SETTINGS = WeedGainSettings(kappa=0.0, floor=0.0, frame_s=1.0)
+
+
+def gain_map(mean, unseen, settings=SETTINGS, var=None):
+    return GainMap.build(GRID, mean, np.zeros(GRID.shape) if var is None else var, unseen, settings)
+
+
+def test_a_footprint_gains_the_expected_weed_on_its_unseen_cells_and_nothing_once_seen():
+    rng = np.random.default_rng(0)
+    mean = rng.uniform(-0.1, 0.5, GRID.shape)
+    unseen = np.ones(GRID.shape, bool)
+    unseen[:, :10] = False  # the west half has been seen
+    g = gain_map(mean, unseen)
+    # a 4 m footprint at (12, 7) covers the cells whose centres lie in [10, 14] x [5, 9]
+    expected = np.maximum(mean[5:9, 10:14], 0).sum()
+    assert g.footprint_gain(np.array([[12.0, 7.0]]), 4.0)[0] == pytest.approx(expected)
+    assert g.footprint_gain(np.array([[5.0, 7.0]]), 4.0)[0] == 0.0  # entirely seen: exactly 0
+    assert g.footprint_gain(np.array([[10.0, 7.0]]), 4.0)[0] == pytest.approx(np.maximum(mean[5:9, 10:12], 0).sum())
+
+
+def test_the_floor_and_the_std_value_ground_no_weed_has_been_seen_on():
+    unseen = np.ones(GRID.shape, bool)
+    g = gain_map(np.zeros(GRID.shape), unseen, WeedGainSettings(kappa=2.0, floor=0.5), var=np.full(GRID.shape, 0.04))
+    assert g.footprint_gain(np.array([[10.0, 10.0]]), 4.0)[0] == pytest.approx(16 * (2.0 * 0.2 + 0.5))
+
+
+def test_a_path_counts_shared_ground_once():
+    g = gain_map(np.full(GRID.shape, 0.1), np.ones(GRID.shape, bool))
+    one = g.footprint_gain(np.array([[10.0, 10.0]]), 4.0)[0]
+    same = g.path_gain(np.array([[[10.0, 10.0], [10.0, 10.0]]]), 4.0)[0]
+    half = g.path_gain(np.array([[[10.0, 10.0], [12.0, 10.0]]]), 4.0)[0]
+    apart = g.path_gain(np.array([[[4.0, 4.0], [14.0, 14.0]]]), 4.0)[0]
+    assert same == pytest.approx(one)
+    assert half == pytest.approx(1.5 * one)
+    assert apart == pytest.approx(2 * one)
+
+
+def test_lattice_goals_leave_no_unseen_cell_without_a_goal_nearby():
+    unseen = np.zeros(GRID.shape, bool)
+    unseen[2:5, 3:17] = True
+    unseen[15, 15] = True
+    goals = lattice_goals(GRID, unseen, 4.0)
+    cells = GRID.centers_m()[unseen.ravel()]
+    nearest = np.min(np.hypot(*(cells[:, None, :] - goals[None, :, :]).transpose(2, 0, 1)), axis=1)
+    assert nearest.max() <= 4.0 * np.sqrt(2)
+    assert any(np.allclose(goal, (15.5, 15.5)) for goal in goals)  # the lone cell has its own goal
+    assert lattice_goals(GRID, np.zeros(GRID.shape, bool), 4.0).shape == (0, 2)
+
+
+def objective(gain, unseen):
+    return WeedObjective(gain=gain, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, unseen=unseen)
+
+
+def test_when_the_neighbourhood_is_seen_the_plan_hops_to_the_best_ground_anywhere():
+    mean = np.zeros(GRID.shape)
+    mean[16:19, 16:19] = 0.3  # weed far to the north-east
+    unseen = np.zeros(GRID.shape, bool)
+    unseen[14:, 14:] = True
+    nodes = np.array([[3.0, 3.0], [5.0, 3.0], [3.0, 5.0]])  # the local graph: all on seen ground
+    plan = weed_plan(np.array([3.0, 3.0]), nodes, np.array([[1, 2], [2, 1]]), 3, objective(gain_map(mean, unseen), unseen))
+    assert np.hypot(*(plan.waypoint_m - (17.5, 17.5))) <= 2.0
+    assert plan.gain_m2 > 0 and plan.utility == pytest.approx(rate(plan.gain_m2, plan.cost_m, 1, 2.0, 1.0))
+
+
+def test_nothing_left_unseen_is_a_planning_error():
+    unseen = np.zeros(GRID.shape, bool)
+    nodes = np.array([[3.0, 3.0], [5.0, 3.0]])
+    with pytest.raises(PlanningError, match="nothing left"):
+        weed_plan(np.array([3.0, 3.0]), nodes, np.array([[1]]), 2, objective(gain_map(np.ones(GRID.shape), unseen), unseen))
+
+
+def test_a_sparse_field_is_mapped_whole_and_the_mission_ends_itself():
+    mission = parse_mission({
+        "budget_s": 900.0, "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "sparse"}},
+        "gp": {"grid_cells": 32}, "planner": {"objective": "weed"},
+    })
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    result = asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
+                                     truth=world.truth))
+    assert result.stop_reason == MAP_COMPLETE
+    assert result.steps[-1].map_coverage_pct >= 99.5
+    assert result.steps[-1].weed_coverage_pct >= 99.5
+    assert result.budget_used_s < 600.0
