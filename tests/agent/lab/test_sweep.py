@@ -113,3 +113,35 @@ def test_a_failing_run_is_recorded_with_its_error_and_the_sweep_goes_on(local_ra
     # A failed run is flown again by the next run of the sweep (here it fails again, the same way).
     again = run_sweep(plan, tmp_path)
     assert (again.done, again.failed, again.skipped) == (0, 1, 0)
+
+
+def test_ctrl_c_stops_the_sweep_cleanly_and_the_rerun_flies_only_what_was_left(local_ray, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from agent.lab.sweep import finished
+
+    sweep = {"name": "interrupted", "base": BASE, "axes": {"seed": list(range(6)), "planner.kind": ["lawnmower"]}}
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump(sweep))
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agent.cli", "sweep", str(path), "--out", str(out), "--max-parallel", "1", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    plan = parse_sweep(sweep, base_dir=tmp_path)
+    deadline = time.monotonic() + 240.0
+    while not any(finished(out, r) for r in plan.runs):  # another process's progress: read off its disk
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no run finished"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    done_before = sum(1 for r in plan.runs if finished(out, r))
+    assert 1 <= done_before < 6
+    resumed = run_sweep(plan, out)
+    assert (resumed.done, resumed.skipped, resumed.failed) == (6 - done_before, done_before, 0)
