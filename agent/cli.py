@@ -127,7 +127,8 @@ def _summary_table(summary: dict) -> Table:
     fmt = lambda v, unit="": "n/a" if v is None else f"{v:.2f}{unit}"  # noqa: E731
     table.add_row("stopped because", summary["stop_reason"])
     table.add_row("steps / observations", f"{summary['steps']} / {summary['observations']}")
-    table.add_row("budget used", f"{summary['budget_used_s']:.0f} of {summary['budget_s']:.0f} s")
+    table.add_row("budget used", f"{summary['budget_used_s']:.0f} of {summary['budget_s']:.0f} s "
+                  f"({summary['budget_left_s']:.0f} s left)")
     table.add_row("compute charged", fmt(summary["compute_share_of_budget_pct"], " % of budget"))
     table.add_row("distance flown", fmt(summary["distance_m"], " m"))
     table.add_row("weed coverage", fmt(summary["weed_coverage_pct"], " %"))

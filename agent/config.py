@@ -210,9 +210,9 @@ class WeedObjectiveConfig(_Section):
     """The weed-seeking objective (``agent.planning.weed_gain``): κ weighs the posterior std,
     ``floor`` values unseen ground per m², ``frame_s`` is what a frame costs beyond its flight."""
 
-    kappa: Annotated[float, Field(ge=0, le=100)] = 1.0
+    kappa: Annotated[float, Field(ge=0, le=100)] = 0.3
     floor: Annotated[float, Field(ge=0, le=100)] = 0.01
-    frame_s: Annotated[float, Field(gt=0, le=600)] = 1.0
+    frame_s: Annotated[float, Field(gt=0, le=600)] = 0.5
 
 
 class PlannerConfig(_Section):

@@ -42,7 +42,8 @@ INDUCING_MARGIN_CELLS = 3  # the sparse GP's inducing points reach this far past
 class FineCoverage:
     """The ground the frames have seen on a raster ``factor`` times finer than the planner grid
     (cells of about a 24th of the footprint), so the weed objective's "unseen" matches what the
-    camera saw to a few centimetres; ``field`` is the field mask on that raster."""
+    camera saw to a few centimetres; ``field`` is the ground to see on that raster (the field
+    mask and the ring of cells around it)."""
 
     mask: CoverageMask
     factor: int
@@ -52,7 +53,10 @@ class FineCoverage:
     def empty(cls, grid: Grid, field_mask: np.ndarray, footprint_side_m: float) -> "FineCoverage":
         k = int(np.clip(np.ceil(grid.cell_m / (footprint_side_m / FINE_CELLS_PER_FOOTPRINT)), 1, MAX_FINE_FACTOR))
         fine = Grid(origin_m=grid.origin_m, cell_m=grid.cell_m / k, shape=(grid.ny * k, grid.nx * k))
-        field = np.repeat(np.repeat(np.asarray(field_mask, bool), k, axis=0), k, axis=1)
+        # The field's edge cells hold field ground beyond their centres: the ring of cells around
+        # the mask counts as ground to see too (a frame over an edge cell covers it).
+        ground = binary_dilation(np.asarray(field_mask, bool), iterations=1)
+        field = np.repeat(np.repeat(ground, k, axis=0), k, axis=1)
         return cls(mask=CoverageMask.empty(fine), factor=k, field=field)
 
     def mark(self, footprint: Footprint) -> "FineCoverage":
@@ -205,7 +209,8 @@ def weed_objective(
     up = lambda a: np.repeat(np.repeat(a, k, axis=0), k, axis=1)  # noqa: E731
     unseen_fine = fine.field & ~fine.mask.seen
     gain = GainMap.build(fine.mask.grid, up(state.mean_map(area)), up(state.var_map(area)), unseen_fine, settings)
-    unseen = unseen_fine.reshape(area.grid.ny, k, area.grid.nx, k).any(axis=(1, 3))
+    # goals stand on field cells, and an edge cell's goal also sees the ring outside it
+    unseen = binary_dilation(unseen_fine.reshape(area.grid.ny, k, area.grid.nx, k).any(axis=(1, 3))) & area.field_mask
     return WeedObjective(
         gain=gain, footprint_side_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
         speed_m_s=mission.vehicle.speed_m_s, settings=settings, grid=area.grid, unseen=unseen,

@@ -64,6 +64,7 @@ def summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
         "observations": last.n_observations if last else 0,
         "budget_s": budget_s,
         "budget_used_s": result.budget_used_s,
+        "budget_left_s": max(0.0, budget_s - result.budget_used_s),  # battery left when the mission ended itself
         "compute_share_of_budget_pct": 100.0 * stages["charged_compute_s"]["total"] / budget_s,
         "distance_m": last.distance_m if last else 0.0,
         "weed_coverage_pct": last.weed_coverage_pct if last else None,

@@ -87,7 +87,7 @@ def _table(per_method: dict[str, list[dict[str, Any]]], budget_s: float) -> list
     refs = [(name, m) for name, m in (("lawnmower", lawnmower), ("oracle", oracle)) if m is not None]
     head += [f"t80 ÷ {name}" for name, _ in refs]
     head += [f"weed % at {t} s" for t in times]
-    head += ["final weed %", "final map %", "final RMSE", "compute % of budget"]
+    head += ["final weed %", "final map %", "final RMSE", "compute % of budget", "budget left (s)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for method, rows in per_method.items():
         cells = [method, str(len(rows))]
@@ -96,7 +96,7 @@ def _table(per_method: dict[str, list[dict[str, Any]]], budget_s: float) -> list
         cells += [agg.stat(r.get(f"weed_coverage_pct_at_{t}s") for r in rows).show(".1f") for t in times]
         cells += [agg.stat(r.get(k) for r in rows).show(spec) for k, spec in (
             ("weed_coverage_pct", ".1f"), ("map_coverage_pct", ".1f"), ("rmse", ".4f"),
-            ("compute_share_of_budget_pct", ".1f"))]
+            ("compute_share_of_budget_pct", ".1f"), ("budget_left_s", ".0f"))]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 

@@ -29,7 +29,7 @@ def run_figures(steps: Sequence[StepMetrics], summary: dict[str, Any]) -> dict[s
     per-stage compute totals and the median step."""
     out: dict[str, Any] = {
         key: summary[key]
-        for key in ("stop_reason", "steps", "observations", "budget_s", "budget_used_s", "weed_coverage_pct",
+        for key in ("stop_reason", "steps", "observations", "budget_s", "budget_used_s", "budget_left_s", "weed_coverage_pct",
                     "map_coverage_pct", "rmse", "mean_variance", "distance_m", "compute_share_of_budget_pct")
     }
     for level in COVERAGE_LEVELS_PCT:

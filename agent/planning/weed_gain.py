@@ -36,9 +36,9 @@ from agent.mapping.grid import Grid
 class WeedGainSettings:
     """κ (weight of the posterior std), β (floor per m² of unseen ground), t_frame (s)."""
 
-    kappa: float = 1.0
+    kappa: float = 0.3
     floor: float = 0.01
-    frame_s: float = 1.0
+    frame_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("kappa", "floor"):

@@ -1,4 +1,4 @@
-# The whole planner study: the IPP against the lawnmower, the oracle and random waypoints on
+# The whole planner study: the IPP (the paper's objective and the weed-seeking one) against the lawnmower, the oracle and random waypoints on
 # WeedMap field 000, on paper-size synthetic fields of every regime (60 x 40 m, 0.24 ha), and on
 # 4 ha fields (200 x 200 m) where one battery cannot cover the field. Each field is flown from
 # 10 random start points; paper-size fields get 900 s of battery, the large ones 1200 s.
@@ -9,6 +9,7 @@ name: planners
 base: ../missions/weedmap000.yaml
 axes:
   planner.kind: [ipp, lawnmower, oracle, random]
+  planner.objective: [paper, weed]
 zip:
   - field:
       - {image: ../../../shared/data/weedmap/000_gt.png, gsd_m: 0.0104}
