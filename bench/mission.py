@@ -1,11 +1,12 @@
-"""Full 2400 s missions on WeedMap field 000: the receding-horizon planner and the lawnmower.
+"""Full 2400 s missions on WeedMap field 000: the receding-horizon planner (the paper's objective
+and the weed-seeking one) and the lawnmower.
 
 Prints wall time, steps, per-stage compute per step (median, p95), weed coverage / map coverage /
 RMSE at 60…2400 s, the time to reach 50/80/95 % weed coverage, the share of the budget charged to
 compute, and the step compute (GP update + representation + plan) around 500 observations.
 
     python bench/mission.py [--budget-s 2400] [--accounting serial|overlapped] [--runs 1]
-                            [--hyper map|nuts] [--background] [--nuts-max-points N] [--only ipp|lawnmower]
+                            [--hyper map|nuts] [--background] [--nuts-max-points N] [--only ipp|weed|lawnmower]
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from sim.world import build_world, simulated_flight
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = {
     "ipp": ROOT / "examples" / "missions" / "weedmap000.yaml",
+    "weed": ROOT / "examples" / "missions" / "weedmap000_weed.yaml",
     "lawnmower": ROOT / "examples" / "missions" / "weedmap000_lawnmower.yaml",
 }
 

@@ -6,7 +6,7 @@ local Ray with 1 worker, then with ``--workers`` (default: every core). Each swe
 fresh Ray (its start-up time is printed apart) and a fresh sweep directory, so worker start-up
 and JAX compilation in new workers are part of the figures. Prints medians over ``--repeats``.
 
-    python bench/sweep.py [--missions 10] [--budget-s 120] [--repeats 3] [--workers N]
+    python bench/sweep.py [--missions 8] [--budget-s 600] [--repeats 3] [--workers N]
 
 Overhead per mission = (workers · sweep wall − Σ mission wall inside the workers) / missions:
 what Ray, worker start-up and idle cores at the tail add to each mission.
@@ -20,6 +20,7 @@ import os
 import statistics
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import ray
@@ -78,9 +79,10 @@ def round_trip_ms(samples: int = 20) -> float:
 
 
 def main() -> None:
+    warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--missions", type=int, default=10)
-    parser.add_argument("--budget-s", type=float, default=120.0)
+    parser.add_argument("--missions", type=int, default=8)
+    parser.add_argument("--budget-s", type=float, default=600.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = parser.parse_args()

@@ -119,3 +119,9 @@ def test_a_regime_mission_round_trips_through_its_resolved_yaml(tmp_path):
     # a regime set on a copy of a default section: the defaults it was filled with are not "given"
     copy = parse_mission({}).field.synthetic.model_copy(update={"regime": "uniform"})
     assert copy.weed_overrides() == {} and copy.model_dump()["n_patches"] is None
+
+
+@pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_example_mission_validates(path):
+    mission = load_mission(path)
+    assert mission.name

@@ -162,3 +162,16 @@ def test_the_objective_is_compared_for_the_ipp_and_ignored_by_the_baselines():
     plan = parse_sweep({"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "planner.objective": ["paper", "weed"]}},
                        base_dir=Path("."))
     assert sorted(r.method for r in plan.runs) == ["ipp/quadtree objective=paper", "ipp/quadtree objective=weed", "lawnmower"]
+
+
+SWEEPS = sorted((Path(__file__).resolve().parents[3] / "examples" / "sweeps").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=[p.stem for p in SWEEPS])
+def test_every_example_sweep_plans(path):
+    if "weedmap" in path.read_text() or "000_gt" in path.read_text():
+        if not SHARED_000.is_file():
+            pytest.skip("needs ../shared/data/weedmap/000_gt.png")
+    plan = load_sweep(path)
+    assert plan.name == path.stem and len(plan.runs) >= 20
+    assert len({r.run_id for r in plan.runs}) == len(plan.runs)
