@@ -376,20 +376,24 @@ def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None =
     return mission.model_copy(update=updates)
 
 
+def read_yaml(path: Path) -> Any:
+    """The parsed YAML of a file; ``ConfigError`` for a missing file, bad YAML or binary data."""
+    if not path.is_file():
+        raise ConfigError([f"no such file: {path}"], source=str(path))
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError([f"not valid YAML{where}: {problem}"], source=str(path)) from None
+    except UnicodeDecodeError:
+        raise ConfigError(["not a text file"], source=str(path)) from None
+
+
 def load_mission(path: str | Path | None = None) -> MissionConfig:
     """Read and validate a mission file; ``None`` gives the default mission."""
     if path is None:
         return parse_mission({}, source="default mission")
     p = Path(path)
-    if not p.is_file():
-        raise ConfigError([f"no such file: {p}"], source=str(p))
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError([f"not valid YAML{where}: {problem}"], source=str(p)) from None
-    except UnicodeDecodeError:
-        raise ConfigError(["not a text file"], source=str(p)) from None
-    return parse_mission(data, source=str(p), base_dir=p.parent.resolve())
+    return parse_mission(read_yaml(p), source=str(p), base_dir=p.parent.resolve())

@@ -109,9 +109,9 @@ def write_report(sweep_dir: Path, out_dir: Path) -> list[Path]:
     written: list[Path] = []
     failed = [r for r in rows if r.get("status") != "ok"]
     md = [f"# Sweep report: {sweep_dir.name}", "",
-          f"{len(rows) - len(failed)} runs finished, {len(failed)} failed. Times are mission seconds; "
-          "each cell is mean ± std over the runs (start points, seeds); `(k/n)` says how many runs "
-          "reached a level when not all did; ratios are paired run by run (same field, start, seed).", ""]
+          (f"{len(rows) - len(failed)} runs finished, {len(failed)} failed. Times are mission seconds; "
+           "each cell is mean ± std over the runs (start points, seeds); `(k/n)` says how many runs "
+           "reached a level when not all did; ratios are paired run by run (same field, start, seed)."), ""]
     for field, per_method in agg.groups(rows).items():
         budget_s = max(float(r["budget_s"]) for rs in per_method.values() for r in rs)
         times_s = agg.time_grid(budget_s)

@@ -30,10 +30,9 @@ from pathlib import Path
 from typing import Annotated, Any, get_args, get_origin
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from agent.config import ConfigError, MissionConfig, parse_mission
+from agent.config import ConfigError, MissionConfig, parse_mission, read_yaml
 
 MAX_RUNS = 100_000
 PATH_KEYS = (("field", "image"), ("autopilot", "signing_key_file"))
@@ -180,23 +179,10 @@ def _describe(error: dict[str, Any]) -> str:
     return f"{loc}: {shown} is not allowed: {message}"
 
 
-def _read_yaml(path: Path) -> Any:
-    if not path.is_file():
-        raise ConfigError([f"no such file: {path}"], source=str(path))
-    try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError([f"not valid YAML{where}: {getattr(exc, 'problem', None) or exc}"], source=str(path)) from None
-    except UnicodeDecodeError:
-        raise ConfigError(["not a text file"], source=str(path)) from None
-
-
 def load_sweep(path: str | Path) -> SweepPlan:
     """Read, validate and expand a sweep file. Raises ``ConfigError`` naming every problem."""
     p = Path(path)
-    data = _read_yaml(p)
+    data = read_yaml(p)
     return parse_sweep(data, source=str(p), base_dir=p.parent.resolve(), default_name=p.stem)
 
 
@@ -228,7 +214,7 @@ def _base_mission(base: str | dict[str, Any] | None, base_dir: Path, source: str
         folder = base_dir
     elif isinstance(base, str):
         path = Path(base) if Path(base).is_absolute() else base_dir / base
-        data = _read_yaml(path) or {}
+        data = read_yaml(path) or {}
         folder = path.parent.resolve()
     else:
         data, folder = base, base_dir
