@@ -219,8 +219,9 @@ class PlannerConfig(_Section):
     # ipp: the receding-horizon planner; lawnmower, random and oracle: the baselines (the
     # oracle knows the simulator's ground truth and is refused over MAVLink)
     kind: Literal["ipp", "lawnmower", "oracle", "random"] = "ipp"
-    # paper: MI − λ_cost·length − λ_visit·revisit; weed: expected weed newly seen per second
-    objective: Literal["paper", "weed"] = "paper"
+    # weed: expected weed newly seen per second (the default: it finds weed sooner in the sweeps);
+    # paper: the paper's MI − λ_cost·length − λ_visit·revisit
+    objective: Literal["paper", "weed"] = "weed"
     weed: WeedObjectiveConfig = WeedObjectiveConfig()
     horizon: Annotated[int, Field(ge=1, le=8)] = 4
     lambda_cost: Annotated[float, Field(ge=0)] = 0.15

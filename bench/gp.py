@@ -228,7 +228,7 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
 def mission_rmse() -> None:
     """Fly the full weedmap000 mission (MAP refits, the default), then fit the hyperparameters
     on all its observations with MAP and with NUTS, and print the map RMSE under each."""
-    mission = load_mission(ROOT / "examples" / "missions" / "weedmap000.yaml")
+    mission = load_mission(ROOT / "examples" / "missions" / "paper.yaml")
     world = build_world(mission)
     flight = simulated_flight(mission, world)
     t0 = time.perf_counter()

@@ -6,7 +6,7 @@ RMSE at 60…2400 s, the time to reach 50/80/95 % weed coverage, the share of th
 compute, and the step compute (GP update + representation + plan) around 500 observations.
 
     python bench/mission.py [--budget-s 2400] [--accounting serial|overlapped] [--runs 1]
-                            [--hyper map|nuts] [--background] [--nuts-max-points N] [--only ipp|weed|lawnmower]
+                            [--hyper map|nuts] [--background] [--nuts-max-points N] [--only paper|weed|lawnmower]
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from sim.world import build_world, simulated_flight
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = {
-    "ipp": ROOT / "examples" / "missions" / "weedmap000.yaml",
-    "weed": ROOT / "examples" / "missions" / "weedmap000_weed.yaml",
+    "paper": ROOT / "examples" / "missions" / "paper.yaml",
+    "weed": ROOT / "examples" / "missions" / "weedmap000.yaml",
     "lawnmower": ROOT / "examples" / "missions" / "weedmap000_lawnmower.yaml",
 }
 

@@ -317,11 +317,10 @@ def canonical_mission(mission: MissionConfig) -> dict[str, Any]:
     data = mission.model_dump(mode="json")
     data.pop("name")
     data.pop("output_dir")
-    if mission.planner.kind != "ipp":
-        default = MissionConfig().model_dump(mode="json")
-        data["representation"] = default["representation"]
+    if mission.planner.kind != "ipp":  # dropped, not reset: a baseline's id must not follow their defaults
+        data.pop("representation")
         for key in IPP_ONLY_PLANNER_KEYS:
-            data["planner"][key] = default["planner"][key]
+            data["planner"].pop(key)
     return data
 
 

@@ -1,5 +1,7 @@
 # The default mission, written out: what `weedmap-agent run` flies with no file.
-# Every value is the paper's default unless noted.
+# Every value is the paper's default unless noted; the planner's objective is the weed-seeking
+# one, which finds weed sooner than the paper's in the sweeps (README); examples/missions/paper.yaml
+# is the paper's own.
 name: default
 seed: 0
 budget_s: 2400.0            # one battery, 40 min
@@ -38,9 +40,14 @@ representation:
   fallback_cells_per_side: 8
 planner:
   kind: ipp
+  objective: weed           # expected weed newly seen per second (not the paper's; see paper.yaml)
+  weed:
+    kappa: 0.3              # weight of the posterior std
+    floor: 0.01             # value of a m2 of unseen ground
+    frame_s: 0.5            # what a frame costs beyond its flight, s
   horizon: 4
-  lambda_cost: 0.15         # per metre of path
-  lambda_visit: 400.0       # times the fraction of the path's waypoints already seen
+  lambda_cost: 0.15         # per metre of path (objective paper)
+  lambda_visit: 400.0       # times the fraction of the path's waypoints already seen (objective paper)
   max_paths: 20000
 metrics:
   rmse_points: 5000
