@@ -25,6 +25,7 @@ from agent.mapping.nuts import NutsWarmState, fit_nuts
 from agent.mapping.representations.base import Partition, RepresentationError
 from agent.mapping.representations.quadtree import QuadtreeSettings, build_quadtree
 from agent.mapping.representations.registry import build_representation, make_settings
+from agent.mapping.representations.voronoi import build_voronoi
 from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
@@ -75,6 +76,7 @@ class MapState:
     rep_settings: Any = None
     nuts_warm: NutsWarmState | None = None
     fine: FineCoverage | None = None  # what the weed objective counts as seen
+    voronoi_seeds_px: np.ndarray | None = None  # the last Voronoi build's seeds, to warm-start the next
 
 
     @classmethod
@@ -183,6 +185,8 @@ def represent(state: MapState, area: MissionArea, mission: MissionConfig) -> Par
     settings = state.rep_settings if state.rep_settings is not None else representation_settings(area, mission)
     if rep.kind == "quadtree":
         return build_quadtree(area.grid, mean, var, settings)
+    if rep.kind == "voronoi":
+        return build_voronoi(area.grid, mean, var, settings, warm_seeds_px=state.voronoi_seeds_px)
     return build_representation(rep.kind, area.grid, mean, var, settings)
 
 
@@ -253,6 +257,8 @@ def think(
     if not plan:
         return Thought(state, None, None, t1 - t0, 0.0, 0.0)
     partition = represent(state, area, mission)
+    if mission.representation.kind == "voronoi" and "seeds" in (partition.descriptor or {}):
+        state = replace(state, voronoi_seeds_px=partition.descriptor["seeds"])
     t2 = time.perf_counter()
     coverage = state.coverage if pending is None else state.coverage.mark(pending)
     settings = planner_settings(mission)

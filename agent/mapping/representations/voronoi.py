@@ -55,7 +55,9 @@ class VoronoiSettings:
     (the smallest square the count splits down to). ``density_floor``, ``gradient_weight``, ``mean_weight``,
     ``variance_weight``: the density terms above (the variance term only with a variance map).
     ``hysteresis`` and ``hysteresis_step``: LBG's ``h`` at the start and its growth per
-    iteration. ``seed``: the RNG seed of the initial stipples.
+    iteration. ``seed``: the RNG seed of the initial stipples. ``warm_iterations``: the LBG
+    iterations of a build warm-started from the previous build's seeds (a mission's map changes
+    a little between steps, so a few Lloyd/split/merge passes follow it).
     """
 
     n_cells: int | None = None
@@ -69,6 +71,7 @@ class VoronoiSettings:
     hysteresis: float = 0.2
     hysteresis_step: float = 0.05
     max_iterations: int = 40
+    warm_iterations: int = 4
     lbg_max_side_px: int = 128
     labeller: str = "auto"
     seed: int = 0
@@ -88,7 +91,7 @@ class VoronoiSettings:
         for name in ("gradient_weight", "mean_weight", "variance_weight", "hysteresis_step"):
             if getattr(self, name) < 0:
                 raise RepresentationError(f"expected {name} >= 0, got {getattr(self, name)}")
-        if self.max_iterations < 1 or self.lbg_max_side_px < 2:
+        if self.max_iterations < 1 or self.warm_iterations < 1 or self.lbg_max_side_px < 2:
             raise RepresentationError(
                 f"expected max_iterations >= 1 and lbg_max_side_px >= 2, got "
                 f"{self.max_iterations} and {self.lbg_max_side_px}"
@@ -100,15 +103,19 @@ def build_voronoi(
     mean_map: np.ndarray,
     var_map: np.ndarray | None,
     settings: VoronoiSettings = VoronoiSettings(),
+    *,
+    warm_seeds_px: np.ndarray | None = None,
 ) -> Partition:
     """Voronoi partition of the grid around LBG stipples of the map's interest density.
 
     The descriptor holds the ``seeds`` ``(n_leaves, 2)`` in grid pixels (float32).
+    ``warm_seeds_px``: a previous build's seeds, to start LBG from (``warm_iterations`` passes)
+    instead of random stipples.
     """
     mean, var = check_maps(grid, mean_map, var_map)
     n_cells = settings.n_cells if settings.n_cells is not None else adaptive_cell_count(mean, var, settings)
     density = interest_density(mean, var, settings)
-    seeds = lbg_stipples(density, settings, n_cells)
+    seeds = lbg_stipples(density, settings, n_cells, init_px=warm_seeds_px)
     labels, seeds = voronoi_labels(grid.shape, seeds, settings.labeller)
     return Partition.from_index_map(
         grid, labels, mean, var, snap_centroids=True, descriptor={"seeds": seeds.astype(np.float32)}
@@ -131,10 +138,14 @@ def adaptive_cell_count(mean: np.ndarray, var: np.ndarray | None, settings: Voro
     return min(dyadic_leaf_count(chans, settings.min_cell_side_px), mean.size)
 
 
-def lbg_stipples(density: np.ndarray, settings: VoronoiSettings, n_cells: int | None = None) -> np.ndarray:
+def lbg_stipples(
+    density: np.ndarray, settings: VoronoiSettings, n_cells: int | None = None, *, init_px: np.ndarray | None = None
+) -> np.ndarray:
     """Weighted LBG stipples ``(S, 2)`` of ``density`` in grid pixels, one per grid cell at most.
 
     ``n_cells``: the target count (default ``settings.n_cells``; one of the two must be set).
+    ``init_px``: seeds to start from (``settings.warm_iterations`` passes) instead of random
+    stipples (``settings.max_iterations`` passes).
     """
     n_cells = settings.n_cells if n_cells is None else n_cells
     if n_cells is None or n_cells < 1:
@@ -145,10 +156,15 @@ def lbg_stipples(density: np.ndarray, settings: VoronoiSettings, n_cells: int | 
     rng = np.random.default_rng(settings.seed)
     target = mass.sum() / n_cells
     n0 = min(n_cells, mass.size)
-    start = rng.choice(mass.size, size=n0, replace=False, p=mass / mass.sum())
-    seeds = xy[start] + rng.uniform(-0.25, 0.25, size=(n0, 2)) * factor
+    if init_px is not None and len(init_px):
+        seeds = np.asarray(init_px, dtype=float).reshape(-1, 2).copy()
+        iterations = settings.warm_iterations
+    else:
+        start = rng.choice(mass.size, size=n0, replace=False, p=mass / mass.sum())
+        seeds = xy[start] + rng.uniform(-0.25, 0.25, size=(n0, 2)) * factor
+        iterations = settings.max_iterations
     h = settings.hysteresis
-    for _ in range(settings.max_iterations):
+    for _ in range(iterations):
         lab = cKDTree(seeds, balanced_tree=False, compact_nodes=False).query(xy)[1]
         m = np.bincount(lab, weights=mass, minlength=seeds.shape[0])
         live = m > 0

@@ -126,3 +126,20 @@ def test_cell_count_follows_the_map() -> None:
         assert np.mean((part.render() - m) ** 2) < 2 * 2e-4
     with pytest.raises(RepresentationError, match="n_cells"):
         VoronoiSettings(n_cells=0)
+
+
+def test_a_warm_start_from_the_last_seeds_follows_a_changed_map() -> None:
+    mean = _blob_map()
+    var = np.full(SHAPE, 0.01)
+    first = build_voronoi(GRID, mean, var)
+    moved = np.roll(mean, 3, axis=1)  # the map a step later: the blob a little further east
+    cold = build_voronoi(GRID, moved, var)
+    warm = build_voronoi(GRID, moved, var, warm_seeds_px=first.descriptor["seeds"])
+    assert abs(warm.n_leaves - cold.n_leaves) <= 0.2 * cold.n_leaves
+    assert warm.index_map.shape == SHAPE and warm.index_map.min() == 0 and warm.index_map.max() == warm.n_leaves - 1
+    # the seeds crowd where the map changes, as the cold build's do: more cells near the blob
+    seeds = warm.descriptor["seeds"]
+    near = np.hypot(seeds[:, 0] - 63, seeds[:, 1] - 20) < 12
+    assert near.mean() > (np.pi * 12**2) / (SHAPE[0] * SHAPE[1])
+    with pytest.raises(RepresentationError):
+        VoronoiSettings(warm_iterations=0)
