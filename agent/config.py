@@ -301,6 +301,14 @@ class FailsafeConfig(_Section):
         return self
 
 
+class StopWhenConfig(_Section):
+    """Ends a mission before its budget: ``mean_variance_below``, once the mean posterior variance
+    over the field is at or below it (null: never). The weed objective also ends the mission when
+    nothing is left unseen (``map complete``)."""
+
+    mean_variance_below: Annotated[float, Field(gt=0, le=100)] | None = None
+
+
 class MissionConfig(_Section):
     """A whole mission. ``source_dir`` is where relative paths were resolved from."""
 
@@ -308,6 +316,7 @@ class MissionConfig(_Section):
     seed: int = 0
     budget_s: PositiveFloat = 2400.0
     accounting: Literal["serial", "overlapped"] = "serial"
+    stop_when: StopWhenConfig = StopWhenConfig()
     field: FieldConfig = FieldConfig()
     vehicle: VehicleConfig = VehicleConfig()
     camera: CameraConfig = CameraConfig()

@@ -71,6 +71,7 @@ log = logging.getLogger(__name__)
 
 CAPTURE_TIMEOUT_S = 10.0
 MAP_COMPLETE = "map complete"  # the planner found no field cell left unseen
+MAP_CERTAIN = "map certain"  # the mean posterior variance reached stop_when.mean_variance_below
 COMMAND_TIMEOUT_S = 120.0
 
 
@@ -308,6 +309,9 @@ class Mission:
             return "return reserve"
         if await self.commander.battery_reserve_reached():
             return "battery reserve"
+        threshold = self.cfg.stop_when.mean_variance_below
+        if threshold is not None and mean_variance(self.state.var_map(self.area), self.area.field_mask) <= threshold:
+            return MAP_CERTAIN
         return None
 
     async def _think(self, here_m: tuple[float, float], **kwargs: object) -> Thought:

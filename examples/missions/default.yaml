@@ -6,6 +6,8 @@ name: default
 seed: 0
 budget_s: 2400.0            # one battery, 40 min
 accounting: serial          # serial: compute is charged to the budget (the paper); overlapped: plan while flying
+stop_when:
+  mean_variance_below: null # end once the mean posterior variance is this low (null: never)
 field:
   synthetic:                # the built-in generator: crop rows plus clustered weed patches
     seed: 0

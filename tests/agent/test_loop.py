@@ -116,3 +116,26 @@ def test_nuts_refits_fly_a_mission():
     assert result.state.frames_at_refit >= 10
     assert np.isfinite([h.signal_var, h.lengthscale, h.noise_var]).all()
     assert h != type(h).prior_median()
+
+
+def test_a_mission_ends_once_the_map_is_certain_enough():
+    import asyncio
+
+    from agent.config import parse_mission
+    from agent.loop import MAP_CERTAIN, fly_mission
+    from sim.world import build_world, simulated_flight
+
+    data = {"budget_s": 600.0, "field": {"synthetic": {"seed": 2, "size_m": [30.0, 20.0], "n_patches": 3}},
+            "gp": {"grid_cells": 32}, "planner": {"objective": "paper"}}
+    runs = {}
+    for threshold in (None, 0.01):
+        mission = parse_mission({**data, "stop_when": {"mean_variance_below": threshold}})
+        world = build_world(mission)
+        flight = simulated_flight(mission, world)
+        runs[threshold] = asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera,
+                                                  area=world.area, truth=world.truth))
+    certain = runs[0.01]
+    assert certain.stop_reason == MAP_CERTAIN
+    assert certain.steps[-1].mean_variance <= 0.01 < certain.steps[-2].mean_variance
+    assert runs[None].stop_reason != MAP_CERTAIN and runs[None].steps[-1].mean_variance < 0.01
+    assert certain.budget_used_s < runs[None].budget_used_s
