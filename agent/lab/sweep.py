@@ -76,6 +76,23 @@ def _previous_row(out_dir: Path, run: PlannedRun) -> dict[str, Any] | None:
         return None
 
 
+def _existing(plan: SweepPlan, out_dir: Path) -> tuple[dict[str, dict[str, Any]], list[PlannedRun]]:
+    """The rows already in ``out_dir`` (finished ones with the plan's labels, which may have
+    changed since; failed ones as they were) and the runs still to fly."""
+    rows: dict[str, dict[str, Any]] = {}
+    todo: list[PlannedRun] = []
+    for run in plan.runs:
+        row = finished(out_dir, run)
+        if row is not None:
+            rows[run.run_id] = {**row, **run.axes, "method": run.method, "field": run.field_label}
+            continue
+        todo.append(run)
+        previous = _previous_row(out_dir, run)
+        if previous is not None:
+            rows[run.run_id] = previous
+    return rows, todo
+
+
 def write_run(out_dir: Path, run: PlannedRun, outcome: dict[str, Any]) -> dict[str, Any]:
     """The run directory from a worker's outcome (replacing an earlier failed one), written
     whole under a temporary name and then renamed, ``result.json`` last; returns its row."""
@@ -135,17 +152,7 @@ def run_sweep(
         raise ValueError(f"expected max_parallel >= 1, got {max_parallel}")
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "sweep.yaml").write_text(yaml.safe_dump(plan.describe(), sort_keys=False), encoding="utf-8")
-    rows: dict[str, dict[str, Any]] = {}
-    todo: list[PlannedRun] = []
-    for run in plan.runs:
-        row = finished(out_dir, run)
-        if row is not None:  # the plan names what a run compares: its labels may have changed since
-            rows[run.run_id] = {**row, **run.axes, "method": run.method, "field": run.field_label}
-        else:
-            todo.append(run)
-            previous = _previous_row(out_dir, run)
-            if previous is not None:
-                rows[run.run_id] = previous
+    rows, todo = _existing(plan, out_dir)
     skipped = len(plan.runs) - len(todo)
     table = out_dir / "results.csv"
 
@@ -159,6 +166,15 @@ def run_sweep(
     def report() -> None:
         if on_progress is not None:
             on_progress(SweepProgress(len(plan.runs), skipped + done, failed, len(in_flight), skipped))
+
+    def record(run: PlannedRun, outcome: dict[str, Any]) -> None:
+        nonlocal done, failed
+        rows[run.run_id] = write_run(out_dir, run, outcome)
+        if outcome["status"] == "ok":
+            done += 1
+        else:
+            failed += 1
+        save_table()
 
     report()
     if not todo:
@@ -177,26 +193,20 @@ def run_sweep(
             report()
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
             for ref in ready:
-                run, _t0 = in_flight.pop(ref)
+                run, _ = in_flight.pop(ref)
                 try:
                     outcome = ray.get(ref, timeout=60.0)
                 except (RayError, GetTimeoutError) as exc:  # the worker died, or the task never answered
-                    outcome = _failure(f"{type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}")
-                rows[run.run_id] = write_run(out_dir, run, outcome)
-                if outcome["status"] == "ok":
-                    done += 1
-                else:
-                    failed += 1
-                save_table()
+                    first_line = (str(exc).strip().splitlines() or [""])[0]
+                    outcome = _failure(f"{type(exc).__name__}: {first_line}")
+                record(run, outcome)
             now = time.monotonic()
             for ref, (run, t0) in list(in_flight.items()):
                 if now - t0 > plan.run_timeout_s + DRIVER_GRACE_S:
                     ray.cancel(ref, force=True)
                     in_flight.pop(ref)
-                    rows[run.run_id] = write_run(out_dir, run, _failure(
+                    record(run, _failure(
                         f"no answer from the worker {plan.run_timeout_s + DRIVER_GRACE_S:g} s after the run was sent"))
-                    failed += 1
-                    save_table()
     except KeyboardInterrupt:
         interrupted = True
         for ref in in_flight:
