@@ -18,6 +18,7 @@ LABELS = {
     "rmse": "RMSE (weed fraction)",
     "mean_variance": "mean posterior variance",
 }
+LOG_SCALE = ("mean_variance",)  # spans orders of magnitude within a mission
 STAGE_LABELS = {"gp": "GP", "representation": "representation", "planning": "planning", "travel": "travel"}
 
 
@@ -43,10 +44,15 @@ def plot_curves(
     for ax, metric in zip(axes.ravel(), LABELS):
         for i, (method, (mean, std, n)) in enumerate(curves.get(metric, {}).items()):
             colour = f"C{i % 10}"
+            low = mean - std
+            if metric in LOG_SCALE:  # a band below zero has no place on a log axis
+                low = np.maximum(low, 0.5 * mean)
             ax.plot(times_s, mean, color=colour, label=f"{method} (n={n})")
-            ax.fill_between(times_s, mean - std, mean + std, color=colour, alpha=0.18, linewidth=0)
+            ax.fill_between(times_s, low, mean + std, color=colour, alpha=0.18, linewidth=0)
         ax.set_xlabel("mission time (s)")
         ax.set_ylabel(LABELS[metric])
+        if metric in LOG_SCALE:
+            ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"{title}: mean ± std over runs")
@@ -54,18 +60,26 @@ def plot_curves(
 
 
 def plot_time_breakdown(breakdown: dict[str, dict[str, float]], title: str, stem: Path) -> list[Path]:
-    """``breakdown[method][stage]`` mean seconds per run: stacked bars, one per method."""
+    """``breakdown[method][stage]`` mean seconds per run: the compute stages stacked (GP,
+    representation, planning) beside the travel, one bar per method."""
     methods = list(breakdown)
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(methods) + 2), 4.8), constrained_layout=True)
+    fig, (ax_c, ax_t) = plt.subplots(1, 2, figsize=(max(9.0, 2.2 * len(methods) + 3), 4.8), constrained_layout=True)
     bottom = np.zeros(len(methods))
     for i, (stage, label) in enumerate(STAGE_LABELS.items()):
         values = np.array([breakdown[m].get(stage, 0.0) for m in methods])
-        ax.bar(methods, values, bottom=bottom, label=label, color=f"C{i}")
+        if stage == "travel":
+            ax_t.bar(methods, values, color=f"C{i}")
+            continue
+        ax_c.bar(methods, values, bottom=bottom, label=label, color=f"C{i}")
         bottom += values
-    ax.set_ylabel("seconds per mission (mean)")
-    ax.set_title(f"{title}: where the mission time goes")
-    ax.legend()
-    ax.tick_params(axis="x", labelrotation=20)
+    ax_c.set_ylabel("compute, seconds per mission (mean)")
+    ax_c.set_title("compute per stage")
+    ax_c.legend()
+    ax_t.set_ylabel("travel, seconds per mission (mean)")
+    ax_t.set_title("travel")
+    for ax in (ax_c, ax_t):
+        ax.tick_params(axis="x", labelrotation=20)
+    fig.suptitle(f"{title}: where the mission time goes")
     return _save(fig, stem)
 
 
