@@ -22,11 +22,11 @@ LOG_SCALE = ("mean_variance",)  # spans orders of magnitude within a mission
 STAGE_LABELS = {"gp": "GP", "representation": "representation", "planning": "planning", "travel": "travel"}
 
 
-def _save(fig: plt.Figure, stem: Path) -> list[Path]:
+def _save(fig: plt.Figure, stem: Path, *, dpi: int = 120) -> list[Path]:
     out = []
     for suffix in (".png", ".svg"):
         path = stem.with_suffix(suffix)
-        fig.savefig(path, dpi=120)
+        fig.savefig(path, dpi=dpi)
         out.append(path)
     plt.close(fig)
     return out
@@ -96,7 +96,7 @@ def plot_trajectories(
     cols = min(n, 3)
     rows = (n + cols - 1) // cols
     width, height = extent_m[1] - extent_m[0], extent_m[3] - extent_m[2]
-    panel_w = 5.0
+    panel_w = 4.5
     panel_h = max(2.5, min(7.0, panel_w * height / max(width, 1e-9)))
     fig, axes = plt.subplots(rows, cols, figsize=(panel_w * cols, panel_h * rows + 0.6), squeeze=False,
                              constrained_layout=True)
@@ -122,7 +122,7 @@ def plot_trajectories(
     if line is not None:
         fig.colorbar(line, ax=axes.ravel().tolist(), label="mission time (s)", shrink=0.8)
     fig.suptitle(title)
-    return _save(fig, stem)
+    return _save(fig, stem, dpi=80)
 
 
 def slug(text: str) -> str:

@@ -29,6 +29,7 @@ from agent.lab.figures import (
 from agent.lab.results import CHECKPOINTS_S, read_table
 
 STAGES = ("gp", "representation", "planning", "travel")
+TRAJECTORY_BACKGROUND_PX = 450  # the field under the trajectory panels, longer side
 
 
 class _Logs:
@@ -76,7 +77,7 @@ def _field_background(sweep_dir: Path, run_id: str) -> tuple[np.ndarray, tuple[f
         field = load_field(parse_mission(yaml.safe_load(path.read_text(encoding="utf-8")), source=str(path)))
     except (OSError, ConfigError):
         return None
-    return field_preview(field), (0.0, field.width_m, 0.0, field.height_m)
+    return field_preview(field, max_px=TRAJECTORY_BACKGROUND_PX), (0.0, field.width_m, 0.0, field.height_m)
 
 
 def _table(per_method: dict[str, list[dict[str, Any]]], budget_s: float) -> list[str]:
