@@ -36,32 +36,27 @@ from agent.planning.weed_gain import GainMap, WeedGainSettings
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
 FINE_CELLS_PER_FOOTPRINT = 24  # the weed objective's coverage raster: cells per footprint side
 MAX_FINE_FACTOR = 8  # ... at most this many per planner cell and axis
+TILE_OVERLAP_FINE_CELLS = 2  # neighbouring frames of the weed objective overlap by this many raster cells
 INDUCING_MARGIN_CELLS = 3  # the sparse GP's inducing points reach this far past the field edge
 
 
 @dataclass(frozen=True, eq=False)
 class FineCoverage:
     """The ground the frames have seen on a raster ``factor`` times finer than the planner grid
-    (cells of about a 24th of the footprint), so the weed objective's "unseen" matches what the
-    camera saw to a few centimetres; ``field`` is the ground to see on that raster (the field
-    mask and the ring of cells around it)."""
+    (cells of about a 24th of the footprint). A cell counts as seen once it lies entirely inside
+    a footprint, so "nothing left unseen" means every pixel was in a frame."""
 
     mask: CoverageMask
     factor: int
-    field: np.ndarray
 
     @classmethod
-    def empty(cls, grid: Grid, field_mask: np.ndarray, footprint_side_m: float) -> "FineCoverage":
+    def empty(cls, grid: Grid, footprint_side_m: float) -> "FineCoverage":
         k = int(np.clip(np.ceil(grid.cell_m / (footprint_side_m / FINE_CELLS_PER_FOOTPRINT)), 1, MAX_FINE_FACTOR))
         fine = Grid(origin_m=grid.origin_m, cell_m=grid.cell_m / k, shape=(grid.ny * k, grid.nx * k))
-        # The field's edge cells hold field ground beyond their centres: the ring of cells around
-        # the mask counts as ground to see too (a frame over an edge cell covers it).
-        ground = binary_dilation(np.asarray(field_mask, bool), iterations=1)
-        field = np.repeat(np.repeat(ground, k, axis=0), k, axis=1)
-        return cls(mask=CoverageMask.empty(fine), factor=k, field=field)
+        return cls(mask=CoverageMask.empty(fine), factor=k)
 
     def mark(self, footprint: Footprint) -> "FineCoverage":
-        return FineCoverage(mask=self.mask.mark(footprint), factor=self.factor, field=self.field)
+        return FineCoverage(mask=self.mask.mark_inside(footprint), factor=self.factor)
 
 
 @dataclass(frozen=True)
@@ -92,7 +87,7 @@ class MapState:
         return cls(
             gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit,
             rep_settings=representation_settings(area, mission),
-            fine=FineCoverage.empty(area.grid, area.field_mask, side_m) if mission.planner.objective == "weed" else None,
+            fine=FineCoverage.empty(area.grid, side_m) if mission.planner.objective == "weed" else None,
         )
 
     def mean_map(self, area: MissionArea) -> np.ndarray:
@@ -211,13 +206,15 @@ def weed_objective(
     settings = WeedGainSettings(kappa=p.weed.kappa, floor=p.weed.floor, frame_s=p.weed.frame_s)
     k = fine.factor
     up = lambda a: np.repeat(np.repeat(a, k, axis=0), k, axis=1)  # noqa: E731
-    unseen_fine = fine.field & ~fine.mask.seen
+    # The field's edge cells hold field ground beyond their centres: the ring of cells around the
+    # mask (of the area as planned: less any ground the geofence refused) is ground to see too.
+    ground = up(binary_dilation(area.field_mask, iterations=1))
+    unseen_fine = ground & ~fine.mask.seen
     gain = GainMap.build(fine.mask.grid, up(state.mean_map(area)), up(state.var_map(area)), unseen_fine, settings)
-    # goals stand on field cells, and an edge cell's goal also sees the ring outside it
-    unseen = binary_dilation(unseen_fine.reshape(area.grid.ny, k, area.grid.nx, k).any(axis=(1, 3))) & area.field_mask
+    side_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
     return WeedObjective(
-        gain=gain, footprint_side_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
-        speed_m_s=mission.vehicle.speed_m_s, settings=settings, grid=area.grid, unseen=unseen,
+        gain=gain, footprint_side_m=side_m, speed_m_s=mission.vehicle.speed_m_s, settings=settings, grid=area.grid,
+        tile_m=side_m - TILE_OVERLAP_FINE_CELLS * fine.mask.grid.cell_m,
     )
 
 

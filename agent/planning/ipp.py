@@ -32,7 +32,7 @@ from agent.planning.coverage import CoverageMask
 from agent.planning.graph import CandidateGraph
 from agent.planning.paths import enumerate_paths
 from agent.planning.utility import mutual_information, path_length_m, revisit_fraction
-from agent.planning.weed_gain import GainMap, WeedGainSettings, lattice_goals, rate
+from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, snap_to_tiles, tile_centres
 
 
 class PlanningError(RuntimeError):
@@ -93,7 +93,7 @@ class WeedObjective:
     speed_m_s: float
     settings: WeedGainSettings
     grid: Grid
-    unseen: np.ndarray  # grid.shape bool: planner cells with field ground still unseen
+    tile_m: float  # frames are taken at the centres of tiles of this side (weed_gain.tile_centres)
 
 
 def candidate_positions(partition: Partition, field_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -214,22 +214,29 @@ def plan_next(
 def weed_plan(
     position: np.ndarray, nodes: np.ndarray, waypoints: np.ndarray, n_candidates: int, weed: WeedObjective
 ) -> Plan:
-    """The best of the receding-horizon paths over the graph and of single hops to any goal on
-    the field (every candidate, and a lattice at the footprint's side over the unseen ground),
-    all scored as expected weed newly seen per second. The hops let the vehicle leave a
-    neighbourhood it has finished for the best ground anywhere, and the lattice leaves no unseen
-    gap without a goal. Raises ``PlanningError`` when nothing is left unseen."""
+    """The best of the receding-horizon paths over the graph and of single hops to any tile on
+    the field with ground still unseen, all scored as expected weed newly seen per second. Every
+    waypoint is a tile centre (the graph's candidates snapped to their tiles), so the frames tile
+    the field with a little overlap. The hops let the vehicle leave a neighbourhood it has
+    finished for the best ground anywhere, and no unseen ground is ever without a goal. Raises
+    ``PlanningError`` when nothing is left unseen."""
     side, s = weed.footprint_side_m, weed.settings
-    goals = np.vstack([nodes[:n_candidates], lattice_goals(weed.grid, weed.unseen, side)])
-    goal_gain = weed.gain.footprint_gain(goals, side)
-    if not np.any(goal_gain > 0):
+    tiles = tile_centres(weed.grid, weed.tile_m)
+    tile_gain = weed.gain.footprint_gain(tiles, side)
+    # The vehicle's own tile has had its frame: what is left there no frame from there can see.
+    here = np.hypot(*(tiles - position).T) < weed.tile_m / 2.0
+    open_tiles = (tile_gain > 0) & ~here
+    if not np.any(open_tiles):
         raise PlanningError("nothing left to see: every field cell has been seen")
+    goals, goal_gain = tiles[open_tiles], tile_gain[open_tiles]
     hop_m = np.hypot(*(goals - position).T)
     hop_rate = rate(goal_gain, hop_m, 1, weed.speed_m_s, s.frame_s)
+    nodes = snap_to_tiles(nodes, weed.grid, weed.tile_m)
     flown = np.concatenate([np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1)
     cost_m = path_length_m(flown)
     gain = weed.gain.path_gain(nodes[waypoints], side)
     path_rate = rate(gain, cost_m, waypoints.shape[1], weed.speed_m_s, s.frame_s)
+    path_rate[np.hypot(*(flown[:, 1] - position).T) < weed.tile_m / 2.0] = -np.inf  # a path must move
     best_path, best_hop = int(np.argmax(path_rate)), int(np.argmax(hop_rate))
     if hop_rate[best_hop] > path_rate[best_path]:
         path_m = np.stack([position, goals[best_hop]])

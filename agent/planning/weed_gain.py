@@ -20,7 +20,9 @@ the rate
 
 L the polyline length from the vehicle through the waypoints, v the speed and t_frame the time a
 frame costs beyond the flight (capture, compute). Every box sum is one lookup in a summed-area
-table of g, so all paths are scored at once.
+table of g, so all paths are scored at once. Frames are taken at the centres of square tiles a
+little smaller than the footprint (``tile_centres``), so neighbouring footprints overlap and
+ground counted as seen is seen to the last pixel.
 """
 
 from __future__ import annotations
@@ -115,19 +117,20 @@ def rate(gain: np.ndarray, length_m: np.ndarray, n_frames: int | np.ndarray, spe
     return np.asarray(gain) / (np.asarray(length_m) / speed_m_s + np.asarray(n_frames) * frame_s)
 
 
-def lattice_goals(grid: Grid, unseen: np.ndarray, spacing_m: float) -> np.ndarray:
-    """``(G, 2)`` goals on a lattice of ``spacing_m`` over the grid, one per lattice square that
-    holds an unseen field cell (at that square's unseen cell nearest its centre), so the goals
-    tile whatever is left unseen at no more than ``spacing_m``."""
-    cells = np.flatnonzero(np.asarray(unseen, bool).ravel())
-    if cells.size == 0:
-        return np.zeros((0, 2))
-    centres = grid.centers_m()[cells]
+def tile_centres(grid: Grid, pitch_m: float) -> np.ndarray:
+    """``(T, 2)`` centres of the square tiles of side ``pitch_m`` that cover the grid, from its
+    south-west corner: the only places the weed objective takes frames, so that footprints
+    (a little larger than a tile) overlap their neighbours and leave no sliver between them."""
+    if not pitch_m > 0:
+        raise ValueError(f"expected pitch_m > 0, got {pitch_m}")
     ox, oy = grid.origin_m
-    sq = np.floor((centres - (ox, oy)) / spacing_m).astype(np.int64)
-    mid = (sq + 0.5) * spacing_m + (ox, oy)
-    d2 = np.sum((centres - mid) ** 2, axis=1)
-    order = np.lexsort((d2, sq[:, 1], sq[:, 0]))
-    s = sq[order]
-    first = np.r_[True, np.any(s[1:] != s[:-1], axis=1)]
-    return centres[order[first]]
+    nx = int(np.ceil(grid.nx * grid.cell_m / pitch_m - 1e-9))
+    ny = int(np.ceil(grid.ny * grid.cell_m / pitch_m - 1e-9))
+    gx, gy = np.meshgrid(ox + (np.arange(nx) + 0.5) * pitch_m, oy + (np.arange(ny) + 0.5) * pitch_m)
+    return np.stack([gx.ravel(), gy.ravel()], axis=1)
+
+
+def snap_to_tiles(points_m: np.ndarray, grid: Grid, pitch_m: float) -> np.ndarray:
+    """The centre of the tile (``tile_centres``) holding each point, same shape as ``points_m``."""
+    origin = np.asarray(grid.origin_m, dtype=float)
+    return origin + (np.floor((np.asarray(points_m, dtype=float) - origin) / pitch_m) + 0.5) * pitch_m

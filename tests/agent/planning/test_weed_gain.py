@@ -7,7 +7,9 @@ from agent.config import parse_mission
 from agent.loop import MAP_COMPLETE, fly_mission
 from agent.mapping.grid import Grid
 from agent.planning.ipp import PlanningError, WeedObjective, weed_plan
-from agent.planning.weed_gain import GainMap, WeedGainSettings, lattice_goals, rate
+from agent.camera.frame import Footprint
+from agent.planning.coverage import CoverageMask
+from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, snap_to_tiles, tile_centres
 from sim.world import build_world, simulated_flight
 
 GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))
@@ -48,20 +50,25 @@ def test_a_path_counts_shared_ground_once():
     assert apart == pytest.approx(2 * one)
 
 
-def test_lattice_goals_leave_no_unseen_cell_without_a_goal_nearby():
-    unseen = np.zeros(GRID.shape, bool)
-    unseen[2:5, 3:17] = True
-    unseen[15, 15] = True
-    goals = lattice_goals(GRID, unseen, 4.0)
-    cells = GRID.centers_m()[unseen.ravel()]
-    nearest = np.min(np.hypot(*(cells[:, None, :] - goals[None, :, :]).transpose(2, 0, 1)), axis=1)
-    assert nearest.max() <= 4.0 * np.sqrt(2)
-    assert any(np.allclose(goal, (15.5, 15.5)) for goal in goals)  # the lone cell has its own goal
-    assert lattice_goals(GRID, np.zeros(GRID.shape, bool), 4.0).shape == (0, 2)
+def test_tiles_cover_the_grid_and_points_snap_to_their_tile():
+    tiles = tile_centres(GRID, 3.9)
+    assert tiles.shape == (36, 2)  # ceil(20 / 3.9) = 6 per side
+    assert np.allclose(tiles[0], (1.95, 1.95)) and tiles.max() > 20 - 3.9
+    snapped = snap_to_tiles(np.array([[0.1, 0.1], [4.0, 7.7], [19.9, 0.0]]), GRID, 3.9)
+    assert np.allclose(snapped, [[1.95, 1.95], [5.85, 5.85], [21.45, 1.95]])
+    # footprints two cells larger than a tile, at neighbouring tile centres: every cell between
+    # them lies entirely inside one of them
+    seen = CoverageMask.empty(GRID)
+    for centre in ((5.85, 5.85), (9.75, 5.85)):
+        seen = seen.mark_inside(Footprint(centre[0], centre[1], 3.9 + 2 * GRID.cell_m))
+    assert seen.seen[4:8, 4:12].all()
+    # ... while one footprint alone leaves the cells it covers only in part unseen
+    one = CoverageMask.empty(GRID).mark_inside(Footprint(5.5, 5.5, 3.0))
+    assert one.seen[4:7, 4:7].all() and not one.seen[3, 3] and int(one.seen.sum()) == 9
 
 
-def objective(gain, unseen):
-    return WeedObjective(gain=gain, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, unseen=unseen)
+def objective(gain):
+    return WeedObjective(gain=gain, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0)
 
 
 def test_when_the_neighbourhood_is_seen_the_plan_hops_to_the_best_ground_anywhere():
@@ -70,8 +77,8 @@ def test_when_the_neighbourhood_is_seen_the_plan_hops_to_the_best_ground_anywher
     unseen = np.zeros(GRID.shape, bool)
     unseen[14:, 14:] = True
     nodes = np.array([[3.0, 3.0], [5.0, 3.0], [3.0, 5.0]])  # the local graph: all on seen ground
-    plan = weed_plan(np.array([3.0, 3.0]), nodes, np.array([[1, 2], [2, 1]]), 3, objective(gain_map(mean, unseen), unseen))
-    assert np.hypot(*(plan.waypoint_m - (17.5, 17.5))) <= 2.0
+    plan = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1, 2], [2, 1]]), 3, objective(gain_map(mean, unseen)))
+    assert np.allclose(plan.waypoint_m, (18.0, 18.0))  # the tile over the weed
     assert plan.gain_m2 > 0 and plan.utility == pytest.approx(rate(plan.gain_m2, plan.cost_m, 1, 2.0, 1.0))
 
 
@@ -79,7 +86,7 @@ def test_nothing_left_unseen_is_a_planning_error():
     unseen = np.zeros(GRID.shape, bool)
     nodes = np.array([[3.0, 3.0], [5.0, 3.0]])
     with pytest.raises(PlanningError, match="nothing left"):
-        weed_plan(np.array([3.0, 3.0]), nodes, np.array([[1]]), 2, objective(gain_map(np.ones(GRID.shape), unseen), unseen))
+        weed_plan(np.array([3.0, 3.0]), nodes, np.array([[1]]), 2, objective(gain_map(np.ones(GRID.shape), unseen)))
 
 
 def test_a_sparse_field_is_mapped_whole_and_the_mission_ends_itself():
