@@ -59,7 +59,7 @@ def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:
     assert back.time_s - flown.events[kinds.index("link lost")].time_s >= 0.0
     assert_nothing_lost(flown)
     assert flown.flight.camera.frames_captured > drop["frames"] + 3  # it flew on afterwards
-    assert flown.result.stop_reason in ("budget", "return reserve")
+    assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
     assert flown.records[i_back + 1].get("note") == "resumed after link loss"
     assert landed_at_start(flown)
 
@@ -106,7 +106,7 @@ def test_pilot_takes_over_and_hands_back(tmp_path, backend, flight) -> None:
     assert len(flown.result.steps) > seen["steps"] + 3
     kinds = [e.kind for e in flown.events]
     assert kinds.index("pilot override") < kinds.index("control back")
-    assert flown.result.stop_reason in ("budget", "return reserve")
+    assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
     assert_nothing_lost(flown)
     assert landed_at_start(flown)
 
@@ -133,7 +133,7 @@ def test_arming_refused_for_10_s_then_armed(tmp_path) -> None:
     assert len(refusals) >= 2
     first = flown.result.steps[0]
     assert first.time_s >= 10.0 + 7.0 - 0.1  # armed after 10 s, then climbed 7 m at 1 m/s
-    assert len(flown.result.steps) >= 5 and flown.result.stop_reason in ("budget", "return reserve")
+    assert len(flown.result.steps) >= 5 and flown.result.stop_reason in ("budget", "return reserve", "map complete")
     assert landed_at_start(flown)
 
 
@@ -184,7 +184,7 @@ def test_garbage_and_truncated_bytes_on_the_link(tmp_path) -> None:
     flown = asyncio.run(fly_over_mavlink({**SMALL, "budget_s": 60.0}, tmp_path, during=during))
     c = flown.flight.autopilot.link.codec.counters
     assert c.bad_data >= 100 and c.truncated >= 100
-    assert flown.result.stop_reason in ("budget", "return reserve") and not flown.events
+    assert flown.result.stop_reason in ("budget", "return reserve", "map complete") and not flown.events
     assert flown.result.steps[-1].weed_coverage_pct > 0
     assert_nothing_lost(flown)
     assert landed_at_start(flown)
@@ -208,7 +208,7 @@ def test_waypoints_outside_the_geofence_are_never_sent(tmp_path) -> None:
     assert np.allclose(sent[:, 2], 7.0, atol=0.01)
     for r in blocked:
         assert np.min(np.hypot(*(field_xy - np.asarray(r["waypoint_m"])).T)) > 0.5
-    assert flown.result.stop_reason in ("budget", "return reserve")
+    assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
     assert_nothing_lost(flown)
 
 

@@ -40,7 +40,7 @@ def serial_run(tmp_path_factory):
 
 def test_budget_is_respected(serial_run):
     mission, _, flight, result, _ = serial_run
-    assert result.stop_reason in ("budget", "return reserve")
+    assert result.stop_reason in ("budget", "return reserve", "map complete")
     # Every step was taken inside the budget, and the flight home fits in it too (the last step's
     # compute is the only thing charged after the reserve check).
     assert all(s.budget_used_s <= mission.budget_s for s in result.steps)

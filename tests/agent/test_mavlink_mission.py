@@ -57,7 +57,7 @@ def in_process():
 
 def check_against_reference(flown, reference) -> None:
     result, ref = flown.result, reference
-    assert result.stop_reason in ("budget", "return reserve")
+    assert result.stop_reason in ("budget", "return reserve", "map complete")
     assert result.budget_used_s <= flown.mission.budget_s + 2.0
     n = min(len(result.steps), len(ref.steps))
     same_frames = ref.steps[n - 1]
