@@ -65,7 +65,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"table: {out_dir / 'results.csv'}"
     )
     if outcome.interrupted:
-        console.print("interrupted: the runs in flight were cancelled; run the same command again to fly what is left")
+        console.print("interrupted: the runs in flight were dropped; run the same command again to fly what is left")
         return 130
     return 1 if outcome.failed else 0
 

@@ -10,11 +10,13 @@ one thread, so N tasks use N cores. The sweep directory holds::
 
 A run's directory is named by the hash of its resolved mission. A rerun of the same sweep skips
 the runs whose ``result.json`` says ``ok`` and flies the failed and the missing ones. Ctrl-C
-stops the sweep cleanly: the runs in flight are cancelled, and what finished is kept.
+stops the sweep cleanly: the runs in flight are dropped (a local Ray stops with the sweep; on a
+cluster they are asked to stop), and what finished is kept.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -209,8 +211,10 @@ def run_sweep(
                         f"no answer from the worker {plan.run_timeout_s + DRIVER_GRACE_S:g} s after the run was sent"))
     except KeyboardInterrupt:
         interrupted = True
-        for ref in in_flight:
-            ray.cancel(ref, force=True)
+        if not started:  # a cluster's tasks outlive this driver: ask them to stop (a local Ray stops with it)
+            for ref in in_flight:
+                with contextlib.suppress(RayError):
+                    ray.cancel(ref)
         in_flight.clear()
     finally:
         save_table()
