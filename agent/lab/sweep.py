@@ -124,9 +124,9 @@ def _start_ray(address: str | None, max_parallel: int | None) -> bool:
     runtime_env = {"env_vars": dict(ONE_THREAD_ENV)}
     # Ray starts its processes with fork + exec, which is safe beside JAX's threads.
     warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
-    if address is None:
+    if address is None:  # "local": a new Ray of our own, even where `ray start` runs a cluster on this machine
         ray.init(
-            num_cpus=max_parallel or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
+            address="local", num_cpus=max_parallel or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
             object_store_memory=LOCAL_OBJECT_STORE_BYTES, runtime_env=runtime_env, logging_level=logging.WARNING,
         )
     else:
