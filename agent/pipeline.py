@@ -29,7 +29,7 @@ from agent.mapping.representations.voronoi import build_voronoi
 from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
-from agent.planning.ipp import Plan, PlannerSettings, PlanningError, WeedObjective, plan_next
+from agent.planning.ipp import NothingLeftToSee, Plan, PlannerSettings, WeedObjective, plan_next
 from agent.planning.weed_gain import GainMap, WeedGainSettings
 
 
@@ -72,7 +72,6 @@ class MapState:
     nuts_warm: NutsWarmState | None = None
     fine: FineCoverage | None = None  # what the weed objective counts as seen
     voronoi_seeds_px: np.ndarray | None = None  # the last Voronoi build's seeds, to warm-start the next
-
 
     @classmethod
     def initial(cls, area: MissionArea, mission: MissionConfig) -> "MapState":
@@ -198,7 +197,7 @@ def weed_objective(
     state: MapState, area: MissionArea, mission: MissionConfig, pending: Footprint | None
 ) -> WeedObjective | None:
     """The weed-seeking objective's inputs when the mission plans with it, else None: the gain
-    on the fine coverage raster, the planner cells with ground still unseen."""
+    map on the fine coverage raster (``pending`` counted as seen), the footprint and the tiles."""
     p = mission.planner
     if p.objective != "weed" or state.fine is None:
         return None
@@ -269,10 +268,8 @@ def think(
     try:
         decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings,
                              weed=weed)
-    except PlanningError:
-        if weed is None:
-            raise
-        return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)  # nothing left unseen
+    except NothingLeftToSee:
+        return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)
     if np.hypot(*(decision.waypoint_m - here)) < MIN_STEP_FRACTION * settings.candidate_spacing_m:
         # The representation offers no move (one leaf over a smooth map, say): the sparse grid does.
         partition = build_sparse_grid(

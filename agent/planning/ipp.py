@@ -39,6 +39,10 @@ class PlanningError(RuntimeError):
     """No plan can be made (e.g. the field mask holds no cell to fly to)."""
 
 
+class NothingLeftToSee(PlanningError):
+    """The weed objective's plan: every field cell has been seen, the map is complete."""
+
+
 @dataclass(frozen=True)
 class PlannerSettings:
     """The paper's planner parameters: horizon (steps), λ_cost (per metre), λ_visit, path cap."""
@@ -219,7 +223,7 @@ def weed_plan(
     waypoint is a tile centre (the graph's candidates snapped to their tiles), so the frames tile
     the field with a little overlap. The hops let the vehicle leave a neighbourhood it has
     finished for the best ground anywhere, and no unseen ground is ever without a goal. Raises
-    ``PlanningError`` when nothing is left unseen."""
+    ``NothingLeftToSee`` when nothing is left unseen."""
     side, s = weed.footprint_side_m, weed.settings
     tiles = tile_centres(weed.grid, weed.tile_m)
     tile_gain = weed.gain.footprint_gain(tiles, side)
@@ -227,7 +231,7 @@ def weed_plan(
     here = np.hypot(*(tiles - position).T) < weed.tile_m / 2.0
     open_tiles = (tile_gain > 0) & ~here
     if not np.any(open_tiles):
-        raise PlanningError("nothing left to see: every field cell has been seen")
+        raise NothingLeftToSee("nothing left to see: every field cell has been seen")
     goals, goal_gain = tiles[open_tiles], tile_gain[open_tiles]
     hop_m = np.hypot(*(goals - position).T)
     hop_rate = rate(goal_gain, hop_m, 1, weed.speed_m_s, s.frame_s)

@@ -6,7 +6,7 @@ import pytest
 from agent.config import parse_mission
 from agent.loop import MAP_COMPLETE, fly_mission
 from agent.mapping.grid import Grid
-from agent.planning.ipp import PlanningError, WeedObjective, weed_plan
+from agent.planning.ipp import NothingLeftToSee, WeedObjective, weed_plan
 from agent.camera.frame import Footprint
 from agent.planning.coverage import CoverageMask
 from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, snap_to_tiles, tile_centres
@@ -85,7 +85,7 @@ def test_when_the_neighbourhood_is_seen_the_plan_hops_to_the_best_ground_anywher
 def test_nothing_left_unseen_is_a_planning_error():
     unseen = np.zeros(GRID.shape, bool)
     nodes = np.array([[3.0, 3.0], [5.0, 3.0]])
-    with pytest.raises(PlanningError, match="nothing left"):
+    with pytest.raises(NothingLeftToSee, match="nothing left"):
         weed_plan(np.array([3.0, 3.0]), nodes, np.array([[1]]), 2, objective(gain_map(np.ones(GRID.shape), unseen)))
 
 
