@@ -8,7 +8,8 @@ Relative paths in a mission file are relative to the file's own folder.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from collections.abc import Callable
+from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
 from pydantic import (
@@ -363,16 +364,26 @@ def _describe(error: dict[str, Any]) -> str:
     return f"{loc or '(top level)'}: {shown} is not allowed: {message}"
 
 
+M = TypeVar("M", bound=BaseModel)
+
+
+def validate_mapping(
+    model: type[M], data: Any, *, source: str, what: str, describe: Callable[[dict[str, Any]], str]
+) -> M:
+    """``data`` (parsed YAML) validated as ``model``; ``ConfigError`` with one ``describe``d line
+    per problem, or one saying that ``what`` must be a mapping."""
+    if not isinstance(data, dict):
+        raise ConfigError([f"{what} must hold a mapping of keys, got {type(data).__name__}"], source=source)
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError([describe(e) for e in exc.errors()], source=source) from None  # type: ignore[arg-type]
+
+
 def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None = None) -> MissionConfig:
     """Validate a mission given as parsed YAML. Raises ``ConfigError`` naming each bad key."""
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError([f"the file must hold a mapping of keys, got {type(data).__name__}"], source=source)
-    try:
-        mission = MissionConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError([_describe(e) for e in exc.errors()], source=source) from None
+    mission = validate_mapping(MissionConfig, {} if data is None else data, source=source, what="the file",
+                               describe=_describe)
     base = base_dir if base_dir is not None else Path.cwd()
     updates: dict[str, Any] = {}
     if mission.field.image is not None:

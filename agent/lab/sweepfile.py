@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Annotated, Any, get_args, get_origin
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from agent.config import ConfigError, MissionConfig, parse_mission, read_yaml
+from agent.config import ConfigError, MissionConfig, parse_mission, read_yaml, validate_mapping
 
 MAX_RUNS = 100_000
 PATH_KEYS = (("field", "image"), ("autopilot", "signing_key_file"))
@@ -188,12 +188,7 @@ def load_sweep(path: str | Path) -> SweepPlan:
 
 def parse_sweep(data: Any, *, source: str = "sweep", base_dir: Path, default_name: str = "sweep") -> SweepPlan:
     """Validate and expand parsed sweep YAML. Raises ``ConfigError`` before any run is made."""
-    if not isinstance(data, dict):
-        raise ConfigError([f"a sweep file must hold a mapping of keys, got {type(data).__name__}"], source=source)
-    try:
-        sweep = SweepFile.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError([_describe(e) for e in exc.errors()], source=source) from None
+    sweep = validate_mapping(SweepFile, data, source=source, what="a sweep file", describe=_describe)
     base = _base_mission(sweep.base, base_dir, source)
     dims, keys = _dimensions(sweep, base, base_dir, source)
     combos = [dict(itertools.chain.from_iterable(d.items() for d in combo)) for combo in itertools.product(*dims)]
