@@ -32,7 +32,13 @@ from typing import Annotated, Any, get_args, get_origin
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from agent.config import ConfigError, MissionConfig, parse_mission, read_yaml, validate_mapping
+from agent.config import (
+    ConfigError,
+    MissionConfig,
+    parse_mission,
+    read_yaml,
+    validate_mapping,
+)
 
 MAX_RUNS = 100_000
 PATH_KEYS = (("field", "image"), ("autopilot", "signing_key_file"))
