@@ -75,10 +75,12 @@ Hook = Callable[[MavlinkVehicleServer, AutopilotFlight, list[StepMetrics], list[
 async def fly_over_mavlink(
     data: dict[str, Any], tmp_path: Path, *, backend: str = "pymavlink", options: MavlinkOptions = FAST,
     during: Hook | None = None, setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None = None,
-    extra_listen: tuple[str, ...] = (), **sim: Any,
+    extra_listen: tuple[str, ...] = (), during_settle_s: float = 0.0, **sim: Any,
 ) -> Flown:
     """Fly ``data`` (a mission mapping) over MAVLink; ``setup`` sees the simulator and the flight
-    before the mission starts, ``during`` runs beside it."""
+    before the mission starts, ``during`` runs beside it and, once the mission has ended, is given
+    ``during_settle_s`` to return by itself (a peer still taking in the last messages) before it
+    is cancelled."""
     port = free_udp_port()
     mission = parse_mission({**data, "autopilot": {"connect": f"udpin:127.0.0.1:{port}", "backend": backend},
                              "output_dir": str(tmp_path)})
@@ -103,6 +105,9 @@ async def fly_over_mavlink(
             hook = asyncio.create_task(during(server, flight, steps, events)) if during is not None else None
             try:
                 result = await flying
+                if hook is not None and during_settle_s > 0:
+                    async with asyncio.timeout(during_settle_s):
+                        await asyncio.wait([hook])
                 if hook is not None and hook.done() and not hook.cancelled() and hook.exception() is not None:
                     raise hook.exception()  # type: ignore[misc]  # an assertion made while flying
             finally:

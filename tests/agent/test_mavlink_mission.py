@@ -92,8 +92,12 @@ def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_
 
     async def ground_station(server, flight, steps, events) -> None:
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+        def touched_down() -> bool:  # heard the vehicle fly, then at ground level once it disarmed
+            alts = [p[3] for p in heard["positions"]]
+            return bool(alts) and max(alts) > 0 and alts[-1] == 0 and not server.sim.armed
+
         try:
-            while True:
+            while not touched_down():
                 gcs.mav.heartbeat_send(m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
                 while (msg := gcs.recv_match(blocking=False)) is not None:
                     if msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1:
@@ -104,7 +108,8 @@ def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_
         finally:
             gcs.close()
 
-    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, during=ground_station, extra_listen=(f"udpin:127.0.0.1:{gcs_port}",)))
+    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, during=ground_station, extra_listen=(f"udpin:127.0.0.1:{gcs_port}",),
+                                          during_settle_s=10.0))
     check_against_reference(flown, in_process)
     # The ground station saw the vehicle throughout: 1 Hz heartbeats of vehicle time (20 Hz wall)
     # with no gap over half a wall second, GUIDED (4) and RTL (6), and its positions to touchdown.
