@@ -130,10 +130,11 @@ def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperp
             state.gp.X_unit, state.gp.y,
             num_warmup=h.nuts.num_warmup, num_samples=h.nuts.num_samples, warm_warmup=h.nuts.warm_warmup,
             summary=h.nuts.summary, max_tree_depth=h.nuts.max_tree_depth, max_points=h.nuts.max_points, warm=state.nuts_warm,
-            seed=mission.seed + state.frames, jitter=mission.gp.jitter,
+            seed=mission.seed + state.frames, jitter=mission.gp.jitter, noise_scale=state.gp.noise_scale,
         )
         return fit.hyper, fit.warm_state
-    hyper = fit_map(state.gp.X_unit, state.gp.y, init=state.gp.hyper, max_iter=h.max_iter, jitter=mission.gp.jitter)
+    hyper = fit_map(state.gp.X_unit, state.gp.y, init=state.gp.hyper, max_iter=h.max_iter, jitter=mission.gp.jitter,
+                    noise_scale=state.gp.noise_scale)
     return hyper, None
 
 

@@ -1,7 +1,9 @@
 """The GP posterior of the weed map, kept up to date on a fixed evaluation grid.
 
 The model is the paper's (§"Gaussian Process"): zero mean, Matérn 3/2 kernel, training
-covariance ``K = K_M32(X, X) + (σn² + ε) I`` with jitter ``ε = 1e-6``, all in normalised [0, 1]
+covariance ``K = K_M32(X, X) + σn² R + ε I`` with jitter ``ε = 1e-6``, where ``R = diag(r)``
+holds each observation's noise scale (1 for every frame at the paper's one altitude; a frame
+from higher up is noisier, ``r > 1``, see ``agent.camera.noise``), all in normalised [0, 1]
 field coordinates (``UnitFrame``). With the lower Cholesky factor ``L L^T = K``:
 
     z = L⁻¹ y,   A = L⁻¹ K(X, G)   (N × M, G the M grid points)
@@ -9,7 +11,7 @@ field coordinates (``UnitFrame``). With the lower Cholesky factor ``L L^T = K``:
 
 Adding k points appends k rows to ``L``, ``z`` and ``A`` (a block Cholesky update):
 
-    B = L⁻¹ K(X, X_new),   L₂₂ L₂₂^T = K(X_new, X_new) + (σn² + ε) I − B^T B
+    B = L⁻¹ K(X, X_new),   L₂₂ L₂₂^T = K(X_new, X_new) + σn² R_new + ε I − B^T B
     A_new = L₂₂⁻¹ (K(X_new, G) − B^T A),   z_new = L₂₂⁻¹ (y_new − B^T z)
     mean += A_new^T z_new,   var −= Σ_rows A_new²
 
@@ -99,11 +101,12 @@ class Hyperparameters:
 class _Buffers:
     """Append-only storage shared by a chain of maps: rows ``[0, n_used)`` are written once."""
 
-    __slots__ = ("x", "y", "z", "a", "l", "n_used", "_lock")
+    __slots__ = ("x", "y", "r", "z", "a", "l", "n_used", "_lock")
 
     def __init__(self, capacity: int, m: int, dtype: type = np.float64) -> None:
         self.x = np.zeros((capacity, 2))
         self.y = np.zeros(capacity)
+        self.r = np.ones(capacity)
         self.z = np.zeros(capacity)
         self.a = np.empty((capacity, m), dtype=dtype)
         self.l = np.zeros((capacity, capacity))
@@ -125,7 +128,7 @@ class _Buffers:
     def copy_rows(self, n: int, capacity: int) -> "_Buffers":
         """New buffers holding rows ``[0, n)`` of these, with ``n_used = n``."""
         new = _Buffers(capacity, self.a.shape[1], self.a.dtype.type)
-        new.x[:n], new.y[:n], new.z[:n] = self.x[:n], self.y[:n], self.z[:n]
+        new.x[:n], new.y[:n], new.r[:n], new.z[:n] = self.x[:n], self.y[:n], self.r[:n], self.z[:n]
         new.a[:n] = self.a[:n]
         new.l[:n, :n] = self.l[:n, :n]
         new.n_used = n
@@ -256,6 +259,18 @@ def _escalate(jitter: float, signal_var: float) -> float:
     return max(10.0 * jitter, 1e-10 * signal_var)
 
 
+def noise_scales(r: np.ndarray | None, k: int) -> np.ndarray:
+    """``(k,)`` float64 noise scales: ones for None, else ``r`` checked finite and > 0."""
+    if r is None:
+        return np.ones(k)
+    rv = np.asarray(r, dtype=np.float64).reshape(-1)
+    if rv.shape != (k,):
+        raise GPInputError(f"expected noise_scale of shape ({k},) to match the points, got {np.shape(r)}")
+    if not np.all(np.isfinite(rv) & (rv > 0)):
+        raise GPInputError("expected every noise_scale finite and > 0")
+    return rv
+
+
 class GPMap:
     """Immutable GP posterior that also keeps the posterior mean/variance on M grid points.
 
@@ -291,9 +306,10 @@ class GPMap:
                    np.full(m, hyper.signal_var))
 
     @classmethod
-    def _factorised(cls, grid: np.ndarray, x: np.ndarray, y: np.ndarray, hyper: Hyperparameters,
+    def _factorised(cls, grid: np.ndarray, x: np.ndarray, y: np.ndarray, r: np.ndarray, hyper: Hyperparameters,
                     base_jitter: float, jitter: float, dtype: type) -> "GPMap":
-        """A full factorisation of ``(x, y)``, escalating the jitter from ``jitter`` if needed."""
+        """A full factorisation of ``(x, y)`` with noise scales ``r``, escalating the jitter from
+        ``jitter`` if needed."""
         n, m = x.shape[0], grid.shape[0]
         sf2, ell, sn2 = hyper.signal_var, hyper.lengthscale, hyper.noise_var
         capacity = max(_MIN_CAPACITY, n + max(64, n // 2))
@@ -301,9 +317,12 @@ class GPMap:
         if n == 0:
             return cls(grid, hyper, jitter, base_jitter, buf, 0, np.zeros(m), np.full(m, sf2))
         x_pad, _, mask = pad_points(x, y, bucket_size(n))
+        r_pad = np.ones(mask.shape[0])
+        r_pad[:n] = r
+        least_noise = sn2 * float(np.min(r))
         for _ in range(_MAX_ESCALATIONS):
-            l_pad = np.asarray(padded_cholesky(x_pad, mask, sf2, ell, sn2 + jitter))
-            if _pivots_ok(l_pad[:n, :n], sn2 + jitter, sf2):
+            l_pad = np.asarray(padded_cholesky(x_pad, mask, sf2, ell, sn2 * r_pad + jitter))
+            if _pivots_ok(l_pad[:n, :n], least_noise + jitter, sf2):
                 break
             jitter = _escalate(jitter, sf2)
         else:
@@ -313,7 +332,7 @@ class GPMap:
             )
         lc = np.ascontiguousarray(l_pad[:n, :n])
         buf.l[:n, :n] = lc
-        buf.x[:n], buf.y[:n] = x, y
+        buf.x[:n], buf.y[:n], buf.r[:n] = x, y, r
         z = solve_triangular(lc, y, lower=True, check_finite=False)
         buf.z[:n] = z
         buf.n_used = n
@@ -335,6 +354,11 @@ class GPMap:
     def y(self) -> np.ndarray:
         """Observed values ``(n,)`` (read-only)."""
         return _read_only(self._buf.y[: self._n])
+
+    @property
+    def noise_scale(self) -> np.ndarray:
+        """Each observation's noise scale ``(n,)``: its noise variance is ``σn² · r`` (read-only)."""
+        return _read_only(self._buf.r[: self._n])
 
     @property
     def hyper(self) -> Hyperparameters:
@@ -379,8 +403,9 @@ class GPMap:
         return self._buf.a.dtype.type
 
     # -- updates ------------------------------------------------------------------------------
-    def add(self, X_unit: np.ndarray, y: np.ndarray) -> "GPMap":
-        """The posterior after ``k`` more observations ``X_unit (k, 2)``, ``y (k,)``."""
+    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> "GPMap":
+        """The posterior after ``k`` more observations ``X_unit (k, 2)``, ``y (k,)``, of noise
+        variance ``σn² · noise_scale`` (``(k,)``, default 1)."""
         x_new = _points("X_unit", X_unit)
         y_new = np.asarray(y, dtype=np.float64).reshape(-1)
         k = x_new.shape[0]
@@ -389,10 +414,12 @@ class GPMap:
         if not np.all(np.isfinite(y_new)):
             bad = int((~np.isfinite(y_new)).sum())
             raise GPInputError(f"expected finite y, found {bad} non-finite values")
+        r_new = noise_scales(noise_scale, k)
         if k == 0:
             return self
         n, buf, hyp = self._n, self._buf, self._hyper
-        sf2, ell, dv = hyp.signal_var, hyp.lengthscale, hyp.noise_var + self._jitter
+        sf2, ell = hyp.signal_var, hyp.lengthscale
+        dv = hyp.noise_var * r_new + self._jitter
         x_old, a_old, z_old = buf.x[:n], buf.a[:n], buf.z[:n]
 
         b = matern32_np(x_old, x_new, sf2, ell)  # (n, k) → L⁻¹ K(X, X_new)
@@ -401,13 +428,14 @@ class GPMap:
         s[np.diag_indices(k)] += dv
         try:
             l22 = np.linalg.cholesky(s)
-            ok = _pivots_ok(l22, dv, sf2)
+            ok = _pivots_ok(l22, float(np.min(dv)), sf2)
         except np.linalg.LinAlgError:
             ok = False
         if not ok:
             x_all = np.concatenate([x_old, x_new])
             y_all = np.concatenate([buf.y[:n], y_new])
-            return GPMap._factorised(self._grid, x_all, y_all, hyp, self._base_jitter,
+            r_all = np.concatenate([buf.r[:n], r_new])
+            return GPMap._factorised(self._grid, x_all, y_all, r_all, hyp, self._base_jitter,
                                      _escalate(self._jitter, sf2), self.grid_dtype)
 
         a_new = matern32_np(x_new, self._grid, sf2, ell)  # (k, M)
@@ -428,6 +456,7 @@ class GPMap:
             target = buf.copy_rows(n, capacity)
             target.n_used = n + k
         target.x[n : n + k], target.y[n : n + k], target.z[n : n + k] = x_new, y_new, z_new
+        target.r[n : n + k] = r_new
         target.a[n : n + k] = a_new
         flush_tiny(target.a[n : n + k])
         target.l[n : n + k, :n] = b.T
@@ -438,7 +467,7 @@ class GPMap:
         """The posterior of the same observations under ``hyper``: a full refactor (base jitter)."""
         n = self._n
         return GPMap._factorised(self._grid, self._buf.x[:n].copy(), self._buf.y[:n].copy(),
-                                 hyper, self._base_jitter, self._base_jitter, self.grid_dtype)
+                                 self._buf.r[:n].copy(), hyper, self._base_jitter, self._base_jitter, self.grid_dtype)
 
     # -- queries ------------------------------------------------------------------------------
     def _solve_cross(self, q: np.ndarray) -> np.ndarray:

@@ -56,15 +56,17 @@ _REJECTED = 1e30  # objective value reported where the density is not finite
 
 
 def masked_log_marginal_likelihood(
-    theta: jax.Array, x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: float
+    theta: jax.Array, x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: float,
+    r_pad: jax.Array | float = 1.0,
 ) -> jax.Array:
-    """``log N(y | 0, K_M32 + (σn² + jitter) I)`` over the points where ``mask`` is 1.
+    """``log N(y | 0, K_M32 + σn² R + jitter I)`` over the points where ``mask`` is 1.
 
     ``theta`` is ``(log σf², log ℓ, log σn²)``; ``x_pad (P, 2)``, ``y_pad (P,)`` (zero on padding),
-    ``mask (P,)`` of 0/1. Padded points contribute exactly nothing. NaN if K is not PD.
+    ``mask (P,)`` of 0/1, ``r_pad`` the noise scales ``(P,)`` (or 1 for all). Padded points
+    contribute exactly nothing. NaN if K is not PD.
     """
     sf2, ell, sn2 = jnp.exp(theta[0]), jnp.exp(theta[1]), jnp.exp(theta[2])
-    k = masked_gram(x_pad, mask, sf2, ell, sn2 + jitter)
+    k = masked_gram(x_pad, mask, sf2, ell, sn2 * r_pad + jitter)
     chol = jnp.linalg.cholesky(k)
     alpha = jax.scipy.linalg.solve_triangular(chol, y_pad * mask, lower=True)
     n = jnp.sum(mask)
@@ -78,21 +80,30 @@ def log_prior(theta: jax.Array) -> jax.Array:
 
 
 def log_density_log_params(
-    theta: jax.Array, x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: float
+    theta: jax.Array, x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: float,
+    r_pad: jax.Array | float = 1.0,
 ) -> jax.Array:
     """Unnormalised log posterior density of ``theta = log v``: likelihood + prior + ``Σθ`` (Jacobian)."""
-    return (masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter)
+    return (masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter, r_pad)
             + log_prior(theta) + jnp.sum(theta))
 
 
 @jax.jit
-def _log_posterior_vars(theta, x_pad, y_pad, mask, jitter):
-    return masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter) + log_prior(theta)
+def _log_posterior_vars(theta, x_pad, y_pad, mask, jitter, r_pad):
+    return masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter, r_pad) + log_prior(theta)
 
 
 @jax.jit
-def _neg_density_and_grad(theta, x_pad, y_pad, mask, jitter):
-    return jax.value_and_grad(lambda t: -log_density_log_params(t, x_pad, y_pad, mask, jitter))(theta)
+def _neg_density_and_grad(theta, x_pad, y_pad, mask, jitter, r_pad):
+    return jax.value_and_grad(lambda t: -log_density_log_params(t, x_pad, y_pad, mask, jitter, r_pad))(theta)
+
+
+def padded_noise_scale(noise_scale: np.ndarray | None, n: int, size: int) -> np.ndarray:
+    """``(size,)`` noise scales: ``noise_scale`` (ones if None) on the ``n`` points, 1 on padding."""
+    r = np.ones(size)
+    if noise_scale is not None:
+        r[:n] = np.asarray(noise_scale, dtype=np.float64).reshape(-1)
+    return r
 
 
 def _validated(x_unit: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -111,7 +122,8 @@ def _padded(x_unit: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
 
 def log_posterior(
-    X_unit: np.ndarray, y: np.ndarray, hyper: Hyperparameters, *, jitter: float = DEFAULT_JITTER
+    X_unit: np.ndarray, y: np.ndarray, hyper: Hyperparameters, *, jitter: float = DEFAULT_JITTER,
+    noise_scale: np.ndarray | None = None,
 ) -> float:
     """``log p(y | X, θ) + log p(σf²) + log p(ℓ) + log p(σn²)``: density of the variables.
 
@@ -120,7 +132,8 @@ def log_posterior(
     ``X_unit (n, 2)`` in unit coordinates, ``y (n,)``. With ``n = 0`` it is the log prior.
     """
     x_pad, y_pad, mask = _padded(X_unit, y)
-    return float(_log_posterior_vars(jnp.asarray(hyper.log_array()), x_pad, y_pad, mask, jitter))
+    r_pad = padded_noise_scale(noise_scale, np.shape(y)[0], mask.shape[0])
+    return float(_log_posterior_vars(jnp.asarray(hyper.log_array()), x_pad, y_pad, mask, jitter, r_pad))
 
 
 @dataclass(frozen=True)
@@ -203,6 +216,7 @@ def fit_map_result(
     max_iter: int = 100,
     jitter: float = DEFAULT_JITTER,
     backend: Backend = "numpy",
+    noise_scale: np.ndarray | None = None,
 ) -> MapFit:
     """``fit_map`` with diagnostics and the Laplace covariance; see ``fit_map``."""
     if backend not in ("jax", "numpy"):
@@ -213,7 +227,7 @@ def fit_map_result(
     lo, hi = np.array(LOG_BOUNDS).T
     start = init or median
     theta0 = np.clip(start.log_array(), lo, hi)
-    density = LogDensity(x, yv, jitter=jitter)
+    density = LogDensity(x, yv, jitter=jitter, noise_scale=noise_scale)
     if n == 0:
         theta = median.log_array()
         value, _, hess = density.evaluate(theta, hessian=True)
@@ -227,12 +241,13 @@ def fit_map_result(
         if math.isfinite(value):
             theta0 = theta
     x_pad, y_pad, mask = pad_points(x, yv, bucket_size(n)) if backend == "jax" else (None,) * 3
+    r_pad = padded_noise_scale(density.r, n, mask.shape[0]) if mask is not None else None
     evals = [0]
 
     def objective(theta: np.ndarray) -> tuple[float, np.ndarray]:
         evals[0] += 1
         if backend == "jax":
-            value, grad = _neg_density_and_grad(jnp.asarray(theta), x_pad, y_pad, mask, float(jitter))
+            value, grad = _neg_density_and_grad(jnp.asarray(theta), x_pad, y_pad, mask, float(jitter), r_pad)
             value, grad = float(value), np.asarray(grad, dtype=np.float64)
         else:
             value, grad = density.value_and_grad(theta)
@@ -275,10 +290,12 @@ def fit_map(
     max_iter: int = 100,
     jitter: float = DEFAULT_JITTER,
     backend: Backend = "numpy",
+    noise_scale: np.ndarray | None = None,
 ) -> Hyperparameters:
     """Posterior mode of the hyperparameters in log space, inside ``LOG_BOUNDS``.
 
-    ``X_unit (n, 2)`` in unit coordinates, ``y (n,)``. Starts at ``init`` (default: the prior
+    ``X_unit (n, 2)`` in unit coordinates, ``y (n,)``, ``noise_scale (n,)`` each observation's
+    noise variance relative to σn² (default 1). Starts at ``init`` (default: the prior
     median); ``n = 0`` gives the prior median. ``backend="numpy"`` (default): Newton's method on
     ``objective.LogDensity`` (closed-form gradient and Hessian with LAPACK, no compilation),
     falling back to L-BFGS-B if it does not converge; ``"jax"``: L-BFGS-B on
@@ -287,4 +304,4 @@ def fit_map(
     the start point is returned.
     """
     return fit_map_result(X_unit, y, init=init, max_iter=max_iter, jitter=jitter,
-                          backend=backend).hyper
+                          backend=backend, noise_scale=noise_scale).hyper

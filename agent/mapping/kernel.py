@@ -127,9 +127,10 @@ def masked_gram(
     lengthscale: jax.Array,
     diag_var: jax.Array,
 ) -> jax.Array:
-    """Padded training covariance ``(P, P)``: ``K_M32 + diag_var·I`` on real points, ``I`` on padding.
+    """Padded training covariance ``(P, P)``: ``K_M32 + diag(diag_var)`` on real points, ``I`` on padding.
 
-    ``diag_var`` is the noise variance plus jitter, ``σn² + ε`` in the paper's eq. 3.
+    ``diag_var`` (a scalar or ``(P,)``) is the noise variance plus jitter, ``σn² + ε`` in the
+    paper's eq. 3, or ``σn²·r + ε`` with each observation's noise scale ``r``.
     """
     k = matern32(x_pad, x_pad, signal_var, lengthscale)
     both = mask[:, None] * mask[None, :]

@@ -44,8 +44,8 @@ import numpy as np
 from numpyro.diagnostics import effective_sample_size
 from numpyro.infer.hmc import hmc
 
-from agent.mapping.gp import DEFAULT_JITTER, Hyperparameters
-from agent.mapping.hyper import _validated, fit_map_result, log_density_log_params
+from agent.mapping.gp import DEFAULT_JITTER, Hyperparameters, noise_scales
+from agent.mapping.hyper import _validated, fit_map_result, log_density_log_params, padded_noise_scale
 from agent.mapping.kernel import bucket_size, pad_points
 from agent.mapping.objective import LogDensity
 from agent.mapping.priors import LOG_BOUNDS, PRIOR_SIGMA
@@ -153,11 +153,11 @@ def _numpy_potential_gen(handle: jax.Array):
     return lambda theta: _potential(theta, handle)
 
 
-def _jax_potential_gen(x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: jax.Array):
+def _jax_potential_gen(x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: jax.Array, r_pad: jax.Array):
     def potential(theta: jax.Array) -> jax.Array:
         inside = jnp.all((theta >= _LO) & (theta <= _HI))
         safe = jnp.where(inside, theta, jnp.clip(theta, _LO, _HI))
-        value = -log_density_log_params(safe, x_pad, y_pad, mask, jitter)
+        value = -log_density_log_params(safe, x_pad, y_pad, mask, jitter, r_pad)
         return jnp.where(inside & jnp.isfinite(value), value, jnp.inf)
 
     return potential
@@ -192,8 +192,8 @@ def _numpy_chain(handle, key, z0, step_size, inverse_mass_matrix, **static):
 
 
 @partial(jax.jit, static_argnames=_STATIC)
-def _jax_chain(x_pad, y_pad, mask, jitter, key, z0, step_size, inverse_mass_matrix, **static):
-    return _chain(_jax_potential_gen, (x_pad, y_pad, mask, jitter), key, z0, step_size,
+def _jax_chain(x_pad, y_pad, mask, jitter, r_pad, key, z0, step_size, inverse_mass_matrix, **static):
+    return _chain(_jax_potential_gen, (x_pad, y_pad, mask, jitter, r_pad), key, z0, step_size,
                   inverse_mass_matrix, **static)
 
 
@@ -240,10 +240,12 @@ def fit_nuts(
     max_tree_depth: int = 8,
     max_points: int | None = None,
     potential: Potential = "numpy",
+    noise_scale: np.ndarray | None = None,
 ) -> NutsFit:
     """Sample the hyperparameter posterior with NUTS and summarise it.
 
-    ``X_unit (n, 2)`` in unit coordinates, ``y (n,)``; ``n = 0`` samples the prior. Cold
+    ``X_unit (n, 2)`` in unit coordinates, ``y (n,)``, ``noise_scale (n,)`` each observation's
+    noise variance relative to σn² (default 1); ``n = 0`` samples the prior. Cold
     (``warm=None``): starts at the MAP estimate with its Laplace covariance as the initial
     inverse mass matrix and adapts step size and mass matrix over ``num_warmup`` steps (PRNG
     from ``seed``). Warm: continues ``warm`` (its last sample, tuning and PRNG stream) with
@@ -262,13 +264,14 @@ def fit_nuts(
             raise ValueError(f"expected {name} an integer >= {least}, got {value!r}")
     t_start = time.perf_counter()
     x, yv = _validated(X_unit, y)
+    r = noise_scales(noise_scale, x.shape[0])
     idx = subsample_indices(x.shape[0], max_points)
-    x, yv = x[idx], yv[idx]
+    x, yv, r = x[idx], yv[idx], r[idx]
     n = x.shape[0]
 
     map_fit = None
     if warm is None:
-        map_fit = fit_map_result(x, yv, jitter=jitter)
+        map_fit = fit_map_result(x, yv, jitter=jitter, noise_scale=r)
         # start a little inside the box: a mode on its edge (all-zero data) would pin the chain
         lo, hi = np.array(LOG_BOUNDS).T
         z0 = np.clip(map_fit.hyper.log_array(), lo + _START_INSET * PRIOR_SIGMA,
@@ -283,7 +286,7 @@ def fit_nuts(
         warmup, adapt = int(warm_warmup), False
     static = dict(num_warmup=warmup, num_samples=int(num_samples), adapt=adapt,
                   max_tree_depth=int(max_tree_depth))
-    density = LogDensity(x, yv, jitter=jitter)
+    density = LogDensity(x, yv, jitter=jitter, noise_scale=r)
     args = (key, jnp.asarray(z0), jnp.asarray(step0, dtype=jnp.float64), jnp.asarray(inv_mass))
     if potential == "numpy":
         handle = _register(density)
@@ -295,8 +298,9 @@ def fit_nuts(
                 _REGISTRY.pop(handle, None)
     else:
         x_pad, y_pad, mask = pad_points(x, yv, bucket_size(n))
+        r_pad = padded_noise_scale(r, n, mask.shape[0])
         out = jax.block_until_ready(
-            _jax_chain(x_pad, y_pad, mask, jnp.asarray(jitter), *args, **static))
+            _jax_chain(x_pad, y_pad, mask, jnp.asarray(jitter), jnp.asarray(r_pad), *args, **static))
     z_last, step_size, inv_mass_new, key_out, (zs, steps, accept, diverging) = out
     zs, steps = np.asarray(zs), np.asarray(steps)
     accept, diverging = np.asarray(accept), np.asarray(diverging)
@@ -311,7 +315,7 @@ def fit_nuts(
         est = values.mean(axis=0) if summary == "mean" else np.median(values, axis=0)
         hyper = Hyperparameters(*map(float, est))
     else:
-        map_fit = map_fit or fit_map_result(x, yv, jitter=jitter)
+        map_fit = map_fit or fit_map_result(x, yv, jitter=jitter, noise_scale=r)
         hyper, step_size = map_fit.hyper, 0.5 * step0
         samples, z_last, inv_mass_new = np.zeros((0, 3)), map_fit.hyper.log_array(), inv_mass
     if not adapt and finite:

@@ -2,14 +2,15 @@
 
 This is ``hyper.log_density_log_params`` — the log posterior density of
 ``θ = (log σf², log ℓ, log σn²)`` under the paper's model (zero mean, Matérn 3/2,
-``K = K_M32 + (σn² + ε) I``, LogNormal priors, plus the log-Jacobian ``Σθ``) — evaluated on
+``K = K_M32 + σn² R + ε I`` with ``R = diag(r)`` the observations' noise scales (all 1 at one
+altitude), LogNormal priors, plus the log-Jacobian ``Σθ``) — evaluated on
 unpadded data with numpy/LAPACK instead of jax. On a 2-core CPU it is 3-5x faster than the
 jitted jax version at N = 500-1000 and needs no compilation; tests check it against jax autodiff.
 
-With ``a = log σf²``, ``b = log ℓ``, ``c = log σn²``, ``s = √3 r / ℓ``, ``dv = σn² + ε`` and
-``α = K⁻¹ y``, the derivatives of ``K`` are
+With ``a = log σf²``, ``b = log ℓ``, ``c = log σn²``, ``s = √3 d / ℓ`` (``d`` the distance),
+``Dv = σn² R + ε I`` and ``α = K⁻¹ y``, the derivatives of ``K`` are
 
-    K_a = σf² (1 + s) e^{−s} = K − dv I,   K_b = D = σf² s² e^{−s},   K_c = σn² I,
+    K_a = σf² (1 + s) e^{−s} = K − Dv,   K_b = D = σf² s² e^{−s},   K_c = σn² R,
     K_aa = K_a,  K_ab = D,  K_bb = σf² s² (s − 2) e^{−s},  K_cc = K_c,  K_ac = K_bc = 0,
 
 and the log-likelihood ``L = −½ yᵀα − ½ log|K| − ½ N log 2π`` has
@@ -17,8 +18,9 @@ and the log-likelihood ``L = −½ yᵀα − ½ log|K| − ½ N log 2π`` has
     ∂_j L = ½ αᵀK_jα − ½ tr(K⁻¹K_j)
     ∂_jk L = −αᵀK_j K⁻¹ K_k α + ½ αᵀK_jkα + ½ tr(K⁻¹K_j K⁻¹K_k) − ½ tr(K⁻¹K_jk).
 
-The traces need ``K⁻¹`` (``dpotri``); the Hessian adds one ``N³`` product ``K⁻¹D`` (in float32
-from ``N = 256`` on). Each
+The traces need ``K⁻¹`` (``dpotri``); those with the diagonal ``Dv`` or ``R`` are quadratic
+forms in ``K⁻¹∘K⁻¹``. The Hessian adds one ``N³`` product ``K⁻¹D`` (in float32 from ``N = 256``
+on). Each
 ``θ ~ Normal(μ, σ)`` prior (the LogNormal of the variable times its Jacobian) adds
 ``−(θ − μ)/σ²`` and ``−1/σ²``. Pairwise distances are computed once per data set.
 """
@@ -52,11 +54,15 @@ class LogDensity:
     ``n_evals``. Not thread-safe: use one instance per thread.
     """
 
-    def __init__(self, X_unit: np.ndarray, y: np.ndarray, *, jitter: float) -> None:
+    def __init__(self, X_unit: np.ndarray, y: np.ndarray, *, jitter: float,
+                 noise_scale: np.ndarray | None = None) -> None:
         self.x = np.array(X_unit, dtype=np.float64).reshape(-1, 2)
         self.y = np.array(y, dtype=np.float64).reshape(-1)
         if self.y.shape != (self.x.shape[0],):
             raise ValueError(f"expected y of shape ({self.x.shape[0]},), got {np.shape(y)}")
+        self.r = np.ones(self.y.shape[0]) if noise_scale is None else np.array(noise_scale, dtype=np.float64).reshape(-1)
+        if self.r.shape != self.y.shape or not np.all(np.isfinite(self.r) & (self.r > 0)):
+            raise ValueError(f"expected noise_scale of shape {self.y.shape}, finite and > 0")
         self.jitter = float(jitter)
         self.n = self.y.shape[0]
         self._r = cdist(self.x, self.x) if self.n else np.zeros((0, 0))
@@ -95,9 +101,9 @@ class LogDensity:
     def _likelihood(
         self, theta: np.ndarray, hessian: bool
     ) -> tuple[float, np.ndarray, np.ndarray | None] | None:
-        n, y = self.n, self.y
+        n, y, r = self.n, self.y, self.r
         sf2, ell, sn2 = np.exp(theta)
-        dv = sn2 + self.jitter
+        dv = sn2 * r + self.jitter  # the diagonal Dv = σn² R + ε I
         c = SQRT3 / ell
         e = np.multiply(self._r, -c)
         np.exp(e, out=e)
@@ -121,16 +127,19 @@ class LogDensity:
         k_inv_lower = k_inv.T  # C-ordered view: the lower triangle of K⁻¹, zeros above
         d = s * s
         d *= e  # D = ∂K/∂log ℓ = σf² s² e^{−s}, zero on the diagonal
-        ya, aa = float(y @ alpha), float(alpha @ alpha)
-        tr_inv = float(np.trace(k_inv))
+        ya = float(y @ alpha)
+        a2 = alpha * alpha
+        aa_d, aa_r = float(dv @ a2), float(r @ a2)  # αᵀ Dv α, αᵀ R α
+        k_inv_diag = np.diagonal(k_inv).copy()
+        tr_d, tr_r = float(dv @ k_inv_diag), float(r @ k_inv_diag)  # tr(K⁻¹ Dv), tr(K⁻¹ R)
         d_alpha = d @ alpha
         # Σ_ij K⁻¹_ij D_ij from one triangle: D is symmetric with a zero diagonal.
         tr_inv_d = 2.0 * float(np.vdot(k_inv_lower, d))
         lml = -0.5 * ya - half_logdet - 0.5 * n * _LOG_2PI
         grad = 0.5 * np.array([
-            (ya - dv * aa) - (n - dv * tr_inv),
+            (ya - aa_d) - (n - tr_d),
             float(alpha @ d_alpha) - tr_inv_d,
-            sn2 * (aa - tr_inv),
+            sn2 * (aa_r - tr_r),
         ])
         if not hessian:
             return lml, grad, None
@@ -139,27 +148,28 @@ class LogDensity:
             p_b = (ki.astype(np.float32) @ d.astype(np.float32)).astype(np.float64)  # K⁻¹ K_b
         else:
             p_b = ki @ d
-        fro2 = float(np.vdot(ki, ki))  # ‖K⁻¹‖_F²
-        tr_ki_pb = float(np.vdot(ki, p_b))  # tr(K⁻¹ K⁻¹ D)
+        sq = ki * ki  # (K⁻¹)∘(K⁻¹): tr(K⁻¹ P K⁻¹ Q) = pᵀ sq q for diagonal P, Q
+        sq_dv, sq_r = sq @ dv, sq @ r
+        q_b = np.einsum("ij,ij->i", p_b, ki)  # diag(K⁻¹ D K⁻¹)
         tr_pb_pb = float(np.einsum("ij,ji->", p_b, p_b))
         d2 = d * (s - 2.0)  # ∂²K/∂(log ℓ)²
-        # traces tr(K⁻¹K_j K⁻¹K_k), with K⁻¹K_a = I − dv K⁻¹ and K⁻¹K_c = σn² K⁻¹
+        # traces tr(K⁻¹K_j K⁻¹K_k), with K⁻¹K_a = I − K⁻¹Dv and K⁻¹K_c = σn² K⁻¹R
         t = np.zeros((3, 3))
-        t[0, 0] = n - 2.0 * dv * tr_inv + dv * dv * fro2
-        t[0, 1] = tr_inv_d - dv * tr_ki_pb
-        t[0, 2] = sn2 * (tr_inv - dv * fro2)
+        t[0, 0] = n - 2.0 * tr_d + float(dv @ sq_dv)
+        t[0, 1] = tr_inv_d - float(dv @ q_b)
+        t[0, 2] = sn2 * (tr_r - float(r @ sq_dv))
         t[1, 1] = tr_pb_pb
-        t[1, 2] = sn2 * tr_ki_pb
-        t[2, 2] = sn2 * sn2 * fro2
-        # αᵀ K_j K⁻¹ K_k α = u_jᵀ K⁻¹ u_k with u_a = y − dv α, u_b = D α, u_c = σn² α
-        u = np.stack([y - dv * alpha, d_alpha, sn2 * alpha], axis=1)  # (n, 3)
+        t[1, 2] = sn2 * float(r @ q_b)
+        t[2, 2] = sn2 * sn2 * float(r @ sq_r)
+        # αᵀ K_j K⁻¹ K_k α = u_jᵀ K⁻¹ u_k with u_a = y − Dv α, u_b = D α, u_c = σn² R α
+        u = np.stack([y - dv * alpha, d_alpha, sn2 * r * alpha], axis=1)  # (n, 3)
         quad = u.T @ (ki @ u)
         # ½ αᵀK_jkα − ½ tr(K⁻¹K_jk), non-zero for (a,a), (a,b), (b,b), (c,c)
         second = np.zeros((3, 3))
-        second[0, 0] = 0.5 * (ya - dv * aa) - 0.5 * (n - dv * tr_inv)
+        second[0, 0] = 0.5 * (ya - aa_d) - 0.5 * (n - tr_d)
         second[0, 1] = 0.5 * float(alpha @ d_alpha) - 0.5 * tr_inv_d
         second[1, 1] = 0.5 * float(alpha @ (d2 @ alpha)) - 0.5 * float(np.vdot(ki, d2))
-        second[2, 2] = 0.5 * sn2 * aa - 0.5 * sn2 * tr_inv
+        second[2, 2] = 0.5 * sn2 * aa_r - 0.5 * sn2 * tr_r
         upper = -quad + 0.5 * t + second
         hess = np.triu(upper) + np.triu(upper, 1).T
         return lml, grad, hess

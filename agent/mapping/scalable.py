@@ -37,6 +37,8 @@ class GPPosterior(Protocol):
     @property
     def y(self) -> np.ndarray: ...
     @property
+    def noise_scale(self) -> np.ndarray: ...
+    @property
     def hyper(self) -> Hyperparameters: ...
     @property
     def grid_mean(self) -> np.ndarray: ...
@@ -97,12 +99,12 @@ class ScalableGP:
         if isinstance(impl, SparseGPMap):
             return impl.refit(hyper, inducing_unit=z)
         return SparseGPMap.fit(impl.grid_unit, hyper, z, impl.X_unit, impl.y,
-                               jitter=impl.jitter, grid_dtype=p.grid_dtype)
+                               jitter=impl.jitter, grid_dtype=p.grid_dtype, noise_scale=impl.noise_scale)
 
     # -- updates ------------------------------------------------------------------------------
-    def add(self, X_unit: np.ndarray, y: np.ndarray) -> "ScalableGP":
+    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> "ScalableGP":
         """The map after more observations (see ``GPMap.add``)."""
-        impl = self._impl.add(X_unit, y)
+        impl = self._impl.add(X_unit, y, noise_scale)
         p = self._policy
         if (isinstance(impl, GPMap) and p.sparse_above is not None
                 and impl.n > 2 * p.sparse_above):
@@ -117,7 +119,7 @@ class ScalableGP:
         if isinstance(impl, GPMap):
             return ScalableGP(impl.refit(hyper), p)
         exact = GPMap.create(impl.grid_unit, hyper, jitter=impl.jitter, grid_dtype=p.grid_dtype)
-        return ScalableGP(exact.add(impl.X_unit, impl.y) if impl.n else exact, p)
+        return ScalableGP(exact.add(impl.X_unit, impl.y, impl.noise_scale) if impl.n else exact, p)
 
     # -- state and queries (delegated) --------------------------------------------------------
     @property
@@ -144,6 +146,11 @@ class ScalableGP:
     @property
     def y(self) -> np.ndarray:
         return self._impl.y
+
+    @property
+    def noise_scale(self) -> np.ndarray:
+        """Each observation's noise scale (its noise variance is ``σn² · r``)."""
+        return self._impl.noise_scale
 
     @property
     def hyper(self) -> Hyperparameters:
@@ -214,4 +221,4 @@ def rebase(refitted: ScalableGP, current: ScalableGP) -> ScalableGP:
                            f"of the current map's {current.n}")
     if current.n == n:
         return refitted
-    return refitted.add(current.X_unit[n:], current.y[n:])
+    return refitted.add(current.X_unit[n:], current.y[n:], current.noise_scale[n:])

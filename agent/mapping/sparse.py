@@ -2,9 +2,10 @@
 
 The approximation is Titsias' variational free energy (VFE) posterior with ``m`` inducing points
 ``Z`` (for given hyperparameters its predictive equals the projected-process/DTC one). In the
-whitened form, with ``Lu Luᵀ = K(Z, Z) + ε_u I``, ``σ² = σn² + ε`` and ``a_i = Lu⁻¹ k_Z(x_i)/σ``:
+whitened form, with ``Lu Luᵀ = K(Z, Z) + ε_u I``, ``σ_i² = σn² r_i + ε`` (``r_i`` the
+observation's noise scale) and ``a_i = Lu⁻¹ k_Z(x_i)/σ_i``:
 
-    B = I + Σ_i a_i a_iᵀ,   S = B⁻¹,   u = Σ_i a_i y_i / σ,   c = S u
+    B = I + Σ_i a_i a_iᵀ,   S = B⁻¹,   u = Σ_i a_i y_i / σ_i,   c = S u
     W = Lu⁻¹ K(Z, G)   (m × M, fixed per refit)
     mean(G) = Wᵀ c,    var(G) = σf² − Σ_rows W² + Σ_rows (B^{-½} W)²
 
@@ -38,6 +39,7 @@ from agent.mapping.gp import (
     _points,
     _read_only,
     _trsm_rows,
+    noise_scales,
     rows_times,
     whitened_grid,
 )
@@ -98,11 +100,12 @@ def lattice_inducing(
 class _Rows:
     """Append-only storage of a chain of sparse maps: points, and ``H`` rows since the refit."""
 
-    __slots__ = ("x", "y", "h", "n0", "n_used", "_lock")
+    __slots__ = ("x", "y", "r", "h", "n0", "n_used", "_lock")
 
     def __init__(self, capacity: int, m: int, n0: int) -> None:
         self.x = np.zeros((capacity, 2))
         self.y = np.zeros(capacity)
+        self.r = np.ones(capacity)
         self.h = np.zeros((max(capacity - n0, 1), m))  # row i − n0 holds H of point i >= n0
         self.n0 = n0
         self.n_used = 0
@@ -117,7 +120,7 @@ class _Rows:
 
     def copy_rows(self, n: int, capacity: int) -> "_Rows":
         new = _Rows(capacity, self.h.shape[1], self.n0)
-        new.x[:n], new.y[:n] = self.x[:n], self.y[:n]
+        new.x[:n], new.y[:n], new.r[:n] = self.x[:n], self.y[:n], self.r[:n]
         new.h[: n - self.n0] = self.h[: n - self.n0]
         new.n_used = n
         return new
@@ -126,7 +129,7 @@ class _Rows:
 class _Basis:
     """What a refit fixes: inducing points, ``Lu``, ``W`` and the residual prior variance."""
 
-    __slots__ = ("grid", "z", "hyper", "lu", "w", "resid", "sigma")
+    __slots__ = ("grid", "z", "hyper", "lu", "w", "resid", "jitter")
 
     def __init__(self, grid: np.ndarray, z: np.ndarray, hyper: Hyperparameters, jitter: float,
                  dtype: type) -> None:
@@ -145,18 +148,22 @@ class _Basis:
             raise GPNumericalError(f"Cholesky of K(Z, Z) failed for m = {m} inducing points")
         self.grid, self.z, self.hyper = grid, z, hyper
         self.lu = np.ascontiguousarray(lu)
-        self.sigma = math.sqrt(hyper.noise_var + jitter)
+        self.jitter = jitter
         self.w = np.empty((m, big_m), dtype=dtype)
         sumsq, _ = whitened_grid(self.lu, z, grid, sf2, ell, self.w)
         self.resid = np.maximum(sf2 - sumsq, 0.0)
 
-    def whiten(self, x: np.ndarray) -> np.ndarray:
-        """``a = Lu⁻¹ K(Z, x) / σ`` (m, k)."""
+    def sigma(self, r: np.ndarray) -> np.ndarray:
+        """Each observation's noise std ``sqrt(σn²·r + ε)`` for noise scales ``r (k,)``."""
+        return np.sqrt(self.hyper.noise_var * r + self.jitter)
+
+    def whiten(self, x: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """``a = Lu⁻¹ K(Z, x) / σ`` (m, k), column j divided by ``sigma[j]``."""
         a = matern32_np(self.z, x, self.hyper.signal_var, self.hyper.lengthscale)
         if a.shape[1] == 1:  # a triangular matrix-vector solve: 3x faster than dtrsm here
             # lu.T is Lᵀ in Fortran order: solve (Lᵀ)ᵀ v = L v = k
-            return blas.dtrsv(self.lu.T, a[:, 0], lower=0, trans=1)[:, None] / self.sigma
-        return _trsm_rows(self.lu, a) / self.sigma
+            return blas.dtrsv(self.lu.T, a[:, 0], lower=0, trans=1)[:, None] / sigma
+        return _trsm_rows(self.lu, a) / sigma
 
 
 class SparseGPMap:
@@ -185,8 +192,9 @@ class SparseGPMap:
     @classmethod
     def fit(cls, grid_unit: np.ndarray, hyper: Hyperparameters, inducing_unit: np.ndarray,
             X_unit: np.ndarray, y: np.ndarray, *, jitter: float = DEFAULT_JITTER,
-            grid_dtype: type = np.float32) -> "SparseGPMap":
-        """The posterior of observations ``X_unit (n, 2)``, ``y (n,)``, factorised from scratch."""
+            grid_dtype: type = np.float32, noise_scale: np.ndarray | None = None) -> "SparseGPMap":
+        """The posterior of observations ``X_unit (n, 2)``, ``y (n,)`` (noise variances
+        ``σn² · noise_scale``, default 1), factorised from scratch."""
         grid = _read_only(_points("grid_unit", grid_unit).copy())
         if grid.shape[0] == 0:
             raise GPInputError("expected at least one grid point, got grid_unit of shape (0, 2)")
@@ -198,23 +206,25 @@ class SparseGPMap:
         yv = np.asarray(y, dtype=np.float64).reshape(-1).copy()
         if yv.shape != (x.shape[0],) or not np.all(np.isfinite(yv)):
             raise GPInputError(f"expected finite y of shape ({x.shape[0]},), got {np.shape(y)}")
-        return cls._factorised(grid, _points("inducing_unit", inducing_unit).copy(), x, yv,
+        r = noise_scales(noise_scale, x.shape[0]).copy()
+        return cls._factorised(grid, _points("inducing_unit", inducing_unit).copy(), x, yv, r,
                                hyper, float(jitter), grid_dtype)
 
     @classmethod
-    def _factorised(cls, grid: np.ndarray, z: np.ndarray, x: np.ndarray, y: np.ndarray,
+    def _factorised(cls, grid: np.ndarray, z: np.ndarray, x: np.ndarray, y: np.ndarray, r: np.ndarray,
                     hyper: Hyperparameters, jitter: float, dtype: type) -> "SparseGPMap":
         if z.shape[0] == 0:
             raise GPInputError("expected at least one inducing point, got shape (0, 2)")
         basis = _Basis(grid, z, hyper, jitter, dtype)
         n, m = x.shape[0], z.shape[0]
         rows = _Rows(max(_MIN_CAPACITY, n + max(64, n // 2)), m, n)
-        rows.x[:n], rows.y[:n], rows.n_used = x, y, n
+        rows.x[:n], rows.y[:n], rows.r[:n], rows.n_used = x, y, r, n
         lb = None
         if n == 0:
             s_r, u = np.eye(m), np.zeros(m)
         else:
-            a = basis.whiten(x)  # (m, n)
+            sigma = basis.sigma(r)
+            a = basis.whiten(x, sigma)  # (m, n)
             b = a @ a.T
             b[np.diag_indices(m)] += 1.0  # B = I + A Aᵀ: eigenvalues >= 1, always factorisable
             lb, info = lapack.dpotrf(b, lower=1, clean=1)
@@ -222,7 +232,7 @@ class SparseGPMap:
             if info != 0 or info_inv != 0:
                 raise GPNumericalError(f"factorising I + A Aᵀ failed (m = {m}, n = {n})")
             s_r = np.tril(s_r) + np.tril(s_r, -1).T
-            u = a @ y / basis.sigma
+            u = a @ (y / sigma)
         c = s_r @ u
         mean, var = np.empty(grid.shape[0]), np.empty(grid.shape[0])
         for c0 in range(0, grid.shape[0], _GRID_CHUNK):
@@ -248,6 +258,10 @@ class SparseGPMap:
     @property
     def y(self) -> np.ndarray:
         return _read_only(self._rows.y[: self._n])
+
+    @property
+    def noise_scale(self) -> np.ndarray:
+        return _read_only(self._rows.r[: self._n])
 
     @property
     def hyper(self) -> Hyperparameters:
@@ -296,8 +310,9 @@ class SparseGPMap:
         return out
 
     # -- updates ------------------------------------------------------------------------------
-    def add(self, X_unit: np.ndarray, y: np.ndarray) -> "SparseGPMap":
-        """The posterior after ``k`` more observations ``X_unit (k, 2)``, ``y (k,)``."""
+    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> "SparseGPMap":
+        """The posterior after ``k`` more observations ``X_unit (k, 2)``, ``y (k,)`` of noise
+        variance ``σn² · noise_scale`` (default 1)."""
         x_new = _points("X_unit", X_unit)
         y_new = np.asarray(y, dtype=np.float64).reshape(-1)
         k = x_new.shape[0]
@@ -306,21 +321,23 @@ class SparseGPMap:
         if not np.all(np.isfinite(y_new)):
             bad = int((~np.isfinite(y_new)).sum())
             raise GPInputError(f"expected finite y, found {bad} non-finite values")
+        r_new = noise_scales(noise_scale, k)
         if k == 0:
             return self
         basis, n, rows = self._basis, self._n, self._rows
         m = basis.z.shape[0]
         if n > rows.n0 and n - rows.n0 + k > m // 16:  # fold the low-rank rows into S_r first
-            return self._folded().add(x_new, y_new)
-        a = basis.whiten(x_new)  # (m, k)
+            return self._folded().add(x_new, y_new, r_new)
+        sigma = basis.sigma(r_new)
+        a = basis.whiten(x_new, sigma)  # (m, k)
         g = self._s_times(a)  # S a, one pass over S_r
         c_mat = a.T @ g
         c_mat[np.diag_indices(k)] += 1.0
         r = np.linalg.cholesky(0.5 * (c_mat + c_mat.T))  # R Rᵀ = I + aᵀ S a
         h = solve_triangular(r, g.T, lower=True, check_finite=False)  # (k, m): S a = hᵀ Rᵀ
-        u_new = self._u + a @ y_new / basis.sigma
+        u_new = self._u + a @ (y_new / sigma)
         # c' = S' u' = c + S a y/σ − hᵀ h u' = c + hᵀ γ, so the mean moves along the same rows
-        gamma = r.T @ y_new / basis.sigma - h @ u_new
+        gamma = r.T @ (y_new / sigma) - h @ u_new
         c_new = self._c + h.T @ gamma
         hw = rows_times(h, basis.w)  # (k, M)
         mean = self._mean + gamma @ hw
@@ -329,7 +346,7 @@ class SparseGPMap:
         if not rows.claim(n, k):
             target = rows.copy_rows(n, max(2 * rows.x.shape[0], n + k))
             target.n_used = n + k
-        target.x[n : n + k], target.y[n : n + k] = x_new, y_new
+        target.x[n : n + k], target.y[n : n + k], target.r[n : n + k] = x_new, y_new, r_new
         target.h[n - target.n0 : n - target.n0 + k] = h
         return SparseGPMap(basis, self._jitter, target, n + k, self._s_r, u_new, c_new, mean,
                            var, self._dtype)
@@ -339,7 +356,7 @@ class SparseGPMap:
         n, hs = self._n, self._hs()
         s_r = self._s_r - hs.T @ hs
         rows = _Rows(max(_MIN_CAPACITY, n + max(64, n // 2)), self._basis.z.shape[0], n)
-        rows.x[:n], rows.y[:n], rows.n_used = self._rows.x[:n], self._rows.y[:n], n
+        rows.x[:n], rows.y[:n], rows.r[:n], rows.n_used = self._rows.x[:n], self._rows.y[:n], self._rows.r[:n], n
         return SparseGPMap(self._basis, self._jitter, rows, n, s_r, self._u, self._c,
                            self._mean, self._var, self._dtype)
 
@@ -349,7 +366,8 @@ class SparseGPMap:
         z = self._basis.z if inducing_unit is None else _points("inducing_unit", inducing_unit)
         n = self._n
         return SparseGPMap._factorised(self._basis.grid, z.copy(), self._rows.x[:n].copy(),
-                                       self._rows.y[:n].copy(), hyper, self._jitter, self._dtype)
+                                       self._rows.y[:n].copy(), self._rows.r[:n].copy(), hyper,
+                                       self._jitter, self._dtype)
 
     # -- queries ------------------------------------------------------------------------------
     def _whitened_query(self, q: np.ndarray) -> np.ndarray:

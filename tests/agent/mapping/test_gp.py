@@ -127,6 +127,38 @@ def test_refit_matches_reference_with_new_hyperparameters(data):
     assert_matches(grown, np.vstack([x, x[:3] + 0.01]), np.concatenate([y, y[:3]]), h=new)
 
 
+def test_per_observation_noise_in_adds_refits_and_fallbacks(data):
+    """Noise scales r give the posterior of K + σn² diag(r) + εI, through incremental adds,
+    a refit, a re-factorisation and copied buffers; a noisier frame moves the map less."""
+    grid, x, y = data
+    r = np.where(np.arange(30) % 3 == 0, 9.0, 1.0)
+
+    def ref(xs, ys, rs, h=HYPER):
+        k = kernel_ref(xs, xs, h) + np.diag(h.noise_var * rs + JITTER)
+        kq = kernel_ref(xs, grid, h)
+        return kq.T @ np.linalg.solve(k, ys), np.diag(kernel_ref(grid, grid, h) - kq.T @ np.linalg.solve(k, kq))
+
+    gp = GPMap.create(grid, HYPER)
+    for lo, hi in [(0, 1), (1, 8), (8, 30)]:
+        gp = gp.add(x[lo:hi], y[lo:hi], r[lo:hi])
+        mean, var = ref(x[:hi], y[:hi], r[:hi])
+        np.testing.assert_allclose(gp.grid_mean, mean, atol=1e-9)
+        np.testing.assert_allclose(gp.grid_var, var, atol=1e-9)
+    np.testing.assert_array_equal(gp.noise_scale, r)
+    new = Hyperparameters(signal_var=1.4, lengthscale=0.05, noise_var=0.01)
+    mean, var = ref(x, y, r, new)
+    np.testing.assert_allclose(gp.refit(new).grid_mean, mean, atol=1e-9)
+    np.testing.assert_allclose(gp.refit(new).grid_var, var, atol=1e-9)
+    # one observation alone: a noisier frame leaves more variance where it was taken
+    quiet = GPMap.create(grid, HYPER).add(x[:1], y[:1])
+    noisy = GPMap.create(grid, HYPER).add(x[:1], y[:1], np.array([9.0]))
+    assert np.all(noisy.grid_var >= quiet.grid_var - 1e-12) and noisy.grid_var.sum() > quiet.grid_var.sum()
+    with pytest.raises(GPInputError, match="noise_scale"):
+        gp.add(x[:2], y[:2], np.array([1.0, 0.0]))
+    with pytest.raises(GPInputError, match="noise_scale"):
+        gp.add(x[:2], y[:2], np.ones(3))
+
+
 def test_capacity_growth_keeps_the_posterior(data):
     grid, x, y = data
     rng = np.random.default_rng(4)

@@ -100,6 +100,35 @@ def test_numpy_objective_equals_jax_autodiff(small):
     assert value == -np.inf and np.all(grad == 0) and np.all(hess == 0)
 
 
+def test_per_observation_noise_matches_scipy_and_jax_autodiff(small):
+    """With noise scales r (noise variance σn²·r_i), the closed-form density, gradient and
+    Hessian match jax autodiff, and the value matches scipy with that diagonal."""
+    x, y = small
+    r = np.linspace(1.0, 9.0, len(y))
+    xp, yp, mask = pad_points(x, y, 32)
+    r_pad = np.ones(32)
+    r_pad[: len(y)] = r
+    density = LogDensity(x, y, jitter=JITTER, noise_scale=r)
+    for theta in (np.log([0.6, 0.09, 0.04]), np.log([2.0, 0.03, 0.2])):
+        t = jnp.asarray(theta)
+        value, grad = jax.value_and_grad(log_density_log_params)(t, xp, yp, mask, JITTER, r_pad)
+        hess = jax.hessian(log_density_log_params)(t, xp, yp, mask, JITTER, r_pad)
+        nvalue, ngrad, nhess = density.evaluate(theta, hessian=True)
+        assert nvalue == pytest.approx(float(value), rel=1e-11)
+        np.testing.assert_allclose(ngrad, np.asarray(grad), rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(nhess, np.asarray(hess), rtol=1e-7, atol=1e-8)
+        h = Hyperparameters.from_log_array(theta)
+        k = matern32_np(x, x, h.signal_var, h.lengthscale) + np.diag(h.noise_var * r + JITTER)
+        ref = stats.multivariate_normal(mean=np.zeros(len(x)), cov=k).logpdf(y)
+        prior = log_posterior_ref(x[:0], y[:0], h)
+        assert log_posterior(x, y, h, noise_scale=r) == pytest.approx(ref + prior, rel=1e-10)
+    # noisier observations pull the fitted noise variance down: σn² is the scale of the quietest
+    quiet = fit_map(x, y)
+    assert fit_map(x, y, noise_scale=4.0 * np.ones(len(y))).noise_var < quiet.noise_var
+    assert fit_map(x, y, noise_scale=r, backend="jax").noise_var == pytest.approx(
+        fit_map(x, y, noise_scale=r).noise_var, rel=1e-3)
+
+
 def test_no_data_gives_the_prior_median():
     h = fit_map(np.zeros((0, 2)), np.zeros(0), init=Hyperparameters(2.0, 0.2, 0.1))
     assert h == Hyperparameters.prior_median()

@@ -104,6 +104,38 @@ def test_incremental_sparse_posterior_matches_vfe_reference(small):
         refit.grid_mean[0] = 1.0
 
 
+def test_sparse_per_observation_noise_matches_vfe_reference(small):
+    """Noise scales r: the VFE posterior with σ_i² = σn² r_i + ε, incrementally (with a fold
+    past m/16 rows) and after a refit; the exact/sparse switch carries the scales along."""
+    grid, z, x, y = small
+    r = np.where(np.arange(60) % 2 == 0, 4.0, 1.0)
+
+    def ref(xs, ys, rs, h=HYPER):
+        s2 = h.noise_var * rs + JITTER
+        k = lambda a, b: matern32_np(a, b, h.signal_var, h.lengthscale)  # noqa: E731
+        kuu = k(z, z) + 1e-6 * h.signal_var * np.eye(len(z))
+        kuf, kqu = k(z, xs), k(grid, z)
+        sigma = np.linalg.inv(kuu + (kuf / s2) @ kuf.T)
+        mean = kqu @ sigma @ kuf @ (ys / s2)
+        cov = k(grid, grid) - kqu @ np.linalg.solve(kuu, kqu.T) + kqu @ sigma @ kqu.T
+        return mean, np.diag(cov)
+
+    sp = SparseGPMap.create(grid, HYPER, z, grid_dtype=np.float64)
+    for lo, hi in [(0, 1), (1, 30), (30, 60)]:
+        sp = sp.add(x[lo:hi], y[lo:hi], r[lo:hi])
+        mean, var = ref(x[:hi], y[:hi], r[:hi])
+        np.testing.assert_allclose(sp.grid_mean, mean, atol=1e-9)
+        np.testing.assert_allclose(sp.grid_var, var, atol=1e-9)
+    new = Hyperparameters(0.5, 0.1, 0.05)
+    np.testing.assert_allclose(sp.refit(new).grid_mean, ref(x, y, r, new)[0], atol=1e-9)
+    np.testing.assert_array_equal(sp.refit(new).noise_scale, r)
+    gp = make_gp(grid, HYPER, sparse_above=20, grid_shape=(12, 12), grid_dtype=np.float64)
+    gp = gp.add(x[:45], y[:45], r[:45])
+    assert gp.is_sparse
+    np.testing.assert_array_equal(gp.noise_scale, r[:45])
+    np.testing.assert_allclose(gp.grid_mean, ref(x[:45], y[:45], r[:45])[0], atol=1e-6)
+
+
 def test_branching_and_float32_storage(small):
     grid, z, x, y = small
     base = SparseGPMap.create(grid, HYPER, z, grid_dtype=np.float64).add(x[:20], y[:20])
