@@ -122,8 +122,14 @@ class FieldConfig(_Section):
 
 
 class VehicleConfig(_Section):
+    """``alt_m`` is the take-off altitude and, unless ``altitudes_m`` lists more, the only one;
+    with ``altitudes_m`` the planner picks each waypoint's altitude from that list (``alt_m``
+    must be one of them). Climbs and descents take ``climb_m_s``."""
+
     alt_m: PositiveFloat = 7.0
+    altitudes_m: list[PositiveFloat] | None = None  # None: [alt_m]
     speed_m_s: PositiveFloat = 2.0
+    climb_m_s: PositiveFloat = 1.0
     start_m: tuple[float, float] | None = None  # None: the centre of the field mask
 
     @field_validator("alt_m")
@@ -133,11 +139,54 @@ class VehicleConfig(_Section):
             raise ValueError(f"must be at most 120 m, got {v}")
         return v
 
+    @field_validator("altitudes_m")
+    @classmethod
+    def _altitudes(cls, v: list[float] | None) -> list[float] | None:
+        if v is None:
+            return v
+        if not v:
+            raise ValueError("expected at least one altitude, got an empty list (leave it out for [alt_m])")
+        if len(set(v)) != len(v):
+            raise ValueError(f"expected distinct altitudes, got {v}")
+        if max(v) > 120.0:
+            raise ValueError(f"every altitude must be at most 120 m, got {max(v)}")
+        return sorted(v)
+
+    @model_validator(mode="after")
+    def _takeoff_is_a_level(self) -> "VehicleConfig":
+        if self.altitudes_m is not None and self.alt_m not in self.altitudes_m:
+            raise ValueError(f"alt_m {self.alt_m} m (the take-off altitude) must be one of altitudes_m {self.altitudes_m}")
+        return self
+
+    @property
+    def levels_m(self) -> tuple[float, ...]:
+        """The altitudes the vehicle may fly at, lowest first."""
+        return tuple(self.altitudes_m) if self.altitudes_m is not None else (self.alt_m,)
+
+    @property
+    def inspect_alt_m(self) -> float:
+        """The lowest altitude: the frames that see the most detail (the planner's tile size)."""
+        return self.levels_m[0]
+
+
+class NoiseModelConfig(_Section):
+    """How a frame's noise grows with altitude h, as a scale r(h) on the GP's σn² (r = 1 at
+    ``ref_alt_m``): ``linear``, r = 1 + slope·(h/h₀ − 1); ``saturating`` (Popović et al.),
+    r = (1 − e^{−b·h}) / (1 − e^{−b·h₀}) with b = ``rate_per_m``."""
+
+    kind: Literal["linear", "saturating"] = "linear"
+    ref_alt_m: PositiveFloat = 7.0
+    slope: Annotated[float, Field(ge=0, le=100)] = 1.0
+    rate_per_m: Annotated[float, Field(gt=0, le=10)] = 0.05
+
 
 class CameraConfig(_Section):
     fov_deg: float = 33.0
-    resolution_px: Annotated[int, Field(ge=8, le=8192)] | None = None  # None: one pixel per GSD
+    # None: one pixel per ground-truth pixel at the lowest altitude; higher frames have as many
+    # pixels over more ground, so their ground sample distance grows with the altitude
+    resolution_px: Annotated[int, Field(ge=8, le=8192)] | None = None
     cells_per_side: Annotated[int, Field(ge=1, le=64)] = 1
+    noise_model: NoiseModelConfig = NoiseModelConfig()
 
     @field_validator("fov_deg")
     @classmethod
@@ -214,6 +263,9 @@ class WeedObjectiveConfig(_Section):
     kappa: Annotated[float, Field(ge=0, le=100)] = 0.3
     floor: Annotated[float, Field(ge=0, le=100)] = 0.01
     frame_s: Annotated[float, Field(gt=0, le=600)] = 0.5
+    # a frame from above detection altitude gains survey_weight·A·(κ·σ + β) on ground no frame
+    # has seen (it finds no weed, it tells the inspection where to look)
+    survey_weight: Annotated[float, Field(ge=0, le=100)] = 1.0
 
 
 class PlannerConfig(_Section):
@@ -234,6 +286,9 @@ class PlannerConfig(_Section):
 
 class MetricsConfig(_Section):
     rmse_points: Annotated[int, Field(ge=10, le=1_000_000)] = 5000
+    # weed coverage counts a weed pixel once a frame from at or below this altitude has seen it
+    # (higher frames inform the map but find no weed); None: the mission's lowest altitude
+    detect_alt_m: PositiveFloat | None = None
 
 
 class OriginConfig(_Section):
@@ -331,13 +386,39 @@ class MissionConfig(_Section):
 
     @model_validator(mode="after")
     def _altitude_within_failsafe_limits(self) -> "MissionConfig":
-        f, alt = self.failsafe, self.vehicle.alt_m
-        if not f.min_alt_m <= alt <= f.max_alt_m:
+        f = self.failsafe
+        key = "vehicle.alt_m" if self.vehicle.altitudes_m is None else "vehicle.altitudes_m"
+        for alt in self.vehicle.levels_m:
+            if not f.min_alt_m <= alt <= f.max_alt_m:
+                raise ValueError(
+                    f"{key}: {alt} m is outside failsafe altitude limits [{f.min_alt_m}, {f.max_alt_m}] m: "
+                    "every waypoint there would be refused"
+                )
+        if len(self.vehicle.levels_m) > 1 and self.planner.kind == "ipp" and self.planner.objective != "weed":
             raise ValueError(
-                f"vehicle.alt_m {alt} m is outside failsafe altitude limits [{f.min_alt_m}, {f.max_alt_m}] m: "
-                "every waypoint would be refused"
+                f"vehicle.altitudes_m {list(self.vehicle.levels_m)}: planner.objective '{self.planner.objective}' "
+                "plans at one altitude; choose altitudes with planner.objective 'weed', or give one altitude"
             )
+        detect = self.metrics.detect_alt_m
+        if detect is not None and detect < self.vehicle.inspect_alt_m:
+            raise ValueError(
+                f"metrics.detect_alt_m {detect} m is below the lowest altitude {self.vehicle.inspect_alt_m} m: "
+                "no frame would find weed"
+            )
+        noise = self.camera.noise_model
+        if noise.kind == "linear":
+            for alt in self.vehicle.levels_m:
+                if 1.0 + noise.slope * (alt / noise.ref_alt_m - 1.0) <= 0:
+                    raise ValueError(
+                        f"camera.noise_model: slope {noise.slope} gives a noise scale <= 0 at {alt} m "
+                        f"(r = 1 + slope·(h/{noise.ref_alt_m} − 1)); use a smaller slope or a lower ref_alt_m"
+                    )
         return self
+
+    @property
+    def detect_alt_m(self) -> float:
+        """The highest altitude whose frames find weed (``metrics.detect_alt_m`` or the lowest level)."""
+        return self.metrics.detect_alt_m if self.metrics.detect_alt_m is not None else self.vehicle.inspect_alt_m
 
     def to_yaml(self) -> str:
         """The mission as resolved: every key, defaults included, paths absolute."""

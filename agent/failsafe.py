@@ -142,13 +142,15 @@ class Commander:
 
     def __init__(
         self, autopilot: Autopilot, *, fence: Geofence, policy: FailsafePolicy, alt_m: float, speed_m_s: float,
-        journal: Journal | None = None, on_event: Callable[[MissionEvent], None] | None = None,
+        climb_m_s: float = 1.0, journal: Journal | None = None, on_event: Callable[[MissionEvent], None] | None = None,
     ) -> None:
         self.autopilot = autopilot
         self.fence = fence
         self.policy = policy
-        self.alt_m = alt_m
+        self.alt_m = alt_m  # the take-off altitude, and the waypoints' until one says otherwise
         self.speed_m_s = speed_m_s
+        self.climb_m_s = climb_m_s
+        self._leg_alt_m = alt_m
         self.journal = journal
         self.on_event = on_event
         self.events: list[MissionEvent] = []
@@ -203,19 +205,24 @@ class Commander:
         return t_ground
 
     async def goto(
-        self, target_m: tuple[float, float], *, budget_left_s: Callable[[float], float],
+        self, target_m: tuple[float, float], *, budget_left_s: Callable[[float], float], alt_m: float | None = None,
         in_passing: Callable[[VehicleState], Awaitable[None]] | None = None,
     ) -> Leg:
-        """Command one waypoint, the only place waypoints are sent from: the geofence check just
-        before sending, then the flight, riding out a lost link or a pilot in charge by the policy
-        (``MissionOver`` when it says to end; ``in_passing`` sees the vehicle meanwhile)."""
-        why = self.fence.violation(target_m[0], target_m[1], self.alt_m)
+        """Command one waypoint (at ``alt_m`` above home, None: the last one flown), the only place
+        waypoints are sent from: the geofence check just before sending, then the flight, riding
+        out a lost link or a pilot in charge by the policy (``MissionOver`` when it says to end;
+        ``in_passing`` sees the vehicle meanwhile)."""
+        alt = self._leg_alt_m if alt_m is None else float(alt_m)
+        why = self.fence.violation(target_m[0], target_m[1], alt)
         if why is None:
             start = await self.position()
             t0 = await self.now_s()
             note = None
+            climb_s = abs(alt - self._leg_alt_m) / self.climb_m_s
             try:
-                await self._fly_to(target_m, LEG_SLACK * math.dist(start, target_m) / self.speed_m_s + LEG_MARGIN_S)
+                await self._fly_to(target_m, alt,
+                                   LEG_SLACK * (math.dist(start, target_m) / self.speed_m_s + climb_s) + LEG_MARGIN_S)
+                self._leg_alt_m = alt
             except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
                 why = str(exc)
             except (LinkLostError, PilotOverrideError) as exc:
@@ -230,14 +237,14 @@ class Commander:
         await self.event("waypoint blocked", f"not sent: {why}", waypoint_m=list(target_m))
         return Leg(0.0, 0.0, moved=False, arrived=False, note="waypoint blocked", blocked=why)
 
-    async def _fly_to(self, target_m: tuple[float, float], leg_limit_s: float) -> None:
+    async def _fly_to(self, target_m: tuple[float, float], alt_m: float, leg_limit_s: float) -> None:
         """The backend's goto, bounded on the vehicle clock: not there after ``leg_limit_s``
         vehicle seconds (a target the autopilot dropped), the waypoint is sent once more, then
         it is an ``AutopilotError``. The backend's own errors pass through."""
         wall_limit_s = COMMAND_TIMEOUT_S + leg_limit_s
         for attempt in range(2):
             t0 = await self.now_s()
-            flying = asyncio.create_task(self.autopilot.goto(target_m[0], target_m[1], self.alt_m))
+            flying = asyncio.create_task(self.autopilot.goto(target_m[0], target_m[1], alt_m))
             try:
                 async with asyncio.timeout(wall_limit_s):
                     while not flying.done():

@@ -30,6 +30,7 @@ import numpy as np
 from agent.area import MissionArea
 from agent.autopilot.base import Autopilot, VehicleState
 from agent.camera.frame import Camera, Footprint, Frame, FrameError, footprint_side_m
+from agent.camera.noise import NoiseModel
 from agent.camera.segmentation import validate_frame
 from agent.config import ConfigError, MissionConfig
 from agent.failsafe import (
@@ -181,6 +182,16 @@ def baseline_source(mission: MissionConfig, area: MissionArea, truth: GroundTrut
     raise ValueError(f"planner.kind {kind!r} is not a baseline (one of {', '.join(BASELINES)})")
 
 
+def samples_per_side(mission: MissionConfig, footprint: Footprint) -> int:
+    """Samples per side of a frame: ``camera.cells_per_side`` at the lowest altitude, and as many
+    more as a higher footprint is wider (a frame from 3× as high gives 3× as many a side), so that
+    every sample stands for about as much ground whatever the altitude."""
+    k = mission.camera.cells_per_side
+    if footprint.alt_m is None or len(mission.vehicle.levels_m) == 1:
+        return k
+    return k * max(1, round(footprint.alt_m / mission.vehicle.inspect_alt_m))
+
+
 class _BackgroundRefit:
     """Hyperparameter refits in a worker thread while the loop flies on with the last ones.
 
@@ -239,16 +250,20 @@ class Mission:
             autopilot,
             fence=fence if fence is not None else mission_fence(mission, area),
             policy=failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe),
-            alt_m=mission.vehicle.alt_m, speed_m_s=mission.vehicle.speed_m_s, journal=journal, on_event=on_event,
+            alt_m=mission.vehicle.alt_m, speed_m_s=mission.vehicle.speed_m_s, climb_m_s=mission.vehicle.climb_m_s,
+            journal=journal, on_event=on_event,
         )
         self.state = MapState.initial(area, mission)
-        self.tally = CoverageTally(truth) if truth is not None else None
+        self.tally = CoverageTally(truth, detect_alt_m=mission.detect_alt_m) if truth is not None else None
+        n = mission.camera.noise_model
+        self.noise = NoiseModel(kind=n.kind, ref_alt_m=n.ref_alt_m, slope=n.slope, rate_per_m=n.rate_per_m)
+        self.alt_m = mission.vehicle.alt_m  # the altitude of the last waypoint commanded
         self.steps: list[StepMetrics] = []
         self.trajectory: list[tuple[float, float]] = []
         self.partition: Partition | None = None
         self.refitter: _BackgroundRefit | None = None
         self.distance_m = 0.0
-        self.footprint_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
+        self.footprint_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
         self._last_frame_xy: tuple[float, float] | None = None
         self.waypoints = baseline_source(mission, area, truth) if mission.planner.kind in BASELINES else None
         self._source_s = 0.0  # compute of the waypoint source since the last step
@@ -277,12 +292,16 @@ class Mission:
                 self._source_s += time.perf_counter() - t0
         return frame
 
-    async def _goto(self, budget: _Budget, target_m: tuple[float, float]) -> Leg:
-        """Fly to a waypoint through the commander (geofence, failsafes); a blocked waypoint takes
-        its ground off the plan, so the planner moves on."""
+    async def _goto(self, budget: _Budget, target_m: tuple[float, float], alt_m: float | None = None) -> Leg:
+        """Fly to a waypoint (at ``alt_m``, None: the last altitude) through the commander
+        (geofence, failsafes); a blocked waypoint takes its ground off the plan, so the planner
+        moves on."""
+        alt = self.alt_m if alt_m is None else alt_m
         leg = await self.commander.goto(
-            target_m, budget_left_s=budget.left_s, in_passing=lambda s: self._observe_in_passing(budget, s)
+            target_m, alt_m=alt, budget_left_s=budget.left_s, in_passing=lambda s: self._observe_in_passing(budget, s)
         )
+        if leg.moved:
+            self.alt_m = alt
         if leg.blocked is not None:
             area = exclude_around(self.plan_area, target_m, self.footprint_m)
             if area is None:
@@ -320,6 +339,7 @@ class Mission:
             self.state, adopted_s = self.refitter.collect(self.state)
             self.refitter.start_if_due(self.state)
             kwargs["refit_here"] = False
+        kwargs.setdefault("alt_m", self.alt_m)
         thought = await asyncio.to_thread(think, self.state, self.plan_area, self.cfg, position_m=here_m, **kwargs)
         return replace(thought, background_refit_s=adopted_s)
 
@@ -330,7 +350,7 @@ class Mission:
         hover of the last ``refit_every`` steps: a refit may come next), return to the start and land."""
         v = self.cfg.vehicle
         leg_s = math.dist(here_m, target_m) / v.speed_m_s
-        home_s = math.dist(target_m, self.area.start_m) / v.speed_m_s + v.alt_m  # descent at ~1 m/s
+        home_s = math.dist(target_m, self.area.start_m) / v.speed_m_s + max(v.levels_m) / v.climb_m_s  # and descend
         hover_s = max((s.charged_compute_s for s in self.steps[-self.cfg.gp.refit_every:]), default=0.0)
         return leg_s + hover_s + home_s <= budget.left_s(now_s)
 
@@ -375,6 +395,7 @@ class Mission:
             planning_s=thought.planning_s if thought else 0.0,
             charged_compute_s=charged_s,
             travel_s=travel_s,
+            alt_m=frame.footprint.alt_m if frame is not None else None,
         )
         self.steps.append(metrics)
         self.trajectory.append(position)
@@ -409,11 +430,17 @@ class Mission:
         if frame is None:
             return 0.0, None
         t0 = time.perf_counter()
-        self.state, xy_m, weed = update(self.state, frame, cells_per_side=self.cfg.camera.cells_per_side)
+        alt = frame.footprint.alt_m
+        self.state, xy_m, weed = update(
+            self.state, frame, cells_per_side=samples_per_side(self.cfg, frame.footprint),
+            noise_scale=self.noise.scale(alt) if alt is not None and len(self.cfg.vehicle.levels_m) > 1 else 1.0,
+            finds_weed=alt is None or alt <= self.cfg.detect_alt_m + 1e-6,
+        )
         return time.perf_counter() - t0, (xy_m, weed)
 
-    def _pending_footprint(self, target_m: tuple[float, float]) -> Footprint:
-        return Footprint(target_m[0], target_m[1], self.footprint_m)
+    def _pending_footprint(self, target_m: tuple[float, float], alt_m: float | None) -> Footprint:
+        alt = self.alt_m if alt_m is None else alt_m
+        return Footprint(target_m[0], target_m[1], footprint_side_m(alt, self.cfg.camera.fov_deg), alt_m=alt)
 
     # -- the mission -------------------------------------------------------------------------
 
@@ -469,6 +496,11 @@ class Mission:
             return None
         return (float(thought.plan.waypoint_m[0]), float(thought.plan.waypoint_m[1]))
 
+    @staticmethod
+    def _altitude(thought: Thought) -> float | None:
+        """The altitude the plan flies at next (None: the one it flies at)."""
+        return None if thought.plan is None else thought.plan.alt_m
+
     async def _ending(self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float] | None) -> str | None:
         """Why the mission ends before flying to the planned ``target_m``, or None to fly on."""
         if target_m is None:
@@ -495,7 +527,7 @@ class Mission:
                          None if stop else target, note)
             if stop or target is None:
                 return stop or MAP_COMPLETE
-            leg = await self._goto(budget, target)
+            leg = await self._goto(budget, target, self._altitude(thought))
             travel_s, note = leg.travel_s, leg.note
             if leg.moved:
                 at = target if leg.arrived else None
@@ -519,8 +551,10 @@ class Mission:
             if stop or target is None:
                 return stop or MAP_COMPLETE
             # Fly this leg while planning the next one from where this leg ends.
-            ahead = tg.create_task(self._think(target, pending=self._pending_footprint(target)))
-            leg = await self._goto(budget, target)
+            alt = self._altitude(thought)
+            ahead = tg.create_task(self._think(target, pending=self._pending_footprint(target, alt),
+                                               alt_m=self.alt_m if alt is None else alt))
+            leg = await self._goto(budget, target, alt)
             t0 = await self._now_s()  # from here on the vehicle hovers until the next leg
             planned = await ahead
             travel_s, note = leg.travel_s, leg.note

@@ -34,22 +34,37 @@ class GroundTruth:
 
 
 class CoverageTally:
-    """Which truth pixels some footprint has seen, with running counts of weed and field pixels."""
+    """Which truth pixels some footprint has seen, with running counts of weed and field pixels.
 
-    def __init__(self, truth: GroundTruth) -> None:
+    Map coverage counts every frame. Weed coverage counts a weed pixel only once a frame from at
+    or below ``detect_alt_m`` has seen it (a footprint of unknown altitude counts as such): a
+    frame from higher up informs the map, but at its coarser ground sample distance finds no
+    weed. ``detect_alt_m`` None: every frame finds weed."""
+
+    def __init__(self, truth: GroundTruth, *, detect_alt_m: float | None = None) -> None:
         self._truth = truth
+        self._detect_alt_m = detect_alt_m
         self._seen = np.zeros(truth.weed_px.shape, dtype=bool)
+        self._found = np.zeros(truth.weed_px.shape, dtype=bool)  # seen from detection altitude
         self._weed_total = int(np.count_nonzero(truth.weed_px))
         self._field_total = int(np.count_nonzero(truth.field_px))
         self._weed_seen = 0
         self._field_seen = 0
 
+    def finds_weed(self, footprint: Footprint) -> bool:
+        """Whether a frame of this footprint counts towards weed coverage."""
+        alt, limit = footprint.alt_m, self._detect_alt_m
+        return alt is None or limit is None or alt <= limit + 1e-6
+
     def add(self, footprint: Footprint) -> None:
         rows, cols = self._truth.footprint_px(footprint)
         fresh = ~self._seen[rows, cols]
-        self._weed_seen += int(np.count_nonzero(fresh & self._truth.weed_px[rows, cols]))
         self._field_seen += int(np.count_nonzero(fresh & self._truth.field_px[rows, cols]))
         self._seen[rows, cols] = True
+        if self.finds_weed(footprint):
+            new = ~self._found[rows, cols]
+            self._weed_seen += int(np.count_nonzero(new & self._truth.weed_px[rows, cols]))
+            self._found[rows, cols] = True
 
     @property
     def weed_coverage_pct(self) -> float:
@@ -100,6 +115,7 @@ class StepMetrics:
     planning_s: float
     charged_compute_s: float
     travel_s: float
+    alt_m: float | None = None  # the altitude of this step's frame (None: no frame, or not known)
 
     def as_dict(self) -> dict[str, float | int | None]:
         return asdict(self)

@@ -29,7 +29,7 @@ from agent.mapping.representations.voronoi import build_voronoi
 from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
-from agent.planning.ipp import NothingLeftToSee, Plan, PlannerSettings, WeedObjective, plan_next
+from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, Plan, PlannerSettings, WeedObjective, plan_next
 from agent.planning.weed_gain import GainMap, WeedGainSettings
 
 
@@ -70,7 +70,8 @@ class MapState:
     frames_at_refit: int = 0
     rep_settings: Any = None
     nuts_warm: NutsWarmState | None = None
-    fine: FineCoverage | None = None  # what the weed objective counts as seen
+    fine: FineCoverage | None = None  # what the weed objective counts as seen (from detection altitude)
+    surveyed: FineCoverage | None = None  # ... and what any frame has seen (with altitudes above it)
     voronoi_seeds_px: np.ndarray | None = None  # the last Voronoi build's seeds, to warm-start the next
 
     @classmethod
@@ -82,11 +83,14 @@ class MapState:
             sparse_above=mission.gp.sparse_above, grid_shape=area.grid.shape,
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
         )
-        side_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
+        side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
+        weed = mission.planner.objective == "weed"
+        surveys = any(alt > mission.detect_alt_m for alt in mission.vehicle.levels_m)
         return cls(
             gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit,
             rep_settings=representation_settings(area, mission),
-            fine=FineCoverage.empty(area.grid, side_m) if mission.planner.objective == "weed" else None,
+            fine=FineCoverage.empty(area.grid, side_m) if weed else None,
+            surveyed=FineCoverage.empty(area.grid, side_m) if weed and surveys else None,
         )
 
     def mean_map(self, area: MissionArea) -> np.ndarray:
@@ -109,13 +113,18 @@ class Thought:
     background_refit_s: float = 0.0  # a refit made off the loop, adopted at this step
 
 
-def update(state: MapState, frame: Frame, *, cells_per_side: int) -> tuple[MapState, np.ndarray, np.ndarray]:
-    """Fold one frame into the map. Returns the new state and the samples taken from the frame."""
+def update(
+    state: MapState, frame: Frame, *, cells_per_side: int, noise_scale: float = 1.0, finds_weed: bool = True,
+) -> tuple[MapState, np.ndarray, np.ndarray]:
+    """Fold one frame into the map: its samples with noise variance ``σn² · noise_scale``; its
+    footprint counts as seen by the weed objective only if the frame ``finds_weed`` (taken from
+    detection altitude). Returns the new state and the samples taken from the frame."""
     xy_m, weed = observations(frame, cells_per_side)
-    gp = state.gp.add(state.unit.to_unit(xy_m), weed)
+    gp = state.gp.add(state.unit.to_unit(xy_m), weed, np.full(weed.shape[0], float(noise_scale)))
     coverage = state.coverage.mark(frame.footprint)
-    fine = None if state.fine is None else state.fine.mark(frame.footprint)
-    return replace(state, gp=gp, coverage=coverage, fine=fine, frames=state.frames + 1), xy_m, weed
+    fine = state.fine.mark(frame.footprint) if state.fine is not None and finds_weed else state.fine
+    surveyed = None if state.surveyed is None else state.surveyed.mark(frame.footprint)
+    return replace(state, gp=gp, coverage=coverage, fine=fine, surveyed=surveyed, frames=state.frames + 1), xy_m, weed
 
 
 def refit_due(state: MapState, mission: MissionConfig) -> bool:
@@ -187,7 +196,7 @@ def represent(state: MapState, area: MissionArea, mission: MissionConfig) -> Par
 
 def planner_settings(mission: MissionConfig) -> PlannerSettings:
     p = mission.planner
-    spacing_m = p.candidate_spacing_m or footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg) / 2.0
+    spacing_m = p.candidate_spacing_m or footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / 2.0
     return PlannerSettings(
         horizon=p.horizon, lambda_cost=p.lambda_cost, lambda_visit=p.lambda_visit, max_paths=p.max_paths,
         candidate_spacing_m=spacing_m,
@@ -195,14 +204,21 @@ def planner_settings(mission: MissionConfig) -> PlannerSettings:
 
 
 def weed_objective(
-    state: MapState, area: MissionArea, mission: MissionConfig, pending: Footprint | None
+    state: MapState, area: MissionArea, mission: MissionConfig, pending: Footprint | None,
+    alt_m: float | None = None,
 ) -> WeedObjective | None:
     """The weed-seeking objective's inputs when the mission plans with it, else None: the gain
-    map on the fine coverage raster (``pending`` counted as seen), the footprint and the tiles."""
-    p = mission.planner
+    map on the fine coverage raster (``pending`` counted as seen), the footprint and the tiles,
+    at each altitude the mission may fly (the vehicle at ``alt_m``, None: the take-off altitude).
+
+    A frame from detection altitude gains the weed it is expected to find; one from higher up
+    finds none, so it gains what the map does not know yet, ``A·(κ·σ + β)`` on ground no frame
+    has seen: the survey that tells the inspection where to look."""
+    p, v = mission.planner, mission.vehicle
     if p.objective != "weed" or state.fine is None:
         return None
-    fine = state.fine if pending is None else state.fine.mark(pending)
+    detects = pending is None or (pending.alt_m is None or pending.alt_m <= mission.detect_alt_m)
+    fine = state.fine if pending is None or not detects else state.fine.mark(pending)
     settings = WeedGainSettings(kappa=p.weed.kappa, floor=p.weed.floor, frame_s=p.weed.frame_s)
     k = fine.factor
     up = lambda a: np.repeat(np.repeat(a, k, axis=0), k, axis=1)  # noqa: E731
@@ -210,11 +226,34 @@ def weed_objective(
     # mask (of the area as planned: less any ground the geofence refused) is ground to see too.
     ground = up(binary_dilation(area.field_mask, iterations=1))
     unseen_fine = ground & ~fine.mask.seen
-    gain = GainMap.build(fine.mask.grid, up(state.mean_map(area)), up(state.var_map(area)), unseen_fine, settings)
-    side_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
+    mean_up, var_up = up(state.mean_map(area)), up(state.var_map(area))
+    gain = GainMap.build(fine.mask.grid, mean_up, var_up, unseen_fine, settings)
+    cell_m = fine.mask.grid.cell_m
+
+    def side(alt: float) -> float:
+        return footprint_side_m(alt, mission.camera.fov_deg)
+
+    levels = []
+    if len(v.levels_m) > 1:
+        survey_gain = None
+        if state.surveyed is not None:
+            surveyed = state.surveyed if pending is None else state.surveyed.mark(pending)
+            w = p.weed.survey_weight
+            survey = replace(settings, kappa=w * settings.kappa, floor=w * settings.floor)
+            survey_gain = GainMap.build(fine.mask.grid, np.zeros_like(mean_up), var_up,
+                                        unseen_fine & ~surveyed.mask.seen, survey)
+        for alt in v.levels_m[1:]:
+            level_gain = gain if alt <= mission.detect_alt_m else survey_gain
+            assert level_gain is not None  # a survey altitude has its raster (MapState.initial)
+            levels.append(AltitudeLevel(alt_m=alt, footprint_side_m=side(alt),
+                                        tile_m=side(alt) - TILE_OVERLAP_FINE_CELLS * cell_m, gain=level_gain))
+    lowest = v.inspect_alt_m
+    several = len(v.levels_m) > 1
     return WeedObjective(
-        gain=gain, footprint_side_m=side_m, speed_m_s=mission.vehicle.speed_m_s, settings=settings, grid=area.grid,
-        tile_m=side_m - TILE_OVERLAP_FINE_CELLS * fine.mask.grid.cell_m,
+        gain=gain, footprint_side_m=side(lowest), speed_m_s=v.speed_m_s, settings=settings, grid=area.grid,
+        tile_m=side(lowest) - TILE_OVERLAP_FINE_CELLS * cell_m,
+        alt_m=lowest if several else None, here_alt_m=(alt_m if alt_m is not None else v.alt_m) if several else None,
+        climb_m_s=v.climb_m_s, levels=tuple(levels),
     )
 
 
@@ -225,7 +264,7 @@ def quadtree_depth(area: MissionArea, mission: MissionConfig) -> int:
     stays inside ground already seen and the revisit penalty leaves the planner nowhere to go.
     """
     q = mission.representation.quadtree
-    leaf_m = q.min_leaf_m or footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
+    leaf_m = q.min_leaf_m or footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
     side_m = area.grid.cell_m * area.grid.nx
     depth = int(round(np.log2(max(side_m / leaf_m, 1.0))))
     return int(np.clip(depth, 1, q.max_depth))
@@ -237,13 +276,15 @@ def think(
     mission: MissionConfig,
     *,
     position_m: tuple[float, float],
+    alt_m: float | None = None,
     pending: Footprint | None = None,
     plan: bool = True,
     refit_here: bool = True,
 ) -> Thought:
     """Refit when due, build the representation and plan from ``position_m``.
 
-    ``pending`` is a footprint the vehicle is about to see (overlapped accounting plans the next
+    ``alt_m`` is the vehicle's altitude there (None: the take-off altitude). ``pending`` is a
+    footprint the vehicle is about to see (overlapped accounting plans the next
     leg while flying this one); the planner treats it as covered. ``plan=False`` (the lawnmower)
     only refits. ``refit_here=False`` leaves refits to a worker off the loop.
     """
@@ -265,13 +306,14 @@ def think(
     def covariance(points_m: np.ndarray) -> np.ndarray:
         return gp.covariance(unit.to_unit(points_m))
 
-    weed = weed_objective(state, area, mission, pending)
+    weed = weed_objective(state, area, mission, pending, alt_m)
     try:
         decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings,
                              weed=weed)
     except NothingLeftToSee:
         return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)
-    if np.hypot(*(decision.waypoint_m - here)) < MIN_STEP_FRACTION * settings.candidate_spacing_m:
+    climbs = decision.alt_m is not None and decision.alt_m != (alt_m if alt_m is not None else mission.vehicle.alt_m)
+    if not climbs and np.hypot(*(decision.waypoint_m - here)) < MIN_STEP_FRACTION * settings.candidate_spacing_m:
         # The representation offers no move (one leaf over a smooth map, say): the sparse grid does.
         partition = build_sparse_grid(
             area.grid, state.mean_map(area), state.var_map(area),

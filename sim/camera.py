@@ -79,6 +79,6 @@ class SimulatedCamera:
         if not (math.isfinite(x_m) and math.isfinite(y_m)):
             raise FrameError(f"cannot capture at a non-finite position ({x_m}, {y_m})")
         side_m = self._side_m(alt_m)
-        footprint = Footprint(center_x_m=x_m, center_y_m=y_m, side_m=side_m)
+        footprint = Footprint(center_x_m=x_m, center_y_m=y_m, side_m=side_m, alt_m=alt_m)
         image = self._field.rgb_crop(footprint, self._px(side_m))
         return Frame(image=image, footprint=footprint, time_s=time_s)

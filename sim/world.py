@@ -85,7 +85,7 @@ def build_world(mission: MissionConfig, field: Field | None = None) -> World:
             ])
     area = MissionArea(field.width_m, field.height_m, grid, mask, start)
     points = field.random_points(mission.metrics.rmse_points, seed=mission.seed)
-    window_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg) / mission.camera.cells_per_side
+    window_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / mission.camera.cells_per_side
     truth = GroundTruth(
         weed_px=field.weed_mask,
         field_px=field.field_mask,
@@ -96,14 +96,25 @@ def build_world(mission: MissionConfig, field: Field | None = None) -> World:
     return World(field=field, area=area, truth=truth)
 
 
+def camera_resolution_px(mission: MissionConfig, field: Field) -> int | None:
+    """The simulated camera's frame side in pixels: ``camera.resolution_px``, or one pixel per
+    label pixel at the lowest altitude when the mission flies at several (None at one altitude:
+    one pixel per label pixel, whatever the altitude)."""
+    if mission.camera.resolution_px is not None or len(mission.vehicle.levels_m) == 1:
+        return mission.camera.resolution_px
+    return max(8, round(footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / field.gsd_m))
+
+
 def simulated_flight(mission: MissionConfig, world: World) -> SimulatedFlight:
     """The in-process kinematic vehicle at the start point, its autopilot and its camera."""
-    vehicle = KinematicVehicle(start_xy_m=world.area.start_m, speed_m_s=mission.vehicle.speed_m_s)
+    vehicle = KinematicVehicle(
+        start_xy_m=world.area.start_m, speed_m_s=mission.vehicle.speed_m_s, climb_m_s=mission.vehicle.climb_m_s,
+    )
     camera = SimulatedCamera(
         world.field,
         lambda: (vehicle.x_m, vehicle.y_m, vehicle.alt_m, vehicle.time_s),
         fov_deg=mission.camera.fov_deg,
-        resolution_px=mission.camera.resolution_px,
+        resolution_px=camera_resolution_px(mission, world.field),
     )
     return SimulatedFlight(world=world, vehicle=vehicle, autopilot=InProcessAutopilot(vehicle), camera=camera)
 
@@ -150,7 +161,8 @@ class AutopilotFlight:
 
 def autopilot_flight(mission: MissionConfig, world: World, autopilot: Autopilot) -> AutopilotFlight:
     """The mission's world flown through ``autopilot``, with the telemetry-posed camera."""
-    camera = TelemetryCamera(world.field, autopilot, fov_deg=mission.camera.fov_deg, resolution_px=mission.camera.resolution_px)
+    camera = TelemetryCamera(world.field, autopilot, fov_deg=mission.camera.fov_deg,
+                             resolution_px=camera_resolution_px(mission, world.field))
     return AutopilotFlight(world=world, autopilot=autopilot, camera=camera)
 
 

@@ -16,12 +16,14 @@ class FrameError(ValueError):
 class Footprint:
     """The axis-aligned square of ground a nadir frame covers, in field metres.
 
-    The camera looks straight down with its image top edge facing north (+y).
+    The camera looks straight down with its image top edge facing north (+y). ``alt_m`` is the
+    altitude it was seen from (None where the camera does not say: taken as detection altitude).
     """
 
     center_x_m: float
     center_y_m: float
     side_m: float
+    alt_m: float | None = None
 
     @property
     def center_m(self) -> tuple[float, float]:

@@ -85,12 +85,26 @@ class Plan:
     n_candidates: int
     n_paths: int
     gain_m2: float | None = None  # the weed objective's expected weed area newly seen (m²)
+    alt_m: float | None = None  # the altitude to fly at there (None: the mission's one altitude)
+
+
+@dataclass(frozen=True, eq=False)
+class AltitudeLevel:
+    """One more altitude the weed objective may take a frame from: its footprint, its tiles and
+    its gain map (the detection gain where its frames find weed, else the survey gain)."""
+
+    alt_m: float
+    footprint_side_m: float
+    tile_m: float
+    gain: GainMap
 
 
 @dataclass(frozen=True, eq=False)
 class WeedObjective:
     """What the weed-seeking objective needs beside the graph (``agent.planning.weed_gain``):
-    the gain map, the footprint side, the speed, its settings and the cells still unseen."""
+    the gain map, the footprint side, the speed, its settings and the cells still unseen, all at
+    the lowest altitude ``alt_m``; ``levels`` are the other altitudes (climbs and descents at
+    ``climb_m_s``), ``here_alt_m`` is the vehicle's."""
 
     gain: GainMap
     footprint_side_m: float
@@ -98,6 +112,16 @@ class WeedObjective:
     settings: WeedGainSettings
     grid: Grid
     tile_m: float  # frames are taken at the centres of tiles of this side (weed_gain.tile_centres)
+    alt_m: float | None = None
+    here_alt_m: float | None = None
+    climb_m_s: float = 1.0
+    levels: tuple[AltitudeLevel, ...] = ()
+
+    def climb_s(self, alt_m: float | None) -> float:
+        """Seconds from the vehicle's altitude to ``alt_m`` (0 with no altitudes given)."""
+        if alt_m is None or self.here_alt_m is None:
+            return 0.0
+        return abs(alt_m - self.here_alt_m) / self.climb_m_s
 
 
 def candidate_positions(partition: Partition, field_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -228,27 +252,41 @@ def weed_plan(
     tiles = tile_centres(weed.grid, weed.tile_m)
     tile_gain = weed.gain.footprint_gain(tiles, side)
     # The vehicle's own tile has had its frame: what is left there no frame from there can see.
-    here = np.hypot(*(tiles - position).T) < weed.tile_m / 2.0
+    here = (np.hypot(*(tiles - position).T) < weed.tile_m / 2.0) & (weed.climb_s(weed.alt_m) == 0.0)
     open_tiles = (tile_gain > 0) & ~here
-    if not np.any(open_tiles):
-        raise NothingLeftToSee("nothing left to see: every field cell has been seen")
     goals, goal_gain = tiles[open_tiles], tile_gain[open_tiles]
+    goal_alt = np.full(goals.shape[0], np.nan if weed.alt_m is None else weed.alt_m)
+    climb_s = np.full(goals.shape[0], weed.climb_s(weed.alt_m))
+    for level in weed.levels:  # hops to the tiles of the other altitudes
+        lt = tile_centres(weed.grid, level.tile_m)
+        lg = level.gain.footprint_gain(lt, level.footprint_side_m)
+        own = (np.hypot(*(lt - position).T) < level.tile_m / 2.0) & (weed.climb_s(level.alt_m) == 0.0)
+        keep = (lg > 0) & ~own
+        goals, goal_gain = np.vstack([goals, lt[keep]]), np.concatenate([goal_gain, lg[keep]])
+        goal_alt = np.concatenate([goal_alt, np.full(int(keep.sum()), level.alt_m)])
+        climb_s = np.concatenate([climb_s, np.full(int(keep.sum()), weed.climb_s(level.alt_m))])
+    if goals.shape[0] == 0:
+        raise NothingLeftToSee("nothing left to see: every field cell has been seen")
     hop_m = np.hypot(*(goals - position).T)
-    hop_rate = rate(goal_gain, hop_m, 1, weed.speed_m_s, s.frame_s)
+    hop_rate = rate(goal_gain, hop_m + climb_s * weed.speed_m_s, 1, weed.speed_m_s, s.frame_s)
     nodes = snap_to_tiles(nodes, weed.grid, weed.tile_m)
     flown = np.concatenate([np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1)
     cost_m = path_length_m(flown)
     gain = weed.gain.path_gain(nodes[waypoints], side)
-    path_rate = rate(gain, cost_m, waypoints.shape[1], weed.speed_m_s, s.frame_s)
-    path_rate[np.hypot(*(flown[:, 1] - position).T) < weed.tile_m / 2.0] = -np.inf  # a path must move
+    path_rate = rate(gain, cost_m + weed.climb_s(weed.alt_m) * weed.speed_m_s, waypoints.shape[1], weed.speed_m_s,
+                     s.frame_s)
+    if weed.climb_s(weed.alt_m) == 0.0:
+        path_rate[np.hypot(*(flown[:, 1] - position).T) < weed.tile_m / 2.0] = -np.inf  # a path must move
     best_path, best_hop = int(np.argmax(path_rate)), int(np.argmax(hop_rate))
     if hop_rate[best_hop] > path_rate[best_path]:
         path_m = np.stack([position, goals[best_hop]])
         utility, g, c = float(hop_rate[best_hop]), float(goal_gain[best_hop]), float(hop_m[best_hop])
+        alt = None if np.isnan(goal_alt[best_hop]) else float(goal_alt[best_hop])
     else:
         path_m = flown[best_path].copy()
         utility, g, c = float(path_rate[best_path]), float(gain[best_path]), float(cost_m[best_path])
+        alt = weed.alt_m
     return Plan(
         waypoint_m=path_m[1].copy(), path_m=path_m, utility=utility, information=0.0, cost_m=c, revisit=0.0,
-        n_candidates=int(n_candidates), n_paths=int(waypoints.shape[0] + goals.shape[0]), gain_m2=g,
+        n_candidates=int(n_candidates), n_paths=int(waypoints.shape[0] + goals.shape[0]), gain_m2=g, alt_m=alt,
     )
