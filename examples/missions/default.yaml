@@ -18,13 +18,21 @@ field:
     row_spacing_m: 0.5
     row_heading_deg: 0.0
 vehicle:
-  alt_m: 7.0
+  alt_m: 7.0                # take-off altitude
+  altitudes_m: null         # null: [alt_m]; e.g. [7, 14, 21]: the planner picks each waypoint's altitude
   speed_m_s: 2.0
+  climb_m_s: 1.0            # climbs and descents between altitudes
   start_m: null             # null: the centre of the field
 camera:
   fov_deg: 33.0             # both axes: a square footprint of 4.15 m at 7 m
-  resolution_px: null       # null: one pixel per ground sample
+  resolution_px: null       # null: one pixel per ground sample at the lowest altitude
   cells_per_side: 1         # 1: one sample per frame (the paper); k: k x k sub-cell samples
+                            # (a frame from n times the lowest altitude gives n·k a side)
+  noise_model:              # a frame from altitude h has noise variance σn²·r(h), r(ref_alt_m) = 1
+    kind: linear            # linear: r = 1 + slope·(h/ref − 1); saturating: (1 − e^(−b·h)) / (1 − e^(−b·ref))
+    ref_alt_m: 7.0
+    slope: 1.0
+    rate_per_m: 0.05        # b of the saturating form
 gp:
   refit_every: 10           # frames between hyperparameter refits
   jitter: 1.0e-06
@@ -47,10 +55,12 @@ planner:
     kappa: 0.3              # weight of the posterior std
     floor: 0.01             # value of a m2 of unseen ground
     frame_s: 0.5            # what a frame costs beyond its flight, s
+    survey_weight: 1.0      # frames above detection altitude gain survey_weight·(κσ + floor) per unseen m2
   horizon: 4
   lambda_cost: 0.15         # per metre of path (objective paper)
   lambda_visit: 400.0       # times the fraction of the path's waypoints already seen (objective paper)
   max_paths: 20000
 metrics:
   rmse_points: 5000
+  detect_alt_m: null        # weed is found only by frames at or below this altitude (null: the lowest)
 output_dir: runs

@@ -51,6 +51,16 @@ def test_default_example_file_matches_the_embedded_default():
         ({"field": {"synthetic": {"regime": "clumpy"}}}, "field.synthetic.regime",
          "'patchy', 'dispersed', 'one_dominant', 'sparse' or 'uniform'"),
         ({"field": {"image": "a.png", "closing_m": 0}}, "field.closing_m", "greater than 0"),
+        ({"vehicle": {"altitudes_m": []}}, "vehicle.altitudes_m", "at least one altitude"),
+        ({"vehicle": {"altitudes_m": [7, 7]}}, "vehicle.altitudes_m", "distinct"),
+        ({"vehicle": {"alt_m": 10, "altitudes_m": [7, 14]}}, "vehicle", "must be one of altitudes_m"),
+        ({"vehicle": {"altitudes_m": [7, 40]}}, "vehicle.altitudes_m", "outside failsafe altitude limits"),
+        ({"vehicle": {"altitudes_m": [7, 14]}, "planner": {"objective": "paper"}}, "vehicle.altitudes_m",
+         "plans at one altitude"),
+        ({"metrics": {"detect_alt_m": 5}}, "metrics.detect_alt_m", "below the lowest altitude"),
+        ({"camera": {"noise_model": {"kind": "cubic"}}}, "camera.noise_model.kind", "'linear' or 'saturating'"),
+        ({"vehicle": {"altitudes_m": [2, 7]}, "camera": {"noise_model": {"slope": 2.0}}}, "camera.noise_model",
+         "noise scale <= 0 at 2.0 m"),
     ],
 )
 def test_bad_values_name_key_value_and_what_is_allowed(data, key, hint):

@@ -174,3 +174,21 @@ def test_sim_refuses_a_bad_endpoint_or_home(capsys) -> None:
     with pytest.raises(SystemExit) as info:
         main(["sim", "--home", "47.4,8.5"])
     assert info.value.code == 2 and "expected LAT,LON,ALT" in capsys.readouterr().err
+
+
+def test_waypoint_altitudes_are_sent_and_fenced_over_mavlink(tmp_path) -> None:
+    """With altitudes to choose from, the planner's altitude goes out with each position target
+    (the simulator flies there, the camera's frames are taken from there); an altitude above the
+    geofence's ceiling is refused by the mission file, before anything flies. Here the vehicle
+    takes off to 14 m and, with survey frames worth nothing, the planner sends it down to 7 m."""
+    data = {**SMALL, "budget_s": 60.0, "vehicle": {"alt_m": 14.0, "altitudes_m": [7.0, 14.0]},
+            "planner": {"weed": {"survey_weight": 0.0}}}
+    flown = asyncio.run(fly_over_mavlink(data, tmp_path))
+    assert {round(p[2], 3) for p in flown.server.sim.setpoints} == {7.0}
+    frame_alts = [round(s.alt_m, 1) for s in flown.result.steps if s.alt_m is not None]
+    assert frame_alts[0] == 14.0 and set(frame_alts[1:]) == {7.0}  # telemetry put the camera there
+    weed = [s.weed_coverage_pct for s in flown.result.steps]
+    assert weed[0] == 0.0 < weed[-1]  # the 14 m frame found no weed, the 7 m frames did
+    assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
+    with pytest.raises(Exception, match=r"vehicle.altitudes_m: 14.0 m is outside failsafe altitude limits"):
+        parse_mission({**data, "failsafe": {"max_alt_m": 10.0}})

@@ -33,6 +33,20 @@ def test_coverage_counts_each_pixel_once():
     assert tally.map_coverage_pct == pytest.approx(100 * 6 / 90)
 
 
+def test_a_weed_pixel_seen_only_from_above_detection_altitude_does_not_count():
+    tally = CoverageTally(truth_10x10(), detect_alt_m=7.0)
+    high = Footprint(1.0, 1.0, 2.0, alt_m=21.0)
+    assert not tally.finds_weed(high)
+    tally.add(high)  # pixels [0:2, 0:2]: 4 of the 5 weed pixels, seen from 21 m
+    assert tally.weed_coverage_pct == 0.0
+    assert tally.map_coverage_pct == pytest.approx(100 * 4 / 90)  # it did inform the map
+    tally.add(Footprint(1.0, 1.0, 2.0, alt_m=7.0))  # the same ground from 7 m finds them
+    assert tally.weed_coverage_pct == pytest.approx(80.0)
+    assert tally.map_coverage_pct == pytest.approx(100 * 4 / 90)
+    tally.add(Footprint(9.0, 9.0, 2.0))  # a footprint of unknown altitude counts as detection
+    assert tally.weed_coverage_pct == pytest.approx(100.0)
+
+
 def test_sample_grid_is_exact_at_centres_and_bilinear_between():
     grid = Grid(origin_m=(0.0, 0.0), cell_m=2.0, shape=(2, 2))
     values = np.array([[0.0, 1.0], [2.0, 3.0]])  # [iy, ix]

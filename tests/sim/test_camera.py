@@ -94,6 +94,26 @@ def test_resolution_and_moving_pose(corner_field: Field) -> None:
     assert colours <= {(0, 0, 0), RED, GREEN}
 
 
+def test_altitude_widens_the_footprint_and_coarsens_the_ground_sample_distance() -> None:
+    """At a fixed resolution a frame from 3x as high covers 3x the side with as many pixels: its
+    ground sample distance is 3x coarser; the footprint says where it was seen from."""
+    field = Field.synthetic(seed=0, size_m=(40.0, 40.0))
+    alt = {"h": 7.0}
+    cam = SimulatedCamera(field, lambda: (20.0, 20.0, alt["h"], 0.0), resolution_px=399)
+    low = capture(cam)
+    alt["h"] = 21.0
+    high = capture(cam)
+    assert high.footprint.side_m == pytest.approx(3 * low.footprint.side_m)
+    assert low.image.shape == high.image.shape == (399, 399, 3)
+    gsd = lambda f: f.footprint.side_m / f.image.shape[0]  # noqa: E731
+    assert gsd(high) == pytest.approx(3 * gsd(low))
+    assert (low.footprint.alt_m, high.footprint.alt_m) == (7.0, 21.0)
+    # the coarse frame still measures the weed fraction of its larger window, to sampling error
+    _, fraction = observations(high)
+    truth = field.truth_fraction(np.array([[20.0, 20.0]]), high.footprint.side_m)[0]
+    assert fraction[0] == pytest.approx(truth, abs=0.02)
+
+
 def test_camera_errors(corner_field: Field) -> None:
     with pytest.raises(FrameError, match=r"alt_m=0\.0: the camera needs alt_m > 0"):
         capture(SimulatedCamera(corner_field, lambda: (1.0, 1.0, 0.0, 0.0)))

@@ -6,7 +6,7 @@ import pytest
 from agent.config import parse_mission
 from agent.loop import MAP_COMPLETE, fly_mission
 from agent.mapping.grid import Grid
-from agent.planning.ipp import NothingLeftToSee, WeedObjective, weed_plan
+from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
 from agent.camera.frame import Footprint
 from agent.planning.coverage import CoverageMask
 from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, snap_to_tiles, tile_centres
@@ -102,3 +102,67 @@ def test_a_sparse_field_is_mapped_whole_and_the_mission_ends_itself():
     assert result.steps[-1].map_coverage_pct >= 99.5
     assert result.steps[-1].weed_coverage_pct >= 99.5
     assert result.budget_used_s < 600.0
+
+
+def test_a_survey_altitude_is_chosen_with_its_climb_priced_in():
+    """With a higher level whose footprint sees far more unseen ground, the plan goes up there
+    when the gain per second, climb included, beats the low tiles; with a slow climb it stays."""
+    unseen = np.ones(GRID.shape, bool)
+    low = gain_map(np.zeros(GRID.shape), unseen, WeedGainSettings(kappa=0.0, floor=0.1, frame_s=1.0))
+    high = AltitudeLevel(alt_m=21.0, footprint_side_m=12.0, tile_m=12.0, gain=low)
+    nodes = np.array([[6.0, 6.0], [10.0, 6.0]])
+
+    def plan(climb_m_s):
+        weed = WeedObjective(gain=low, footprint_side_m=4.0, speed_m_s=2.0, settings=low_settings, grid=GRID,
+                             tile_m=4.0, alt_m=7.0, here_alt_m=7.0, climb_m_s=climb_m_s, levels=(high,))
+        return weed_plan(np.array([2.0, 2.0]), nodes, np.array([[0, 1]]), 2, weed)
+
+    low_settings = WeedGainSettings(kappa=0.0, floor=0.1, frame_s=1.0)
+    up = plan(climb_m_s=5.0)
+    assert up.alt_m == 21.0 and np.allclose(up.waypoint_m, (6.0, 6.0))  # the first 12 m tile
+    climb_s = 14.0 / 5.0
+    assert up.utility == pytest.approx(up.gain_m2 / (up.cost_m / 2.0 + climb_s + 1.0))
+    stay = plan(climb_m_s=0.05)  # 280 s to climb 14 m
+    assert stay.alt_m == 7.0
+
+
+def test_from_above_the_tile_below_is_a_goal_and_a_seen_field_is_still_complete():
+    unseen = np.zeros(GRID.shape, bool)
+    unseen[0:4, 0:4] = True  # only the ground under the vehicle is left
+    g = gain_map(np.full(GRID.shape, 0.2), unseen)
+    weed = WeedObjective(gain=g, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0,
+                         alt_m=7.0, here_alt_m=21.0, levels=(AltitudeLevel(21.0, 12.0, 12.0, g),))
+    nodes = np.array([[2.0, 2.0], [6.0, 2.0]])
+    down = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1]]), 2, weed)
+    assert down.alt_m == 7.0 and np.allclose(down.waypoint_m, (2.0, 2.0))  # straight down
+    none = gain_map(np.full(GRID.shape, 0.2), np.zeros(GRID.shape, bool))
+    seen = WeedObjective(gain=none, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0,
+                         alt_m=7.0, here_alt_m=21.0, levels=(AltitudeLevel(21.0, 12.0, 12.0, none),))
+    with pytest.raises(NothingLeftToSee):
+        weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1]]), 2, seen)
+
+
+def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_low():
+    """A mission with altitudes [7, 21]: frames from 21 m go into the GP with their noise scale
+    (3 under the default linear model), move the vehicle's altitude, never count towards weed
+    coverage, and the mission still maps every weed pixel from 7 m and ends itself."""
+    mission = parse_mission({
+        "budget_s": 900.0, "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "patchy"}},
+        "gp": {"grid_cells": 32}, "vehicle": {"alt_m": 7.0, "altitudes_m": [7.0, 21.0]},
+        "planner": {"weed": {"survey_weight": 3.0}},
+    })
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    altitudes = []
+    result = asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
+                                     truth=world.truth, on_step=lambda s: altitudes.append(s.alt_m)))
+    assert {7.0, 21.0} <= set(altitudes)
+    high = [i for i, s in enumerate(result.steps) if s.alt_m == 21.0]
+    scales = result.state.gp.noise_scale
+    assert np.isin(scales, (1.0, 3.0)).all() and (scales == 3.0).sum() >= 9 * len(high)  # 3 x 3 samples a frame
+    # a frame from 21 m adds map coverage but no weed coverage
+    for i in high:
+        if i > 0:
+            assert result.steps[i].weed_coverage_pct == result.steps[i - 1].weed_coverage_pct
+    assert result.stop_reason == MAP_COMPLETE
+    assert result.steps[-1].weed_coverage_pct >= 99.5
