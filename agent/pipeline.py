@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -221,13 +222,11 @@ def weed_objective(
     fine = state.fine if pending is None or not detects else state.fine.mark(pending)
     settings = WeedGainSettings(kappa=p.weed.kappa, floor=p.weed.floor, frame_s=p.weed.frame_s)
     k = fine.factor
-    up = lambda a: np.repeat(np.repeat(a, k, axis=0), k, axis=1)  # noqa: E731
     # The field's edge cells hold field ground beyond their centres: the ring of cells around the
     # mask (of the area as planned: less any ground the geofence refused) is ground to see too.
-    ground = up(binary_dilation(area.field_mask, iterations=1))
-    unseen_fine = ground & ~fine.mask.seen
-    mean_up, var_up = up(state.mean_map(area)), up(state.var_map(area))
-    gain = GainMap.build(fine.mask.grid, mean_up, var_up, unseen_fine, settings)
+    ground = _ground(area.field_mask)
+    mean, var = state.mean_map(area), state.var_map(area)
+    gain = GainMap.from_blocks(fine.mask.grid, k, mean, var, ground, fine.mask.seen, settings)
     cell_m = fine.mask.grid.cell_m
 
     def side(alt: float) -> float:
@@ -240,8 +239,8 @@ def weed_objective(
             surveyed = state.surveyed if pending is None else state.surveyed.mark(pending)
             w = p.weed.survey_weight
             survey = replace(settings, kappa=w * settings.kappa, floor=w * settings.floor)
-            survey_gain = GainMap.build(fine.mask.grid, np.zeros_like(mean_up), var_up,
-                                        unseen_fine & ~surveyed.mask.seen, survey)
+            survey_gain = GainMap.from_blocks(fine.mask.grid, k, np.zeros_like(mean), var, ground,
+                                              fine.mask.seen | surveyed.mask.seen, survey)
         for alt in v.levels_m[1:]:
             level_gain = gain if alt <= mission.detect_alt_m else survey_gain
             assert level_gain is not None  # a survey altitude has its raster (MapState.initial)
@@ -255,6 +254,20 @@ def weed_objective(
         alt_m=lowest if several else None, here_alt_m=(alt_m if alt_m is not None else v.alt_m) if several else None,
         climb_m_s=v.climb_m_s, levels=tuple(levels),
     )
+
+
+@lru_cache(maxsize=8)
+def _ground_cached(shape: tuple[int, int], mask_bytes: bytes) -> np.ndarray:
+    mask = np.frombuffer(mask_bytes, dtype=bool).reshape(shape)
+    out = binary_dilation(mask, iterations=1)
+    out.flags.writeable = False
+    return out
+
+
+def _ground(field_mask: np.ndarray) -> np.ndarray:
+    """The field mask grown by one cell (read-only), computed once per mask."""
+    m = np.ascontiguousarray(field_mask, dtype=bool)
+    return _ground_cached(m.shape, m.tobytes())
 
 
 def quadtree_depth(area: MissionArea, mission: MissionConfig) -> int:

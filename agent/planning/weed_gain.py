@@ -72,6 +72,33 @@ class GainMap:
         table[1:, 1:] = g.cumsum(axis=0).cumsum(axis=1)
         return cls(grid=grid, table=table)
 
+    @classmethod
+    def from_blocks(
+        cls, grid: Grid, factor: int, mean: np.ndarray, var: np.ndarray, ground: np.ndarray, seen: np.ndarray,
+        settings: WeedGainSettings,
+    ) -> "GainMap":
+        """The same table as ``build`` on the fine ``grid``, from a posterior given on a grid
+        ``factor`` times coarser: ``mean``, ``var`` and ``ground`` (the coarse cells to be seen)
+        are ``(ny/factor, nx/factor)``, ``seen`` is the fine raster's. The density is formed on
+        the coarse cells and spread over their fine cells in one pass."""
+        k = int(factor)
+        cy, cx = grid.ny // k, grid.nx // k
+        if cy * k != grid.ny or cx * k != grid.nx:
+            raise ValueError(f"expected a fine grid of whole {k} x {k} blocks, got shape {grid.shape}")
+        for name, a in (("mean", mean), ("var", var), ("ground", ground)):
+            if np.shape(a) != (cy, cx):
+                raise ValueError(f"expected {name} of shape {(cy, cx)}, got {np.shape(a)}")
+        if np.shape(seen) != grid.shape:
+            raise ValueError(f"expected seen of shape {grid.shape}, got {np.shape(seen)}")
+        density = np.maximum(np.asarray(mean, float), 0.0) + settings.kappa * np.sqrt(np.maximum(var, 0.0))
+        block = np.where(np.asarray(ground, bool), (density + settings.floor) * grid.cell_m**2, 0.0)
+        g = np.empty((cy, k, cx, k))
+        np.multiply(block[:, None, :, None], ~np.asarray(seen, bool).reshape(cy, k, cx, k), out=g)
+        table = np.zeros((grid.ny + 1, grid.nx + 1))
+        np.cumsum(g.reshape(grid.shape), axis=0, out=g.reshape(grid.shape))
+        np.cumsum(g.reshape(grid.shape), axis=1, out=table[1:, 1:])
+        return cls(grid=grid, table=table)
+
     def box_sum(self, x0_m: np.ndarray, x1_m: np.ndarray, y0_m: np.ndarray, y1_m: np.ndarray) -> np.ndarray:
         """Gain of the cells whose centres lie inside each box ``[x0, x1] × [y0, y1]`` (the rule of
         ``Grid.box_slices``), for arrays of boxes of any shape; empty boxes gain 0."""

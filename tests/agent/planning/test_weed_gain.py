@@ -166,3 +166,19 @@ def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_lo
             assert result.steps[i].weed_coverage_pct == result.steps[i - 1].weed_coverage_pct
     assert result.stop_reason == MAP_COMPLETE
     assert result.steps[-1].weed_coverage_pct >= 99.5
+
+
+def test_the_gain_from_coarse_blocks_equals_the_gain_of_the_upsampled_maps():
+    rng = np.random.default_rng(4)
+    k, coarse = 4, (5, 6)
+    fine = Grid(origin_m=(0.0, 0.0), cell_m=0.25, shape=(coarse[0] * k, coarse[1] * k))
+    mean, var = rng.uniform(-0.1, 0.4, coarse), rng.uniform(0.0, 0.05, coarse)
+    ground = rng.random(coarse) > 0.2
+    seen = rng.random(fine.shape) > 0.6
+    settings = WeedGainSettings(kappa=0.5, floor=0.02)
+    up = lambda a: np.repeat(np.repeat(a, k, axis=0), k, axis=1)  # noqa: E731
+    ref = GainMap.build(fine, up(mean), up(var), up(ground) & ~seen, settings)
+    blocks = GainMap.from_blocks(fine, k, mean, var, ground, seen, settings)
+    np.testing.assert_allclose(blocks.table, ref.table, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="whole 4 x 4 blocks"):
+        GainMap.from_blocks(Grid((0.0, 0.0), 0.25, (21, 24)), k, mean, var, ground, seen[:21], settings)
