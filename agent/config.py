@@ -7,6 +7,8 @@ Relative paths in a mission file are relative to the file's own folder.
 
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 from collections.abc import Callable
 from typing import Annotated, Any, Literal, TypeVar
@@ -266,6 +268,9 @@ class WeedObjectiveConfig(_Section):
     # a frame from above detection altitude gains survey_weight·A·(κ·σ + β) on ground no frame
     # has seen (it finds no weed, it tells the inspection where to look)
     survey_weight: Annotated[float, Field(ge=0, le=100)] = 1.0
+    # neighbouring frames overlap by at least this much: twice how far from its waypoint a frame
+    # may be taken, so no sliver is left between frames
+    tile_overlap_m: Annotated[float, Field(ge=0, le=10)] = 0.1
 
 
 class PlannerConfig(_Section):
@@ -398,6 +403,12 @@ class MissionConfig(_Section):
             raise ValueError(
                 f"vehicle.altitudes_m {list(self.vehicle.levels_m)}: planner.objective '{self.planner.objective}' "
                 "plans at one altitude; choose altitudes with planner.objective 'weed', or give one altitude"
+            )
+        lowest_side_m = 2.0 * self.vehicle.inspect_alt_m * math.tan(math.radians(self.camera.fov_deg) / 2.0)
+        if self.planner.weed.tile_overlap_m >= lowest_side_m:
+            raise ValueError(
+                f"planner.weed.tile_overlap_m {self.planner.weed.tile_overlap_m} m is not below the footprint side "
+                f"{lowest_side_m:.2f} m at {self.vehicle.inspect_alt_m} m"
             )
         detect = self.metrics.detect_alt_m
         if detect is not None and detect < self.vehicle.inspect_alt_m:

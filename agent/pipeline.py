@@ -31,21 +31,23 @@ from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, Plan, PlannerSettings, WeedObjective, plan_next
-from agent.planning.weed_gain import GainMap, WeedGainSettings
+from agent.planning.weed_gain import GainMap, WeedGainSettings, fitted_pitch_m
 
 
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
 FINE_CELLS_PER_FOOTPRINT = 24  # the weed objective's coverage raster: cells per footprint side
 MAX_FINE_FACTOR = 8  # ... at most this many per planner cell and axis
-TILE_OVERLAP_FINE_CELLS = 2  # neighbouring frames of the weed objective overlap by this many raster cells
+
 INDUCING_MARGIN_CELLS = 3  # the sparse GP's inducing points reach this far past the field edge
 
 
 @dataclass(frozen=True, eq=False)
 class FineCoverage:
     """The ground the frames have seen on a raster ``factor`` times finer than the planner grid
-    (cells of about a 24th of the footprint). A cell counts as seen once it lies entirely inside
-    a footprint, so "nothing left unseen" means every pixel was in a frame."""
+    (cells of about a 24th of the footprint). A cell counts as seen once its centre lies inside
+    a footprint: frames at tile centres overlap their neighbours, and every cell of the field
+    lies within the tile whose frame holds it whole, so "nothing left unseen" means every pixel
+    of the field was in a frame."""
 
     mask: CoverageMask
     factor: int
@@ -57,7 +59,7 @@ class FineCoverage:
         return cls(mask=CoverageMask.empty(fine), factor=k)
 
     def mark(self, footprint: Footprint) -> "FineCoverage":
-        return FineCoverage(mask=self.mask.mark_inside(footprint), factor=self.factor)
+        return FineCoverage(mask=self.mask.mark(footprint), factor=self.factor)
 
 
 @dataclass(frozen=True)
@@ -227,7 +229,7 @@ def weed_objective(
     ground = _ground(area.field_mask)
     mean, var = state.mean_map(area), state.var_map(area)
     gain = GainMap.from_blocks(fine.mask.grid, k, mean, var, ground, fine.mask.seen, settings)
-    cell_m = fine.mask.grid.cell_m
+    extent_m = (area.grid.nx * area.grid.cell_m, area.grid.ny * area.grid.cell_m)
 
     def side(alt: float) -> float:
         return footprint_side_m(alt, mission.camera.fov_deg)
@@ -245,12 +247,13 @@ def weed_objective(
             level_gain = gain if alt <= mission.detect_alt_m else survey_gain
             assert level_gain is not None  # a survey altitude has its raster (MapState.initial)
             levels.append(AltitudeLevel(alt_m=alt, footprint_side_m=side(alt),
-                                        tile_m=side(alt) - TILE_OVERLAP_FINE_CELLS * cell_m, gain=level_gain))
+                                        tile_m=fitted_pitch_m(extent_m, side(alt), p.weed.tile_overlap_m),
+                                        gain=level_gain))
     lowest = v.inspect_alt_m
     several = len(v.levels_m) > 1
     return WeedObjective(
         gain=gain, footprint_side_m=side(lowest), speed_m_s=v.speed_m_s, settings=settings, grid=area.grid,
-        tile_m=side(lowest) - TILE_OVERLAP_FINE_CELLS * cell_m,
+        tile_m=fitted_pitch_m(extent_m, side(lowest), p.weed.tile_overlap_m),
         alt_m=lowest if several else None, here_alt_m=(alt_m if alt_m is not None else v.alt_m) if several else None,
         climb_m_s=v.climb_m_s, levels=tuple(levels),
     )

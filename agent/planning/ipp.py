@@ -32,7 +32,7 @@ from agent.planning.coverage import CoverageMask
 from agent.planning.graph import CandidateGraph
 from agent.planning.paths import enumerate_paths
 from agent.planning.utility import mutual_information, path_length_m, revisit_fraction
-from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, snap_to_tiles, tile_centres
+from agent.planning.weed_gain import GainMap, Pitch, WeedGainSettings, in_tile, rate, snap_to_tiles, tile_centres
 
 
 class PlanningError(RuntimeError):
@@ -95,7 +95,7 @@ class AltitudeLevel:
 
     alt_m: float
     footprint_side_m: float
-    tile_m: float
+    tile_m: Pitch
     gain: GainMap
 
 
@@ -111,7 +111,7 @@ class WeedObjective:
     speed_m_s: float
     settings: WeedGainSettings
     grid: Grid
-    tile_m: float  # frames are taken at the centres of tiles of this side (weed_gain.tile_centres)
+    tile_m: Pitch  # frames are taken at the centres of tiles of this size (weed_gain.tile_centres)
     alt_m: float | None = None
     here_alt_m: float | None = None
     climb_m_s: float = 1.0
@@ -252,7 +252,7 @@ def weed_plan(
     tiles = tile_centres(weed.grid, weed.tile_m)
     tile_gain = weed.gain.footprint_gain(tiles, side)
     # The vehicle's own tile has had its frame: what is left there no frame from there can see.
-    here = (np.hypot(*(tiles - position).T) < weed.tile_m / 2.0) & (weed.climb_s(weed.alt_m) == 0.0)
+    here = in_tile(tiles, position, weed.tile_m) & (weed.climb_s(weed.alt_m) == 0.0)
     open_tiles = (tile_gain > 0) & ~here
     goals, goal_gain = tiles[open_tiles], tile_gain[open_tiles]
     goal_alt = np.full(goals.shape[0], np.nan if weed.alt_m is None else weed.alt_m)
@@ -260,7 +260,7 @@ def weed_plan(
     for level in weed.levels:  # hops to the tiles of the other altitudes
         lt = tile_centres(weed.grid, level.tile_m)
         lg = level.gain.footprint_gain(lt, level.footprint_side_m)
-        own = (np.hypot(*(lt - position).T) < level.tile_m / 2.0) & (weed.climb_s(level.alt_m) == 0.0)
+        own = in_tile(lt, position, level.tile_m) & (weed.climb_s(level.alt_m) == 0.0)
         keep = (lg > 0) & ~own
         goals, goal_gain = np.vstack([goals, lt[keep]]), np.concatenate([goal_gain, lg[keep]])
         goal_alt = np.concatenate([goal_alt, np.full(int(keep.sum()), level.alt_m)])
@@ -276,7 +276,7 @@ def weed_plan(
     path_rate = rate(gain, cost_m + weed.climb_s(weed.alt_m) * weed.speed_m_s, waypoints.shape[1], weed.speed_m_s,
                      s.frame_s)
     if weed.climb_s(weed.alt_m) == 0.0:
-        path_rate[np.hypot(*(flown[:, 1] - position).T) < weed.tile_m / 2.0] = -np.inf  # a path must move
+        path_rate[in_tile(flown[:, 1], position, weed.tile_m)] = -np.inf  # a path must move
     best_path, best_hop = int(np.argmax(path_rate)), int(np.argmax(hop_rate))
     if hop_rate[best_hop] > path_rate[best_path]:
         path_m = np.stack([position, goals[best_hop]])

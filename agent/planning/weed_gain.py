@@ -20,9 +20,9 @@ the rate
 
 L the polyline length from the vehicle through the waypoints, v the speed and t_frame the time a
 frame costs beyond the flight (capture, compute). Every box sum is one lookup in a summed-area
-table of g, so all paths are scored at once. Frames are taken at the centres of square tiles a
-little smaller than the footprint (``tile_centres``), so neighbouring footprints overlap and
-ground counted as seen is seen to the last pixel.
+table of g, so all paths are scored at once. Frames are taken at the centres of tiles a little
+smaller than the footprint (``tile_centres``, sides from ``fitted_pitch_m``), so neighbouring
+footprints overlap and leave no sliver between them.
 """
 
 from __future__ import annotations
@@ -144,20 +144,47 @@ def rate(gain: np.ndarray, length_m: np.ndarray, n_frames: int | np.ndarray, spe
     return np.asarray(gain) / (np.asarray(length_m) / speed_m_s + np.asarray(n_frames) * frame_s)
 
 
-def tile_centres(grid: Grid, pitch_m: float) -> np.ndarray:
-    """``(T, 2)`` centres of the square tiles of side ``pitch_m`` that cover the grid, from its
-    south-west corner: the only places the weed objective takes frames, so that footprints
-    (a little larger than a tile) overlap their neighbours and leave no sliver between them."""
-    if not pitch_m > 0:
+Pitch = float | tuple[float, float]  # a tile's side, or its (east, north) sides
+
+
+def _pitch(pitch_m: Pitch) -> np.ndarray:
+    p = np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))
+    if not np.all(p > 0):
         raise ValueError(f"expected pitch_m > 0, got {pitch_m}")
+    return p
+
+
+def fitted_pitch_m(extent_m: tuple[float, float], side_m: float, overlap_m: float) -> tuple[float, float]:
+    """Tile sides that split each extent into whole tiles at most ``side_m − overlap_m`` long:
+    as few tiles as a lawnmower's frames, and neighbouring footprints of ``side_m`` overlap by at
+    least ``overlap_m``."""
+    most = side_m - overlap_m
+    if not most > 0:
+        raise ValueError(f"expected overlap_m below the footprint side {side_m}, got {overlap_m}")
+    return tuple(e / max(1, int(np.ceil(e / most - 1e-9))) for e in extent_m)  # type: ignore[return-value]
+
+
+def tile_centres(grid: Grid, pitch_m: Pitch) -> np.ndarray:
+    """``(T, 2)`` centres of the tiles of ``pitch_m`` that cover the grid, from its south-west
+    corner: the only places the weed objective takes frames, so that footprints (a little larger
+    than a tile) overlap their neighbours and leave no sliver between them."""
+    px, py = _pitch(pitch_m)
     ox, oy = grid.origin_m
-    nx = int(np.ceil(grid.nx * grid.cell_m / pitch_m - 1e-9))
-    ny = int(np.ceil(grid.ny * grid.cell_m / pitch_m - 1e-9))
-    gx, gy = np.meshgrid(ox + (np.arange(nx) + 0.5) * pitch_m, oy + (np.arange(ny) + 0.5) * pitch_m)
+    nx = int(np.ceil(grid.nx * grid.cell_m / px - 1e-9))
+    ny = int(np.ceil(grid.ny * grid.cell_m / py - 1e-9))
+    gx, gy = np.meshgrid(ox + (np.arange(nx) + 0.5) * px, oy + (np.arange(ny) + 0.5) * py)
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
-def snap_to_tiles(points_m: np.ndarray, grid: Grid, pitch_m: float) -> np.ndarray:
+def snap_to_tiles(points_m: np.ndarray, grid: Grid, pitch_m: Pitch) -> np.ndarray:
     """The centre of the tile (``tile_centres``) holding each point, same shape as ``points_m``."""
     origin = np.asarray(grid.origin_m, dtype=float)
-    return origin + (np.floor((np.asarray(points_m, dtype=float) - origin) / pitch_m) + 0.5) * pitch_m
+    p = _pitch(pitch_m)
+    return origin + (np.floor((np.asarray(points_m, dtype=float) - origin) / p) + 0.5) * p
+
+
+def in_tile(points_m: np.ndarray, centre_m: np.ndarray, pitch_m: Pitch) -> np.ndarray:
+    """Whether each point ``(..., 2)`` lies in the tile of ``pitch_m`` centred at ``centre_m``."""
+    d = np.abs(np.asarray(points_m, dtype=float) - np.asarray(centre_m, dtype=float))
+    p = _pitch(pitch_m)
+    return (d[..., 0] < p[0] / 2.0) & (d[..., 1] < p[1] / 2.0)

@@ -9,7 +9,7 @@ from agent.mapping.grid import Grid
 from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
 from agent.camera.frame import Footprint
 from agent.planning.coverage import CoverageMask
-from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, snap_to_tiles, tile_centres
+from agent.planning.weed_gain import GainMap, WeedGainSettings, fitted_pitch_m, in_tile, rate, snap_to_tiles, tile_centres
 from sim.world import build_world, simulated_flight
 
 GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))
@@ -182,3 +182,14 @@ def test_the_gain_from_coarse_blocks_equals_the_gain_of_the_upsampled_maps():
     np.testing.assert_allclose(blocks.table, ref.table, rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="whole 4 x 4 blocks"):
         GainMap.from_blocks(Grid((0.0, 0.0), 0.25, (21, 24)), k, mean, var, ground, seen[:21], settings)
+
+
+def test_fitted_tiles_split_the_extent_into_as_few_tiles_as_the_footprint_allows():
+    px, py = fitted_pitch_m((60.0, 40.3), side_m=4.147, overlap_m=0.1)
+    assert (round(60.0 / px), round(40.3 / py)) == (15, 10)  # as many as a 4.147 m lawnmower's frames
+    assert px <= 4.047 and py <= 4.047 and px == pytest.approx(4.0)
+    tiles = tile_centres(GRID, (4.0, 5.0))
+    assert tiles.shape == (20, 2) and np.allclose(tiles[0], (2.0, 2.5))
+    assert in_tile(np.array([[3.9, 4.9], [4.1, 2.5]]), np.array([2.0, 2.5]), (4.0, 5.0)).tolist() == [True, False]
+    with pytest.raises(ValueError, match="below the footprint side"):
+        fitted_pitch_m((60.0, 40.0), side_m=4.0, overlap_m=4.0)
