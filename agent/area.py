@@ -15,17 +15,26 @@ from agent.mapping.grid import Grid
 
 @dataclass(frozen=True)
 class MissionArea:
-    """``field_mask`` is ``grid.shape`` bool: cells whose centre is inside the field."""
+    """``field_mask`` is ``grid.shape`` bool: cells whose centre is inside the field.
+    ``ground_mask`` (None where not known) marks the cells holding any of the field's ground,
+    centre inside or not, on the grid split k × k (the weed objective's raster): what a mission
+    must see to have seen all the field."""
 
     width_m: float
     height_m: float
     grid: Grid
     field_mask: np.ndarray
     start_m: tuple[float, float]
+    ground_mask: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.field_mask.shape != self.grid.shape:
             raise ValueError(f"expected field_mask of shape {self.grid.shape}, got {self.field_mask.shape}")
+        if self.ground_mask is not None:
+            gy, gx = self.ground_mask.shape
+            k = gy // self.grid.ny
+            if k < 1 or (gy, gx) != (k * self.grid.ny, k * self.grid.nx):
+                raise ValueError(f"expected ground_mask of shape k x {self.grid.shape}, got {self.ground_mask.shape}")
         if not self.field_mask.any():
             raise ValueError("the field mask holds no cell of the grid")
 

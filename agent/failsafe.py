@@ -121,7 +121,11 @@ def exclude_around(area: MissionArea, xy_m: tuple[float, float], radius_m: float
     mask = area.field_mask & ~near
     if not mask.any():
         return None
-    return replace(area, field_mask=mask)
+    ground = None
+    if area.ground_mask is not None:
+        k = area.ground_mask.shape[0] // grid.ny
+        ground = area.ground_mask & ~np.repeat(np.repeat(near, k, axis=0), k, axis=1)
+    return replace(area, field_mask=mask, ground_mask=ground)
 
 
 @dataclass(frozen=True)

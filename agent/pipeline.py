@@ -31,12 +31,10 @@ from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, Plan, PlannerSettings, WeedObjective, plan_next
-from agent.planning.weed_gain import GainMap, WeedGainSettings, fitted_pitch_m
+from agent.planning.weed_gain import GainMap, WeedGainSettings, fine_factor, fine_grid, fitted_pitch_m
 
 
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
-FINE_CELLS_PER_FOOTPRINT = 24  # the weed objective's coverage raster: cells per footprint side
-MAX_FINE_FACTOR = 8  # ... at most this many per planner cell and axis
 
 INDUCING_MARGIN_CELLS = 3  # the sparse GP's inducing points reach this far past the field edge
 
@@ -54,9 +52,8 @@ class FineCoverage:
 
     @classmethod
     def empty(cls, grid: Grid, footprint_side_m: float) -> "FineCoverage":
-        k = int(np.clip(np.ceil(grid.cell_m / (footprint_side_m / FINE_CELLS_PER_FOOTPRINT)), 1, MAX_FINE_FACTOR))
-        fine = Grid(origin_m=grid.origin_m, cell_m=grid.cell_m / k, shape=(grid.ny * k, grid.nx * k))
-        return cls(mask=CoverageMask.empty(fine), factor=k)
+        k = fine_factor(grid, footprint_side_m)
+        return cls(mask=CoverageMask.empty(fine_grid(grid, k)), factor=k)
 
     def mark(self, footprint: Footprint) -> "FineCoverage":
         return FineCoverage(mask=self.mask.mark(footprint), factor=self.factor)
@@ -224,9 +221,12 @@ def weed_objective(
     fine = state.fine if pending is None or not detects else state.fine.mark(pending)
     settings = WeedGainSettings(kappa=p.weed.kappa, floor=p.weed.floor, frame_s=p.weed.frame_s)
     k = fine.factor
-    # The field's edge cells hold field ground beyond their centres: the ring of cells around the
-    # mask (of the area as planned: less any ground the geofence refused) is ground to see too.
-    ground = _ground(area.field_mask)
+    # The ground to see: every cell holding field ground (of the area as planned: less any ground
+    # the geofence refused); where the area does not say, the ring of cells around the mask too,
+    # as the field's edge cells hold field ground beyond their centres.
+    ground = area.ground_mask if area.ground_mask is not None else _ground(area.field_mask)
+    if ground.shape not in (area.grid.shape, fine.mask.grid.shape):  # another raster's: by its cells
+        ground = _ground(area.field_mask)
     mean, var = state.mean_map(area), state.var_map(area)
     gain = GainMap.from_blocks(fine.mask.grid, k, mean, var, ground, fine.mask.seen, settings)
     extent_m = (area.grid.nx * area.grid.cell_m, area.grid.ny * area.grid.cell_m)

@@ -490,6 +490,26 @@ class Field:
         """``grid.shape`` bool: the cell centre lies inside the field mask."""
         return self.contains(grid.centers_m()).reshape(grid.shape)
 
+    def ground_on_grid(self, grid: Grid) -> np.ndarray:
+        """``grid.shape`` bool: the cell holds the centre of at least one field-mask pixel."""
+        rows, cols = self.field_mask.shape
+        ox, oy = grid.origin_m
+        col_cell = np.floor(((np.arange(cols) + 0.5) * self.gsd_m - ox) / grid.cell_m).astype(np.int64)
+        row_cell = np.floor(((np.arange(rows) + 0.5) * self.gsd_m - oy) / grid.cell_m).astype(np.int64)
+        out = np.zeros(grid.shape, dtype=bool)
+        keep_c = (col_cell >= 0) & (col_cell < grid.nx)
+        keep_r = (row_cell >= 0) & (row_cell < grid.ny)
+        mask = self.field_mask[np.ix_(keep_r, keep_c)]
+        col_cell, row_cell = col_cell[keep_c], row_cell[keep_r]
+        if mask.size == 0:
+            return out
+        c_starts = np.flatnonzero(np.r_[True, col_cell[1:] != col_cell[:-1]])
+        r_starts = np.flatnonzero(np.r_[True, row_cell[1:] != row_cell[:-1]])
+        per_col = np.logical_or.reduceat(mask, c_starts, axis=1)  # (rows, column groups)
+        blocks = np.logical_or.reduceat(per_col, r_starts, axis=0)  # (row groups, column groups)
+        out[np.ix_(row_cell[r_starts], col_cell[c_starts])] = blocks
+        return out
+
     def truth_on_grid(self, grid: Grid, window_m: float) -> np.ndarray:
         """``grid.shape`` float: ``truth_fraction`` at every cell centre."""
         return self.truth_fraction(grid.centers_m(), window_m).reshape(grid.shape)

@@ -18,6 +18,7 @@ from agent.area import MissionArea
 from agent.autopilot.base import Autopilot, VehicleState
 from agent.autopilot.inprocess import InProcessAutopilot
 from agent.camera.frame import Frame, FrameError, footprint_side_m
+from agent.planning.weed_gain import fine_factor, fine_grid
 from agent.config import ConfigError, MissionConfig
 from agent.mapping.grid import Grid
 from agent.metrics import GroundTruth
@@ -83,7 +84,10 @@ def build_world(mission: MissionConfig, field: Field | None = None) -> World:
                 f"vehicle.start_m: {list(start)} is outside the field; the field spans x 0..{field.width_m:.1f} m, "
                 f"y 0..{field.height_m:.1f} m and only its labelled region counts"
             ])
-    area = MissionArea(field.width_m, field.height_m, grid, mask, start)
+    # The field's ground on the weed objective's raster: what a mission must see to have seen it all.
+    k = fine_factor(grid, footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg))
+    ground = field.ground_on_grid(fine_grid(grid, k)) | np.repeat(np.repeat(mask, k, axis=0), k, axis=1)
+    area = MissionArea(field.width_m, field.height_m, grid, mask, start, ground_mask=ground)
     points = field.random_points(mission.metrics.rmse_points, seed=mission.seed)
     window_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / mission.camera.cells_per_side
     truth = GroundTruth(

@@ -34,6 +34,21 @@ import numpy as np
 from agent.mapping.grid import Grid
 
 
+FINE_CELLS_PER_FOOTPRINT = 24  # the weed objective's coverage raster: cells per footprint side
+MAX_FINE_FACTOR = 8  # ... at most this many per planner cell and axis
+
+
+def fine_factor(grid: Grid, footprint_side_m: float) -> int:
+    """Raster cells per planner cell and axis of the weed objective's coverage raster: cells of
+    about a 24th of the footprint side, at most 8 per planner cell."""
+    return int(np.clip(np.ceil(grid.cell_m / (footprint_side_m / FINE_CELLS_PER_FOOTPRINT)), 1, MAX_FINE_FACTOR))
+
+
+def fine_grid(grid: Grid, factor: int) -> Grid:
+    """``grid`` split into ``factor × factor`` cells each."""
+    return Grid(origin_m=grid.origin_m, cell_m=grid.cell_m / factor, shape=(grid.ny * factor, grid.nx * factor))
+
+
 @dataclass(frozen=True)
 class WeedGainSettings:
     """κ (weight of the posterior std), β (floor per m² of unseen ground), t_frame (s)."""
@@ -78,22 +93,29 @@ class GainMap:
         settings: WeedGainSettings,
     ) -> "GainMap":
         """The same table as ``build`` on the fine ``grid``, from a posterior given on a grid
-        ``factor`` times coarser: ``mean``, ``var`` and ``ground`` (the coarse cells to be seen)
-        are ``(ny/factor, nx/factor)``, ``seen`` is the fine raster's. The density is formed on
+        ``factor`` times coarser: ``mean`` and ``var`` are ``(ny/factor, nx/factor)``, ``seen``
+        is the fine raster's, ``ground`` (the cells to be seen) either. The density is formed on
         the coarse cells and spread over their fine cells in one pass."""
         k = int(factor)
         cy, cx = grid.ny // k, grid.nx // k
         if cy * k != grid.ny or cx * k != grid.nx:
             raise ValueError(f"expected a fine grid of whole {k} x {k} blocks, got shape {grid.shape}")
-        for name, a in (("mean", mean), ("var", var), ("ground", ground)):
+        for name, a in (("mean", mean), ("var", var)):
             if np.shape(a) != (cy, cx):
                 raise ValueError(f"expected {name} of shape {(cy, cx)}, got {np.shape(a)}")
         if np.shape(seen) != grid.shape:
             raise ValueError(f"expected seen of shape {grid.shape}, got {np.shape(seen)}")
+        if np.shape(ground) not in ((cy, cx), grid.shape):
+            raise ValueError(f"expected ground of shape {(cy, cx)} or {grid.shape}, got {np.shape(ground)}")
         density = np.maximum(np.asarray(mean, float), 0.0) + settings.kappa * np.sqrt(np.maximum(var, 0.0))
-        block = np.where(np.asarray(ground, bool), (density + settings.floor) * grid.cell_m**2, 0.0)
+        block = (density + settings.floor) * grid.cell_m**2
+        open_fine = ~np.asarray(seen, bool)
+        if np.shape(ground) == (cy, cx):
+            block = np.where(np.asarray(ground, bool), block, 0.0)
+        else:
+            open_fine = open_fine & np.asarray(ground, bool)
         g = np.empty((cy, k, cx, k))
-        np.multiply(block[:, None, :, None], ~np.asarray(seen, bool).reshape(cy, k, cx, k), out=g)
+        np.multiply(block[:, None, :, None], open_fine.reshape(cy, k, cx, k), out=g)
         table = np.zeros((grid.ny + 1, grid.nx + 1))
         np.cumsum(g.reshape(grid.shape), axis=0, out=g.reshape(grid.shape))
         np.cumsum(g.reshape(grid.shape), axis=1, out=table[1:, 1:])

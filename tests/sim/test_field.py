@@ -209,6 +209,23 @@ def test_grid_maps_follow_the_grid_orientation(corner_field: Field) -> None:
     assert not mask[8:].any() and not mask[:, 12:].any()  # beyond the image
 
 
+def test_ground_on_grid_holds_every_cell_with_field_pixels() -> None:
+    """A 1.0 x 0.7 m field at 0.1 m/px on 0.4 m cells: the east column of cells (x 0.8..1.2) has
+    its centres outside the field but holds field pixels, so it is ground; beyond it nothing is."""
+    labels = np.zeros((7, 10), np.uint8)
+    f = Field(labels=labels, field_mask=np.ones((7, 10), bool), gsd_m=0.1, name="x")
+    grid = Grid(origin_m=(0.0, 0.0), cell_m=0.4, shape=(3, 3))
+    ground = f.ground_on_grid(grid)
+    assert ground.tolist() == [[True, True, True], [True, True, True], [False, False, False]]
+    assert f.mask_on_grid(grid).tolist() == [[True, True, False], [True, True, False], [False, False, False]]
+    brute = np.zeros(grid.shape, bool)  # every pixel centre, one at a time
+    for r in range(7):
+        for c in range(10):
+            iy, ix = grid.cell_of(np.array([[(c + 0.5) * 0.1, (r + 0.5) * 0.1]]))
+            brute[iy[0], ix[0]] = True
+    np.testing.assert_array_equal(ground, brute)
+
+
 # ------------------------------------------------------------------ crops
 
 
