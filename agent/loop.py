@@ -396,6 +396,7 @@ class Mission:
             charged_compute_s=charged_s,
             travel_s=travel_s,
             alt_m=frame.footprint.alt_m if frame is not None else None,
+            refit_s=(thought.refit_s + thought.background_refit_s) if thought else 0.0,
         )
         self.steps.append(metrics)
         self.trajectory.append(position)

@@ -116,6 +116,7 @@ class StepMetrics:
     charged_compute_s: float
     travel_s: float
     alt_m: float | None = None  # the altitude of this step's frame (None: no frame, or not known)
+    refit_s: float = 0.0  # the part of gp_s spent refitting hyperparameters at this step
 
     def as_dict(self) -> dict[str, float | int | None]:
         return asdict(self)

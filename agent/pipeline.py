@@ -307,7 +307,9 @@ def think(
     t0 = time.perf_counter()
     if refit_here and refit_due(state, mission):
         state = refit(state, mission)
-    t1 = time.perf_counter()
+        t1 = time.perf_counter()
+    else:
+        t0 = t1 = time.perf_counter()  # no refit: none of this step's compute is a refit's
     if not plan:
         return Thought(state, None, None, t1 - t0, 0.0, 0.0)
     partition = represent(state, area, mission)

@@ -1,12 +1,15 @@
 """Full 2400 s missions on WeedMap field 000: the receding-horizon planner (the paper's objective
-and the weed-seeking one) and the lawnmower.
+and the weed-seeking one, with the quadtree and with Voronoi cells) and the lawnmower; and the
+weed-seeking planner on a 4 ha field (1200 s), where a mission takes more than 500 frames.
 
 Prints wall time, steps, per-stage compute per step (median, p95), weed coverage / map coverage /
 RMSE at 60…2400 s, the time to reach 50/80/95 % weed coverage, the share of the budget charged to
-compute, and the step compute (GP update + representation + plan) around 500 observations.
+compute, and the step compute (GP update + representation + plan) around 500 observations, with
+its p95 over the steps without a hyperparameter refit.
 
     python bench/mission.py [--budget-s 2400] [--accounting serial|overlapped] [--runs 1]
-                            [--hyper map|nuts] [--background] [--nuts-max-points N] [--only paper|weed|lawnmower]
+                            [--hyper map|nuts] [--background] [--nuts-max-points N]
+                            [--only paper|weed|voronoi|lawnmower|large]
 """
 
 from __future__ import annotations
@@ -26,10 +29,12 @@ from agent.report import CHECKPOINTS_S, COVERAGE_LEVELS_PCT, summarize
 from sim.world import build_world, simulated_flight
 
 ROOT = Path(__file__).resolve().parents[1]
-MISSIONS = {
-    "paper": ROOT / "examples" / "missions" / "paper.yaml",
-    "weed": ROOT / "examples" / "missions" / "weedmap000.yaml",
-    "lawnmower": ROOT / "examples" / "missions" / "weedmap000_lawnmower.yaml",
+MISSIONS = {  # name: (mission file, budget in s: None for --budget-s, overrides)
+    "paper": (ROOT / "examples" / "missions" / "paper.yaml", None, {}),
+    "weed": (ROOT / "examples" / "missions" / "weedmap000.yaml", None, {}),
+    "voronoi": (ROOT / "examples" / "missions" / "weedmap000.yaml", None, {"representation": {"kind": "voronoi"}}),
+    "lawnmower": (ROOT / "examples" / "missions" / "weedmap000_lawnmower.yaml", None, {}),
+    "large": (ROOT / "examples" / "missions" / "large_patchy.yaml", 1200.0, {}),
 }
 
 
@@ -44,8 +49,14 @@ def with_hyper(mission, hyper: dict | None):
     return parse_mission(data, source="bench overrides")
 
 
-def fly_once(path: Path, *, budget_s: float, accounting: str, world=None, hyper: dict | None = None):
+def fly_once(path: Path, *, budget_s: float, accounting: str, world=None, hyper: dict | None = None,
+             overrides: dict | None = None):
     mission = load_mission(path)
+    if overrides:
+        data = mission.model_dump(mode="json")
+        for key, value in overrides.items():
+            data[key] = {**data[key], **value}
+        mission = parse_mission(data, source="bench overrides")
     mission = mission.model_copy(update={"budget_s": budget_s, "accounting": accounting})
     mission = with_hyper(mission, hyper)
     world = world or build_world(mission)
@@ -70,25 +81,27 @@ def main() -> None:
     parser.add_argument("--hyper", choices=["map", "nuts"], default="map", help="gp.hyper.method")
     parser.add_argument("--background", action="store_true", help="gp.hyper.background: refits off the loop")
     parser.add_argument("--nuts-max-points", type=int, help="gp.hyper.nuts.max_points")
-    parser.add_argument("--only", choices=list(MISSIONS), help="fly one planner only")
+    parser.add_argument("--only", choices=list(MISSIONS), help="fly one mission only")
     args = parser.parse_args()
     hyper: dict = {"method": args.hyper, "background": args.background}
     if args.nuts_max_points is not None:
         hyper["nuts"] = {"max_points": args.nuts_max_points}
     print(f"# gp.hyper: {hyper}")
     out = {}
-    world = None
-    for name, path in MISSIONS.items():
+    worlds: dict = {}
+    for name, (path, budget, overrides) in MISSIONS.items():
         if args.only and name != args.only:
             continue
+        budget_s = args.budget_s if budget is None else budget
         walls, summary, result = [], None, None
         for _ in range(args.runs):
-            wall, result, summary, world = fly_once(
-                path, budget_s=args.budget_s, accounting=args.accounting, world=world, hyper=hyper,
+            wall, result, summary, worlds[path] = fly_once(
+                path, budget_s=budget_s, accounting=args.accounting, world=worlds.get(path), hyper=hyper,
+                overrides=overrides,
             )
             walls.append(wall)
         st = summary["stage_times_s"]
-        print(f"\n== {name} ({args.accounting} accounting, budget {args.budget_s:.0f} s) ==")
+        print(f"\n== {name} ({args.accounting} accounting, budget {budget_s:.0f} s) ==")
         print(f"wall time: {statistics.median(walls):.1f} s (median of {len(walls)}); simulated steps: {summary['steps']}; "
               f"observations: {summary['observations']}; stop: {summary['stop_reason']}; distance {summary['distance_m']:.0f} m")
         for key in ("gp_s", "representation_s", "planning_s", "step_compute_s"):
@@ -96,11 +109,17 @@ def main() -> None:
         h = result.state.gp.hyper
         print(f"  final hyperparameters: σf² {h.signal_var:.4f}, ℓ {h.lengthscale:.4f} (unit), σn² {h.noise_var:.5f}")
         print(f"  compute charged to the budget: {summary['compute_share_of_budget_pct']:.1f} % "
-              f"({st['charged_compute_s']['total']:.1f} s of {args.budget_s:.0f} s)")
-        near = [s.gp_s + s.representation_s + s.planning_s for s in result.steps if 450 <= s.n_observations <= 550]
+              f"({st['charged_compute_s']['total']:.1f} s of {budget_s:.0f} s)")
+        around = [s for s in result.steps if 450 <= s.n_observations <= 550]
+        near = [s.gp_s + s.representation_s + s.planning_s for s in around]
+        plain = [s.gp_s + s.representation_s + s.planning_s for s in around if s.refit_s == 0.0]
         if near:
             print(f"  step compute at 450-550 observations: median {np.median(near)*1e3:.1f} ms, "
-                  f"p95 {np.percentile(near, 95)*1e3:.1f} ms over {len(near)} steps")
+                  f"p95 {np.percentile(near, 95)*1e3:.1f} ms over {len(near)} steps; without a refit: "
+                  f"p95 {np.percentile(plain, 95)*1e3:.1f} ms over {len(plain)} steps")
+            for key in ("gp_s", "representation_s", "planning_s"):
+                values = [getattr(s, key) - (s.refit_s if key == "gp_s" else 0.0) for s in around]
+                print(f"    {key:18s} median {np.median(values)*1e3:7.2f} ms  (gp_s less refits)")
         print("  t (s)   weed cov %   map cov %    RMSE")
         for t in CHECKPOINTS_S:
             row = summary["at_time_s"][str(t)]

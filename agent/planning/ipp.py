@@ -35,6 +35,10 @@ from agent.planning.utility import mutual_information, path_length_m, revisit_fr
 from agent.planning.weed_gain import GainMap, Pitch, WeedGainSettings, in_tile, rate, snap_to_tiles, tile_centres
 
 
+WEED_GRAPH_RADIUS_FOOTPRINTS = 8.0  # the weed objective's graph: candidates this many footprints away
+WEED_GRAPH_MIN_NODES = 16  # ... and at least this many
+
+
 class PlanningError(RuntimeError):
     """No plan can be made (e.g. the field mask holds no cell to fly to)."""
 
@@ -198,6 +202,12 @@ def plan_next(
         priority = partition.variance[leaves] if partition.variance is not None else partition.areas_m2[leaves]
         keep = thin_candidates(candidates, priority, settings.candidate_spacing_m)
         candidates, leaves = candidates[keep], leaves[keep]
+    if weed is not None and candidates.shape[0] > WEED_GRAPH_MIN_NODES:
+        # The weed objective's paths are the local step (its hops reach the whole field): a graph
+        # over the candidates near the vehicle is all its paths can use.
+        d = np.hypot(*(candidates - position).T)
+        near = d <= max(WEED_GRAPH_RADIUS_FOOTPRINTS * weed.footprint_side_m, np.sort(d)[WEED_GRAPH_MIN_NODES - 1])
+        candidates, leaves = candidates[near], leaves[near]
     n_candidates = candidates.shape[0]
     iy, ix = partition.grid.cell_of(position[None, :])
     own = np.flatnonzero(leaves == partition.index_map[iy[0], ix[0]])

@@ -117,8 +117,9 @@ class GainMap:
         g = np.empty((cy, k, cx, k))
         np.multiply(block[:, None, :, None], open_fine.reshape(cy, k, cx, k), out=g)
         table = np.zeros((grid.ny + 1, grid.nx + 1))
-        np.cumsum(g.reshape(grid.shape), axis=0, out=g.reshape(grid.shape))
         np.cumsum(g.reshape(grid.shape), axis=1, out=table[1:, 1:])
+        for i in range(1, grid.ny + 1):  # row by row: contiguous adds, 2-3x faster than cumsum down columns
+            np.add(table[i - 1, 1:], table[i, 1:], out=table[i, 1:])
         return cls(grid=grid, table=table)
 
     def box_sum(self, x0_m: np.ndarray, x1_m: np.ndarray, y0_m: np.ndarray, y1_m: np.ndarray) -> np.ndarray:
