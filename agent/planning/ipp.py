@@ -256,8 +256,11 @@ def weed_plan(
     the field with ground still unseen, all scored as expected weed newly seen per second. Every
     waypoint is a tile centre (the graph's candidates snapped to their tiles), so the frames tile
     the field with a little overlap. The hops let the vehicle leave a neighbourhood it has
-    finished for the best ground anywhere, and no unseen ground is ever without a goal. Raises
-    ``NothingLeftToSee`` when nothing is left unseen."""
+    finished for the best ground anywhere, and no unseen ground is ever without a goal. With
+    ``weed.levels`` the hops go to the tiles of every altitude too, each scored with its own
+    footprint and gain map, and every hop's time (and the paths', which stay at the lowest
+    altitude) adds the climb or descent from the vehicle's altitude; the plan says which altitude
+    (``Plan.alt_m``). Raises ``NothingLeftToSee`` when nothing is left unseen."""
     side, s = weed.footprint_side_m, weed.settings
     tiles = tile_centres(weed.grid, weed.tile_m)
     tile_gain = weed.gain.footprint_gain(tiles, side)
