@@ -193,3 +193,16 @@ def test_fitted_tiles_split_the_extent_into_as_few_tiles_as_the_footprint_allows
     assert in_tile(np.array([[3.9, 4.9], [4.1, 2.5]]), np.array([2.0, 2.5]), (4.0, 5.0)).tolist() == [True, False]
     with pytest.raises(ValueError, match="below the footprint side"):
         fitted_pitch_m((60.0, 40.0), side_m=4.0, overlap_m=4.0)
+
+
+def test_a_path_whose_first_frame_sees_nothing_new_is_not_taken():
+    """Crossing a seen tile to reach three unseen ones would gain more per second than the hop to
+    the first of them, but re-planned from that seen tile such a path can lead straight back: the
+    plan hops instead, and every frame it takes sees something new."""
+    unseen = np.zeros(GRID.shape, bool)
+    unseen[0:4, 8:20] = True  # the tiles at (10, 2), (14, 2) and (18, 2)
+    g = gain_map(np.full(GRID.shape, 0.2), unseen)
+    nodes = np.array([[2.0, 2.0], [6.0, 2.0], [10.0, 2.0], [14.0, 2.0], [18.0, 2.0]])
+    plan = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1, 2, 3, 4]]), 5, objective(g))
+    assert g.footprint_gain(plan.waypoint_m[None, :], 4.0)[0] > 0
+    assert np.allclose(plan.waypoint_m, (10.0, 2.0))
