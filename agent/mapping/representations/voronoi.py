@@ -71,7 +71,7 @@ class VoronoiSettings:
     hysteresis: float = 0.2
     hysteresis_step: float = 0.05
     max_iterations: int = 40
-    warm_iterations: int = 4
+    warm_iterations: int = 3
     lbg_max_side_px: int = 128
     labeller: str = "auto"
     seed: int = 0
