@@ -145,6 +145,7 @@ def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
     sim = subprocess.Popen(
         [sys.executable, "-m", "agent.cli", "sim", "--listen", f"udpout:127.0.0.1:{port}", "--speedup", "20", "--field", str(mission)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # Ctrl-C reaches it, even under `cmd &`
     )
     try:
         code = main(["run", str(mission), "--connect", f"udpin:127.0.0.1:{port}", "--output-dir", str(tmp_path / "runs"), "--quiet"])

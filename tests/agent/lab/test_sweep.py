@@ -130,6 +130,7 @@ def test_ctrl_c_stops_the_sweep_cleanly_and_the_rerun_flies_only_what_was_left(l
     proc = subprocess.Popen(
         [sys.executable, "-m", "agent.cli", "sweep", str(path), "--out", str(out), "--max-parallel", "1", "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # Ctrl-C reaches it, even under `cmd &`
     )
     plan = parse_sweep(sweep, base_dir=tmp_path)
     deadline = time.monotonic() + 240.0
