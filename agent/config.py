@@ -271,9 +271,6 @@ class WeedObjectiveConfig(_Section):
     # neighbouring frames overlap by at least this much: twice how far from its waypoint a frame
     # may be taken, so no sliver is left between frames
     tile_overlap_m: Annotated[float, Field(ge=0, le=10)] = 0.1
-    # when plans are compared, a leg across the field's long axis counts this many times its
-    # length: where the gain is flat the plan finishes a lane before the next, as a survey grid
-    lane_weight: Annotated[float, Field(ge=1, le=10)] = 1.0
 
 
 class PlannerConfig(_Section):

@@ -256,7 +256,6 @@ def weed_objective(
         tile_m=fitted_pitch_m(extent_m, side(lowest), p.weed.tile_overlap_m),
         alt_m=lowest if several else None, here_alt_m=(alt_m if alt_m is not None else v.alt_m) if several else None,
         climb_m_s=v.climb_m_s, levels=tuple(levels),
-        lane_axis=0 if area.width_m >= area.height_m else 1, lane_weight=p.weed.lane_weight,
     )
 
 

@@ -45,17 +45,6 @@ class CoverageMask:
         seen.setflags(write=False)
         return CoverageMask(grid=self.grid, seen=seen)
 
-    def mark_inside(self, footprint: Footprint) -> "CoverageMask":
-        """A new mask with the cells lying entirely inside ``footprint`` set to seen: a cell two
-        footprints each cover in part stays unseen, so seen cells are seen to the last pixel."""
-        x0, x1, y0, y1 = footprint.bounds_m
-        h = self.grid.cell_m / 2.0
-        rows, cols = self.grid.box_slices(x0 + h, x1 - h, y0 + h, y1 - h)
-        seen = self.seen.copy()
-        seen[rows, cols] = True
-        seen.setflags(write=False)
-        return CoverageMask(grid=self.grid, seen=seen)
-
     def values_at(self, xy_m: np.ndarray) -> np.ndarray:
         """Mask value (1.0 seen, 0.0 not) of the cell under each point.
 

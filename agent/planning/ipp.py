@@ -120,19 +120,6 @@ class WeedObjective:
     here_alt_m: float | None = None
     climb_m_s: float = 1.0
     levels: tuple[AltitudeLevel, ...] = ()
-    # lanes: a leg across the field's long axis counts lane_weight times its length when plans
-    # are compared (not in the flight time reported), so where the gain is flat the plan
-    # finishes a lane before it steps to the next, as a survey grid would
-    lane_axis: int | None = None  # 0: lanes run east-west (x), 1: north-south (y)
-    lane_weight: float = 1.0
-
-    def choice_length_m(self, points_m: np.ndarray) -> np.ndarray:
-        """``(P,)`` polyline length of paths ``(P, d, 2)`` with the across-lane legs weighted."""
-        d = np.diff(np.asarray(points_m, dtype=float), axis=1)
-        if self.lane_axis is not None and self.lane_weight != 1.0:
-            d = d.copy()
-            d[..., 1 - self.lane_axis] *= self.lane_weight
-        return np.sqrt(np.sum(d**2, axis=2)).sum(axis=1)
 
     def climb_s(self, alt_m: float | None) -> float:
         """Seconds from the vehicle's altitude to ``alt_m`` (0 with no altitudes given)."""
@@ -275,14 +262,15 @@ def weed_plan(
     altitude) adds the climb or descent from the vehicle's altitude; the plan says which altitude
     (``Plan.alt_m``). Raises ``NothingLeftToSee`` when nothing is left unseen."""
     side, s = weed.footprint_side_m, weed.settings
+    level_climb_s = weed.climb_s(weed.alt_m)  # to the lowest altitude, where the paths fly
     tiles = tile_centres(weed.grid, weed.tile_m)
     tile_gain = weed.gain.footprint_gain(tiles, side)
     # The vehicle's own tile has had its frame: what is left there no frame from there can see.
-    here = in_tile(tiles, position, weed.tile_m) & (weed.climb_s(weed.alt_m) == 0.0)
+    here = in_tile(tiles, position, weed.tile_m) & (level_climb_s == 0.0)
     open_tiles = (tile_gain > 0) & ~here
     goals, goal_gain = tiles[open_tiles], tile_gain[open_tiles]
     goal_alt = np.full(goals.shape[0], np.nan if weed.alt_m is None else weed.alt_m)
-    climb_s = np.full(goals.shape[0], weed.climb_s(weed.alt_m))
+    climb_s = np.full(goals.shape[0], level_climb_s)
     for level in weed.levels:  # hops to the tiles of the other altitudes
         lt = tile_centres(weed.grid, level.tile_m)
         lg = level.gain.footprint_gain(lt, level.footprint_side_m)
@@ -294,15 +282,13 @@ def weed_plan(
     if goals.shape[0] == 0:
         raise NothingLeftToSee("nothing left to see: every field cell has been seen")
     hop_m = np.hypot(*(goals - position).T)
-    hop_choice_m = weed.choice_length_m(np.stack([np.broadcast_to(position, goals.shape), goals], axis=1))
-    hop_rate = rate(goal_gain, hop_choice_m + climb_s * weed.speed_m_s, 1, weed.speed_m_s, s.frame_s)
+    hop_rate = rate(goal_gain, hop_m + climb_s * weed.speed_m_s, 1, weed.speed_m_s, s.frame_s)
     nodes = snap_to_tiles(nodes, weed.grid, weed.tile_m)
     flown = np.concatenate([np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1)
     cost_m = path_length_m(flown)
     gain = weed.gain.path_gain(nodes[waypoints], side)
-    path_rate = rate(gain, weed.choice_length_m(flown) + weed.climb_s(weed.alt_m) * weed.speed_m_s,
-                     waypoints.shape[1], weed.speed_m_s, s.frame_s)
-    if weed.climb_s(weed.alt_m) == 0.0:
+    path_rate = rate(gain, cost_m + level_climb_s * weed.speed_m_s, waypoints.shape[1], weed.speed_m_s, s.frame_s)
+    if level_climb_s == 0.0:
         path_rate[in_tile(flown[:, 1], position, weed.tile_m)] = -np.inf  # a path must move
     # ... and its first frame must see something new: a path that only crosses seen ground to
     # reach unseen ground is a hop (scored above), and re-planned from its first waypoint it

@@ -56,15 +56,12 @@ def test_tiles_cover_the_grid_and_points_snap_to_their_tile():
     assert np.allclose(tiles[0], (1.95, 1.95)) and tiles.max() > 20 - 3.9
     snapped = snap_to_tiles(np.array([[0.1, 0.1], [4.0, 7.7], [19.9, 0.0]]), GRID, 3.9)
     assert np.allclose(snapped, [[1.95, 1.95], [5.85, 5.85], [21.45, 1.95]])
-    # footprints two cells larger than a tile, at neighbouring tile centres: every cell between
-    # them lies entirely inside one of them
+    # footprints a little larger than a tile, at neighbouring tile centres: every cell whose
+    # centre lies in either tile is seen, and nothing beyond the footprints
     seen = CoverageMask.empty(GRID)
     for centre in ((5.85, 5.85), (9.75, 5.85)):
-        seen = seen.mark_inside(Footprint(centre[0], centre[1], 3.9 + 2 * GRID.cell_m))
-    assert seen.seen[4:8, 4:12].all()
-    # ... while one footprint alone leaves the cells it covers only in part unseen
-    one = CoverageMask.empty(GRID).mark_inside(Footprint(5.5, 5.5, 3.0))
-    assert one.seen[4:7, 4:7].all() and not one.seen[3, 3] and int(one.seen.sum()) == 9
+        seen = seen.mark(Footprint(centre[0], centre[1], 3.9 + 0.1))
+    assert seen.seen[4:8, 4:12].all() and int(seen.seen.sum()) == 4 * 8
 
 
 def objective(gain):
