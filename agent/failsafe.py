@@ -159,6 +159,11 @@ class Commander:
         self.on_event = on_event
         self.events: list[MissionEvent] = []
 
+    @property
+    def leg_alt_m(self) -> float:
+        """The altitude of the last waypoint sent (the take-off altitude before the first)."""
+        return self._leg_alt_m
+
     async def vehicle(self) -> VehicleState:
         async with asyncio.timeout(COMMAND_TIMEOUT_S):
             return await self.autopilot.state()
@@ -226,7 +231,6 @@ class Commander:
             try:
                 await self._fly_to(target_m, alt,
                                    LEG_SLACK * (math.dist(start, target_m) / self.speed_m_s + climb_s) + LEG_MARGIN_S)
-                self._leg_alt_m = alt
             except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
                 why = str(exc)
             except (LinkLostError, PilotOverrideError) as exc:
@@ -236,6 +240,7 @@ class Commander:
                 await self.event("autopilot error", str(exc))
                 raise MissionOver("autopilot error", str(exc)) from exc
             if why is None:
+                self._leg_alt_m = alt
                 end = await self.position()
                 return Leg(await self.now_s() - t0, math.dist(start, end), moved=True, arrived=note is None, note=note)
         await self.event("waypoint blocked", f"not sent: {why}", waypoint_m=list(target_m))

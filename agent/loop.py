@@ -257,7 +257,6 @@ class Mission:
         self.tally = CoverageTally(truth, detect_alt_m=mission.detect_alt_m) if truth is not None else None
         n = mission.camera.noise_model
         self.noise = NoiseModel(kind=n.kind, ref_alt_m=n.ref_alt_m, slope=n.slope, rate_per_m=n.rate_per_m)
-        self.alt_m = mission.vehicle.alt_m  # the altitude of the last waypoint commanded
         self.steps: list[StepMetrics] = []
         self.trajectory: list[tuple[float, float]] = []
         self.partition: Partition | None = None
@@ -296,12 +295,9 @@ class Mission:
         """Fly to a waypoint (at ``alt_m``, None: the last altitude) through the commander
         (geofence, failsafes); a blocked waypoint takes its ground off the plan, so the planner
         moves on."""
-        alt = self.alt_m if alt_m is None else alt_m
         leg = await self.commander.goto(
-            target_m, alt_m=alt, budget_left_s=budget.left_s, in_passing=lambda s: self._observe_in_passing(budget, s)
+            target_m, alt_m=alt_m, budget_left_s=budget.left_s, in_passing=lambda s: self._observe_in_passing(budget, s)
         )
-        if leg.moved:
-            self.alt_m = alt
         if leg.blocked is not None:
             area = exclude_around(self.plan_area, target_m, self.footprint_m)
             if area is None:
@@ -339,7 +335,7 @@ class Mission:
             self.state, adopted_s = self.refitter.collect(self.state)
             self.refitter.start_if_due(self.state)
             kwargs["refit_here"] = False
-        kwargs.setdefault("alt_m", self.alt_m)
+        kwargs.setdefault("alt_m", self.commander.leg_alt_m)
         thought = await asyncio.to_thread(think, self.state, self.plan_area, self.cfg, position_m=here_m, **kwargs)
         return replace(thought, background_refit_s=adopted_s)
 
@@ -435,12 +431,12 @@ class Mission:
         self.state, xy_m, weed = update(
             self.state, frame, cells_per_side=samples_per_side(self.cfg, frame.footprint),
             noise_scale=self.noise.scale(alt) if alt is not None and len(self.cfg.vehicle.levels_m) > 1 else 1.0,
-            finds_weed=alt is None or alt <= self.cfg.detect_alt_m + 1e-6,
+            finds_weed=frame.footprint.finds_weed(self.cfg.detect_alt_m),
         )
         return time.perf_counter() - t0, (xy_m, weed)
 
     def _pending_footprint(self, target_m: tuple[float, float], alt_m: float | None) -> Footprint:
-        alt = self.alt_m if alt_m is None else alt_m
+        alt = self.commander.leg_alt_m if alt_m is None else alt_m
         return Footprint(target_m[0], target_m[1], footprint_side_m(alt, self.cfg.camera.fov_deg), alt_m=alt)
 
     # -- the mission -------------------------------------------------------------------------
@@ -554,7 +550,7 @@ class Mission:
             # Fly this leg while planning the next one from where this leg ends.
             alt = self._altitude(thought)
             ahead = tg.create_task(self._think(target, pending=self._pending_footprint(target, alt),
-                                               alt_m=self.alt_m if alt is None else alt))
+                                               alt_m=self.commander.leg_alt_m if alt is None else alt))
             leg = await self._goto(budget, target, alt)
             t0 = await self._now_s()  # from here on the vehicle hovers until the next leg
             planned = await ahead

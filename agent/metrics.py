@@ -51,17 +51,12 @@ class CoverageTally:
         self._weed_seen = 0
         self._field_seen = 0
 
-    def finds_weed(self, footprint: Footprint) -> bool:
-        """Whether a frame of this footprint counts towards weed coverage."""
-        alt, limit = footprint.alt_m, self._detect_alt_m
-        return alt is None or limit is None or alt <= limit + 1e-6
-
     def add(self, footprint: Footprint) -> None:
         rows, cols = self._truth.footprint_px(footprint)
         fresh = ~self._seen[rows, cols]
         self._field_seen += int(np.count_nonzero(fresh & self._truth.field_px[rows, cols]))
         self._seen[rows, cols] = True
-        if self.finds_weed(footprint):
+        if footprint.finds_weed(self._detect_alt_m):
             new = ~self._found[rows, cols]
             self._weed_seen += int(np.count_nonzero(new & self._truth.weed_px[rows, cols]))
             self._found[rows, cols] = True

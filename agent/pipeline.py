@@ -217,8 +217,7 @@ def weed_objective(
     p, v = mission.planner, mission.vehicle
     if p.objective != "weed" or state.fine is None:
         return None
-    detects = pending is None or (pending.alt_m is None or pending.alt_m <= mission.detect_alt_m)
-    fine = state.fine if pending is None or not detects else state.fine.mark(pending)
+    fine = state.fine if pending is None or not pending.finds_weed(mission.detect_alt_m) else state.fine.mark(pending)
     settings = WeedGainSettings(kappa=p.weed.kappa, floor=p.weed.floor, frame_s=p.weed.frame_s)
     k = fine.factor
     # The ground to see: every cell holding field ground (of the area as planned: less any ground
@@ -324,13 +323,14 @@ def think(
     def covariance(points_m: np.ndarray) -> np.ndarray:
         return gp.covariance(unit.to_unit(points_m))
 
-    weed = weed_objective(state, area, mission, pending, alt_m)
+    here_alt_m = alt_m if alt_m is not None else mission.vehicle.alt_m
+    weed = weed_objective(state, area, mission, pending, here_alt_m)
     try:
         decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings,
                              weed=weed)
     except NothingLeftToSee:
         return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)
-    climbs = decision.alt_m is not None and decision.alt_m != (alt_m if alt_m is not None else mission.vehicle.alt_m)
+    climbs = decision.alt_m is not None and decision.alt_m != here_alt_m
     if not climbs and np.hypot(*(decision.waypoint_m - here)) < MIN_STEP_FRACTION * settings.candidate_spacing_m:
         # The representation offers no move (one leaf over a smooth map, say): the sparse grid does.
         partition = build_sparse_grid(

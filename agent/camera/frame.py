@@ -25,6 +25,11 @@ class Footprint:
     side_m: float
     alt_m: float | None = None
 
+    def finds_weed(self, detect_alt_m: float | None) -> bool:
+        """Whether a frame of this footprint can find weed: seen from at or below
+        ``detect_alt_m`` (a footprint of unknown altitude, or no limit, counts as such)."""
+        return self.alt_m is None or detect_alt_m is None or self.alt_m <= detect_alt_m + 1e-6
+
     @property
     def center_m(self) -> tuple[float, float]:
         return (self.center_x_m, self.center_y_m)

@@ -36,7 +36,7 @@ def test_coverage_counts_each_pixel_once():
 def test_a_weed_pixel_seen_only_from_above_detection_altitude_does_not_count():
     tally = CoverageTally(truth_10x10(), detect_alt_m=7.0)
     high = Footprint(1.0, 1.0, 2.0, alt_m=21.0)
-    assert not tally.finds_weed(high)
+    assert not high.finds_weed(7.0) and high.finds_weed(None) and Footprint(0, 0, 1).finds_weed(7.0)
     tally.add(high)  # pixels [0:2, 0:2]: 4 of the 5 weed pixels, seen from 21 m
     assert tally.weed_coverage_pct == 0.0
     assert tally.map_coverage_pct == pytest.approx(100 * 4 / 90)  # it did inform the map
