@@ -37,6 +37,8 @@ def validate_frame(frame: Frame) -> None:
         raise FrameError(f"expected a finite footprint side_m > 0, got {fp.side_m!r}")
     if not (math.isfinite(float(fp.center_x_m)) and math.isfinite(float(fp.center_y_m))):
         raise FrameError(f"expected a finite footprint centre, got {fp.center_m}")
+    if fp.alt_m is not None and not (math.isfinite(float(fp.alt_m)) and fp.alt_m > 0.0):
+        raise FrameError(f"expected the footprint's alt_m to be None or finite and > 0, got {fp.alt_m!r}")
 
 
 def weed_mask(image: np.ndarray) -> np.ndarray:

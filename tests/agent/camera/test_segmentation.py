@@ -42,6 +42,18 @@ def test_validate_frame_rejects_bad_footprints(side_m: float) -> None:
     validate_frame(frame_of(np.zeros((4, 4, 3), np.uint8)))  # a good one passes
 
 
+@pytest.mark.parametrize("alt_m", [0.0, -7.0, float("nan"), float("inf")])
+def test_validate_frame_rejects_a_footprint_altitude_that_is_not_positive(alt_m: float) -> None:
+    """A frame that says it was taken from no sensible altitude is skipped, not folded into the
+    map with a noise scale it cannot have."""
+    good = frame_of(np.zeros((4, 4, 3), np.uint8))
+    bad = Frame(good.image, Footprint(good.footprint.center_x_m, good.footprint.center_y_m, good.footprint.side_m,
+                                      alt_m=alt_m), good.time_s)
+    with pytest.raises(FrameError, match="alt_m to be None or finite and > 0"):
+        validate_frame(bad)
+    validate_frame(Frame(good.image, Footprint(0.0, 0.0, 1.0, alt_m=14.0), 0.0))
+
+
 def test_weed_mask_is_the_red_class() -> None:
     pixels = np.array(
         [[[255, 0, 0], [128, 127, 127], [127, 0, 0], [255, 128, 0], [255, 0, 128], [0, 255, 0]]],
