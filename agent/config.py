@@ -187,7 +187,9 @@ class CameraConfig(_Section):
     # None: one pixel per ground-truth pixel at the lowest altitude; higher frames have as many
     # pixels over more ground, so their ground sample distance grows with the altitude
     resolution_px: Annotated[int, Field(ge=8, le=8192)] | None = None
-    cells_per_side: Annotated[int, Field(ge=1, le=64)] = 1
+    # samples a frame gives the GP: one per cell of a k x k split of the frame; None: 2 with the
+    # weed objective (which side of a frame the weed is on), else 1 (the paper's one a frame)
+    cells_per_side: Annotated[int, Field(ge=1, le=64)] | None = None
     noise_model: NoiseModelConfig = NoiseModelConfig()
 
     @field_validator("fov_deg")
@@ -262,7 +264,7 @@ class WeedObjectiveConfig(_Section):
     """The weed-seeking objective (``agent.planning.weed_gain``): κ weighs the posterior std,
     ``floor`` values unseen ground per m², ``frame_s`` is what a frame costs beyond its flight."""
 
-    kappa: Annotated[float, Field(ge=0, le=100)] = 0.3
+    kappa: Annotated[float, Field(ge=0, le=100)] = 0.1
     floor: Annotated[float, Field(ge=0, le=100)] = 0.01
     frame_s: Annotated[float, Field(gt=0, le=600)] = 0.5
     # a frame from above detection altitude gains survey_weight·A·(κ·σ + β) on ground no frame
@@ -271,6 +273,9 @@ class WeedObjectiveConfig(_Section):
     # neighbouring frames overlap by at least this much: twice how far from its waypoint a frame
     # may be taken, so no sliver is left between frames
     tile_overlap_m: Annotated[float, Field(ge=0, le=10)] = 0.1
+    # the local step: route, the least-latency route over the open tiles (agent.planning.route);
+    # paths, the best of the representation graph's receding-horizon paths
+    local: Literal["route", "paths"] = "route"
 
 
 class PlannerConfig(_Section):
@@ -425,6 +430,14 @@ class MissionConfig(_Section):
                         f"(r = 1 + slope·(h/{noise.ref_alt_m} − 1)); use a smaller slope or a lower ref_alt_m"
                     )
         return self
+
+    @property
+    def cells_per_side(self) -> int:
+        """Samples per side of a frame from the lowest altitude (``camera.cells_per_side``, or its
+        default for the planner: 2 for the IPP with the weed objective, else 1)."""
+        if self.camera.cells_per_side is not None:
+            return self.camera.cells_per_side
+        return 2 if self.planner.kind == "ipp" and self.planner.objective == "weed" else 1
 
     @property
     def detect_alt_m(self) -> float:

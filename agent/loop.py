@@ -186,7 +186,7 @@ def samples_per_side(mission: MissionConfig, footprint: Footprint) -> int:
     """Samples per side of a frame: ``camera.cells_per_side`` at the lowest altitude, and as many
     more as a higher footprint is wider (a frame from 3× as high gives 3× as many a side), so that
     every sample stands for about as much ground whatever the altitude."""
-    k = mission.camera.cells_per_side
+    k = mission.cells_per_side
     if footprint.alt_m is None or len(mission.vehicle.levels_m) == 1:
         return k
     return k * max(1, round(footprint.alt_m / mission.vehicle.inspect_alt_m))

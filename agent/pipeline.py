@@ -73,6 +73,7 @@ class MapState:
     fine: FineCoverage | None = None  # what the weed objective counts as seen (from detection altitude)
     surveyed: FineCoverage | None = None  # ... and what any frame has seen (with altitudes above it)
     voronoi_seeds_px: np.ndarray | None = None  # the last Voronoi build's seeds, to warm-start the next
+    weed_route_m: np.ndarray | None = None  # the weed objective's last route, to start the next from
 
     @classmethod
     def initial(cls, area: MissionArea, mission: MissionConfig) -> "MapState":
@@ -254,7 +255,7 @@ def weed_objective(
         gain=gain, footprint_side_m=side(lowest), speed_m_s=v.speed_m_s, settings=settings, grid=area.grid,
         tile_m=fitted_pitch_m(extent_m, side(lowest), p.weed.tile_overlap_m),
         alt_m=lowest if several else None, here_alt_m=(alt_m if alt_m is not None else v.alt_m) if several else None,
-        climb_m_s=v.climb_m_s, levels=tuple(levels),
+        climb_m_s=v.climb_m_s, levels=tuple(levels), local=p.weed.local, route_m=state.weed_route_m,
     )
 
 
@@ -339,5 +340,7 @@ def think(
         )
         decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings,
                              weed=weed)
+    if decision.route_m is not None:
+        state = replace(state, weed_route_m=decision.route_m)
     t3 = time.perf_counter()
     return Thought(state, partition, decision, t1 - t0, t2 - t1, t3 - t2)

@@ -89,7 +89,7 @@ def build_world(mission: MissionConfig, field: Field | None = None) -> World:
     ground = field.ground_on_grid(fine_grid(grid, k)) | np.repeat(np.repeat(mask, k, axis=0), k, axis=1)
     area = MissionArea(field.width_m, field.height_m, grid, mask, start, ground_mask=ground)
     points = field.random_points(mission.metrics.rmse_points, seed=mission.seed)
-    window_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / mission.camera.cells_per_side
+    window_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / mission.cells_per_side
     truth = GroundTruth(
         weed_px=field.weed_mask,
         field_px=field.field_mask,

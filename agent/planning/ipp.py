@@ -17,6 +17,10 @@ One planning step (the paper's §"Planning Algorithm"):
    that of the polyline UAV position → waypoints (what the vehicle would fly); ``v̄`` is the
    mean coverage-mask value under the waypoints.
 5. The best path's first waypoint is the one to fly to (ties go to the first path).
+
+With the weed-seeking objective (``WeedObjective``, ``weed_plan``) the waypoints are tile centres
+and the local step is, by default, the least-latency route over the open tiles
+(``agent.planning.route``) instead of the graph's paths.
 """
 
 from __future__ import annotations
@@ -31,12 +35,15 @@ from agent.mapping.representations.base import Partition
 from agent.planning.coverage import CoverageMask
 from agent.planning.graph import CandidateGraph
 from agent.planning.paths import enumerate_paths
+from agent.planning.route import improve, nearest_first
 from agent.planning.utility import mutual_information, path_length_m, revisit_fraction
 from agent.planning.weed_gain import GainMap, Pitch, WeedGainSettings, in_tile, rate, snap_to_tiles, tile_centres
 
 
 WEED_GRAPH_RADIUS_FOOTPRINTS = 8.0  # the weed objective's graph: candidates this many footprints away
 WEED_GRAPH_MIN_NODES = 16  # ... and at least this many
+ROUTE_MAX_TILES = 256  # the weed objective's route: over at most this many open tiles, the nearest
+ROUTE_MOVES_PER_STEP = 48  # ... improved by at most this many moves a step (warm from the last)
 
 
 class PlanningError(RuntimeError):
@@ -90,6 +97,7 @@ class Plan:
     n_paths: int
     gain_m2: float | None = None  # the weed objective's expected weed area newly seen (m²)
     alt_m: float | None = None  # the altitude to fly at there (None: the mission's one altitude)
+    route_m: np.ndarray | None = None  # the weed objective's route over the open tiles ((n, 2), in order)
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,6 +128,12 @@ class WeedObjective:
     here_alt_m: float | None = None
     climb_m_s: float = 1.0
     levels: tuple[AltitudeLevel, ...] = ()
+    local: str = "route"  # route: the least-latency route over the open tiles; paths: the graph's paths
+    route_m: np.ndarray | None = None  # the last step's route (``Plan.route_m``), to start from
+
+    def __post_init__(self) -> None:
+        if self.local not in ("route", "paths"):
+            raise ValueError(f"expected local 'route' or 'paths', got {self.local!r}")
 
     def climb_s(self, alt_m: float | None) -> float:
         """Seconds from the vehicle's altitude to ``alt_m`` (0 with no altitudes given)."""
@@ -209,6 +223,8 @@ def plan_next(
         near = d <= max(WEED_GRAPH_RADIUS_FOOTPRINTS * weed.footprint_side_m, np.sort(d)[WEED_GRAPH_MIN_NODES - 1])
         candidates, leaves = candidates[near], leaves[near]
     n_candidates = candidates.shape[0]
+    if weed is not None and weed.local == "route":  # the route needs no graph: its points are the tiles
+        return weed_plan(position, candidates, np.zeros((0, settings.horizon), dtype=np.intp), n_candidates, weed)
     iy, ix = partition.grid.cell_of(position[None, :])
     own = np.flatnonzero(leaves == partition.index_map[iy[0], ix[0]])
     if own.size:
@@ -252,8 +268,11 @@ def plan_next(
 def weed_plan(
     position: np.ndarray, nodes: np.ndarray, waypoints: np.ndarray, n_candidates: int, weed: WeedObjective
 ) -> Plan:
-    """The best of the receding-horizon paths over the graph and of single hops to any tile on
-    the field with ground still unseen, all scored as expected weed newly seen per second. Every
+    """The next waypoint under the weed objective. With ``weed.local == "route"`` (the default)
+    it is the first tile of the least-latency route over the open tiles (``_route_plan``); with
+    ``"paths"`` it is the best of the receding-horizon paths over the graph and of single hops to
+    any tile on the field with ground still unseen, all scored as expected weed newly seen per
+    second. Every
     waypoint is a tile centre (the graph's candidates snapped to their tiles), so the frames tile
     the field with a little overlap. The hops let the vehicle leave a neighbourhood it has
     finished for the best ground anywhere, and no unseen ground is ever without a goal. With
@@ -283,6 +302,9 @@ def weed_plan(
         raise NothingLeftToSee("nothing left to see: every field cell has been seen")
     hop_m = np.hypot(*(goals - position).T)
     hop_rate = rate(goal_gain, hop_m + climb_s * weed.speed_m_s, 1, weed.speed_m_s, s.frame_s)
+    if weed.local == "route":
+        return _route_plan(position, tiles, tile_gain, open_tiles, goals, goal_gain, goal_alt, hop_m, hop_rate,
+                           n_candidates, level_climb_s, horizon=max(1, waypoints.shape[1]), weed=weed)
     nodes = snap_to_tiles(nodes, weed.grid, weed.tile_m)
     flown = np.concatenate([np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1)
     cost_m = path_length_m(flown)
@@ -306,4 +328,76 @@ def weed_plan(
     return Plan(
         waypoint_m=path_m[1].copy(), path_m=path_m, utility=utility, information=0.0, cost_m=c, revisit=0.0,
         n_candidates=int(n_candidates), n_paths=int(waypoints.shape[0] + goals.shape[0]), gain_m2=g, alt_m=alt,
+    )
+
+
+def _tile_ids(points_m: np.ndarray, grid: Grid, pitch_m: Pitch) -> np.ndarray:
+    """An integer id of the tile (``tile_centres``) holding each point."""
+    origin = np.asarray(grid.origin_m, dtype=float)
+    p = np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))
+    col_row = np.floor((np.asarray(points_m, dtype=float).reshape(-1, 2) - origin) / p).astype(np.int64)
+    return col_row[:, 1] * (1 << 31) + col_row[:, 0]
+
+
+def _route_plan(
+    position: np.ndarray, tiles: np.ndarray, tile_gain: np.ndarray, open_tiles: np.ndarray, goals: np.ndarray,
+    goal_gain: np.ndarray, goal_alt: np.ndarray, hop_m: np.ndarray, hop_rate: np.ndarray, n_candidates: int,
+    level_climb_s: float, *, horizon: int, weed: WeedObjective,
+) -> Plan:
+    """``weed_plan`` with the least-latency route (``agent.planning.route``) as the local step:
+    a route over the open tiles of the lowest altitude (the ``ROUTE_MAX_TILES`` nearest), started
+    from the last step's route and improved by a few moves; its first tile is the next waypoint,
+    unless a hop beyond the route's tiles, or to another altitude, gains more per second than the
+    route's first ``horizon`` tiles."""
+    s = weed.settings
+    open_idx = np.flatnonzero(open_tiles)
+    n_low = open_idx.size
+    # where each open tile stood in the last route (-1: not in it)
+    last_at = np.full(n_low, -1, dtype=np.intp)
+    if weed.route_m is not None and len(weed.route_m) and n_low:
+        ids = _tile_ids(tiles[open_idx], weed.grid, weed.tile_m)
+        sorter = np.argsort(ids)
+        last = _tile_ids(weed.route_m, weed.grid, weed.tile_m)
+        at = np.clip(np.searchsorted(ids, last, sorter=sorter), 0, n_low - 1)
+        hit = ids[sorter[at]] == last
+        last_at[sorter[at[hit]][::-1]] = np.flatnonzero(hit)[::-1]  # the first place, if twice
+    chosen = np.arange(n_low)
+    if n_low > ROUTE_MAX_TILES:
+        # the last route's tiles stay (unless the vehicle has gone far from them), then the
+        # nearest: as the vehicle moves, a tile or two a step joins the route, not a ring of them
+        d = np.hypot(*(tiles[open_idx] - position).T)
+        reach_m = 2.0 * np.partition(d, ROUTE_MAX_TILES - 1)[ROUTE_MAX_TILES - 1]
+        key = np.where((last_at >= 0) & (d <= reach_m), -1.0, d)
+        chosen = np.sort(np.argpartition(key, ROUTE_MAX_TILES - 1)[:ROUTE_MAX_TILES])
+    in_route = open_idx[chosen]
+    # the hops left to compete with the route: the open tiles it does not hold, the other altitudes'
+    routed = np.zeros(goals.shape[0], dtype=bool)  # goals start with the lowest altitude's open tiles
+    routed[chosen] = True
+    hop_rate = np.where(routed, -np.inf, hop_rate)
+    pts, w = tiles[in_route], tile_gain[in_route]
+    was = last_at[chosen]
+    start = np.flatnonzero(was >= 0)[np.argsort(was[was >= 0], kind="stable")]  # the last route's order
+    order = nearest_first(position, pts, start)
+    order = improve(position, pts, w, order, weed.speed_m_s, s.frame_s, max_moves=ROUTE_MOVES_PER_STEP)
+    route = pts[order]
+    best_hop = int(np.argmax(hop_rate)) if hop_rate.size else -1
+    route_rate = -np.inf
+    if route.shape[0]:
+        head = route[:horizon]
+        head_m = float(np.sum(np.hypot(*np.diff(np.vstack([position, head]), axis=0).T)))
+        route_rate = float(rate(np.sum(w[order][:horizon]), head_m + level_climb_s * weed.speed_m_s, head.shape[0],
+                                weed.speed_m_s, s.frame_s))
+    if best_hop >= 0 and hop_rate[best_hop] > route_rate:
+        path_m = np.stack([position, goals[best_hop]])
+        alt = None if np.isnan(goal_alt[best_hop]) else float(goal_alt[best_hop])
+        utility, g, c = float(hop_rate[best_hop]), float(goal_gain[best_hop]), float(hop_m[best_hop])
+    else:
+        path_m = np.vstack([position, route[:horizon]])
+        alt = weed.alt_m
+        utility, g = route_rate, float(w[order][0])
+        c = float(np.sum(np.hypot(*np.diff(path_m, axis=0).T)))
+    return Plan(
+        waypoint_m=path_m[1].copy(), path_m=path_m, utility=utility, information=0.0, cost_m=c, revisit=0.0,
+        n_candidates=int(n_candidates), n_paths=int(route.shape[0] + goals.shape[0]), gain_m2=g, alt_m=alt,
+        route_m=route,
     )

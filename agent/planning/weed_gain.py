@@ -53,7 +53,7 @@ def fine_grid(grid: Grid, factor: int) -> Grid:
 class WeedGainSettings:
     """κ (weight of the posterior std), β (floor per m² of unseen ground), t_frame (s)."""
 
-    kappa: float = 0.3
+    kappa: float = 0.1
     floor: float = 0.01
     frame_s: float = 0.5
 

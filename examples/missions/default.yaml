@@ -26,7 +26,8 @@ vehicle:
 camera:
   fov_deg: 33.0             # both axes: a square footprint of 4.15 m at 7 m
   resolution_px: null       # null: one pixel per ground sample at the lowest altitude
-  cells_per_side: 1         # 1: one sample per frame (the paper); k: k x k sub-cell samples
+  cells_per_side: null      # k: k x k sub-cell samples a frame; null: 2 with the weed objective, 1 with
+                            # the paper's (one sample per frame)
                             # (a frame from n times the lowest altitude gives n·k a side)
   noise_model:              # a frame from altitude h has noise variance σn²·r(h), r(ref_alt_m) = 1
     kind: linear            # linear: r = 1 + slope·(h/ref − 1); saturating: (1 − e^(−b·h)) / (1 − e^(−b·ref))
@@ -52,10 +53,11 @@ planner:
   kind: ipp
   objective: weed           # expected weed newly seen per second (not the paper's; see paper.yaml)
   weed:
-    kappa: 0.3              # weight of the posterior std
+    kappa: 0.1              # weight of the posterior std
     floor: 0.01             # value of a m2 of unseen ground
     frame_s: 0.5            # what a frame costs beyond its flight, s
     survey_weight: 1.0      # frames above detection altitude gain survey_weight·(κσ + floor) per unseen m2
+    local: route            # the least-latency route over the open tiles; paths: the graph's 4-step paths
   horizon: 4
   lambda_cost: 0.15         # per metre of path (objective paper)
   lambda_visit: 400.0       # times the fraction of the path's waypoints already seen (objective paper)

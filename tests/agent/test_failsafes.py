@@ -34,7 +34,7 @@ def assert_nothing_lost(flown) -> None:
     """Every frame the camera took is in the journal and in the GP."""
     n_frames = flown.flight.camera.frames_captured
     assert n_frames > 0
-    assert flown.observations == n_frames * flown.mission.camera.cells_per_side**2 == flown.result.state.gp.n
+    assert flown.observations == n_frames * flown.mission.cells_per_side**2 == flown.result.state.gp.n
 
 
 def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:

@@ -104,7 +104,9 @@ def test_background_refits_are_adopted_and_charged_in_serial_accounting():
     assert result.state.gp.hyper != type(result.state.gp.hyper).prior_median()
     assert result.state.frames_at_refit >= 10
     # Every frame is in the map, refit or not.
-    assert result.state.gp.n == result.steps[-1].n_observations == len(result.steps)
+    per_frame = parse_mission(data).cells_per_side ** 2  # 2 x 2 samples a frame with the weed objective
+    assert per_frame == 4
+    assert result.state.gp.n == result.steps[-1].n_observations == per_frame * len(result.steps)
     assert refits and sum(s.charged_compute_s for s in result.steps) >= sum(
         s.gp_s + s.representation_s + s.planning_s for s in result.steps) * 0.99
 

@@ -68,7 +68,8 @@ def check_against_reference(flown, reference) -> None:
           f"in-process {same_frames.weed_coverage_pct:.1f} % after as many, {ref.steps[-1].weed_coverage_pct:.1f} % "
           f"after all its {len(ref.steps)}")
     # Every frame is in the journal; coverage only grows; the path stays in the field.
-    assert flown.observations == flown.flight.camera.frames_captured == result.state.gp.n
+    per_frame = flown.mission.cells_per_side ** 2
+    assert flown.observations == per_frame * flown.flight.camera.frames_captured == result.state.gp.n
     w = [s.weed_coverage_pct for s in result.steps]
     assert all(b >= a for a, b in zip(w, w[1:]))
     assert flown.world.area.contains(result.trajectory_m).all()

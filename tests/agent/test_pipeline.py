@@ -25,7 +25,7 @@ def state_with_frames(mission, n_frames: int) -> MapState:
     for x, y in rng.uniform(4.0, 20.0, size=(n_frames, 2)):
         camera = SimulatedCamera(world.field, lambda x=x, y=y: (float(x), float(y), 7.0, 0.0))
         frame = asyncio.run(camera.capture())
-        state, _, _ = update(state, frame, cells_per_side=mission.camera.cells_per_side)
+        state, _, _ = update(state, frame, cells_per_side=mission.cells_per_side)
     return state
 
 

@@ -1,4 +1,5 @@
 import asyncio
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -6,7 +7,7 @@ import pytest
 from agent.config import parse_mission
 from agent.loop import MAP_COMPLETE, fly_mission
 from agent.mapping.grid import Grid
-from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
+from agent.planning.ipp import ROUTE_MAX_TILES, AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
 from agent.camera.frame import Footprint
 from agent.planning.coverage import CoverageMask
 from agent.planning.weed_gain import GainMap, WeedGainSettings, fitted_pitch_m, in_tile, rate, snap_to_tiles, tile_centres
@@ -64,17 +65,20 @@ def test_tiles_cover_the_grid_and_points_snap_to_their_tile():
     assert seen.seen[4:8, 4:12].all() and int(seen.seen.sum()) == 4 * 8
 
 
-def objective(gain):
-    return WeedObjective(gain=gain, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0)
+def objective(gain, local="route"):
+    return WeedObjective(gain=gain, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0,
+                         local=local)
 
 
-def test_when_the_neighbourhood_is_seen_the_plan_hops_to_the_best_ground_anywhere():
+@pytest.mark.parametrize("local", ["route", "paths"])
+def test_when_the_neighbourhood_is_seen_the_plan_hops_to_the_best_ground_anywhere(local):
     mean = np.zeros(GRID.shape)
     mean[16:19, 16:19] = 0.3  # weed far to the north-east
     unseen = np.zeros(GRID.shape, bool)
     unseen[14:, 14:] = True
     nodes = np.array([[3.0, 3.0], [5.0, 3.0], [3.0, 5.0]])  # the local graph: all on seen ground
-    plan = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1, 2], [2, 1]]), 3, objective(gain_map(mean, unseen)))
+    plan = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1, 2], [2, 1]]), 3,
+                     objective(gain_map(mean, unseen), local))
     assert np.allclose(plan.waypoint_m, (18.0, 18.0))  # the tile over the weed
     assert plan.gain_m2 > 0 and plan.utility == pytest.approx(rate(plan.gain_m2, plan.cost_m, 1, 2.0, 1.0))
 
@@ -192,7 +196,8 @@ def test_fitted_tiles_split_the_extent_into_as_few_tiles_as_the_footprint_allows
         fitted_pitch_m((60.0, 40.0), side_m=4.0, overlap_m=4.0)
 
 
-def test_a_path_whose_first_frame_sees_nothing_new_is_not_taken():
+@pytest.mark.parametrize("local", ["route", "paths"])
+def test_a_path_whose_first_frame_sees_nothing_new_is_not_taken(local):
     """Crossing a seen tile to reach three unseen ones would gain more per second than the hop to
     the first of them, but re-planned from that seen tile such a path can lead straight back: the
     plan hops instead, and every frame it takes sees something new."""
@@ -200,6 +205,36 @@ def test_a_path_whose_first_frame_sees_nothing_new_is_not_taken():
     unseen[0:4, 8:20] = True  # the tiles at (10, 2), (14, 2) and (18, 2)
     g = gain_map(np.full(GRID.shape, 0.2), unseen)
     nodes = np.array([[2.0, 2.0], [6.0, 2.0], [10.0, 2.0], [14.0, 2.0], [18.0, 2.0]])
-    plan = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1, 2, 3, 4]]), 5, objective(g))
+    plan = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1, 2, 3, 4]]), 5, objective(g, local))
     assert g.footprint_gain(plan.waypoint_m[None, :], 4.0)[0] > 0
     assert np.allclose(plan.waypoint_m, (10.0, 2.0))
+
+
+def test_the_route_covers_a_flat_field_without_leaving_pockets_and_starts_from_the_last_route():
+    """On a flat posterior the route through the 25 open tiles flies as far as a lawnmower's
+    (every hop one tile) and a plan started from the last route keeps its order."""
+    unseen = np.ones(GRID.shape, bool)
+    g = gain_map(np.zeros(GRID.shape), unseen, WeedGainSettings(kappa=0.0, floor=0.1, frame_s=1.0))
+    weed = WeedObjective(gain=g, footprint_side_m=4.0, speed_m_s=2.0, settings=g_settings, grid=GRID, tile_m=4.0)
+    first = weed_plan(np.array([2.0, 2.0]), np.zeros((0, 2)), np.zeros((0, 4), dtype=int), 0, weed)
+    assert first.route_m.shape == (24, 2)  # every tile but the vehicle's own
+    legs = np.hypot(*np.diff(np.vstack([[2.0, 2.0], first.route_m]), axis=0).T)
+    assert np.allclose(legs, 4.0)  # one tile at a time: no pocket to come back to
+    again = weed_plan(np.array([2.0, 2.0]), np.zeros((0, 2)), np.zeros((0, 4), dtype=int), 0,
+                      replace(weed, route_m=first.route_m))
+    assert np.array_equal(again.route_m, first.route_m)
+
+
+g_settings = WeedGainSettings(kappa=0.0, floor=0.1, frame_s=1.0)
+
+
+def test_on_a_large_field_the_route_holds_the_nearest_tiles_and_a_richer_far_tile_is_a_hop():
+    grid = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(80, 80))  # 400 tiles of 4 m
+    mean = np.zeros(grid.shape)
+    mean[76:80, 76:80] = 1.0  # a dense patch in the far corner
+    settings = WeedGainSettings(kappa=0.0, floor=0.01, frame_s=1.0)  # 16 m² of weed there, 0.16 a tile here
+    g = GainMap.build(grid, mean, np.zeros(grid.shape), np.ones(grid.shape, bool), settings)
+    weed = WeedObjective(gain=g, footprint_side_m=4.0, speed_m_s=2.0, settings=settings, grid=grid, tile_m=4.0)
+    plan = weed_plan(np.array([2.0, 2.0]), np.zeros((0, 2)), np.zeros((0, 4), dtype=int), 0, weed)
+    assert plan.route_m.shape == (ROUTE_MAX_TILES, 2)
+    assert np.allclose(plan.waypoint_m, (78.0, 78.0))

@@ -1,0 +1,153 @@
+"""A route over the open tiles that finds weed soonest: the least weighted latency.
+
+A route visits points ``r₀ … r_{n−1}`` from the vehicle at ``p``, taking a frame at each. The
+vehicle reaches ``r_k`` at
+
+    T_k = Σ_{m≤k} (e_m / v + t_frame),    e₀ = |p − r₀|,  e_m = |r_{m−1} − r_m|,
+
+and the route's cost is its weighted latency
+
+    C = Σ_k w_k · T_k,
+
+``w_k`` the weed a frame at ``r_k`` is expected to find (the weed objective's tile gain). The area
+under the weed-found-over-time curve is ``Σ w · (T_end − T_k)``, so the least ``C`` is the route
+whose curve rises fastest: what t50/t80/t95 measure. A greedy choice (the best gain per second
+now) leaves pockets of unseen ground behind that cost a trip back later; the latency counts that
+trip against every gain still to come.
+
+``improve`` is a local search from a given order (the last step's route, so a step costs a few
+moves): the best of all segment reversals (2-opt) and of all moves of one point to an earlier
+place, applied one at a time while one lowers ``C``. Each move's change of ``C`` is closed-form
+from prefix sums along the route, so all ``O(n²)`` moves are scored at once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def arrival_s(start_m: np.ndarray, points_m: np.ndarray, speed_m_s: float, frame_s: float) -> np.ndarray:
+    """``(n,)`` time at which the route ``points_m`` (``(n, 2)``, in order) reaches each point,
+    each earlier point's frame included."""
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 2)
+    prev = np.vstack([np.asarray(start_m, dtype=float).reshape(1, 2), pts[:-1]])
+    return np.cumsum(np.hypot(*(pts - prev).T) / speed_m_s + frame_s)
+
+
+def weighted_latency(
+    start_m: np.ndarray, points_m: np.ndarray, weight: np.ndarray, speed_m_s: float, frame_s: float
+) -> float:
+    """``C = Σ w_k T_k`` of the route ``points_m`` in order (see the module docstring)."""
+    return float(np.dot(np.asarray(weight, dtype=float), arrival_s(start_m, points_m, speed_m_s, frame_s)))
+
+
+def nearest_first(start_m: np.ndarray, points_m: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """``order`` followed by every other index of ``points_m``, each next the nearest to the one
+    before (from the end of ``order``, or from ``start_m``)."""
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 2)
+    order = np.asarray(order, dtype=np.intp)
+    left = np.ones(pts.shape[0], dtype=bool)
+    left[order] = False
+    rest = np.flatnonzero(left)
+    tail = []
+    at = pts[order[-1]] if order.size else np.asarray(start_m, dtype=float).reshape(2)
+    while rest.size:
+        k = int(np.argmin(np.sum((pts[rest] - at) ** 2, axis=1)))
+        tail.append(rest[k])
+        at = pts[rest[k]]
+        rest = np.delete(rest, k)
+    return np.concatenate([order, np.asarray(tail, dtype=np.intp)])
+
+
+def _best_move(
+    start: np.ndarray, pts: np.ndarray, dist: np.ndarray, w: np.ndarray, speed: float, frame_s: float
+) -> tuple[float, str, int, int]:
+    """The best single move of the route ``pts`` (in order; ``dist`` their pairwise distances):
+    ``(ΔC, kind, i, j)`` with kind ``"reverse"`` (positions i..j reversed, i < j) or
+    ``"earlier"`` (the point at i put before position j, j < i)."""
+    n = pts.shape[0]
+    from_start = np.hypot(*(pts - start).T)
+    # pv[i, j] = |r_{i−1} − r_j| (r_{−1} the vehicle): the leg into position i from a point j
+    pv = np.empty((n, n))
+    pv[0] = from_start
+    pv[1:] = dist[:-1]
+    e = np.empty(n)
+    e[0] = from_start[0]
+    e[1:] = dist[np.arange(1, n), np.arange(n - 1)]
+    s = np.cumsum(e / speed + frame_s)  # T_k
+    s_prev = np.r_[0.0, s[:-1]]
+    cw = np.r_[0.0, np.cumsum(w)]
+    cws = np.r_[0.0, np.cumsum(w * s)]
+    after = cw[n] - cw[1:]  # W(k+1 .. n−1)
+    e_next = np.r_[e[1:], 0.0]  # e_{k+1} (0 past the end)
+    i = np.arange(n)[:, None]
+    j = np.arange(n)[None, :]
+
+    # reverse i..j (i < j): the leg into i now comes from r_{i−1} to r_j, the leg out of the
+    # segment from r_i to r_{j+1}
+    w_seg = cw[j + 1] - cw[i]
+    ws_seg = cws[j + 1] - cws[i]
+    b = np.zeros((n, n))
+    b[:, :-1] = dist[:, 1:]  # |r_i − r_{j+1}|
+    shift = (pv + b - e[:, None] - e_next[None, :]) / speed
+    d_rev = (s_prev[:, None] + pv / speed + frame_s + s[None, :]) * w_seg - 2.0 * ws_seg + shift * after[None, :]
+    d_rev = np.where(j > i, d_rev, np.inf)
+
+    # the point at position q = j (columns) put before position p = i (rows), p < q
+    q = j
+    p = i
+    t_new = s_prev[:, None] + pv / speed + frame_s  # T of r_q arriving from r_{p−1}
+    d1 = (pv + dist - e[:, None]) / speed + frame_s  # [p, q]: legs r_{p−1}→r_q→r_p for r_{p−1}→r_p
+    skip = np.zeros(n)  # |r_{q−1} − r_{q+1}| − e_q − e_{q+1}: closing the gap q leaves
+    if n > 2:
+        skip[1:-1] = dist[np.arange(n - 2), np.arange(2, n)] - e[1:-1] - e[2:]
+    d2 = d1 + skip[None, :] / speed - frame_s
+    w_between = cw[q] - cw[p]  # W(p .. q−1)
+    d_early = w[None, :] * (t_new - s[None, :]) + d1 * w_between + np.where(q < n - 1, d2 * after[None, :], 0.0)
+    d_early = np.where(p < q, d_early, np.inf)
+
+    k_rev = int(np.argmin(d_rev))
+    k_early = int(np.argmin(d_early))
+    best_rev, best_early = float(d_rev.flat[k_rev]), float(d_early.flat[k_early])
+    if best_rev <= best_early:
+        return best_rev, "reverse", k_rev // n, k_rev % n
+    p0, q0 = divmod(k_early, n)
+    return best_early, "earlier", q0, p0
+
+
+def improve(
+    start_m: np.ndarray,
+    points_m: np.ndarray,
+    weight: np.ndarray,
+    order: np.ndarray,
+    speed_m_s: float,
+    frame_s: float,
+    max_moves: int = 32,
+    tol: float = 1e-9,
+) -> np.ndarray:
+    """``order`` (a permutation of the indices of ``points_m``) improved by at most
+    ``max_moves`` moves, each the one that lowers the weighted latency most (module docstring);
+    stops when no move lowers it by more than ``tol`` times its value."""
+    pts_all = np.asarray(points_m, dtype=float).reshape(-1, 2)
+    w_all = np.asarray(weight, dtype=float)
+    order = np.asarray(order, dtype=np.intp).copy()
+    if sorted(order.tolist()) != list(range(pts_all.shape[0])):
+        raise ValueError("expected order to be a permutation of the points' indices")
+    if not (speed_m_s > 0 and frame_s >= 0):
+        raise ValueError(f"expected speed_m_s > 0 and frame_s >= 0, got {speed_m_s}, {frame_s}")
+    if order.size < 2:
+        return order
+    start = np.asarray(start_m, dtype=float).reshape(2)
+    dist_all = np.hypot(*(pts_all[:, None, :] - pts_all[None, :, :]).transpose(2, 0, 1))
+    for _ in range(max_moves):
+        pts, w = pts_all[order], w_all[order]
+        cost = abs(float(np.dot(w, arrival_s(start, pts, speed_m_s, frame_s))))
+        delta, kind, a, b = _best_move(start, pts, dist_all[np.ix_(order, order)], w, speed_m_s, frame_s)
+        if not delta < -tol * max(cost, 1e-12):
+            break
+        if kind == "reverse":
+            order[a : b + 1] = order[a : b + 1][::-1].copy()
+        else:  # the point at a goes before position b (b < a)
+            node = order[a]
+            order = np.concatenate([order[:b], [node], order[b:a], order[a + 1 :]])
+    return order
