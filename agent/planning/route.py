@@ -23,6 +23,8 @@ from prefix sums along the route, so all ``O(n²)`` moves are scored at once.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 
@@ -64,47 +66,60 @@ def _best_move(
 ) -> tuple[float, str, int, int]:
     """The best single move of the route ``pts`` (in order; ``dist`` their pairwise distances):
     ``(ΔC, kind, i, j)`` with kind ``"reverse"`` (positions i..j reversed, i < j) or
-    ``"earlier"`` (the point at i put before position j, j < i)."""
+    ``"earlier"`` (the point at i put before position j, j < i).
+
+    Both tables are sums of a few outer products of per-position terms, so each costs about ten
+    passes over an ``(n, n)`` array."""
     n = pts.shape[0]
+    inv_v = 1.0 / speed
     from_start = np.hypot(*(pts - start).T)
     # pv[i, j] = |r_{i−1} − r_j| (r_{−1} the vehicle): the leg into position i from a point j
     pv = np.empty((n, n))
     pv[0] = from_start
     pv[1:] = dist[:-1]
-    e = np.empty(n)
+    e = np.empty(n)  # e_k: the leg into position k
     e[0] = from_start[0]
     e[1:] = dist[np.arange(1, n), np.arange(n - 1)]
-    s = np.cumsum(e / speed + frame_s)  # T_k
+    s = np.cumsum(e * inv_v + frame_s)  # T_k
     s_prev = np.r_[0.0, s[:-1]]
     cw = np.r_[0.0, np.cumsum(w)]
     cws = np.r_[0.0, np.cumsum(w * s)]
     after = cw[n] - cw[1:]  # W(k+1 .. n−1)
     e_next = np.r_[e[1:], 0.0]  # e_{k+1} (0 past the end)
-    i = np.arange(n)[:, None]
-    j = np.arange(n)[None, :]
+    lower = _lower_inf(n)  # +inf where a move is not one (j ≤ i, resp. q ≤ p)
+    ones = np.ones(n)
 
     # reverse i..j (i < j): the leg into i now comes from r_{i−1} to r_j, the leg out of the
-    # segment from r_i to r_{j+1}
-    w_seg = cw[j + 1] - cw[i]
-    ws_seg = cws[j + 1] - cws[i]
-    b = np.zeros((n, n))
-    b[:, :-1] = dist[:, 1:]  # |r_i − r_{j+1}|
-    shift = (pv + b - e[:, None] - e_next[None, :]) / speed
-    d_rev = (s_prev[:, None] + pv / speed + frame_s + s[None, :]) * w_seg - 2.0 * ws_seg + shift * after[None, :]
-    d_rev = np.where(j > i, d_rev, np.inf)
+    # segment from r_i to r_{j+1} (b), and every later arrival shifts by the change of length:
+    #   ΔC = (T_{i−1} + pv/v + t_f + T_j)·W(i..j) − 2·WT(i..j) + (pv + b − e_i − e_{j+1})/v · W(j+1..)
+    # with W(i..j) = cw[j+1] − cw[i], WT(i..j) = cws[j+1] − cws[i]; the terms in i or j alone
+    # are outer products, summed in one matrix product.
+    a_j, b_i = cw[1:], cw[:-1]
+    d_rev = pv * np.subtract.outer(-b_i * inv_v, -(a_j + after) * inv_v)
+    d_rev[:, :-1] += dist[:, 1:] * (after[:-1] * inv_v)[None, :]  # |r_i − r_{j+1}| · W(j+1..) / v
+    u = np.stack([s_prev, -b_i, -e * inv_v, ones, 2.0 * cws[:-1] - (s_prev + frame_s) * b_i], axis=1)
+    v = np.stack([a_j, s, after, (frame_s + s) * a_j - 2.0 * cws[1:] - e_next * inv_v * after, ones])
+    d_rev += u @ v
+    d_rev += lower
 
-    # the point at position q = j (columns) put before position p = i (rows), p < q
-    q = j
-    p = i
-    t_new = s_prev[:, None] + pv / speed + frame_s  # T of r_q arriving from r_{p−1}
-    d1 = (pv + dist - e[:, None]) / speed + frame_s  # [p, q]: legs r_{p−1}→r_q→r_p for r_{p−1}→r_p
+    # the point at position q (columns) put before position p (rows), p < q:
+    #   ΔC = w_q·(T_{p−1} + pv/v + t_f − T_q) + d1·W(p..q−1) + [q < n−1]·(d1 + skip_q/v − t_f)·W(q+1..)
+    # with d1 = (pv + |r_q − r_p| − e_p)/v + t_f the delay of positions p..q−1; with
+    # M = W(p..q−1) + [q < n−1]·W(q+1..) = x_q − cw[p]:
+    #   ΔC = (pv + |r_q − r_p|)·M/v + w_q·pv/v + (t_f − e_p/v)·M + w_q·T_{p−1} + (terms in q alone)
     skip = np.zeros(n)  # |r_{q−1} − r_{q+1}| − e_q − e_{q+1}: closing the gap q leaves
     if n > 2:
         skip[1:-1] = dist[np.arange(n - 2), np.arange(2, n)] - e[1:-1] - e[2:]
-    d2 = d1 + skip[None, :] / speed - frame_s
-    w_between = cw[q] - cw[p]  # W(p .. q−1)
-    d_early = w[None, :] * (t_new - s[None, :]) + d1 * w_between + np.where(q < n - 1, d2 * after[None, :], 0.0)
-    d_early = np.where(p < q, d_early, np.inf)
+    tail = np.r_[after[:-1], 0.0]  # W(q+1..), 0 for the last point
+    x_q = cw[:-1] + tail
+    m_v = np.subtract.outer(-cw[:-1] * inv_v, -x_q * inv_v)
+    d_early = (pv + dist) * m_v
+    d_early += pv * (w * inv_v)[None, :]
+    late = frame_s - e * inv_v
+    u = np.stack([late, -late * cw[:-1], s_prev, ones], axis=1)
+    v = np.stack([x_q, ones, w, w * (frame_s - s) + (skip * inv_v - frame_s) * tail])
+    d_early += u @ v
+    d_early += lower
 
     k_rev = int(np.argmin(d_rev))
     k_early = int(np.argmin(d_early))
@@ -113,6 +128,13 @@ def _best_move(
         return best_rev, "reverse", k_rev // n, k_rev % n
     p0, q0 = divmod(k_early, n)
     return best_early, "earlier", q0, p0
+
+
+@lru_cache(maxsize=8)
+def _lower_inf(n: int) -> np.ndarray:
+    out = np.where(np.arange(n)[None, :] > np.arange(n)[:, None], 0.0, np.inf)
+    out.flags.writeable = False
+    return out
 
 
 def improve(
