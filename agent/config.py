@@ -223,6 +223,9 @@ class HyperConfig(_Section):
 
     method: Literal["map", "nuts"] = "map"
     max_iter: Annotated[int, Field(ge=1)] = 100
+    # the MAP fit sees at most this many observations (an even subsample along the flight; None:
+    # all): its cost grows as N³ and the hyperparameters change little past a few hundred points
+    max_points: Annotated[int, Field(ge=10)] | None = 1000
     nuts: NutsConfig = NutsConfig()
     background: bool = False
 

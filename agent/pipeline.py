@@ -22,7 +22,7 @@ from agent.config import ConfigError, MissionConfig
 from agent.mapping.gp import Hyperparameters, UnitFrame
 from agent.mapping.grid import Grid
 from agent.mapping.hyper import fit_map
-from agent.mapping.nuts import NutsWarmState, fit_nuts
+from agent.mapping.nuts import NutsWarmState, fit_nuts, subsample_indices
 from agent.mapping.representations.base import Partition, RepresentationError
 from agent.mapping.representations.quadtree import QuadtreeSettings, build_quadtree
 from agent.mapping.representations.registry import build_representation, make_settings
@@ -143,8 +143,9 @@ def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperp
             seed=mission.seed + state.frames, jitter=mission.gp.jitter, noise_scale=state.gp.noise_scale,
         )
         return fit.hyper, fit.warm_state
-    hyper = fit_map(state.gp.X_unit, state.gp.y, init=state.gp.hyper, max_iter=h.max_iter, jitter=mission.gp.jitter,
-                    noise_scale=state.gp.noise_scale)
+    idx = subsample_indices(state.gp.n, h.max_points)
+    hyper = fit_map(np.asarray(state.gp.X_unit)[idx], np.asarray(state.gp.y)[idx], init=state.gp.hyper,
+                    max_iter=h.max_iter, jitter=mission.gp.jitter, noise_scale=np.asarray(state.gp.noise_scale)[idx])
     return hyper, None
 
 

@@ -42,7 +42,7 @@ from agent.planning.weed_gain import GainMap, Pitch, WeedGainSettings, in_tile, 
 
 WEED_GRAPH_RADIUS_FOOTPRINTS = 8.0  # the weed objective's graph: candidates this many footprints away
 WEED_GRAPH_MIN_NODES = 16  # ... and at least this many
-ROUTE_MAX_TILES = 256  # the weed objective's route: over at most this many open tiles, the nearest
+ROUTE_MAX_TILES = 192  # the weed objective's route: over at most this many open tiles, the nearest
 ROUTE_MOVES_PER_STEP = 48  # ... improved by at most this many moves a step (warm from the last)
 
 
@@ -211,6 +211,8 @@ def plan_next(
     position = np.asarray(position_m, dtype=float).reshape(2)
     if not np.isfinite(position).all():
         raise ValueError(f"expected a finite position_m, got {position}")
+    if weed is not None and weed.local == "route":  # the route's points are the tiles: no candidates, no graph
+        return weed_plan(position, np.zeros((0, 2)), np.zeros((0, settings.horizon), dtype=np.intp), 0, weed)
     candidates, leaves = candidate_positions(partition, field_mask)
     if settings.candidate_spacing_m is not None:
         priority = partition.variance[leaves] if partition.variance is not None else partition.areas_m2[leaves]
@@ -223,8 +225,6 @@ def plan_next(
         near = d <= max(WEED_GRAPH_RADIUS_FOOTPRINTS * weed.footprint_side_m, np.sort(d)[WEED_GRAPH_MIN_NODES - 1])
         candidates, leaves = candidates[near], leaves[near]
     n_candidates = candidates.shape[0]
-    if weed is not None and weed.local == "route":  # the route needs no graph: its points are the tiles
-        return weed_plan(position, candidates, np.zeros((0, settings.horizon), dtype=np.intp), n_candidates, weed)
     iy, ix = partition.grid.cell_of(position[None, :])
     own = np.flatnonzero(leaves == partition.index_map[iy[0], ix[0]])
     if own.size:
@@ -398,6 +398,6 @@ def _route_plan(
         c = float(np.sum(np.hypot(*np.diff(path_m, axis=0).T)))
     return Plan(
         waypoint_m=path_m[1].copy(), path_m=path_m, utility=utility, information=0.0, cost_m=c, revisit=0.0,
-        n_candidates=int(n_candidates), n_paths=int(route.shape[0] + goals.shape[0]), gain_m2=g, alt_m=alt,
+        n_candidates=int(route.shape[0]), n_paths=int(route.shape[0] + goals.shape[0]), gain_m2=g, alt_m=alt,
         route_m=route,
     )

@@ -35,7 +35,7 @@ from agent.mapping.grid import Grid
 
 
 FINE_CELLS_PER_FOOTPRINT = 24  # the weed objective's coverage raster: cells per footprint side
-MAX_FINE_FACTOR = 8  # ... at most this many per planner cell and axis
+MAX_FINE_FACTOR = 6  # ... at most this many per planner cell and axis
 
 
 def fine_factor(grid: Grid, footprint_side_m: float) -> int:

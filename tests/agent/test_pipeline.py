@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agent.config import ConfigError, parse_mission
+from agent.mapping.hyper import fit_map
 from agent.mapping.nuts import fit_nuts, subsample_indices
 from agent.pipeline import MapState, fit_hyperparameters, update
 from sim.camera import SimulatedCamera
@@ -39,6 +40,18 @@ def test_nuts_max_points_fits_an_even_subsample() -> None:
                      num_warmup=20, num_samples=15, max_tree_depth=4, warm_warmup=mission.gp.hyper.nuts.warm_warmup)
     assert len(idx) == 12 and warm is not None
     assert hyper == alone.hyper  # the same chain on the same 12 points
+
+
+def test_the_map_fit_sees_at_most_max_points_observations() -> None:
+    mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32, "hyper": {"max_points": 40}}})
+    state = state_with_frames(mission, 15)  # 60 samples, 2 x 2 a frame
+    assert state.gp.n == 60
+    hyper, _ = fit_hyperparameters(state, mission)
+    idx = subsample_indices(60, 40)
+    X, y, r = np.asarray(state.gp.X_unit), np.asarray(state.gp.y), np.asarray(state.gp.noise_scale)
+    alone = fit_map(X[idx], y[idx], init=state.gp.hyper, max_iter=100, jitter=mission.gp.jitter, noise_scale=r[idx])
+    every = fit_map(X, y, init=state.gp.hyper, max_iter=100, jitter=mission.gp.jitter, noise_scale=r)
+    assert len(idx) == 40 and hyper == alone and hyper != every
 
 
 def test_nuts_max_points_is_validated() -> None:
