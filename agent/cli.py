@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import logging
 import dataclasses
+import logging
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -20,8 +20,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from agent.camera.frame import footprint_side_m
 from agent.autopilot.base import AutopilotError
+from agent.camera.frame import footprint_side_m
 from agent.config import ConfigError, MissionConfig, load_mission
 
 if TYPE_CHECKING:
@@ -50,7 +50,10 @@ def placement(mission: MissionConfig, area: MissionArea) -> GeoFrame | AtHome:
 
 
 def mission_autopilot(
-    mission: MissionConfig, area: MissionArea, *, options: MavlinkOptions | None = None,
+    mission: MissionConfig,
+    area: MissionArea,
+    *,
+    options: MavlinkOptions | None = None,
     on_status: Callable[[str], None] | None = None,
 ) -> Autopilot:
     """The (unconnected) MAVLink backend the mission's ``autopilot`` section names; ``options``
@@ -64,12 +67,19 @@ def mission_autopilot(
         raise ConfigError(["autopilot.connect: no connection string (give one, or --connect)"])
     opts = dataclasses.replace(
         options if options is not None else MavlinkOptions(),
-        system_id=a.system_id, component_id=a.component_id, speed_m_s=mission.vehicle.speed_m_s,
-        finish=a.end_action, heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
+        system_id=a.system_id,
+        component_id=a.component_id,
+        speed_m_s=mission.vehicle.speed_m_s,
+        finish=a.end_action,
+        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
     )
     return open_autopilot(
-        a.connect, placement=placement(mission, area), backend=a.backend, signing_key_file=a.signing_key_file,
-        options=opts, on_status=on_status,
+        a.connect,
+        placement=placement(mission, area),
+        backend=a.backend,
+        signing_key_file=a.signing_key_file,
+        options=opts,
+        on_status=on_status,
     )
 
 
@@ -117,7 +127,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
         f"{int(a.field_mask.sum())} of {a.grid.size} grid cells in the field, start at "
         f"({a.start_m[0]:.1f}, {a.start_m[1]:.1f}) m, planner {mission.planner.kind}, "
         f"budget {mission.budget_s:.0f} s ({mission.accounting})"
-        + (f", autopilot {mission.autopilot.connect} ({mission.autopilot.backend})" if mission.autopilot.connect else "")
+        + (
+            f", autopilot {mission.autopilot.connect} ({mission.autopilot.backend})"
+            if mission.autopilot.connect
+            else ""
+        )
     )
     return 0
 
@@ -127,8 +141,10 @@ def _summary_table(summary: dict) -> Table:
     fmt = lambda v, unit="": "n/a" if v is None else f"{v:.2f}{unit}"  # noqa: E731
     table.add_row("stopped because", summary["stop_reason"])
     table.add_row("steps / observations", f"{summary['steps']} / {summary['observations']}")
-    table.add_row("budget used", f"{summary['budget_used_s']:.0f} of {summary['budget_s']:.0f} s "
-                  f"({summary['budget_left_s']:.0f} s left)")
+    table.add_row(
+        "budget used",
+        f"{summary['budget_used_s']:.0f} of {summary['budget_s']:.0f} s ({summary['budget_left_s']:.0f} s left)",
+    )
     table.add_row("compute charged", fmt(summary["compute_share_of_budget_pct"], " % of budget"))
     table.add_row("distance flown", fmt(summary["distance_m"], " m"))
     table.add_row("weed coverage", fmt(summary["weed_coverage_pct"], " %"))
@@ -146,6 +162,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from agent.loop import fly_mission
     from agent.report import summarize, write_outputs
     from sim.world import (
+        AutopilotFlight,
+        SimulatedFlight,
         autopilot_flight,
         build_world,
         field_preview,
@@ -160,8 +178,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     for warning in field.warnings:  # before the checks that a wrong mask can fail
         console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
     world = build_world(mission, field)
+    flight: AutopilotFlight | SimulatedFlight
     if mission.autopilot.connect is not None:
-        on_status = lambda text: console.print(f"[cyan]autopilot[/cyan] {text}")
+
+        def on_status(text: str) -> None:
+            console.print(f"[cyan]autopilot[/cyan] {text}")
+
         flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=on_status))
         console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
     else:
@@ -189,15 +211,26 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         with progress:
-            result = asyncio.run(fly_mission(
-                mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
-                truth=world.truth, journal=journal, on_step=on_step, on_event=on_event,
-            ))
+            result = asyncio.run(
+                fly_mission(
+                    mission,
+                    autopilot=flight.autopilot,
+                    camera=flight.camera,
+                    area=world.area,
+                    truth=world.truth,
+                    journal=journal,
+                    on_step=on_step,
+                    on_event=on_event,
+                )
+            )
     finally:
         journal.close()
     summary = summarize(result, mission.budget_s)
     write_outputs(
-        journal, result, world.area, summary,
+        journal,
+        result,
+        world.area,
+        summary,
         background_rgb=field_preview(world.field),
         footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
         name=mission.name,
@@ -211,7 +244,9 @@ def _home(text: str) -> tuple[float, float, float]:
     try:
         lat, lon, alt = (float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LAT,LON,ALT (degrees, degrees, metres AMSL), got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected LAT,LON,ALT (degrees, degrees, metres AMSL), got {text!r}"
+        ) from None
     if not (-90 < lat < 90 and -180 <= lon <= 180):
         raise argparse.ArgumentTypeError(f"latitude must be in (-90, 90) and longitude in [-180, 180], got {text!r}")
     return lat, lon, alt
@@ -245,7 +280,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         f"{lat:.7f}, {lon:.7f}, {alt:.1f} m AMSL ({where}); Ctrl-C to stop"
     )
     try:
-        asyncio.run(serve(listen, speedup=args.speedup, home_lat_deg=lat, home_lon_deg=lon, home_alt_m=alt, flavour=args.flavour))
+        asyncio.run(
+            serve(
+                listen, speedup=args.speedup, home_lat_deg=lat, home_lon_deg=lon, home_alt_m=alt, flavour=args.flavour
+            )
+        )
     except KeyboardInterrupt:
         console.print("simulator stopped")
     return 0
@@ -258,8 +297,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("mission", nargs="?", help="mission YAML file")
     run.add_argument("--output-dir", help="where run directories go (overrides output_dir)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
-    run.add_argument("--connect", metavar="URL", help="fly a MAVLink autopilot: udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
-                     "serial:/dev/ttyACM0:921600 (overrides autopilot.connect)")
+    run.add_argument(
+        "--connect",
+        metavar="URL",
+        help="fly a MAVLink autopilot: udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, "
+        "serial:/dev/ttyACM0:921600 (overrides autopilot.connect)",
+    )
     run.add_argument("--backend", choices=["pymavlink", "mavsdk"], help="MAVLink backend (overrides autopilot.backend)")
     run.set_defaults(func=cmd_run)
     val = sub.add_parser("validate", help="check a mission file without flying")
@@ -267,13 +310,25 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--connect", metavar="URL", help="check this connection string too (overrides autopilot.connect)")
     val.add_argument("--backend", choices=["pymavlink", "mavsdk"], help="MAVLink backend (overrides autopilot.backend)")
     val.set_defaults(func=cmd_validate)
-    sim = sub.add_parser("sim", help="run the MAVLink simulator (the kinematic vehicle behind a MAVLink endpoint) until Ctrl-C")
-    sim.add_argument("--listen", action="append", metavar="URL",
-                     help="endpoint to serve, repeatable (default udpout:127.0.0.1:14550, where the agent listens)")
+    sim = sub.add_parser(
+        "sim", help="run the MAVLink simulator (the kinematic vehicle behind a MAVLink endpoint) until Ctrl-C"
+    )
+    sim.add_argument(
+        "--listen",
+        action="append",
+        metavar="URL",
+        help="endpoint to serve, repeatable (default udpout:127.0.0.1:14550, where the agent listens)",
+    )
     sim.add_argument("--speedup", type=float, default=1.0, help="vehicle clock / wall clock (default 1)")
     sim.add_argument("--home", type=_home, metavar="LAT,LON,ALT", help="home position (default ArduPilot SITL's)")
-    sim.add_argument("--field", metavar="MISSION.yaml", help="boot at that mission's start point (when it places its field by origin)")
-    sim.add_argument("--flavour", choices=["ardupilot", "px4"], default="ardupilot", help="autopilot conventions (default ardupilot)")
+    sim.add_argument(
+        "--field",
+        metavar="MISSION.yaml",
+        help="boot at that mission's start point (when it places its field by origin)",
+    )
+    sim.add_argument(
+        "--flavour", choices=["ardupilot", "px4"], default="ardupilot", help="autopilot conventions (default ardupilot)"
+    )
     sim.set_defaults(func=cmd_sim)
     from agent.lab.cli import register as register_lab
     from sim.evaluation_cli import register
@@ -298,8 +353,8 @@ def main(argv: list[str] | None = None) -> int:
         leaves = _leaves(group)
         if not all(isinstance(e, AutopilotError) for e in leaves):
             raise
-        for exc in leaves:
-            console.print(f"[red]autopilot error[/red] {exc}")
+        for leaf in leaves:
+            console.print(f"[red]autopilot error[/red] {leaf}")
         return 3
     except KeyboardInterrupt:
         console.print("interrupted; the run directory keeps every step logged so far")

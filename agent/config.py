@@ -8,9 +8,8 @@ Relative paths in a mission file are relative to the file's own folder.
 from __future__ import annotations
 
 import math
-
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
@@ -72,7 +71,7 @@ class SyntheticFieldConfig(_Section):
                     object.__setattr__(self, key, value)
         return self
 
-    def weed_overrides(self) -> dict[str, float | int]:
+    def weed_overrides(self) -> dict[str, Any]:
         """The weed settings that replace the regime's: given explicitly and not null
         (without a regime: all three, defaults included)."""
         keys = SYNTHETIC_WEED_DEFAULTS
@@ -155,9 +154,11 @@ class VehicleConfig(_Section):
         return sorted(v)
 
     @model_validator(mode="after")
-    def _takeoff_is_a_level(self) -> "VehicleConfig":
+    def _takeoff_is_a_level(self) -> VehicleConfig:
         if self.altitudes_m is not None and self.alt_m not in self.altitudes_m:
-            raise ValueError(f"alt_m {self.alt_m} m (the take-off altitude) must be one of altitudes_m {self.altitudes_m}")
+            raise ValueError(
+                f"alt_m {self.alt_m} m (the take-off altitude) must be one of altitudes_m {self.altitudes_m}"
+            )
         return self
 
     @property
@@ -331,7 +332,7 @@ class AutopilotConfig(_Section):
     end_action: Literal["rtl", "land"] = "rtl"
 
     @model_validator(mode="after")
-    def _placement(self) -> "AutopilotConfig":
+    def _placement(self) -> AutopilotConfig:
         if self.placement == "origin" and self.origin is None:
             raise ValueError("placement 'origin' needs 'origin: {lat_deg, lon_deg, alt_m}'")
         if self.placement == "at_home" and self.origin is not None:
@@ -364,7 +365,7 @@ class FailsafeConfig(_Section):
         return v
 
     @model_validator(mode="after")
-    def _alt_band(self) -> "FailsafeConfig":
+    def _alt_band(self) -> FailsafeConfig:
         if self.min_alt_m > self.max_alt_m:
             raise ValueError(f"min_alt_m {self.min_alt_m} is above max_alt_m {self.max_alt_m}")
         return self
@@ -398,7 +399,7 @@ class MissionConfig(_Section):
     output_dir: Path = Path("runs")
 
     @model_validator(mode="after")
-    def _altitude_within_failsafe_limits(self) -> "MissionConfig":
+    def _altitude_within_failsafe_limits(self) -> MissionConfig:
         f = self.failsafe
         key = "vehicle.alt_m" if self.vehicle.altitudes_m is None else "vehicle.altitudes_m"
         for alt in self.vehicle.levels_m:
@@ -490,8 +491,9 @@ def validate_mapping(
 
 def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None = None) -> MissionConfig:
     """Validate a mission given as parsed YAML. Raises ``ConfigError`` naming each bad key."""
-    mission = validate_mapping(MissionConfig, {} if data is None else data, source=source, what="the file",
-                               describe=_describe)
+    mission = validate_mapping(
+        MissionConfig, {} if data is None else data, source=source, what="the file", describe=_describe
+    )
     base = base_dir if base_dir is not None else Path.cwd()
     updates: dict[str, Any] = {}
     if mission.field.image is not None:

@@ -145,8 +145,16 @@ class Commander:
     """What the mission says to the vehicle, and when it keeps quiet."""
 
     def __init__(
-        self, autopilot: Autopilot, *, fence: Geofence, policy: FailsafePolicy, alt_m: float, speed_m_s: float,
-        climb_m_s: float = 1.0, journal: Journal | None = None, on_event: Callable[[MissionEvent], None] | None = None,
+        self,
+        autopilot: Autopilot,
+        *,
+        fence: Geofence,
+        policy: FailsafePolicy,
+        alt_m: float,
+        speed_m_s: float,
+        climb_m_s: float = 1.0,
+        journal: Journal | None = None,
+        on_event: Callable[[MissionEvent], None] | None = None,
     ) -> None:
         self.autopilot = autopilot
         self.fence = fence
@@ -214,7 +222,11 @@ class Commander:
         return t_ground
 
     async def goto(
-        self, target_m: tuple[float, float], *, budget_left_s: Callable[[float], float], alt_m: float | None = None,
+        self,
+        target_m: tuple[float, float],
+        *,
+        budget_left_s: Callable[[float], float],
+        alt_m: float | None = None,
         in_passing: Callable[[VehicleState], Awaitable[None]] | None = None,
     ) -> Leg:
         """Command one waypoint (at ``alt_m`` above home, None: the last one flown), the only place
@@ -229,8 +241,9 @@ class Commander:
             note = None
             climb_s = abs(alt - self._leg_alt_m) / self.climb_m_s
             try:
-                await self._fly_to(target_m, alt,
-                                   LEG_SLACK * (math.dist(start, target_m) / self.speed_m_s + climb_s) + LEG_MARGIN_S)
+                await self._fly_to(
+                    target_m, alt, LEG_SLACK * (math.dist(start, target_m) / self.speed_m_s + climb_s) + LEG_MARGIN_S
+                )
             except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
                 why = str(exc)
             except (LinkLostError, PilotOverrideError) as exc:
@@ -267,13 +280,20 @@ class Commander:
                     flying.cancel()
                     await asyncio.gather(flying, return_exceptions=True)
             if attempt == 0:
-                await self.event("waypoint re-sent", f"not at ({target_m[0]:.1f}, {target_m[1]:.1f}) after "
-                                 f"{leg_limit_s:.0f} s: sent again", waypoint_m=list(target_m))
-        raise AutopilotError(f"the vehicle did not reach ({target_m[0]:.1f}, {target_m[1]:.1f}) m within "
-                             f"{leg_limit_s:.0f} s of vehicle time, twice")
+                await self.event(
+                    "waypoint re-sent",
+                    f"not at ({target_m[0]:.1f}, {target_m[1]:.1f}) after {leg_limit_s:.0f} s: sent again",
+                    waypoint_m=list(target_m),
+                )
+        raise AutopilotError(
+            f"the vehicle did not reach ({target_m[0]:.1f}, {target_m[1]:.1f}) m within "
+            f"{leg_limit_s:.0f} s of vehicle time, twice"
+        )
 
     async def _ride_out(
-        self, cause: AutopilotError, budget_left_s: Callable[[float], float],
+        self,
+        cause: AutopilotError,
+        budget_left_s: Callable[[float], float],
         in_passing: Callable[[VehicleState], Awaitable[None]] | None,
     ) -> None:
         """Command nothing until the agent may fly again: the link is back and the vehicle is in
@@ -292,10 +312,14 @@ class Commander:
             if not s.link_ok:
                 if lost_since is None:
                     lost_since = loop.time()
-                    await self.event("link lost", "no heartbeat from the autopilot; no waypoint is sent until it is back")
+                    await self.event(
+                        "link lost", "no heartbeat from the autopilot; no waypoint is sent until it is back"
+                    )
                 if loop.time() - lost_since > self.policy.link_lost_give_up_s:
-                    message = (f"no heartbeat for {loop.time() - lost_since:.0f} s: the agent gives up; "
-                               "the autopilot's own failsafe governs the vehicle")
+                    message = (
+                        f"no heartbeat for {loop.time() - lost_since:.0f} s: the agent gives up; "
+                        "the autopilot's own failsafe governs the vehicle"
+                    )
                     await self.event("link given up", message)
                     raise MissionOver("link lost", message)
             else:
@@ -312,7 +336,9 @@ class Commander:
                 if budget_left_s(s.time_s) <= 0:
                     raise MissionOver("budget", "the budget ran out while the pilot had the vehicle")
                 if self.policy.battery_low(s):
-                    raise MissionOver("battery reserve", f"battery at {s.battery_remaining_pct:.0f} % while the pilot had the vehicle")
+                    raise MissionOver(
+                        "battery reserve", f"battery at {s.battery_remaining_pct:.0f} % while the pilot had the vehicle"
+                    )
                 if in_passing is not None:
                     await in_passing(s)
             await asyncio.sleep(self.policy.poll_s)
@@ -328,20 +354,27 @@ class Commander:
         s = await self.vehicle()
         if not self.policy.battery_low(s):
             return False
-        await self.event("battery reserve", f"battery at {s.battery_remaining_pct:.0f} %, reserve "
-                         f"{self.policy.battery_reserve_pct:g} %: returning to launch")
+        await self.event(
+            "battery reserve",
+            f"battery at {s.battery_remaining_pct:.0f} %, reserve "
+            f"{self.policy.battery_reserve_pct:g} %: returning to launch",
+        )
         return True
 
     async def finish(self, reason: str, *, timeout_s: float) -> None:
         """Return to launch (or land), but only while the agent may command the vehicle."""
         s = await self.vehicle()
         if not s.link_ok:
-            await self.event("no return commanded", f"mission over ({reason}) without a link: the autopilot's own "
-                             "failsafe brings the vehicle home")
+            await self.event(
+                "no return commanded",
+                f"mission over ({reason}) without a link: the autopilot's own failsafe brings the vehicle home",
+            )
             return
         if not s.in_control:
-            await self.event("no return commanded", f"mission over ({reason}) while the pilot has the vehicle "
-                             f"({s.mode}): nothing is commanded")
+            await self.event(
+                "no return commanded",
+                f"mission over ({reason}) while the pilot has the vehicle ({s.mode}): nothing is commanded",
+            )
             return
         try:
             async with asyncio.timeout(timeout_s):

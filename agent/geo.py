@@ -98,7 +98,12 @@ class GeoFrame:
 
     @classmethod
     def at_home(
-        cls, home_lat_deg: float, home_lon_deg: float, home_alt_m: float, *, start_xy_m: tuple[float, float],
+        cls,
+        home_lat_deg: float,
+        home_lon_deg: float,
+        home_alt_m: float,
+        *,
+        start_xy_m: tuple[float, float],
         heading_deg: float = 0.0,
     ) -> GeoFrame:
         """The field placed so that the vehicle's home is the mission's start point."""
@@ -130,7 +135,9 @@ class GeoFrame:
         sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
         return np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])
 
-    def enu_to_geodetic(self, east_m: ArrayLike, north_m: ArrayLike, up_m: ArrayLike = 0.0) -> tuple[Array, Array, Array]:
+    def enu_to_geodetic(
+        self, east_m: ArrayLike, north_m: ArrayLike, up_m: ArrayLike = 0.0
+    ) -> tuple[Array, Array, Array]:
         """ENU metres at the anchor (on the ellipsoid, h = 0) -> lat, lon (deg), height above ellipsoid (m)."""
         e, n, u = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (east_m, north_m, up_m)))
         x0, y0, z0 = geodetic_to_ecef(self.lat_deg, self.lon_deg, 0.0)
@@ -140,7 +147,9 @@ class GeoFrame:
         z = z0 + r[0, 2] * e + r[1, 2] * n + r[2, 2] * u
         return ecef_to_geodetic(x, y, z)
 
-    def geodetic_to_enu(self, lat_deg: ArrayLike, lon_deg: ArrayLike, h_m: ArrayLike = 0.0) -> tuple[Array, Array, Array]:
+    def geodetic_to_enu(
+        self, lat_deg: ArrayLike, lon_deg: ArrayLike, h_m: ArrayLike = 0.0
+    ) -> tuple[Array, Array, Array]:
         """lat, lon (deg), height above ellipsoid (m) -> ENU metres at the anchor."""
         x, y, z = geodetic_to_ecef(lat_deg, lon_deg, h_m)
         x0, y0, z0 = geodetic_to_ecef(self.lat_deg, self.lon_deg, 0.0)
@@ -210,7 +219,9 @@ class Geofence:
         if inside:
             return 0.0
         ab = b - a
-        t = np.clip(((x_m - a[:, 0]) * ab[:, 0] + (y_m - a[:, 1]) * ab[:, 1]) / np.maximum((ab**2).sum(1), 1e-300), 0, 1)
+        t = np.clip(
+            ((x_m - a[:, 0]) * ab[:, 0] + (y_m - a[:, 1]) * ab[:, 1]) / np.maximum((ab**2).sum(1), 1e-300), 0, 1
+        )
         d = np.hypot(a[:, 0] + t * ab[:, 0] - x_m, a[:, 1] + t * ab[:, 1] - y_m)
         return float(d.min())
 
@@ -245,7 +256,9 @@ class AtHome:
     heading_deg: float = 0.0
 
     def resolve(self, home_lat_deg: float, home_lon_deg: float, home_alt_m: float) -> GeoFrame:
-        return GeoFrame.at_home(home_lat_deg, home_lon_deg, home_alt_m, start_xy_m=self.start_xy_m, heading_deg=self.heading_deg)
+        return GeoFrame.at_home(
+            home_lat_deg, home_lon_deg, home_alt_m, start_xy_m=self.start_xy_m, heading_deg=self.heading_deg
+        )
 
 
 Placement = GeoFrame | AtHome

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import os
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -38,9 +38,9 @@ class Journal:
         self._log = open(path / "log.jsonl", "a", encoding="utf-8")
 
     @classmethod
-    def create(cls, output_dir: Path, *, name: str) -> "Journal":
+    def create(cls, output_dir: Path, *, name: str) -> Journal:
         """A new run directory ``output_dir/<UTC timestamp>-<name>``, suffixed if it exists."""
-        stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S")
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
         base = output_dir / f"{stamp}-{name}"
         candidate, n = base, 1
         while candidate.exists():
@@ -63,7 +63,8 @@ class Journal:
         tmp.replace(self.path / "summary.json")
 
     def save_arrays(self, name: str, **arrays: np.ndarray) -> None:
-        np.savez_compressed(self.path / f"{name}.npz", **arrays)
+        named: dict[str, Any] = dict(arrays)  # array names, not savez's own keywords
+        np.savez_compressed(self.path / f"{name}.npz", **named)
 
     def close(self) -> None:
         if not self._log.closed:

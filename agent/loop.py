@@ -23,7 +23,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -164,7 +164,10 @@ def baseline_source(mission: MissionConfig, area: MissionArea, truth: GroundTrut
     side_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
     if kind == "lawnmower":
         route = lawnmower_waypoints(
-            area.grid, area.field_mask, footprint_side_m=side_m, overlap=mission.planner.lawnmower.overlap,
+            area.grid,
+            area.field_mask,
+            footprint_side_m=side_m,
+            overlap=mission.planner.lawnmower.overlap,
             start_m=np.asarray(area.start_m),
         )
         return WaypointList(route, stop_reason="lawnmower complete")
@@ -176,8 +179,11 @@ def baseline_source(mission: MissionConfig, area: MissionArea, truth: GroundTrut
         if truth is None:
             raise ConfigError([ORACLE_NEEDS_TRUTH])
         return OracleWaypoints(
-            truth, gsd_m=area.width_m / truth.weed_px.shape[1], footprint_side_m=side_m,
-            speed_m_s=mission.vehicle.speed_m_s, allowed=area.contains,
+            truth,
+            gsd_m=area.width_m / truth.weed_px.shape[1],
+            footprint_side_m=side_m,
+            speed_m_s=mission.vehicle.speed_m_s,
+            allowed=area.contains,
         )
     raise ValueError(f"planner.kind {kind!r} is not a baseline (one of {', '.join(BASELINES)})")
 
@@ -250,8 +256,11 @@ class Mission:
             autopilot,
             fence=fence if fence is not None else mission_fence(mission, area),
             policy=failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe),
-            alt_m=mission.vehicle.alt_m, speed_m_s=mission.vehicle.speed_m_s, climb_m_s=mission.vehicle.climb_m_s,
-            journal=journal, on_event=on_event,
+            alt_m=mission.vehicle.alt_m,
+            speed_m_s=mission.vehicle.speed_m_s,
+            climb_m_s=mission.vehicle.climb_m_s,
+            journal=journal,
+            on_event=on_event,
         )
         self.state = MapState.initial(area, mission)
         self.tally = CoverageTally(truth, detect_alt_m=mission.detect_alt_m) if truth is not None else None
@@ -308,15 +317,30 @@ class Mission:
 
     async def _observe_in_passing(self, budget: _Budget, s: VehicleState) -> None:
         """While someone else flies: a frame whenever the vehicle has moved a footprint's side."""
-        if not s.in_air or (self._last_frame_xy is not None and math.dist(self._last_frame_xy, s.xy_m) < self.footprint_m):
+        if not s.in_air or (
+            self._last_frame_xy is not None and math.dist(self._last_frame_xy, s.xy_m) < self.footprint_m
+        ):
             return
         frame = await self._capture()
         if frame is not None:
             gp_s, samples = self._observe(frame)
-            self._record(budget, await self._now_s(), s.xy_m, frame, samples, gp_s, None, 0.0, 0.0, None,
-                         note="observed while not in control")
+            self._record(
+                budget,
+                await self._now_s(),
+                s.xy_m,
+                frame,
+                samples,
+                gp_s,
+                None,
+                0.0,
+                0.0,
+                None,
+                note="observed while not in control",
+            )
 
-    async def _stop_reason(self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float] | None) -> str | None:
+    async def _stop_reason(
+        self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float] | None
+    ) -> str | None:
         """Why the mission must end before flying to ``target_m``, or None to fly on."""
         if budget.left_s(now_s) <= 0:
             return "budget"
@@ -329,7 +353,7 @@ class Mission:
             return MAP_CERTAIN
         return None
 
-    async def _think(self, here_m: tuple[float, float], **kwargs: object) -> Thought:
+    async def _think(self, here_m: tuple[float, float], **kwargs: Any) -> Thought:
         adopted_s = 0.0
         if self.refitter is not None:
             self.state, adopted_s = self.refitter.collect(self.state)
@@ -341,13 +365,15 @@ class Mission:
 
     # -- bookkeeping -------------------------------------------------------------------------
 
-    def _reserve_ok(self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float]) -> bool:
+    def _reserve_ok(
+        self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float]
+    ) -> bool:
         """Whether flying to ``target_m`` still leaves the time to think there once more (the longest
         hover of the last ``refit_every`` steps: a refit may come next), return to the start and land."""
         v = self.cfg.vehicle
         leg_s = math.dist(here_m, target_m) / v.speed_m_s
         home_s = math.dist(target_m, self.area.start_m) / v.speed_m_s + max(v.levels_m) / v.climb_m_s  # and descend
-        hover_s = max((s.charged_compute_s for s in self.steps[-self.cfg.gp.refit_every:]), default=0.0)
+        hover_s = max((s.charged_compute_s for s in self.steps[-self.cfg.gp.refit_every :]), default=0.0)
         return leg_s + hover_s + home_s <= budget.left_s(now_s)
 
     def _record(
@@ -412,9 +438,14 @@ class Mission:
             if thought is not None and thought.plan is not None:
                 p = thought.plan
                 record["plan"] = {
-                    "waypoint_m": p.waypoint_m, "utility": p.utility, "information": p.information,
-                    "cost_m": p.cost_m, "revisit": p.revisit, "n_candidates": p.n_candidates,
-                    "n_paths": p.n_paths, "gain_m2": p.gain_m2,
+                    "waypoint_m": p.waypoint_m,
+                    "utility": p.utility,
+                    "information": p.information,
+                    "cost_m": p.cost_m,
+                    "revisit": p.revisit,
+                    "n_candidates": p.n_candidates,
+                    "n_paths": p.n_paths,
+                    "gain_m2": p.gain_m2,
                 }
             if waypoint is not None:
                 record["next_waypoint_m"] = waypoint
@@ -429,7 +460,9 @@ class Mission:
         t0 = time.perf_counter()
         alt = frame.footprint.alt_m
         self.state, xy_m, weed = update(
-            self.state, frame, cells_per_side=samples_per_side(self.cfg, frame.footprint),
+            self.state,
+            frame,
+            cells_per_side=samples_per_side(self.cfg, frame.footprint),
             noise_scale=self.noise.scale(alt) if alt is not None and len(self.cfg.vehicle.levels_m) > 1 else 1.0,
             finds_weed=frame.footprint.finds_weed(self.cfg.detect_alt_m),
         )
@@ -448,8 +481,11 @@ class Mission:
             h = self.cfg.gp.hyper
             if h.method == "nuts":  # compile the sampler on the ground, before the budget starts
                 await asyncio.to_thread(
-                    precompile_nuts, num_warmup=h.nuts.num_warmup, num_samples=h.nuts.num_samples,
-                    warm_warmup=h.nuts.warm_warmup, max_tree_depth=h.nuts.max_tree_depth,
+                    precompile_nuts,
+                    num_warmup=h.nuts.num_warmup,
+                    num_samples=h.nuts.num_samples,
+                    warm_warmup=h.nuts.warm_warmup,
+                    max_tree_depth=h.nuts.max_tree_depth,
                 )
             budget = _Budget(self.cfg.budget_s, await self.commander.take_off())
             reason = "error"
@@ -498,7 +534,9 @@ class Mission:
         """The altitude the plan flies at next (None: the one it flies at)."""
         return None if thought.plan is None else thought.plan.alt_m
 
-    async def _ending(self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float] | None) -> str | None:
+    async def _ending(
+        self, budget: _Budget, now_s: float, here_m: tuple[float, float], target_m: tuple[float, float] | None
+    ) -> str | None:
         """Why the mission ends before flying to the planned ``target_m``, or None to fly on."""
         if target_m is None:
             return MAP_COMPLETE
@@ -520,8 +558,9 @@ class Mission:
             now_s = await self._now_s()
             target = self._waypoint(thought)
             stop = await self._ending(budget, now_s, at or here, target)
-            self._record(budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s,
-                         None if stop else target, note)
+            self._record(
+                budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s, None if stop else target, note
+            )
             if stop or target is None:
                 return stop or MAP_COMPLETE
             leg = await self._goto(budget, target, self._altitude(thought))
@@ -543,14 +582,20 @@ class Mission:
             now_s = await self._now_s()
             target = self._waypoint(thought)
             stop = await self._ending(budget, now_s, here, target)
-            self._record(budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s,
-                         None if stop else target, note)
+            self._record(
+                budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s, None if stop else target, note
+            )
             if stop or target is None:
                 return stop or MAP_COMPLETE
             # Fly this leg while planning the next one from where this leg ends.
             alt = self._altitude(thought)
-            ahead = tg.create_task(self._think(target, pending=self._pending_footprint(target, alt),
-                                               alt_m=self.commander.leg_alt_m if alt is None else alt))
+            ahead = tg.create_task(
+                self._think(
+                    target,
+                    pending=self._pending_footprint(target, alt),
+                    alt_m=self.commander.leg_alt_m if alt is None else alt,
+                )
+            )
             leg = await self._goto(budget, target, alt)
             t0 = await self._now_s()  # from here on the vehicle hovers until the next leg
             planned = await ahead
@@ -591,8 +636,9 @@ class Mission:
             await self.autopilot.charge_compute(gp_s + thought.refit_s + background_s + thought.planning_s)
             now_s = await self._now_s()
             stop = None if target is None else await self._stop_reason(budget, now_s, here, target)
-            self._record(budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s,
-                         None if stop else target, note)
+            self._record(
+                budget, now_s, here, frame, samples, gp_s, thought, now_s - t0, travel_s, None if stop else target, note
+            )
             if target is None:
                 return source.stop_reason
             if stop:
@@ -621,6 +667,14 @@ async def fly_mission(
     runs under ``compute_threads`` (BLAS in one thread, grid passes over the cores)."""
     with compute_threads():
         return await Mission(
-            mission, autopilot=autopilot, camera=camera, area=area, truth=truth, journal=journal, on_step=on_step,
-            fence=fence, failsafe=failsafe, on_event=on_event,
+            mission,
+            autopilot=autopilot,
+            camera=camera,
+            area=area,
+            truth=truth,
+            journal=journal,
+            on_step=on_step,
+            fence=fence,
+            failsafe=failsafe,
+            on_event=on_event,
         ).run()

@@ -7,8 +7,8 @@ figures that need none (variance, distance, time).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import numpy as np
 from scipy.ndimage import map_coordinates

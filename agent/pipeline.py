@@ -26,13 +26,12 @@ from agent.mapping.nuts import NutsWarmState, fit_nuts, subsample_indices
 from agent.mapping.representations.base import Partition, RepresentationError
 from agent.mapping.representations.quadtree import QuadtreeSettings, build_quadtree
 from agent.mapping.representations.registry import build_representation, make_settings
+from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.mapping.representations.voronoi import build_voronoi
 from agent.mapping.scalable import ScalableGP, make_gp, rebase
-from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, Plan, PlannerSettings, WeedObjective, plan_next
 from agent.planning.weed_gain import GainMap, WeedGainSettings, fine_factor, fine_grid, fitted_pitch_m
-
 
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
 
@@ -51,11 +50,11 @@ class FineCoverage:
     factor: int
 
     @classmethod
-    def empty(cls, grid: Grid, footprint_side_m: float) -> "FineCoverage":
+    def empty(cls, grid: Grid, footprint_side_m: float) -> FineCoverage:
         k = fine_factor(grid, footprint_side_m)
         return cls(mask=CoverageMask.empty(fine_grid(grid, k)), factor=k)
 
-    def mark(self, footprint: Footprint) -> "FineCoverage":
+    def mark(self, footprint: Footprint) -> FineCoverage:
         return FineCoverage(mask=self.mask.mark(footprint), factor=self.factor)
 
 
@@ -76,19 +75,24 @@ class MapState:
     weed_route_m: np.ndarray | None = None  # the weed objective's last route, to start the next from
 
     @classmethod
-    def initial(cls, area: MissionArea, mission: MissionConfig) -> "MapState":
+    def initial(cls, area: MissionArea, mission: MissionConfig) -> MapState:
         unit = UnitFrame.for_extent(area.width_m, area.height_m)
         grid_unit = unit.to_unit(area.grid.centers_m())
         gp = make_gp(
-            grid_unit, Hyperparameters.prior_median(), jitter=mission.gp.jitter,
-            sparse_above=mission.gp.sparse_above, grid_shape=area.grid.shape,
+            grid_unit,
+            Hyperparameters.prior_median(),
+            jitter=mission.gp.jitter,
+            sparse_above=mission.gp.sparse_above,
+            grid_shape=area.grid.shape,
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
         )
         side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
         weed = mission.planner.objective == "weed"
         surveys = any(alt > mission.detect_alt_m for alt in mission.vehicle.levels_m)
         return cls(
-            gp=gp, coverage=CoverageMask.empty(area.grid), unit=unit,
+            gp=gp,
+            coverage=CoverageMask.empty(area.grid),
+            unit=unit,
             rep_settings=representation_settings(area, mission),
             fine=FineCoverage.empty(area.grid, side_m) if weed else None,
             surveyed=FineCoverage.empty(area.grid, side_m) if weed and surveys else None,
@@ -115,7 +119,12 @@ class Thought:
 
 
 def update(
-    state: MapState, frame: Frame, *, cells_per_side: int, noise_scale: float = 1.0, finds_weed: bool = True,
+    state: MapState,
+    frame: Frame,
+    *,
+    cells_per_side: int,
+    noise_scale: float = 1.0,
+    finds_weed: bool = True,
 ) -> tuple[MapState, np.ndarray, np.ndarray]:
     """Fold one frame into the map: its samples with noise variance ``σn² · noise_scale``; its
     footprint counts as seen by the weed objective only if the frame ``finds_weed`` (taken from
@@ -137,15 +146,29 @@ def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperp
     h = mission.gp.hyper
     if h.method == "nuts":
         fit = fit_nuts(
-            state.gp.X_unit, state.gp.y,
-            num_warmup=h.nuts.num_warmup, num_samples=h.nuts.num_samples, warm_warmup=h.nuts.warm_warmup,
-            summary=h.nuts.summary, max_tree_depth=h.nuts.max_tree_depth, max_points=h.nuts.max_points, warm=state.nuts_warm,
-            seed=mission.seed + state.frames, jitter=mission.gp.jitter, noise_scale=state.gp.noise_scale,
+            state.gp.X_unit,
+            state.gp.y,
+            num_warmup=h.nuts.num_warmup,
+            num_samples=h.nuts.num_samples,
+            warm_warmup=h.nuts.warm_warmup,
+            summary=h.nuts.summary,
+            max_tree_depth=h.nuts.max_tree_depth,
+            max_points=h.nuts.max_points,
+            warm=state.nuts_warm,
+            seed=mission.seed + state.frames,
+            jitter=mission.gp.jitter,
+            noise_scale=state.gp.noise_scale,
         )
         return fit.hyper, fit.warm_state
     idx = subsample_indices(state.gp.n, h.max_points)
-    hyper = fit_map(np.asarray(state.gp.X_unit)[idx], np.asarray(state.gp.y)[idx], init=state.gp.hyper,
-                    max_iter=h.max_iter, jitter=mission.gp.jitter, noise_scale=np.asarray(state.gp.noise_scale)[idx])
+    hyper = fit_map(
+        np.asarray(state.gp.X_unit)[idx],
+        np.asarray(state.gp.y)[idx],
+        init=state.gp.hyper,
+        max_iter=h.max_iter,
+        jitter=mission.gp.jitter,
+        noise_scale=np.asarray(state.gp.noise_scale)[idx],
+    )
     return hyper, None
 
 
@@ -165,7 +188,9 @@ def timed_refit(state: MapState, mission: MissionConfig) -> tuple[MapState, floa
 def adopt_refit(refitted: MapState, current: MapState) -> MapState:
     """A refit made off the loop from an earlier state, with what ``current`` observed since."""
     return replace(
-        current, gp=rebase(refitted.gp, current.gp), frames_at_refit=refitted.frames_at_refit,
+        current,
+        gp=rebase(refitted.gp, current.gp),
+        frames_at_refit=refitted.frames_at_refit,
         nuts_warm=refitted.nuts_warm,
     )
 
@@ -200,13 +225,19 @@ def planner_settings(mission: MissionConfig) -> PlannerSettings:
     p = mission.planner
     spacing_m = p.candidate_spacing_m or footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / 2.0
     return PlannerSettings(
-        horizon=p.horizon, lambda_cost=p.lambda_cost, lambda_visit=p.lambda_visit, max_paths=p.max_paths,
+        horizon=p.horizon,
+        lambda_cost=p.lambda_cost,
+        lambda_visit=p.lambda_visit,
+        max_paths=p.max_paths,
         candidate_spacing_m=spacing_m,
     )
 
 
 def weed_objective(
-    state: MapState, area: MissionArea, mission: MissionConfig, pending: Footprint | None,
+    state: MapState,
+    area: MissionArea,
+    mission: MissionConfig,
+    pending: Footprint | None,
     alt_m: float | None = None,
 ) -> WeedObjective | None:
     """The weed-seeking objective's inputs when the mission plans with it, else None: the gain
@@ -242,21 +273,35 @@ def weed_objective(
             surveyed = state.surveyed if pending is None else state.surveyed.mark(pending)
             w = p.weed.survey_weight
             survey = replace(settings, kappa=w * settings.kappa, floor=w * settings.floor)
-            survey_gain = GainMap.from_blocks(fine.mask.grid, k, np.zeros_like(mean), var, ground,
-                                              fine.mask.seen | surveyed.mask.seen, survey)
+            survey_gain = GainMap.from_blocks(
+                fine.mask.grid, k, np.zeros_like(mean), var, ground, fine.mask.seen | surveyed.mask.seen, survey
+            )
         for alt in v.levels_m[1:]:
             level_gain = gain if alt <= mission.detect_alt_m else survey_gain
             assert level_gain is not None  # a survey altitude has its raster (MapState.initial)
-            levels.append(AltitudeLevel(alt_m=alt, footprint_side_m=side(alt),
-                                        tile_m=fitted_pitch_m(extent_m, side(alt), p.weed.tile_overlap_m),
-                                        gain=level_gain))
+            levels.append(
+                AltitudeLevel(
+                    alt_m=alt,
+                    footprint_side_m=side(alt),
+                    tile_m=fitted_pitch_m(extent_m, side(alt), p.weed.tile_overlap_m),
+                    gain=level_gain,
+                )
+            )
     lowest = v.inspect_alt_m
     several = len(v.levels_m) > 1
     return WeedObjective(
-        gain=gain, footprint_side_m=side(lowest), speed_m_s=v.speed_m_s, settings=settings, grid=area.grid,
+        gain=gain,
+        footprint_side_m=side(lowest),
+        speed_m_s=v.speed_m_s,
+        settings=settings,
+        grid=area.grid,
         tile_m=fitted_pitch_m(extent_m, side(lowest), p.weed.tile_overlap_m),
-        alt_m=lowest if several else None, here_alt_m=(alt_m if alt_m is not None else v.alt_m) if several else None,
-        climb_m_s=v.climb_m_s, levels=tuple(levels), local=p.weed.local, route_m=state.weed_route_m,
+        alt_m=lowest if several else None,
+        here_alt_m=(alt_m if alt_m is not None else v.alt_m) if several else None,
+        climb_m_s=v.climb_m_s,
+        levels=tuple(levels),
+        local=p.weed.local,
+        route_m=state.weed_route_m,
     )
 
 
@@ -314,8 +359,9 @@ def think(
     if not plan:
         return Thought(state, None, None, t1 - t0, 0.0, 0.0)
     partition = represent(state, area, mission)
-    if mission.representation.kind == "voronoi" and "seeds" in (partition.descriptor or {}):
-        state = replace(state, voronoi_seeds_px=partition.descriptor["seeds"])
+    descriptor = partition.descriptor or {}
+    if mission.representation.kind == "voronoi" and "seeds" in descriptor:
+        state = replace(state, voronoi_seeds_px=descriptor["seeds"])
     t2 = time.perf_counter()
     coverage = state.coverage if pending is None else state.coverage.mark(pending)
     settings = planner_settings(mission)
@@ -328,19 +374,25 @@ def think(
     here_alt_m = alt_m if alt_m is not None else mission.vehicle.alt_m
     weed = weed_objective(state, area, mission, pending, here_alt_m)
     try:
-        decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings,
-                             weed=weed)
+        decision = plan_next(
+            here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings, weed=weed
+        )
     except NothingLeftToSee:
         return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)
     climbs = decision.alt_m is not None and decision.alt_m != here_alt_m
-    if not climbs and np.hypot(*(decision.waypoint_m - here)) < MIN_STEP_FRACTION * settings.candidate_spacing_m:
+    spacing_m = settings.candidate_spacing_m
+    assert spacing_m is not None  # planner_settings always gives one
+    if not climbs and np.hypot(*(decision.waypoint_m - here)) < MIN_STEP_FRACTION * spacing_m:
         # The representation offers no move (one leaf over a smooth map, say): the sparse grid does.
         partition = build_sparse_grid(
-            area.grid, state.mean_map(area), state.var_map(area),
+            area.grid,
+            state.mean_map(area),
+            state.var_map(area),
             cells_per_side=mission.representation.fallback_cells_per_side,
         )
-        decision = plan_next(here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings,
-                             weed=weed)
+        decision = plan_next(
+            here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings, weed=weed
+        )
     if decision.route_m is not None:
         state = replace(state, weed_route_m=decision.route_m)
     t3 = time.perf_counter()

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -105,10 +106,16 @@ def write_outputs(
     """``summary.json``, the final maps (``maps.npz``) and the PNG plots of a run."""
     journal.write_summary(summary)
     mean, var = result.state.mean_map(area), result.state.var_map(area)
-    journal.save_arrays("maps", posterior_mean=mean, posterior_variance=var, field_mask=area.field_mask,
-                        trajectory_m=result.trajectory_m)
+    journal.save_arrays(
+        "maps",
+        posterior_mean=mean,
+        posterior_variance=var,
+        field_mask=area.field_mask,
+        trajectory_m=result.trajectory_m,
+    )
     plot_metrics({name: result.steps}, journal.path / "metrics.png")
     extent = (0.0, area.width_m, 0.0, area.height_m)
-    plot_trajectory(background_rgb, extent, result.trajectory_m, journal.path / "trajectory.png",
-                    footprint_m=footprint_m)
+    plot_trajectory(
+        background_rgb, extent, result.trajectory_m, journal.path / "trajectory.png", footprint_m=footprint_m
+    )
     plot_posterior(area.grid, mean, var, area.field_mask, journal.path / "posterior.png")

@@ -31,14 +31,18 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import os
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 
+T = TypeVar("T")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -57,13 +61,16 @@ from sim.world import build_world, simulated_flight  # noqa: E402
 TRUTH = Hyperparameters(signal_var=0.1, lengthscale=0.05, noise_var=0.01)
 
 
-def timed(fn, repeats: int) -> tuple[float, object]:
-    """Median wall time [s] of ``repeats`` calls, and the last result."""
-    times, out = [], None
-    for _ in range(repeats):
+def timed(fn: Callable[[], T], repeats: int) -> tuple[float, T]:
+    """Median wall time [s] of ``repeats`` (≥ 1) calls, and the last result."""
+    times = []
+    for _ in range(repeats - 1):
         t0 = time.perf_counter()
-        out = fn()
+        fn()
         times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    out = fn()
+    times.append(time.perf_counter() - t0)
     return statistics.median(times), out
 
 
@@ -80,8 +87,7 @@ def naive_nuts(x: np.ndarray, y: np.ndarray, seed: int = 0) -> np.ndarray:
         ell = numpyro.sample("ell", dist.LogNormal(jnp.log(0.05), 0.2))
         sn2 = numpyro.sample("sn2", dist.LogNormal(-3.0, 0.3))
         k = matern32(x, x, sf2, ell) + (sn2 + 1e-6) * jnp.eye(x.shape[0])
-        numpyro.sample("obs", dist.MultivariateNormal(jnp.zeros(x.shape[0]), covariance_matrix=k),
-                       obs=y)
+        numpyro.sample("obs", dist.MultivariateNormal(jnp.zeros(x.shape[0]), covariance_matrix=k), obs=y)
 
     mcmc = MCMC(NUTS(model), num_warmup=200, num_samples=200, progress_bar=False)
     mcmc.run(jax.random.key(seed), jnp.asarray(x), jnp.asarray(y))
@@ -122,11 +128,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 500, 1000, 2000])
     parser.add_argument("--cells", type=int, default=128, help="grid cells per side (M = cells²)")
-    parser.add_argument("--quick", action="store_true",
-                        help="skip the naive baseline at N = 500 and exact NUTS at N >= 1000")
+    parser.add_argument(
+        "--quick", action="store_true", help="skip the naive baseline at N = 500 and exact NUTS at N >= 1000"
+    )
     parser.add_argument("--full", action="store_true", help="run exact NUTS at N = 2000 too")
-    parser.add_argument("--no-mission", action="store_true",
-                        help="skip the full weedmap000 mission and its NUTS-vs-MAP map RMSE")
+    parser.add_argument(
+        "--no-mission", action="store_true", help="skip the full weedmap000 mission and its NUTS-vs-MAP map RMSE"
+    )
     args = parser.parse_args()
 
     n_max = max(args.sizes) + 40
@@ -137,8 +145,10 @@ def main() -> None:
     side = (np.arange(args.cells) + 0.5) / args.cells
     gx, gy = np.meshgrid(side, side)
     grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    print(f"# GP benchmark: M = {grid.shape[0]} grid cells, truth {TRUTH}, {os.cpu_count()} CPUs visible, "
-          f"run as a mission runs (compute_threads: BLAS in one thread, grid passes over the cores)")
+    print(
+        f"# GP benchmark: M = {grid.shape[0]} grid cells, truth {TRUTH}, {os.cpu_count()} CPUs visible, "
+        f"run as a mission runs (compute_threads: BLAS in one thread, grid passes over the cores)"
+    )
     with compute_threads():
         table(args, x, y, grid)
     if not args.no_mission:
@@ -153,12 +163,16 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
     t0 = time.perf_counter()
     fit_nuts(x[:3], y[:3], warm=warm_up.warm_state)
     t_warm_compile = time.perf_counter() - t0
-    print(f"NUTS compile (+ a 3-point run): cold configuration {t_cold_compile:.1f} s, "
-          f"warm {t_warm_compile:.1f} s (once per process and configuration)\n")
+    print(
+        f"NUTS compile (+ a 3-point run): cold configuration {t_cold_compile:.1f} s, "
+        f"warm {t_warm_compile:.1f} s (once per process and configuration)\n"
+    )
 
-    header = ("| N | NUTS cold [s] | NUTS warm [s] (leapfrogs) | MAP cold [s] | MAP warm [s] | "
-              "add f64 [ms] | add f32 [ms] | add sparse [ms] (m) | grid post. exact [ms] | "
-              "grid post. sparse [ms] | naive NUTS [s] |")
+    header = (
+        "| N | NUTS cold [s] | NUTS warm [s] (leapfrogs) | MAP cold [s] | MAP warm [s] | "
+        "add f64 [ms] | add f32 [ms] | add sparse [ms] (m) | grid post. exact [ms] | "
+        "grid post. sparse [ms] | naive NUTS [s] |"
+    )
     rows, notes = [], []
     for n in args.sizes:
         xs, ys = x[:n], y[:n]
@@ -175,8 +189,7 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
         if n >= 1000:
             t_sub, sub = timed(lambda: fit_nuts(xs, ys, seed=1, max_points=500), 1)
             t_subw, _ = timed(lambda: fit_nuts(xs, ys, warm=sub.warm_state, max_points=500), 1)
-            notes.append(f"N = {n}: NUTS with max_points=500: cold {t_sub:.2f} s, "
-                         f"warm {t_subw:.2f} s")
+            notes.append(f"N = {n}: NUTS with max_points=500: cold {t_sub:.2f} s, warm {t_subw:.2f} s")
         # MAP
         t_mcold, mcold = timed(lambda: fit_map_result(xs, ys), 3 if n <= 1000 else 1)
         prev_map = fit_map_result(x[: n - 10], y[: n - 10]).hyper
@@ -185,7 +198,7 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
         hyper = mwarm.hyper
         extra_x, extra_y = x[n : n + 30], y[n : n + 30]
         first64 = GPMap.create(grid, hyper).add(xs, ys)
-        t_ex, exact64 = timed(lambda f=first64: f.refit(hyper), 2)
+        t_ex, exact64 = timed(functools.partial(first64.refit, hyper), 2)
         del first64
         add64 = add_cost(exact64, extra_x, extra_y, 25)
         del exact64
@@ -201,19 +214,25 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
             t_naive, _ = timed(lambda: naive_nuts(xs, ys), 1)
             naive_txt = f"{t_naive:.1f}"
         if n <= 500 and not (args.quick and n > 100):
-            jax_warm = dict(warm=prev.warm_state, potential="jax")
+            jax_warm: dict[str, Any] = dict(warm=prev.warm_state, potential="jax")
             t_first, _ = timed(lambda: fit_nuts(xs, ys, **jax_warm), 1)
             t_jaxpot, jfit = timed(lambda: fit_nuts(xs, ys, **jax_warm), 1)
-            notes.append(f"N = {n}: NUTS warm with the jax potential (padded, compiled per "
-                         f"bucket): {t_jaxpot:.2f} s ({jfit.diagnostics.num_gradient_evals} "
-                         f"leapfrogs), first call incl. compile {t_first:.2f} s")
+            notes.append(
+                f"N = {n}: NUTS warm with the jax potential (padded, compiled per "
+                f"bucket): {t_jaxpot:.2f} s ({jfit.diagnostics.num_gradient_evals} "
+                f"leapfrogs), first call incl. compile {t_first:.2f} s"
+            )
         p_np, p_jax = potential_costs(xs, ys)
-        notes.append(f"N = {n}: one log-density value+gradient: numpy/LAPACK {p_np:.1f} ms, "
-                     f"jax autodiff (padded to {bucket_size(n)}) {p_jax:.1f} ms; "
-                     f"MAP {mcold.n_eval} / {mwarm.n_eval} evaluations cold / warm")
-        rows.append(f"| {n} | {cold_txt} | {warm_txt} | {t_mcold:.3f} | {t_mwarm:.3f} | "
-                    f"{add64:.2f} | {add32:.2f} | {add_sp:.2f} ({len(z)}) | {1e3 * t_ex:.0f} | "
-                    f"{1e3 * t_sp:.0f} | {naive_txt} |")
+        notes.append(
+            f"N = {n}: one log-density value+gradient: numpy/LAPACK {p_np:.1f} ms, "
+            f"jax autodiff (padded to {bucket_size(n)}) {p_jax:.1f} ms; "
+            f"MAP {mcold.n_eval} / {mwarm.n_eval} evaluations cold / warm"
+        )
+        rows.append(
+            f"| {n} | {cold_txt} | {warm_txt} | {t_mcold:.3f} | {t_mwarm:.3f} | "
+            f"{add64:.2f} | {add32:.2f} | {add_sp:.2f} ({len(z)}) | {1e3 * t_ex:.0f} | "
+            f"{1e3 * t_sp:.0f} | {naive_txt} |"
+        )
         print(rows[-1], flush=True)
     print()
     print(header)
@@ -233,21 +252,31 @@ def mission_rmse() -> None:
     flight = simulated_flight(mission, world)
     t0 = time.perf_counter()
     with compute_threads():
-        result = asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera,
-                                         area=world.area, truth=world.truth))
+        result = asyncio.run(
+            fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
+        )
         wall = time.perf_counter() - t0
         state, area, truth = result.state, world.area, world.truth
         x, y = np.asarray(state.gp.X_unit), np.asarray(state.gp.y)
         nuts = mission.gp.hyper.nuts
-        settings = dict(num_warmup=nuts.num_warmup, num_samples=nuts.num_samples, summary=nuts.summary,
-                        max_tree_depth=nuts.max_tree_depth, seed=mission.seed)
+        settings: dict[str, Any] = dict(
+            num_warmup=nuts.num_warmup,
+            num_samples=nuts.num_samples,
+            summary=nuts.summary,
+            max_tree_depth=nuts.max_tree_depth,
+            seed=mission.seed,
+        )
         fits = {
             "MAP (Newton, cold)": lambda: fit_map_result(x, y).hyper,
             f"NUTS {nuts.num_warmup}+{nuts.num_samples}, all {len(y)} points": lambda: fit_nuts(x, y, **settings).hyper,
-            f"NUTS {nuts.num_warmup}+{nuts.num_samples}, max_points=500": lambda: fit_nuts(x, y, max_points=500, **settings).hyper,
+            f"NUTS {nuts.num_warmup}+{nuts.num_samples}, max_points=500": lambda: (
+                fit_nuts(x, y, max_points=500, **settings).hyper
+            ),
         }
-        print(f"\n# weedmap000, full {mission.budget_s:.0f} s mission with MAP refits: {len(y)} observations, "
-              f"{wall:.0f} s wall, its final RMSE {result.steps[-1].rmse:.4f}")
+        print(
+            f"\n# weedmap000, full {mission.budget_s:.0f} s mission with MAP refits: {len(y)} observations, "
+            f"{wall:.0f} s wall, its final RMSE {result.steps[-1].rmse:.4f}"
+        )
         print("| hyperparameters | fit [s] | σf² | ℓ (unit) | σn² | final map RMSE |")
         print("|---|---|---|---|---|---|")
         rmses = {}
@@ -256,11 +285,16 @@ def mission_rmse() -> None:
             gp = state.gp.refit(hyper)
             mean_map = np.asarray(gp.grid_mean).reshape(area.grid.shape)
             rmses[name] = rmse(sample_grid(area.grid, mean_map, truth.eval_points_m), truth.eval_truth)
-            print(f"| {name} | {t_fit:.1f} | {hyper.signal_var:.4f} | {hyper.lengthscale:.4f} | "
-                  f"{hyper.noise_var:.5f} | {rmses[name]:.5f} |", flush=True)
+            print(
+                f"| {name} | {t_fit:.1f} | {hyper.signal_var:.4f} | {hyper.lengthscale:.4f} | "
+                f"{hyper.noise_var:.5f} | {rmses[name]:.5f} |",
+                flush=True,
+            )
     names = list(rmses)
-    print(f"MAP's RMSE against NUTS's (all points): {100 * (rmses[names[0]] / rmses[names[1]] - 1):+.2f} %; "
-          f"against NUTS on 500 points: {100 * (rmses[names[0]] / rmses[names[2]] - 1):+.2f} %")
+    print(
+        f"MAP's RMSE against NUTS's (all points): {100 * (rmses[names[0]] / rmses[names[1]] - 1):+.2f} %; "
+        f"against NUTS on 500 points: {100 * (rmses[names[0]] / rmses[names[2]] - 1):+.2f} %"
+    )
 
 
 if __name__ == "__main__":

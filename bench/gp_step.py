@@ -48,9 +48,11 @@ def main() -> None:
     y = np.clip(0.3 * np.sin(8 * x[:, 0]) * np.cos(6 * x[:, 1]) + 0.05 * rng.standard_normal(len(x)), 0, 1)
     hyper = Hyperparameters.prior_median()
     q = rng.random((args.queries, 2))
-    print(f"M = {grid.shape[0]} grid points, N = {args.n} observations, "
-          f"{args.queries} query points, median (min) of {args.repeats} runs; "
-          f"numpy fit = Newton, jax fit = L-BFGS-B")
+    print(
+        f"M = {grid.shape[0]} grid points, N = {args.n} observations, "
+        f"{args.queries} query points, median (min) of {args.repeats} runs; "
+        f"numpy fit = Newton, jax fit = L-BFGS-B"
+    )
 
     t0 = time.perf_counter()
     dtype = np.float32 if args.float32 else np.float64
@@ -84,17 +86,21 @@ def main() -> None:
         fit_map_result(xs, ys, backend=backend)
         print(f"  fit_map [{backend}] first call (incl. compile) {1e3 * (time.perf_counter() - t0):6.1f} ms")
         fits = []
-        med, best = _time(lambda: fits.append(fit_map_result(xs, ys, backend=backend)),
-                          max(3, args.repeats // 2))
+        med, best = _time(lambda: fits.append(fit_map_result(xs, ys, backend=backend)), max(3, args.repeats // 2))
         r = fits[-1]
-        print(f"  fit_map [{backend}] from the prior median  {med:8.1f} ms  ({best:.1f})  "
-              f"{r.n_iter} iterations, {r.n_eval} evaluations")
+        print(
+            f"  fit_map [{backend}] from the prior median  {med:8.1f} ms  ({best:.1f})  "
+            f"{r.n_iter} iterations, {r.n_eval} evaluations"
+        )
         # the mission's pattern: warm start from the fit 10 observations earlier
         prev = fit_map_result(xs[:-10], ys[:-10], backend=backend).hyper
-        med, best = _time(lambda: fits.append(fit_map_result(xs, ys, init=prev, backend=backend)),
-                          max(3, args.repeats // 2))
-        print(f"  fit_map [{backend}] warm (fit at N-10)     {med:8.1f} ms  ({best:.1f})  "
-              f"{fits[-1].n_iter} iterations, {fits[-1].n_eval} evaluations")
+        med, best = _time(
+            lambda: fits.append(fit_map_result(xs, ys, init=prev, backend=backend)), max(3, args.repeats // 2)
+        )
+        print(
+            f"  fit_map [{backend}] warm (fit at N-10)     {med:8.1f} ms  ({best:.1f})  "
+            f"{fits[-1].n_iter} iterations, {fits[-1].n_eval} evaluations"
+        )
     print(f"  estimate: {r.hyper}")
 
 

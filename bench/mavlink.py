@@ -23,7 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agent.autopilot.codec import MavlinkCodec, mavlink2 as m2  # noqa: E402
+from agent.autopilot.codec import MavlinkCodec  # noqa: E402
+from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import Target, command_long  # noqa: E402
 from agent.autopilot.link import MavlinkLink  # noqa: E402
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions  # noqa: E402
@@ -90,8 +91,12 @@ async def flight(legs: int, speedup: float) -> tuple[float, float]:
     """Takeoff, ``legs`` random 5-20 m gotos in a 40 m field, RTL: (vehicle seconds, wall seconds)."""
     port = free_udp_port()
     rng = np.random.default_rng(0)
-    async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=speedup, prearm_s=0.0, gps_lock_s=0.0, rtl_alt_m=7.0):
-        ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", placement=AtHome((20.0, 20.0)), options=MavlinkOptions(flight_timeout_s=120.0))
+    async with MavlinkVehicleServer(
+        f"udpout:127.0.0.1:{port}", speedup=speedup, prearm_s=0.0, gps_lock_s=0.0, rtl_alt_m=7.0
+    ):
+        ap = MavlinkAutopilot(
+            f"udpin:127.0.0.1:{port}", placement=AtHome((20.0, 20.0)), options=MavlinkOptions(flight_timeout_s=120.0)
+        )
         try:
             await ap.connect()
             w0, t0 = time.perf_counter(), await ap.time_s()
@@ -105,25 +110,40 @@ async def flight(legs: int, speedup: float) -> tuple[float, float]:
             await ap.close()
 
 
-async def mission(path: str, budget_s: float, speedup: float, backend: str, accounting: str | None) -> dict[str, float | str]:
+async def mission(
+    path: str, budget_s: float, speedup: float, backend: str, accounting: str | None
+) -> dict[str, float | str]:
     """The mission file flown over loopback UDP against the MAVLink simulator (ArduCopter
     conventions, its usual 5 s of pre-arm refusals, RTL_ALT set to the mission altitude)."""
     port = free_udp_port()
     m = load_mission(path)
-    m = m.model_copy(update={"budget_s": budget_s, "accounting": accounting or m.accounting, "autopilot": m.autopilot.model_copy(update={"connect": f"udpin:127.0.0.1:{port}", "backend": backend})})
+    m = m.model_copy(
+        update={
+            "budget_s": budget_s,
+            "accounting": accounting or m.accounting,
+            "autopilot": m.autopilot.model_copy(update={"connect": f"udpin:127.0.0.1:{port}", "backend": backend}),
+        }
+    )
     world = build_world(m)
     async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=speedup, rtl_alt_m=m.vehicle.alt_m):
         flight = autopilot_flight(m, world, mission_autopilot(m, world.area, options=MavlinkOptions(arm_retry_s=0.2)))
         w0 = time.perf_counter()
-        result = await fly_mission(m, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
+        result = await fly_mission(
+            m, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth
+        )
         wall_s = time.perf_counter() - w0
     steps = result.steps
     compute_s = sum(s.gp_s + s.representation_s + s.planning_s for s in steps)
     hover_s = sum(s.charged_compute_s for s in steps)
     return {
-        "wall_s": wall_s, "budget_used_s": result.budget_used_s, "steps": len(steps), "stop": result.stop_reason,
-        "weed_pct": steps[-1].weed_coverage_pct or 0.0, "map_pct": steps[-1].map_coverage_pct or 0.0,
-        "compute_s": compute_s, "hover_s": hover_s,
+        "wall_s": wall_s,
+        "budget_used_s": result.budget_used_s,
+        "steps": len(steps),
+        "stop": result.stop_reason,
+        "weed_pct": steps[-1].weed_coverage_pct or 0.0,
+        "map_pct": steps[-1].map_coverage_pct or 0.0,
+        "compute_s": compute_s,
+        "hover_s": hover_s,
     }
 
 
@@ -133,7 +153,9 @@ def main() -> None:
     parser.add_argument("--commands", type=int, default=50)
     parser.add_argument("--legs", type=int, default=10)
     parser.add_argument("--speedup", type=float, default=20.0)
-    parser.add_argument("--mission", default=str(Path(__file__).resolve().parents[1] / "examples" / "missions" / "default.yaml"))
+    parser.add_argument(
+        "--mission", default=str(Path(__file__).resolve().parents[1] / "examples" / "missions" / "default.yaml")
+    )
     parser.add_argument("--budget", type=float, default=2400.0, help="mission budget, vehicle seconds")
     parser.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink")
     parser.add_argument("--accounting", choices=["serial", "overlapped"], help="override the mission's accounting")
@@ -151,7 +173,8 @@ def main() -> None:
     rtt = asyncio.run(round_trips(args.commands))
     rtt_ms = sorted(t * 1e3 for t in rtt)
     print(
-        f"COMMAND_LONG -> COMMAND_ACK on loopback UDP ({args.commands} runs): median {statistics.median(rtt_ms):.2f} ms,"
+        f"COMMAND_LONG -> COMMAND_ACK on loopback UDP ({args.commands} runs): "
+        f"median {statistics.median(rtt_ms):.2f} ms,"
         f" p95 {rtt_ms[int(0.95 * (len(rtt_ms) - 1))]:.2f} ms, min {rtt_ms[0]:.2f} ms"
     )
 
@@ -164,9 +187,11 @@ def main() -> None:
     if args.mission != "none":
         r = asyncio.run(mission(args.mission, args.budget, args.speedup, args.backend, args.accounting))
         print(
-            f"mission {Path(args.mission).name} ({args.accounting or 'its own'} accounting), {args.budget:.0f} s budget over MAVLink"
+            f"mission {Path(args.mission).name} ({args.accounting or 'its own'} accounting), "
+            f"{args.budget:.0f} s budget over MAVLink"
             f" ({args.backend}) at x{args.speedup:g}:"
-            f" {r['wall_s']:.1f} s wall from connect to touchdown, {r['budget_used_s']:.0f} s of budget used, {r['steps']} steps,"
+            f" {r['wall_s']:.1f} s wall from connect to touchdown, {r['budget_used_s']:.0f} s of budget used,"
+            f" {r['steps']} steps,"
             f" stop: {r['stop']}; weed coverage {r['weed_pct']:.1f} %, map coverage {r['map_pct']:.1f} %;"
             f" compute {r['compute_s']:.1f} s wall cost {r['hover_s']:.0f} s of hover on the vehicle clock"
         )

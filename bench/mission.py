@@ -49,8 +49,15 @@ def with_hyper(mission, hyper: dict | None):
     return parse_mission(data, source="bench overrides")
 
 
-def fly_once(path: Path, *, budget_s: float, accounting: str, world=None, hyper: dict | None = None,
-             overrides: dict | None = None):
+def fly_once(
+    path: Path,
+    *,
+    budget_s: float,
+    accounting: str,
+    world=None,
+    hyper: dict | None = None,
+    overrides: dict | None = None,
+):
     mission = load_mission(path)
     if overrides:
         data = mission.model_dump(mode="json")
@@ -62,9 +69,15 @@ def fly_once(path: Path, *, budget_s: float, accounting: str, world=None, hyper:
     world = world or build_world(mission)
     flight = simulated_flight(mission, world)
     t0 = time.perf_counter()
-    result = asyncio.run(fly_mission(
-        mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth,
-    ))
+    result = asyncio.run(
+        fly_mission(
+            mission,
+            autopilot=flight.autopilot,
+            camera=flight.camera,
+            area=world.area,
+            truth=world.truth,
+        )
+    )
     return time.perf_counter() - t0, result, summarize(result, budget_s), world
 
 
@@ -93,39 +106,59 @@ def main() -> None:
         if args.only and name != args.only:
             continue
         budget_s = args.budget_s if budget is None else budget
-        walls, summary, result = [], None, None
-        for _ in range(args.runs):
+        walls: list[float] = []
+        for _ in range(max(1, args.runs)):
             wall, result, summary, worlds[path] = fly_once(
-                path, budget_s=budget_s, accounting=args.accounting, world=worlds.get(path), hyper=hyper,
+                path,
+                budget_s=budget_s,
+                accounting=args.accounting,
+                world=worlds.get(path),
+                hyper=hyper,
                 overrides=overrides,
             )
             walls.append(wall)
         st = summary["stage_times_s"]
         print(f"\n== {name} ({args.accounting} accounting, budget {budget_s:.0f} s) ==")
-        print(f"wall time: {statistics.median(walls):.1f} s (median of {len(walls)}); simulated steps: {summary['steps']}; "
-              f"observations: {summary['observations']}; stop: {summary['stop_reason']}; distance {summary['distance_m']:.0f} m")
+        print(
+            f"wall time: {statistics.median(walls):.1f} s (median of {len(walls)}); "
+            f"simulated steps: {summary['steps']}; observations: {summary['observations']}; "
+            f"stop: {summary['stop_reason']}; distance {summary['distance_m']:.0f} m"
+        )
         for key in ("gp_s", "representation_s", "planning_s", "step_compute_s"):
-            print(f"  {key:18s} median {st[key]['median']*1e3:8.2f} ms   p95 {st[key]['p95']*1e3:8.2f} ms   total {st[key]['total']:7.1f} s")
+            print(
+                f"  {key:18s} median {st[key]['median'] * 1e3:8.2f} ms   p95 {st[key]['p95'] * 1e3:8.2f} ms   "
+                f"total {st[key]['total']:7.1f} s"
+            )
         h = result.state.gp.hyper
         print(f"  final hyperparameters: σf² {h.signal_var:.4f}, ℓ {h.lengthscale:.4f} (unit), σn² {h.noise_var:.5f}")
-        print(f"  compute charged to the budget: {summary['compute_share_of_budget_pct']:.1f} % "
-              f"({st['charged_compute_s']['total']:.1f} s of {budget_s:.0f} s)")
+        print(
+            f"  compute charged to the budget: {summary['compute_share_of_budget_pct']:.1f} % "
+            f"({st['charged_compute_s']['total']:.1f} s of {budget_s:.0f} s)"
+        )
         around = [s for s in result.steps if 450 <= s.n_observations <= 550]
         near = [s.gp_s + s.representation_s + s.planning_s for s in around]
         plain = [s.gp_s + s.representation_s + s.planning_s for s in around if s.refit_s == 0.0]
         if near:
-            print(f"  step compute at 450-550 observations: median {np.median(near)*1e3:.1f} ms, "
-                  f"p95 {np.percentile(near, 95)*1e3:.1f} ms over {len(near)} steps; without a refit: "
-                  f"p95 {np.percentile(plain, 95)*1e3:.1f} ms over {len(plain)} steps")
+            print(
+                f"  step compute at 450-550 observations: median {np.median(near) * 1e3:.1f} ms, "
+                f"p95 {np.percentile(near, 95) * 1e3:.1f} ms over {len(near)} steps; without a refit: "
+                f"p95 {np.percentile(plain, 95) * 1e3:.1f} ms over {len(plain)} steps"
+            )
             for key in ("gp_s", "representation_s", "planning_s"):
                 values = [getattr(s, key) - (s.refit_s if key == "gp_s" else 0.0) for s in around]
-                print(f"    {key:18s} median {np.median(values)*1e3:7.2f} ms  (gp_s less refits)")
+                print(f"    {key:18s} median {np.median(values) * 1e3:7.2f} ms  (gp_s less refits)")
         print("  t (s)   weed cov %   map cov %    RMSE")
         for t in CHECKPOINTS_S:
             row = summary["at_time_s"][str(t)]
-            print(f"  {t:5d}   {fmt(row['weed_coverage_pct']):>9s}   {fmt(row['map_coverage_pct']):>9s}   {fmt(row['rmse'], '.4f'):>7s}")
+            print(
+                f"  {t:5d}   {fmt(row['weed_coverage_pct']):>9s}   {fmt(row['map_coverage_pct']):>9s}   "
+                f"{fmt(row['rmse'], '.4f'):>7s}"
+            )
         reach = summary["time_to_weed_coverage_s"]
-        print("  time to weed coverage: " + ", ".join(f"{lvl} %: {fmt(reach[str(lvl)], '.0f')} s" for lvl in COVERAGE_LEVELS_PCT))
+        print(
+            "  time to weed coverage: "
+            + ", ".join(f"{lvl} %: {fmt(reach[str(lvl)], '.0f')} s" for lvl in COVERAGE_LEVELS_PCT)
+        )
         out[name] = {"wall_s": walls, **summary}
     if args.json:
         args.json.write_text(json.dumps(out, indent=2))

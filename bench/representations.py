@@ -50,7 +50,7 @@ FIELD_000 = ROOT / ".." / "shared" / "data" / "weedmap" / "000_gt.png"
 TARGETS_S = {"quadtree": 0.02, "bsp_region": 0.05, "voronoi": 0.5, "wedgelet": 1.0, "hexagon": 0.5, "bsp_lse": 15.0}
 STRIP_M = (48.0, 20.0)  # regime fields: a strip this size, turned like WeedMap 000's
 STRIP_TURN_DEG = 42.0
-REGIMES = {
+REGIMES: dict[str, dict[str, float] | list[dict[str, float]]] = {
     "one dominant patch": dict(n_patches=1, patch_radius_m=6.0, weed_density=0.5),
     "many small patches": dict(n_patches=80, patch_radius_m=0.6, weed_density=0.3),
     "high coverage": dict(n_patches=30, patch_radius_m=2.0, weed_density=0.9),
@@ -58,19 +58,31 @@ REGIMES = {
     "generator default": dict(),
     "many medium patches": dict(n_patches=40, patch_radius_m=1.2, weed_density=0.5),
     # one large patch among many small ones: two generated layers, weed where either has it
-    "variable patch sizes": [dict(n_patches=1, patch_radius_m=5.0, weed_density=0.5),
-                             dict(n_patches=60, patch_radius_m=0.5, weed_density=0.4)],
+    "variable patch sizes": [
+        dict(n_patches=1, patch_radius_m=5.0, weed_density=0.5),
+        dict(n_patches=60, patch_radius_m=0.5, weed_density=0.4),
+    ],
 }
-FEATURES = ("weed_coverage_pct", "n_patches", "largest_patch_pct", "mean_patch_px",
-            "std_patch_px", "dbscan_n_clusters", "dbscan_mean_cluster_px")
+FEATURES = (
+    "weed_coverage_pct",
+    "n_patches",
+    "largest_patch_pct",
+    "mean_patch_px",
+    "std_patch_px",
+    "dbscan_n_clusters",
+    "dbscan_mean_cluster_px",
+)
 FAMILY = {"quadtree": "tree", "wedgelet": "tree", "voronoi": "region", "bsp_region": "region"}  # Table 5
 
 
 def timing_table(field: Field, repeats: int) -> str:
-    lines = [f"### build time [ms], median of {repeats} warm builds: wall / CPU of this process "
-             "(the machine is shared; CPU time is what the build itself used)", "",
-             "| representation | 128² image | 128² image+var | 256² image | 256² image+var | target | paper |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        f"### build time [ms], median of {repeats} warm builds: wall / CPU of this process "
+        "(the machine is shared; CPU time is what the build itself used)",
+        "",
+        "| representation | 128² image | 128² image+var | 256² image | 256² image+var | target | paper |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
     maps = {}
     for cells in (128, 256):
         grid, mean, var = grid_maps(field, FidelitySettings(grid_cells=cells), seed=0)
@@ -87,10 +99,12 @@ def timing_table(field: Field, repeats: int) -> str:
                     part = build_representation(name, grid, image, v)
                     wall.append(time.perf_counter() - t0)
                     cpu.append(time.process_time() - c0)
-                cols.append(f"{1e3 * statistics.median(wall):.0f} / {1e3 * statistics.median(cpu):.0f} "
-                            f"({part.n_leaves} leaves)")
-        lines.append(f"| {name} | {' | '.join(cols)} | ≤ {1e3 * TARGETS_S[name]:.0f} | "
-                     f"{1e3 * PAPER_TABLE3[name][0]:.0f} |")
+                cols.append(
+                    f"{1e3 * statistics.median(wall):.0f} / {1e3 * statistics.median(cpu):.0f} ({part.n_leaves} leaves)"
+                )
+        lines.append(
+            f"| {name} | {' | '.join(cols)} | ≤ {1e3 * TARGETS_S[name]:.0f} | {1e3 * PAPER_TABLE3[name][0]:.0f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -122,11 +136,12 @@ def tilted_strip(field: Field, turn_deg: float) -> Field:
 
 def regime_field(seed: int, layers: dict | list[dict]) -> Field:
     """A synthetic regime field (``layers``: ``Field.synthetic`` keywords, or several merged)."""
-    fields = [Field.synthetic(seed=seed + 100 * k, size_m=STRIP_M, **kw)
-              for k, kw in enumerate(layers if isinstance(layers, list) else [layers])]
+    fields = [
+        Field.synthetic(seed=seed + 100 * k, size_m=STRIP_M, **kw)
+        for k, kw in enumerate(layers if isinstance(layers, list) else [layers])
+    ]
     labels = np.maximum.reduce([f.labels for f in fields])  # weed (2) over crop (1) over soil
-    merged = Field(labels=labels, field_mask=np.ones(labels.shape, bool), gsd_m=fields[0].gsd_m,
-                   name=fields[0].name)
+    merged = Field(labels=labels, field_mask=np.ones(labels.shape, bool), gsd_m=fields[0].gsd_m, name=fields[0].name)
     return tilted_strip(merged, STRIP_TURN_DEG)
 
 
@@ -140,31 +155,47 @@ def regimes(trials: int, out: Path) -> str:
         result, first = evaluate(field, settings, trials=trials, seed=100)
         write_outputs(result, first, out / f"regime{i}", title=f"{regime} ({field.name})")
         score = composite_scores(summarise(result))
-        best = max(score, key=score.get)
+        best = max(score, key=lambda n: score[n])
         # Table 5 chooses between two families: does the recommended one score above the other?
         fam = {f: max(score[n] for n in NAMES if FAMILY.get(n) == f) for f in ("tree", "region")}
-        better = max(fam, key=fam.get)
+        better = max(fam, key=lambda f: fam[f])
         agree = better == FAMILY[rec.representation]
-        avoided = ", ".join(f"{a} {'worst' if score[a] == min(score.values()) else 'not worst'}"
-                            for a in rec.avoid) or "—"
-        rows.append(f"| {regime} | {f.weed_coverage_pct:.1f} | {f.n_patches} | {f.largest_patch_pct:.0f} | "
-                    f"{f.patch_cv:.1f} | {f.dbscan_n_clusters} | {rec.representation} "
-                    f"({', '.join(rec.conditions) or 'no condition'}) | "
-                    + " | ".join(f"{score[n]:.2f}" for n in NAMES)
-                    + f" | {best} | {better} ({fam['tree']:.2f} vs {fam['region']:.2f}) | "
-                    f"{'yes' if agree else 'no'} | {avoided} |")
+        avoided = (
+            ", ".join(f"{a} {'worst' if score[a] == min(score.values()) else 'not worst'}" for a in rec.avoid) or "—"
+        )
+        rows.append(
+            f"| {regime} | {f.weed_coverage_pct:.1f} | {f.n_patches} | {f.largest_patch_pct:.0f} | "
+            f"{f.patch_cv:.1f} | {f.dbscan_n_clusters} | {rec.representation} "
+            f"({', '.join(rec.conditions) or 'no condition'}) | "
+            + " | ".join(f"{score[n]:.2f}" for n in NAMES)
+            + f" | {best} | {better} ({fam['tree']:.2f} vs {fam['region']:.2f}) | "
+            f"{'yes' if agree else 'no'} | {avoided} |"
+        )
         feats.append([getattr(f, k) for k in FEATURES])
         scores.append([score[n] for n in NAMES])
-    head = ("| regime | coverage % | patches | largest % | size CV | DBSCAN clusters | recommended | "
-            + " | ".join(NAMES) + " | best | better family (tree vs region) | recommendation right | avoided |")
-    lines = ["### guidance regimes: composite score (1 = best of the six)", "",
-             "tree = quadtree or wedgelet, region = BSP region or Voronoi (Table 5's two choices); "
-             "'recommendation right': the recommended family's best member scores above the other's.", "", head,
-             "| " + " | ".join(["---"] * (head.count("|") - 1)) + " |", *rows, "",
-             "### Spearman ρ between features and composite scores", "",
-             "Our score: higher = better. The paper's Table 4 reads lower = better, so its signs",
-             "compare with ours flipped (its −0.9 for BSP region on largest_patch_fraction is our +0.9).", "",
-             "| feature | " + " | ".join(NAMES) + " |", "| " + " | ".join(["---"] * (len(NAMES) + 1)) + " |"]
+    head = (
+        "| regime | coverage % | patches | largest % | size CV | DBSCAN clusters | recommended | "
+        + " | ".join(NAMES)
+        + " | best | better family (tree vs region) | recommendation right | avoided |"
+    )
+    lines = [
+        "### guidance regimes: composite score (1 = best of the six)",
+        "",
+        "tree = quadtree or wedgelet, region = BSP region or Voronoi (Table 5's two choices); "
+        "'recommendation right': the recommended family's best member scores above the other's.",
+        "",
+        head,
+        "| " + " | ".join(["---"] * (head.count("|") - 1)) + " |",
+        *rows,
+        "",
+        "### Spearman ρ between features and composite scores",
+        "",
+        "Our score: higher = better. The paper's Table 4 reads lower = better, so its signs",
+        "compare with ours flipped (its −0.9 for BSP region on largest_patch_fraction is our +0.9).",
+        "",
+        "| feature | " + " | ".join(NAMES) + " |",
+        "| " + " | ".join(["---"] * (len(NAMES) + 1)) + " |",
+    ]
     fa, sa = np.array(feats), np.array(scores)
     for j, k in enumerate(FEATURES):
         rho = [spearmanr(fa[:, j], sa[:, m]).statistic for m in range(len(NAMES))]
@@ -177,15 +208,25 @@ def fidelity(field: Field, settings: FidelitySettings, trials: int, out: Path, l
     rows, first = evaluate(field, settings, trials=trials, seed=0)
     write_outputs(rows, first, out, title=f"000_gt, {label}")
     summary = summarise(rows)
-    print(markdown_table(summary, title=f"fidelity on 000_gt, {trials} trials, {settings.describe()} "
-                         f"(ours | the paper's Table 2 map-000 row and Table 3)"))
+    print(
+        markdown_table(
+            summary,
+            title=f"fidelity on 000_gt, {trials} trials, {settings.describe()} "
+            f"(ours | the paper's Table 2 map-000 row and Table 3)",
+        )
+    )
     worse = {n: m for n, m in worse_than_paper(summary).items() if m}
-    print("worse than the paper's map-000 row: "
-          + (", ".join(f"{n} ({', '.join(m)})" for n, m in worse.items()) if worse else "none"))
+    print(
+        "worse than the paper's map-000 row: "
+        + (", ".join(f"{n} ({', '.join(m)})" for n, m in worse.items()) if worse else "none")
+    )
     print(f"(evaluation wall time {time.perf_counter() - t0:.0f} s; outputs in {out})\n")
     score = composite_scores(summary)
-    print("000_gt composite score (1 = best of the six): "
-          + ", ".join(f"{n} {v:.2f}" for n, v in sorted(score.items(), key=lambda kv: -kv[1])) + "\n")
+    print(
+        "000_gt composite score (1 = best of the six): "
+        + ", ".join(f"{n} {v:.2f}" for n, v in sorted(score.items(), key=lambda kv: -kv[1]))
+        + "\n"
+    )
 
 
 def main() -> None:

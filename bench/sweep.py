@@ -47,8 +47,14 @@ def in_process(plan) -> float:
 def on_ray(plan, workers: int) -> tuple[float, float, float]:
     """(Ray start-up s, sweep wall s, Σ mission wall s inside the workers)."""
     t0 = time.perf_counter()
-    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
-             object_store_memory=256 * 1024 * 1024, runtime_env={"env_vars": dict(ONE_THREAD_ENV)})
+    ray.init(
+        num_cpus=workers,
+        include_dashboard=False,
+        log_to_driver=False,
+        logging_level=logging.WARNING,
+        object_store_memory=256 * 1024 * 1024,
+        runtime_env={"env_vars": dict(ONE_THREAD_ENV)},
+    )
     startup = time.perf_counter() - t0
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -63,8 +69,13 @@ def on_ray(plan, workers: int) -> tuple[float, float, float]:
 
 
 def round_trip_ms(samples: int = 20) -> float:
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
-             object_store_memory=128 * 1024 * 1024)
+    ray.init(
+        num_cpus=1,
+        include_dashboard=False,
+        log_to_driver=False,
+        logging_level=logging.WARNING,
+        object_store_memory=128 * 1024 * 1024,
+    )
     try:
         noop = ray.remote(num_cpus=1)(lambda: None)
         ray.get(noop.remote())  # the worker is up
@@ -87,8 +98,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = parser.parse_args()
     plan = plan_for(args.missions, args.budget_s)
-    print(f"# {args.missions} missions of {args.budget_s:g} s on the default 60 x 40 m field; "
-          f"{os.cpu_count()} CPUs; medians of {args.repeats}")
+    print(
+        f"# {args.missions} missions of {args.budget_s:g} s on the default 60 x 40 m field; "
+        f"{os.cpu_count()} CPUs; medians of {args.repeats}"
+    )
     serial = statistics.median(in_process(plan) for _ in range(args.repeats))
     print(f"in-process, one after another: {serial:6.1f} s  {60 * args.missions / serial:6.1f} missions/min")
     per_workers = {}
@@ -99,9 +112,11 @@ def main() -> None:
         inside = statistics.median(r[2] for r in results)
         overhead = (workers * wall - inside) / args.missions
         per_workers[workers] = wall
-        print(f"Ray, {workers} worker(s): {wall:6.1f} s  {60 * args.missions / wall:6.1f} missions/min  "
-              f"overhead {overhead:5.2f} s per mission  (Ray start-up {startup:.1f} s, missions inside "
-              f"the workers {inside / args.missions:.2f} s each)")
+        print(
+            f"Ray, {workers} worker(s): {wall:6.1f} s  {60 * args.missions / wall:6.1f} missions/min  "
+            f"overhead {overhead:5.2f} s per mission  (Ray start-up {startup:.1f} s, missions inside "
+            f"the workers {inside / args.missions:.2f} s each)"
+        )
     if len(per_workers) > 1:
         print(f"speed-up of {args.workers} workers over 1: {per_workers[1] / per_workers[args.workers]:.2f}x")
     print(f"an empty task's round trip: {round_trip_ms():.2f} ms (median of 20)")

@@ -9,7 +9,7 @@ resolution. Parts of the footprint beyond the image are background.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -39,9 +39,7 @@ class SimulatedCamera:
         if not (math.isfinite(float(fov_deg)) and 0.0 < float(fov_deg) < 180.0):
             raise ValueError(f"expected fov_deg in (0, 180), got {fov_deg!r}")
         if resolution_px is not None and (
-            isinstance(resolution_px, bool)
-            or not isinstance(resolution_px, (int, np.integer))
-            or resolution_px < 1
+            isinstance(resolution_px, bool) or not isinstance(resolution_px, (int, np.integer)) or resolution_px < 1
         ):
             raise ValueError(f"expected resolution_px to be None or an integer >= 1, got {resolution_px!r}")
         self._field = field

@@ -211,30 +211,58 @@ def recommend_for_features(
     t = thresholds
     f = features
     checks = [
-        ("one dominant patch", f.largest_patch_pct >= t.dominant_patch_pct,
-         f"the largest patch holds {f.largest_patch_pct:.0f} % of the weed (≥ {t.dominant_patch_pct:g} %)",
-         "region", ()),
-        ("high overall coverage", f.weed_coverage_pct >= t.high_coverage_pct,
-         f"weed covers {f.weed_coverage_pct:.1f} % of the field (≥ {t.high_coverage_pct:g} %)",
-         "tree", ("bsp_lse",)),
-        ("many disjoint weed clusters", f.clusters_per_ha >= t.many_clusters_per_ha,
-         f"{f.dbscan_n_clusters} DBSCAN clusters, {f.clusters_per_ha:.0f} per ha (≥ {t.many_clusters_per_ha:g})",
-         "tree", ("hexagon",)),
-        ("patches are large on average", f.mean_patch_m2 >= t.large_mean_patch_m2,
-         f"mean patch {f.mean_patch_m2:.2f} m² (≥ {t.large_mean_patch_m2:g} m²)",
-         "tree", ("bsp_lse",)),
-        ("highly variable patch size", f.patch_cv >= t.variable_patch_cv,
-         f"patch size std/mean = {f.patch_cv:.1f} (≥ {t.variable_patch_cv:g})",
-         "region", ()),
+        (
+            "one dominant patch",
+            f.largest_patch_pct >= t.dominant_patch_pct,
+            f"the largest patch holds {f.largest_patch_pct:.0f} % of the weed (≥ {t.dominant_patch_pct:g} %)",
+            "region",
+            (),
+        ),
+        (
+            "high overall coverage",
+            f.weed_coverage_pct >= t.high_coverage_pct,
+            f"weed covers {f.weed_coverage_pct:.1f} % of the field (≥ {t.high_coverage_pct:g} %)",
+            "tree",
+            ("bsp_lse",),
+        ),
+        (
+            "many disjoint weed clusters",
+            f.clusters_per_ha >= t.many_clusters_per_ha,
+            f"{f.dbscan_n_clusters} DBSCAN clusters, {f.clusters_per_ha:.0f} per ha (≥ {t.many_clusters_per_ha:g})",
+            "tree",
+            ("hexagon",),
+        ),
+        (
+            "patches are large on average",
+            f.mean_patch_m2 >= t.large_mean_patch_m2,
+            f"mean patch {f.mean_patch_m2:.2f} m² (≥ {t.large_mean_patch_m2:g} m²)",
+            "tree",
+            ("bsp_lse",),
+        ),
+        (
+            "highly variable patch size",
+            f.patch_cv >= t.variable_patch_cv,
+            f"patch size std/mean = {f.patch_cv:.1f} (≥ {t.variable_patch_cv:g})",
+            "region",
+            (),
+        ),
     ]
     held = [c for c in checks if c[1]]
     avoid = tuple(sorted({a for c in held for a in c[4]}))
     if not held:
-        return Recommendation("quadtree", "wedgelet", avoid, (), (
-            "no condition of the paper's Table 5 holds "
-            f"(coverage {f.weed_coverage_pct:.1f} %, largest patch {f.largest_patch_pct:.0f} %, "
-            f"{f.clusters_per_ha:.0f} clusters/ha, mean patch {f.mean_patch_m2:.2f} m², "
-            f"size CV {f.patch_cv:.1f}); quadtree is the best on average (Table 2)"), f)
+        return Recommendation(
+            "quadtree",
+            "wedgelet",
+            avoid,
+            (),
+            (
+                "no condition of the paper's Table 5 holds "
+                f"(coverage {f.weed_coverage_pct:.1f} %, largest patch {f.largest_patch_pct:.0f} %, "
+                f"{f.clusters_per_ha:.0f} clusters/ha, mean patch {f.mean_patch_m2:.2f} m², "
+                f"size CV {f.patch_cv:.1f}); quadtree is the best on average (Table 2)"
+            ),
+            f,
+        )
     family = held[0][3]
     pick, alt = ("voronoi", "bsp_region") if family == "region" else ("quadtree", "wedgelet")
     reason = "; ".join(f"{c[0]}: {c[2]}" for c in held)

@@ -55,8 +55,10 @@ from __future__ import annotations
 
 import csv
 import time
-from dataclasses import dataclass, field as dc_field
+from dataclasses import dataclass
+from dataclasses import field as dc_field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -76,8 +78,12 @@ PAPER_MAP000 = {
     "voronoi": {"one_minus_ssim": 0.29e-4, "hamming": 1528.86, "mse": 119.14},
 }
 PAPER_TABLE3 = {  # time [s] and space [MB] on an RTX 4070 / Ryzen 7 7700
-    "quadtree": (0.02, 0.77), "wedgelet": (4.13, 0.72), "bsp_lse": (141.0, 0.23),
-    "bsp_region": (0.01, 1.02), "hexagon": (7.32, 0.05), "voronoi": (4.76, 0.07),
+    "quadtree": (0.02, 0.77),
+    "wedgelet": (4.13, 0.72),
+    "bsp_lse": (141.0, 0.23),
+    "bsp_region": (0.01, 1.02),
+    "hexagon": (7.32, 0.05),
+    "voronoi": (4.76, 0.07),
 }
 FIDELITY = ("one_minus_ssim", "hamming", "mse")
 METRICS = ("one_minus_ssim", "one_minus_ssim_unit", "hamming", "mse", "build_s", "memory_mb", "n_leaves")
@@ -114,15 +120,17 @@ class FidelitySettings:
             raise ValueError(f"expected ssim_data_range > 0, got {self.ssim_data_range}")
 
     @classmethod
-    def unmasked(cls, **overrides: object) -> "FidelitySettings":
+    def unmasked(cls, **overrides: Any) -> FidelitySettings:
         """The earlier protocol: whole map min–max scaled, no background, textbook SSIM."""
         return cls(**{"field_only": False, "ssim_data_range": 1.0, **overrides})
 
     def describe(self) -> str:
         """One line naming the protocol, for table titles."""
         extent = "field only, background 0 outside" if self.field_only else "whole map, no mask"
-        return (f"{self.grid_cells}² grid map, {extent}, SSIM data range {self.ssim_data_range:g} "
-                f"on [0, 1] images, pHash {self.phash_size}² bits")
+        return (
+            f"{self.grid_cells}² grid map, {extent}, SSIM data range {self.ssim_data_range:g} "
+            f"on [0, 1] images, pHash {self.phash_size}² bits"
+        )
 
 
 @dataclass(frozen=True)
@@ -208,8 +216,10 @@ def image_metrics(
         raise ValueError(f"expected images of one shape, got {ref.shape} and {img.shape}")
     ssim = structural_similarity(ref, img, data_range=ssim_data_range)
     ssim_unit = structural_similarity(ref, img, data_range=1.0)
-    h_ref, h_img = (imagehash.phash(Image.fromarray(np.round(255.0 * np.clip(a, 0, 1)).astype(np.uint8)),
-                                    hash_size=phash_size) for a in (ref, img))
+    h_ref, h_img = (
+        imagehash.phash(Image.fromarray(np.round(255.0 * np.clip(a, 0, 1)).astype(np.uint8)), hash_size=phash_size)
+        for a in (ref, img)
+    )
     return {
         "one_minus_ssim": float(1.0 - ssim),
         "one_minus_ssim_unit": float(1.0 - ssim_unit),
@@ -259,23 +269,28 @@ def summarise(rows: list[dict]) -> dict[str, dict[str, tuple[float, float]]]:
     out: dict[str, dict[str, tuple[float, float]]] = {}
     for name in dict.fromkeys(r["representation"] for r in rows):
         mine = [r for r in rows if r["representation"] == name]
-        out[name] = {m: (float(np.mean([r[m] for r in mine])), float(np.std([r[m] for r in mine])))
-                     for m in METRICS}
+        out[name] = {m: (float(np.mean([r[m] for r in mine])), float(np.std([r[m] for r in mine]))) for m in METRICS}
     return out
 
 
 def worse_than_paper(summary: dict[str, dict[str, tuple[float, float]]]) -> dict[str, list[str]]:
     """Per representation with a paper row, the fidelity metrics whose mean exceeds the paper's."""
-    return {name: [m for m in FIDELITY if s[m][0] > PAPER_MAP000[name][m]]
-            for name, s in summary.items() if name in PAPER_MAP000}
+    return {
+        name: [m for m in FIDELITY if s[m][0] > PAPER_MAP000[name][m]]
+        for name, s in summary.items()
+        if name in PAPER_MAP000
+    }
 
 
 def markdown_table(summary: dict[str, dict[str, tuple[float, float]]], *, title: str) -> str:
     """The Table 2/3-style markdown: ours as mean(std), the paper's map-000 row beside."""
-    lines = [f"### {title}", "",
-             "| representation | leaves | 1−SSIM (e-4) | paper | HD | paper | MSE | paper | "
-             "build [s] | paper | memory [MB] | paper | worse than paper | 1−SSIM, range 1 (e-2) |",
-             "| --- " * 14 + "|"]
+    lines = [
+        f"### {title}",
+        "",
+        "| representation | leaves | 1−SSIM (e-4) | paper | HD | paper | MSE | paper | "
+        "build [s] | paper | memory [MB] | paper | worse than paper | 1−SSIM, range 1 (e-2) |",
+        "| --- " * 14 + "|",
+    ]
     worse = worse_than_paper(summary)
     for name, s in summary.items():
         p = PAPER_MAP000.get(name, {})
@@ -340,6 +355,7 @@ def run_fidelity(
     """
     field = Field.from_label_image(field_path, gsd_m)
     rows, first = evaluate(field, settings, trials=trials, seed=seed)
-    title = (f"{field.name}: {trials} trial(s), {settings.n_samples} samples of "
-             f"{settings.crop_px} px, {settings.describe()}")
+    title = (
+        f"{field.name}: {trials} trial(s), {settings.n_samples} samples of {settings.crop_px} px, {settings.describe()}"
+    )
     return write_outputs(rows, first, Path(out_dir), title=title)

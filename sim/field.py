@@ -99,11 +99,11 @@ def _spectral_spacing_px(box: np.ndarray) -> float | None:
     """``row_spacing_px`` on one image (uint8, 1 labelled), pooled to ``ROW_SPECTRUM_SIDE_PX``."""
     h, w = box.shape
     scale = max(1.0, max(h, w) / ROW_SPECTRUM_SIDE_PX)
-    img = box * np.uint8(255)  # pooled in 8 bits: a float copy of a large image is slow
+    pooled: np.ndarray = box * np.uint8(255)  # pooled in 8 bits: a float copy of a large image is slow
     if scale > 1.0:
         size = (max(1, round(w / scale)), max(1, round(h / scale)))
-        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-    img = img.astype(np.float32)
+        pooled = cv2.resize(pooled, size, interpolation=cv2.INTER_AREA)
+    img = pooled.astype(np.float32)
     sy, sx = h / img.shape[0], w / img.shape[1]  # original pixels per pooled pixel
     img = (img - img.mean()) * np.outer(np.hanning(img.shape[0]), np.hanning(img.shape[1]))
     power = np.abs(np.fft.rfft2(img)) ** 2
@@ -227,8 +227,7 @@ class Field:
             raise FieldError(f"field {self.name!r}: labels is empty, shape {labels.shape}")
         if int(labels.max()) > WEED:
             raise FieldError(
-                f"field {self.name!r}: labels must be 0 (background), 1 (crop) or 2 (weed), "
-                f"found {int(labels.max())}"
+                f"field {self.name!r}: labels must be 0 (background), 1 (crop) or 2 (weed), found {int(labels.max())}"
             )
         if not isinstance(mask, np.ndarray) or mask.dtype != bool or mask.shape != labels.shape:
             raise FieldError(
@@ -243,9 +242,7 @@ class Field:
     # ---------------------------------------------------------------- construction
 
     @classmethod
-    def from_label_image(
-        cls, path: str | Path, gsd_m: float, *, closing_m: float | None = None
-    ) -> Field:
+    def from_label_image(cls, path: str | Path, gsd_m: float, *, closing_m: float | None = None) -> Field:
         """Read a WeedMap-style RGB label PNG: weed red (255,0,0), crop green (0,255,0), rest black.
 
         The image's row 0 is north; it is flipped so ``labels[0]`` is south. A pixel is weed when
@@ -266,9 +263,7 @@ class Field:
             raise FieldError(f"label image {p}: not a readable image (expected an RGB PNG)")
         if bgr.ndim != 3 or bgr.shape[2] != 3:
             channels = 1 if bgr.ndim == 2 else bgr.shape[2]
-            raise FieldError(
-                f"label image {p}: expected a 3-channel RGB image, got {channels} channel(s)"
-            )
+            raise FieldError(f"label image {p}: expected a 3-channel RGB image, got {channels} channel(s)")
         if bgr.dtype != np.uint8:
             raise FieldError(f"label image {p}: expected 8-bit channels, got {bgr.dtype}")
         # BGR order: weed is high red (channel 2), crop high green (channel 1)
@@ -282,9 +277,7 @@ class Field:
         labels = np.ascontiguousarray(labels[::-1])
         labelled = (labels > 0).view(np.uint8)
         if not labelled.any():
-            raise FieldError(
-                f"label image {p}: no labelled pixels (expected weed (255,0,0) or crop (0,255,0))"
-            )
+            raise FieldError(f"label image {p}: no labelled pixels (expected weed (255,0,0) or crop (0,255,0))")
         if closing_m is None:
             closing_px, how = auto_closing_px(labelled)
         else:
@@ -293,9 +286,7 @@ class Field:
             except (TypeError, ValueError):
                 c = float("nan")
             if not math.isfinite(c) or c <= 0.0:
-                raise FieldError(
-                    f"label image {p}: closing_m must be a finite number > 0 (metres), got {closing_m!r}"
-                )
+                raise FieldError(f"label image {p}: closing_m must be a finite number > 0 (metres), got {closing_m!r}")
             closing_px = min(round(c / gsd), 2 * max(labels.shape) + 1)
             how = f"closing_m {c:g} m"
         mask = _closed_filled(labelled, closing_px)
@@ -400,7 +391,7 @@ class Field:
     # ---------------------------------------------------------------- windows and truth
 
     def _window_px(
-        self, x_m: np.ndarray, y_m: np.ndarray, side_m: float
+        self, x_m: np.ndarray | float, y_m: np.ndarray | float, side_m: float
     ) -> tuple[np.ndarray, np.ndarray, int]:
         """First row, first column (unclipped, may be negative) and side ``n`` of each window."""
         n = max(1, math.floor(side_m / self.gsd_m + 0.5))
@@ -434,9 +425,7 @@ class Field:
         ra, rb = np.clip(r0, 0, rows), np.clip(r0 + n, 0, rows)
         ca, cb = np.clip(c0, 0, cols), np.clip(c0 + n, 0, cols)
         s = self._weed_integral
-        count = (
-            s[rb, cb].astype(np.int64) - s[ra, cb] - s[rb, ca] + s[ra, ca]
-        )
+        count = s[rb, cb].astype(np.int64) - s[ra, cb] - s[rb, ca] + s[ra, ca]
         return count / float(n * n)
 
     def footprint_slices(self, footprint: Footprint) -> tuple[slice, slice]:
@@ -534,14 +523,14 @@ class Field:
                 f"footprint of {footprint.side_m} m is {n} px a side at gsd {self.gsd_m} m, "
                 f"more than the {MAX_CROP_PX} px window allowed"
             )
-        r0, c0 = int(r0), int(c0)
+        row0, col0 = int(r0), int(c0)
         rows, cols = self.labels.shape
-        patch = np.zeros((n, n), dtype=np.uint8)
-        ra, rb = max(r0, 0), min(r0 + n, rows)
-        ca, cb = max(c0, 0), min(c0 + n, cols)
+        window = np.zeros((n, n), dtype=np.uint8)
+        ra, rb = max(row0, 0), min(row0 + n, rows)
+        ca, cb = max(col0, 0), min(col0 + n, cols)
         if ra < rb and ca < cb:
-            patch[ra - r0 : rb - r0, ca - c0 : cb - c0] = self.labels[ra:rb, ca:cb]
-        patch = np.ascontiguousarray(patch[::-1])  # south-up labels -> north-up image
+            window[ra - row0 : rb - row0, ca - col0 : cb - col0] = self.labels[ra:rb, ca:cb]
+        patch: np.ndarray = np.ascontiguousarray(window[::-1])  # south-up labels -> north-up image
         if n != out_px:
             patch = cv2.resize(patch, (out_px, out_px), interpolation=cv2.INTER_NEAREST_EXACT)
         return PALETTE_RGB[patch]

@@ -25,8 +25,9 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
-from agent.autopilot.codec import MAVLinkMessage, MavlinkCodec, mavlink2
+from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.flavour import ARDUCOPTER, PX4
 from agent.autopilot.link import MavlinkLink
@@ -38,10 +39,27 @@ m2 = mavlink2
 
 # Behaviour of each flight mode the simulator flies.
 _BEHAVIOUR = {
-    "ardupilot": {"GUIDED": "guided", "LOITER": "hold", "POSHOLD": "hold", "ALT_HOLD": "hold", "STABILIZE": "hold",
-                  "BRAKE": "hold", "RTL": "rtl", "SMART_RTL": "rtl", "LAND": "land"},
-    "px4": {"AUTO_LOITER": "guided", "AUTO_TAKEOFF": "guided", "POSCTL": "hold", "ALTCTL": "hold", "MANUAL": "hold",
-            "STABILIZED": "hold", "AUTO_RTL": "rtl", "AUTO_LAND": "land"},
+    "ardupilot": {
+        "GUIDED": "guided",
+        "LOITER": "hold",
+        "POSHOLD": "hold",
+        "ALT_HOLD": "hold",
+        "STABILIZE": "hold",
+        "BRAKE": "hold",
+        "RTL": "rtl",
+        "SMART_RTL": "rtl",
+        "LAND": "land",
+    },
+    "px4": {
+        "AUTO_LOITER": "guided",
+        "AUTO_TAKEOFF": "guided",
+        "POSCTL": "hold",
+        "ALTCTL": "hold",
+        "MANUAL": "hold",
+        "STABILIZED": "hold",
+        "AUTO_RTL": "rtl",
+        "AUTO_LAND": "land",
+    },
 }
 _POSITION_MODES = {"LOITER", "POSHOLD", "POSCTL"}  # besides every guided/rtl mode: need a position once armed
 _STREAMS = ("GLOBAL_POSITION_INT", "HOME_POSITION", "SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME")
@@ -121,7 +139,9 @@ class CopterSim:
         """Switch mode as a pilot's RC switch would: no checks, no ACK."""
         self._enter_mode(self.flavour.mode_name(self.flavour.custom_mode(name)))
 
-    def refuse(self, command: int, result: int = m2.MAV_RESULT_DENIED, reason: str = "", times: int | None = None) -> None:
+    def refuse(
+        self, command: int, result: int = m2.MAV_RESULT_DENIED, reason: str = "", times: int | None = None
+    ) -> None:
         """Answer ``command`` with ``result`` (and a STATUSTEXT ``reason``), ``times`` times or for ever."""
         self._refusals[command] = _Refusal(result, reason, times)
 
@@ -136,7 +156,9 @@ class CopterSim:
 
     @property
     def in_air(self) -> bool:
-        return self.vehicle.alt_m > 0.05 or (self.vehicle.target is not None and self.vehicle.target[2] > 0.05 and self.armed)
+        return self.vehicle.alt_m > 0.05 or (
+            self.vehicle.target is not None and self.vehicle.target[2] > 0.05 and self.armed
+        )
 
     @property
     def position_ok(self) -> bool:
@@ -253,16 +275,32 @@ class CopterSim:
             vx, vy, vz = self._vel
             hdg = int(math.degrees(math.atan2(vx, vy)) % 360 * 100) if math.hypot(vx, vy) > 0.1 else 65535
             return self.mav.global_position_int_encode(
-                ms, round(float(lat) * 1e7), round(float(lon) * 1e7), round((self.s.home_alt_m + z) * 1000),
-                round(z * 1000), round(vy * 100), round(vx * 100), round(-vz * 100), hdg,
+                ms,
+                round(float(lat) * 1e7),
+                round(float(lon) * 1e7),
+                round((self.s.home_alt_m + z) * 1000),
+                round(z * 1000),
+                round(vy * 100),
+                round(vx * 100),
+                round(-vz * 100),
+                hdg,
             )
         if name == "HOME_POSITION":
             if not self.home_set:
                 return None
             lat, lon = self.geo.field_to_wgs84(*self.s.start_xy_m)
             return self.mav.home_position_encode(
-                round(float(lat) * 1e7), round(float(lon) * 1e7), round(self.s.home_alt_m * 1000),
-                0, 0, 0, [1, 0, 0, 0], 0, 0, 0, int(self.boot_s * 1e6),
+                round(float(lat) * 1e7),
+                round(float(lon) * 1e7),
+                round(self.s.home_alt_m * 1000),
+                0,
+                0,
+                0,
+                [1, 0, 0, 0],
+                0,
+                0,
+                0,
+                int(self.boot_s * 1e6),
             )
         pct = self.battery_pct
         volt_mv = round(12600 - 2100 * (1 - pct / 100))
@@ -280,7 +318,12 @@ class CopterSim:
         if not self.in_air:
             return m2.MAV_LANDED_STATE_ON_GROUND
         target = self.vehicle.target
-        if target is not None and target[2] < self.vehicle.alt_m and self.behaviour() in ("land", "rtl") and self.rtl_phase != "climb":
+        if (
+            target is not None
+            and target[2] < self.vehicle.alt_m
+            and self.behaviour() in ("land", "rtl")
+            and self.rtl_phase != "climb"
+        ):
             return m2.MAV_LANDED_STATE_LANDING
         if target is not None and target[2] > self.vehicle.alt_m and self.vehicle.alt_m < 1.0:
             return m2.MAV_LANDED_STATE_TAKEOFF
@@ -295,11 +338,17 @@ class CopterSim:
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             self.commands_seen.append((mtype, int(msg.command)))
             result = self._command(msg)
-            self._send(self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+            self._send(
+                self.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+            )
         elif mtype == "SET_MODE":
             self.commands_seen.append((mtype, 0))
             result = self._set_mode(self.flavour.mode_name(int(msg.custom_mode)))
-            self._send(self.mav.command_ack_encode(m2.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+            self._send(
+                self.mav.command_ack_encode(
+                    m2.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
         elif mtype == "SET_POSITION_TARGET_GLOBAL_INT":
             self.commands_seen.append((mtype, 0))
             self._position_target(msg)
@@ -389,7 +438,12 @@ class CopterSim:
 
     def _takeoff(self, alt_param: float) -> int:
         px4 = self.flavour is PX4
-        if not self.armed or self.in_air or (not px4 and self.behaviour() != "guided") or (px4 and self.behaviour() in ("rtl", "land")):
+        if (
+            not self.armed
+            or self.in_air
+            or (not px4 and self.behaviour() != "guided")
+            or (px4 and self.behaviour() in ("rtl", "land"))
+        ):
             return m2.MAV_RESULT_FAILED
         if px4:  # PX4 takes AMSL, and NaN means its MIS_TAKEOFF_ALT
             alt_m = alt_param - self.s.home_alt_m if math.isfinite(alt_param) else self.px4_takeoff_alt_m
@@ -420,7 +474,11 @@ class CopterSim:
         return m2.MAV_RESULT_ACCEPTED
 
     def _position_target(self, msg: MAVLinkMessage) -> None:
-        pos_ignored = m2.POSITION_TARGET_TYPEMASK_X_IGNORE | m2.POSITION_TARGET_TYPEMASK_Y_IGNORE | m2.POSITION_TARGET_TYPEMASK_Z_IGNORE
+        pos_ignored = (
+            m2.POSITION_TARGET_TYPEMASK_X_IGNORE
+            | m2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+            | m2.POSITION_TARGET_TYPEMASK_Z_IGNORE
+        )
         if self.flavour is PX4 or self.behaviour() != "guided" or not self.armed or not self.in_air:
             return  # ArduCopter ignores position targets outside GUIDED
         if int(msg.type_mask) & pos_ignored:
@@ -441,8 +499,12 @@ class CopterSim:
 
     def _request_message(self, message_id: int) -> int:
         if message_id == m2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            caps = (m2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | m2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                    | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT | m2.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+            caps = (
+                m2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | m2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+                | m2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            )
             self._send(self.mav.autopilot_version_encode(caps, 0x04050000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1))
             return m2.MAV_RESULT_ACCEPTED
         name = _STREAM_IDS.get(message_id)
@@ -486,15 +548,24 @@ class CopterSim:
             if mtype == "PARAM_SET" and wanted:
                 table[pid][1](float(msg.param_value))
         for name in wanted:
-            self._send(self.mav.param_value_encode(name.encode(), float(table[name][0]()), m2.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)))
+            self._send(
+                self.mav.param_value_encode(
+                    name.encode(), float(table[name][0]()), m2.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)
+                )
+            )
 
 
 class MavlinkVehicleServer:
     """A ``CopterSim`` on one or more MAVLink endpoints, its clock ``speedup`` times the wall clock."""
 
     def __init__(
-        self, listen: str | Sequence[str], *, speedup: float = 1.0, tick_hz: float = 100.0,
-        signing_key: bytes | None = None, **settings: object,
+        self,
+        listen: str | Sequence[str],
+        *,
+        speedup: float = 1.0,
+        tick_hz: float = 100.0,
+        signing_key: bytes | None = None,
+        **settings: object,
     ) -> None:
         if not speedup > 0 or not tick_hz > 0:
             raise ValueError(f"expected speedup > 0 and tick_hz > 0, got {speedup}, {tick_hz}")
@@ -550,8 +621,13 @@ class MavlinkVehicleServer:
 
 
 async def serve(
-    listen: str | Sequence[str], *, speedup: float = 1.0, home_lat_deg: float = -35.363262,
-    home_lon_deg: float = 149.165237, home_alt_m: float = 584.0, **settings: object,
+    listen: str | Sequence[str],
+    *,
+    speedup: float = 1.0,
+    home_lat_deg: float = -35.363262,
+    home_lon_deg: float = 149.165237,
+    home_alt_m: float = 584.0,
+    **settings: Any,
 ) -> None:
     """Run the MAVLink simulator until cancelled (``weedmap-agent sim --listen URL --speedup N``)."""
     async with MavlinkVehicleServer(

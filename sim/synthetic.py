@@ -106,9 +106,7 @@ def _size(size_m: tuple[float, float]) -> tuple[float, float]:
     try:
         width_m, height_m = (float(s) for s in size_m)
     except (TypeError, ValueError):
-        raise FieldError(
-            f"synthetic field: size_m must be two numbers (width_m, height_m), got {size_m!r}"
-        ) from None
+        raise FieldError(f"synthetic field: size_m must be two numbers (width_m, height_m), got {size_m!r}") from None
     _positive("size_m width", width_m)
     _positive("size_m height", height_m)
     return width_m, height_m
@@ -135,14 +133,12 @@ def regime_settings(
     ``regime`` None: the generator's defaults (today's field). Raises ``FieldError`` for an
     unknown regime or a bad ``size_m``.
     """
-    given = {"n_patches": n_patches, "patch_radius_m": patch_radius_m, "weed_density": weed_density}
-    given = {k: v for k, v in given.items() if v is not None}
+    offered = {"n_patches": n_patches, "patch_radius_m": patch_radius_m, "weed_density": weed_density}
+    given: dict[str, float | int] = {k: v for k, v in offered.items() if v is not None}
     if regime is None:
         return GENERATOR_DEFAULTS | given
     if regime not in _REGIME_BASE:
-        raise FieldError(
-            f"synthetic field: regime must be one of {', '.join(REGIMES)} (or None), got {regime!r}"
-        )
+        raise FieldError(f"synthetic field: regime must be one of {', '.join(REGIMES)} (or None), got {regime!r}")
     width_m, height_m = _size(size_m)
     s = math.sqrt(width_m * height_m / REFERENCE_AREA_M2)
     n0, r0, density, dominant0, isolated = _REGIME_BASE[regime]
@@ -186,8 +182,7 @@ def _validate(
         raise FieldError(f"synthetic field: weed_density must be in [0, 1], got {weed_density!r}")
     if row_width_m >= row_spacing_m:
         raise FieldError(
-            f"synthetic field: row_width_m must be smaller than row_spacing_m "
-            f"({row_spacing_m}), got {row_width_m}"
+            f"synthetic field: row_width_m must be smaller than row_spacing_m ({row_spacing_m}), got {row_width_m}"
         )
     for name, value in (
         ("dominant_radius_m", dominant_radius_m),
@@ -263,9 +258,7 @@ def _crop_rows(
     corners = np.array([[0.0, 0.0], [width_m, 0.0], [0.0, height_m], [width_m, height_m]])
     u, v = corners @ along, corners @ across
     margin = plant_radius_m * 3.0
-    row_v = np.arange(
-        v.min() + rng.uniform(0.0, row_spacing_m) - margin, v.max() + margin, row_spacing_m
-    )
+    row_v = np.arange(v.min() + rng.uniform(0.0, row_spacing_m) - margin, v.max() + margin, row_spacing_m)
     spacing_m = max(PLANT_SPACING_FACTOR * plant_radius_m, gsd_m)
     n_along = math.ceil((u.max() - u.min() + 2 * margin) / spacing_m) + 1
     lateral_m = max(0.0, row_width_m / 2.0 - plant_radius_m)
@@ -323,9 +316,7 @@ def synthetic_layout(
     )  # fmt: skip
 
     centres = rng.uniform([0.0, 0.0], [width_m, height_m], size=(n_patches, 2))
-    radii = patch_radius_m * np.clip(
-        np.exp(rng.normal(0.0, PATCH_RADIUS_SPREAD, size=n_patches)), 0.3, 3.0
-    )
+    radii = patch_radius_m * np.clip(np.exp(rng.normal(0.0, PATCH_RADIUS_SPREAD, size=n_patches)), 0.3, 3.0)
     if dominant_radius_m > 0.0:  # drawn after the others, so the rest of the field is unchanged
         lo = np.minimum(dominant_radius_m, [width_m / 2.0, height_m / 2.0])
         centre = rng.uniform(lo, [width_m - lo[0], height_m - lo[1]])

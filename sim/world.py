@@ -18,10 +18,10 @@ from agent.area import MissionArea
 from agent.autopilot.base import Autopilot, VehicleState
 from agent.autopilot.inprocess import InProcessAutopilot
 from agent.camera.frame import Frame, FrameError, footprint_side_m
-from agent.planning.weed_gain import fine_factor, fine_grid
 from agent.config import ConfigError, MissionConfig
 from agent.mapping.grid import Grid
 from agent.metrics import GroundTruth
+from agent.planning.weed_gain import fine_factor, fine_grid
 from sim.camera import SimulatedCamera
 from sim.field import Field, FieldError
 from sim.vehicle import KinematicVehicle
@@ -80,10 +80,12 @@ def build_world(mission: MissionConfig, field: Field | None = None) -> World:
     else:
         start = (float(mission.vehicle.start_m[0]), float(mission.vehicle.start_m[1]))
         if not bool(field.contains(np.asarray([start]))[0]):
-            raise ConfigError([
-                f"vehicle.start_m: {list(start)} is outside the field; the field spans x 0..{field.width_m:.1f} m, "
-                f"y 0..{field.height_m:.1f} m and only its labelled region counts"
-            ])
+            raise ConfigError(
+                [
+                    f"vehicle.start_m: {list(start)} is outside the field; the field spans x 0..{field.width_m:.1f} m, "
+                    f"y 0..{field.height_m:.1f} m and only its labelled region counts"
+                ]
+            )
     # The field's ground on the weed objective's raster: what a mission must see to have seen it all.
     k = fine_factor(grid, footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg))
     ground = field.ground_on_grid(fine_grid(grid, k)) | np.repeat(np.repeat(mask, k, axis=0), k, axis=1)
@@ -112,7 +114,9 @@ def camera_resolution_px(mission: MissionConfig, field: Field) -> int | None:
 def simulated_flight(mission: MissionConfig, world: World) -> SimulatedFlight:
     """The in-process kinematic vehicle at the start point, its autopilot and its camera."""
     vehicle = KinematicVehicle(
-        start_xy_m=world.area.start_m, speed_m_s=mission.vehicle.speed_m_s, climb_m_s=mission.vehicle.climb_m_s,
+        start_xy_m=world.area.start_m,
+        speed_m_s=mission.vehicle.speed_m_s,
+        climb_m_s=mission.vehicle.climb_m_s,
     )
     camera = SimulatedCamera(
         world.field,
@@ -165,8 +169,9 @@ class AutopilotFlight:
 
 def autopilot_flight(mission: MissionConfig, world: World, autopilot: Autopilot) -> AutopilotFlight:
     """The mission's world flown through ``autopilot``, with the telemetry-posed camera."""
-    camera = TelemetryCamera(world.field, autopilot, fov_deg=mission.camera.fov_deg,
-                             resolution_px=camera_resolution_px(mission, world.field))
+    camera = TelemetryCamera(
+        world.field, autopilot, fov_deg=mission.camera.fov_deg, resolution_px=camera_resolution_px(mission, world.field)
+    )
     return AutopilotFlight(world=world, autopilot=autopilot, camera=camera)
 
 

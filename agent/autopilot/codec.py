@@ -12,10 +12,11 @@ from __future__ import annotations
 import time
 from collections.abc import Hashable
 from dataclasses import dataclass
+from typing import TypeAlias
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-MAVLinkMessage = mavlink2.MAVLink_message
+MAVLinkMessage: TypeAlias = mavlink2.MAVLink_message
 
 # Signing timestamps count 10 µs ticks since 2015-01-01 00:00:00 UTC.
 _SIGNING_EPOCH_S = 1420070400
@@ -56,7 +57,9 @@ class MavlinkCodec:
         accept_unsigned: bool = False,
     ) -> None:
         if not (0 < system_id < 256 and 0 <= component_id < 256):
-            raise ValueError(f"expected system_id in 1..255 and component_id in 0..255, got {system_id}, {component_id}")
+            raise ValueError(
+                f"expected system_id in 1..255 and component_id in 0..255, got {system_id}, {component_id}"
+            )
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"expected a 32-byte MAVLink 2 signing key, got {len(signing_key)} bytes")
         self.counters = LinkCounters()

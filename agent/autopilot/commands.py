@@ -111,9 +111,7 @@ async def _command(
                     return ack
                 await asyncio.sleep(REASON_GRACE_S)
                 reasons = [
-                    st.text
-                    for st in link.statustexts
-                    if st.system_id == target.system_id and st.received_s >= sent_s
+                    st.text for st in link.statustexts if st.system_id == target.system_id and st.received_s >= sent_s
                 ]
                 raise CommandRefusedError(command, int(ack.result), reasons)
     finally:

@@ -18,7 +18,7 @@ from typing import Literal
 from agent.autopilot.base import Autopilot, AutopilotError
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
-from agent.geo import AtHome, GeoFrame, Geofence
+from agent.geo import AtHome, Geofence, GeoFrame
 
 Backend = Literal["pymavlink", "mavsdk"]
 
@@ -44,8 +44,13 @@ def read_signing_key(path: str | Path) -> bytes:
 
 
 def open_autopilot(
-    url: str, *, placement: GeoFrame | AtHome, backend: Backend = "pymavlink", fence: Geofence | None = None,
-    signing_key_file: str | Path | None = None, options: MavlinkOptions | None = None,
+    url: str,
+    *,
+    placement: GeoFrame | AtHome,
+    backend: Backend = "pymavlink",
+    fence: Geofence | None = None,
+    signing_key_file: str | Path | None = None,
+    options: MavlinkOptions | None = None,
     on_status: Callable[[str], None] | None = None,
 ) -> Autopilot:
     """An unconnected backend for ``url``; ``EndpointError`` if the string does not parse."""

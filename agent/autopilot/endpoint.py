@@ -72,7 +72,9 @@ def parse_endpoint(url: str) -> Endpoint:
     if kind == "serial":
         dm = re.fullmatch(r"(.+?)(?:[:,](\d+))?", rest)
         if dm is None or not dm.group(1):
-            raise EndpointError(f"connection string {url!r}: expected serial:DEVICE[:BAUD], e.g. serial:/dev/ttyACM0:921600")
+            raise EndpointError(
+                f"connection string {url!r}: expected serial:DEVICE[:BAUD], e.g. serial:/dev/ttyACM0:921600"
+            )
         baud = int(dm.group(2)) if dm.group(2) else DEFAULT_BAUD
         if baud <= 0:
             raise EndpointError(f"connection string {url!r}: baud rate must be > 0, got {baud}")

@@ -80,8 +80,26 @@ ARDUCOPTER = Flavour(
     loiter_mode="LOITER",
 )
 
-_PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7, "RATTITUDE": 8}
-_PX4_AUTO = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6, "FOLLOW_TARGET": 8, "PRECLAND": 9}
+_PX4_MAIN = {
+    "MANUAL": 1,
+    "ALTCTL": 2,
+    "POSCTL": 3,
+    "AUTO": 4,
+    "ACRO": 5,
+    "OFFBOARD": 6,
+    "STABILIZED": 7,
+    "RATTITUDE": 8,
+}
+_PX4_AUTO = {
+    "READY": 1,
+    "TAKEOFF": 2,
+    "LOITER": 3,
+    "MISSION": 4,
+    "RTL": 5,
+    "LAND": 6,
+    "FOLLOW_TARGET": 8,
+    "PRECLAND": 9,
+}
 
 PX4 = Flavour(
     name="PX4",

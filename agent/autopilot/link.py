@@ -16,7 +16,7 @@ from collections import deque
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 
-from agent.autopilot.codec import MAVLinkMessage, MavlinkCodec, mavlink2
+from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.transport import MemoryTransport, Transport, open_transport
 
@@ -95,7 +95,9 @@ class MavlinkLink:
                 self.heartbeats[key] = PeerHeartbeat(key[0], key[1], msg, now)
             elif mtype == "STATUSTEXT":
                 text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
-                st = StatusText(int(msg.severity), text.rstrip("\x00"), msg.get_srcSystem(), msg.get_srcComponent(), now)
+                st = StatusText(
+                    int(msg.severity), text.rstrip("\x00"), msg.get_srcSystem(), msg.get_srcComponent(), now
+                )
                 self.statustexts.append(st)
             for listener in list(self._listeners):
                 listener(msg)

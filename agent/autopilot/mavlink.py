@@ -25,7 +25,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypedDict
 
 from agent.autopilot.base import (
     AutopilotError,
@@ -33,7 +33,8 @@ from agent.autopilot.base import (
     PilotOverrideError,
     VehicleState,
 )
-from agent.autopilot.codec import MAVLinkMessage, mavlink2 as m2
+from agent.autopilot.codec import MAVLinkMessage
+from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import (
     CommandRefusedError,
     Target,
@@ -47,7 +48,7 @@ from agent.autopilot.flavour import ARDUCOPTER, Flavour, flavour_of
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.telemetry import Telemetry
 from agent.autopilot.waits import check_waypoint, wait_until
-from agent.geo import AtHome, GeoFrame, Geofence
+from agent.geo import AtHome, Geofence, GeoFrame
 
 log = logging.getLogger(__name__)
 
@@ -84,12 +85,24 @@ class MavlinkOptions:
     flight_timeout_s: float = 900.0  # the longest a single goto/takeoff/landing may take
 
 
+class _CommandTries(TypedDict):
+    """How long to wait for each COMMAND_ACK, and how many times to send a command."""
+
+    timeout_s: float
+    retries: int
+
+
 class MavlinkAutopilot:
     """``Autopilot`` over a MAVLink connection string (``udpin:0.0.0.0:14550``, ``tcp:...``, ``serial:...``)."""
 
     def __init__(
-        self, url: str, *, placement: GeoFrame | AtHome, fence: Geofence | None = None,
-        options: MavlinkOptions = MavlinkOptions(), on_status: Callable[[str], None] | None = None,
+        self,
+        url: str,
+        *,
+        placement: GeoFrame | AtHome,
+        fence: Geofence | None = None,
+        options: MavlinkOptions = MavlinkOptions(),
+        on_status: Callable[[str], None] | None = None,
     ) -> None:
         self.url, self.options, self.fence = url, options, fence
         self._placement = placement
@@ -108,7 +121,10 @@ class MavlinkAutopilot:
             self._on_status(text)
 
     def _on_message(self, msg: MAVLinkMessage) -> None:
-        if self.target is None or (msg.get_srcSystem(), msg.get_srcComponent()) != (self.target.system_id, self.target.component_id):
+        if self.target is None or (msg.get_srcSystem(), msg.get_srcComponent()) != (
+            self.target.system_id,
+            self.target.component_id,
+        ):
             return
         self.tm.update(msg)
         if msg.get_type() == "STATUSTEXT":
@@ -124,7 +140,10 @@ class MavlinkAutopilot:
     def link_ok(self) -> bool:
         if self.link is None or self.target is None:
             return False
-        return self.link.heartbeat_age_s(self.target.system_id, self.target.component_id) <= self.options.heartbeat_timeout_s
+        return (
+            self.link.heartbeat_age_s(self.target.system_id, self.target.component_id)
+            <= self.options.heartbeat_timeout_s
+        )
 
     @property
     def mode(self) -> str | None:
@@ -134,21 +153,30 @@ class MavlinkAutopilot:
     def in_control(self) -> bool:
         return self.mode in self.flavour.agent_modes
 
-    def _kw(self) -> dict[str, float]:
+    def _kw(self) -> _CommandTries:
         return {"timeout_s": self.options.command_timeout_s, "retries": self.options.command_retries}
 
-    async def _wait_until(self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None) -> None:
+    async def _wait_until(
+        self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None
+    ) -> None:
         """Wake on every message from the autopilot until ``done()`` (``waits.wait_until``)."""
         await wait_until(
-            done, self._changed, timeout_s=timeout_s, what=what, link_ok=lambda: self.link_ok,
-            heartbeat_timeout_s=self.options.heartbeat_timeout_s, check=check,
+            done,
+            self._changed,
+            timeout_s=timeout_s,
+            what=what,
+            link_ok=lambda: self.link_ok,
+            heartbeat_timeout_s=self.options.heartbeat_timeout_s,
+            check=check,
             describe=lambda: f"mode {self.mode}, armed {self.tm.armed}",
         )
 
     def _check_control(self, what: str) -> Callable[[], None]:
         def check() -> None:
             if not self.in_control:
-                raise PilotOverrideError(f"{what}: the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})")
+                raise PilotOverrideError(
+                    f"{what}: the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})"
+                )
             if not self.tm.armed:
                 raise AutopilotError(f"{what}: the vehicle disarmed")
 
@@ -157,19 +185,26 @@ class MavlinkAutopilot:
     # ---- protocol -----------------------------------------------------------------------
     async def connect(self) -> None:
         o = self.options
-        self.link = link = await MavlinkLink.open(self.url, system_id=o.system_id, component_id=o.component_id, signing_key=o.signing_key)
+        self.link = link = await MavlinkLink.open(
+            self.url, system_id=o.system_id, component_id=o.component_id, signing_key=o.signing_key
+        )
         link.add_listener(self._on_message)
         try:
             hb = await link.wait_for(
-                lambda m: m.get_type() == "HEARTBEAT" and m.autopilot != m2.MAV_AUTOPILOT_INVALID, timeout_s=o.connect_timeout_s
+                lambda m: m.get_type() == "HEARTBEAT" and m.autopilot != m2.MAV_AUTOPILOT_INVALID,
+                timeout_s=o.connect_timeout_s,
             )
         except TimeoutError:
-            raise AutopilotError(f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {link.describe()}.{silence_hint(link)}") from None
+            raise AutopilotError(
+                f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {link.describe()}.{silence_hint(link)}"
+            ) from None
         self.target = Target(hb.get_srcSystem(), hb.get_srcComponent())
         self.flavour = flavour_of(int(hb.autopilot))
         self.tm.update(hb)
         self._status(f"found {self.flavour.name} system {self.target.system_id} in {self.mode} on {self.url}")
-        await set_message_interval(link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw())
+        await set_message_interval(
+            link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw()
+        )
         for mid, hz in STREAMS_HZ.items():
             try:
                 await set_message_interval(link, self.target, mid, hz, **self._kw())
@@ -186,7 +221,11 @@ class MavlinkAutopilot:
 
         asker = asyncio.create_task(ask_home())
         try:
-            await self._wait_until(lambda: self.tm.has_home and self.tm.has_position, timeout_s=o.ready_timeout_s, what="waiting for home and position")
+            await self._wait_until(
+                lambda: self.tm.has_home and self.tm.has_position,
+                timeout_s=o.ready_timeout_s,
+                what="waiting for home and position",
+            )
         finally:
             asker.cancel()
         if self.geo is None:
@@ -199,7 +238,9 @@ class MavlinkAutopilot:
         link, target = self._require_link()
         wanted = self.flavour.custom_mode(name)
         await command_long(link, target, m2.MAV_CMD_DO_SET_MODE, self.flavour.set_mode_params(name), **self._kw())
-        await self._wait_until(lambda: self.tm.custom_mode == wanted, timeout_s=self.options.mode_timeout_s, what=f"mode {name}")
+        await self._wait_until(
+            lambda: self.tm.custom_mode == wanted, timeout_s=self.options.mode_timeout_s, what=f"mode {name}"
+        )
 
     async def _arm(self) -> None:
         link, target = self._require_link()
@@ -211,7 +252,10 @@ class MavlinkAutopilot:
             except CommandRefusedError as exc:
                 if loop.time() + self.options.arm_retry_s > deadline:
                     raise AutopilotError(f"arming still refused after {self.options.arm_timeout_s:g} s: {exc}") from exc
-                self._status(f"arming refused ({'; '.join(exc.reasons) or exc.result_name}); retrying in {self.options.arm_retry_s:g} s")
+                self._status(
+                    f"arming refused ({'; '.join(exc.reasons) or exc.result_name}); "
+                    f"retrying in {self.options.arm_retry_s:g} s"
+                )
                 await asyncio.sleep(self.options.arm_retry_s)
                 continue
             await self._wait_until(lambda: self.tm.armed, timeout_s=self.options.mode_timeout_s, what="arming")
@@ -239,8 +283,10 @@ class MavlinkAutopilot:
         if px4:  # PX4 enters its takeoff mode on the command: wait for the HEARTBEAT that shows it
             await self._wait_until(lambda: self.in_control, timeout_s=self.options.mode_timeout_s, what="takeoff mode")
         await self._wait_until(
-            lambda: self.tm.rel_alt_m >= alt_m - self.options.alt_tolerance_m, timeout_s=self.options.flight_timeout_s,
-            what="takeoff", check=self._check_control("takeoff"),
+            lambda: self.tm.rel_alt_m >= alt_m - self.options.alt_tolerance_m,
+            timeout_s=self.options.flight_timeout_s,
+            what="takeoff",
+            check=self._check_control("takeoff"),
         )
         await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1), **self._kw())
 
@@ -252,10 +298,26 @@ class MavlinkAutopilot:
     def _send_setpoint(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         link, target = self._require_link()
         ms = (self.tm.time_boot_ms or 0) & 0xFFFFFFFF
-        link.send(link.mav.set_position_target_global_int_encode(
-            ms, target.system_id, target.component_id, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POSITION_ONLY_MASK,
-            round(lat_deg * 1e7), round(lon_deg * 1e7), alt_m, 0, 0, 0, 0, 0, 0, 0, 0,
-        ))
+        link.send(
+            link.mav.set_position_target_global_int_encode(
+                ms,
+                target.system_id,
+                target.component_id,
+                m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                POSITION_ONLY_MASK,
+                round(lat_deg * 1e7),
+                round(lon_deg * 1e7),
+                alt_m,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
 
     async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
         link, target = self._require_link()
@@ -269,9 +331,15 @@ class MavlinkAutopilot:
             self._send_setpoint(lat, lon, alt_m)
         else:
             await command_int(
-                link, target, m2.MAV_CMD_DO_REPOSITION, frame=m2.MAV_FRAME_GLOBAL_INT,
+                link,
+                target,
+                m2.MAV_CMD_DO_REPOSITION,
+                frame=m2.MAV_FRAME_GLOBAL_INT,
                 params=(-1, 0, 0, math.nan),  # flags 0: never a mode change (the pilot may have switched)
-                x=round(lat * 1e7), y=round(lon * 1e7), z=self.tm.home_alt_m + alt_m, **self._kw(),
+                x=round(lat * 1e7),
+                y=round(lon * 1e7),
+                z=self.tm.home_alt_m + alt_m,
+                **self._kw(),
             )
         loop = asyncio.get_running_loop()
         last_sent = loop.time()
@@ -288,13 +356,26 @@ class MavlinkAutopilot:
                 self._send_setpoint(lat, lon, alt_m)
                 last_sent = loop.time()
 
-        await self._wait_until(arrived, timeout_s=self.options.flight_timeout_s, what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})", check=check)
+        await self._wait_until(
+            arrived,
+            timeout_s=self.options.flight_timeout_s,
+            what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})",
+            check=check,
+        )
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and self.tm.has_position else (math.nan, math.nan)
         return VehicleState(
-            x_m=x, y_m=y, alt_m=self.tm.rel_alt_m, time_s=await self.time_s(), armed=self.tm.armed, in_air=self.tm.in_air,
-            battery_remaining_pct=self.tm.battery_pct, mode=self.mode, link_ok=self.link_ok, in_control=self.in_control,
+            x_m=x,
+            y_m=y,
+            alt_m=self.tm.rel_alt_m,
+            time_s=await self.time_s(),
+            armed=self.tm.armed,
+            in_air=self.tm.in_air,
+            battery_remaining_pct=self.tm.battery_pct,
+            mode=self.mode,
+            link_ok=self.link_ok,
+            in_control=self.in_control,
         )
 
     async def time_s(self) -> float:
@@ -321,14 +402,21 @@ class MavlinkAutopilot:
 
         def check() -> None:
             if self.mode not in landing and self.tm.armed:
-                raise PilotOverrideError(f"return to launch: the vehicle left {self.options.finish.upper()} (now {self.mode})")
+                raise PilotOverrideError(
+                    f"return to launch: the vehicle left {self.options.finish.upper()} (now {self.mode})"
+                )
 
         await self._wait_until(
-            lambda: not self.tm.armed and not self.tm.in_air, timeout_s=self.options.flight_timeout_s, what="return to launch", check=check
+            lambda: not self.tm.armed and not self.tm.in_air,
+            timeout_s=self.options.flight_timeout_s,
+            what="return to launch",
+            check=check,
         )
         seen = self.tm.positions  # one more position report, so that state() shows the touchdown
         with contextlib.suppress(AutopilotError):
-            await self._wait_until(lambda: self.tm.positions > seen, timeout_s=self.options.mode_timeout_s, what="final position")
+            await self._wait_until(
+                lambda: self.tm.positions > seen, timeout_s=self.options.mode_timeout_s, what="final position"
+            )
         self._status("landed and disarmed")
 
     async def close(self) -> None:

@@ -27,7 +27,12 @@ from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
-from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkDirectError, MavlinkDirectResult, MavlinkMessage
+from mavsdk.asyncio.plugins.mavlink_direct import (
+    MavlinkDirectAsync,
+    MavlinkDirectError,
+    MavlinkDirectResult,
+    MavlinkMessage,
+)
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError, VehicleState
@@ -37,7 +42,7 @@ from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.flavour import ARDUCOPTER, PX4, Flavour
 from agent.autopilot.mavlink import MavlinkOptions
 from agent.autopilot.waits import check_waypoint, wait_until
-from agent.geo import AtHome, GeoFrame, Geofence
+from agent.geo import AtHome, Geofence, GeoFrame
 
 log = logging.getLogger(__name__)
 
@@ -54,8 +59,13 @@ class MavsdkAutopilot:
     """``Autopilot`` over MAVSDK; ``url`` in our connection-string form (``udpin:0.0.0.0:14540``)."""
 
     def __init__(
-        self, url: str, *, placement: GeoFrame | AtHome, fence: Geofence | None = None,
-        options: MavlinkOptions = MavlinkOptions(), on_status: Callable[[str], None] | None = None,
+        self,
+        url: str,
+        *,
+        placement: GeoFrame | AtHome,
+        fence: Geofence | None = None,
+        options: MavlinkOptions = MavlinkOptions(),
+        on_status: Callable[[str], None] | None = None,
     ) -> None:
         if options.signing_key is not None:
             raise AutopilotError("MAVLink 2 signing is not available through MAVSDK here: use the pymavlink backend")
@@ -150,16 +160,25 @@ class MavsdkAutopilot:
         """The autopilot's STATUSTEXTs since ``since`` (monotonic s), or ``[fallback]``."""
         return [text for t, text in self._texts if t >= since] or [fallback]
 
-    async def _wait_until(self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None) -> None:
+    async def _wait_until(
+        self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None
+    ) -> None:
         await wait_until(
-            done, self._changed, timeout_s=timeout_s, what=what, link_ok=lambda: self.link_ok,
-            heartbeat_timeout_s=self.options.heartbeat_timeout_s, check=check,
+            done,
+            self._changed,
+            timeout_s=timeout_s,
+            what=what,
+            link_ok=lambda: self.link_ok,
+            heartbeat_timeout_s=self.options.heartbeat_timeout_s,
+            check=check,
             describe=lambda: f"mode {self.mode}, armed {self.armed}",
         )
 
     def _check_control(self, what: str) -> None:
         if not self.in_control:
-            raise PilotOverrideError(f"{what}: the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})")
+            raise PilotOverrideError(
+                f"{what}: the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})"
+            )
         if not self.armed:
             raise AutopilotError(f"{what}: the vehicle disarmed")
 
@@ -172,7 +191,9 @@ class MavsdkAutopilot:
         await self._mavsdk.add_any_connection(self._endpoint.mavsdk_url())
         system = await self._mavsdk.first_autopilot(o.connect_timeout_s)
         if system is None:
-            raise AutopilotError(f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {self._endpoint.mavsdk_url()} (MAVSDK)")
+            raise AutopilotError(
+                f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {self._endpoint.mavsdk_url()} (MAVSDK)"
+            )
         self._sysid = await system.get_system_id()
         self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
@@ -184,18 +205,30 @@ class MavsdkAutopilot:
         self._follow(tel.subscribe_home(), self._on_home)
         self._follow(tel.subscribe_armed(), lambda a: setattr(self, "armed", bool(a)))
         self._follow(tel.subscribe_in_air(), lambda a: setattr(self, "in_air", bool(a)))
-        self._follow(tel.subscribe_battery(), lambda b: setattr(self, "battery_pct", b.remaining_percent if math.isfinite(b.remaining_percent) else None))
+        self._follow(
+            tel.subscribe_battery(),
+            lambda b: setattr(self, "battery_pct", b.remaining_percent if math.isfinite(b.remaining_percent) else None),
+        )
         self._follow(tel.subscribe_status_text(), self._on_text)
         await tel.set_rate_position(o.telemetry_hz)
-        for set_rate, hz in ((tel.set_rate_home, 0.5), (tel.set_rate_in_air, 2.0), (tel.set_rate_landed_state, 2.0), (tel.set_rate_battery, 1.0)):
+        for set_rate, hz in (
+            (tel.set_rate_home, 0.5),
+            (tel.set_rate_in_air, 2.0),
+            (tel.set_rate_landed_state, 2.0),
+            (tel.set_rate_battery, 1.0),
+        ):
             try:
                 await set_rate(hz)
             except Exception as exc:  # a rate the autopilot refuses is not fatal; the position rate is
                 log.warning("MAVSDK %s: %s", getattr(set_rate, "__name__", "set_rate"), exc)
-        await self._wait_until(lambda: self.custom_mode is not None, timeout_s=o.connect_timeout_s, what="first heartbeat")
+        await self._wait_until(
+            lambda: self.custom_mode is not None, timeout_s=o.connect_timeout_s, what="first heartbeat"
+        )
         self._status(f"found {self.flavour.name} system {self._sysid} in {self.mode} on {self.url} (MAVSDK)")
         await self._wait_until(
-            lambda: self.home is not None and math.isfinite(self.lat_deg), timeout_s=o.ready_timeout_s, what="waiting for home and position"
+            lambda: self.home is not None and math.isfinite(self.lat_deg),
+            timeout_s=o.ready_timeout_s,
+            what="waiting for home and position",
         )
         assert self.home is not None
         if self.geo is None:
@@ -232,7 +265,9 @@ class MavsdkAutopilot:
         self._status(f"taking off to {alt_m:g} m")
         await self._wait_until(lambda: self.in_control, timeout_s=o.mode_timeout_s, what="takeoff mode")
         await self._wait_until(
-            lambda: self.rel_alt_m >= alt_m - o.alt_tolerance_m, timeout_s=o.flight_timeout_s, what="takeoff",
+            lambda: self.rel_alt_m >= alt_m - o.alt_tolerance_m,
+            timeout_s=o.flight_timeout_s,
+            what="takeoff",
             check=lambda: self._check_control("takeoff"),
         )
         await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
@@ -251,10 +286,16 @@ class MavsdkAutopilot:
 
         def arrived() -> bool:
             x, y = self._xy()
-            return math.hypot(x - x_m, y - y_m) <= o.arrival_tolerance_m and abs(self.rel_alt_m - alt_m) <= o.alt_tolerance_m
+            return (
+                math.hypot(x - x_m, y - y_m) <= o.arrival_tolerance_m
+                and abs(self.rel_alt_m - alt_m) <= o.alt_tolerance_m
+            )
 
         await self._wait_until(
-            arrived, timeout_s=o.flight_timeout_s, what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})", check=lambda: self._check_control("goto")
+            arrived,
+            timeout_s=o.flight_timeout_s,
+            what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})",
+            check=lambda: self._check_control("goto"),
         )
 
     async def _reposition(self, lat_deg: float, lon_deg: float, amsl_m: float) -> None:
@@ -262,16 +303,27 @@ class MavsdkAutopilot:
         if self._direct is None:
             raise AutopilotError("not connected: call connect() first")
         fields = {
-            "target_system": self._sysid, "target_component": m2.MAV_COMP_ID_AUTOPILOT1,
-            "frame": m2.MAV_FRAME_GLOBAL, "command": m2.MAV_CMD_DO_REPOSITION, "current": 0, "autocontinue": 0,
+            "target_system": self._sysid,
+            "target_component": m2.MAV_COMP_ID_AUTOPILOT1,
+            "frame": m2.MAV_FRAME_GLOBAL,
+            "command": m2.MAV_CMD_DO_REPOSITION,
+            "current": 0,
+            "autocontinue": 0,
             "param1": -1.0,  # ground speed: keep the one set at takeoff
             "param2": 0.0,  # MAV_DO_REPOSITION_FLAGS: no mode change
-            "param3": 0.0, "param4": 0.0,
-            "x": round(lat_deg * 1e7), "y": round(lon_deg * 1e7), "z": amsl_m,
+            "param3": 0.0,
+            "param4": 0.0,
+            "x": round(lat_deg * 1e7),
+            "y": round(lon_deg * 1e7),
+            "z": amsl_m,
         }
         command = MavlinkMessage(
-            message_name="COMMAND_INT", system_id=self.options.system_id, component_id=self.options.component_id,
-            target_system_id=self._sysid, target_component_id=m2.MAV_COMP_ID_AUTOPILOT1, fields_json=json.dumps(fields),
+            message_name="COMMAND_INT",
+            system_id=self.options.system_id,
+            component_id=self.options.component_id,
+            target_system_id=self._sysid,
+            target_component_id=m2.MAV_COMP_ID_AUTOPILOT1,
+            fields_json=json.dumps(fields),
         )
         since = time.monotonic()
         try:
@@ -280,7 +332,11 @@ class MavsdkAutopilot:
         except TimeoutError as exc:
             raise CommandTimeoutError("goto: no COMMAND_ACK for MAV_CMD_DO_REPOSITION (MAVSDK)") from exc
         except MavlinkDirectError as exc:
-            if exc.result in (MavlinkDirectResult.TIMEOUT, MavlinkDirectResult.NO_SYSTEM, MavlinkDirectResult.CONNECTION_ERROR):
+            if exc.result in (
+                MavlinkDirectResult.TIMEOUT,
+                MavlinkDirectResult.NO_SYSTEM,
+                MavlinkDirectResult.CONNECTION_ERROR,
+            ):
                 raise CommandTimeoutError(f"goto: {exc.result.name} from MAVSDK") from exc
             raise AutopilotError(f"goto: MAVSDK could not send MAV_CMD_DO_REPOSITION: {exc.result.name}") from exc
         result = int(json.loads(ack.fields_json).get("result", m2.MAV_RESULT_FAILED))
@@ -288,16 +344,30 @@ class MavsdkAutopilot:
             return
         # Refused because the pilot switched modes a moment ago? The next heartbeat tells.
         with contextlib.suppress(AutopilotError):
-            await self._wait_until(lambda: not self.in_control, timeout_s=self.options.heartbeat_timeout_s, what="mode after a refused goto")
+            await self._wait_until(
+                lambda: not self.in_control,
+                timeout_s=self.options.heartbeat_timeout_s,
+                what="mode after a refused goto",
+            )
         if not self.in_control:
-            raise PilotOverrideError(f"goto: refused, the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})")
+            raise PilotOverrideError(
+                f"goto: refused, the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})"
+            )
         raise CommandRefusedError(m2.MAV_CMD_DO_REPOSITION, result, self._reasons_since(since, f"MAV_RESULT {result}"))
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and math.isfinite(self.lat_deg) else (math.nan, math.nan)
         return VehicleState(
-            x_m=x, y_m=y, alt_m=self.rel_alt_m, time_s=await self.time_s(), armed=self.armed, in_air=self.in_air,
-            battery_remaining_pct=self.battery_pct, mode=self.mode, link_ok=self.link_ok, in_control=self.in_control,
+            x_m=x,
+            y_m=y,
+            alt_m=self.rel_alt_m,
+            time_s=await self.time_s(),
+            armed=self.armed,
+            in_air=self.in_air,
+            battery_remaining_pct=self.battery_pct,
+            mode=self.mode,
+            link_ok=self.link_ok,
+            in_control=self.in_control,
         )
 
     async def time_s(self) -> float:
@@ -324,7 +394,12 @@ class MavsdkAutopilot:
             if self.mode not in landing and self.armed:
                 raise PilotOverrideError(f"return to launch: the vehicle left {o.finish.upper()} (now {self.mode})")
 
-        await self._wait_until(lambda: not self.armed and not self.in_air, timeout_s=o.flight_timeout_s, what="return to launch", check=check)
+        await self._wait_until(
+            lambda: not self.armed and not self.in_air,
+            timeout_s=o.flight_timeout_s,
+            what="return to launch",
+            check=check,
+        )
         seen = self.positions  # one more position report, so that state() shows the touchdown
         with contextlib.suppress(AutopilotError):
             await self._wait_until(lambda: self.positions > seen, timeout_s=o.mode_timeout_s, what="final position")

@@ -15,11 +15,14 @@ import contextlib
 import os
 import time
 from collections.abc import Callable, Hashable
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from agent.autopilot.endpoint import Endpoint
 
-OnBytes = Callable[[bytes, Hashable], None]
+if TYPE_CHECKING:
+    import serial
+
+OnBytes = Callable[[bytes, Hashable], object]  # what it returns is not used
 MAX_WRITE_BUFFER_BYTES = 1 << 20  # drop rather than queue without bound behind a slow peer
 
 
@@ -71,9 +74,13 @@ class UdpTransport:
         ep = self._endpoint
         try:
             if ep.kind == "udpin":
-                self._udp, _ = await loop.create_datagram_endpoint(lambda: _Datagrams(self), local_addr=(ep.host, ep.port))
+                self._udp, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagrams(self), local_addr=(ep.host, ep.port)
+                )
             else:
-                self._udp, _ = await loop.create_datagram_endpoint(lambda: _Datagrams(self), remote_addr=(ep.host, ep.port))
+                self._udp, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagrams(self), remote_addr=(ep.host, ep.port)
+                )
         except OSError as exc:
             raise TransportError(f"cannot open {ep.url()}: {exc}") from exc
         return self
@@ -250,7 +257,7 @@ class SerialTransport:
     def __init__(self, endpoint: Endpoint, on_bytes: OnBytes) -> None:
         self._endpoint = endpoint
         self._on_bytes = on_bytes
-        self._port: object | None = None
+        self._port: serial.Serial | None = None
         self._fd = -1
         self._out = bytearray()
         self._writing = False
@@ -317,7 +324,8 @@ class SerialTransport:
             if self._writing:
                 loop.remove_writer(self._fd)
             self._fd = -1
-            self._port.close()  # type: ignore[attr-defined]
+            if self._port is not None:
+                self._port.close()
 
 
 async def open_transport(endpoint: Endpoint, on_bytes: OnBytes) -> Transport:

@@ -14,8 +14,14 @@ POLL_S = 0.25  # longest sleep between two looks at ``done`` when no telemetry w
 
 
 async def wait_until(
-    done: Callable[[], bool], changed: asyncio.Event, *, timeout_s: float, what: str,
-    link_ok: Callable[[], bool], heartbeat_timeout_s: float, describe: Callable[[], str],
+    done: Callable[[], bool],
+    changed: asyncio.Event,
+    *,
+    timeout_s: float,
+    what: str,
+    link_ok: Callable[[], bool],
+    heartbeat_timeout_s: float,
+    describe: Callable[[], str],
     check: Callable[[], None] | None = None,
 ) -> None:
     """Wake on every ``changed`` (set by the telemetry readers) until ``done()``.

@@ -63,9 +63,7 @@ def observations(frame: Frame, cells_per_side: int = 1) -> tuple[np.ndarray, np.
         raise ValueError(f"expected cells_per_side to be an integer, got {k!r}")
     h_px, w_px = frame.image.shape[:2]
     if k < 1 or k > min(h_px, w_px):
-        raise ValueError(
-            f"expected cells_per_side in [1, {min(h_px, w_px)}] for a {h_px} x {w_px} frame, got {k}"
-        )
+        raise ValueError(f"expected cells_per_side in [1, {min(h_px, w_px)}] for a {h_px} x {w_px} frame, got {k}")
     mask = weed_mask(frame.image)
     row_edges = np.round(np.linspace(0, h_px, k + 1)).astype(np.int64)
     col_edges = np.round(np.linspace(0, w_px, k + 1)).astype(np.int64)

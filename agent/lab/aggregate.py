@@ -104,6 +104,7 @@ def ratio(a: Stat, b: Stat) -> float | None:
 def paired_ratio(rows_a: Sequence[dict[str, Any]], rows_b: Sequence[dict[str, Any]], key: str) -> Stat:
     """``key`` of ``rows_a`` over ``key`` of ``rows_b`` run by run, pairing runs on the same
     field, start point and seed: mean ± std of those ratios."""
+
     def pair_key(r: dict[str, Any]) -> tuple[Any, ...]:
         return (r.get("field"), r.get("start_x_m"), r.get("start_y_m"), r.get("seed"), r.get("field.synthetic.seed"))
 

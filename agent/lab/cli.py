@@ -17,11 +17,12 @@ from rich.progress import (
 from rich.table import Table
 
 from agent.config import ConfigError
+from agent.lab.sweepfile import SweepPlan
 
 console = Console(stderr=True)
 
 
-def _plan_table(plan, out_dir: Path) -> Table:  # type: ignore[no-untyped-def]
+def _plan_table(plan: SweepPlan, out_dir: Path) -> Table:
     from agent.lab.sweep import finished
 
     table = Table(title=f"sweep {plan.name}: {len(plan.runs)} runs", show_lines=False)
@@ -48,9 +49,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         console.print(f"{len(plan.runs)} runs, {len(plan.runs) - left} finished in {out_dir}, {left} to fly")
         return 0
     progress = Progress(
-        TextColumn("[bold]sweep {task.description}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("[bold]sweep {task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
         TextColumn("failed {task.fields[failed]} · running {task.fields[running]}"),
-        TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(), console=console, disable=args.quiet,
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+        console=console,
+        disable=args.quiet,
     )
     bar = progress.add_task(plan.name, total=len(plan.runs), failed=0, running=0)
 
@@ -59,7 +66,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     console.print(f"sweep {plan.name}: {len(plan.runs)} runs into {out_dir}")
     with progress:
-        outcome = run_sweep(plan, out_dir, address=args.address, max_parallel=args.max_parallel, on_progress=on_progress)
+        outcome = run_sweep(
+            plan, out_dir, address=args.address, max_parallel=args.max_parallel, on_progress=on_progress
+        )
     console.print(
         f"{outcome.done} flown, {outcome.failed} failed, {outcome.skipped} already finished, of {outcome.total}; "
         f"table: {out_dir / 'results.csv'}"

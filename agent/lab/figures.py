@@ -98,15 +98,16 @@ def plot_trajectories(
     width, height = extent_m[1] - extent_m[0], extent_m[3] - extent_m[2]
     panel_w = 4.5
     panel_h = max(2.5, min(7.0, panel_w * height / max(width, 1e-9)))
-    fig, axes = plt.subplots(rows, cols, figsize=(panel_w * cols, panel_h * rows + 0.6), squeeze=False,
-                             constrained_layout=True)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(panel_w * cols, panel_h * rows + 0.6), squeeze=False, constrained_layout=True
+    )
     t_max = max((float(t.max()) for _, t in paths.values() if t.size), default=1.0)
     line = None
     for ax, (method, (xy, t)) in zip(axes.ravel(), paths.items()):
         ax.imshow(background_rgb, extent=extent_m, origin="lower")
         if xy.shape[0] > 1:
             segments = np.stack([xy[:-1], xy[1:]], axis=1)
-            line = LineCollection(segments, cmap="viridis", linewidths=1.3)
+            line = LineCollection(list(segments), cmap="viridis", linewidths=1.3)
             line.set_array(t[:-1])
             line.set_clim(0.0, t_max)
             ax.add_collection(line)
@@ -117,7 +118,7 @@ def plot_trajectories(
         ax.set_xlim(extent_m[0], extent_m[1])
         ax.set_ylim(extent_m[2], extent_m[3])
         ax.set_aspect("equal")
-    for ax in axes.ravel()[len(paths):]:
+    for ax in axes.ravel()[len(paths) :]:
         ax.axis("off")
     if line is not None:
         fig.colorbar(line, ax=axes.ravel().tolist(), label="mission time (s)", shrink=0.8)

@@ -95,9 +95,16 @@ def _table(per_method: dict[str, list[dict[str, Any]]], budget_s: float) -> list
         cells += [agg.stat(r.get(f"t{lvl}_s") for r in rows).show() for lvl in (50, 80, 95)]
         cells += [agg.paired_ratio(rows, per_method[ref], "t80_s").show(".2f") for _, ref in refs]
         cells += [agg.stat(r.get(f"weed_coverage_pct_at_{t}s") for r in rows).show(".1f") for t in times]
-        cells += [agg.stat(r.get(k) for r in rows).show(spec) for k, spec in (
-            ("weed_coverage_pct", ".1f"), ("map_coverage_pct", ".1f"), ("rmse", ".4f"),
-            ("compute_share_of_budget_pct", ".1f"), ("budget_left_s", ".0f"))]
+        cells += [
+            agg.stat(r.get(k) for r in rows).show(spec)
+            for k, spec in (
+                ("weed_coverage_pct", ".1f"),
+                ("map_coverage_pct", ".1f"),
+                ("rmse", ".4f"),
+                ("compute_share_of_budget_pct", ".1f"),
+                ("budget_left_s", ".0f"),
+            )
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -109,10 +116,16 @@ def write_report(sweep_dir: Path, out_dir: Path) -> list[Path]:
     logs = _Logs(sweep_dir)
     written: list[Path] = []
     failed = [r for r in rows if r.get("status") != "ok"]
-    md = [f"# Sweep report: {sweep_dir.name}", "",
-          (f"{len(rows) - len(failed)} runs finished, {len(failed)} failed. Times are mission seconds; "
-           "each cell is mean ± std over the runs (start points, seeds); `(k/n)` says how many runs "
-           "reached a level when not all did; ratios are paired run by run (same field, start, seed)."), ""]
+    md = [
+        f"# Sweep report: {sweep_dir.name}",
+        "",
+        (
+            f"{len(rows) - len(failed)} runs finished, {len(failed)} failed. Times are mission seconds; "
+            "each cell is mean ± std over the runs (start points, seeds); `(k/n)` says how many runs "
+            "reached a level when not all did; ratios are paired run by run (same field, start, seed)."
+        ),
+        "",
+    ]
     for field, per_method in agg.groups(rows).items():
         budget_s = max(float(r["budget_s"]) for rs in per_method.values() for r in rs)
         times_s = agg.time_grid(budget_s)
@@ -128,15 +141,21 @@ def write_report(sweep_dir: Path, out_dir: Path) -> list[Path]:
             background = _field_background(sweep_dir, next(iter(first.values()))["run_id"])
             if background is not None:
                 paths = {m: stack_paths(logs.steps(r["run_id"])) for m, r in first.items()}
-                panel = plot_trajectories(*background, paths, f"{field}: one run per method",
-                                          stem.with_name(f"trajectories_{stem.name}"))
+                panel = plot_trajectories(
+                    *background, paths, f"{field}: one run per method", stem.with_name(f"trajectories_{stem.name}")
+                )
                 written += panel
                 md += [f"![trajectories]({panel[0].name})", ""]
     if failed:
-        md += ["## Failed runs", ""] + [f"- `{r['run_id']}` ({r.get('method')}, {r.get('field')}): "
-                                        f"{str(r.get('error') or '').splitlines()[0] if r.get('error') else ''}"
-                                        for r in failed] + [""]
+        md += (
+            ["## Failed runs", ""]
+            + [
+                f"- `{r['run_id']}` ({r.get('method')}, {r.get('field')}): "
+                f"{str(r.get('error') or '').splitlines()[0] if r.get('error') else ''}"
+                for r in failed
+            ]
+            + [""]
+        )
     report = out_dir / "report.md"
     report.write_text("\n".join(md), encoding="utf-8")
     return [report] + written
-

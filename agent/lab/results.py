@@ -29,8 +29,20 @@ def run_figures(steps: Sequence[StepMetrics], summary: dict[str, Any]) -> dict[s
     per-stage compute totals and the median step."""
     out: dict[str, Any] = {
         key: summary[key]
-        for key in ("stop_reason", "steps", "observations", "budget_s", "budget_used_s", "budget_left_s", "weed_coverage_pct",
-                    "map_coverage_pct", "rmse", "mean_variance", "distance_m", "compute_share_of_budget_pct")
+        for key in (
+            "stop_reason",
+            "steps",
+            "observations",
+            "budget_s",
+            "budget_used_s",
+            "budget_left_s",
+            "weed_coverage_pct",
+            "map_coverage_pct",
+            "rmse",
+            "mean_variance",
+            "distance_m",
+            "compute_share_of_budget_pct",
+        )
     }
     for level in COVERAGE_LEVELS_PCT:
         out[f"t{level}_s"] = time_to_reach(steps, "weed_coverage_pct", level)
@@ -47,12 +59,26 @@ def run_figures(steps: Sequence[StepMetrics], summary: dict[str, Any]) -> dict[s
 
 
 def make_row(
-    *, run_id: str, status: str, error: str | None, method: str, field: str, axes: dict[str, Any],
-    start_m: tuple[float, float] | None, figures: dict[str, Any] | None, wall_s: float | None, host: str | None,
+    *,
+    run_id: str,
+    status: str,
+    error: str | None,
+    method: str,
+    field: str,
+    axes: dict[str, Any],
+    start_m: tuple[float, float] | None,
+    figures: dict[str, Any] | None,
+    wall_s: float | None,
+    host: str | None,
 ) -> dict[str, Any]:
     row: dict[str, Any] = {
-        "run_id": run_id, "status": status, "error": error, "method": method, "field": field,
-        "start_x_m": None if start_m is None else start_m[0], "start_y_m": None if start_m is None else start_m[1],
+        "run_id": run_id,
+        "status": status,
+        "error": error,
+        "method": method,
+        "field": field,
+        "start_x_m": None if start_m is None else start_m[0],
+        "start_y_m": None if start_m is None else start_m[1],
     }
     row.update({key: value for key, value in axes.items()})
     row.update(figures or {})

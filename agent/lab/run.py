@@ -40,7 +40,7 @@ class RunTimeout(Exception):
     """A run still flying when its time ran out."""
 
 
-def fly_run(mission_yaml: str, *, timeout_s: float) -> dict[str, Any]:
+def fly_run(mission_yaml: str, timeout_s: float) -> dict[str, Any]:
     """Fly the mission in ``mission_yaml`` on the built-in simulator within ``timeout_s`` of
     wall time. Returns ``{"status": "ok" | "failed", "error", "files", "figures", "wall_s",
     "host"}``; ``files`` maps each run file's name to its bytes."""
@@ -64,8 +64,12 @@ def fly_run(mission_yaml: str, *, timeout_s: float) -> dict[str, Any]:
                 try:
                     async with asyncio.timeout(timeout_s - (time.perf_counter() - wall0)):
                         return await fly_mission(
-                            mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
-                            truth=world.truth, journal=journal,
+                            mission,
+                            autopilot=flight.autopilot,
+                            camera=flight.camera,
+                            area=world.area,
+                            truth=world.truth,
+                            journal=journal,
                         )
                 except TimeoutError:
                     raise RunTimeout(f"the run was still flying after {timeout_s:g} s of wall time") from None
@@ -84,6 +88,11 @@ def fly_run(mission_yaml: str, *, timeout_s: float) -> dict[str, Any]:
                 journal.close()
         files = {name: (folder / name).read_bytes() for name in RUN_FILES if (folder / name).is_file()}
     return {
-        "status": status, "error": error, "files": files, "figures": figures,
-        "wall_s": time.perf_counter() - wall0, "host": socket.gethostname(), "pid": os.getpid(),
+        "status": status,
+        "error": error,
+        "files": files,
+        "figures": figures,
+        "wall_s": time.perf_counter() - wall0,
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
     }

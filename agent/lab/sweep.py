@@ -99,9 +99,16 @@ def write_run(out_dir: Path, run: PlannedRun, outcome: dict[str, Any]) -> dict[s
     """The run directory from a worker's outcome (replacing an earlier failed one), written
     whole under a temporary name and then renamed, ``result.json`` last; returns its row."""
     row = make_row(
-        run_id=run.run_id, status=outcome["status"], error=outcome.get("error"), method=run.method,
-        field=run.field_label, axes=run.axes, start_m=run.start_m, figures=outcome.get("figures"),
-        wall_s=outcome.get("wall_s"), host=outcome.get("host"),
+        run_id=run.run_id,
+        status=outcome["status"],
+        error=outcome.get("error"),
+        method=run.method,
+        field=run.field_label,
+        axes=run.axes,
+        start_m=run.start_m,
+        figures=outcome.get("figures"),
+        wall_s=outcome.get("wall_s"),
+        host=outcome.get("host"),
     )
     final = run_dir(out_dir, run)
     tmp = final.with_name(f".{run.run_id}.tmp")
@@ -126,8 +133,13 @@ def _start_ray(address: str | None, max_parallel: int | None) -> bool:
     warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
     if address is None:  # "local": a new Ray of our own, even where `ray start` runs a cluster on this machine
         ray.init(
-            address="local", num_cpus=max_parallel or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
-            object_store_memory=LOCAL_OBJECT_STORE_BYTES, runtime_env=runtime_env, logging_level=logging.WARNING,
+            address="local",
+            num_cpus=max_parallel or os.cpu_count() or 1,
+            include_dashboard=False,
+            log_to_driver=False,
+            object_store_memory=LOCAL_OBJECT_STORE_BYTES,
+            runtime_env=runtime_env,
+            logging_level=logging.WARNING,
         )
     else:
         ray.init(address=address, log_to_driver=False, runtime_env=runtime_env, logging_level=logging.WARNING)
@@ -184,13 +196,13 @@ def run_sweep(
         return SweepOutcome(out_dir, len(plan.runs), skipped, 0, 0, False)
     started = _start_ray(address, max_parallel)
     try:
-        task = ray.remote(num_cpus=1, max_retries=0)(fly_run)
+        task = ray.remote(fly_run).options(num_cpus=1, max_retries=0)
         parallel = max_parallel or max(1, int(ray.cluster_resources().get("CPU", 1)))
         queue = list(todo)
         while queue or in_flight:
             while queue and len(in_flight) < parallel:
                 run = queue.pop(0)
-                ref = task.remote(run.mission.to_yaml(), timeout_s=plan.run_timeout_s)
+                ref = task.remote(run.mission.to_yaml(), plan.run_timeout_s)
                 in_flight[ref] = (run, time.monotonic())
             report()
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=1.0)
@@ -207,8 +219,13 @@ def run_sweep(
                 if now - t0 > plan.run_timeout_s + DRIVER_GRACE_S:
                     ray.cancel(ref, force=True)
                     in_flight.pop(ref)
-                    record(run, _failure(
-                        f"no answer from the worker {plan.run_timeout_s + DRIVER_GRACE_S:g} s after the run was sent"))
+                    record(
+                        run,
+                        _failure(
+                            f"no answer from the worker {plan.run_timeout_s + DRIVER_GRACE_S:g} s "
+                            "after the run was sent"
+                        ),
+                    )
     except KeyboardInterrupt:
         interrupted = True
         if not started:  # a cluster's tasks outlive this driver: ask them to stop (a local Ray stops with it)

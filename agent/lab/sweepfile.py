@@ -44,7 +44,15 @@ MAX_RUNS = 100_000
 PATH_KEYS = (("field", "image"), ("autopilot", "signing_key_file"))
 # Axes whose values are repetitions of one experiment (pooled into mean ± std), not conditions.
 REPLICATE_KEYS = ("seed", "vehicle.start_m", "field.synthetic.seed")
-IPP_ONLY_PLANNER_KEYS = ("horizon", "lambda_cost", "lambda_visit", "max_paths", "candidate_spacing_m", "objective", "weed")
+IPP_ONLY_PLANNER_KEYS = (
+    "horizon",
+    "lambda_cost",
+    "lambda_visit",
+    "max_paths",
+    "candidate_spacing_m",
+    "objective",
+    "weed",
+)
 BASELINE_PLANNERS_IGNORE = ("representation", *(f"planner.{k}" for k in IPP_ONLY_PLANNER_KEYS))
 
 
@@ -244,7 +252,9 @@ def _dimensions(
             continue
         lengths = {k: len(v) for k, v in group.items()}
         if len(set(lengths.values())) > 1:
-            problems.append(f"zip group {g - len(sweep.axes) + 1}: axes of different lengths {lengths}; they vary together")
+            problems.append(
+                f"zip group {g - len(sweep.axes) + 1}: axes of different lengths {lengths}; they vary together"
+            )
         for key, values in group.items():
             if key in seen:
                 problems.append(f"{label} '{key}': given twice; each mission key may be one axis only")
@@ -347,8 +357,11 @@ def _runs(
             continue
         mission = mission.model_copy(update={"name": f"{name}-{rid[:8]}"})
         runs[rid] = PlannedRun(
-            run_id=rid, mission=mission, axes=json.loads(json.dumps(combo)),
-            method=method_label(mission, combo), field_label="",
+            run_id=rid,
+            mission=mission,
+            axes=json.loads(json.dumps(combo)),
+            method=method_label(mission, combo),
+            field_label="",
         )
         if len(problems) > 20:
             break
@@ -368,7 +381,11 @@ def method_label(mission: MissionConfig, combo: dict[str, Any]) -> str:
     kind = mission.planner.kind
     parts = [f"{kind}/{mission.representation.kind}" if kind == "ipp" else kind]
     for key in sorted(combo):
-        if key in REPLICATE_KEYS or key.split(".")[0] == "field" or key in ("planner.kind", "representation.kind", "budget_s"):
+        if (
+            key in REPLICATE_KEYS
+            or key.split(".")[0] == "field"
+            or key in ("planner.kind", "representation.kind", "budget_s")
+        ):
             continue
         if kind != "ipp" and key.startswith(BASELINE_PLANNERS_IGNORE):
             continue

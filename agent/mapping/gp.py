@@ -83,7 +83,7 @@ class Hyperparameters:
             object.__setattr__(self, name, value)
 
     @classmethod
-    def prior_median(cls) -> "Hyperparameters":
+    def prior_median(cls) -> Hyperparameters:
         """The medians of the paper's priors: σf² = 1, ℓ = 0.05, σn² = e⁻³."""
         return cls(signal_var=1.0, lengthscale=0.05, noise_var=float(np.exp(-3.0)))
 
@@ -92,10 +92,10 @@ class Hyperparameters:
         return np.log([self.signal_var, self.lengthscale, self.noise_var])
 
     @classmethod
-    def from_log_array(cls, theta: np.ndarray) -> "Hyperparameters":
+    def from_log_array(cls, theta: np.ndarray) -> Hyperparameters:
         """Inverse of ``log_array``."""
-        s, l, n = np.exp(np.asarray(theta, dtype=float))
-        return cls(signal_var=float(s), lengthscale=float(l), noise_var=float(n))
+        sf2, ell, sn2 = np.exp(np.asarray(theta, dtype=float))
+        return cls(signal_var=float(sf2), lengthscale=float(ell), noise_var=float(sn2))
 
 
 class _Buffers:
@@ -108,7 +108,7 @@ class _Buffers:
         self.y = np.zeros(capacity)
         self.r = np.ones(capacity)
         self.z = np.zeros(capacity)
-        self.a = np.empty((capacity, m), dtype=dtype)
+        self.a: np.ndarray = np.empty((capacity, m), dtype=dtype)
         self.l = np.zeros((capacity, capacity))
         self.n_used = 0
         self._lock = threading.Lock()
@@ -125,7 +125,7 @@ class _Buffers:
                 return True
             return False
 
-    def copy_rows(self, n: int, capacity: int) -> "_Buffers":
+    def copy_rows(self, n: int, capacity: int) -> _Buffers:
         """New buffers holding rows ``[0, n)`` of these, with ``n_used = n``."""
         new = _Buffers(capacity, self.a.shape[1], self.a.dtype.type)
         new.x[:n], new.y[:n], new.r[:n], new.z[:n] = self.x[:n], self.y[:n], self.r[:n], self.z[:n]
@@ -172,8 +172,7 @@ def _forward_solve(l_buf: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:
         j1 = min(n, j0 + _SOLVE_BLOCK)
         if j0:
             b[j0:j1] -= l_buf[j0:j1, :j0] @ b[:j0]
-        b[j0:j1] = solve_triangular(l_buf[j0:j1, j0:j1], b[j0:j1], lower=True,
-                                    check_finite=False)
+        b[j0:j1] = solve_triangular(l_buf[j0:j1, j0:j1], b[j0:j1], lower=True, check_finite=False)
     return b
 
 
@@ -222,8 +221,13 @@ def rows_times(v: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 
 def whitened_grid(
-    l_lower: np.ndarray, x: np.ndarray, grid: np.ndarray, signal_var: float, lengthscale: float,
-    out: np.ndarray, z: np.ndarray | None = None,
+    l_lower: np.ndarray,
+    x: np.ndarray,
+    grid: np.ndarray,
+    signal_var: float,
+    lengthscale: float,
+    out: np.ndarray,
+    z: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Fill ``out (n, M)`` with ``L⁻¹ K(x, grid)`` (flushed, in ``out``'s dtype), ``_GRID_CHUNK``
     grid columns at a time, the chunks spread over ``threads.grid_workers()``.
@@ -279,16 +283,31 @@ class GPMap:
 
     __slots__ = ("_grid", "_hyper", "_jitter", "_base_jitter", "_buf", "_n", "_mean", "_var")
 
-    def __init__(self, grid: np.ndarray, hyper: Hyperparameters, jitter: float, base_jitter: float,
-                 buf: _Buffers, n: int, mean: np.ndarray, var: np.ndarray) -> None:
+    def __init__(
+        self,
+        grid: np.ndarray,
+        hyper: Hyperparameters,
+        jitter: float,
+        base_jitter: float,
+        buf: _Buffers,
+        n: int,
+        mean: np.ndarray,
+        var: np.ndarray,
+    ) -> None:
         self._grid, self._hyper, self._jitter, self._base_jitter = grid, hyper, jitter, base_jitter
         self._buf, self._n = buf, n
         self._mean, self._var = _read_only(mean), _read_only(var)
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
-    def create(cls, grid_unit: np.ndarray, hyper: Hyperparameters, *,
-               jitter: float = DEFAULT_JITTER, grid_dtype: type = np.float64) -> "GPMap":
+    def create(
+        cls,
+        grid_unit: np.ndarray,
+        hyper: Hyperparameters,
+        *,
+        jitter: float = DEFAULT_JITTER,
+        grid_dtype: type = np.float64,
+    ) -> GPMap:
         """The prior (no data) on grid points ``grid_unit (M, 2)``: mean 0, variance σf².
 
         ``grid_dtype`` (``np.float64`` or ``np.float32``) is the storage type of ``A (N, M)``.
@@ -301,13 +320,29 @@ class GPMap:
         if grid_dtype not in GRID_DTYPES:
             raise ValueError(f"expected grid_dtype np.float64 or np.float32, got {grid_dtype!r}")
         m = grid.shape[0]
-        return cls(grid, hyper, float(jitter), float(jitter),
-                   _Buffers(_MIN_CAPACITY, m, grid_dtype), 0, np.zeros(m),
-                   np.full(m, hyper.signal_var))
+        return cls(
+            grid,
+            hyper,
+            float(jitter),
+            float(jitter),
+            _Buffers(_MIN_CAPACITY, m, grid_dtype),
+            0,
+            np.zeros(m),
+            np.full(m, hyper.signal_var),
+        )
 
     @classmethod
-    def _factorised(cls, grid: np.ndarray, x: np.ndarray, y: np.ndarray, r: np.ndarray, hyper: Hyperparameters,
-                    base_jitter: float, jitter: float, dtype: type) -> "GPMap":
+    def _factorised(
+        cls,
+        grid: np.ndarray,
+        x: np.ndarray,
+        y: np.ndarray,
+        r: np.ndarray,
+        hyper: Hyperparameters,
+        base_jitter: float,
+        jitter: float,
+        dtype: type,
+    ) -> GPMap:
         """A full factorisation of ``(x, y)`` with noise scales ``r``, escalating the jitter from
         ``jitter`` if needed."""
         n, m = x.shape[0], grid.shape[0]
@@ -337,6 +372,7 @@ class GPMap:
         buf.z[:n] = z
         buf.n_used = n
         sumsq, mean = whitened_grid(lc, x, grid, sf2, ell, buf.a[:n], z)
+        assert mean is not None  # asked for with z
         return cls(grid, hyper, jitter, base_jitter, buf, n, mean, np.maximum(sf2 - sumsq, 0.0))
 
     # -- state --------------------------------------------------------------------------------
@@ -403,7 +439,7 @@ class GPMap:
         return self._buf.a.dtype.type
 
     # -- updates ------------------------------------------------------------------------------
-    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> "GPMap":
+    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> GPMap:
         """The posterior after ``k`` more observations ``X_unit (k, 2)``, ``y (k,)``, of noise
         variance ``σn² · noise_scale`` (``(k,)``, default 1)."""
         x_new = _points("X_unit", X_unit)
@@ -435,8 +471,9 @@ class GPMap:
             x_all = np.concatenate([x_old, x_new])
             y_all = np.concatenate([buf.y[:n], y_new])
             r_all = np.concatenate([buf.r[:n], r_new])
-            return GPMap._factorised(self._grid, x_all, y_all, r_all, hyp, self._base_jitter,
-                                     _escalate(self._jitter, sf2), self.grid_dtype)
+            return GPMap._factorised(
+                self._grid, x_all, y_all, r_all, hyp, self._base_jitter, _escalate(self._jitter, sf2), self.grid_dtype
+            )
 
         a_new = matern32_np(x_new, self._grid, sf2, ell)  # (k, M)
         if n > 0:
@@ -463,11 +500,19 @@ class GPMap:
         target.l[n : n + k, n : n + k] = l22c
         return GPMap(self._grid, hyp, self._jitter, self._base_jitter, target, n + k, mean, var)
 
-    def refit(self, hyper: Hyperparameters) -> "GPMap":
+    def refit(self, hyper: Hyperparameters) -> GPMap:
         """The posterior of the same observations under ``hyper``: a full refactor (base jitter)."""
         n = self._n
-        return GPMap._factorised(self._grid, self._buf.x[:n].copy(), self._buf.y[:n].copy(),
-                                 self._buf.r[:n].copy(), hyper, self._base_jitter, self._base_jitter, self.grid_dtype)
+        return GPMap._factorised(
+            self._grid,
+            self._buf.x[:n].copy(),
+            self._buf.y[:n].copy(),
+            self._buf.r[:n].copy(),
+            hyper,
+            self._base_jitter,
+            self._base_jitter,
+            self.grid_dtype,
+        )
 
     # -- queries ------------------------------------------------------------------------------
     def _solve_cross(self, q: np.ndarray) -> np.ndarray:

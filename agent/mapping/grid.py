@@ -20,7 +20,7 @@ class Grid:
     shape: tuple[int, int]  # (ny, nx)
 
     @classmethod
-    def covering(cls, width_m: float, height_m: float, *, cells: int) -> "Grid":
+    def covering(cls, width_m: float, height_m: float, *, cells: int) -> Grid:
         """A square ``cells × cells`` grid whose side is the field's larger extent.
 
         The grid is square so that a quadtree over it has square leaves; the part that lies
@@ -65,9 +65,7 @@ class Grid:
         iy = np.clip(np.floor((xy[:, 1] - y0) / self.cell_m).astype(int), 0, self.ny - 1)
         return iy, ix
 
-    def box_slices(
-        self, x_min_m: float, x_max_m: float, y_min_m: float, y_max_m: float
-    ) -> tuple[slice, slice]:
+    def box_slices(self, x_min_m: float, x_max_m: float, y_min_m: float, y_max_m: float) -> tuple[slice, slice]:
         """Slices ``(rows, cols)`` of the cells whose centres lie inside an axis-aligned box."""
         x0, y0 = self.origin_m
         c0 = int(np.ceil((x_min_m - x0) / self.cell_m - 0.5))

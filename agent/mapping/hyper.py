@@ -56,7 +56,11 @@ _REJECTED = 1e30  # objective value reported where the density is not finite
 
 
 def masked_log_marginal_likelihood(
-    theta: jax.Array, x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: float,
+    theta: jax.Array,
+    x_pad: jax.Array,
+    y_pad: jax.Array,
+    mask: jax.Array,
+    jitter: jax.Array | float,
     r_pad: jax.Array | float = 1.0,
 ) -> jax.Array:
     """``log N(y | 0, K_M32 + σn² R + jitter I)`` over the points where ``mask`` is 1.
@@ -80,12 +84,15 @@ def log_prior(theta: jax.Array) -> jax.Array:
 
 
 def log_density_log_params(
-    theta: jax.Array, x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitter: float,
+    theta: jax.Array,
+    x_pad: jax.Array,
+    y_pad: jax.Array,
+    mask: jax.Array,
+    jitter: jax.Array | float,
     r_pad: jax.Array | float = 1.0,
 ) -> jax.Array:
     """Unnormalised log posterior density of ``theta = log v``: likelihood + prior + ``Σθ`` (Jacobian)."""
-    return (masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter, r_pad)
-            + log_prior(theta) + jnp.sum(theta))
+    return masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter, r_pad) + log_prior(theta) + jnp.sum(theta)
 
 
 @jax.jit
@@ -122,7 +129,11 @@ def _padded(x_unit: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
 
 def log_posterior(
-    X_unit: np.ndarray, y: np.ndarray, hyper: Hyperparameters, *, jitter: float = DEFAULT_JITTER,
+    X_unit: np.ndarray,
+    y: np.ndarray,
+    hyper: Hyperparameters,
+    *,
+    jitter: float = DEFAULT_JITTER,
     noise_scale: np.ndarray | None = None,
 ) -> float:
     """``log p(y | X, θ) + log p(σf²) + log p(ℓ) + log p(σn²)``: density of the variables.
@@ -176,7 +187,9 @@ def newton_mode(
     """
     lo, hi = np.array(LOG_BOUNDS).T
     theta = np.clip(np.asarray(theta0, dtype=np.float64), lo, hi)
-    f, g, h = density.evaluate(theta, hessian=True)
+    f, g, h_or_none = density.evaluate(theta, hessian=True)
+    assert h_or_none is not None  # asked for
+    h = h_or_none
     if not math.isfinite(f):
         return theta, f, h, 0, False
     for it in range(1, int(max_iter) + 1):
@@ -204,6 +217,7 @@ def newton_mode(
             return theta, f, h, it, False
         if np.array_equal(trial, theta):
             return theta, f, h, it, True
+        assert ht is not None  # asked for
         theta, f, g, h = trial, ft, gt, ht
     return theta, f, h, int(max_iter), False
 
@@ -235,8 +249,9 @@ def fit_map_result(
     if backend == "numpy":
         theta, value, hess, n_iter, converged = newton_mode(density, theta0, max_iter=max_iter)
         if converged and math.isfinite(value):
-            return MapFit(Hyperparameters.from_log_array(theta), value, n_iter, density.n_evals,
-                          True, False, _laplace_cov(hess))
+            return MapFit(
+                Hyperparameters.from_log_array(theta), value, n_iter, density.n_evals, True, False, _laplace_cov(hess)
+            )
         # Newton failed (a flat or non-convex stretch): L-BFGS-B from the best point it reached
         if math.isfinite(value):
             theta0 = theta
@@ -259,8 +274,9 @@ def fit_map_result(
     start_value, _ = objective(theta0)
     best, best_value, res = theta0, start_value, None
     try:
-        res = minimize(objective, theta0, jac=True, method="L-BFGS-B",
-                       bounds=list(zip(lo, hi)), options={"maxiter": int(max_iter)})
+        res = minimize(
+            objective, theta0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)), options={"maxiter": int(max_iter)}
+        )
         if np.all(np.isfinite(res.x)) and res.fun < _REJECTED and res.fun <= start_value:
             best, best_value = np.asarray(res.x), float(res.fun)
     except (ValueError, FloatingPointError, np.linalg.LinAlgError):
@@ -303,5 +319,6 @@ def fit_map(
     find the same mode. Never NaN: if the density is not finite anywhere the optimiser looks,
     the start point is returned.
     """
-    return fit_map_result(X_unit, y, init=init, max_iter=max_iter, jitter=jitter,
-                          backend=backend, noise_scale=noise_scale).hyper
+    return fit_map_result(
+        X_unit, y, init=init, max_iter=max_iter, jitter=jitter, backend=backend, noise_scale=noise_scale
+    ).hyper

@@ -101,9 +101,7 @@ def bucket_size(n: int, *, minimum: int = MIN_BUCKET) -> int:
     return three_quarters if three_quarters >= size else power
 
 
-def pad_points(
-    x: np.ndarray, y: np.ndarray, size: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pad_points(x: np.ndarray, y: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Zero-pad ``x (n, 2)`` and ``y (n,)`` to ``size`` rows; returns ``(x_pad, y_pad, mask)``.
 
     ``mask`` is a float64 ``(size,)`` array, 1.0 for the ``n`` real points and 0.0 for padding.

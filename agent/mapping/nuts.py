@@ -36,7 +36,7 @@ import threading
 import time
 from dataclasses import dataclass
 from functools import partial
-from typing import Literal
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -50,8 +50,7 @@ from agent.mapping.kernel import bucket_size, pad_points
 from agent.mapping.objective import LogDensity
 from agent.mapping.priors import LOG_BOUNDS, PRIOR_SIGMA
 
-__all__ = ["NutsDiagnostics", "NutsFit", "NutsWarmState", "fit_nuts", "precompile_nuts",
-           "subsample_indices"]
+__all__ = ["NutsDiagnostics", "NutsFit", "NutsWarmState", "fit_nuts", "precompile_nuts", "subsample_indices"]
 
 Summary = Literal["mean", "median"]
 Potential = Literal["numpy", "jax"]
@@ -164,22 +163,40 @@ def _jax_potential_gen(x_pad: jax.Array, y_pad: jax.Array, mask: jax.Array, jitt
 
 
 # -- the chain --------------------------------------------------------------------------------
-def _chain(potential_fn_gen, model_args, key, z0, step_size, inverse_mass_matrix, *,
-           num_warmup: int, num_samples: int, adapt: bool, max_tree_depth: int):
+def _chain(
+    potential_fn_gen,
+    model_args,
+    key,
+    z0,
+    step_size,
+    inverse_mass_matrix,
+    *,
+    num_warmup: int,
+    num_samples: int,
+    adapt: bool,
+    max_tree_depth: int,
+):
     init_kernel, sample_kernel = hmc(potential_fn_gen=potential_fn_gen, algo="NUTS")
-    state = init_kernel(z0, num_warmup, step_size=step_size,
-                        inverse_mass_matrix=inverse_mass_matrix, adapt_step_size=adapt,
-                        adapt_mass_matrix=adapt, dense_mass=True,
-                        target_accept_prob=_TARGET_ACCEPT, max_tree_depth=max_tree_depth,
-                        model_args=model_args, rng_key=key)
+    state = init_kernel(
+        z0,
+        num_warmup,
+        step_size=step_size,
+        inverse_mass_matrix=inverse_mass_matrix,
+        adapt_step_size=adapt,
+        adapt_mass_matrix=adapt,
+        dense_mass=True,
+        target_accept_prob=_TARGET_ACCEPT,
+        max_tree_depth=max_tree_depth,
+        model_args=model_args,
+        rng_key=key,
+    )
 
     def step(s, _):
         s = sample_kernel(s, model_args=model_args)
         return s, (s.z, s.num_steps, s.accept_prob, s.diverging)
 
     state, trace = jax.lax.scan(step, state, None, length=num_warmup + num_samples)
-    return (state.z, state.adapt_state.step_size, state.adapt_state.inverse_mass_matrix,
-            state.rng_key, trace)
+    return (state.z, state.adapt_state.step_size, state.adapt_state.inverse_mass_matrix, state.rng_key, trace)
 
 
 _STATIC = ("num_warmup", "num_samples", "adapt", "max_tree_depth")
@@ -187,14 +204,14 @@ _STATIC = ("num_warmup", "num_samples", "adapt", "max_tree_depth")
 
 @partial(jax.jit, static_argnames=_STATIC)
 def _numpy_chain(handle, key, z0, step_size, inverse_mass_matrix, **static):
-    return _chain(_numpy_potential_gen, (handle,), key, z0, step_size, inverse_mass_matrix,
-                  **static)
+    return _chain(_numpy_potential_gen, (handle,), key, z0, step_size, inverse_mass_matrix, **static)
 
 
 @partial(jax.jit, static_argnames=_STATIC)
 def _jax_chain(x_pad, y_pad, mask, jitter, r_pad, key, z0, step_size, inverse_mass_matrix, **static):
-    return _chain(_jax_potential_gen, (x_pad, y_pad, mask, jitter, r_pad), key, z0, step_size,
-                  inverse_mass_matrix, **static)
+    return _chain(
+        _jax_potential_gen, (x_pad, y_pad, mask, jitter, r_pad), key, z0, step_size, inverse_mass_matrix, **static
+    )
 
 
 def subsample_indices(n: int, max_points: int | None) -> np.ndarray:
@@ -258,8 +275,12 @@ def fit_nuts(
         raise ValueError(f"expected summary 'mean' or 'median', got {summary!r}")
     if potential not in ("numpy", "jax"):
         raise ValueError(f"expected potential 'numpy' or 'jax', got {potential!r}")
-    for name, value, least in (("num_warmup", num_warmup, 0), ("num_samples", num_samples, 1),
-                               ("warm_warmup", warm_warmup, 0), ("max_tree_depth", max_tree_depth, 1)):
+    for name, value, least in (
+        ("num_warmup", num_warmup, 0),
+        ("num_samples", num_samples, 1),
+        ("warm_warmup", warm_warmup, 0),
+        ("max_tree_depth", max_tree_depth, 1),
+    ):
         if int(value) != value or value < least:
             raise ValueError(f"expected {name} an integer >= {least}, got {value!r}")
     t_start = time.perf_counter()
@@ -274,8 +295,7 @@ def fit_nuts(
         map_fit = fit_map_result(x, yv, jitter=jitter, noise_scale=r)
         # start a little inside the box: a mode on its edge (all-zero data) would pin the chain
         lo, hi = np.array(LOG_BOUNDS).T
-        z0 = np.clip(map_fit.hyper.log_array(), lo + _START_INSET * PRIOR_SIGMA,
-                     hi - _START_INSET * PRIOR_SIGMA)
+        z0 = np.clip(map_fit.hyper.log_array(), lo + _START_INSET * PRIOR_SIGMA, hi - _START_INSET * PRIOR_SIGMA)
         inv_mass = map_fit.cov if map_fit.cov is not None else _default_inverse_mass(n)
         step0, key = 1.0, jax.random.key(seed)
         warmup, adapt = int(num_warmup), True
@@ -284,8 +304,7 @@ def fit_nuts(
         inv_mass, step0 = np.asarray(warm.inverse_mass_matrix, dtype=np.float64), warm.step_size
         key = jax.random.wrap_key_data(jnp.asarray(warm.key_data))
         warmup, adapt = int(warm_warmup), False
-    static = dict(num_warmup=warmup, num_samples=int(num_samples), adapt=adapt,
-                  max_tree_depth=int(max_tree_depth))
+    static = dict(num_warmup=warmup, num_samples=int(num_samples), adapt=adapt, max_tree_depth=int(max_tree_depth))
     density = LogDensity(x, yv, jitter=jitter, noise_scale=r)
     args = (key, jnp.asarray(z0), jnp.asarray(step0, dtype=jnp.float64), jnp.asarray(inv_mass))
     if potential == "numpy":
@@ -300,7 +319,8 @@ def fit_nuts(
         x_pad, y_pad, mask = pad_points(x, yv, bucket_size(n))
         r_pad = padded_noise_scale(r, n, mask.shape[0])
         out = jax.block_until_ready(
-            _jax_chain(x_pad, y_pad, mask, jnp.asarray(jitter), jnp.asarray(r_pad), *args, **static))
+            _jax_chain(x_pad, y_pad, mask, jnp.asarray(jitter), jnp.asarray(r_pad), *args, **static)
+        )
     z_last, step_size, inv_mass_new, key_out, (zs, steps, accept, diverging) = out
     zs, steps = np.asarray(zs), np.asarray(steps)
     accept, diverging = np.asarray(accept), np.asarray(diverging)
@@ -323,22 +343,29 @@ def fit_nuts(
         # matrix halfway to the covariance of these samples
         step_size *= float(np.clip(math.exp(accept_mean - _TARGET_ACCEPT), 0.5, 1.5))
         inv_mass_new = _next_inverse_mass(inv_mass, samples)
-    ess = (np.asarray(effective_sample_size(samples[None])) if samples.shape[0] >= 4
-           else np.zeros(3))
+    ess = np.asarray(effective_sample_size(samples[None])) if samples.shape[0] >= 4 else np.zeros(3)
     diagnostics = NutsDiagnostics(
-        warm=warm is not None, n_points=n, num_warmup=warmup, num_samples=int(num_samples),
-        step_size=step_size, mean_accept_prob=accept_mean,
-        num_divergent=int(np.sum(diverging)), mean_tree_steps=float(np.mean(steps[warmup:])),
+        warm=warm is not None,
+        n_points=n,
+        num_warmup=warmup,
+        num_samples=int(num_samples),
+        step_size=step_size,
+        mean_accept_prob=accept_mean,
+        num_divergent=int(np.sum(diverging)),
+        mean_tree_steps=float(np.mean(steps[warmup:])),
         num_gradient_evals=density.n_evals if potential == "numpy" else int(np.sum(steps)),
-        ess=ess, wall_s=time.perf_counter() - t_start, samples=samples,
+        ess=ess,
+        wall_s=time.perf_counter() - t_start,
+        samples=samples,
     )
     state = NutsWarmState(
-        z=np.asarray(z_last, dtype=np.float64), step_size=step_size,
-        inverse_mass_matrix=inv_mass_new, key_data=np.asarray(jax.random.key_data(key_out)),
+        z=np.asarray(z_last, dtype=np.float64),
+        step_size=step_size,
+        inverse_mass_matrix=inv_mass_new,
+        key_data=np.asarray(jax.random.key_data(key_out)),
         refits=(warm.refits + 1) if warm is not None else 1,
     )
     return NutsFit(hyper=hyper, warm_state=state, diagnostics=diagnostics)
-
 
 
 def precompile_nuts(
@@ -354,8 +381,9 @@ def precompile_nuts(
     and the numpy potential (any data size) start without compiling. Returns the seconds spent.
     """
     t0 = time.perf_counter()
-    settings = dict(num_warmup=num_warmup, num_samples=num_samples, warm_warmup=warm_warmup,
-                    max_tree_depth=max_tree_depth)
+    settings: dict[str, Any] = dict(
+        num_warmup=num_warmup, num_samples=num_samples, warm_warmup=warm_warmup, max_tree_depth=max_tree_depth
+    )
     x = np.array([[0.2, 0.2], [0.5, 0.6], [0.8, 0.3]])
     first = fit_nuts(x, np.zeros(3), **settings)
     fit_nuts(x, np.zeros(3), warm=first.warm_state, **settings)

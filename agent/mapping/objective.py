@@ -54,13 +54,16 @@ class LogDensity:
     ``n_evals``. Not thread-safe: use one instance per thread.
     """
 
-    def __init__(self, X_unit: np.ndarray, y: np.ndarray, *, jitter: float,
-                 noise_scale: np.ndarray | None = None) -> None:
+    def __init__(
+        self, X_unit: np.ndarray, y: np.ndarray, *, jitter: float, noise_scale: np.ndarray | None = None
+    ) -> None:
         self.x = np.array(X_unit, dtype=np.float64).reshape(-1, 2)
         self.y = np.array(y, dtype=np.float64).reshape(-1)
         if self.y.shape != (self.x.shape[0],):
             raise ValueError(f"expected y of shape ({self.x.shape[0]},), got {np.shape(y)}")
-        self.r = np.ones(self.y.shape[0]) if noise_scale is None else np.array(noise_scale, dtype=np.float64).reshape(-1)
+        self.r = (
+            np.ones(self.y.shape[0]) if noise_scale is None else np.array(noise_scale, dtype=np.float64).reshape(-1)
+        )
         if self.r.shape != self.y.shape or not np.all(np.isfinite(self.r) & (self.r > 0)):
             raise ValueError(f"expected noise_scale of shape {self.y.shape}, finite and > 0")
         self.jitter = float(jitter)
@@ -79,9 +82,7 @@ class LogDensity:
         value, grad, _ = self.evaluate(theta, hessian=False)
         return value, grad
 
-    def evaluate(
-        self, theta: np.ndarray, *, hessian: bool
-    ) -> tuple[float, np.ndarray, np.ndarray | None]:
+    def evaluate(self, theta: np.ndarray, *, hessian: bool) -> tuple[float, np.ndarray, np.ndarray | None]:
         """Value, gradient ``(3,)`` and (if ``hessian``) Hessian ``(3, 3)`` of the log density."""
         self.n_evals += 1
         theta = np.asarray(theta, dtype=np.float64)
@@ -93,14 +94,11 @@ class LogDensity:
         if out is None:
             return -math.inf, np.zeros(3), (np.zeros((3, 3)) if hessian else None)
         lml, grad, hess = out
-        if not (math.isfinite(lml) and np.all(np.isfinite(grad))
-                and (hess is None or np.all(np.isfinite(hess)))):
+        if not (math.isfinite(lml) and np.all(np.isfinite(grad)) and (hess is None or np.all(np.isfinite(hess)))):
             return -math.inf, np.zeros(3), (np.zeros((3, 3)) if hessian else None)
         return lml + lp, grad + lp_grad, (hess + lp_hess if hessian else None)
 
-    def _likelihood(
-        self, theta: np.ndarray, hessian: bool
-    ) -> tuple[float, np.ndarray, np.ndarray | None] | None:
+    def _likelihood(self, theta: np.ndarray, hessian: bool) -> tuple[float, np.ndarray, np.ndarray | None] | None:
         n, y, r = self.n, self.y, self.r
         sf2, ell, sn2 = np.exp(theta)
         dv = sn2 * r + self.jitter  # the diagonal Dv = σn² R + ε I
@@ -136,11 +134,13 @@ class LogDensity:
         # Σ_ij K⁻¹_ij D_ij from one triangle: D is symmetric with a zero diagonal.
         tr_inv_d = 2.0 * float(np.vdot(k_inv_lower, d))
         lml = -0.5 * ya - half_logdet - 0.5 * n * _LOG_2PI
-        grad = 0.5 * np.array([
-            (ya - aa_d) - (n - tr_d),
-            float(alpha @ d_alpha) - tr_inv_d,
-            sn2 * (aa_r - tr_r),
-        ])
+        grad = 0.5 * np.array(
+            [
+                (ya - aa_d) - (n - tr_d),
+                float(alpha @ d_alpha) - tr_inv_d,
+                sn2 * (aa_r - tr_r),
+            ]
+        )
         if not hessian:
             return lml, grad, None
         ki = k_inv_lower + np.tril(k_inv_lower, -1).T  # the full symmetric K⁻¹

@@ -37,8 +37,7 @@ class LogNormalPrior:
     def log_pdf(self, v: jax.Array | float) -> jax.Array:
         """Log density of the variable ``v > 0`` itself (includes the ``−log v`` term)."""
         log_v = jnp.log(v)
-        return (-log_v - math.log(self.sigma) - 0.5 * _LOG_2PI
-                - 0.5 * ((log_v - self.mu) / self.sigma) ** 2)
+        return -log_v - math.log(self.sigma) - 0.5 * _LOG_2PI - 0.5 * ((log_v - self.mu) / self.sigma) ** 2
 
     @property
     def median(self) -> float:

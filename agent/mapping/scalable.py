@@ -68,15 +68,16 @@ class SparsePolicy:
     def __post_init__(self) -> None:
         if self.sparse_above is not None:
             if int(self.sparse_above) != self.sparse_above or self.sparse_above < 1:
-                raise ValueError(f"expected sparse_above an integer >= 1 or None, "
-                                 f"got {self.sparse_above!r}")
+                raise ValueError(f"expected sparse_above an integer >= 1 or None, got {self.sparse_above!r}")
             if self.grid_shape is None:
                 raise ValueError("expected grid_shape (ny, nx) with sparse_above, got None")
         if self.grid_dtype not in GRID_DTYPES:
             raise ValueError(f"expected grid_dtype np.float64 or np.float32, got {self.grid_dtype!r}")
         if self.spacing_per_lengthscale <= 0 or self.max_inducing < 1:
-            raise ValueError(f"expected spacing_per_lengthscale > 0 and max_inducing >= 1, got "
-                             f"{self.spacing_per_lengthscale!r}, {self.max_inducing!r}")
+            raise ValueError(
+                f"expected spacing_per_lengthscale > 0 and max_inducing >= 1, got "
+                f"{self.spacing_per_lengthscale!r}, {self.max_inducing!r}"
+            )
 
     def wants_sparse(self, n: int) -> bool:
         return self.sparse_above is not None and n > self.sparse_above
@@ -93,25 +94,37 @@ class ScalableGP:
     def _sparse_from(self, impl: GPMap | SparseGPMap, hyper: Hyperparameters) -> SparseGPMap:
         p = self._policy
         assert p.grid_shape is not None  # checked by SparsePolicy
-        z = lattice_inducing(impl.grid_unit, p.grid_shape, hyper.lengthscale,
-                             spacing_per_lengthscale=p.spacing_per_lengthscale,
-                             max_points=p.max_inducing, region=p.region)
+        z = lattice_inducing(
+            impl.grid_unit,
+            p.grid_shape,
+            hyper.lengthscale,
+            spacing_per_lengthscale=p.spacing_per_lengthscale,
+            max_points=p.max_inducing,
+            region=p.region,
+        )
         if isinstance(impl, SparseGPMap):
             return impl.refit(hyper, inducing_unit=z)
-        return SparseGPMap.fit(impl.grid_unit, hyper, z, impl.X_unit, impl.y,
-                               jitter=impl.jitter, grid_dtype=p.grid_dtype, noise_scale=impl.noise_scale)
+        return SparseGPMap.fit(
+            impl.grid_unit,
+            hyper,
+            z,
+            impl.X_unit,
+            impl.y,
+            jitter=impl.jitter,
+            grid_dtype=p.grid_dtype,
+            noise_scale=impl.noise_scale,
+        )
 
     # -- updates ------------------------------------------------------------------------------
-    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> "ScalableGP":
+    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> ScalableGP:
         """The map after more observations (see ``GPMap.add``)."""
         impl = self._impl.add(X_unit, y, noise_scale)
         p = self._policy
-        if (isinstance(impl, GPMap) and p.sparse_above is not None
-                and impl.n > 2 * p.sparse_above):
+        if isinstance(impl, GPMap) and p.sparse_above is not None and impl.n > 2 * p.sparse_above:
             impl = self._sparse_from(impl, impl.hyper)
         return ScalableGP(impl, p)
 
-    def refit(self, hyper: Hyperparameters) -> "ScalableGP":
+    def refit(self, hyper: Hyperparameters) -> ScalableGP:
         """The map of the same observations under ``hyper``, exact or sparse by ``n``."""
         impl, p = self._impl, self._policy
         if p.wants_sparse(impl.n):
@@ -199,13 +212,16 @@ def make_gp(
     ``grid_shape (ny, nx)`` is required with ``sparse_above``. ``grid_dtype=np.float32`` halves
     the memory a step reads (errors ~1e-6 in the maps); pass ``np.float64`` for reference runs.
     """
-    policy = SparsePolicy(sparse_above=sparse_above, grid_shape=grid_shape,
-                          spacing_per_lengthscale=spacing_per_lengthscale,
-                          max_inducing=max_inducing, region=inducing_region,
-                          grid_dtype=grid_dtype)
+    policy = SparsePolicy(
+        sparse_above=sparse_above,
+        grid_shape=grid_shape,
+        spacing_per_lengthscale=spacing_per_lengthscale,
+        max_inducing=max_inducing,
+        region=inducing_region,
+        grid_dtype=grid_dtype,
+    )
     if grid_shape is not None and int(np.prod(grid_shape)) != np.shape(grid_unit)[0]:
-        raise GPInputError(f"expected grid_shape to hold {np.shape(grid_unit)[0]} points, "
-                           f"got {grid_shape}")
+        raise GPInputError(f"expected grid_shape to hold {np.shape(grid_unit)[0]} points, got {grid_shape}")
     return ScalableGP(GPMap.create(grid_unit, hyper, jitter=jitter, grid_dtype=grid_dtype), policy)
 
 
@@ -215,10 +231,12 @@ def rebase(refitted: ScalableGP, current: ScalableGP) -> ScalableGP:
     Raises ``GPInputError`` if ``refitted``'s observations are not the first ones of ``current``.
     """
     n = refitted.n
-    if current.n < n or not (np.array_equal(current.X_unit[:n], refitted.X_unit)
-                             and np.array_equal(current.y[:n], refitted.y)):
-        raise GPInputError(f"expected the refitted map's {n} observations to be the first ones "
-                           f"of the current map's {current.n}")
+    if current.n < n or not (
+        np.array_equal(current.X_unit[:n], refitted.X_unit) and np.array_equal(current.y[:n], refitted.y)
+    ):
+        raise GPInputError(
+            f"expected the refitted map's {n} observations to be the first ones of the current map's {current.n}"
+        )
     if current.n == n:
         return refitted
     return refitted.add(current.X_unit[n:], current.y[n:], current.noise_scale[n:])

@@ -71,13 +71,14 @@ def lattice_inducing(
     ny, nx = grid_shape
     g = np.asarray(grid_unit, dtype=np.float64)
     if g.shape != (ny * nx, 2):
-        raise GPInputError(f"expected grid_unit of shape ({ny * nx}, 2) for grid_shape "
-                           f"{grid_shape}, got {g.shape}")
+        raise GPInputError(f"expected grid_unit of shape ({ny * nx}, 2) for grid_shape {grid_shape}, got {g.shape}")
     if region is not None and np.shape(region) != (ny, nx):
         raise GPInputError(f"expected region of shape {(ny, nx)}, got {np.shape(region)}")
     if not (lengthscale > 0 and spacing_per_lengthscale > 0 and max_points >= 1):
-        raise ValueError(f"expected lengthscale, spacing_per_lengthscale > 0 and max_points "
-                         f">= 1, got {lengthscale}, {spacing_per_lengthscale}, {max_points}")
+        raise ValueError(
+            f"expected lengthscale, spacing_per_lengthscale > 0 and max_points "
+            f">= 1, got {lengthscale}, {spacing_per_lengthscale}, {max_points}"
+        )
     g = g.reshape(ny, nx, 2)
     cell = float(np.hypot(*(g[0, 1] - g[0, 0]))) if nx > 1 else float(np.hypot(*(g[1, 0] - g[0, 0])))
     stride = max(1, int(math.floor(spacing_per_lengthscale * lengthscale / cell)))
@@ -118,7 +119,7 @@ class _Rows:
                 return True
             return False
 
-    def copy_rows(self, n: int, capacity: int) -> "_Rows":
+    def copy_rows(self, n: int, capacity: int) -> _Rows:
         new = _Rows(capacity, self.h.shape[1], self.n0)
         new.x[:n], new.y[:n], new.r[:n] = self.x[:n], self.y[:n], self.r[:n]
         new.h[: n - self.n0] = self.h[: n - self.n0]
@@ -131,8 +132,7 @@ class _Basis:
 
     __slots__ = ("grid", "z", "hyper", "lu", "w", "resid", "jitter")
 
-    def __init__(self, grid: np.ndarray, z: np.ndarray, hyper: Hyperparameters, jitter: float,
-                 dtype: type) -> None:
+    def __init__(self, grid: np.ndarray, z: np.ndarray, hyper: Hyperparameters, jitter: float, dtype: type) -> None:
         sf2, ell = hyper.signal_var, hyper.lengthscale
         m, big_m = z.shape[0], grid.shape[0]
         kuu = matern32_np(z, z, sf2, ell)
@@ -149,7 +149,7 @@ class _Basis:
         self.grid, self.z, self.hyper = grid, z, hyper
         self.lu = np.ascontiguousarray(lu)
         self.jitter = jitter
-        self.w = np.empty((m, big_m), dtype=dtype)
+        self.w: np.ndarray = np.empty((m, big_m), dtype=dtype)
         sumsq, _ = whitened_grid(self.lu, z, grid, sf2, ell, self.w)
         self.resid = np.maximum(sf2 - sumsq, 0.0)
 
@@ -172,27 +172,53 @@ class SparseGPMap:
     Build one with ``SparseGPMap.create``; ``add`` and ``refit`` return new maps.
     """
 
-    __slots__ = ("_basis", "_jitter", "_rows", "_n", "_s_r", "_u", "_c", "_mean", "_var",
-                 "_dtype")
+    __slots__ = ("_basis", "_jitter", "_rows", "_n", "_s_r", "_u", "_c", "_mean", "_var", "_dtype")
 
-    def __init__(self, basis: _Basis, jitter: float, rows: _Rows, n: int, s_r: np.ndarray,
-                 u: np.ndarray, c: np.ndarray, mean: np.ndarray, var: np.ndarray,
-                 dtype: type) -> None:
+    def __init__(
+        self,
+        basis: _Basis,
+        jitter: float,
+        rows: _Rows,
+        n: int,
+        s_r: np.ndarray,
+        u: np.ndarray,
+        c: np.ndarray,
+        mean: np.ndarray,
+        var: np.ndarray,
+        dtype: type,
+    ) -> None:
         self._basis, self._jitter, self._rows, self._n = basis, jitter, rows, n
         self._s_r, self._u, self._c = s_r, u, c
         self._mean, self._var, self._dtype = _read_only(mean), _read_only(var), dtype
 
     @classmethod
-    def create(cls, grid_unit: np.ndarray, hyper: Hyperparameters, inducing_unit: np.ndarray, *,
-               jitter: float = DEFAULT_JITTER, grid_dtype: type = np.float32) -> "SparseGPMap":
+    def create(
+        cls,
+        grid_unit: np.ndarray,
+        hyper: Hyperparameters,
+        inducing_unit: np.ndarray,
+        *,
+        jitter: float = DEFAULT_JITTER,
+        grid_dtype: type = np.float32,
+    ) -> SparseGPMap:
         """The prior on ``grid_unit (M, 2)`` with inducing points ``inducing_unit (m, 2)``."""
-        return cls.fit(grid_unit, hyper, inducing_unit, np.zeros((0, 2)), np.zeros(0),
-                       jitter=jitter, grid_dtype=grid_dtype)
+        return cls.fit(
+            grid_unit, hyper, inducing_unit, np.zeros((0, 2)), np.zeros(0), jitter=jitter, grid_dtype=grid_dtype
+        )
 
     @classmethod
-    def fit(cls, grid_unit: np.ndarray, hyper: Hyperparameters, inducing_unit: np.ndarray,
-            X_unit: np.ndarray, y: np.ndarray, *, jitter: float = DEFAULT_JITTER,
-            grid_dtype: type = np.float32, noise_scale: np.ndarray | None = None) -> "SparseGPMap":
+    def fit(
+        cls,
+        grid_unit: np.ndarray,
+        hyper: Hyperparameters,
+        inducing_unit: np.ndarray,
+        X_unit: np.ndarray,
+        y: np.ndarray,
+        *,
+        jitter: float = DEFAULT_JITTER,
+        grid_dtype: type = np.float32,
+        noise_scale: np.ndarray | None = None,
+    ) -> SparseGPMap:
         """The posterior of observations ``X_unit (n, 2)``, ``y (n,)`` (noise variances
         ``σn² · noise_scale``, default 1), factorised from scratch."""
         grid = _read_only(_points("grid_unit", grid_unit).copy())
@@ -207,12 +233,22 @@ class SparseGPMap:
         if yv.shape != (x.shape[0],) or not np.all(np.isfinite(yv)):
             raise GPInputError(f"expected finite y of shape ({x.shape[0]},), got {np.shape(y)}")
         r = noise_scales(noise_scale, x.shape[0]).copy()
-        return cls._factorised(grid, _points("inducing_unit", inducing_unit).copy(), x, yv, r,
-                               hyper, float(jitter), grid_dtype)
+        return cls._factorised(
+            grid, _points("inducing_unit", inducing_unit).copy(), x, yv, r, hyper, float(jitter), grid_dtype
+        )
 
     @classmethod
-    def _factorised(cls, grid: np.ndarray, z: np.ndarray, x: np.ndarray, y: np.ndarray, r: np.ndarray,
-                    hyper: Hyperparameters, jitter: float, dtype: type) -> "SparseGPMap":
+    def _factorised(
+        cls,
+        grid: np.ndarray,
+        z: np.ndarray,
+        x: np.ndarray,
+        y: np.ndarray,
+        r: np.ndarray,
+        hyper: Hyperparameters,
+        jitter: float,
+        dtype: type,
+    ) -> SparseGPMap:
         if z.shape[0] == 0:
             raise GPInputError("expected at least one inducing point, got shape (0, 2)")
         basis = _Basis(grid, z, hyper, jitter, dtype)
@@ -293,8 +329,9 @@ class SparseGPMap:
         return self._dtype
 
     def __repr__(self) -> str:
-        return (f"SparseGPMap(n={self._n}, m={self._basis.z.shape[0]}, "
-                f"M={self._basis.grid.shape[0]}, hyper={self.hyper})")
+        return (
+            f"SparseGPMap(n={self._n}, m={self._basis.z.shape[0]}, M={self._basis.grid.shape[0]}, hyper={self.hyper})"
+        )
 
     def _hs(self) -> np.ndarray:
         """The rows ``H`` appended since ``S_r`` (t, m)."""
@@ -310,7 +347,7 @@ class SparseGPMap:
         return out
 
     # -- updates ------------------------------------------------------------------------------
-    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> "SparseGPMap":
+    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> SparseGPMap:
         """The posterior after ``k`` more observations ``X_unit (k, 2)``, ``y (k,)`` of noise
         variance ``σn² · noise_scale`` (default 1)."""
         x_new = _points("X_unit", X_unit)
@@ -348,26 +385,32 @@ class SparseGPMap:
             target.n_used = n + k
         target.x[n : n + k], target.y[n : n + k], target.r[n : n + k] = x_new, y_new, r_new
         target.h[n - target.n0 : n - target.n0 + k] = h
-        return SparseGPMap(basis, self._jitter, target, n + k, self._s_r, u_new, c_new, mean,
-                           var, self._dtype)
+        return SparseGPMap(basis, self._jitter, target, n + k, self._s_r, u_new, c_new, mean, var, self._dtype)
 
-    def _folded(self) -> "SparseGPMap":
+    def _folded(self) -> SparseGPMap:
         """The same posterior with ``S`` stored as a new ``S_r`` (no low-rank rows)."""
         n, hs = self._n, self._hs()
         s_r = self._s_r - hs.T @ hs
         rows = _Rows(max(_MIN_CAPACITY, n + max(64, n // 2)), self._basis.z.shape[0], n)
         rows.x[:n], rows.y[:n], rows.r[:n], rows.n_used = self._rows.x[:n], self._rows.y[:n], self._rows.r[:n], n
-        return SparseGPMap(self._basis, self._jitter, rows, n, s_r, self._u, self._c,
-                           self._mean, self._var, self._dtype)
+        return SparseGPMap(
+            self._basis, self._jitter, rows, n, s_r, self._u, self._c, self._mean, self._var, self._dtype
+        )
 
-    def refit(self, hyper: Hyperparameters, *,
-              inducing_unit: np.ndarray | None = None) -> "SparseGPMap":
+    def refit(self, hyper: Hyperparameters, *, inducing_unit: np.ndarray | None = None) -> SparseGPMap:
         """The posterior of the same observations under ``hyper`` (and new inducing points)."""
         z = self._basis.z if inducing_unit is None else _points("inducing_unit", inducing_unit)
         n = self._n
-        return SparseGPMap._factorised(self._basis.grid, z.copy(), self._rows.x[:n].copy(),
-                                       self._rows.y[:n].copy(), self._rows.r[:n].copy(), hyper,
-                                       self._jitter, self._dtype)
+        return SparseGPMap._factorised(
+            self._basis.grid,
+            z.copy(),
+            self._rows.x[:n].copy(),
+            self._rows.y[:n].copy(),
+            self._rows.r[:n].copy(),
+            hyper,
+            self._jitter,
+            self._dtype,
+        )
 
     # -- queries ------------------------------------------------------------------------------
     def _whitened_query(self, q: np.ndarray) -> np.ndarray:

@@ -26,16 +26,11 @@ class UnitFrame:
             raise ValueError(f"expected origin_m as two finite numbers, got {self.origin_m!r}")
 
     @classmethod
-    def for_extent(
-        cls, width_m: float, height_m: float, *, origin_m: tuple[float, float] = (0.0, 0.0)
-    ) -> "UnitFrame":
+    def for_extent(cls, width_m: float, height_m: float, *, origin_m: tuple[float, float] = (0.0, 0.0)) -> UnitFrame:
         """The frame whose unit square holds a ``width_m × height_m`` field; scale = larger side."""
         if not (width_m > 0 and height_m > 0):
-            raise ValueError(
-                f"expected a field extent > 0 in both axes, got {width_m!r} × {height_m!r} m"
-            )
-        return cls(origin_m=(float(origin_m[0]), float(origin_m[1])),
-                   scale_m=float(max(width_m, height_m)))
+            raise ValueError(f"expected a field extent > 0 in both axes, got {width_m!r} × {height_m!r} m")
+        return cls(origin_m=(float(origin_m[0]), float(origin_m[1])), scale_m=float(max(width_m, height_m)))
 
     def to_unit(self, xy_m: np.ndarray) -> np.ndarray:
         """Field points ``(n, 2)`` [m] → unit coordinates ``(n, 2)`` (a single ``(2,)`` stays 1-D)."""

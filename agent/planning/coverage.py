@@ -31,13 +31,13 @@ class CoverageMask:
             raise ValueError(f"expected seen of dtype bool, got {self.seen.dtype}")
 
     @classmethod
-    def empty(cls, grid: Grid) -> "CoverageMask":
+    def empty(cls, grid: Grid) -> CoverageMask:
         """A mask with nothing seen yet."""
         seen = np.zeros(grid.shape, dtype=bool)
         seen.setflags(write=False)
         return cls(grid=grid, seen=seen)
 
-    def mark(self, footprint: Footprint) -> "CoverageMask":
+    def mark(self, footprint: Footprint) -> CoverageMask:
         """A new mask with the cells whose centres lie inside ``footprint`` set to seen."""
         rows, cols = self.grid.box_slices(*footprint.bounds_m)
         seen = self.seen.copy()

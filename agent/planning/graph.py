@@ -41,7 +41,7 @@ class CandidateGraph:
         return np.diff(self.indptr)
 
     @classmethod
-    def build(cls, nodes_m: np.ndarray) -> "CandidateGraph":
+    def build(cls, nodes_m: np.ndarray) -> CandidateGraph:
         """Delaunay graph over ``nodes_m`` (``(C, 2)``, ``C >= 1``), with the fallbacks above."""
         nodes = np.asarray(nodes_m, dtype=float)
         if nodes.ndim != 2 or nodes.shape[1] != 2:

@@ -25,8 +25,8 @@ and the local step is, by default, the least-latency route over the open tiles
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -38,7 +38,6 @@ from agent.planning.paths import enumerate_paths
 from agent.planning.route import improve, nearest_first
 from agent.planning.utility import mutual_information, path_length_m, revisit_fraction
 from agent.planning.weed_gain import GainMap, Pitch, WeedGainSettings, in_tile, rate, snap_to_tiles, tile_centres
-
 
 WEED_GRAPH_RADIUS_FOOTPRINTS = 8.0  # the weed objective's graph: candidates this many footprints away
 WEED_GRAPH_MIN_NODES = 16  # ... and at least this many
@@ -242,13 +241,9 @@ def plan_next(
     local = local.reshape(waypoints.shape)
     cov = np.asarray(covariance(nodes[used]), dtype=float)
     if cov.shape != (used.size, used.size):
-        raise ValueError(
-            f"expected covariance() to return shape {(used.size, used.size)}, got {cov.shape}"
-        )
+        raise ValueError(f"expected covariance() to return shape {(used.size, used.size)}, got {cov.shape}")
     information = mutual_information(cov, local, noise_var)
-    flown = np.concatenate(
-        [np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1
-    )
+    flown = np.concatenate([np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1)
     cost_m = path_length_m(flown)
     revisit = revisit_fraction(coverage, nodes[waypoints])
     utility = information - settings.lambda_cost * cost_m - settings.lambda_visit * revisit
@@ -303,8 +298,21 @@ def weed_plan(
     hop_m = np.hypot(*(goals - position).T)
     hop_rate = rate(goal_gain, hop_m + climb_s * weed.speed_m_s, 1, weed.speed_m_s, s.frame_s)
     if weed.local == "route":
-        return _route_plan(position, tiles, tile_gain, open_tiles, goals, goal_gain, goal_alt, hop_m, hop_rate,
-                           n_candidates, level_climb_s, horizon=max(1, waypoints.shape[1]), weed=weed)
+        return _route_plan(
+            position,
+            tiles,
+            tile_gain,
+            open_tiles,
+            goals,
+            goal_gain,
+            goal_alt,
+            hop_m,
+            hop_rate,
+            n_candidates,
+            level_climb_s,
+            horizon=max(1, waypoints.shape[1]),
+            weed=weed,
+        )
     nodes = snap_to_tiles(nodes, weed.grid, weed.tile_m)
     flown = np.concatenate([np.broadcast_to(position, (waypoints.shape[0], 1, 2)), nodes[waypoints]], axis=1)
     cost_m = path_length_m(flown)
@@ -326,8 +334,16 @@ def weed_plan(
         utility, g, c = float(path_rate[best_path]), float(gain[best_path]), float(cost_m[best_path])
         alt = weed.alt_m
     return Plan(
-        waypoint_m=path_m[1].copy(), path_m=path_m, utility=utility, information=0.0, cost_m=c, revisit=0.0,
-        n_candidates=int(n_candidates), n_paths=int(waypoints.shape[0] + goals.shape[0]), gain_m2=g, alt_m=alt,
+        waypoint_m=path_m[1].copy(),
+        path_m=path_m,
+        utility=utility,
+        information=0.0,
+        cost_m=c,
+        revisit=0.0,
+        n_candidates=int(n_candidates),
+        n_paths=int(waypoints.shape[0] + goals.shape[0]),
+        gain_m2=g,
+        alt_m=alt,
     )
 
 
@@ -340,9 +356,20 @@ def _tile_ids(points_m: np.ndarray, grid: Grid, pitch_m: Pitch) -> np.ndarray:
 
 
 def _route_plan(
-    position: np.ndarray, tiles: np.ndarray, tile_gain: np.ndarray, open_tiles: np.ndarray, goals: np.ndarray,
-    goal_gain: np.ndarray, goal_alt: np.ndarray, hop_m: np.ndarray, hop_rate: np.ndarray, n_candidates: int,
-    level_climb_s: float, *, horizon: int, weed: WeedObjective,
+    position: np.ndarray,
+    tiles: np.ndarray,
+    tile_gain: np.ndarray,
+    open_tiles: np.ndarray,
+    goals: np.ndarray,
+    goal_gain: np.ndarray,
+    goal_alt: np.ndarray,
+    hop_m: np.ndarray,
+    hop_rate: np.ndarray,
+    n_candidates: int,
+    level_climb_s: float,
+    *,
+    horizon: int,
+    weed: WeedObjective,
 ) -> Plan:
     """``weed_plan`` with the least-latency route (``agent.planning.route``) as the local step:
     a route over the open tiles of the lowest altitude (the ``ROUTE_MAX_TILES`` nearest), started
@@ -385,8 +412,15 @@ def _route_plan(
     if route.shape[0]:
         head = route[:horizon]
         head_m = float(np.sum(np.hypot(*np.diff(np.vstack([position, head]), axis=0).T)))
-        route_rate = float(rate(np.sum(w[order][:horizon]), head_m + level_climb_s * weed.speed_m_s, head.shape[0],
-                                weed.speed_m_s, s.frame_s))
+        route_rate = float(
+            rate(
+                np.sum(w[order][:horizon]),
+                head_m + level_climb_s * weed.speed_m_s,
+                head.shape[0],
+                weed.speed_m_s,
+                s.frame_s,
+            )
+        )
     if best_hop >= 0 and hop_rate[best_hop] > route_rate:
         path_m = np.stack([position, goals[best_hop]])
         alt = None if np.isnan(goal_alt[best_hop]) else float(goal_alt[best_hop])
@@ -397,7 +431,15 @@ def _route_plan(
         utility, g = route_rate, float(w[order][0])
         c = float(np.sum(np.hypot(*np.diff(path_m, axis=0).T)))
     return Plan(
-        waypoint_m=path_m[1].copy(), path_m=path_m, utility=utility, information=0.0, cost_m=c, revisit=0.0,
-        n_candidates=int(route.shape[0]), n_paths=int(route.shape[0] + goals.shape[0]), gain_m2=g, alt_m=alt,
+        waypoint_m=path_m[1].copy(),
+        path_m=path_m,
+        utility=utility,
+        information=0.0,
+        cost_m=c,
+        revisit=0.0,
+        n_candidates=int(route.shape[0]),
+        n_paths=int(route.shape[0] + goals.shape[0]),
+        gain_m2=g,
+        alt_m=alt,
         route_m=route,
     )

@@ -139,10 +139,7 @@ def _order(lanes: list[np.ndarray], start_m: np.ndarray | None) -> np.ndarray:
     best_d = np.inf
     for lane_order in (lanes, lanes[::-1]):
         for flip_first in (False, True):
-            route = [
-                lane[::-1] if (k % 2 == 1) != flip_first else lane
-                for k, lane in enumerate(lane_order)
-            ]
+            route = [lane[::-1] if (k % 2 == 1) != flip_first else lane for k, lane in enumerate(lane_order)]
             points = np.concatenate(route, axis=0)
             if start_m is None:
                 return points

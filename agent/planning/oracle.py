@@ -50,7 +50,9 @@ CELLS_PER_FOOTPRINT = 16
 def _cell_counts(mask: np.ndarray, cell_px: int) -> np.ndarray:
     """``(ceil(rows / cell_px), ceil(cols / cell_px))`` int64: true pixels of ``mask`` per cell."""
     rows, cols = mask.shape
-    table = cv2.integral(np.ascontiguousarray(mask, dtype=np.uint8), sdepth=cv2.CV_64F if rows * cols >= 2**31 else cv2.CV_32S)
+    table = cv2.integral(
+        np.ascontiguousarray(mask, dtype=np.uint8), sdepth=cv2.CV_64F if rows * cols >= 2**31 else cv2.CV_32S
+    )
     re = np.minimum(np.arange(-(-rows // cell_px) + 1) * cell_px, rows)
     ce = np.minimum(np.arange(-(-cols // cell_px) + 1) * cell_px, cols)
     corners = table[np.ix_(re, ce)].astype(np.int64)
@@ -100,7 +102,9 @@ class OracleWaypoints:
         self._weed = np.ascontiguousarray(truth.weed_px, dtype=bool)
         self._field = np.ascontiguousarray(truth.field_px, dtype=bool)
         if self._weed.ndim != 2 or self._weed.shape != self._field.shape:
-            raise ValueError(f"expected weed and field masks of one 2-D shape, got {self._weed.shape} and {self._field.shape}")
+            raise ValueError(
+                f"expected weed and field masks of one 2-D shape, got {self._weed.shape} and {self._field.shape}"
+            )
         rows, cols = self._weed.shape
         self.gsd_m = float(gsd_m)
         self.footprint_side_m = float(footprint_side_m)
@@ -170,14 +174,18 @@ class OracleWaypoints:
         top, bottom = self._ci, self._ci + self._kr
         left, right = self._cj, self._cj + self._kc
         return (
-            table[np.ix_(bottom, right)] - table[np.ix_(top, right)]
-            - table[np.ix_(bottom, left)] + table[np.ix_(top, left)]
+            table[np.ix_(bottom, right)]
+            - table[np.ix_(top, right)]
+            - table[np.ix_(bottom, left)]
+            + table[np.ix_(top, left)]
         )
 
     def scores(self, here_m: tuple[float, float], unseen: np.ndarray) -> np.ndarray:
         """Unseen pixels per travel second of every candidate; −1 where not a candidate."""
         gain = self.window_sums(unseen)
-        seconds = np.hypot(self._cy_m[:, None] - here_m[1], self._cx_m[None, :] - here_m[0]) / self.speed_m_s + self.frame_s
+        seconds = (
+            np.hypot(self._cy_m[:, None] - here_m[1], self._cx_m[None, :] - here_m[0]) / self.speed_m_s + self.frame_s
+        )
         return np.where(self._valid & (gain > 0), gain / seconds, -1.0)
 
     def next_waypoint(self, here_m: tuple[float, float]) -> tuple[float, float] | None:

@@ -12,9 +12,7 @@ import numpy as np
 from agent.planning.graph import CandidateGraph
 
 
-def enumerate_paths(
-    graph: CandidateGraph, start: int, horizon: int, *, max_paths: int = 20000
-) -> np.ndarray:
+def enumerate_paths(graph: CandidateGraph, start: int, horizon: int, *, max_paths: int = 20000) -> np.ndarray:
     """Simple paths of ``horizon`` steps from ``start``, shape ``(P, k + 1)`` of node ids.
 
     Column 0 is ``start``; no node appears twice in a row. ``k == horizon`` unless no simple path

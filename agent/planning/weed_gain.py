@@ -33,14 +33,14 @@ import numpy as np
 
 from agent.mapping.grid import Grid
 
-
 FINE_CELLS_PER_FOOTPRINT = 24  # the weed objective's coverage raster: cells per footprint side
 MAX_FINE_FACTOR = 6  # ... at most this many per planner cell and axis
 
 
 def fine_factor(grid: Grid, footprint_side_m: float) -> int:
     """Raster cells per planner cell and axis of the weed objective's coverage raster: cells of
-    about a 24th of the footprint side, at most 8 per planner cell."""
+    about a 24th of the footprint side, at most 6 per planner cell (a 4 ha field's raster is then
+    768 x 768 cells, not 1024 x 1024)."""
     return int(np.clip(np.ceil(grid.cell_m / (footprint_side_m / FINE_CELLS_PER_FOOTPRINT)), 1, MAX_FINE_FACTOR))
 
 
@@ -75,7 +75,7 @@ class GainMap:
     @classmethod
     def build(
         cls, grid: Grid, mean: np.ndarray, var: np.ndarray, unseen: np.ndarray, settings: WeedGainSettings
-    ) -> "GainMap":
+    ) -> GainMap:
         """``mean``, ``var`` (posterior of f) and ``unseen`` (field cells no frame has covered)
         are ``grid.shape`` arrays."""
         for name, a in (("mean", mean), ("var", var), ("unseen", unseen)):
@@ -89,9 +89,15 @@ class GainMap:
 
     @classmethod
     def from_blocks(
-        cls, grid: Grid, factor: int, mean: np.ndarray, var: np.ndarray, ground: np.ndarray, seen: np.ndarray,
+        cls,
+        grid: Grid,
+        factor: int,
+        mean: np.ndarray,
+        var: np.ndarray,
+        ground: np.ndarray,
+        seen: np.ndarray,
         settings: WeedGainSettings,
-    ) -> "GainMap":
+    ) -> GainMap:
         """The same table as ``build`` on the fine ``grid``, from a posterior given on a grid
         ``factor`` times coarser: ``mean`` and ``var`` are ``(ny/factor, nx/factor)``, ``seen``
         is the fine raster's, ``ground`` (the cells to be seen) either. The density is formed on
@@ -162,7 +168,9 @@ class GainMap:
         return np.maximum(total, 0.0)
 
 
-def rate(gain: np.ndarray, length_m: np.ndarray, n_frames: int | np.ndarray, speed_m_s: float, frame_s: float) -> np.ndarray:
+def rate(
+    gain: np.ndarray | float, length_m: np.ndarray | float, n_frames: int | np.ndarray, speed_m_s: float, frame_s: float
+) -> np.ndarray:
     """Gain per second: ``gain / (length / speed + frames · frame_s)``."""
     return np.asarray(gain) / (np.asarray(length_m) / speed_m_s + np.asarray(n_frames) * frame_s)
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
-from collections.abc import Awaitable, Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,8 +25,13 @@ SPEEDUP = 20.0
 # Short waits for a simulator that is ready at once; tight arrival so that frames are taken
 # where the in-process vehicle would take them.
 FAST = MavlinkOptions(
-    arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=60.0,
-    arrival_tolerance_m=0.05, alt_tolerance_m=0.001, telemetry_hz=20.0,
+    arm_retry_s=0.1,
+    connect_timeout_s=5.0,
+    ready_timeout_s=10.0,
+    flight_timeout_s=60.0,
+    arrival_tolerance_m=0.05,
+    alt_tolerance_m=0.001,
+    telemetry_hz=20.0,
 )
 SMALL: dict[str, Any] = {
     "name": "mavlink",
@@ -69,21 +74,31 @@ class Flown:
         return [r for r in self.records if r["kind"] == "event" and r["event"] == kind]
 
 
-Hook = Callable[[MavlinkVehicleServer, AutopilotFlight, list[StepMetrics], list[MissionEvent]], Awaitable[None]]
+Hook = Callable[
+    [MavlinkVehicleServer, AutopilotFlight, list[StepMetrics], list[MissionEvent]], Coroutine[Any, Any, None]
+]
 
 
 async def fly_over_mavlink(
-    data: dict[str, Any], tmp_path: Path, *, backend: str = "pymavlink", options: MavlinkOptions = FAST,
-    during: Hook | None = None, setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None = None,
-    extra_listen: tuple[str, ...] = (), during_settle_s: float = 0.0, **sim: Any,
+    data: dict[str, Any],
+    tmp_path: Path,
+    *,
+    backend: str = "pymavlink",
+    options: MavlinkOptions = FAST,
+    during: Hook | None = None,
+    setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None = None,
+    extra_listen: tuple[str, ...] = (),
+    during_settle_s: float = 0.0,
+    **sim: Any,
 ) -> Flown:
     """Fly ``data`` (a mission mapping) over MAVLink; ``setup`` sees the simulator and the flight
     before the mission starts, ``during`` runs beside it and, once the mission has ended, is given
     ``during_settle_s`` to return by itself (a peer still taking in the last messages) before it
     is cancelled."""
     port = free_udp_port()
-    mission = parse_mission({**data, "autopilot": {"connect": f"udpin:127.0.0.1:{port}", "backend": backend},
-                             "output_dir": str(tmp_path)})
+    mission = parse_mission(
+        {**data, "autopilot": {"connect": f"udpin:127.0.0.1:{port}", "backend": backend}, "output_dir": str(tmp_path)}
+    )
     world = build_world(mission)
     sim.setdefault("prearm_s", 0.0)
     sim.setdefault("gps_lock_s", 0.0)
@@ -98,10 +113,18 @@ async def fly_over_mavlink(
             setup(server, flight)
         journal = Journal.create(tmp_path, name=mission.name)
         try:
-            flying = asyncio.create_task(fly_mission(
-                mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth,
-                journal=journal, on_step=steps.append, on_event=events.append,
-            ))
+            flying = asyncio.create_task(
+                fly_mission(
+                    mission,
+                    autopilot=flight.autopilot,
+                    camera=flight.camera,
+                    area=world.area,
+                    truth=world.truth,
+                    journal=journal,
+                    on_step=steps.append,
+                    on_event=events.append,
+                )
+            )
             hook = asyncio.create_task(during(server, flight, steps, events)) if during is not None else None
             try:
                 result = await flying

@@ -28,9 +28,15 @@ def fly(data: dict):
     mission = parse_mission(data)
     world = build_world(mission)
     flight = simulated_flight(mission, world)
-    result = asyncio.run(fly_mission(
-        mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth,
-    ))
+    result = asyncio.run(
+        fly_mission(
+            mission,
+            autopilot=flight.autopilot,
+            camera=flight.camera,
+            area=world.area,
+            truth=world.truth,
+        )
+    )
     return mission, world, result
 
 
@@ -40,7 +46,9 @@ def t80(result) -> float | None:
 
 @pytest.fixture(scope="module", params=[1, 2, 3])
 def runs(request):
-    return {kind: fly({**field(request.param), "planner": {"kind": kind}}) for kind in ("lawnmower", "oracle", "random")}
+    return {
+        kind: fly({**field(request.param), "planner": {"kind": kind}}) for kind in ("lawnmower", "oracle", "random")
+    }
 
 
 def test_the_oracle_reaches_80_percent_of_the_weed_before_the_lawnmower(runs):
@@ -82,8 +90,12 @@ def test_random_waypoints_follow_the_mission_seed():
 
 
 def test_the_oracle_ends_when_nothing_is_left_unseen():
-    data = {"budget_s": 300.0, "planner": {"kind": "oracle"}, "gp": {"grid_cells": 32},
-            "field": {"synthetic": {"seed": 1, "size_m": [12.0, 10.0], "n_patches": 2, "patch_radius_m": 2.0}}}
+    data = {
+        "budget_s": 300.0,
+        "planner": {"kind": "oracle"},
+        "gp": {"grid_cells": 32},
+        "field": {"synthetic": {"seed": 1, "size_m": [12.0, 10.0], "n_patches": 2, "patch_radius_m": 2.0}},
+    }
     _, _, result = fly(data)
     assert result.stop_reason == "oracle complete"
     assert result.steps[-1].weed_coverage_pct == 100.0 and result.steps[-1].map_coverage_pct == 100.0
@@ -110,8 +122,10 @@ def test_the_oracle_is_refused_over_mavlink_before_anything_connects(tmp_path, c
     assert main(["validate", str(path)]) == 0
     assert "planner oracle" in capsys.readouterr().err
     runs = tmp_path / "runs"
-    for argv in (["validate", str(path), "--connect", "udpin:127.0.0.1:14550"],
-                 ["run", str(path), "--connect", "udpin:127.0.0.1:14550", "--output-dir", str(runs), "--quiet"]):
+    for argv in (
+        ["validate", str(path), "--connect", "udpin:127.0.0.1:14550"],
+        ["run", str(path), "--connect", "udpin:127.0.0.1:14550", "--output-dir", str(runs), "--quiet"],
+    ):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert "planner.kind" in err and "oracle" in err and "MAVLink" in err and "Traceback" not in err, err
@@ -120,5 +134,14 @@ def test_the_oracle_is_refused_over_mavlink_before_anything_connects(tmp_path, c
     assert "planner.kind" in capsys.readouterr().err
     assert not runs.exists()  # no run directory: it never got as far as flying
     # The other baselines may fly a MAVLink autopilot.
-    assert main(["validate", str(write(tmp_path, {**oracle, "planner": {"kind": "random"}})),
-                 "--connect", "udpin:127.0.0.1:14550"]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(write(tmp_path, {**oracle, "planner": {"kind": "random"}})),
+                "--connect",
+                "udpin:127.0.0.1:14550",
+            ]
+        )
+        == 0
+    )

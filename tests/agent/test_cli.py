@@ -23,7 +23,15 @@ def test_run_writes_the_run_directory(tmp_path, capsys):
     mission = write(tmp_path, SMALL)
     assert main(["run", str(mission), "--output-dir", str(tmp_path / "runs"), "--quiet"]) == 0
     (run,) = (tmp_path / "runs").iterdir()
-    for name in ("mission.yaml", "log.jsonl", "summary.json", "metrics.png", "trajectory.png", "posterior.png", "maps.npz"):
+    for name in (
+        "mission.yaml",
+        "log.jsonl",
+        "summary.json",
+        "metrics.png",
+        "trajectory.png",
+        "posterior.png",
+        "maps.npz",
+    ):
         assert (run / name).is_file(), name
     summary = json.loads((run / "summary.json").read_text())
     assert summary["steps"] == len((run / "log.jsonl").read_text().splitlines())

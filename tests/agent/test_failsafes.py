@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from mavlink_harness import SMALL, SPEEDUP, fly_over_mavlink, free_udp_port, set
 
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError
+from agent.autopilot.mavlink import MavlinkAutopilot
 from agent.cli import main
 from agent.config import ConfigError, parse_mission
 from agent.failsafe import exclude_around, field_outline_m, mission_fence
@@ -81,8 +83,12 @@ def test_link_lost_for_good_ends_the_mission_without_commanding(tmp_path) -> Non
 
 @pytest.mark.parametrize(
     ("backend", "flight"),
-    [("pymavlink", {}), ("pymavlink", {"accounting": "overlapped"}), ("pymavlink", {"planner": {"kind": "lawnmower"}}),
-     ("mavsdk", {})],
+    [
+        ("pymavlink", {}),
+        ("pymavlink", {"accounting": "overlapped"}),
+        ("pymavlink", {"planner": {"kind": "lawnmower"}}),
+        ("mavsdk", {}),
+    ],
     ids=["serial", "overlapped", "lawnmower", "mavsdk"],
 )
 def test_pilot_takes_over_and_hands_back(tmp_path, backend, flight) -> None:
@@ -99,7 +105,9 @@ def test_pilot_takes_over_and_hands_back(tmp_path, backend, flight) -> None:
         seen["steps"] = len(steps)
         server.sim.pilot_mode("GUIDED")
 
-    flown = asyncio.run(fly_over_mavlink({**SMALL, "budget_s": 90.0, **flight}, tmp_path, backend=backend, during=during))
+    flown = asyncio.run(
+        fly_over_mavlink({**SMALL, "budget_s": 90.0, **flight}, tmp_path, backend=backend, during=during)
+    )
     sent = setpoints if backend == "pymavlink" else repositions
     assert seen["before_guided"] == seen["at_override"]  # not one waypoint while the pilot had it
     assert sent(flown.server) > seen["before_guided"]  # and on it went once GUIDED was back
@@ -138,7 +146,7 @@ def test_arming_refused_for_10_s_then_armed(tmp_path) -> None:
 
 
 def test_takeoff_refused_is_a_clear_error_and_nothing_flies(tmp_path) -> None:
-    seen = {}
+    seen: dict[str, Any] = {}
 
     def setup(server, flight) -> None:
         server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
@@ -161,10 +169,21 @@ def test_takeoff_refused_through_the_cli(tmp_path, capsys) -> None:
     mission.write_text(yaml.safe_dump({**SMALL, "budget_s": 30.0}))
 
     async def run() -> int:
-        async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=SPEEDUP, prearm_s=0.0, gps_lock_s=0.0) as server:
+        async with MavlinkVehicleServer(
+            f"udpout:127.0.0.1:{port}", speedup=SPEEDUP, prearm_s=0.0, gps_lock_s=0.0
+        ) as server:
             server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
             return await asyncio.to_thread(
-                main, ["run", str(mission), "--connect", f"udpin:127.0.0.1:{port}", "--output-dir", str(tmp_path / "runs"), "--quiet"]
+                main,
+                [
+                    "run",
+                    str(mission),
+                    "--connect",
+                    f"udpin:127.0.0.1:{port}",
+                    "--output-dir",
+                    str(tmp_path / "runs"),
+                    "--quiet",
+                ],
             )
 
     assert asyncio.run(run()) == 3
@@ -182,10 +201,12 @@ def test_garbage_and_truncated_bytes_on_the_link(tmp_path) -> None:
             await asyncio.sleep(0.02)
 
     flown = asyncio.run(fly_over_mavlink({**SMALL, "budget_s": 60.0}, tmp_path, during=during))
-    c = flown.flight.autopilot.link.codec.counters
+    autopilot = flown.flight.autopilot
+    assert isinstance(autopilot, MavlinkAutopilot) and autopilot.link is not None
+    c = autopilot.link.codec.counters
     assert c.bad_data >= 100 and c.truncated >= 100
     assert flown.result.stop_reason in ("budget", "return reserve", "map complete") and not flown.events
-    assert flown.result.steps[-1].weed_coverage_pct > 0
+    assert (flown.result.steps[-1].weed_coverage_pct or 0.0) > 0
     assert_nothing_lost(flown)
     assert landed_at_start(flown)
 
@@ -193,13 +214,17 @@ def test_garbage_and_truncated_bytes_on_the_link(tmp_path) -> None:
 def test_waypoints_outside_the_geofence_are_never_sent(tmp_path) -> None:
     # The fence keeps the western 16 m of the 30 m field; the planner wants the east too.
     polygon = [[0.0, 0.0], [16.0, 0.0], [16.0, 30.0], [0.0, 30.0]]
-    data = {**SMALL, "budget_s": 90.0, "vehicle": {"start_m": [8.0, 15.0]},
-            "failsafe": {"fence_polygon_m": polygon, "geofence_margin_m": 0.5}}
+    data = {
+        **SMALL,
+        "budget_s": 90.0,
+        "vehicle": {"start_m": [8.0, 15.0]},
+        "failsafe": {"fence_polygon_m": polygon, "geofence_margin_m": 0.5},
+    }
     flown = asyncio.run(fly_over_mavlink(data, tmp_path))
-    fence = Geofence(tuple(map(tuple, polygon)), margin_m=0.5)
+    fence = Geofence(tuple((x, y) for x, y in polygon), margin_m=0.5)
     blocked = flown.journal_events("waypoint blocked")
     assert blocked, "the planner never proposed a waypoint outside the fence"
-    assert all(not fence.contains(*r["waypoint_m"], 7.0) for r in blocked)
+    assert all(not fence.contains(r["waypoint_m"][0], r["waypoint_m"][1], 7.0) for r in blocked)
     # What reached the vehicle: every target inside the fence (simulator east/north of home = start).
     sent = np.asarray(flown.server.sim.setpoints)
     assert len(sent) > 10
@@ -233,7 +258,10 @@ def test_failsafe_and_autopilot_sections_are_validated() -> None:
         ({"failsafe": {"battery_reserve_pct": 100}}, "failsafe.battery_reserve_pct"),
         ({"autopilot": {"placement": "origin"}}, "needs 'origin"),
         ({"autopilot": {"origin": {"lat_deg": 47.0, "lon_deg": 8.0}}}, "placement is 'at_home'"),
-        ({"autopilot": {"placement": "origin", "origin": {"lat_deg": 95.0, "lon_deg": 8.0}}}, "autopilot.origin.lat_deg"),
+        (
+            {"autopilot": {"placement": "origin", "origin": {"lat_deg": 95.0, "lon_deg": 8.0}}},
+            "autopilot.origin.lat_deg",
+        ),
         ({"autopilot": {"backend": "dronekit"}}, "autopilot.backend"),
         ({"autopilot": {"sysid": 3}}, "unknown key 'sysid' in 'autopilot'"),
     ]

@@ -11,9 +11,9 @@ from agent.geo import (
     WGS84_A_M,
     WGS84_B_M,
     WGS84_F,
-    GeoFrame,
     Geofence,
     GeofenceError,
+    GeoFrame,
     ecef_to_geodetic,
     geodetic_to_ecef,
 )
@@ -28,7 +28,9 @@ def vincenty_inverse_m(lat1: float, lon1: float, lat2: float, lon2: float) -> fl
     lam = big_l
     for _ in range(200):
         sin_lam, cos_lam = math.sin(lam), math.cos(lam)
-        sin_sigma = math.hypot(math.cos(u2) * sin_lam, math.cos(u1) * math.sin(u2) - math.sin(u1) * math.cos(u2) * cos_lam)
+        sin_sigma = math.hypot(
+            math.cos(u2) * sin_lam, math.cos(u1) * math.sin(u2) - math.sin(u1) * math.cos(u2) * cos_lam
+        )
         if sin_sigma == 0:
             return 0.0
         cos_sigma = math.sin(u1) * math.sin(u2) + math.cos(u1) * math.cos(u2) * cos_lam
@@ -38,13 +40,27 @@ def vincenty_inverse_m(lat1: float, lon1: float, lat2: float, lon2: float) -> fl
         cos_2sm = cos_sigma - 2 * math.sin(u1) * math.sin(u2) / cos2_alpha if cos2_alpha else 0.0
         c = f / 16 * cos2_alpha * (4 + f * (4 - 3 * cos2_alpha))
         lam_prev = lam
-        lam = big_l + (1 - c) * f * sin_alpha * (sigma + c * sin_sigma * (cos_2sm + c * cos_sigma * (-1 + 2 * cos_2sm**2)))
+        lam = big_l + (1 - c) * f * sin_alpha * (
+            sigma + c * sin_sigma * (cos_2sm + c * cos_sigma * (-1 + 2 * cos_2sm**2))
+        )
         if abs(lam - lam_prev) < 1e-13:
             break
     u_sq = cos2_alpha * (a**2 - b**2) / b**2
     big_a = 1 + u_sq / 16384 * (4096 + u_sq * (-768 + u_sq * (320 - 175 * u_sq)))
     big_b = u_sq / 1024 * (256 + u_sq * (-128 + u_sq * (74 - 47 * u_sq)))
-    d_sigma = big_b * sin_sigma * (cos_2sm + big_b / 4 * (cos_sigma * (-1 + 2 * cos_2sm**2) - big_b / 6 * cos_2sm * (-3 + 4 * sin_sigma**2) * (-3 + 4 * cos_2sm**2)))
+    d_sigma = (
+        big_b
+        * sin_sigma
+        * (
+            cos_2sm
+            + big_b
+            / 4
+            * (
+                cos_sigma * (-1 + 2 * cos_2sm**2)
+                - big_b / 6 * cos_2sm * (-3 + 4 * sin_sigma**2) * (-3 + 4 * cos_2sm**2)
+            )
+        )
+    )
     return b * big_a * (sigma - d_sigma)
 
 
@@ -142,7 +158,9 @@ def test_bad_frames_are_refused() -> None:
 
 def test_geofence_polygon_and_margin() -> None:
     # An L-shaped field: the notch at (15, 15) is outside.
-    fence = Geofence(((0, 0), (20, 0), (20, 10), (10, 10), (10, 20), (0, 20)), margin_m=2.0, min_alt_m=3.0, max_alt_m=10.0)
+    fence = Geofence(
+        ((0, 0), (20, 0), (20, 10), (10, 10), (10, 20), (0, 20)), margin_m=2.0, min_alt_m=3.0, max_alt_m=10.0
+    )
     assert fence.contains(5.0, 5.0, 7.0)
     assert fence.contains(5.0, 19.9, 7.0)
     assert fence.distance_outside_m(15.0, 15.0) == pytest.approx(5.0)

@@ -24,10 +24,16 @@ def fly(data: dict, tmp_path=None):
     world = build_world(mission)
     flight = simulated_flight(mission, world)
     journal = Journal.create(tmp_path, name="e2e") if tmp_path is not None else None
-    result = asyncio.run(fly_mission(
-        mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
-        truth=world.truth, journal=journal,
-    ))
+    result = asyncio.run(
+        fly_mission(
+            mission,
+            autopilot=flight.autopilot,
+            camera=flight.camera,
+            area=world.area,
+            truth=world.truth,
+            journal=journal,
+        )
+    )
     if journal is not None:
         journal.close()
     return mission, world, flight, result, journal
@@ -107,12 +113,19 @@ def test_background_refits_are_adopted_and_charged_in_serial_accounting():
     per_frame = parse_mission(data).cells_per_side ** 2  # 2 x 2 samples a frame with the weed objective
     assert per_frame == 4
     assert result.state.gp.n == result.steps[-1].n_observations == per_frame * len(result.steps)
-    assert refits and sum(s.charged_compute_s for s in result.steps) >= sum(
-        s.gp_s + s.representation_s + s.planning_s for s in result.steps) * 0.99
+    assert (
+        refits
+        and sum(s.charged_compute_s for s in result.steps)
+        >= sum(s.gp_s + s.representation_s + s.planning_s for s in result.steps) * 0.99
+    )
 
 
 def test_nuts_refits_fly_a_mission():
-    data = {**SMALL, "budget_s": 60.0, "gp": {**SMALL["gp"], "hyper": {"method": "nuts", "nuts": {"num_warmup": 30, "num_samples": 20}}}}
+    data = {
+        **SMALL,
+        "budget_s": 60.0,
+        "gp": {**SMALL["gp"], "hyper": {"method": "nuts", "nuts": {"num_warmup": 30, "num_samples": 20}}},
+    }
     _, _, _, result, _ = fly(data)
     h = result.state.gp.hyper
     assert result.state.frames_at_refit >= 10
@@ -127,15 +140,20 @@ def test_a_mission_ends_once_the_map_is_certain_enough():
     from agent.loop import MAP_CERTAIN, fly_mission
     from sim.world import build_world, simulated_flight
 
-    data = {"budget_s": 600.0, "field": {"synthetic": {"seed": 2, "size_m": [30.0, 20.0], "n_patches": 3}},
-            "gp": {"grid_cells": 32}, "planner": {"objective": "paper"}}
+    data = {
+        "budget_s": 600.0,
+        "field": {"synthetic": {"seed": 2, "size_m": [30.0, 20.0], "n_patches": 3}},
+        "gp": {"grid_cells": 32},
+        "planner": {"objective": "paper"},
+    }
     runs = {}
     for threshold in (None, 0.01):
         mission = parse_mission({**data, "stop_when": {"mean_variance_below": threshold}})
         world = build_world(mission)
         flight = simulated_flight(mission, world)
-        runs[threshold] = asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera,
-                                                  area=world.area, truth=world.truth))
+        runs[threshold] = asyncio.run(
+            fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
+        )
     certain = runs[0.01]
     assert certain.stop_reason == MAP_CERTAIN
     assert certain.steps[-1].mean_variance <= 0.01 < certain.steps[-2].mean_variance

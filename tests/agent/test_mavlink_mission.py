@@ -52,7 +52,9 @@ def in_process():
     mission = parse_mission(SMALL)
     world = build_world(mission)
     flight = simulated_flight(mission, world)
-    return asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth))
+    return asyncio.run(
+        fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
+    )
 
 
 def check_against_reference(flown, reference) -> None:
@@ -64,11 +66,13 @@ def check_against_reference(flown, reference) -> None:
     assert abs(result.steps[n - 1].weed_coverage_pct - same_frames.weed_coverage_pct) <= TOLERANCE_PCT
     assert abs(result.steps[n - 1].map_coverage_pct - same_frames.map_coverage_pct) <= TOLERANCE_PCT
     assert len(result.steps) >= 0.5 * len(ref.steps)  # the vehicle-clock cost of compute stays moderate
-    print(f"\nweed coverage over MAVLink {result.steps[-1].weed_coverage_pct:.1f} % after {len(result.steps)} frames; "
-          f"in-process {same_frames.weed_coverage_pct:.1f} % after as many, {ref.steps[-1].weed_coverage_pct:.1f} % "
-          f"after all its {len(ref.steps)}")
+    print(
+        f"\nweed coverage over MAVLink {result.steps[-1].weed_coverage_pct:.1f} % after {len(result.steps)} frames; "
+        f"in-process {same_frames.weed_coverage_pct:.1f} % after as many, {ref.steps[-1].weed_coverage_pct:.1f} % "
+        f"after all its {len(ref.steps)}"
+    )
     # Every frame is in the journal; coverage only grows; the path stays in the field.
-    per_frame = flown.mission.cells_per_side ** 2
+    per_frame = flown.mission.cells_per_side**2
     assert flown.observations == per_frame * flown.flight.camera.frames_captured == result.state.gp.n
     w = [s.weed_coverage_pct for s in result.steps]
     assert all(b >= a for a, b in zip(w, w[1:]))
@@ -93,6 +97,7 @@ def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_
 
     async def ground_station(server, flight, steps, events) -> None:
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+
         def touched_down() -> bool:  # heard the vehicle fly, then at ground level once it disarmed
             alts = [p[3] for p in heard["positions"]]
             return bool(alts) and max(alts) > 0 and alts[-1] == 0 and not server.sim.armed
@@ -109,8 +114,11 @@ def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_
         finally:
             gcs.close()
 
-    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, during=ground_station, extra_listen=(f"udpin:127.0.0.1:{gcs_port}",),
-                                          during_settle_s=10.0))
+    flown = asyncio.run(
+        fly_over_mavlink(
+            SMALL, tmp_path, during=ground_station, extra_listen=(f"udpin:127.0.0.1:{gcs_port}",), during_settle_s=10.0
+        )
+    )
     check_against_reference(flown, in_process)
     # The ground station saw the vehicle throughout: 1 Hz heartbeats of vehicle time (20 Hz wall)
     # with no gap over half a wall second, GUIDED (4) and RTL (6), and its positions to touchdown.
@@ -144,12 +152,37 @@ def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
     start = build_world(parse_mission(data)).area.start_m
     home_lat, home_lon = GeoFrame(47.3977, 8.5456, 488.0, 30.0).field_to_wgs84(*start)
     sim = subprocess.Popen(
-        [sys.executable, "-m", "agent.cli", "sim", "--listen", f"udpout:127.0.0.1:{port}", "--speedup", "20", "--field", str(mission)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)},
+        [
+            sys.executable,
+            "-m",
+            "agent.cli",
+            "sim",
+            "--listen",
+            f"udpout:127.0.0.1:{port}",
+            "--speedup",
+            "20",
+            "--field",
+            str(mission),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # Ctrl-C reaches it, even under `cmd &`
     )
     try:
-        code = main(["run", str(mission), "--connect", f"udpin:127.0.0.1:{port}", "--output-dir", str(tmp_path / "runs"), "--quiet"])
+        code = main(
+            [
+                "run",
+                str(mission),
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--output-dir",
+                str(tmp_path / "runs"),
+                "--quiet",
+            ]
+        )
     finally:
         sim.send_signal(signal.SIGINT)
         out, err = sim.communicate(timeout=20)
@@ -165,9 +198,15 @@ def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
     assert (xy >= -0.5).all() and (xy <= 30.5).all()  # flew over the field, in the field frame
     cli_err = capsys.readouterr().err
     assert "flying over MAVLink (pymavlink)" in cli_err and "landed and disarmed" in cli_err
-    wire_lat, wire_lon = round(float(home_lat) * 1e7) / 1e7, round(float(home_lon) * 1e7) / 1e7  # HOME_POSITION is in degE7
+    wire_lat, wire_lon = (
+        round(float(home_lat) * 1e7) / 1e7,
+        round(float(home_lon) * 1e7) / 1e7,
+    )  # HOME_POSITION is in degE7
     assert f"home {wire_lat:.7f}, {wire_lon:.7f}" in cli_err  # the agent heard the home the simulator booted at
-    assert sim.returncode == 0 and "simulator stopped" in err and "at x20" in err and "the start point of" in err, (out, err)
+    assert sim.returncode == 0 and "simulator stopped" in err and "at x20" in err and "the start point of" in err, (
+        out,
+        err,
+    )
 
 
 def test_sim_refuses_a_bad_endpoint_or_home(capsys) -> None:
@@ -183,14 +222,18 @@ def test_waypoint_altitudes_are_sent_and_fenced_over_mavlink(tmp_path) -> None:
     (the simulator flies there, the camera's frames are taken from there); an altitude above the
     geofence's ceiling is refused by the mission file, before anything flies. Here the vehicle
     takes off to 14 m and, with survey frames worth nothing, the planner sends it down to 7 m."""
-    data = {**SMALL, "budget_s": 60.0, "vehicle": {"alt_m": 14.0, "altitudes_m": [7.0, 14.0]},
-            "planner": {"weed": {"survey_weight": 0.0}}}
+    data = {
+        **SMALL,
+        "budget_s": 60.0,
+        "vehicle": {"alt_m": 14.0, "altitudes_m": [7.0, 14.0]},
+        "planner": {"weed": {"survey_weight": 0.0}},
+    }
     flown = asyncio.run(fly_over_mavlink(data, tmp_path))
     assert {round(p[2], 3) for p in flown.server.sim.setpoints} == {7.0}
     frame_alts = [round(s.alt_m, 1) for s in flown.result.steps if s.alt_m is not None]
     assert frame_alts[0] == 14.0 and set(frame_alts[1:]) == {7.0}  # telemetry put the camera there
     weed = [s.weed_coverage_pct for s in flown.result.steps]
-    assert weed[0] == 0.0 < weed[-1]  # the 14 m frame found no weed, the 7 m frames did
+    assert weed[0] == 0.0 < (weed[-1] or 0.0)  # the 14 m frame found no weed, the 7 m frames did
     assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
     with pytest.raises(Exception, match=r"vehicle.altitudes_m: 14.0 m is outside failsafe altitude limits"):
         parse_mission({**data, "failsafe": {"max_alt_m": 10.0}})

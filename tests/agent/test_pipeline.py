@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -18,26 +19,38 @@ FIELD = {"synthetic": {"seed": 2, "size_m": [24.0, 24.0], "n_patches": 3, "patch
 NUTS = {"num_warmup": 20, "num_samples": 15, "max_tree_depth": 4}
 
 
+def _fixed_pose(x_m: float, y_m: float) -> Callable[[], tuple[float, float, float, float]]:
+    return lambda: (x_m, y_m, 7.0, 0.0)
+
+
 def state_with_frames(mission, n_frames: int) -> MapState:
     """A map state with ``n_frames`` frames of the simulated camera at random points of the field."""
     world = build_world(mission)
     state = MapState.initial(world.area, mission)
     rng = np.random.default_rng(0)
     for x, y in rng.uniform(4.0, 20.0, size=(n_frames, 2)):
-        camera = SimulatedCamera(world.field, lambda x=x, y=y: (float(x), float(y), 7.0, 0.0))
+        camera = SimulatedCamera(world.field, _fixed_pose(float(x), float(y)))
         frame = asyncio.run(camera.capture())
         state, _, _ = update(state, frame, cells_per_side=mission.cells_per_side)
     return state
 
 
 def test_nuts_max_points_fits_an_even_subsample() -> None:
-    mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32, "hyper": {
-        "method": "nuts", "nuts": {**NUTS, "max_points": 12}}}})
+    mission = parse_mission(
+        {"field": FIELD, "gp": {"grid_cells": 32, "hyper": {"method": "nuts", "nuts": {**NUTS, "max_points": 12}}}}
+    )
     state = state_with_frames(mission, 30)
     hyper, warm = fit_hyperparameters(state, mission)
     idx = subsample_indices(state.gp.n, 12)
-    alone = fit_nuts(np.asarray(state.gp.X_unit)[idx], np.asarray(state.gp.y)[idx], seed=mission.seed + state.frames,
-                     num_warmup=20, num_samples=15, max_tree_depth=4, warm_warmup=mission.gp.hyper.nuts.warm_warmup)
+    alone = fit_nuts(
+        np.asarray(state.gp.X_unit)[idx],
+        np.asarray(state.gp.y)[idx],
+        seed=mission.seed + state.frames,
+        num_warmup=20,
+        num_samples=15,
+        max_tree_depth=4,
+        warm_warmup=mission.gp.hyper.nuts.warm_warmup,
+    )
     assert len(idx) == 12 and warm is not None
     assert hyper == alone.hyper  # the same chain on the same 12 points
 

@@ -23,9 +23,15 @@ def test_mission_with_each_representation(kind):
     mission = parse_mission({**SHORT, "representation": {**SHORT["representation"], "kind": kind}})
     world = build_world(mission)
     flight = simulated_flight(mission, world)
-    result = asyncio.run(fly_mission(
-        mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth,
-    ))
+    result = asyncio.run(
+        fly_mission(
+            mission,
+            autopilot=flight.autopilot,
+            camera=flight.camera,
+            area=world.area,
+            truth=world.truth,
+        )
+    )
     steps = result.steps
     assert len(steps) > SHORT["representation"]["fallback_samples"] + 2
     assert result.budget_used_s <= mission.budget_s + 2.0

@@ -24,7 +24,9 @@ def test_recommend_prints_features_and_a_representation(tmp_path, capsys):
 
 def test_represent_writes_the_table(tmp_path, capsys):
     out_dir = tmp_path / "out"
-    code = main(["represent", str(label_image(tmp_path / "f.png")), "--gsd-m", "0.02", "--trials", "1", "--out", str(out_dir)])
+    code = main(
+        ["represent", str(label_image(tmp_path / "f.png")), "--gsd-m", "0.02", "--trials", "1", "--out", str(out_dir)]
+    )
     assert code == 0
     for name in ("fidelity.csv", "fidelity.md", "fidelity.png"):
         assert (out_dir / name).is_file()

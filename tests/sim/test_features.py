@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -74,8 +76,9 @@ def _textbook_dbscan(pts: np.ndarray, eps: float, min_samples: int) -> np.ndarra
 
 def test_dbscan_matches_the_textbook_algorithm_on_core_points_and_noise() -> None:
     rng = np.random.default_rng(0)
-    pts = np.concatenate([rng.normal(c, 0.3, size=(60, 2)) for c in ((0, 0), (3, 0), (0, 4))]
-                         + [rng.uniform(-2, 6, size=(40, 2))])
+    pts = np.concatenate(
+        [rng.normal(c, 0.3, size=(60, 2)) for c in ((0, 0), (3, 0), (0, 4))] + [rng.uniform(-2, 6, size=(40, 2))]
+    )
     eps, m = 0.4, 5
     got = dbscan_labels(pts, eps, m)
     ref = _textbook_dbscan(pts, eps, m)
@@ -85,10 +88,18 @@ def test_dbscan_matches_the_textbook_algorithm_on_core_points_and_noise() -> Non
     assert pairs.shape[0] == np.unique(ref[core]).size == np.unique(got[core]).size >= 3
 
 
-def _features(**kw: float) -> FieldFeatures:
-    base = dict(weed_coverage_pct=3.0, n_patches=100, largest_patch_pct=10.0, mean_patch_px=500.0,
-                std_patch_px=1000.0, dbscan_n_clusters=10, dbscan_mean_cluster_px=5000.0,
-                field_area_m2=10000.0, gsd_m=0.01)
+def _features(**kw: Any) -> FieldFeatures:
+    base: dict[str, Any] = dict(
+        weed_coverage_pct=3.0,
+        n_patches=100,
+        largest_patch_pct=10.0,
+        mean_patch_px=500.0,
+        std_patch_px=1000.0,
+        dbscan_n_clusters=10,
+        dbscan_mean_cluster_px=5000.0,
+        field_area_m2=10000.0,
+        gsd_m=0.01,
+    )
     base.update(kw)
     return FieldFeatures(**base)
 

@@ -90,7 +90,12 @@ def test_evaluation_image_scales_over_the_field_and_blacks_out_the_rest() -> Non
 def test_settings_name_the_protocol_and_keep_the_earlier_one() -> None:
     paper = FidelitySettings()
     assert (paper.grid_cells, paper.crop_px, paper.phash_size, paper.field_only, paper.ssim_data_range) == (
-        256, 150, 64, True, 255.0)
+        256,
+        150,
+        64,
+        True,
+        255.0,
+    )
     old = FidelitySettings.unmasked(grid_cells=64)
     assert (old.field_only, old.ssim_data_range, old.grid_cells) == (False, 1.0, 64)
     assert "field only" in paper.describe() and "no mask" in old.describe()
@@ -113,8 +118,9 @@ def test_grid_map_follows_the_weed(tmp_path: Path) -> None:
 
 def test_a_trial_represents_the_field_only_image() -> None:
     field = _strip_field()
-    settings = FidelitySettings(grid_cells=64, n_samples=80, crop_px=100, phash_size=16,
-                                representations=("quadtree", "hexagon"))
+    settings = FidelitySettings(
+        grid_cells=64, n_samples=80, crop_px=100, phash_size=16, representations=("quadtree", "hexagon")
+    )
     trial = run_trial(field, settings, seed=1)
     mask = field.mask_on_grid(trial.grid)
     assert 0.2 < mask.mean() < 0.8
@@ -124,8 +130,13 @@ def test_a_trial_represents_the_field_only_image() -> None:
     for name, render in trial.renders.items():
         expect = image_metrics(trial.image, render, 16, 255.0)
         assert all(rows[name][k] == pytest.approx(v) for k, v in expect.items())
-    unmasked = run_trial(field, FidelitySettings.unmasked(**{k: getattr(settings, k) for k in (
-        "grid_cells", "n_samples", "crop_px", "phash_size", "representations")}), seed=1)
+    unmasked = run_trial(
+        field,
+        FidelitySettings.unmasked(
+            **{k: getattr(settings, k) for k in ("grid_cells", "n_samples", "crop_px", "phash_size", "representations")}
+        ),
+        seed=1,
+    )
     np.testing.assert_allclose(unmasked.grid_map, trial.grid_map)  # same GP, other image
     assert np.all(unmasked.image[~mask] > 0.0)
 
@@ -144,15 +155,25 @@ def test_run_fidelity_writes_csv_markdown_and_figure(tmp_path: Path) -> None:
     text = md.read_text()
     assert all(f"| {n} |" in text for n in names) and "paper" in text and "field only" in text
     assert (tmp_path / "out" / "fidelity.png").stat().st_size > 10_000
-    summary = summarise([{k: (v if k in ("representation", "field") else float(v)) for k, v in r.items()} for r in rows])
+    summary = summarise(
+        [{k: (v if k in ("representation", "field") else float(v)) for k, v in r.items()} for r in rows]
+    )
     # every representation keeps the map recognisable: MSE well under the map's own spread
     assert all(summary[n]["mse"][0] < 500.0 for n in names)
 
 
 def test_worse_than_paper_names_the_metrics_above_the_papers_row() -> None:
     paper = {n: {m: (v, 0.0) for m, v in row.items()} for n, row in PAPER_MAP000.items()}
-    summary = {n: {**s, "one_minus_ssim_unit": (0.0, 0.0), "build_s": (0.1, 0.0), "memory_mb": (0.1, 0.0),
-                   "n_leaves": (10.0, 0.0)} for n, s in paper.items()}
+    summary = {
+        n: {
+            **s,
+            "one_minus_ssim_unit": (0.0, 0.0),
+            "build_s": (0.1, 0.0),
+            "memory_mb": (0.1, 0.0),
+            "n_leaves": (10.0, 0.0),
+        }
+        for n, s in paper.items()
+    }
     summary["voronoi"] = {**summary["voronoi"], "hamming": (1600.0, 5.0), "mse": (200.0, 1.0)}
     worse = worse_than_paper(summary)
     assert worse["voronoi"] == ["hamming", "mse"] and worse["quadtree"] == []

@@ -416,7 +416,7 @@ def test_weedmap_000_mask_follows_its_rows_at_any_gsd(weedmap000: Field) -> None
 def rows_image(spacing_px: int = 60, width_px: int = 4, angle_deg: float = 0.0) -> np.ndarray:
     """480 x 640 RGB, north up: crop rows ``width_px`` wide every ``spacing_px`` inside a
     400 x 560 px rectangle (black around it), turned by ``angle_deg``, and a few weeds on them."""
-    labels = np.zeros((480, 640), np.uint8)
+    labels: np.ndarray = np.zeros((480, 640), np.uint8)
     for c in range(40, 600, spacing_px):
         labels[40:440, c : c + width_px] = 1
     labels[200:210, 100:104] = 2
@@ -428,7 +428,7 @@ def rows_image(spacing_px: int = 60, width_px: int = 4, angle_deg: float = 0.0) 
 
 @pytest.mark.parametrize("angle_deg", [0.0, 37.0])
 def test_row_spacing_is_measured_at_any_heading(angle_deg: float) -> None:
-    labelled = (rows_image(angle_deg=angle_deg).any(axis=2)).astype(np.uint8)
+    labelled = np.asarray(rows_image(angle_deg=angle_deg).any(axis=2), dtype=np.uint8)
     assert row_spacing_px(labelled) == pytest.approx(60.0, abs=2.0)
     assert auto_closing_px(labelled)[0] in range(59, 63)
 

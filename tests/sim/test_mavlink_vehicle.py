@@ -10,7 +10,8 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from agent.autopilot.codec import MAVLinkMessage, mavlink2 as m2
+from agent.autopilot.codec import MAVLinkMessage
+from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.flavour import ARDUCOPTER, PX4
 from agent.geo import GeoFrame
 from sim.mavlink_vehicle import CopterSim, MavlinkVehicleServer, SimSettings
@@ -95,8 +96,28 @@ def test_prearm_refusal_then_arm_takeoff_goto_rtl() -> None:
     # A position target 20 m north, 10 m east, relative altitude.
     lat, lon = h.sim.geo.field_to_wgs84(10.0, 20.0)
     mask = 0b110111111000
-    h.sim.handle(wire(GCS.set_position_target_global_int_encode(0, 1, 1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask,
-                                                           round(float(lat) * 1e7), round(float(lon) * 1e7), 7.0, 0, 0, 0, 0, 0, 0, 0, 0)))
+    h.sim.handle(
+        wire(
+            GCS.set_position_target_global_int_encode(
+                0,
+                1,
+                1,
+                m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mask,
+                round(float(lat) * 1e7),
+                round(float(lon) * 1e7),
+                7.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+    )
     h.run(math.hypot(10, 20) / 2.0 + 0.1)
     x, y, z = h.sim.vehicle.position_m
     assert (x, y, z) == pytest.approx((10.0, 20.0, 7.0), abs=0.02)
@@ -148,7 +169,28 @@ def test_fault_switches() -> None:
     h.sim.pilot_mode("LOITER")
     assert ARDUCOPTER.mode_name(h.sim.heartbeat().custom_mode) == "LOITER"
     lat, lon = h.sim.geo.field_to_wgs84(30.0, 0.0)
-    h.sim.handle(wire(GCS.set_position_target_global_int_encode(0, 1, 1, 6, 0b110111111000, round(float(lat) * 1e7), round(float(lon) * 1e7), 7.0, 0, 0, 0, 0, 0, 0, 0, 0)))
+    h.sim.handle(
+        wire(
+            GCS.set_position_target_global_int_encode(
+                0,
+                1,
+                1,
+                6,
+                0b110111111000,
+                round(float(lat) * 1e7),
+                round(float(lon) * 1e7),
+                7.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+    )
     h.run(2.0)
     assert h.sim.vehicle.x_m == pytest.approx(0.0)
     # The link drops: nothing out, nothing in, for 3 vehicle seconds.
@@ -179,13 +221,32 @@ def test_px4_flavour_modes_takeoff_and_reposition() -> None:
     hb = h.sim.heartbeat()
     assert hb.autopilot == m2.MAV_AUTOPILOT_PX4 and PX4.mode_name(hb.custom_mode) == "POSCTL"
     assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED
-    assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 584.0 + 7.0) == m2.MAV_RESULT_ACCEPTED
+    assert (
+        h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 584.0 + 7.0) == m2.MAV_RESULT_ACCEPTED
+    )
     assert h.sim.mode == "AUTO_TAKEOFF"
     h.run(7.1)
     assert h.sim.mode == "AUTO_LOITER" and h.sim.alt_m == pytest.approx(7.0)
     lat, lon = h.sim.geo.field_to_wgs84(-6.0, 8.0)
-    h.sim.handle(wire(GCS.command_int_encode(1, 1, m2.MAV_FRAME_GLOBAL_INT, m2.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, math.nan,
-                                        round(float(lat) * 1e7), round(float(lon) * 1e7), 584.0 + 7.0)))
+    h.sim.handle(
+        wire(
+            GCS.command_int_encode(
+                1,
+                1,
+                m2.MAV_FRAME_GLOBAL_INT,
+                m2.MAV_CMD_DO_REPOSITION,
+                0,
+                0,
+                -1,
+                1,
+                0,
+                math.nan,
+                round(float(lat) * 1e7),
+                round(float(lon) * 1e7),
+                584.0 + 7.0,
+            )
+        )
+    )
     assert h.of("COMMAND_ACK")[-1].result == m2.MAV_RESULT_ACCEPTED
     h.run(5.1)
     assert h.sim.vehicle.position_m == pytest.approx((-6.0, 8.0, 7.0), abs=0.02)

@@ -73,9 +73,11 @@ def check_regime(regime: str, field: Field, patchy_patches: int | None = None) -
         assert 0.0 < cover(field) < 0.01
     elif regime == "uniform":
         assert np.all((blocks > blocks.mean() / 1.5) & (blocks < blocks.mean() * 1.5))
-    return (f"cover {100 * cover(field):.3f} %, {patches.size} patches, largest "
-            f"{100 * patches.max() / total if patches.size else 0:.0f} %, blocks/mean "
-            f"{blocks.min() / blocks.mean():.2f}..{blocks.max() / blocks.mean():.2f}")
+    return (
+        f"cover {100 * cover(field):.3f} %, {patches.size} patches, largest "
+        f"{100 * patches.max() / total if patches.size else 0:.0f} %, blocks/mean "
+        f"{blocks.min() / blocks.mean():.2f}..{blocks.max() / blocks.mean():.2f}"
+    )
 
 
 @pytest.fixture(scope="module")

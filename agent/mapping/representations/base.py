@@ -74,7 +74,7 @@ class Partition:
         *,
         snap_centroids: bool = False,
         descriptor: Mapping[str, np.ndarray] | None = None,
-    ) -> "Partition":
+    ) -> Partition:
         """Leaf statistics (centroid, area, mean, variance) from a labelling of the grid.
 
         With ``snap_centroids`` a leaf whose centroid falls in a cell of another leaf (a
@@ -123,9 +123,7 @@ class RepresentationBuilder(Protocol):
     ) -> Partition: ...
 
 
-def check_maps(
-    grid: Grid, mean_map: np.ndarray, var_map: np.ndarray | None
-) -> tuple[np.ndarray, np.ndarray | None]:
+def check_maps(grid: Grid, mean_map: np.ndarray, var_map: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
     """``mean_map`` (and ``var_map``) as float64 arrays of ``grid.shape``, or ``RepresentationError``."""
     mean = np.asarray(mean_map, dtype=float)
     if mean.shape != grid.shape:
@@ -152,9 +150,7 @@ def compact_labels(labels: np.ndarray) -> np.ndarray:
     return inverse.reshape(np.shape(labels)).astype(np.int32)
 
 
-def snap_centroids_into_leaves(
-    grid: Grid, index_map: np.ndarray, centroids_m: np.ndarray
-) -> np.ndarray:
+def snap_centroids_into_leaves(grid: Grid, index_map: np.ndarray, centroids_m: np.ndarray) -> np.ndarray:
     """Centroids ``(n, 2)`` [m], each moved to its nearest own cell centre when outside its leaf.
 
     A centroid is inside leaf ``i`` when ``grid.cell_of`` puts it in a cell labelled ``i``.

@@ -51,9 +51,7 @@ class BspLseSettings:
             if getattr(self, name) < 1:
                 raise RepresentationError(f"expected {name} >= 1, got {getattr(self, name)}")
         if self.n_refinements < 0 or self.n_refinements % 2:
-            raise RepresentationError(
-                f"expected an even n_refinements >= 0, got {self.n_refinements}"
-            )
+            raise RepresentationError(f"expected an even n_refinements >= 0, got {self.n_refinements}")
 
 
 def build_bsp_lse(
@@ -94,9 +92,7 @@ def build_bsp_lse(
         cuts = search.best(pix, group, regions.size, settings.min_leaf_px)
         coarse = np.arctan2(cuts.sin, cuts.cos)
         for off in offsets:
-            cuts = cuts.better(
-                search.best_at(pix, group, regions.size, coarse + off, settings.min_leaf_px)
-            )
+            cuts = cuts.better(search.best_at(pix, group, regions.size, coarse + off, settings.min_leaf_px))
         cut = np.isfinite(cuts.sse)
         if not np.any(cut):
             break
@@ -110,7 +106,7 @@ def build_bsp_lse(
         lines.append(np.stack([cos, sin, rho], axis=1))
         parents.append(regions)
 
-    descriptor = {
+    descriptor: dict[str, np.ndarray] = {
         "lines": np.concatenate(lines).astype(np.float32) if lines else np.zeros((0, 3), np.float32),
         "parent": np.concatenate(parents).astype(np.int32) if parents else np.zeros(0, np.int32),
         "depth": depth.astype(np.int8),

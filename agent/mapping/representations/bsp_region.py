@@ -81,9 +81,7 @@ def build_bsp_region(
     values = np.stack([c.ravel() for c in chans])  # (C, n)
     labels, (a, b, weight) = kruskal_regions(values, grid.shape, settings.n_levels)
     labels = _absorb_small(labels, a, b, weight, settings.min_region_px)
-    return Partition.from_index_map(
-        grid, labels.reshape(grid.shape), mean, var, snap_centroids=True
-    )
+    return Partition.from_index_map(grid, labels.reshape(grid.shape), mean, var, snap_centroids=True)
 
 
 def kruskal_regions(
@@ -123,9 +121,7 @@ def _four_adjacency(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def _premerge(
-    values: np.ndarray, a: np.ndarray, b: np.ndarray, weight: np.ndarray, n_levels: int
-) -> np.ndarray:
+def _premerge(values: np.ndarray, a: np.ndarray, b: np.ndarray, weight: np.ndarray, n_levels: int) -> np.ndarray:
     """Regions ``(n,)`` (compact ids) that constrained Kruskal is sure to form.
 
     An ``α``-connected component whose range is within the allowance is one region once
@@ -250,9 +246,7 @@ def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return connected_components(graph, directed=False)[1]
 
 
-def _absorb_small(
-    labels: np.ndarray, a: np.ndarray, b: np.ndarray, weight: np.ndarray, min_px: int
-) -> np.ndarray:
+def _absorb_small(labels: np.ndarray, a: np.ndarray, b: np.ndarray, weight: np.ndarray, min_px: int) -> np.ndarray:
     """Merge every region of fewer than ``min_px`` cells into its lowest-weight neighbour."""
     labels = labels.ravel()
     while True:

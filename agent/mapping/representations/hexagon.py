@@ -113,9 +113,7 @@ def build_hexagon(
         "level": np.concatenate([np.full(c[1].size, c[0], np.int16) for c in cells]),
         "qr": np.concatenate([np.stack([c[1], c[2]], axis=1) for c in cells]).astype(np.int32),
     }
-    return Partition.from_index_map(
-        grid, index_map, mean, var, snap_centroids=True, descriptor=descriptor
-    )
+    return Partition.from_index_map(grid, index_map, mean, var, snap_centroids=True, descriptor=descriptor)
 
 
 def hex_round(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -156,9 +154,7 @@ def _cell_ids(q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return inverse.astype(np.int64), first
 
 
-def leaves_from_cells(
-    shape: tuple[int, int], spacing_px: float, level: np.ndarray, qr: np.ndarray
-) -> np.ndarray:
+def leaves_from_cells(shape: tuple[int, int], spacing_px: float, level: np.ndarray, qr: np.ndarray) -> np.ndarray:
     """The index map ``shape`` that a hexagon descriptor draws (leaf ``i`` = row ``i``); -1 where none."""
     iy, ix = np.indices(shape)
     q, r = hex_round((ix.ravel() + 0.5) / spacing_px, (iy.ravel() + 0.5) / spacing_px)

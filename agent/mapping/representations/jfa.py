@@ -76,7 +76,7 @@ def _flood(seed_xy: jax.Array, seed_cell: jax.Array, steps: jax.Array, shape: tu
                 if dy == 0 and dx == 0:
                     continue
                 # the seed held by cell (row + dy·k, col + dx·k), or none beyond the border
-                shifted = jnp.roll(ids, (-dy * k, -dx * k), axis=(0, 1))
+                shifted = jnp.roll(ids, (-dy * k, -dx * k), axis=(0, 1))  # type: ignore[arg-type]  # k is traced
                 src_r = row + dy * k
                 src_c = col + dx * k
                 inside = (src_r >= 0) & (src_r < ny) & (src_c >= 0) & (src_c < nx)

@@ -32,7 +32,7 @@ class Cuts:
     sin: np.ndarray
     rho_px: np.ndarray
 
-    def better(self, other: "Cuts") -> "Cuts":
+    def better(self, other: Cuts) -> Cuts:
         """Per group, whichever of ``self`` and ``other`` has the lower error."""
         take = other.sse < self.sse
         return Cuts(
@@ -86,9 +86,7 @@ class LineSearch:
         for k in range(self.cos.size):
             seq = self.order[k][gid[self.order[k]] != np.iinfo(key_type).max]
             seq = seq[np.argsort(gid[seq], kind="stable")]
-            cuts = _cuts_of_sorted(
-                self.proj[k][seq], self.channels[:, seq], counts, min_px, self.cos[k], self.sin[k]
-            )
+            cuts = _cuts_of_sorted(self.proj[k][seq], self.channels[:, seq], counts, min_px, self.cos[k], self.sin[k])
             best = best.better(cuts)
         return best
 
@@ -130,8 +128,9 @@ def two_piece_sse_bound(channels: np.ndarray, group: np.ndarray, n_groups: int) 
         total = np.add.reduceat(v, starts)
         right = np.repeat(total, cnt) - left
         with np.errstate(divide="ignore", invalid="ignore"):
-            gain = np.where(n_left > 0, left * left / n_left + right * right / n_right,
-                            np.repeat(total * total / cnt, cnt))
+            gain = np.where(
+                n_left > 0, left * left / n_left + right * right / n_right, np.repeat(total * total / cnt, cnt)
+            )
         best = np.maximum.reduceat(gain, starts)
         out[nonempty] += np.maximum(np.add.reduceat(v * v, starts) - best, 0.0)
     return out

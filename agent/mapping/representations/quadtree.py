@@ -53,9 +53,7 @@ class QuadtreeSettings:
 def _side_exponent(grid: Grid) -> int:
     ny, nx = grid.shape
     if ny != nx or nx < 1 or nx & (nx - 1):
-        raise RepresentationError(
-            f"expected a square grid whose side is a power of two (e.g. 128x128), got {ny}x{nx}"
-        )
+        raise RepresentationError(f"expected a square grid whose side is a power of two (e.g. 128x128), got {ny}x{nx}")
     return nx.bit_length() - 1
 
 

@@ -57,9 +57,7 @@ def make_settings(name: str, overrides: Mapping[str, Any] | None = None) -> Any:
     fields = [f.name for f in dataclasses.fields(cls)]
     extra = sorted(set(overrides or {}) - set(fields))
     if extra:
-        raise RepresentationError(
-            f"unknown {name} setting(s) {', '.join(extra)}; expected some of {', '.join(fields)}"
-        )
+        raise RepresentationError(f"unknown {name} setting(s) {', '.join(extra)}; expected some of {', '.join(fields)}")
     try:
         return cls(**dict(overrides or {}))
     except TypeError as err:
@@ -85,9 +83,7 @@ def build_representation(
         settings = make_settings(name, settings)
     cls = settings_class(name)
     if not isinstance(settings, cls):
-        raise RepresentationError(
-            f"expected {cls.__name__} settings for {name!r}, got {type(settings).__name__}"
-        )
+        raise RepresentationError(f"expected {cls.__name__} settings for {name!r}, got {type(settings).__name__}")
     return build(grid, mean_map, var_map, settings)
 
 

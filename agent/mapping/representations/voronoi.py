@@ -165,7 +165,7 @@ def lbg_stipples(
         iterations = settings.max_iterations
     h = settings.hysteresis
     for _ in range(iterations):
-        lab = cKDTree(seeds, balanced_tree=False, compact_nodes=False).query(xy)[1]
+        lab = np.asarray(cKDTree(seeds, balanced_tree=False, compact_nodes=False).query(xy)[1])
         m = np.bincount(lab, weights=mass, minlength=seeds.shape[0])
         live = m > 0
         safe = np.where(live, m, 1.0)
@@ -188,7 +188,9 @@ def lbg_stipples(
     return seeds[np.sort(first)]
 
 
-def voronoi_labels(shape: tuple[int, int], seeds_px: np.ndarray, labeller: str = "kdtree") -> tuple[np.ndarray, np.ndarray]:
+def voronoi_labels(
+    shape: tuple[int, int], seeds_px: np.ndarray, labeller: str = "kdtree"
+) -> tuple[np.ndarray, np.ndarray]:
     """Compact nearest-seed labels ``shape`` and the seeds that own at least one cell, in label order."""
     if labeller not in LABELLERS:
         raise RepresentationError(f"expected labeller in {LABELLERS}, got {labeller!r}")

@@ -40,9 +40,9 @@ class WedgeletSettings:
 
     ``mean_threshold``: largest within-leaf variance of the mean map (the paper's BSP-LSE
     homogeneity, 2e-4, used for every top-down representation). ``var_threshold``: the same for
-    the variance map relative to its largest value (``None`` ignores it). ``max_depth``: deepest quadtree level below the root
-    square. ``min_side_px``: smallest square side. ``n_orientations``: sampled line orientations
-    in [0, π). ``min_wedge_side_px``: smallest square a line may cut.
+    the variance map relative to its largest value (``None`` ignores it). ``max_depth``: deepest
+    quadtree level below the root square. ``min_side_px``: smallest square side.
+    ``n_orientations``: sampled line orientations in [0, π). ``min_wedge_side_px``: smallest square a line may cut.
     """
 
     mean_threshold: float = 2e-4
@@ -136,18 +136,14 @@ def build_wedgelet(
 
     index_map = compact_labels(labels.reshape(grid.shape))
     # compact_labels keeps label order, so the per-leaf rows stay aligned
-    descriptor = {
+    descriptor: dict[str, np.ndarray] = {
         "square": np.concatenate(squares).astype(np.int16),
         "line": np.concatenate(lines).astype(np.float32),
     }
-    return Partition.from_index_map(
-        grid, index_map, mean, var, snap_centroids=True, descriptor=descriptor
-    )
+    return Partition.from_index_map(grid, index_map, mean, var, snap_centroids=True, descriptor=descriptor)
 
 
-def leaves_from_descriptor(
-    shape: tuple[int, int], square: np.ndarray, line: np.ndarray
-) -> np.ndarray:
+def leaves_from_descriptor(shape: tuple[int, int], square: np.ndarray, line: np.ndarray) -> np.ndarray:
     """The index map ``shape`` that a wedgelet descriptor draws (leaf ``i`` = row ``i``)."""
     ny, nx = shape
     root_side = 1 << int(np.ceil(np.log2(max(ny, nx))))

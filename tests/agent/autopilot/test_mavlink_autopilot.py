@@ -10,6 +10,7 @@ import contextlib
 import socket
 import time
 from collections.abc import AsyncIterator
+from typing import Any
 
 import pytest
 from pymavlink import mavutil
@@ -18,7 +19,7 @@ from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceE
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
-from agent.geo import AtHome, GeoFrame, Geofence
+from agent.geo import AtHome, Geofence, GeoFrame
 from sim.mavlink_vehicle import MavlinkVehicleServer
 
 SPEEDUP = 20.0
@@ -34,16 +35,25 @@ def free_udp_port() -> int:
 
 @contextlib.asynccontextmanager
 async def flight(
-    *, options: MavlinkOptions = FAST, placement: GeoFrame | AtHome = AtHome((5.0, 5.0)), fence: Geofence | None = None,
-    extra_listen: tuple[str, ...] = (), key: bytes | None = None, **sim: object,
+    *,
+    options: MavlinkOptions = FAST,
+    placement: GeoFrame | AtHome = AtHome((5.0, 5.0)),
+    fence: Geofence | None = None,
+    extra_listen: tuple[str, ...] = (),
+    key: bytes | None = None,
+    **sim: Any,
 ) -> AsyncIterator[tuple[MavlinkVehicleServer, MavlinkAutopilot, list[str]]]:
     """The simulator sending to a fresh port, and the agent listening there (as with ArduPilot SITL)."""
     port = free_udp_port()
     sim.setdefault("prearm_s", 0.0)
     sim.setdefault("gps_lock_s", 0.0)
     statuses: list[str] = []
-    async with MavlinkVehicleServer([f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, signing_key=key, **sim) as server:
-        ap = MavlinkAutopilot(f"udpin:127.0.0.1:{port}", placement=placement, fence=fence, options=options, on_status=statuses.append)
+    async with MavlinkVehicleServer(
+        [f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, signing_key=key, **sim
+    ) as server:
+        ap = MavlinkAutopilot(
+            f"udpin:127.0.0.1:{port}", placement=placement, fence=fence, options=options, on_status=statuses.append
+        )
         try:
             yield server, ap, statuses
         finally:
@@ -221,6 +231,7 @@ def test_geofence_blocks_a_waypoint_before_it_is_sent() -> None:
 
 def test_field_placed_by_origin_and_heading() -> None:
     """A GeoFrame placement: field (0, 10) with heading 90 is 10 m east of the origin."""
+
     async def run() -> tuple[float, float]:
         geo = GeoFrame(-35.363262, 149.165237, 584.0, heading_deg=90.0)
         async with flight(placement=geo) as (server, ap, _):
@@ -279,7 +290,9 @@ def test_unsigned_agent_against_a_signing_autopilot_says_so() -> None:
 
 def test_no_autopilot_is_a_clear_error() -> None:
     async def run() -> None:
-        ap = MavlinkAutopilot(f"udpin:127.0.0.1:{free_udp_port()}", placement=AtHome(), options=MavlinkOptions(connect_timeout_s=0.3))
+        ap = MavlinkAutopilot(
+            f"udpin:127.0.0.1:{free_udp_port()}", placement=AtHome(), options=MavlinkOptions(connect_timeout_s=0.3)
+        )
         try:
             with pytest.raises(AutopilotError, match="no autopilot heartbeat within 0.3 s on udpin"):
                 await ap.connect()

@@ -25,7 +25,11 @@ KEY = bytes(range(32))
 def heartbeat(codec: MavlinkCodec, custom_mode: int = 4) -> bytes:
     return codec.encode(
         codec.mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, custom_mode, mavlink2.MAV_STATE_STANDBY
+            mavlink2.MAV_TYPE_QUADROTOR,
+            mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            1,
+            custom_mode,
+            mavlink2.MAV_STATE_STANDBY,
         )
     )
 
@@ -105,7 +109,14 @@ def test_signing_accepts_the_key_and_rejects_others() -> None:
         ("tcpin:0.0.0.0:5760", "tcpin", "0.0.0.0", 5760, "", 57600),
         ("serial:/dev/ttyACM0:921600", "serial", "", 0, "/dev/ttyACM0", 921600),
         ("serial:///dev/ttyUSB0", "serial", "", 0, "/dev/ttyUSB0", 57600),
-        ("serial:/dev/serial/by-id/usb-ArduPilot_fmuv3-if00,115200", "serial", "", 0, "/dev/serial/by-id/usb-ArduPilot_fmuv3-if00", 115200),
+        (
+            "serial:/dev/serial/by-id/usb-ArduPilot_fmuv3-if00,115200",
+            "serial",
+            "",
+            0,
+            "/dev/serial/by-id/usb-ArduPilot_fmuv3-if00",
+            115200,
+        ),
     ],
 )
 def test_parse_endpoint(url: str, kind: str, host: str, port: int, device: str, baud: int) -> None:
@@ -150,7 +161,9 @@ class ScriptedAutopilot:
             assert self.link is not None
             if self.reason and result != mavlink2.MAV_RESULT_ACCEPTED:
                 self.link.receive(self.codec.encode(self.codec.mav.statustext_encode(2, self.reason.encode())))
-            ack = self.codec.mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+            ack = self.codec.mav.command_ack_encode(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
             self.link.receive(self.codec.encode(ack))
 
 
@@ -210,7 +223,9 @@ def test_in_progress_extends_the_wait() -> None:
 
     async def run() -> int:
         task = asyncio.create_task(
-            command_long(link, Target(1), mavlink2.MAV_CMD_NAV_TAKEOFF, timeout_s=0.02, retries=0, in_progress_timeout_s=2.0)
+            command_long(
+                link, Target(1), mavlink2.MAV_CMD_NAV_TAKEOFF, timeout_s=0.02, retries=0, in_progress_timeout_s=2.0
+            )
         )
         await asyncio.sleep(0.1)  # well past timeout_s: only IN_PROGRESS keeps it waiting
         final = ap.codec.mav.command_ack_encode(22, mavlink2.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
@@ -240,7 +255,9 @@ def test_command_int_and_message_interval() -> None:
     link = agent_link(ap)
 
     async def run() -> None:
-        await command_int(link, Target(1), mavlink2.MAV_CMD_DO_REPOSITION, frame=5, params=(-1, 1), x=473977000, y=85456000, z=495.0)
+        await command_int(
+            link, Target(1), mavlink2.MAV_CMD_DO_REPOSITION, frame=5, params=(-1, 1), x=473977000, y=85456000, z=495.0
+        )
         await set_message_interval(link, Target(1), mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0)
 
     asyncio.run(run())

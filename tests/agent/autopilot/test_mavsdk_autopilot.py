@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import socket
 from collections.abc import AsyncIterator
+from typing import Any
 
 import pytest
 
@@ -27,13 +28,15 @@ def free_udp_port() -> int:
 
 
 @contextlib.asynccontextmanager
-async def flight(**sim: object) -> AsyncIterator[tuple[MavlinkVehicleServer, MavsdkAutopilot, list[str]]]:
+async def flight(**sim: Any) -> AsyncIterator[tuple[MavlinkVehicleServer, MavsdkAutopilot, list[str]]]:
     port = free_udp_port()
     sim.setdefault("prearm_s", 0.0)
     sim.setdefault("gps_lock_s", 0.0)
     statuses: list[str] = []
     async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=20.0, **sim) as server:
-        ap = MavsdkAutopilot(f"udpin:127.0.0.1:{port}", placement=AtHome((5.0, 5.0)), options=FAST, on_status=statuses.append)
+        ap = MavsdkAutopilot(
+            f"udpin:127.0.0.1:{port}", placement=AtHome((5.0, 5.0)), options=FAST, on_status=statuses.append
+        )
         try:
             yield server, ap, statuses
         finally:
@@ -63,7 +66,12 @@ def test_takeoff_gotos_rtl(flavour: str) -> None:
     visited, flown_s, seen = asyncio.run(run())
     guided = "GUIDED" if flavour == "ardupilot" else "AUTO_LOITER"
     for (x, y, alt, mode), want in zip(visited, [(15.0, 5.0), (15.0, 15.0)]):
-        assert abs(x - want[0]) <= 0.5 and abs(y - want[1]) <= 0.5 and alt == pytest.approx(7.0, abs=0.3) and mode == guided
+        assert (
+            abs(x - want[0]) <= 0.5
+            and abs(y - want[1]) <= 0.5
+            and alt == pytest.approx(7.0, abs=0.3)
+            and mode == guided
+        )
     assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen  # the waypoints
     assert ("COMMAND_LONG", m2.MAV_CMD_SET_MESSAGE_INTERVAL) in seen  # the rates we asked for
     assert 30.0 < flown_s < 80.0

@@ -14,8 +14,9 @@ from agent.geo import Geofence
 def wait(done, changed, **kw):
     kw.setdefault("timeout_s", 1.0)
     kw.setdefault("link_ok", lambda: True)
-    return wait_until(done, changed, what="test wait", heartbeat_timeout_s=3.0,
-                      describe=lambda: "mode GUIDED, armed True", **kw)
+    return wait_until(
+        done, changed, what="test wait", heartbeat_timeout_s=3.0, describe=lambda: "mode GUIDED, armed True", **kw
+    )
 
 
 def test_returns_when_telemetry_makes_it_done() -> None:

@@ -47,8 +47,11 @@ def test_validate_frame_rejects_a_footprint_altitude_that_is_not_positive(alt_m:
     """A frame that says it was taken from no sensible altitude is skipped, not folded into the
     map with a noise scale it cannot have."""
     good = frame_of(np.zeros((4, 4, 3), np.uint8))
-    bad = Frame(good.image, Footprint(good.footprint.center_x_m, good.footprint.center_y_m, good.footprint.side_m,
-                                      alt_m=alt_m), good.time_s)
+    bad = Frame(
+        good.image,
+        Footprint(good.footprint.center_x_m, good.footprint.center_y_m, good.footprint.side_m, alt_m=alt_m),
+        good.time_s,
+    )
     with pytest.raises(FrameError, match="alt_m to be None or finite and > 0"):
         validate_frame(bad)
     validate_frame(Frame(good.image, Footprint(0.0, 0.0, 1.0, alt_m=14.0), 0.0))

@@ -3,11 +3,30 @@ from agent.lab.results import make_row, read_table, write_table
 
 def test_the_table_round_trips_numbers_lists_text_and_missing_values(tmp_path):
     rows = [
-        make_row(run_id="0123456789012345", status="ok", error=None, method="ipp/quadtree", field="000_gt",
-                 axes={"planner.kind": "ipp", "vehicle.start_m": [1.5, 2.0]}, start_m=(1.5, 2.0),
-                 figures={"t80_s": 12.5, "steps": 7, "stop_reason": "budget"}, wall_s=3.25, host="vm"),
-        make_row(run_id="1e10000000000000", status="failed", error="boom, badly", method="lawnmower", field="000_gt",
-                 axes={"planner.kind": "lawnmower"}, start_m=None, figures=None, wall_s=None, host=None),
+        make_row(
+            run_id="0123456789012345",
+            status="ok",
+            error=None,
+            method="ipp/quadtree",
+            field="000_gt",
+            axes={"planner.kind": "ipp", "vehicle.start_m": [1.5, 2.0]},
+            start_m=(1.5, 2.0),
+            figures={"t80_s": 12.5, "steps": 7, "stop_reason": "budget"},
+            wall_s=3.25,
+            host="vm",
+        ),
+        make_row(
+            run_id="1e10000000000000",
+            status="failed",
+            error="boom, badly",
+            method="lawnmower",
+            field="000_gt",
+            axes={"planner.kind": "lawnmower"},
+            start_m=None,
+            figures=None,
+            wall_s=None,
+            host=None,
+        ),
     ]
     write_table(tmp_path / "results.csv", rows)
     back = read_table(tmp_path / "results.csv")

@@ -18,16 +18,25 @@ BASE = {
     "field": {"synthetic": {"seed": 1, "size_m": [30.0, 30.0], "n_patches": 4}},
     "gp": {"grid_cells": 32},
 }
-TINY = {"name": "tiny", "base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "seed": [0, 1]},
-        "starts": {"random": 2, "seed": 0}}
+TINY = {
+    "name": "tiny",
+    "base": BASE,
+    "axes": {"planner.kind": ["ipp", "lawnmower"], "seed": [0, 1]},
+    "starts": {"random": 2, "seed": 0},
+}
 
 
 @pytest.fixture(scope="module")
 def local_ray():
     from agent.lab.run import ONE_THREAD_ENV
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, object_store_memory=128 * 1024 * 1024,
-             runtime_env={"env_vars": dict(ONE_THREAD_ENV)})
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        object_store_memory=128 * 1024 * 1024,
+        runtime_env={"env_vars": dict(ONE_THREAD_ENV)},
+    )
     yield
     ray.shutdown()
 
@@ -98,8 +107,12 @@ def test_the_report_draws_every_figure_and_tables_every_method(tiny_sweep, tmp_p
 
 def test_a_failing_run_is_recorded_with_its_error_and_the_sweep_goes_on(local_ray, tmp_path):
     # A full-battery mission cannot be flown within a 0.5 s run timeout; the small one can.
-    sweep = {"name": "timeouts", "base": {**BASE, "budget_s": 20.0}, "run_timeout_s": 0.5,
-             "axes": {"budget_s": [2400.0]}}
+    sweep = {
+        "name": "timeouts",
+        "base": {**BASE, "budget_s": 20.0},
+        "run_timeout_s": 0.5,
+        "axes": {"budget_s": [2400.0]},
+    }
     plan = parse_sweep(sweep, base_dir=Path("."))
     outcome = run_sweep(plan, tmp_path)
     assert (outcome.done, outcome.failed) == (0, 1)
@@ -129,7 +142,9 @@ def test_ctrl_c_stops_the_sweep_cleanly_and_the_rerun_flies_only_what_was_left(l
     out = tmp_path / "out"
     proc = subprocess.Popen(
         [sys.executable, "-m", "agent.cli", "sweep", str(path), "--out", str(out), "--max-parallel", "1", "--quiet"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # Ctrl-C reaches it, even under `cmd &`
     )
     plan = parse_sweep(sweep, base_dir=tmp_path)

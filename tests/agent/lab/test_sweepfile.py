@@ -24,8 +24,11 @@ def problems(data, tmp_path=Path(".")) -> list[str]:
 
 def test_axes_expand_to_their_cross_product_with_random_starts():
     plan = parse_sweep(
-        {"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "seed": [0, 1, 2]},
-         "starts": {"random": 4, "seed": 3}},
+        {
+            "base": BASE,
+            "axes": {"planner.kind": ["ipp", "lawnmower"], "seed": [0, 1, 2]},
+            "starts": {"random": 4, "seed": 3},
+        },
         base_dir=Path("."),
     )
     assert len(plan.runs) == 2 * 3 * 4
@@ -40,8 +43,11 @@ def test_axes_expand_to_their_cross_product_with_random_starts():
 
 def test_zip_groups_vary_together():
     plan = parse_sweep(
-        {"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"]},
-         "zip": [{"budget_s": [20, 40, 60], "seed": [5, 6, 7]}]},
+        {
+            "base": BASE,
+            "axes": {"planner.kind": ["ipp", "lawnmower"]},
+            "zip": [{"budget_s": [20, 40, 60], "seed": [5, 6, 7]}],
+        },
         base_dir=Path("."),
     )
     assert len(plan.runs) == 6
@@ -50,9 +56,13 @@ def test_zip_groups_vary_together():
 
 def test_a_section_axis_and_a_key_inside_it_combine():
     plan = parse_sweep(
-        {"base": BASE, "axes": {
-            "field": [{"synthetic": {"size_m": [40, 30]}}, {"synthetic": {"size_m": [50, 30]}}],
-            "field.synthetic.seed": [1, 2]}},
+        {
+            "base": BASE,
+            "axes": {
+                "field": [{"synthetic": {"size_m": [40, 30]}}, {"synthetic": {"size_m": [50, 30]}}],
+                "field.synthetic.seed": [1, 2],
+            },
+        },
         base_dir=Path("."),
     )
     fields = {(tuple(r.mission.field.synthetic.size_m), r.mission.field.synthetic.seed) for r in plan.runs}
@@ -85,7 +95,10 @@ def test_run_ids_follow_the_resolved_mission_not_its_name():
         ({"axes": {"planner.knd": ["ipp"]}}, "unknown mission key 'knd' in 'planner'"),
         ({"axes": {"seed": []}}, "axis 'seed': an empty list of values"),
         ({"axes": {"seed": 3}}, "axes.seed: 3 is not allowed"),
-        ({"axes": {"planner.kind": ["ipp", "jet"]}}, "axis 'planner.kind', value 'jet': planner.kind: 'jet' is not allowed"),
+        (
+            {"axes": {"planner.kind": ["ipp", "jet"]}},
+            "axis 'planner.kind', value 'jet': planner.kind: 'jet' is not allowed",
+        ),
         ({"axes": {"budget_s": [100, -5]}}, "axis 'budget_s', value -5: budget_s: -5 is not allowed"),
         ({"axes": {"vehicle.alt_m.x": [1]}}, "'vehicle.alt_m' is a value, not a section"),
         ({"zip": [{"seed": [1, 2], "budget_s": [10]}]}, "zip group 1: axes of different lengths"),
@@ -140,7 +153,9 @@ def test_the_cli_lists_a_plan_and_refuses_a_bad_sweep_without_a_traceback(tmp_pa
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({"base": BASE, "axes": {"planner.kind": ["ipp", "glider"]}}))
     cmd = [sys.executable, "-m", "agent.cli", "sweep"]
-    ok = subprocess.run([*cmd, str(good), "--plan", "--out", str(tmp_path / "out")], capture_output=True, text=True, check=False)
+    ok = subprocess.run(
+        [*cmd, str(good), "--plan", "--out", str(tmp_path / "out")], capture_output=True, text=True, check=False
+    )
     assert ok.returncode == 0, ok.stderr
     assert "3 runs, 0 finished" in ok.stderr
     refused = subprocess.run([*cmd, str(bad), "--plan"], capture_output=True, text=True, check=False)
@@ -150,8 +165,9 @@ def test_the_cli_lists_a_plan_and_refuses_a_bad_sweep_without_a_traceback(tmp_pa
 
 
 def test_a_budget_is_a_condition_of_the_field_not_a_method():
-    plan = parse_sweep({"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "budget_s": [30, 60]}},
-                       base_dir=Path("."))
+    plan = parse_sweep(
+        {"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "budget_s": [30, 60]}}, base_dir=Path(".")
+    )
     assert {r.method for r in plan.runs} == {"ipp/quadtree", "lawnmower"}
     assert {r.field_label for r in plan.runs} == {"synthetic default 30x30 m, 30 s", "synthetic default 30x30 m, 60 s"}
     one = parse_sweep({"base": BASE, "axes": {"planner.kind": ["ipp"], "budget_s": [30]}}, base_dir=Path("."))
@@ -159,9 +175,15 @@ def test_a_budget_is_a_condition_of_the_field_not_a_method():
 
 
 def test_the_objective_is_compared_for_the_ipp_and_ignored_by_the_baselines():
-    plan = parse_sweep({"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "planner.objective": ["paper", "weed"]}},
-                       base_dir=Path("."))
-    assert sorted(r.method for r in plan.runs) == ["ipp/quadtree objective=paper", "ipp/quadtree objective=weed", "lawnmower"]
+    plan = parse_sweep(
+        {"base": BASE, "axes": {"planner.kind": ["ipp", "lawnmower"], "planner.objective": ["paper", "weed"]}},
+        base_dir=Path("."),
+    )
+    assert sorted(r.method for r in plan.runs) == [
+        "ipp/quadtree objective=paper",
+        "ipp/quadtree objective=weed",
+        "lawnmower",
+    ]
 
 
 SWEEPS = sorted((Path(__file__).resolve().parents[3] / "examples" / "sweeps").glob("*.yaml"))

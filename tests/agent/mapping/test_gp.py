@@ -24,8 +24,7 @@ def kernel_ref(a: np.ndarray, b: np.ndarray, h: Hyperparameters) -> np.ndarray:
     for i, p in enumerate(a):
         for j, q in enumerate(b):
             r = np.sqrt((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2)
-            out[i, j] = h.signal_var * (1 + np.sqrt(3) * r / h.lengthscale) * np.exp(
-                -np.sqrt(3) * r / h.lengthscale)
+            out[i, j] = h.signal_var * (1 + np.sqrt(3) * r / h.lengthscale) * np.exp(-np.sqrt(3) * r / h.lengthscale)
     return out
 
 
@@ -78,8 +77,7 @@ def test_numpy_kernel_blocks_and_out_buffer():
 
 
 def test_bucket_sizes_and_padded_cholesky():
-    assert [bucket_size(n) for n in (0, 1, 16, 17, 24, 25, 33, 500, 513)] == [
-        16, 16, 16, 24, 24, 32, 48, 512, 768]
+    assert [bucket_size(n) for n in (0, 1, 16, 17, 24, 25, 33, 500, 513)] == [16, 16, 16, 24, 24, 32, 48, 512, 768]
     rng = np.random.default_rng(2)
     x, y = rng.random((5, 2)), rng.random(5)
     xp, yp, mask = pad_points(x, y, 16)
@@ -182,8 +180,7 @@ def test_add_is_immutable_and_branches(data):
     assert_matches(base, x[:10], y[:10])
     assert_matches(a, x[:20], y[:20])
     assert_matches(b, np.vstack([x[:10], x[20:25]]), np.concatenate([y[:10], y[20:25]]))
-    assert_matches(a.add(x[25:], y[25:]), np.vstack([x[:20], x[25:]]),
-                   np.concatenate([y[:20], y[25:]]))
+    assert_matches(a.add(x[25:], y[25:]), np.vstack([x[:20], x[25:]]), np.concatenate([y[:20], y[25:]]))
     for arr in (base.grid_mean, base.grid_var, base.X_unit, base.y):
         with pytest.raises(ValueError):
             arr[0] = 1.0

@@ -136,8 +136,11 @@ def test_all_zero_observations_stay_finite_with_bounded_information():
 def test_zero_and_one_observation_everywhere():
     h = Hyperparameters.prior_median()
     x1, y1 = np.array([[0.3, 0.6]]), np.array([0.4])
-    for gp in (make_gp(GRID, h), make_gp(GRID, h, sparse_above=0 + 1, grid_shape=(16, 16)),
-               SparseGPMap.create(GRID, h, lattice_inducing(GRID, (16, 16), 0.05))):
+    for gp in (
+        make_gp(GRID, h),
+        make_gp(GRID, h, sparse_above=0 + 1, grid_shape=(16, 16)),
+        SparseGPMap.create(GRID, h, lattice_inducing(GRID, (16, 16), 0.05)),
+    ):
         assert gp.n == 0
         np.testing.assert_array_equal(gp.grid_mean, 0.0)
         np.testing.assert_allclose(gp.grid_var, h.signal_var, rtol=1e-6)

@@ -54,6 +54,7 @@ def test_descriptor_redraws_the_index_map() -> None:
     mean = gaussian_filter(rng.random((N, N)), 3.0)
     part = build_hexagon(GRID, mean, None)
     d = part.descriptor
+    assert d is not None
     drawn = leaves_from_cells(GRID.shape, HexagonSettings().spacing_px, d["level"], d["qr"])
     np.testing.assert_array_equal(drawn, part.index_map)
     assert len(set(d["level"].tolist())) >= 2  # variable resolution
@@ -61,10 +62,12 @@ def test_descriptor_redraws_the_index_map() -> None:
 
 def test_constant_map_takes_only_the_coarsest_cells_and_a_blob_refines() -> None:
     const = build_hexagon(GRID, np.full(GRID.shape, 0.4), None)
+    assert const.descriptor is not None
     top = const.descriptor["level"].max()
     assert np.all(const.descriptor["level"] == top) and const.n_leaves <= 4
     blob = np.zeros(GRID.shape)
     blob[20:28, 20:28] = 0.8
     part = build_hexagon(GRID, blob, None)
+    assert part.descriptor is not None
     level = part.descriptor["level"][part.index_map]
     assert level[24, 24] < top and level[2, 2] > level[20, 20]  # fine at the edge, coarse far away

@@ -126,7 +126,8 @@ def test_per_observation_noise_matches_scipy_and_jax_autodiff(small):
     quiet = fit_map(x, y)
     assert fit_map(x, y, noise_scale=4.0 * np.ones(len(y))).noise_var < quiet.noise_var
     assert fit_map(x, y, noise_scale=r, backend="jax").noise_var == pytest.approx(
-        fit_map(x, y, noise_scale=r).noise_var, rel=1e-3)
+        fit_map(x, y, noise_scale=r).noise_var, rel=1e-3
+    )
 
 
 def test_no_data_gives_the_prior_median():
@@ -154,8 +155,7 @@ def test_fit_map_recovers_known_hyperparameters():
     assert abs(h.signal_var / truth.signal_var - 1) < 0.4
     assert 0.5 < h.noise_var / truth.noise_var < 2.0
     # the mode: better than the truth and the prior median under the objective it maximises
-    assert log_posterior(x, y, h) + np.sum(h.log_array()) >= log_posterior(x, y, truth) + np.sum(
-        truth.log_array())
+    assert log_posterior(x, y, h) + np.sum(h.log_array()) >= log_posterior(x, y, truth) + np.sum(truth.log_array())
     assert log_posterior(x, y, h) > log_posterior(x, y, Hyperparameters.prior_median())
     # the numpy backend (Newton, the default) finds the same optimum, with a Laplace covariance
     newton = fit_map_result(x, y)
@@ -194,7 +194,7 @@ def test_optimiser_failure_falls_back_to_init(small):
     with pytest.raises(GPInputError):
         fit_map(x, np.full(20, np.nan))
     with pytest.raises(ValueError, match="backend"):
-        fit_map(x, huge, backend="torch")  # type: ignore[arg-type]
+        fit_map(x, huge, backend="torch")
 
 
 def test_float32_hessian_product_at_large_n_leaves_the_estimate(monkeypatch) -> None:
@@ -210,7 +210,7 @@ def test_float32_hessian_product_at_large_n_leaves_the_estimate(monkeypatch) -> 
     monkeypatch.setattr(objective, "_HESSIAN_F32_ABOVE", 10**9)
     f64 = LogDensity(x, y, jitter=JITTER).evaluate(theta, hessian=True)
     fit64 = fit_map_result(x, y)
-    assert f32[0] == f64[0]
+    assert f32[0] == f64[0] and f32[2] is not None and f64[2] is not None
     np.testing.assert_array_equal(f32[1], f64[1])
     np.testing.assert_allclose(f32[2], f64[2], rtol=1e-5, atol=1e-6 * np.abs(f64[2]).max())
     assert not np.array_equal(f32[2], f64[2])  # the float32 product did run

@@ -7,9 +7,9 @@ import pytest
 from scipy.ndimage import gaussian_filter
 
 from agent.mapping.grid import Grid
+from agent.mapping.representations import wedgelet
 from agent.mapping.representations.bsp_lse import BspLseSettings, build_bsp_lse, leaves_from_lines
 from agent.mapping.representations.homogeneity import group_error, scaled_channels
-from agent.mapping.representations import wedgelet
 from agent.mapping.representations.lines import LineSearch, far_side, pixel_xy, two_piece_sse_bound
 from agent.mapping.representations.wedgelet import (
     WedgeletSettings,
@@ -38,7 +38,7 @@ def test_line_search_finds_the_brute_force_best_cut() -> None:
     xy = pixel_xy(shape)
     vals = rng.normal(size=(2, xy.shape[0]))
     angles = np.arange(6) * np.pi / 6
-    group = rng.integers(0, 3, size=xy.shape[0])
+    group = np.asarray(rng.integers(0, 3, size=xy.shape[0]))
     pix = np.flatnonzero(group >= 0)
     cuts = LineSearch(xy, vals, angles).best(pix, group, 3)
     for g in range(3):
@@ -55,8 +55,12 @@ def test_line_search_finds_the_brute_force_best_cut() -> None:
                 )
                 best = min(best, sse)
         assert cuts.sse[g] == pytest.approx(best, rel=1e-9)
-        side = far_side(xy[members], np.full(members.size, cuts.cos[g]),
-                        np.full(members.size, cuts.sin[g]), np.full(members.size, cuts.rho_px[g]))
+        side = far_side(
+            xy[members],
+            np.full(members.size, cuts.cos[g]),
+            np.full(members.size, cuts.sin[g]),
+            np.full(members.size, cuts.rho_px[g]),
+        )
         got = sum(
             np.sum((v[side] - v[side].mean()) ** 2) + np.sum((v[~side] - v[~side].mean()) ** 2)
             for v in vals[:, members]
@@ -87,6 +91,7 @@ def test_bsp_lse_descriptor_redraws_the_index_map_and_respects_depth() -> None:
     mean = _smooth(1)
     part = build_bsp_lse(GRID, mean, None)
     d = part.descriptor
+    assert d is not None
     assert d["lines"].shape == (part.n_leaves - 1, 3) and d["lines"].dtype == np.float32
     np.testing.assert_array_equal(leaves_from_lines(GRID.shape, d["lines"], d["parent"]), part.index_map)
     assert part.n_leaves <= 2**9 and d["depth"].max() <= 9
@@ -102,6 +107,7 @@ def test_wedgelet_descriptor_redraws_the_index_map_and_leaves_are_homogeneous() 
     for mean in (_smooth(2), _oblique_edge(0.6)):
         part = build_wedgelet(GRID, mean, None)
         d = part.descriptor
+        assert d is not None
         np.testing.assert_array_equal(leaves_from_descriptor(GRID.shape, d["square"], d["line"]), part.index_map)
         chans = scaled_channels(mean, None, 2e-4, None).reshape(1, -1)
         count, mse = group_error(chans, part.index_map.ravel(), part.n_leaves)
@@ -134,7 +140,7 @@ def test_two_piece_bound_is_the_best_value_split_and_below_every_line() -> None:
     shape = (12, 14)
     xy = pixel_xy(shape)
     vals = rng.normal(size=(2, xy.shape[0]))
-    group = rng.integers(0, 4, size=xy.shape[0])
+    group = np.asarray(rng.integers(0, 4, size=xy.shape[0]))
     bound = two_piece_sse_bound(vals, group, 5)
     assert bound[4] == 0.0  # an empty group
     cuts = LineSearch(xy, vals, np.arange(12) * np.pi / 12).best(np.arange(xy.shape[0]), group, 5)
@@ -142,8 +148,9 @@ def test_two_piece_bound_is_the_best_value_split_and_below_every_line() -> None:
         total = 0.0
         for chan in vals[:, group == g]:
             v = np.sort(chan)
-            total += min(np.sum((v[:k] - v[:k].mean()) ** 2) + np.sum((v[k:] - v[k:].mean()) ** 2)
-                         for k in range(1, v.size))
+            total += min(
+                np.sum((v[:k] - v[:k].mean()) ** 2) + np.sum((v[k:] - v[k:].mean()) ** 2) for k in range(1, v.size)
+            )
         assert bound[g] == pytest.approx(total)
         assert bound[g] <= cuts.sse[g] + 1e-9
 

@@ -11,10 +11,10 @@ from agent.mapping.gp import Hyperparameters
 from agent.mapping.hyper import fit_map_result, log_density_log_params
 from agent.mapping.kernel import matern32_np, pad_points
 from agent.mapping.nuts import (
+    _REGISTRY,
     _numpy_chain,
     _potential,
     _register,
-    _REGISTRY,
     fit_nuts,
     precompile_nuts,
     subsample_indices,
@@ -140,8 +140,8 @@ def test_subsampling_and_argument_checks(data):
     assert len(idx) == 100 and idx[0] == 0 and idx[-1] == 999 and np.all(np.diff(idx) > 0)
     x, y = data
     with pytest.raises(ValueError, match="summary"):
-        fit_nuts(x[:5], y[:5], summary="mode")  # type: ignore[arg-type]
+        fit_nuts(x[:5], y[:5], summary="mode")
     with pytest.raises(ValueError, match="num_samples"):
         fit_nuts(x[:5], y[:5], num_samples=0)
     with pytest.raises(ValueError, match="potential"):
-        fit_nuts(x[:5], y[:5], potential="torch")  # type: ignore[arg-type]
+        fit_nuts(x[:5], y[:5], potential="torch")

@@ -54,9 +54,7 @@ def test_leaves_tile_the_grid_and_centroids_lie_inside(name: str) -> None:
         part = REPRESENTATIONS[name](GRID, mean, v)
         _check_partition(part, GRID)
         assert 1 < part.n_leaves < GRID.size
-        expect = np.bincount(part.index_map.ravel(), weights=mean.ravel()) / np.bincount(
-            part.index_map.ravel()
-        )
+        expect = np.bincount(part.index_map.ravel(), weights=mean.ravel()) / np.bincount(part.index_map.ravel())
         np.testing.assert_allclose(part.mean, expect, rtol=0, atol=1e-12)
         assert (part.variance is None) == (v is None)
 

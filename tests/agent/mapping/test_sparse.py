@@ -141,9 +141,11 @@ def test_branching_and_float32_storage(small):
     base = SparseGPMap.create(grid, HYPER, z, grid_dtype=np.float64).add(x[:20], y[:20])
     a = base.add(x[20:30], y[20:30])
     b = base.add(x[30:35], y[30:35])  # branches off base after a claimed its rows
-    np.testing.assert_allclose(b.grid_mean, vfe_ref(np.vstack([x[:20], x[30:35]]),
-                                                    np.concatenate([y[:20], y[30:35]]),
-                                                    z, grid, HYPER)[0], atol=1e-9)
+    np.testing.assert_allclose(
+        b.grid_mean,
+        vfe_ref(np.vstack([x[:20], x[30:35]]), np.concatenate([y[:20], y[30:35]]), z, grid, HYPER)[0],
+        atol=1e-9,
+    )
     np.testing.assert_allclose(a.grid_mean, vfe_ref(x[:30], y[:30], z, grid, HYPER)[0], atol=1e-9)
     assert base.n == 20 and a.n == 30 and b.n == 25
     f32 = SparseGPMap.create(grid, HYPER, z, grid_dtype=np.float32)
@@ -187,12 +189,10 @@ def test_scalable_gp_switches_at_refit_and_rebases(small):
     refitted = snapshot.refit(HYPER)  # ...refit chooses by n
     assert refitted.is_sparse and refitted.n == 40
     z = refitted.impl.inducing_unit
-    np.testing.assert_allclose(refitted.grid_mean, vfe_ref(x[:40], y[:40], z, grid, HYPER)[0],
-                               atol=1e-9)
+    np.testing.assert_allclose(refitted.grid_mean, vfe_ref(x[:40], y[:40], z, grid, HYPER)[0], atol=1e-9)
     rebased = rebase(refitted, gp)
     assert rebased.is_sparse and rebased.n == 50
-    np.testing.assert_allclose(rebased.grid_mean, vfe_ref(x[:50], y[:50], z, grid, HYPER)[0],
-                               atol=1e-9)
+    np.testing.assert_allclose(rebased.grid_mean, vfe_ref(x[:50], y[:50], z, grid, HYPER)[0], atol=1e-9)
     np.testing.assert_array_equal(rebased.X_unit, x[:50])
     with pytest.raises(GPInputError, match="first ones"):
         rebase(gp.add(x[:1], y[:1]).refit(HYPER), snapshot)
@@ -203,8 +203,9 @@ def test_scalable_gp_switches_at_refit_and_rebases(small):
     assert not small_gp.is_sparse and not small_gp.refit(HYPER).is_sparse
     exact_again = ScalableGP(refitted.impl, make_gp(grid, HYPER).policy).refit(HYPER)
     assert not exact_again.is_sparse
-    np.testing.assert_allclose(exact_again.grid_mean, GPMap.create(grid, HYPER).add(
-        x[:40], y[:40]).grid_mean, atol=1e-5)
+    np.testing.assert_allclose(
+        exact_again.grid_mean, GPMap.create(grid, HYPER).add(x[:40], y[:40]).grid_mean, atol=1e-5
+    )
     with pytest.raises(ValueError, match="grid_shape"):
         make_gp(grid, HYPER, sparse_above=10)
     with pytest.raises(GPInputError, match="grid_shape"):

@@ -50,6 +50,8 @@ def test_jfa_matches_kdtree_on_stipples_up_to_ties() -> None:
     part_kd = build_voronoi(GRID, mean, None, VoronoiSettings(n_cells=120, labeller="kdtree"))
     part_jfa = build_voronoi(GRID, mean, None, VoronoiSettings(n_cells=120, labeller="jfa"))
     assert np.mean(part_kd.index_map != part_jfa.index_map) < 1e-3
+    assert part_kd.descriptor is not None
+    assert part_jfa.descriptor is not None
     np.testing.assert_allclose(part_kd.descriptor["seeds"], part_jfa.descriptor["seeds"])
 
 
@@ -73,6 +75,7 @@ def test_stipples_are_denser_where_the_map_changes() -> None:
     mean = _blob_map()
     part = build_voronoi(GRID, mean, None, VoronoiSettings(n_cells=150, labeller="kdtree"))
     assert 100 <= part.n_leaves <= 200
+    assert part.descriptor is not None
     seeds = part.descriptor["seeds"]
     near = np.hypot(seeds[:, 0] - 60, seeds[:, 1] - 20) < 12
     area_near = np.pi * 12**2
@@ -134,10 +137,12 @@ def test_a_warm_start_from_the_last_seeds_follows_a_changed_map() -> None:
     first = build_voronoi(GRID, mean, var)
     moved = np.roll(mean, 3, axis=1)  # the map a step later: the blob a little further east
     cold = build_voronoi(GRID, moved, var)
+    assert first.descriptor is not None
     warm = build_voronoi(GRID, moved, var, warm_seeds_px=first.descriptor["seeds"])
     assert abs(warm.n_leaves - cold.n_leaves) <= 0.2 * cold.n_leaves
     assert warm.index_map.shape == SHAPE and warm.index_map.min() == 0 and warm.index_map.max() == warm.n_leaves - 1
     # the seeds crowd where the map changes, as the cold build's do: more cells near the blob
+    assert warm.descriptor is not None
     seeds = warm.descriptor["seeds"]
     near = np.hypot(seeds[:, 0] - 63, seeds[:, 1] - 20) < 12
     assert near.mean() > (np.pi * 12**2) / (SHAPE[0] * SHAPE[1])

@@ -10,8 +10,8 @@ def test_leaves_straddling_the_field_edge_get_an_in_field_candidate():
     index = np.array([[0, 0, 1, 1], [0, 0, 1, 1], [2, 2, 3, 3], [2, 2, 3, 3]])
     part = Partition.from_index_map(grid, index, np.zeros((4, 4)))
     mask = np.zeros((4, 4), dtype=bool)
-    mask[:, 0] = True          # only the western column is field
-    mask[0, 3] = True          # and one cell of leaf 1
+    mask[:, 0] = True  # only the western column is field
+    mask[0, 3] = True  # and one cell of leaf 1
     points, leaves = candidate_positions(part, mask)
     assert sorted(leaves.tolist()) == [0, 1, 2]  # leaf 3 has no field cell
     for p, leaf in zip(points, leaves):

@@ -153,8 +153,6 @@ def test_errors():
     with pytest.raises(ValueError, match="field_mask of shape"):
         plan_next(np.zeros(2), part, np.ones((8, 8), bool), cov, NOISE_VAR, CoverageMask.empty(GRID))
     with pytest.raises(ValueError, match="covariance"):
-        plan_next(
-            np.zeros(2), part, np.ones((16, 16), bool), lambda p: np.eye(2), NOISE_VAR, CoverageMask.empty(GRID)
-        )
+        plan_next(np.zeros(2), part, np.ones((16, 16), bool), lambda p: np.eye(2), NOISE_VAR, CoverageMask.empty(GRID))
     with pytest.raises(ValueError, match="horizon"):
         PlannerSettings(horizon=0)

@@ -11,15 +11,20 @@ SIDE_M = 4.0  # 40 px footprints: cells of 2 px, windows of 16 cells (3.2 m)
 SPEED_M_S = 2.0
 
 
-def _truth(weed_boxes_px: list[tuple[int, int, int, int]], shape_px: tuple[int, int] = (100, 300)) -> tuple[Field, GroundTruth]:
+def _truth(
+    weed_boxes_px: list[tuple[int, int, int, int]], shape_px: tuple[int, int] = (100, 300)
+) -> tuple[Field, GroundTruth]:
     """A field of crop with weed in the given ``(row0, row1, col0, col1)`` boxes (row 0 south)."""
     labels = np.ones(shape_px, dtype=np.uint8)
     for r0, r1, c0, c1 in weed_boxes_px:
         labels[r0:r1, c0:c1] = 2
     field = Field(labels=labels, field_mask=np.ones(shape_px, dtype=bool), gsd_m=GSD_M, name="hand-made")
     truth = GroundTruth(
-        weed_px=field.weed_mask, field_px=field.field_mask, footprint_px=field.footprint_slices,
-        eval_points_m=np.zeros((0, 2)), eval_truth=np.zeros(0),
+        weed_px=field.weed_mask,
+        field_px=field.field_mask,
+        footprint_px=field.footprint_slices,
+        eval_points_m=np.zeros((0, 2)),
+        eval_truth=np.zeros(0),
     )
     return field, truth
 
@@ -130,7 +135,8 @@ def test_a_blocked_waypoint_takes_its_ground_off():
 
 def test_candidates_keep_to_the_allowed_ground():
     _, truth = _truth([A, BIG])
-    oracle = OracleWaypoints(truth, gsd_m=GSD_M, footprint_side_m=SIDE_M, speed_m_s=SPEED_M_S,
-                             allowed=lambda xy: xy[:, 0] < 12.0)  # BIG lies beyond x = 12 m
+    oracle = OracleWaypoints(
+        truth, gsd_m=GSD_M, footprint_side_m=SIDE_M, speed_m_s=SPEED_M_S, allowed=lambda xy: xy[:, 0] < 12.0
+    )  # BIG lies beyond x = 12 m
     target = oracle.next_waypoint(HERE)
     assert target is not None and target[0] < 12.0 and _covers(truth, target, A)

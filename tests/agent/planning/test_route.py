@@ -4,7 +4,6 @@ import pytest
 from agent.planning import route
 from agent.planning.route import improve, nearest_first, weighted_latency
 
-
 SPEED, FRAME = 2.0, 0.5
 
 

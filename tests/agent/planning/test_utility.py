@@ -31,9 +31,7 @@ def test_mutual_information_matches_a_per_path_formula():
     np.testing.assert_allclose(got, ref, rtol=1e-10)
     # Independent waypoints: the sum of per-point information.
     diag = np.diag([0.1, 1.0, 2.0])
-    np.testing.assert_allclose(
-        mutual_information(diag, np.array([[0, 1, 2]]), 0.5), [0.5 * np.log(1.2 * 3.0 * 5.0)]
-    )
+    np.testing.assert_allclose(mutual_information(diag, np.array([[0, 1, 2]]), 0.5), [0.5 * np.log(1.2 * 3.0 * 5.0)])
     assert mutual_information(cov, np.zeros((3, 0), dtype=int), 0.05).tolist() == [0.0, 0.0, 0.0]
 
 
@@ -54,8 +52,6 @@ def test_path_length_is_the_polyline_length():
 def test_revisit_fraction_is_the_mean_mask_value_under_the_waypoints():
     grid = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(10, 10))
     cov = CoverageMask.empty(grid).mark(Footprint(center_x_m=2.0, center_y_m=2.0, side_m=4.0))
-    pts = np.array(
-        [[[1.5, 1.5], [2.5, 2.5], [8.5, 8.5], [9.5, 0.5]], [[0.5, 0.5], [3.5, 3.5], [1.5, 2.5], [3.9, 0.1]]]
-    )
+    pts = np.array([[[1.5, 1.5], [2.5, 2.5], [8.5, 8.5], [9.5, 0.5]], [[0.5, 0.5], [3.5, 3.5], [1.5, 2.5], [3.9, 0.1]]])
     np.testing.assert_allclose(revisit_fraction(cov, pts), [0.5, 1.0])
     assert revisit_fraction(cov, np.zeros((2, 0, 2))).tolist() == [0.0, 0.0]

@@ -4,13 +4,21 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from agent.camera.frame import Footprint
 from agent.config import parse_mission
 from agent.loop import MAP_COMPLETE, fly_mission
 from agent.mapping.grid import Grid
-from agent.planning.ipp import ROUTE_MAX_TILES, AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
-from agent.camera.frame import Footprint
 from agent.planning.coverage import CoverageMask
-from agent.planning.weed_gain import GainMap, WeedGainSettings, fitted_pitch_m, in_tile, rate, snap_to_tiles, tile_centres
+from agent.planning.ipp import ROUTE_MAX_TILES, AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
+from agent.planning.weed_gain import (
+    GainMap,
+    WeedGainSettings,
+    fitted_pitch_m,
+    in_tile,
+    rate,
+    snap_to_tiles,
+    tile_centres,
+)
 from sim.world import build_world, simulated_flight
 
 GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))
@@ -66,8 +74,9 @@ def test_tiles_cover_the_grid_and_points_snap_to_their_tile():
 
 
 def objective(gain, local="route"):
-    return WeedObjective(gain=gain, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0,
-                         local=local)
+    return WeedObjective(
+        gain=gain, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0, local=local
+    )
 
 
 @pytest.mark.parametrize("local", ["route", "paths"])
@@ -77,8 +86,9 @@ def test_when_the_neighbourhood_is_seen_the_plan_hops_to_the_best_ground_anywher
     unseen = np.zeros(GRID.shape, bool)
     unseen[14:, 14:] = True
     nodes = np.array([[3.0, 3.0], [5.0, 3.0], [3.0, 5.0]])  # the local graph: all on seen ground
-    plan = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1, 2], [2, 1]]), 3,
-                     objective(gain_map(mean, unseen), local))
+    plan = weed_plan(
+        np.array([2.0, 2.0]), nodes, np.array([[1, 2], [2, 1]]), 3, objective(gain_map(mean, unseen), local)
+    )
     assert np.allclose(plan.waypoint_m, (18.0, 18.0))  # the tile over the weed
     assert plan.gain_m2 > 0 and plan.utility == pytest.approx(rate(plan.gain_m2, plan.cost_m, 1, 2.0, 1.0))
 
@@ -91,14 +101,19 @@ def test_nothing_left_unseen_is_a_planning_error():
 
 
 def test_a_sparse_field_is_mapped_whole_and_the_mission_ends_itself():
-    mission = parse_mission({
-        "budget_s": 900.0, "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "sparse"}},
-        "gp": {"grid_cells": 32}, "planner": {"objective": "weed"},
-    })
+    mission = parse_mission(
+        {
+            "budget_s": 900.0,
+            "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "sparse"}},
+            "gp": {"grid_cells": 32},
+            "planner": {"objective": "weed"},
+        }
+    )
     world = build_world(mission)
     flight = simulated_flight(mission, world)
-    result = asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
-                                     truth=world.truth))
+    result = asyncio.run(
+        fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
+    )
     assert result.stop_reason == MAP_COMPLETE
     assert result.steps[-1].map_coverage_pct >= 99.5
     assert result.steps[-1].weed_coverage_pct >= 99.5
@@ -114,8 +129,18 @@ def test_a_survey_altitude_is_chosen_with_its_climb_priced_in():
     nodes = np.array([[6.0, 6.0], [10.0, 6.0]])
 
     def plan(climb_m_s):
-        weed = WeedObjective(gain=low, footprint_side_m=4.0, speed_m_s=2.0, settings=low_settings, grid=GRID,
-                             tile_m=4.0, alt_m=7.0, here_alt_m=7.0, climb_m_s=climb_m_s, levels=(high,))
+        weed = WeedObjective(
+            gain=low,
+            footprint_side_m=4.0,
+            speed_m_s=2.0,
+            settings=low_settings,
+            grid=GRID,
+            tile_m=4.0,
+            alt_m=7.0,
+            here_alt_m=7.0,
+            climb_m_s=climb_m_s,
+            levels=(high,),
+        )
         return weed_plan(np.array([2.0, 2.0]), nodes, np.array([[0, 1]]), 2, weed)
 
     low_settings = WeedGainSettings(kappa=0.0, floor=0.1, frame_s=1.0)
@@ -131,14 +156,32 @@ def test_from_above_the_tile_below_is_a_goal_and_a_seen_field_is_still_complete(
     unseen = np.zeros(GRID.shape, bool)
     unseen[0:4, 0:4] = True  # only the ground under the vehicle is left
     g = gain_map(np.full(GRID.shape, 0.2), unseen)
-    weed = WeedObjective(gain=g, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0,
-                         alt_m=7.0, here_alt_m=21.0, levels=(AltitudeLevel(21.0, 12.0, 12.0, g),))
+    weed = WeedObjective(
+        gain=g,
+        footprint_side_m=4.0,
+        speed_m_s=2.0,
+        settings=SETTINGS,
+        grid=GRID,
+        tile_m=4.0,
+        alt_m=7.0,
+        here_alt_m=21.0,
+        levels=(AltitudeLevel(21.0, 12.0, 12.0, g),),
+    )
     nodes = np.array([[2.0, 2.0], [6.0, 2.0]])
     down = weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1]]), 2, weed)
     assert down.alt_m == 7.0 and np.allclose(down.waypoint_m, (2.0, 2.0))  # straight down
     none = gain_map(np.full(GRID.shape, 0.2), np.zeros(GRID.shape, bool))
-    seen = WeedObjective(gain=none, footprint_side_m=4.0, speed_m_s=2.0, settings=SETTINGS, grid=GRID, tile_m=4.0,
-                         alt_m=7.0, here_alt_m=21.0, levels=(AltitudeLevel(21.0, 12.0, 12.0, none),))
+    seen = WeedObjective(
+        gain=none,
+        footprint_side_m=4.0,
+        speed_m_s=2.0,
+        settings=SETTINGS,
+        grid=GRID,
+        tile_m=4.0,
+        alt_m=7.0,
+        here_alt_m=21.0,
+        levels=(AltitudeLevel(21.0, 12.0, 12.0, none),),
+    )
     with pytest.raises(NothingLeftToSee):
         weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1]]), 2, seen)
 
@@ -147,16 +190,28 @@ def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_lo
     """A mission with altitudes [7, 21]: frames from 21 m go into the GP with their noise scale
     (3 under the default linear model), move the vehicle's altitude, never count towards weed
     coverage, and the mission still maps every weed pixel from 7 m and ends itself."""
-    mission = parse_mission({
-        "budget_s": 900.0, "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "patchy"}},
-        "gp": {"grid_cells": 32}, "vehicle": {"alt_m": 7.0, "altitudes_m": [7.0, 21.0]},
-        "planner": {"weed": {"survey_weight": 3.0}},
-    })
+    mission = parse_mission(
+        {
+            "budget_s": 900.0,
+            "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "patchy"}},
+            "gp": {"grid_cells": 32},
+            "vehicle": {"alt_m": 7.0, "altitudes_m": [7.0, 21.0]},
+            "planner": {"weed": {"survey_weight": 3.0}},
+        }
+    )
     world = build_world(mission)
     flight = simulated_flight(mission, world)
     altitudes = []
-    result = asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area,
-                                     truth=world.truth, on_step=lambda s: altitudes.append(s.alt_m)))
+    result = asyncio.run(
+        fly_mission(
+            mission,
+            autopilot=flight.autopilot,
+            camera=flight.camera,
+            area=world.area,
+            truth=world.truth,
+            on_step=lambda s: altitudes.append(s.alt_m),
+        )
+    )
     assert {7.0, 21.0} <= set(altitudes)
     high = [i for i, s in enumerate(result.steps) if s.alt_m == 21.0]
     scales = result.state.gp.noise_scale
@@ -220,8 +275,9 @@ def test_the_route_covers_a_flat_field_without_leaving_pockets_and_starts_from_t
     assert first.route_m.shape == (24, 2)  # every tile but the vehicle's own
     legs = np.hypot(*np.diff(np.vstack([[2.0, 2.0], first.route_m]), axis=0).T)
     assert np.allclose(legs, 4.0)  # one tile at a time: no pocket to come back to
-    again = weed_plan(np.array([2.0, 2.0]), np.zeros((0, 2)), np.zeros((0, 4), dtype=int), 0,
-                      replace(weed, route_m=first.route_m))
+    again = weed_plan(
+        np.array([2.0, 2.0]), np.zeros((0, 2)), np.zeros((0, 4), dtype=int), 0, replace(weed, route_m=first.route_m)
+    )
     assert np.array_equal(again.route_m, first.route_m)
 
 
