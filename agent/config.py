@@ -280,6 +280,9 @@ class WeedObjectiveConfig(_Section):
     # the local step: route, the least-latency route over the open tiles (agent.planning.route);
     # paths, the best of the representation graph's receding-horizon paths
     local: Literal["route", "paths"] = "route"
+    # with the route: a hop to one of its tiles is taken when it gains more than hop_margin times
+    # the route's first tiles per second (null: never, the route decides)
+    hop_margin: Annotated[float, Field(ge=1, le=100)] | None = 1.25
 
 
 class PlannerConfig(_Section):

@@ -301,6 +301,7 @@ def weed_objective(
         climb_m_s=v.climb_m_s,
         levels=tuple(levels),
         local=p.weed.local,
+        hop_margin=p.weed.hop_margin,
         route_m=state.weed_route_m,
     )
 

@@ -409,8 +409,12 @@ class MavsdkAutopilot:
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
+            try:
                 await task
+            except asyncio.CancelledError:
+                pass
+            except Exception as exc:  # a follower that had already failed: say so, and go on closing
+                log.warning("MAVSDK follower %s ended with %r", task.get_name(), exc)
         self._tasks.clear()
         if self._mavsdk is not None:
             self._mavsdk.destroy()

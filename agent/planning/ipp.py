@@ -129,10 +129,15 @@ class WeedObjective:
     levels: tuple[AltitudeLevel, ...] = ()
     local: str = "route"  # route: the least-latency route over the open tiles; paths: the graph's paths
     route_m: np.ndarray | None = None  # the last step's route (``Plan.route_m``), to start from
+    # a hop to a tile the route holds is taken when it gains hop_margin times the route's rate
+    # (None: never; the route decides)
+    hop_margin: float | None = None
 
     def __post_init__(self) -> None:
         if self.local not in ("route", "paths"):
             raise ValueError(f"expected local 'route' or 'paths', got {self.local!r}")
+        if self.hop_margin is not None and not self.hop_margin >= 1.0:
+            raise ValueError(f"expected hop_margin >= 1 or None, got {self.hop_margin}")
 
     def climb_s(self, alt_m: float | None) -> float:
         """Seconds from the vehicle's altitude to ``alt_m`` (0 with no altitudes given)."""
@@ -400,7 +405,8 @@ def _route_plan(
     # the hops left to compete with the route: the open tiles it does not hold, the other altitudes'
     routed = np.zeros(goals.shape[0], dtype=bool)  # goals start with the lowest altitude's open tiles
     routed[chosen] = True
-    hop_rate = np.where(routed, -np.inf, hop_rate)
+    margin = weed.hop_margin
+    hop_rate = np.where(routed, -np.inf if margin is None else hop_rate / margin, hop_rate)
     pts, w = tiles[in_route], tile_gain[in_route]
     was = last_at[chosen]
     start = np.flatnonzero(was >= 0)[np.argsort(was[was >= 0], kind="stable")]  # the last route's order

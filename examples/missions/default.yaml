@@ -58,6 +58,7 @@ planner:
     frame_s: 0.5            # what a frame costs beyond its flight, s
     survey_weight: 1.0      # frames above detection altitude gain survey_weight·(κσ + floor) per unseen m2
     local: route            # the least-latency route over the open tiles; paths: the graph's 4-step paths
+    hop_margin: 1.25        # a hop to a richer tile beats the route when it gains 1.25x its rate (null: never)
   horizon: 4
   lambda_cost: 0.15         # per metre of path (objective paper)
   lambda_visit: 400.0       # times the fraction of the path's waypoints already seen (objective paper)

@@ -294,3 +294,21 @@ def test_on_a_large_field_the_route_holds_the_nearest_tiles_and_a_richer_far_til
     plan = weed_plan(np.array([2.0, 2.0]), np.zeros((0, 2)), np.zeros((0, 4), dtype=int), 0, weed)
     assert plan.route_m.shape == (ROUTE_MAX_TILES, 2)
     assert np.allclose(plan.waypoint_m, (78.0, 78.0))
+
+
+def test_with_a_hop_margin_a_rich_tile_the_route_leaves_for_later_is_taken_now():
+    """A patch in the far corner: the least-latency route sweeps towards it tile by tile; with
+    hop_margin 1 the plan hops straight there once that gains more per second than the route's
+    first tiles, and with a margin the hop does not clear, it keeps to the route."""
+    mean = np.zeros(GRID.shape)
+    mean[16:20, 16:20] = 0.5
+    g = gain_map(mean, np.ones(GRID.shape, bool), g_settings)
+    weed = WeedObjective(gain=g, footprint_side_m=4.0, speed_m_s=2.0, settings=g_settings, grid=GRID, tile_m=4.0)
+    here, none, no_paths = np.array([2.0, 2.0]), np.zeros((0, 2)), np.zeros((0, 4), dtype=int)
+    routed = weed_plan(here, none, no_paths, 0, weed)
+    assert not np.allclose(routed.waypoint_m, (18.0, 18.0))
+    hop = weed_plan(here, none, no_paths, 0, replace(weed, hop_margin=1.0))
+    assert np.allclose(hop.waypoint_m, (18.0, 18.0)) and hop.utility > routed.utility
+    assert np.array_equal(weed_plan(here, none, no_paths, 0, replace(weed, hop_margin=2.0)).waypoint_m, routed.waypoint_m)
+    with pytest.raises(ValueError, match="hop_margin"):
+        replace(weed, hop_margin=0.5)
