@@ -309,6 +309,7 @@ def test_with_a_hop_margin_a_rich_tile_the_route_leaves_for_later_is_taken_now()
     assert not np.allclose(routed.waypoint_m, (18.0, 18.0))
     hop = weed_plan(here, none, no_paths, 0, replace(weed, hop_margin=1.0))
     assert np.allclose(hop.waypoint_m, (18.0, 18.0)) and hop.utility > routed.utility
-    assert np.array_equal(weed_plan(here, none, no_paths, 0, replace(weed, hop_margin=2.0)).waypoint_m, routed.waypoint_m)
+    kept = weed_plan(here, none, no_paths, 0, replace(weed, hop_margin=2.0))
+    assert np.array_equal(kept.waypoint_m, routed.waypoint_m)
     with pytest.raises(ValueError, match="hop_margin"):
         replace(weed, hop_margin=0.5)
