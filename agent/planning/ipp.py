@@ -329,26 +329,60 @@ def weed_plan(
     # reach unseen ground is a hop (scored above), and re-planned from its first waypoint it
     # could lead straight back, over and over
     path_rate[weed.gain.footprint_gain(flown[:, 1], side) <= 0.0] = -np.inf
-    best_path, best_hop = int(np.argmax(path_rate)), int(np.argmax(hop_rate))
-    if hop_rate[best_hop] > path_rate[best_path]:
-        path_m = np.stack([position, goals[best_hop]])
-        utility, g, c = float(hop_rate[best_hop]), float(goal_gain[best_hop]), float(hop_m[best_hop])
-        alt = None if np.isnan(goal_alt[best_hop]) else float(goal_alt[best_hop])
+    best_path = int(np.argmax(path_rate))
+    return _best_of(
+        position,
+        goals,
+        goal_gain,
+        goal_alt,
+        hop_m,
+        hop_rate,
+        local_m=flown[best_path].copy(),
+        local_rate=float(path_rate[best_path]),
+        local_gain=float(gain[best_path]),
+        local_alt_m=weed.alt_m,
+        n_candidates=int(n_candidates),
+        n_paths=int(waypoints.shape[0] + goals.shape[0]),
+    )
+
+
+def _best_of(
+    position: np.ndarray,
+    goals: np.ndarray,
+    goal_gain: np.ndarray,
+    goal_alt: np.ndarray,
+    hop_m: np.ndarray,
+    hop_rate: np.ndarray,
+    *,
+    local_m: np.ndarray,
+    local_rate: float,
+    local_gain: float,
+    local_alt_m: float | None,
+    n_candidates: int,
+    n_paths: int,
+    route_m: np.ndarray | None = None,
+) -> Plan:
+    """The plan of the best hop when it gains more per second than the local step (``local_m``,
+    the vehicle followed by its waypoints), else of the local step."""
+    best = int(np.argmax(hop_rate)) if hop_rate.size else -1
+    if best >= 0 and hop_rate[best] > local_rate:
+        path_m = np.stack([position, goals[best]])
+        alt = None if np.isnan(goal_alt[best]) else float(goal_alt[best])
+        utility, g = float(hop_rate[best]), float(goal_gain[best])
     else:
-        path_m = flown[best_path].copy()
-        utility, g, c = float(path_rate[best_path]), float(gain[best_path]), float(cost_m[best_path])
-        alt = weed.alt_m
+        path_m, alt, utility, g = local_m, local_alt_m, local_rate, local_gain
     return Plan(
         waypoint_m=path_m[1].copy(),
         path_m=path_m,
         utility=utility,
         information=0.0,
-        cost_m=c,
+        cost_m=float(np.sum(np.hypot(*np.diff(path_m, axis=0).T))),
         revisit=0.0,
-        n_candidates=int(n_candidates),
-        n_paths=int(waypoints.shape[0] + goals.shape[0]),
+        n_candidates=n_candidates,
+        n_paths=n_paths,
         gain_m2=g,
         alt_m=alt,
+        route_m=route_m,
     )
 
 
@@ -413,7 +447,6 @@ def _route_plan(
     order = nearest_first(position, pts, start)
     order = improve(position, pts, w, order, weed.speed_m_s, s.frame_s, max_moves=ROUTE_MOVES_PER_STEP)
     route = pts[order]
-    best_hop = int(np.argmax(hop_rate)) if hop_rate.size else -1
     route_rate = -np.inf
     if route.shape[0]:
         head = route[:horizon]
@@ -427,25 +460,18 @@ def _route_plan(
                 s.frame_s,
             )
         )
-    if best_hop >= 0 and hop_rate[best_hop] > route_rate:
-        path_m = np.stack([position, goals[best_hop]])
-        alt = None if np.isnan(goal_alt[best_hop]) else float(goal_alt[best_hop])
-        utility, g, c = float(hop_rate[best_hop]), float(goal_gain[best_hop]), float(hop_m[best_hop])
-    else:
-        path_m = np.vstack([position, route[:horizon]])
-        alt = weed.alt_m
-        utility, g = route_rate, float(w[order][0])
-        c = float(np.sum(np.hypot(*np.diff(path_m, axis=0).T)))
-    return Plan(
-        waypoint_m=path_m[1].copy(),
-        path_m=path_m,
-        utility=utility,
-        information=0.0,
-        cost_m=c,
-        revisit=0.0,
+    return _best_of(
+        position,
+        goals,
+        goal_gain,
+        goal_alt,
+        hop_m,
+        hop_rate,
+        local_m=np.vstack([position, route[:horizon]]),
+        local_rate=route_rate,
+        local_gain=float(w[order][0]) if route.shape[0] else 0.0,
+        local_alt_m=weed.alt_m,
         n_candidates=int(route.shape[0]),
         n_paths=int(route.shape[0] + goals.shape[0]),
-        gain_m2=g,
-        alt_m=alt,
         route_m=route,
     )
