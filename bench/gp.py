@@ -64,13 +64,10 @@ TRUTH = Hyperparameters(signal_var=0.1, lengthscale=0.05, noise_var=0.01)
 def timed(fn: Callable[[], T], repeats: int) -> tuple[float, T]:
     """Median wall time [s] of ``repeats`` (≥ 1) calls, and the last result."""
     times = []
-    for _ in range(repeats - 1):
+    for _ in range(repeats):
         t0 = time.perf_counter()
-        fn()
+        out = fn()
         times.append(time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    out = fn()
-    times.append(time.perf_counter() - t0)
     return statistics.median(times), out
 
 

@@ -37,7 +37,16 @@ from agent.planning.graph import CandidateGraph
 from agent.planning.paths import enumerate_paths
 from agent.planning.route import improve, nearest_first
 from agent.planning.utility import mutual_information, path_length_m, revisit_fraction
-from agent.planning.weed_gain import GainMap, Pitch, WeedGainSettings, in_tile, rate, snap_to_tiles, tile_centres
+from agent.planning.weed_gain import (
+    GainMap,
+    Pitch,
+    WeedGainSettings,
+    in_tile,
+    rate,
+    snap_to_tiles,
+    tile_centres,
+    tile_index,
+)
 
 WEED_GRAPH_RADIUS_FOOTPRINTS = 8.0  # the weed objective's graph: candidates this many footprints away
 WEED_GRAPH_MIN_NODES = 16  # ... and at least this many
@@ -376,7 +385,7 @@ def _best_of(
         path_m=path_m,
         utility=utility,
         information=0.0,
-        cost_m=float(np.sum(np.hypot(*np.diff(path_m, axis=0).T))),
+        cost_m=float(path_length_m(path_m[None])[0]),
         revisit=0.0,
         n_candidates=n_candidates,
         n_paths=n_paths,
@@ -384,14 +393,6 @@ def _best_of(
         alt_m=alt,
         route_m=route_m,
     )
-
-
-def _tile_ids(points_m: np.ndarray, grid: Grid, pitch_m: Pitch) -> np.ndarray:
-    """An integer id of the tile (``tile_centres``) holding each point."""
-    origin = np.asarray(grid.origin_m, dtype=float)
-    p = np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))
-    col_row = np.floor((np.asarray(points_m, dtype=float).reshape(-1, 2) - origin) / p).astype(np.int64)
-    return col_row[:, 1] * (1 << 31) + col_row[:, 0]
 
 
 def _route_plan(
@@ -420,13 +421,13 @@ def _route_plan(
     n_low = open_idx.size
     # where each open tile stood in the last route (-1: not in it)
     last_at = np.full(n_low, -1, dtype=np.intp)
-    if weed.route_m is not None and len(weed.route_m) and n_low:
-        ids = _tile_ids(tiles[open_idx], weed.grid, weed.tile_m)
-        sorter = np.argsort(ids)
-        last = _tile_ids(weed.route_m, weed.grid, weed.tile_m)
-        at = np.clip(np.searchsorted(ids, last, sorter=sorter), 0, n_low - 1)
-        hit = ids[sorter[at]] == last
-        last_at[sorter[at[hit]][::-1]] = np.flatnonzero(hit)[::-1]  # the first place, if twice
+    if weed.route_m is not None and len(weed.route_m):
+        slot_of_tile = np.full(tiles.shape[0], -1, dtype=np.intp)
+        slot_of_tile[open_idx] = np.arange(n_low)
+        k = tile_index(weed.route_m, weed.grid, weed.tile_m)
+        slot = np.where(k >= 0, slot_of_tile[k], -1)
+        placed = np.flatnonzero(slot >= 0)
+        last_at[slot[placed][::-1]] = placed[::-1]  # the first place, if twice
     chosen = np.arange(n_low)
     if n_low > ROUTE_MAX_TILES:
         # the last route's tiles stay (unless the vehicle has gone far from them), then the
@@ -450,7 +451,7 @@ def _route_plan(
     route_rate = -np.inf
     if route.shape[0]:
         head = route[:horizon]
-        head_m = float(np.sum(np.hypot(*np.diff(np.vstack([position, head]), axis=0).T)))
+        head_m = float(path_length_m(np.vstack([position, head])[None])[0])
         route_rate = float(
             rate(
                 np.sum(w[order][:horizon]),

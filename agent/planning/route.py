@@ -163,7 +163,7 @@ def improve(
     dist_all = np.hypot(*(pts_all[:, None, :] - pts_all[None, :, :]).transpose(2, 0, 1))
     for _ in range(max_moves):
         pts, w = pts_all[order], w_all[order]
-        cost = abs(float(np.dot(w, arrival_s(start, pts, speed_m_s, frame_s))))
+        cost = abs(weighted_latency(start, pts, w, speed_m_s, frame_s))
         delta, kind, a, b = _best_move(start, pts, dist_all[np.ix_(order, order)], w, speed_m_s, frame_s)
         if not delta < -tol * max(cost, 1e-12):
             break

@@ -199,19 +199,37 @@ def tile_centres(grid: Grid, pitch_m: Pitch) -> np.ndarray:
     """``(T, 2)`` centres of the tiles of ``pitch_m`` that cover the grid, from its south-west
     corner: the only places the weed objective takes frames, so that footprints (a little larger
     than a tile) overlap their neighbours and leave no sliver between them."""
-    px, py = _pitch(pitch_m)
+    px, py = p = _pitch(pitch_m)
     ox, oy = grid.origin_m
-    nx = int(np.ceil(grid.nx * grid.cell_m / px - 1e-9))
-    ny = int(np.ceil(grid.ny * grid.cell_m / py - 1e-9))
+    nx, ny = _tile_counts(grid, p)
     gx, gy = np.meshgrid(ox + (np.arange(nx) + 0.5) * px, oy + (np.arange(ny) + 0.5) * py)
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
+def _tile_counts(grid: Grid, pitch: np.ndarray) -> tuple[int, int]:
+    """Tiles of ``pitch`` along x and y that cover the grid."""
+    return int(np.ceil(grid.nx * grid.cell_m / pitch[0] - 1e-9)), int(np.ceil(grid.ny * grid.cell_m / pitch[1] - 1e-9))
+
+
+def _tile_col_row(points_m: np.ndarray, grid: Grid, pitch: np.ndarray) -> np.ndarray:
+    """``(..., 2)`` column and row of the tile holding each point (unclipped)."""
+    return np.floor((np.asarray(points_m, dtype=float) - np.asarray(grid.origin_m, dtype=float)) / pitch)
+
+
 def snap_to_tiles(points_m: np.ndarray, grid: Grid, pitch_m: Pitch) -> np.ndarray:
     """The centre of the tile (``tile_centres``) holding each point, same shape as ``points_m``."""
-    origin = np.asarray(grid.origin_m, dtype=float)
     p = _pitch(pitch_m)
-    return origin + (np.floor((np.asarray(points_m, dtype=float) - origin) / p) + 0.5) * p
+    return np.asarray(grid.origin_m, dtype=float) + (_tile_col_row(points_m, grid, p) + 0.5) * p
+
+
+def tile_index(points_m: np.ndarray, grid: Grid, pitch_m: Pitch) -> np.ndarray:
+    """``(...)`` index into ``tile_centres`` of the tile holding each point ``(..., 2)``, −1 for a
+    point beyond the tiles."""
+    p = _pitch(pitch_m)
+    nx, ny = _tile_counts(grid, p)
+    cr = _tile_col_row(points_m, grid, p).astype(np.intp)
+    inside = (cr[..., 0] >= 0) & (cr[..., 0] < nx) & (cr[..., 1] >= 0) & (cr[..., 1] < ny)
+    return np.where(inside, cr[..., 1] * nx + cr[..., 0], -1)
 
 
 def in_tile(points_m: np.ndarray, centre_m: np.ndarray, pitch_m: Pitch) -> np.ndarray:

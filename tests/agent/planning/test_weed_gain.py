@@ -18,6 +18,7 @@ from agent.planning.weed_gain import (
     rate,
     snap_to_tiles,
     tile_centres,
+    tile_index,
 )
 from sim.world import build_world, simulated_flight
 
@@ -249,6 +250,16 @@ def test_fitted_tiles_split_the_extent_into_as_few_tiles_as_the_footprint_allows
     assert in_tile(np.array([[3.9, 4.9], [4.1, 2.5]]), np.array([2.0, 2.5]), (4.0, 5.0)).tolist() == [True, False]
     with pytest.raises(ValueError, match="below the footprint side"):
         fitted_pitch_m((60.0, 40.0), side_m=4.0, overlap_m=4.0)
+
+
+def test_tile_index_finds_each_point_s_tile_among_the_centres():
+    pitch = (4.0, 5.0)
+    tiles = tile_centres(GRID, pitch)
+    points = np.array([[0.1, 0.1], [7.9, 12.0], [19.9, 19.9], [-0.1, 3.0], [3.0, 20.1]])
+    k = tile_index(points, GRID, pitch)
+    assert k.tolist()[3:] == [-1, -1]  # beyond the tiles
+    assert np.allclose(tiles[k[:3]], snap_to_tiles(points[:3], GRID, pitch))
+    assert np.array_equal(tile_index(tiles, GRID, pitch), np.arange(tiles.shape[0]))
 
 
 @pytest.mark.parametrize("local", ["route", "paths"])
