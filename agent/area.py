@@ -6,7 +6,7 @@ field polygon in the mission file. The GP and the planner see nothing else of th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,3 +52,21 @@ class MissionArea:
         centroid = centers.mean(axis=0)
         nearest = centers[np.argmin(np.sum((centers - centroid) ** 2, axis=1))]
         return (float(nearest[0]), float(nearest[1]))
+
+
+def exclude_around(area: MissionArea, xy_m: tuple[float, float], radius_m: float) -> MissionArea | None:
+    """``area`` without the field cells whose centres lie within ``radius_m`` of ``xy_m`` (and the
+    cell under it), so the planner proposes that ground no more; None when no cell is left."""
+    grid = area.grid
+    centres = grid.centers_m().reshape(*grid.shape, 2)
+    near = np.hypot(centres[..., 0] - xy_m[0], centres[..., 1] - xy_m[1]) <= radius_m
+    iy, ix = grid.cell_of(np.asarray([xy_m], dtype=float))
+    near[int(iy[0]), int(ix[0])] = True
+    mask = area.field_mask & ~near
+    if not mask.any():
+        return None
+    ground = None
+    if area.ground_mask is not None:
+        k = area.ground_mask.shape[0] // grid.ny
+        ground = area.ground_mask & ~np.repeat(np.repeat(near, k, axis=0), k, axis=1)
+    return replace(area, field_mask=mask, ground_mask=ground)

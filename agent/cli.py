@@ -159,7 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from rich.markup import escape
 
     from agent.journal import Journal
-    from agent.loop import fly_mission
+    from agent.mission.driver import fly_mission
     from agent.report import summarize, write_outputs
     from sim.world import (
         AutopilotFlight,

@@ -21,7 +21,7 @@ import asyncio
 import logging
 import math
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -108,24 +108,6 @@ def mission_fence(mission: MissionConfig, area: MissionArea) -> Geofence:
     f = mission.failsafe
     polygon = tuple((float(x), float(y)) for x, y in f.fence_polygon_m) if f.fence_polygon_m else field_outline_m(area)
     return Geofence(polygon, margin_m=f.geofence_margin_m, min_alt_m=f.min_alt_m, max_alt_m=f.max_alt_m)
-
-
-def exclude_around(area: MissionArea, xy_m: tuple[float, float], radius_m: float) -> MissionArea | None:
-    """``area`` without the field cells whose centres lie within ``radius_m`` of ``xy_m`` (and the
-    cell under it), so the planner proposes that ground no more; None when no cell is left."""
-    grid = area.grid
-    centres = grid.centers_m().reshape(*grid.shape, 2)
-    near = np.hypot(centres[..., 0] - xy_m[0], centres[..., 1] - xy_m[1]) <= radius_m
-    iy, ix = grid.cell_of(np.asarray([xy_m], dtype=float))
-    near[int(iy[0]), int(ix[0])] = True
-    mask = area.field_mask & ~near
-    if not mask.any():
-        return None
-    ground = None
-    if area.ground_mask is not None:
-        k = area.ground_mask.shape[0] // grid.ny
-        ground = area.ground_mask & ~np.repeat(np.repeat(near, k, axis=0), k, axis=1)
-    return replace(area, field_mask=mask, ground_mask=ground)
 
 
 @dataclass(frozen=True)

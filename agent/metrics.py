@@ -8,7 +8,7 @@ figures that need none (variance, distance, time).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.ndimage import map_coordinates
@@ -115,3 +115,24 @@ class StepMetrics:
 
     def as_dict(self) -> dict[str, float | int | None]:
         return asdict(self)
+
+
+class TruthEvaluator:
+    """The ground-truth figures of each step (simulation only): weed and map coverage of the
+    frames so far and the RMSE of the posterior mean, filled into the step's metrics."""
+
+    def __init__(self, truth: GroundTruth, grid: Grid, *, detect_alt_m: float | None = None) -> None:
+        self._truth = truth
+        self._grid = grid
+        self._tally = CoverageTally(truth, detect_alt_m=detect_alt_m)
+
+    def __call__(self, metrics: StepMetrics, mean_map: np.ndarray, footprint: Footprint | None) -> StepMetrics:
+        if footprint is not None:
+            self._tally.add(footprint)
+        estimate = sample_grid(self._grid, mean_map, self._truth.eval_points_m)
+        return replace(
+            metrics,
+            weed_coverage_pct=self._tally.weed_coverage_pct,
+            map_coverage_pct=self._tally.map_coverage_pct,
+            rmse=rmse(estimate, self._truth.eval_truth),
+        )

@@ -9,8 +9,8 @@ import numpy as np
 
 from agent.area import MissionArea
 from agent.journal import Journal
-from agent.loop import MissionResult
 from agent.metrics import StepMetrics
+from agent.mission.driver import MissionResult
 from agent.plots import plot_metrics, plot_posterior, plot_trajectory
 
 CHECKPOINTS_S = (60, 120, 300, 600, 1200, 2400)

@@ -47,7 +47,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agent.config import load_mission  # noqa: E402
-from agent.loop import fly_mission  # noqa: E402
 from agent.mapping.gp import GPMap, Hyperparameters  # noqa: E402
 from agent.mapping.hyper import fit_map_result, log_density_log_params  # noqa: E402
 from agent.mapping.kernel import bucket_size, matern32, matern32_np, pad_points  # noqa: E402
@@ -56,6 +55,7 @@ from agent.mapping.objective import LogDensity  # noqa: E402
 from agent.mapping.sparse import SparseGPMap, lattice_inducing  # noqa: E402
 from agent.mapping.threads import compute_threads  # noqa: E402
 from agent.metrics import rmse, sample_grid  # noqa: E402
+from agent.mission.driver import fly_mission  # noqa: E402
 from sim.world import build_world, simulated_flight  # noqa: E402
 
 TRUTH = Hyperparameters(signal_var=0.1, lengthscale=0.05, noise_var=0.01)

@@ -31,7 +31,7 @@ from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions  # noqa: E4
 from agent.cli import mission_autopilot  # noqa: E402
 from agent.config import load_mission  # noqa: E402
 from agent.geo import AtHome  # noqa: E402
-from agent.loop import fly_mission  # noqa: E402
+from agent.mission.driver import fly_mission  # noqa: E402
 from sim.mavlink_vehicle import MavlinkVehicleServer  # noqa: E402
 from sim.world import autopilot_flight, build_world  # noqa: E402
 

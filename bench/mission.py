@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.config import load_mission, parse_mission
-from agent.loop import fly_mission
+from agent.mission.driver import fly_mission
 from agent.report import CHECKPOINTS_S, COVERAGE_LEVELS_PCT, summarize
 from sim.world import build_world, simulated_flight
 

@@ -44,7 +44,7 @@ def fly_run(mission_yaml: str, timeout_s: float) -> dict[str, Any]:
     """Fly the mission in ``mission_yaml`` on the built-in simulator within ``timeout_s`` of
     wall time. Returns ``{"status": "ok" | "failed", "error", "files", "figures", "wall_s",
     "host"}``; ``files`` maps each run file's name to its bytes."""
-    from agent.loop import fly_mission
+    from agent.mission.driver import fly_mission
     from agent.report import summarize
     from sim.world import build_world, simulated_flight
 

@@ -16,8 +16,8 @@ from agent.cli import mission_autopilot
 from agent.config import MissionConfig, parse_mission
 from agent.failsafe import MissionEvent
 from agent.journal import Journal, read_log
-from agent.loop import MissionResult, fly_mission
 from agent.metrics import StepMetrics
+from agent.mission.driver import MissionResult, fly_mission
 from sim.mavlink_vehicle import MavlinkVehicleServer
 from sim.world import AutopilotFlight, World, autopilot_flight, build_world
 

@@ -10,7 +10,7 @@ import yaml
 
 from agent.cli import main
 from agent.config import ConfigError, parse_mission
-from agent.loop import Mission, fly_mission
+from agent.mission.driver import MissionDriver, fly_mission
 from agent.report import time_to_reach
 from sim.world import build_world, simulated_flight
 
@@ -107,7 +107,7 @@ def test_the_oracle_needs_the_ground_truth():
     world = build_world(mission)
     flight = simulated_flight(mission, world)
     with pytest.raises(ConfigError, match="planner.kind.*ground truth"):
-        Mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=None)
+        MissionDriver(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=None)
 
 
 def write(tmp_path: Path, data: dict) -> Path:

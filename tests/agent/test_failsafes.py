@@ -12,12 +12,13 @@ import pytest
 import yaml
 from mavlink_harness import SMALL, SPEEDUP, fly_over_mavlink, free_udp_port, setpoints, wait_until
 
+from agent.area import exclude_around
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError
 from agent.autopilot.mavlink import MavlinkAutopilot
 from agent.cli import main
 from agent.config import ConfigError, parse_mission
-from agent.failsafe import exclude_around, field_outline_m, mission_fence
+from agent.failsafe import field_outline_m, mission_fence
 from agent.geo import Geofence
 from sim.world import build_world
 

@@ -7,7 +7,7 @@ import pytest
 
 from agent.config import parse_mission
 from agent.journal import Journal, read_log
-from agent.loop import fly_mission
+from agent.mission.driver import fly_mission
 from sim.world import build_world, simulated_flight
 
 SMALL = {
@@ -137,7 +137,8 @@ def test_a_mission_ends_once_the_map_is_certain_enough():
     import asyncio
 
     from agent.config import parse_mission
-    from agent.loop import MAP_CERTAIN, fly_mission
+    from agent.mission.driver import fly_mission
+    from agent.mission.step import MAP_CERTAIN
     from sim.world import build_world, simulated_flight
 
     data = {

@@ -34,7 +34,7 @@ from agent.autopilot.codec import mavlink2 as m2
 from agent.cli import main
 from agent.config import parse_mission
 from agent.journal import read_log
-from agent.loop import fly_mission
+from agent.mission.driver import fly_mission
 from sim.world import build_world, simulated_flight
 
 # Over MAVLink a frame is taken where telemetry puts the vehicle on arrival (within the 5 cm

@@ -5,8 +5,8 @@ import asyncio
 import pytest
 
 from agent.config import ConfigError, parse_mission
-from agent.loop import fly_mission
 from agent.mapping.representations.registry import NAMES
+from agent.mission.driver import fly_mission
 from sim.world import build_world, simulated_flight
 
 SHORT = {

@@ -6,8 +6,9 @@ import pytest
 
 from agent.camera.frame import Footprint
 from agent.config import parse_mission
-from agent.loop import MAP_COMPLETE, fly_mission
 from agent.mapping.grid import Grid
+from agent.mission.driver import fly_mission
+from agent.mission.step import MAP_COMPLETE
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import ROUTE_MAX_TILES, AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
 from agent.planning.weed_gain import (

@@ -11,7 +11,7 @@ import pytest
 from agent.config import ConfigError, parse_mission
 from agent.mapping.hyper import fit_map
 from agent.mapping.nuts import fit_nuts, subsample_indices
-from agent.pipeline import MapState, fit_hyperparameters, update
+from agent.mission.think import MapState, fit_hyperparameters, update
 from sim.camera import SimulatedCamera
 from sim.world import build_world
 

@@ -1,8 +1,9 @@
 """The compute of one mission step, pure: map state in, new map state and a decision out.
 
 ``update`` folds a frame into the map (GP and coverage mask); ``think`` refits hyperparameters
-when due, builds the representation and plans the next waypoint. The loop decides when each runs
-and which of their measured time is charged to the budget.
+when due, builds the representation and plans the next waypoint. The mission machine
+(``agent.mission.step``) decides when each runs and which of their measured time is charged to
+the budget; the driver runs them in a worker thread.
 """
 
 from __future__ import annotations
@@ -137,8 +138,9 @@ def update(
     return replace(state, gp=gp, coverage=coverage, fine=fine, surveyed=surveyed, frames=state.frames + 1), xy_m, weed
 
 
-def refit_due(state: MapState, mission: MissionConfig) -> bool:
-    return state.gp.n >= 2 and state.frames - state.frames_at_refit >= mission.gp.refit_every
+def refit_due(state: MapState, refit_every: int) -> bool:
+    """Whether ``refit_every`` frames have come in since the last refit (and there is data)."""
+    return state.gp.n >= 2 and state.frames - state.frames_at_refit >= refit_every
 
 
 def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperparameters, NutsWarmState | None]:
@@ -352,7 +354,7 @@ def think(
     only refits. ``refit_here=False`` leaves refits to a worker off the loop.
     """
     t0 = time.perf_counter()
-    if refit_here and refit_due(state, mission):
+    if refit_here and refit_due(state, mission.gp.refit_every):
         state = refit(state, mission)
         t1 = time.perf_counter()
     else:

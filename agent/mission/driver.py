@@ -1,0 +1,384 @@
+"""The mission's only async code: one ``asyncio.TaskGroup`` that carries out the machine's
+commands through the camera, the ``Commander`` and the journal, and feeds what comes of them back
+as events (``agent.mission.step.advance`` decides everything else).
+
+Compute (folding frames, refits, thinking) runs in worker threads so that the event loop keeps
+serving the backend (telemetry, heartbeats) meanwhile; so do the journal's synced writes. The
+budget is the vehicle's clock: over MAVLink the autopilot's ``time_boot_ms``, on which compute
+time passes by itself while the vehicle hovers.
+
+Everything said to the vehicle goes through ``agent.failsafe.Commander``: every waypoint passes
+the geofence there, just before it is sent, and the failsafes act there too (a lost link or a
+pilot in charge stops all commands until the policy says to resume or to end; the return is
+commanded only while the agent has the vehicle).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from agent.area import MissionArea
+from agent.autopilot.base import Autopilot, VehicleState
+from agent.camera.frame import Camera, Frame, FrameError
+from agent.camera.segmentation import validate_frame
+from agent.config import MissionConfig
+from agent.failsafe import Commander, FailsafePolicy, MissionEvent, MissionOver, mission_fence
+from agent.geo import Geofence
+from agent.journal import Journal
+from agent.mapping.nuts import precompile_nuts
+from agent.mapping.representations.base import Partition
+from agent.mapping.threads import compute_threads
+from agent.metrics import GroundTruth, StepMetrics, TruthEvaluator
+from agent.mission.events import (
+    Announce,
+    Capture,
+    ChargeCompute,
+    Charged,
+    Command,
+    Compute,
+    Computed,
+    Ended,
+    Event,
+    FoldedFrame,
+    FrameTaken,
+    Goto,
+    LegDone,
+    Passing,
+    Record,
+    Refit,
+    RefitReady,
+    Started,
+    Stop,
+    Target,
+)
+from agent.mission.settings import StepSettings
+from agent.mission.step import MAP_COMPLETE, MissionState, advance
+from agent.mission.think import MapState, think, timed_refit, update
+from agent.planning.baselines import WaypointSource, baseline_source
+
+log = logging.getLogger(__name__)
+
+CAPTURE_TIMEOUT_S = 10.0
+COMMAND_TIMEOUT_S = 120.0
+
+Evaluate = Callable[[StepMetrics, np.ndarray, Any], StepMetrics]
+
+
+@dataclass(frozen=True)
+class MissionResult:
+    """The outcome of a mission: every step's figures, the path flown and the final map."""
+
+    steps: list[StepMetrics]
+    trajectory_m: np.ndarray
+    stop_reason: str
+    state: MapState
+    partition: Partition | None
+    budget_used_s: float
+    wall_s: float
+    events: list[MissionEvent] = field(default_factory=list)
+
+
+class _Source:
+    """A baseline's waypoint source, with the compute of its calls since the last step."""
+
+    def __init__(self, source: WaypointSource) -> None:
+        self.source = source
+        self.pending_s = 0.0
+
+    def observed(self, frame: Frame) -> None:
+        t0 = time.perf_counter()
+        self.source.observed(frame.footprint)
+        if self.source.charges_compute:
+            self.pending_s += time.perf_counter() - t0
+
+
+def fold_and_think(cmd: Compute, mission: MissionConfig, source: _Source | None) -> Computed:
+    """Carry out a ``Compute``: fold its frames into the map, then think (or ask the baseline's
+    source) unless it only folds. Pure but for the source's state and the timings."""
+    t0 = time.perf_counter()
+    state = cmd.state
+    folded = []
+    for f in cmd.frames:
+        state, xy_m, weed = update(
+            state, f.frame, cells_per_side=f.cells_per_side, noise_scale=f.noise_scale, finds_weed=f.finds_weed
+        )
+        folded.append(FoldedFrame(f.frame.footprint, f.here_m, xy_m, weed, f.in_passing))
+    gp_s = time.perf_counter() - t0
+    if cmd.kind == "fold":
+        return Computed("fold", state, tuple(folded), gp_s)
+    assert cmd.here_m is not None
+    if source is not None:
+        thought = think(state, cmd.area, mission, position_m=cmd.here_m, plan=False, refit_here=cmd.refit_here)
+        p0 = time.perf_counter()
+        waypoint = source.source.next_waypoint(cmd.here_m)
+        if source.source.charges_compute:
+            thought = replace(thought, planning_s=source.pending_s + time.perf_counter() - p0)
+            source.pending_s = 0.0
+        target = None if waypoint is None else Target(waypoint)
+        return Computed(cmd.kind, thought.state, tuple(folded), gp_s, thought, target, source.source.stop_reason)
+    thought = think(
+        state,
+        cmd.area,
+        mission,
+        position_m=cmd.here_m,
+        alt_m=cmd.alt_m,
+        pending=cmd.pending,
+        refit_here=cmd.refit_here,
+    )
+    p = thought.plan
+    target = None if p is None else Target((float(p.waypoint_m[0]), float(p.waypoint_m[1])), p.alt_m)
+    return Computed(cmd.kind, thought.state, tuple(folded), gp_s, thought, target, MAP_COMPLETE)
+
+
+def journal_record(record: Record, metrics: StepMetrics) -> dict[str, Any]:
+    """A step's line in ``log.jsonl``."""
+    line: dict[str, Any] = {"kind": "step", **metrics.as_dict()}
+    if record.observations is not None:
+        line["observations"] = {"xy_m": record.observations[0], "weed_fraction": record.observations[1]}
+    if record.note is not None:
+        line["note"] = record.note
+    elif record.frame_skipped:
+        line["frame_skipped"] = True
+    h = record.state.gp.hyper
+    line["hyper"] = {"signal_var": h.signal_var, "lengthscale": h.lengthscale, "noise_var": h.noise_var}
+    t = record.thought
+    if t is not None and t.plan is not None:
+        p = t.plan
+        line["plan"] = {
+            "waypoint_m": p.waypoint_m,
+            "utility": p.utility,
+            "information": p.information,
+            "cost_m": p.cost_m,
+            "revisit": p.revisit,
+            "n_candidates": p.n_candidates,
+            "n_paths": p.n_paths,
+            "gain_m2": p.gain_m2,
+        }
+    if record.next_waypoint_m is not None:
+        line["next_waypoint_m"] = record.next_waypoint_m
+    return line
+
+
+class MissionDriver:
+    """Runs one mission: the machine's commands carried out, their outcomes fed back."""
+
+    def __init__(
+        self,
+        mission: MissionConfig,
+        *,
+        autopilot: Autopilot,
+        camera: Camera,
+        area: MissionArea,
+        truth: GroundTruth | None = None,
+        journal: Journal | None = None,
+        on_step: Callable[[StepMetrics], None] | None = None,
+        fence: Geofence | None = None,
+        failsafe: FailsafePolicy | None = None,
+        on_event: Callable[[MissionEvent], None] | None = None,
+        initial: MapState | None = None,
+    ) -> None:
+        self.cfg = mission
+        self.autopilot = autopilot
+        self.camera = camera
+        self.area = area
+        self.journal = journal
+        self.on_step = on_step
+        self.settings = StepSettings.from_config(mission, area)
+        self.commander = Commander(
+            autopilot,
+            fence=fence if fence is not None else mission_fence(mission, area),
+            policy=failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe),
+            alt_m=mission.vehicle.alt_m,
+            speed_m_s=mission.vehicle.speed_m_s,
+            climb_m_s=mission.vehicle.climb_m_s,
+            journal=journal,
+            on_event=on_event,
+        )
+        self.evaluate = (
+            TruthEvaluator(truth, area.grid, detect_alt_m=mission.detect_alt_m) if truth is not None else None
+        )
+        self.source = _Source(baseline_source(mission, area, truth)) if self.settings.schedule == "baseline" else None
+        self.initial = initial if initial is not None else MapState.initial(area, mission)
+        self.steps: list[StepMetrics] = []
+        self.trajectory: list[tuple[float, float]] = []
+        self._events: asyncio.Queue[Event] = asyncio.Queue()
+        self._t0_s = 0.0
+
+    # -- the mission ---------------------------------------------------------------------------
+
+    async def run(self) -> MissionResult:
+        wall0 = time.perf_counter()
+        state = MissionState.initial(self.initial, self.settings)
+        try:
+            await self.commander.connect()
+            h = self.cfg.gp.hyper
+            if h.method == "nuts":  # compile the sampler on the ground, before the budget starts
+                await asyncio.to_thread(
+                    precompile_nuts,
+                    num_warmup=h.nuts.num_warmup,
+                    num_samples=h.nuts.num_samples,
+                    warm_warmup=h.nuts.warm_warmup,
+                    max_tree_depth=h.nuts.max_tree_depth,
+                )
+            self._t0_s = await self.commander.take_off()
+            reason = "error"
+            try:
+                state = await self._fly(state)
+                reason = state.reason or "error"
+            finally:
+                await self.commander.finish(reason, timeout_s=COMMAND_TIMEOUT_S + self.cfg.budget_s)
+            self.trajectory.append(await self.commander.position())
+            now_s = await self.commander.now_s()
+        finally:
+            await self.autopilot.close()
+        return MissionResult(
+            steps=self.steps,
+            trajectory_m=np.asarray(self.trajectory, dtype=float),
+            stop_reason=reason,
+            state=state.map,
+            partition=state.partition,
+            budget_used_s=now_s - self._t0_s,
+            wall_s=time.perf_counter() - wall0,
+            events=self.commander.events,
+        )
+
+    async def _fly(self, state: MissionState) -> MissionState:
+        """Feed the machine until it says ``Stop``; every task it started is under one TaskGroup."""
+        async with asyncio.TaskGroup() as tg:
+            tasks: set[asyncio.Task[None]] = set()
+
+            def spawn(work: Awaitable[Event]) -> None:
+                async def deliver() -> None:
+                    self._events.put_nowait(await work)
+
+                task = tg.create_task(deliver())
+                tasks.add(task)
+                task.add_done_callback(tasks.discard)
+
+            here = await self.commander.position()
+            state, commands = advance(state, Started(here, self._t0_s), await self.commander.now_s(), self.settings)
+            while True:
+                for command in commands:
+                    await self._execute(command, spawn, state)
+                if state.phase == "done":
+                    break
+                event = await self._events.get()
+                state, commands = advance(state, event, await self.commander.now_s(), self.settings)
+            for task in tasks:  # a background refit still running: its result is not needed
+                task.cancel()
+        return state
+
+    async def _execute(self, command: Command, spawn: Callable[[Awaitable[Event]], None], state: MissionState) -> None:
+        match command:
+            case Capture(in_passing=in_passing):
+                spawn(self._capture(in_passing))
+            case Compute():
+                spawn(asyncio.to_thread(fold_and_think, command, self.cfg, self.source))
+            case Refit(state=snapshot):
+                spawn(self._refit(snapshot))
+            case Goto(target=target):
+                spawn(self._goto(target, state.t0_s))
+            case ChargeCompute(seconds=seconds):
+                spawn(self._charge(seconds))
+            case Record():
+                await self._record(command)
+            case Announce(kind=kind, message=message):
+                await self.commander.event(kind, message)
+            case Stop():
+                pass
+
+    # -- the outside world ---------------------------------------------------------------------
+
+    async def _capture(self, in_passing: bool) -> FrameTaken:
+        frame: Frame | None = None
+        why = None
+        try:
+            async with asyncio.timeout(CAPTURE_TIMEOUT_S):
+                frame = await self.camera.capture()
+            validate_frame(frame)
+        except (FrameError, TimeoutError) as exc:
+            log.warning("frame skipped: %s", exc)
+            frame, why = None, str(exc) or type(exc).__name__
+        if frame is not None and self.source is not None:
+            self.source.observed(frame)
+        return FrameTaken(frame, await self.commander.position(), in_passing=in_passing, why=why)
+
+    async def _refit(self, snapshot: MapState) -> RefitReady:
+        refitted, seconds = await asyncio.to_thread(timed_refit, snapshot, self.cfg)
+        return RefitReady(refitted, seconds)
+
+    async def _goto(self, target: Target, t0_s: float) -> Event:
+        def left_s(now_s: float) -> float:
+            return self.settings.left_s(t0_s, now_s)
+
+        async def in_passing(s: VehicleState) -> None:
+            self._events.put_nowait(Passing(s))
+
+        try:
+            leg = await self.commander.goto(
+                target.xy_m, alt_m=target.alt_m, budget_left_s=left_s, in_passing=in_passing
+            )
+        except MissionOver as over:
+            return Ended(over.reason, over.message)
+        if self.source is not None:
+            self.source.source.leg_done(target.xy_m, arrived=leg.arrived, moved=leg.moved)
+        here = await self.commander.position()
+        return LegDone(leg.travel_s, leg.distance_m, leg.moved, leg.arrived, here, leg.note, leg.blocked)
+
+    async def _charge(self, seconds: float) -> Charged:
+        async with asyncio.timeout(COMMAND_TIMEOUT_S + seconds):
+            await self.autopilot.charge_compute(seconds)
+        s = await self.commander.vehicle()
+        return Charged(s.xy_m, s.battery_remaining_pct)
+
+    async def _record(self, record: Record) -> None:
+        metrics = record.metrics
+        if self.evaluate is not None:
+            metrics = self.evaluate(metrics, record.state.mean_map(self.area), record.footprint)
+        self.steps.append(metrics)
+        self.trajectory.append((metrics.x_m, metrics.y_m))
+        if self.journal is not None:
+            await asyncio.to_thread(self.journal.append, journal_record(record, metrics))
+        if self.on_step is not None:
+            self.on_step(metrics)
+
+
+async def fly_mission(
+    mission: MissionConfig,
+    *,
+    autopilot: Autopilot,
+    camera: Camera,
+    area: MissionArea,
+    truth: GroundTruth | None = None,
+    journal: Journal | None = None,
+    on_step: Callable[[StepMetrics], None] | None = None,
+    fence: Geofence | None = None,
+    failsafe: FailsafePolicy | None = None,
+    on_event: Callable[[MissionEvent], None] | None = None,
+    initial: MapState | None = None,
+) -> MissionResult:
+    """Fly one mission and return its result; each step and failsafe event is journaled as it
+    happens. ``fence`` and ``failsafe`` default to the mission file's own; ``initial`` is the map
+    to start from (a resumed mission's). The map's compute runs under ``compute_threads`` (BLAS
+    in one thread, grid passes over the cores)."""
+    with compute_threads():
+        return await MissionDriver(
+            mission,
+            autopilot=autopilot,
+            camera=camera,
+            area=area,
+            truth=truth,
+            journal=journal,
+            on_step=on_step,
+            fence=fence,
+            failsafe=failsafe,
+            on_event=on_event,
+            initial=initial,
+        ).run()

@@ -1,0 +1,486 @@
+"""The mission as one machine: ``advance(state, event, now_s, settings) -> (state, commands)``.
+
+No I/O and no clock of its own: ``now_s`` is the vehicle clock at the event, given by the driver.
+Every frame the camera hands over joins ``MissionState.pending`` once, and leaves it only when a
+``Computed`` event brings back the map it was folded into; only ``Computed`` (and ``RefitReady``,
+which adds no observation) replaces the map, and one ``Compute`` is in flight at a time, so every
+observation is in the map exactly once.
+
+A step: take a frame (``capture``), decide where to fly (``decide``), hover for the compute the
+schedule charges (``charge``), record the step and fly (``fly``). The schedules differ in one
+place, where the decision comes from: ``serial`` and ``baseline`` think while the vehicle hovers;
+``overlapped`` thinks about the next leg while flying this one (``ahead``) and, once the leg has
+arrived, only folds the new frame and charges what the thinking outlasted the flight. Frames taken
+while someone else flies (``Passing``) are folded as soon as the compute is free and recorded as
+steps of their own. Budget, return reserve, battery reserve and map certainty end the mission
+before a leg; a failsafe ends it during one (``Ended``); either way the frames still pending are
+folded and recorded before ``Stop``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+from agent.area import MissionArea, exclude_around
+from agent.mapping.representations.base import Partition
+from agent.metrics import StepMetrics, mean_variance
+from agent.mission.events import (
+    Announce,
+    Capture,
+    ChargeCompute,
+    Charged,
+    Command,
+    Compute,
+    Computed,
+    Ended,
+    Event,
+    FoldedFrame,
+    FrameTaken,
+    Goto,
+    LegDone,
+    Passing,
+    PendingFrame,
+    Record,
+    Refit,
+    RefitReady,
+    Started,
+    Stop,
+    Target,
+)
+from agent.mission.settings import StepSettings
+from agent.mission.think import MapState, Thought, adopt_refit, refit_due
+
+Phase = Literal["ready", "capture", "decide", "charge", "fly", "ending", "done"]
+
+MAP_COMPLETE = "map complete"  # the planner found no field cell left unseen
+MAP_CERTAIN = "map certain"  # the mean posterior variance reached stop_when.mean_variance_below
+NO_ADMISSIBLE_WAYPOINT = "no admissible waypoint"
+IN_PASSING_NOTE = "observed while not in control"
+
+
+@dataclass(frozen=True)
+class Draft:
+    """The step being put together: where it started hovering, how the leg before it went, and
+    what has been decided so far."""
+
+    t0_s: float
+    travel_s: float = 0.0
+    note: str | None = None
+    here_m: tuple[float, float] | None = None
+    skipped: bool = False  # the camera gave no frame
+    frame: FoldedFrame | None = None
+    gp_s: float = 0.0  # folding this step's frames
+    thought: Thought | None = None
+    target: Target | None = None
+    end_reason: str | None = None
+    charge_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class MissionState:
+    """Everything the mission knows, frozen. ``area_planned`` is the mission area less the ground around
+    blocked waypoints; ``at_m`` the waypoint the vehicle arrived at (plans start there, not from
+    telemetry's centimetre noise)."""
+
+    map: MapState
+    area_planned: MissionArea
+    phase: Phase = "ready"
+    t0_s: float = 0.0
+    draft: Draft = field(default_factory=lambda: Draft(0.0))
+    pending: tuple[PendingFrame, ...] = ()
+    computing: Literal["fold", "plan", "ahead"] | None = None
+    n_computing: int = 0  # how many of ``pending`` the compute in flight took
+    capturing: bool = False
+    charging: bool = False
+    refitting: bool = False
+    refit_held: RefitReady | None = None  # a refit that came back while a compute was in flight
+    background_s: float = 0.0  # background refit seconds adopted since the last step
+    want_ahead: bool = False  # overlapped: think about the leg's end while it is flown
+    ahead: Computed | None = None  # ... and what that thinking decided
+    ahead_usable: bool = False  # the last leg arrived where the ahead thinking assumed
+    target: Target | None = None  # the leg in flight
+    at_m: tuple[float, float] | None = None
+    leg_alt_m: float = 0.0
+    last_frame_m: tuple[float, float] | None = None
+    steps: int = 0
+    frames: int = 0  # frames the camera handed over
+    distance_m: float = 0.0
+    hover_s: tuple[float, ...] = ()  # the vehicle seconds each recorded step hovered
+    partition: Partition | None = None
+    reason: str | None = None
+
+    @classmethod
+    def initial(cls, map_state: MapState, settings: StepSettings) -> MissionState:
+        return cls(map=map_state, area_planned=settings.area, leg_alt_m=settings.takeoff_alt_m)
+
+
+def advance(
+    state: MissionState, event: Event, now_s: float, settings: StepSettings
+) -> tuple[MissionState, list[Command]]:
+    """The mission after ``event`` (at vehicle time ``now_s``), and the commands it gives."""
+    commands: list[Command] = []
+    if state.phase == "done":
+        return state, commands
+    match event:
+        case Started(here_m=here, budget_t0_s=t0_s):
+            state = replace(state, phase="capture", t0_s=t0_s, draft=Draft(now_s, here_m=here))
+        case FrameTaken():
+            state = _frame_taken(state, event, settings)
+        case Computed():
+            state, commands = _computed(state, event, now_s, settings)
+        case RefitReady():
+            state = replace(state, refitting=False)
+            state = replace(state, refit_held=event) if state.computing else _adopt(state, event)
+        case Charged():
+            state, commands = _charged(state, event, now_s, settings)
+        case LegDone():
+            state, commands = _leg_done(state, event, now_s, settings)
+        case Passing(vehicle=s):
+            if state.phase == "fly" and not state.capturing and s.in_air:
+                last = state.last_frame_m
+                if last is None or math.dist(last, s.xy_m) >= settings.footprint_m:
+                    state = replace(state, capturing=True)
+                    commands.append(Capture(in_passing=True))
+        case Ended(reason=reason):
+            state = replace(state, phase="ending", reason=state.reason or reason, target=None)
+    state, more = _progress(state, settings)
+    return state, commands + more
+
+
+# -- events ---------------------------------------------------------------------------------------
+
+
+def _frame_taken(state: MissionState, event: FrameTaken, settings: StepSettings) -> MissionState:
+    state = replace(state, capturing=False)
+    if event.frame is not None:
+        fp = event.frame.footprint
+        frame = PendingFrame(
+            frame=event.frame,
+            here_m=event.here_m,
+            cells_per_side=settings.samples_per_side(fp),
+            noise_scale=settings.noise_scale(fp),
+            finds_weed=fp.finds_weed(settings.detect_alt_m),
+            in_passing=event.in_passing,
+        )
+        state = replace(state, pending=(*state.pending, frame), frames=state.frames + 1, last_frame_m=fp.center_m)
+    if not event.in_passing and state.phase == "capture":
+        draft = replace(state.draft, here_m=event.here_m, skipped=event.frame is None)
+        state = replace(state, phase="decide", draft=draft)
+    return state
+
+
+def _adopt(state: MissionState, refit: RefitReady) -> MissionState:
+    return replace(state, map=adopt_refit(refit.state, state.map), background_s=state.background_s + refit.seconds)
+
+
+def _computed(
+    state: MissionState, event: Computed, now_s: float, settings: StepSettings
+) -> tuple[MissionState, list[Command]]:
+    pending = state.pending[state.n_computing :]
+    state = replace(state, map=event.state, pending=pending, computing=None, n_computing=0)
+    if state.refit_held is not None:
+        state = replace(_adopt(state, state.refit_held), refit_held=None)
+    commands: list[Command] = []
+    draft = state.draft
+    for folded in event.folded:
+        if folded.in_passing:
+            state, record = _passing_record(state, folded, now_s, settings)
+            commands.append(record)
+        else:
+            draft = replace(draft, frame=folded)
+    if event.kind == "plan" or any(not f.in_passing for f in event.folded):
+        draft = replace(draft, gp_s=draft.gp_s + event.gp_s)
+    if event.kind == "ahead":
+        state = replace(state, ahead=event)
+    elif event.kind == "plan" and state.phase == "decide":
+        t = event.thought
+        think_s = 0.0 if t is None else t.refit_s + t.representation_s + t.planning_s
+        background = state.background_s if settings.charge_background else 0.0
+        draft = replace(
+            draft,
+            thought=t,
+            target=event.target,
+            end_reason=event.end_reason,
+            charge_s=draft.gp_s + think_s + background,
+        )
+        state = replace(state, phase="charge", partition=t.partition if t is not None else state.partition)
+    return replace(state, draft=draft), commands
+
+
+def _charged(
+    state: MissionState, event: Charged, now_s: float, settings: StepSettings
+) -> tuple[MissionState, list[Command]]:
+    draft = replace(state.draft, here_m=state.draft.here_m or event.here_m)
+    state = replace(state, charging=False, draft=draft)
+    target = draft.target
+    commands: list[Command] = []
+    if target is None:
+        reason: str | None = draft.end_reason or MAP_COMPLETE
+    else:
+        reason = _stop_reason(state, event, now_s, target, settings)
+        if reason == "battery reserve":
+            commands.append(
+                Announce(
+                    "battery reserve",
+                    f"battery at {event.battery_pct:.0f} %, reserve "
+                    f"{settings.battery_reserve_pct:g} %: returning to launch",
+                )
+            )
+    state, record = _step_record(state, now_s, settings, None if reason else target)
+    commands.append(record)
+    if reason is not None:
+        return replace(state, phase="ending", reason=reason), commands
+    assert target is not None
+    commands.append(Goto(target))
+    state = replace(
+        state,
+        phase="fly",
+        target=target,
+        want_ahead=settings.schedule == "overlapped",
+        ahead=None,
+        ahead_usable=False,
+    )
+    return state, commands
+
+
+def _leg_done(
+    state: MissionState, event: LegDone, now_s: float, settings: StepSettings
+) -> tuple[MissionState, list[Command]]:
+    target = state.target
+    assert target is not None, "a leg ended that was never flown"
+    state = replace(state, distance_m=state.distance_m + event.distance_m, target=None)
+    if event.blocked is not None:
+        area = exclude_around(state.area_planned, target.xy_m, settings.footprint_m)
+        if area is None:
+            return replace(state, phase="ending", reason=NO_ADMISSIBLE_WAYPOINT), []
+        state = replace(state, area_planned=area)
+    if event.moved:
+        at = target.xy_m if event.arrived else None
+        alt = target.alt_m if target.alt_m is not None else state.leg_alt_m
+        state = replace(state, at_m=at, leg_alt_m=alt)
+    draft = Draft(now_s, travel_s=event.travel_s, note=event.note, here_m=None if event.moved else event.here_m)
+    usable = event.arrived and state.want_ahead
+    state = replace(state, draft=draft, ahead_usable=usable, ahead=state.ahead if usable else None)
+    return replace(state, phase="capture" if event.moved else "decide"), []
+
+
+# -- what comes next -----------------------------------------------------------------------------
+
+
+def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState, list[Command]]:
+    """The commands the state calls for now that nothing in flight blocks them."""
+    commands: list[Command] = []
+    phase = state.phase
+    if phase == "capture" and not state.capturing:
+        state = replace(state, capturing=True)
+        commands.append(Capture())
+    elif phase == "decide" and not state.computing:
+        if state.ahead_usable and state.pending:
+            state, cmd = _compute(state, "fold", settings)
+            commands.append(cmd)
+        elif state.ahead_usable and state.ahead is not None:
+            state = _take_ahead(state, state.ahead)
+        elif not state.ahead_usable:
+            state, cmd = _compute(state, "plan", settings)
+            commands.append(cmd)
+        # else: the ahead thinking has not come back yet (a fold ran first)
+    elif phase == "fly" and not state.computing:
+        if state.want_ahead and state.ahead is None:
+            state, cmd = _compute(state, "ahead", settings)
+            commands.append(cmd)
+        elif state.pending:
+            state, cmd = _compute(state, "fold", settings)
+            commands.append(cmd)
+    elif phase == "ending" and not state.computing and not state.capturing and not state.charging:
+        if state.pending:
+            state, cmd = _compute(state, "fold", settings)
+            commands.append(cmd)
+        else:
+            state = replace(state, phase="done")
+            commands.append(Stop(state.reason or "error"))
+    if state.phase == "charge" and not state.charging:
+        state = replace(state, charging=True)
+        commands.append(ChargeCompute(state.draft.charge_s))
+    if (
+        settings.background_refit
+        and not state.refitting
+        and state.refit_held is None
+        and state.phase not in ("ending", "done")
+        and refit_due(state.map, settings.refit_every)
+    ):
+        state = replace(state, refitting=True)
+        commands.append(Refit(state.map))
+    return state, commands
+
+
+def _compute(
+    state: MissionState, kind: Literal["fold", "plan", "ahead"], settings: StepSettings
+) -> tuple[MissionState, Compute]:
+    refit_here = not settings.background_refit
+    if kind == "fold":
+        cmd = Compute("fold", state.map, state.pending, state.area_planned)
+    elif kind == "plan":
+        here = state.at_m or state.draft.here_m
+        assert here is not None
+        cmd = Compute(
+            "plan",
+            state.map,
+            state.pending,
+            state.area_planned,
+            here_m=here,
+            alt_m=state.leg_alt_m,
+            refit_here=refit_here,
+        )
+    else:
+        target = state.target
+        assert target is not None
+        alt = target.alt_m if target.alt_m is not None else state.leg_alt_m
+        cmd = Compute(
+            "ahead",
+            state.map,
+            state.pending,
+            state.area_planned,
+            here_m=target.xy_m,
+            alt_m=alt,
+            pending=settings.footprint_at(target.xy_m, alt),
+            refit_here=refit_here,
+        )
+    return replace(state, computing=kind, n_computing=len(state.pending)), cmd
+
+
+def _take_ahead(state: MissionState, ahead: Computed) -> MissionState:
+    """The overlapped step after an arrived leg: the decision made while flying, and the charge of
+    what it outlasted the flight besides folding the new frame."""
+    t = ahead.thought
+    think_s = ahead.gp_s + (0.0 if t is None else t.refit_s + t.representation_s + t.planning_s)
+    draft = replace(
+        state.draft,
+        thought=t,
+        target=ahead.target,
+        end_reason=ahead.end_reason,
+        charge_s=state.draft.gp_s + max(0.0, think_s - state.draft.travel_s),
+    )
+    partition = t.partition if t is not None else state.partition
+    return replace(state, draft=draft, phase="charge", ahead=None, partition=partition)
+
+
+def _stop_reason(
+    state: MissionState, event: Charged, now_s: float, target: Target, settings: StepSettings
+) -> str | None:
+    """Why the mission must end before flying to ``target``, or None to fly on."""
+    left_s = settings.left_s(state.t0_s, now_s)
+    if left_s <= 0:
+        return "budget"
+    here = state.at_m or event.here_m
+    # Flying there must still leave the time to think there once more (the longest hover of the
+    # last refit_every steps: a refit may come next), return to the start and land.
+    leg_s = math.dist(here, target.xy_m) / settings.speed_m_s
+    home_s = (
+        math.dist(target.xy_m, settings.area.start_m) / settings.speed_m_s + settings.top_alt_m / settings.climb_m_s
+    )
+    hover_s = max(state.hover_s[-settings.refit_every :], default=0.0)
+    if leg_s + hover_s + home_s > left_s:
+        return "return reserve"
+    if event.battery_pct is not None and event.battery_pct <= settings.battery_reserve_pct:
+        return "battery reserve"
+    threshold = settings.mean_variance_below
+    if threshold is not None and _mean_variance(state.map, settings) <= threshold:
+        return MAP_CERTAIN
+    return None
+
+
+# -- records --------------------------------------------------------------------------------------
+
+
+def _mean_variance(map_state: MapState, settings: StepSettings) -> float:
+    return mean_variance(map_state.var_map(settings.area), settings.area.field_mask)
+
+
+def _metrics(
+    state: MissionState,
+    now_s: float,
+    settings: StepSettings,
+    here_m: tuple[float, float],
+    frame: FoldedFrame | None,
+    *,
+    gp_s: float = 0.0,
+    refit_s: float = 0.0,
+    thought: Thought | None = None,
+    charged_s: float = 0.0,
+    travel_s: float = 0.0,
+) -> StepMetrics:
+    return StepMetrics(
+        step=state.steps,
+        time_s=now_s,
+        budget_used_s=now_s - state.t0_s,
+        n_observations=state.map.gp.n,
+        x_m=here_m[0],
+        y_m=here_m[1],
+        distance_m=state.distance_m,
+        weed_coverage_pct=None,
+        map_coverage_pct=None,
+        rmse=None,
+        mean_variance=_mean_variance(state.map, settings),
+        gp_s=gp_s + refit_s,
+        representation_s=thought.representation_s if thought else 0.0,
+        planning_s=thought.planning_s if thought else 0.0,
+        charged_compute_s=charged_s,
+        travel_s=travel_s,
+        alt_m=frame.footprint.alt_m if frame is not None else None,
+        refit_s=refit_s,
+    )
+
+
+def _passing_record(
+    state: MissionState, folded: FoldedFrame, now_s: float, settings: StepSettings
+) -> tuple[MissionState, Record]:
+    metrics = _metrics(state, now_s, settings, folded.here_m, folded)
+    record = Record(
+        metrics=metrics,
+        state=state.map,
+        footprint=folded.footprint,
+        observations=(folded.xy_m, folded.weed_fraction),
+        note=IN_PASSING_NOTE,
+        frame_skipped=False,
+        thought=None,
+        next_waypoint_m=None,
+    )
+    return replace(state, steps=state.steps + 1), record
+
+
+def _step_record(
+    state: MissionState, now_s: float, settings: StepSettings, next_target: Target | None
+) -> tuple[MissionState, Record]:
+    draft = state.draft
+    t = draft.thought
+    refit_s = state.background_s + (t.refit_s if t is not None else 0.0)
+    here = draft.here_m
+    assert here is not None
+    hovered_s = now_s - draft.t0_s
+    metrics = _metrics(
+        state,
+        now_s,
+        settings,
+        here,
+        draft.frame,
+        gp_s=draft.gp_s,
+        refit_s=refit_s,
+        thought=t,
+        charged_s=hovered_s,
+        travel_s=draft.travel_s,
+    )
+    f = draft.frame
+    record = Record(
+        metrics=metrics,
+        state=state.map,
+        footprint=f.footprint if f is not None else None,
+        observations=(f.xy_m, f.weed_fraction) if f is not None else None,
+        note=draft.note,
+        frame_skipped=f is None,
+        thought=t,
+        next_waypoint_m=next_target.xy_m if next_target is not None else None,
+    )
+    state = replace(state, steps=state.steps + 1, hover_s=(*state.hover_s, hovered_s), background_s=0.0)
+    return state, record
