@@ -38,6 +38,7 @@ def assert_nothing_lost(flown) -> None:
     n_frames = flown.flight.camera.frames_captured
     assert n_frames > 0
     assert flown.observations == n_frames * flown.mission.cells_per_side**2 == flown.result.state.gp.n
+    assert sum(1 for r in flown.records if "observations" in r) == n_frames
 
 
 def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:

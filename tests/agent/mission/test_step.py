@@ -1,0 +1,352 @@
+"""The mission machine's transitions, table by table: events in, commands out, no I/O, no clock.
+
+A "world" here is a list of events written by hand (or drawn at random) and fed to ``advance``;
+frames are folded with the real ``update`` so that the map's observation count is real, while
+thinking is replaced by fixed decisions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from agent.autopilot.base import VehicleState
+from agent.camera.frame import Footprint, Frame
+from agent.config import parse_mission
+from agent.mission.events import (
+    Announce,
+    Capture,
+    ChargeCompute,
+    Charged,
+    Command,
+    Compute,
+    Computed,
+    Ended,
+    FoldedFrame,
+    FrameTaken,
+    Goto,
+    LegDone,
+    Passing,
+    Record,
+    Refit,
+    RefitReady,
+    Started,
+    Stop,
+    Target,
+)
+from agent.mission.settings import StepSettings
+from agent.mission.step import IN_PASSING_NOTE, MAP_COMPLETE, MissionState, advance
+from agent.mission.think import MapState, Thought, update
+from sim.world import build_world
+
+MISSION = {
+    "name": "machine",
+    "seed": 1,
+    "budget_s": 300.0,
+    "field": {"synthetic": {"seed": 1, "size_m": [30.0, 30.0], "n_patches": 5, "patch_radius_m": 2.0}},
+    "gp": {"grid_cells": 32},
+    "camera": {"cells_per_side": 1},
+}
+
+
+def setup(**overrides):
+    mission = parse_mission({**MISSION, **overrides})
+    world = build_world(mission)
+    settings = StepSettings.from_config(mission, world.area)
+    return MissionState.initial(MapState.initial(world.area, mission), settings), settings
+
+
+def frame(x: float, y: float, *, alt_m: float = 7.0) -> Frame:
+    image = np.zeros((24, 24, 3), dtype=np.uint8)
+    image[:12, :12, 0] = 255  # a weed patch in one corner
+    return Frame(image, Footprint(x, y, 4.0, alt_m=alt_m), time_s=0.0)
+
+
+def fold(cmd: Compute) -> tuple:
+    state, folded = cmd.state, []
+    for f in cmd.frames:
+        state, xy, weed = update(state, f.frame, cells_per_side=f.cells_per_side, finds_weed=f.finds_weed)
+        folded.append(FoldedFrame(f.frame.footprint, f.here_m, xy, weed, f.in_passing))
+    return state, tuple(folded)
+
+
+def answer(cmd: Compute, *, target: Target | None, think_s: float = 0.5, gp_s: float = 0.1) -> Computed:
+    """What the worker would say: the frames folded for real, a fixed decision."""
+    state, folded = fold(cmd)
+    if cmd.kind == "fold":
+        return Computed("fold", state, folded, gp_s)
+    thought = Thought(state, None, None, refit_s=0.0, representation_s=think_s / 2, planning_s=think_s / 2)
+    return Computed(cmd.kind, state, folded, gp_s, thought, target, MAP_COMPLETE)
+
+
+def kinds(commands: list[Command]) -> list[str]:
+    return [type(c).__name__ for c in commands]
+
+
+def one(commands: list[Command], kind: type):
+    found = [c for c in commands if isinstance(c, kind)]
+    assert len(found) == 1, commands
+    return found[0]
+
+
+AIR = VehicleState(x_m=20.0, y_m=20.0, alt_m=7.0, time_s=0.0, armed=True, in_air=True, mode="LOITER", in_control=False)
+
+
+def start(state, settings, *, t0_s: float = 10.0):
+    state, cmds = advance(state, Started((5.0, 5.0), t0_s), t0_s + 7.0, settings)
+    assert kinds(cmds) == ["Capture"] and state.t0_s == t0_s
+    return state
+
+
+FIRST_TARGET = Target((15.0, 15.0))
+
+
+def first_step(state, settings, target=FIRST_TARGET):
+    """Started → frame → plan → charge → record and fly; returns the state in flight and the
+    commands the charge gave."""
+    state = start(state, settings)
+    state, cmds = advance(state, FrameTaken(frame(5.0, 5.0), (5.0, 5.0)), 17.0, settings)
+    plan = one(cmds, Compute)
+    assert plan.kind == "plan" and len(plan.frames) == 1 and plan.here_m == (5.0, 5.0)
+    state, cmds = advance(state, answer(plan, target=target), 17.0, settings)
+    assert kinds(cmds) == ["ChargeCompute"]
+    assert one(cmds, ChargeCompute).seconds == pytest.approx(0.1 + 0.5)
+    state, cmds = advance(state, Charged((5.0, 5.0), 90.0), 17.6, settings)
+    return state, cmds
+
+
+# -- serial ---------------------------------------------------------------------------------------
+
+
+def test_serial_step_by_step() -> None:
+    state, settings = setup()
+    state, cmds = first_step(state, settings)
+    assert kinds(cmds) == ["Record", "Goto"]
+    record = one(cmds, Record)
+    assert record.metrics.step == 0 and record.metrics.n_observations == 1
+    assert record.metrics.charged_compute_s == pytest.approx(0.6) and record.next_waypoint_m == (15.0, 15.0)
+    assert record.metrics.budget_used_s == pytest.approx(7.6)
+    assert state.phase == "fly"
+    state, cmds = advance(state, LegDone(7.1, 14.1, True, True, (15.0, 15.0)), 24.7, settings)
+    assert kinds(cmds) == ["Capture"] and state.at_m == (15.0, 15.0)
+    state, cmds = advance(state, FrameTaken(frame(15.0, 15.0), (15.02, 14.99)), 24.7, settings)
+    plan = one(cmds, Compute)
+    assert plan.here_m == (15.0, 15.0)  # from the waypoint arrived at, not telemetry's noise
+    state, cmds = advance(state, answer(plan, target=None), 24.7, settings)
+    state, cmds = advance(state, Charged((15.0, 15.0), 88.0), 25.3, settings)
+    assert kinds(cmds) == ["Record", "Stop"]
+    assert one(cmds, Stop).reason == MAP_COMPLETE and one(cmds, Record).metrics.travel_s == 7.1
+    assert state.phase == "done" and state.map.gp.n == 2
+    assert advance(state, Charged((0.0, 0.0), 1.0), 30.0, settings) == (state, [])
+
+
+@pytest.mark.parametrize(
+    ("now_s", "battery_pct", "overrides", "reason"),
+    [
+        (400.0, 90.0, {}, "budget"),  # 390 s of a 300 s budget
+        (300.0, 90.0, {}, "return reserve"),  # 10 s left: not enough to fly there and back
+        (20.0, 10.0, {}, "battery reserve"),
+        (20.0, 90.0, {"stop_when": {"mean_variance_below": 10.0}}, "map certain"),
+        (20.0, 90.0, {}, None),
+    ],
+)
+def test_what_ends_a_mission_before_a_leg(now_s, battery_pct, overrides, reason) -> None:
+    state, settings = setup(**overrides)
+    state = start(state, settings)
+    state, cmds = advance(state, FrameTaken(frame(5.0, 5.0), (5.0, 5.0)), 17.0, settings)
+    state, cmds = advance(state, answer(one(cmds, Compute), target=Target((25.0, 25.0))), 17.0, settings)
+    state, cmds = advance(state, Charged((5.0, 5.0), battery_pct), now_s, settings)
+    if reason is None:
+        assert kinds(cmds) == ["Record", "Goto"]
+        return
+    expected = ["Announce", "Record", "Stop"] if reason == "battery reserve" else ["Record", "Stop"]
+    assert kinds(cmds) == expected and one(cmds, Stop).reason == reason
+    assert one(cmds, Record).next_waypoint_m is None
+
+
+def test_a_skipped_frame_is_a_step_without_observations() -> None:
+    state, settings = setup()
+    state = start(state, settings)
+    state, cmds = advance(state, FrameTaken(None, (5.0, 5.0), why="timeout"), 17.0, settings)
+    plan = one(cmds, Compute)
+    assert plan.frames == ()
+    state, cmds = advance(state, answer(plan, target=Target((9.0, 9.0))), 17.0, settings)
+    state, cmds = advance(state, Charged((5.0, 5.0), None), 17.5, settings)
+    record = one(cmds, Record)
+    assert record.frame_skipped and record.observations is None and state.frames == 0
+
+
+def test_a_blocked_waypoint_takes_its_ground_off_the_plan() -> None:
+    state, settings = setup()
+    state, _ = first_step(state, settings, target=Target((15.0, 15.0)))
+    state, cmds = advance(
+        state, LegDone(0.0, 0.0, False, False, (5.0, 5.0), "waypoint blocked", "fence"), 18.0, settings
+    )
+    plan = one(cmds, Compute)  # no frame: nothing moved; plan again at once
+    assert plan.kind == "plan" and plan.frames == ()
+    assert not plan.area.contains(np.array([[15.0, 15.0]]))[0] and settings.area.contains(np.array([[15.0, 15.0]]))[0]
+    state, cmds = advance(state, answer(plan, target=Target((5.0, 20.0))), 18.0, settings)
+    state, cmds = advance(state, Charged((5.0, 5.0), None), 18.5, settings)
+    assert one(cmds, Record).note == "waypoint blocked"
+
+
+# -- overlapped -----------------------------------------------------------------------------------
+
+
+def test_overlapped_thinks_ahead_and_charges_what_outlasts_the_flight() -> None:
+    state, settings = setup(accounting="overlapped")
+    state, cmds = first_step(state, settings)
+    assert kinds(cmds) == ["Record", "Goto", "Compute"]
+    ahead = one(cmds, Compute)
+    assert ahead.kind == "ahead" and ahead.here_m == (15.0, 15.0) and ahead.pending is not None
+    state, cmds = advance(state, answer(ahead, target=Target((25.0, 5.0)), think_s=9.0), 20.0, settings)
+    assert cmds == []  # the decision waits for the leg
+    state, cmds = advance(state, LegDone(7.0, 14.1, True, True, (15.0, 15.0)), 24.6, settings)
+    assert kinds(cmds) == ["Capture"]
+    state, cmds = advance(state, FrameTaken(frame(15.0, 15.0), (15.0, 15.0)), 24.6, settings)
+    folding = one(cmds, Compute)
+    assert folding.kind == "fold" and len(folding.frames) == 1
+    state, cmds = advance(state, answer(folding, target=None, gp_s=0.2), 24.6, settings)
+    # The fold (0.2 s) and what the 9 s of thinking outlasted the 7 s leg.
+    assert one(cmds, ChargeCompute).seconds == pytest.approx(0.2 + 0.1 + 9.0 - 7.0)
+    state, cmds = advance(state, Charged((15.0, 15.0), 80.0), 26.9, settings)
+    assert kinds(cmds) == ["Record", "Goto", "Compute"] and one(cmds, Goto).target.xy_m == (25.0, 5.0)
+
+
+def test_overlapped_with_the_pilot_in_charge_loses_no_frame() -> None:
+    """The pilot takes the vehicle while the next leg is being thought about: the frames taken in
+    passing wait for the compute, are folded after it, and the plan starts from where the vehicle
+    was handed back."""
+    state, settings = setup(accounting="overlapped")
+    state, cmds = first_step(state, settings)
+    ahead = one(cmds, Compute)
+    state, cmds = advance(state, Passing(AIR), 19.0, settings)
+    assert kinds(cmds) == ["Capture"] and one(cmds, Capture).in_passing
+    state, cmds = advance(state, Passing(AIR), 19.1, settings)
+    assert cmds == []  # one capture at a time
+    state, cmds = advance(state, FrameTaken(frame(20.0, 20.0), (20.0, 20.0), in_passing=True), 19.2, settings)
+    assert cmds == []  # the compute is busy
+    state, cmds = advance(state, Passing(replace(AIR, x_m=21.0)), 19.3, settings)
+    assert cmds == []  # not a footprint away from the last frame
+    state, cmds = advance(state, answer(ahead, target=Target((25.0, 5.0))), 19.5, settings)
+    folding = one(cmds, Compute)
+    assert folding.kind == "fold" and len(folding.frames) == 1 and folding.frames[0].in_passing
+    state, cmds = advance(state, answer(folding, target=None), 19.6, settings)
+    record = one(cmds, Record)
+    assert record.note == IN_PASSING_NOTE and record.metrics.n_observations == 2
+    state, cmds = advance(
+        state, LegDone(30.0, 17.0, True, False, (20.0, 20.0), "resumed after pilot override"), 40.0, settings
+    )
+    assert kinds(cmds) == ["Capture"] and state.at_m is None
+    state, cmds = advance(state, FrameTaken(frame(20.0, 20.0), (20.0, 20.0)), 40.0, settings)
+    plan = one(cmds, Compute)  # the ahead plan started from the wrong place: think again
+    assert plan.kind == "plan" and plan.here_m == (20.0, 20.0)
+    state, cmds = advance(state, answer(plan, target=Target((5.0, 25.0))), 40.5, settings)
+    state, cmds = advance(state, Charged((20.0, 20.0), 80.0), 41.0, settings)
+    assert one(cmds, Record).note == "resumed after pilot override"
+    assert state.map.gp.n == state.frames == 3 == state.steps
+
+
+def test_a_failsafe_ending_folds_and_records_what_is_pending() -> None:
+    state, settings = setup(accounting="overlapped")
+    state, cmds = first_step(state, settings)
+    ahead = one(cmds, Compute)
+    state, cmds = advance(state, Passing(AIR), 19.0, settings)
+    state, cmds = advance(state, Ended("link lost", "no heartbeat for 31 s"), 50.0, settings)
+    assert cmds == []  # a frame is on its way, and a compute is in flight
+    state, cmds = advance(state, FrameTaken(frame(20.0, 20.0), (20.0, 20.0), in_passing=True), 50.1, settings)
+    assert cmds == []
+    state, cmds = advance(state, answer(ahead, target=Target((25.0, 5.0))), 50.2, settings)
+    state, cmds = advance(state, answer(one(cmds, Compute), target=None), 50.3, settings)
+    assert kinds(cmds) == ["Record", "Stop"] and one(cmds, Stop).reason == "link lost"
+    assert state.map.gp.n == 2
+
+
+# -- background refits ---------------------------------------------------------------------------
+
+
+def test_a_refit_that_comes_back_during_a_compute_is_adopted_after_it() -> None:
+    state, settings = setup(gp={"grid_cells": 32, "refit_every": 1, "hyper": {"background": True}})
+    state = start(state, settings)
+    given: list[Command] = []
+    for i in range(2):  # two frames: a refit is due once the second is in the map
+        state, cmds = advance(state, FrameTaken(frame(5.0 + i, 5.0), (5.0, 5.0)), 17.0, settings)
+        plan = one(cmds, Compute)
+        assert not plan.refit_here
+        state, cmds = advance(state, answer(plan, target=Target((9.0 + i, 9.0))), 17.0, settings)
+        given += cmds
+        state, cmds = advance(state, Charged((5.0, 5.0), None), 17.5, settings)
+        if i == 0:
+            state, cmds = advance(state, LegDone(2.0, 4.0, True, True, (9.0, 9.0)), 20.0, settings)
+    refit = one(given, Refit)
+    assert refit.state.gp.n == 2
+    state, cmds = advance(state, LegDone(2.0, 1.0, True, True, (10.0, 9.0)), 22.0, settings)
+    state, cmds = advance(state, FrameTaken(frame(10.0, 9.0), (10.0, 9.0)), 22.0, settings)
+    plan = one(cmds, Compute)
+    refitted = replace(refit.state, frames_at_refit=refit.state.frames)
+    state, cmds = advance(state, RefitReady(refitted, 1.5), 22.1, settings)
+    assert state.refit_held is not None and state.map.frames_at_refit == 0
+    state, cmds = advance(state, answer(plan, target=Target((20.0, 9.0))), 22.2, settings)
+    assert state.map.frames_at_refit == 2 and state.map.gp.n == 3
+    assert one(cmds, ChargeCompute).seconds == pytest.approx(0.6 + 1.5)  # serial charges the refit
+
+
+# -- every frame exactly once, whatever the order ------------------------------------------------
+
+
+@pytest.mark.parametrize("schedule", ["serial", "overlapped", "lawnmower"])
+@pytest.mark.parametrize("seed", range(8))
+def test_random_worlds_lose_no_frame(schedule, seed) -> None:
+    """Commands answered in a random order, the pilot and link failsafes at random moments:
+    frames taken == observations in the map == frames recorded."""
+    overrides: dict[str, object] = {"accounting": "overlapped"} if schedule == "overlapped" else {}
+    if schedule == "lawnmower":
+        overrides = {"planner": {"kind": "lawnmower"}}
+    state, settings = setup(**overrides)
+    rng = np.random.default_rng(seed)
+    now = 10.0
+    state, open_cmds = advance(state, Started((5.0, 5.0), now), now, settings)
+    recorded = 0
+    for _ in range(400):
+        recorded += sum(1 for c in open_cmds if isinstance(c, Record) and c.observations is not None)
+        open_cmds = [c for c in open_cmds if not isinstance(c, (Record, Announce))]
+        if state.phase == "done":
+            break
+        flying = any(isinstance(c, Goto) for c in open_cmds)
+        if flying and rng.random() < 0.3:  # someone else flies: frames in passing
+            xy = tuple(rng.uniform(0.0, 30.0, 2))
+            event = Passing(replace(AIR, x_m=xy[0], y_m=xy[1]))
+        else:
+            cmd = open_cmds.pop(int(rng.integers(len(open_cmds))))
+            now += float(rng.uniform(0.1, 3.0))
+            event = _answer(cmd, rng, state)
+        state, new = advance(state, event, now, settings)
+        open_cmds += new
+    assert state.phase == "done"
+    assert state.frames == recorded == state.map.gp.n // settings.cells_per_side**2 and state.frames > 3
+    assert state.pending == ()
+
+
+def _answer(cmd: Command, rng: np.random.Generator, state: MissionState):
+    match cmd:
+        case Capture(in_passing=in_passing):
+            xy = tuple(rng.uniform(0.0, 30.0, 2))
+            return FrameTaken(None if rng.random() < 0.05 else frame(*xy), xy, in_passing=in_passing)
+        case Compute():
+            target = None if rng.random() < 0.01 else Target(tuple(rng.uniform(0.0, 30.0, 2)))
+            return answer(cmd, target=target)
+        case ChargeCompute():
+            return Charged((5.0, 5.0), 90.0)
+        case Goto(target=target):
+            r = rng.random()
+            if r < 0.02 and state.steps > 5:  # a failsafe ends it, once it has flown a while
+                return Ended("link lost", "given up")
+            if r < 0.1:
+                return LegDone(0.0, 0.0, False, False, (5.0, 5.0), "waypoint blocked", "fence")
+            arrived = r > 0.35
+            return LegDone(5.0, 10.0, True, arrived, target.xy_m, None if arrived else "resumed after pilot override")
+        case Refit(state=snapshot):
+            return RefitReady(snapshot, 0.1)
+    raise AssertionError(f"unexpected command {cmd}")
