@@ -139,6 +139,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def _summary_table(summary: dict) -> Table:
     table = Table(title="mission summary", show_header=False)
     fmt = lambda v, unit="": "n/a" if v is None else f"{v:.2f}{unit}"  # noqa: E731
+    flights = summary.get("flights", [])
+    if len(flights) > 1:
+        table.add_row("flight", f"{summary['flight']} of {len(flights)} in this run directory")
     table.add_row("stopped because", summary["stop_reason"])
     table.add_row("steps / observations", f"{summary['steps']} / {summary['observations']}")
     table.add_row(
@@ -158,9 +161,10 @@ def _summary_table(summary: dict) -> Table:
 def cmd_run(args: argparse.Namespace) -> int:
     from rich.markup import escape
 
-    from agent.journal import Journal
+    from agent.journal import Journal, JournalError, read_journal
     from agent.mission.driver import fly_mission
-    from agent.report import summarize, write_outputs
+    from agent.mission.resume import load_run
+    from agent.report import all_flights, summarize, write_outputs
     from sim.world import (
         AutopilotFlight,
         SimulatedFlight,
@@ -171,7 +175,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         simulated_flight,
     )
 
-    mission = _with_connection(_load(args.mission), args)
+    run_dir = _run_dir(args)
+    if args.resume and args.mission:
+        raise ConfigError(
+            [
+                "--resume flies the mission of RUN_DIR (its mission.yaml); to fly another mission file "
+                "as the next flight, use MISSION.yaml --continue RUN_DIR"
+            ]
+        )
+    mission = _with_connection(_load(str(run_dir / "mission.yaml") if args.resume and run_dir else args.mission), args)
     if args.output_dir:
         mission = mission.model_copy(update={"output_dir": Path(args.output_dir).resolve()})
     field = load_field(mission)
@@ -188,8 +200,24 @@ def cmd_run(args: argparse.Namespace) -> int:
         console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
     else:
         flight = simulated_flight(mission, world)
-    journal = Journal.create(mission.output_dir, name=mission.name)
-    journal.write_mission(mission.to_yaml())
+    resumed = None
+    if run_dir is not None:
+        try:
+            resumed = load_run(run_dir, mission, world.area)
+        except JournalError as exc:
+            console.print(f"[red]error[/red] {escape(str(exc))}")
+            return 2
+        if resumed.journal.torn:
+            console.print("[yellow]warning[/yellow] the log's last line was cut short (a crash mid-write): left out")
+        journal = Journal.reopen(run_dir)
+        (run_dir / f"mission-flight{resumed.flight}.yaml").write_text(mission.to_yaml(), encoding="utf-8")
+        console.print(
+            f"flight {resumed.flight} of {run_dir}: {resumed.map.frames} frames, "
+            f"{resumed.map.gp.n} observations from earlier flights"
+        )
+    else:
+        journal = Journal.create(mission.output_dir, name=mission.name)
+        journal.write_mission(mission.to_yaml())
     console.print(f"run directory: {journal.path}")
     progress = Progress(
         TextColumn("[bold]{task.description}"),
@@ -221,14 +249,16 @@ def cmd_run(args: argparse.Namespace) -> int:
                     journal=journal,
                     on_step=on_step,
                     on_event=on_event,
+                    resumed=resumed,
                 )
             )
     finally:
         journal.close()
-    summary = summarize(result, mission.budget_s)
+    contents = read_journal(journal.path)
+    summary = summarize(result, mission.budget_s, contents)
     write_outputs(
         journal,
-        result,
+        all_flights(result, contents),
         world.area,
         summary,
         background_rgb=field_preview(world.field),
@@ -238,6 +268,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     Console().print(_summary_table(summary))
     console.print(f"wrote {journal.path}")
     return 0
+
+
+def _run_dir(args: argparse.Namespace) -> Path | None:
+    """The run directory a ``--resume`` or ``--continue`` flies on in (None: a new run)."""
+    if args.resume and args.continue_dir:
+        raise ConfigError(["give --resume RUN_DIR or --continue RUN_DIR, not both"])
+    given = args.resume or args.continue_dir
+    if given is None:
+        return None
+    run_dir = Path(given).resolve()
+    if not (run_dir / "log.jsonl").is_file() or not (run_dir / "mission.yaml").is_file():
+        raise ConfigError([f"{given} is not a run directory (it needs mission.yaml and log.jsonl)"], source="run")
+    return run_dir
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -304,6 +347,17 @@ def build_parser() -> argparse.ArgumentParser:
         "serial:/dev/ttyACM0:921600 (overrides autopilot.connect)",
     )
     run.add_argument("--backend", choices=["pymavlink", "mavsdk"], help="MAVLink backend (overrides autopilot.backend)")
+    run.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        help="continue a run that stopped (a crash): its mission and its map, as a new flight with a new budget",
+    )
+    run.add_argument(
+        "--continue",
+        dest="continue_dir",
+        metavar="RUN_DIR",
+        help="fly the mission as the next flight of RUN_DIR (the next battery), on the map its flights made",
+    )
     run.set_defaults(func=cmd_run)
     val = sub.add_parser("validate", help="check a mission file without flying")
     val.add_argument("mission", help="mission YAML file")

@@ -7,6 +7,8 @@ Relative paths in a mission file are relative to the file's own folder.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -455,6 +457,16 @@ class MissionConfig(_Section):
         """The mission as resolved: every key, defaults included, paths absolute."""
         data = self.model_dump(mode="json")
         return yaml.safe_dump(data, sort_keys=False)
+
+    def identity_hash(self) -> str:
+        """What makes two flights one mission: the hash of the resolved mission less what may
+        change from one battery to the next (the budget, the run directory, the connection)."""
+        data = self.model_dump(mode="json", exclude=set(FLIGHT_KEYS))
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot")
 
 
 def _describe(error: dict[str, Any]) -> str:

@@ -1,18 +1,24 @@
 """The run directory: the resolved mission, one log line per step, and the summary.
 
-Each step is appended to ``log.jsonl`` and flushed to disk before the vehicle moves on, so a
-mission that stops for any reason keeps everything it observed up to that point.
+Each step is appended to ``log.jsonl`` and synced to disk before the vehicle moves on, so a
+mission that stops for any reason keeps everything it observed up to that point. The log opens
+with a header line (schema version, mission hash, agent version); each flight into the same run
+directory (a resumed or continued mission) starts with a ``flight`` line, and its steps carry
+its number.
 """
 
 from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+SCHEMA_VERSION = 2  # 1: no header line
 
 
 def _plain(value: Any) -> Any:
@@ -29,13 +35,55 @@ def _plain(value: Any) -> Any:
     return value
 
 
-class Journal:
-    """An append-only mission record in ``path`` (created; never overwritten)."""
+class JournalError(ValueError):
+    """A journal that cannot be read or continued; the message says why."""
 
-    def __init__(self, path: Path) -> None:
-        path.mkdir(parents=True, exist_ok=False)
+
+def agent_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("weedmap-agent")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+class Journal:
+    """An append-only mission record in ``path`` (created; never overwritten; ``reopen`` appends
+    another flight to an existing one)."""
+
+    def __init__(self, path: Path, *, exist_ok: bool = False) -> None:
+        if not exist_ok:
+            path.mkdir(parents=True, exist_ok=False)
         self.path = path
         self._log = open(path / "log.jsonl", "a", encoding="utf-8")
+
+    @classmethod
+    def reopen(cls, path: Path) -> Journal:
+        """The run directory ``path`` (which must hold a log), to append a flight to."""
+        log = path / "log.jsonl"
+        if not log.is_file():
+            raise JournalError(f"{path} is not a run directory: it has no log.jsonl")
+        data = log.read_bytes()
+        if data and not data.endswith(b"\n"):  # a line cut short: set aside, so the next line starts clean
+            keep = data.rfind(b"\n") + 1
+            with open(path / "log.jsonl.torn", "ab") as torn:
+                torn.write(data[keep:] + b"\n")
+            with open(log, "r+b") as f:
+                f.truncate(keep)
+        return cls(path, exist_ok=True)
+
+    def begin_flight(self, flight: int, *, mission_hash: str) -> None:
+        """The header line (on an empty log) and the line that starts flight number ``flight``."""
+        if self._log.tell() == 0:
+            header = {
+                "kind": "header",
+                "schema": SCHEMA_VERSION,
+                "mission_hash": mission_hash,
+                "agent_version": agent_version(),
+            }
+            self.append(header)
+        self.append({"kind": "flight", "flight": flight, "utc": datetime.now(UTC).isoformat(timespec="seconds")})
 
     @classmethod
     def create(cls, output_dir: Path, *, name: str) -> Journal:
@@ -71,13 +119,59 @@ class Journal:
             self._log.close()
 
 
+@dataclass(frozen=True)
+class JournalContents:
+    """A log read back: its header (None before schema 2), its records (the header's included),
+    whether its last line was cut short (a crash mid-write: that line is left out) and how many
+    flights it holds."""
+
+    header: dict[str, Any] | None
+    records: list[dict[str, Any]]
+    torn: bool
+
+    @property
+    def flights(self) -> int:
+        n = sum(1 for r in self.records if r.get("kind") == "flight")
+        return max(n, 1 if any(r.get("kind") == "step" for r in self.records) else 0)
+
+    @property
+    def steps(self) -> list[dict[str, Any]]:
+        return [r for r in self.records if r.get("kind") == "step"]
+
+
+def read_journal(path: Path) -> JournalContents:
+    """Read a ``log.jsonl`` (or the run directory holding it). A last line cut short is left out
+    and reported (``torn``); a bad line before the last, or a schema newer than this agent
+    reads, is a ``JournalError``."""
+    if path.is_dir():
+        path = path / "log.jsonl"
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise JournalError(f"cannot read {path}: {exc}") from None
+    records: list[dict[str, Any]] = []
+    torn = False
+    for i, line in enumerate(lines):
+        try:
+            record = json.loads(line)
+            if not isinstance(record, dict):
+                raise json.JSONDecodeError("not an object", line, 0)
+        except json.JSONDecodeError as exc:
+            if i == len(lines) - 1:
+                torn = True
+                break
+            raise JournalError(f"{path} line {i + 1} is not a JSON record ({exc.msg}): the log is damaged") from None
+        records.append(record)
+    header = records[0] if records and records[0].get("kind") == "header" else None
+    if header is not None and int(header.get("schema", 0)) > SCHEMA_VERSION:
+        raise JournalError(
+            f"{path} was written with journal schema {header['schema']} (weedmap-agent "
+            f"{header.get('agent_version', '?')}); this weedmap-agent ({agent_version()}) reads schema "
+            f"{SCHEMA_VERSION} and older"
+        )
+    return JournalContents(header, records, torn)
+
+
 def read_log(path: Path) -> list[dict[str, Any]]:
     """The records of a ``log.jsonl``; a last line cut short by a crash is skipped."""
-    records = []
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                break
-    return records
+    return read_journal(path).records

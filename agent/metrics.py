@@ -126,6 +126,10 @@ class TruthEvaluator:
         self._grid = grid
         self._tally = CoverageTally(truth, detect_alt_m=detect_alt_m)
 
+    def seen(self, footprint: Footprint) -> None:
+        """Count a footprint an earlier flight saw."""
+        self._tally.add(footprint)
+
     def __call__(self, metrics: StepMetrics, mean_map: np.ndarray, footprint: Footprint | None) -> StepMetrics:
         if footprint is not None:
             self._tally.add(footprint)

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from agent.area import MissionArea
-from agent.journal import Journal
+from agent.journal import Journal, JournalContents
 from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult
+from agent.mission.resume import earlier_steps
 from agent.plots import plot_metrics, plot_posterior, plot_trajectory
 
 CHECKPOINTS_S = (60, 120, 300, 600, 1200, 2400)
@@ -55,7 +57,61 @@ def stage_times(steps: Sequence[StepMetrics]) -> dict[str, dict[str, float]]:
     return out
 
 
-def summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
+def flight_figures(contents: JournalContents) -> list[dict[str, Any]]:
+    """Each flight of a run directory's log: its steps and frames, the budget it used, the ground
+    it covered, the coverage it ended with, and why it ended ("no end record": it crashed)."""
+    ends = {int(r["flight"]): r for r in contents.records if r.get("kind") == "end"}
+    by_flight: dict[int, list[dict[str, Any]]] = {}
+    for r in contents.steps:
+        by_flight.setdefault(int(r.get("flight", 1)), []).append(r)
+    out = []
+    for flight in sorted(set(by_flight) | set(ends)):
+        steps = by_flight.get(flight, [])
+        last = steps[-1] if steps else {}
+        end = ends.get(flight, {})
+        out.append(
+            {
+                "flight": flight,
+                "steps": len(steps),
+                "frames": sum(1 for r in steps if "observations" in r),
+                "budget_used_s": end.get("budget_used_s", last.get("budget_used_s", 0.0)),
+                "distance_m": last.get("distance_m", 0.0),
+                "weed_coverage_pct": last.get("weed_coverage_pct"),
+                "map_coverage_pct": last.get("map_coverage_pct"),
+                "stop_reason": end.get("stop_reason", "no end record"),
+            }
+        )
+    return out
+
+
+def all_flights(result: MissionResult, contents: JournalContents) -> MissionResult:
+    """``result`` with the steps and path of every flight in the log (mission time running on
+    from one flight to the next), for the plots of a run of several flights."""
+    figures = flight_figures(contents)
+    if len(figures) <= 1:
+        return result
+    offset = {}
+    t = 0.0
+    for f in figures:
+        offset[f["flight"]] = t
+        t += float(f["budget_used_s"])
+    steps = [replace(m, budget_used_s=m.budget_used_s + offset.get(k, 0.0)) for k, m in earlier_steps(contents)]
+    trajectory = np.asarray([(m.x_m, m.y_m) for m in steps] + [tuple(result.trajectory_m[-1])], dtype=float)
+    return replace(result, steps=steps, trajectory_m=trajectory)
+
+
+def summarize(result: MissionResult, budget_s: float, contents: JournalContents | None = None) -> dict[str, Any]:
+    """The summary of the flight just flown; with the run's log, ``flights`` has every flight's
+    figures and ``observations`` counts them all."""
+    out = _summarize(result, budget_s)
+    if contents is not None:
+        figures = flight_figures(contents)
+        out["flight"] = figures[-1]["flight"] if figures else 1
+        out["flights"] = figures
+    return out
+
+
+def _summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
     steps = result.steps
     last = steps[-1] if steps else None
     stages = stage_times(steps)

@@ -58,6 +58,7 @@ from agent.mission.events import (
     Stop,
     Target,
 )
+from agent.mission.resume import Resumed
 from agent.mission.settings import StepSettings
 from agent.mission.step import MAP_COMPLETE, MissionState, advance
 from agent.mission.think import MapState, think, timed_refit, update
@@ -137,11 +138,14 @@ def fold_and_think(cmd: Compute, mission: MissionConfig, source: _Source | None)
     return Computed(cmd.kind, thought.state, tuple(folded), gp_s, thought, target, MAP_COMPLETE)
 
 
-def journal_record(record: Record, metrics: StepMetrics) -> dict[str, Any]:
+def journal_record(record: Record, metrics: StepMetrics, flight: int) -> dict[str, Any]:
     """A step's line in ``log.jsonl``."""
-    line: dict[str, Any] = {"kind": "step", **metrics.as_dict()}
+    line: dict[str, Any] = {"kind": "step", "flight": flight, **metrics.as_dict()}
     if record.observations is not None:
         line["observations"] = {"xy_m": record.observations[0], "weed_fraction": record.observations[1]}
+    if record.footprint is not None:
+        fp = record.footprint
+        line["footprint"] = {"x_m": fp.center_x_m, "y_m": fp.center_y_m, "side_m": fp.side_m, "alt_m": fp.alt_m}
     if record.note is not None:
         line["note"] = record.note
     elif record.frame_skipped:
@@ -182,7 +186,7 @@ class MissionDriver:
         fence: Geofence | None = None,
         failsafe: FailsafePolicy | None = None,
         on_event: Callable[[MissionEvent], None] | None = None,
-        initial: MapState | None = None,
+        resumed: Resumed | None = None,
     ) -> None:
         self.cfg = mission
         self.autopilot = autopilot
@@ -201,11 +205,14 @@ class MissionDriver:
             journal=journal,
             on_event=on_event,
         )
-        self.evaluate = (
-            TruthEvaluator(truth, area.grid, detect_alt_m=mission.detect_alt_m) if truth is not None else None
-        )
+        self.evaluate = None
+        if truth is not None:
+            self.evaluate = TruthEvaluator(truth, area.grid, detect_alt_m=mission.detect_alt_m)
+            for footprint in resumed.footprints if resumed is not None else ():
+                self.evaluate.seen(footprint)
         self.source = _Source(baseline_source(mission, area, truth)) if self.settings.schedule == "baseline" else None
-        self.initial = initial if initial is not None else MapState.initial(area, mission)
+        self.resumed = resumed
+        self.flight = resumed.flight if resumed is not None else 1
         self.steps: list[StepMetrics] = []
         self.trajectory: list[tuple[float, float]] = []
         self._events: asyncio.Queue[Event] = asyncio.Queue()
@@ -215,7 +222,13 @@ class MissionDriver:
 
     async def run(self) -> MissionResult:
         wall0 = time.perf_counter()
-        state = MissionState.initial(self.initial, self.settings)
+        r = self.resumed
+        if r is None:
+            state = MissionState.initial(MapState.initial(self.area, self.cfg), self.settings)
+        else:
+            state = replace(MissionState.initial(r.map, self.settings), steps=r.steps)
+        if self.journal is not None:
+            self.journal.begin_flight(self.flight, mission_hash=self.cfg.identity_hash())
         try:
             await self.commander.connect()
             h = self.cfg.gp.hyper
@@ -236,6 +249,9 @@ class MissionDriver:
                 await self.commander.finish(reason, timeout_s=COMMAND_TIMEOUT_S + self.cfg.budget_s)
             self.trajectory.append(await self.commander.position())
             now_s = await self.commander.now_s()
+            if self.journal is not None:
+                end = {"kind": "end", "flight": self.flight, "stop_reason": reason, "budget_used_s": now_s - self._t0_s}
+                await asyncio.to_thread(self.journal.append, end)
         finally:
             await self.autopilot.close()
         return MissionResult(
@@ -345,7 +361,7 @@ class MissionDriver:
         self.steps.append(metrics)
         self.trajectory.append((metrics.x_m, metrics.y_m))
         if self.journal is not None:
-            await asyncio.to_thread(self.journal.append, journal_record(record, metrics))
+            await asyncio.to_thread(self.journal.append, journal_record(record, metrics, self.flight))
         if self.on_step is not None:
             self.on_step(metrics)
 
@@ -362,12 +378,12 @@ async def fly_mission(
     fence: Geofence | None = None,
     failsafe: FailsafePolicy | None = None,
     on_event: Callable[[MissionEvent], None] | None = None,
-    initial: MapState | None = None,
+    resumed: Resumed | None = None,
 ) -> MissionResult:
     """Fly one mission and return its result; each step and failsafe event is journaled as it
-    happens. ``fence`` and ``failsafe`` default to the mission file's own; ``initial`` is the map
-    to start from (a resumed mission's). The map's compute runs under ``compute_threads`` (BLAS
-    in one thread, grid passes over the cores)."""
+    happens. ``fence`` and ``failsafe`` default to the mission file's own; ``resumed`` continues
+    the map (and the journal's flights) of earlier flights. The map's compute runs under
+    ``compute_threads`` (BLAS in one thread, grid passes over the cores)."""
     with compute_threads():
         return await MissionDriver(
             mission,
@@ -380,5 +396,5 @@ async def fly_mission(
             fence=fence,
             failsafe=failsafe,
             on_event=on_event,
-            initial=initial,
+            resumed=resumed,
         ).run()

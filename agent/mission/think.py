@@ -131,11 +131,30 @@ def update(
     footprint counts as seen by the weed objective only if the frame ``finds_weed`` (taken from
     detection altitude). Returns the new state and the samples taken from the frame."""
     xy_m, weed = observations(frame, cells_per_side)
-    gp = state.gp.add(state.unit.to_unit(xy_m), weed, np.full(weed.shape[0], float(noise_scale)))
-    coverage = state.coverage.mark(frame.footprint)
-    fine = state.fine.mark(frame.footprint) if state.fine is not None and finds_weed else state.fine
-    surveyed = None if state.surveyed is None else state.surveyed.mark(frame.footprint)
-    return replace(state, gp=gp, coverage=coverage, fine=fine, surveyed=surveyed, frames=state.frames + 1), xy_m, weed
+    return fold_samples(state, frame.footprint, xy_m, weed, noise_scale=noise_scale, finds_weed=finds_weed), xy_m, weed
+
+
+def fold_samples(
+    state: MapState,
+    footprint: Footprint,
+    xy_m: np.ndarray,
+    weed_fraction: np.ndarray,
+    *,
+    noise_scale: float = 1.0,
+    finds_weed: bool = True,
+) -> MapState:
+    """Fold one frame's samples (taken over ``footprint``) into the map; see ``update``."""
+    n = weed_fraction.shape[0]
+    gp = state.gp.add(state.unit.to_unit(xy_m), weed_fraction, np.full(n, float(noise_scale)))
+    return mark_seen(replace(state, gp=gp), footprint, finds_weed=finds_weed)
+
+
+def mark_seen(state: MapState, footprint: Footprint, *, finds_weed: bool = True) -> MapState:
+    """The map with one more frame's ground counted as seen (the GP left as it is)."""
+    coverage = state.coverage.mark(footprint)
+    fine = state.fine.mark(footprint) if state.fine is not None and finds_weed else state.fine
+    surveyed = None if state.surveyed is None else state.surveyed.mark(footprint)
+    return replace(state, coverage=coverage, fine=fine, surveyed=surveyed, frames=state.frames + 1)
 
 
 def refit_due(state: MapState, refit_every: int) -> bool:

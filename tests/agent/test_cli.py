@@ -34,7 +34,8 @@ def test_run_writes_the_run_directory(tmp_path, capsys):
     ):
         assert (run / name).is_file(), name
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["steps"] == len((run / "log.jsonl").read_text().splitlines())
+    lines = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert summary["steps"] == sum(1 for r in lines if r["kind"] == "step")
     assert summary["budget_used_s"] <= 62.0
     resolved = yaml.safe_load((run / "mission.yaml").read_text())
     assert resolved["vehicle"]["alt_m"] == 7.0 and resolved["budget_s"] == 60.0

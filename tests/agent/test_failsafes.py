@@ -20,6 +20,7 @@ from agent.cli import main
 from agent.config import ConfigError, parse_mission
 from agent.failsafe import field_outline_m, mission_fence
 from agent.geo import Geofence
+from agent.journal import read_log
 from sim.world import build_world
 
 
@@ -160,7 +161,7 @@ def test_takeoff_refused_is_a_clear_error_and_nothing_flies(tmp_path) -> None:
     server, flight = seen["server"], seen["flight"]
     assert server.sim.alt_m == 0.0 and setpoints(server) == 0 and flight.camera.frames_captured == 0
     (run,) = tmp_path.glob("*-mavlink")
-    assert (run / "log.jsonl").read_text() == ""
+    assert [r["kind"] for r in read_log(run / "log.jsonl")] == ["header", "flight"]  # and not one step
 
 
 def test_takeoff_refused_through_the_cli(tmp_path, capsys) -> None:

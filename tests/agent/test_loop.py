@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agent.config import parse_mission
-from agent.journal import Journal, read_log
+from agent.journal import SCHEMA_VERSION, Journal, read_journal
 from agent.mission.driver import fly_mission
 from sim.world import build_world, simulated_flight
 
@@ -76,8 +76,11 @@ def test_trajectory_stays_inside_the_field(serial_run):
 
 def test_every_step_and_observation_is_journaled(serial_run):
     _, _, _, result, journal = serial_run
-    records = read_log(journal.path / "log.jsonl")
-    assert len(records) == len(result.steps)
+    contents = read_journal(journal.path)
+    assert contents.header is not None and contents.header["schema"] == SCHEMA_VERSION
+    assert [r["kind"] for r in contents.records[:2]] == ["header", "flight"] and not contents.torn
+    records = contents.steps
+    assert len(records) == len(result.steps) and all(r["flight"] == 1 for r in records)
     n_obs = sum(len(r["observations"]["weed_fraction"]) for r in records)
     assert n_obs == result.state.gp.n
     assert all("plan" in r for r in records)

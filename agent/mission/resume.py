@@ -1,0 +1,109 @@
+"""A mission continued from its journal: after a crash (``--resume``) or with the next battery
+(``--continue``). The map, the ground seen and the hyperparameters are rebuilt from the journal's
+observations; the new flight starts a budget of its own and appends to the same log.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.area import MissionArea
+from agent.camera.frame import Footprint
+from agent.config import MissionConfig
+from agent.journal import JournalContents, JournalError, read_journal
+from agent.mapping.gp import Hyperparameters
+from agent.metrics import StepMetrics
+from agent.mission.settings import StepSettings
+from agent.mission.think import MapState, mark_seen
+
+STEP_FIELDS = tuple(StepMetrics.__dataclass_fields__)
+
+
+@dataclass(frozen=True)
+class Resumed:
+    """What the earlier flights left: the map, every footprint seen (in order), the journal."""
+
+    map: MapState
+    footprints: tuple[Footprint, ...]
+    journal: JournalContents
+
+    @property
+    def flight(self) -> int:
+        """The number of the flight that continues the mission."""
+        return self.journal.flights + 1
+
+    @property
+    def steps(self) -> int:
+        return len(self.journal.steps)
+
+
+def footprint_of(record: dict[str, Any]) -> Footprint | None:
+    f = record.get("footprint")
+    if f is None:
+        return None
+    return Footprint(float(f["x_m"]), float(f["y_m"]), float(f["side_m"]), alt_m=f.get("alt_m"))
+
+
+def rebuild_map(
+    records: list[dict[str, Any]], area: MissionArea, mission: MissionConfig
+) -> tuple[MapState, tuple[Footprint, ...]]:
+    """The map of every observation in ``records`` (the journal's step lines), under the last
+    hyperparameters they were taken with, and the footprints in the order they were seen."""
+    settings = StepSettings.from_config(mission, area)
+    state = MapState.initial(area, mission)
+    xy, weed, noise, footprints = [], [], [], []
+    hyper = None
+    for r in records:
+        if r.get("kind") != "step":
+            continue
+        if r.get("hyper") is not None:
+            hyper = Hyperparameters(**r["hyper"])
+        obs = r.get("observations")
+        if obs is None:
+            continue
+        fp = footprint_of(r)
+        if fp is None:
+            raise JournalError(f"step {r.get('step')} has observations but no footprint: the journal cannot be resumed")
+        xy.append(np.asarray(obs["xy_m"], dtype=float).reshape(-1, 2))
+        weed.append(np.asarray(obs["weed_fraction"], dtype=float).reshape(-1))
+        noise.append(np.full(weed[-1].shape[0], settings.noise_scale(fp)))
+        footprints.append(fp)
+        state = mark_seen(state, fp, finds_weed=fp.finds_weed(settings.detect_alt_m))
+    if hyper is not None:
+        state = replace(state, gp=state.gp.refit(hyper))
+    if xy:
+        gp = state.gp.add(state.unit.to_unit(np.concatenate(xy)), np.concatenate(weed), np.concatenate(noise))
+        state = replace(state, gp=gp, frames_at_refit=state.frames)
+    return state, tuple(footprints)
+
+
+def load_run(run_dir: Path, mission: MissionConfig, area: MissionArea) -> Resumed:
+    """The earlier flights of ``run_dir``, checked to be this mission's (``JournalError`` if not)."""
+    contents = read_journal(run_dir)
+    header = contents.header
+    if header is None:
+        raise JournalError(
+            f"{run_dir / 'log.jsonl'} has no header line (written before journal schema 2): "
+            "it cannot be resumed or continued"
+        )
+    if header.get("mission_hash") != mission.identity_hash():
+        raise JournalError(
+            f"{run_dir} is the journal of another mission (mission hash {header.get('mission_hash')}, "
+            f"this mission's is {mission.identity_hash()}): only the budget, output_dir and autopilot "
+            "may change between flights of one mission"
+        )
+    state, footprints = rebuild_map(contents.records, area, mission)
+    return Resumed(state, footprints, contents)
+
+
+def earlier_steps(contents: JournalContents) -> list[tuple[int, StepMetrics]]:
+    """Every step line of the journal as ``(flight, StepMetrics)``."""
+    out = []
+    for r in contents.steps:
+        fields: dict[str, Any] = {k: r[k] for k in STEP_FIELDS if k in r}
+        out.append((int(r.get("flight", 1)), StepMetrics(**fields)))
+    return out
