@@ -22,7 +22,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -31,7 +30,7 @@ from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.flavour import ARDUCOPTER, PX4
 from agent.autopilot.link import MavlinkLink
-from agent.autopilot.transport import open_transport
+from agent.autopilot.transport import MemoryTransport, open_transport
 from agent.geo import GeoFrame
 from sim.vehicle import KinematicVehicle
 
@@ -596,12 +595,31 @@ class MavlinkVehicleServer:
         self._task = asyncio.create_task(self._run(), name="mavlink vehicle")
         return self
 
+    @classmethod
+    def in_memory(
+        cls, *, agent_system_id: int = 1, agent_component_id: int = 191, tick_hz: float = 100.0, **settings: Any
+    ) -> tuple[MavlinkVehicleServer, MavlinkLink]:
+        """The simulator on an in-memory link, and the agent's end of that link (no sockets).
+        The vehicle clock is the event loop's (``speedup`` 1): on a virtual-clock loop a test
+        flies without waiting. Call from a running loop."""
+        server = cls([], tick_hz=tick_hz, **settings)
+        loop = asyncio.get_running_loop()
+        s = server.sim.s
+        agent = MavlinkLink(MavlinkCodec(system_id=agent_system_id, component_id=agent_component_id), clock=loop.time)
+        vehicle = MavlinkLink(MavlinkCodec(system_id=s.system_id, component_id=s.component_id), clock=loop.time)
+        agent.transport = MemoryTransport(vehicle.receive)
+        vehicle.transport = MemoryTransport(agent.receive)
+        vehicle.add_listener(server.sim.handle)
+        server.links.append(vehicle)
+        return server, agent
+
     async def _run(self) -> None:
-        last = time.monotonic()
+        loop = asyncio.get_running_loop()
+        last = loop.time()
         self.sim.step(1e-6)
         while True:
             await asyncio.sleep(1.0 / self.tick_hz)
-            now = time.monotonic()
+            now = loop.time()
             self.sim.step((now - last) * self.speedup)
             last = now
 

@@ -93,18 +93,25 @@ class _CommandTries(TypedDict):
 
 
 class MavlinkAutopilot:
-    """``Autopilot`` over a MAVLink connection string (``udpin:0.0.0.0:14550``, ``tcp:...``, ``serial:...``)."""
+    """``Autopilot`` over a MAVLink connection string (``udpin:0.0.0.0:14550``, ``tcp:...``,
+    ``serial:...``), or over a ``MavlinkLink`` built by the caller (``link``: an in-memory one in
+    tests); ``connect`` starts our heartbeat on it."""
 
     def __init__(
         self,
-        url: str,
+        url: str | None = None,
         *,
+        link: MavlinkLink | None = None,
         placement: GeoFrame | AtHome,
         fence: Geofence | None = None,
         options: MavlinkOptions = MavlinkOptions(),
         on_status: Callable[[str], None] | None = None,
     ) -> None:
-        self.url, self.options, self.fence = url, options, fence
+        if (url is None) == (link is None):
+            raise ValueError("expected a connection string or a link, not both or neither")
+        self.url = url if url is not None else link.describe()  # type: ignore[union-attr]
+        self.options, self.fence = options, fence
+        self._given_link = link
         self._placement = placement
         self._on_status = on_status
         self.geo: GeoFrame | None = placement if isinstance(placement, GeoFrame) else None
@@ -185,9 +192,13 @@ class MavlinkAutopilot:
     # ---- protocol -----------------------------------------------------------------------
     async def connect(self) -> None:
         o = self.options
-        self.link = link = await MavlinkLink.open(
-            self.url, system_id=o.system_id, component_id=o.component_id, signing_key=o.signing_key
-        )
+        if self._given_link is not None:
+            self.link = link = self._given_link
+            link.start_heartbeat()
+        else:
+            self.link = link = await MavlinkLink.open(
+                self.url, system_id=o.system_id, component_id=o.component_id, signing_key=o.signing_key
+            )
         link.add_listener(self._on_message)
         try:
             hb = await link.wait_for(

@@ -343,7 +343,7 @@ class MemoryTransport:
     """An in-process transport: ``send`` hands the bytes to ``deliver`` (another link's ``receive``,
     a test's list) on the next loop turn, as a socket would. ``drop`` discards traffic instead."""
 
-    def __init__(self, deliver: Callable[[bytes], None] | None = None, *, datagram: bool = True) -> None:
+    def __init__(self, deliver: Callable[[bytes], object] | None = None, *, datagram: bool = True) -> None:
         self.datagram = datagram
         self.deliver = deliver
         self.sent: list[bytes] = []

@@ -1,18 +1,22 @@
-"""Missions flown over real loopback UDP against the MAVLink simulator, for the mission and
-failsafe tests: the CLI's own composition (``mission_autopilot`` + ``autopilot_flight``), the
-vehicle clock 20x the wall clock, and a hook to act on the simulator while the mission flies."""
+"""Missions flown against the MAVLink simulator, for the mission and failsafe tests, with a hook
+to act on the simulator while the mission flies: in memory on a virtual clock
+(``fly_in_memory`` under ``run_virtual``), or over real loopback UDP with the CLI's own
+composition (``mission_autopilot`` + ``autopilot_flight``) and the vehicle clock 20x the wall
+clock (``fly_over_mavlink``), for the socket layer and the MAVSDK backend."""
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import socket
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent.autopilot.mavlink import MavlinkOptions
-from agent.cli import mission_autopilot
+from agent.autopilot.base import Autopilot
+from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
+from agent.cli import mission_autopilot, placement
 from agent.config import MissionConfig, parse_mission
 from agent.failsafe import MissionEvent
 from agent.journal import Journal, read_log
@@ -91,55 +95,106 @@ async def fly_over_mavlink(
     during_settle_s: float = 0.0,
     **sim: Any,
 ) -> Flown:
-    """Fly ``data`` (a mission mapping) over MAVLink; ``setup`` sees the simulator and the flight
-    before the mission starts, ``during`` runs beside it and, once the mission has ended, is given
-    ``during_settle_s`` to return by itself (a peer still taking in the last messages) before it
-    is cancelled."""
+    """Fly ``data`` (a mission mapping) over loopback UDP, the vehicle clock ``SPEEDUP`` times
+    the wall clock; ``setup`` sees the simulator and the flight before the mission starts,
+    ``during`` runs beside it and, once the mission has ended, is given ``during_settle_s`` to
+    return by itself (a peer still taking in the last messages) before it is cancelled."""
     port = free_udp_port()
     mission = parse_mission(
         {**data, "autopilot": {"connect": f"udpin:127.0.0.1:{port}", "backend": backend}, "output_dir": str(tmp_path)}
     )
     world = build_world(mission)
-    sim.setdefault("prearm_s", 0.0)
-    sim.setdefault("gps_lock_s", 0.0)
-    sim.setdefault("rtl_alt_m", mission.vehicle.alt_m)
     statuses: list[str] = []
+    async with MavlinkVehicleServer(
+        [f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, **_sim_settings(mission, sim)
+    ) as server:
+        autopilot = mission_autopilot(mission, world.area, options=options, on_status=statuses.append)
+        return await _fly(mission, world, server, autopilot, statuses, tmp_path, during, setup, during_settle_s)
+
+
+async def fly_in_memory(
+    data: dict[str, Any],
+    tmp_path: Path,
+    *,
+    options: MavlinkOptions = FAST,
+    during: Hook | None = None,
+    setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None = None,
+    **sim: Any,
+) -> Flown:
+    """``fly_over_mavlink`` with no sockets: the pymavlink backend and the simulator on one
+    in-memory link, the vehicle clock the event loop's. Run it with ``run_virtual`` and the
+    mission flies on a virtual clock: every wait and timeout is exact and costs no wall time."""
+    mission = parse_mission({**data, "autopilot": {"connect": "udpin:0.0.0.0:14550"}, "output_dir": str(tmp_path)})
+    world = build_world(mission)
+    statuses: list[str] = []
+    a = mission.autopilot
+    server, link = MavlinkVehicleServer.in_memory(
+        agent_system_id=a.system_id, agent_component_id=a.component_id, **_sim_settings(mission, sim)
+    )
+    opts = dataclasses.replace(
+        options,
+        system_id=a.system_id,
+        component_id=a.component_id,
+        speed_m_s=mission.vehicle.speed_m_s,
+        finish=a.end_action,
+        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
+    )
+    autopilot = MavlinkAutopilot(
+        link=link, placement=placement(mission, world.area), options=opts, on_status=statuses.append
+    )
+    async with server:
+        return await _fly(mission, world, server, autopilot, statuses, tmp_path, during, setup, 0.0)
+
+
+def _sim_settings(mission: MissionConfig, sim: dict[str, Any]) -> dict[str, Any]:
+    return {"prearm_s": 0.0, "gps_lock_s": 0.0, "rtl_alt_m": mission.vehicle.alt_m, **sim}
+
+
+async def _fly(
+    mission: MissionConfig,
+    world: World,
+    server: MavlinkVehicleServer,
+    autopilot: Autopilot,
+    statuses: list[str],
+    tmp_path: Path,
+    during: Hook | None,
+    setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None,
+    during_settle_s: float,
+) -> Flown:
     steps: list[StepMetrics] = []
     events: list[MissionEvent] = []
-    async with MavlinkVehicleServer([f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, **sim) as server:
-        autopilot = mission_autopilot(mission, world.area, options=options, on_status=statuses.append)
-        flight = autopilot_flight(mission, world, autopilot)
-        if setup is not None:
-            setup(server, flight)
-        journal = Journal.create(tmp_path, name=mission.name)
+    flight = autopilot_flight(mission, world, autopilot)
+    if setup is not None:
+        setup(server, flight)
+    journal = Journal.create(tmp_path, name=mission.name)
+    mission_run = fly_mission(
+        mission,
+        autopilot=flight.autopilot,
+        camera=flight.camera,
+        area=world.area,
+        truth=world.truth,
+        journal=journal,
+        on_step=steps.append,
+        on_event=events.append,
+    )
+    try:
         try:
-            flying = asyncio.create_task(
-                fly_mission(
-                    mission,
-                    autopilot=flight.autopilot,
-                    camera=flight.camera,
-                    area=world.area,
-                    truth=world.truth,
-                    journal=journal,
-                    on_step=steps.append,
-                    on_event=events.append,
-                )
-            )
-            hook = asyncio.create_task(during(server, flight, steps, events)) if during is not None else None
-            try:
-                result = await flying
-                if hook is not None and during_settle_s > 0:
-                    async with asyncio.timeout(during_settle_s):
-                        await asyncio.wait([hook])
-                if hook is not None and hook.done() and not hook.cancelled() and hook.exception() is not None:
-                    raise hook.exception()  # type: ignore[misc]  # an assertion made while flying
-            finally:
-                if hook is not None:
+            async with asyncio.TaskGroup() as tg:
+                flying = tg.create_task(mission_run)
+                hook = tg.create_task(during(server, flight, steps, events)) if during is not None else None
+                await asyncio.wait([flying])
+                if hook is not None and not hook.done():
+                    if during_settle_s > 0:
+                        await asyncio.wait([hook], timeout=during_settle_s)
                     hook.cancel()
-                    await asyncio.gather(hook, return_exceptions=True)
-        finally:
-            journal.close()
-        records = read_log(journal.path / "log.jsonl")
+        except ExceptionGroup as group:  # the mission's own error (or an assertion made while flying), as raised
+            if len(group.exceptions) == 1:
+                raise group.exceptions[0] from None
+            raise
+        result = flying.result()
+    finally:
+        journal.close()
+    records = read_log(journal.path / "log.jsonl")
     return Flown(mission, world, server, flight, result, records, statuses, events)
 
 

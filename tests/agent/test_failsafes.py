@@ -1,5 +1,7 @@
-"""The loop's failsafes and manners, each fault injected into the MAVLink simulator over loopback
-UDP while a real mission flies (20x speed-up: a 120 s mission takes about 6 wall seconds)."""
+"""The mission's failsafes and manners, each fault injected into the MAVLink simulator while a real
+mission flies: in memory on a virtual clock (the pymavlink backend; every time below is vehicle
+seconds, exact), and over loopback UDP for the MAVSDK backend and the CLI (marked ``udp``; the
+vehicle clock 20x the wall clock there)."""
 
 from __future__ import annotations
 
@@ -10,7 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from mavlink_harness import SMALL, SPEEDUP, fly_over_mavlink, free_udp_port, setpoints, wait_until
+from mavlink_harness import SMALL, SPEEDUP, Flown, fly_in_memory, fly_over_mavlink, free_udp_port, setpoints, wait_until
+from virtual_clock import run_virtual
 
 from agent.area import exclude_around
 from agent.autopilot.codec import mavlink2 as m2
@@ -22,6 +25,11 @@ from agent.failsafe import field_outline_m, mission_fence
 from agent.geo import Geofence
 from agent.journal import read_log
 from sim.world import build_world
+
+
+def fly(data: dict[str, Any], tmp_path, **kw: Any) -> Flown:
+    """A mission in memory on the virtual clock."""
+    return run_virtual(fly_in_memory(data, tmp_path, **kw))
 
 
 def repositions(server) -> int:
@@ -48,12 +56,10 @@ def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:
     async def during(server, flight, steps, events) -> None:
         await wait_until(lambda: len(steps) >= 8)
         drop["frames"] = flight.camera.frames_captured
-        server.sim.drop_link(5.0 * SPEEDUP)  # 5 wall seconds, 100 vehicle seconds
+        server.sim.drop_link(20.0)
 
-    # The drop costs 100 s of the budget; with serial accounting at x20 a slow second of compute
-    # (a first compile under load) costs 20 more, so leave room to fly on afterwards.
-    data = {**SMALL, "budget_s": 300.0, "failsafe": {"heartbeat_timeout_s": 1.0}}
-    flown = asyncio.run(fly_over_mavlink(data, tmp_path, during=during))
+    data = {**SMALL, "budget_s": 200.0, "failsafe": {"heartbeat_timeout_s": 1.0}}
+    flown = fly(data, tmp_path, during=during)
     kinds = [e.kind for e in flown.events]
     assert "link lost" in kinds and "link back" in kinds and kinds.index("link lost") < kinds.index("link back")
     # Nothing was decided, sent or captured between losing the link and getting it back.
@@ -61,7 +67,8 @@ def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:
     i_back = next(i for i, r in enumerate(flown.records) if r.get("event") == "link back")
     assert i_back == i_lost + 1
     back = flown.events[kinds.index("link back")]
-    assert back.time_s - flown.events[kinds.index("link lost")].time_s >= 0.0
+    # On the autopilot's clock (silent while the link is down): the 20 s drop, to within its 1 Hz heartbeat.
+    assert back.time_s - flown.events[kinds.index("link lost")].time_s == pytest.approx(20.0, abs=1.0)
     assert_nothing_lost(flown)
     assert flown.flight.camera.frames_captured > drop["frames"] + 3  # it flew on afterwards
     assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
@@ -72,10 +79,10 @@ def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:
 def test_link_lost_for_good_ends_the_mission_without_commanding(tmp_path) -> None:
     async def during(server, flight, steps, events) -> None:
         await wait_until(lambda: len(steps) >= 5)
-        server.sim.drop_link(4.0 * SPEEDUP)
+        server.sim.drop_link(80.0)
 
-    data = {**SMALL, "failsafe": {"heartbeat_timeout_s": 0.5, "link_lost_give_up_s": 1.0}}
-    flown = asyncio.run(fly_over_mavlink(data, tmp_path, during=during))
+    data = {**SMALL, "failsafe": {"heartbeat_timeout_s": 1.5, "link_lost_give_up_s": 1.0}}
+    flown = fly(data, tmp_path, during=during)
     assert flown.result.stop_reason == "link lost"
     kinds = [e.kind for e in flown.events]
     assert kinds[-3:] == ["link lost", "link given up", "no return commanded"]
@@ -90,7 +97,7 @@ def test_link_lost_for_good_ends_the_mission_without_commanding(tmp_path) -> Non
         ("pymavlink", {}),
         ("pymavlink", {"accounting": "overlapped"}),
         ("pymavlink", {"planner": {"kind": "lawnmower"}}),
-        ("mavsdk", {}),
+        pytest.param("mavsdk", {}, marks=pytest.mark.udp),
     ],
     ids=["serial", "overlapped", "lawnmower", "mavsdk"],
 )
@@ -103,14 +110,16 @@ def test_pilot_takes_over_and_hands_back(tmp_path, backend, flight) -> None:
         await wait_until(lambda: any(e.kind == "pilot override" for e in events))
         sent = setpoints if backend == "pymavlink" else repositions
         seen["at_override"] = sent(server)
-        await asyncio.sleep(1.0)  # 20 vehicle seconds in LOITER
+        await asyncio.sleep(20.0 / server.speedup)  # 20 vehicle seconds in LOITER
         seen["before_guided"] = sent(server)
         seen["steps"] = len(steps)
         server.sim.pilot_mode("GUIDED")
 
-    flown = asyncio.run(
-        fly_over_mavlink({**SMALL, "budget_s": 90.0, **flight}, tmp_path, backend=backend, during=during)
-    )
+    data = {**SMALL, "budget_s": 90.0, **flight}
+    if backend == "mavsdk":
+        flown = asyncio.run(fly_over_mavlink(data, tmp_path, backend=backend, during=during))
+    else:
+        flown = fly(data, tmp_path, during=during)
     sent = setpoints if backend == "pymavlink" else repositions
     assert seen["before_guided"] == seen["at_override"]  # not one waypoint while the pilot had it
     assert sent(flown.server) > seen["before_guided"]  # and on it went once GUIDED was back
@@ -128,7 +137,7 @@ def test_pilot_takes_over_and_the_policy_says_end(tmp_path) -> None:
         server.sim.pilot_mode("LOITER")
 
     data = {**SMALL, "failsafe": {"on_pilot_override": "end"}}
-    flown = asyncio.run(fly_over_mavlink(data, tmp_path, during=during))
+    flown = fly(data, tmp_path, during=during)
     assert flown.result.stop_reason == "pilot override"
     assert flown.events[-1].kind == "no return commanded"
     # The agent left the vehicle to the pilot: still in LOITER, in the air, no mode change asked for.
@@ -139,7 +148,7 @@ def test_pilot_takes_over_and_the_policy_says_end(tmp_path) -> None:
 
 
 def test_arming_refused_for_10_s_then_armed(tmp_path) -> None:
-    flown = asyncio.run(fly_over_mavlink({**SMALL, "budget_s": 60.0}, tmp_path, prearm_s=10.0))
+    flown = fly({**SMALL, "budget_s": 60.0}, tmp_path, prearm_s=10.0)
     refusals = [s for s in flown.statuses if s.startswith("arming refused (PreArm: Need Position Estimate)")]
     assert len(refusals) >= 2
     first = flown.result.steps[0]
@@ -156,7 +165,7 @@ def test_takeoff_refused_is_a_clear_error_and_nothing_flies(tmp_path) -> None:
         seen.update(server=server, flight=flight)
 
     with pytest.raises(CommandRefusedError, match="Takeoff: rejected by the test") as info:
-        asyncio.run(fly_over_mavlink(SMALL, tmp_path, setup=setup))
+        fly(SMALL, tmp_path, setup=setup)
     assert info.value.command == m2.MAV_CMD_NAV_TAKEOFF and info.value.result == m2.MAV_RESULT_DENIED
     server, flight = seen["server"], seen["flight"]
     assert server.sim.alt_m == 0.0 and setpoints(server) == 0 and flight.camera.frames_captured == 0
@@ -164,6 +173,7 @@ def test_takeoff_refused_is_a_clear_error_and_nothing_flies(tmp_path) -> None:
     assert [r["kind"] for r in read_log(run / "log.jsonl")] == ["header", "flight"]  # and not one step
 
 
+@pytest.mark.udp
 def test_takeoff_refused_through_the_cli(tmp_path, capsys) -> None:
     from sim.mavlink_vehicle import MavlinkVehicleServer
 
@@ -203,7 +213,7 @@ def test_garbage_and_truncated_bytes_on_the_link(tmp_path) -> None:
             server.send_raw(bytes(range(256)))
             await asyncio.sleep(0.02)
 
-    flown = asyncio.run(fly_over_mavlink({**SMALL, "budget_s": 60.0}, tmp_path, during=during))
+    flown = fly({**SMALL, "budget_s": 60.0}, tmp_path, during=during)
     autopilot = flown.flight.autopilot
     assert isinstance(autopilot, MavlinkAutopilot) and autopilot.link is not None
     c = autopilot.link.codec.counters
@@ -223,7 +233,7 @@ def test_waypoints_outside_the_geofence_are_never_sent(tmp_path) -> None:
         "vehicle": {"start_m": [8.0, 15.0]},
         "failsafe": {"fence_polygon_m": polygon, "geofence_margin_m": 0.5},
     }
-    flown = asyncio.run(fly_over_mavlink(data, tmp_path))
+    flown = fly(data, tmp_path)
     fence = Geofence(tuple((x, y) for x, y in polygon), margin_m=0.5)
     blocked = flown.journal_events("waypoint blocked")
     assert blocked, "the planner never proposed a waypoint outside the fence"
@@ -243,7 +253,7 @@ def test_waypoints_outside_the_geofence_are_never_sent(tmp_path) -> None:
 def test_battery_reserve_returns_to_launch(tmp_path) -> None:
     # 1 % of battery per armed second: the 40 % reserve is reached 60 s after arming.
     data = {**SMALL, "failsafe": {"battery_reserve_pct": 40.0}}
-    flown = asyncio.run(fly_over_mavlink(data, tmp_path, battery_capacity_s=100.0))
+    flown = fly(data, tmp_path, battery_capacity_s=100.0)
     assert flown.result.stop_reason == "battery reserve"
     assert flown.events[-1].kind == "battery reserve"
     assert 55.0 < flown.result.steps[-1].budget_used_s < 65.0 < flown.mission.budget_s

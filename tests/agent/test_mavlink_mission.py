@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from mavlink_harness import SMALL, fly_over_mavlink, free_udp_port
+from mavlink_harness import SMALL, fly_in_memory, fly_over_mavlink, free_udp_port
 from pymavlink import mavutil
+from virtual_clock import run_virtual
 
 from agent.autopilot.codec import mavlink2 as m2
 from agent.cli import main
@@ -91,6 +92,11 @@ def check_against_reference(flown, reference) -> None:
     assert not flown.server.sim.armed and z == 0.0 and math.hypot(x, y) < 0.1  # home, landed
 
 
+def test_pymavlink_mission_in_memory_matches_in_process(in_process, tmp_path) -> None:
+    check_against_reference(run_virtual(fly_in_memory(SMALL, tmp_path)), in_process)
+
+
+@pytest.mark.udp
 def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_process, tmp_path) -> None:
     gcs_port = free_udp_port()
     heard: dict[str, list] = {"heartbeats": [], "positions": []}
@@ -133,12 +139,14 @@ def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_
     assert np.diff(boot_ms).max() < 2000, np.diff(boot_ms).max()  # never 2 vehicle seconds without a position
 
 
+@pytest.mark.udp
 def test_mavsdk_mission_matches_in_process(in_process, tmp_path) -> None:
     flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, backend="mavsdk"))
     check_against_reference(flown, in_process)
     assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in flown.server.sim.commands_seen  # the backend's waypoints
 
 
+@pytest.mark.udp
 def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
     """``sim --field`` boots the vehicle at the start point of a field placed by origin and heading;
     ``run --connect`` flies that mission there, and lands where it took off."""
@@ -228,7 +236,7 @@ def test_waypoint_altitudes_are_sent_and_fenced_over_mavlink(tmp_path) -> None:
         "vehicle": {"alt_m": 14.0, "altitudes_m": [7.0, 14.0]},
         "planner": {"weed": {"survey_weight": 0.0}},
     }
-    flown = asyncio.run(fly_over_mavlink(data, tmp_path))
+    flown = run_virtual(fly_in_memory(data, tmp_path))
     assert {round(p[2], 3) for p in flown.server.sim.setpoints} == {7.0}
     frame_alts = [round(s.alt_m, 1) for s in flown.result.steps if s.alt_m is not None]
     assert frame_alts[0] == 14.0 and set(frame_alts[1:]) == {7.0}  # telemetry put the camera there
