@@ -39,6 +39,7 @@ from agent.autopilot.base import (
 from agent.config import FailsafeConfig, MissionConfig
 from agent.geo import Geofence
 from agent.journal import Journal
+from agent.tasks import task_scope
 
 log = logging.getLogger(__name__)
 
@@ -195,12 +196,13 @@ class Commander:
                 t_ground = max(t_ground, s.time_s)
                 await asyncio.sleep(self.policy.poll_s)
 
-        watcher = asyncio.create_task(watch())
-        try:
-            async with asyncio.timeout(TAKEOFF_TIMEOUT_S):
-                await self.autopilot.takeoff(self.alt_m)
-        finally:
-            watcher.cancel()
+        async with task_scope() as tg:
+            watcher = tg.create_task(watch())
+            try:
+                async with asyncio.timeout(TAKEOFF_TIMEOUT_S):
+                    await self.autopilot.takeoff(self.alt_m)
+            finally:
+                watcher.cancel()
         return t_ground
 
     async def goto(
@@ -248,19 +250,20 @@ class Commander:
         wall_limit_s = COMMAND_TIMEOUT_S + leg_limit_s
         for attempt in range(2):
             t0 = await self.now_s()
-            flying = asyncio.create_task(self.autopilot.goto(target_m[0], target_m[1], alt_m))
-            try:
-                async with asyncio.timeout(wall_limit_s):
-                    while not flying.done():
-                        await asyncio.wait({flying}, timeout=self.policy.poll_s)
-                        if not flying.done() and await self.now_s() - t0 > leg_limit_s:
-                            break
-                if flying.done():
-                    return flying.result()
-            finally:
-                if not flying.done():
-                    flying.cancel()
-                    await asyncio.gather(flying, return_exceptions=True)
+            async with task_scope() as tg:
+                flying = tg.create_task(self.autopilot.goto(target_m[0], target_m[1], alt_m))
+                try:
+                    async with asyncio.timeout(wall_limit_s):
+                        while not flying.done():
+                            await asyncio.wait({flying}, timeout=self.policy.poll_s)
+                            if not flying.done() and await self.now_s() - t0 > leg_limit_s:
+                                break
+                finally:
+                    arrived = flying.done()
+                    if not arrived:
+                        flying.cancel()
+            if arrived:
+                return
             if attempt == 0:
                 await self.event(
                     "waypoint re-sent",

@@ -49,6 +49,7 @@ from agent.autopilot.link import MavlinkLink
 from agent.autopilot.telemetry import Telemetry
 from agent.autopilot.waits import check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
+from agent.tasks import task_scope
 
 log = logging.getLogger(__name__)
 
@@ -230,15 +231,16 @@ class MavlinkAutopilot:
                     pass
                 await asyncio.sleep(2.0)
 
-        asker = asyncio.create_task(ask_home())
-        try:
-            await self._wait_until(
-                lambda: self.tm.has_home and self.tm.has_position,
-                timeout_s=o.ready_timeout_s,
-                what="waiting for home and position",
-            )
-        finally:
-            asker.cancel()
+        async with task_scope() as tg:
+            asker = tg.create_task(ask_home())
+            try:
+                await self._wait_until(
+                    lambda: self.tm.has_home and self.tm.has_position,
+                    timeout_s=o.ready_timeout_s,
+                    what="waiting for home and position",
+                )
+            finally:
+                asker.cancel()
         if self.geo is None:
             assert isinstance(self._placement, AtHome)
             self.geo = self._placement.resolve(self.tm.home_lat_deg, self.tm.home_lon_deg, self.tm.home_alt_m)
