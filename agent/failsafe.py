@@ -2,7 +2,9 @@
 vehicle, with the geofence every waypoint passes and the policy for a lost link, a pilot taking
 over and a low battery; every event is journaled beside the mission's steps.
 
-The loop applies these whatever the backend (the in-process simulator, pymavlink, MAVSDK):
+These apply whatever the backend (the in-process simulator, pymavlink, MAVSDK); the commander
+acts and journals, the mission machine (``agent.mission.step``) decides when the policy ends a
+mission:
 
 - every waypoint is checked against ``Geofence`` in one place, just before it is sent; a blocked
   waypoint is never sent, and the planner stops proposing the ground around it
@@ -47,6 +49,10 @@ COMMAND_TIMEOUT_S = 120.0  # wall clock, for a reply from the backend
 TAKEOFF_TIMEOUT_S = 300.0  # the backends' own, shorter timeouts speak first, with their reasons
 LEG_SLACK = 2.0  # a leg may take this many times its straight-line time at cruise speed ...
 LEG_MARGIN_S = 20.0  # ... plus this (vehicle seconds: acceleration, a slow arrival), before the waypoint is re-sent
+
+
+Passing = Callable[[VehicleState, float | None], Awaitable[None]]
+"""What sees the vehicle while someone else flies it: its state, and the seconds without a link."""
 
 
 @dataclass(frozen=True)
@@ -209,14 +215,14 @@ class Commander:
         self,
         target_m: tuple[float, float],
         *,
-        budget_left_s: Callable[[float], float],
         alt_m: float | None = None,
-        in_passing: Callable[[VehicleState], Awaitable[None]] | None = None,
+        in_passing: Passing | None = None,
     ) -> Leg:
         """Command one waypoint (at ``alt_m`` above home, None: the last one flown), the only place
         waypoints are sent from: the geofence check just before sending, then the flight, riding
-        out a lost link or a pilot in charge by the policy (``MissionOver`` when it says to end;
-        ``in_passing`` sees the vehicle meanwhile)."""
+        out a lost link or a pilot in charge until the agent may fly again. ``in_passing`` sees
+        the vehicle meanwhile, with the seconds the link has been lost (None while it is up):
+        whether to give up is the mission's decision, made by cancelling this call."""
         alt = self._leg_alt_m if alt_m is None else float(alt_m)
         why = self.fence.violation(target_m[0], target_m[1], alt)
         if why is None:
@@ -231,7 +237,7 @@ class Commander:
             except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
                 why = str(exc)
             except (LinkLostError, PilotOverrideError) as exc:
-                await self._ride_out(exc, budget_left_s, in_passing)
+                await self._ride_out(exc, in_passing)
                 note = "resumed after link loss" if isinstance(exc, LinkLostError) else "resumed after pilot override"
             except AutopilotError as exc:
                 await self.event("autopilot error", str(exc))
@@ -275,14 +281,9 @@ class Commander:
             f"{leg_limit_s:.0f} s of vehicle time, twice"
         )
 
-    async def _ride_out(
-        self,
-        cause: AutopilotError,
-        budget_left_s: Callable[[float], float],
-        in_passing: Callable[[VehicleState], Awaitable[None]] | None,
-    ) -> None:
+    async def _ride_out(self, cause: AutopilotError, in_passing: Passing | None) -> None:
         """Command nothing until the agent may fly again: the link is back and the vehicle is in
-        the agent's mode. Raises ``MissionOver`` when the policy says to end."""
+        the agent's mode; journal what happens meanwhile and show the vehicle to ``in_passing``."""
         loop = asyncio.get_running_loop()
         lost_since: float | None = None
         overridden = False
@@ -300,13 +301,6 @@ class Commander:
                     await self.event(
                         "link lost", "no heartbeat from the autopilot; no waypoint is sent until it is back"
                     )
-                if loop.time() - lost_since > self.policy.link_lost_give_up_s:
-                    message = (
-                        f"no heartbeat for {loop.time() - lost_since:.0f} s: the agent gives up; "
-                        "the autopilot's own failsafe governs the vehicle"
-                    )
-                    await self.event("link given up", message)
-                    raise MissionOver("link lost", message)
             else:
                 if lost_since is not None:
                     await self.event("link back", f"heartbeat back after {loop.time() - lost_since:.1f} s")
@@ -318,21 +312,13 @@ class Commander:
                 if not overridden:
                     overridden = True
                     await self._override(f"the vehicle left the agent's mode (now {s.mode})", s.mode)
-                if budget_left_s(s.time_s) <= 0:
-                    raise MissionOver("budget", "the budget ran out while the pilot had the vehicle")
-                if self.policy.battery_low(s):
-                    raise MissionOver(
-                        "battery reserve", f"battery at {s.battery_remaining_pct:.0f} % while the pilot had the vehicle"
-                    )
-                if in_passing is not None:
-                    await in_passing(s)
+            if in_passing is not None:
+                await in_passing(s, None if lost_since is None else loop.time() - lost_since)
             await asyncio.sleep(self.policy.poll_s)
 
     async def _override(self, why: str, mode: str | None) -> None:
         what = "resumes when it comes back" if self.policy.on_pilot_override == "resume" else "ends"
         await self.event("pilot override", f"{why}: nothing is commanded; the mission {what}", mode=mode)
-        if self.policy.on_pilot_override == "end":
-            raise MissionOver("pilot override", f"the pilot has the vehicle ({mode})")
 
     async def battery_reserve_reached(self) -> bool:
         """True (and journaled) when the battery is at or below the reserve."""

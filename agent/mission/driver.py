@@ -37,6 +37,7 @@ from agent.mapping.representations.base import Partition
 from agent.mapping.threads import compute_threads
 from agent.metrics import GroundTruth, StepMetrics, TruthEvaluator
 from agent.mission.events import (
+    Abandon,
     Announce,
     Capture,
     ChargeCompute,
@@ -194,11 +195,17 @@ class MissionDriver:
         self.area = area
         self.journal = journal
         self.on_step = on_step
-        self.settings = StepSettings.from_config(mission, area)
+        policy = failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe)
+        self.settings = replace(
+            StepSettings.from_config(mission, area),
+            link_lost_give_up_s=policy.link_lost_give_up_s,
+            on_pilot_override=policy.on_pilot_override,
+            battery_reserve_pct=policy.battery_reserve_pct,
+        )
         self.commander = Commander(
             autopilot,
             fence=fence if fence is not None else mission_fence(mission, area),
-            policy=failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe),
+            policy=policy,
             alt_m=mission.vehicle.alt_m,
             speed_m_s=mission.vehicle.speed_m_s,
             climb_m_s=mission.vehicle.climb_m_s,
@@ -217,6 +224,7 @@ class MissionDriver:
         self.trajectory: list[tuple[float, float]] = []
         self._events: asyncio.Queue[Event] = asyncio.Queue()
         self._t0_s = 0.0
+        self._leg: asyncio.Task[None] | None = None
 
     # -- the mission ---------------------------------------------------------------------------
 
@@ -270,13 +278,14 @@ class MissionDriver:
         async with asyncio.TaskGroup() as tg:
             tasks: set[asyncio.Task[None]] = set()
 
-            def spawn(work: Awaitable[Event]) -> None:
+            def spawn(work: Awaitable[Event]) -> asyncio.Task[None]:
                 async def deliver() -> None:
                     self._events.put_nowait(await work)
 
                 task = tg.create_task(deliver())
                 tasks.add(task)
                 task.add_done_callback(tasks.discard)
+                return task
 
             here = await self.commander.position()
             state, commands = advance(state, Started(here, self._t0_s), await self.commander.now_s(), self.settings)
@@ -291,7 +300,9 @@ class MissionDriver:
                 task.cancel()
         return state
 
-    async def _execute(self, command: Command, spawn: Callable[[Awaitable[Event]], None], state: MissionState) -> None:
+    async def _execute(
+        self, command: Command, spawn: Callable[[Awaitable[Event]], asyncio.Task[None]], state: MissionState
+    ) -> None:
         match command:
             case Capture(in_passing=in_passing):
                 spawn(self._capture(in_passing))
@@ -300,7 +311,11 @@ class MissionDriver:
             case Refit(state=snapshot):
                 spawn(self._refit(snapshot))
             case Goto(target=target):
-                spawn(self._goto(target, state.t0_s))
+                self._leg = spawn(self._goto(target))
+            case Abandon(reason=reason, message=message):
+                if self._leg is not None:
+                    self._leg.cancel()
+                self._events.put_nowait(Ended(reason, message))
             case ChargeCompute(seconds=seconds):
                 spawn(self._charge(seconds))
             case Record():
@@ -330,17 +345,12 @@ class MissionDriver:
         refitted, seconds = await asyncio.to_thread(timed_refit, snapshot, self.cfg)
         return RefitReady(refitted, seconds)
 
-    async def _goto(self, target: Target, t0_s: float) -> Event:
-        def left_s(now_s: float) -> float:
-            return self.settings.left_s(t0_s, now_s)
-
-        async def in_passing(s: VehicleState) -> None:
-            self._events.put_nowait(Passing(s))
+    async def _goto(self, target: Target) -> Event:
+        async def in_passing(s: VehicleState, lost_s: float | None) -> None:
+            self._events.put_nowait(Passing(s, lost_s))
 
         try:
-            leg = await self.commander.goto(
-                target.xy_m, alt_m=target.alt_m, budget_left_s=left_s, in_passing=in_passing
-            )
+            leg = await self.commander.goto(target.xy_m, alt_m=target.alt_m, in_passing=in_passing)
         except MissionOver as over:
             return Ended(over.reason, over.message)
         if self.source is not None:

@@ -125,15 +125,18 @@ class LegDone:
 
 @dataclass(frozen=True)
 class Passing:
-    """The vehicle as it is while someone else flies it (the pilot, or nobody over a lost link)."""
+    """The vehicle as it is while someone else flies it (the pilot, or nobody over a lost link),
+    and how long the link has been lost (the agent's clock; None while it is up: the vehicle's
+    own clock stops reaching us with it)."""
 
     vehicle: VehicleState
+    lost_s: float | None = None
 
 
 @dataclass(frozen=True)
 class Ended:
-    """A failsafe ended the mission while the vehicle flew a leg (link given up, the pilot's
-    override under ``on_pilot_override: end``, an autopilot error)."""
+    """The leg in flight ended the mission: the machine abandoned it (``Abandon``), or the
+    autopilot failed it (an autopilot error)."""
 
     reason: str
     message: str
@@ -204,6 +207,15 @@ class Record:
 
 
 @dataclass(frozen=True)
+class Abandon:
+    """End the mission during the leg in flight: stop riding it out, command nothing more
+    (``Ended`` comes back)."""
+
+    reason: str
+    message: str
+
+
+@dataclass(frozen=True)
 class Announce:
     """A failsafe event to journal and report (``kind``: "battery reserve", ...)."""
 
@@ -218,4 +230,4 @@ class Stop:
     reason: str
 
 
-Command = Capture | Compute | Refit | Goto | ChargeCompute | Record | Announce | Stop
+Command = Capture | Compute | Refit | Goto | ChargeCompute | Record | Abandon | Announce | Stop

@@ -26,7 +26,8 @@ class StepSettings:
     ``overlapped`` thinks about the next leg while flying this one and charges only what outlasts
     the flight; ``baseline`` flies a waypoint source (lawnmower, random, oracle), charging like
     ``serial``. ``charge_background``: a background refit's seconds are charged too (serial
-    accounting)."""
+    accounting). The failsafe policy: give up a lost link after ``link_lost_give_up_s`` (the
+    agent's clock), and ``resume`` or ``end`` when a pilot takes the vehicle."""
 
     area: MissionArea
     budget_s: float
@@ -47,6 +48,8 @@ class StepSettings:
     noise: NoiseModel
     battery_reserve_pct: float
     mean_variance_below: float | None
+    link_lost_give_up_s: float = 30.0
+    on_pilot_override: Literal["resume", "end"] = "resume"
 
     @classmethod
     def from_config(cls, mission: MissionConfig, area: MissionArea) -> StepSettings:
@@ -72,6 +75,8 @@ class StepSettings:
             noise=NoiseModel(kind=n.kind, ref_alt_m=n.ref_alt_m, slope=n.slope, rate_per_m=n.rate_per_m),
             battery_reserve_pct=mission.failsafe.battery_reserve_pct,
             mean_variance_below=mission.stop_when.mean_variance_below,
+            link_lost_give_up_s=mission.failsafe.link_lost_give_up_s,
+            on_pilot_override=mission.failsafe.on_pilot_override,
         )
 
     def samples_per_side(self, footprint: Footprint) -> int:

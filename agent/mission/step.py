@@ -13,8 +13,10 @@ place, where the decision comes from: ``serial`` and ``baseline`` think while th
 arrived, only folds the new frame and charges what the thinking outlasted the flight. Frames taken
 while someone else flies (``Passing``) are folded as soon as the compute is free and recorded as
 steps of their own. Budget, return reserve, battery reserve and map certainty end the mission
-before a leg; a failsafe ends it during one (``Ended``); either way the frames still pending are
-folded and recorded before ``Stop``.
+before a leg; the failsafe policy ends it during one (a link lost too long, a pilot's override
+under ``end``, the budget or the battery running out while the pilot flies: ``Abandon``), or an
+autopilot error does (``Ended``); either way the frames still pending are folded and recorded
+before ``Stop``.
 """
 
 from __future__ import annotations
@@ -24,9 +26,11 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from agent.area import MissionArea, exclude_around
+from agent.autopilot.base import VehicleState
 from agent.mapping.representations.base import Partition
 from agent.metrics import StepMetrics, mean_variance
 from agent.mission.events import (
+    Abandon,
     Announce,
     Capture,
     ChargeCompute,
@@ -76,6 +80,7 @@ class Draft:
     target: Target | None = None
     end_reason: str | None = None
     charge_s: float = 0.0
+    background_s: float = 0.0  # the background refits this step accounts for
 
 
 @dataclass(frozen=True)
@@ -136,13 +141,13 @@ def advance(
         case Charged():
             state, commands = _charged(state, event, now_s, settings)
         case LegDone():
-            state, commands = _leg_done(state, event, now_s, settings)
-        case Passing(vehicle=s):
-            if state.phase == "fly" and not state.capturing and s.in_air:
-                last = state.last_frame_m
-                if last is None or math.dist(last, s.xy_m) >= settings.footprint_m:
-                    state = replace(state, capturing=True)
-                    commands.append(Capture(in_passing=True))
+            if state.phase == "ending":  # a leg that ended as the mission was abandoned
+                state = replace(state, distance_m=state.distance_m + event.distance_m)
+            else:
+                state, commands = _leg_done(state, event, now_s, settings)
+        case Passing(vehicle=s, lost_s=lost_s):
+            if state.phase == "fly":
+                state, commands = _passing(state, s, lost_s, now_s, settings)
         case Ended(reason=reason):
             state = replace(state, phase="ending", reason=state.reason or reason, target=None)
     state, more = _progress(state, settings)
@@ -169,6 +174,47 @@ def _frame_taken(state: MissionState, event: FrameTaken, settings: StepSettings)
         draft = replace(state.draft, here_m=event.here_m, skipped=event.frame is None)
         state = replace(state, phase="decide", draft=draft)
     return state
+
+
+def _passing(
+    state: MissionState, s: VehicleState, lost_s: float | None, now_s: float, settings: StepSettings
+) -> tuple[MissionState, list[Command]]:
+    """Someone else flies: the failsafe policy's decision, or a frame whenever the vehicle has
+    moved a footprint since the last one."""
+    why = _abandon_reason(state, s, lost_s, now_s, settings)
+    if why is not None:
+        reason, message = why
+        announce = [Announce("link given up", message)] if reason == "link lost" else []
+        return replace(state, phase="ending", reason=reason, target=None), [*announce, Abandon(reason, message)]
+    if state.capturing or not s.in_air or not s.link_ok:
+        return state, []
+    last = state.last_frame_m
+    if last is not None and math.dist(last, s.xy_m) < settings.footprint_m:
+        return state, []
+    return replace(state, capturing=True), [Capture(in_passing=True)]
+
+
+def _abandon_reason(
+    state: MissionState, s: VehicleState, lost_s: float | None, now_s: float, settings: StepSettings
+) -> tuple[str, str] | None:
+    """Why the policy ends the mission while someone else flies, or None to ride it out."""
+    if lost_s is not None:
+        if lost_s > settings.link_lost_give_up_s:
+            message = (
+                f"no heartbeat for {lost_s:.0f} s: the agent gives up; the autopilot's own failsafe governs the vehicle"
+            )
+            return "link lost", message
+        return None
+    if s.in_control:
+        return None
+    if settings.on_pilot_override == "end":
+        return "pilot override", f"the pilot has the vehicle ({s.mode})"
+    if settings.left_s(state.t0_s, now_s) <= 0:
+        return "budget", "the budget ran out while the pilot had the vehicle"
+    pct = s.battery_remaining_pct
+    if pct is not None and pct <= settings.battery_reserve_pct:
+        return "battery reserve", f"battery at {pct:.0f} % while the pilot had the vehicle"
+    return None
 
 
 def _adopt(state: MissionState, refit: RefitReady) -> MissionState:
@@ -204,6 +250,7 @@ def _computed(
             target=event.target,
             end_reason=event.end_reason,
             charge_s=draft.gp_s + think_s + background,
+            background_s=state.background_s,
         )
         state = replace(state, phase="charge", partition=t.partition if t is not None else state.partition)
     return replace(state, draft=draft), commands
@@ -361,6 +408,7 @@ def _take_ahead(state: MissionState, ahead: Computed) -> MissionState:
         target=ahead.target,
         end_reason=ahead.end_reason,
         charge_s=state.draft.gp_s + max(0.0, think_s - state.draft.travel_s),
+        background_s=state.background_s,
     )
     partition = t.partition if t is not None else state.partition
     return replace(state, draft=draft, phase="charge", ahead=None, partition=partition)
@@ -455,7 +503,7 @@ def _step_record(
 ) -> tuple[MissionState, Record]:
     draft = state.draft
     t = draft.thought
-    refit_s = state.background_s + (t.refit_s if t is not None else 0.0)
+    refit_s = draft.background_s + (t.refit_s if t is not None else 0.0)
     here = draft.here_m
     assert here is not None
     hovered_s = now_s - draft.t0_s
@@ -482,5 +530,6 @@ def _step_record(
         thought=t,
         next_waypoint_m=next_target.xy_m if next_target is not None else None,
     )
-    state = replace(state, steps=state.steps + 1, hover_s=(*state.hover_s, hovered_s), background_s=0.0)
+    background_s = state.background_s - draft.background_s  # refits adopted since: the next step's
+    state = replace(state, steps=state.steps + 1, hover_s=(*state.hover_s, hovered_s), background_s=background_s)
     return state, record

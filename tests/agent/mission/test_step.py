@@ -16,6 +16,7 @@ from agent.autopilot.base import VehicleState
 from agent.camera.frame import Footprint, Frame
 from agent.config import parse_mission
 from agent.mission.events import (
+    Abandon,
     Announce,
     Capture,
     ChargeCompute,
@@ -291,6 +292,10 @@ def test_a_refit_that_comes_back_during_a_compute_is_adopted_after_it() -> None:
     state, cmds = advance(state, answer(plan, target=Target((20.0, 9.0))), 22.2, settings)
     assert state.map.frames_at_refit == 2 and state.map.gp.n == 3
     assert one(cmds, ChargeCompute).seconds == pytest.approx(0.6 + 1.5)  # serial charges the refit
+    # A refit adopted while the vehicle hovers is the next step's to charge and record.
+    state, cmds = advance(state, RefitReady(refitted, 0.7), 22.3, settings)
+    state, cmds = advance(state, Charged((10.0, 9.0), None), 24.4, settings)
+    assert one(cmds, Record).metrics.refit_s == pytest.approx(1.5) and state.background_s == pytest.approx(0.7)
 
 
 # -- every frame exactly once, whatever the order ------------------------------------------------
@@ -350,3 +355,51 @@ def _answer(cmd: Command, rng: np.random.Generator, state: MissionState):
         case Refit(state=snapshot):
             return RefitReady(snapshot, 0.1)
     raise AssertionError(f"unexpected command {cmd}")
+
+
+# -- the failsafe policy while someone else flies ------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("overrides", "vehicle", "lost_s", "now_s", "reason"),
+    [
+        ({}, replace(AIR, link_ok=False), 31.0, 20.0, "link lost"),  # past link_lost_give_up_s (30 s)
+        ({}, replace(AIR, link_ok=False), 29.0, 20.0, None),
+        ({"failsafe": {"on_pilot_override": "end"}}, AIR, None, 20.0, "pilot override"),
+        ({}, AIR, None, 20.0, None),  # resume: ride it out
+        ({}, AIR, None, 400.0, "budget"),  # the budget ran out while the pilot flew
+        ({}, replace(AIR, battery_remaining_pct=10.0), None, 20.0, "battery reserve"),
+        ({"failsafe": {"on_pilot_override": "end"}}, replace(AIR, in_control=True, mode="GUIDED"), None, 20.0, None),
+    ],
+)
+def test_the_failsafe_policy_decides_while_someone_else_flies(overrides, vehicle, lost_s, now_s, reason) -> None:
+    state, settings = setup(**overrides)
+    state, _ = first_step(state, settings)
+    state, cmds = advance(state, Passing(vehicle, lost_s), now_s, settings)
+    if reason is None:
+        assert not any(isinstance(c, Abandon) for c in cmds) and state.phase == "fly"
+        return
+    abandon = one(cmds, Abandon)
+    assert abandon.reason == reason
+    assert any(isinstance(c, Announce) and c.kind == "link given up" for c in cmds) == (reason == "link lost")
+    assert kinds(cmds)[-1] == "Stop" and one(cmds, Stop).reason == reason  # nothing in flight: over at once
+
+
+def test_a_leg_abandoned_while_thinking_ahead_ends_once_the_compute_is_back() -> None:
+    state, settings = setup(accounting="overlapped", failsafe={"on_pilot_override": "end"})
+    state, cmds = first_step(state, settings)
+    ahead = one(cmds, Compute)
+    state, cmds = advance(state, Passing(AIR), 19.0, settings)
+    assert kinds(cmds) == ["Abandon"] and state.phase == "ending"
+    state, cmds = advance(state, Ended("pilot override", one(cmds, Abandon).message), 19.0, settings)
+    state, cmds = advance(state, LegDone(3.0, 6.0, True, False, (9.0, 9.0)), 19.1, settings)  # cut short as it ended
+    assert cmds == [] and state.distance_m == 6.0
+    state, cmds = advance(state, answer(ahead, target=Target((1.0, 1.0))), 19.2, settings)
+    assert kinds(cmds) == ["Stop"] and one(cmds, Stop).reason == "pilot override"
+
+
+def test_no_frame_in_passing_without_a_link() -> None:
+    state, settings = setup()
+    state, _ = first_step(state, settings)
+    state, cmds = advance(state, Passing(replace(AIR, link_ok=False), 2.0), 19.0, settings)
+    assert cmds == []
