@@ -20,7 +20,6 @@ Fault switches for tests: ``drop_link(s)``, ``pilot_mode(name)``, ``refuse(comma
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from agent.autopilot.flavour import ARDUCOPTER, PX4
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.transport import MemoryTransport, open_transport
 from agent.geo import GeoFrame
+from agent.tasks import Background
 from sim.vehicle import KinematicVehicle
 
 m2 = mavlink2
@@ -572,7 +572,7 @@ class MavlinkVehicleServer:
         self.speedup, self.tick_hz, self._key = speedup, tick_hz, signing_key
         self.sim = CopterSim(SimSettings(**settings), self._broadcast)  # type: ignore[arg-type]
         self.links: list[MavlinkLink] = []
-        self._task: asyncio.Task[None] | None = None
+        self._background = Background()
 
     def _broadcast(self, msg: MAVLinkMessage) -> None:
         for link in self.links:
@@ -592,7 +592,7 @@ class MavlinkVehicleServer:
             link.transport = await open_transport(parse_endpoint(url), link.receive)
             link.add_listener(self.sim.handle)
             self.links.append(link)
-        self._task = asyncio.create_task(self._run(), name="mavlink vehicle")
+        await self._background.start(self._run(), name="mavlink vehicle")
         return self
 
     @classmethod
@@ -624,10 +624,7 @@ class MavlinkVehicleServer:
             last = now
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+        await self._background.close()
         for link in self.links:
             await link.close()
 

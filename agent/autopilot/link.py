@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.transport import MemoryTransport, Transport, open_transport
+from agent.tasks import Background
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +55,7 @@ class MavlinkLink:
         self.heartbeats: dict[tuple[int, int], PeerHeartbeat] = {}
         self.statustexts: deque[StatusText] = deque(maxlen=64)
         self._listeners: list[Listener] = []
-        self._heartbeat_task: asyncio.Task[None] | None = None
+        self._background = Background()
         self._closed = False
 
     # ---- construction -------------------------------------------------------------------
@@ -73,7 +74,7 @@ class MavlinkLink:
         link = cls(MavlinkCodec(system_id=system_id, component_id=component_id, signing_key=signing_key))
         link.transport = await open_transport(parse_endpoint(url), link.receive)
         if heartbeat_hz is not None:
-            link.start_heartbeat(heartbeat_hz)
+            await link.start_heartbeat(heartbeat_hz)
         return link
 
     @classmethod
@@ -152,11 +153,12 @@ class MavlinkLink:
             )
         )
 
-    def start_heartbeat(self, rate_hz: float = 1.0) -> None:
+    async def start_heartbeat(self, rate_hz: float = 1.0) -> None:
+        """Send our HEARTBEAT at ``rate_hz`` until ``close`` (once; a second call does nothing)."""
         if rate_hz <= 0:
             raise ValueError(f"expected heartbeat rate > 0 Hz, got {rate_hz}")
-        if self._heartbeat_task is None:
-            self._heartbeat_task = asyncio.create_task(self._heartbeats(1.0 / rate_hz), name="mavlink heartbeat")
+        if not self._background.running:
+            await self._background.start(self._heartbeats(1.0 / rate_hz), name="mavlink heartbeat")
 
     async def _heartbeats(self, period_s: float) -> None:
         while True:
@@ -169,10 +171,7 @@ class MavlinkLink:
         if self._closed:
             return
         self._closed = True
-        if self._heartbeat_task is not None:
-            self._heartbeat_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._heartbeat_task
+        await self._background.close()
         if self.transport is not None:
             await self.transport.close()
 

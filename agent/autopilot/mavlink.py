@@ -195,7 +195,7 @@ class MavlinkAutopilot:
         o = self.options
         if self._given_link is not None:
             self.link = link = self._given_link
-            link.start_heartbeat()
+            await link.start_heartbeat()
         else:
             self.link = link = await MavlinkLink.open(
                 self.url, system_id=o.system_id, component_id=o.component_id, signing_key=o.signing_key

@@ -43,6 +43,7 @@ from agent.autopilot.flavour import ARDUCOPTER, PX4, Flavour
 from agent.autopilot.mavlink import MavlinkOptions
 from agent.autopilot.waits import check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
+from agent.tasks import Background
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +79,7 @@ class MavsdkAutopilot:
         self._mavsdk: Mavsdk | None = None
         self._action: ActionAsync | None = None
         self._direct: MavlinkDirectAsync | None = None
-        self._tasks: list[asyncio.Task[None]] = []
+        self._followers = Background()
         self._changed = asyncio.Event()
         self._texts: deque[tuple[float, str]] = deque(maxlen=64)
         self._sysid = 0
@@ -97,13 +98,13 @@ class MavsdkAutopilot:
         if self._on_status is not None:
             self._on_status(text)
 
-    def _follow(self, stream: AsyncIterator[Any], apply: Callable[[Any], None]) -> None:
+    async def _follow(self, stream: AsyncIterator[Any], apply: Callable[[Any], None], name: str) -> None:
         async def run() -> None:
             async for item in stream:
                 apply(item)
                 self._changed.set()
 
-        self._tasks.append(asyncio.create_task(run()))
+        await self._followers.start(run(), name=f"MAVSDK {name}")
 
     def _on_raw(self, msg: Any) -> None:
         if msg.system_id != self._sysid or msg.component_id != m2.MAV_COMP_ID_AUTOPILOT1:
@@ -199,17 +200,18 @@ class MavsdkAutopilot:
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
         self._action, self._direct = ActionAsync(system), direct
-        self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw)
-        self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw)
-        self._follow(tel.subscribe_position(), self._on_position)
-        self._follow(tel.subscribe_home(), self._on_home)
-        self._follow(tel.subscribe_armed(), lambda a: setattr(self, "armed", bool(a)))
-        self._follow(tel.subscribe_in_air(), lambda a: setattr(self, "in_air", bool(a)))
-        self._follow(
+        await self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw, "heartbeat")
+        await self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw, "position")
+        await self._follow(tel.subscribe_position(), self._on_position, "telemetry position")
+        await self._follow(tel.subscribe_home(), self._on_home, "home")
+        await self._follow(tel.subscribe_armed(), lambda a: setattr(self, "armed", bool(a)), "armed")
+        await self._follow(tel.subscribe_in_air(), lambda a: setattr(self, "in_air", bool(a)), "in air")
+        await self._follow(
             tel.subscribe_battery(),
             lambda b: setattr(self, "battery_pct", b.remaining_percent if math.isfinite(b.remaining_percent) else None),
+            "battery",
         )
-        self._follow(tel.subscribe_status_text(), self._on_text)
+        await self._follow(tel.subscribe_status_text(), self._on_text, "status text")
         await tel.set_rate_position(o.telemetry_hz)
         for set_rate, hz in (
             (tel.set_rate_home, 0.5),
@@ -406,16 +408,9 @@ class MavsdkAutopilot:
         self._status("landed and disarmed")
 
     async def close(self) -> None:
-        for task in self._tasks:
-            task.cancel()
-        for task in self._tasks:
-            try:
-                await task
-            except asyncio.CancelledError:
-                pass
-            except Exception as exc:  # a follower that had already failed: say so, and go on closing
-                log.warning("MAVSDK follower %s ended with %r", task.get_name(), exc)
-        self._tasks.clear()
-        if self._mavsdk is not None:
-            self._mavsdk.destroy()
-            self._mavsdk = None
+        try:
+            await self._followers.close()  # a follower that failed: its error is raised here
+        finally:
+            if self._mavsdk is not None:
+                self._mavsdk.destroy()
+                self._mavsdk = None

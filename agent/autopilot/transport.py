@@ -18,6 +18,7 @@ from collections.abc import Callable, Hashable
 from typing import TYPE_CHECKING, Protocol
 
 from agent.autopilot.endpoint import Endpoint
+from agent.tasks import Background
 
 if TYPE_CHECKING:
     import serial
@@ -133,13 +134,13 @@ class TcpClientTransport:
         self._on_bytes = on_bytes
         self._retry_s = retry_s
         self._writer: asyncio.StreamWriter | None = None
-        self._task: asyncio.Task[None] | None = None
+        self._background = Background()
         self._generation = 0
         self.last_error = ""
         self.unsent = 0
 
     async def open(self) -> TcpClientTransport:
-        self._task = asyncio.create_task(self._run(), name=f"mavlink {self._endpoint.url()}")
+        await self._background.start(self._run(), name=f"mavlink {self._endpoint.url()}")
         await asyncio.sleep(0)
         return self
 
@@ -179,10 +180,7 @@ class TcpClientTransport:
         return f"{self._endpoint.url()} ({state})"
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+        await self._background.close()
         if self._writer is not None:
             self._writer.close()
 

@@ -271,7 +271,7 @@ def test_heartbeat_task_and_statustext_log() -> None:
     link = MavlinkLink.in_memory(MavlinkCodec(system_id=1, component_id=191), sent)
 
     async def run() -> None:
-        link.start_heartbeat(50.0)
+        await link.start_heartbeat(50.0)
         await asyncio.sleep(0.11)
         await link.close()
         await link.close()
