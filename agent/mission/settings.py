@@ -70,7 +70,7 @@ class StepSettings:
             detect_alt_m=mission.detect_alt_m,
             several_levels=len(v.levels_m) > 1,
             fov_deg=mission.camera.fov_deg,
-            footprint_m=footprint_side_m(v.inspect_alt_m, mission.camera.fov_deg),
+            footprint_m=mission.footprint_m,
             cells_per_side=mission.cells_per_side,
             noise=NoiseModel(kind=n.kind, ref_alt_m=n.ref_alt_m, slope=n.slope, rate_per_m=n.rate_per_m),
             battery_reserve_pct=mission.failsafe.battery_reserve_pct,

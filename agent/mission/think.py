@@ -87,7 +87,7 @@ class MapState:
             grid_shape=area.grid.shape,
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
         )
-        side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
+        side_m = mission.footprint_m
         weed = mission.planner.objective == "weed"
         surveys = any(alt > mission.detect_alt_m for alt in mission.vehicle.levels_m)
         return cls(
@@ -244,7 +244,7 @@ def represent(state: MapState, area: MissionArea, mission: MissionConfig) -> Par
 
 def planner_settings(mission: MissionConfig) -> PlannerSettings:
     p = mission.planner
-    spacing_m = p.candidate_spacing_m or footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / 2.0
+    spacing_m = p.candidate_spacing_m or mission.footprint_m / 2.0
     return PlannerSettings(
         horizon=p.horizon,
         lambda_cost=p.lambda_cost,
@@ -348,7 +348,7 @@ def quadtree_depth(area: MissionArea, mission: MissionConfig) -> int:
     stays inside ground already seen and the revisit penalty leaves the planner nowhere to go.
     """
     q = mission.representation.quadtree
-    leaf_m = q.min_leaf_m or footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
+    leaf_m = q.min_leaf_m or mission.footprint_m
     side_m = area.grid.cell_m * area.grid.nx
     depth = int(round(np.log2(max(side_m / leaf_m, 1.0))))
     return int(np.clip(depth, 1, q.max_depth))
