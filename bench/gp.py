@@ -52,6 +52,7 @@ from agent.mapping.hyper import fit_map_result, log_density_log_params  # noqa: 
 from agent.mapping.kernel import bucket_size, matern32, matern32_np, pad_points  # noqa: E402
 from agent.mapping.nuts import fit_nuts  # noqa: E402
 from agent.mapping.objective import LogDensity  # noqa: E402
+from agent.mapping.precision import float64  # noqa: E402
 from agent.mapping.sparse import SparseGPMap, lattice_inducing  # noqa: E402
 from agent.mapping.threads import compute_threads  # noqa: E402
 from agent.metrics import rmse, sample_grid  # noqa: E402
@@ -87,8 +88,9 @@ def naive_nuts(x: np.ndarray, y: np.ndarray, seed: int = 0) -> np.ndarray:
         numpyro.sample("obs", dist.MultivariateNormal(jnp.zeros(x.shape[0]), covariance_matrix=k), obs=y)
 
     mcmc = MCMC(NUTS(model), num_warmup=200, num_samples=200, progress_bar=False)
-    mcmc.run(jax.random.key(seed), jnp.asarray(x), jnp.asarray(y))
-    s = mcmc.get_samples()
+    with float64():
+        mcmc.run(jax.random.key(seed), jnp.asarray(x), jnp.asarray(y))
+        s = mcmc.get_samples()
     return np.array([float(s[k].mean()) for k in ("sf2", "ell", "sn2")])
 
 
@@ -100,10 +102,11 @@ def potential_costs(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     theta = TRUTH.log_array()
     density = LogDensity(x, y, jitter=1e-6)
     t_np, _ = timed(lambda: density.value_and_grad(theta), 5)
-    xp, yp, mask = pad_points(x, y, bucket_size(len(y)))
-    fn = jax.jit(jax.value_and_grad(log_density_log_params))
-    jax.block_until_ready(fn(jnp.asarray(theta), xp, yp, mask, 1e-6))
-    t_jax, _ = timed(lambda: jax.block_until_ready(fn(jnp.asarray(theta), xp, yp, mask, 1e-6)), 5)
+    with float64():
+        xp, yp, mask = pad_points(x, y, bucket_size(len(y)))
+        fn = jax.jit(jax.value_and_grad(log_density_log_params))
+        jax.block_until_ready(fn(jnp.asarray(theta), xp, yp, mask, 1e-6))
+        t_jax, _ = timed(lambda: jax.block_until_ready(fn(jnp.asarray(theta), xp, yp, mask, 1e-6)), 5)
     return 1e3 * t_np, 1e3 * t_jax
 
 

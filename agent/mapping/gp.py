@@ -42,6 +42,7 @@ from scipy.linalg import blas, solve_triangular
 
 from agent.mapping import threads
 from agent.mapping.kernel import bucket_size, matern32_np, pad_points, padded_cholesky
+from agent.mapping.priors import LOG_2PI
 from agent.mapping.units import UnitFrame
 
 __all__ = ["GPInputError", "GPMap", "GPNumericalError", "Hyperparameters", "UnitFrame"]
@@ -422,13 +423,17 @@ class GPMap:
 
     @property
     def log_marginal_likelihood(self) -> float:
-        """``log p(y | X, θ)`` of the observations under the current factor (0.0 for n = 0)."""
+        """``log p(y | X, θ)`` of the observations under the current factor (0.0 for n = 0).
+
+        A fast path of the reference ``hyper.masked_log_marginal_likelihood`` (at this map's
+        ``jitter``) from the factor already held.
+        """
         n = self._n
         if n == 0:
             return 0.0
         z = self._buf.z[:n]
         logdet_half = float(np.sum(np.log(np.diagonal(self._buf.l)[:n])))
-        return float(-0.5 * z @ z - logdet_half - 0.5 * n * np.log(2.0 * np.pi))
+        return float(-0.5 * z @ z - logdet_half - 0.5 * n * LOG_2PI)
 
     def __repr__(self) -> str:
         return f"GPMap(n={self._n}, m={self._grid.shape[0]}, hyper={self._hyper}, jitter={self._jitter:.3g})"

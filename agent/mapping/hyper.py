@@ -17,9 +17,14 @@ Two densities are used, and kept apart by name:
   prior_median`` and an empty map use. (Without the Jacobian the no-data mode would be
   ``exp(μ − σ²)``: σf² = 0.78, ℓ = 0.048, σn² = 0.046.)
 
-The jax version is computed on data padded to a size bucket (``kernel.bucket_size``) with masked
-points that leave it unchanged, and ``jax.jit`` compiles it once per bucket; ``objective.
-LogDensity`` is the same function in closed form with LAPACK (value, gradient and Hessian).
+The jax functions here (``masked_log_marginal_likelihood``, ``masked_log_posterior``,
+``log_density_log_params``, with ``priors.log_prior`` and ``kernel.masked_gram``) are the
+reference implementation of the log posterior. They are computed on data padded to a size
+bucket (``kernel.bucket_size``) with masked points that leave them unchanged, and ``jax.jit``
+compiles them once per bucket, in float64 (``precision.float64``: ``log_posterior`` and
+``fit_map_result`` enter it). ``objective.LogDensity`` is a fast path of
+``log_density_log_params`` in closed form with LAPACK (value, gradient and Hessian), checked
+against it by ``tests/agent/mapping/test_references.py``.
 
 ``fit_map`` finds the mode within ``priors.LOG_BOUNDS`` (±10 prior standard deviations). The
 default ``backend="numpy"`` runs Newton's method with the exact Hessian (box-projected, with a
@@ -41,16 +46,18 @@ from scipy.optimize import minimize
 from agent.mapping.gp import DEFAULT_JITTER, GPInputError, Hyperparameters
 from agent.mapping.kernel import bucket_size, masked_gram, pad_points
 from agent.mapping.objective import LogDensity
+from agent.mapping.precision import in_float64
 from agent.mapping.priors import (  # noqa: F401  (re-exported)
     LENGTHSCALE_PRIOR,
+    LOG_2PI,
     LOG_BOUNDS,
     NOISE_VAR_PRIOR,
     PRIORS,
     SIGNAL_VAR_PRIOR,
     LogNormalPrior,
+    log_prior,
 )
 
-_LOG_2PI = math.log(2.0 * math.pi)
 Backend = Literal["jax", "numpy"]
 _REJECTED = 1e30  # objective value reported where the density is not finite
 
@@ -74,13 +81,22 @@ def masked_log_marginal_likelihood(
     chol = jnp.linalg.cholesky(k)
     alpha = jax.scipy.linalg.solve_triangular(chol, y_pad * mask, lower=True)
     n = jnp.sum(mask)
-    return -0.5 * alpha @ alpha - jnp.sum(jnp.log(jnp.diagonal(chol))) - 0.5 * n * _LOG_2PI
+    return -0.5 * alpha @ alpha - jnp.sum(jnp.log(jnp.diagonal(chol))) - 0.5 * n * LOG_2PI
 
 
-def log_prior(theta: jax.Array) -> jax.Array:
-    """``Σ log p(v)`` of the variables ``v = exp(theta)`` (density of the variables, no Jacobian)."""
-    v = jnp.exp(theta)
-    return PRIORS[0].log_pdf(v[0]) + PRIORS[1].log_pdf(v[1]) + PRIORS[2].log_pdf(v[2])
+def masked_log_posterior(
+    theta: jax.Array,
+    x_pad: jax.Array,
+    y_pad: jax.Array,
+    mask: jax.Array,
+    jitter: jax.Array | float,
+    r_pad: jax.Array | float = 1.0,
+) -> jax.Array:
+    """Unnormalised log posterior density of the variables ``v = exp(theta)``: likelihood + prior.
+
+    Arguments as for ``masked_log_marginal_likelihood``; no Jacobian term.
+    """
+    return masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter, r_pad) + log_prior(theta)
 
 
 def log_density_log_params(
@@ -92,12 +108,10 @@ def log_density_log_params(
     r_pad: jax.Array | float = 1.0,
 ) -> jax.Array:
     """Unnormalised log posterior density of ``theta = log v``: likelihood + prior + ``Σθ`` (Jacobian)."""
-    return masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter, r_pad) + log_prior(theta) + jnp.sum(theta)
+    return masked_log_posterior(theta, x_pad, y_pad, mask, jitter, r_pad) + jnp.sum(theta)
 
 
-@jax.jit
-def _log_posterior_vars(theta, x_pad, y_pad, mask, jitter, r_pad):
-    return masked_log_marginal_likelihood(theta, x_pad, y_pad, mask, jitter, r_pad) + log_prior(theta)
+_log_posterior_vars = jax.jit(masked_log_posterior)
 
 
 @jax.jit
@@ -128,6 +142,7 @@ def _padded(x_unit: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     return pad_points(x, yv, bucket_size(x.shape[0]))
 
 
+@in_float64
 def log_posterior(
     X_unit: np.ndarray,
     y: np.ndarray,
@@ -222,6 +237,7 @@ def newton_mode(
     return theta, f, h, int(max_iter), False
 
 
+@in_float64
 def fit_map_result(
     X_unit: np.ndarray,
     y: np.ndarray,

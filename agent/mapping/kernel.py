@@ -2,13 +2,16 @@
 
     k(x, x') = σf² (1 + √3 r / ℓ) exp(−√3 r / ℓ),   r = ‖x − x'‖₂
 
-Points are in the GP's normalised [0, 1] coordinates (see ``units.UnitFrame``). Two
-implementations of the same formula:
+Points are in the GP's normalised [0, 1] coordinates (see ``units.UnitFrame``). ``matern32``
+(``jax.numpy``) is the reference implementation, traced inside jitted code (Gram matrices, the
+MAP objective). Two numpy fast paths compute the same formula without jax:
 
-- ``matern32`` in ``jax.numpy``: traced inside jitted code (Gram matrices, the MAP objective);
-- ``matern32_np`` in numpy: the large ``N × M`` cross-covariances against the evaluation grid
-  and the small incremental ones, written in cache-sized row blocks straight into a caller's
-  buffer (no ``N × M`` temporaries).
+- ``matern32_np``: the large ``N × M`` cross-covariances against the evaluation grid and the
+  small incremental ones, written in cache-sized row blocks straight into a caller's buffer (no
+  ``N × M`` temporaries);
+- ``objective.LogDensity``: the Gram matrix and its derivatives from cached distances.
+
+Tests check both against ``matern32`` (``tests/agent/mapping/test_references.py``).
 
 Data of a growing size are padded to **size buckets** (half-octaves: 16, 24, 32, 48, …) so jitted
 code compiles once per bucket rather than once per ``N``. Padded points are masked: their rows
@@ -16,19 +19,18 @@ and columns of the Gram matrix are those of the identity, so the Cholesky factor
 matrix is ``blockdiag(L, I)`` and neither a quadratic form with zero-padded ``y`` nor the
 log-determinant changes.
 
-Importing this module switches JAX to float64 (``jax_enable_x64``): the Cholesky factors of
-near-duplicate observations need it.
+The jax functions compute in float64 under ``precision.float64()`` (the Cholesky factors of
+near-duplicate observations need it); ``padded_cholesky`` enters it itself.
 """
 
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial.distance import cdist
 
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-from scipy.spatial.distance import cdist  # noqa: E402
+from agent.mapping.precision import in_float64
 
 SQRT3 = float(np.sqrt(3.0))
 MIN_BUCKET = 16
@@ -136,15 +138,26 @@ def masked_gram(
 
 
 @jax.jit
-def padded_cholesky(
+def _padded_cholesky(
     x_pad: jax.Array,
     mask: jax.Array,
     signal_var: jax.Array,
     lengthscale: jax.Array,
     diag_var: jax.Array,
 ) -> jax.Array:
+    return jnp.linalg.cholesky(masked_gram(x_pad, mask, signal_var, lengthscale, diag_var))
+
+
+@in_float64
+def padded_cholesky(
+    x_pad: jax.Array | np.ndarray,
+    mask: jax.Array | np.ndarray,
+    signal_var: jax.Array | float,
+    lengthscale: jax.Array | float,
+    diag_var: jax.Array | np.ndarray | float,
+) -> jax.Array:
     """Lower Cholesky factor ``(P, P)`` of ``masked_gram``; NaN entries if it is not positive definite.
 
-    Compiled once per padded size ``P``.
+    Computed in float64; compiled once per padded size ``P``.
     """
-    return jnp.linalg.cholesky(masked_gram(x_pad, mask, signal_var, lengthscale, diag_var))
+    return _padded_cholesky(x_pad, mask, signal_var, lengthscale, diag_var)

@@ -1,19 +1,20 @@
 """The paper's hyperparameter refit: NumPyro's No-U-Turn Sampler on the GP's log posterior.
 
 The model is exactly the paper's (``hyper``/``priors``): zero mean, Matérn 3/2, ``K = K_M32 +
-(σn² + 1e-6) I``, LogNormal priors, unit coordinates. NUTS samples ``θ = (log σf², log ℓ,
+σn² R + 1e-6 I``, LogNormal priors, unit coordinates. NUTS samples ``θ = (log σf², log ℓ,
 log σn²)`` with the potential ``U(θ) = −log_density_log_params(θ)`` restricted to
 ``priors.LOG_BOUNDS`` (``+inf`` outside, which NUTS treats as a divergence and never accepts),
 and the estimate is the posterior mean or median of the samples of (σf², ℓ, σn²).
 
 What makes it cheap, each measured (``bench/gp.py``):
 
-- **The potential in closed form with LAPACK** (``objective.LogDensity``, the same function as
-  the jax one): 4-5x faster per gradient than jax autodiff through a Cholesky on 2 cores.
-  NumPyro's jitted NUTS calls it through ``jax.pure_callback`` with a ``custom_vjp``; the data
-  live on the Python side behind an integer handle, so the sampler compiles **once per
-  configuration** (warm-up and sample counts), not once per data size. ``potential="jax"``
-  uses ``log_density_log_params`` on data padded to size buckets instead (compiled per bucket).
+- **The potential in closed form with LAPACK** (``objective.LogDensity``, a fast path of the
+  reference ``hyper.log_density_log_params``): 4-5x faster per gradient than jax autodiff
+  through a Cholesky on 2 cores. NumPyro's jitted NUTS calls it through ``jax.pure_callback``
+  (float64 values passed as their bits) with a ``custom_vjp``; the data live on the Python
+  side behind an integer handle, so the sampler compiles **once per configuration** (warm-up
+  and sample counts), not once per data size. ``potential="jax"`` uses
+  ``log_density_log_params`` on data padded to size buckets instead (compiled per bucket).
 - **A cold start at the Laplace approximation**: the MAP estimate (Newton, a few evaluations)
   as the initial point and the inverse Hessian there as the initial dense inverse mass matrix,
   then NumPyro's windowed adaptation of step size and mass matrix over ``num_warmup`` steps.
@@ -23,6 +24,7 @@ What makes it cheap, each measured (``bench/gp.py``):
   acceptance rate and the mass matrix moves halfway to the covariance of the last samples, so
   each run is a fixed-kernel MCMC while the sampler keeps tracking a posterior that narrows as
   N grows.
+- The chain runs in float64 (``precision.float64``, entered by ``fit_nuts``).
 - One chain, dense mass matrix (three correlated parameters), ``max_tree_depth`` capped.
 - ``max_points``: above it, the fit uses an evenly spaced subset of the observations (in the
   order they were taken). Off by default; it bounds the cost at thousands of points.
@@ -48,14 +50,14 @@ from agent.mapping.gp import DEFAULT_JITTER, Hyperparameters, noise_scales
 from agent.mapping.hyper import _validated, fit_map_result, log_density_log_params, padded_noise_scale
 from agent.mapping.kernel import bucket_size, pad_points
 from agent.mapping.objective import LogDensity
-from agent.mapping.priors import LOG_BOUNDS, PRIOR_SIGMA
+from agent.mapping.precision import in_float64
+from agent.mapping.priors import LOG_BOUNDS, PRIOR_SIGMA, in_bounds
 
 __all__ = ["NutsDiagnostics", "NutsFit", "NutsWarmState", "fit_nuts", "precompile_nuts", "subsample_indices"]
 
 Summary = Literal["mean", "median"]
 Potential = Literal["numpy", "jax"]
-_LO = jnp.asarray(np.array(LOG_BOUNDS)[:, 0])
-_HI = jnp.asarray(np.array(LOG_BOUNDS)[:, 1])
+_LO, _HI = np.array(LOG_BOUNDS).T  # float64 numpy arrays, traced as constants
 _TARGET_ACCEPT = 0.8
 _START_INSET = 0.1  # prior standard deviations between a cold start and the box's walls
 
@@ -119,8 +121,7 @@ def _potential_host(theta: np.ndarray, handle: np.ndarray) -> tuple[np.ndarray, 
     """``U(θ)`` and ``∇U`` on the host for the data behind ``handle``; ``+inf`` outside the box."""
     density = _REGISTRY[int(handle)]
     t = np.asarray(theta, dtype=np.float64)
-    lo, hi = np.asarray(_LO), np.asarray(_HI)
-    if not (np.all(t >= lo) and np.all(t <= hi)):
+    if not in_bounds(t):
         return np.array(np.inf), np.zeros(3)
     value, grad = density.value_and_grad(t)
     if not math.isfinite(value):
@@ -128,16 +129,37 @@ def _potential_host(theta: np.ndarray, handle: np.ndarray) -> tuple[np.ndarray, 
     return np.array(-value), -np.asarray(grad, dtype=np.float64)
 
 
-_SHAPES = (jax.ShapeDtypeStruct((), jnp.float64), jax.ShapeDtypeStruct((3,), jnp.float64))
+# The callback crosses as the float64s' bits in uint32 pairs: XLA may run it on a worker thread
+# where float64 is not enabled, and jax would otherwise round its arguments and results to float32.
+_BITS_SHAPES = (jax.ShapeDtypeStruct((2,), jnp.uint32), jax.ShapeDtypeStruct((3, 2), jnp.uint32))
+
+
+def _potential_host_bits(theta_bits: np.ndarray, handle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``_potential_host`` on and to the bits of float64 values (uint32 pairs, as ``jax.lax.
+    bitcast_convert_type`` lays them out)."""
+    theta = np.ascontiguousarray(theta_bits, dtype=np.uint32).view(np.float64).reshape(3)
+    value, grad = _potential_host(theta, handle)
+    value_bits = np.ascontiguousarray(value, dtype=np.float64).reshape(1).view(np.uint32)
+    grad_bits = np.ascontiguousarray(grad, dtype=np.float64).view(np.uint32).reshape(3, 2)
+    return value_bits, grad_bits
+
+
+def _potential_and_grad(theta: jax.Array, handle: jax.Array) -> tuple[jax.Array, jax.Array]:
+    theta_bits = jax.lax.bitcast_convert_type(jnp.asarray(theta, dtype=jnp.float64), jnp.uint32)
+    value_bits, grad_bits = jax.pure_callback(_potential_host_bits, _BITS_SHAPES, theta_bits, handle)
+    return (
+        jax.lax.bitcast_convert_type(value_bits, jnp.float64),
+        jax.lax.bitcast_convert_type(grad_bits, jnp.float64),
+    )
 
 
 @jax.custom_vjp
 def _potential(theta: jax.Array, handle: jax.Array) -> jax.Array:
-    return jax.pure_callback(_potential_host, _SHAPES, theta, handle)[0]
+    return _potential_and_grad(theta, handle)[0]
 
 
 def _potential_fwd(theta, handle):
-    value, grad = jax.pure_callback(_potential_host, _SHAPES, theta, handle)
+    value, grad = _potential_and_grad(theta, handle)
     return value, grad
 
 
@@ -243,6 +265,7 @@ def _next_inverse_mass(previous: np.ndarray, samples: np.ndarray) -> np.ndarray:
     return out
 
 
+@in_float64
 def fit_nuts(
     X_unit: np.ndarray,
     y: np.ndarray,

@@ -1,11 +1,14 @@
 """The hyperparameter log density in closed form with LAPACK: value, gradient and Hessian.
 
-This is ``hyper.log_density_log_params`` — the log posterior density of
+A numpy fast path of the reference ``hyper.log_density_log_params`` — the log posterior density of
 ``θ = (log σf², log ℓ, log σn²)`` under the paper's model (zero mean, Matérn 3/2,
 ``K = K_M32 + σn² R + ε I`` with ``R = diag(r)`` the observations' noise scales (all 1 at one
 altitude), LogNormal priors, plus the log-Jacobian ``Σθ``) — evaluated on
 unpadded data with numpy/LAPACK instead of jax. On a 2-core CPU it is 3-5x faster than the
-jitted jax version at N = 500-1000 and needs no compilation; tests check it against jax autodiff.
+jitted jax version at N = 500-1000 and needs no compilation. It writes out the Matérn 3/2
+kernel (reference ``kernel.matern32``) on cached distances and the prior (reference
+``priors.log_prior`` plus ``Σθ``) in closed form; ``tests/agent/mapping/test_references.py``
+checks value, gradient and Hessian against jax autodiff of the references.
 
 With ``a = log σf²``, ``b = log ℓ``, ``c = log σn²``, ``s = √3 d / ℓ`` (``d`` the distance),
 ``Dv = σn² R + ε I`` and ``α = K⁻¹ y``, the derivatives of ``K`` are
@@ -34,11 +37,10 @@ from scipy.linalg import lapack
 from scipy.spatial.distance import cdist
 
 from agent.mapping.kernel import SQRT3
-from agent.mapping.priors import PRIOR_MU, PRIOR_SIGMA
+from agent.mapping.priors import LOG_2PI, PRIOR_MU, PRIOR_SIGMA
 
 __all__ = ["LogDensity"]
 
-_LOG_2PI = math.log(2.0 * math.pi)
 # From this N on, the Hessian's one N³ product K⁻¹D runs in float32: twice as fast (14 against
 # 30 ms at N = 1000), relative errors ~1e-6 in the Hessian. The value and gradient stay float64,
 # so Newton's fixed point (the MAP estimate) is unchanged.
@@ -72,9 +74,12 @@ class LogDensity:
         self.n_evals = 0
 
     def prior(self, theta: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """Log prior of ``θ`` (log space), its gradient ``(3,)`` and Hessian ``(3, 3)``."""
+        """Log prior of ``θ`` (log space), its gradient ``(3,)`` and Hessian ``(3, 3)``.
+
+        The closed form of ``priors.log_prior(θ) + Σθ``: each ``θ_j ~ Normal(μ_j, σ_j)``.
+        """
         z = (np.asarray(theta, dtype=np.float64) - PRIOR_MU) / PRIOR_SIGMA
-        value = float(np.sum(-np.log(PRIOR_SIGMA) - 0.5 * _LOG_2PI - 0.5 * z * z))
+        value = float(np.sum(-np.log(PRIOR_SIGMA) - 0.5 * LOG_2PI - 0.5 * z * z))
         return value, -z / PRIOR_SIGMA, np.diag(-1.0 / PRIOR_SIGMA**2)
 
     def value_and_grad(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
@@ -133,7 +138,7 @@ class LogDensity:
         d_alpha = d @ alpha
         # Σ_ij K⁻¹_ij D_ij from one triangle: D is symmetric with a zero diagonal.
         tr_inv_d = 2.0 * float(np.vdot(k_inv_lower, d))
-        lml = -0.5 * ya - half_logdet - 0.5 * n * _LOG_2PI
+        lml = -0.5 * ya - half_logdet - 0.5 * n * LOG_2PI
         grad = 0.5 * np.array(
             [
                 (ya - aa_d) - (n - tr_d),

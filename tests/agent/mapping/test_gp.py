@@ -13,6 +13,7 @@ from agent.mapping.kernel import (
     pad_points,
     padded_cholesky,
 )
+from agent.mapping.precision import float64
 
 HYPER = Hyperparameters(signal_var=0.8, lengthscale=0.12, noise_var=0.03)
 JITTER = 1e-6
@@ -59,7 +60,8 @@ def test_kernels_match_the_formula():
     b[0] = a[0]  # r = 0
     ref = kernel_ref(a, b, HYPER)
     np.testing.assert_allclose(matern32_np(a, b, HYPER.signal_var, HYPER.lengthscale), ref, rtol=1e-13)
-    jx = np.asarray(matern32(a, b, HYPER.signal_var, HYPER.lengthscale))
+    with float64():
+        jx = np.asarray(matern32(a, b, HYPER.signal_var, HYPER.lengthscale))
     np.testing.assert_allclose(jx, ref, rtol=1e-13)
     assert ref[0, 0] == pytest.approx(HYPER.signal_var)
 

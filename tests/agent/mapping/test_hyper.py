@@ -19,6 +19,7 @@ from agent.mapping.hyper import (
 )
 from agent.mapping.kernel import matern32_np, pad_points
 from agent.mapping.objective import LogDensity
+from agent.mapping.precision import in_float64
 
 JITTER = 1e-6
 
@@ -58,6 +59,7 @@ def test_log_posterior_matches_scipy(small):
     assert log_posterior(x[:0], y[:0], h) == pytest.approx(log_posterior_ref(x[:0], y[:0], h))
 
 
+@in_float64  # the direct jax calls
 def test_padding_does_not_change_the_objective(small):
     x, y = small
     theta = jnp.asarray(np.log([0.6, 0.09, 0.04]))
@@ -78,6 +80,7 @@ def test_padding_does_not_change_the_objective(small):
         np.testing.assert_allclose(g, values[0][2], rtol=1e-9)
 
 
+@in_float64  # the direct jax calls
 def test_numpy_objective_equals_jax_autodiff(small):
     """Value, gradient and Hessian of LogDensity against jax autodiff of the padded density."""
     x, y = small
@@ -100,6 +103,7 @@ def test_numpy_objective_equals_jax_autodiff(small):
     assert value == -np.inf and np.all(grad == 0) and np.all(hess == 0)
 
 
+@in_float64  # the direct jax calls
 def test_per_observation_noise_matches_scipy_and_jax_autodiff(small):
     """With noise scales r (noise variance σn²·r_i), the closed-form density, gradient and
     Hessian match jax autodiff, and the value matches scipy with that diagonal."""

@@ -20,6 +20,7 @@ from agent.mapping.nuts import (
     subsample_indices,
 )
 from agent.mapping.objective import LogDensity
+from agent.mapping.precision import in_float64
 from agent.mapping.priors import LOG_BOUNDS, PRIOR_MU
 
 # one set of chain settings for the whole module, so it compiles once for cold and once for warm
@@ -46,6 +47,7 @@ def cold(data):
     return fit_nuts(x[:200], y[:200], seed=3, **SETTINGS)
 
 
+@in_float64  # the direct jax calls
 def test_potential_is_the_log_density_with_its_gradient(data):
     x, y = data
     x, y = x[:40], y[:40]
