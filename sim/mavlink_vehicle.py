@@ -597,16 +597,27 @@ class MavlinkVehicleServer:
 
     @classmethod
     def in_memory(
-        cls, *, agent_system_id: int = 1, agent_component_id: int = 191, tick_hz: float = 100.0, **settings: Any
+        cls,
+        *,
+        agent_system_id: int = 1,
+        agent_component_id: int = 191,
+        agent_signing_key: bytes | None = None,
+        signing_key: bytes | None = None,
+        tick_hz: float = 100.0,
+        **settings: Any,
     ) -> tuple[MavlinkVehicleServer, MavlinkLink]:
-        """The simulator on an in-memory link, and the agent's end of that link (no sockets).
-        The vehicle clock is the event loop's (``speedup`` 1): on a virtual-clock loop a test
-        flies without waiting. Call from a running loop."""
-        server = cls([], tick_hz=tick_hz, **settings)
+        """The simulator on an in-memory link, and the agent's end of that link (no sockets), each
+        end signing with its key if given. The vehicle clock is the event loop's (``speedup`` 1):
+        on a virtual-clock loop a test flies without waiting. Call from a running loop."""
+        server = cls([], tick_hz=tick_hz, signing_key=signing_key, **settings)
         loop = asyncio.get_running_loop()
         s = server.sim.s
-        agent = MavlinkLink(MavlinkCodec(system_id=agent_system_id, component_id=agent_component_id), clock=loop.time)
-        vehicle = MavlinkLink(MavlinkCodec(system_id=s.system_id, component_id=s.component_id), clock=loop.time)
+        agent_codec = MavlinkCodec(
+            system_id=agent_system_id, component_id=agent_component_id, signing_key=agent_signing_key
+        )
+        agent = MavlinkLink(agent_codec, clock=loop.time)
+        vehicle_codec = MavlinkCodec(system_id=s.system_id, component_id=s.component_id, signing_key=signing_key)
+        vehicle = MavlinkLink(vehicle_codec, clock=loop.time)
         agent.transport = MemoryTransport(vehicle.receive)
         vehicle.transport = MemoryTransport(agent.receive)
         vehicle.add_listener(server.sim.handle)

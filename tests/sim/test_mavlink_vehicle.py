@@ -9,6 +9,7 @@ import time
 
 import pytest
 from pymavlink import mavutil
+from virtual_clock import run_virtual
 
 from agent.autopilot.codec import MAVLinkMessage
 from agent.autopilot.codec import mavlink2 as m2
@@ -299,9 +300,28 @@ def test_served_over_udp_to_a_pymavlink_ground_station() -> None:
 
     autopilot, times = asyncio.run(run())
     assert autopilot == m2.MAV_AUTOPILOT_ARDUPILOTMEGA
-    assert len(times) > 20
-    span_s = (times[-1] - times[0]) / 1000
-    assert 6.0 < span_s < 11.0  # ~10 vehicle seconds in ~1 wall second
+    assert len(times) > 5 and times == sorted(times) and times[-1] > times[0]
+
+
+def test_the_vehicle_clock_runs_speedup_times_the_loop_clock() -> None:
+    """On a virtual-clock loop, in memory: 1 s of the loop's time is 10 s of ``time_boot_ms``."""
+
+    async def run() -> list[tuple[float, int]]:
+        server, link = MavlinkVehicleServer.in_memory(speedup=10.0)
+        seen: list[tuple[float, int]] = []
+        loop = asyncio.get_running_loop()
+        link.add_listener(
+            lambda m: seen.append((loop.time(), int(m.time_boot_ms))) if m.get_type() == "SYSTEM_TIME" else None
+        )
+        async with server:
+            link.send(link.mav.command_long_encode(1, 1, m2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 2, 100_000, 0, 0, 0, 0, 0))
+            await asyncio.sleep(1.0)
+        return seen
+
+    seen = run_virtual(run())
+    (t0, b0), (t1, b1) = seen[0], seen[-1]
+    assert len(seen) >= 90  # every 0.1 vehicle seconds
+    assert (b1 - b0) / 1000 == pytest.approx(10.0 * (t1 - t0), abs=0.02)
 
 
 def test_geo_of_home() -> None:

@@ -1,6 +1,6 @@
-"""The pymavlink backend end to end over loopback UDP against the MAVLink simulator.
-
-The simulator runs 20x faster than the wall clock, so each flight takes a few wall seconds.
+"""The pymavlink backend end to end against the MAVLink simulator: in memory on a virtual clock
+(times are vehicle seconds, exact), and over loopback UDP where the socket is the point (a ground
+station on a second port, no autopilot at all; marked ``udp``, the simulator 20x the wall clock).
 """
 
 from __future__ import annotations
@@ -8,12 +8,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import socket
-import time
 from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
 from pymavlink import mavutil
+from virtual_clock import run_virtual
 
 from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError
 from agent.autopilot.codec import mavlink2 as m2
@@ -41,19 +41,27 @@ async def flight(
     fence: Geofence | None = None,
     extra_listen: tuple[str, ...] = (),
     key: bytes | None = None,
+    udp: bool = False,
     **sim: Any,
 ) -> AsyncIterator[tuple[MavlinkVehicleServer, MavlinkAutopilot, list[str]]]:
-    """The simulator sending to a fresh port, and the agent listening there (as with ArduPilot SITL)."""
-    port = free_udp_port()
+    """The simulator and the agent on one in-memory link (run under ``run_virtual``), or, with
+    ``udp``, the simulator sending to a fresh port and the agent listening there (as with
+    ArduPilot SITL)."""
     sim.setdefault("prearm_s", 0.0)
     sim.setdefault("gps_lock_s", 0.0)
     statuses: list[str] = []
-    async with MavlinkVehicleServer(
-        [f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, signing_key=key, **sim
-    ) as server:
+    if udp:
+        port = free_udp_port()
+        server = MavlinkVehicleServer(
+            [f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, signing_key=key, **sim
+        )
         ap = MavlinkAutopilot(
             f"udpin:127.0.0.1:{port}", placement=placement, fence=fence, options=options, on_status=statuses.append
         )
+    else:
+        server, link = MavlinkVehicleServer.in_memory(agent_signing_key=options.signing_key, signing_key=key, **sim)
+        ap = MavlinkAutopilot(link=link, placement=placement, fence=fence, options=options, on_status=statuses.append)
+    async with server:
         try:
             yield server, ap, statuses
         finally:
@@ -64,11 +72,12 @@ def setpoints(server: MavlinkVehicleServer) -> int:
     return sum(1 for t, _ in server.sim.commands_seen if t == SETPOINT)
 
 
+@pytest.mark.udp
 def test_takeoff_gotos_rtl_with_a_ground_station_watching() -> None:
     gcs_port = free_udp_port()
 
     async def run() -> tuple[list[tuple[float, float, float]], list[int], float]:
-        async with flight(extra_listen=(f"udpin:127.0.0.1:{gcs_port}",)) as (server, ap, statuses):
+        async with flight(extra_listen=(f"udpin:127.0.0.1:{gcs_port}",), udp=True) as (server, ap, statuses):
             gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
             seen: list[int] = []
 
@@ -120,7 +129,7 @@ def test_arming_refused_until_prearm_passes() -> None:
             await ap.takeoff(7.0)
             return statuses, await ap.time_s()
 
-    statuses, t = asyncio.run(run())
+    statuses, t = run_virtual(run())
     refusals = [s for s in statuses if s.startswith("arming refused (PreArm: Need Position Estimate)")]
     assert len(refusals) >= 2
     assert t >= 10.0 + 7.0 - 0.5  # armed after 10 s, then climbed 7 m at 1 m/s
@@ -133,11 +142,11 @@ def test_takeoff_refused_is_a_typed_error_and_nothing_flies() -> None:
             await ap.connect()
             with pytest.raises(CommandRefusedError) as info:
                 await ap.takeoff(7.0)
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(6.0)
             assert server.sim.alt_m == 0.0 and setpoints(server) == 0
             return info.value, server
 
-    err, _ = asyncio.run(run())
+    err, _ = run_virtual(run())
     assert err.command == m2.MAV_CMD_NAV_TAKEOFF and err.result == m2.MAV_RESULT_DENIED
     assert "Takeoff: rejected by the test" in str(err)
 
@@ -157,7 +166,7 @@ def test_garbage_and_truncated_bytes_are_counted_and_ignored() -> None:
             c = ap.link.codec.counters  # type: ignore[union-attr]
             return c.bad_data, c.truncated, (s.x_m, s.y_m)
 
-    bad, truncated, xy = asyncio.run(run())
+    bad, truncated, xy = run_virtual(run())
     assert bad >= 20 and truncated >= 20
     assert xy == pytest.approx((12.0, 5.0), abs=0.5)
 
@@ -168,16 +177,16 @@ def test_pilot_takes_over_then_hands_back() -> None:
             await ap.connect()
             await ap.takeoff(7.0)
             goto = asyncio.create_task(ap.goto(45.0, 5.0, 7.0))  # 20 s of flight
-            await asyncio.sleep(0.2)
+            await asyncio.sleep(4.0)
             server.sim.pilot_mode("LOITER")
-            t_switch = time.monotonic()
+            t_switch = asyncio.get_running_loop().time()
             with pytest.raises(PilotOverrideError, match="LOITER"):
                 await goto
-            assert time.monotonic() - t_switch < 1.0  # the next heartbeat: 1 s of vehicle time, 0.05 s wall
+            assert asyncio.get_running_loop().time() - t_switch <= 1.0  # seen at the next 1 Hz heartbeat
             sent = setpoints(server)
             with pytest.raises(PilotOverrideError):
                 await ap.goto(5.0, 5.0, 7.0)
-            await asyncio.sleep(0.3)
+            await asyncio.sleep(6.0)
             assert setpoints(server) == sent  # nothing was sent while the pilot had it
             s = await ap.state()
             assert not s.in_control and s.mode == "LOITER"
@@ -187,18 +196,18 @@ def test_pilot_takes_over_then_hands_back() -> None:
             await ap.goto(5.0, 5.0, 7.0)
             assert setpoints(server) > sent
 
-    asyncio.run(run())
+    run_virtual(run())
 
 
 def test_link_loss_raises_and_the_flight_resumes() -> None:
     async def run() -> None:
-        opts = MavlinkOptions(arm_retry_s=0.1, heartbeat_timeout_s=0.8, flight_timeout_s=30.0)
+        opts = MavlinkOptions(arm_retry_s=0.1, heartbeat_timeout_s=1.5, flight_timeout_s=30.0)
         async with flight(options=opts) as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
             goto = asyncio.create_task(ap.goto(25.0, 5.0, 7.0))
-            await asyncio.sleep(0.1)
-            server.sim.drop_link(2.0 * SPEEDUP)  # 2 wall seconds
+            await asyncio.sleep(2.0)
+            server.sim.drop_link(40.0)
             with pytest.raises(LinkLostError):
                 await goto
             assert not (await ap.state()).link_ok
@@ -209,7 +218,7 @@ def test_link_loss_raises_and_the_flight_resumes() -> None:
             await ap.goto(25.0, 5.0, 7.0)  # the autopilot kept flying to the last target meanwhile
             assert (await ap.state()).x_m == pytest.approx(25.0, abs=0.5)
 
-    asyncio.run(run())
+    run_virtual(run())
 
 
 def test_geofence_blocks_a_waypoint_before_it_is_sent() -> None:
@@ -226,7 +235,7 @@ def test_geofence_blocks_a_waypoint_before_it_is_sent() -> None:
             assert setpoints(server) == before
             await ap.goto(21.0, 5.0, 7.0)  # inside the margin
 
-    asyncio.run(run())
+    run_virtual(run())
 
 
 def test_field_placed_by_origin_and_heading() -> None:
@@ -240,7 +249,7 @@ def test_field_placed_by_origin_and_heading() -> None:
             await ap.goto(0.0, 10.0, 7.0)
             return server.sim.vehicle.x_m, server.sim.vehicle.y_m  # simulator: east/north of home
 
-    east, north = asyncio.run(run())
+    east, north = run_virtual(run())
     assert (east, north) == pytest.approx((10.0, 0.0), abs=0.5)
 
 
@@ -258,7 +267,7 @@ def test_px4_conventions() -> None:
             assert not (await ap.state()).armed
             return server.sim.commands_seen
 
-    seen = asyncio.run(run())
+    seen = run_virtual(run())
     assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen
     assert ("COMMAND_LONG", m2.MAV_CMD_NAV_RETURN_TO_LAUNCH) in seen
     assert not any(t == SETPOINT for t, _ in seen)
@@ -275,7 +284,7 @@ def test_signed_link() -> None:
             await ap.goto(8.0, 5.0, 7.0)
             assert ap.link.codec.counters.signature_rejects == 0  # type: ignore[union-attr]
 
-    asyncio.run(run())
+    run_virtual(run())
 
 
 def test_unsigned_agent_against_a_signing_autopilot_says_so() -> None:
@@ -285,9 +294,10 @@ def test_unsigned_agent_against_a_signing_autopilot_says_so() -> None:
             with pytest.raises(CommandTimeoutError, match="signing key"):
                 await ap.connect()
 
-    asyncio.run(run())
+    run_virtual(run())
 
 
+@pytest.mark.udp
 def test_no_autopilot_is_a_clear_error() -> None:
     async def run() -> None:
         ap = MavlinkAutopilot(
