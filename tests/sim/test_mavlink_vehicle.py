@@ -272,6 +272,7 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+@pytest.mark.udp
 def test_served_over_udp_to_a_pymavlink_ground_station() -> None:
     """mavutil (as a ground station would use it) sees heartbeats, streams and the speed-up."""
     port = free_udp_port()

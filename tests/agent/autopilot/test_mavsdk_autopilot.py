@@ -18,6 +18,8 @@ from agent.autopilot.mavsdk import MavsdkAutopilot
 from agent.geo import AtHome
 from sim.mavlink_vehicle import MavlinkVehicleServer
 
+pytestmark = pytest.mark.udp  # the MAVSDK backend over real loopback sockets
+
 FAST = MavlinkOptions(arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=30.0)
 
 

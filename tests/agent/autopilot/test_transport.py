@@ -11,6 +11,8 @@ import pytest
 from agent.autopilot.codec import mavlink2
 from agent.autopilot.link import MavlinkLink
 
+pytestmark = pytest.mark.udp  # the socket layer over real loopback sockets
+
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
