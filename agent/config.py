@@ -236,7 +236,18 @@ class HyperConfig(_Section):
 
 
 class GPConfig(_Section):
+    """``refit_schedule``: ``every`` refits the hyperparameters every ``refit_every`` frames (the
+    paper); ``adaptive`` refits, at most every ``refit_every`` frames, when the frames have grown
+    by ``refit_growth`` times since the last refit or when the observations since then surprise
+    the current fit (their mean squared standardised residual outside ``[1/refit_surprise,
+    refit_surprise]``), and keeps the current factor when the new hyperparameters are within
+    ``refit_tol`` (relative) of the old ones."""
+
     refit_every: Annotated[int, Field(ge=1)] = 10
+    refit_schedule: Literal["every", "adaptive"] = "every"
+    refit_growth: Annotated[float, Field(gt=1.0)] = 1.5
+    refit_surprise: Annotated[float, Field(gt=1.0)] = 2.5
+    refit_tol: Annotated[float, Field(ge=0.0)] = 0.05
     jitter: PositiveFloat = 1e-6
     grid_cells: Literal[32, 64, 128, 256] = 128
     sparse_above: Annotated[int, Field(ge=10)] | None = 1500  # None: always the exact GP

@@ -38,6 +38,27 @@ MISSIONS = {  # name: (mission file, budget in s: None for --budget-s, overrides
 }
 
 
+def machine() -> str:
+    """The CPU, its cores and the BLAS the figures were measured with."""
+    import os
+    import platform
+
+    from threadpoolctl import threadpool_info
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    blas = ", ".join(
+        f"{p.get('internal_api')} {p.get('version')} ({p.get('threading_layer', '?')})"
+        for p in threadpool_info()
+        if p.get("user_api") == "blas"
+    )
+    return f"{cpu}, {os.cpu_count()} cores; BLAS {blas or 'unknown'}; load {os.getloadavg()[0]:.1f}"
+
+
 def with_hyper(mission, hyper: dict | None):
     """``mission`` with ``gp.hyper`` settings overridden (validated as the YAML would be)."""
     if not hyper:
@@ -95,17 +116,23 @@ def main() -> None:
     parser.add_argument("--background", action="store_true", help="gp.hyper.background: refits off the loop")
     parser.add_argument("--nuts-max-points", type=int, help="gp.hyper.nuts.max_points")
     parser.add_argument("--only", choices=list(MISSIONS), help="fly one mission only")
+    parser.add_argument(
+        "--refit-schedule", choices=["every", "adaptive"], help="gp.refit_schedule (default: the mission's)"
+    )
     args = parser.parse_args()
     hyper: dict = {"method": args.hyper, "background": args.background}
     if args.nuts_max_points is not None:
         hyper["nuts"] = {"max_points": args.nuts_max_points}
-    print(f"# gp.hyper: {hyper}")
+    print(f"# machine: {machine()}")
+    print(f"# gp.hyper: {hyper}; gp.refit_schedule: {args.refit_schedule or 'the mission file'}")
     out = {}
     worlds: dict = {}
     for name, (path, budget, overrides) in MISSIONS.items():
         if args.only and name != args.only:
             continue
         budget_s = args.budget_s if budget is None else budget
+        if args.refit_schedule:
+            overrides = {**overrides, "gp": {**overrides.get("gp", {}), "refit_schedule": args.refit_schedule}}
         walls: list[float] = []
         for _ in range(max(1, args.runs)):
             wall, result, summary, worlds[path] = fly_once(

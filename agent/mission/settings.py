@@ -13,6 +13,7 @@ from agent.area import MissionArea
 from agent.camera.frame import Footprint, footprint_side_m
 from agent.camera.noise import NoiseModel
 from agent.config import MissionConfig
+from agent.mission.think import RefitSchedule
 from agent.planning.baselines import BASELINES
 
 Schedule = Literal["serial", "overlapped", "baseline"]
@@ -35,6 +36,7 @@ class StepSettings:
     charge_background: bool
     background_refit: bool
     refit_every: int
+    refit: RefitSchedule
     speed_m_s: float
     climb_m_s: float
     takeoff_alt_m: float
@@ -62,6 +64,7 @@ class StepSettings:
             charge_background=mission.accounting == "serial",
             background_refit=mission.gp.hyper.background,
             refit_every=mission.gp.refit_every,
+            refit=RefitSchedule.from_config(mission.gp),
             speed_m_s=v.speed_m_s,
             climb_m_s=v.climb_m_s,
             takeoff_alt_m=v.alt_m,

@@ -355,7 +355,7 @@ def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState
         and not state.refitting
         and state.refit_held is None
         and state.phase not in ("ending", "done")
-        and refit_due(state.map, settings.refit_every)
+        and refit_due(state.map, settings.refit)
     ):
         state = replace(state, refitting=True)
         commands.append(Refit(state.map))

@@ -19,7 +19,7 @@ from scipy.ndimage import binary_dilation
 from agent.area import MissionArea
 from agent.camera.frame import Footprint, Frame, footprint_side_m
 from agent.camera.segmentation import observations
-from agent.config import ConfigError, MissionConfig
+from agent.config import ConfigError, GPConfig, MissionConfig
 from agent.mapping.gp import Hyperparameters, UnitFrame
 from agent.mapping.grid import Grid
 from agent.mapping.hyper import fit_map
@@ -74,6 +74,10 @@ class MapState:
     surveyed: FineCoverage | None = None  # ... and what any frame has seen (with altitudes above it)
     voronoi_seeds_px: np.ndarray | None = None  # the last Voronoi build's seeds, to warm-start the next
     weed_route_m: np.ndarray | None = None  # the weed objective's last route, to start the next from
+    # The squared standardised residuals of the observations as they came in (their sum and how
+    # many), and both as they were at the last refit: how much the data surprise the current fit.
+    surprise: tuple[float, int] = (0.0, 0)
+    surprise_at_refit: tuple[float, int] = (0.0, 0)
 
     @classmethod
     def initial(cls, area: MissionArea, mission: MissionConfig) -> MapState:
@@ -145,8 +149,21 @@ def fold_samples(
 ) -> MapState:
     """Fold one frame's samples (taken over ``footprint``) into the map; see ``update``."""
     n = weed_fraction.shape[0]
+    z2 = _standardised_residuals2(state, xy_m, weed_fraction, noise_scale)
     gp = state.gp.add(state.unit.to_unit(xy_m), weed_fraction, np.full(n, float(noise_scale)))
-    return mark_seen(replace(state, gp=gp), footprint, finds_weed=finds_weed)
+    surprise = (state.surprise[0] + float(z2.sum()), state.surprise[1] + n)
+    return mark_seen(replace(state, gp=gp, surprise=surprise), footprint, finds_weed=finds_weed)
+
+
+def _standardised_residuals2(state: MapState, xy_m: np.ndarray, y: np.ndarray, noise_scale: float) -> np.ndarray:
+    """``(y − μ)² / (σ² + σn²·r)`` of new samples under the current posterior, read from the grid
+    posterior at the samples' cells (no solve: the grid posterior is kept up to date anyway)."""
+    grid = state.coverage.grid
+    iy, ix = grid.cell_of(np.asarray(xy_m, dtype=float))
+    k = iy * grid.nx + ix
+    mean = np.asarray(state.gp.grid_mean)[k]
+    var = np.asarray(state.gp.grid_var)[k] + state.gp.hyper.noise_var * noise_scale
+    return (np.asarray(y, dtype=float) - mean) ** 2 / np.maximum(var, 1e-12)
 
 
 def mark_seen(state: MapState, footprint: Footprint, *, finds_weed: bool = True) -> MapState:
@@ -157,9 +174,49 @@ def mark_seen(state: MapState, footprint: Footprint, *, finds_weed: bool = True)
     return replace(state, coverage=coverage, fine=fine, surveyed=surveyed, frames=state.frames + 1)
 
 
-def refit_due(state: MapState, refit_every: int) -> bool:
-    """Whether ``refit_every`` frames have come in since the last refit (and there is data)."""
-    return state.gp.n >= 2 and state.frames - state.frames_at_refit >= refit_every
+SURPRISE_MIN_SAMPLES = 16  # the adaptive schedule judges surprise on at least this many samples
+
+
+@dataclass(frozen=True)
+class RefitSchedule:
+    """When the hyperparameters are refitted (``gp.refit_schedule``; see ``GPConfig``)."""
+
+    every: int = 10
+    adaptive: bool = False
+    growth: float = 1.5
+    surprise: float = 2.5
+    tol: float = 0.0
+
+    @classmethod
+    def from_config(cls, gp: GPConfig) -> RefitSchedule:
+        adaptive = gp.refit_schedule == "adaptive"
+        return cls(gp.refit_every, adaptive, gp.refit_growth, gp.refit_surprise, gp.refit_tol if adaptive else 0.0)
+
+    def due(self, state: MapState) -> bool:
+        """Whether to refit now (there must be data, and ``every`` frames since the last refit)."""
+        if state.gp.n < 2 or state.frames - state.frames_at_refit < self.every:
+            return False
+        if not self.adaptive or state.frames_at_refit == 0:
+            return True
+        if state.frames >= self.growth * state.frames_at_refit:
+            return True
+        total, count = state.surprise[0] - state.surprise_at_refit[0], state.surprise[1] - state.surprise_at_refit[1]
+        if count < SURPRISE_MIN_SAMPLES:
+            return False
+        mean = total / count
+        return not 1.0 / self.surprise <= mean <= self.surprise
+
+    def keeps(self, old: Hyperparameters, new: Hyperparameters) -> bool:
+        """Whether ``new`` is close enough to ``old`` to keep the current factor (``tol``)."""
+        if self.tol <= 0.0:
+            return False
+        pairs = ((old.signal_var, new.signal_var), (old.lengthscale, new.lengthscale), (old.noise_var, new.noise_var))
+        return all(abs(np.log(b / a)) <= np.log1p(self.tol) for a, b in pairs)
+
+
+def refit_due(state: MapState, schedule: RefitSchedule) -> bool:
+    """Whether the schedule calls for a refit now."""
+    return schedule.due(state)
 
 
 def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperparameters, NutsWarmState | None]:
@@ -194,9 +251,13 @@ def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperp
 
 
 def refit(state: MapState, mission: MissionConfig) -> MapState:
-    """Re-estimate the hyperparameters on all observations and refactor the GP."""
+    """Re-estimate the hyperparameters on all observations and refactor the GP (unless the
+    schedule keeps the factor: the new hyperparameters within its tolerance of the old)."""
     hyper, warm = fit_hyperparameters(state, mission)
-    return replace(state, gp=state.gp.refit(hyper), frames_at_refit=state.frames, nuts_warm=warm)
+    done = replace(state, frames_at_refit=state.frames, nuts_warm=warm, surprise_at_refit=state.surprise)
+    if RefitSchedule.from_config(mission.gp).keeps(state.gp.hyper, hyper):
+        return done
+    return replace(done, gp=state.gp.refit(hyper))
 
 
 def timed_refit(state: MapState, mission: MissionConfig) -> tuple[MapState, float]:
@@ -213,6 +274,7 @@ def adopt_refit(refitted: MapState, current: MapState) -> MapState:
         gp=rebase(refitted.gp, current.gp),
         frames_at_refit=refitted.frames_at_refit,
         nuts_warm=refitted.nuts_warm,
+        surprise_at_refit=refitted.surprise_at_refit,
     )
 
 
@@ -373,7 +435,7 @@ def think(
     only refits. ``refit_here=False`` leaves refits to a worker off the loop.
     """
     t0 = time.perf_counter()
-    if refit_here and refit_due(state, mission.gp.refit_every):
+    if refit_here and refit_due(state, RefitSchedule.from_config(mission.gp)):
         state = refit(state, mission)
         t1 = time.perf_counter()
     else:

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from agent.config import ConfigError, parse_mission
+from agent.mapping.gp import Hyperparameters
 from agent.mapping.hyper import fit_map
 from agent.mapping.nuts import fit_nuts, subsample_indices
-from agent.mission.think import MapState, fit_hyperparameters, update
+from agent.mission.think import MapState, RefitSchedule, fit_hyperparameters, refit, update
 from sim.camera import SimulatedCamera
 from sim.world import build_world
 
@@ -70,3 +72,44 @@ def test_the_map_fit_sees_at_most_max_points_observations() -> None:
 def test_nuts_max_points_is_validated() -> None:
     with pytest.raises(ConfigError, match="gp.hyper.nuts.max_points"):
         parse_mission({"gp": {"hyper": {"nuts": {"max_points": 3}}}})
+
+
+def test_the_refit_schedules() -> None:
+    """``every``: every ``refit_every`` frames. ``adaptive``: at most that often, when the frames
+    have grown ``refit_growth`` times or the new observations surprise the fit."""
+    mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32}, "camera": {"cells_per_side": 1}})
+    state = state_with_frames(mission, 40)
+    every = RefitSchedule(every=10)
+    adaptive = RefitSchedule(every=10, adaptive=True, growth=1.5, surprise=2.5, tol=0.05)
+    at = lambda frames, refit, surprise=(0.0, 0), at_refit=(0.0, 0): replace(  # noqa: E731
+        state, frames=frames, frames_at_refit=refit, surprise=surprise, surprise_at_refit=at_refit
+    )
+    cases = [  # (state, every due, adaptive due)
+        (at(9, 0), False, False),
+        (at(10, 0), True, True),  # the first refit
+        (at(40, 30), True, False),  # 10 frames on, but 40 < 1.5 x 30 and nothing surprising
+        (at(45, 30), True, True),  # grown 1.5 x
+        (at(40, 30, (50.0, 40), (10.0, 20)), True, False),  # 20 samples at mean z2 2.0: within [0.4, 2.5]
+        (at(40, 30, (80.0, 40), (10.0, 20)), True, True),  # mean z2 3.5: the fit is surprised
+        (at(40, 30, (12.0, 40), (10.0, 20)), True, True),  # mean z2 0.1: the fit is too unsure
+        (at(40, 30, (80.0, 30), (10.0, 20)), True, False),  # too few samples to judge
+        (at(35, 30, (80.0, 40), (10.0, 20)), False, False),  # never more often than refit_every
+    ]
+    for s, want_every, want_adaptive in cases:
+        assert (every.due(s), adaptive.due(s)) == (want_every, want_adaptive), (s.frames, s.frames_at_refit)
+    h = Hyperparameters(0.02, 0.1, 0.003)
+    assert adaptive.keeps(h, Hyperparameters(0.0204, 0.098, 0.00303))  # each within 5 %
+    assert not adaptive.keeps(h, Hyperparameters(0.0204, 0.09, 0.003))
+    assert not every.keeps(h, h)  # the paper's schedule always refactors
+
+
+def test_a_refit_within_tolerance_keeps_the_factor_and_records_the_refit() -> None:
+    data = {"field": FIELD, "gp": {"grid_cells": 32, "refit_schedule": "adaptive", "refit_tol": 10.0}}
+    mission = parse_mission({**data, "camera": {"cells_per_side": 1}})
+    state = state_with_frames(mission, 12)
+    assert state.surprise[1] == 12 and state.surprise[0] > 0
+    kept = refit(state, mission)
+    assert kept.gp is state.gp and kept.frames_at_refit == 12 and kept.surprise_at_refit == state.surprise
+    strict = mission.model_copy(update={"gp": mission.gp.model_copy(update={"refit_tol": 0.0})})
+    rebuilt = refit(state, strict)
+    assert rebuilt.gp is not state.gp and rebuilt.gp.hyper != state.gp.hyper
