@@ -1,0 +1,98 @@
+"""Missions flown against the real ArduCopter SITL firmware (``../shared/sitl/arducopter``, or
+``$ARDUPILOT_SITL``), as users fly it: over TCP to SERIAL0, the pymavlink backend, at a speed-up
+of 5. Skipped, with the reason, where the binary is absent."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import random
+import subprocess
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from agent.cli import mission_autopilot
+from agent.config import parse_mission
+from agent.journal import Journal, read_journal
+from agent.mission.driver import fly_mission
+from sim.world import autopilot_flight, build_world
+
+ROOT = Path(__file__).resolve().parents[2]
+SITL_DIR = ROOT.parent / "shared" / "sitl"
+BINARY = Path(os.environ.get("ARDUPILOT_SITL", SITL_DIR / "arducopter"))
+SPEEDUP = 5
+
+pytestmark = [
+    pytest.mark.sitl,
+    pytest.mark.skipif(not BINARY.is_file(), reason=f"no ArduCopter SITL binary at {BINARY}"),
+]
+
+
+@dataclass
+class Sitl:
+    process: subprocess.Popen[bytes]
+    port: int
+    cwd: Path
+
+
+@pytest.fixture
+def sitl(tmp_path: Path) -> Iterator[Sitl]:
+    """ArduCopter SITL on a random instance, in a directory of its own, stopped at the end."""
+    instance = random.randrange(10, 60)
+    defaults = ",".join(str(BINARY.parent / p) for p in ("copter.parm", "rtl7m.parm"))
+    cwd = tmp_path / "sitl"
+    cwd.mkdir()
+    process = subprocess.Popen(
+        [str(BINARY), "--model", "+", "--speedup", str(SPEEDUP), "--defaults", defaults, f"-I{instance}", "--wipe"],
+        cwd=cwd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        yield Sitl(process, 5760 + 10 * instance, cwd)
+    finally:
+        process.kill()
+        process.wait()
+
+
+def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, tmp_path: Path) -> None:
+    data = {
+        "name": "sitl",
+        "seed": 3,
+        "budget_s": 90.0,
+        "field": {"synthetic": {"seed": 3, "size_m": [30.0, 30.0], "n_patches": 30, "patch_radius_m": 1.5}},
+        "gp": {"grid_cells": 64},
+        "autopilot": {"connect": f"tcp:127.0.0.1:{sitl.port}"},
+        "output_dir": str(tmp_path),
+    }
+    mission = parse_mission(data)
+    world = build_world(mission)
+    statuses: list[str] = []
+    flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=statuses.append))
+    journal = Journal.create(tmp_path, name="sitl")
+
+    async def fly():
+        async with asyncio.timeout(600):
+            return await fly_mission(
+                mission,
+                autopilot=flight.autopilot,
+                camera=flight.camera,
+                area=world.area,
+                truth=world.truth,
+                journal=journal,
+            )
+
+    try:
+        result = asyncio.run(fly())
+    finally:
+        journal.close()
+    assert result.stop_reason in ("budget", "return reserve", "map complete")
+    contents = read_journal(journal.path)
+    frames = [r for r in contents.steps if "observations" in r]
+    samples = sum(len(r["observations"]["weed_fraction"]) for r in frames)
+    assert len(frames) >= 10 and samples == result.state.gp.n == len(frames) * mission.cells_per_side**2
+    assert "landed and disarmed" in statuses and any(s.startswith("found ArduPilot") for s in statuses)
+    assert (result.steps[-1].weed_coverage_pct or 0.0) > 0.0
