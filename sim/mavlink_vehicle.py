@@ -74,7 +74,8 @@ class SimSettings:
     home_lon_deg: float = 149.165237
     home_alt_m: float = 584.0  # AMSL
     start_xy_m: tuple[float, float] = (0.0, 0.0)  # east/north of home where the vehicle boots
-    speed_m_s: float = 2.0
+    speed_m_s: float = 2.0  # the horizontal speed until a command sets one
+    wpnav_speed_m_s: float = 10.0  # ArduCopter's WPNAV_SPEED: what GUIDED's position control resets the speed to
     climb_m_s: float = 1.0
     rtl_alt_m: float = 15.0  # ArduCopter RTL_ALT default
     gps_lock_s: float = 2.0
@@ -114,6 +115,7 @@ class CopterSim:
         self.home_set = False
         self.rtl_phase = ""
         self.px4_takeoff_alt_m = 2.5  # PX4's MIS_TAKEOFF_ALT default
+        self.position_control = False  # ArduCopter GUIDED: flying a position target (the speed was reset)
         self.battery_used_s = 0.0
         self.drop_until_s = -1.0
         self.commands_seen: list[tuple[str, int]] = []  # (message type, command or 0), for tests
@@ -228,6 +230,7 @@ class CopterSim:
 
     def _enter_mode(self, name: str) -> None:
         self.mode = name
+        self.position_control = False
         v, b = self.vehicle, self._behaviour.get(name, "hold")
         self.rtl_phase = ""
         if not self.armed:
@@ -466,7 +469,9 @@ class CopterSim:
             return m2.MAV_RESULT_FAILED
         if self.behaviour() != "guided" and not change_mode:
             return m2.MAV_RESULT_DENIED
-        self.mode = self.flavour.guided_mode  # PX4 flies repositions in Hold, ends a takeoff too
+        if self.mode != self.flavour.guided_mode:
+            self._enter_mode(self.flavour.guided_mode)  # PX4 flies repositions in Hold, ends a takeoff too
+        self._enter_position_control()
         target = self._local(lat, lon, alt, frame)
         self.setpoints.append(target)
         self.vehicle.set_target(*target)
@@ -483,8 +488,16 @@ class CopterSim:
         if int(msg.type_mask) & pos_ignored:
             return
         target = self._local(msg.lat_int / 1e7, msg.lon_int / 1e7, float(msg.alt), int(msg.coordinate_frame))
+        self._enter_position_control()
         self.setpoints.append(target)
         self.vehicle.set_target(*target)
+
+    def _enter_position_control(self) -> None:
+        """ArduCopter's first position target (or reposition) in GUIDED starts its position
+        controller, which resets the speed to WPNAV_SPEED: a DO_CHANGE_SPEED sent before is lost."""
+        if self.flavour is ARDUCOPTER and not self.position_control:
+            self.position_control = True
+            self.vehicle.speed_m_s = self.s.wpnav_speed_m_s
 
     def _set_interval(self, message_id: int, interval_s: float) -> int:
         if message_id not in _STREAM_IDS:
@@ -529,7 +542,10 @@ class CopterSim:
             }
         return {
             "RTL_ALT": (lambda: self.s.rtl_alt_m * 100, lambda v: set_rtl(v, 0.01)),
-            "WPNAV_SPEED": (lambda: self.vehicle.speed_m_s * 100, lambda v: set_speed(v, 0.01)),
+            "WPNAV_SPEED": (
+                lambda: self.s.wpnav_speed_m_s * 100,
+                lambda v: setattr(self.s, "wpnav_speed_m_s", v * 0.01),
+            ),
         }
 
     def _param(self, msg: MAVLinkMessage) -> None:

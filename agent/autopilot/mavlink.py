@@ -53,6 +53,7 @@ from agent.tasks import task_scope
 
 log = logging.getLogger(__name__)
 
+SPEED_MARGIN = 1.1  # a ground speed this many times the mission's means the autopilot's speed was reset
 POSITION_ONLY_MASK = 0b110111111000  # ignore velocity, acceleration, yaw and yaw rate
 STREAMS_HZ = {  # what we ask for, besides GLOBAL_POSITION_INT at telemetry_hz
     m2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
@@ -121,6 +122,7 @@ class MavlinkAutopilot:
         self.flavour: Flavour = ARDUCOPTER
         self.tm = Telemetry()
         self._changed = asyncio.Event()
+        self._speed_epoch = -1  # the mode change the speed was last set after (ArduCopter)
 
     # ---- plumbing -----------------------------------------------------------------------
     def _status(self, text: str) -> None:
@@ -332,6 +334,15 @@ class MavlinkAutopilot:
             )
         )
 
+    async def _hold_speed(self) -> None:
+        """ArduCopter resets the speed to WPNAV_SPEED when GUIDED starts flying to a position (the
+        first target after take-off or after a mode change): set it again, once per mode entered."""
+        if self._speed_epoch == self.tm.mode_changes:
+            return
+        link, target = self._require_link()
+        await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1), **self._kw())
+        self._speed_epoch = self.tm.mode_changes
+
     async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
         link, target = self._require_link()
         assert self.geo is not None
@@ -342,6 +353,7 @@ class MavlinkAutopilot:
         lat, lon = (float(v) for v in self.geo.field_to_wgs84(x_m, y_m))
         if self.flavour is ARDUCOPTER:
             self._send_setpoint(lat, lon, alt_m)
+            await self._hold_speed()
         else:
             await command_int(
                 link,
@@ -362,12 +374,31 @@ class MavlinkAutopilot:
             x, y = self._xy()
             return math.hypot(x - x_m, y - y_m) <= tol_m and abs(self.tm.rel_alt_m - alt_m) <= alt_tol_m
 
+        last_speed = loop.time()
+
         def check() -> None:
-            nonlocal last_sent
+            nonlocal last_sent, last_speed
             self._check_control("goto")()
-            if self.flavour is ARDUCOPTER and loop.time() - last_sent >= self.options.setpoint_resend_s:
+            if self.flavour is not ARDUCOPTER:
+                return
+            now = loop.time()
+            if now - last_sent >= self.options.setpoint_resend_s:
                 self._send_setpoint(lat, lon, alt_m)
-                last_sent = loop.time()
+                last_sent = now
+            if self.tm.ground_speed_m_s > SPEED_MARGIN * self.options.speed_m_s and now - last_speed >= 1.0:
+                # The autopilot reset its speed without a mode change we saw: set it again.
+                log.warning(
+                    "ground speed %.1f m/s over %.1f m/s: speed sent again",
+                    self.tm.ground_speed_m_s,
+                    self.options.speed_m_s,
+                )
+                link.send(
+                    link.mav.command_long_encode(
+                        target.system_id, target.component_id, m2.MAV_CMD_DO_CHANGE_SPEED, 0,
+                        1, self.options.speed_m_s, -1, 0, 0, 0, 0,
+                    )
+                )  # fmt: skip
+                last_speed = now
 
         await self._wait_until(
             arrived,

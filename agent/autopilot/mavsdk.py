@@ -88,6 +88,8 @@ class MavsdkAutopilot:
         self.home: tuple[float, float, float] | None = None
         self.armed = self.in_air = False
         self.custom_mode: int | None = None
+        self._mode_changes = 0  # how many times the heartbeat showed another mode
+        self._speed_epoch = -1  # the mode change the speed was last set after
         self.battery_pct: float | None = None
         self.time_boot_ms: int | None = None
         self._heartbeat_s = -math.inf
@@ -112,6 +114,8 @@ class MavsdkAutopilot:
         fields = json.loads(msg.fields_json)
         if msg.message_name == "HEARTBEAT":
             self._heartbeat_s = time.monotonic()
+            if self.custom_mode != int(fields["custom_mode"]):
+                self._mode_changes += 1
             self.custom_mode = int(fields["custom_mode"])
         elif "time_boot_ms" in fields:
             self.time_boot_ms = int(fields["time_boot_ms"])
@@ -274,6 +278,15 @@ class MavsdkAutopilot:
         )
         await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
 
+    async def _hold_speed(self) -> None:
+        """ArduCopter resets the speed to WPNAV_SPEED when GUIDED starts flying to a position (the
+        first waypoint after take-off or after a mode change): set it again then."""
+        if self.flavour is not ARDUCOPTER or self._speed_epoch == self._mode_changes:
+            return
+        act, o = self._act(), self.options
+        await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
+        self._speed_epoch = self._mode_changes
+
     async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
         o = self.options
         self._act()  # connected?
@@ -285,6 +298,7 @@ class MavsdkAutopilot:
         lat, lon = (float(v) for v in self.geo.field_to_wgs84(x_m, y_m))
         amsl_m = self.home[2] + alt_m
         await self._reposition(lat, lon, amsl_m)
+        await self._hold_speed()
 
         def arrived() -> bool:
             x, y = self._xy()

@@ -15,6 +15,8 @@ from agent.autopilot.codec import MAVLinkMessage, mavlink2
 class Telemetry:
     autopilot_type: int | None = None
     custom_mode: int | None = None
+    mode_changes: int = 0  # how many times the heartbeat showed another mode
+    ground_speed_m_s: float = 0.0  # horizontal, from GLOBAL_POSITION_INT's velocity
     base_mode: int = 0
     heartbeats: int = 0
     lat_deg: float = math.nan
@@ -56,12 +58,15 @@ class Telemetry:
             self.time_boot_ms = int(boot_ms)
         if mtype == "HEARTBEAT":
             self.autopilot_type = int(msg.autopilot)
+            if self.custom_mode != int(msg.custom_mode):
+                self.mode_changes += 1
             self.custom_mode = int(msg.custom_mode)
             self.base_mode = int(msg.base_mode)
             self.heartbeats += 1
         elif mtype == "GLOBAL_POSITION_INT":
             self.lat_deg, self.lon_deg = msg.lat / 1e7, msg.lon / 1e7
             self.alt_amsl_m, self.rel_alt_m = msg.alt / 1000.0, msg.relative_alt / 1000.0
+            self.ground_speed_m_s = math.hypot(msg.vx, msg.vy) / 100.0
             self.positions += 1
         elif mtype == "HOME_POSITION":
             self.home_lat_deg, self.home_lon_deg = msg.latitude / 1e7, msg.longitude / 1e7

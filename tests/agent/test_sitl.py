@@ -14,10 +14,12 @@ from pathlib import Path
 
 import pytest
 
+from agent.autopilot.mavlink import MavlinkAutopilot
 from agent.cli import mission_autopilot
 from agent.config import parse_mission
 from agent.journal import Journal, read_journal
 from agent.mission.driver import fly_mission
+from agent.tasks import task_scope
 from sim.world import autopilot_flight, build_world
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -74,16 +76,30 @@ def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, t
     flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=statuses.append))
     journal = Journal.create(tmp_path, name="sitl")
 
+    guided_speeds: list[float] = []
+
+    async def watch_speed() -> None:  # the ground speed the autopilot reports while the agent flies it
+        autopilot = flight.autopilot
+        assert isinstance(autopilot, MavlinkAutopilot)
+        while True:
+            await asyncio.sleep(0.05)
+            if autopilot.link is not None and autopilot.mode == "GUIDED":
+                guided_speeds.append(autopilot.tm.ground_speed_m_s)
+
     async def fly():
-        async with asyncio.timeout(600):
-            return await fly_mission(
-                mission,
-                autopilot=flight.autopilot,
-                camera=flight.camera,
-                area=world.area,
-                truth=world.truth,
-                journal=journal,
-            )
+        async with asyncio.timeout(600), task_scope() as tg:
+            watcher = tg.create_task(watch_speed())
+            try:
+                return await fly_mission(
+                    mission,
+                    autopilot=flight.autopilot,
+                    camera=flight.camera,
+                    area=world.area,
+                    truth=world.truth,
+                    journal=journal,
+                )
+            finally:
+                watcher.cancel()
 
     try:
         result = asyncio.run(fly())
@@ -96,3 +112,5 @@ def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, t
     assert len(frames) >= 10 and samples == result.state.gp.n == len(frames) * mission.cells_per_side**2
     assert "landed and disarmed" in statuses and any(s.startswith("found ArduPilot") for s in statuses)
     assert (result.steps[-1].weed_coverage_pct or 0.0) > 0.0
+    # ArduCopter resets the speed to WPNAV_SPEED (10 m/s) at the first target: it is set again.
+    assert len(guided_speeds) > 100 and max(guided_speeds) <= 2.2, max(guided_speeds)

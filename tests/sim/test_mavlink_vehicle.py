@@ -54,6 +54,38 @@ class Harness:
         return self.command(m2.MAV_CMD_DO_SET_MODE, *ARDUCOPTER.set_mode_params(name))
 
 
+def target(h: Harness, x_m: float, y_m: float, alt_m: float = 7.0) -> None:
+    """A SET_POSITION_TARGET_GLOBAL_INT to field (x, y) at a relative altitude."""
+    lat, lon = h.sim.geo.field_to_wgs84(x_m, y_m)
+    msg = GCS.set_position_target_global_int_encode(
+        0, 1, 1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b110111111000,
+        round(float(lat) * 1e7), round(float(lon) * 1e7), alt_m, 0, 0, 0, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+    h.sim.handle(wire(msg))
+
+
+def test_guided_position_control_resets_the_speed_as_arducopter_does() -> None:
+    """ArduCopter SITL: DO_CHANGE_SPEED 2 during take-off, then a target 40 m away, flew at up to
+    7.7 m/s; sent again after that first target, 2.0 m/s. Each new entry into GUIDED resets it."""
+    h = Harness(prearm_s=0.0, gps_lock_s=0.0)
+    h.run(0.1)
+    h.set_mode("GUIDED")
+    h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7)
+    h.run(7.5)
+    h.command(m2.MAV_CMD_DO_CHANGE_SPEED, 1, 2, -1)
+    assert h.sim.vehicle.speed_m_s == 2.0
+    target(h, 40.0, 0.0)
+    assert h.sim.vehicle.speed_m_s == 10.0  # WPNAV_SPEED: the change of speed is lost
+    h.command(m2.MAV_CMD_DO_CHANGE_SPEED, 1, 2, -1)
+    target(h, 40.0, 0.0)
+    assert h.sim.vehicle.speed_m_s == 2.0  # sent after the first target, it holds
+    h.set_mode("LOITER")
+    h.set_mode("GUIDED")
+    target(h, 0.0, 0.0)
+    assert h.sim.vehicle.speed_m_s == 10.0
+
+
 def test_heartbeat_only_until_asked() -> None:
     h = Harness()
     h.run(3.0)

@@ -310,3 +310,39 @@ def test_no_autopilot_is_a_clear_error() -> None:
             await ap.close()
 
     asyncio.run(run())
+
+
+def test_the_speed_holds_on_a_long_leg_after_arducopter_resets_it() -> None:
+    """ArduCopter resets the speed to WPNAV_SPEED (10 m/s) at the first position target in GUIDED
+    and after each mode change: the backend sets its speed again, so a 40 m leg is flown at 2 m/s,
+    before and after a pilot's LOITER."""
+
+    async def run() -> list[float]:
+        async with flight() as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            speeds: list[float] = []
+
+            async def watch() -> None:
+                while True:
+                    await asyncio.sleep(0.1)
+                    speeds.append(server.sim.vehicle.speed_m_s if server.sim.vehicle.target else 0.0)
+
+            watcher = asyncio.create_task(watch())
+            t0 = asyncio.get_running_loop().time()
+            await ap.goto(45.0, 5.0, 7.0)
+            leg_s = asyncio.get_running_loop().time() - t0
+            server.sim.pilot_mode("LOITER")
+            await asyncio.sleep(3.0)  # heartbeats show LOITER
+            server.sim.pilot_mode("GUIDED")
+            await asyncio.sleep(1.5)  # ... and GUIDED again
+            await ap.goto(5.0, 5.0, 7.0)
+            server.sim.pilot_mode("LOITER")
+            server.sim.pilot_mode("GUIDED")  # too quick for a heartbeat to show: the speed tells
+            await ap.goto(45.0, 5.0, 7.0)
+            watcher.cancel()
+            assert leg_s == pytest.approx(40.0 / 2.0, abs=0.5)
+            return speeds
+
+    speeds = run_virtual(run())
+    assert speeds.count(10.0) <= 11 and speeds[-50:].count(10.0) == 0  # 1 s at most, then 2 m/s again
