@@ -78,6 +78,8 @@ class SimSettings:
     wpnav_speed_m_s: float = 10.0  # ArduCopter's WPNAV_SPEED: what GUIDED's position control resets the speed to
     climb_m_s: float = 1.0
     rtl_alt_m: float = 15.0  # ArduCopter RTL_ALT default
+    rtl_loiter_s: float = 5.0  # ArduCopter RTL_LOIT_TIME default: the hover above home before the descent
+    land_speed_m_s: float = 0.5  # ArduCopter LAND_SPEED default: the last part of the descent
     gps_lock_s: float = 2.0
     prearm_s: float = 5.0
     prearm_reason: str = "PreArm: Need Position Estimate"
@@ -116,6 +118,7 @@ class CopterSim:
         self.rtl_phase = ""
         self.px4_takeoff_alt_m = 2.5  # PX4's MIS_TAKEOFF_ALT default
         self.position_control = False  # ArduCopter GUIDED: flying a position target (the speed was reset)
+        self._loiter_until_s = 0.0
         self.battery_used_s = 0.0
         self.drop_until_s = -1.0
         self.commands_seen: list[tuple[str, int]] = []  # (message type, command or 0), for tests
@@ -201,6 +204,9 @@ class CopterSim:
             v.target = None
         elif b == "rtl":
             self._rtl_step()
+        landing = b == "land" or (b == "rtl" and self.rtl_phase == "descend")
+        arducopter = self.flavour is ARDUCOPTER
+        v.climb_m_s = self.s.land_speed_m_s if landing and arducopter else self.s.climb_m_s
         v.advance(dt_s)
         if self.flavour is PX4 and self.mode == "AUTO_TAKEOFF" and v.at_target:
             self.mode = "AUTO_LOITER"
@@ -219,6 +225,9 @@ class CopterSim:
             self.rtl_phase = "return"
             v.set_target(hx, hy, v.alt_m)
         elif self.rtl_phase == "return" and v.at_target:
+            self.rtl_phase = "loiter"
+            self._loiter_until_s = self.boot_s + (self.s.rtl_loiter_s if self.flavour is ARDUCOPTER else 0.0)
+        elif self.rtl_phase == "loiter" and self.boot_s >= self._loiter_until_s:
             self.rtl_phase = "descend"
             v.set_target(hx, hy, 0.0)
 
@@ -241,6 +250,8 @@ class CopterSim:
             v.set_target(v.x_m, v.y_m, 0.0)
         elif b == "rtl":
             self.rtl_phase = "climb"
+            if self.flavour is ARDUCOPTER:  # RTL_SPEED 0: WPNAV_SPEED
+                v.speed_m_s = self.s.wpnav_speed_m_s
             v.set_target(v.x_m, v.y_m, max(v.alt_m, self.s.rtl_alt_m))
 
     # ---- telemetry ----------------------------------------------------------------------
@@ -542,6 +553,10 @@ class CopterSim:
             }
         return {
             "RTL_ALT": (lambda: self.s.rtl_alt_m * 100, lambda v: set_rtl(v, 0.01)),
+            "RTL_LOIT_TIME": (lambda: self.s.rtl_loiter_s * 1000, lambda v: setattr(self.s, "rtl_loiter_s", v / 1000)),
+            "RTL_SPEED": (lambda: 0.0, lambda v: None),  # 0: WPNAV_SPEED
+            "LAND_SPEED": (lambda: self.s.land_speed_m_s * 100, lambda v: setattr(self.s, "land_speed_m_s", v / 100)),
+            "WPNAV_ACCEL": (lambda: 250.0, lambda v: None),  # not modelled: the vehicle turns its speed on at once
             "WPNAV_SPEED": (
                 lambda: self.s.wpnav_speed_m_s * 100,
                 lambda v: setattr(self.s, "wpnav_speed_m_s", v * 0.01),

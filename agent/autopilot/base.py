@@ -34,6 +34,34 @@ class OutsideGeofenceError(AutopilotError):
 
 
 @dataclass(frozen=True)
+class ReturnProfile:
+    """How the autopilot returns to launch and lands, for the return reserve: climb to
+    ``rtl_alt_m`` (None: stay at the altitude), fly home at ``speed_m_s`` (None: the mission's)
+    accelerating at ``accel_m_s2`` (None: at once), hover ``loiter_s``, descend at
+    ``land_speed_m_s`` (None: the climb rate), and ``settle_s`` to touch down and disarm. The
+    default is the built-in vehicle's straight return."""
+
+    rtl_alt_m: float | None = None
+    speed_m_s: float | None = None
+    accel_m_s2: float | None = None
+    loiter_s: float = 0.0
+    land_speed_m_s: float | None = None
+    settle_s: float = 0.0
+
+    def time_s(self, distance_m: float, alt_m: float, *, speed_m_s: float, climb_m_s: float) -> float:
+        """Seconds from ``alt_m`` at ``distance_m`` from home to disarmed on the ground."""
+        top_m = max(alt_m, self.rtl_alt_m if self.rtl_alt_m is not None else alt_m)
+        v = self.speed_m_s or speed_m_s
+        a = self.accel_m_s2
+        if a is None or distance_m >= v * v / a:  # cruise reached (or no acceleration limit)
+            back_s = distance_m / v + (v / a if a else 0.0)
+        else:  # accelerate half way, brake the other half
+            back_s = 2.0 * (distance_m / a) ** 0.5
+        land_s = top_m / (self.land_speed_m_s or climb_m_s)
+        return (top_m - alt_m) / climb_m_s + back_s + self.loiter_s + land_s + self.settle_s
+
+
+@dataclass(frozen=True)
 class VehicleState:
     """A telemetry snapshot in the field frame."""
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from agent.autopilot.base import ReturnProfile
 from agent.autopilot.codec import mavlink2
 
 
@@ -120,3 +121,36 @@ PX4 = Flavour(
 def flavour_of(autopilot_type: int) -> Flavour:
     """The conventions for HEARTBEAT.autopilot; ArduPilot's for anything but PX4."""
     return PX4 if autopilot_type == mavlink2.MAV_AUTOPILOT_PX4 else ARDUCOPTER
+
+
+ARDUCOPTER_RETURN_PARAMS = ("RTL_ALT", "RTL_SPEED", "WPNAV_SPEED", "WPNAV_ACCEL", "RTL_LOIT_TIME", "LAND_SPEED")
+ARDUCOPTER_SETTLE_S = 3.0  # touchdown detected and motors disarmed after the descent
+
+
+def arducopter_return(params: dict[str, float | None]) -> ReturnProfile:
+    """ArduCopter's RTL from its parameters: climb to RTL_ALT (cm), fly home at RTL_SPEED (cm/s;
+    0: WPNAV_SPEED) accelerating at WPNAV_ACCEL (cm/s²), hover RTL_LOIT_TIME (ms), descend at
+    LAND_SPEED (cm/s). A parameter not given (None) keeps the built-in vehicle's behaviour."""
+
+    def cm(name: str) -> float | None:
+        value = params.get(name)
+        return None if value is None else value / 100.0
+
+    return ReturnProfile(
+        rtl_alt_m=cm("RTL_ALT"),
+        speed_m_s=cm("RTL_SPEED") or cm("WPNAV_SPEED"),
+        accel_m_s2=cm("WPNAV_ACCEL"),
+        loiter_s=(params.get("RTL_LOIT_TIME") or 0.0) / 1000.0,
+        land_speed_m_s=cm("LAND_SPEED"),
+        settle_s=ARDUCOPTER_SETTLE_S,
+    )
+
+
+def describe_return(profile: ReturnProfile) -> str:
+    def num(v: float | None, unit: str) -> str:
+        return "?" if v is None else f"{v:g} {unit}"
+
+    return (
+        f"RTL: at {num(profile.rtl_alt_m, 'm')}, {num(profile.speed_m_s, 'm/s')}, "
+        f"loiter {profile.loiter_s:g} s, land {num(profile.land_speed_m_s, 'm/s')}"
+    )

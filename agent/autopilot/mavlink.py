@@ -31,6 +31,7 @@ from agent.autopilot.base import (
     AutopilotError,
     LinkLostError,
     PilotOverrideError,
+    ReturnProfile,
     VehicleState,
 )
 from agent.autopilot.codec import MAVLinkMessage
@@ -44,7 +45,14 @@ from agent.autopilot.commands import (
     set_message_interval,
     silence_hint,
 )
-from agent.autopilot.flavour import ARDUCOPTER, Flavour, flavour_of
+from agent.autopilot.flavour import (
+    ARDUCOPTER,
+    ARDUCOPTER_RETURN_PARAMS,
+    Flavour,
+    arducopter_return,
+    describe_return,
+    flavour_of,
+)
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.telemetry import Telemetry
 from agent.autopilot.waits import check_waypoint, wait_until
@@ -123,6 +131,7 @@ class MavlinkAutopilot:
         self.tm = Telemetry()
         self._changed = asyncio.Event()
         self._speed_epoch = -1  # the mode change the speed was last set after (ArduCopter)
+        self.return_profile: ReturnProfile | None = None  # the autopilot's RTL, read at connect
 
     # ---- plumbing -----------------------------------------------------------------------
     def _status(self, text: str) -> None:
@@ -243,10 +252,38 @@ class MavlinkAutopilot:
                 )
             finally:
                 asker.cancel()
+        if self.flavour is ARDUCOPTER:
+            self.return_profile = await self._arducopter_return()
         if self.geo is None:
             assert isinstance(self._placement, AtHome)
             self.geo = self._placement.resolve(self.tm.home_lat_deg, self.tm.home_lon_deg, self.tm.home_alt_m)
         self._status(f"home {self.tm.home_lat_deg:.7f}, {self.tm.home_lon_deg:.7f}, {self.tm.home_alt_m:.1f} m AMSL")
+
+    async def read_param(self, name: str) -> float | None:
+        """A parameter's value (PARAM_REQUEST_READ), or None when the autopilot does not answer."""
+        link, target = self._require_link()
+
+        def is_it(msg: MAVLinkMessage) -> bool:
+            if msg.get_type() != "PARAM_VALUE":
+                return False
+            pid = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode("ascii", "replace")
+            return pid.rstrip("\x00") == name
+
+        for _ in range(self.options.command_retries):
+            link.send(link.mav.param_request_read_encode(target.system_id, target.component_id, name.encode(), -1))
+            try:
+                msg = await link.wait_for(is_it, timeout_s=self.options.command_timeout_s)
+            except TimeoutError:
+                continue
+            return float(msg.param_value)
+        log.warning("no PARAM_VALUE for %s after %d tries", name, self.options.command_retries)
+        return None
+
+    async def _arducopter_return(self) -> ReturnProfile:
+        """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""
+        profile = arducopter_return({name: await self.read_param(name) for name in ARDUCOPTER_RETURN_PARAMS})
+        self._status(describe_return(profile))
+        return profile
 
     async def set_mode(self, name: str) -> None:
         """Ask for a flight mode and wait for the HEARTBEAT that shows it."""

@@ -33,13 +33,21 @@ from mavsdk.asyncio.plugins.mavlink_direct import (
     MavlinkDirectResult,
     MavlinkMessage,
 )
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError, VehicleState
+from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError, ReturnProfile, VehicleState
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
 from agent.autopilot.endpoint import parse_endpoint
-from agent.autopilot.flavour import ARDUCOPTER, PX4, Flavour
+from agent.autopilot.flavour import (
+    ARDUCOPTER,
+    ARDUCOPTER_RETURN_PARAMS,
+    PX4,
+    Flavour,
+    arducopter_return,
+    describe_return,
+)
 from agent.autopilot.mavlink import MavlinkOptions
 from agent.autopilot.waits import check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
@@ -90,6 +98,7 @@ class MavsdkAutopilot:
         self.custom_mode: int | None = None
         self._mode_changes = 0  # how many times the heartbeat showed another mode
         self._speed_epoch = -1  # the mode change the speed was last set after
+        self.return_profile: ReturnProfile | None = None  # the autopilot's RTL, read at connect
         self.battery_pct: float | None = None
         self.time_boot_ms: int | None = None
         self._heartbeat_s = -math.inf
@@ -203,6 +212,8 @@ class MavsdkAutopilot:
         self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
+        if self.flavour is ARDUCOPTER:
+            self.return_profile = await self._arducopter_return(ParamAsync(system))
         self._action, self._direct = ActionAsync(system), direct
         await self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw, "heartbeat")
         await self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw, "position")
@@ -277,6 +288,22 @@ class MavsdkAutopilot:
             check=lambda: self._check_control("takeoff"),
         )
         await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
+
+    async def _arducopter_return(self, param: ParamAsync) -> ReturnProfile:
+        """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""
+        values: dict[str, float | None] = {}
+        for name in ARDUCOPTER_RETURN_PARAMS:
+            values[name] = None
+            for get in (param.get_param_float, param.get_param_int):  # ArduPilot has both types
+                try:
+                    async with asyncio.timeout(self.options.command_timeout_s * self.options.command_retries):
+                        values[name] = float(await get(name))
+                    break
+                except (ParamError, TimeoutError) as exc:
+                    log.info("MAVSDK parameter %s: %s", name, exc)
+        profile = arducopter_return(values)
+        self._status(describe_return(profile))
+        return profile
 
     async def _hold_speed(self) -> None:
         """ArduCopter resets the speed to WPNAV_SPEED when GUIDED starts flying to a position (the

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from agent.area import MissionArea
-from agent.autopilot.base import Autopilot, VehicleState
+from agent.autopilot.base import Autopilot, ReturnProfile, VehicleState
 from agent.camera.frame import Camera, Frame, FrameError
 from agent.camera.segmentation import validate_frame
 from agent.config import MissionConfig
@@ -239,6 +239,9 @@ class MissionDriver:
             self.journal.begin_flight(self.flight, mission_hash=self.cfg.identity_hash())
         try:
             await self.commander.connect()
+            profile = getattr(self.autopilot, "return_profile", None)
+            if isinstance(profile, ReturnProfile):  # the autopilot's own return, for the reserve
+                self.settings = replace(self.settings, return_profile=profile)
             h = self.cfg.gp.hyper
             if h.method == "nuts":  # compile the sampler on the ground, before the budget starts
                 await asyncio.to_thread(

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from agent.area import MissionArea
+from agent.autopilot.base import ReturnProfile
 from agent.camera.frame import Footprint, footprint_side_m
 from agent.camera.noise import NoiseModel
 from agent.config import MissionConfig
@@ -28,7 +29,9 @@ class StepSettings:
     the flight; ``baseline`` flies a waypoint source (lawnmower, random, oracle), charging like
     ``serial``. ``charge_background``: a background refit's seconds are charged too (serial
     accounting). The failsafe policy: give up a lost link after ``link_lost_give_up_s`` (the
-    agent's clock), and ``resume`` or ``end`` when a pilot takes the vehicle."""
+    agent's clock), and ``resume`` or ``end`` when a pilot takes the vehicle. ``return_profile``:
+    how the autopilot returns and lands, for the return reserve (the autopilot's own, read at
+    connect, where it says)."""
 
     area: MissionArea
     budget_s: float
@@ -50,6 +53,7 @@ class StepSettings:
     noise: NoiseModel
     battery_reserve_pct: float
     mean_variance_below: float | None
+    return_profile: ReturnProfile = ReturnProfile()
     link_lost_give_up_s: float = 30.0
     on_pilot_override: Literal["resume", "end"] = "resume"
 

@@ -425,8 +425,11 @@ def _stop_reason(
     # Flying there must still leave the time to think there once more (the longest hover of the
     # last refit_every steps: a refit may come next), return to the start and land.
     leg_s = math.dist(here, target.xy_m) / settings.speed_m_s
-    home_s = (
-        math.dist(target.xy_m, settings.area.start_m) / settings.speed_m_s + settings.top_alt_m / settings.climb_m_s
+    home_s = settings.return_profile.time_s(
+        math.dist(target.xy_m, settings.area.start_m),
+        settings.top_alt_m,
+        speed_m_s=settings.speed_m_s,
+        climb_m_s=settings.climb_m_s,
     )
     hover_s = max(state.hover_s[-settings.refit_every :], default=0.0)
     if leg_s + hover_s + home_s > left_s:

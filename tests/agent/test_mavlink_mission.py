@@ -151,7 +151,8 @@ def test_cli_sim_and_run_connect(tmp_path, capsys) -> None:
 
     port = free_udp_port()
     origin = {"lat_deg": 47.3977, "lon_deg": 8.5456, "alt_m": 488.0}
-    data = {**SMALL, "budget_s": 60.0, "autopilot": {"placement": "origin", "origin": origin, "heading_deg": 30.0}}
+    # 120 s: the return reserve is the simulator's RTL (climb to 15 m, loiter 5 s, land at 0.5 m/s).
+    data = {**SMALL, "budget_s": 120.0, "autopilot": {"placement": "origin", "origin": origin, "heading_deg": 30.0}}
     mission = tmp_path / "mission.yaml"
     mission.write_text(yaml.safe_dump(data))
     start = build_world(parse_mission(data)).area.start_m
@@ -242,3 +243,24 @@ def test_waypoint_altitudes_are_sent_and_fenced_over_mavlink(tmp_path) -> None:
     assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
     with pytest.raises(Exception, match=r"vehicle.altitudes_m: 14.0 m is outside failsafe altitude limits"):
         parse_mission({**data, "failsafe": {"max_alt_m": 10.0}})
+
+
+def test_the_return_reserve_is_the_autopilots_own_rtl(tmp_path) -> None:
+    """The reserve is ArduCopter's RTL as its parameters say (climb to RTL_ALT, WPNAV_SPEED
+    home, RTL_LOIT_TIME, LAND_SPEED down, touchdown): the budget holds to touchdown."""
+    flown = run_virtual(fly_in_memory({**SMALL, "budget_s": 150.0}, tmp_path, rtl_alt_m=15.0))
+    assert any(s.startswith("RTL: at 15 m, 10 m/s, loiter 5 s, land 0.5 m/s") for s in flown.statuses)
+    assert flown.result.stop_reason == "return reserve"
+    assert 140.0 < flown.result.budget_used_s <= 150.0 + 2.0  # at touchdown, disarmed
+
+
+def test_the_return_profile_times_arducopters_rtl() -> None:
+    from agent.autopilot.base import ReturnProfile
+
+    straight = ReturnProfile()  # the built-in vehicle: home at the mission's speed, down at the climb rate
+    assert straight.time_s(20.0, 7.0, speed_m_s=2.0, climb_m_s=1.0) == pytest.approx(10.0 + 7.0)
+    rtl = ReturnProfile(rtl_alt_m=15.0, speed_m_s=10.0, accel_m_s2=2.5, loiter_s=5.0, land_speed_m_s=0.5, settle_s=3.0)
+    # 8 m up, 20 m home (short of cruise: 2·sqrt(20/2.5)), 5 s, 15 m down at 0.5 m/s, 3 s.
+    assert rtl.time_s(20.0, 7.0, speed_m_s=2.0, climb_m_s=1.0) == pytest.approx(8.0 + 2 * 8**0.5 + 5.0 + 30.0 + 3.0)
+    # 100 m: cruise reached, d/v + v/a.
+    assert rtl.time_s(100.0, 15.0, speed_m_s=2.0, climb_m_s=1.0) == pytest.approx(10.0 + 4.0 + 5.0 + 30.0 + 3.0)

@@ -112,5 +112,7 @@ def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, t
     assert len(frames) >= 10 and samples == result.state.gp.n == len(frames) * mission.cells_per_side**2
     assert "landed and disarmed" in statuses and any(s.startswith("found ArduPilot") for s in statuses)
     assert (result.steps[-1].weed_coverage_pct or 0.0) > 0.0
+    # The reserve is ArduCopter's own RTL, read from its parameters: the budget holds to touchdown.
+    assert result.budget_used_s <= mission.budget_s + 2.0, result.budget_used_s
     # ArduCopter resets the speed to WPNAV_SPEED (10 m/s) at the first target: it is set again.
     assert len(guided_speeds) > 100 and max(guided_speeds) <= 2.2, max(guided_speeds)
