@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from agent.autopilot.base import travel_time_s
 from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.flavour import ARDUCOPTER, PX4
@@ -76,6 +77,8 @@ class SimSettings:
     start_xy_m: tuple[float, float] = (0.0, 0.0)  # east/north of home where the vehicle boots
     speed_m_s: float = 2.0  # the horizontal speed until a command sets one
     wpnav_speed_m_s: float = 10.0  # ArduCopter's WPNAV_SPEED: what GUIDED's position control resets the speed to
+    wpnav_accel_m_s2: float = 2.5  # WPNAV_ACCEL and WPNAV_JERK: the RTL home takes as long as their S-curve
+    wpnav_jerk_m_s3: float = 1.0
     climb_m_s: float = 1.0
     rtl_alt_m: float = 15.0  # ArduCopter RTL_ALT default
     rtl_loiter_s: float = 5.0  # ArduCopter RTL_LOIT_TIME default: the hover above home before the descent
@@ -223,6 +226,10 @@ class CopterSim:
         hx, hy = self.s.start_xy_m
         if self.rtl_phase == "climb" and v.at_target:
             self.rtl_phase = "return"
+            if self.flavour is ARDUCOPTER:  # as long as ArduCopter's S-curve home takes
+                d = math.hypot(hx - v.x_m, hy - v.y_m)
+                t = travel_time_s(d, self.s.wpnav_speed_m_s, self.s.wpnav_accel_m_s2, self.s.wpnav_jerk_m_s3)
+                v.speed_m_s = d / t if t > 0 else self.s.wpnav_speed_m_s
             v.set_target(hx, hy, v.alt_m)
         elif self.rtl_phase == "return" and v.at_target:
             self.rtl_phase = "loiter"
@@ -556,7 +563,11 @@ class CopterSim:
             "RTL_LOIT_TIME": (lambda: self.s.rtl_loiter_s * 1000, lambda v: setattr(self.s, "rtl_loiter_s", v / 1000)),
             "RTL_SPEED": (lambda: 0.0, lambda v: None),  # 0: WPNAV_SPEED
             "LAND_SPEED": (lambda: self.s.land_speed_m_s * 100, lambda v: setattr(self.s, "land_speed_m_s", v / 100)),
-            "WPNAV_ACCEL": (lambda: 250.0, lambda v: None),  # not modelled: the vehicle turns its speed on at once
+            "WPNAV_ACCEL": (
+                lambda: self.s.wpnav_accel_m_s2 * 100,
+                lambda v: setattr(self.s, "wpnav_accel_m_s2", v / 100),
+            ),
+            "WPNAV_JERK": (lambda: self.s.wpnav_jerk_m_s3, lambda v: setattr(self.s, "wpnav_jerk_m_s3", v)),
             "WPNAV_SPEED": (
                 lambda: self.s.wpnav_speed_m_s * 100,
                 lambda v: setattr(self.s, "wpnav_speed_m_s", v * 0.01),

@@ -36,14 +36,15 @@ class OutsideGeofenceError(AutopilotError):
 @dataclass(frozen=True)
 class ReturnProfile:
     """How the autopilot returns to launch and lands, for the return reserve: climb to
-    ``rtl_alt_m`` (None: stay at the altitude), fly home at ``speed_m_s`` (None: the mission's)
-    accelerating at ``accel_m_s2`` (None: at once), hover ``loiter_s``, descend at
-    ``land_speed_m_s`` (None: the climb rate), and ``settle_s`` to touch down and disarm. The
-    default is the built-in vehicle's straight return."""
+    ``rtl_alt_m`` (None: stay at the altitude), fly home at up to ``speed_m_s`` (None: the
+    mission's) with acceleration and jerk limits (``accel_m_s2``, ``jerk_m_s3``; None: none),
+    hover ``loiter_s``, descend at ``land_speed_m_s`` (None: the climb rate), and ``settle_s`` to
+    touch down and disarm. The default is the built-in vehicle's straight return."""
 
     rtl_alt_m: float | None = None
     speed_m_s: float | None = None
     accel_m_s2: float | None = None
+    jerk_m_s3: float | None = None
     loiter_s: float = 0.0
     land_speed_m_s: float | None = None
     settle_s: float = 0.0
@@ -51,14 +52,38 @@ class ReturnProfile:
     def time_s(self, distance_m: float, alt_m: float, *, speed_m_s: float, climb_m_s: float) -> float:
         """Seconds from ``alt_m`` at ``distance_m`` from home to disarmed on the ground."""
         top_m = max(alt_m, self.rtl_alt_m if self.rtl_alt_m is not None else alt_m)
-        v = self.speed_m_s or speed_m_s
-        a = self.accel_m_s2
-        if a is None or distance_m >= v * v / a:  # cruise reached (or no acceleration limit)
-            back_s = distance_m / v + (v / a if a else 0.0)
-        else:  # accelerate half way, brake the other half
-            back_s = 2.0 * (distance_m / a) ** 0.5
+        back_s = travel_time_s(distance_m, self.speed_m_s or speed_m_s, self.accel_m_s2, self.jerk_m_s3)
         land_s = top_m / (self.land_speed_m_s or climb_m_s)
         return (top_m - alt_m) / climb_m_s + back_s + self.loiter_s + land_s + self.settle_s
+
+
+def travel_time_s(distance_m: float, v_max: float, a_max: float | None = None, j_max: float | None = None) -> float:
+    """The time to fly ``distance_m`` from rest to rest at up to ``v_max``, accelerating at up to
+    ``a_max`` with the acceleration changing at up to ``j_max`` (an S-curve; None: no limit)."""
+    if distance_m <= 0.0:
+        return 0.0
+
+    def ramp(v: float) -> tuple[float, float]:  # time and distance to reach v from rest (or stop from it)
+        if a_max is None and j_max is None:
+            return 0.0, 0.0
+        if j_max is None:
+            t = v / a_max  # type: ignore[operator]
+        elif a_max is None or v <= a_max * a_max / j_max:  # the acceleration never reaches a_max
+            t = 2.0 * (v / j_max) ** 0.5
+        else:
+            t = v / a_max + a_max / j_max
+        return t, v * t / 2.0  # a symmetric ramp averages half the speed
+
+    lo, hi = 0.0, v_max
+    if 2.0 * ramp(v_max)[1] > distance_m:  # cruise speed never reached: the peak that just fits
+        for _ in range(60):
+            mid = (lo + hi) / 2.0
+            lo, hi = (mid, hi) if 2.0 * ramp(mid)[1] <= distance_m else (lo, mid)
+        peak = lo
+    else:
+        peak = v_max
+    t_ramp, d_ramp = ramp(peak)
+    return 2.0 * t_ramp + (distance_m - 2.0 * d_ramp) / peak
 
 
 @dataclass(frozen=True)

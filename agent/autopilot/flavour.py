@@ -123,13 +123,22 @@ def flavour_of(autopilot_type: int) -> Flavour:
     return PX4 if autopilot_type == mavlink2.MAV_AUTOPILOT_PX4 else ARDUCOPTER
 
 
-ARDUCOPTER_RETURN_PARAMS = ("RTL_ALT", "RTL_SPEED", "WPNAV_SPEED", "WPNAV_ACCEL", "RTL_LOIT_TIME", "LAND_SPEED")
+ARDUCOPTER_RETURN_PARAMS = (
+    "RTL_ALT",
+    "RTL_SPEED",
+    "WPNAV_SPEED",
+    "WPNAV_ACCEL",
+    "WPNAV_JERK",
+    "RTL_LOIT_TIME",
+    "LAND_SPEED",
+)
 ARDUCOPTER_SETTLE_S = 3.0  # touchdown detected and motors disarmed after the descent
 
 
 def arducopter_return(params: dict[str, float | None]) -> ReturnProfile:
     """ArduCopter's RTL from its parameters: climb to RTL_ALT (cm), fly home at RTL_SPEED (cm/s;
-    0: WPNAV_SPEED) accelerating at WPNAV_ACCEL (cm/s²), hover RTL_LOIT_TIME (ms), descend at
+    0: WPNAV_SPEED) accelerating at WPNAV_ACCEL (cm/s²) with WPNAV_JERK (m/s³), hover
+    RTL_LOIT_TIME (ms), descend at
     LAND_SPEED (cm/s). A parameter not given (None) keeps the built-in vehicle's behaviour."""
 
     def cm(name: str) -> float | None:
@@ -140,6 +149,7 @@ def arducopter_return(params: dict[str, float | None]) -> ReturnProfile:
         rtl_alt_m=cm("RTL_ALT"),
         speed_m_s=cm("RTL_SPEED") or cm("WPNAV_SPEED"),
         accel_m_s2=cm("WPNAV_ACCEL"),
+        jerk_m_s3=params.get("WPNAV_JERK"),
         loiter_s=(params.get("RTL_LOIT_TIME") or 0.0) / 1000.0,
         land_speed_m_s=cm("LAND_SPEED"),
         settle_s=ARDUCOPTER_SETTLE_S,

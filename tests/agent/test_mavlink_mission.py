@@ -255,12 +255,18 @@ def test_the_return_reserve_is_the_autopilots_own_rtl(tmp_path) -> None:
 
 
 def test_the_return_profile_times_arducopters_rtl() -> None:
-    from agent.autopilot.base import ReturnProfile
+    from agent.autopilot.base import ReturnProfile, travel_time_s
 
     straight = ReturnProfile()  # the built-in vehicle: home at the mission's speed, down at the climb rate
     assert straight.time_s(20.0, 7.0, speed_m_s=2.0, climb_m_s=1.0) == pytest.approx(10.0 + 7.0)
-    rtl = ReturnProfile(rtl_alt_m=15.0, speed_m_s=10.0, accel_m_s2=2.5, loiter_s=5.0, land_speed_m_s=0.5, settle_s=3.0)
-    # 8 m up, 20 m home (short of cruise: 2·sqrt(20/2.5)), 5 s, 15 m down at 0.5 m/s, 3 s.
-    assert rtl.time_s(20.0, 7.0, speed_m_s=2.0, climb_m_s=1.0) == pytest.approx(8.0 + 2 * 8**0.5 + 5.0 + 30.0 + 3.0)
-    # 100 m: cruise reached, d/v + v/a.
-    assert rtl.time_s(100.0, 15.0, speed_m_s=2.0, climb_m_s=1.0) == pytest.approx(10.0 + 4.0 + 5.0 + 30.0 + 3.0)
+    # S-curves: 16 m with a 2.5 m/s² and 1 m/s³ limit never reaches 2.5 m/s² (v = a²/j = 6.25 m/s):
+    # peak 4 m/s, 4 s up and 4 s down (SITL's 16 m return took about 8 s).
+    assert travel_time_s(16.0, 10.0, 2.5, 1.0) == pytest.approx(8.0)
+    assert travel_time_s(16.0, 10.0, 2.5) == pytest.approx(2 * (16.0 / 2.5) ** 0.5)  # no jerk limit
+    assert travel_time_s(100.0, 2.0) == pytest.approx(50.0)
+    # 200 m: cruise at 10 m/s, each ramp 10/2.5 + 2.5/1 = 6.5 s over 32.5 m.
+    assert travel_time_s(200.0, 10.0, 2.5, 1.0) == pytest.approx(2 * 6.5 + (200.0 - 65.0) / 10.0)
+    rtl = ReturnProfile(rtl_alt_m=15.0, speed_m_s=10.0, accel_m_s2=2.5, jerk_m_s3=1.0, loiter_s=5.0,
+                        land_speed_m_s=0.5, settle_s=3.0)  # fmt: skip
+    # 8 m up, 16 m home, 5 s, 15 m down at 0.5 m/s, 3 s.
+    assert rtl.time_s(16.0, 7.0, speed_m_s=2.0, climb_m_s=1.0) == pytest.approx(8.0 + 8.0 + 5.0 + 30.0 + 3.0)

@@ -11,6 +11,7 @@ import pytest
 from pymavlink import mavutil
 from virtual_clock import run_virtual
 
+from agent.autopilot.base import travel_time_s
 from agent.autopilot.codec import MAVLinkMessage
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.flavour import ARDUCOPTER, PX4
@@ -160,13 +161,14 @@ def test_prearm_refusal_then_arm_takeoff_goto_rtl() -> None:
     x2, y2 = h.sim.geo.wgs84_to_field(gpi.lat / 1e7, gpi.lon / 1e7)
     assert (float(x2), float(y2), gpi.relative_alt / 1000) == pytest.approx((10.0, 20.0, 7.0), abs=0.02)
     assert gpi.alt == pytest.approx((584.0 + 7.0) * 1000, abs=2)
-    # RTL as ArduCopter flies it: climb to RTL_ALT 15 m, fly home at WPNAV_SPEED (10 m/s), hover
-    # RTL_LOIT_TIME (5 s), descend at LAND_SPEED (0.5 m/s), disarm.
+    # RTL as ArduCopter flies it: climb to RTL_ALT 15 m, fly home in as long as the S-curve of
+    # WPNAV_SPEED/ACCEL/JERK (10 m/s, 2.5 m/s², 1 m/s³) takes, hover RTL_LOIT_TIME (5 s), descend
+    # at LAND_SPEED (0.5 m/s), disarm.
     assert h.command(m2.MAV_CMD_NAV_RETURN_TO_LAUNCH) == m2.MAV_RESULT_ACCEPTED
     assert ARDUCOPTER.mode_name(h.sim.heartbeat().custom_mode) == "RTL"
     h.run(8.0 + 0.1)
     assert h.sim.alt_m == pytest.approx(15.0)
-    h.run(math.hypot(10, 20) / 10.0 + 0.1)
+    h.run(travel_time_s(math.hypot(10, 20), 10.0, 2.5, 1.0) + 0.1)
     assert h.sim.vehicle.position_m == pytest.approx((0.0, 0.0, 15.0), abs=1e-6) and h.sim.rtl_phase == "loiter"
     h.run(5.0 + 0.1)
     assert h.sim.rtl_phase == "descend"
@@ -303,7 +305,7 @@ def test_parameters() -> None:
     assert (pv.param_id, pv.param_value) == ("RTL_ALT", 700.0)
     h.sim.handle(wire(GCS.param_request_list_encode(1, 1)))
     assert {p.param_id for p in h.of("PARAM_VALUE")} == {
-        "RTL_ALT", "RTL_SPEED", "RTL_LOIT_TIME", "LAND_SPEED", "WPNAV_SPEED", "WPNAV_ACCEL"
+        "RTL_ALT", "RTL_SPEED", "RTL_LOIT_TIME", "LAND_SPEED", "WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_JERK"
     }  # fmt: skip
 
 
