@@ -239,8 +239,8 @@ class GPConfig(_Section):
     """``refit_schedule``: ``every`` refits the hyperparameters every ``refit_every`` frames (the
     paper); ``adaptive`` refits, at most every ``refit_every`` frames, when the frames have grown
     by ``refit_growth`` times since the last refit or when the observations since then surprise
-    the current fit (their mean squared standardised residual outside ``[1/refit_surprise,
-    refit_surprise]``), and keeps the current factor when the new hyperparameters are within
+    the current fit (their mean squared standardised residual, each clipped at 9, over
+    ``refit_surprise``), and keeps the current factor when the new hyperparameters are within
     ``refit_tol`` (relative) of the old ones."""
 
     refit_every: Annotated[int, Field(ge=1)] = 10

@@ -157,13 +157,15 @@ def fold_samples(
 
 def _standardised_residuals2(state: MapState, xy_m: np.ndarray, y: np.ndarray, noise_scale: float) -> np.ndarray:
     """``(y − μ)² / (σ² + σn²·r)`` of new samples under the current posterior, read from the grid
-    posterior at the samples' cells (no solve: the grid posterior is kept up to date anyway)."""
+    posterior at the samples' cells (no solve: the grid posterior is kept up to date anyway),
+    clipped at ``SURPRISE_CLIP`` (3σ)."""
     grid = state.coverage.grid
     iy, ix = grid.cell_of(np.asarray(xy_m, dtype=float))
     k = iy * grid.nx + ix
     mean = np.asarray(state.gp.grid_mean)[k]
     var = np.asarray(state.gp.grid_var)[k] + state.gp.hyper.noise_var * noise_scale
-    return (np.asarray(y, dtype=float) - mean) ** 2 / np.maximum(var, 1e-12)
+    z2 = (np.asarray(y, dtype=float) - mean) ** 2 / np.maximum(var, 1e-12)
+    return np.minimum(z2, SURPRISE_CLIP)  # a weed patch's edge is one outlier, not a wrong fit
 
 
 def mark_seen(state: MapState, footprint: Footprint, *, finds_weed: bool = True) -> MapState:
@@ -175,6 +177,7 @@ def mark_seen(state: MapState, footprint: Footprint, *, finds_weed: bool = True)
 
 
 SURPRISE_MIN_SAMPLES = 16  # the adaptive schedule judges surprise on at least this many samples
+SURPRISE_CLIP = 9.0  # squared standardised residuals count up to 3σ (their mean is then 0.97 under the fit)
 
 
 @dataclass(frozen=True)
@@ -203,8 +206,7 @@ class RefitSchedule:
         total, count = state.surprise[0] - state.surprise_at_refit[0], state.surprise[1] - state.surprise_at_refit[1]
         if count < SURPRISE_MIN_SAMPLES:
             return False
-        mean = total / count
-        return not 1.0 / self.surprise <= mean <= self.surprise
+        return total / count > self.surprise  # residuals wider than the fit allows
 
     def keeps(self, old: Hyperparameters, new: Hyperparameters) -> bool:
         """Whether ``new`` is close enough to ``old`` to keep the current factor (``tol``)."""

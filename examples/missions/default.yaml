@@ -38,7 +38,7 @@ gp:
   refit_every: 10           # frames between hyperparameter refits (at least, with the adaptive schedule)
   refit_schedule: every     # every: the paper's; adaptive: when the frames grew refit_growth x or the data surprise the fit
   refit_growth: 1.5
-  refit_surprise: 2.5       # mean squared standardised residual outside [1/2.5, 2.5]: a refit
+  refit_surprise: 2.5       # the new samples' mean squared standardised residual over 2.5: a refit
   refit_tol: 0.05           # adaptive: new hyperparameters within 5 % of the old keep the factor
   jitter: 1.0e-06
   grid_cells: 128           # posterior grid: 128 x 128 cells over the field's larger side

@@ -89,9 +89,9 @@ def test_the_refit_schedules() -> None:
         (at(10, 0), True, True),  # the first refit
         (at(40, 30), True, False),  # 10 frames on, but 40 < 1.5 x 30 and nothing surprising
         (at(45, 30), True, True),  # grown 1.5 x
-        (at(40, 30, (50.0, 40), (10.0, 20)), True, False),  # 20 samples at mean z2 2.0: within [0.4, 2.5]
+        (at(40, 30, (50.0, 40), (10.0, 20)), True, False),  # 20 samples at mean z2 2.0: not over 2.5
         (at(40, 30, (80.0, 40), (10.0, 20)), True, True),  # mean z2 3.5: the fit is surprised
-        (at(40, 30, (12.0, 40), (10.0, 20)), True, True),  # mean z2 0.1: the fit is too unsure
+        (at(40, 30, (12.0, 40), (10.0, 20)), True, False),  # mean z2 0.1: narrower than the fit: no hurry
         (at(40, 30, (80.0, 30), (10.0, 20)), True, False),  # too few samples to judge
         (at(35, 30, (80.0, 40), (10.0, 20)), False, False),  # never more often than refit_every
     ]
