@@ -26,8 +26,6 @@ from pydantic import (
     model_validator,
 )
 
-from agent.camera.frame import footprint_side_m
-
 PositiveFloat = Annotated[float, Field(gt=0)]
 
 
@@ -460,11 +458,6 @@ class MissionConfig(_Section):
         if self.camera.cells_per_side is not None:
             return self.camera.cells_per_side
         return 2 if self.planner.kind == "ipp" and self.planner.objective == "weed" else 1
-
-    @property
-    def footprint_m(self) -> float:
-        """The side of a frame's footprint from the lowest altitude (m)."""
-        return footprint_side_m(self.vehicle.inspect_alt_m, self.camera.fov_deg)
 
     @property
     def detect_alt_m(self) -> float:

@@ -14,7 +14,7 @@ from agent.autopilot.base import ReturnProfile
 from agent.camera.frame import Footprint, footprint_side_m
 from agent.camera.noise import NoiseModel
 from agent.config import MissionConfig
-from agent.mission.think import RefitSchedule
+from agent.mission.think import RefitSchedule, inspect_footprint_m
 from agent.planning.baselines import BASELINES
 
 Schedule = Literal["serial", "overlapped", "baseline"]
@@ -77,7 +77,7 @@ class StepSettings:
             detect_alt_m=mission.detect_alt_m,
             several_levels=len(v.levels_m) > 1,
             fov_deg=mission.camera.fov_deg,
-            footprint_m=mission.footprint_m,
+            footprint_m=inspect_footprint_m(mission),
             cells_per_side=mission.cells_per_side,
             noise=NoiseModel(kind=n.kind, ref_alt_m=n.ref_alt_m, slope=n.slope, rate_per_m=n.rate_per_m),
             battery_reserve_pct=mission.failsafe.battery_reserve_pct,

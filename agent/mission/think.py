@@ -39,6 +39,11 @@ MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no
 INDUCING_MARGIN_CELLS = 3  # the sparse GP's inducing points reach this far past the field edge
 
 
+def inspect_footprint_m(mission: MissionConfig) -> float:
+    """The side of a frame's footprint from the mission's lowest altitude (m)."""
+    return footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
+
+
 @dataclass(frozen=True, eq=False)
 class FineCoverage:
     """The ground the frames have seen on a raster ``factor`` times finer than the planner grid
@@ -91,7 +96,7 @@ class MapState:
             grid_shape=area.grid.shape,
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
         )
-        side_m = mission.footprint_m
+        side_m = inspect_footprint_m(mission)
         weed = mission.planner.objective == "weed"
         surveys = any(alt > mission.detect_alt_m for alt in mission.vehicle.levels_m)
         return cls(
@@ -308,7 +313,7 @@ def represent(state: MapState, area: MissionArea, mission: MissionConfig) -> Par
 
 def planner_settings(mission: MissionConfig) -> PlannerSettings:
     p = mission.planner
-    spacing_m = p.candidate_spacing_m or mission.footprint_m / 2.0
+    spacing_m = p.candidate_spacing_m or inspect_footprint_m(mission) / 2.0
     return PlannerSettings(
         horizon=p.horizon,
         lambda_cost=p.lambda_cost,
@@ -412,7 +417,7 @@ def quadtree_depth(area: MissionArea, mission: MissionConfig) -> int:
     stays inside ground already seen and the revisit penalty leaves the planner nowhere to go.
     """
     q = mission.representation.quadtree
-    leaf_m = q.min_leaf_m or mission.footprint_m
+    leaf_m = q.min_leaf_m or inspect_footprint_m(mission)
     side_m = area.grid.cell_m * area.grid.nx
     depth = int(round(np.log2(max(side_m / leaf_m, 1.0))))
     return int(np.clip(depth, 1, q.max_depth))
