@@ -111,7 +111,11 @@ async def _command(
                     return ack
                 await asyncio.sleep(REASON_GRACE_S)
                 reasons = [
-                    st.text for st in link.statustexts if st.system_id == target.system_id and st.received_s >= sent_s
+                    st.text
+                    for st in link.statustexts
+                    if st.system_id == target.system_id
+                    and st.received_s >= sent_s
+                    and st.severity <= mavlink2.MAV_SEVERITY_WARNING  # a reason, not an "EKF3 origin set"
                 ]
                 raise CommandRefusedError(command, int(ack.result), reasons)
     finally:

@@ -34,7 +34,7 @@ from mavsdk.asyncio.plugins.mavlink_direct import (
     MavlinkMessage,
 )
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.asyncio.plugins.telemetry import StatusTextType, TelemetryAsync
 
 from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError, ReturnProfile, VehicleState
 from agent.autopilot.codec import mavlink2 as m2
@@ -138,7 +138,8 @@ class MavsdkAutopilot:
             self.home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
 
     def _on_text(self, t: Any) -> None:
-        self._texts.append((time.monotonic(), t.text))
+        if t.type.value >= StatusTextType.WARNING.value:  # a reason, not an "EKF3 origin set"
+            self._texts.append((time.monotonic(), t.text))
         self._status(f"{self.flavour.name}: {t.text}")
 
     @property

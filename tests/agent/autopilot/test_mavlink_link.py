@@ -160,6 +160,8 @@ class ScriptedAutopilot:
                 continue
             assert self.link is not None
             if self.reason and result != mavlink2.MAV_RESULT_ACCEPTED:
+                info = self.codec.mav.statustext_encode(mavlink2.MAV_SEVERITY_INFO, b"EKF3 IMU1 origin set")
+                self.link.receive(self.codec.encode(info))  # news, not a reason
                 self.link.receive(self.codec.encode(self.codec.mav.statustext_encode(2, self.reason.encode())))
             ack = self.codec.mav.command_ack_encode(
                 msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
@@ -190,7 +192,7 @@ def test_refusal_carries_result_and_statustext_reason() -> None:
         asyncio.run(command_long(link, Target(1), mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1,)))
     err = info.value
     assert err.result == mavlink2.MAV_RESULT_FAILED and err.result_name == "MAV_RESULT_FAILED"
-    assert err.reasons == ("PreArm: Need Position Estimate",)
+    assert err.reasons == ("PreArm: Need Position Estimate",)  # the INFO text beside it is left out
     assert "MAV_CMD_COMPONENT_ARM_DISARM refused with MAV_RESULT_FAILED: PreArm: Need Position Estimate" in str(err)
     assert len(ap.commands) == 1  # refusals are not retried at this level
 
