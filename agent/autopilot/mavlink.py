@@ -55,7 +55,7 @@ from agent.autopilot.flavour import (
 )
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.telemetry import Telemetry
-from agent.autopilot.waits import check_waypoint, wait_until
+from agent.autopilot.waits import WaitTimeoutError, check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import task_scope
 
@@ -93,6 +93,8 @@ class MavlinkOptions:
     command_timeout_s: float = 1.0
     command_retries: int = 3
     flight_timeout_s: float = 900.0  # the longest a single goto/takeoff/landing may take
+    settle_speed_m_s: float = 0.3  # a goto returns once the vehicle is there and this slow (a frame at rest) ...
+    settle_timeout_s: float = 5.0  # ... or this long after it got there
 
 
 class _CommandTries(TypedDict):
@@ -443,6 +445,21 @@ class MavlinkAutopilot:
             what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})",
             check=check,
         )
+        await self._settle(check)
+
+    async def _settle(self, check: Callable[[], None]) -> None:
+        """Wait (a bounded while) until the vehicle has slowed to ``settle_speed_m_s``, so the frame
+        taken next is taken at rest; a lost link or the pilot still ends the wait at once."""
+        o = self.options
+        try:
+            await self._wait_until(
+                lambda: self.tm.ground_speed_m_s <= o.settle_speed_m_s,
+                timeout_s=o.settle_timeout_s,
+                what="settling at the waypoint",
+                check=check,
+            )
+        except WaitTimeoutError as exc:  # still moving: the frame is taken anyway, and the log says so
+            log.warning("%s (%.2f m/s)", exc, self.tm.ground_speed_m_s)
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and self.tm.has_position else (math.nan, math.nan)

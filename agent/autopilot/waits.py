@@ -27,8 +27,8 @@ async def wait_until(
     """Wake on every ``changed`` (set by the telemetry readers) until ``done()``.
 
     ``check()`` may raise (the pilot took over, the vehicle disarmed). A heartbeat gap raises
-    ``LinkLostError``; ``timeout_s`` raises ``AutopilotError`` with ``describe()`` (the mode and
-    arming state) in its message.
+    ``LinkLostError``; ``timeout_s`` raises ``WaitTimeoutError`` (an ``AutopilotError``) with
+    ``describe()`` (the mode and arming state) in its message.
     """
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout_s
@@ -39,11 +39,15 @@ async def wait_until(
             check()
         left = deadline - loop.time()
         if left <= 0:
-            raise AutopilotError(f"{what}: not done after {timeout_s:g} s ({describe()})")
+            raise WaitTimeoutError(f"{what}: not done after {timeout_s:g} s ({describe()})")
         changed.clear()
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(min(left, POLL_S)):
                 await changed.wait()
+
+
+class WaitTimeoutError(AutopilotError):
+    """A wait for the vehicle ran out of time (its message says what it waited for)."""
 
 
 def check_waypoint(fence: Geofence | None, x_m: float, y_m: float, alt_m: float) -> None:

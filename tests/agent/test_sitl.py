@@ -77,6 +77,16 @@ def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, t
     journal = Journal.create(tmp_path, name="sitl")
 
     guided_speeds: list[float] = []
+    capture_speeds: list[float] = []
+    camera_capture = flight.camera.capture
+
+    async def capture_at_rest():  # the ground speed the autopilot reports as each frame is taken
+        autopilot = flight.autopilot
+        assert isinstance(autopilot, MavlinkAutopilot)
+        capture_speeds.append(autopilot.tm.ground_speed_m_s)
+        return await camera_capture()
+
+    flight.camera.capture = capture_at_rest  # type: ignore[method-assign]
 
     async def watch_speed() -> None:  # the ground speed the autopilot reports while the agent flies it
         autopilot = flight.autopilot
@@ -116,3 +126,5 @@ def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, t
     assert result.budget_used_s <= mission.budget_s + 2.0, result.budget_used_s
     # ArduCopter resets the speed to WPNAV_SPEED (10 m/s) at the first target: it is set again.
     assert len(guided_speeds) > 100 and max(guided_speeds) <= 2.2, max(guided_speeds)
+    # Each leg ends when the vehicle is there and has slowed below 0.3 m/s: frames at rest.
+    assert len(capture_speeds) == len(frames) and max(capture_speeds) <= 0.3, max(capture_speeds)

@@ -118,8 +118,9 @@ def test_takeoff_gotos_rtl_with_a_ground_station_watching() -> None:
     # The GCS saw the vehicle throughout: STABILIZE, GUIDED and RTL heartbeats, 1 Hz of vehicle time.
     assert {0, 4, 6} <= set(seen)
     assert len(seen) >= 0.8 * flown_s
-    # 7 m climb + 30 m legs at 2 m/s + RTL (8 m up, 14 m back, 15 m down): ~60 s of vehicle time.
-    assert 50.0 < flown_s < 75.0
+    # 7 m climb + 30 m legs at 2 m/s, settling at each waypoint + ArduCopter's RTL (8 m up, 14 m
+    # back, 5 s loiter, 15 m down at 0.5 m/s): ~75 s of vehicle time.
+    assert 60.0 < flown_s < 85.0
 
 
 def test_arming_refused_until_prearm_passes() -> None:
