@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from agent.area import MissionArea, exclude_around
-from agent.autopilot.base import VehicleState
+from agent.autopilot.base import VehicleState, travel_time_s
 from agent.mapping.representations.base import Partition
 from agent.metrics import StepMetrics, mean_variance
 from agent.mission.events import (
@@ -424,7 +424,8 @@ def _stop_reason(
     here = state.at_m or event.here_m
     # Flying there must still leave the time to think there once more (the longest hover of the
     # last refit_every steps: a refit may come next), return to the start and land.
-    leg_s = math.dist(here, target.xy_m) / settings.speed_m_s
+    p = settings.return_profile  # the autopilot's acceleration and jerk limits shape the leg too
+    leg_s = travel_time_s(math.dist(here, target.xy_m), settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3)
     home_s = settings.return_profile.time_s(
         math.dist(target.xy_m, settings.area.start_m),
         settings.top_alt_m,
