@@ -196,12 +196,7 @@ class MissionDriver:
         self.journal = journal
         self.on_step = on_step
         policy = failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe)
-        self.settings = replace(
-            StepSettings.from_config(mission, area),
-            link_lost_give_up_s=policy.link_lost_give_up_s,
-            on_pilot_override=policy.on_pilot_override,
-            battery_reserve_pct=policy.battery_reserve_pct,
-        )
+        self.settings = StepSettings.from_config(mission, area, policy)
         self.commander = Commander(
             autopilot,
             fence=fence if fence is not None else mission_fence(mission, area),

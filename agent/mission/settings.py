@@ -14,6 +14,7 @@ from agent.autopilot.base import ReturnProfile
 from agent.camera.frame import Footprint, footprint_side_m
 from agent.camera.noise import NoiseModel
 from agent.config import MissionConfig
+from agent.failsafe import FailsafePolicy
 from agent.mission.think import RefitSchedule, inspect_footprint_m
 from agent.planning.baselines import BASELINES
 
@@ -38,7 +39,6 @@ class StepSettings:
     schedule: Schedule
     charge_background: bool
     background_refit: bool
-    refit_every: int
     refit: RefitSchedule
     speed_m_s: float
     climb_m_s: float
@@ -53,13 +53,18 @@ class StepSettings:
     noise: NoiseModel
     battery_reserve_pct: float
     mean_variance_below: float | None
+    link_lost_give_up_s: float
+    on_pilot_override: Literal["resume", "end"]
     return_profile: ReturnProfile = ReturnProfile()
-    link_lost_give_up_s: float = 30.0
-    on_pilot_override: Literal["resume", "end"] = "resume"
 
     @classmethod
-    def from_config(cls, mission: MissionConfig, area: MissionArea) -> StepSettings:
+    def from_config(
+        cls, mission: MissionConfig, area: MissionArea, failsafe: FailsafePolicy | None = None
+    ) -> StepSettings:
+        """The settings of ``mission`` over ``area``; ``failsafe`` (default: the mission file's)
+        is the policy the machine applies."""
         v, n = mission.vehicle, mission.camera.noise_model
+        policy = failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe)
         schedule: Schedule = "baseline" if mission.planner.kind in BASELINES else mission.accounting
         return cls(
             area=area,
@@ -67,7 +72,6 @@ class StepSettings:
             schedule=schedule,
             charge_background=mission.accounting == "serial",
             background_refit=mission.gp.hyper.background,
-            refit_every=mission.gp.refit_every,
             refit=RefitSchedule.from_config(mission.gp),
             speed_m_s=v.speed_m_s,
             climb_m_s=v.climb_m_s,
@@ -80,10 +84,10 @@ class StepSettings:
             footprint_m=inspect_footprint_m(mission),
             cells_per_side=mission.cells_per_side,
             noise=NoiseModel(kind=n.kind, ref_alt_m=n.ref_alt_m, slope=n.slope, rate_per_m=n.rate_per_m),
-            battery_reserve_pct=mission.failsafe.battery_reserve_pct,
+            battery_reserve_pct=policy.battery_reserve_pct,
             mean_variance_below=mission.stop_when.mean_variance_below,
-            link_lost_give_up_s=mission.failsafe.link_lost_give_up_s,
-            on_pilot_override=mission.failsafe.on_pilot_override,
+            link_lost_give_up_s=policy.link_lost_give_up_s,
+            on_pilot_override=policy.on_pilot_override,
         )
 
     def samples_per_side(self, footprint: Footprint) -> int:

@@ -54,7 +54,7 @@ from agent.mission.events import (
     Target,
 )
 from agent.mission.settings import StepSettings
-from agent.mission.think import MapState, Thought, adopt_refit, refit_due
+from agent.mission.think import MapState, Thought, adopt_refit
 
 Phase = Literal["ready", "capture", "decide", "charge", "fly", "ending", "done"]
 
@@ -102,7 +102,6 @@ class MissionState:
     refitting: bool = False
     refit_held: RefitReady | None = None  # a refit that came back while a compute was in flight
     background_s: float = 0.0  # background refit seconds adopted since the last step
-    want_ahead: bool = False  # overlapped: think about the leg's end while it is flown
     ahead: Computed | None = None  # ... and what that thinking decided
     ahead_usable: bool = False  # the last leg arrived where the ahead thinking assumed
     target: Target | None = None  # the leg in flight
@@ -285,7 +284,6 @@ def _charged(
         state,
         phase="fly",
         target=target,
-        want_ahead=settings.schedule == "overlapped",
         ahead=None,
         ahead_usable=False,
     )
@@ -308,7 +306,7 @@ def _leg_done(
         alt = target.alt_m if target.alt_m is not None else state.leg_alt_m
         state = replace(state, at_m=at, leg_alt_m=alt)
     draft = Draft(now_s, travel_s=event.travel_s, note=event.note, here_m=None if event.moved else event.here_m)
-    usable = event.arrived and state.want_ahead
+    usable = event.arrived and settings.schedule == "overlapped"
     state = replace(state, draft=draft, ahead_usable=usable, ahead=state.ahead if usable else None)
     return replace(state, phase="capture" if event.moved else "decide"), []
 
@@ -334,7 +332,7 @@ def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState
             commands.append(cmd)
         # else: the ahead thinking has not come back yet (a fold ran first)
     elif phase == "fly" and not state.computing:
-        if state.want_ahead and state.ahead is None:
+        if settings.schedule == "overlapped" and state.ahead is None:  # think about the leg's end
             state, cmd = _compute(state, "ahead", settings)
             commands.append(cmd)
         elif state.pending:
@@ -355,7 +353,7 @@ def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState
         and not state.refitting
         and state.refit_held is None
         and state.phase not in ("ending", "done")
-        and refit_due(state.map, settings.refit)
+        and settings.refit.due(state.map)
     ):
         state = replace(state, refitting=True)
         commands.append(Refit(state.map))
@@ -432,7 +430,7 @@ def _stop_reason(
         speed_m_s=settings.speed_m_s,
         climb_m_s=settings.climb_m_s,
     )
-    hover_s = max(state.hover_s[-settings.refit_every :], default=0.0)
+    hover_s = max(state.hover_s[-settings.refit.every :], default=0.0)
     if leg_s + hover_s + home_s > left_s:
         return "return reserve"
     if event.battery_pct is not None and event.battery_pct <= settings.battery_reserve_pct:

@@ -221,11 +221,6 @@ class RefitSchedule:
         return all(abs(np.log(b / a)) <= np.log1p(self.tol) for a, b in pairs)
 
 
-def refit_due(state: MapState, schedule: RefitSchedule) -> bool:
-    """Whether the schedule calls for a refit now."""
-    return schedule.due(state)
-
-
 def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperparameters, NutsWarmState | None]:
     """The mission's hyperparameter fit on every observation so far, and the chain to continue."""
     h = mission.gp.hyper
@@ -442,7 +437,7 @@ def think(
     only refits. ``refit_here=False`` leaves refits to a worker off the loop.
     """
     t0 = time.perf_counter()
-    if refit_here and refit_due(state, RefitSchedule.from_config(mission.gp)):
+    if refit_here and RefitSchedule.from_config(mission.gp).due(state):
         state = refit(state, mission)
         t1 = time.perf_counter()
     else:
