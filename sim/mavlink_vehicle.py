@@ -65,6 +65,13 @@ _POSITION_MODES = {"LOITER", "POSHOLD", "POSCTL"}  # besides every guided/rtl mo
 _STREAMS = ("GLOBAL_POSITION_INT", "HOME_POSITION", "SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME")
 _STREAM_IDS = {getattr(m2, f"MAVLINK_MSG_ID_{n}"): n for n in _STREAMS}
 FORCE_MAGIC = 21196  # param2 of COMPONENT_ARM_DISARM that skips checks
+# The failsafes that cover a dead companion computer, set as a careful operator sets them
+# (``agent.autopilot.failsafe_params``); SimSettings.failsafe_params replaces them.
+FAILSAFE_PARAMS = {
+    "ardupilot": {"FS_GCS_ENABLE": 1.0, "SYSID_MYGCS": 1.0, "FS_OPTIONS": 0.0, "BATT_FS_LOW_ACT": 2.0,
+                  "BATT_FS_CRT_ACT": 1.0, "FENCE_ENABLE": 1.0, "FENCE_ACTION": 1.0},
+    "px4": {"NAV_DLL_ACT": 2.0, "COM_OBL_RC_ACT": 2.0, "COM_OF_LOSS_T": 1.0, "COM_LOW_BAT_ACT": 3.0, "GF_ACTION": 3.0},
+}  # fmt: skip
 
 
 @dataclass
@@ -92,6 +99,7 @@ class SimSettings:
     flavour: str = "ardupilot"
     system_id: int = 1
     component_id: int = 1
+    failsafe_params: dict[str, float] | None = None  # None: FAILSAFE_PARAMS of the flavour
 
 
 @dataclass
@@ -574,8 +582,14 @@ class CopterSim:
             ),
         }
 
+    def _failsafe_params(self) -> dict[str, tuple[Callable[[], float], Callable[[float], None]]]:
+        if self.s.failsafe_params is None:
+            self.s.failsafe_params = dict(FAILSAFE_PARAMS[self.s.flavour])
+        values = self.s.failsafe_params
+        return {n: (lambda n=n: values[n], lambda v, n=n: values.__setitem__(n, v)) for n in values}  # type: ignore[misc]
+
     def _param(self, msg: MAVLinkMessage) -> None:
-        table = self._params()
+        table = {**self._params(), **self._failsafe_params()}
         names = list(table)
         mtype = msg.get_type()
         if mtype == "PARAM_REQUEST_LIST":

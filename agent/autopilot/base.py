@@ -29,6 +29,12 @@ class PilotOverrideError(AutopilotError):
     ``VehicleState.in_control`` is true again."""
 
 
+class TelemetryImplausibleError(AutopilotError):
+    """A sustained stream of implausible telemetry (positions or clock readings that jump beyond
+    what the vehicle can do): the backend no longer knows where the vehicle is. Raised by a
+    command in progress; ``VehicleState.telemetry_ok`` says when the stream is believable again."""
+
+
 class OutsideGeofenceError(AutopilotError):
     """A waypoint outside the field polygon plus margin, or outside the altitude limits: not sent."""
 
@@ -103,6 +109,8 @@ class VehicleState:
     """False while the autopilot's heartbeat is missing."""
     in_control: bool = True
     """True while the vehicle is in the mode the agent commands in (GUIDED, PX4 Hold/Offboard)."""
+    telemetry_ok: bool = True
+    """False while the backend drops a sustained stream of implausible telemetry."""
 
     @property
     def xy_m(self) -> tuple[float, float]:

@@ -32,6 +32,7 @@ from agent.autopilot.base import (
     LinkLostError,
     PilotOverrideError,
     ReturnProfile,
+    TelemetryImplausibleError,
     VehicleState,
 )
 from agent.autopilot.codec import MAVLinkMessage
@@ -45,6 +46,7 @@ from agent.autopilot.commands import (
     set_message_interval,
     silence_hint,
 )
+from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, params_to_read
 from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
@@ -53,7 +55,10 @@ from agent.autopilot.flavour import (
     describe_return,
     flavour_of,
 )
+from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.link import MavlinkLink
+from agent.autopilot.pinning import Pin, choose_autopilot, request_answered
+from agent.autopilot.plausibility import PlausibilityLimits
 from agent.autopilot.telemetry import Telemetry
 from agent.autopilot.waits import WaitTimeoutError, check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
@@ -95,6 +100,10 @@ class MavlinkOptions:
     flight_timeout_s: float = 900.0  # the longest a single goto/takeoff/landing may take
     settle_speed_m_s: float = 0.3  # a goto returns once the vehicle is there and this slow (a frame at rest) ...
     settle_timeout_s: float = 5.0  # ... or this long after it got there
+    target_system: int | None = None  # the autopilot to fly (None: the first that answers our requests)
+    target_component: int | None = None
+    plausibility: PlausibilityLimits = PlausibilityLimits()
+    neighbourhood_m: tuple[float, float, float] | None = None  # field-frame centre x, y and radius (m)
 
 
 class _CommandTries(TypedDict):
@@ -134,6 +143,8 @@ class MavlinkAutopilot:
         self._changed = asyncio.Event()
         self._speed_epoch = -1  # the mode change the speed was last set after (ArduCopter)
         self.return_profile: ReturnProfile | None = None  # the autopilot's RTL, read at connect
+        self.guard = TelemetryGuard(options.plausibility)  # what is believed of the autopilot's messages
+        self.failsafe_findings: list[FailsafeFinding] | None = None  # its own failsafes, read at connect
 
     # ---- plumbing -----------------------------------------------------------------------
     def _status(self, text: str) -> None:
@@ -142,10 +153,12 @@ class MavlinkAutopilot:
             self._on_status(text)
 
     def _on_message(self, msg: MAVLinkMessage) -> None:
-        if self.target is None or (msg.get_srcSystem(), msg.get_srcComponent()) != (
-            self.target.system_id,
-            self.target.component_id,
-        ):
+        if self.target is None:
+            return
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (self.target.system_id, self.target.component_id):
+            self.guard.foreign_message(msg)
+            return
+        if self.link is not None and not self.guard.admit(msg, self.link.clock()):
             return
         self.tm.update(msg)
         if msg.get_type() == "STATUSTEXT":
@@ -192,8 +205,21 @@ class MavlinkAutopilot:
             describe=lambda: f"mode {self.mode}, armed {self.tm.armed}",
         )
 
+    @property
+    def telemetry_ok(self) -> bool:
+        return self.link is None or not self.guard.sustained(self.link.clock())
+
+    @property
+    def telemetry_counts(self) -> dict[str, object]:
+        """What was kept out of the telemetry (``TelemetryGuard.counts``)."""
+        self.guard.mode_flaps = self.tm.modes.flaps
+        return self.guard.counts()
+
     def _check_control(self, what: str) -> Callable[[], None]:
         def check() -> None:
+            if not self.telemetry_ok:
+                dropped = self.guard.filter.total_rejected
+                raise TelemetryImplausibleError(f"{what}: {dropped} implausible messages dropped so far")
             if not self.in_control:
                 raise PilotOverrideError(
                     f"{what}: the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})"
@@ -214,18 +240,33 @@ class MavlinkAutopilot:
                 self.url, system_id=o.system_id, component_id=o.component_id, signing_key=o.signing_key
             )
         link.add_listener(self._on_message)
+        pin = Pin(o.target_system, o.target_component)
+        ignored: list[str] = []
+
+        def ignore(system_id: int, component_id: int, why: str) -> None:
+            ignored.append(f"system {system_id} component {component_id}")
+            self._status(f"ignoring system {system_id} component {component_id}: {why}")
+
         try:
-            hb = await link.wait_for(
-                lambda m: m.get_type() == "HEARTBEAT" and m.autopilot != m2.MAV_AUTOPILOT_INVALID,
-                timeout_s=o.connect_timeout_s,
+            hb = await choose_autopilot(
+                link, pin, probe=request_answered(link, **self._kw()), timeout_s=o.connect_timeout_s, on_ignored=ignore
             )
         except TimeoutError:
+            if ignored:
+                heard = f"heard {', '.join(ignored)}, but no {pin.describe()}"
+                raise AutopilotError(
+                    f"no autopilot to fly within {o.connect_timeout_s:g} s on {link.describe()}: {heard}."
+                    f"{silence_hint(link)}"
+                ) from None
+            pinned = f" from the pinned autopilot ({pin.describe()})" if pin.pinned else ""
             raise AutopilotError(
-                f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {link.describe()}.{silence_hint(link)}"
+                f"no autopilot heartbeat{pinned} within {o.connect_timeout_s:g} s on {link.describe()}."
+                f"{silence_hint(link)}"
             ) from None
         self.target = Target(hb.get_srcSystem(), hb.get_srcComponent())
         self.flavour = flavour_of(int(hb.autopilot))
         self.tm.update(hb)
+        self.guard.foreign.clear()  # what was heard while choosing is not an intrusion
         self._status(f"found {self.flavour.name} system {self.target.system_id} in {self.mode} on {self.url}")
         await set_message_interval(
             link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw()
@@ -259,6 +300,12 @@ class MavlinkAutopilot:
         if self.geo is None:
             assert isinstance(self._placement, AtHome)
             self.geo = self._placement.resolve(self.tm.home_lat_deg, self.tm.home_lon_deg, self.tm.home_alt_m)
+        if o.neighbourhood_m is not None:
+            lat, lon = (float(v) for v in self.geo.field_to_wgs84(o.neighbourhood_m[0], o.neighbourhood_m[1]))
+            self.guard.filter.set_neighbourhood(lat, lon, o.neighbourhood_m[2])
+        names = params_to_read(self.flavour.name)
+        values = {name: await self.read_param(name) for name in names}
+        self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
         self._status(f"home {self.tm.home_lat_deg:.7f}, {self.tm.home_lon_deg:.7f}, {self.tm.home_alt_m:.1f} m AMSL")
 
     async def read_param(self, name: str) -> float | None:
@@ -292,6 +339,7 @@ class MavlinkAutopilot:
         link, target = self._require_link()
         wanted = self.flavour.custom_mode(name)
         await command_long(link, target, m2.MAV_CMD_DO_SET_MODE, self.flavour.set_mode_params(name), **self._kw())
+        self.tm.modes.expect(custom_mode=wanted)  # asked for and accepted: believed at its first HEARTBEAT
         await self._wait_until(
             lambda: self.tm.custom_mode == wanted, timeout_s=self.options.mode_timeout_s, what=f"mode {name}"
         )
@@ -303,6 +351,7 @@ class MavlinkAutopilot:
         while not self.tm.armed:
             try:
                 await command_long(link, target, m2.MAV_CMD_COMPONENT_ARM_DISARM, (1,), **self._kw())
+                self.tm.modes.expect(armed=True)
             except CommandRefusedError as exc:
                 if loop.time() + self.options.arm_retry_s > deadline:
                     raise AutopilotError(f"arming still refused after {self.options.arm_timeout_s:g} s: {exc}") from exc
@@ -333,6 +382,8 @@ class MavlinkAutopilot:
         alt_param = self.tm.home_alt_m + alt_m if px4 else alt_m
         nan = math.nan if px4 else 0.0
         await command_long(link, target, m2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, nan, nan, nan, alt_param), **self._kw())
+        if px4:
+            self.tm.modes.expect(custom_mode=self.flavour.custom_mode("AUTO_TAKEOFF"))
         self._status(f"taking off to {alt_m:g} m")
         if px4:  # PX4 enters its takeoff mode on the command: wait for the HEARTBEAT that shows it
             await self._wait_until(lambda: self.in_control, timeout_s=self.options.mode_timeout_s, what="takeoff mode")
@@ -474,6 +525,7 @@ class MavlinkAutopilot:
             mode=self.mode,
             link_ok=self.link_ok,
             in_control=self.in_control,
+            telemetry_ok=self.telemetry_ok,
         )
 
     async def time_s(self) -> float:
@@ -494,6 +546,8 @@ class MavlinkAutopilot:
         else:
             cmd = m2.MAV_CMD_NAV_RETURN_TO_LAUNCH if self.options.finish == "rtl" else m2.MAV_CMD_NAV_LAND
             await command_long(link, target, cmd, (0, 0, 0, math.nan), **self._kw())
+            ending = self.flavour.rtl_mode if self.options.finish == "rtl" else self.flavour.land_mode
+            self.tm.modes.expect(custom_mode=self.flavour.custom_mode(ending))
         self._status(f"{self.options.finish.upper()}: returning and landing")
         landing = {self.flavour.rtl_mode, self.flavour.land_mode, "SMART_RTL"}
         await self._wait_until(lambda: self.mode in landing, timeout_s=self.options.mode_timeout_s, what="landing mode")

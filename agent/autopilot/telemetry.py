@@ -6,9 +6,10 @@ Units at the wire are MAVLink's (degE7, mm, cdeg); here they are degrees and met
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from agent.autopilot.codec import MAVLinkMessage, mavlink2
+from agent.autopilot.debounce import ModeDebounce
 
 
 @dataclass
@@ -30,6 +31,7 @@ class Telemetry:
     home_alt_m: float = math.nan
     landed_state: int | None = None
     battery_pct: float | None = None
+    modes: ModeDebounce = field(default_factory=ModeDebounce)  # what HEARTBEATs say, debounced
 
     @property
     def armed(self) -> bool:
@@ -58,10 +60,12 @@ class Telemetry:
             self.time_boot_ms = int(boot_ms)
         if mtype == "HEARTBEAT":
             self.autopilot_type = int(msg.autopilot)
-            if self.custom_mode != int(msg.custom_mode):
+            armed_flag = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+            mode, armed = self.modes.heartbeat(int(msg.custom_mode), bool(int(msg.base_mode) & armed_flag))
+            if self.custom_mode != mode:
                 self.mode_changes += 1
-            self.custom_mode = int(msg.custom_mode)
-            self.base_mode = int(msg.base_mode)
+            self.custom_mode = mode
+            self.base_mode = (int(msg.base_mode) & ~armed_flag) | (armed_flag if armed else 0)
             self.heartbeats += 1
         elif mtype == "GLOBAL_POSITION_INT":
             self.lat_deg, self.lon_deg = msg.lat / 1e7, msg.lon / 1e7

@@ -17,7 +17,7 @@ from virtual_clock import run_virtual
 
 from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError
 from agent.autopilot.codec import mavlink2 as m2
-from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
+from agent.autopilot.commands import CommandRefusedError
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
 from agent.geo import AtHome, Geofence, GeoFrame
 from sim.mavlink_vehicle import MavlinkVehicleServer
@@ -183,7 +183,8 @@ def test_pilot_takes_over_then_hands_back() -> None:
             t_switch = asyncio.get_running_loop().time()
             with pytest.raises(PilotOverrideError, match="LOITER"):
                 await goto
-            assert asyncio.get_running_loop().time() - t_switch <= 1.0  # seen at the next 1 Hz heartbeat
+            # believed at the second 1 Hz heartbeat that shows it (one alone may be spoofed: debounced)
+            assert asyncio.get_running_loop().time() - t_switch <= 2.0
             sent = setpoints(server)
             with pytest.raises(PilotOverrideError):
                 await ap.goto(5.0, 5.0, 7.0)
@@ -290,9 +291,10 @@ def test_signed_link() -> None:
 
 def test_unsigned_agent_against_a_signing_autopilot_says_so() -> None:
     async def run() -> None:
-        opts = MavlinkOptions(command_timeout_s=0.1, command_retries=1)
+        opts = MavlinkOptions(command_timeout_s=0.1, command_retries=1, connect_timeout_s=2.0)
         async with flight(options=opts, key=bytes(range(32))) as (_, ap, _):
-            with pytest.raises(CommandTimeoutError, match="signing key"):
+            # its HEARTBEATs are heard, but it never answers an unsigned request
+            with pytest.raises(AutopilotError, match="heard system 1 component 1, but no .*signing key"):
                 await ap.connect()
 
     run_virtual(run())
