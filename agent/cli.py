@@ -49,6 +49,35 @@ def placement(mission: MissionConfig, area: MissionArea) -> GeoFrame | AtHome:
     return AtHome(area.start_m, a.heading_deg)
 
 
+NEIGHBOURHOOD_SLACK_M = 200.0  # beyond the fence, positions are believed up to this far (an RTL climbs, drifts)
+
+
+def mission_options(mission: MissionConfig, area: MissionArea, options: MavlinkOptions | None = None) -> MavlinkOptions:
+    """The MAVLink backend's options for ``mission``: ``options`` (default: the defaults of the
+    waits) with the mission's ids, pin, speed, end action, heartbeat timeout, and the field's
+    neighbourhood (positions farther than the fence plus ``NEIGHBOURHOOD_SLACK_M`` are dropped)."""
+    import math
+
+    from agent.autopilot.mavlink import MavlinkOptions
+    from agent.failsafe import mission_fence
+
+    a = mission.autopilot
+    fence = mission_fence(mission, area)
+    cx, cy = area.start_m
+    reach_m = max(math.dist((cx, cy), v) for v in fence.polygon_xy_m) + fence.margin_m + NEIGHBOURHOOD_SLACK_M
+    return dataclasses.replace(
+        options if options is not None else MavlinkOptions(),
+        system_id=a.system_id,
+        component_id=a.component_id,
+        target_system=a.target_system,
+        target_component=a.target_component,
+        speed_m_s=mission.vehicle.speed_m_s,
+        finish=a.end_action,
+        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
+        neighbourhood_m=(float(cx), float(cy), float(reach_m)),
+    )
+
+
 def mission_autopilot(
     mission: MissionConfig,
     area: MissionArea,
@@ -57,22 +86,15 @@ def mission_autopilot(
     on_status: Callable[[str], None] | None = None,
 ) -> Autopilot:
     """The (unconnected) MAVLink backend the mission's ``autopilot`` section names; ``options``
-    overrides the defaults of the waits (the section's ids, speed, end action and heartbeat
-    timeout always apply). The geofence is the loop's, not the backend's: one check, in one place."""
+    overrides the defaults of the waits (``mission_options``: the section's ids, speed, end
+    action and heartbeat timeout always apply). The geofence is the loop's, not the backend's:
+    one check, in one place."""
     from agent.autopilot.connect_string import open_autopilot
-    from agent.autopilot.mavlink import MavlinkOptions
 
     a = mission.autopilot
     if a.connect is None:
         raise ConfigError(["autopilot.connect: no connection string (give one, or --connect)"])
-    opts = dataclasses.replace(
-        options if options is not None else MavlinkOptions(),
-        system_id=a.system_id,
-        component_id=a.component_id,
-        speed_m_s=mission.vehicle.speed_m_s,
-        finish=a.end_action,
-        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
-    )
+    opts = mission_options(mission, area, options)
     return open_autopilot(
         a.connect,
         placement=placement(mission, area),
@@ -162,9 +184,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from rich.markup import escape
 
     from agent.journal import Journal, JournalError, read_journal
-    from agent.mission.driver import fly_mission
+    from agent.mission.driver import MissionResult, fly_mission
     from agent.mission.resume import load_run
-    from agent.report import all_flights, summarize, write_outputs
+    from agent.report import all_flights, failed_summary, summarize, write_outputs
+    from agent.signals import EndRequest, ending_on_signals
     from sim.world import (
         AutopilotFlight,
         SimulatedFlight,
@@ -235,23 +258,34 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress.update(task, completed=min(m.budget_used_s, mission.budget_s), weed=weed)
 
     def on_event(event) -> None:
-        console.print(f"[yellow]{event.kind}[/yellow] at {event.time_s:.0f} s: {event.message}")
+        console.print(f"[yellow]{escape(event.kind)}[/yellow] at {event.time_s:.0f} s: {escape(event.message)}")
+
+    ending = EndRequest()
+
+    async def fly() -> MissionResult:
+        # SIGTERM and SIGINT end the mission as its own end does (agent.signals), not the process
+        with ending_on_signals(ending):
+            return await fly_mission(
+                mission,
+                autopilot=flight.autopilot,
+                camera=flight.camera,
+                area=world.area,
+                truth=world.truth,
+                journal=journal,
+                on_step=on_step,
+                on_event=on_event,
+                resumed=resumed,
+                ending=ending,
+            )
 
     try:
         with progress:
-            result = asyncio.run(
-                fly_mission(
-                    mission,
-                    autopilot=flight.autopilot,
-                    camera=flight.camera,
-                    area=world.area,
-                    truth=world.truth,
-                    journal=journal,
-                    on_step=on_step,
-                    on_event=on_event,
-                    resumed=resumed,
-                )
-            )
+            result = asyncio.run(fly())
+    except (AutopilotError, BaseExceptionGroup) as exc:  # the summary is written whatever ended the flight
+        journal.close()
+        journal.write_summary(failed_summary(exc, mission.budget_s, read_journal(journal.path)))
+        console.print(f"wrote {journal.path / 'summary.json'} (the flight ended in an error)")
+        raise
     finally:
         journal.close()
     contents = read_journal(journal.path)
@@ -267,6 +301,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     Console().print(_summary_table(summary))
     console.print(f"wrote {journal.path}")
+    code = ending.exit_code
+    if code is not None:
+        console.print(f"ended by {ending.reason}: {result.stop_reason}; summary written")
+        return code
     return 0
 
 

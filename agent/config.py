@@ -341,6 +341,9 @@ class AutopilotConfig(_Section):
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
     system_id: Annotated[int, Field(ge=1, le=255)] = 1
     component_id: Annotated[int, Field(ge=0, le=255)] = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+    # the autopilot to fly; null: the first autopilot that answers the agent's requests
+    target_system: Annotated[int, Field(ge=1, le=255)] | None = None
+    target_component: Annotated[int, Field(ge=1, le=255)] | None = None  # null: any component of target_system
     signing_key_file: Path | None = None
     placement: Literal["at_home", "origin"] = "at_home"
     origin: OriginConfig | None = None
@@ -353,6 +356,8 @@ class AutopilotConfig(_Section):
             raise ValueError("placement 'origin' needs 'origin: {lat_deg, lon_deg, alt_m}'")
         if self.placement == "at_home" and self.origin is not None:
             raise ValueError("'origin' is given but placement is 'at_home': set 'placement: origin' or drop 'origin'")
+        if self.target_component is not None and self.target_system is None:
+            raise ValueError("'target_component' needs 'target_system' (the component of which system?)")
         return self
 
 
@@ -372,6 +377,9 @@ class FailsafeConfig(_Section):
     min_alt_m: Annotated[float, Field(ge=0)] = 2.0
     max_alt_m: PositiveFloat = 30.0
     fence_polygon_m: list[tuple[float, float]] | None = None
+    # refuse to take off over MAVLink unless the autopilot's own failsafes cover a dead agent
+    # (heartbeat loss, battery, fence: agent.autopilot.failsafe_params); false: warn only
+    require_autopilot_failsafes: bool = False
 
     @field_validator("fence_polygon_m")
     @classmethod

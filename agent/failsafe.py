@@ -14,12 +14,20 @@ mission:
 - the pilot leaves the agent's mode: nothing is commanded; ``resume`` waits for the mode to come
   back, ``end`` ends the mission without commanding anything;
 - the battery at or below ``battery_reserve_pct``: return to launch;
-- the end of a mission commands the return only while the agent has the link and the vehicle.
+- a sustained stream of implausible telemetry: nothing is commanded (hold) for up to
+  ``implausible_hold_s``; believable again, the mission resumes, else it ends and returns;
+- the end of a mission commands the return only while the agent has the link and the vehicle; a
+  refused return is journaled and sent again while the agent has the vehicle, and the agent
+  watches until the vehicle lands or a pilot takes it;
+- over MAVLink, before take-off: the autopilot's own failsafes for a dead agent are journaled
+  (and required with ``failsafe.require_autopilot_failsafes``), and a vehicle already in the air
+  is taken over only to continue the run it was flying.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 from collections.abc import Awaitable, Callable
@@ -36,8 +44,10 @@ from agent.autopilot.base import (
     LinkLostError,
     OutsideGeofenceError,
     PilotOverrideError,
+    TelemetryImplausibleError,
     VehicleState,
 )
+from agent.autopilot.failsafe_params import FailsafeFinding
 from agent.config import FailsafeConfig, MissionConfig
 from agent.geo import Geofence
 from agent.journal import Journal
@@ -49,6 +59,9 @@ COMMAND_TIMEOUT_S = 120.0  # wall clock, for a reply from the backend
 TAKEOFF_TIMEOUT_S = 300.0  # the backends' own, shorter timeouts speak first, with their reasons
 LEG_SLACK = 2.0  # a leg may take this many times its straight-line time at cruise speed ...
 LEG_MARGIN_S = 20.0  # ... plus this (vehicle seconds: acceleration, a slow arrival), before the waypoint is re-sent
+COMMAND_RETURN_GRACE_S = 5.0  # a second signal still lets the return command through, this long
+# Modes in which the autopilot brings the vehicle home by itself (ArduPilot, PX4).
+RETURN_MODES = frozenset({"RTL", "SMART_RTL", "LAND", "AUTO_RTL", "AUTO_LAND"})
 
 
 Passing = Callable[[VehicleState, float | None], Awaitable[None]]
@@ -63,6 +76,9 @@ class FailsafePolicy:
     on_pilot_override: Literal["resume", "end"] = "resume"
     battery_reserve_pct: float = 15.0
     poll_s: float = 0.05  # how often a wait looks at the telemetry
+    implausible_hold_s: float = 10.0  # implausible telemetry: hold this long for it to clear, then return
+    return_retries: int = 3  # a refused return (or landing) command is sent again this often while in control
+    return_retry_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not self.link_lost_give_up_s > 0 or not self.poll_s > 0:
@@ -239,6 +255,9 @@ class Commander:
             except (LinkLostError, PilotOverrideError) as exc:
                 await self._ride_out(exc, in_passing)
                 note = "resumed after link loss" if isinstance(exc, LinkLostError) else "resumed after pilot override"
+            except TelemetryImplausibleError as exc:
+                await self._hold_for_telemetry(exc)
+                note = "resumed after implausible telemetry"
             except AutopilotError as exc:
                 await self.event("autopilot error", str(exc))
                 raise MissionOver("autopilot error", str(exc)) from exc
@@ -316,6 +335,58 @@ class Commander:
                 await in_passing(s, None if lost_since is None else loop.time() - lost_since)
             await asyncio.sleep(self.policy.poll_s)
 
+    async def _hold_for_telemetry(self, cause: TelemetryImplausibleError) -> None:
+        """Command nothing while the telemetry cannot be believed; ``MissionOver`` (the mission
+        ends and returns) if it has not cleared after ``implausible_hold_s``."""
+        loop = asyncio.get_running_loop()
+        since = loop.time()
+        hold_s = self.policy.implausible_hold_s
+        await self.event("telemetry implausible", f"{cause}: holding (nothing is commanded) for up to {hold_s:g} s")
+        while loop.time() - since <= hold_s:
+            if (await self.vehicle()).telemetry_ok:
+                await self.event("telemetry plausible", f"believable again after {loop.time() - since:.1f} s")
+                return
+            await asyncio.sleep(self.policy.poll_s)
+        message = f"telemetry still implausible after {hold_s:g} s of hold: returning to launch"
+        await self.event("telemetry given up", message)
+        raise MissionOver("telemetry implausible", message)
+
+    async def autopilot_failsafes(self, findings: list[FailsafeFinding], *, require: bool) -> None:
+        """Journal the autopilot's own failsafes for a dead agent that are off; with ``require``,
+        refuse (``AutopilotError``, before anything flies)."""
+        off = [f for f in findings if not f.ok]
+        if not off:
+            return
+        names = ", ".join(f.name for f in off)
+        if require:
+            raise AutopilotError(
+                f"the autopilot's own failsafes for a dead agent are off ({names}): not taking off "
+                "(failsafe.require_autopilot_failsafes); set them on the autopilot (README: Ending and failsafes)"
+            )
+        await self.event(
+            "autopilot failsafe off",
+            f"{names}: if the agent dies in flight the vehicle does not come home by itself "
+            f"({'; '.join(f.describe() for f in off)})",
+            failsafes={f.name: f.ok for f in findings},
+        )
+
+    async def refuse_airborne(self, *, resuming: bool) -> None:
+        """``AutopilotError`` when the vehicle is already flying and this is not a continuation
+        of the run that flew it (nothing is commanded either way)."""
+        s = await self.vehicle()
+        if not (s.armed and s.in_air):
+            return
+        if resuming:
+            await self.event(
+                "taken over in the air",
+                f"the vehicle is airborne ({s.mode} at {s.alt_m:.1f} m): continuing the run with the budget left",
+            )
+            return
+        raise AutopilotError(
+            f"the vehicle is already airborne ({s.mode}, armed, {s.alt_m:.1f} m): not taking it over; "
+            "to continue the run it was flying, give --resume RUN_DIR (or --continue RUN_DIR)"
+        )
+
     async def _override(self, why: str, mode: str | None) -> None:
         what = "resumes when it comes back" if self.policy.on_pilot_override == "resume" else "ends"
         await self.event("pilot override", f"{why}: nothing is commanded; the mission {what}", mode=mode)
@@ -332,8 +403,43 @@ class Commander:
         )
         return True
 
-    async def finish(self, reason: str, *, timeout_s: float) -> None:
-        """Return to launch (or land), but only while the agent may command the vehicle."""
+    async def finish(self, reason: str, *, timeout_s: float, skip: asyncio.Event | None = None) -> None:
+        """Return to launch (or land), but only while the agent may command the vehicle, and wait
+        (at most ``timeout_s``) until it has landed, a pilot has it or ``skip`` is set. A refused
+        return is journaled and sent again while the agent has the vehicle; whatever the
+        autopilot answers, the agent watches on. Never raises for the vehicle's sake: the
+        mission's summary comes next."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._finish(reason, skip)
+        except TimeoutError:
+            await self.event("return not confirmed", f"not landed after {timeout_s:.0f} s: the agent stops waiting")
+
+    async def _finish(self, reason: str, skip: asyncio.Event | None) -> None:
+        async with task_scope() as tg:
+            returning = tg.create_task(self._return(reason))
+            if skip is None:
+                return
+            skipping = tg.create_task(skip.wait())
+            await asyncio.wait({returning, skipping}, return_when=asyncio.FIRST_COMPLETED)
+            if returning.done():
+                skipping.cancel()
+                return
+            # A second signal: stop waiting once the return is commanded (the vehicle left the
+            # agent's mode), or at once when it cannot be.
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(COMMAND_RETURN_GRACE_S):
+                    while not returning.done() and (await self.vehicle()).in_control:
+                        await asyncio.sleep(self.policy.poll_s)
+            if not returning.done():
+                returning.cancel()
+                s = await self.vehicle()
+                await self.event(
+                    "return wait skipped",
+                    f"a second signal: the vehicle is in {s.mode} at {s.alt_m:.1f} m; the autopilot flies the rest",
+                )
+
+    async def _return(self, reason: str) -> None:
         s = await self.vehicle()
         if not s.link_ok:
             await self.event(
@@ -347,8 +453,44 @@ class Commander:
                 f"mission over ({reason}) while the pilot has the vehicle ({s.mode}): nothing is commanded",
             )
             return
-        try:
-            async with asyncio.timeout(timeout_s):
+        for attempt in range(self.policy.return_retries + 1):
+            try:
                 await self.autopilot.return_to_launch()
-        except (LinkLostError, PilotOverrideError) as exc:
-            await self.event("return interrupted", f"{exc}: nothing more is commanded")
+                return
+            except (LinkLostError, PilotOverrideError) as exc:
+                s = await self.vehicle()
+                if s.mode not in RETURN_MODES:
+                    await self.event("return interrupted", f"{exc}: nothing more is commanded")
+                    return
+                await self.event("return watched", f"{exc}; the vehicle is in {s.mode}: watching it land")
+                break
+            except AutopilotError as exc:  # refused (a DENIED COMMAND_ACK), or not confirmed in time
+                await self.event("return refused", str(exc), attempt=attempt + 1)
+                s = await self.vehicle()
+                if not s.in_control or not s.link_ok:
+                    break
+                await asyncio.sleep(self.policy.return_retry_s)
+        await self._watch_landing()
+
+    async def _watch_landing(self) -> None:
+        """After a refused or interrupted return: watch until the vehicle is on the ground, a
+        pilot has it (any mode but the agent's and the autopilot's own return) or the link is
+        given up; nothing is commanded."""
+        loop = asyncio.get_running_loop()
+        lost_since: float | None = None
+        while True:
+            s = await self.vehicle()
+            if not s.link_ok:
+                lost_since = loop.time() if lost_since is None else lost_since
+                if loop.time() - lost_since > self.policy.link_lost_give_up_s:
+                    await self.event("no return commanded", "the link is lost: the autopilot's own failsafe governs")
+                    return
+            else:
+                lost_since = None
+                if not s.armed and not s.in_air:
+                    await self.event("landed", f"the vehicle is on the ground and disarmed ({s.mode})")
+                    return
+                if not s.in_control and s.mode not in RETURN_MODES:
+                    await self.event("no return commanded", f"the pilot has the vehicle ({s.mode})")
+                    return
+            await asyncio.sleep(self.policy.poll_s)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
@@ -84,6 +85,21 @@ def flight_figures(contents: JournalContents) -> list[dict[str, Any]]:
     return out
 
 
+def failed_summary(error: BaseException, budget_s: float, contents: JournalContents) -> dict[str, Any]:
+    """The summary of a flight that ended in an error before the mission could sum itself up:
+    what the log holds (each flight's figures, the events), and the error."""
+    figures = flight_figures(contents)
+    events = [r for r in contents.records if r.get("kind") == "event"]
+    return {
+        "stop_reason": "error",
+        "error": str(error),
+        "budget_s": budget_s,
+        "flight": figures[-1]["flight"] if figures else 1,
+        "flights": figures,
+        "events": dict(Counter(str(r.get("event")) for r in events)),
+    }
+
+
 def all_flights(result: MissionResult, contents: JournalContents) -> MissionResult:
     """``result`` with the steps and path of every flight in the log (mission time running on
     from one flight to the next), for the plots of a run of several flights."""
@@ -129,6 +145,8 @@ def _summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
         "rmse": last.rmse if last else None,
         "mean_variance": last.mean_variance if last else None,
         "wall_s": result.wall_s,
+        "events": dict(Counter(e.kind for e in result.events)),  # what the failsafes did, by kind
+        "telemetry": result.telemetry,  # what the backend kept out: implausible, foreign, mode flaps
         "stage_times_s": stages,
         "at_time_s": {
             str(t): {

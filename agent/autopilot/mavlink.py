@@ -245,6 +245,7 @@ class MavlinkAutopilot:
 
         def ignore(system_id: int, component_id: int, why: str) -> None:
             ignored.append(f"system {system_id} component {component_id}")
+            self.guard.foreign_systems.add((system_id, component_id))
             self._status(f"ignoring system {system_id} component {component_id}: {why}")
 
         try:
@@ -266,7 +267,6 @@ class MavlinkAutopilot:
         self.target = Target(hb.get_srcSystem(), hb.get_srcComponent())
         self.flavour = flavour_of(int(hb.autopilot))
         self.tm.update(hb)
-        self.guard.foreign.clear()  # what was heard while choosing is not an intrusion
         self._status(f"found {self.flavour.name} system {self.target.system_id} in {self.mode} on {self.url}")
         await set_message_interval(
             link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw()
@@ -306,6 +306,7 @@ class MavlinkAutopilot:
         names = params_to_read(self.flavour.name)
         values = {name: await self.read_param(name) for name in names}
         self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
+        self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
         self._status(f"home {self.tm.home_lat_deg:.7f}, {self.tm.home_lon_deg:.7f}, {self.tm.home_alt_m:.1f} m AMSL")
 
     async def read_param(self, name: str) -> float | None:

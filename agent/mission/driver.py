@@ -18,9 +18,9 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Coroutine
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -64,11 +64,21 @@ from agent.mission.settings import StepSettings
 from agent.mission.step import MAP_COMPLETE, MissionState, advance
 from agent.mission.think import MapState, think, timed_refit, update
 from agent.planning.baselines import WaypointSource, baseline_source
+from agent.signals import INTERRUPT_WAIT_S, EndRequest
+from agent.tasks import task_scope
 
 log = logging.getLogger(__name__)
 
 CAPTURE_TIMEOUT_S = 10.0
 COMMAND_TIMEOUT_S = 120.0
+INTERRUPTED = "interrupted"  # the stop reason of a mission ended by a signal (agent.signals)
+
+T = TypeVar("T")
+
+
+class _Ended(Exception):
+    """An end request came before the mission flew its first leg."""
+
 
 Evaluate = Callable[[StepMetrics, np.ndarray, Any], StepMetrics]
 
@@ -85,6 +95,7 @@ class MissionResult:
     budget_used_s: float
     wall_s: float
     events: list[MissionEvent] = field(default_factory=list)
+    telemetry: dict[str, Any] = field(default_factory=dict)  # what the backend kept out (TelemetryGuard.counts)
 
 
 class _Source:
@@ -188,8 +199,10 @@ class MissionDriver:
         failsafe: FailsafePolicy | None = None,
         on_event: Callable[[MissionEvent], None] | None = None,
         resumed: Resumed | None = None,
+        ending: EndRequest | None = None,
     ) -> None:
         self.cfg = mission
+        self.ending = ending
         self.autopilot = autopilot
         self.camera = camera
         self.area = area
@@ -232,44 +245,112 @@ class MissionDriver:
             state = replace(MissionState.initial(r.map, self.settings), steps=r.steps)
         if self.journal is not None:
             self.journal.begin_flight(self.flight, mission_hash=self.cfg.identity_hash())
+        reason, now_s, flying = "error", 0.0, False
         try:
-            await self.commander.connect()
-            profile = getattr(self.autopilot, "return_profile", None)
-            if isinstance(profile, ReturnProfile):  # the autopilot's own return, for the reserve
-                self.settings = replace(self.settings, return_profile=profile)
-            h = self.cfg.gp.hyper
-            if h.method == "nuts":  # compile the sampler on the ground, before the budget starts
-                await asyncio.to_thread(
-                    precompile_nuts,
-                    num_warmup=h.nuts.num_warmup,
-                    num_samples=h.nuts.num_samples,
-                    warm_warmup=h.nuts.warm_warmup,
-                    max_tree_depth=h.nuts.max_tree_depth,
-                )
-            self._t0_s = await self.commander.take_off()
-            reason = "error"
             try:
-                state = await self._fly(state)
-                reason = state.reason or "error"
-            finally:
-                await self.commander.finish(reason, timeout_s=COMMAND_TIMEOUT_S + self.cfg.budget_s)
-            self.trajectory.append(await self.commander.position())
-            now_s = await self.commander.now_s()
+                await self._unless_ended(self.commander.connect())
+                await self._before_take_off()
+                self._t0_s = await self._unless_ended(self.commander.take_off())
+                flying = True
+                try:
+                    state = await self._fly(state)
+                    reason = state.reason or "error"
+                finally:
+                    await self._finish(reason)
+            except _Ended:
+                reason = INTERRUPTED
+                if flying or (await self.commander.vehicle()).in_air:  # cut short in the take-off
+                    self._t0_s = await self.commander.now_s()
+                    await self.commander.event("interrupted", f"{self._ending_reason()} during take-off: ending")
+                    await self._finish(reason)
+                else:
+                    await self.commander.event("interrupted", f"{self._ending_reason()} before take-off: nothing flew")
+            if self._t0_s or self.steps:
+                self.trajectory.append(await self.commander.position())
+                now_s = await self.commander.now_s()
             if self.journal is not None:
-                end = {"kind": "end", "flight": self.flight, "stop_reason": reason, "budget_used_s": now_s - self._t0_s}
+                end = {
+                    "kind": "end",
+                    "flight": self.flight,
+                    "stop_reason": reason,
+                    "budget_used_s": now_s - self._t0_s,
+                    "telemetry": self.telemetry_counts(),
+                }
                 await asyncio.to_thread(self.journal.append, end)
         finally:
             await self.autopilot.close()
         return MissionResult(
             steps=self.steps,
-            trajectory_m=np.asarray(self.trajectory, dtype=float),
+            trajectory_m=np.asarray(self.trajectory, dtype=float).reshape(-1, 2),
             stop_reason=reason,
             state=state.map,
             partition=state.partition,
             budget_used_s=now_s - self._t0_s,
             wall_s=time.perf_counter() - wall0,
             events=self.commander.events,
+            telemetry=self.telemetry_counts(),
         )
+
+    def telemetry_counts(self) -> dict[str, Any]:
+        """What the backend kept out of the telemetry (implausible, foreign, flaps), if it says."""
+        counts = getattr(self.autopilot, "telemetry_counts", None)
+        return dict(counts) if isinstance(counts, dict) else {}
+
+    def _ending_reason(self) -> str:
+        e = self.ending
+        return e.reason if e is not None and e.reason is not None else "an end request"
+
+    async def _unless_ended(self, work: Coroutine[Any, Any, T]) -> T:
+        """``work``, unless an end request comes first: then ``work`` is cancelled and
+        ``_Ended`` raised."""
+        if self.ending is None:
+            return await work
+        async with task_scope() as tg:
+            doing = tg.create_task(work)
+            ended = tg.create_task(self.ending.first.wait())
+            await asyncio.wait({doing, ended}, return_when=asyncio.FIRST_COMPLETED)
+            ended.cancel()
+            if not doing.done():
+                doing.cancel()
+        if doing.cancelled():
+            raise _Ended
+        return doing.result()
+
+    async def _before_take_off(self) -> None:
+        """On the ground, connected: the autopilot's own return for the reserve, its failsafes,
+        a vehicle already in the air, the sampler compiled before the budget starts."""
+        profile = getattr(self.autopilot, "return_profile", None)
+        if isinstance(profile, ReturnProfile):  # the autopilot's own return, for the reserve
+            self.settings = replace(self.settings, return_profile=profile)
+        findings = getattr(self.autopilot, "failsafe_findings", None)
+        if isinstance(findings, list):
+            await self.commander.autopilot_failsafes(findings, require=self.cfg.failsafe.require_autopilot_failsafes)
+        resuming = self.resumed is not None and self.resumed.unfinished_s is not None
+        await self.commander.refuse_airborne(resuming=resuming)
+        s = await self.commander.vehicle()
+        if s.armed and s.in_air and self.resumed is not None and self.resumed.unfinished_s is not None:
+            left_s = max(0.0, self.cfg.budget_s - self.resumed.unfinished_s)
+            self.settings = replace(self.settings, budget_s=left_s)
+            await self.commander.event(
+                "budget left", f"{left_s:.0f} of {self.cfg.budget_s:.0f} s: the interrupted flight used the rest"
+            )
+        h = self.cfg.gp.hyper
+        if h.method == "nuts":  # compile the sampler on the ground, before the budget starts
+            await self._unless_ended(
+                asyncio.to_thread(
+                    precompile_nuts,
+                    num_warmup=h.nuts.num_warmup,
+                    num_samples=h.nuts.num_samples,
+                    warm_warmup=h.nuts.warm_warmup,
+                    max_tree_depth=h.nuts.max_tree_depth,
+                )
+            )
+
+    async def _finish(self, reason: str) -> None:
+        interrupted = reason == INTERRUPTED
+        timeout_s = INTERRUPT_WAIT_S if interrupted else COMMAND_TIMEOUT_S + self.cfg.budget_s
+        skip = self.ending.second if self.ending is not None else None
+        await self.commander.finish(reason, timeout_s=timeout_s, skip=skip)
 
     async def _fly(self, state: MissionState) -> MissionState:
         """Feed the machine until it says ``Stop``; every task it started is under one TaskGroup."""
@@ -285,6 +366,8 @@ class MissionDriver:
                 task.add_done_callback(tasks.discard)
                 return task
 
+            if self.ending is not None:
+                spawn(self._end_requested(self.ending))
             here = await self.commander.position()
             state, commands = advance(state, Started(here, self._t0_s), await self.commander.now_s(), self.settings)
             while True:
@@ -297,6 +380,17 @@ class MissionDriver:
             for task in tasks:  # a background refit still running: its result is not needed
                 task.cancel()
         return state
+
+    async def _end_requested(self, ending: EndRequest) -> Ended:
+        """The mission's end when the process is asked to end: the leg in flight is dropped, the
+        frames pending are still folded and recorded, then the return."""
+        await ending.first.wait()
+        if self._leg is not None:
+            self._leg.cancel()
+        how = "returning to launch" if self.cfg.autopilot.end_action == "rtl" else "landing"
+        message = f"{self._ending_reason()}: the mission ends, {how}"
+        await self.commander.event("interrupted", message, signal=ending.reason)
+        return Ended(INTERRUPTED, message)
 
     async def _execute(
         self, command: Command, spawn: Callable[[Awaitable[Event]], asyncio.Task[None]], state: MissionState
@@ -387,10 +481,12 @@ async def fly_mission(
     failsafe: FailsafePolicy | None = None,
     on_event: Callable[[MissionEvent], None] | None = None,
     resumed: Resumed | None = None,
+    ending: EndRequest | None = None,
 ) -> MissionResult:
     """Fly one mission and return its result; each step and failsafe event is journaled as it
     happens. ``fence`` and ``failsafe`` default to the mission file's own; ``resumed`` continues
-    the map (and the journal's flights) of earlier flights. The map's compute runs under
+    the map (and the journal's flights) of earlier flights; ``ending`` (set by a signal) ends the
+    mission early, with the return and the summary as any end has. The map's compute runs under
     ``compute_threads`` (BLAS in one thread, grid passes over the cores)."""
     with compute_threads():
         return await MissionDriver(
@@ -405,4 +501,5 @@ async def fly_mission(
             failsafe=failsafe,
             on_event=on_event,
             resumed=resumed,
+            ending=ending,
         ).run()

@@ -40,6 +40,20 @@ class Resumed:
     def steps(self) -> int:
         return len(self.journal.steps)
 
+    @property
+    def unfinished_s(self) -> float | None:
+        """The budget seconds the last flight had used when its log stopped, if it stopped
+        without an end line (the agent was killed in the air); None if it ended."""
+        records = self.journal.records
+        flights = [int(r.get("flight", 1)) for r in records if r.get("kind") == "flight"]
+        if not flights:
+            return None
+        last = flights[-1]
+        if any(r.get("kind") == "end" and int(r.get("flight", 1)) == last for r in records):
+            return None
+        used = [float(r["budget_used_s"]) for r in self.journal.steps if int(r.get("flight", 1)) == last]
+        return max(used, default=0.0)
+
 
 def footprint_of(record: dict[str, Any]) -> Footprint | None:
     f = record.get("footprint")

@@ -7,7 +7,6 @@ clock (``fly_over_mavlink``), for the socket layer and the MAVSDK backend."""
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import socket
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
@@ -16,7 +15,7 @@ from typing import Any
 
 from agent.autopilot.base import Autopilot
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
-from agent.cli import mission_autopilot, placement
+from agent.cli import mission_autopilot, mission_options, placement
 from agent.config import MissionConfig, parse_mission
 from agent.failsafe import MissionEvent
 from agent.journal import Journal, read_log
@@ -131,14 +130,7 @@ async def fly_in_memory(
     server, link = MavlinkVehicleServer.in_memory(
         agent_system_id=a.system_id, agent_component_id=a.component_id, **_sim_settings(mission, sim)
     )
-    opts = dataclasses.replace(
-        options,
-        system_id=a.system_id,
-        component_id=a.component_id,
-        speed_m_s=mission.vehicle.speed_m_s,
-        finish=a.end_action,
-        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
-    )
+    opts = mission_options(mission, world.area, options)
     autopilot = MavlinkAutopilot(
         link=link, placement=placement(mission, world.area), options=opts, on_status=statuses.append
     )
