@@ -85,12 +85,18 @@ async def choose_autopilot(
     for peer in list(link.heartbeats.values()):  # heard before we asked
         offer(peer.message)
     probes: list[asyncio.Task[None]] = []
+    asked: set[tuple[int, int]] = set()
     try:
         async with asyncio.timeout(timeout_s):
             while True:
                 answered, msg = await news.get()
                 if answered:
+                    chosen = (msg.get_srcSystem(), msg.get_srcComponent())
+                    for other in sorted(asked - {chosen}):
+                        if on_ignored is not None:
+                            on_ignored(*other, f"system {chosen[0]} component {chosen[1]} answered first")
                     return msg
+                asked.add((msg.get_srcSystem(), msg.get_srcComponent()))
                 probes.append(asyncio.create_task(ask(msg), name="autopilot probe"))
     finally:
         remove()
