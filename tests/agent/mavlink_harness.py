@@ -100,7 +100,11 @@ async def fly_over_mavlink(
     return by itself (a peer still taking in the last messages) before it is cancelled."""
     port = free_udp_port()
     mission = parse_mission(
-        {**data, "autopilot": {"connect": f"udpin:127.0.0.1:{port}", "backend": backend}, "output_dir": str(tmp_path)}
+        {
+            **data,
+            "autopilot": {**data.get("autopilot", {}), "connect": f"udpin:127.0.0.1:{port}", "backend": backend},
+            "output_dir": str(tmp_path),
+        }
     )
     world = build_world(mission)
     statuses: list[str] = []
@@ -123,7 +127,8 @@ async def fly_in_memory(
     """``fly_over_mavlink`` with no sockets: the pymavlink backend and the simulator on one
     in-memory link, the vehicle clock the event loop's. Run it with ``run_virtual`` and the
     mission flies on a virtual clock: every wait and timeout is exact and costs no wall time."""
-    mission = parse_mission({**data, "autopilot": {"connect": "udpin:0.0.0.0:14550"}, "output_dir": str(tmp_path)})
+    section = {**data.get("autopilot", {}), "connect": "udpin:0.0.0.0:14550"}
+    mission = parse_mission({**data, "autopilot": section, "output_dir": str(tmp_path)})
     world = build_world(mission)
     statuses: list[str] = []
     a = mission.autopilot
