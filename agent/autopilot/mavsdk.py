@@ -48,7 +48,9 @@ from agent.autopilot.flavour import (
     arducopter_return,
     describe_return,
 )
+from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.mavlink import MavlinkOptions
+from agent.autopilot.plausibility import Fix
 from agent.autopilot.waits import check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import Background
@@ -102,6 +104,7 @@ class MavsdkAutopilot:
         self.battery_pct: float | None = None
         self.time_boot_ms: int | None = None
         self._heartbeat_s = -math.inf
+        self.guard = TelemetryGuard(options.plausibility)  # positions and clock checked before they are believed
 
     # ---- plumbing -----------------------------------------------------------------------
     def _status(self, text: str) -> None:
@@ -127,9 +130,13 @@ class MavsdkAutopilot:
                 self._mode_changes += 1
             self.custom_mode = int(fields["custom_mode"])
         elif "time_boot_ms" in fields:
-            self.time_boot_ms = int(fields["time_boot_ms"])
+            if self.guard.filter.clock(int(fields["time_boot_ms"]), time.monotonic()) is None:
+                self.time_boot_ms = int(fields["time_boot_ms"])
 
     def _on_position(self, p: Any) -> None:
+        fix = Fix(self.time_boot_ms or 0, p.latitude_deg, p.longitude_deg, p.relative_altitude_m)
+        if self.guard.filter.position(fix, time.monotonic()) is not None:
+            return
         self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
         self.positions += 1
 
@@ -145,6 +152,10 @@ class MavsdkAutopilot:
     @property
     def link_ok(self) -> bool:
         return time.monotonic() - self._heartbeat_s <= self.options.heartbeat_timeout_s
+
+    @property
+    def telemetry_counts(self) -> dict[str, object]:
+        return self.guard.counts()
 
     @property
     def mode(self) -> str | None:
@@ -412,6 +423,7 @@ class MavsdkAutopilot:
             mode=self.mode,
             link_ok=self.link_ok,
             in_control=self.in_control,
+            telemetry_ok=not self.guard.sustained(time.monotonic()),
         )
 
     async def time_s(self) -> float:
