@@ -273,6 +273,7 @@ class Commander:
         vehicle seconds (a target the autopilot dropped), the waypoint is sent once more, then
         it is an ``AutopilotError``. The backend's own errors pass through."""
         wall_limit_s = COMMAND_TIMEOUT_S + leg_limit_s
+        implausible = False
         for attempt in range(2):
             t0 = await self.now_s()
             async with task_scope() as tg:
@@ -281,7 +282,12 @@ class Commander:
                     async with asyncio.timeout(wall_limit_s):
                         while not flying.done():
                             await asyncio.wait({flying}, timeout=self.policy.poll_s)
-                            if not flying.done() and await self.now_s() - t0 > leg_limit_s:
+                            if flying.done():
+                                break
+                            if not (await self.vehicle()).telemetry_ok:  # whatever the backend's waits do
+                                implausible = True
+                                break
+                            if await self.now_s() - t0 > leg_limit_s:
                                 break
                 finally:
                     arrived = flying.done()
@@ -289,6 +295,8 @@ class Commander:
                         flying.cancel()
             if arrived:
                 return
+            if implausible:
+                raise TelemetryImplausibleError(f"goto ({target_m[0]:.1f}, {target_m[1]:.1f}): telemetry implausible")
             if attempt == 0:
                 await self.event(
                     "waypoint re-sent",

@@ -6,6 +6,7 @@ memory: the autopilot's own failsafes for a dead agent, warned about or required
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import math
 import os
@@ -16,10 +17,11 @@ from typing import Any
 
 import pytest
 import yaml
-from mavlink_harness import SMALL, SPEEDUP, fly_in_memory, free_udp_port
+from mavlink_harness import FAST, SMALL, SPEEDUP, fly_in_memory, free_udp_port, wait_until
 from virtual_clock import run_virtual
 
 from agent.autopilot.base import AutopilotError
+from agent.autopilot.codec import mavlink2 as m2
 from agent.journal import read_log
 from sim.mavlink_vehicle import MavlinkVehicleServer
 
@@ -209,11 +211,20 @@ def test_autopilot_failsafes_off_are_warned_about_or_refused(tmp_path) -> None:
 
 
 def test_a_pinned_autopilot_that_never_speaks_is_a_clear_error(tmp_path) -> None:
-    import dataclasses
-
-    from mavlink_harness import FAST
-
     data = {**SMALL, "budget_s": 40.0}
     opts = dataclasses.replace(FAST, connect_timeout_s=3.0)
     with pytest.raises(AutopilotError, match=r"no autopilot to fly .* heard system 1 component 1, but no system 9"):
         run_virtual(fly_in_memory({**data, "autopilot": {"target_system": 9}}, tmp_path / "nine", options=opts))
+
+
+def test_a_refused_return_is_journaled_sent_again_and_watched_to_the_ground(tmp_path) -> None:
+    async def during(server, flight, steps, events) -> None:
+        await wait_until(lambda: len(steps) >= 3)  # the next mode change asked for is the return's
+        server.sim.refuse(m2.MAV_CMD_DO_SET_MODE, m2.MAV_RESULT_DENIED, "Mode change to RTL denied", times=1)
+
+    flown = run_virtual(fly_in_memory({**SMALL, "budget_s": 60.0}, tmp_path, during=during))
+    (refused,) = flown.journal_events("return refused")
+    assert "MAV_RESULT_DENIED" in refused["message"] and "Mode change to RTL denied" in refused["message"]
+    assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
+    assert landed_at_home(flown.server)  # sent again 2 s later, accepted, flown to the ground
+    assert flown.records[-1]["kind"] == "end"
