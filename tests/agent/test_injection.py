@@ -153,3 +153,23 @@ def test_a_sustained_stream_of_implausible_positions_holds_then_returns(tmp_path
     assert held == pytest.approx(10.0, abs=0.5)  # the hold, on the vehicle clock
     assert flown.result.stop_reason == "telemetry implausible"
     assert landed_at_home(flown)  # the autopilot's own RTL, which needs none of our telemetry
+
+
+def test_on_a_signed_link_the_injections_never_arrive(tmp_path) -> None:
+    key = bytes(range(32))
+    counts = {"positions": 0, "flaps": 0, "stranger": 0, "denied": 0}
+
+    def setup(server, flight) -> None:
+        to_agent(server, STRANGER, stranger_heartbeat())
+        counts["stranger"] += 1
+        forge_denied_return(server, counts)
+
+    flown = fly(DATA, tmp_path, setup=setup, during=inject(counts), signing_key=key, agent_signing_key=key)
+    sent = sum(counts.values())
+    assert sent == 21
+    c = flown.flight.autopilot.link.codec.counters  # type: ignore[attr-defined]
+    assert c.signature_rejects == sent  # every forged frame, and nothing the vehicle signed
+    t = summarize(flown.result, flown.mission.budget_s)["telemetry"]
+    assert t["implausible_dropped"] == t["mode_flaps_debounced"] == t["foreign_messages"] == 0
+    assert not flown.journal_events("return refused") and landed_at_home(flown)
+    assert not any("system 7" in s for s in flown.statuses)
