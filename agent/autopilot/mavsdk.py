@@ -134,9 +134,10 @@ class MavsdkAutopilot:
                 self.time_boot_ms = int(fields["time_boot_ms"])
 
     def _on_position(self, p: Any) -> None:
-        fix = Fix(self.time_boot_ms or 0, p.latitude_deg, p.longitude_deg, p.relative_altitude_m)
-        if self.guard.filter.position(fix, time.monotonic()) is not None:
-            return
+        if self.time_boot_ms is not None:  # judged against the autopilot's clock once it is known
+            fix = Fix(self.time_boot_ms, p.latitude_deg, p.longitude_deg, p.relative_altitude_m)
+            if self.guard.filter.position(fix, time.monotonic()) is not None:
+                return
         self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
         self.positions += 1
 

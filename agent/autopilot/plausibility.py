@@ -34,7 +34,7 @@ class PlausibilityLimits:
     max_climb_m_s: float = 15.0
     slack_m: float = 5.0  # GPS noise and an EKF correction between two fixes
     max_clock_rate: float = 100.0  # vehicle seconds per local second (SITL speed-ups stay well under)
-    clock_slack_s: float = 1.0
+    clock_slack_s: float = 5.0  # a backlog delivered at once (a stalled radio, MAVSDK's own queue)
     neighbourhood_m: float | None = None  # None: anywhere (until ``set_neighbourhood``)
     sustained_count: int = 10
     window_s: float = 5.0
@@ -116,8 +116,14 @@ class PlausibilityFilter:
         why = self._clock_problem(time_boot_ms, now_s)
         if why is not None:
             return self._reject(why, now_s)
-        self._clock = (time_boot_ms, now_s)
+        self._advance_clock(time_boot_ms, now_s)
         return None
+
+    def _advance_clock(self, time_boot_ms: int, now_s: float) -> None:
+        """The reference is when each vehicle time was first seen: a reading that repeats it
+        (a position stamped with the last clock) does not move the local time on."""
+        if self._clock is None or time_boot_ms > self._clock[0]:
+            self._clock = (time_boot_ms, now_s)
 
     def _clock_problem(self, time_boot_ms: int, now_s: float) -> str | None:
         if self._clock is None:
@@ -155,7 +161,7 @@ class PlausibilityFilter:
                 why = "altitude jump"
         if why is not None:
             return self._reject(why, now_s)
-        self._clock = (fix.time_boot_ms, now_s)
+        self._advance_clock(fix.time_boot_ms, now_s)
         self._fix = fix
         self.accepted += 1
         return None

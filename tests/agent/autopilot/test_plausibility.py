@@ -52,7 +52,17 @@ def test_a_sped_up_simulator_clock_passes_and_a_stalled_local_clock_bounds_it() 
     assert f.clock(1000, 0.0) is None
     assert f.clock(1000 + 20 * 500, 0.5) is None  # 20x: 10 vehicle s in 0.5 local s
     assert f.clock(11_000 + 200_000, 1.0) == "clock jump"  # 200 s in 0.5 s is 400x
-    assert f.clock(11_000 + 1_000, 1.0) is None  # within the 1 s slack
+    assert f.clock(11_000 + 1_000, 1.0) is None
+    assert f.clock(12_000 + 4_000, 1.0) is None  # a 4 s backlog delivered at once: within the 5 s slack
+    assert f.clock(16_000 + 6_000, 1.0) == "clock jump"
+
+
+def test_a_reading_that_repeats_the_clock_does_not_move_the_reference_on() -> None:
+    f = PlausibilityFilter()
+    assert f.position(fix(10.0), 0.0) is None
+    for i in range(1, 50):  # positions stamped with the same, last clock, for 4.9 s
+        assert f.position(fix(10.0), i * 0.1) is None
+    assert f.clock(10_000 + 400_000, 4.95) is None  # 400 s: within 100x the 4.95 s since it was first seen
 
 
 def test_outside_the_fields_neighbourhood_is_dropped() -> None:
