@@ -177,6 +177,16 @@ def _summary_table(summary: dict) -> Table:
     table.add_row("RMSE", fmt(summary["rmse"]))
     table.add_row("mean posterior variance", fmt(summary["mean_variance"]))
     table.add_row("wall time", fmt(summary["wall_s"], " s"))
+    t = summary.get("telemetry") or {}
+    if t:
+        table.add_row(
+            "telemetry kept out",
+            f"{t['implausible_dropped']} implausible, {t['foreign_messages']} foreign, "
+            f"{t['mode_flaps_debounced']} mode flaps",
+        )
+    events = summary.get("events") or {}
+    if events:
+        table.add_row("failsafe events", ", ".join(f"{k} x{n}" for k, n in sorted(events.items())))
     return table
 
 
