@@ -222,6 +222,11 @@ class MavsdkAutopilot:
                 f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {self._endpoint.mavsdk_url()} (MAVSDK)"
             )
         self._sysid = await system.get_system_id()
+        if o.target_system is not None and self._sysid != o.target_system:  # MAVSDK picks the first it hears
+            raise AutopilotError(
+                f"MAVSDK found autopilot system {self._sysid} first, not the pinned system {o.target_system}: "
+                "not flying it (use the pymavlink backend to choose among several)"
+            )
         self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)

@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 import yaml
-from mavlink_harness import FAST, SMALL, SPEEDUP, fly_in_memory, free_udp_port, wait_until
+from mavlink_harness import FAST, SMALL, SPEEDUP, fly_in_memory, fly_over_mavlink, free_udp_port, wait_until
 from virtual_clock import run_virtual
 
 from agent.autopilot.base import AutopilotError
@@ -228,3 +228,10 @@ def test_a_refused_return_is_journaled_sent_again_and_watched_to_the_ground(tmp_
     assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
     assert landed_at_home(flown.server)  # sent again 2 s later, accepted, flown to the ground
     assert flown.records[-1]["kind"] == "end"
+
+
+@pytest.mark.udp
+def test_mavsdk_refuses_an_autopilot_other_than_the_pinned_one(tmp_path) -> None:
+    data = {**SMALL, "budget_s": 40.0, "autopilot": {"target_system": 9}}
+    with pytest.raises(AutopilotError, match="found autopilot system 1 first, not the pinned system 9"):
+        asyncio.run(fly_over_mavlink(data, tmp_path, backend="mavsdk"))
