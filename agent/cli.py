@@ -197,7 +197,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from agent.mission.driver import MissionResult, fly_mission
     from agent.mission.resume import load_run
     from agent.report import all_flights, failed_summary, summarize, write_outputs
-    from agent.signals import EndRequest, ending_on_signals
+    from agent.signals import EndRequest, deferred_signals, ending_on_signals
     from sim.world import (
         AutopilotFlight,
         SimulatedFlight,
@@ -298,17 +298,18 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise
     finally:
         journal.close()
-    contents = read_journal(journal.path)
-    summary = summarize(result, mission.budget_s, contents)
-    write_outputs(
-        journal,
-        all_flights(result, contents),
-        world.area,
-        summary,
-        background_rgb=field_preview(world.field),
-        footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
-        name=mission.name,
-    )
+    with deferred_signals(ending):  # the run directory is finished before a signal takes effect
+        contents = read_journal(journal.path)
+        summary = summarize(result, mission.budget_s, contents)
+        write_outputs(
+            journal,
+            all_flights(result, contents),
+            world.area,
+            summary,
+            background_rgb=field_preview(world.field),
+            footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
+            name=mission.name,
+        )
     Console().print(_summary_table(summary))
     console.print(f"wrote {journal.path}")
     code = ending.exit_code

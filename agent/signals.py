@@ -61,3 +61,21 @@ def ending_on_signals(request: EndRequest, signals: Sequence[signal.Signals] = E
     finally:
         for sig in signals:
             loop.remove_signal_handler(sig)
+
+
+@contextlib.contextmanager
+def deferred_signals(request: EndRequest, signals: Sequence[signal.Signals] = ENDING_SIGNALS) -> Iterator[None]:
+    """While inside (no loop running: the summary and the plots being written), each of
+    ``signals`` is recorded in ``request`` and otherwise waits: the run directory is finished
+    first. Main thread only; elsewhere this installs nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.getsignal(sig) for sig in signals}
+    for sig in signals:
+        signal.signal(sig, lambda signum, _frame: request.request(signal.Signals(signum).name))
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
