@@ -4,7 +4,8 @@ When the agent dies (``kill -9``, a crash, a power cut of the companion computer
 companion side brings the vehicle home: the autopilot must notice on its own. What it needs:
 
 - ArduPilot: the GCS failsafe (``FS_GCS_ENABLE`` not 0) watching the agent's heartbeat
-  (``SYSID_MYGCS`` the agent's system id: ArduPilot counts only that system's heartbeats), the
+  (``MAV_GCS_SYSID``, ``SYSID_MYGCS`` before 4.7, the agent's system id: ArduPilot counts only
+  that system's heartbeats), the
   battery failsafe (``BATT_FS_LOW_ACT`` / ``BATT_FS_CRT_ACT`` not 0), the fence (``FENCE_ENABLE``
   1 with ``FENCE_ACTION`` not 0). ``FS_OPTIONS`` is reported as it is.
 - PX4: the data link loss action (``NAV_DLL_ACT`` not 0), the offboard loss action and timeout
@@ -16,12 +17,12 @@ A parameter the autopilot did not answer for is unknown, and counts as off.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 
 ARDUPILOT_PARAMS = (
     "FS_GCS_ENABLE",
-    "SYSID_MYGCS",
+    "MAV_GCS_SYSID",
     "FS_OPTIONS",
     "BATT_FS_LOW_ACT",
     "BATT_FS_CRT_ACT",
@@ -29,6 +30,7 @@ ARDUPILOT_PARAMS = (
     "FENCE_ACTION",
 )
 PX4_PARAMS = ("NAV_DLL_ACT", "COM_OBL_RC_ACT", "COM_OF_LOSS_T", "COM_LOW_BAT_ACT", "GF_ACTION")
+ALIASES = {"MAV_GCS_SYSID": ("MAV_GCS_SYSID", "SYSID_MYGCS")}  # ArduPilot 4.7 renamed SYSID_MYGCS
 
 
 @dataclass(frozen=True)
@@ -72,9 +74,9 @@ def judge_failsafes(
             FailsafeFinding("battery", _set(v, "COM_LOW_BAT_ACT"), _show(v, "COM_LOW_BAT_ACT")),
             FailsafeFinding("geofence", _set(v, "GF_ACTION"), _show(v, "GF_ACTION")),
         ]
-    mygcs = v.get("SYSID_MYGCS")
+    mygcs = v.get("MAV_GCS_SYSID")
     gcs_ok = _set(v, "FS_GCS_ENABLE") and mygcs is not None and int(mygcs) == agent_system_id
-    gcs_detail = _show(v, "FS_GCS_ENABLE", "SYSID_MYGCS", "FS_OPTIONS")
+    gcs_detail = _show(v, "FS_GCS_ENABLE", "MAV_GCS_SYSID", "FS_OPTIONS")
     if _set(v, "FS_GCS_ENABLE") and mygcs is not None and int(mygcs) != agent_system_id:
         gcs_detail += f"; it watches system {int(mygcs)}, the agent is system {agent_system_id}"
     return [
@@ -88,6 +90,22 @@ def judge_failsafes(
             "fence", _set(v, "FENCE_ENABLE") and _set(v, "FENCE_ACTION"), _show(v, "FENCE_ENABLE", "FENCE_ACTION")
         ),
     ]
+
+
+async def read_failsafe_params(
+    read: Callable[[str], Awaitable[float | None]], flavour_name: str
+) -> dict[str, float | None]:
+    """The parameters ``judge_failsafes`` needs, each by the first of its names the autopilot
+    answers for (``read``: None when it does not)."""
+    values: dict[str, float | None] = {}
+    for name in params_to_read(flavour_name):
+        value = None
+        for alias in ALIASES.get(name, (name,)):
+            value = await read(alias)
+            if value is not None:
+                break
+        values[name] = value
+    return values
 
 
 def missing(findings: list[FailsafeFinding]) -> list[FailsafeFinding]:

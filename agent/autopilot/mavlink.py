@@ -46,7 +46,7 @@ from agent.autopilot.commands import (
     set_message_interval,
     silence_hint,
 )
-from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, params_to_read
+from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
 from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
@@ -303,8 +303,7 @@ class MavlinkAutopilot:
         if o.neighbourhood_m is not None:
             lat, lon = (float(v) for v in self.geo.field_to_wgs84(o.neighbourhood_m[0], o.neighbourhood_m[1]))
             self.guard.filter.set_neighbourhood(lat, lon, o.neighbourhood_m[2])
-        names = params_to_read(self.flavour.name)
-        values = {name: await self.read_param(name) for name in names}
+        values = await read_failsafe_params(self.read_param, self.flavour.name)
         self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
         self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
         self._status(f"home {self.tm.home_lat_deg:.7f}, {self.tm.home_lon_deg:.7f}, {self.tm.home_alt_m:.1f} m AMSL")

@@ -87,10 +87,14 @@ class PlausibilityFilter:
         self._recent: deque[float] = deque()
 
     def set_neighbourhood(self, lat_deg: float, lon_deg: float, radius_m: float | None = None) -> None:
-        """Positions farther than ``radius_m`` (default: the limits') from this point are dropped."""
+        """Positions farther than ``radius_m`` (default: the limits') from this point are dropped;
+        a reference outside it is forgotten (the next position inside becomes the reference)."""
         self._centre = (lat_deg, lon_deg)
         if radius_m is not None:
             self.limits = PlausibilityLimits(**{**self.limits.__dict__, "neighbourhood_m": radius_m})
+        f, r = self._fix, self.limits.neighbourhood_m
+        if f is not None and r is not None and ground_distance_m(lat_deg, lon_deg, f.lat_deg, f.lon_deg) > r:
+            self._fix = None
 
     @property
     def total_rejected(self) -> int:
@@ -137,9 +141,14 @@ class PlausibilityFilter:
         return None
 
     def position(self, fix: Fix, now_s: float) -> str | None:
-        """Why a position report is implausible, or None (it and its clock become the reference)."""
+        """Why a position report is implausible, or None (it and its clock become the reference).
+        Latitude and longitude both 0 is an autopilot without a fix yet (ArduPilot before GPS
+        lock): its clock is judged, the position never becomes the reference."""
         lim = self.limits
         why = self._clock_problem(fix.time_boot_ms, now_s)
+        if why is None and fix.lat_deg == 0.0 and fix.lon_deg == 0.0:
+            self._advance_clock(fix.time_boot_ms, now_s)
+            return None
         if why is None and not (
             math.isfinite(fix.lat_deg)
             and math.isfinite(fix.lon_deg)

@@ -196,12 +196,12 @@ def test_after_kill_9_a_rerun_is_refused_unless_it_resumes_with_the_budget_left(
 
 
 def test_autopilot_failsafes_off_are_warned_about_or_refused(tmp_path) -> None:
-    off = {"FS_GCS_ENABLE": 0.0, "SYSID_MYGCS": 255.0, "FS_OPTIONS": 0.0, "BATT_FS_LOW_ACT": 2.0,
+    off = {"FS_GCS_ENABLE": 0.0, "MAV_GCS_SYSID": 255.0, "FS_OPTIONS": 0.0, "BATT_FS_LOW_ACT": 2.0,
            "BATT_FS_CRT_ACT": 1.0, "FENCE_ENABLE": 0.0, "FENCE_ACTION": 1.0}  # fmt: skip
     data = {**SMALL, "budget_s": 40.0}
     flown = run_virtual(fly_in_memory(data, tmp_path / "warned", failsafe_params=dict(off)))
     (event,) = flown.journal_events("autopilot failsafe off")
-    assert "GCS heartbeat loss, fence" in event["message"] and "SYSID_MYGCS=255" in event["message"]
+    assert "GCS heartbeat loss, fence" in event["message"] and "MAV_GCS_SYSID=255" in event["message"]
     assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
     strict = {**data, "failsafe": {"require_autopilot_failsafes": True}}
     with pytest.raises(AutopilotError, match=r"failsafes for a dead agent are off \(GCS heartbeat loss, fence\)"):

@@ -128,3 +128,10 @@ def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, t
     assert len(guided_speeds) > 100 and max(guided_speeds) <= 2.2, max(guided_speeds)
     # Each leg ends when the vehicle is there and has slowed below 0.3 m/s: frames at rest.
     assert len(capture_speeds) == len(frames) and max(capture_speeds) <= 0.3, max(capture_speeds)
+    # The real autopilot's telemetry is believed as it comes: nothing dropped, no flap, and its
+    # dead-agent failsafes are read and reported.
+    t = result.telemetry
+    assert t["implausible_dropped"] == 0 and t["mode_flaps_debounced"] == 0 and t["foreign_heartbeats"] == 0, t
+    (report,) = [s for s in statuses if s.startswith("failsafes for a dead agent: GCS heartbeat loss")]
+    print(f"\n{report}")
+    assert "=?" not in report, report  # each parameter answered, under its 4.7 name or the older one

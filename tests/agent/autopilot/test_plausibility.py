@@ -65,6 +65,18 @@ def test_a_reading_that_repeats_the_clock_does_not_move_the_reference_on() -> No
     assert f.clock(10_000 + 400_000, 4.95) is None  # 400 s: within 100x the 4.95 s since it was first seen
 
 
+def test_no_fix_yet_is_not_a_reference_and_a_reference_outside_the_field_is_forgotten() -> None:
+    f = PlausibilityFilter()
+    for i in range(20):  # ArduPilot before its GPS lock: lat = lon = 0
+        assert f.position(Fix(i * 100, 0.0, 0.0, 0.0), i * 0.1) is None
+    assert f.position(fix(2.0), 2.0) is None  # the first fix, thousands of km from (0, 0)
+    g = PlausibilityFilter()
+    assert g.position(Fix(0, 1.0, 1.0, 0.0), 0.0) is None  # believed before the field was known
+    assert g.position(fix(0.1), 0.1) == "position jump"
+    g.set_neighbourhood(LAT, LON, 300.0)  # the reference is outside: forgotten
+    assert g.position(fix(0.2), 0.2) is None and g.position(fix(0.3, 1.0), 0.3) is None
+
+
 def test_outside_the_fields_neighbourhood_is_dropped() -> None:
     f = PlausibilityFilter()
     f.set_neighbourhood(LAT, LON, 300.0)
@@ -108,11 +120,11 @@ def test_a_lone_heartbeat_claiming_another_mode_is_a_flap_and_a_pilots_switch_is
 
 
 def test_the_failsafes_for_a_dead_agent_are_judged_from_the_parameters() -> None:
-    good = {"FS_GCS_ENABLE": 1, "SYSID_MYGCS": 1, "FS_OPTIONS": 0, "BATT_FS_LOW_ACT": 2, "BATT_FS_CRT_ACT": 1,
+    good = {"FS_GCS_ENABLE": 1, "MAV_GCS_SYSID": 1, "FS_OPTIONS": 0, "BATT_FS_LOW_ACT": 2, "BATT_FS_CRT_ACT": 1,
             "FENCE_ENABLE": 1, "FENCE_ACTION": 1}  # fmt: skip
     assert missing(judge_failsafes("ArduPilot", good, agent_system_id=1)) == []
     # ArduPilot's defaults: nothing notices a dead agent.
-    defaults = {**good, "FS_GCS_ENABLE": 0, "SYSID_MYGCS": 255, "BATT_FS_LOW_ACT": 0, "BATT_FS_CRT_ACT": 0,
+    defaults = {**good, "FS_GCS_ENABLE": 0, "MAV_GCS_SYSID": 255, "BATT_FS_LOW_ACT": 0, "BATT_FS_CRT_ACT": 0,
                 "FENCE_ENABLE": 0}  # fmt: skip
     assert [f.name for f in missing(judge_failsafes("ArduPilot", defaults, agent_system_id=1))] == [
         "GCS heartbeat loss",
@@ -120,7 +132,7 @@ def test_the_failsafes_for_a_dead_agent_are_judged_from_the_parameters() -> None
         "fence",
     ]
     # On, but watching a ground station's heartbeat, not the agent's.
-    (gcs,) = missing(judge_failsafes("ArduPilot", {**good, "SYSID_MYGCS": 255}, agent_system_id=1))
+    (gcs,) = missing(judge_failsafes("ArduPilot", {**good, "MAV_GCS_SYSID": 255}, agent_system_id=1))
     assert "it watches system 255, the agent is system 1" in gcs.describe()
     unknown = judge_failsafes("ArduPilot", {}, agent_system_id=1)  # no answer: off
     assert len(missing(unknown)) == 3 and "FS_GCS_ENABLE=?" in unknown[0].describe()
