@@ -135,3 +135,105 @@ def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, t
     (report,) = [s for s in statuses if s.startswith("failsafes for a dead agent: GCS heartbeat loss")]
     print(f"\n{report}")
     assert "=?" not in report, report  # each parameter answered, under its 4.7 name or the older one
+
+
+def test_kill_9_mid_mission_the_autopilots_gcs_failsafe_brings_it_home(tmp_path: Path) -> None:
+    """The README's advice for a dead agent, against the real firmware: with FS_GCS_ENABLE 1 and
+    MAV_GCS_SYSID the agent's system id, ArduCopter notices the agent's heartbeat is gone after
+    ``kill -9`` and returns to launch by itself. A ground station on SERIAL1 (system 254, whose
+    heartbeats the failsafe does not count) watches."""
+    import math
+    import sys
+    import time
+
+    import yaml
+    from pymavlink import mavutil
+
+    instance = random.randrange(10, 60)
+    port = 5760 + 10 * instance
+    cwd = tmp_path / "sitl"
+    cwd.mkdir()
+    dead_agent = tmp_path / "dead_agent.parm"
+    dead_agent.write_text("FS_GCS_ENABLE 1\nMAV_GCS_SYSID 1\n")
+    defaults = ",".join([*(str(BINARY.parent / p) for p in ("copter.parm", "rtl7m.parm")), str(dead_agent)])
+    sitl = subprocess.Popen(
+        [str(BINARY), "--model", "+", "--speedup", str(SPEEDUP), "--defaults", defaults, f"-I{instance}", "--wipe"],
+        cwd=cwd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    mission = tmp_path / "mission.yaml"
+    data = {
+        "name": "sitl-kill",
+        "seed": 3,
+        "budget_s": 300.0,
+        "field": {"synthetic": {"seed": 3, "size_m": [30.0, 30.0], "n_patches": 30, "patch_radius_m": 1.5}},
+        "gp": {"grid_cells": 64},
+        "autopilot": {"connect": f"tcp:127.0.0.1:{port}"},
+        "failsafe": {"require_autopilot_failsafes": False},
+    }
+    mission.write_text(yaml.safe_dump(data))
+    agent = None
+    gcs = None
+    try:
+        time.sleep(1.0)  # SITL opens its ports
+        agent = subprocess.Popen(
+            [sys.executable, "-m", "agent.cli", "run", str(mission), "--output-dir", str(tmp_path / "runs"), "--quiet"],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            env={**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "300"},
+        )
+        deadline = time.monotonic() + 400.0
+        while gcs is None:  # SERIAL1 opens once the agent has connected to SERIAL0
+            try:
+                gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port + 2}", source_system=254, source_component=190)
+            except ConnectionRefusedError:
+                assert time.monotonic() < deadline and agent.poll() is None, "SITL's SERIAL1 never opened"
+                time.sleep(1.0)
+        home: tuple[float, float] | None = None
+        last: tuple[float, float, float] | None = None
+        asked = 0.0
+        modes: list[int] = []
+        killed = landed = False
+        while time.monotonic() < deadline and not landed:
+            if time.monotonic() - asked > 2.0:  # the stream, and our own heartbeat, on this port
+                gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                interval = mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+                gcs.mav.command_long_send(1, 1, interval, 0, 33, 200_000, 0, 0, 0, 0, 0)  # GLOBAL_POSITION_INT, 5 Hz
+                asked = time.monotonic()
+            msg = gcs.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT"], blocking=True, timeout=1.0)
+            if msg is None or msg.get_srcSystem() != 1 or msg.get_srcComponent() != 1:
+                continue
+            if msg.get_type() == "GLOBAL_POSITION_INT":
+                if msg.lat != 0:
+                    last = (msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0)
+                    home = home or last[:2]
+                continue
+            armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            if killed:
+                modes.append(int(msg.custom_mode))
+                landed = not armed
+            elif armed and last is not None and last[2] > 6.0 and not killed:
+                logs = list((tmp_path / "runs").glob("*/log.jsonl"))
+                steps = sum(1 for r in read_journal(logs[0]).records if r.get("kind") == "step") if logs else 0
+                if steps >= 5:
+                    agent.kill()  # kill -9: no return, no summary
+                    agent.wait()
+                    killed = True
+    finally:
+        if agent is not None and agent.poll() is None:
+            agent.kill()
+            agent.wait()
+        if gcs is not None:
+            gcs.close()
+        sitl.kill()
+        sitl.wait()
+    err = agent.stderr.read().decode() if agent is not None and agent.stderr is not None else ""
+    assert killed and landed, (modes, err[-2000:])
+    assert 6 in modes, modes  # COPTER_MODE_RTL, entered by the autopilot itself
+    assert home is not None and last is not None
+    north_m = (last[0] - home[0]) * 111_195.0
+    east_m = (last[1] - home[1]) * 111_195.0 * math.cos(math.radians(home[0]))
+    assert math.hypot(north_m, east_m) < 2.0 and last[2] < 0.5, (north_m, east_m, last)  # landed at home
+    assert "GCS heartbeat loss: on (FS_GCS_ENABLE=1, MAV_GCS_SYSID=1" in err, err[-2000:]
