@@ -5,14 +5,21 @@ of 5. Skipped, with the reason, where the binary is absent."""
 from __future__ import annotations
 
 import asyncio
+import json
+import math
 import os
 import random
+import signal
 import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import yaml
+from pymavlink import mavutil
 
 from agent.autopilot.mavlink import MavlinkAutopilot
 from agent.cli import mission_autopilot
@@ -137,24 +144,26 @@ def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, t
     assert "=?" not in report, report  # each parameter answered, under its 4.7 name or the older one
 
 
-def test_kill_9_mid_mission_the_autopilots_gcs_failsafe_brings_it_home(tmp_path: Path) -> None:
-    """The README's advice for a dead agent, against the real firmware: with FS_GCS_ENABLE 1 and
-    MAV_GCS_SYSID the agent's system id, ArduCopter notices the agent's heartbeat is gone after
-    ``kill -9`` and returns to launch by itself. A ground station on SERIAL1 (system 254, whose
-    heartbeats the failsafe does not count) watches."""
-    import math
-    import sys
-    import time
-
-    import yaml
-    from pymavlink import mavutil
-
+@pytest.mark.parametrize(
+    ("sig", "params"),
+    [(signal.SIGKILL, "FS_GCS_ENABLE 1\nMAV_GCS_SYSID 1\n"), (signal.SIGTERM, "")],
+    ids=["kill-9-autopilot-failsafe", "sigterm-agent-return"],
+)
+def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
+    tmp_path: Path, sig: signal.Signals, params: str
+) -> None:
+    """Against the real firmware, the agent in a subprocess: after ``kill -9`` nothing of the agent
+    runs, and with the README's advice (FS_GCS_ENABLE 1, MAV_GCS_SYSID the agent's system id)
+    ArduCopter notices the agent's heartbeat is gone and returns to launch by itself; after
+    SIGTERM, with SITL's default parameters (those failsafes off), the agent itself returns,
+    lands and writes its summary. A ground station on SERIAL1 (system 254, whose heartbeats the
+    failsafe does not count) watches."""
     instance = random.randrange(10, 60)
     port = 5760 + 10 * instance
     cwd = tmp_path / "sitl"
     cwd.mkdir()
     dead_agent = tmp_path / "dead_agent.parm"
-    dead_agent.write_text("FS_GCS_ENABLE 1\nMAV_GCS_SYSID 1\n")
+    dead_agent.write_text(params)
     defaults = ",".join([*(str(BINARY.parent / p) for p in ("copter.parm", "rtl7m.parm")), str(dead_agent)])
     sitl = subprocess.Popen(
         [str(BINARY), "--model", "+", "--speedup", str(SPEEDUP), "--defaults", defaults, f"-I{instance}", "--wipe"],
@@ -218,9 +227,10 @@ def test_kill_9_mid_mission_the_autopilots_gcs_failsafe_brings_it_home(tmp_path:
                 logs = list((tmp_path / "runs").glob("*/log.jsonl"))
                 steps = sum(1 for r in read_journal(logs[0]).records if r.get("kind") == "step") if logs else 0
                 if steps >= 5:
-                    agent.kill()  # kill -9: no return, no summary
-                    agent.wait()
+                    agent.send_signal(sig)
                     killed = True
+        _, err_bytes = agent.communicate(timeout=120.0)  # after SIGTERM: the summary and plots first
+        rc, err = agent.returncode, err_bytes.decode()
     finally:
         if agent is not None and agent.poll() is None:
             agent.kill()
@@ -229,11 +239,16 @@ def test_kill_9_mid_mission_the_autopilots_gcs_failsafe_brings_it_home(tmp_path:
             gcs.close()
         sitl.kill()
         sitl.wait()
-    err = agent.stderr.read().decode() if agent is not None and agent.stderr is not None else ""
     assert killed and landed, (modes, err[-2000:])
     assert 6 in modes, modes  # COPTER_MODE_RTL, entered by the autopilot itself
     assert home is not None and last is not None
     north_m = (last[0] - home[0]) * 111_195.0
     east_m = (last[1] - home[1]) * 111_195.0 * math.cos(math.radians(home[0]))
     assert math.hypot(north_m, east_m) < 2.0 and last[2] < 0.5, (north_m, east_m, last)  # landed at home
-    assert "GCS heartbeat loss: on (FS_GCS_ENABLE=1, MAV_GCS_SYSID=1" in err, err[-2000:]
+    if sig == signal.SIGKILL:  # nothing of the agent ran: no summary, the autopilot's own RTL
+        assert rc == -signal.SIGKILL and "GCS heartbeat loss: on (FS_GCS_ENABLE=1, MAV_GCS_SYSID=1" in err
+        assert not list((tmp_path / "runs").glob("*/summary.json"))
+    else:
+        assert rc == 143 and "ended by SIGTERM" in err and "GCS heartbeat loss: OFF (FS_GCS_ENABLE=0" in err, err
+        (summary,) = (tmp_path / "runs").glob("*/summary.json")
+        assert json.loads(summary.read_text())["stop_reason"] == "interrupted"
