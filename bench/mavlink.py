@@ -32,7 +32,7 @@ from agent.cli import mission_autopilot  # noqa: E402
 from agent.config import load_mission  # noqa: E402
 from agent.geo import AtHome  # noqa: E402
 from agent.mission.driver import fly_mission  # noqa: E402
-from sim.mavlink_vehicle import MavlinkVehicleServer  # noqa: E402
+from sim.mavlink_vehicle import INSTANT_BOOT, MavlinkVehicleServer  # noqa: E402
 from sim.world import autopilot_flight, build_world  # noqa: E402
 
 
@@ -91,9 +91,7 @@ async def flight(legs: int, speedup: float) -> tuple[float, float]:
     """Takeoff, ``legs`` random 5-20 m gotos in a 40 m field, RTL: (vehicle seconds, wall seconds)."""
     port = free_udp_port()
     rng = np.random.default_rng(0)
-    async with MavlinkVehicleServer(
-        f"udpout:127.0.0.1:{port}", speedup=speedup, prearm_s=0.0, gps_lock_s=0.0, rtl_alt_m=7.0
-    ):
+    async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=speedup, **INSTANT_BOOT, rtl_alt_m=7.0):
         ap = MavlinkAutopilot(
             f"udpin:127.0.0.1:{port}", placement=AtHome((20.0, 20.0)), options=MavlinkOptions(flight_timeout_s=120.0)
         )

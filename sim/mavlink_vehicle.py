@@ -1,16 +1,22 @@
 """The kinematic vehicle behind a real MAVLink endpoint, behaving like ArduCopter 4.x SITL where
 the agent can tell (or like PX4, with ``flavour="px4"``).
 
-What it does as ArduCopter does: HEARTBEAT with MAV_AUTOPILOT_ARDUPILOTMEGA and Copter custom
-modes at 1 Hz; no other telemetry until a peer asks with SET_MESSAGE_INTERVAL (or
-REQUEST_DATA_STREAM), unless ``default_stream_hz`` is set; arming refused with a ``PreArm:``
-STATUSTEXT for the first ``prearm_s`` seconds; home and position only after ``gps_lock_s``;
-any mode while disarmed, but GUIDED/LOITER/RTL need a position once armed; NAV_TAKEOFF in
-GUIDED; SET_POSITION_TARGET_GLOBAL_INT and DO_REPOSITION in GUIDED; DO_CHANGE_SPEED; RTL
-(climb to RTL_ALT, return, descend) and LAND, disarming on touchdown, and disarming after
-``disarm_delay_s`` armed on the ground; COMMAND_ACK for every command, MAV_RESULT_UNSUPPORTED for
-those it does not know; a battery that drains with armed time; time_boot_ms runs ``speedup``
-times faster than the wall clock.
+What it does as ArduCopter 4.7 SITL does (the defaults are SITL's, measured): HEARTBEAT with
+MAV_AUTOPILOT_ARDUPILOTMEGA and Copter custom modes at 1 Hz; no other telemetry until a peer asks
+with SET_MESSAGE_INTERVAL (or REQUEST_DATA_STREAM), unless ``default_stream_hz`` is set; home and
+position from the EKF origin at ``gps_lock_s`` (20 s); arming refused in every mode with a
+``PreArm:`` STATUSTEXT until ``prearm_s`` (23 s), then allowed in STABILIZE but refused in
+GUIDED/LOITER/RTL ("Arm: Need Position Estimate") until the EKF uses GPS at ``ekf_gps_s``
+(41.5 s), and a switch to those modes while armed refused until then ("requires position"); any
+mode while disarmed; NAV_TAKEOFF in GUIDED; SET_POSITION_TARGET_GLOBAL_INT and DO_REPOSITION in
+GUIDED, flown as S-curves (WPNAV_ACCEL, PSC_JERK_XY, a 0.35 s response), the first of them
+resetting the speed to WPNAV_SPEED; DO_CHANGE_SPEED; RTL (climb to RTL_ALT, an S-curve home at
+WPNAV_SPEED with WPNAV_JERK, RTL_LOIT_TIME above home, the descent ending at LAND_SPEED) and
+LAND, disarming on touchdown, and disarming after ``disarm_delay_s`` armed on the ground;
+COMMAND_ACK for every command, MAV_RESULT_UNSUPPORTED for those it does not know; a battery of
+BATT_CAPACITY mAh drained by the current drawn (28 A armed: a 15 % reserve after about 360 s);
+time_boot_ms runs ``speedup`` times faster than the wall clock. ``INSTANT_BOOT`` is the settings
+for a vehicle ready at boot.
 
 Fault switches for tests: ``drop_link(s)``, ``pilot_mode(name)``, ``refuse(command, ...)`` and
 ``MavlinkVehicleServer.send_raw(garbage)``. ``CopterSim`` holds no I/O: ``handle(msg)`` and
@@ -25,7 +31,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from agent.autopilot.base import travel_time_s
 from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.flavour import ARDUCOPTER, PX4
@@ -77,21 +82,30 @@ class SimSettings:
     start_xy_m: tuple[float, float] = (0.0, 0.0)  # east/north of home where the vehicle boots
     speed_m_s: float = 2.0  # the horizontal speed until a command sets one
     wpnav_speed_m_s: float = 10.0  # ArduCopter's WPNAV_SPEED: what GUIDED's position control resets the speed to
-    wpnav_accel_m_s2: float = 2.5  # WPNAV_ACCEL and WPNAV_JERK: the RTL home takes as long as their S-curve
-    wpnav_jerk_m_s3: float = 1.0
+    wpnav_accel_m_s2: float = 2.5  # WPNAV_ACCEL: every horizontal move accelerates at up to this
+    wpnav_jerk_m_s3: float = 1.0  # WPNAV_JERK: the jerk of RTL's S-curve home
+    psc_jerk_xy_m_s3: float = 5.0  # PSC_JERK_XY: the jerk of GUIDED's moves to a position target
+    response_s: float = 0.35  # a GUIDED target starts the vehicle moving this much later
+    scurve: bool = True  # False: GUIDED moves at constant speed, as the in-process simulator's vehicle flies
     climb_m_s: float = 1.0
     rtl_alt_m: float = 15.0  # ArduCopter RTL_ALT default
     rtl_loiter_s: float = 5.0  # ArduCopter RTL_LOIT_TIME default: the hover above home before the descent
     land_speed_m_s: float = 0.5  # ArduCopter LAND_SPEED default: the last part of the descent
-    gps_lock_s: float = 2.0
-    prearm_s: float = 5.0
-    prearm_reason: str = "PreArm: Need Position Estimate"
+    gps_lock_s: float = 20.0  # EKF origin set: home and positions from then on (SITL: 20 s after boot)
+    prearm_s: float = 23.0  # arming refused in every mode until then (SITL: "Gyros inconsistent" to ~23 s)
+    prearm_reason: str = "PreArm: Gyros inconsistent"
+    ekf_gps_s: float = 41.5  # EKF using GPS: the position estimate that arming in GUIDED needs (SITL: ~41 s)
     disarm_delay_s: float = 10.0
-    battery_capacity_s: float = 3000.0  # armed seconds from 100 % to 0 %
+    battery_mah: float = 3300.0  # BATT_CAPACITY, SITL's default battery
+    current_armed_a: float = 28.0  # SITL's quad draws 12 % of 3300 mAh in 50 s of flight
+    current_idle_a: float = 0.5
     default_stream_hz: float = 0.0
     flavour: str = "ardupilot"
     system_id: int = 1
     component_id: int = 1
+
+
+INSTANT_BOOT: dict[str, Any] = {"gps_lock_s": 0.0, "prearm_s": 0.0, "ekf_gps_s": 0.0}  # settings for a vehicle ready at boot
 
 
 @dataclass
@@ -114,6 +128,7 @@ class CopterSim:
         self.mav = m2.MAVLink(None, srcSystem=settings.system_id, srcComponent=settings.component_id)
         self.geo = GeoFrame(settings.home_lat_deg, settings.home_lon_deg, settings.home_alt_m)
         self.vehicle = KinematicVehicle(settings.start_xy_m, settings.speed_m_s, settings.climb_m_s)
+        self._guided_kinematics()
         self.boot_s = 0.0
         self.armed = False
         self.mode = "STABILIZE" if settings.flavour == "ardupilot" else "POSCTL"
@@ -122,7 +137,8 @@ class CopterSim:
         self.px4_takeoff_alt_m = 2.5  # PX4's MIS_TAKEOFF_ALT default
         self.position_control = False  # ArduCopter GUIDED: flying a position target (the speed was reset)
         self._loiter_until_s = 0.0
-        self.battery_used_s = 0.0
+        self.battery_used_mah = 0.0
+        self._ekf_said = ""  # the EKF news told so far
         self.drop_until_s = -1.0
         self.commands_seen: list[tuple[str, int]] = []  # (message type, command or 0), for tests
         self.setpoints: list[tuple[float, float, float]] = []  # every goto target accepted (east, north, alt)
@@ -169,11 +185,21 @@ class CopterSim:
 
     @property
     def position_ok(self) -> bool:
+        """The EKF has an origin: home and positions are reported."""
         return self.boot_s >= self.s.gps_lock_s
 
     @property
+    def position_estimate(self) -> bool:
+        """The EKF uses GPS: what arming in, or switching to, a position mode needs."""
+        return self.boot_s >= max(self.s.gps_lock_s, self.s.ekf_gps_s)
+
+    @property
+    def current_a(self) -> float:
+        return self.s.current_armed_a if self.armed else self.s.current_idle_a
+
+    @property
     def battery_pct(self) -> float:
-        return max(0.0, 100.0 * (1.0 - self.battery_used_s / self.s.battery_capacity_s))
+        return max(0.0, 100.0 * (1.0 - self.battery_used_mah / self.s.battery_mah))
 
     def behaviour(self) -> str:
         return self._behaviour.get(self.mode, "hold")
@@ -191,15 +217,25 @@ class CopterSim:
         if dt_s <= 0:
             return
         self.boot_s += dt_s
-        if self.armed:
-            self.battery_used_s += dt_s
+        self.battery_used_mah += self.current_a * dt_s / 3.6
         if not self.home_set and self.position_ok:
             self.home_set = True
+        if self.flavour is ARDUCOPTER:
+            self._ekf_news()
         self._fly(dt_s)
         x, y, z = self.vehicle.position_m
         self._vel = tuple((a - b) / dt_s for a, b in zip((x, y, z), self._last_xyz))  # type: ignore[assignment]
         self._last_xyz = (x, y, z)
         self._stream()
+
+    def _ekf_news(self) -> None:
+        """The INFO texts ArduCopter sends as its EKF comes up."""
+        for stage, ready in (("origin", self.position_ok), ("gps", self.position_estimate)):
+            if ready and stage not in self._ekf_said:
+                self._ekf_said += stage + " "
+                for imu in (0, 1):
+                    what = "origin set" if stage == "origin" else "is using GPS"
+                    self.statustext(m2.MAV_SEVERITY_INFO, f"EKF3 IMU{imu} {what}")
 
     def _fly(self, dt_s: float) -> None:
         v, b = self.vehicle, self.behaviour()
@@ -226,10 +262,8 @@ class CopterSim:
         hx, hy = self.s.start_xy_m
         if self.rtl_phase == "climb" and v.at_target:
             self.rtl_phase = "return"
-            if self.flavour is ARDUCOPTER:  # as long as ArduCopter's S-curve home takes
-                d = math.hypot(hx - v.x_m, hy - v.y_m)
-                t = travel_time_s(d, self.s.wpnav_speed_m_s, self.s.wpnav_accel_m_s2, self.s.wpnav_jerk_m_s3)
-                v.speed_m_s = d / t if t > 0 else self.s.wpnav_speed_m_s
+            if self.flavour is ARDUCOPTER:  # RTL flies its S-curve home with WPNAV_ACCEL and WPNAV_JERK
+                v.accel_m_s2, v.jerk_m_s3 = self.s.wpnav_accel_m_s2, self.s.wpnav_jerk_m_s3
             v.set_target(hx, hy, v.alt_m)
         elif self.rtl_phase == "return" and v.at_target:
             self.rtl_phase = "loiter"
@@ -237,6 +271,15 @@ class CopterSim:
         elif self.rtl_phase == "loiter" and self.boot_s >= self._loiter_until_s:
             self.rtl_phase = "descend"
             v.set_target(hx, hy, 0.0)
+
+    def _guided_kinematics(self) -> None:
+        """ArduCopter's position controller: S-curves with WPNAV_ACCEL and PSC_JERK_XY, begun
+        ``response_s`` after the target (PX4, or ``scurve`` off: constant speed)."""
+        v, s = self.vehicle, self.s
+        if self.flavour is ARDUCOPTER and s.scurve:
+            v.accel_m_s2, v.jerk_m_s3, v.response_s = s.wpnav_accel_m_s2, s.psc_jerk_xy_m_s3, s.response_s
+        else:
+            v.accel_m_s2, v.jerk_m_s3, v.response_s = None, None, 0.0
 
     def _disarm(self, why: str) -> None:
         self.armed = False
@@ -248,6 +291,7 @@ class CopterSim:
         self.mode = name
         self.position_control = False
         v, b = self.vehicle, self._behaviour.get(name, "hold")
+        self._guided_kinematics()
         self.rtl_phase = ""
         if not self.armed:
             return
@@ -324,12 +368,13 @@ class CopterSim:
             )
         pct = self.battery_pct
         volt_mv = round(12600 - 2100 * (1 - pct / 100))
-        current_ca = 1500 if self.armed else 50
+        current_ca = round(self.current_a * 100)
         if name == "SYS_STATUS":
             return self.mav.sys_status_encode(0, 0, 0, 100, volt_mv, current_ca, round(pct), 0, 0, 0, 0, 0, 0)
         if name == "BATTERY_STATUS":
             cells = [volt_mv] + [65535] * 9
-            return self.mav.battery_status_encode(0, 0, 0, 2500, cells, current_ca, -1, -1, round(pct))
+            used_mah = round(self.battery_used_mah)
+            return self.mav.battery_status_encode(0, 0, 0, 2500, cells, current_ca, used_mah, -1, round(pct))
         if name == "EXTENDED_SYS_STATE":
             return self.mav.extended_sys_state_encode(m2.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
         return self.mav.system_time_encode(0, ms)  # SYSTEM_TIME
@@ -436,6 +481,9 @@ class CopterSim:
         if not force and self.boot_s < self.s.prearm_s:
             self.statustext(m2.MAV_SEVERITY_CRITICAL, self.s.prearm_reason)
             return m2.MAV_RESULT_FAILED
+        if not force and self._needs_position(self.mode) and not self.position_estimate:
+            self.statustext(m2.MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate")
+            return m2.MAV_RESULT_FAILED
         if not force and self.behaviour() in ("rtl", "land"):
             self.statustext(m2.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
             return m2.MAV_RESULT_FAILED
@@ -448,13 +496,15 @@ class CopterSim:
         if name not in self._behaviour:
             self.statustext(m2.MAV_SEVERITY_WARNING, f"Mode change to {name} failed: not in this simulator")
             return m2.MAV_RESULT_FAILED
-        needs_position = self._behaviour[name] in ("guided", "rtl") or name in _POSITION_MODES
-        if self.armed and needs_position and not self.position_ok:
+        if self.armed and self._needs_position(name) and not self.position_estimate:
             self.statustext(m2.MAV_SEVERITY_WARNING, f"Mode change to {name} failed: requires position")
             return m2.MAV_RESULT_FAILED
         if name != self.mode:
             self._enter_mode(name)
         return m2.MAV_RESULT_ACCEPTED
+
+    def _needs_position(self, mode: str) -> bool:
+        return self._behaviour.get(mode) in ("guided", "rtl") or mode in _POSITION_MODES
 
     def _takeoff(self, alt_param: float) -> int:
         px4 = self.flavour is PX4
@@ -562,6 +612,8 @@ class CopterSim:
             "RTL_ALT": (lambda: self.s.rtl_alt_m * 100, lambda v: set_rtl(v, 0.01)),
             "RTL_LOIT_TIME": (lambda: self.s.rtl_loiter_s * 1000, lambda v: setattr(self.s, "rtl_loiter_s", v / 1000)),
             "RTL_SPEED": (lambda: 0.0, lambda v: None),  # 0: WPNAV_SPEED
+            "BATT_CAPACITY": (lambda: self.s.battery_mah, lambda v: setattr(self.s, "battery_mah", v)),
+            "PSC_JERK_XY": (lambda: self.s.psc_jerk_xy_m_s3, lambda v: setattr(self.s, "psc_jerk_xy_m_s3", v)),
             "LAND_SPEED": (lambda: self.s.land_speed_m_s * 100, lambda v: setattr(self.s, "land_speed_m_s", v / 100)),
             "WPNAV_ACCEL": (
                 lambda: self.s.wpnav_accel_m_s2 * 100,

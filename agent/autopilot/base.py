@@ -57,32 +57,41 @@ class ReturnProfile:
         return (top_m - alt_m) / climb_m_s + back_s + self.loiter_s + land_s + self.settle_s
 
 
+def scurve_ramp(v_m_s: float, a_max: float | None = None, j_max: float | None = None) -> tuple[float, float]:
+    """The time and distance to reach ``v_m_s`` from rest (or to stop from it) accelerating at up
+    to ``a_max`` with the acceleration changing at up to ``j_max`` (None: no limit)."""
+    if a_max is None and j_max is None:
+        return 0.0, 0.0
+    if j_max is None:
+        t = v_m_s / a_max  # type: ignore[operator]
+    elif a_max is None or v_m_s <= a_max * a_max / j_max:  # the acceleration never reaches a_max
+        t = 2.0 * (v_m_s / j_max) ** 0.5
+    else:
+        t = v_m_s / a_max + a_max / j_max
+    return t, v_m_s * t / 2.0  # a symmetric ramp averages half the speed
+
+
+def scurve_peak_m_s(distance_m: float, v_max: float, a_max: float | None = None, j_max: float | None = None) -> float:
+    """The top speed of a rest-to-rest move of ``distance_m``: ``v_max``, or less when the ramps
+    up and down do not leave room to reach it."""
+    if 2.0 * scurve_ramp(v_max, a_max, j_max)[1] <= distance_m:
+        return v_max
+    lo, hi = 0.0, v_max
+    for _ in range(60):
+        mid = (lo + hi) / 2.0
+        lo, hi = (mid, hi) if 2.0 * scurve_ramp(mid, a_max, j_max)[1] <= distance_m else (lo, mid)
+    return lo
+
+
 def travel_time_s(distance_m: float, v_max: float, a_max: float | None = None, j_max: float | None = None) -> float:
     """The time to fly ``distance_m`` from rest to rest at up to ``v_max``, accelerating at up to
     ``a_max`` with the acceleration changing at up to ``j_max`` (an S-curve; None: no limit)."""
     if distance_m <= 0.0:
         return 0.0
-
-    def ramp(v: float) -> tuple[float, float]:  # time and distance to reach v from rest (or stop from it)
-        if a_max is None and j_max is None:
-            return 0.0, 0.0
-        if j_max is None:
-            t = v / a_max  # type: ignore[operator]
-        elif a_max is None or v <= a_max * a_max / j_max:  # the acceleration never reaches a_max
-            t = 2.0 * (v / j_max) ** 0.5
-        else:
-            t = v / a_max + a_max / j_max
-        return t, v * t / 2.0  # a symmetric ramp averages half the speed
-
-    lo, hi = 0.0, v_max
-    if 2.0 * ramp(v_max)[1] > distance_m:  # cruise speed never reached: the peak that just fits
-        for _ in range(60):
-            mid = (lo + hi) / 2.0
-            lo, hi = (mid, hi) if 2.0 * ramp(mid)[1] <= distance_m else (lo, mid)
-        peak = lo
-    else:
-        peak = v_max
-    t_ramp, d_ramp = ramp(peak)
+    peak = scurve_peak_m_s(distance_m, v_max, a_max, j_max)
+    if peak <= 0.0:
+        return 0.0
+    t_ramp, d_ramp = scurve_ramp(peak, a_max, j_max)
     return 2.0 * t_ramp + (distance_m - 2.0 * d_ramp) / peak
 
 

@@ -1,20 +1,27 @@
 """MAVLink commands with acknowledgement: COMMAND_LONG / COMMAND_INT -> COMMAND_ACK.
 
-Each command waits ``timeout_s`` for its COMMAND_ACK and is re-sent (``confirmation`` counting
-up) at most ``retries`` times. ``MAV_RESULT_IN_PROGRESS`` extends the wait. Any other result but
-``ACCEPTED`` raises ``CommandRefusedError`` carrying the result and the autopilot's own words
-(the STATUSTEXTs it sent while handling the command, e.g. ``PreArm: Need Position Estimate``).
+Each command waits for its COMMAND_ACK and is re-sent (``confirmation`` counting up) at most
+``retries`` times, and never past ``deadline_s`` from the first send. The first wait is the
+link's measured round trip (``MavlinkLink.round_trip``), at least ``timeout_s``, and each re-send
+waits twice as long as the one before; an ACK to any of the sends answers the command, and its
+time from the first send is the next round-trip sample. ``MAV_RESULT_IN_PROGRESS`` extends the
+wait. Any other result but ``ACCEPTED`` raises ``CommandRefusedError`` carrying the result and
+the autopilot's own words (the STATUSTEXTs it sent while handling the command, e.g. ``PreArm: Need Position Estimate``).
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 from agent.autopilot.base import AutopilotError
 from agent.autopilot.codec import MAVLinkMessage, mavlink2
 from agent.autopilot.link import MavlinkLink
+
+log = logging.getLogger(__name__)
 
 REASON_GRACE_S = 0.05  # status texts trailing a refusal are still its reason
 
@@ -77,9 +84,12 @@ async def _command(
     timeout_s: float,
     retries: int,
     in_progress_timeout_s: float,
+    deadline_s: float | None,
 ) -> MAVLinkMessage:
-    if timeout_s <= 0 or retries < 0:
-        raise ValueError(f"expected timeout_s > 0 and retries >= 0, got {timeout_s}, {retries}")
+    if timeout_s <= 0 or retries < 0 or (deadline_s is not None and deadline_s <= 0):
+        raise ValueError(
+            f"expected timeout_s > 0, retries >= 0 and deadline_s > 0, got {timeout_s}, {retries}, {deadline_s}"
+        )
     me_sys, me_comp = link.codec.system_id, link.codec.component_id
 
     def is_ack(msg: MAVLinkMessage) -> bool:
@@ -94,16 +104,28 @@ async def _command(
     acks: asyncio.Queue[MAVLinkMessage] = asyncio.Queue()
     remove = link.add_listener(lambda m: acks.put_nowait(m) if is_ack(m) else None)
     sent_s = link.clock()
+    end_s = sent_s + deadline_s if deadline_s is not None else float("inf")
+    first_wait_s = link.round_trip.wait_s(timeout_s)
+    waited_s = 0.0
+    attempts = 0
+    sampled = False
     try:
         for attempt in range(retries + 1):
+            wait_s = min(first_wait_s * 2.0**attempt, end_s - link.clock())
+            if wait_s <= 0:
+                break
             link.send(make(min(attempt, 255)))
-            wait_s = timeout_s
+            attempts += 1
+            waited_s += wait_s
             while True:
                 try:
                     async with asyncio.timeout(wait_s):
                         ack = await acks.get()
                 except TimeoutError:
                     break
+                if not sampled:  # the first answer times the round trip
+                    link.round_trip.sample(link.clock() - sent_s)
+                    sampled = True
                 if ack.result == mavlink2.MAV_RESULT_IN_PROGRESS:
                     wait_s = in_progress_timeout_s
                     continue
@@ -121,8 +143,8 @@ async def _command(
     finally:
         remove()
     raise CommandTimeoutError(
-        f"{command_name(command)}: no COMMAND_ACK from system {target.system_id} after {retries + 1} tries"
-        f" {timeout_s:g} s apart.{silence_hint(link)}"
+        f"{command_name(command)}: no COMMAND_ACK from system {target.system_id} after {attempts} tries"
+        f" in {waited_s:.3g} s ({link.round_trip.describe()}).{silence_hint(link)}"
     )
 
 
@@ -135,6 +157,7 @@ async def command_long(
     timeout_s: float = 1.0,
     retries: int = 3,
     in_progress_timeout_s: float = 10.0,
+    deadline_s: float | None = None,
 ) -> MAVLinkMessage:
     """Send COMMAND_LONG (up to 7 params, the rest 0) and return its accepting COMMAND_ACK."""
     if len(params) > 7:
@@ -145,7 +168,14 @@ async def command_long(
         return link.mav.command_long_encode(target.system_id, target.component_id, command, confirmation, *p)
 
     return await _command(
-        link, target, command, make, timeout_s=timeout_s, retries=retries, in_progress_timeout_s=in_progress_timeout_s
+        link,
+        target,
+        command,
+        make,
+        timeout_s=timeout_s,
+        retries=retries,
+        in_progress_timeout_s=in_progress_timeout_s,
+        deadline_s=deadline_s,
     )
 
 
@@ -162,6 +192,7 @@ async def command_int(
     timeout_s: float = 1.0,
     retries: int = 3,
     in_progress_timeout_s: float = 10.0,
+    deadline_s: float | None = None,
 ) -> MAVLinkMessage:
     """Send COMMAND_INT (params 1-4, x/y as degE7 integers, z) and return its accepting COMMAND_ACK."""
     if len(params) > 4:
@@ -174,7 +205,14 @@ async def command_int(
         )
 
     return await _command(
-        link, target, command, make, timeout_s=timeout_s, retries=retries, in_progress_timeout_s=in_progress_timeout_s
+        link,
+        target,
+        command,
+        make,
+        timeout_s=timeout_s,
+        retries=retries,
+        in_progress_timeout_s=in_progress_timeout_s,
+        deadline_s=deadline_s,
     )
 
 
@@ -182,6 +220,33 @@ async def set_message_interval(link: MavlinkLink, target: Target, message_id: in
     """Ask for ``message_id`` at ``rate_hz`` (0 stops it) with MAV_CMD_SET_MESSAGE_INTERVAL."""
     interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
     await command_long(link, target, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, interval_us), **kw)  # type: ignore[arg-type]
+
+
+async def request_stream(
+    link: MavlinkLink, target: Target, message_id: int, rate_hz: float, **kw: float
+) -> Literal["acknowledged", "arriving"]:
+    """Ask for a stream (``set_message_interval``); a request that is not acknowledged, or is
+    refused, still succeeds when the stream arrives while it is asked for (a router that is slow
+    with ACKs, or an autopilot already streaming it at a rate of its own). Raises the command's
+    error when neither happens."""
+    seen = 0
+
+    def count(msg: MAVLinkMessage) -> None:
+        nonlocal seen
+        if msg.get_msgId() == message_id and msg.get_srcSystem() == target.system_id:
+            seen += 1
+
+    remove = link.add_listener(count)
+    try:
+        await set_message_interval(link, target, message_id, rate_hz, **kw)
+        return "acknowledged"
+    except (CommandTimeoutError, CommandRefusedError) as exc:
+        if seen == 0:
+            raise
+        log.info("%s; the stream arrives all the same (%d messages)", exc, seen)
+        return "arriving"
+    finally:
+        remove()
 
 
 async def request_message(link: MavlinkLink, target: Target, message_id: int, **kw: float) -> None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
+from agent.autopilot.round_trip import RoundTrip
 from agent.autopilot.transport import MemoryTransport, Transport, open_transport
 from agent.tasks import Background
 
@@ -54,6 +55,7 @@ class MavlinkLink:
         self.transport: Transport | None = None
         self.heartbeats: dict[tuple[int, int], PeerHeartbeat] = {}
         self.statustexts: deque[StatusText] = deque(maxlen=64)
+        self.round_trip = RoundTrip()  # commands' measured round trip: how long to wait for an ACK
         self._listeners: list[Listener] = []
         self._background = Background()
         self._closed = False

@@ -38,11 +38,12 @@ from agent.autopilot.codec import MAVLinkMessage
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import (
     CommandRefusedError,
+    CommandTimeoutError,
     Target,
     command_int,
     command_long,
     request_message,
-    set_message_interval,
+    request_stream,
     silence_hint,
 )
 from agent.autopilot.flavour import (
@@ -90,18 +91,20 @@ class MavlinkOptions:
     arrival_tolerance_m: float = 0.5
     alt_tolerance_m: float = 0.3
     setpoint_resend_s: float = 2.0  # SET_POSITION_TARGET has no ACK: repeat it until arrival
-    command_timeout_s: float = 1.0
-    command_retries: int = 3
+    command_timeout_s: float = 1.0  # the first wait for a COMMAND_ACK, until the link's round trip is measured
+    command_retries: int = 3  # re-sends, each waiting twice as long as the one before ...
+    command_deadline_s: float = 30.0  # ... and none after this long
     flight_timeout_s: float = 900.0  # the longest a single goto/takeoff/landing may take
     settle_speed_m_s: float = 0.3  # a goto returns once the vehicle is there and this slow (a frame at rest) ...
     settle_timeout_s: float = 5.0  # ... or this long after it got there
 
 
 class _CommandTries(TypedDict):
-    """How long to wait for each COMMAND_ACK, and how many times to send a command."""
+    """How long to wait for each COMMAND_ACK, how many times to send a command, and until when."""
 
     timeout_s: float
     retries: int
+    deadline_s: float
 
 
 class MavlinkAutopilot:
@@ -175,7 +178,8 @@ class MavlinkAutopilot:
         return self.mode in self.flavour.agent_modes
 
     def _kw(self) -> _CommandTries:
-        return {"timeout_s": self.options.command_timeout_s, "retries": self.options.command_retries}
+        o = self.options
+        return {"timeout_s": o.command_timeout_s, "retries": o.command_retries, "deadline_s": o.command_deadline_s}
 
     async def _wait_until(
         self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None
@@ -227,13 +231,11 @@ class MavlinkAutopilot:
         self.flavour = flavour_of(int(hb.autopilot))
         self.tm.update(hb)
         self._status(f"found {self.flavour.name} system {self.target.system_id} in {self.mode} on {self.url}")
-        await set_message_interval(
-            link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw()
-        )
+        await request_stream(link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw())
         for mid, hz in STREAMS_HZ.items():
             try:
-                await set_message_interval(link, self.target, mid, hz, **self._kw())
-            except CommandRefusedError as exc:
+                await request_stream(link, self.target, mid, hz, **self._kw())
+            except (CommandRefusedError, CommandTimeoutError) as exc:  # only positions are a must
                 log.warning("%s", exc)
 
         async def ask_home() -> None:
@@ -271,10 +273,11 @@ class MavlinkAutopilot:
             pid = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode("ascii", "replace")
             return pid.rstrip("\x00") == name
 
-        for _ in range(self.options.command_retries):
+        wait_s = link.round_trip.wait_s(self.options.command_timeout_s)
+        for attempt in range(self.options.command_retries):
             link.send(link.mav.param_request_read_encode(target.system_id, target.component_id, name.encode(), -1))
             try:
-                msg = await link.wait_for(is_it, timeout_s=self.options.command_timeout_s)
+                msg = await link.wait_for(is_it, timeout_s=wait_s * 2.0**attempt)
             except TimeoutError:
                 continue
             return float(msg.param_value)

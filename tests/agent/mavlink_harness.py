@@ -22,7 +22,7 @@ from agent.failsafe import MissionEvent
 from agent.journal import Journal, read_log
 from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult, fly_mission
-from sim.mavlink_vehicle import MavlinkVehicleServer
+from sim.mavlink_vehicle import INSTANT_BOOT, MavlinkVehicleServer
 from sim.world import AutopilotFlight, World, autopilot_flight, build_world
 
 SPEEDUP = 20.0
@@ -147,7 +147,7 @@ async def fly_in_memory(
 
 
 def _sim_settings(mission: MissionConfig, sim: dict[str, Any]) -> dict[str, Any]:
-    return {"prearm_s": 0.0, "gps_lock_s": 0.0, "rtl_alt_m": mission.vehicle.alt_m, **sim}
+    return {**INSTANT_BOOT, "rtl_alt_m": mission.vehicle.alt_m, **sim}
 
 
 async def _fly(
@@ -198,7 +198,7 @@ async def _fly(
     return Flown(mission, world, server, flight, result, records, statuses, events)
 
 
-async def wait_until(condition: Callable[[], bool], *, timeout_s: float = 30.0) -> None:
+async def wait_until(condition: Callable[[], bool], *, timeout_s: float = 120.0) -> None:
     async with asyncio.timeout(timeout_s):
         while not condition():
             await asyncio.sleep(0.01)

@@ -115,7 +115,7 @@ def test_pilot_takes_over_and_hands_back(tmp_path, backend, flight) -> None:
         seen["steps"] = len(steps)
         server.sim.pilot_mode("GUIDED")
 
-    data = {**SMALL, "budget_s": 90.0, **flight}
+    data = {**SMALL, "budget_s": 120.0, **flight}
     if backend == "mavsdk":
         flown = asyncio.run(fly_over_mavlink(data, tmp_path, backend=backend, during=during))
     else:
@@ -149,7 +149,7 @@ def test_pilot_takes_over_and_the_policy_says_end(tmp_path) -> None:
 
 def test_arming_refused_for_10_s_then_armed(tmp_path) -> None:
     flown = fly({**SMALL, "budget_s": 60.0}, tmp_path, prearm_s=10.0)
-    refusals = [s for s in flown.statuses if s.startswith("arming refused (PreArm: Need Position Estimate)")]
+    refusals = [s for s in flown.statuses if s.startswith("arming refused (PreArm: Gyros inconsistent)")]
     assert len(refusals) >= 2
     first = flown.result.steps[0]
     assert first.time_s >= 10.0 + 7.0 - 0.1  # armed after 10 s, then climbed 7 m at 1 m/s
@@ -175,16 +175,14 @@ def test_takeoff_refused_is_a_clear_error_and_nothing_flies(tmp_path) -> None:
 
 @pytest.mark.udp
 def test_takeoff_refused_through_the_cli(tmp_path, capsys) -> None:
-    from sim.mavlink_vehicle import MavlinkVehicleServer
+    from sim.mavlink_vehicle import INSTANT_BOOT, MavlinkVehicleServer
 
     port = free_udp_port()
     mission = tmp_path / "mission.yaml"
     mission.write_text(yaml.safe_dump({**SMALL, "budget_s": 30.0}))
 
     async def run() -> int:
-        async with MavlinkVehicleServer(
-            f"udpout:127.0.0.1:{port}", speedup=SPEEDUP, prearm_s=0.0, gps_lock_s=0.0
-        ) as server:
+        async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=SPEEDUP, **INSTANT_BOOT) as server:
             server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
             return await asyncio.to_thread(
                 main,
@@ -251,9 +249,9 @@ def test_waypoints_outside_the_geofence_are_never_sent(tmp_path) -> None:
 
 
 def test_battery_reserve_returns_to_launch(tmp_path) -> None:
-    # 1 % of battery per armed second: the 40 % reserve is reached 60 s after arming.
+    # 1 % of battery per armed second (28 A from 778 mAh): the 40 % reserve is reached 60 s after arming.
     data = {**SMALL, "failsafe": {"battery_reserve_pct": 40.0}}
-    flown = fly(data, tmp_path, battery_capacity_s=100.0)
+    flown = fly(data, tmp_path, battery_mah=28.0 * 100.0 / 3.6)
     assert flown.result.stop_reason == "battery reserve"
     assert flown.events[-1].kind == "battery reserve"
     assert 55.0 < flown.result.steps[-1].budget_used_s < 65.0 < flown.mission.budget_s

@@ -58,6 +58,8 @@ def in_process():
 
 
 def check_against_reference(flown, reference) -> None:
+    """The same mission over MAVLink as in-process, the simulator flying the in-process vehicle's
+    constant-speed legs (``scurve=False``): the maps and the frame count agree."""
     result, ref = flown.result, reference
     assert result.stop_reason in ("budget", "return reserve", "map complete")
     assert result.budget_used_s <= flown.mission.budget_s + 2.0
@@ -92,7 +94,7 @@ def check_against_reference(flown, reference) -> None:
 
 
 def test_pymavlink_mission_in_memory_matches_in_process(in_process, tmp_path) -> None:
-    check_against_reference(run_virtual(fly_in_memory(SMALL, tmp_path)), in_process)
+    check_against_reference(run_virtual(fly_in_memory(SMALL, tmp_path, scurve=False)), in_process)
 
 
 @pytest.mark.udp
@@ -121,7 +123,12 @@ def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_
 
     flown = asyncio.run(
         fly_over_mavlink(
-            SMALL, tmp_path, during=ground_station, extra_listen=(f"udpin:127.0.0.1:{gcs_port}",), during_settle_s=10.0
+            SMALL,
+            tmp_path,
+            during=ground_station,
+            extra_listen=(f"udpin:127.0.0.1:{gcs_port}",),
+            during_settle_s=10.0,
+            scurve=False,
         )
     )
     check_against_reference(flown, in_process)
@@ -138,7 +145,7 @@ def test_pymavlink_mission_matches_in_process_with_a_ground_station_watching(in_
 
 @pytest.mark.udp
 def test_mavsdk_mission_matches_in_process(in_process, tmp_path) -> None:
-    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, backend="mavsdk"))
+    flown = asyncio.run(fly_over_mavlink(SMALL, tmp_path, backend="mavsdk", scurve=False))
     check_against_reference(flown, in_process)
     assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in flown.server.sim.commands_seen  # the backend's waypoints
 

@@ -16,7 +16,7 @@ from agent.autopilot.codec import MAVLinkMessage
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.flavour import ARDUCOPTER, PX4
 from agent.geo import GeoFrame
-from sim.mavlink_vehicle import CopterSim, MavlinkVehicleServer, SimSettings
+from sim.mavlink_vehicle import INSTANT_BOOT, CopterSim, MavlinkVehicleServer, SimSettings
 
 GCS = m2.MAVLink(None, srcSystem=255, srcComponent=190)
 _RX = m2.MAVLink(None)
@@ -68,7 +68,7 @@ def target(h: Harness, x_m: float, y_m: float, alt_m: float = 7.0) -> None:
 def test_guided_position_control_resets_the_speed_as_arducopter_does() -> None:
     """ArduCopter SITL: DO_CHANGE_SPEED 2 during take-off, then a target 40 m away, flew at up to
     7.7 m/s; sent again after that first target, 2.0 m/s. Each new entry into GUIDED resets it."""
-    h = Harness(prearm_s=0.0, gps_lock_s=0.0)
+    h = Harness(**INSTANT_BOOT)
     h.run(0.1)
     h.set_mode("GUIDED")
     h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -88,9 +88,9 @@ def test_guided_position_control_resets_the_speed_as_arducopter_does() -> None:
 
 
 def test_heartbeat_only_until_asked() -> None:
-    h = Harness()
+    h = Harness(gps_lock_s=2.0)
     h.run(3.0)
-    assert {m.get_type() for m in h.out} == {"HEARTBEAT"}
+    assert {m.get_type() for m in h.out} == {"HEARTBEAT", "STATUSTEXT"}  # and the EKF's news
     assert len(h.of("HEARTBEAT")) == 3  # 1 Hz of vehicle time
     hb = h.of("HEARTBEAT")[0]
     assert (hb.type, hb.autopilot, hb.custom_mode) == (m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)
@@ -114,11 +114,11 @@ def test_default_stream_rate() -> None:
 
 
 def test_prearm_refusal_then_arm_takeoff_goto_rtl() -> None:
-    h = Harness(prearm_s=5.0, gps_lock_s=2.0)
+    h = Harness(prearm_s=5.0, gps_lock_s=2.0, ekf_gps_s=2.0)
     h.run(1.0)
     assert h.set_mode("GUIDED") == m2.MAV_RESULT_ACCEPTED  # any mode while disarmed
     assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_FAILED
-    assert "PreArm: Need Position Estimate" in h.texts()
+    assert "PreArm: Gyros inconsistent" in h.texts()
     assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7) == m2.MAV_RESULT_FAILED  # not armed
     h.run(4.5)
     assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED
@@ -168,7 +168,7 @@ def test_prearm_refusal_then_arm_takeoff_goto_rtl() -> None:
     assert ARDUCOPTER.mode_name(h.sim.heartbeat().custom_mode) == "RTL"
     h.run(8.0 + 0.1)
     assert h.sim.alt_m == pytest.approx(15.0)
-    h.run(travel_time_s(math.hypot(10, 20), 10.0, 2.5, 1.0) + 0.1)
+    h.run(0.35 + travel_time_s(math.hypot(10, 20), 10.0, 2.5, 1.0) + 0.1)
     assert h.sim.vehicle.position_m == pytest.approx((0.0, 0.0, 15.0), abs=1e-6) and h.sim.rtl_phase == "loiter"
     h.run(5.0 + 0.1)
     assert h.sim.rtl_phase == "descend"
@@ -190,7 +190,7 @@ def test_guided_needs_position_once_armed_and_auto_disarm() -> None:
 
 
 def test_takeoff_refused_outside_guided_and_unknown_command() -> None:
-    h = Harness(prearm_s=0.0, gps_lock_s=0.0)
+    h = Harness(**INSTANT_BOOT)
     h.run(0.1)
     assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED
     assert h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7) == m2.MAV_RESULT_FAILED  # STABILIZE
@@ -198,7 +198,7 @@ def test_takeoff_refused_outside_guided_and_unknown_command() -> None:
 
 
 def test_fault_switches() -> None:
-    h = Harness(prearm_s=0.0, gps_lock_s=0.0)
+    h = Harness(**INSTANT_BOOT)
     h.run(0.1)
     h.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: refused for the test", times=1)
     h.set_mode("GUIDED")
@@ -245,8 +245,8 @@ def test_fault_switches() -> None:
     assert h.of("HEARTBEAT")
 
 
-def test_battery_drains_with_armed_time() -> None:
-    h = Harness(prearm_s=0.0, gps_lock_s=0.0, battery_capacity_s=100.0)
+def test_battery_drains_with_the_current_drawn() -> None:
+    h = Harness(**INSTANT_BOOT, battery_mah=28.0 * 100.0 / 3.6)
     h.run(0.1)
     h.set_mode("GUIDED")
     h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -258,7 +258,7 @@ def test_battery_drains_with_armed_time() -> None:
 
 
 def test_px4_flavour_modes_takeoff_and_reposition() -> None:
-    h = Harness(flavour="px4", prearm_s=0.0, gps_lock_s=0.0)
+    h = Harness(flavour="px4", **INSTANT_BOOT)
     h.run(0.1)
     hb = h.sim.heartbeat()
     assert hb.autopilot == m2.MAV_AUTOPILOT_PX4 and PX4.mode_name(hb.custom_mode) == "POSCTL"
@@ -305,7 +305,8 @@ def test_parameters() -> None:
     assert (pv.param_id, pv.param_value) == ("RTL_ALT", 700.0)
     h.sim.handle(wire(GCS.param_request_list_encode(1, 1)))
     assert {p.param_id for p in h.of("PARAM_VALUE")} == {
-        "RTL_ALT", "RTL_SPEED", "RTL_LOIT_TIME", "LAND_SPEED", "WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_JERK"
+        "RTL_ALT", "RTL_SPEED", "RTL_LOIT_TIME", "LAND_SPEED", "WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_JERK",
+        "PSC_JERK_XY", "BATT_CAPACITY",
     }  # fmt: skip
 
 
@@ -375,3 +376,98 @@ def test_geo_of_home() -> None:
     home = h.of("HOME_POSITION")[-1]
     lat, lon = GeoFrame(47.3977, 8.5456).field_to_wgs84(3.0, 4.0)
     assert (home.latitude, home.longitude, home.altitude) == (round(float(lat) * 1e7), round(float(lon) * 1e7), 488000)
+
+
+# ---- ArduCopter SITL's figures (V4.7.0-dev, copter.parm, measured through the pymavlink backend) ----
+# Legs at 7 m, 2 m/s: (length m, s to within 0.5 m of the target, s to below 0.3 m/s there), peak 1.95-1.99 m/s.
+SITL_LEGS = [(4.0, 2.8, 3.6), (10.0, 5.7, 6.6), (20.0, 10.7, 11.6), (40.0, 20.6, 21.5)]
+
+
+def guided_at_7m(**kw: object) -> Harness:
+    h = Harness(**INSTANT_BOOT, **kw)
+    h.run(0.1)
+    h.set_mode("GUIDED")
+    h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 7)
+    h.run(7.5)
+    target(h, 0.0, 0.0)  # the first target resets the speed to WPNAV_SPEED ...
+    h.command(m2.MAV_CMD_DO_CHANGE_SPEED, 1, 2, -1)  # ... set again after it
+    return h
+
+
+@pytest.mark.parametrize(("length_m", "arrive_s", "settle_s"), SITL_LEGS)
+def test_a_leg_takes_as_long_as_in_arducopter_sitl(length_m: float, arrive_s: float, settle_s: float) -> None:
+    h = guided_at_7m()
+    x0, y0, _ = h.sim.vehicle.position_m
+    target(h, x0 + length_m, y0)
+    dt_s, t, speeds = 0.02, 0.0, []
+    arrived = settled = None
+    while settled is None and t < 60.0:
+        h.sim.step(dt_s)
+        t += dt_s
+        x, y, _ = h.sim.vehicle.position_m
+        speed = math.hypot(*h.sim._vel[:2])
+        speeds.append(speed)
+        if arrived is None and math.hypot(x - x0 - length_m, y - y0) <= 0.5:
+            arrived = t
+        if arrived is not None and speed <= 0.3:
+            settled = t
+    assert arrived == pytest.approx(arrive_s, rel=0.1) and settled == pytest.approx(settle_s, rel=0.1)
+    assert max(speeds) <= 2.0 + 1e-9 and (length_m < 10.0 or max(speeds) >= 1.95)
+
+
+def test_a_leg_is_smooth_and_accelerates_as_arducopter_does() -> None:
+    """SITL on a 40 m leg: barely moving for ~0.3 s, 1.9 m/s at 1.6 s; the S-curve's acceleration
+    never above WPNAV_ACCEL (2.5 m/s²), its jerk never above PSC_JERK_XY (5 m/s³)."""
+    h = guided_at_7m()
+    x0, y0, _ = h.sim.vehicle.position_m
+    target(h, x0 + 40.0, y0)
+    speeds = []
+    for _ in range(150):  # 3 s
+        h.sim.step(0.02)
+        speeds.append(math.hypot(*h.sim._vel[:2]))
+    assert speeds[int(0.3 / 0.02) - 1] == 0.0
+    assert speeds[int(1.6 / 0.02) - 1] == pytest.approx(1.9, abs=0.15)
+    accel = [(b - a) / 0.02 for a, b in zip(speeds, speeds[1:])]
+    jerk = [(b - a) / 0.02 for a, b in zip(accel, accel[1:])]
+    assert max(accel) <= 2.5 + 1e-6 and max(abs(j) for j in jerk) <= 5.0 * 1.1
+
+
+def test_prearm_and_position_checks_last_as_long_as_in_arducopter_sitl() -> None:
+    """SITL from boot: the EKF origin (home, positions) at 20 s; every arming refused until ~23 s
+    (Gyros inconsistent), then allowed in STABILIZE; GUIDED refused once armed, and arming in
+    GUIDED refused with "Need Position Estimate", until the EKF uses GPS at ~41.5 s."""
+    h = Harness()
+    h.run(19.9)
+    assert not h.sim.position_ok and not h.sim.home_set
+    h.run(0.2)
+    assert h.sim.position_ok and "EKF3 IMU0 origin set" in h.texts()
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_FAILED  # 20.1 s, STABILIZE
+    assert h.texts()[-1] == "PreArm: Gyros inconsistent"
+    h.run(3.0)
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED  # 23.1 s, STABILIZE
+    assert h.set_mode("GUIDED") == m2.MAV_RESULT_FAILED
+    assert h.texts()[-1] == "Mode change to GUIDED failed: requires position"
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 0) == m2.MAV_RESULT_ACCEPTED
+    assert h.set_mode("GUIDED") == m2.MAV_RESULT_ACCEPTED  # any mode while disarmed
+    h.run(10.0)
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_FAILED  # 33 s, GUIDED
+    assert h.texts()[-1] == "Arm: Need Position Estimate"
+    h.run(41.6 - h.sim.boot_s)
+    assert "EKF3 IMU0 is using GPS" in h.texts()
+    assert h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == m2.MAV_RESULT_ACCEPTED  # SITL: armed at 43 s
+
+
+def test_the_battery_drains_as_sitls_default_battery() -> None:
+    """SITL's 3300 mAh battery: 98 % after take-off, 86 % 50 s later; its 15 % reserve after about
+    350 s armed."""
+    h = guided_at_7m()
+    start = h.sim.battery_pct
+    h.run(50.0)
+    assert start - h.sim.battery_pct == pytest.approx(12.0, abs=1.0)
+    h.command(m2.MAV_CMD_REQUEST_MESSAGE, m2.MAVLINK_MSG_ID_BATTERY_STATUS)
+    status = h.of("BATTERY_STATUS")[-1]
+    assert status.current_consumed == round(h.sim.battery_used_mah) and status.current_battery == 2800
+    while h.sim.battery_pct > 15.0:
+        h.run(1.0)
+    assert h.sim.boot_s == pytest.approx(350.0, rel=0.1)

@@ -49,6 +49,7 @@ async def flight(
     ArduPilot SITL)."""
     sim.setdefault("prearm_s", 0.0)
     sim.setdefault("gps_lock_s", 0.0)
+    sim.setdefault("ekf_gps_s", 0.0)
     statuses: list[str] = []
     if udp:
         port = free_udp_port()
@@ -131,7 +132,7 @@ def test_arming_refused_until_prearm_passes() -> None:
             return statuses, await ap.time_s()
 
     statuses, t = run_virtual(run())
-    refusals = [s for s in statuses if s.startswith("arming refused (PreArm: Need Position Estimate)")]
+    refusals = [s for s in statuses if s.startswith("arming refused (PreArm: Gyros inconsistent)")]
     assert len(refusals) >= 2
     assert t >= 10.0 + 7.0 - 0.5  # armed after 10 s, then climbed 7 m at 1 m/s
 
@@ -342,8 +343,9 @@ def test_the_speed_holds_on_a_long_leg_after_arducopter_resets_it() -> None:
             server.sim.pilot_mode("GUIDED")  # too quick for a heartbeat to show: the speed tells
             await ap.goto(45.0, 5.0, 7.0)
             watcher.cancel()
-            assert leg_s == pytest.approx(40.0 / 2.0, abs=0.5)
+            assert leg_s == pytest.approx(21.5, abs=0.5)  # as in ArduCopter SITL: 2 m/s, and S-curve ramps
             return speeds
 
     speeds = run_virtual(run())
-    assert speeds.count(10.0) <= 11 and speeds[-50:].count(10.0) == 0  # 1 s at most, then 2 m/s again
+    # 1.5 s at most (the S-curve's time to pass 2.2 m/s, when no heartbeat showed the reset), then 2 m/s again
+    assert speeds.count(10.0) <= 15 and speeds[-50:].count(10.0) == 0

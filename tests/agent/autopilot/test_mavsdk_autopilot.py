@@ -34,6 +34,7 @@ async def flight(**sim: Any) -> AsyncIterator[tuple[MavlinkVehicleServer, Mavsdk
     port = free_udp_port()
     sim.setdefault("prearm_s", 0.0)
     sim.setdefault("gps_lock_s", 0.0)
+    sim.setdefault("ekf_gps_s", 0.0)
     statuses: list[str] = []
     async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=20.0, **sim) as server:
         ap = MavsdkAutopilot(
@@ -52,7 +53,7 @@ def test_takeoff_gotos_rtl(flavour: str) -> None:
             await ap.connect()
             t0 = await ap.time_s()
             await ap.takeoff(7.0)
-            assert any(s.startswith("arming refused (PreArm: Need Position Estimate)") for s in statuses)
+            assert any(s.startswith("arming refused (PreArm: Gyros inconsistent)") for s in statuses)
             visited = []
             for x, y in [(15.0, 5.0), (15.0, 15.0)]:
                 await ap.goto(x, y, 7.0)
