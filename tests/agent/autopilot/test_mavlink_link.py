@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
+from virtual_clock import run_virtual
 
 from agent.autopilot.codec import MavlinkCodec, mavlink2
 from agent.autopilot.commands import (
@@ -13,10 +14,12 @@ from agent.autopilot.commands import (
     Target,
     command_int,
     command_long,
+    request_stream,
     set_message_interval,
 )
 from agent.autopilot.endpoint import EndpointError, parse_endpoint
 from agent.autopilot.link import MavlinkLink
+from agent.autopilot.round_trip import RoundTrip
 from agent.autopilot.transport import MemoryTransport
 
 KEY = bytes(range(32))
@@ -288,3 +291,99 @@ def test_heartbeat_task_and_statustext_log() -> None:
     assert link.statustexts[-1].text == "EKF3 IMU0 is using GPS"
     link.receive(heartbeat(ap))
     assert link.heartbeat_age_s(1, 1) < 1.0 and link.heartbeat_age_s(1, 2) == float("inf")
+
+
+# ---- round trips measured, slow routers, streams ------------------------------------------------
+
+
+class SlowRouter:
+    """An autopilot behind a router that delivers every COMMAND_ACK ``delay_s`` late (a loaded
+    MAVProxy at a speed-up: 2.5-4.1 s), streaming GLOBAL_POSITION_INT if ``streaming``."""
+
+    def __init__(self, delay_s: float, *, ack: bool = True, streaming: bool = False) -> None:
+        self.codec = MavlinkCodec(system_id=1, component_id=1)
+        self.delay_s, self.ack, self.streaming = delay_s, ack, streaming
+        self.sent = 0
+        self.link: MavlinkLink | None = None
+
+    def attach(self) -> MavlinkLink:
+        loop = asyncio.get_running_loop()
+        self.link = MavlinkLink(MavlinkCodec(system_id=1, component_id=191), clock=loop.time)
+        self.link.transport = MemoryTransport(self.receive)
+        return self.link
+
+    def receive(self, data: bytes) -> None:
+        loop = asyncio.get_running_loop()
+        for msg in self.codec.feed(data, datagram=True):
+            if msg.get_type() != "COMMAND_LONG":
+                continue
+            self.sent += 1
+            if self.streaming:
+                pos = self.codec.mav.global_position_int_encode(0, 1, 1, 0, 0, 0, 0, 0, 0)
+                loop.call_later(0.1, self._deliver, self.codec.encode(pos))
+            if self.ack:
+                ack = self.codec.mav.command_ack_encode(
+                    msg.command, 0, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+                loop.call_later(self.delay_s, self._deliver, self.codec.encode(ack))
+
+    def _deliver(self, data: bytes) -> None:
+        assert self.link is not None
+        self.link.receive(data)
+
+
+def test_round_trip_estimate() -> None:
+    rt = RoundTrip()
+    assert rt.wait_s(1.0) == 1.0  # nothing measured: the caller's floor
+    rt.sample(0.1)
+    assert (rt.srtt_s, rt.rttvar_s) == (0.1, 0.05) and rt.wait_s(0.05) == pytest.approx(0.3)
+    assert rt.wait_s(1.0) == 1.0  # never below the floor
+    for _ in range(50):
+        rt.sample(3.0)
+    assert rt.wait_s(1.0) == pytest.approx(3.0, abs=0.2) and rt.longest_s == 3.0
+    rt.sample(100.0)
+    assert rt.wait_s(1.0) == rt.max_s  # and never above the cap
+    assert "longest 100000 ms" in rt.describe()
+
+
+def test_acks_that_come_late_through_a_slow_router_are_waited_for() -> None:
+    """ACKs 2.5 s late (1 s first wait): the first command still succeeds (waits of 1, 2, 4 s, and the
+    late ACK answers it), and from then on the measured round trip sets the wait: one send each."""
+
+    async def run() -> tuple[int, float]:
+        router = SlowRouter(2.5)
+        link = router.attach()
+        await command_long(link, Target(1), mavlink2.MAV_CMD_DO_CHANGE_SPEED, (1, 2, -1))
+        first = router.sent
+        for _ in range(5):  # another command: the first one's ACKs to its re-sends come later still
+            await command_long(link, Target(1), mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (33, 1e5))
+        return router.sent - first, link.round_trip.wait_s(1.0)
+
+    resent_after, wait_s = run_virtual(run())
+    assert resent_after == 5 and wait_s > 2.5
+
+
+def test_a_total_deadline_bounds_the_retries() -> None:
+    async def run() -> tuple[float, int]:
+        router = SlowRouter(0.0, ack=False)
+        link = router.attach()
+        t0 = asyncio.get_running_loop().time()
+        with pytest.raises(CommandTimeoutError, match="after 3 tries in 5 s"):
+            await command_long(link, Target(1), 22, timeout_s=1.0, retries=10, deadline_s=5.0)
+        return asyncio.get_running_loop().time() - t0, router.sent
+
+    elapsed_s, sent = run_virtual(run())
+    assert elapsed_s == pytest.approx(5.0) and sent == 3  # at 0, 1 and 3 s; the wait from 3 s cut to 2 s
+
+
+def test_a_stream_request_succeeds_when_the_stream_arrives() -> None:
+    async def run(router: SlowRouter) -> str:
+        link = router.attach()
+        return await request_stream(
+            link, Target(1), mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0, timeout_s=0.5, retries=1
+        )
+
+    assert run_virtual(run(SlowRouter(0.01))) == "acknowledged"
+    assert run_virtual(run(SlowRouter(0.0, ack=False, streaming=True))) == "arriving"
+    with pytest.raises(CommandTimeoutError):
+        run_virtual(run(SlowRouter(0.0, ack=False)))
