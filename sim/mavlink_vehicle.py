@@ -105,7 +105,11 @@ class SimSettings:
     component_id: int = 1
 
 
-INSTANT_BOOT: dict[str, Any] = {"gps_lock_s": 0.0, "prearm_s": 0.0, "ekf_gps_s": 0.0}  # settings for a vehicle ready at boot
+INSTANT_BOOT: dict[str, Any] = {
+    "gps_lock_s": 0.0,
+    "prearm_s": 0.0,
+    "ekf_gps_s": 0.0,
+}  # settings for a vehicle ready at boot
 
 
 @dataclass

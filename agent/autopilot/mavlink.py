@@ -331,21 +331,44 @@ class MavlinkAutopilot:
         if not px4 and self.mode != self.flavour.guided_mode:
             await self.set_mode(self.flavour.guided_mode)  # while disarmed: ArduCopter skips its mode checks
         await self._arm()
-        if not px4 and not self.in_control:
-            raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
-        alt_param = self.tm.home_alt_m + alt_m if px4 else alt_m
-        nan = math.nan if px4 else 0.0
-        await command_long(link, target, m2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, nan, nan, nan, alt_param), **self._kw())
-        self._status(f"taking off to {alt_m:g} m")
-        if px4:  # PX4 enters its takeoff mode on the command: wait for the HEARTBEAT that shows it
-            await self._wait_until(lambda: self.in_control, timeout_s=self.options.mode_timeout_s, what="takeoff mode")
-        await self._wait_until(
-            lambda: self.tm.rel_alt_m >= alt_m - self.options.alt_tolerance_m,
-            timeout_s=self.options.flight_timeout_s,
-            what="takeoff",
-            check=self._check_control("takeoff"),
-        )
-        await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1), **self._kw())
+        try:
+            if not px4 and not self.in_control:
+                raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
+            alt_param = self.tm.home_alt_m + alt_m if px4 else alt_m
+            nan = math.nan if px4 else 0.0
+            await command_long(link, target, m2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, nan, nan, nan, alt_param), **self._kw())
+            self._status(f"taking off to {alt_m:g} m")
+            if px4:  # PX4 enters its takeoff mode on the command: wait for the HEARTBEAT that shows it
+                await self._wait_until(
+                    lambda: self.in_control, timeout_s=self.options.mode_timeout_s, what="takeoff mode"
+                )
+            await self._wait_until(
+                lambda: self.tm.rel_alt_m >= alt_m - self.options.alt_tolerance_m,
+                timeout_s=self.options.flight_timeout_s,
+                what="takeoff",
+                check=self._check_control("takeoff"),
+            )
+            await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1), **self._kw())
+        except AutopilotError as exc:
+            await self._abandon_takeoff(exc)
+            raise
+
+    async def _abandon_takeoff(self, why: AutopilotError) -> None:
+        """A take-off that failed once armed: disarm on the ground, land in the air (not when the
+        pilot has the vehicle, nor without a link); a failure to do so is logged."""
+        if not self.tm.armed or isinstance(why, PilotOverrideError) or not self.link_ok:
+            return
+        link, target = self._require_link()
+        try:
+            if self.tm.in_air and self.tm.rel_alt_m > self.options.alt_tolerance_m:
+                await self.set_mode(self.flavour.land_mode)
+                self._status(f"take-off failed ({why}): landing")
+            else:
+                await command_long(link, target, m2.MAV_CMD_COMPONENT_ARM_DISARM, (0,), **self._kw())
+                await self._wait_until(lambda: not self.tm.armed, timeout_s=self.options.mode_timeout_s, what="disarm")
+                self._status(f"take-off failed ({why}): disarmed on the ground")
+        except AutopilotError as exc:
+            log.error("take-off failed and the vehicle could not be made safe: %s", exc)
 
     def _xy(self) -> tuple[float, float]:
         assert self.geo is not None

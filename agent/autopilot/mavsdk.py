@@ -48,8 +48,8 @@ from agent.autopilot.flavour import (
     arducopter_return,
     describe_return,
 )
-from agent.autopilot.mavlink import MavlinkOptions
-from agent.autopilot.waits import check_waypoint, wait_until
+from agent.autopilot.mavlink import SPEED_MARGIN, MavlinkOptions
+from agent.autopilot.waits import WaitTimeoutError, check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import Background
 
@@ -101,6 +101,7 @@ class MavsdkAutopilot:
         self.return_profile: ReturnProfile | None = None  # the autopilot's RTL, read at connect
         self.battery_pct: float | None = None
         self.time_boot_ms: int | None = None
+        self.ground_speed_m_s = 0.0  # horizontal, from GLOBAL_POSITION_INT's velocity
         self._heartbeat_s = -math.inf
 
     # ---- plumbing -----------------------------------------------------------------------
@@ -128,6 +129,8 @@ class MavsdkAutopilot:
             self.custom_mode = int(fields["custom_mode"])
         elif "time_boot_ms" in fields:
             self.time_boot_ms = int(fields["time_boot_ms"])
+            if msg.message_name == "GLOBAL_POSITION_INT":
+                self.ground_speed_m_s = math.hypot(float(fields["vx"]), float(fields["vy"])) / 100.0
 
     def _on_position(self, p: Any) -> None:
         self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
@@ -260,13 +263,39 @@ class MavsdkAutopilot:
         return float(x), float(y)
 
     async def takeoff(self, alt_m: float) -> None:
+        """ArduCopter: GUIDED while disarmed (no mode checks then), arm in it (refused until the EKF
+        has a position, which arming in STABILIZE would not wait for), NAV_TAKEOFF. Any failure
+        once armed disarms the vehicle on the ground, or lands it, before the error is raised."""
         act, o = self._act(), self.options
         if not alt_m > 0:
             raise AutopilotError(f"takeoff altitude must be > 0 m, got {alt_m}")
         if self.armed and self.in_air:
             await self.goto(*self._xy(), alt_m)
             return
+        arducopter = self.flavour is ARDUCOPTER
+        if arducopter and self.mode != self.flavour.guided_mode:
+            await self._set_mode(self.flavour.guided_mode)
         await act.set_takeoff_altitude(alt_m)
+        await self._arm()
+        try:
+            if arducopter and not self.in_control:
+                raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
+            await self._do("takeoff", m2.MAV_CMD_NAV_TAKEOFF, act.takeoff)
+            self._status(f"taking off to {alt_m:g} m")
+            await self._wait_until(lambda: self.in_control, timeout_s=o.mode_timeout_s, what="takeoff mode")
+            await self._wait_until(
+                lambda: self.rel_alt_m >= alt_m - o.alt_tolerance_m,
+                timeout_s=o.flight_timeout_s,
+                what="takeoff",
+                check=lambda: self._check_control("takeoff"),
+            )
+            await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
+        except AutopilotError as exc:
+            await self._abandon_takeoff(exc)
+            raise
+
+    async def _arm(self) -> None:
+        act, o = self._act(), self.options
         loop = asyncio.get_running_loop()
         deadline = loop.time() + o.arm_timeout_s
         while not self.armed:
@@ -279,16 +308,23 @@ class MavsdkAutopilot:
                 await asyncio.sleep(o.arm_retry_s)
                 continue
             await self._wait_until(lambda: self.armed, timeout_s=o.mode_timeout_s, what="arming")
-        await self._do("takeoff", m2.MAV_CMD_NAV_TAKEOFF, act.takeoff)
-        self._status(f"taking off to {alt_m:g} m")
-        await self._wait_until(lambda: self.in_control, timeout_s=o.mode_timeout_s, what="takeoff mode")
-        await self._wait_until(
-            lambda: self.rel_alt_m >= alt_m - o.alt_tolerance_m,
-            timeout_s=o.flight_timeout_s,
-            what="takeoff",
-            check=lambda: self._check_control("takeoff"),
-        )
-        await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
+
+    async def _abandon_takeoff(self, why: AutopilotError) -> None:
+        """A take-off that failed once armed: disarm on the ground, land in the air (not when the
+        pilot has the vehicle); a failure to do so is logged beside the take-off's error."""
+        if not self.armed or isinstance(why, PilotOverrideError) or not self.link_ok:
+            return
+        act = self._act()
+        try:
+            if self.in_air and self.rel_alt_m > self.options.alt_tolerance_m:
+                await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
+                self._status(f"take-off failed ({why}): landing")
+            else:
+                await self._do("disarm", m2.MAV_CMD_COMPONENT_ARM_DISARM, act.disarm)
+                await self._wait_until(lambda: not self.armed, timeout_s=self.options.mode_timeout_s, what="disarm")
+                self._status(f"take-off failed ({why}): disarmed on the ground")
+        except AutopilotError as exc:
+            log.error("take-off failed and the vehicle could not be made safe: %s", exc)
 
     async def _arducopter_return(self, param: ParamAsync) -> ReturnProfile:
         """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""
@@ -335,20 +371,93 @@ class MavsdkAutopilot:
                 and abs(self.rel_alt_m - alt_m) <= o.alt_tolerance_m
             )
 
+        reset_seen = False
+        resent_s = -math.inf
+
+        def check() -> None:
+            nonlocal reset_seen
+            self._check_control("goto")
+            fast = self.ground_speed_m_s > SPEED_MARGIN * o.speed_m_s
+            if self.flavour is ARDUCOPTER and fast and time.monotonic() - resent_s >= 1.0:
+                reset_seen = True  # the autopilot reset its speed without a mode change we saw
+
+        while True:
+            await self._wait_until(
+                lambda: arrived() or reset_seen,
+                timeout_s=o.flight_timeout_s,
+                what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})",
+                check=check,
+            )
+            if not reset_seen:
+                break
+            log.warning("ground speed %.1f m/s over %.1f m/s: speed sent again", self.ground_speed_m_s, o.speed_m_s)
+            reset_seen, resent_s = False, time.monotonic()
+            await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: self._act().set_current_speed(o.speed_m_s))
+        await self._settle()
+
+    async def _settle(self) -> None:
+        """Wait (a bounded while) until the vehicle has slowed to ``settle_speed_m_s``, so the frame
+        taken next is taken at rest; a lost link or the pilot still ends the wait at once."""
+        o = self.options
+        try:
+            await self._wait_until(
+                lambda: self.ground_speed_m_s <= o.settle_speed_m_s,
+                timeout_s=o.settle_timeout_s,
+                what="settling at the waypoint",
+                check=lambda: self._check_control("goto"),
+            )
+        except WaitTimeoutError as exc:  # still moving: the frame is taken anyway, and the log says so
+            log.warning("%s (%.2f m/s)", exc, self.ground_speed_m_s)
+
+    async def _send_direct(self, what: str, message_name: str, fields: dict[str, Any]) -> tuple[int, float]:
+        """Send a command message through the mavlink_direct plugin; its COMMAND_ACK's result and
+        when it was sent (monotonic s)."""
+        if self._direct is None:
+            raise AutopilotError("not connected: call connect() first")
+        command = MavlinkMessage(
+            message_name=message_name,
+            system_id=self.options.system_id,
+            component_id=self.options.component_id,
+            target_system_id=self._sysid,
+            target_component_id=m2.MAV_COMP_ID_AUTOPILOT1,
+            fields_json=json.dumps(
+                {"target_system": self._sysid, "target_component": m2.MAV_COMP_ID_AUTOPILOT1, **fields}
+            ),
+        )
+        since = time.monotonic()
+        try:
+            async with asyncio.timeout(self.options.command_timeout_s * (self.options.command_retries + 1)):
+                ack = await self._direct.send_command(command)
+        except TimeoutError as exc:
+            raise CommandTimeoutError(f"{what}: no COMMAND_ACK (MAVSDK)") from exc
+        except MavlinkDirectError as exc:
+            if exc.result in (
+                MavlinkDirectResult.TIMEOUT,
+                MavlinkDirectResult.NO_SYSTEM,
+                MavlinkDirectResult.CONNECTION_ERROR,
+            ):
+                raise CommandTimeoutError(f"{what}: {exc.result.name} from MAVSDK") from exc
+            raise AutopilotError(f"{what}: MAVSDK could not send {message_name}: {exc.result.name}") from exc
+        return int(json.loads(ack.fields_json).get("result", m2.MAV_RESULT_FAILED)), since
+
+    async def _set_mode(self, name: str) -> None:
+        """MAV_CMD_DO_SET_MODE (COMMAND_LONG through mavlink_direct), confirmed by the HEARTBEAT."""
+        p1, p2, p3 = self.flavour.set_mode_params(name)
+        fields = {"command": m2.MAV_CMD_DO_SET_MODE, "confirmation": 0, "param1": p1, "param2": p2, "param3": p3}
+        fields |= {"param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        result, since = await self._send_direct(f"mode {name}", "COMMAND_LONG", fields)
+        if result != m2.MAV_RESULT_ACCEPTED:
+            await asyncio.sleep(0.05)
+            reasons = self._reasons_since(since, f"MAV_RESULT {result}")
+            raise CommandRefusedError(m2.MAV_CMD_DO_SET_MODE, result, reasons)
+        wanted = self.flavour.custom_mode(name)
         await self._wait_until(
-            arrived,
-            timeout_s=o.flight_timeout_s,
-            what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})",
-            check=lambda: self._check_control("goto"),
+            lambda: self.custom_mode == wanted, timeout_s=self.options.mode_timeout_s, what=f"mode {name}"
         )
 
     async def _reposition(self, lat_deg: float, lon_deg: float, amsl_m: float) -> None:
         """MAV_CMD_DO_REPOSITION without the change-mode flag; a refusal is a ``CommandRefusedError``."""
-        if self._direct is None:
-            raise AutopilotError("not connected: call connect() first")
         fields = {
-            "target_system": self._sysid,
-            "target_component": m2.MAV_COMP_ID_AUTOPILOT1,
             "frame": m2.MAV_FRAME_GLOBAL,
             "command": m2.MAV_CMD_DO_REPOSITION,
             "current": 0,
@@ -361,29 +470,7 @@ class MavsdkAutopilot:
             "y": round(lon_deg * 1e7),
             "z": amsl_m,
         }
-        command = MavlinkMessage(
-            message_name="COMMAND_INT",
-            system_id=self.options.system_id,
-            component_id=self.options.component_id,
-            target_system_id=self._sysid,
-            target_component_id=m2.MAV_COMP_ID_AUTOPILOT1,
-            fields_json=json.dumps(fields),
-        )
-        since = time.monotonic()
-        try:
-            async with asyncio.timeout(self.options.command_timeout_s * (self.options.command_retries + 1)):
-                ack = await self._direct.send_command(command)
-        except TimeoutError as exc:
-            raise CommandTimeoutError("goto: no COMMAND_ACK for MAV_CMD_DO_REPOSITION (MAVSDK)") from exc
-        except MavlinkDirectError as exc:
-            if exc.result in (
-                MavlinkDirectResult.TIMEOUT,
-                MavlinkDirectResult.NO_SYSTEM,
-                MavlinkDirectResult.CONNECTION_ERROR,
-            ):
-                raise CommandTimeoutError(f"goto: {exc.result.name} from MAVSDK") from exc
-            raise AutopilotError(f"goto: MAVSDK could not send MAV_CMD_DO_REPOSITION: {exc.result.name}") from exc
-        result = int(json.loads(ack.fields_json).get("result", m2.MAV_RESULT_FAILED))
+        result, since = await self._send_direct("goto", "COMMAND_INT", fields)
         if result == m2.MAV_RESULT_ACCEPTED:
             return
         # Refused because the pilot switched modes a moment ago? The next heartbeat tells.

@@ -144,6 +144,7 @@ def test_takeoff_refused_is_a_typed_error_and_nothing_flies() -> None:
             await ap.connect()
             with pytest.raises(CommandRefusedError) as info:
                 await ap.takeoff(7.0)
+            assert not server.sim.armed  # disarmed at once (ArduCopter itself would wait 10 s)
             await asyncio.sleep(6.0)
             assert server.sim.alt_m == 0.0 and setpoints(server) == 0
             return info.value, server

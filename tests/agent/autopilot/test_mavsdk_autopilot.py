@@ -82,12 +82,14 @@ def test_takeoff_gotos_rtl(flavour: str) -> None:
 
 def test_takeoff_refused_is_a_typed_error() -> None:
     async def run() -> CommandRefusedError:
-        async with flight() as (server, ap, _):
+        async with flight() as (server, ap, statuses):
             server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
             await ap.connect()
             with pytest.raises(CommandRefusedError) as info:
                 await ap.takeoff(7.0)
             assert server.sim.alt_m == 0.0
+            assert not server.sim.armed  # disarmed at once, not left armed on the ground
+            assert any(s.startswith("take-off failed") and "disarmed on the ground" in s for s in statuses)
             return info.value
 
     err = asyncio.run(run())
@@ -116,3 +118,24 @@ def test_a_waypoint_sent_just_after_the_pilot_took_over_leaves_the_pilot_in_char
     assert sent == 1  # it did go out, and was refused
     assert mode == "LOITER"
     assert "LOITER" in message
+
+
+def test_a_start_just_after_boot_flies() -> None:
+    """A vehicle booted 5 s before the agent, as ArduCopter SITL boots: home at 20 s, STABILIZE
+    arming from 23 s, the EKF on GPS at 41.5 s. GUIDED is set while disarmed and arming in it
+    is retried until the position estimate is there; take-off and a leg follow."""
+
+    async def run() -> tuple[list[str], float, str | None]:
+        async with flight(gps_lock_s=20.0, prearm_s=23.0, ekf_gps_s=41.5) as (server, ap, statuses):
+            await asyncio.sleep(5.0 / server.speedup)
+            await ap.connect()
+            await ap.takeoff(7.0)
+            armed_at_s = server.sim.boot_s
+            await ap.goto(10.0, 5.0, 7.0)
+            await ap.return_to_launch()
+            return statuses, armed_at_s, server.sim.mode
+
+    statuses, armed_at_s, mode = asyncio.run(run())
+    refusals = [s for s in statuses if s.startswith("arming refused")]
+    assert any("Need Position Estimate" in s for s in refusals)
+    assert armed_at_s >= 41.5 and "landed and disarmed" in statuses and mode == "RTL"
