@@ -105,11 +105,8 @@ class SimSettings:
     component_id: int = 1
 
 
-INSTANT_BOOT: dict[str, Any] = {
-    "gps_lock_s": 0.0,
-    "prearm_s": 0.0,
-    "ekf_gps_s": 0.0,
-}  # settings for a vehicle ready at boot
+# The settings for a vehicle ready at boot (no pre-arm wait, a position at once):
+INSTANT_BOOT: dict[str, Any] = {"gps_lock_s": 0.0, "prearm_s": 0.0, "ekf_gps_s": 0.0}
 
 
 @dataclass
