@@ -5,19 +5,25 @@ short flight against the MAVLink simulator at a speed-up, and a whole mission fl
                             [--mission examples/missions/default.yaml] [--budget 2400] [--backend pymavlink]
                             [--accounting serial|overlapped]
 
-``--mission none`` skips the mission (it takes budget / speedup wall seconds and more). Prints
-figures only (no assertions).
+``--mission none`` skips the mission (it takes budget / speedup wall seconds and more). Then, where
+the ArduCopter SITL binary is (``../shared/sitl/arducopter``), the same short mission
+(``--compare-budget``, 240 s) flown against SITL and against the built-in simulator, each at
+x``--compare-speedup`` (5) from a fresh boot, side by side: frames, weed coverage, budget used,
+median leg time and the peak ground speed in GUIDED. Prints figures only (no assertions).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
+import math
 import socket
 import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -33,6 +39,7 @@ from agent.config import load_mission  # noqa: E402
 from agent.geo import AtHome  # noqa: E402
 from agent.mission.driver import fly_mission  # noqa: E402
 from sim.mavlink_vehicle import INSTANT_BOOT, MavlinkVehicleServer  # noqa: E402
+from sim.sitl import arducopter_sitl, sitl_binary  # noqa: E402  # noqa: E402
 from sim.world import autopilot_flight, build_world  # noqa: E402
 
 
@@ -145,6 +152,59 @@ async def mission(
     }
 
 
+async def compared_flight(target: str, mission_path: str, budget_s: float, speedup: float) -> dict[str, Any]:
+    """The mission against ``target`` ("sitl" or "built-in"), from a fresh boot, over TCP (SITL)
+    or UDP (the simulator, with its SITL-like defaults): what the side-by-side rows print."""
+    m = load_mission(mission_path)
+    with contextlib.ExitStack() as stack:
+        if target == "sitl":
+            sitl = stack.enter_context(arducopter_sitl(speedup=speedup))
+            connect = f"tcp:127.0.0.1:{sitl.port}"
+        else:
+            port = free_udp_port()
+            connect = f"udpin:127.0.0.1:{port}"
+        m = m.model_copy(
+            update={
+                "budget_s": budget_s,
+                "autopilot": m.autopilot.model_copy(update={"connect": connect, "backend": "pymavlink"}),
+            }
+        )
+        world = build_world(m)
+        autopilot = mission_autopilot(m, world.area)
+        assert isinstance(autopilot, MavlinkAutopilot)
+        flight = autopilot_flight(m, world, autopilot)
+        speeds: list[float] = []
+
+        async def watch() -> None:
+            while True:
+                await asyncio.sleep(0.05)
+                if autopilot.mode == "GUIDED":
+                    speeds.append(autopilot.tm.ground_speed_m_s)
+
+        async with contextlib.AsyncExitStack() as astack:
+            if target != "sitl":
+                await astack.enter_async_context(
+                    MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=speedup, rtl_alt_m=m.vehicle.alt_m)
+                )
+            async with asyncio.TaskGroup() as tg:
+                watcher = tg.create_task(watch())
+                try:
+                    result = await fly_mission(
+                        m, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth
+                    )
+                finally:
+                    watcher.cancel()
+    legs = [s.travel_s for s in result.steps[1:] if s.travel_s > 0]
+    return {
+        "frames": len(result.steps),
+        "weed_pct": result.steps[-1].weed_coverage_pct or 0.0,
+        "budget_used_s": result.budget_used_s,
+        "budget_s": budget_s,
+        "leg_s": statistics.median(legs) if legs else math.nan,
+        "peak_m_s": max(speeds, default=math.nan),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--messages", type=int, default=20000)
@@ -157,6 +217,9 @@ def main() -> None:
     parser.add_argument("--budget", type=float, default=2400.0, help="mission budget, vehicle seconds")
     parser.add_argument("--backend", choices=["pymavlink", "mavsdk"], default="pymavlink")
     parser.add_argument("--accounting", choices=["serial", "overlapped"], help="override the mission's accounting")
+    parser.add_argument("--compare-budget", type=float, default=240.0, help="SITL vs built-in mission budget, s")
+    parser.add_argument("--compare-speedup", type=float, default=5.0)
+    parser.add_argument("--compare-mission", default=None, help="the mission for SITL vs built-in (default: --mission)")
     args = parser.parse_args()
 
     key = bytes(range(32))
@@ -193,6 +256,28 @@ def main() -> None:
             f" stop: {r['stop']}; weed coverage {r['weed_pct']:.1f} %, map coverage {r['map_pct']:.1f} %;"
             f" compute {r['compute_s']:.1f} s wall cost {r['hover_s']:.0f} s of hover on the vehicle clock"
         )
+
+    compare = args.compare_mission or (args.mission if args.mission != "none" else None)
+    if compare is None:
+        return
+    if not sitl_binary().is_file():
+        print(f"SITL vs built-in: skipped, no ArduCopter SITL binary at {sitl_binary()}")
+        return
+    rows = {
+        target: asyncio.run(compared_flight(target, compare, args.compare_budget, args.compare_speedup))
+        for target in ("sitl", "built-in")
+    }
+    print(
+        f"{Path(compare).name}, {args.compare_budget:.0f} s budget, pymavlink, x{args.compare_speedup:g}, fresh boot:"
+    )
+    for target, r in rows.items():
+        print(
+            f"  {target:9s}: {r['frames']:3.0f} frames, weed coverage {r['weed_pct']:5.1f} %,"
+            f" budget used {r['budget_used_s']:.1f} of {r['budget_s']:.0f} s, median leg {r['leg_s']:.2f} s,"
+            f" peak GUIDED speed {r['peak_m_s']:.2f} m/s"
+        )
+    a, b = rows["built-in"], rows["sitl"]
+    print(f"  built-in / SITL: frames {a['frames'] / b['frames']:.3f}, median leg time {a['leg_s'] / b['leg_s']:.3f}")
 
 
 if __name__ == "__main__":

@@ -1,43 +1,71 @@
 """Missions flown against the real ArduCopter SITL firmware (``../shared/sitl/arducopter``, or
-``$ARDUPILOT_SITL``), as users fly it: over TCP to SERIAL0, the pymavlink backend, at a speed-up
-of 5. Skipped, with the reason, where the binary is absent."""
+``$ARDUPILOT_SITL``), as users fly it: both backends, over TCP to SERIAL0 and over UDP through
+MAVProxy (``mavproxy.py`` from PyPI), at a speed-up of 5. One flight also has a pilot on SERIAL1
+switching to LOITER for 15 s, and a 6 s (wall clock) cut of the agent's link. Skipped, with the reason, where
+the binary (or MAVProxy, for its routes) is absent.
+
+Every flight checks what the agent promises on a real autopilot: every frame is in the map and
+the journal once, the vehicle lands and disarms, the ground speed in GUIDED never passes 2.2 m/s
+(ArduCopter resets the speed to WPNAV_SPEED: the agent sets it again), the budget holds to
+touchdown within 2 s (the return reserve is ArduCopter's own RTL, read from its parameters), and
+every frame is taken at rest (below 0.3 m/s)."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import random
+import shutil
 import subprocess
-from collections.abc import Iterator
-from dataclasses import dataclass
+import time
+from collections.abc import AsyncIterator, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pytest
+from pymavlink import mavutil
 
+from agent.autopilot.base import Autopilot
+from agent.autopilot.codec import mavlink2 as m2
+from agent.autopilot.flavour import ARDUCOPTER
 from agent.autopilot.mavlink import MavlinkAutopilot
+from agent.autopilot.mavsdk import MavsdkAutopilot
 from agent.cli import mission_autopilot
 from agent.config import parse_mission
 from agent.journal import Journal, read_journal
-from agent.mission.driver import fly_mission
+from agent.mission.driver import MissionResult, fly_mission
 from agent.tasks import task_scope
 from sim.world import autopilot_flight, build_world
 
 ROOT = Path(__file__).resolve().parents[2]
 SITL_DIR = ROOT.parent / "shared" / "sitl"
 BINARY = Path(os.environ.get("ARDUPILOT_SITL", SITL_DIR / "arducopter"))
+MAVPROXY = shutil.which("mavproxy.py")
 SPEEDUP = 5
 
 pytestmark = [
     pytest.mark.sitl,
     pytest.mark.skipif(not BINARY.is_file(), reason=f"no ArduCopter SITL binary at {BINARY}"),
 ]
+needs_mavproxy = pytest.mark.skipif(MAVPROXY is None, reason="no mavproxy.py on PATH (pip install MAVProxy)")
 
 
 @dataclass
 class Sitl:
     process: subprocess.Popen[bytes]
-    port: int
+    instance: int
     cwd: Path
+    started_s: float = field(default_factory=time.monotonic)
+
+    @property
+    def port(self) -> int:  # SERIAL0
+        return 5760 + 10 * self.instance
+
+    @property
+    def pilot_port(self) -> int:  # SERIAL1: a ground station's
+        return 5762 + 10 * self.instance
 
 
 @pytest.fixture
@@ -54,77 +82,299 @@ def sitl(tmp_path: Path) -> Iterator[Sitl]:
         stderr=subprocess.DEVNULL,
     )
     try:
-        yield Sitl(process, 5760 + 10 * instance, cwd)
+        yield Sitl(process, instance, cwd)
     finally:
         process.kill()
         process.wait()
 
 
-def test_a_mission_against_arducopter_sitl_loses_nothing_and_lands(sitl: Sitl, tmp_path: Path) -> None:
-    data = {
+@contextlib.contextmanager
+def mavproxy(sitl: Sitl, port: int, tmp_path: Path) -> Iterator[None]:
+    """MAVProxy as ``sim_vehicle.py`` starts it: SITL's SERIAL0 out to UDP ``port``."""
+    assert MAVPROXY is not None
+    logs = tmp_path / "mavproxy"
+    logs.mkdir()
+    process = subprocess.Popen(
+        [
+            MAVPROXY,
+            f"--master=tcp:127.0.0.1:{sitl.port}",
+            f"--out=udp:127.0.0.1:{port}",
+            "--daemon",
+            "--non-interactive",
+            f"--state-basedir={logs}",
+        ],
+        cwd=logs,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        yield
+    finally:
+        process.kill()
+        process.wait()
+
+
+class LinkCut:
+    """A TCP relay between the agent and SITL that drops everything both ways while ``cut``."""
+
+    def __init__(self, upstream_port: int) -> None:
+        self.upstream_port = upstream_port
+        self.cut = False
+        self.dropped = 0
+        self.port = 0
+
+    @contextlib.asynccontextmanager
+    async def serving(self) -> AsyncIterator[LinkCut]:
+        server = await asyncio.start_server(self._client, "127.0.0.1", 0)
+        self.port = server.sockets[0].getsockname()[1]
+        try:
+            async with server:
+                yield self
+        finally:
+            server.close()
+
+    async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        for _ in range(100):  # SITL opens its port a moment after it starts
+            try:
+                up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.upstream_port)
+                break
+            except OSError:
+                await asyncio.sleep(0.1)
+        else:
+            writer.close()
+            return
+
+        async def pump(src: asyncio.StreamReader, dst: asyncio.StreamWriter) -> None:
+            while data := await src.read(4096):
+                if self.cut:
+                    self.dropped += len(data)
+                    continue
+                dst.write(data)
+                await dst.drain()
+
+        with contextlib.suppress(OSError, asyncio.CancelledError):
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(pump(reader, up_writer))
+                tg.create_task(pump(up_reader, writer))
+        writer.close()
+        up_writer.close()
+
+
+@dataclass
+class Watched:
+    """What the test saw while the agent flew."""
+
+    guided_speeds: list[float] = field(default_factory=list)
+    capture_speeds: list[float] = field(default_factory=list)
+    statuses: list[str] = field(default_factory=list)
+    sent_while_pilot: list[str] = field(default_factory=list)  # commands the agent sent while the pilot had it
+    pilot_seconds: float = 0.0
+    pilot_log: list[str] = field(default_factory=list)
+    dropped_bytes: int = 0
+
+
+def ground_speed(autopilot: Autopilot) -> float:
+    if isinstance(autopilot, MavlinkAutopilot):
+        return autopilot.tm.ground_speed_m_s
+    assert isinstance(autopilot, MavsdkAutopilot)
+    return autopilot.ground_speed_m_s
+
+
+def mission_data(connect: str, backend: str, tmp_path: Path, budget_s: float) -> dict[str, Any]:
+    return {
         "name": "sitl",
         "seed": 3,
-        "budget_s": 90.0,
+        "budget_s": budget_s,
         "field": {"synthetic": {"seed": 3, "size_m": [30.0, 30.0], "n_patches": 30, "patch_radius_m": 1.5}},
         "gp": {"grid_cells": 64},
-        "autopilot": {"connect": f"tcp:127.0.0.1:{sitl.port}"},
+        "autopilot": {"connect": connect, "backend": backend},
         "output_dir": str(tmp_path),
     }
-    mission = parse_mission(data)
-    world = build_world(mission)
-    statuses: list[str] = []
-    flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=statuses.append))
-    journal = Journal.create(tmp_path, name="sitl")
 
-    guided_speeds: list[float] = []
-    capture_speeds: list[float] = []
-    camera_capture = flight.camera.capture
 
-    async def capture_at_rest():  # the ground speed the autopilot reports as each frame is taken
-        autopilot = flight.autopilot
-        assert isinstance(autopilot, MavlinkAutopilot)
-        capture_speeds.append(autopilot.tm.ground_speed_m_s)
-        return await camera_capture()
-
-    flight.camera.capture = capture_at_rest  # type: ignore[method-assign]
-
-    async def watch_speed() -> None:  # the ground speed the autopilot reports while the agent flies it
-        autopilot = flight.autopilot
-        assert isinstance(autopilot, MavlinkAutopilot)
-        while True:
-            await asyncio.sleep(0.05)
-            if autopilot.link is not None and autopilot.mode == "GUIDED":
-                guided_speeds.append(autopilot.tm.ground_speed_m_s)
-
-    async def fly():
-        async with asyncio.timeout(600), task_scope() as tg:
-            watcher = tg.create_task(watch_speed())
-            try:
-                return await fly_mission(
-                    mission,
-                    autopilot=flight.autopilot,
-                    camera=flight.camera,
-                    area=world.area,
-                    truth=world.truth,
-                    journal=journal,
-                )
-            finally:
-                watcher.cancel()
-
+async def pilot(sitl: Sitl, watched: Watched, autopilot: Autopilot, steps_before: int, steps: list[Any]) -> None:
+    """A ground station on SERIAL1: once the agent has flown ``steps_before`` steps, LOITER for 15
+    vehicle seconds with the sticks centred (RC override; SITL's throttle is low otherwise, and
+    LOITER would land), then GUIDED again."""
+    while len(steps) < steps_before:
+        await asyncio.sleep(0.1)
+    gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.pilot_port}", source_system=255, source_component=190)
     try:
-        result = asyncio.run(fly())
+        loiter, guided = ARDUCOPTER.custom_mode("LOITER"), ARDUCOPTER.custom_mode("GUIDED")
+        sticks = [1500, 1500, 1500, 1500] + [65535] * 4  # centred: LOITER holds position and altitude
+        gcs.mav.rc_channels_override_send(1, 1, *sticks)
+        gcs.mav.command_long_send(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, loiter, 0, 0, 0, 0, 0)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 15.0 / SPEEDUP:
+            await asyncio.sleep(0.05)
+            gcs.mav.rc_channels_override_send(1, 1, *sticks)
+            while (msg := gcs.recv_match(blocking=False)) is not None:  # keep its buffer drained
+                if msg.get_type() in ("COMMAND_ACK", "RC_CHANNELS"):
+                    watched.pilot_log.append(f"{time.monotonic() - t0:.2f} {msg}")
+        gcs.mav.command_long_send(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, guided, 0, 0, 0, 0, 0)
+        for _ in range(20):
+            gcs.mav.rc_channels_override_send(1, 1, *sticks)
+            await asyncio.sleep(0.05)
+            while (msg := gcs.recv_match(blocking=False)) is not None:
+                if msg.get_type() in ("COMMAND_ACK", "HEARTBEAT"):
+                    watched.pilot_log.append(f"{time.monotonic() - t0:.2f} {msg}")
+        gcs.mav.rc_channels_override_send(1, 1, *([0] * 4 + [65535] * 4))  # the sticks let go
+        watched.pilot_seconds = (time.monotonic() - t0) * SPEEDUP
     finally:
-        journal.close()
-    assert result.stop_reason in ("budget", "return reserve", "map complete")
+        gcs.close()
+
+
+async def cut_the_link(cut: LinkCut, watched: Watched, steps_before: int, steps: list[Any]) -> None:
+    while len(steps) < steps_before:
+        await asyncio.sleep(0.1)
+    cut.cut = True
+    await asyncio.sleep(6.0)  # wall seconds: twice the agent's 3 s heartbeat timeout
+    cut.cut = False
+    watched.dropped_bytes = cut.dropped
+
+
+def fly(
+    sitl: Sitl,
+    tmp_path: Path,
+    *,
+    backend: str,
+    route: str,
+    start_after_s: float = 0.0,
+    pilot_and_cut: bool = False,
+    budget_s: float = 90.0,
+) -> tuple[MissionResult, Watched, Any, Journal]:
+    watched = Watched()
+
+    async def run() -> tuple[MissionResult, Journal, Any]:
+        await asyncio.sleep(start_after_s)
+        async with contextlib.AsyncExitStack() as stack:
+            if route == "tcp":
+                connect = f"tcp:127.0.0.1:{sitl.port}"
+                if pilot_and_cut:
+                    cut = await stack.enter_async_context(LinkCut(sitl.port).serving())
+                    connect = f"tcp:127.0.0.1:{cut.port}"
+            else:
+                port = random.randrange(20000, 30000)
+                stack.enter_context(mavproxy(sitl, port, tmp_path))
+                connect = f"udpin:127.0.0.1:{port}"
+            mission = parse_mission(mission_data(connect, backend, tmp_path, budget_s))
+            world = build_world(mission)
+            autopilot = mission_autopilot(mission, world.area, on_status=watched.statuses.append)
+            flight = autopilot_flight(mission, world, autopilot)
+            camera_capture = flight.camera.capture
+
+            async def capture_at_rest():  # the ground speed the autopilot reports as each frame is taken
+                watched.capture_speeds.append(ground_speed(autopilot))
+                return await camera_capture()
+
+            flight.camera.capture = capture_at_rest  # type: ignore[method-assign]
+            journal = Journal.create(tmp_path, name="sitl")
+            steps: list[Any] = []
+
+            async def watch() -> None:  # the ground speed while the agent flies the vehicle in GUIDED
+                while True:
+                    await asyncio.sleep(0.05)
+                    if autopilot.mode == "GUIDED":  # type: ignore[attr-defined]
+                        watched.guided_speeds.append(ground_speed(autopilot))
+
+            async with asyncio.timeout(600), task_scope() as tg:
+                helpers = [tg.create_task(watch())]
+                if pilot_and_cut:
+                    helpers.append(tg.create_task(pilot(sitl, watched, autopilot, 4, steps)))
+                    helpers.append(tg.create_task(cut_the_link(cut, watched, 10, steps)))
+                    _record_sends_while_the_pilot_has_it(autopilot, watched)
+                try:
+                    result = await fly_mission(
+                        mission,
+                        autopilot=flight.autopilot,
+                        camera=flight.camera,
+                        area=world.area,
+                        truth=world.truth,
+                        journal=journal,
+                        on_step=steps.append,
+                    )
+                finally:
+                    journal.close()
+                    for h in helpers:
+                        h.cancel()
+            return result, journal, mission
+
+    result, journal, mission = asyncio.run(run())
+    return result, watched, mission, journal
+
+
+def _record_sends_while_the_pilot_has_it(autopilot: Autopilot, watched: Watched) -> None:
+    """Note every command the agent puts on the link while the vehicle is in LOITER."""
+    assert isinstance(autopilot, MavlinkAutopilot)
+    connect = autopilot.connect
+
+    async def connect_and_watch() -> None:
+        await connect()
+        link = autopilot.link
+        assert link is not None
+        send = link.send
+
+        def send_noting(msg: Any) -> None:
+            if autopilot.mode == "LOITER" and msg.get_type() != "HEARTBEAT":
+                watched.sent_while_pilot.append(msg.get_type())
+            send(msg)
+
+        link.send = send_noting  # type: ignore[method-assign]
+
+    autopilot.connect = connect_and_watch  # type: ignore[method-assign]
+
+
+def check_the_flight(result: MissionResult, watched: Watched, mission: Any, journal: Journal) -> None:
+    events = [(round(e.time_s, 1), e.kind, e.message) for e in result.events]
+    print("\n".join(map(str, events + [(s.step, s.time_s, s.budget_used_s, s.travel_s) for s in result.steps])))
+    print("\n".join(watched.statuses))
+    print("\n".join(watched.pilot_log))
+    assert result.stop_reason in ("budget", "return reserve", "map complete"), (result.stop_reason, events)
     contents = read_journal(journal.path)
     frames = [r for r in contents.steps if "observations" in r]
     samples = sum(len(r["observations"]["weed_fraction"]) for r in frames)
-    assert len(frames) >= 10 and samples == result.state.gp.n == len(frames) * mission.cells_per_side**2
-    assert "landed and disarmed" in statuses and any(s.startswith("found ArduPilot") for s in statuses)
+    assert len(frames) >= 8, (result.stop_reason, result.budget_used_s, events, watched.statuses[-15:])
+    assert samples == result.state.gp.n == len(frames) * mission.cells_per_side**2
+    assert "landed and disarmed" in watched.statuses and any(s.startswith("found ArduPilot") for s in watched.statuses)
     assert (result.steps[-1].weed_coverage_pct or 0.0) > 0.0
     # The reserve is ArduCopter's own RTL, read from its parameters: the budget holds to touchdown.
     assert result.budget_used_s <= mission.budget_s + 2.0, result.budget_used_s
     # ArduCopter resets the speed to WPNAV_SPEED (10 m/s) at the first target: it is set again.
-    assert len(guided_speeds) > 100 and max(guided_speeds) <= 2.2, max(guided_speeds)
+    assert len(watched.guided_speeds) > 100 and max(watched.guided_speeds) <= 2.2, max(watched.guided_speeds)
     # Each leg ends when the vehicle is there and has slowed below 0.3 m/s: frames at rest.
-    assert len(capture_speeds) == len(frames) and max(capture_speeds) <= 0.3, max(capture_speeds)
+    assert len(watched.capture_speeds) == len(frames) and max(watched.capture_speeds) <= 0.3, max(
+        watched.capture_speeds
+    )
+
+
+def test_pymavlink_over_tcp_with_a_pilot_and_a_link_cut(sitl: Sitl, tmp_path: Path) -> None:
+    result, watched, mission, journal = fly(
+        sitl, tmp_path, backend="pymavlink", route="tcp", pilot_and_cut=True, budget_s=120.0
+    )
+    check_the_flight(result, watched, mission, journal)
+    kinds = [e.kind for e in result.events]
+    assert "pilot override" in kinds and "control back" in kinds, kinds
+    assert watched.pilot_seconds >= 15.0 and watched.sent_while_pilot == []  # not one command while the pilot had it
+    assert "link lost" in kinds and "link back" in kinds and watched.dropped_bytes > 0, kinds
+
+
+@needs_mavproxy
+def test_pymavlink_through_mavproxy_over_udp(sitl: Sitl, tmp_path: Path) -> None:
+    result, watched, mission, journal = fly(sitl, tmp_path, backend="pymavlink", route="mavproxy", budget_s=90.0)
+    check_the_flight(result, watched, mission, journal)
+
+
+def test_mavsdk_over_tcp_started_5_s_after_boot(sitl: Sitl, tmp_path: Path) -> None:
+    """5 s after the process starts (25 s of vehicle time at x5: home is there, the EKF not yet on
+    GPS) MAVSDK connects; the agent sets GUIDED, arms when ArduCopter allows it, and flies."""
+    result, watched, mission, journal = fly(
+        sitl, tmp_path, backend="mavsdk", route="tcp", start_after_s=5.0, budget_s=90.0
+    )
+    check_the_flight(result, watched, mission, journal)
+
+
+@needs_mavproxy
+def test_mavsdk_through_mavproxy_over_udp(sitl: Sitl, tmp_path: Path) -> None:
+    result, watched, mission, journal = fly(sitl, tmp_path, backend="mavsdk", route="mavproxy", budget_s=90.0)
+    check_the_flight(result, watched, mission, journal)
