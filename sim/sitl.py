@@ -61,8 +61,9 @@ def arducopter_sitl(*, speedup: float = 5.0, cwd: Path | None = None, instance: 
     with contextlib.ExitStack() as stack:
         where = cwd if cwd is not None else Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="sitl-")))
         where.mkdir(parents=True, exist_ok=True)
+        args = ["--model", "+", "--speedup", f"{speedup:g}", "--defaults", defaults, f"-I{instance}", "--wipe"]
         process = subprocess.Popen(
-            [str(binary), "--model", "+", "--speedup", f"{speedup:g}", "--defaults", defaults, f"-I{instance}", "--wipe"],
+            [str(binary), *args],
             cwd=where,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,

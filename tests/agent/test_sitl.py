@@ -14,10 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import random
-import shutil
-import subprocess
 import time
 from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass, field
@@ -37,82 +34,23 @@ from agent.config import parse_mission
 from agent.journal import Journal, read_journal
 from agent.mission.driver import MissionResult, fly_mission
 from agent.tasks import task_scope
+from sim.sitl import Sitl, arducopter_sitl, mavproxy_binary, mavproxy_route, sitl_binary
 from sim.world import autopilot_flight, build_world
 
-ROOT = Path(__file__).resolve().parents[2]
-SITL_DIR = ROOT.parent / "shared" / "sitl"
-BINARY = Path(os.environ.get("ARDUPILOT_SITL", SITL_DIR / "arducopter"))
-MAVPROXY = shutil.which("mavproxy.py")
 SPEEDUP = 5
 
 pytestmark = [
     pytest.mark.sitl,
-    pytest.mark.skipif(not BINARY.is_file(), reason=f"no ArduCopter SITL binary at {BINARY}"),
+    pytest.mark.skipif(not sitl_binary().is_file(), reason=f"no ArduCopter SITL binary at {sitl_binary()}"),
 ]
-needs_mavproxy = pytest.mark.skipif(MAVPROXY is None, reason="no mavproxy.py on PATH (pip install MAVProxy)")
-
-
-@dataclass
-class Sitl:
-    process: subprocess.Popen[bytes]
-    instance: int
-    cwd: Path
-    started_s: float = field(default_factory=time.monotonic)
-
-    @property
-    def port(self) -> int:  # SERIAL0
-        return 5760 + 10 * self.instance
-
-    @property
-    def pilot_port(self) -> int:  # SERIAL1: a ground station's
-        return 5762 + 10 * self.instance
+needs_mavproxy = pytest.mark.skipif(mavproxy_binary() is None, reason="no mavproxy.py on PATH (pip install MAVProxy)")
 
 
 @pytest.fixture
 def sitl(tmp_path: Path) -> Iterator[Sitl]:
     """ArduCopter SITL on a random instance, in a directory of its own, stopped at the end."""
-    instance = random.randrange(10, 60)
-    defaults = ",".join(str(BINARY.parent / p) for p in ("copter.parm", "rtl7m.parm"))
-    cwd = tmp_path / "sitl"
-    cwd.mkdir()
-    process = subprocess.Popen(
-        [str(BINARY), "--model", "+", "--speedup", str(SPEEDUP), "--defaults", defaults, f"-I{instance}", "--wipe"],
-        cwd=cwd,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        yield Sitl(process, instance, cwd)
-    finally:
-        process.kill()
-        process.wait()
-
-
-@contextlib.contextmanager
-def mavproxy(sitl: Sitl, port: int, tmp_path: Path) -> Iterator[None]:
-    """MAVProxy as ``sim_vehicle.py`` starts it: SITL's SERIAL0 out to UDP ``port``."""
-    assert MAVPROXY is not None
-    logs = tmp_path / "mavproxy"
-    logs.mkdir()
-    process = subprocess.Popen(
-        [
-            MAVPROXY,
-            f"--master=tcp:127.0.0.1:{sitl.port}",
-            f"--out=udp:127.0.0.1:{port}",
-            "--daemon",
-            "--non-interactive",
-            f"--state-basedir={logs}",
-        ],
-        cwd=logs,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        yield
-    finally:
-        process.kill()
-        process.wait()
+    with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl") as running:
+        yield running
 
 
 class LinkCut:
@@ -256,7 +194,7 @@ def fly(
                     connect = f"tcp:127.0.0.1:{cut.port}"
             else:
                 port = random.randrange(20000, 30000)
-                stack.enter_context(mavproxy(sitl, port, tmp_path))
+                stack.enter_context(mavproxy_route(sitl.port, port, cwd=tmp_path / "mavproxy"))
                 connect = f"udpin:127.0.0.1:{port}"
             mission = parse_mission(mission_data(connect, backend, tmp_path, budget_s))
             world = build_world(mission)
