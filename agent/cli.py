@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -29,6 +30,8 @@ if TYPE_CHECKING:
     from agent.autopilot.base import Autopilot
     from agent.autopilot.mavlink import MavlinkOptions
     from agent.geo import AtHome, GeoFrame
+    from agent.preflight import FlightFigures
+    from sim.world import World
 
 console = Console(stderr=True)
 
@@ -111,27 +114,54 @@ def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> Missio
     return mission
 
 
-def cmd_validate(args: argparse.Namespace) -> int:
-    from rich.markup import escape
-
+def preflight(mission: MissionConfig, *, output_dir: Path, create: bool) -> tuple[World, FlightFigures]:
+    """Every check ``run`` makes before take-off (``agent.preflight``): the field, the world, the
+    signing key, every representation block, the fence, the memory and the output directory
+    (``create``: made and written to, else only looked at). ``ConfigError`` names what is wrong."""
+    from agent.preflight import (
+        check_image_field,
+        check_output_dir,
+        check_representations,
+        check_signing_key,
+        flight_figures,
+    )
     from sim.world import build_world, load_field
 
-    mission = _with_connection(_load(args.mission), args)
+    check_signing_key(mission)
+    check_representations(mission)
+    check_image_field(mission)
     field = load_field(mission)
     for warning in field.warnings:  # before the checks that a wrong mask can fail
         console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
     world = build_world(mission, field)
+    figures = flight_figures(mission, world.area, field.labels.shape, field.gsd_m)
+    for warning in figures.warnings:
+        console.print(f"[yellow]warning[/yellow] failsafe: {escape(warning)}")
+    check_output_dir(output_dir, figures.run_dir_bytes, create=create)
+    return world, figures
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    mission = _with_connection(_load(args.mission), args)
+    world, f = preflight(mission, output_dir=mission.output_dir, create=False)
     a = world.area
     console.print(
-        f"[green]ok[/green] {args.mission or 'default mission'}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
+        f"[green]ok[/green] {escape(args.mission or 'default mission')}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
         f"{int(a.field_mask.sum())} of {a.grid.size} grid cells in the field, start at "
         f"({a.start_m[0]:.1f}, {a.start_m[1]:.1f}) m, planner {mission.planner.kind}, "
         f"budget {mission.budget_s:.0f} s ({mission.accounting})"
         + (
-            f", autopilot {mission.autopilot.connect} ({mission.autopilot.backend})"
+            f", autopilot {escape(mission.autopilot.connect)} ({mission.autopilot.backend})"
             if mission.autopilot.connect
             else ""
         )
+    )
+    console.print(
+        f"  field area {f.field_area_m2:.0f} m² ({f.field_px[0]} x {f.field_px[1]} px), footprint "
+        f"{f.footprint_side_m:.2f} m at {mission.vehicle.inspect_alt_m:g} m ({f.window_px} px window at the top), "
+        f"lawnmower sweep {f.lawnmower_s:.0f} s ({f.lawnmower_frames} frames at {mission.vehicle.speed_m_s:g} m/s), "
+        f"memory about {f.memory_bytes / 2**20:.0f} MiB, run directory about {f.run_dir_bytes / 2**20:.1f} MiB, "
+        f"fence admits {f.fence_field_pct:.0f} % of the field"
     )
     return 0
 
@@ -159,8 +189,6 @@ def _summary_table(summary: dict) -> Table:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from rich.markup import escape
-
     from agent.journal import Journal, JournalError, read_journal
     from agent.mission.driver import fly_mission
     from agent.mission.resume import load_run
@@ -169,9 +197,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         AutopilotFlight,
         SimulatedFlight,
         autopilot_flight,
-        build_world,
         field_preview,
-        load_field,
         simulated_flight,
     )
 
@@ -186,18 +212,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     mission = _with_connection(_load(str(run_dir / "mission.yaml") if args.resume and run_dir else args.mission), args)
     if args.output_dir:
         mission = mission.model_copy(update={"output_dir": Path(args.output_dir).resolve()})
-    field = load_field(mission)
-    for warning in field.warnings:  # before the checks that a wrong mask can fail
-        console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
-    world = build_world(mission, field)
+    world, _ = preflight(mission, output_dir=run_dir if run_dir is not None else mission.output_dir, create=True)
     flight: AutopilotFlight | SimulatedFlight
     if mission.autopilot.connect is not None:
 
         def on_status(text: str) -> None:
-            console.print(f"[cyan]autopilot[/cyan] {text}")
+            console.print(f"[cyan]autopilot[/cyan] {escape(text)}")
 
         flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=on_status))
-        console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
+        console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {escape(mission.autopilot.connect)}")
     else:
         flight = simulated_flight(mission, world)
     resumed = None
@@ -212,13 +235,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         journal = Journal.reopen(run_dir)
         (run_dir / f"mission-flight{resumed.flight}.yaml").write_text(mission.to_yaml(), encoding="utf-8")
         console.print(
-            f"flight {resumed.flight} of {run_dir}: {resumed.map.frames} frames, "
+            f"flight {resumed.flight} of {escape(str(run_dir))}: {resumed.map.frames} frames, "
             f"{resumed.map.gp.n} observations from earlier flights"
         )
     else:
         journal = Journal.create(mission.output_dir, name=mission.name)
         journal.write_mission(mission.to_yaml())
-    console.print(f"run directory: {journal.path}")
+    console.print(f"run directory: {escape(str(journal.path))}")
     progress = Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -235,7 +258,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress.update(task, completed=min(m.budget_used_s, mission.budget_s), weed=weed)
 
     def on_event(event) -> None:
-        console.print(f"[yellow]{event.kind}[/yellow] at {event.time_s:.0f} s: {event.message}")
+        console.print(f"[yellow]{escape(event.kind)}[/yellow] at {event.time_s:.0f} s: {escape(event.message)}")
 
     try:
         with progress:
@@ -266,7 +289,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         name=mission.name,
     )
     Console().print(_summary_table(summary))
-    console.print(f"wrote {journal.path}")
+    console.print(f"wrote {escape(str(journal.path))}")
     return 0
 
 
@@ -398,17 +421,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except ConfigError as exc:
-        console.print(f"[red]error[/red] {exc}")
+        console.print(f"[red]error[/red] {escape(str(exc))}")
         return 2
     except AutopilotError as exc:
-        console.print(f"[red]autopilot error[/red] {exc}")
+        console.print(f"[red]autopilot error[/red] {escape(str(exc))}")
         return 3
     except BaseExceptionGroup as group:  # from the mission's task group
         leaves = _leaves(group)
         if not all(isinstance(e, AutopilotError) for e in leaves):
             raise
         for leaf in leaves:
-            console.print(f"[red]autopilot error[/red] {leaf}")
+            console.print(f"[red]autopilot error[/red] {escape(str(leaf))}")
         return 3
     except KeyboardInterrupt:
         console.print("interrupted; the run directory keeps every step logged so far")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -27,6 +28,21 @@ from pydantic import (
 )
 
 PositiveFloat = Annotated[float, Field(gt=0)]
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]  # numpy's seed range
+FieldMetres = Annotated[float, Field(ge=-10_000, le=10_000)]  # a coordinate in the field frame
+
+MAX_FIELD_SIDE_M = 2000.0  # a field's longer side, image or synthetic
+MIN_FIELD_SIDE_M = 10.0  # ... and its shorter side
+MAX_ALT_M = 120.0  # the usual legal ceiling above ground
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"  # a mission name is part of a file name
+MAX_YAML_NODES = 100_000  # a mission file's nodes with every alias expanded (a few hundred in practice)
+
+
+def polygon_area_m2(vertices: list[tuple[float, float]] | tuple[tuple[float, float], ...]) -> float:
+    """The area a polygon's vertices (in order, either winding) enclose, m² (the shoelace formula)."""
+    n = len(vertices)
+    twice = sum(vertices[i][0] * vertices[(i + 1) % n][1] - vertices[(i + 1) % n][0] * vertices[i][1] for i in range(n))
+    return abs(twice) / 2.0
 
 
 class ConfigError(ValueError):
@@ -40,7 +56,8 @@ class ConfigError(ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    # NaN and infinity are refused everywhere: a non-finite value would switch a check off
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 SYNTHETIC_WEED_DEFAULTS = {"n_patches": 12, "patch_radius_m": 3.0, "weed_density": 0.3}
@@ -55,15 +72,15 @@ class SyntheticFieldConfig(_Section):
     the regime's; without one, null means 12, 3.0 and 0.3.
     """
 
-    seed: int = 0
+    seed: Seed = 0
     size_m: tuple[PositiveFloat, PositiveFloat] = (60.0, 40.0)
-    gsd_m: PositiveFloat | None = None
+    gsd_m: Annotated[float, Field(ge=0.001, le=1.0)] | None = None
     regime: Literal["patchy", "dispersed", "one_dominant", "sparse", "uniform"] | None = None
-    n_patches: Annotated[int, Field(ge=0)] | None = None
-    patch_radius_m: PositiveFloat | None = None
+    n_patches: Annotated[int, Field(ge=0, le=1000)] | None = None
+    patch_radius_m: Annotated[float, Field(gt=0, le=200)] | None = None
     weed_density: Annotated[float, Field(gt=0, le=1)] | None = None
-    row_spacing_m: PositiveFloat = 0.5
-    row_heading_deg: float = 0.0
+    row_spacing_m: Annotated[float, Field(ge=0.1, le=20)] = 0.5
+    row_heading_deg: Annotated[float, Field(ge=-360, le=360)] = 0.0
 
     @model_validator(mode="after")
     def _weed_defaults(self) -> SyntheticFieldConfig:
@@ -96,10 +113,10 @@ class SyntheticFieldConfig(_Section):
     @field_validator("size_m")
     @classmethod
     def _size_range(cls, v: tuple[float, float]) -> tuple[float, float]:
-        if max(v) > 2000.0:
-            raise ValueError(f"each side must be at most 2000 m, got {list(v)}")
-        if min(v) < 10.0:
-            raise ValueError(f"each side must be at least 10 m, got {list(v)}")
+        if max(v) > MAX_FIELD_SIDE_M:
+            raise ValueError(f"each side must be at most {MAX_FIELD_SIDE_M:g} m, got {list(v)}")
+        if min(v) < MIN_FIELD_SIDE_M:
+            raise ValueError(f"each side must be at least {MIN_FIELD_SIDE_M:g} m, got {list(v)}")
         return v
 
 
@@ -111,8 +128,8 @@ class FieldConfig(_Section):
     """
 
     image: Path | None = None
-    gsd_m: PositiveFloat = 0.0104
-    closing_m: PositiveFloat | None = None
+    gsd_m: Annotated[float, Field(ge=0.001, le=1.0)] = 0.0104
+    closing_m: Annotated[float, Field(gt=0, le=50)] | None = None
     synthetic: SyntheticFieldConfig | None = None
 
     @model_validator(mode="after")
@@ -131,15 +148,15 @@ class VehicleConfig(_Section):
 
     alt_m: PositiveFloat = 7.0
     altitudes_m: list[PositiveFloat] | None = None  # None: [alt_m]
-    speed_m_s: PositiveFloat = 2.0
-    climb_m_s: PositiveFloat = 1.0
-    start_m: tuple[float, float] | None = None  # None: the centre of the field mask
+    speed_m_s: Annotated[float, Field(gt=0, le=30)] = 2.0
+    climb_m_s: Annotated[float, Field(gt=0, le=10)] = 1.0
+    start_m: tuple[FieldMetres, FieldMetres] | None = None  # None: the centre of the field mask
 
     @field_validator("alt_m")
     @classmethod
     def _alt_range(cls, v: float) -> float:
-        if v > 120.0:
-            raise ValueError(f"must be at most 120 m, got {v}")
+        if v > MAX_ALT_M:
+            raise ValueError(f"must be at most {MAX_ALT_M:g} m, got {v}")
         return v
 
     @field_validator("altitudes_m")
@@ -151,8 +168,8 @@ class VehicleConfig(_Section):
             raise ValueError("expected at least one altitude, got an empty list (leave it out for [alt_m])")
         if len(set(v)) != len(v):
             raise ValueError(f"expected distinct altitudes, got {v}")
-        if max(v) > 120.0:
-            raise ValueError(f"every altitude must be at most 120 m, got {max(v)}")
+        if max(v) > MAX_ALT_M:
+            raise ValueError(f"every altitude must be at most {MAX_ALT_M:g} m, got {max(v)}")
         return sorted(v)
 
     @model_validator(mode="after")
@@ -180,7 +197,7 @@ class NoiseModelConfig(_Section):
     r = (1 − e^{−b·h}) / (1 − e^{−b·h₀}) with b = ``rate_per_m``."""
 
     kind: Literal["linear", "saturating"] = "linear"
-    ref_alt_m: PositiveFloat = 7.0
+    ref_alt_m: Annotated[float, Field(gt=0, le=MAX_ALT_M)] = 7.0
     slope: Annotated[float, Field(ge=0, le=100)] = 1.0
     rate_per_m: Annotated[float, Field(gt=0, le=10)] = 0.05
 
@@ -198,8 +215,9 @@ class CameraConfig(_Section):
     @field_validator("fov_deg")
     @classmethod
     def _fov_range(cls, v: float) -> float:
-        if not 0.0 < v < 180.0:
-            raise ValueError(f"must be in (0, 180) degrees, got {v}")
+        # wider, and a frame's footprint (2·h·tan(fov/2)) grows without bound
+        if not 1.0 <= v <= 120.0:
+            raise ValueError(f"must be in [1, 120] degrees, got {v}")
         return v
 
 
@@ -209,12 +227,14 @@ class NutsConfig(_Section):
     ``max_points`` caps the observations the sampler sees (an even subsample along the flight):
     each gradient costs O(N³), and the hyperparameters change little past a few hundred points."""
 
-    num_warmup: Annotated[int, Field(ge=1)] = 200
-    num_samples: Annotated[int, Field(ge=1)] = 100
-    warm_warmup: Annotated[int, Field(ge=0)] = 10
+    num_warmup: Annotated[int, Field(ge=1, le=10_000)] = 200
+    num_samples: Annotated[int, Field(ge=1, le=10_000)] = 100
+    warm_warmup: Annotated[int, Field(ge=0, le=10_000)] = 10
     summary: Literal["mean", "median"] = "mean"
     max_tree_depth: Annotated[int, Field(ge=1, le=12)] = 8
-    max_points: Annotated[int, Field(ge=10)] | None = None  # None: every observation; else an even subsample
+    max_points: Annotated[int, Field(ge=10, le=100_000)] | None = (
+        None  # None: every observation; else an even subsample
+    )
 
 
 class HyperConfig(_Section):
@@ -225,10 +245,10 @@ class HyperConfig(_Section):
     """
 
     method: Literal["map", "nuts"] = "map"
-    max_iter: Annotated[int, Field(ge=1)] = 100
+    max_iter: Annotated[int, Field(ge=1, le=10_000)] = 100
     # the MAP fit sees at most this many observations (an even subsample along the flight; None:
     # all): its cost grows as N³ and the hyperparameters change little past a few hundred points
-    max_points: Annotated[int, Field(ge=10)] | None = 1000
+    max_points: Annotated[int, Field(ge=10, le=100_000)] | None = 1000
     nuts: NutsConfig = NutsConfig()
     background: bool = False
 
@@ -241,22 +261,22 @@ class GPConfig(_Section):
     ``refit_surprise``), and keeps the current factor when the new hyperparameters are within
     ``refit_tol`` (relative) of the old ones."""
 
-    refit_every: Annotated[int, Field(ge=1)] = 10
+    refit_every: Annotated[int, Field(ge=1, le=100_000)] = 10
     refit_schedule: Literal["every", "adaptive"] = "every"
-    refit_growth: Annotated[float, Field(gt=1.0)] = 1.5
-    refit_surprise: Annotated[float, Field(gt=1.0)] = 2.5
-    refit_tol: Annotated[float, Field(ge=0.0)] = 0.05
-    jitter: PositiveFloat = 1e-6
+    refit_growth: Annotated[float, Field(gt=1.0, le=100)] = 1.5
+    refit_surprise: Annotated[float, Field(gt=1.0, le=100)] = 2.5
+    refit_tol: Annotated[float, Field(ge=0.0, le=10)] = 0.05
+    jitter: Annotated[float, Field(gt=0, le=1)] = 1e-6
     grid_cells: Literal[32, 64, 128, 256] = 128
-    sparse_above: Annotated[int, Field(ge=10)] | None = 1500  # None: always the exact GP
+    sparse_above: Annotated[int, Field(ge=10, le=100_000)] | None = 1500  # None: always the exact GP
     hyper: HyperConfig = HyperConfig()
 
 
 class QuadtreeConfig(_Section):
     max_depth: Annotated[int, Field(ge=1, le=10)] = 6
-    min_leaf_m: PositiveFloat | None = None  # None: the camera footprint's side
-    mean_tol: PositiveFloat = 0.02
-    var_tol: PositiveFloat = 0.1
+    min_leaf_m: Annotated[float, Field(gt=0, le=MAX_FIELD_SIDE_M)] | None = None  # None: the camera footprint's side
+    mean_tol: Annotated[float, Field(gt=0, le=1)] = 0.02
+    var_tol: Annotated[float, Field(gt=0, le=100)] = 0.1
 
 
 class RepresentationConfig(_Section):
@@ -269,7 +289,7 @@ class RepresentationConfig(_Section):
     bsp_lse: dict[str, Any] = {}
     bsp_region: dict[str, Any] = {}
     hexagon: dict[str, Any] = {}
-    fallback_samples: Annotated[int, Field(ge=0)] = 10
+    fallback_samples: Annotated[int, Field(ge=0, le=100_000)] = 10
     fallback_cells_per_side: Annotated[int, Field(ge=2, le=64)] = 8
 
 
@@ -307,10 +327,11 @@ class PlannerConfig(_Section):
     objective: Literal["paper", "weed"] = "weed"
     weed: WeedObjectiveConfig = WeedObjectiveConfig()
     horizon: Annotated[int, Field(ge=1, le=8)] = 4
-    lambda_cost: Annotated[float, Field(ge=0)] = 0.15
-    lambda_visit: Annotated[float, Field(ge=0)] = 400.0
-    max_paths: Annotated[int, Field(ge=1)] = 20000
-    candidate_spacing_m: PositiveFloat | None = None  # None: half the camera footprint's side
+    lambda_cost: Annotated[float, Field(ge=0, le=1000)] = 0.15
+    lambda_visit: Annotated[float, Field(ge=0, le=1_000_000)] = 400.0
+    max_paths: Annotated[int, Field(ge=1, le=1_000_000)] = 20000
+    # None: half the camera footprint's side
+    candidate_spacing_m: Annotated[float, Field(ge=0.1, le=MAX_FIELD_SIDE_M)] | None = None
     lawnmower: LawnmowerConfig = LawnmowerConfig()
 
 
@@ -318,7 +339,7 @@ class MetricsConfig(_Section):
     rmse_points: Annotated[int, Field(ge=10, le=1_000_000)] = 5000
     # weed coverage counts a weed pixel once a frame from at or below this altitude has seen it
     # (higher frames inform the map but find no weed); None: the mission's lowest altitude
-    detect_alt_m: PositiveFloat | None = None
+    detect_alt_m: Annotated[float, Field(gt=0, le=MAX_ALT_M)] | None = None
 
 
 class OriginConfig(_Section):
@@ -326,7 +347,7 @@ class OriginConfig(_Section):
 
     lat_deg: Annotated[float, Field(gt=-90, lt=90)]
     lon_deg: Annotated[float, Field(ge=-180, le=180)]
-    alt_m: float = 0.0
+    alt_m: Annotated[float, Field(ge=-500, le=9000)] = 0.0
 
 
 class AutopilotConfig(_Section):
@@ -364,20 +385,25 @@ class FailsafeConfig(_Section):
     with waypoints at the mission altitude inside ``[min_alt_m, max_alt_m]`` above home.
     """
 
-    heartbeat_timeout_s: PositiveFloat = 3.0
-    link_lost_give_up_s: PositiveFloat = 30.0
+    heartbeat_timeout_s: Annotated[float, Field(ge=0.1, le=60)] = 3.0
+    link_lost_give_up_s: Annotated[float, Field(ge=0.1, le=600)] = 30.0
     on_pilot_override: Literal["resume", "end"] = "resume"
     battery_reserve_pct: Annotated[float, Field(ge=0, lt=100)] = 15.0
-    geofence_margin_m: Annotated[float, Field(ge=0)] = 5.0
-    min_alt_m: Annotated[float, Field(ge=0)] = 2.0
-    max_alt_m: PositiveFloat = 30.0
-    fence_polygon_m: list[tuple[float, float]] | None = None
+    geofence_margin_m: Annotated[float, Field(ge=0, le=100)] = 5.0
+    min_alt_m: Annotated[float, Field(ge=0, le=MAX_ALT_M)] = 2.0
+    max_alt_m: Annotated[float, Field(gt=0, le=MAX_ALT_M)] = 30.0
+    fence_polygon_m: list[tuple[FieldMetres, FieldMetres]] | None = None
 
     @field_validator("fence_polygon_m")
     @classmethod
     def _polygon(cls, v: list[tuple[float, float]] | None) -> list[tuple[float, float]] | None:
-        if v is not None and len(v) < 3:
-            raise ValueError(f"a polygon needs at least 3 [x, y] vertices, got {len(v)}")
+        if v is None:
+            return v
+        if not 3 <= len(v) <= 1000:
+            raise ValueError(f"a polygon needs at least 3 (and at most 1000) [x, y] vertices, got {len(v)}")
+        area_m2 = polygon_area_m2(v)
+        if area_m2 < 1.0:
+            raise ValueError(f"the polygon encloses {area_m2:.3g} m², expected at least 1 m² (vertices in order)")
         return v
 
     @model_validator(mode="after")
@@ -399,8 +425,8 @@ class MissionConfig(_Section):
     """A whole mission. ``source_dir`` is where relative paths were resolved from."""
 
     name: str = "default"
-    seed: int = 0
-    budget_s: PositiveFloat = 2400.0
+    seed: Seed = 0
+    budget_s: Annotated[float, Field(gt=0, le=36_000)] = 2400.0
     accounting: Literal["serial", "overlapped"] = "serial"
     stop_when: StopWhenConfig = StopWhenConfig()
     field: FieldConfig = FieldConfig()
@@ -413,6 +439,15 @@ class MissionConfig(_Section):
     autopilot: AutopilotConfig = AutopilotConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
     output_dir: Path = Path("runs")
+
+    @field_validator("name")
+    @classmethod
+    def _file_name(cls, v: str) -> str:
+        if not re.fullmatch(NAME_PATTERN, v):
+            raise ValueError(
+                "must be a file name: 1 to 64 letters, digits, '.', '_' or '-', starting with a letter or digit"
+            )
+        return v
 
     @model_validator(mode="after")
     def _altitude_within_failsafe_limits(self) -> MissionConfig:
@@ -515,8 +550,49 @@ def validate_mapping(
         raise ConfigError([describe(e) for e in exc.errors()], source=source) from None  # type: ignore[arg-type]
 
 
+def _admits_bool(annotation: Any) -> bool:
+    if annotation is bool or annotation is Any:
+        return True
+    return any(_admits_bool(a) for a in getattr(annotation, "__args__", ()))
+
+
+def _section_of(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for a in getattr(annotation, "__args__", ()):
+        found = _section_of(a)
+        if found is not None:
+            return found
+    return None
+
+
+def boolean_problems(model: type[BaseModel], data: Any, prefix: str = "") -> list[str]:
+    """Keys of ``data`` given a boolean where ``model`` expects a number (YAML's ``true`` would
+    pass as 1): one message each. Free-form sections are left to their own checks."""
+    if not isinstance(data, dict):
+        return []
+    found: list[str] = []
+    for key, value in data.items():
+        info = model.model_fields.get(key) if isinstance(key, str) else None
+        if info is None:
+            continue
+        where = f"{prefix}{key}"
+        section = _section_of(info.annotation)
+        if section is not None and isinstance(value, dict):
+            found += boolean_problems(section, value, f"{where}.")
+        elif not _admits_bool(info.annotation):
+            items = value if isinstance(value, list) else [value]
+            flat = [v for item in items for v in (item if isinstance(item, list) else [item])]
+            if any(isinstance(v, bool) for v in flat):
+                found.append(f"{where}: {value!r} is not allowed: expected a number, not a boolean")
+    return found
+
+
 def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None = None) -> MissionConfig:
     """Validate a mission given as parsed YAML. Raises ``ConfigError`` naming each bad key."""
+    booleans = boolean_problems(MissionConfig, data)
+    if booleans:
+        raise ConfigError(booleans, source=source)
     mission = validate_mapping(
         MissionConfig, {} if data is None else data, source=source, what="the file", describe=_describe
     )
@@ -533,12 +609,74 @@ def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None =
     return mission.model_copy(update=updates)
 
 
+class _DuplicateKey(yaml.YAMLError):
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
+
+
+class _MissionLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a key given twice in one mapping (YAML would keep the last)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        first: dict[tuple[str, str], int] = {}
+        for key, _ in node.value:
+            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                line = key.start_mark.line + 1
+                seen = first.setdefault((key.tag, key.value), line)
+                if seen != line:
+                    raise _DuplicateKey(
+                        f"key '{key.value}' is given twice in one mapping, at lines {seen} and {line}: keep one"
+                    )
+        return super().construct_mapping(node, deep=deep)
+
+
+def _expanded_nodes(node: yaml.Node, memo: dict[int, int]) -> int:
+    """How many nodes ``node`` stands for with every alias expanded (an alias is the node it names)."""
+    known = memo.get(id(node))
+    if known is not None:
+        return known
+    memo[id(node)] = MAX_YAML_NODES + 1  # a node that holds itself never finishes expanding
+    if isinstance(node, yaml.MappingNode):
+        n = 1 + sum(_expanded_nodes(k, memo) + _expanded_nodes(v, memo) for k, v in node.value)
+    elif isinstance(node, yaml.SequenceNode):
+        n = 1 + sum(_expanded_nodes(v, memo) for v in node.value)
+    else:
+        n = 1
+    memo[id(node)] = n = min(n, MAX_YAML_NODES + 1)
+    return n
+
+
+def parse_yaml(text: str) -> Any:
+    """``text`` parsed as YAML, with duplicate keys refused and aliases bounded: a document that
+    expands to more than ``MAX_YAML_NODES`` nodes (nested anchors, "billion laughs") is a
+    ``yaml.YAMLError`` before it is built."""
+    loader = _MissionLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        if _expanded_nodes(node, {}) > MAX_YAML_NODES:
+            raise _DuplicateKey(
+                f"the document expands to more than {MAX_YAML_NODES} nodes (nested anchors and aliases); "
+                "write the values out"
+            )
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
 def read_yaml(path: Path) -> Any:
-    """The parsed YAML of a file; ``ConfigError`` for a missing file, bad YAML or binary data."""
+    """The parsed YAML of a file; ``ConfigError`` for a missing file, bad YAML (a key given twice,
+    aliases that expand past ``MAX_YAML_NODES``) or binary data."""
     if not path.is_file():
         raise ConfigError([f"no such file: {path}"], source=str(path))
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        return parse_yaml(path.read_text(encoding="utf-8"))
+    except _DuplicateKey as exc:
+        raise ConfigError([f"not valid YAML: {exc.message}"], source=str(path)) from None
+    except RecursionError:
+        raise ConfigError(["not valid YAML: nested too deep"], source=str(path)) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""

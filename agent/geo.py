@@ -197,6 +197,14 @@ class Geofence:
     def __post_init__(self) -> None:
         if len(self.polygon_xy_m) < 3:
             raise ValueError(f"expected a polygon of at least 3 vertices, got {len(self.polygon_xy_m)}")
+        # a NaN or infinite number would make every comparison below false: the fence would admit all
+        if not all(math.isfinite(v) for vertex in self.polygon_xy_m for v in vertex):
+            raise ValueError(f"expected finite polygon vertices, got {self.polygon_xy_m}")
+        if not all(math.isfinite(v) for v in (self.margin_m, self.min_alt_m, self.max_alt_m)):
+            raise ValueError(
+                f"expected finite margin_m, min_alt_m and max_alt_m, got {self.margin_m}, {self.min_alt_m}, "
+                f"{self.max_alt_m}"
+            )
         if self.margin_m < 0:
             raise ValueError(f"expected margin_m >= 0, got {self.margin_m}")
         if not self.min_alt_m <= self.max_alt_m:

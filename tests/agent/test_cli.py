@@ -65,7 +65,7 @@ def test_image_with_no_labelled_pixels(tmp_path, capsys):
     import numpy as np
 
     img = tmp_path / "black.png"
-    cv2.imwrite(str(img), np.zeros((50, 50, 3), dtype=np.uint8))
+    cv2.imwrite(str(img), np.zeros((500, 500, 3), dtype=np.uint8))
     assert main(["validate", str(write(tmp_path, {"field": {"image": str(img), "gsd_m": 0.01}}))]) == 2
     err = capsys.readouterr().err
     assert "black.png" in err and "label" in err.lower()

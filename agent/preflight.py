@@ -1,0 +1,305 @@
+"""The checks a mission passes before take-off beyond its schema, and the figures of its flight.
+
+The schema (``agent.config``) checks each value and what the values alone can tell; what needs
+the field, the file system or another module is here, and ``validate`` and ``run`` both call it,
+so a mission ``validate`` accepts is one ``run`` starts:
+
+- an image field's size from its header, before it is decoded: at most ``MAX_FIELD_PX`` pixels,
+  each side between one camera footprint and ``MAX_FIELD_SIDE_M`` metres;
+- the fence: the start point inside it, and some of the field inside it;
+- the camera's window (the label pixels under one frame, at the highest altitude) at most
+  ``MAX_WINDOW_PX`` a side, and the mission's memory estimate at most ``MAX_MEMORY_BYTES``;
+- the signing key file readable; every ``representation.<kind>`` block, in use or not;
+- the output directory writable, with room for the run directory's estimate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.area import MissionArea
+from agent.camera.frame import footprint_side_m
+from agent.config import MAX_FIELD_SIDE_M, ConfigError, MissionConfig
+from agent.failsafe import mission_fence
+
+MAX_FIELD_PX = 64_000_000  # a label image's pixels (WeedMap's field 000 is 35 M)
+MAX_WINDOW_PX = 4096  # the side of the label window under one frame, pixels
+MAX_MEMORY_BYTES = 8 * 2**30  # the mission's estimated peak memory
+MAX_KEY_FILE_BYTES = 4096  # a signing key is 32 bytes, 64 hex digits or a passphrase
+# bytes the run directory takes: each log line (a frame's samples, the plan), and the plots and maps
+LOG_LINE_BYTES = 2048
+LOG_SAMPLE_BYTES = 64
+OUTPUTS_BYTES = 16 * 2**20
+FREE_SPACE_FACTOR = 2.0  # room asked for beyond the estimate
+
+
+@dataclass(frozen=True)
+class FlightFigures:
+    """What a mission will fly, resolved: the field (area of its mask, m²; its label image, px),
+    the footprint side at the lowest altitude (m), the expected time of a lawnmower sweep of the
+    field at that altitude (s: its flight at cruise speed plus ``planner.weed.frame_s`` a frame),
+    the estimated peak memory and run-directory size (bytes), and warnings."""
+
+    field_area_m2: float
+    field_px: tuple[int, int]
+    footprint_side_m: float
+    window_px: int
+    lawnmower_s: float
+    lawnmower_frames: int
+    memory_bytes: int
+    run_dir_bytes: int
+    fence_field_pct: float
+    warnings: tuple[str, ...] = ()
+
+
+def image_size_px(path: Path) -> tuple[int, int]:
+    """(width, height) of an image from its header (nothing decoded); ``ConfigError`` when it is
+    missing or not an image."""
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.is_file():
+        raise ConfigError([f"field.image: label image {path}: no such file"])
+    try:
+        with Image.open(path) as img:
+            width, height = img.size
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise ConfigError(
+            [f"field.image: label image {path}: not a readable image (expected an RGB PNG): {exc}"]
+        ) from None
+    return int(width), int(height)
+
+
+def check_image_field(mission: MissionConfig) -> None:
+    """An image field within the caps, from its header: refused before it is read."""
+    f = mission.field
+    if f.image is None:
+        return
+    width_px, height_px = image_size_px(f.image)
+    problems = []
+    if width_px * height_px > MAX_FIELD_PX:
+        problems.append(
+            f"field.image: {width_px} x {height_px} px is more than the {MAX_FIELD_PX} pixels allowed; "
+            "downsample the image and raise field.gsd_m to match"
+        )
+    width_m, height_m = width_px * f.gsd_m, height_px * f.gsd_m
+    side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
+    if max(width_m, height_m) > MAX_FIELD_SIDE_M:
+        problems.append(
+            f"field.gsd_m: {f.gsd_m} m a pixel makes the {width_px} x {height_px} px image "
+            f"{width_m:.0f} x {height_m:.0f} m, over the {MAX_FIELD_SIDE_M:g} m allowed a side: check gsd_m"
+        )
+    if min(width_m, height_m) < side_m:
+        problems.append(
+            f"field.gsd_m: {f.gsd_m} m a pixel makes the {width_px} x {height_px} px image "
+            f"{width_m:.2f} x {height_m:.2f} m, smaller than one camera footprint ({side_m:.2f} m at "
+            f"{mission.vehicle.inspect_alt_m} m): check gsd_m"
+        )
+    if problems:
+        raise ConfigError(problems)
+
+
+def check_signing_key(mission: MissionConfig) -> None:
+    """The signing key file, when one is named, readable and of a key's size."""
+    from agent.autopilot.base import AutopilotError
+    from agent.autopilot.connect_string import read_signing_key
+
+    path = mission.autopilot.signing_key_file
+    if path is None:
+        return
+    if not path.is_file():
+        raise ConfigError([f"autopilot.signing_key_file: {path}: no such file"])
+    size = path.stat().st_size
+    if size > MAX_KEY_FILE_BYTES:
+        raise ConfigError(
+            [f"autopilot.signing_key_file: {path} holds {size} bytes; a key is 32 bytes, 64 hex digits or a passphrase"]
+        )
+    try:
+        read_signing_key(path)
+    except AutopilotError as exc:
+        raise ConfigError([f"autopilot.signing_key_file: {exc}"]) from None
+
+
+def _settings_problems(kind: str, block: dict[str, Any]) -> list[str]:
+    from agent.mapping.representations.registry import settings_class
+
+    defaults = {
+        f.name: f.default for f in dataclasses.fields(settings_class(kind)) if f.default is not dataclasses.MISSING
+    }
+    problems = []
+    for key, value in block.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            problems.append(f"representation.{kind}.{key}: {value!r} is not allowed: expected a finite number")
+        elif isinstance(value, bool) and not isinstance(defaults.get(key), bool):
+            problems.append(f"representation.{kind}.{key}: {value!r} is not allowed: expected a number, not a boolean")
+    return problems
+
+
+def check_representations(mission: MissionConfig) -> None:
+    """Every ``representation.<kind>`` block a valid settings object of its kind, in use or not."""
+    from agent.mapping.representations.base import RepresentationError
+    from agent.mapping.representations.registry import NAMES, make_settings
+
+    problems = []
+    rep = mission.representation
+    for kind in NAMES:
+        if kind == "quadtree":  # a schema section of its own
+            continue
+        block = getattr(rep, kind)
+        found = _settings_problems(kind, block)
+        if not found:
+            try:
+                make_settings(kind, block)
+            except (RepresentationError, ValueError, TypeError) as exc:
+                found = [f"representation.{kind}: {exc}"]
+        problems += found
+    if problems:
+        raise ConfigError(problems)
+
+
+def _fence_field_pct(mission: MissionConfig, area: MissionArea) -> float:
+    fence = mission_fence(mission, area)
+    centres = area.grid.centers_m()[area.field_mask.ravel()]
+    alt = mission.vehicle.alt_m
+    inside = sum(1 for x, y in centres if fence.violation(float(x), float(y), alt) is None)
+    return 100.0 * inside / max(1, len(centres))
+
+
+def check_fence(mission: MissionConfig, area: MissionArea) -> float:
+    """The start point inside the fence and some of the field inside it; the percentage of the
+    field's cells the fence admits."""
+    fence = mission_fence(mission, area)
+    x, y = area.start_m
+    why = fence.violation(x, y, mission.vehicle.alt_m)
+    if why is not None:
+        raise ConfigError(
+            [f"failsafe.fence_polygon_m: the start point ({x:.1f}, {y:.1f}) m is outside the fence: {why}"]
+        )
+    pct = _fence_field_pct(mission, area)
+    if pct == 0.0:
+        raise ConfigError(
+            [
+                "failsafe.fence_polygon_m: the fence (plus geofence_margin_m) admits none of the field's cells: "
+                "every waypoint would be blocked"
+            ]
+        )
+    return pct
+
+
+def _lawnmower(mission: MissionConfig, area: MissionArea, side_m: float) -> tuple[float, int]:
+    from agent.planning.lawnmower import lawnmower_waypoints
+
+    waypoints = lawnmower_waypoints(
+        area.grid,
+        area.field_mask,
+        footprint_side_m=side_m,
+        overlap=mission.planner.lawnmower.overlap,
+        start_m=np.asarray(area.start_m),
+    )
+    path = np.vstack([np.asarray(area.start_m)[None, :], waypoints])
+    distance_m = float(np.hypot(*np.diff(path, axis=0).T).sum())
+    frames = len(waypoints)
+    return distance_m / mission.vehicle.speed_m_s + frames * mission.planner.weed.frame_s, frames
+
+
+def flight_figures(
+    mission: MissionConfig, area: MissionArea, field_shape_px: tuple[int, int], gsd_m: float
+) -> FlightFigures:
+    """The figures of a flight of ``mission`` over ``area`` (label image ``field_shape_px`` =
+    (rows, columns) at ``gsd_m``); ``ConfigError`` when the camera window or the memory estimate
+    is over its cap, or the fence leaves out the start or the whole field."""
+    pct = check_fence(mission, area)
+    side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
+    top_m = footprint_side_m(max(mission.vehicle.levels_m), mission.camera.fov_deg)
+    window_px = math.ceil(top_m / gsd_m)
+    if window_px > MAX_WINDOW_PX:
+        raise ConfigError(
+            [
+                f"camera.fov_deg: a frame from {max(mission.vehicle.levels_m)} m sees {top_m:.1f} m a side, "
+                f"{window_px} label pixels at {gsd_m} m a pixel, over the {MAX_WINDOW_PX} allowed: "
+                "narrow the camera, fly lower or coarsen the field's gsd_m"
+            ]
+        )
+    rows, cols = field_shape_px
+    shown_px = min(window_px, max(rows, cols)) ** 2
+    cells = mission.cells_per_side**2
+    exact_n = mission.gp.sparse_above if mission.gp.sparse_above is not None else 10_000
+    memory = (
+        rows * cols * 8  # labels, masks, the weed raster and the preview
+        + shown_px * 24  # a frame: its labels window and its float weed fraction
+        + area.grid.size * 8 * 64  # maps on the grid, the weed objective's finer raster
+        + exact_n**2 * 8 * 3  # the exact GP's factor and its working copies
+        + mission.metrics.rmse_points * 64
+    )
+    if memory > MAX_MEMORY_BYTES:
+        raise ConfigError(
+            [
+                f"field: the mission needs about {memory / 2**30:.1f} GiB of memory, over the "
+                f"{MAX_MEMORY_BYTES / 2**30:.0f} GiB allowed: coarsen field.gsd_m or fly a smaller field"
+            ]
+        )
+    lawnmower_s, frames = _lawnmower(mission, area, side_m)
+    min_step_s = mission.planner.weed.frame_s + side_m / 2.0 / mission.vehicle.speed_m_s
+    steps = math.ceil(mission.budget_s / min_step_s) + 1
+    run_dir = steps * (LOG_LINE_BYTES + cells * LOG_SAMPLE_BYTES) + OUTPUTS_BYTES
+    warnings = []
+    if pct < 100.0:
+        warnings.append(f"the fence admits {pct:.0f} % of the field's cells: waypoints over the rest will be blocked")
+    field_area_m2 = float(area.field_mask.sum()) * area.grid.cell_m**2
+    return FlightFigures(
+        field_area_m2=field_area_m2,
+        field_px=(cols, rows),
+        footprint_side_m=side_m,
+        window_px=window_px,
+        lawnmower_s=lawnmower_s,
+        lawnmower_frames=frames,
+        memory_bytes=int(memory),
+        run_dir_bytes=int(run_dir),
+        fence_field_pct=pct,
+        warnings=tuple(warnings),
+    )
+
+
+def _existing_ancestor(path: Path) -> Path:
+    p = path
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_output_dir(output_dir: Path, need_bytes: int, *, create: bool = False) -> None:
+    """``output_dir`` a directory (or one that can be made) where files can be written, with
+    ``FREE_SPACE_FACTOR`` times ``need_bytes`` free. ``create``: make it and write a probe file
+    (the real check, before take-off); else only look."""
+    key = "output_dir"
+    if output_dir.exists() and not output_dir.is_dir():
+        raise ConfigError([f"{key}: {output_dir} is a file, not a directory"])
+    base = _existing_ancestor(output_dir)
+    if not base.is_dir():
+        raise ConfigError([f"{key}: {output_dir} cannot be made: {base} is a file, not a directory"])
+    if create:
+        try:
+            output_dir.mkdir(parents=True, exist_ok=True)
+            probe = output_dir / f".write-probe-{os.getpid()}"
+            probe.write_bytes(b"\n")
+            probe.unlink()
+        except OSError as exc:
+            raise ConfigError([f"{key}: {output_dir} is not writable: {exc.strerror or exc}"]) from None
+        base = output_dir
+    elif not os.access(base, os.W_OK | os.X_OK):
+        raise ConfigError([f"{key}: {output_dir} is not writable (nothing may be made in {base})"])
+    free = shutil.disk_usage(base).free
+    if free < FREE_SPACE_FACTOR * need_bytes:
+        raise ConfigError(
+            [
+                f"{key}: {output_dir} has {free / 2**20:.1f} MiB free; the run directory needs about "
+                f"{need_bytes / 2**20:.1f} MiB ({FREE_SPACE_FACTOR:g} times that asked for)"
+            ]
+        )
