@@ -33,7 +33,9 @@ if TYPE_CHECKING:
     from agent.preflight import FlightFigures
     from sim.world import World
 
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # a message stays one line, whatever the terminal
+
+EXIT_INCOMPLETE = 4  # the mission was flown to its end, but the run directory misses what the disk refused
 
 
 def _load(path: str | None) -> MissionConfig:
@@ -279,16 +281,31 @@ def cmd_run(args: argparse.Namespace) -> int:
         journal.close()
     contents = read_journal(journal.path)
     summary = summarize(result, mission.budget_s, contents)
-    write_outputs(
-        journal,
-        all_flights(result, contents),
-        world.area,
-        summary,
-        background_rgb=field_preview(world.field),
-        footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
-        name=mission.name,
-    )
+    lost = journal.lost
+    if lost is not None:
+        summary["journal_lost"] = {"error": lost.error, "lines_kept": lost.lines_kept, "not_written": lost.by_kind}
+    written = True
+    try:
+        write_outputs(
+            journal,
+            all_flights(result, contents),
+            world.area,
+            summary,
+            background_rgb=field_preview(world.field),
+            footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
+            name=mission.name,
+        )
+    except OSError as exc:
+        written = False
+        console.print(
+            f"[red]error[/red] {escape(str(journal.path))}: the summary, maps and plots could not all be written "
+            f"({escape(exc.strerror or str(exc))}); the summary is printed below"
+        )
     Console().print(_summary_table(summary))
+    if lost is not None:
+        console.print(f"[red]error[/red] {escape(str(journal.path))}: {escape(lost.describe())}")
+    if lost is not None or not written:
+        return EXIT_INCOMPLETE
     console.print(f"wrote {escape(str(journal.path))}")
     return 0
 

@@ -5,13 +5,18 @@ mission that stops for any reason keeps everything it observed up to that point.
 with a header line (schema version, mission hash, agent version); each flight into the same run
 directory (a resumed or continued mission) starts with a ``flight`` line, and its steps carry
 its number.
+
+A write that fails (a full disk, a quota, an I/O error) cuts the log back to its last complete
+line, and the journal stops writing: the records it could not keep are counted (``lost``), so
+the mission can end safely and say what the run directory is missing.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -48,6 +53,28 @@ def agent_version() -> str:
         return "unknown"
 
 
+@dataclass
+class LostRecords:
+    """What a journal could not write: the error, the log's complete lines kept, and the records
+    left out after them, by kind."""
+
+    error: str
+    disk_full: bool
+    lines_kept: int
+    by_kind: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def records(self) -> int:
+        return sum(self.by_kind.values())
+
+    def describe(self) -> str:
+        kinds = ", ".join(f"{n} {kind}" for kind, n in sorted(self.by_kind.items()))
+        return (
+            f"log.jsonl could not be written ({self.error}): it keeps its first {self.lines_kept} complete "
+            f"lines; {self.records} record(s) after them were not written ({kinds or 'none'})"
+        )
+
+
 class Journal:
     """An append-only mission record in ``path`` (created; never overwritten; ``reopen`` appends
     another flight to an existing one)."""
@@ -56,7 +83,9 @@ class Journal:
         if not exist_ok:
             path.mkdir(parents=True, exist_ok=False)
         self.path = path
-        self._log = open(path / "log.jsonl", "a", encoding="utf-8")
+        self._fd: int | None = os.open(path / "log.jsonl", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        self._lines = _count_lines(path / "log.jsonl")
+        self.lost: LostRecords | None = None  # set by the first write that fails
 
     @classmethod
     def reopen(cls, path: Path) -> Journal:
@@ -75,7 +104,8 @@ class Journal:
 
     def begin_flight(self, flight: int, *, mission_hash: str) -> None:
         """The header line (on an empty log) and the line that starts flight number ``flight``."""
-        if self._log.tell() == 0:
+        assert self._fd is not None
+        if os.fstat(self._fd).st_size == 0 and self.lost is None:
             header = {
                 "kind": "header",
                 "schema": SCHEMA_VERSION,
@@ -100,14 +130,43 @@ class Journal:
         (self.path / "mission.yaml").write_text(mission_yaml, encoding="utf-8")
 
     def append(self, record: dict[str, Any]) -> None:
-        """One line of ``log.jsonl``, flushed and synced to disk."""
-        self._log.write(json.dumps(_plain(record), allow_nan=False) + "\n")
-        self._log.flush()
-        os.fsync(self._log.fileno())
+        """One line of ``log.jsonl``, written and synced to disk. A write that fails cuts the log
+        back to its last complete line; that record and every later one are counted in ``lost``
+        instead of written."""
+        if self._fd is None:
+            raise ValueError(f"{self.path}: the journal is closed")
+        kind = str(record.get("kind", "record"))
+        if self.lost is not None:
+            self._left_out(kind)
+            return
+        data = memoryview((json.dumps(_plain(record), allow_nan=False) + "\n").encode("utf-8"))
+        end = os.lseek(self._fd, 0, os.SEEK_END)
+        try:
+            while data:
+                data = data[os.write(self._fd, data) :]
+            os.fsync(self._fd)
+        except OSError as exc:
+            try:
+                os.ftruncate(self._fd, end)  # the torn line goes: the log ends with a complete line
+            except OSError:
+                pass
+            full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+            self.lost = LostRecords(exc.strerror or str(exc), full, self._lines)
+            self._left_out(kind)
+            return
+        self._lines += 1
+
+    def _left_out(self, kind: str) -> None:
+        assert self.lost is not None
+        self.lost.by_kind[kind] = self.lost.by_kind.get(kind, 0) + 1
 
     def write_summary(self, summary: dict[str, Any]) -> None:
         tmp = self.path / "summary.json.tmp"
-        tmp.write_text(json.dumps(_plain(summary), indent=2, allow_nan=False), encoding="utf-8")
+        try:
+            tmp.write_text(json.dumps(_plain(summary), indent=2, allow_nan=False), encoding="utf-8")
+        except OSError:
+            tmp.unlink(missing_ok=True)  # no half summary beside the log
+            raise
         tmp.replace(self.path / "summary.json")
 
     def save_arrays(self, name: str, **arrays: np.ndarray) -> None:
@@ -115,8 +174,14 @@ class Journal:
         np.savez_compressed(self.path / f"{name}.npz", **named)
 
     def close(self) -> None:
-        if not self._log.closed:
-            self._log.close()
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def _count_lines(path: Path) -> int:
+    with open(path, "rb") as f:
+        return sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ commanded only while the agent has the vehicle).
 from __future__ import annotations
 
 import asyncio
+import inspect
 import logging
 import time
 from collections.abc import Awaitable, Callable
@@ -220,6 +221,7 @@ class MissionDriver:
         self._events: asyncio.Queue[Event] = asyncio.Queue()
         self._t0_s = 0.0
         self._leg: asyncio.Task[None] | None = None
+        self._journal_lost = False
 
     # -- the mission ---------------------------------------------------------------------------
 
@@ -280,9 +282,16 @@ class MissionDriver:
                 async def deliver() -> None:
                     self._events.put_nowait(await work)
 
+                def close_unstarted(task: asyncio.Task[None]) -> None:
+                    # cancelled before it ran (the mission ended meanwhile): its work never began
+                    if task.cancelled() and inspect.iscoroutine(work):
+                        if inspect.getcoroutinestate(work) == inspect.CORO_CREATED:
+                            work.close()
+
                 task = tg.create_task(deliver())
                 tasks.add(task)
                 task.add_done_callback(tasks.discard)
+                task.add_done_callback(close_unstarted)
                 return task
 
             here = await self.commander.position()
@@ -370,8 +379,22 @@ class MissionDriver:
         self.trajectory.append((metrics.x_m, metrics.y_m))
         if self.journal is not None:
             await asyncio.to_thread(self.journal.append, journal_record(record, metrics, self.flight))
+            await self._check_journal()
         if self.on_step is not None:
             self.on_step(metrics)
+
+    async def _check_journal(self) -> None:
+        """A journal that could no longer write (a full disk) ends the mission: what is not on
+        disk could not be resumed from, so the vehicle flies the mission's ending now."""
+        lost = self.journal.lost if self.journal is not None else None
+        if lost is None or self._journal_lost:
+            return
+        self._journal_lost = True
+        reason = "disk full" if lost.disk_full else "journal error"
+        await self.commander.event(reason, f"{lost.describe()}; the mission ends")
+        if self._leg is not None:  # as an abandoned mission: the leg in flight gives way to the ending
+            self._leg.cancel()
+        self._events.put_nowait(Ended(reason, lost.describe()))
 
 
 async def fly_mission(

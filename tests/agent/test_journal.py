@@ -39,3 +39,52 @@ def test_summary_is_written_whole(tmp_path):
     j.write_summary({"rmse": np.float32(0.25)})
     assert json.loads((j.path / "summary.json").read_text()) == {"rmse": 0.25}
     assert not (j.path / "summary.json.tmp").exists()
+
+
+def test_a_full_disk_keeps_the_last_complete_line_and_counts_what_was_lost(tmp_path):
+    from tiny_disk import tiny_disk
+
+    with tiny_disk(tmp_path / "disk", 64) as disk:
+        j = Journal.create(disk, name="full")
+        j.begin_flight(1, mission_hash="h")
+        n = 0
+        while j.lost is None:  # each record is 1 KiB: the 64 KiB disk refuses one within 64 of them
+            j.append({"kind": "step", "n": n, "pad": "x" * 1000})
+            n += 1
+            assert n < 1000
+        j.append({"kind": "event", "event": "disk full"})
+        j.append({"kind": "end"})
+        lost = j.lost
+        j.close()
+        data = (j.path / "log.jsonl").read_bytes()
+        assert data.endswith(b"\n")
+        records = read_log(j.path / "log.jsonl")
+        assert [r["kind"] for r in records[:2]] == ["header", "flight"]
+        kept = [r["n"] for r in records[2:]]
+        assert kept == list(range(len(kept))) and len(kept) == n - 1  # every step up to the one refused
+        assert lost.disk_full and lost.lines_kept == len(records)
+        assert lost.by_kind == {"step": 1, "event": 1, "end": 1} and lost.records == 3
+        assert "No space left on device" in lost.describe() and "3 record(s)" in lost.describe()
+
+
+def test_a_write_cut_short_by_an_error_is_taken_back(tmp_path, monkeypatch):
+    # Where no file system can be filled: the error injected at the write itself, after half a line.
+    import errno
+    import os
+
+    j = Journal.create(tmp_path, name="t")
+    j.append({"kind": "step", "n": 0})
+    real_write = os.write
+
+    def half_then_eio(fd, data):
+        real_write(fd, bytes(data[: len(data) // 2]))
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(os, "write", half_then_eio)
+    j.append({"kind": "step", "n": 1})
+    monkeypatch.undo()
+    j.append({"kind": "step", "n": 2})
+    j.close()
+    assert read_log(j.path / "log.jsonl") == [{"kind": "step", "n": 0}]
+    assert (j.path / "log.jsonl").read_bytes().endswith(b"\n")
+    assert not j.lost.disk_full and j.lost.by_kind == {"step": 2} and j.lost.lines_kept == 1

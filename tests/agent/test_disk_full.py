@@ -1,0 +1,101 @@
+"""Disks: the output directory checked before take-off, and a disk that fills mid-mission (a real
+tmpfs, filled to ENOSPC between two steps) ends the mission with the vehicle home."""
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+import yaml
+from tiny_disk import fill, tiny_disk
+
+from agent.config import ConfigError, parse_mission
+from agent.journal import Journal, read_journal
+from agent.mission.driver import fly_mission
+from agent.preflight import check_output_dir
+from sim.world import build_world, simulated_flight
+
+SMALL = {
+    "name": "disk",
+    "seed": 3,
+    "budget_s": 120.0,
+    "field": {"synthetic": {"seed": 3, "size_m": [30.0, 30.0], "n_patches": 5, "patch_radius_m": 2.5}},
+    "gp": {"grid_cells": 32},
+}
+
+
+def test_a_disk_that_fills_mid_mission_ends_it_with_the_vehicle_home(tmp_path):
+    mission = parse_mission(SMALL)
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    with tiny_disk(tmp_path / "disk", 4096) as disk:
+        journal = Journal.create(disk, name="disk")
+        steps = []
+
+        def on_step(m):
+            steps.append(m)
+            if len(steps) == 3:
+                fill(disk)
+
+        result = asyncio.run(
+            fly_mission(
+                mission,
+                autopilot=flight.autopilot,
+                camera=flight.camera,
+                area=world.area,
+                truth=world.truth,
+                journal=journal,
+                on_step=on_step,
+            )
+        )
+        journal.close()
+        lost = journal.lost
+        contents = read_journal(journal.path)
+        raw = (journal.path / "log.jsonl").read_bytes()
+    assert result.stop_reason == "disk full"
+    assert [e.kind for e in result.events] == ["disk full"]
+    # the mission's safe ending flown: back over the start and landed
+    assert flight.vehicle.alt_m == 0.0
+    assert np.allclose(result.trajectory_m[-1], world.area.start_m)
+    # the log: every line complete, the three steps before the disk filled, nothing torn
+    assert raw.endswith(b"\n") and not contents.torn
+    assert len(contents.steps) == 3 and len(result.steps) > 3
+    assert lost is not None and lost.disk_full and lost.lines_kept == len(contents.records)
+    assert lost.by_kind["step"] == len(result.steps) - 3 and lost.by_kind["end"] == 1 and lost.by_kind["event"] == 1
+
+
+def test_the_output_directory_is_checked_before_take_off(tmp_path):
+    in_the_way = tmp_path / "runs"
+    in_the_way.write_text("a file where the runs go")
+    for create in (False, True):
+        with pytest.raises(ConfigError, match="output_dir: .* is a file, not a directory"):
+            check_output_dir(in_the_way, 1000, create=create)
+        with pytest.raises(ConfigError, match="cannot be made: .* is a file"):
+            check_output_dir(in_the_way / "below", 1000, create=create)
+    check_output_dir(tmp_path / "new" / "runs", 1000, create=True)
+    assert (tmp_path / "new" / "runs").is_dir() and not list((tmp_path / "new" / "runs").iterdir())
+    with tiny_disk(tmp_path / "small", 1024) as small:
+        with pytest.raises(ConfigError, match=r"output_dir: .* has 1\.0 MiB free; the run directory needs about 2\.0"):
+            check_output_dir(small, 2 * 2**20, create=False)
+
+
+def test_a_read_only_output_directory_is_refused_by_validate_and_run(tmp_path):
+    import subprocess
+    import sys
+
+    ro = tmp_path / "ro"
+    with tiny_disk(ro, 1024):
+        done = subprocess.run(["mount", "-o", "remount,ro", str(ro)], capture_output=True, timeout=30, check=False)
+        if done.returncode != 0:
+            pytest.skip("cannot remount read-only")
+        mission = tmp_path / "m.yaml"
+        mission.write_text(yaml.safe_dump({**SMALL, "output_dir": str(ro / "runs")}))
+        for command in (["validate", str(mission)], ["run", str(mission), "--quiet"]):
+            out = subprocess.run(
+                [sys.executable, "-m", "agent.cli", *command], capture_output=True, text=True, timeout=120, check=False
+            )
+            assert out.returncode == 2, out.stderr
+            assert "output_dir" in out.stderr and "not writable" in out.stderr, out.stderr
+            assert "Traceback" not in out.stderr
+        assert not (ro / "runs").exists()
+    assert json  # the module's imports stay in use
