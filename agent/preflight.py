@@ -70,6 +70,10 @@ def image_size_px(path: Path) -> tuple[int, int]:
     try:
         with Image.open(path) as img:
             width, height = img.size
+    except Image.DecompressionBombError:
+        raise ConfigError(
+            [f"field.image: label image {path} has more than the {MAX_FIELD_PX} pixels allowed; downsample it"]
+        ) from None
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise ConfigError(
             [f"field.image: label image {path}: not a readable image (expected an RGB PNG): {exc}"]

@@ -3,6 +3,7 @@ tmpfs, filled to ENOSPC between two steps) ends the mission with the vehicle hom
 
 import asyncio
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -92,7 +93,12 @@ def test_a_read_only_output_directory_is_refused_by_validate_and_run(tmp_path):
         mission.write_text(yaml.safe_dump({**SMALL, "output_dir": str(ro / "runs")}))
         for command in (["validate", str(mission)], ["run", str(mission), "--quiet"]):
             out = subprocess.run(
-                [sys.executable, "-m", "agent.cli", *command], capture_output=True, text=True, timeout=120, check=False
+                [sys.executable, "-m", "agent.cli", *command],
+                capture_output=True,
+                text=True,
+                timeout=120,
+                cwd=Path(__file__).resolve().parents[2],
+                check=False,
             )
             assert out.returncode == 2, out.stderr
             assert "output_dir" in out.stderr and "not writable" in out.stderr, out.stderr
