@@ -464,6 +464,13 @@ class MissionConfig(_Section):
                 f"vehicle.altitudes_m {list(self.vehicle.levels_m)}: planner.objective '{self.planner.objective}' "
                 "plans at one altitude; choose altitudes with planner.objective 'weed', or give one altitude"
             )
+        top_m = max(self.vehicle.levels_m)
+        climb_s = 2.0 * top_m / self.vehicle.climb_m_s
+        if self.budget_s < climb_s:
+            raise ValueError(
+                f"budget_s {self.budget_s} s is shorter than the climb to {top_m} m and the descent from it "
+                f"({climb_s:.1f} s at vehicle.climb_m_s {self.vehicle.climb_m_s} m/s): nothing could be flown"
+            )
         lowest_side_m = 2.0 * self.vehicle.inspect_alt_m * math.tan(math.radians(self.camera.fov_deg) / 2.0)
         if self.planner.weed.tile_overlap_m >= lowest_side_m:
             raise ValueError(
