@@ -47,7 +47,13 @@ def test_validate_accepts_a_good_file(tmp_path, capsys):
     assert "ok" in capsys.readouterr().err
 
 
-def test_bad_input_gets_a_message_not_a_traceback(tmp_path, capsys):
+def test_bad_input_gets_a_message_not_a_traceback(tmp_path):
+    # The CLI as its own process: a traceback would reach its stderr (in-process, pytest would catch it).
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[2]
     cases = [
         ({**SMALL, "vehicle": {"speed_m_s": -2}}, "vehicle.speed_m_s"),
         ({**SMALL, "camera": {"fov_deg": 190}}, "camera.fov_deg"),
@@ -55,9 +61,17 @@ def test_bad_input_gets_a_message_not_a_traceback(tmp_path, capsys):
         ({"field": {"image": str(tmp_path / "missing.png")}}, "missing.png"),
     ]
     for data, needle in cases:
-        assert main(["validate", str(write(tmp_path, data))]) == 2
-        err = capsys.readouterr().err
-        assert needle in err and "Traceback" not in err, err
+        out = subprocess.run(
+            [sys.executable, "-m", "agent.cli", "validate", str(write(tmp_path, data))],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=root,
+            env={**os.environ, "PYTHONPATH": str(root)},
+            check=False,
+        )
+        assert out.returncode == 2, out.stderr
+        assert needle in out.stderr and "Traceback" not in out.stderr, out.stderr
 
 
 def test_image_with_no_labelled_pixels(tmp_path, capsys):

@@ -2,7 +2,6 @@
 tmpfs, filled to ENOSPC between two steps) ends the mission with the vehicle home."""
 
 import asyncio
-import json
 from pathlib import Path
 
 import numpy as np
@@ -104,4 +103,26 @@ def test_a_read_only_output_directory_is_refused_by_validate_and_run(tmp_path):
             assert "output_dir" in out.stderr and "not writable" in out.stderr, out.stderr
             assert "Traceback" not in out.stderr
         assert not (ro / "runs").exists()
-    assert json  # the module's imports stay in use
+
+
+def test_a_disk_that_fills_over_mavlink_ends_the_mission_landed_at_home(tmp_path):
+    # The MAVLink simulator on the in-memory link, on a virtual clock: the disk fills after 3 steps.
+    import math
+
+    from mavlink_harness import fly_in_memory, wait_until
+    from virtual_clock import run_virtual
+
+    async def fill_after_three(server, flight, steps, events):
+        await wait_until(lambda: len(steps) >= 3)
+        fill(disk)
+
+    with tiny_disk(tmp_path / "disk", 4096) as disk:
+        flown = run_virtual(fly_in_memory(SMALL, disk, during=fill_after_three))
+        (run,) = [p for p in disk.iterdir() if p.is_dir()]
+        raw = (run / "log.jsonl").read_bytes()
+        contents = read_journal(run)
+    assert flown.result.stop_reason == "disk full"
+    x, y, z = flown.server.sim.vehicle.position_m  # east/north of home, and home is the start point
+    assert not flown.server.sim.armed and z == 0.0 and math.hypot(x, y) < 0.1
+    assert raw.endswith(b"\n") and not contents.torn
+    assert 3 <= len(contents.steps) < len(flown.result.steps)
