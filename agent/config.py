@@ -35,6 +35,7 @@ MAX_FIELD_SIDE_M = 2000.0  # a field's longer side, image or synthetic
 MIN_FIELD_SIDE_M = 10.0  # ... and its shorter side
 MAX_ALT_M = 120.0  # the usual legal ceiling above ground
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"  # a mission name is part of a file name
+MAX_MISSION_FILE_BYTES = 1_000_000  # a mission file is a few KB; larger is not a mission
 MAX_YAML_NODES = 100_000  # a mission file's nodes with every alias expanded (a few hundred in practice)
 
 
@@ -536,8 +537,10 @@ def _describe(error: dict[str, Any]) -> str:
         allowed = ", ".join(model.model_fields)
         where = f" in '{parent}'" if parent else ""
         return f"unknown key '{key}'{where}; allowed keys: {allowed}"
-    shown = repr(value) if not isinstance(value, dict) else "a mapping"
     message = error["msg"].removeprefix("Value error, ")
+    if isinstance(value, dict) and kind == "value_error":  # a check across a section's keys: its message names them
+        return message if not loc else f"{loc}: {message}"
+    shown = repr(value) if not isinstance(value, dict) else "a mapping"
     return f"{loc or '(top level)'}: {shown} is not allowed: {message}"
 
 
@@ -678,6 +681,11 @@ def read_yaml(path: Path) -> Any:
     aliases that expand past ``MAX_YAML_NODES``) or binary data."""
     if not path.is_file():
         raise ConfigError([f"no such file: {path}"], source=str(path))
+    size = path.stat().st_size
+    if size > MAX_MISSION_FILE_BYTES:
+        raise ConfigError(
+            [f"the file holds {size} bytes, more than the {MAX_MISSION_FILE_BYTES} a mission may"], source=str(path)
+        )
     try:
         return parse_yaml(path.read_text(encoding="utf-8"))
     except _DuplicateKey as exc:

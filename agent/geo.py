@@ -217,21 +217,30 @@ class Geofence:
 
     def distance_outside_m(self, x_m: float, y_m: float) -> float:
         """0 inside the polygon, else the distance to its boundary (metres)."""
+        return float(self.distances_outside_m(np.asarray([[x_m, y_m]], dtype=np.float64))[0])
+
+    def distances_outside_m(self, xy_m: np.ndarray) -> np.ndarray:
+        """``distance_outside_m`` of each of the points ``xy_m`` (N x 2, field metres), in
+        chunks so that points times edges stays bounded."""
         pts = np.asarray(self.polygon_xy_m, dtype=np.float64)
         a, b = pts, np.roll(pts, -1, axis=0)
-        # Even-odd ray casting towards +x.
-        crosses = (a[:, 1] > y_m) != (b[:, 1] > y_m)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x_at = a[:, 0] + (y_m - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
-        inside = bool(np.count_nonzero(crosses & (x_m < x_at)) % 2)
-        if inside:
-            return 0.0
         ab = b - a
-        t = np.clip(
-            ((x_m - a[:, 0]) * ab[:, 0] + (y_m - a[:, 1]) * ab[:, 1]) / np.maximum((ab**2).sum(1), 1e-300), 0, 1
-        )
-        d = np.hypot(a[:, 0] + t * ab[:, 0] - x_m, a[:, 1] + t * ab[:, 1] - y_m)
-        return float(d.min())
+        xy = np.asarray(xy_m, dtype=np.float64).reshape(-1, 2)
+        out = np.empty(len(xy))
+        chunk = max(1, 2_000_000 // len(pts))
+        for i in range(0, len(xy), chunk):
+            x, y = xy[i : i + chunk, 0:1], xy[i : i + chunk, 1:2]
+            # Even-odd ray casting towards +x.
+            crosses = (a[:, 1] > y) != (b[:, 1] > y)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x_at = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+            inside = np.count_nonzero(crosses & (x < x_at), axis=1) % 2 == 1
+            t = np.clip(
+                ((x - a[:, 0]) * ab[:, 0] + (y - a[:, 1]) * ab[:, 1]) / np.maximum((ab**2).sum(1), 1e-300), 0, 1
+            )
+            d = np.hypot(a[:, 0] + t * ab[:, 0] - x, a[:, 1] + t * ab[:, 1] - y).min(axis=1)
+            out[i : i + chunk] = np.where(inside, 0.0, d)
+        return out
 
     def contains(self, x_m: float, y_m: float, alt_m: float) -> bool:
         return self.violation(x_m, y_m, alt_m) is None

@@ -169,10 +169,12 @@ def check_representations(mission: MissionConfig) -> None:
 
 
 def _fence_field_pct(mission: MissionConfig, area: MissionArea) -> float:
+    """The share of the field's cells whose centres the fence admits at the take-off altitude."""
     fence = mission_fence(mission, area)
     centres = area.grid.centers_m()[area.field_mask.ravel()]
-    alt = mission.vehicle.alt_m
-    inside = sum(1 for x, y in centres if fence.violation(float(x), float(y), alt) is None)
+    if not fence.min_alt_m <= mission.vehicle.alt_m <= fence.max_alt_m:
+        return 0.0
+    inside = np.count_nonzero(fence.distances_outside_m(centres) <= fence.margin_m)
     return 100.0 * inside / max(1, len(centres))
 
 

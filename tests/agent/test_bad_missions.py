@@ -181,7 +181,8 @@ CASES: list[tuple[str, dict | str, str]] = [
     ("detect-below", {"metrics": {"detect_alt_m": 5}}, "metrics.detect_alt_m"),
     ("tile-overlap", {"planner": {"weed": {"tile_overlap_m": 9.0}}}, "planner.weed.tile_overlap_m"),
     ("slope-negative-scale", {"vehicle": {"altitudes_m": [2, 7]}, "camera": {"noise_model": {"slope": 2}}}, "noise"),
-    ("window-cap", {"camera": {"fov_deg": 120}, "vehicle": {"alt_m": 30}}, "camera.fov_deg"),
+    ("window-cap", {"budget_s": 120, "camera": {"fov_deg": 120}, "vehicle": {"alt_m": 30}}, "camera.fov_deg"),
+    ("budget-below-climb", {"budget_s": 10, "vehicle": {"alt_m": 7}}, "budget_s"),
     ("synthetic-pixels", {"field": {"synthetic": {"size_m": [2000.0, 2000.0], "gsd_m": 0.001}}}, "field"),
     ("origin-missing", {"autopilot": {"placement": "origin"}}, "autopilot"),
     ("origin-unused", {"autopilot": {"origin": {"lat_deg": 47.0, "lon_deg": 8.0}}}, "autopilot"),
@@ -231,6 +232,7 @@ CASES: list[tuple[str, dict | str, str]] = [
     ("bad-syntax", "budget_s: 10\nvehicle: [oops\n", "line"),
     ("tab-indent", "vehicle:\n\talt_m: 7\n", "YAML"),
     ("binary", b"\x89\xff\x00\xfe garbage".decode("latin-1"), "text"),
+    ("huge-file", "# padding\n" * 200_000 + "budget_s: 30\n", "bytes"),
 ]
 
 
