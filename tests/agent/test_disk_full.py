@@ -126,3 +126,34 @@ def test_a_disk_that_fills_over_mavlink_ends_the_mission_landed_at_home(tmp_path
     assert not flown.server.sim.armed and z == 0.0 and math.hypot(x, y) < 0.1
     assert raw.endswith(b"\n") and not contents.torn
     assert 3 <= len(contents.steps) < len(flown.result.steps)
+
+
+def test_run_on_a_disk_that_fills_prints_the_summary_says_what_was_lost_and_exits_4(tmp_path, monkeypatch, capsys):
+    # The real CLI on a real tmpfs that passes the check before take-off; the disk is filled (for
+    # real, to ENOSPC) right after the third step is journaled.
+    from agent.cli import EXIT_INCOMPLETE, main
+    from agent.mission.driver import MissionDriver
+
+    record = MissionDriver._record
+
+    async def record_then_fill(self, command):
+        await record(self, command)
+        if len(self.steps) == 3:
+            fill(disk)
+
+    monkeypatch.setattr(MissionDriver, "_record", record_then_fill)
+    mission = tmp_path / "m.yaml"
+    mission.write_text(yaml.safe_dump(SMALL))
+    with tiny_disk(tmp_path / "disk", 40 * 1024) as disk:
+        rc = main(["run", str(mission), "--quiet", "--output-dir", str(disk / "runs")])
+        (run,) = (disk / "runs").iterdir()
+        contents = read_journal(run)
+        raw = (run / "log.jsonl").read_bytes()
+        has_summary = (run / "summary.json").exists() or (run / "summary.json.tmp").exists()
+    out, err = capsys.readouterr()
+    assert rc == EXIT_INCOMPLETE
+    assert "disk full" in out  # the summary table, printed though it could not be written
+    assert "log.jsonl could not be written (No space left on device)" in err and "were not written" in err
+    assert "Traceback" not in err
+    assert raw.endswith(b"\n") and not contents.torn and len(contents.steps) == 3
+    assert not has_summary  # and no half of one
