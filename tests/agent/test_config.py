@@ -144,3 +144,48 @@ def test_a_regime_mission_round_trips_through_its_resolved_yaml(tmp_path):
 def test_every_example_mission_validates(path):
     mission = load_mission(path)
     assert mission.name
+
+
+def test_a_key_given_twice_is_refused_with_both_lines(tmp_path):
+    p = tmp_path / "m.yaml"
+    p.write_text("budget_s: 30\nvehicle:\n  alt_m: 7\nbudget_s: 3000\n")
+    with pytest.raises(ConfigError, match="key 'budget_s' is given twice in one mapping, at lines 1 and 4"):
+        load_mission(p)
+
+
+def test_anchors_within_bounds_and_merge_keys_still_work(tmp_path):
+    # An anchor reused, and a merge key overridden by the mapping's own key: neither is a duplicate.
+    p = tmp_path / "m.yaml"
+    p.write_text(
+        "budget_s: &b 60\nstop_when: {}\nfield:\n  synthetic: &s {seed: 1, size_m: [30, 20]}\n"
+        "vehicle:\n  <<: {alt_m: 9, speed_m_s: 3}\n  alt_m: 7\n"
+    )
+    m = load_mission(p)
+    assert m.budget_s == 60 and m.vehicle.alt_m == 7 and m.vehicle.speed_m_s == 3
+    assert m.field.synthetic.size_m == (30.0, 20.0)
+
+
+def test_an_alias_bomb_is_refused_before_it_is_built(tmp_path):
+    from agent.config import MAX_YAML_NODES, parse_yaml
+
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 9)]  # 10^9 nodes expanded
+    with pytest.raises(yaml.YAMLError, match=f"more than {MAX_YAML_NODES} nodes"):
+        parse_yaml("\n".join(lines))
+
+
+@pytest.mark.parametrize(
+    "data, key",
+    [
+        ({"seed": True}, "seed"),
+        ({"vehicle": {"start_m": [1.0, False]}}, "vehicle.start_m"),
+        ({"failsafe": {"fence_polygon_m": [[0, 0], [True, 0], [20, 20]]}}, "failsafe.fence_polygon_m"),
+    ],
+)
+def test_a_boolean_is_not_a_number(data, key):
+    (found,) = problems(data)
+    assert found.startswith(f"{key}: ") and "not a boolean" in found
+
+
+def test_booleans_where_booleans_belong_are_kept():
+    assert parse_mission({"gp": {"hyper": {"background": True}}}).gp.hyper.background is True

@@ -193,3 +193,30 @@ def test_at_home_placement_resolves() -> None:
 
     frame = AtHome(start_xy_m=(5.0, 6.0), heading_deg=12.0).resolve(47.0, 8.0, 400.0)
     assert frame == GeoFrame(47.0, 8.0, 400.0, 12.0, (5.0, 6.0))
+
+
+@pytest.mark.parametrize(
+    "polygon, margin",
+    [
+        (((0.0, 0.0), (math.nan, 0.0), (20.0, 20.0)), 5.0),
+        (((0.0, 0.0), (math.inf, 0.0), (20.0, 20.0)), 5.0),
+        (((0.0, 0.0), (10.0, 0.0), (10.0, 10.0)), math.inf),
+        (((0.0, 0.0), (10.0, 0.0), (10.0, 10.0)), math.nan),
+    ],
+)
+def test_a_fence_with_a_non_finite_number_is_refused(polygon, margin):
+    # Such a fence would admit (1000, 1000): every comparison with NaN is false.
+    with pytest.raises(ValueError, match="finite"):
+        Geofence(polygon, margin_m=margin)
+
+
+def test_many_points_at_once_agree_with_one_at_a_time():
+    fence = Geofence(((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (5.0, 4.0), (0.0, 10.0)), margin_m=1.0)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-5.0, 15.0, (500, 2))
+    many = fence.distances_outside_m(xy)
+    assert np.array_equal(many, [fence.distance_outside_m(x, y) for x, y in xy])
+    assert many[(xy[:, 0] > 0.1) & (xy[:, 0] < 9.9) & (xy[:, 1] > 0.1) & (xy[:, 1] < 0.5)].max() == 0.0
+    # (5, 6) is in the notch above the vertex (5, 4): 10/√61 m from the edge (5, 4)-(0, 10)
+    assert fence.distance_outside_m(5.0, 6.0) == pytest.approx(10.0 / math.sqrt(61.0))
+    assert not fence.contains(5.0, 6.0, 7.0) and fence.contains(5.0, 5.0, 7.0)
