@@ -28,7 +28,7 @@ odd = st.sampled_from([math.inf, -math.inf, math.nan, -1.0, 0.0, 1e9, True])
 
 def number(lo: float, hi: float) -> st.SearchStrategy:
     """A value in the physical range nine times in ten, an odd one else."""
-    return st.integers(0, 9).flatmap(lambda k: odd if k == 0 else st.floats(lo, hi, allow_nan=False))
+    return st.integers(0, 9).flatmap(lambda k: odd if k == 9 else st.floats(lo, hi, allow_nan=False))
 
 
 @st.composite
@@ -62,10 +62,17 @@ def missions(draw: st.DrawFn) -> dict:
                 "n_patches": draw(st.integers(0, 3)),
             }
         },
-        "gp": {"grid_cells": 32},
+        "accounting": draw(st.sampled_from(["serial", "overlapped"])),
+        "gp": {"grid_cells": 32, "refit_every": draw(st.integers(1, 10))},
         "vehicle": vehicle,
-        "camera": {"fov_deg": draw(number(20.0, 60.0))},
-        "planner": {"kind": draw(st.sampled_from(["ipp", "lawnmower", "random"])), "lambda_cost": draw(number(0, 1))},
+        "camera": {"fov_deg": draw(number(20.0, 60.0)), "cells_per_side": draw(st.sampled_from([None, 1, 2]))},
+        "planner": {
+            "kind": draw(st.sampled_from(["ipp", "lawnmower", "random"])),
+            "objective": draw(st.sampled_from(["weed", "paper"])),
+            "horizon": draw(st.integers(1, 4)),
+            "lambda_cost": draw(number(0, 1)),
+            "lawnmower": {"overlap": draw(number(0.0, 0.5))},
+        },
         "failsafe": failsafe,
     }
 
@@ -90,7 +97,7 @@ def admitted_outside(mission, area, rng: np.random.Generator) -> list[tuple[floa
 
 
 @pytest.mark.slow
-@settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(data=missions())
 def test_what_validate_accepts_run_flies_and_its_fence_holds(data: dict) -> None:
     with tempfile.TemporaryDirectory() as tmp:
@@ -101,7 +108,7 @@ def test_what_validate_accepts_run_flies_and_its_fence_holds(data: dict) -> None
             world, _ = preflight(mission, output_dir=mission.output_dir, create=False)
         except ConfigError as exc:
             assert exc.problems and all(p.strip() and "\n" not in p for p in exc.problems)
-            event("refused")
+            event("refused: " + exc.problems[0].split(":")[0][:40])
             return
         event("flown")
         assert not admitted_outside(mission, world.area, np.random.default_rng(0))
