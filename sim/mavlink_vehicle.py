@@ -9,7 +9,7 @@ position from the EKF origin at ``gps_lock_s`` (20 s); arming refused in every m
 GUIDED/LOITER/RTL ("Arm: Need Position Estimate") until the EKF uses GPS at ``ekf_gps_s``
 (41.5 s), and a switch to those modes while armed refused until then ("requires position"); any
 mode while disarmed; NAV_TAKEOFF in GUIDED; SET_POSITION_TARGET_GLOBAL_INT and DO_REPOSITION in
-GUIDED, flown as S-curves (WPNAV_ACCEL, PSC_JERK_XY, a 0.35 s response), the first of them
+GUIDED, flown as S-curves (WPNAV_ACCEL, PSC_JERK_XY, a 0.5 s response), the first of them
 resetting the speed to WPNAV_SPEED; DO_CHANGE_SPEED; RTL (climb to RTL_ALT, an S-curve home at
 WPNAV_SPEED with WPNAV_JERK, RTL_LOIT_TIME above home, the descent ending at LAND_SPEED) and
 LAND, disarming on touchdown, and disarming after ``disarm_delay_s`` armed on the ground;
@@ -70,6 +70,13 @@ _POSITION_MODES = {"LOITER", "POSHOLD", "POSCTL"}  # besides every guided/rtl mo
 _STREAMS = ("GLOBAL_POSITION_INT", "HOME_POSITION", "SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME")
 _STREAM_IDS = {getattr(m2, f"MAVLINK_MSG_ID_{n}"): n for n in _STREAMS}
 FORCE_MAGIC = 21196  # param2 of COMPONENT_ARM_DISARM that skips checks
+# The failsafes that cover a dead companion computer, set as a careful operator sets them
+# (``agent.autopilot.failsafe_params``); SimSettings.failsafe_params replaces them.
+FAILSAFE_PARAMS = {
+    "ardupilot": {"FS_GCS_ENABLE": 1.0, "SYSID_MYGCS": 1.0, "FS_OPTIONS": 0.0, "BATT_FS_LOW_ACT": 2.0,
+                  "BATT_FS_CRT_ACT": 1.0, "FENCE_ENABLE": 1.0, "FENCE_ACTION": 1.0},
+    "px4": {"NAV_DLL_ACT": 2.0, "COM_OBL_RC_ACT": 2.0, "COM_OF_LOSS_T": 1.0, "COM_LOW_BAT_ACT": 3.0, "GF_ACTION": 3.0},
+}  # fmt: skip
 
 
 @dataclass
@@ -85,7 +92,7 @@ class SimSettings:
     wpnav_accel_m_s2: float = 2.5  # WPNAV_ACCEL: every horizontal move accelerates at up to this
     wpnav_jerk_m_s3: float = 1.0  # WPNAV_JERK: the jerk of RTL's S-curve home
     psc_jerk_xy_m_s3: float = 5.0  # PSC_JERK_XY: the jerk of GUIDED's moves to a position target
-    response_s: float = 0.35  # a GUIDED target starts the vehicle moving this much later
+    response_s: float = 0.5  # a GUIDED target starts the vehicle moving this much later
     scurve: bool = True  # False: GUIDED moves at constant speed, as the in-process simulator's vehicle flies
     climb_m_s: float = 1.0
     rtl_alt_m: float = 15.0  # ArduCopter RTL_ALT default
@@ -103,6 +110,7 @@ class SimSettings:
     flavour: str = "ardupilot"
     system_id: int = 1
     component_id: int = 1
+    failsafe_params: dict[str, float] | None = None  # None: FAILSAFE_PARAMS of the flavour
 
 
 # The settings for a vehicle ready at boot (no pre-arm wait, a position at once):
@@ -627,8 +635,14 @@ class CopterSim:
             ),
         }
 
+    def _failsafe_params(self) -> dict[str, tuple[Callable[[], float], Callable[[float], None]]]:
+        if self.s.failsafe_params is None:
+            self.s.failsafe_params = dict(FAILSAFE_PARAMS[self.s.flavour])
+        values = self.s.failsafe_params
+        return {n: (lambda n=n: values[n], lambda v, n=n: values.__setitem__(n, v)) for n in values}  # type: ignore[misc]
+
     def _param(self, msg: MAVLinkMessage) -> None:
-        table = self._params()
+        table = {**self._params(), **self._failsafe_params()}
         names = list(table)
         mtype = msg.get_type()
         if mtype == "PARAM_REQUEST_LIST":

@@ -48,7 +48,9 @@ from agent.autopilot.flavour import (
     arducopter_return,
     describe_return,
 )
+from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.mavlink import SPEED_MARGIN, MavlinkOptions
+from agent.autopilot.plausibility import Fix
 from agent.autopilot.waits import WaitTimeoutError, check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import Background
@@ -103,6 +105,7 @@ class MavsdkAutopilot:
         self.time_boot_ms: int | None = None
         self.ground_speed_m_s = 0.0  # horizontal, from GLOBAL_POSITION_INT's velocity
         self._heartbeat_s = -math.inf
+        self.guard = TelemetryGuard(options.plausibility)  # positions and clock checked before they are believed
 
     # ---- plumbing -----------------------------------------------------------------------
     def _status(self, text: str) -> None:
@@ -128,11 +131,16 @@ class MavsdkAutopilot:
                 self._mode_changes += 1
             self.custom_mode = int(fields["custom_mode"])
         elif "time_boot_ms" in fields:
-            self.time_boot_ms = int(fields["time_boot_ms"])
-            if msg.message_name == "GLOBAL_POSITION_INT":
-                self.ground_speed_m_s = math.hypot(float(fields["vx"]), float(fields["vy"])) / 100.0
+            if self.guard.filter.clock(int(fields["time_boot_ms"]), time.monotonic()) is None:
+                self.time_boot_ms = int(fields["time_boot_ms"])
+                if msg.message_name == "GLOBAL_POSITION_INT":
+                    self.ground_speed_m_s = math.hypot(float(fields["vx"]), float(fields["vy"])) / 100.0
 
     def _on_position(self, p: Any) -> None:
+        if self.time_boot_ms is not None:  # judged against the autopilot's clock once it is known
+            fix = Fix(self.time_boot_ms, p.latitude_deg, p.longitude_deg, p.relative_altitude_m)
+            if self.guard.filter.position(fix, time.monotonic()) is not None:
+                return
         self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
         self.positions += 1
 
@@ -148,6 +156,10 @@ class MavsdkAutopilot:
     @property
     def link_ok(self) -> bool:
         return time.monotonic() - self._heartbeat_s <= self.options.heartbeat_timeout_s
+
+    @property
+    def telemetry_counts(self) -> dict[str, object]:
+        return self.guard.counts()
 
     @property
     def mode(self) -> str | None:
@@ -213,6 +225,11 @@ class MavsdkAutopilot:
                 f"no autopilot heartbeat within {o.connect_timeout_s:g} s on {self._endpoint.mavsdk_url()} (MAVSDK)"
             )
         self._sysid = await system.get_system_id()
+        if o.target_system is not None and self._sysid != o.target_system:  # MAVSDK picks the first it hears
+            raise AutopilotError(
+                f"MAVSDK found autopilot system {self._sysid} first, not the pinned system {o.target_system}: "
+                "not flying it (use the pymavlink backend to choose among several)"
+            )
         self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
@@ -499,6 +516,7 @@ class MavsdkAutopilot:
             mode=self.mode,
             link_ok=self.link_ok,
             in_control=self.in_control,
+            telemetry_ok=not self.guard.sustained(time.monotonic()),
         )
 
     async def time_s(self) -> float:

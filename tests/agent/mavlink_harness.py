@@ -7,7 +7,6 @@ clock (``fly_over_mavlink``), for the socket layer and the MAVSDK backend."""
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import socket
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
@@ -16,7 +15,7 @@ from typing import Any
 
 from agent.autopilot.base import Autopilot
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
-from agent.cli import mission_autopilot, placement
+from agent.cli import mission_autopilot, mission_options, placement
 from agent.config import MissionConfig, parse_mission
 from agent.failsafe import MissionEvent
 from agent.journal import Journal, read_log
@@ -101,7 +100,11 @@ async def fly_over_mavlink(
     return by itself (a peer still taking in the last messages) before it is cancelled."""
     port = free_udp_port()
     mission = parse_mission(
-        {**data, "autopilot": {"connect": f"udpin:127.0.0.1:{port}", "backend": backend}, "output_dir": str(tmp_path)}
+        {
+            **data,
+            "autopilot": {**data.get("autopilot", {}), "connect": f"udpin:127.0.0.1:{port}", "backend": backend},
+            "output_dir": str(tmp_path),
+        }
     )
     world = build_world(mission)
     statuses: list[str] = []
@@ -124,21 +127,15 @@ async def fly_in_memory(
     """``fly_over_mavlink`` with no sockets: the pymavlink backend and the simulator on one
     in-memory link, the vehicle clock the event loop's. Run it with ``run_virtual`` and the
     mission flies on a virtual clock: every wait and timeout is exact and costs no wall time."""
-    mission = parse_mission({**data, "autopilot": {"connect": "udpin:0.0.0.0:14550"}, "output_dir": str(tmp_path)})
+    section = {**data.get("autopilot", {}), "connect": "udpin:0.0.0.0:14550"}
+    mission = parse_mission({**data, "autopilot": section, "output_dir": str(tmp_path)})
     world = build_world(mission)
     statuses: list[str] = []
     a = mission.autopilot
     server, link = MavlinkVehicleServer.in_memory(
         agent_system_id=a.system_id, agent_component_id=a.component_id, **_sim_settings(mission, sim)
     )
-    opts = dataclasses.replace(
-        options,
-        system_id=a.system_id,
-        component_id=a.component_id,
-        speed_m_s=mission.vehicle.speed_m_s,
-        finish=a.end_action,
-        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
-    )
+    opts = mission_options(mission, world.area, options)
     autopilot = MavlinkAutopilot(
         link=link, placement=placement(mission, world.area), options=opts, on_status=statuses.append
     )

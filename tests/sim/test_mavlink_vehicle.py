@@ -168,7 +168,7 @@ def test_prearm_refusal_then_arm_takeoff_goto_rtl() -> None:
     assert ARDUCOPTER.mode_name(h.sim.heartbeat().custom_mode) == "RTL"
     h.run(8.0 + 0.1)
     assert h.sim.alt_m == pytest.approx(15.0)
-    h.run(0.35 + travel_time_s(math.hypot(10, 20), 10.0, 2.5, 1.0) + 0.1)
+    h.run(h.sim.s.response_s + travel_time_s(math.hypot(10, 20), 10.0, 2.5, 1.0) + 0.1)
     assert h.sim.vehicle.position_m == pytest.approx((0.0, 0.0, 15.0), abs=1e-6) and h.sim.rtl_phase == "loiter"
     h.run(5.0 + 0.1)
     assert h.sim.rtl_phase == "descend"
@@ -304,9 +304,9 @@ def test_parameters() -> None:
     pv = h.of("PARAM_VALUE")[-1]
     assert (pv.param_id, pv.param_value) == ("RTL_ALT", 700.0)
     h.sim.handle(wire(GCS.param_request_list_encode(1, 1)))
-    assert {p.param_id for p in h.of("PARAM_VALUE")} == {
+    assert {p.param_id for p in h.of("PARAM_VALUE")} >= {
         "RTL_ALT", "RTL_SPEED", "RTL_LOIT_TIME", "LAND_SPEED", "WPNAV_SPEED", "WPNAV_ACCEL", "WPNAV_JERK",
-        "PSC_JERK_XY", "BATT_CAPACITY",
+        "PSC_JERK_XY", "BATT_CAPACITY", "FS_GCS_ENABLE", "BATT_FS_LOW_ACT", "FENCE_ENABLE",
     }  # fmt: skip
 
 
@@ -417,7 +417,7 @@ def test_a_leg_takes_as_long_as_in_arducopter_sitl(length_m: float, arrive_s: fl
 
 
 def test_a_leg_is_smooth_and_accelerates_as_arducopter_does() -> None:
-    """SITL on a 40 m leg: barely moving for ~0.3 s, 1.9 m/s at 1.6 s; the S-curve's acceleration
+    """SITL on a 40 m leg: barely moving for ~0.5 s, 1.9 m/s at 1.6 s; the S-curve's acceleration
     never above WPNAV_ACCEL (2.5 m/s²), its jerk never above PSC_JERK_XY (5 m/s³)."""
     h = guided_at_7m()
     x0, y0, _ = h.sim.vehicle.position_m
@@ -426,7 +426,7 @@ def test_a_leg_is_smooth_and_accelerates_as_arducopter_does() -> None:
     for _ in range(150):  # 3 s
         h.sim.step(0.02)
         speeds.append(math.hypot(*h.sim._vel[:2]))
-    assert speeds[int(0.3 / 0.02) - 1] == 0.0
+    assert speeds[int(0.45 / 0.02) - 1] == 0.0
     assert speeds[int(1.6 / 0.02) - 1] == pytest.approx(1.9, abs=0.15)
     accel = [(b - a) / 0.02 for a, b in zip(speeds, speeds[1:])]
     jerk = [(b - a) / 0.02 for a, b in zip(accel, accel[1:])]

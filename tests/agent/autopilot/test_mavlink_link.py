@@ -277,14 +277,14 @@ def test_heartbeat_task_and_statustext_log() -> None:
 
     async def run() -> None:
         await link.start_heartbeat(50.0)
-        await asyncio.sleep(0.11)
+        await asyncio.sleep(0.11)  # on the virtual clock: exactly 0.11 s
         await link.close()
         await link.close()
 
-    asyncio.run(run())
+    run_virtual(run())
     rx = MavlinkCodec(system_id=9, component_id=9)
     hbs = [m for d in sent.sent for m in rx.feed(d, datagram=True)]
-    assert 4 <= len(hbs) <= 8
+    assert len(hbs) == 6  # at 0, 0.02, ... 0.10 s
     assert all(m.type == mavlink2.MAV_TYPE_ONBOARD_CONTROLLER and m.get_srcComponent() == 191 for m in hbs)
     ap = MavlinkCodec(system_id=1, component_id=1)
     link.receive(ap.encode(ap.mav.statustext_encode(4, b"EKF3 IMU0 is using GPS")))
