@@ -39,11 +39,12 @@ from agent.autopilot.codec import MAVLinkMessage
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import (
     CommandRefusedError,
+    CommandTimeoutError,
     Target,
     command_int,
     command_long,
     request_message,
-    set_message_interval,
+    request_stream,
     silence_hint,
 )
 from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
@@ -95,8 +96,9 @@ class MavlinkOptions:
     arrival_tolerance_m: float = 0.5
     alt_tolerance_m: float = 0.3
     setpoint_resend_s: float = 2.0  # SET_POSITION_TARGET has no ACK: repeat it until arrival
-    command_timeout_s: float = 1.0
-    command_retries: int = 3
+    command_timeout_s: float = 1.0  # the first wait for a COMMAND_ACK, until the link's round trip is measured
+    command_retries: int = 3  # re-sends, each waiting twice as long as the one before ...
+    command_deadline_s: float = 30.0  # ... and none after this long
     flight_timeout_s: float = 900.0  # the longest a single goto/takeoff/landing may take
     settle_speed_m_s: float = 0.3  # a goto returns once the vehicle is there and this slow (a frame at rest) ...
     settle_timeout_s: float = 5.0  # ... or this long after it got there
@@ -107,10 +109,11 @@ class MavlinkOptions:
 
 
 class _CommandTries(TypedDict):
-    """How long to wait for each COMMAND_ACK, and how many times to send a command."""
+    """How long to wait for each COMMAND_ACK, how many times to send a command, and until when."""
 
     timeout_s: float
     retries: int
+    deadline_s: float
 
 
 class MavlinkAutopilot:
@@ -188,7 +191,8 @@ class MavlinkAutopilot:
         return self.mode in self.flavour.agent_modes
 
     def _kw(self) -> _CommandTries:
-        return {"timeout_s": self.options.command_timeout_s, "retries": self.options.command_retries}
+        o = self.options
+        return {"timeout_s": o.command_timeout_s, "retries": o.command_retries, "deadline_s": o.command_deadline_s}
 
     async def _wait_until(
         self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None
@@ -268,13 +272,11 @@ class MavlinkAutopilot:
         self.flavour = flavour_of(int(hb.autopilot))
         self.tm.update(hb)
         self._status(f"found {self.flavour.name} system {self.target.system_id} in {self.mode} on {self.url}")
-        await set_message_interval(
-            link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw()
-        )
+        await request_stream(link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw())
         for mid, hz in STREAMS_HZ.items():
             try:
-                await set_message_interval(link, self.target, mid, hz, **self._kw())
-            except CommandRefusedError as exc:
+                await request_stream(link, self.target, mid, hz, **self._kw())
+            except (CommandRefusedError, CommandTimeoutError) as exc:  # only positions are a must
                 log.warning("%s", exc)
 
         async def ask_home() -> None:
@@ -318,10 +320,11 @@ class MavlinkAutopilot:
             pid = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode("ascii", "replace")
             return pid.rstrip("\x00") == name
 
-        for _ in range(self.options.command_retries):
+        wait_s = link.round_trip.wait_s(self.options.command_timeout_s)
+        for attempt in range(self.options.command_retries):
             link.send(link.mav.param_request_read_encode(target.system_id, target.component_id, name.encode(), -1))
             try:
-                msg = await link.wait_for(is_it, timeout_s=self.options.command_timeout_s)
+                msg = await link.wait_for(is_it, timeout_s=wait_s * 2.0**attempt)
             except TimeoutError:
                 continue
             return float(msg.param_value)
@@ -377,23 +380,46 @@ class MavlinkAutopilot:
         if not px4 and self.mode != self.flavour.guided_mode:
             await self.set_mode(self.flavour.guided_mode)  # while disarmed: ArduCopter skips its mode checks
         await self._arm()
-        if not px4 and not self.in_control:
-            raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
-        alt_param = self.tm.home_alt_m + alt_m if px4 else alt_m
-        nan = math.nan if px4 else 0.0
-        await command_long(link, target, m2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, nan, nan, nan, alt_param), **self._kw())
-        if px4:
-            self.tm.modes.expect(custom_mode=self.flavour.custom_mode("AUTO_TAKEOFF"))
-        self._status(f"taking off to {alt_m:g} m")
-        if px4:  # PX4 enters its takeoff mode on the command: wait for the HEARTBEAT that shows it
-            await self._wait_until(lambda: self.in_control, timeout_s=self.options.mode_timeout_s, what="takeoff mode")
-        await self._wait_until(
-            lambda: self.tm.rel_alt_m >= alt_m - self.options.alt_tolerance_m,
-            timeout_s=self.options.flight_timeout_s,
-            what="takeoff",
-            check=self._check_control("takeoff"),
-        )
-        await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1), **self._kw())
+        try:
+            if not px4 and not self.in_control:
+                raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
+            alt_param = self.tm.home_alt_m + alt_m if px4 else alt_m
+            nan = math.nan if px4 else 0.0
+            await command_long(link, target, m2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, nan, nan, nan, alt_param), **self._kw())
+            if px4:
+                self.tm.modes.expect(custom_mode=self.flavour.custom_mode("AUTO_TAKEOFF"))
+            self._status(f"taking off to {alt_m:g} m")
+            if px4:  # PX4 enters its takeoff mode on the command: wait for the HEARTBEAT that shows it
+                await self._wait_until(
+                    lambda: self.in_control, timeout_s=self.options.mode_timeout_s, what="takeoff mode"
+                )
+            await self._wait_until(
+                lambda: self.tm.rel_alt_m >= alt_m - self.options.alt_tolerance_m,
+                timeout_s=self.options.flight_timeout_s,
+                what="takeoff",
+                check=self._check_control("takeoff"),
+            )
+            await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1), **self._kw())
+        except AutopilotError as exc:
+            await self._abandon_takeoff(exc)
+            raise
+
+    async def _abandon_takeoff(self, why: AutopilotError) -> None:
+        """A take-off that failed once armed: disarm on the ground, land in the air (not when the
+        pilot has the vehicle, nor without a link); a failure to do so is logged."""
+        if not self.tm.armed or isinstance(why, PilotOverrideError) or not self.link_ok:
+            return
+        link, target = self._require_link()
+        try:
+            if self.tm.in_air and self.tm.rel_alt_m > self.options.alt_tolerance_m:
+                await self.set_mode(self.flavour.land_mode)
+                self._status(f"take-off failed ({why}): landing")
+            else:
+                await command_long(link, target, m2.MAV_CMD_COMPONENT_ARM_DISARM, (0,), **self._kw())
+                await self._wait_until(lambda: not self.tm.armed, timeout_s=self.options.mode_timeout_s, what="disarm")
+                self._status(f"take-off failed ({why}): disarmed on the ground")
+        except AutopilotError as exc:
+            log.error("take-off failed and the vehicle could not be made safe: %s", exc)
 
     def _xy(self) -> tuple[float, float]:
         assert self.geo is not None
