@@ -491,7 +491,9 @@ class Commander:
             if not s.link_ok:
                 lost_since = loop.time() if lost_since is None else lost_since
                 if loop.time() - lost_since > self.policy.link_lost_give_up_s:
-                    await self.event("no return commanded", "the link is lost: the autopilot's own failsafe governs")
+                    await self.event(
+                        "link given up", "the link is lost during the return: the autopilot's own failsafe governs"
+                    )
                     return
             else:
                 lost_since = None

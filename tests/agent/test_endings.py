@@ -235,3 +235,20 @@ def test_mavsdk_refuses_an_autopilot_other_than_the_pinned_one(tmp_path) -> None
     data = {**SMALL, "budget_s": 40.0, "autopilot": {"target_system": 9}}
     with pytest.raises(AutopilotError, match="found autopilot system 1 first, not the pinned system 9"):
         asyncio.run(fly_over_mavlink(data, tmp_path, backend="mavsdk"))
+
+
+def test_a_link_lost_during_the_return_is_watched_then_given_up_and_the_vehicle_still_lands(tmp_path) -> None:
+    async def during(server, flight, steps, events) -> None:
+        await wait_until(lambda: flight.autopilot.mode == "RTL", timeout_s=600.0)  # the agent saw it return
+        server.sim.drop_link(120.0)  # vehicle seconds: the rest of the return, touchdown and more
+
+    data = {**SMALL, "budget_s": 60.0, "failsafe": {"heartbeat_timeout_s": 1.0, "link_lost_give_up_s": 5.0}}
+    flown = run_virtual(fly_in_memory(data, tmp_path, during=during))
+    kinds = [e.kind for e in flown.events]
+    assert kinds[-2:] == ["return watched", "link given up"], kinds
+    sim = flown.server.sim
+    assert sim.mode == "RTL" and sim.armed  # the agent gave up watching; the autopilot flies on
+    for _ in range(1200):  # 120 vehicle seconds more of the simulator alone
+        sim.step(0.1)
+    assert landed_at_home(flown.server)
+    assert flown.records[-1]["kind"] == "end"
