@@ -265,9 +265,53 @@ def cmd_run(args: argparse.Namespace) -> int:
         footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
         name=mission.name,
     )
+    _write_georef(journal.path, mission, world.area, flight.autopilot)
+    _export(journal.path)
     Console().print(_summary_table(summary))
     console.print(f"wrote {journal.path}")
     return 0
+
+
+def _write_georef(run_dir: Path, mission: MissionConfig, area: MissionArea, autopilot: object) -> None:
+    """``georef.json``: where the run's field lay on Earth (the autopilot's resolved placement over
+    MAVLink, else the mission's origin, else the default home of a simulated run)."""
+    from agent.export.placement import mission_geoframe, write_georef
+    from agent.geo import GeoFrame
+
+    geo = getattr(autopilot, "geo", None)
+    if isinstance(geo, GeoFrame):
+        source = "autopilot.origin" if mission.autopilot.placement == "origin" else "the vehicle's home"
+        write_georef(run_dir, geo, source)
+    else:
+        write_georef(run_dir, *mission_geoframe(mission, area.start_m))
+
+
+def _export(run_dir: Path) -> int:
+    """The run's GIS products; a failure is reported and leaves the run directory as it was."""
+    from rich.markup import escape
+
+    from agent.export.run import ExportError, export_run
+
+    try:
+        done = export_run(run_dir)
+    except (ExportError, ValueError, OSError) as exc:
+        console.print(f"[red]export failed[/red] {escape(str(exc))}")
+        return 2
+    console.print(
+        f"GIS export: {len(done.zones)} treatment zone(s), {sum(z.area_m2 for z in done.zones):.1f} m², "
+        f"EPSG:{done.crs_epsg}, field placed by {done.geo_source}"
+    )
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    run_dir = Path(args.run_dir).resolve()
+    if not (run_dir / "mission.yaml").is_file():
+        raise ConfigError([f"{args.run_dir} is not a run directory (it needs mission.yaml)"], source="export")
+    rc = _export(run_dir)
+    if rc == 0:
+        console.print(f"wrote the GIS products into {run_dir}")
+    return rc
 
 
 def _run_dir(args: argparse.Namespace) -> Path | None:
@@ -384,6 +428,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--flavour", choices=["ardupilot", "px4"], default="ardupilot", help="autopilot conventions (default ardupilot)"
     )
     sim.set_defaults(func=cmd_sim)
+    export = sub.add_parser(
+        "export",
+        help="write a run's GIS products: COG GeoTIFFs of the map, treatment zones (GeoJSON, Shapefile), "
+        "the flight (GeoJSON, KML)",
+    )
+    export.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (mission.yaml, log.jsonl, maps.npz)")
+    export.set_defaults(func=cmd_export)
     from agent.lab.cli import register as register_lab
     from sim.evaluation_cli import register
 

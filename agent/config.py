@@ -395,6 +395,18 @@ class StopWhenConfig(_Section):
     mean_variance_below: Annotated[float, Field(gt=0, le=100)] | None = None
 
 
+class ExportConfig(_Section):
+    """The GIS products of a run (``weedmap-agent export``): treatment zones are the ground whose
+    mapped weed fraction is above ``treat_above``, grown by ``buffer_m`` and kept inside the field,
+    zones under ``min_zone_area_m2`` dropped; ``pixel_m`` is the GeoTIFFs' pixel (null: the map's
+    grid cell)."""
+
+    treat_above: Annotated[float, Field(ge=0, lt=1)] = 0.05
+    buffer_m: Annotated[float, Field(ge=0, le=50)] = 0.5
+    min_zone_area_m2: Annotated[float, Field(ge=0, le=100_000)] = 1.0
+    pixel_m: Annotated[float, Field(ge=0.01, le=100)] | None = None
+
+
 class MissionConfig(_Section):
     """A whole mission. ``source_dir`` is where relative paths were resolved from."""
 
@@ -412,6 +424,7 @@ class MissionConfig(_Section):
     metrics: MetricsConfig = MetricsConfig()
     autopilot: AutopilotConfig = AutopilotConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
+    export: ExportConfig = ExportConfig()
     output_dir: Path = Path("runs")
 
     @model_validator(mode="after")
@@ -477,7 +490,7 @@ class MissionConfig(_Section):
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
-FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot")
+FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot", "export")
 
 
 def _describe(error: dict[str, Any]) -> str:

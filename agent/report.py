@@ -168,6 +168,8 @@ def write_outputs(
         posterior_variance=var,
         field_mask=area.field_mask,
         trajectory_m=result.trajectory_m,
+        grid_origin_m=np.asarray(area.grid.origin_m, dtype=float),
+        grid_cell_m=np.asarray(area.grid.cell_m, dtype=float),
     )
     plot_metrics({name: result.steps}, journal.path / "metrics.png")
     extent = (0.0, area.width_m, 0.0, area.height_m)

@@ -1,0 +1,166 @@
+"""``weedmap-agent export RUN_DIR``: the GIS products of a finished run, from its files alone.
+
+Reads ``mission.yaml`` (the export settings and, without ``georef.json``, the field's place),
+``maps.npz`` (the final posterior on the planner's grid) and ``log.jsonl`` (the path and each
+frame's footprint), and writes beside them:
+
+- ``weed_mean.tif``, ``weed_std.tif``: Cloud-Optimised GeoTIFFs in the field's UTM zone, the
+  posterior mean weed fraction (clipped to [0, 1]) and its standard deviation, nodata outside
+  the field;
+- ``treatment_zones.geojson`` (WGS84) and ``treatment_zones.shp`` (with ``.shx``, ``.dbf``,
+  ``.prj``, ``.cpg``; WGS84, as sprayer terminals import them): one polygon per zone with
+  ``zone``, ``weed_frac`` (its mean weed fraction) and ``area_m2``;
+- ``flight.geojson`` (WGS84): the path flown (a LineString) and each frame's footprint (a
+  Polygon with ``weed_frac``, ``alt_m``, ``time_s``, ``flight``, ``step``), and ``flight.kml``
+  of the same with the zones, for Google Earth;
+- ``zones.png``: the zones drawn over the mean map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from shapely.geometry import LineString, Polygon
+
+from agent.config import ConfigError, ExportConfig, load_mission
+from agent.export.flight import footprints, path_m
+from agent.export.kml import write_kml
+from agent.export.placement import PlacementError, mission_geoframe, read_georef
+from agent.export.raster import field_to_crs, utm_grid, write_cog
+from agent.export.vectors import WGS84, to_wgs84, write_layer
+from agent.export.zones import Zone, treatment_zones
+from agent.geo import GeoFrame
+from agent.journal import JournalError, read_journal
+from agent.mapping.grid import Grid
+
+OUTPUTS = (
+    "weed_mean.tif",
+    "weed_std.tif",
+    "treatment_zones.geojson",
+    "treatment_zones.shp",
+    "flight.geojson",
+    "flight.kml",
+    "zones.png",
+)
+
+
+class ExportError(ValueError):
+    """A run directory that cannot be exported; the message says what is missing or wrong."""
+
+
+@dataclass(frozen=True)
+class Exported:
+    """What ``export_run`` wrote: the files, the zones, the field's place and its source."""
+
+    paths: list[Path]
+    zones: list[Zone]
+    geo: GeoFrame
+    geo_source: str
+    crs_epsg: int
+
+
+def _maps(run_dir: Path) -> tuple[Grid, np.ndarray, np.ndarray, np.ndarray]:
+    path = run_dir / "maps.npz"
+    if not path.is_file():
+        raise ExportError(f"{run_dir} has no maps.npz: the run did not finish (fly it on with --resume RUN_DIR)")
+    try:
+        with np.load(path) as npz:
+            mean = np.asarray(npz["posterior_mean"], dtype=float)
+            var = np.asarray(npz["posterior_variance"], dtype=float)
+            mask = np.asarray(npz["field_mask"], dtype=bool)
+            origin = tuple(float(v) for v in npz["grid_origin_m"])
+            cell_m = float(npz["grid_cell_m"])
+    except KeyError as exc:
+        raise ExportError(f"{path} lacks {exc}: written by an agent without GIS export; fly the run again") from None
+    except (OSError, ValueError) as exc:
+        raise ExportError(f"{path} cannot be read: {exc}") from None
+    if not (mean.shape == var.shape == mask.shape and mean.ndim == 2 and mask.any()):
+        raise ExportError(f"{path}: expected mean, variance and field mask on one grid, got {mean.shape}, {mask.shape}")
+    return Grid((origin[0], origin[1]), cell_m, (mean.shape[0], mean.shape[1])), mean, var, mask
+
+
+def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
+    """Write the GIS products of ``run_dir`` (see the module's docstring); ``settings`` overrides
+    the mission's ``export`` section. ``ExportError`` for a run directory that cannot be exported."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "mission.yaml").is_file():
+        raise ExportError(f"{run_dir} is not a run directory: it has no mission.yaml")
+    try:
+        mission = load_mission(run_dir / "mission.yaml")
+        contents = read_journal(run_dir)
+    except (ConfigError, JournalError) as exc:
+        raise ExportError(f"{run_dir}: {exc}") from None
+    cfg = settings if settings is not None else mission.export
+    grid, mean, var, mask = _maps(run_dir)
+    steps = contents.steps
+    try:
+        placed = read_georef(run_dir)
+    except PlacementError as exc:
+        raise ExportError(str(exc)) from None
+    if placed is None:
+        start = mission.vehicle.start_m
+        first = path_m(steps)
+        start_xy = tuple(start) if start is not None else (tuple(first[0]) if len(first) else (0.0, 0.0))
+        placed = mission_geoframe(mission, (float(start_xy[0]), float(start_xy[1])))
+    geo, source = placed
+
+    ugrid = utm_grid(geo, grid, mask, pixel_m=cfg.pixel_m)
+    mean_px = ugrid.sample(np.clip(mean, 0.0, 1.0))
+    std_px = ugrid.sample(np.sqrt(np.maximum(var, 0.0)))
+    paths = [
+        write_cog(run_dir / "weed_mean.tif", mean_px, ugrid, description="posterior mean weed fraction"),
+        write_cog(run_dir / "weed_std.tif", std_px, ugrid, description="posterior std of the weed fraction"),
+    ]
+    zones = treatment_zones(
+        np.where(ugrid.valid, mean_px, 0.0),
+        ugrid,
+        treat_above=cfg.treat_above,
+        buffer_m=cfg.buffer_m,
+        min_area_m2=cfg.min_zone_area_m2,
+    )
+    zone_ll = to_wgs84([z.polygon for z in zones], ugrid.crs)
+    zone_attrs = {
+        "zone": np.arange(1, len(zones) + 1, dtype=np.int32),
+        "weed_frac": np.array([z.weed_fraction for z in zones], dtype=float),
+        "area_m2": np.array([z.area_m2 for z in zones], dtype=float),
+    }
+    for name, driver in (("treatment_zones.geojson", "GeoJSON"), ("treatment_zones.shp", "ESRI Shapefile")):
+        paths.append(
+            write_layer(run_dir / name, zone_ll, zone_attrs, crs=WGS84, driver=driver, layer="treatment_zones")
+        )
+
+    frames = footprints(steps)
+    flown = path_m(steps)
+    utm_frames = [Polygon(field_to_crs(geo, ugrid.crs, f.corners_m)) for f in frames]
+    frames_ll = to_wgs84(utm_frames, ugrid.crs)
+    path_ll = to_wgs84([LineString(field_to_crs(geo, ugrid.crs, flown))], ugrid.crs)[0] if len(flown) > 1 else None
+    geoms = ([path_ll] if path_ll is not None else []) + frames_ll
+    lead = [path_ll] if path_ll is not None else []
+    flight_attrs = {
+        "kind": np.array(["path"] * len(lead) + ["footprint"] * len(frames), dtype=object),
+        "weed_frac": np.array([np.nan] * len(lead) + [f.weed_fraction for f in frames], dtype=float),
+        "alt_m": np.array([np.nan] * len(lead) + [np.nan if f.alt_m is None else f.alt_m for f in frames], dtype=float),
+        "time_s": np.array([np.nan] * len(lead) + [f.time_s for f in frames], dtype=float),
+        "flight": np.array([0] * len(lead) + [f.flight for f in frames], dtype=np.int32),
+        "step": np.array([0] * len(lead) + [f.step for f in frames], dtype=np.int32),
+    }
+    if geoms:
+        paths.append(write_layer(run_dir / "flight.geojson", geoms, flight_attrs, crs=WGS84, driver="GeoJSON",
+                                 layer="flight"))  # fmt: skip
+    paths.append(
+        write_kml(
+            run_dir / "flight.kml",
+            name=mission.name,
+            path_lonlat=path_ll,
+            footprints=[(p, f.weed_fraction, f"flight {f.flight} step {f.step}") for p, f in zip(frames_ll, frames)],
+            zones=[(p, z.weed_fraction, z.area_m2) for p, z in zip(zone_ll, zones)],
+        )
+    )
+    from agent.export.figure import plot_zones
+
+    paths.append(plot_zones(run_dir / "zones.png", mean_px, ugrid, zones, treat_above=cfg.treat_above))
+    epsg = ugrid.crs.to_epsg()
+    assert epsg is not None
+    return Exported(paths, zones, geo, source, int(epsg))
