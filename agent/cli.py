@@ -28,6 +28,7 @@ if TYPE_CHECKING:
     from agent.area import MissionArea
     from agent.autopilot.base import Autopilot
     from agent.autopilot.mavlink import MavlinkOptions
+    from agent.camera.frame import Camera
     from agent.geo import AtHome, GeoFrame
 
 console = Console(stderr=True)
@@ -83,6 +84,20 @@ def mission_autopilot(
     )
 
 
+def mission_camera(mission: MissionConfig, camera: Camera) -> Camera:
+    """``camera`` with the mission's segmentation applied at capture (``labels``: as it is, the
+    frames are folded by their colours); a model that cannot be loaded is a ``ConfigError``."""
+    from agent.camera.onnx_seg import SegmentationModelError
+    from agent.camera.segmenters import SegmentedCamera, make_segmenter
+
+    if mission.camera.segmentation == "labels":
+        return camera
+    try:
+        return SegmentedCamera(camera, make_segmenter(mission.camera))
+    except SegmentationModelError as exc:
+        raise ConfigError([f"camera.onnx: {exc}"]) from None
+
+
 def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> MissionConfig:
     """The mission with ``--connect`` / ``--backend`` folded into its ``autopilot`` section.
 
@@ -114,13 +129,14 @@ def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> Missio
 def cmd_validate(args: argparse.Namespace) -> int:
     from rich.markup import escape
 
-    from sim.world import build_world, load_field
+    from sim.world import build_world, load_field, simulated_flight
 
     mission = _with_connection(_load(args.mission), args)
     field = load_field(mission)
     for warning in field.warnings:  # before the checks that a wrong mask can fail
         console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
     world = build_world(mission, field)
+    mission_camera(mission, simulated_flight(mission, world).camera)  # the segmentation model loads
     a = world.area
     console.print(
         f"[green]ok[/green] {args.mission or 'default mission'}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
@@ -200,6 +216,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
     else:
         flight = simulated_flight(mission, world)
+    camera = mission_camera(mission, flight.camera)
     resumed = None
     if run_dir is not None:
         try:
@@ -243,7 +260,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 fly_mission(
                     mission,
                     autopilot=flight.autopilot,
-                    camera=flight.camera,
+                    camera=camera,
                     area=world.area,
                     truth=world.truth,
                     journal=journal,

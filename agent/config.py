@@ -185,6 +185,29 @@ class NoiseModelConfig(_Section):
     rate_per_m: Annotated[float, Field(gt=0, le=10)] = 0.05
 
 
+class ExgConfig(_Section):
+    """``camera.segmentation: exg``: vegetation by Excess Green and Otsu, weeds off the crop rows
+    spaced ``row_spacing_m``; a frame whose row band is less than ``min_row_cover`` (0..1)
+    vegetation shows no rows and all its vegetation counts as weed."""
+
+    row_spacing_m: Annotated[float, Field(ge=0.05, le=5.0)] = 0.5
+    min_row_cover: Annotated[float, Field(ge=0.0, le=1.0)] = 0.25
+
+
+class OnnxSegConfig(_Section):
+    """``camera.segmentation: onnx``: a segmentation network (``model``, an .onnx file) run with
+    onnxruntime; input 1 x 3 x H x W float RGB in [0, 1] less ``mean_rgb`` over ``std_rgb``;
+    weed where class ``weed_class`` scores highest (C >= 2 outputs) or above ``threshold`` (one)."""
+
+    model: Path
+    input_name: str | None = None  # None: the model's first input
+    output_name: str | None = None  # None: the model's first output
+    weed_class: Annotated[int, Field(ge=0, le=255)] = 1
+    threshold: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    mean_rgb: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    std_rgb: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = (1.0, 1.0, 1.0)
+
+
 class CameraConfig(_Section):
     fov_deg: float = 33.0
     # None: one pixel per ground-truth pixel at the lowest altitude; higher frames have as many
@@ -194,6 +217,17 @@ class CameraConfig(_Section):
     # weed objective (which side of a frame the weed is on), else 1 (the paper's one a frame)
     cells_per_side: Annotated[int, Field(ge=1, le=64)] | None = None
     noise_model: NoiseModelConfig = NoiseModelConfig()
+    # how a frame becomes weed pixels: labels (the simulator's colour classes, WeedMap ground
+    # truth), exg (real RGB: Excess Green off the crop rows), onnx (real RGB: a network)
+    segmentation: Literal["labels", "exg", "onnx"] = "labels"
+    exg: ExgConfig = ExgConfig()
+    onnx: OnnxSegConfig | None = None
+
+    @model_validator(mode="after")
+    def _segmentation(self) -> CameraConfig:
+        if self.segmentation == "onnx" and self.onnx is None:
+            raise ValueError("segmentation 'onnx' needs 'onnx: {model: PATH.onnx}'")
+        return self
 
     @field_validator("fov_deg")
     @classmethod
@@ -484,13 +518,20 @@ class MissionConfig(_Section):
 
     def identity_hash(self) -> str:
         """What makes two flights one mission: the hash of the resolved mission less what may
-        change from one battery to the next (the budget, the run directory, the connection)."""
+        change from one battery to the next (the budget, the run directory, the connection).
+        Keys younger than the journal's schema are left out while at their defaults, so a run
+        journaled before them flies on."""
         data = self.model_dump(mode="json", exclude=set(FLIGHT_KEYS))
+        defaults = type(self)().model_dump(mode="json")
+        for section, key in LATER_KEYS:
+            if data[section][key] == defaults[section][key]:
+                del data[section][key]
         text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
 FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot", "export")
+LATER_KEYS = (("camera", "segmentation"), ("camera", "exg"), ("camera", "onnx"))
 
 
 def _describe(error: dict[str, Any]) -> str:
@@ -540,6 +581,10 @@ def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None =
         updates["field"] = mission.field.model_copy(update={"image": image.resolve()})
     if not mission.output_dir.is_absolute():
         updates["output_dir"] = (Path.cwd() / mission.output_dir).resolve()
+    onnx = mission.camera.onnx
+    if onnx is not None and not onnx.model.is_absolute():
+        model = (base / onnx.model).resolve()
+        updates["camera"] = mission.camera.model_copy(update={"onnx": onnx.model_copy(update={"model": model})})
     key = mission.autopilot.signing_key_file
     if key is not None and not key.is_absolute():
         updates["autopilot"] = mission.autopilot.model_copy(update={"signing_key_file": (base / key).resolve()})

@@ -51,12 +51,14 @@ class Frame:
     """One image and where it was taken.
 
     ``image`` is ``H × W × 3`` uint8 RGB; row 0 is the north edge of the footprint, column 0 the
-    west edge. ``time_s`` is the mission clock at capture.
+    west edge. ``time_s`` is the mission clock at capture. ``weed_mask`` (``H × W`` bool) is the
+    segmentation of a real frame; None: the image holds label colours (weed is red).
     """
 
     image: np.ndarray
     footprint: Footprint
     time_s: float
+    weed_mask: np.ndarray | None = None
 
 
 class Camera(Protocol):

@@ -1,6 +1,7 @@
 """Segmentation of a frame into weed fraction, and the observations the GP takes from it.
 
-For label frames (the simulator, WeedMap ground truth) weed is the red class. The observation
+For label frames (the simulator, WeedMap ground truth) weed is the red class; a real frame
+carries the weed mask its segmentation gave (``agent.camera.segmenters``). The observation
 model is the paper's one sample per frame — the weed fraction of the whole frame at the footprint
 centre — or, with ``cells_per_side = k``, one sample per cell of a ``k × k`` split of the frame.
 """
@@ -39,6 +40,12 @@ def validate_frame(frame: Frame) -> None:
         raise FrameError(f"expected a finite footprint centre, got {fp.center_m}")
     if fp.alt_m is not None and not (math.isfinite(float(fp.alt_m)) and fp.alt_m > 0.0):
         raise FrameError(f"expected the footprint's alt_m to be None or finite and > 0, got {fp.alt_m!r}")
+    mask = frame.weed_mask
+    if mask is not None and (
+        not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != frame.image.shape[:2]
+    ):
+        got = f"{mask.shape} {mask.dtype}" if isinstance(mask, np.ndarray) else type(mask).__name__
+        raise FrameError(f"expected the weed mask to be bool of the image's shape {frame.image.shape[:2]}, got {got}")
 
 
 def weed_mask(image: np.ndarray) -> np.ndarray:
@@ -64,7 +71,7 @@ def observations(frame: Frame, cells_per_side: int = 1) -> tuple[np.ndarray, np.
     h_px, w_px = frame.image.shape[:2]
     if k < 1 or k > min(h_px, w_px):
         raise ValueError(f"expected cells_per_side in [1, {min(h_px, w_px)}] for a {h_px} x {w_px} frame, got {k}")
-    mask = weed_mask(frame.image)
+    mask = weed_mask(frame.image) if frame.weed_mask is None else frame.weed_mask
     row_edges = np.round(np.linspace(0, h_px, k + 1)).astype(np.int64)
     col_edges = np.round(np.linspace(0, w_px, k + 1)).astype(np.int64)
     counts = np.add.reduceat(np.add.reduceat(mask.astype(np.int64), row_edges[:-1], axis=0),
