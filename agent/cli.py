@@ -84,12 +84,20 @@ def mission_autopilot(
     )
 
 
-def mission_camera(mission: MissionConfig, camera: Camera) -> Camera:
-    """``camera`` with the mission's segmentation applied at capture (``labels``: as it is, the
-    frames are folded by their colours); a model that cannot be loaded is a ``ConfigError``."""
+def mission_camera(mission: MissionConfig, camera: Camera, autopilot: Autopilot) -> Camera:
+    """The camera ``camera.kind`` names (``simulated``: ``camera``, the simulator's; a real one
+    posed by ``autopilot``'s telemetry), with the mission's segmentation applied at capture
+    (``labels``: none, the frames are folded by their colours). A camera folder that is not
+    there or a model that cannot be loaded is a ``ConfigError``."""
+    from agent.camera.adapters import real_camera
     from agent.camera.onnx_seg import SegmentationModelError
     from agent.camera.segmenters import SegmentedCamera, make_segmenter
 
+    c = mission.camera
+    if c.kind == "folder" and c.folder is not None and not c.folder.is_dir():
+        raise ConfigError([f"camera.folder: {c.folder} is not a directory (the camera writes its images there)"])
+    if c.kind != "simulated":
+        camera = real_camera(c, autopilot)
     if mission.camera.segmentation == "labels":
         return camera
     try:
@@ -136,7 +144,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
     for warning in field.warnings:  # before the checks that a wrong mask can fail
         console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
     world = build_world(mission, field)
-    mission_camera(mission, simulated_flight(mission, world).camera)  # the segmentation model loads
+    sim_flight = simulated_flight(mission, world)
+    mission_camera(mission, sim_flight.camera, sim_flight.autopilot)  # the camera's folder, the model
     a = world.area
     console.print(
         f"[green]ok[/green] {args.mission or 'default mission'}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
@@ -216,7 +225,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
     else:
         flight = simulated_flight(mission, world)
-    camera = mission_camera(mission, flight.camera)
+    camera = mission_camera(mission, flight.camera, flight.autopilot)
     resumed = None
     if run_dir is not None:
         try:
@@ -271,6 +280,9 @@ def cmd_run(args: argparse.Namespace) -> int:
             )
     finally:
         journal.close()
+        close_camera = getattr(camera, "close", None)
+        if close_camera is not None:
+            close_camera()
     contents = read_journal(journal.path)
     summary = summarize(result, mission.budget_s, contents)
     write_outputs(

@@ -208,7 +208,32 @@ class OnnxSegConfig(_Section):
     std_rgb: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = (1.0, 1.0, 1.0)
 
 
+class IntrinsicsConfig(_Section):
+    """A calibrated pinhole camera: focal lengths and principal point in pixels, for frames of
+    ``width_px`` x ``height_px`` (scaled to the size the camera delivers)."""
+
+    fx_px: PositiveFloat
+    fy_px: PositiveFloat
+    cx_px: Annotated[float, Field(ge=0)]
+    cy_px: Annotated[float, Field(ge=0)]
+    width_px: Annotated[int, Field(ge=8, le=20000)]
+    height_px: Annotated[int, Field(ge=8, le=20000)]
+
+
 class CameraConfig(_Section):
+    """``kind``: ``simulated`` (the orthomosaic camera over the simulator's field, posed by the
+    telemetry); ``opencv`` (``device``: a V4L2/USB/CSI index or path, a stream URL or a GStreamer
+    pipeline ending in appsink); ``folder`` (images another process writes into ``folder``). A
+    real camera's frame is placed by the pose at exposure and ``intrinsics`` (or ``fov_deg``
+    across the image's width); frames tilted beyond ``max_tilt_deg`` are skipped, and a camera
+    that gives no frame within ``capture_timeout_s`` leaves a gap in the log, not a hang."""
+
+    kind: Literal["simulated", "opencv", "folder"] = "simulated"
+    device: int | str | None = None
+    folder: Path | None = None
+    capture_timeout_s: Annotated[float, Field(ge=0.1, le=9.0)] = 5.0
+    max_tilt_deg: Annotated[float, Field(ge=0, le=45)] = 15.0
+    intrinsics: IntrinsicsConfig | None = None
     fov_deg: float = 33.0
     # None: one pixel per ground-truth pixel at the lowest altitude; higher frames have as many
     # pixels over more ground, so their ground sample distance grows with the altitude
@@ -227,6 +252,10 @@ class CameraConfig(_Section):
     def _segmentation(self) -> CameraConfig:
         if self.segmentation == "onnx" and self.onnx is None:
             raise ValueError("segmentation 'onnx' needs 'onnx: {model: PATH.onnx}'")
+        if self.kind == "opencv" and self.device is None:
+            raise ValueError("kind 'opencv' needs 'device': 0, '/dev/video0', 'rtsp://...' or a GStreamer pipeline")
+        if self.kind == "folder" and self.folder is None:
+            raise ValueError("kind 'folder' needs 'folder': the directory the camera writes its images into")
         return self
 
     @field_validator("fov_deg")
@@ -531,7 +560,20 @@ class MissionConfig(_Section):
 
 
 FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot", "export")
-LATER_KEYS = (("camera", "segmentation"), ("camera", "exg"), ("camera", "onnx"))
+LATER_KEYS = tuple(
+    ("camera", key)
+    for key in (
+        "segmentation",
+        "exg",
+        "onnx",
+        "kind",
+        "device",
+        "folder",
+        "capture_timeout_s",
+        "max_tilt_deg",
+        "intrinsics",
+    )
+)
 
 
 def _describe(error: dict[str, Any]) -> str:
@@ -581,10 +623,14 @@ def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None =
         updates["field"] = mission.field.model_copy(update={"image": image.resolve()})
     if not mission.output_dir.is_absolute():
         updates["output_dir"] = (Path.cwd() / mission.output_dir).resolve()
+    camera: dict[str, Any] = {}
     onnx = mission.camera.onnx
     if onnx is not None and not onnx.model.is_absolute():
-        model = (base / onnx.model).resolve()
-        updates["camera"] = mission.camera.model_copy(update={"onnx": onnx.model_copy(update={"model": model})})
+        camera["onnx"] = onnx.model_copy(update={"model": (base / onnx.model).resolve()})
+    if mission.camera.folder is not None and not mission.camera.folder.is_absolute():
+        camera["folder"] = (base / mission.camera.folder).resolve()
+    if camera:
+        updates["camera"] = mission.camera.model_copy(update=camera)
     key = mission.autopilot.signing_key_file
     if key is not None and not key.is_absolute():
         updates["autopilot"] = mission.autopilot.model_copy(update={"signing_key_file": (base / key).resolve()})

@@ -103,6 +103,10 @@ class VehicleState:
     """False while the autopilot's heartbeat is missing."""
     in_control: bool = True
     """True while the vehicle is in the mode the agent commands in (GUIDED, PX4 Hold/Offboard)."""
+    roll_deg: float | None = None
+    pitch_deg: float | None = None
+    yaw_deg: float | None = None
+    """The attitude where the backend reports it (yaw clockwise from the field's +y axis); None: not known."""
 
     @property
     def xy_m(self) -> tuple[float, float]:

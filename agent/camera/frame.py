@@ -18,12 +18,16 @@ class Footprint:
 
     The camera looks straight down with its image top edge facing north (+y). ``alt_m`` is the
     altitude it was seen from (None where the camera does not say: taken as detection altitude).
+    A georeferenced real frame also has ``corners_m``: where its image corners (top-left,
+    top-right, bottom-right, bottom-left) lie on the ground; its square is the one of the same
+    area about the image centre's ground point.
     """
 
     center_x_m: float
     center_y_m: float
     side_m: float
     alt_m: float | None = None
+    corners_m: tuple[tuple[float, float], ...] | None = None
 
     def finds_weed(self, detect_alt_m: float | None) -> bool:
         """Whether a frame of this footprint can find weed: seen from at or below

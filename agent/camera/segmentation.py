@@ -79,10 +79,18 @@ def observations(frame: Frame, cells_per_side: int = 1) -> tuple[np.ndarray, np.
     areas = np.diff(row_edges)[:, None] * np.diff(col_edges)[None, :]
     fraction = (counts / areas).ravel()
 
+    u = (col_edges[:-1] + col_edges[1:]) / 2.0
+    v = (row_edges[:-1] + row_edges[1:]) / 2.0
+    if frame.footprint.corners_m is not None:  # a georeferenced frame: the cells' centres on the ground
+        from agent.camera.georef import apply_homography, image_to_ground
+
+        gu, gv = np.meshgrid(u, v)
+        h = image_to_ground(frame.footprint.corners_m, w_px, h_px)
+        return apply_homography(h, np.stack([gu.ravel(), gv.ravel()], axis=1)), fraction
     x_min, _, _, y_max = frame.footprint.bounds_m
     side = float(frame.footprint.side_m)
-    cx = x_min + (col_edges[:-1] + col_edges[1:]) / 2.0 * (side / w_px)  # west to east
-    cy = y_max - (row_edges[:-1] + row_edges[1:]) / 2.0 * (side / h_px)  # image row 0 is north
+    cx = x_min + u * (side / w_px)  # west to east
+    cy = y_max - v * (side / h_px)  # image row 0 is north
     gx, gy = np.meshgrid(cx, cy)
     xy_m = np.stack([gx.ravel(), gy.ravel()], axis=1)
     return xy_m, fraction

@@ -81,3 +81,8 @@ class SegmentedCamera:
     async def capture(self) -> Frame:
         frame = await self.camera.capture()
         return await asyncio.to_thread(segment, frame, self.segmenter)
+
+    def close(self) -> None:
+        close = getattr(self.camera, "close", None)
+        if close is not None:
+            close()

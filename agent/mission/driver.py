@@ -147,9 +147,11 @@ def journal_record(record: Record, metrics: StepMetrics, flight: int) -> dict[st
     if record.footprint is not None:
         fp = record.footprint
         line["footprint"] = {"x_m": fp.center_x_m, "y_m": fp.center_y_m, "side_m": fp.side_m, "alt_m": fp.alt_m}
+        if fp.corners_m is not None:
+            line["footprint"]["corners_m"] = fp.corners_m
     if record.note is not None:
         line["note"] = record.note
-    elif record.frame_skipped:
+    if record.frame_skipped:
         line["frame_skipped"] = True
     h = record.state.gp.hyper
     line["hyper"] = {"signal_var": h.signal_var, "lengthscale": h.lengthscale, "noise_var": h.noise_var}

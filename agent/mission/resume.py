@@ -45,7 +45,14 @@ def footprint_of(record: dict[str, Any]) -> Footprint | None:
     f = record.get("footprint")
     if f is None:
         return None
-    return Footprint(float(f["x_m"]), float(f["y_m"]), float(f["side_m"]), alt_m=f.get("alt_m"))
+    corners = f.get("corners_m")
+    return Footprint(
+        float(f["x_m"]),
+        float(f["y_m"]),
+        float(f["side_m"]),
+        alt_m=f.get("alt_m"),
+        corners_m=None if corners is None else tuple((float(x), float(y)) for x, y in corners),
+    )
 
 
 def rebuild_map(

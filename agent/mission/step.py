@@ -170,7 +170,10 @@ def _frame_taken(state: MissionState, event: FrameTaken, settings: StepSettings)
         )
         state = replace(state, pending=(*state.pending, frame), frames=state.frames + 1, last_frame_m=fp.center_m)
     if not event.in_passing and state.phase == "capture":
-        draft = replace(state.draft, here_m=event.here_m, skipped=event.frame is None)
+        note = state.draft.note
+        if event.frame is None and event.why:  # the gap in the map, and why: in the step's log line
+            note = f"{note}; frame skipped: {event.why}" if note else f"frame skipped: {event.why}"
+        draft = replace(state.draft, here_m=event.here_m, skipped=event.frame is None, note=note)
         state = replace(state, phase="decide", draft=draft)
     return state
 
