@@ -52,6 +52,7 @@ def read_image_file(path: Path) -> ImageFile:
 
     try:
         with Image.open(path) as im:
+            im.load()  # a PNG's eXIf chunk may follow its pixels
             exif = im.getexif()
             rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
     except (OSError, UnidentifiedImageError) as exc:

@@ -6,7 +6,8 @@ At each capture the folder is watched for an image file (``.jpg``, ``.jpeg``, ``
 where the file gives one with its time zone, else its modification time. A file still growing
 (its size changed since the last look) is left for the next look, so half-written files are
 never read. The frame is posed by the telemetry interpolated to that time, with the file's
-EXIF GPS fix (where present) for the position. No such file within ``timeout_s`` is a
+EXIF GPS fix (where present) for the position. A file that cannot be read yet (cut short) is
+looked at again at the next look. No such file within ``timeout_s`` is a
 ``FrameError``: the loop journals the gap and flies on.
 """
 
@@ -41,7 +42,7 @@ class FolderCamera:
         *,
         timeout_s: float = 5.0,
         poll_s: float = 0.05,
-        slack_s: float = 0.5,
+        slack_s: float = 0.2,
     ) -> None:
         self.folder = Path(folder)
         self.placer = placer
@@ -96,7 +97,12 @@ class FolderCamera:
 
     async def _frame(self, path: Path, mtime_s: float, began: float) -> Frame | None:
         self._used.add(path.name)
-        image = await asyncio.to_thread(read_image_file, path)
+        try:
+            image = await asyncio.to_thread(read_image_file, path)
+        except FrameError:  # cut short: still being written after a pause; looked at again next time
+            self._used.discard(path.name)
+            self._sizes.pop(path.name, None)
+            return None
         exposed = image.exposure_wall_s if image.exposure_wall_s is not None else mtime_s
         if exposed < began - self.slack_s:
             return None
