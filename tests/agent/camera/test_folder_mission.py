@@ -7,11 +7,13 @@ import json
 import time
 
 import numpy as np
+import yaml
 from image_files import write_png
 
 from agent.camera.folder import FolderCamera
 from agent.camera.frame import Camera
 from agent.camera.placing import FramePlacer
+from agent.cli import main
 from agent.config import parse_mission
 from agent.geo import GeoFrame
 from agent.journal import Journal, read_journal
@@ -96,3 +98,19 @@ def test_a_stalled_folder_leaves_journaled_gaps_not_a_hang(tmp_path):
     assert all("no new image" in r["note"] and "stalled" in r["note"] for r in skipped)
     assert result.stop_reason in ("budget", "return reserve", "map complete")
     json.dumps(log.steps)  # every line as written
+
+
+def test_the_cli_flies_on_when_the_folder_camera_never_delivers(tmp_path):
+    (tmp_path / "images").mkdir()
+    mission = {
+        **MISSION,
+        "budget_s": 20.0,
+        "camera": {"kind": "folder", "folder": "images", "capture_timeout_s": 0.2},
+    }
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(mission))
+    assert main(["run", str(path), "--output-dir", str(tmp_path / "runs"), "--quiet"]) == 0
+    (run,) = (tmp_path / "runs").iterdir()
+    steps = read_journal(run).steps
+    assert steps and all(r.get("frame_skipped") and "no new image" in r["note"] for r in steps)
+    assert (run / "flight.geojson").is_file() and (run / "weed_mean.tif").is_file()
