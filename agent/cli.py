@@ -96,6 +96,13 @@ def mission_camera(mission: MissionConfig, camera: Camera, autopilot: Autopilot)
     c = mission.camera
     if c.kind == "folder" and c.folder is not None and not c.folder.is_dir():
         raise ConfigError([f"camera.folder: {c.folder} is not a directory (the camera writes its images there)"])
+    if c.kind == "mavlink" and c.mavlink is not None:
+        from agent.autopilot.endpoint import EndpointError, parse_endpoint
+
+        try:
+            parse_endpoint(c.mavlink.connect)
+        except EndpointError as exc:
+            raise ConfigError([f"camera.mavlink.connect: {exc}"]) from None
     if c.kind != "simulated":
         camera = real_camera(c, autopilot)
     if mission.camera.segmentation == "labels":

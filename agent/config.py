@@ -220,20 +220,34 @@ class IntrinsicsConfig(_Section):
     height_px: Annotated[int, Field(ge=8, le=20000)]
 
 
+class MavlinkCameraConfig(_Section):
+    """``camera.kind: mavlink``: a MAVLink camera (protocol v2) reached on ``connect`` (an
+    endpoint as ``autopilot.connect`` takes), as component ``target_component`` of system
+    ``target_system``; its images read from the path its file URL names (the file's name under
+    ``image_root`` where its storage is mounted elsewhere) or fetched over http(s)."""
+
+    connect: str
+    target_system: Annotated[int, Field(ge=1, le=255)] = 1
+    target_component: Annotated[int, Field(ge=0, le=255)] = 100  # MAV_COMP_ID_CAMERA
+    image_root: Path | None = None
+
+
 class CameraConfig(_Section):
     """``kind``: ``simulated`` (the orthomosaic camera over the simulator's field, posed by the
     telemetry); ``opencv`` (``device``: a V4L2/USB/CSI index or path, a stream URL or a GStreamer
-    pipeline ending in appsink); ``folder`` (images another process writes into ``folder``). A
+    pipeline ending in appsink); ``folder`` (images another process writes into ``folder``);
+    ``mavlink`` (a camera on the vehicle's MAVLink network, see ``mavlink``). A
     real camera's frame is placed by the pose at exposure and ``intrinsics`` (or ``fov_deg``
     across the image's width); frames tilted beyond ``max_tilt_deg`` are skipped, and a camera
     that gives no frame within ``capture_timeout_s`` leaves a gap in the log, not a hang."""
 
-    kind: Literal["simulated", "opencv", "folder"] = "simulated"
+    kind: Literal["simulated", "opencv", "folder", "mavlink"] = "simulated"
     device: int | str | None = None
     folder: Path | None = None
     capture_timeout_s: Annotated[float, Field(ge=0.1, le=9.0)] = 5.0
     max_tilt_deg: Annotated[float, Field(ge=0, le=45)] = 15.0
     intrinsics: IntrinsicsConfig | None = None
+    mavlink: MavlinkCameraConfig | None = None
     fov_deg: float = 33.0
     # None: one pixel per ground-truth pixel at the lowest altitude; higher frames have as many
     # pixels over more ground, so their ground sample distance grows with the altitude
@@ -256,6 +270,8 @@ class CameraConfig(_Section):
             raise ValueError("kind 'opencv' needs 'device': 0, '/dev/video0', 'rtsp://...' or a GStreamer pipeline")
         if self.kind == "folder" and self.folder is None:
             raise ValueError("kind 'folder' needs 'folder': the directory the camera writes its images into")
+        if self.kind == "mavlink" and self.mavlink is None:
+            raise ValueError("kind 'mavlink' needs 'mavlink: {connect: udpin:0.0.0.0:14560}' (the camera's endpoint)")
         return self
 
     @field_validator("fov_deg")
@@ -572,6 +588,7 @@ LATER_KEYS = tuple(
         "capture_timeout_s",
         "max_tilt_deg",
         "intrinsics",
+        "mavlink",
     )
 )
 

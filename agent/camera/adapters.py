@@ -9,7 +9,7 @@ from agent.config import CameraConfig
 
 
 def real_camera(camera: CameraConfig, autopilot: Autopilot) -> Camera:
-    """The ``opencv`` or ``folder`` camera of ``camera``, posed by ``autopilot``'s telemetry."""
+    """The ``opencv``, ``folder`` or ``mavlink`` camera of ``camera``, posed by ``autopilot``'s telemetry."""
     placer = FramePlacer.from_config(autopilot, camera)
     if camera.kind == "folder":
         from agent.camera.folder import FolderCamera
@@ -21,4 +21,17 @@ def real_camera(camera: CameraConfig, autopilot: Autopilot) -> Camera:
 
         assert camera.device is not None
         return OpenCVCamera(camera.device, placer, timeout_s=camera.capture_timeout_s)
+    if camera.kind == "mavlink":
+        from agent.camera.mavlink_camera import MavlinkCamera
+
+        m = camera.mavlink
+        assert m is not None
+        return MavlinkCamera(
+            m.connect,
+            placer,
+            target_system=m.target_system,
+            target_component=m.target_component,
+            image_root=m.image_root,
+            timeout_s=camera.capture_timeout_s,
+        )
     raise ValueError(f"camera.kind {camera.kind!r} is not a real camera")
