@@ -16,6 +16,7 @@ from typing import Any
 
 from agent.autopilot.base import Autopilot
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
+from agent.camera.frame import Camera
 from agent.cli import mission_autopilot, placement
 from agent.config import MissionConfig, parse_mission
 from agent.failsafe import MissionEvent
@@ -93,12 +94,14 @@ async def fly_over_mavlink(
     setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None = None,
     extra_listen: tuple[str, ...] = (),
     during_settle_s: float = 0.0,
+    camera: Callable[[AutopilotFlight], Camera] | None = None,
     **sim: Any,
 ) -> Flown:
     """Fly ``data`` (a mission mapping) over loopback UDP, the vehicle clock ``SPEEDUP`` times
     the wall clock; ``setup`` sees the simulator and the flight before the mission starts,
     ``during`` runs beside it and, once the mission has ended, is given ``during_settle_s`` to
-    return by itself (a peer still taking in the last messages) before it is cancelled."""
+    return by itself (a peer still taking in the last messages) before it is cancelled;
+    ``camera`` (None: the flight's telemetry-posed simulated camera) builds the mission's camera."""
     port = free_udp_port()
     mission = parse_mission(
         {**data, "autopilot": {"connect": f"udpin:127.0.0.1:{port}", "backend": backend}, "output_dir": str(tmp_path)}
@@ -109,7 +112,7 @@ async def fly_over_mavlink(
         [f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, **_sim_settings(mission, sim)
     ) as server:
         autopilot = mission_autopilot(mission, world.area, options=options, on_status=statuses.append)
-        return await _fly(mission, world, server, autopilot, statuses, tmp_path, during, setup, during_settle_s)
+        return await _fly(mission, world, server, autopilot, statuses, tmp_path, during, setup, during_settle_s, camera)
 
 
 async def fly_in_memory(
@@ -160,6 +163,7 @@ async def _fly(
     during: Hook | None,
     setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None,
     during_settle_s: float,
+    camera: Callable[[AutopilotFlight], Camera] | None = None,
 ) -> Flown:
     steps: list[StepMetrics] = []
     events: list[MissionEvent] = []
@@ -170,7 +174,7 @@ async def _fly(
     mission_run = fly_mission(
         mission,
         autopilot=flight.autopilot,
-        camera=flight.camera,
+        camera=flight.camera if camera is None else camera(flight),
         area=world.area,
         truth=world.truth,
         journal=journal,
