@@ -34,6 +34,18 @@ camera:
     ref_alt_m: 7.0
     slope: 1.0
     rate_per_m: 0.05        # b of the saturating form
+  kind: simulated           # simulated | opencv (device) | folder (folder) | mavlink (mavlink.connect)
+  device: null              # opencv: 0, /dev/video0, rtsp://..., or a GStreamer pipeline ending in appsink
+  folder: null              # folder: where another process writes the camera's images
+  mavlink: null             # {connect, target_system: 1, target_component: 100, image_root: null}
+  capture_timeout_s: 5.0    # a real camera silent this long: the frame is skipped and journaled
+  max_tilt_deg: 15.0        # frames taken tilted beyond this are skipped
+  intrinsics: null          # {fx_px, fy_px, cx_px, cy_px, width_px, height_px}; null: fov_deg across the width
+  segmentation: labels      # labels (the simulator's colours) | exg (real RGB, off the crop rows) | onnx
+  exg:
+    row_spacing_m: 0.5      # the crop's row spacing
+    min_row_cover: 0.25     # a row band less green than this: no rows in the frame, all green is weed
+  onnx: null                # {model: FILE.onnx, input_name, output_name, weed_class: 1, threshold: 0.5, mean_rgb, std_rgb}
 gp:
   refit_every: 10           # frames between hyperparameter refits (at least, with the adaptive schedule)
   refit_schedule: every     # every: the paper's; adaptive: when the frames grew refit_growth x or the data surprise the fit
@@ -70,4 +82,9 @@ planner:
 metrics:
   rmse_points: 5000
   detect_alt_m: null        # weed is found only by frames at or below this altitude (null: the lowest)
+export:                     # the GIS products (weedmap-agent export RUN_DIR)
+  treat_above: 0.05         # treatment zones: mapped weed fraction above this
+  buffer_m: 0.5             # ... grown by this much, kept inside the field
+  min_zone_area_m2: 1.0     # ... and no smaller than this
+  pixel_m: null             # the GeoTIFFs' pixel; null: the map's grid cell
 output_dir: runs
