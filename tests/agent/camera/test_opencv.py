@@ -140,3 +140,11 @@ def test_mission_file_needs_the_device_and_the_folder(tmp_path, capsys):
         assert main(["validate", str(path)]) == 2
         err = " ".join(capsys.readouterr().err.split())
         assert needle in err and "Traceback" not in err, err
+
+
+def test_the_real_field_example_validates(capsys):
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[3] / "examples" / "missions" / "real_field.yaml"
+    assert main(["validate", str(example)]) == 0
+    assert "autopilot serial:/dev/ttyAMA0:921600" in " ".join(capsys.readouterr().err.split())
