@@ -1,8 +1,9 @@
 """The folder camera over the built-in MAVLink simulator: a writer renders each image from the
-field at the telemetry's pose and writes it late, with EXIF GPS; the map matches the one the
-telemetry-posed simulated camera makes over the same simulator."""
+field at the telemetry's pose and writes it late, with EXIF GPS; each frame's samples are the
+simulated camera's from its georeferenced footprint, and so is the map."""
 
 import asyncio
+import copy
 import time
 
 import numpy as np
@@ -12,13 +13,15 @@ from mavlink_harness import fly_over_mavlink
 
 from agent.camera.folder import FolderCamera
 from agent.camera.placing import FramePlacer
+from agent.camera.segmentation import observations
+from agent.mission.resume import rebuild_map
 from sim.camera import SimulatedCamera
 
 MISSION = {
     "name": "folder-mavlink",
     "seed": 2,
-    "budget_s": 60.0,
-    "field": {"synthetic": {"seed": 5, "size_m": [24.0, 24.0], "n_patches": 4, "patch_radius_m": 2.0}},
+    "budget_s": 150.0,
+    "field": {"synthetic": {"seed": 5, "size_m": [24.0, 24.0], "n_patches": 6, "patch_radius_m": 2.5}},
     "gp": {"grid_cells": 32},
 }
 
@@ -29,8 +32,8 @@ def test_a_folder_camera_over_mavlink_makes_the_simulated_cameras_map(tmp_path):
     folder.mkdir()
 
     async def writer(server, flight, steps, events) -> None:
-        """An interval camera on the vehicle: every 40 ms an image of the ground under the
-        telemetry's pose, written 30 ms later with its exposure time and GPS fix."""
+        """An interval camera on the vehicle: every 20 ms an image of the ground under the
+        telemetry's pose, written 10 ms later with its exposure time and GPS fix."""
         autopilot = flight.autopilot
         n = 0
         while True:
@@ -42,31 +45,38 @@ def test_a_folder_camera_over_mavlink_makes_the_simulated_cameras_map(tmp_path):
                 frame = await SimulatedCamera(flight.world.field, lambda: pose,
                                               fov_deg=33.0).capture()  # fmt: skip
                 lat, lon = geo.field_to_wgs84(s.x_m, s.y_m)
-                await asyncio.sleep(0.03)
+                await asyncio.sleep(0.01)
                 write_png(folder / f"IMG_{n:05d}.png", frame.image, lat_deg=float(lat), lon_deg=float(lon),
                           exposure_wall_s=exposed)  # fmt: skip
                 n += 1
-            await asyncio.sleep(0.04)
+            await asyncio.sleep(0.02)
 
     def folder_camera(flight):
         return FolderCamera(folder, FramePlacer(flight.autopilot, fov_deg=33.0), timeout_s=3.0, slack_s=0.0)
 
-    reference = asyncio.run(fly_over_mavlink(MISSION, tmp_path / "telemetry"))
-    field = reference.world.field
     flown = asyncio.run(fly_over_mavlink(MISSION, tmp_path / "folder", during=writer, camera=folder_camera))
-    frames = [r for r in flown.records if r.get("kind") == "step" and r.get("observations")]
-    assert frames and not any(r.get("frame_skipped") for r in flown.records if r.get("kind") == "step")
-    # each frame's weed fraction is what the field holds under its georeferenced footprint
-    for r in frames:
-        fp = r["footprint"]
-        truth = SimulatedCamera(field, lambda fp=fp: (fp["x_m"], fp["y_m"], fp["alt_m"], 0.0), fov_deg=33.0)
-        image = asyncio.run(truth.capture()).image
-        weed = (image[..., 0] >= 128) & (image[..., 1] < 128) & (image[..., 2] < 128)
-        assert abs(float(np.mean(r["observations"]["weed_fraction"])) - float(weed.mean())) < 0.02
-    # and the map is the simulated camera's, within what two MAVLink flights differ by
-    mask = reference.world.area.field_mask
-    a = reference.result.state.mean_map(reference.world.area)[mask]
-    b = flown.result.state.mean_map(flown.world.area)[mask]
-    assert np.abs(a - b).mean() < 0.02
-    w_ref, w = reference.result.steps[-1].weed_coverage_pct, flown.result.steps[-1].weed_coverage_pct
-    assert abs(w_ref - w) <= 15.0
+    field, area, mission = flown.world.field, flown.world.area, flown.mission
+    steps = [r for r in flown.records if r.get("kind") == "step"]
+    frames = [r for r in steps if r.get("observations")]
+    assert len(frames) >= 10 and not any(r.get("frame_skipped") for r in steps)
+    # what the simulated camera sees from each frame's georeferenced footprint: the same samples
+    as_simulated = []
+    for r in steps:
+        r = copy.deepcopy(r)
+        if r.get("observations"):
+            fp = r["footprint"]
+            truth = SimulatedCamera(field, lambda fp=fp: (fp["x_m"], fp["y_m"], fp["alt_m"], 0.0), fov_deg=33.0)
+            k = round(len(r["observations"]["weed_fraction"]) ** 0.5)
+            xy, weed = observations(asyncio.run(truth.capture()), k)
+            np.testing.assert_allclose(r["observations"]["xy_m"], xy, atol=0.01)
+            assert np.abs(np.asarray(r["observations"]["weed_fraction"]) - weed).max() < 0.02
+            r["observations"] = {"xy_m": xy.tolist(), "weed_fraction": weed.tolist()}
+        as_simulated.append(r)
+    # so the map the folder camera made is the one the simulated camera's frames make
+    folder_map = flown.result.state.mean_map(area)[area.field_mask]
+    simulated_map = rebuild_map(as_simulated, area, mission)[0].mean_map(area)[area.field_mask]
+    diff = np.abs(folder_map - simulated_map)
+    print(
+        f"\nfolder camera over MAVLink: {len(frames)} frames, map |diff| mean {diff.mean():.5f}, max {diff.max():.5f}"
+    )
+    assert diff.max() < 0.02
