@@ -1,9 +1,12 @@
-"""What an image file says of itself: its pixels as RGB, and the EXIF GPS fix and exposure time
-a camera wrote into it (either may be missing)."""
+"""What an image file says of itself: its pixels as RGB, and the GPS fix and exposure time a
+camera wrote into it (either may be missing). The fix is EXIF's GPS IFD, or else the XMP packet's
+(DJI's ``drone-dji:GpsLatitude``/``GpsLongitude``, the latter also under DJI's spelling
+``GpsLongtitude``, or XMP-EXIF's ``exif:GPSLatitude`` as ``DD,MM.mmmmN``)."""
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -46,6 +49,37 @@ def _exposure(exif_ifd: dict[int, object]) -> float | None:
         return None
 
 
+def _xmp_value(xmp: str, names: tuple[str, ...]) -> str | None:
+    for name in names:
+        m = re.search(rf'{name}\s*=\s*"([^"]+)"', xmp) or re.search(rf"<{name}>([^<]+)</{name}>", xmp)
+        if m:
+            return m.group(1).strip()
+    return None
+
+
+def _xmp_coordinate(text: str | None) -> float | None:
+    """``47.4502``, ``+8.68`` or XMP-EXIF's ``47,27.0126N`` → signed degrees."""
+    if text is None:
+        return None
+    m = re.fullmatch(r"(\d+),(\d+(?:\.\d+)?)(?:,(\d+(?:\.\d+)?))?([NSEW])", text)
+    try:
+        if m:
+            deg = float(m.group(1)) + float(m.group(2)) / 60.0 + float(m.group(3) or 0.0) / 3600.0
+            return -deg if m.group(4) in "SW" else deg
+        return float(text)
+    except ValueError:
+        return None
+
+
+def xmp_fix(xmp: str) -> tuple[float, float] | None:
+    """The ``(lat_deg, lon_deg)`` an XMP packet holds; None without one (or an impossible one)."""
+    lat = _xmp_coordinate(_xmp_value(xmp, ("drone-dji:GpsLatitude", "exif:GPSLatitude")))
+    lon = _xmp_coordinate(_xmp_value(xmp, ("drone-dji:GpsLongitude", "drone-dji:GpsLongtitude", "exif:GPSLongitude")))
+    if lat is None or lon is None or not (-90.0 < lat < 90.0 and -180.0 <= lon <= 180.0):
+        return None
+    return lat, lon
+
+
 def read_image_file(path: Path) -> ImageFile:
     """The file's RGB pixels and EXIF GPS and time; ``FrameError`` for a file that is not an image."""
     from PIL import Image, UnidentifiedImageError
@@ -55,6 +89,7 @@ def read_image_file(path: Path) -> ImageFile:
             im.load()  # a PNG's eXIf chunk may follow its pixels
             exif = im.getexif()
             rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
+            raw_xmp = im.info.get("xmp") or im.info.get("XML:com.adobe.xmp")
     except (OSError, UnidentifiedImageError) as exc:
         raise FrameError(f"cannot read the image {path}: {exc}") from None
     gps = dict(exif.get_ifd(GPS_IFD))
@@ -70,5 +105,10 @@ def read_image_file(path: Path) -> ImageFile:
             alt = alt if math.isfinite(alt) else None
     except (TypeError, ValueError, ZeroDivisionError):
         lat = lon = alt = None
+    if (lat is None or lon is None) and raw_xmp:
+        text = raw_xmp.decode("utf-8", "replace") if isinstance(raw_xmp, bytes) else str(raw_xmp)
+        fix = xmp_fix(text)
+        if fix is not None:
+            lat, lon = fix
     exif_ifd = dict(exif.get_ifd(EXIF_IFD)) or dict(exif)
     return ImageFile(rgb, lat, lon, alt, _exposure(exif_ifd))

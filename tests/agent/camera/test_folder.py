@@ -9,7 +9,7 @@ import pytest
 from image_files import write_png
 
 from agent.autopilot.inprocess import InProcessAutopilot
-from agent.camera.exif import read_image_file
+from agent.camera.exif import read_image_file, xmp_fix
 from agent.camera.folder import FolderCamera
 from agent.camera.frame import FrameError, footprint_side_m
 from agent.camera.placing import FramePlacer
@@ -42,6 +42,24 @@ def test_exif_gps_and_time_read_back(tmp_path):
     (tmp_path / "c.png").write_bytes(b"not an image")
     with pytest.raises(FrameError, match="cannot read the image"):
         read_image_file(tmp_path / "c.png")
+
+
+def test_an_xmp_fix_is_read_when_exif_has_none(tmp_path):
+    from PIL import Image
+
+    dji = (
+        '<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#">'
+        '<rdf:Description xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/" drone-dji:GpsLatitude="+47.450210"'
+        ' drone-dji:GpsLongtitude="+8.682431" drone-dji:RelativeAltitude="+7.00"/></rdf:RDF></x:xmpmeta>'
+    )
+    Image.fromarray(_image(2)).save(tmp_path / "DJI_0001.JPG", xmp=dji.encode())
+    f = read_image_file(tmp_path / "DJI_0001.JPG")
+    assert (f.lat_deg, f.lon_deg) == pytest.approx((47.450210, 8.682431))
+    assert xmp_fix('<r exif:GPSLatitude="47,27.0126N" exif:GPSLongitude="8,40.9459W"/>') == pytest.approx(
+        (47.45021, -8.6824317), abs=1e-6
+    )
+    assert xmp_fix('<r drone-dji:GpsLatitude="123.0" drone-dji:GpsLongitude="8.0"/>') is None
+    assert xmp_fix("<r/>") is None
 
 
 def test_a_frame_written_after_the_capture_with_gps_is_placed_by_its_fix(tmp_path):
