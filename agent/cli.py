@@ -233,6 +233,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         flight = simulated_flight(mission, world)
     camera = mission_camera(mission, flight.camera, flight.autopilot)
+    _camera_ready(camera)
     resumed = None
     if run_dir is not None:
         try:
@@ -306,6 +307,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     Console().print(_summary_table(summary))
     console.print(f"wrote {journal.path}")
     return 0
+
+
+def _camera_ready(camera: Camera) -> None:
+    """A real camera is there before anything flies (opened, a first frame, a heartbeat);
+    ``ConfigError`` saying why not."""
+    from agent.camera.frame import FrameError
+
+    ready = getattr(camera, "ready", None)
+    if ready is None:
+        return
+    try:
+        asyncio.run(ready())
+    except FrameError as exc:
+        raise ConfigError([f"camera: {exc}"], source="run") from None
 
 
 def _write_georef(run_dir: Path, mission: MissionConfig, area: MissionArea, autopilot: object) -> None:

@@ -73,6 +73,10 @@ class FolderCamera:
             self._sizes[e.name] = seen
         return sorted(ready)
 
+    async def ready(self) -> None:
+        """``FrameError`` unless the folder is there to be watched."""
+        await asyncio.to_thread(self._scan)
+
     async def capture(self) -> Frame:
         began = await self.placer.sample()
         try:

@@ -94,6 +94,22 @@ class MavlinkCamera:
             await self._link.close()
             self._link = None
 
+    async def ready(self) -> None:
+        """Wait for the camera's HEARTBEAT (``FrameError`` without one within ``timeout_s``),
+        then let go of the link: the flight opens its own."""
+        link = await self._open()
+        try:
+            await link.wait_for(
+                lambda m: m.get_type() == "HEARTBEAT" and self._from_camera(m), timeout_s=self.timeout_s
+            )
+        except TimeoutError:
+            raise FrameError(
+                f"no HEARTBEAT from the MAVLink camera {self.target_system}/{self.target_component} on "
+                f"{self.connect} within {self.timeout_s:g} s: is it powered and on that link?"
+            ) from None
+        finally:
+            await self.aclose()
+
     def _from_camera(self, msg: Any) -> bool:
         return bool(msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == self.target_component)
 

@@ -141,6 +141,21 @@ class OpenCVCamera:
                     raise TimeoutError
                 self._arrived.wait(min(left, 0.1))
 
+    def _wait_first(self, deadline: float) -> None:
+        with self._arrived:
+            while self._latest is None:
+                if self._error is not None:
+                    raise FrameError(self._error)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise FrameError(f"camera.device {self.device!r} gave no frame within {self.timeout_s:g} s")
+                self._arrived.wait(min(left, 0.1))
+
+    async def ready(self) -> None:
+        """Open the device and wait for its first frame; ``FrameError`` if it is not there."""
+        self.start()
+        await asyncio.to_thread(self._wait_first, time.monotonic() + self.timeout_s)
+
     async def capture(self) -> Frame:
         self.start()
         began = await self.placer.sample()

@@ -82,6 +82,11 @@ class SegmentedCamera:
         frame = await self.camera.capture()
         return await asyncio.to_thread(segment, frame, self.segmenter)
 
+    async def ready(self) -> None:
+        ready = getattr(self.camera, "ready", None)
+        if ready is not None:
+            await ready()
+
     def close(self) -> None:
         close = getattr(self.camera, "close", None)
         if close is not None:

@@ -201,3 +201,15 @@ def test_mission_file_for_the_mavlink_camera(tmp_path, capsys):
         yaml.safe_dump({**base, "camera": {"kind": "mavlink", "mavlink": {"connect": "udpin:0.0.0.0:14560"}}})
     )
     assert main(["validate", str(path)]) == 0
+
+
+@pytest.mark.udp
+def test_the_camera_is_there_before_the_flight(tmp_path):
+    async def run():
+        port = free_udp_port()
+        async with CameraPeer(port, tmp_path):
+            await _camera(port, await _placer(), timeout_s=3.0).ready()  # its HEARTBEAT
+        with pytest.raises(FrameError, match=r"no HEARTBEAT from the MAVLink camera 1/100 .* within 0.3 s"):
+            await _camera(free_udp_port(), await _placer(), timeout_s=0.3).ready()
+
+    asyncio.run(run())

@@ -148,3 +148,32 @@ def test_the_real_field_example_validates(capsys):
     example = Path(__file__).resolve().parents[3] / "examples" / "missions" / "real_field.yaml"
     assert main(["validate", str(example)]) == 0
     assert "autopilot serial:/dev/ttyAMA0:921600" in " ".join(capsys.readouterr().err.split())
+
+
+def test_a_missing_camera_stops_the_run_before_anything_flies(tmp_path, capsys):
+    mission = {
+        "budget_s": 30.0,
+        "field": {"synthetic": {"size_m": [20.0, 20.0]}},
+        "gp": {"grid_cells": 32},
+        "camera": {"kind": "opencv", "device": str(tmp_path / "no-camera.avi"), "capture_timeout_s": 1.0},
+    }
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(mission))
+    assert main(["run", str(path), "--output-dir", str(tmp_path / "runs"), "--quiet"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "camera: camera.device" in err and "cannot be opened" in err and "Traceback" not in err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_ready_waits_for_the_first_frame(tmp_path):
+    video = _video(tmp_path / "v.avi", 10)
+
+    async def run():
+        camera = OpenCVCamera(video, await _placer(), timeout_s=3.0)
+        try:
+            await camera.ready()
+            assert camera.frames_read >= 1
+        finally:
+            camera.close()
+
+    asyncio.run(run())
