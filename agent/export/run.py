@@ -146,9 +146,8 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
         "flight": np.array([0] * len(lead) + [f.flight for f in frames], dtype=np.int32),
         "step": np.array([0] * len(lead) + [f.step for f in frames], dtype=np.int32),
     }
-    if geoms:
-        paths.append(write_layer(run_dir / "flight.geojson", geoms, flight_attrs, crs=WGS84, driver="GeoJSON",
-                                 layer="flight"))  # fmt: skip
+    paths.append(write_layer(run_dir / "flight.geojson", geoms, flight_attrs, crs=WGS84, driver="GeoJSON",
+                             layer="flight"))  # fmt: skip
     paths.append(
         write_kml(
             run_dir / "flight.kml",

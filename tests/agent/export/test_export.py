@@ -171,6 +171,23 @@ def test_unbuffered_zones_are_the_raster_pixels_above_the_threshold(run_dir, tmp
     assert sum(z.area_m2 for z in buffered.zones) > total_m2
 
 
+def test_a_finer_pixel_is_the_same_map_on_more_pixels(run_dir):
+    with rasterio.open(run_dir / "weed_mean.tif") as src:
+        coarse, coarse_px = src.read(1), src.res[0]
+    export_run(run_dir, ExportConfig(pixel_m=0.2))
+    with rasterio.open(run_dir / "weed_mean.tif") as src:
+        fine, bounds = src.read(1), src.bounds
+        assert src.res == pytest.approx((0.2, 0.2))
+    # the same ground: field area within the pixels the edge cuts, the same weed values
+    area_fine, area_coarse = (fine != NODATA).sum() * 0.04, (coarse != NODATA).sum() * coarse_px**2
+    assert area_fine == pytest.approx(area_coarse, rel=0.1)
+    _, mean, _, mask = _maps(run_dir)
+    cells = np.clip(mean[mask], 0.0, 1.0).astype(np.float32)
+    assert np.isin(fine[fine != NODATA], cells).all()  # each pixel a field cell's value, none made up
+    assert bounds.right - bounds.left < coarse.shape[1] * coarse_px + 0.2
+    export_run(run_dir)
+
+
 def test_a_threshold_above_the_map_gives_no_zone_but_valid_files(run_dir):
     done = export_run(run_dir, ExportConfig(treat_above=0.99))
     assert done.zones == []
