@@ -128,7 +128,15 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
     }
     for name, driver in (("treatment_zones.geojson", "GeoJSON"), ("treatment_zones.shp", "ESRI Shapefile")):
         paths.append(
-            write_layer(run_dir / name, zone_ll, zone_attrs, crs=WGS84, driver=driver, layer="treatment_zones")
+            write_layer(
+                run_dir / name,
+                zone_ll,
+                zone_attrs,
+                crs=WGS84,
+                driver=driver,
+                layer="treatment_zones",
+                geometry_type="Polygon",
+            )
         )
 
     frames = footprints(steps)

@@ -27,9 +27,11 @@ def write_layer(
     crs: CRS,
     driver: str,
     layer: str,
+    geometry_type: str | None = None,
 ) -> Path:
     """One layer of ``geometries`` (in ``crs``) and their ``attributes`` (one array per column) to
-    ``path`` with the GDAL ``driver`` ("GeoJSON", "ESRI Shapefile"); an existing file is replaced."""
+    ``path`` with the GDAL ``driver`` ("GeoJSON", "ESRI Shapefile"); an existing file is replaced.
+    ``geometry_type`` (None: the kind the geometries have) is the layer's, even when empty."""
     import pyogrio.raw
 
     if path.exists():
@@ -39,8 +41,9 @@ def write_layer(
                     sidecar.unlink()
         else:
             path.unlink()
-    kinds = {g.geom_type for g in geometries}
-    geometry_type = "Unknown" if len(kinds) != 1 else kinds.pop()
+    if geometry_type is None:  # the one kind the layer holds, else any
+        kinds = {g.geom_type for g in geometries}
+        geometry_type = "Unknown" if len(kinds) != 1 else kinds.pop()
     options = {"RFC7946": "YES", "WRITE_NAME": "NO"} if driver == "GeoJSON" else {}
     pyogrio.raw.write(
         str(path),

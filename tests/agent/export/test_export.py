@@ -6,6 +6,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pyogrio
 import pyogrio.raw
 import pytest
 import rasterio
@@ -194,6 +195,7 @@ def test_a_threshold_above_the_map_gives_no_zone_but_valid_files(run_dir):
     for name in ("treatment_zones.geojson", "treatment_zones.shp"):
         meta, geoms, _ = _read(run_dir / name)
         assert geoms == [] and CRS.from_user_input(meta["crs"]).to_epsg() == 4326
+    assert pyogrio.read_info(run_dir / "treatment_zones.shp")["geometry_type"] == "Polygon"  # a sprayer's import checks
     export_run(run_dir)  # the mission's own zones back for the other tests
 
 
