@@ -6,7 +6,8 @@ time it arrived), so a capture never gets a frame that sat seconds in a driver's
 buffer: it waits for the first frame to arrive after it began, and the ones before are dropped
 (``frames_dropped``). A video file is played at its own frame rate, as a camera would deliver
 it. A device that cannot be opened, ends, or delivers nothing within ``timeout_s`` is a
-``FrameError``: the loop journals the gap and flies on.
+``FrameError``: the loop journals the gap and flies on. A GStreamer pipeline needs an OpenCV
+built with GStreamer (the system's, e.g. Debian's python3-opencv); the PyPI wheel has none.
 """
 
 from __future__ import annotations
