@@ -80,3 +80,34 @@ def test_a_folder_camera_over_mavlink_makes_the_simulated_cameras_map(tmp_path):
         f"\nfolder camera over MAVLink: {len(frames)} frames, map |diff| mean {diff.mean():.5f}, max {diff.max():.5f}"
     )
     assert diff.max() < 0.02
+
+
+@pytest.mark.udp
+def test_a_folder_that_stalls_over_mavlink_leaves_gaps_and_the_mission_ends(tmp_path):
+    folder = tmp_path / "images"
+    folder.mkdir()
+
+    async def two_images(server, flight, steps, events) -> None:
+        """The camera writes two images once airborne, then stalls."""
+        n = 0
+        while n < 2:
+            s = await flight.autopilot.state()
+            if s.in_air and s.alt_m > 1.0:
+                pose = (s.x_m, s.y_m, s.alt_m, s.time_s)
+                frame = await SimulatedCamera(flight.world.field, lambda: pose, fov_deg=33.0).capture()
+                write_png(folder / f"IMG_{n:05d}.png", frame.image)
+                n += 1
+            await asyncio.sleep(0.02)
+
+    def folder_camera(flight):
+        return FolderCamera(folder, FramePlacer(flight.autopilot, fov_deg=33.0), timeout_s=0.3, slack_s=0.0)
+
+    data = {**MISSION, "budget_s": 60.0}
+    flown = asyncio.run(fly_over_mavlink(data, tmp_path / "run", during=two_images, camera=folder_camera))
+    steps = [r for r in flown.records if r.get("kind") == "step"]
+    gaps = [r for r in steps if r.get("frame_skipped")]
+    assert len(gaps) >= 2 and all("no new image" in r["note"] for r in gaps)
+    assert len([r for r in steps if r.get("observations")]) <= 2
+    assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
+    x, y, z = flown.server.sim.vehicle.position_m
+    assert not flown.server.sim.armed and z == 0.0  # home and landed, not hanging in the air
