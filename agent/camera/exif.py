@@ -1,7 +1,8 @@
 """What an image file says of itself: its pixels as RGB, and the GPS fix and exposure time a
 camera wrote into it (either may be missing). The fix is EXIF's GPS IFD, or else the XMP packet's
 (DJI's ``drone-dji:GpsLatitude``/``GpsLongitude``, the latter also under DJI's spelling
-``GpsLongtitude``, or XMP-EXIF's ``exif:GPSLatitude`` as ``DD,MM.mmmmN``)."""
+``GpsLongtitude``, or XMP-EXIF's ``exif:GPSLatitude`` as ``DD,MM.mmmmN``); DJI's XMP also gives
+the vehicle's attitude at exposure."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ class ImageFile:
     lon_deg: float | None = None
     alt_m: float | None = None  # EXIF GPSAltitude: above mean sea level
     exposure_wall_s: float | None = None  # POSIX time, where the file gives its time zone
+    attitude_deg: tuple[float, float, float] | None = None  # roll, pitch, compass yaw (DJI's XMP)
 
 
 def _dms(value: object) -> float:
@@ -80,6 +82,21 @@ def xmp_fix(xmp: str) -> tuple[float, float] | None:
     return lat, lon
 
 
+def xmp_attitude(xmp: str) -> tuple[float, float, float] | None:
+    """The vehicle's ``(roll, pitch, yaw)`` in degrees at exposure from DJI's XMP
+    (``drone-dji:FlightRollDegree``, ``FlightPitchDegree``, ``FlightYawDegree``: yaw is the
+    compass heading of the nose); None without all three."""
+    names = ("drone-dji:FlightRollDegree", "drone-dji:FlightPitchDegree", "drone-dji:FlightYawDegree")
+    values = [_xmp_value(xmp, (n,)) for n in names]
+    try:
+        roll, pitch, yaw = (float(v) for v in values)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+    if not all(math.isfinite(v) for v in (roll, pitch, yaw)):
+        return None
+    return roll, pitch, yaw
+
+
 def read_image_file(path: Path) -> ImageFile:
     """The file's RGB pixels and EXIF GPS and time; ``FrameError`` for a file that is not an image."""
     from PIL import Image, UnidentifiedImageError
@@ -105,10 +122,12 @@ def read_image_file(path: Path) -> ImageFile:
             alt = alt if math.isfinite(alt) else None
     except (TypeError, ValueError, ZeroDivisionError):
         lat = lon = alt = None
-    if (lat is None or lon is None) and raw_xmp:
+    attitude = None
+    if raw_xmp:
         text = raw_xmp.decode("utf-8", "replace") if isinstance(raw_xmp, bytes) else str(raw_xmp)
-        fix = xmp_fix(text)
+        fix = xmp_fix(text) if lat is None or lon is None else None
         if fix is not None:
             lat, lon = fix
+        attitude = xmp_attitude(text)
     exif_ifd = dict(exif.get_ifd(EXIF_IFD)) or dict(exif)
-    return ImageFile(rgb, lat, lon, alt, _exposure(exif_ifd))
+    return ImageFile(rgb, lat, lon, alt, _exposure(exif_ifd), attitude)

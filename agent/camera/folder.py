@@ -6,9 +6,10 @@ At each capture the folder is watched for an image file (``.jpg``, ``.jpeg``, ``
 where the file gives one with its time zone, else its modification time. A file still growing
 (its size changed since the last look) is left for the next look, so half-written files are
 never read. The frame is posed by the telemetry interpolated to that time, with the file's
-EXIF GPS fix (where present) for the position. A file that cannot be read yet (cut short) is
-looked at again at the next look. No such file within ``timeout_s`` is a
-``FrameError``: the loop journals the gap and flies on.
+GPS fix (EXIF or XMP, where present) for the position and its XMP attitude (DJI's, where
+present) for the attitude: a frame tilted beyond ``camera.max_tilt_deg`` is skipped. A file
+that cannot be read yet (cut short) is looked at again at the next look. No such file within
+``timeout_s`` is a ``FrameError``: the loop journals the gap and flies on.
 """
 
 from __future__ import annotations
@@ -111,4 +112,6 @@ class FolderCamera:
         if exposed < began - self.slack_s:
             return None
         await self.placer.sample()  # telemetry after the exposure too, to interpolate between
-        return self.placer.place(image.image, exposed, lat_deg=image.lat_deg, lon_deg=image.lon_deg)
+        return self.placer.place(
+            image.image, exposed, lat_deg=image.lat_deg, lon_deg=image.lon_deg, attitude_deg=image.attitude_deg
+        )

@@ -71,9 +71,11 @@ class FramePlacer:
         *,
         lat_deg: float | None = None,
         lon_deg: float | None = None,
+        attitude_deg: tuple[float, float, float] | None = None,
     ) -> Frame:
         """The frame of ``image`` exposed at ``exposure_wall_s``: posed by the telemetry (its own
-        GPS fix, where given and the field is placed, for the position). ``FrameError`` without
+        GPS fix, where given and the field is placed, for the position; its own ``attitude_deg``,
+        roll, pitch and compass yaw, where given, for the attitude). ``FrameError`` without
         telemetry, ``TiltedFrame`` beyond ``max_tilt_deg``."""
         pose = self.history.at(exposure_wall_s)
         if pose is None:
@@ -82,6 +84,10 @@ class FramePlacer:
         if lat_deg is not None and lon_deg is not None and geo is not None:
             x, y = geo.wgs84_to_field(lat_deg, lon_deg)
             pose = replace(pose, x_m=float(x), y_m=float(y))
+        if attitude_deg is not None:
+            roll, pitch, compass_yaw = attitude_deg
+            heading = geo.heading_deg if geo is not None else 0.0  # the field's +y on the compass
+            pose = replace(pose, roll_deg=roll, pitch_deg=pitch, yaw_deg=(compass_yaw - heading) % 360.0)
         h, w = image.shape[:2]
         k = self.intrinsics.scaled_to(w, h) if self.intrinsics is not None else Intrinsics.from_fov(self.fov_deg, w, h)
         footprint = georeferenced_footprint(pose, k, max_tilt_deg=self.max_tilt_deg)

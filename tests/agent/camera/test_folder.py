@@ -12,6 +12,7 @@ from agent.autopilot.inprocess import InProcessAutopilot
 from agent.camera.exif import read_image_file, xmp_fix
 from agent.camera.folder import FolderCamera
 from agent.camera.frame import FrameError, footprint_side_m
+from agent.camera.georef import TiltedFrame
 from agent.camera.placing import FramePlacer
 from agent.geo import GeoFrame
 from sim.vehicle import KinematicVehicle
@@ -60,6 +61,43 @@ def test_an_xmp_fix_is_read_when_exif_has_none(tmp_path):
     )
     assert xmp_fix('<r drone-dji:GpsLatitude="123.0" drone-dji:GpsLongitude="8.0"/>') is None
     assert xmp_fix("<r/>") is None
+
+
+def _dji_xmp(roll: float, pitch: float, yaw: float) -> bytes:
+    return (
+        '<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#">'
+        f'<rdf:Description xmlns:drone-dji="http://www.dji.com/drone-dji/1.0/" drone-dji:FlightRollDegree="{roll:+.2f}"'
+        f' drone-dji:FlightPitchDegree="{pitch:+.2f}" drone-dji:FlightYawDegree="{yaw:+.2f}"/></rdf:RDF></x:xmpmeta>'
+    ).encode()
+
+
+def test_an_xmp_attitude_turns_the_footprint_and_a_tilted_frame_is_skipped(tmp_path):
+    from PIL import Image
+
+    geo = GeoFrame(52.0, 5.6, 10.0, heading_deg=30.0)  # the field's +y points 30° east of north
+
+    async def main():
+        autopilot = await _airborne()
+        camera = FolderCamera(tmp_path, FramePlacer(autopilot, fov_deg=33.0, geo=lambda: geo), timeout_s=2.0)
+
+        async def write(name: str, xmp: bytes) -> None:
+            await asyncio.sleep(0.05)
+            Image.fromarray(_image(3)).save(tmp_path / name, format="JPEG", xmp=xmp)
+
+        task = asyncio.create_task(write("DJI_0001.JPG", _dji_xmp(0.5, -1.0, 120.0)))
+        level = await camera.capture()
+        await task
+        task = asyncio.create_task(write("DJI_0002.JPG", _dji_xmp(18.0, 2.0, 120.0)))
+        with pytest.raises(TiltedFrame, match="tilted 18.1° at exposure, beyond camera.max_tilt_deg 15°"):
+            await camera.capture()
+        await task
+        return level
+
+    level = asyncio.run(main())
+    # nose at compass 120°, the field's +y at 30°: the image's top edge lies along field +x
+    c = np.asarray(level.footprint.corners_m)
+    top_mid = (c[0] + c[1]) / 2 - np.asarray(level.footprint.center_m)
+    assert np.degrees(np.arctan2(top_mid[0], top_mid[1])) == pytest.approx(90.0, abs=1.5)
 
 
 def test_a_frame_written_after_the_capture_with_gps_is_placed_by_its_fix(tmp_path):
