@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from agent.area import MissionArea
     from agent.autopilot.base import Autopilot
     from agent.autopilot.mavlink import MavlinkOptions
+    from agent.camera.frame import Camera
     from agent.geo import AtHome, GeoFrame
     from agent.preflight import FlightFigures
     from sim.world import World
@@ -110,6 +111,35 @@ def mission_autopilot(
     )
 
 
+def mission_camera(mission: MissionConfig, camera: Camera, autopilot: Autopilot) -> Camera:
+    """The camera ``camera.kind`` names (``simulated``: ``camera``, the simulator's; a real one
+    posed by ``autopilot``'s telemetry), with the mission's segmentation applied at capture
+    (``labels``: none, the frames are folded by their colours). A camera folder that is not
+    there or a model that cannot be loaded is a ``ConfigError``."""
+    from agent.camera.adapters import real_camera
+    from agent.camera.onnx_seg import SegmentationModelError
+    from agent.camera.segmenters import SegmentedCamera, make_segmenter
+
+    c = mission.camera
+    if c.kind == "folder" and c.folder is not None and not c.folder.is_dir():
+        raise ConfigError([f"camera.folder: {c.folder} is not a directory (the camera writes its images there)"])
+    if c.kind == "mavlink" and c.mavlink is not None:
+        from agent.autopilot.endpoint import EndpointError, parse_endpoint
+
+        try:
+            parse_endpoint(c.mavlink.connect)
+        except EndpointError as exc:
+            raise ConfigError([f"camera.mavlink.connect: {exc}"]) from None
+    if c.kind != "simulated":
+        camera = real_camera(c, autopilot)
+    if mission.camera.segmentation == "labels":
+        return camera
+    try:
+        return SegmentedCamera(camera, make_segmenter(mission.camera))
+    except SegmentationModelError as exc:
+        raise ConfigError([f"camera.onnx: {exc}"]) from None
+
+
 def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> MissionConfig:
     """The mission with ``--connect`` / ``--backend`` folded into its ``autopilot`` section.
 
@@ -168,6 +198,10 @@ def preflight(mission: MissionConfig, *, output_dir: Path, create: bool) -> tupl
 def cmd_validate(args: argparse.Namespace) -> int:
     mission = _with_connection(_load(args.mission), args)
     world, f = preflight(mission, output_dir=mission.output_dir, create=False)
+    from sim.world import simulated_flight
+
+    sim_flight = simulated_flight(mission, world)
+    mission_camera(mission, sim_flight.camera, sim_flight.autopilot)  # the camera's folder, the model
     a = world.area
     console.print(
         f"[green]ok[/green] {escape(args.mission or 'default mission')}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
@@ -228,6 +262,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from agent.journal import Journal, JournalError, read_journal
     from agent.mission.driver import MissionResult, fly_mission
     from agent.mission.resume import load_run
+    from agent.preflight import check_output_dir
     from agent.report import all_flights, failed_summary, summarize, write_outputs
     from agent.signals import EndRequest, deferred_signals, ending_on_signals
     from sim.world import (
@@ -249,7 +284,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     mission = _with_connection(_load(str(run_dir / "mission.yaml") if args.resume and run_dir else args.mission), args)
     if args.output_dir:
         mission = mission.model_copy(update={"output_dir": Path(args.output_dir).resolve()})
-    world, _ = preflight(mission, output_dir=run_dir if run_dir is not None else mission.output_dir, create=True)
+    output_dir = run_dir if run_dir is not None else mission.output_dir
+    world, figures = preflight(mission, output_dir=output_dir, create=False)
     flight: AutopilotFlight | SimulatedFlight
     if mission.autopilot.connect is not None:
 
@@ -260,6 +296,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {escape(mission.autopilot.connect)}")
     else:
         flight = simulated_flight(mission, world)
+    camera = mission_camera(mission, flight.camera, flight.autopilot)
+    _camera_ready(camera)
+    check_output_dir(output_dir, figures.run_dir_bytes, create=True)  # made only once the camera is there
     resumed = None
     if run_dir is not None:
         try:
@@ -305,7 +344,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             return await fly_mission(
                 mission,
                 autopilot=flight.autopilot,
-                camera=flight.camera,
+                camera=camera,
                 area=world.area,
                 truth=world.truth,
                 journal=journal,
@@ -325,6 +364,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise
     finally:
         journal.close()
+        close_camera = getattr(camera, "close", None)
+        if close_camera is not None:
+            close_camera()
     with deferred_signals(ending):  # the run directory is finished before a signal takes effect
         contents = read_journal(journal.path)
         summary = summarize(result, mission.budget_s, contents)
@@ -342,6 +384,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                 footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
                 name=mission.name,
             )
+            _write_georef(journal.path, mission, world.area, flight.autopilot)
+            _export(journal.path)
         except OSError as exc:
             written = False
             console.print(
@@ -359,6 +403,62 @@ def cmd_run(args: argparse.Namespace) -> int:
         console.print(f"ended by {ending.reason}: {escape(result.stop_reason)}; summary written")
         return code
     return 0
+
+
+def _camera_ready(camera: Camera) -> None:
+    """A real camera is there before anything flies (opened, a first frame, a heartbeat);
+    ``ConfigError`` saying why not."""
+    from agent.camera.frame import FrameError
+
+    ready = getattr(camera, "ready", None)
+    if ready is None:
+        return
+    try:
+        asyncio.run(ready())
+    except FrameError as exc:
+        raise ConfigError([f"camera: {exc}"], source="run") from None
+
+
+def _write_georef(run_dir: Path, mission: MissionConfig, area: MissionArea, autopilot: object) -> None:
+    """``georef.json``: where the run's field lay on Earth (the autopilot's resolved placement over
+    MAVLink, else the mission's origin, else the default home of a simulated run)."""
+    from agent.export.placement import mission_geoframe, write_georef
+    from agent.geo import GeoFrame
+
+    geo = getattr(autopilot, "geo", None)
+    if isinstance(geo, GeoFrame):
+        source = "autopilot.origin" if mission.autopilot.placement == "origin" else "the vehicle's home"
+        write_georef(run_dir, geo, source)
+    else:
+        write_georef(run_dir, *mission_geoframe(mission, area.start_m))
+
+
+def _export(run_dir: Path) -> int:
+    """The run's GIS products; a failure is reported and leaves the run directory as it was."""
+    from rich.markup import escape
+
+    from agent.export.run import ExportError, export_run
+
+    try:
+        done = export_run(run_dir)
+    except (ExportError, ValueError, OSError) as exc:
+        console.print(f"[red]export failed[/red] {escape(str(exc))}")
+        return 2
+    console.print(
+        f"GIS export: {len(done.zones)} treatment zone(s), {sum(z.area_m2 for z in done.zones):.1f} m², "
+        f"EPSG:{done.crs_epsg}, field placed by {done.geo_source}"
+    )
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    run_dir = Path(args.run_dir).resolve()
+    if not (run_dir / "mission.yaml").is_file():
+        raise ConfigError([f"{args.run_dir} is not a run directory (it needs mission.yaml)"], source="export")
+    rc = _export(run_dir)
+    if rc == 0:
+        console.print(f"wrote the GIS products into {run_dir}")
+    return rc
 
 
 def _run_dir(args: argparse.Namespace) -> Path | None:
@@ -475,6 +575,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--flavour", choices=["ardupilot", "px4"], default="ardupilot", help="autopilot conventions (default ardupilot)"
     )
     sim.set_defaults(func=cmd_sim)
+    export = sub.add_parser(
+        "export",
+        help="write a run's GIS products: COG GeoTIFFs of the map, treatment zones (GeoJSON, Shapefile), "
+        "the flight (GeoJSON, KML)",
+    )
+    export.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (mission.yaml, log.jsonl, maps.npz)")
+    export.set_defaults(func=cmd_export)
     from agent.lab.cli import register as register_lab
     from sim.evaluation_cli import register
 

@@ -203,7 +203,69 @@ class NoiseModelConfig(_Section):
     rate_per_m: Annotated[float, Field(gt=0, le=10)] = 0.05
 
 
+class ExgConfig(_Section):
+    """``camera.segmentation: exg``: vegetation by Excess Green and Otsu, weeds off the crop rows
+    spaced ``row_spacing_m``; a frame whose row band is less than ``min_row_cover`` (0..1)
+    vegetation shows no rows and all its vegetation counts as weed."""
+
+    row_spacing_m: Annotated[float, Field(ge=0.05, le=5.0)] = 0.5
+    min_row_cover: Annotated[float, Field(ge=0.0, le=1.0)] = 0.25
+
+
+class OnnxSegConfig(_Section):
+    """``camera.segmentation: onnx``: a segmentation network (``model``, an .onnx file) run with
+    onnxruntime; input 1 x 3 x H x W float RGB in [0, 1] less ``mean_rgb`` over ``std_rgb``;
+    weed where class ``weed_class`` scores highest (C >= 2 outputs) or above ``threshold`` (one)."""
+
+    model: Path
+    input_name: str | None = None  # None: the model's first input
+    output_name: str | None = None  # None: the model's first output
+    weed_class: Annotated[int, Field(ge=0, le=255)] = 1
+    threshold: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    mean_rgb: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    std_rgb: tuple[PositiveFloat, PositiveFloat, PositiveFloat] = (1.0, 1.0, 1.0)
+
+
+class IntrinsicsConfig(_Section):
+    """A calibrated pinhole camera: focal lengths and principal point in pixels, for frames of
+    ``width_px`` x ``height_px`` (scaled to the size the camera delivers)."""
+
+    fx_px: PositiveFloat
+    fy_px: PositiveFloat
+    cx_px: Annotated[float, Field(ge=0)]
+    cy_px: Annotated[float, Field(ge=0)]
+    width_px: Annotated[int, Field(ge=8, le=20000)]
+    height_px: Annotated[int, Field(ge=8, le=20000)]
+
+
+class MavlinkCameraConfig(_Section):
+    """``camera.kind: mavlink``: a MAVLink camera (protocol v2) reached on ``connect`` (an
+    endpoint as ``autopilot.connect`` takes), as component ``target_component`` of system
+    ``target_system``; its images read from the path its file URL names (the file's name under
+    ``image_root`` where its storage is mounted elsewhere) or fetched over http(s)."""
+
+    connect: str
+    target_system: Annotated[int, Field(ge=1, le=255)] = 1
+    target_component: Annotated[int, Field(ge=0, le=255)] = 100  # MAV_COMP_ID_CAMERA
+    image_root: Path | None = None
+
+
 class CameraConfig(_Section):
+    """``kind``: ``simulated`` (the orthomosaic camera over the simulator's field, posed by the
+    telemetry); ``opencv`` (``device``: a V4L2/USB/CSI index or path, a stream URL or a GStreamer
+    pipeline ending in appsink); ``folder`` (images another process writes into ``folder``);
+    ``mavlink`` (a camera on the vehicle's MAVLink network, see ``mavlink``). A
+    real camera's frame is placed by the pose at exposure and ``intrinsics`` (or ``fov_deg``
+    across the image's width); frames tilted beyond ``max_tilt_deg`` are skipped, and a camera
+    that gives no frame within ``capture_timeout_s`` leaves a gap in the log, not a hang."""
+
+    kind: Literal["simulated", "opencv", "folder", "mavlink"] = "simulated"
+    device: int | str | None = None
+    folder: Path | None = None
+    capture_timeout_s: Annotated[float, Field(ge=0.1, le=9.0)] = 5.0
+    max_tilt_deg: Annotated[float, Field(ge=0, le=45)] = 15.0
+    intrinsics: IntrinsicsConfig | None = None
+    mavlink: MavlinkCameraConfig | None = None
     fov_deg: float = 33.0
     # None: one pixel per ground-truth pixel at the lowest altitude; higher frames have as many
     # pixels over more ground, so their ground sample distance grows with the altitude
@@ -212,6 +274,23 @@ class CameraConfig(_Section):
     # weed objective (which side of a frame the weed is on), else 1 (the paper's one a frame)
     cells_per_side: Annotated[int, Field(ge=1, le=64)] | None = None
     noise_model: NoiseModelConfig = NoiseModelConfig()
+    # how a frame becomes weed pixels: labels (the simulator's colour classes, WeedMap ground
+    # truth), exg (real RGB: Excess Green off the crop rows), onnx (real RGB: a network)
+    segmentation: Literal["labels", "exg", "onnx"] = "labels"
+    exg: ExgConfig = ExgConfig()
+    onnx: OnnxSegConfig | None = None
+
+    @model_validator(mode="after")
+    def _segmentation(self) -> CameraConfig:
+        if self.segmentation == "onnx" and self.onnx is None:
+            raise ValueError("segmentation 'onnx' needs 'onnx: {model: PATH.onnx}'")
+        if self.kind == "opencv" and self.device is None:
+            raise ValueError("kind 'opencv' needs 'device': 0, '/dev/video0', 'rtsp://...' or a GStreamer pipeline")
+        if self.kind == "folder" and self.folder is None:
+            raise ValueError("kind 'folder' needs 'folder': the directory the camera writes its images into")
+        if self.kind == "mavlink" and self.mavlink is None:
+            raise ValueError("kind 'mavlink' needs 'mavlink: {connect: udpin:0.0.0.0:14560}' (the camera's endpoint)")
+        return self
 
     @field_validator("fov_deg")
     @classmethod
@@ -430,6 +509,18 @@ class StopWhenConfig(_Section):
     mean_variance_below: Annotated[float, Field(gt=0, le=100)] | None = None
 
 
+class ExportConfig(_Section):
+    """The GIS products of a run (``weedmap-agent export``): treatment zones are the ground whose
+    mapped weed fraction is above ``treat_above``, grown by ``buffer_m`` and kept inside the field,
+    zones under ``min_zone_area_m2`` dropped; ``pixel_m`` is the GeoTIFFs' pixel (null: the map's
+    grid cell)."""
+
+    treat_above: Annotated[float, Field(ge=0, lt=1)] = 0.05
+    buffer_m: Annotated[float, Field(ge=0, le=50)] = 0.5
+    min_zone_area_m2: Annotated[float, Field(ge=0, le=100_000)] = 1.0
+    pixel_m: Annotated[float, Field(ge=0.01, le=100)] | None = None
+
+
 class MissionConfig(_Section):
     """A whole mission. ``source_dir`` is where relative paths were resolved from."""
 
@@ -447,6 +538,7 @@ class MissionConfig(_Section):
     metrics: MetricsConfig = MetricsConfig()
     autopilot: AutopilotConfig = AutopilotConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
+    export: ExportConfig = ExportConfig()
     output_dir: Path = Path("runs")
 
     @field_validator("name")
@@ -522,13 +614,34 @@ class MissionConfig(_Section):
 
     def identity_hash(self) -> str:
         """What makes two flights one mission: the hash of the resolved mission less what may
-        change from one battery to the next (the budget, the run directory, the connection)."""
+        change from one battery to the next (the budget, the run directory, the connection).
+        Keys younger than the journal's schema are left out while at their defaults, so a run
+        journaled before them flies on."""
         data = self.model_dump(mode="json", exclude=set(FLIGHT_KEYS))
+        defaults = type(self)().model_dump(mode="json")
+        for section, key in LATER_KEYS:
+            if data[section][key] == defaults[section][key]:
+                del data[section][key]
         text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
-FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot")
+FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot", "export")
+LATER_KEYS = tuple(
+    ("camera", key)
+    for key in (
+        "segmentation",
+        "exg",
+        "onnx",
+        "kind",
+        "device",
+        "folder",
+        "capture_timeout_s",
+        "max_tilt_deg",
+        "intrinsics",
+        "mavlink",
+    )
+)
 
 
 def _describe(error: dict[str, Any]) -> str:
@@ -621,6 +734,14 @@ def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None =
         updates["field"] = mission.field.model_copy(update={"image": image.resolve()})
     if not mission.output_dir.is_absolute():
         updates["output_dir"] = (Path.cwd() / mission.output_dir).resolve()
+    camera: dict[str, Any] = {}
+    onnx = mission.camera.onnx
+    if onnx is not None and not onnx.model.is_absolute():
+        camera["onnx"] = onnx.model_copy(update={"model": (base / onnx.model).resolve()})
+    if mission.camera.folder is not None and not mission.camera.folder.is_absolute():
+        camera["folder"] = (base / mission.camera.folder).resolve()
+    if camera:
+        updates["camera"] = mission.camera.model_copy(update=camera)
     key = mission.autopilot.signing_key_file
     if key is not None and not key.is_absolute():
         updates["autopilot"] = mission.autopilot.model_copy(update={"signing_key_file": (base / key).resolve()})

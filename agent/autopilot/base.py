@@ -120,6 +120,10 @@ class VehicleState:
     """True while the vehicle is in the mode the agent commands in (GUIDED, PX4 Hold/Offboard)."""
     telemetry_ok: bool = True
     """False while the backend drops a sustained stream of implausible telemetry."""
+    roll_deg: float | None = None
+    pitch_deg: float | None = None
+    yaw_deg: float | None = None
+    """The attitude where the backend reports it (yaw clockwise from the field's +y axis); None: not known."""
 
     @property
     def xy_m(self) -> tuple[float, float]:

@@ -18,12 +18,16 @@ class Footprint:
 
     The camera looks straight down with its image top edge facing north (+y). ``alt_m`` is the
     altitude it was seen from (None where the camera does not say: taken as detection altitude).
+    A georeferenced real frame also has ``corners_m``: where its image corners (top-left,
+    top-right, bottom-right, bottom-left) lie on the ground; its square is the one of the same
+    area about the image centre's ground point.
     """
 
     center_x_m: float
     center_y_m: float
     side_m: float
     alt_m: float | None = None
+    corners_m: tuple[tuple[float, float], ...] | None = None
 
     def finds_weed(self, detect_alt_m: float | None) -> bool:
         """Whether a frame of this footprint can find weed: seen from at or below
@@ -51,12 +55,14 @@ class Frame:
     """One image and where it was taken.
 
     ``image`` is ``H × W × 3`` uint8 RGB; row 0 is the north edge of the footprint, column 0 the
-    west edge. ``time_s`` is the mission clock at capture.
+    west edge. ``time_s`` is the mission clock at capture. ``weed_mask`` (``H × W`` bool) is the
+    segmentation of a real frame; None: the image holds label colours (weed is red).
     """
 
     image: np.ndarray
     footprint: Footprint
     time_s: float
+    weed_mask: np.ndarray | None = None
 
 
 class Camera(Protocol):

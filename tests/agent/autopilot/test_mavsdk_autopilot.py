@@ -49,8 +49,11 @@ async def flight(**sim: Any) -> AsyncIterator[tuple[MavlinkVehicleServer, Mavsdk
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_takeoff_gotos_rtl(flavour: str) -> None:
     async def run() -> tuple[list[tuple[float, float, float, str | None]], float, list[tuple[str, int]]]:
-        async with flight(flavour=flavour, prearm_s=4.0) as (server, ap, statuses):
+        async with flight(flavour=flavour) as (server, ap, statuses):
             await ap.connect()
+            # Refusals, whatever the time the connection took on a loaded machine, then arming (two
+            # answers; MAVSDK may re-send a command whose ACK is late, and a re-send takes one):
+            server.sim.refuse(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_FAILED, "PreArm: Gyros inconsistent", 2)
             t0 = await ap.time_s()
             await ap.takeoff(7.0)
             assert any(s.startswith("arming refused (PreArm: Gyros inconsistent)") for s in statuses)
