@@ -67,7 +67,15 @@ _BEHAVIOUR = {
     },
 }
 _POSITION_MODES = {"LOITER", "POSHOLD", "POSCTL"}  # besides every guided/rtl mode: need a position once armed
-_STREAMS = ("GLOBAL_POSITION_INT", "HOME_POSITION", "SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME")
+_STREAMS = (
+    "GLOBAL_POSITION_INT",
+    "HOME_POSITION",
+    "SYS_STATUS",
+    "BATTERY_STATUS",
+    "EXTENDED_SYS_STATE",
+    "SYSTEM_TIME",
+    "ATTITUDE",
+)
 _STREAM_IDS = {getattr(m2, f"MAVLINK_MSG_ID_{n}"): n for n in _STREAMS}
 FORCE_MAGIC = 21196  # param2 of COMPONENT_ARM_DISARM that skips checks
 # The failsafes that cover a dead companion computer, set as a careful operator sets them
@@ -158,6 +166,8 @@ class CopterSim:
         self._refusals: dict[int, _Refusal] = {}
         self._last_xyz = self.vehicle.position_m
         self._vel = (0.0, 0.0, 0.0)
+        self._yaw_rad = 0.0  # the nose: along the last move (ArduCopter's WP_YAW_BEHAVIOR faces the target)
+        self._pitch_rad = 0.0  # nose down while accelerating forward
         if settings.default_stream_hz > 0:
             for mid in _STREAM_IDS:
                 self._intervals[mid] = 1.0 / settings.default_stream_hz
@@ -233,8 +243,15 @@ class CopterSim:
             self._ekf_news()
         self._fly(dt_s)
         x, y, z = self.vehicle.position_m
+        before = self._vel
         self._vel = tuple((a - b) / dt_s for a, b in zip((x, y, z), self._last_xyz))  # type: ignore[assignment]
         self._last_xyz = (x, y, z)
+        if math.hypot(self._vel[0], self._vel[1]) > 0.1:
+            self._yaw_rad = math.atan2(self._vel[0], self._vel[1]) % (2 * math.pi)  # clockwise from north
+        forward_m_s2 = (
+            (self._vel[0] - before[0]) * math.sin(self._yaw_rad) + (self._vel[1] - before[1]) * math.cos(self._yaw_rad)
+        ) / dt_s
+        self._pitch_rad = -math.atan2(forward_m_s2, 9.81)
         self._stream()
 
     def _ekf_news(self) -> None:
@@ -386,6 +403,10 @@ class CopterSim:
             return self.mav.battery_status_encode(0, 0, 0, 2500, cells, current_ca, used_mah, -1, round(pct))
         if name == "EXTENDED_SYS_STATE":
             return self.mav.extended_sys_state_encode(m2.MAV_VTOL_STATE_UNDEFINED, self.landed_state())
+        if name == "ATTITUDE":
+            return self.mav.attitude_encode(
+                ms, 0.0, self._pitch_rad, self._yaw_rad - 2 * math.pi * (self._yaw_rad > math.pi), 0, 0, 0
+            )
         return self.mav.system_time_encode(0, ms)  # SYSTEM_TIME
 
     def landed_state(self) -> int:

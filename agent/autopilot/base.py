@@ -7,6 +7,7 @@ the simulator, the autopilot's boot time over MAVLink.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -99,6 +100,14 @@ def travel_time_s(distance_m: float, v_max: float, a_max: float | None = None, j
         return 0.0
     t_ramp, d_ramp = scurve_ramp(peak, a_max, j_max)
     return 2.0 * t_ramp + (distance_m - 2.0 * d_ramp) / peak
+
+
+def field_yaw_deg(compass_yaw_deg: float | None, heading_deg: float) -> float | None:
+    """A compass yaw as ``VehicleState.yaw_deg``: clockwise from the field's +y axis, whose
+    compass bearing is ``heading_deg`` (None: not known)."""
+    if compass_yaw_deg is None or not math.isfinite(compass_yaw_deg):
+        return None
+    return (compass_yaw_deg - heading_deg) % 360.0
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from agent.autopilot.base import (
     ReturnProfile,
     TelemetryImplausibleError,
     VehicleState,
+    field_yaw_deg,
 )
 from agent.autopilot.codec import MAVLinkMessage
 from agent.autopilot.codec import mavlink2 as m2
@@ -74,6 +75,7 @@ STREAMS_HZ = {  # what we ask for, besides GLOBAL_POSITION_INT at telemetry_hz
     m2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     m2.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     m2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    m2.MAVLINK_MSG_ID_ATTITUDE: 10.0,  # the pose at a real camera's exposure
 }
 
 
@@ -553,6 +555,9 @@ class MavlinkAutopilot:
             link_ok=self.link_ok,
             in_control=self.in_control,
             telemetry_ok=self.telemetry_ok,
+            roll_deg=self.tm.roll_deg,
+            pitch_deg=self.tm.pitch_deg,
+            yaw_deg=field_yaw_deg(self.tm.yaw_deg, self.geo.heading_deg if self.geo is not None else 0.0),
         )
 
     async def time_s(self) -> float:

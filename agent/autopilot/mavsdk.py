@@ -36,7 +36,14 @@ from mavsdk.asyncio.plugins.mavlink_direct import (
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import StatusTextType, TelemetryAsync
 
-from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError, ReturnProfile, VehicleState
+from agent.autopilot.base import (
+    AutopilotError,
+    LinkLostError,
+    PilotOverrideError,
+    ReturnProfile,
+    VehicleState,
+    field_yaw_deg,
+)
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
 from agent.autopilot.endpoint import parse_endpoint
@@ -104,6 +111,9 @@ class MavsdkAutopilot:
         self.battery_pct: float | None = None
         self.time_boot_ms: int | None = None
         self.ground_speed_m_s = 0.0  # horizontal, from GLOBAL_POSITION_INT's velocity
+        self.roll_deg: float | None = None  # the attitude, yaw clockwise from north
+        self.pitch_deg: float | None = None
+        self.yaw_deg: float | None = None
         self._heartbeat_s = -math.inf
         self.guard = TelemetryGuard(options.plausibility)  # positions and clock checked before they are believed
 
@@ -143,6 +153,9 @@ class MavsdkAutopilot:
                 return
         self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
         self.positions += 1
+
+    def _on_attitude(self, a: Any) -> None:
+        self.roll_deg, self.pitch_deg, self.yaw_deg = float(a.roll_deg), float(a.pitch_deg), float(a.yaw_deg) % 360.0
 
     def _on_home(self, h: Any) -> None:
         if math.isfinite(h.latitude_deg):
@@ -248,12 +261,14 @@ class MavsdkAutopilot:
             "battery",
         )
         await self._follow(tel.subscribe_status_text(), self._on_text, "status text")
+        await self._follow(tel.subscribe_attitude_euler(), self._on_attitude, "attitude")
         await tel.set_rate_position(o.telemetry_hz)
         for set_rate, hz in (
             (tel.set_rate_home, 0.5),
             (tel.set_rate_in_air, 2.0),
             (tel.set_rate_landed_state, 2.0),
             (tel.set_rate_battery, 1.0),
+            (tel.set_rate_attitude_euler, 10.0),  # the pose at a real camera's exposure
         ):
             try:
                 await set_rate(hz)
@@ -517,6 +532,9 @@ class MavsdkAutopilot:
             link_ok=self.link_ok,
             in_control=self.in_control,
             telemetry_ok=not self.guard.sustained(time.monotonic()),
+            roll_deg=self.roll_deg,
+            pitch_deg=self.pitch_deg,
+            yaw_deg=field_yaw_deg(self.yaw_deg, self.geo.heading_deg if self.geo is not None else 0.0),
         )
 
     async def time_s(self) -> float:

@@ -31,6 +31,9 @@ class Telemetry:
     home_alt_m: float = math.nan
     landed_state: int | None = None
     battery_pct: float | None = None
+    roll_deg: float | None = None  # ATTITUDE, when the autopilot streams it
+    pitch_deg: float | None = None
+    yaw_deg: float | None = None  # compass: clockwise from north
     modes: ModeDebounce = field(default_factory=ModeDebounce)  # what HEARTBEATs say, debounced
 
     @property
@@ -75,6 +78,9 @@ class Telemetry:
         elif mtype == "HOME_POSITION":
             self.home_lat_deg, self.home_lon_deg = msg.latitude / 1e7, msg.longitude / 1e7
             self.home_alt_m = msg.altitude / 1000.0
+        elif mtype == "ATTITUDE":
+            self.roll_deg, self.pitch_deg = math.degrees(msg.roll), math.degrees(msg.pitch)
+            self.yaw_deg = math.degrees(msg.yaw) % 360.0
         elif mtype == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
         elif mtype == "SYS_STATUS":

@@ -352,3 +352,27 @@ def test_the_speed_holds_on_a_long_leg_after_arducopter_resets_it() -> None:
     speeds = run_virtual(run())
     # 1.5 s at most (the S-curve's time to pass 2.2 m/s, when no heartbeat showed the reset), then 2 m/s again
     assert speeds.count(10.0) <= 15 and speeds[-50:].count(10.0) == 0
+
+
+def test_the_attitude_is_reported_in_the_field_frame() -> None:
+    """ATTITUDE is asked for and reported as the camera pose needs it: yaw clockwise from the
+    field's +y axis (a field whose +y points east: a leg east is flown nose along +y)."""
+
+    async def run() -> list[tuple[float | None, float | None, float | None]]:
+        seen = []
+        for heading_deg in (0.0, 90.0):
+            placement = AtHome((5.0, 5.0), heading_deg=heading_deg)
+            async with flight(placement=placement) as (server, ap, _):
+                await ap.connect()
+                await ap.takeoff(7.0)
+                lat, lon = server.sim.geo.field_to_wgs84(10.0, 0.0)  # 10 m east of home
+                x, y = ap.geo.wgs84_to_field(lat, lon)  # type: ignore[union-attr]
+                await ap.goto(float(x), float(y), 7.0)
+                s = await ap.state()
+                seen.append((s.roll_deg, s.pitch_deg, s.yaw_deg))
+        return seen
+
+    (r0, p0, y0), (r1, p1, y1) = run_virtual(run())
+    assert y0 == pytest.approx(90.0, abs=1.0) and y1 == pytest.approx(0.0, abs=1.0)
+    # Still braking as the leg ends: nose up, never steeper than WPNAV_ACCEL's tilt (atan(2.5 / 9.81) = 14.3°)
+    assert r0 is not None and p0 is not None and abs(r0) < 1.0 and 0.0 <= p0 <= 14.4
