@@ -10,7 +10,10 @@ from typing import Any
 from agent.autopilot.codec import MAVLinkMessage
 from agent.autopilot.plausibility import Fix, PlausibilityFilter, PlausibilityLimits
 
-CLOCK_EXEMPT = frozenset({"SET_POSITION_TARGET_GLOBAL_INT"})  # an echo of our own stamp
+# The messages whose time_boot_ms is the mission clock. Others carry the time each was made, and
+# an autopilot interleaves its streams (ATTITUDE, VFR_HUD, SCALED_PRESSURE, ... through a router
+# that asked for them) a few milliseconds out of order: they neither set nor test the clock.
+CLOCK_SOURCES = frozenset({"GLOBAL_POSITION_INT", "SYSTEM_TIME"})
 
 
 class TelemetryGuard:
@@ -33,9 +36,8 @@ class TelemetryGuard:
         if mtype == "GLOBAL_POSITION_INT":
             fix = Fix(int(msg.time_boot_ms), msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0)
             return self.filter.position(fix, now_s) is None
-        boot_ms = getattr(msg, "time_boot_ms", None)
-        if boot_ms is not None and mtype not in CLOCK_EXEMPT:
-            return self.filter.clock(int(boot_ms), now_s) is None
+        if mtype in CLOCK_SOURCES:
+            return self.filter.clock(int(msg.time_boot_ms), now_s) is None
         return True
 
     def sustained(self, now_s: float) -> bool:

@@ -58,9 +58,8 @@ class Telemetry:
     def update(self, msg: MAVLinkMessage) -> None:
         """Fold one message from the autopilot into the snapshot."""
         mtype = msg.get_type()
-        boot_ms = getattr(msg, "time_boot_ms", None)
-        if boot_ms is not None and mtype != "SET_POSITION_TARGET_GLOBAL_INT":
-            self.time_boot_ms = int(boot_ms)
+        if mtype in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):  # the mission clock (others: when each was made)
+            self.time_boot_ms = int(msg.time_boot_ms)
         if mtype == "HEARTBEAT":
             self.autopilot_type = int(msg.autopilot)
             armed_flag = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
