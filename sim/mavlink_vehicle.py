@@ -358,8 +358,8 @@ class CopterSim:
         """One message of a streamed kind, or None when there is nothing to say yet."""
         ms = round(self.boot_s * 1000) & 0xFFFFFFFF
         if name == "GLOBAL_POSITION_INT":
-            if not self.position_ok:
-                return None
+            if not self.position_ok:  # as ArduCopter streams it before the EKF has an origin
+                return self.mav.global_position_int_encode(ms, 0, 0, 0, 0, 0, 0, 0, 65535)
             x, y, z = self.vehicle.position_m
             lat, lon = self.geo.field_to_wgs84(x, y)
             vx, vy, vz = self._vel

@@ -10,6 +10,9 @@ A message is implausible, dropped and counted, when
   vehicle seconds since the last position believed, plus ``slack_m`` for GPS noise;
 - its position is farther than ``neighbourhood_m`` from the field (``set_neighbourhood``).
 
+A position at exactly 0°, 0° is no fix yet (ArduPilot streams it until the EKF has an origin):
+dropped, counted in ``no_fix``, never the reference and never implausible.
+
 Many of them in a short while (``sustained_count`` within ``window_s`` local seconds) is a
 sustained stream: the telemetry as a whole cannot be believed, and the mission holds, then
 returns (``agent.failsafe.Commander``). The reference is the last message believed, so a stream
@@ -81,6 +84,7 @@ class PlausibilityFilter:
         self.limits = limits if limits is not None else PlausibilityLimits()
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
+        self.no_fix = 0
         self._clock: tuple[int, float] | None = None  # (time_boot_ms, local s) last believed
         self._fix: Fix | None = None
         self._centre: tuple[float, float] | None = None
@@ -139,6 +143,9 @@ class PlausibilityFilter:
     def position(self, fix: Fix, now_s: float) -> str | None:
         """Why a position report is implausible, or None (it and its clock become the reference)."""
         lim = self.limits
+        if fix.lat_deg == 0.0 and fix.lon_deg == 0.0:
+            self.no_fix += 1
+            return "no fix"
         why = self._clock_problem(fix.time_boot_ms, now_s)
         if why is None and not (
             math.isfinite(fix.lat_deg)
