@@ -33,6 +33,11 @@ from agent.failsafe import mission_fence
 MAX_FIELD_PX = 64_000_000  # a label image's pixels (WeedMap's field 000 is 35 M)
 MAX_WINDOW_PX = 4096  # the side of the label window under one frame, pixels
 MAX_MEMORY_BYTES = 8 * 2**30  # the mission's estimated peak memory
+# the estimate: the interpreter and its libraries, and per label pixel the labels, masks, weed
+# raster, its summed-area table, the preview and the decoding (field 000, 35 M px: a short
+# flight peaks at 704 MiB resident, the estimate says 799 MiB)
+BASE_MEMORY_BYTES = 200 * 2**20
+FIELD_BYTES_PER_PX = 16
 MAX_KEY_FILE_BYTES = 4096  # a signing key is 32 bytes, 64 hex digits or a passphrase
 # bytes the run directory takes: each log line (a frame's samples, the plan), and the plots and maps
 LOG_LINE_BYTES = 2048
@@ -238,7 +243,8 @@ def flight_figures(
     cells = mission.cells_per_side**2
     exact_n = mission.gp.sparse_above if mission.gp.sparse_above is not None else 10_000
     memory = (
-        rows * cols * 8  # labels, masks, the weed raster and the preview
+        BASE_MEMORY_BYTES
+        + rows * cols * FIELD_BYTES_PER_PX
         + shown_px * 24  # a frame: its labels window and its float weed fraction
         + area.grid.size * 8 * 64  # maps on the grid, the weed objective's finer raster
         + exact_n**2 * 8 * 3  # the exact GP's factor and its working copies
