@@ -40,9 +40,9 @@ BASE_MEMORY_BYTES = 200 * 2**20
 FIELD_BYTES_PER_PX = 16
 MAX_KEY_FILE_BYTES = 4096  # a signing key is 32 bytes, 64 hex digits or a passphrase
 # bytes the run directory takes: each log line (a frame's samples, the plan), and the plots and maps
-LOG_LINE_BYTES = 2048
+LOG_LINE_BYTES = 2048  # field 000 with 2 x 2 samples a frame: 1.3 kB a line
 LOG_SAMPLE_BYTES = 64
-OUTPUTS_BYTES = 16 * 2**20
+OUTPUTS_BYTES = 4 * 2**20  # field 000: 0.6 MB of plots and maps
 FREE_SPACE_FACTOR = 2.0  # room asked for beyond the estimate
 
 
