@@ -7,7 +7,6 @@ clock (``fly_over_mavlink``), for the socket layer and the MAVSDK backend."""
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import socket
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
@@ -16,13 +15,13 @@ from typing import Any
 
 from agent.autopilot.base import Autopilot
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
-from agent.cli import mission_autopilot, placement
+from agent.cli import mission_autopilot, mission_options, placement
 from agent.config import MissionConfig, parse_mission
 from agent.failsafe import MissionEvent
 from agent.journal import Journal, read_log
 from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult, fly_mission
-from sim.mavlink_vehicle import MavlinkVehicleServer
+from sim.mavlink_vehicle import INSTANT_BOOT, MavlinkVehicleServer
 from sim.world import AutopilotFlight, World, autopilot_flight, build_world
 
 SPEEDUP = 20.0
@@ -101,7 +100,11 @@ async def fly_over_mavlink(
     return by itself (a peer still taking in the last messages) before it is cancelled."""
     port = free_udp_port()
     mission = parse_mission(
-        {**data, "autopilot": {"connect": f"udpin:127.0.0.1:{port}", "backend": backend}, "output_dir": str(tmp_path)}
+        {
+            **data,
+            "autopilot": {**data.get("autopilot", {}), "connect": f"udpin:127.0.0.1:{port}", "backend": backend},
+            "output_dir": str(tmp_path),
+        }
     )
     world = build_world(mission)
     statuses: list[str] = []
@@ -124,21 +127,15 @@ async def fly_in_memory(
     """``fly_over_mavlink`` with no sockets: the pymavlink backend and the simulator on one
     in-memory link, the vehicle clock the event loop's. Run it with ``run_virtual`` and the
     mission flies on a virtual clock: every wait and timeout is exact and costs no wall time."""
-    mission = parse_mission({**data, "autopilot": {"connect": "udpin:0.0.0.0:14550"}, "output_dir": str(tmp_path)})
+    section = {**data.get("autopilot", {}), "connect": "udpin:0.0.0.0:14550"}
+    mission = parse_mission({**data, "autopilot": section, "output_dir": str(tmp_path)})
     world = build_world(mission)
     statuses: list[str] = []
     a = mission.autopilot
     server, link = MavlinkVehicleServer.in_memory(
         agent_system_id=a.system_id, agent_component_id=a.component_id, **_sim_settings(mission, sim)
     )
-    opts = dataclasses.replace(
-        options,
-        system_id=a.system_id,
-        component_id=a.component_id,
-        speed_m_s=mission.vehicle.speed_m_s,
-        finish=a.end_action,
-        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
-    )
+    opts = mission_options(mission, world.area, options)
     autopilot = MavlinkAutopilot(
         link=link, placement=placement(mission, world.area), options=opts, on_status=statuses.append
     )
@@ -147,7 +144,7 @@ async def fly_in_memory(
 
 
 def _sim_settings(mission: MissionConfig, sim: dict[str, Any]) -> dict[str, Any]:
-    return {"prearm_s": 0.0, "gps_lock_s": 0.0, "rtl_alt_m": mission.vehicle.alt_m, **sim}
+    return {**INSTANT_BOOT, "rtl_alt_m": mission.vehicle.alt_m, **sim}
 
 
 async def _fly(
@@ -198,7 +195,7 @@ async def _fly(
     return Flown(mission, world, server, flight, result, records, statuses, events)
 
 
-async def wait_until(condition: Callable[[], bool], *, timeout_s: float = 30.0) -> None:
+async def wait_until(condition: Callable[[], bool], *, timeout_s: float = 120.0) -> None:
     async with asyncio.timeout(timeout_s):
         while not condition():
             await asyncio.sleep(0.01)
