@@ -320,8 +320,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             result = asyncio.run(fly())
     except (AutopilotError, BaseExceptionGroup) as exc:  # the summary is written whatever ended the flight
         journal.close()
-        journal.write_summary(failed_summary(exc, mission.budget_s, read_journal(journal.path)))
-        console.print(f"wrote {journal.path / 'summary.json'} (the flight ended in an error)")
+        try:
+            journal.write_summary(failed_summary(exc, mission.budget_s, read_journal(journal.path)))
+            console.print(f"wrote {escape(str(journal.path / 'summary.json'))} (the flight ended in an error)")
+        except OSError as disk:  # a full disk: the flight's own error still reaches the operator
+            console.print(
+                f"[red]error[/red] {escape(str(journal.path))}: the summary could not be written "
+                f"({escape(disk.strerror or str(disk))})"
+            )
         raise
     finally:
         journal.close()

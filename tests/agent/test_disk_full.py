@@ -157,3 +157,37 @@ def test_run_on_a_disk_that_fills_prints_the_summary_says_what_was_lost_and_exit
     assert "Traceback" not in err
     assert raw.endswith(b"\n") and not contents.torn and len(contents.steps) == 3
     assert not has_summary  # and no half of one
+
+
+def test_a_refused_return_on_a_full_disk_is_said_with_what_was_lost(tmp_path, monkeypatch, capsys):
+    # The disk fills after the third step and the autopilot refuses the return: every event is
+    # printed, the journal's loss is counted (the refusals among it), exit 4, no traceback.
+    from agent.autopilot.base import AutopilotError
+    from agent.autopilot.inprocess import InProcessAutopilot
+    from agent.cli import EXIT_INCOMPLETE, main
+    from agent.mission.driver import MissionDriver
+
+    record = MissionDriver._record
+
+    async def record_then_fill(self, command):
+        await record(self, command)
+        if len(self.steps) == 3:
+            fill(disk)
+
+    async def return_refused(self):
+        raise AutopilotError("return refused by the autopilot")
+
+    monkeypatch.setattr(MissionDriver, "_record", record_then_fill)
+    monkeypatch.setattr(InProcessAutopilot, "return_to_launch", return_refused)
+    mission = tmp_path / "m.yaml"
+    mission.write_text(yaml.safe_dump(SMALL))
+    with tiny_disk(tmp_path / "disk", 40 * 1024) as disk:
+        rc = main(["run", str(mission), "--quiet", "--output-dir", str(disk / "runs")])
+        (run,) = (disk / "runs").iterdir()
+        contents = read_journal(run)
+    err = capsys.readouterr().err
+    assert rc == EXIT_INCOMPLETE, err
+    assert "disk full at" in err and "return refused by the autopilot" in err and "Traceback" not in err
+    assert len(contents.steps) == 3 and not contents.torn
+    (lost,) = [line for line in err.splitlines() if line.startswith("error") and "were not written" in line]
+    assert "1 end" in lost and " event" in lost

@@ -35,14 +35,14 @@ def tiny_disk(where: Path, size_kib: int) -> Iterator[Path]:
 def fill(disk: Path) -> int:
     """Write to ``disk`` until it refuses (ENOSPC); the bytes written."""
     written = 0
-    block = b"\0" * 4096
     with open(disk / "filler", "ab", buffering=0) as f:
-        while True:
-            try:
-                written += f.write(block) or 0
-            except OSError as exc:
-                if exc.errno != errno.ENOSPC:
-                    raise
-                break
+        for block in (b"\0" * 4096, b"\0"):  # pages, then the last bytes of a page
+            while True:
+                try:
+                    written += f.write(block) or 0
+                except OSError as exc:
+                    if exc.errno != errno.ENOSPC:
+                        raise
+                    break
         os.fsync(f.fileno())
     return written
