@@ -7,6 +7,7 @@ the simulator, the autopilot's boot time over MAVLink.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -101,6 +102,14 @@ def travel_time_s(distance_m: float, v_max: float, a_max: float | None = None, j
     return 2.0 * t_ramp + (distance_m - 2.0 * d_ramp) / peak
 
 
+def field_yaw_deg(compass_yaw_deg: float | None, heading_deg: float) -> float | None:
+    """A compass yaw as ``VehicleState.yaw_deg``: clockwise from the field's +y axis, whose
+    compass bearing is ``heading_deg`` (None: not known)."""
+    if compass_yaw_deg is None or not math.isfinite(compass_yaw_deg):
+        return None
+    return (compass_yaw_deg - heading_deg) % 360.0
+
+
 @dataclass(frozen=True)
 class VehicleState:
     """A telemetry snapshot in the field frame."""
@@ -120,6 +129,10 @@ class VehicleState:
     """True while the vehicle is in the mode the agent commands in (GUIDED, PX4 Hold/Offboard)."""
     telemetry_ok: bool = True
     """False while the backend drops a sustained stream of implausible telemetry."""
+    roll_deg: float | None = None
+    pitch_deg: float | None = None
+    yaw_deg: float | None = None
+    """The attitude where the backend reports it (yaw clockwise from the field's +y axis); None: not known."""
 
     @property
     def xy_m(self) -> tuple[float, float]:

@@ -31,6 +31,9 @@ class Telemetry:
     home_alt_m: float = math.nan
     landed_state: int | None = None
     battery_pct: float | None = None
+    roll_deg: float | None = None  # ATTITUDE, when the autopilot streams it
+    pitch_deg: float | None = None
+    yaw_deg: float | None = None  # compass: clockwise from north
     modes: ModeDebounce = field(default_factory=ModeDebounce)  # what HEARTBEATs say, debounced
 
     @property
@@ -55,9 +58,8 @@ class Telemetry:
     def update(self, msg: MAVLinkMessage) -> None:
         """Fold one message from the autopilot into the snapshot."""
         mtype = msg.get_type()
-        boot_ms = getattr(msg, "time_boot_ms", None)
-        if boot_ms is not None and mtype != "SET_POSITION_TARGET_GLOBAL_INT":
-            self.time_boot_ms = int(boot_ms)
+        if mtype in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):  # the mission clock (others: when each was made)
+            self.time_boot_ms = int(msg.time_boot_ms)
         if mtype == "HEARTBEAT":
             self.autopilot_type = int(msg.autopilot)
             armed_flag = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -75,6 +77,9 @@ class Telemetry:
         elif mtype == "HOME_POSITION":
             self.home_lat_deg, self.home_lon_deg = msg.latitude / 1e7, msg.longitude / 1e7
             self.home_alt_m = msg.altitude / 1000.0
+        elif mtype == "ATTITUDE":
+            self.roll_deg, self.pitch_deg = math.degrees(msg.roll), math.degrees(msg.pitch)
+            self.yaw_deg = math.degrees(msg.yaw) % 360.0
         elif mtype == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
         elif mtype == "SYS_STATUS":

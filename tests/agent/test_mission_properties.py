@@ -17,7 +17,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
-from shapely.geometry import Point, Polygon  # type: ignore[import-untyped]
+from shapely.geometry import Point, Polygon
 
 from agent.cli import main, preflight
 from agent.config import ConfigError, parse_mission

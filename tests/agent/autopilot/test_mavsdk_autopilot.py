@@ -49,8 +49,11 @@ async def flight(**sim: Any) -> AsyncIterator[tuple[MavlinkVehicleServer, Mavsdk
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_takeoff_gotos_rtl(flavour: str) -> None:
     async def run() -> tuple[list[tuple[float, float, float, str | None]], float, list[tuple[str, int]]]:
-        async with flight(flavour=flavour, prearm_s=4.0) as (server, ap, statuses):
+        async with flight(flavour=flavour) as (server, ap, statuses):
             await ap.connect()
+            # Refusals, whatever the time the connection took on a loaded machine, then arming (two
+            # answers; MAVSDK may re-send a command whose ACK is late, and a re-send takes one):
+            server.sim.refuse(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_FAILED, "PreArm: Gyros inconsistent", 2)
             t0 = await ap.time_s()
             await ap.takeoff(7.0)
             assert any(s.startswith("arming refused (PreArm: Gyros inconsistent)") for s in statuses)
@@ -77,7 +80,9 @@ def test_takeoff_gotos_rtl(flavour: str) -> None:
         )
     assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen  # the waypoints
     assert ("COMMAND_LONG", m2.MAV_CMD_SET_MESSAGE_INTERVAL) in seen  # the rates we asked for
-    assert 30.0 < flown_s < 80.0
+    # 7 m up, two 10 m S-curve legs, RTL (8 m up, home, 5 s loiter, 15 m down at 0.5 m/s): ~75 s, and
+    # what the wall clock adds at x20 on a loaded machine
+    assert 30.0 < flown_s < 95.0
 
 
 def test_takeoff_refused_is_a_typed_error() -> None:
