@@ -67,9 +67,10 @@ def test_a_reading_that_repeats_the_clock_does_not_move_the_reference_on() -> No
 
 def test_no_fix_yet_is_not_a_reference_and_a_reference_outside_the_field_is_forgotten() -> None:
     f = PlausibilityFilter()
-    for i in range(20):  # ArduPilot before its GPS lock: lat = lon = 0
-        assert f.position(Fix(i * 100, 0.0, 0.0, 0.0), i * 0.1) is None
+    for i in range(20):  # ArduPilot before its EKF has an origin: lat = lon = 0, no fix, not implausible
+        assert f.position(Fix(i * 100, 0.0, 0.0, 0.0), i * 0.1) == "no fix"
     assert f.position(fix(2.0), 2.0) is None  # the first fix, thousands of km from (0, 0)
+    assert f.no_fix == 20 and f.total_rejected == 0
     g = PlausibilityFilter()
     assert g.position(Fix(0, 1.0, 1.0, 0.0), 0.0) is None  # believed before the field was known
     assert g.position(fix(0.1), 0.1) == "position jump"
@@ -140,14 +141,3 @@ def test_the_failsafes_for_a_dead_agent_are_judged_from_the_parameters() -> None
     assert missing(judge_failsafes("PX4", px4, agent_system_id=1)) == []
     off = missing(judge_failsafes("PX4", {**px4, "NAV_DLL_ACT": 0, "COM_OF_LOSS_T": 0}, agent_system_id=1))
     assert [f.name for f in off] == ["data link loss", "offboard loss"]
-
-
-def test_a_position_at_0_0_is_no_fix_and_never_the_reference() -> None:
-    """ArduPilot streams GLOBAL_POSITION_INT at 0°, 0° until its EKF has an origin: those are not
-    believed, and the first real fix after them is (not a jump of thousands of km)."""
-    f = PlausibilityFilter()
-    for i in range(20):
-        assert f.position(Fix(1000 * i, 0.0, 0.0, 0.0), float(i)) == "no fix"
-    assert f.position(Fix(21_000, -35.363262, 149.165237, 0.0), 21.0) is None
-    assert f.position(Fix(21_100, -35.363262, 149.165237, 0.0), 21.1) is None
-    assert f.no_fix == 20 and f.total_rejected == 0 and not f.sustained(21.1)
