@@ -58,6 +58,9 @@ _SOLVE_BLOCK = 256  # rows per block of the forward substitution on the strided 
 _GRID_CHUNK = 2048  # grid columns per chunk when A is formed from scratch
 _PARALLEL_ELEMENTS = 1 << 21  # a grid pass over fewer entries stays in one thread
 GRID_DTYPES = (np.float64, np.float32)
+# A rebuild of a float32 grid state solves in float32 while cond(L) stays below this (errors of
+# ~cond · 6e-8 relative; see ``whitened_grid``), else in float64.
+_SINGLE_SOLVE_COND = 1e3
 
 
 class GPInputError(ValueError):
@@ -153,11 +156,13 @@ def _points(name: str, x: np.ndarray) -> np.ndarray:
 
 
 def _trsm_rows(l_lower: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Overwrite the C-contiguous ``b (n, m)`` with ``L⁻¹ b`` (``L`` C-contiguous lower, (n, n))."""
+    """Overwrite the C-contiguous ``b (n, m)`` with ``L⁻¹ b`` (``L`` C-contiguous lower, (n, n)),
+    in ``b``'s precision (float64 or float32; ``L`` of the same dtype)."""
     if b.size == 0:
         return b
+    trsm = blas.strsm if b.dtype == np.float32 else blas.dtrsm
     # b^T is Fortran-ordered (m, n): solve X · L^T = b^T in place, X = (L⁻¹ b)^T.
-    out = blas.dtrsm(1.0, l_lower.T, b.T, side=1, lower=0, trans_a=0, overwrite_b=1)
+    out = trsm(1.0, l_lower.T, b.T, side=1, lower=0, trans_a=0, overwrite_b=1)
     if not np.shares_memory(out, b):
         b[...] = out.T
     return b
@@ -229,26 +234,35 @@ def whitened_grid(
     lengthscale: float,
     out: np.ndarray,
     z: np.ndarray | None = None,
+    *,
+    single: bool = False,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Fill ``out (n, M)`` with ``L⁻¹ K(x, grid)`` (flushed, in ``out``'s dtype), ``_GRID_CHUNK``
     grid columns at a time, the chunks spread over ``threads.grid_workers()``.
 
-    Returns, from the float64 chunks, ``Σ_rows (L⁻¹K)²`` per column ``(M,)`` and, with ``z (n,)``,
-    ``(L⁻¹K)ᵀ z`` ``(M,)`` (else None): the variance reduction and the mean of a posterior whose
-    factor is ``L``. ``l_lower`` is C-contiguous lower ``(n, n)``.
+    Returns ``Σ_rows (L⁻¹K)²`` per column ``(M,)`` and, with ``z (n,)``, ``(L⁻¹K)ᵀ z`` ``(M,)``
+    (else None): the variance reduction and the mean of a posterior whose factor is ``L``, both
+    summed in float64. ``l_lower`` is C-contiguous lower ``(n, n)``. ``single``: the triangular
+    solve runs in float32 (the kernel is formed in float64 and rounded), half the time of the
+    float64 solve; for a well-conditioned ``L`` (a noise variance that is not tiny against σf²)
+    the mean and variance move by ~1e-4 of their scale (``tests/agent/mapping/test_rebuild.py``).
     """
     m = grid.shape[0]
     sumsq = np.empty(m)
     proj = None if z is None else np.empty(m)
+    l_solve = l_lower.astype(np.float32) if single else l_lower
 
     def columns(cols: slice) -> None:
         a = matern32_np(x, grid[cols], signal_var, lengthscale)
-        _trsm_rows(l_lower, a)
+        if single:
+            a = a.astype(np.float32)
+        _trsm_rows(l_solve, a)
         out[:, cols] = a
         flush_tiny(out[:, cols])
-        sumsq[cols] = np.einsum("ij,ij->j", a, a)
-        if proj is not None:
-            proj[cols] = a.T @ z
+        a64 = a.astype(np.float64, copy=False)
+        sumsq[cols] = np.einsum("ij,ij->j", a64, a64)
+        if proj is not None and z is not None:
+            proj[cols] = a64.T @ z
 
     threads.parallel_map(columns, [slice(c0, min(m, c0 + _GRID_CHUNK)) for c0 in range(0, m, _GRID_CHUNK)])
     return sumsq, proj
@@ -258,6 +272,13 @@ def _pivots_ok(l_factor: np.ndarray, diag_var: float, signal_var: float) -> bool
     d = np.diagonal(l_factor)
     least = max(_PIVOT_FRACTION * diag_var, _PIVOT_FLOOR * signal_var)
     return bool(np.all(np.isfinite(l_factor)) and np.all(d * d >= least))
+
+
+def _condition_bound(n: int, signal_var: float, least_diag_var: float, most_diag_var: float) -> float:
+    """An upper bound on the condition number of ``L`` (``L Lᵀ = K``): ``K``'s eigenvalues lie
+    in ``[least, n·σf² + most]`` for diagonal noise plus jitter between ``least`` and ``most``,
+    and ``cond(L) = √cond(K)``."""
+    return math.sqrt((n * signal_var + most_diag_var) / least_diag_var)
 
 
 def _escalate(jitter: float, signal_var: float) -> float:
@@ -372,7 +393,9 @@ class GPMap:
         z = solve_triangular(lc, y, lower=True, check_finite=False)
         buf.z[:n] = z
         buf.n_used = n
-        sumsq, mean = whitened_grid(lc, x, grid, sf2, ell, buf.a[:n], z)
+        cond = _condition_bound(n, sf2, least_noise + jitter, sn2 * float(np.max(r)) + jitter)
+        single = dtype is np.float32 and cond <= _SINGLE_SOLVE_COND
+        sumsq, mean = whitened_grid(lc, x, grid, sf2, ell, buf.a[:n], z, single=single)
         assert mean is not None  # asked for with z
         return cls(grid, hyper, jitter, base_jitter, buf, n, mean, np.maximum(sf2 - sumsq, 0.0))
 
