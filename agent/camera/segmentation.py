@@ -44,7 +44,8 @@ def validate_frame(frame: Frame) -> None:
 def weed_mask(image: np.ndarray) -> np.ndarray:
     """``H × W`` bool: pixels of the red class (R ≥ 128, G < 128, B < 128) of an RGB uint8 image."""
     img = _validate_image(image)
-    return (img[..., 0] >= 128) & (img[..., 1] < 128) & (img[..., 2] < 128)
+    # bit 7 of R set and of G and B clear: R >= 128, G < 128, B < 128 (two passes fewer)
+    return (img[..., 0] & ~(img[..., 1] | img[..., 2])) >= 128
 
 
 def observations(frame: Frame, cells_per_side: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -67,8 +68,11 @@ def observations(frame: Frame, cells_per_side: int = 1) -> tuple[np.ndarray, np.
     mask = weed_mask(frame.image)
     row_edges = np.round(np.linspace(0, h_px, k + 1)).astype(np.int64)
     col_edges = np.round(np.linspace(0, w_px, k + 1)).astype(np.int64)
-    counts = np.add.reduceat(np.add.reduceat(mask.astype(np.int64), row_edges[:-1], axis=0),
-                             col_edges[:-1], axis=1)  # fmt: skip
+    if k == 1:  # the paper's model: one count over the whole frame
+        counts = np.array([[np.count_nonzero(mask)]])
+    else:
+        counts = np.add.reduceat(np.add.reduceat(mask.astype(np.int64), row_edges[:-1], axis=0),
+                                 col_edges[:-1], axis=1)  # fmt: skip
     areas = np.diff(row_edges)[:, None] * np.diff(col_edges)[None, :]
     fraction = (counts / areas).ravel()
 

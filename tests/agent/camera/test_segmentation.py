@@ -67,6 +67,15 @@ def test_weed_mask_is_the_red_class() -> None:
         weed_mask(np.zeros((3, 3), np.uint8))
 
 
+def test_weed_mask_thresholds_every_channel_value() -> None:
+    """Every (R, G, B) on a lattice through the 127/128 threshold against the comparisons."""
+    levels = np.array([0, 1, 126, 127, 128, 129, 200, 254, 255], np.uint8)
+    r, g, b = np.meshgrid(levels, levels, levels, indexing="ij")
+    img = np.stack([r.ravel(), g.ravel(), b.ravel()], axis=1).reshape(1, -1, 3)
+    want = (img[..., 0] >= 128) & (img[..., 1] < 128) & (img[..., 2] < 128)
+    np.testing.assert_array_equal(weed_mask(img), want)
+
+
 def test_one_sample_per_frame() -> None:
     img = np.zeros((10, 10, 3), np.uint8)
     img[2:5, 3:9] = RED  # 18 px
