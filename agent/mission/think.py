@@ -31,7 +31,15 @@ from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.mapping.representations.voronoi import build_voronoi
 from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.planning.coverage import CoverageMask
-from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, Plan, PlannerSettings, WeedObjective, plan_next
+from agent.planning.ipp import (
+    AltitudeLevel,
+    Candidates,
+    NothingLeftToSee,
+    Plan,
+    PlannerSettings,
+    WeedObjective,
+    plan_next,
+)
 from agent.planning.weed_gain import GainMap, WeedGainSettings, fine_factor, fine_grid, fitted_pitch_m
 
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
@@ -79,6 +87,7 @@ class MapState:
     surveyed: FineCoverage | None = None  # ... and what any frame has seen (with altitudes above it)
     voronoi_seeds_px: np.ndarray | None = None  # the last Voronoi build's seeds, to warm-start the next
     weed_route_m: np.ndarray | None = None  # the weed objective's last route, to start the next from
+    candidates: Candidates | None = None  # the last plan's candidates and graph, reused while they hold
     # The squared standardised residuals of the observations as they came in (their sum and how
     # many), and both as they were at the last refit: how much the data surprise the current fit.
     surprise: tuple[float, int] = (0.0, 0)
@@ -461,7 +470,15 @@ def think(
     weed = weed_objective(state, area, mission, pending, here_alt_m)
     try:
         decision = plan_next(
-            here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings, weed=weed
+            here,
+            partition,
+            area.field_mask,
+            covariance,
+            gp.hyper.noise_var,
+            coverage,
+            settings,
+            weed=weed,
+            last=state.candidates,
         )
     except NothingLeftToSee:
         return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)
@@ -477,9 +494,19 @@ def think(
             cells_per_side=mission.representation.fallback_cells_per_side,
         )
         decision = plan_next(
-            here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings, weed=weed
+            here,
+            partition,
+            area.field_mask,
+            covariance,
+            gp.hyper.noise_var,
+            coverage,
+            settings,
+            weed=weed,
+            last=decision.candidates or state.candidates,
         )
     if decision.route_m is not None:
         state = replace(state, weed_route_m=decision.route_m)
+    if decision.candidates is not None:
+        state = replace(state, candidates=decision.candidates)
     t3 = time.perf_counter()
     return Thought(state, partition, decision, t1 - t0, t2 - t1, t3 - t2)

@@ -26,7 +26,7 @@ and the local step is, by default, the least-latency route over the open tiles
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -106,6 +106,47 @@ class Plan:
     gain_m2: float | None = None  # the weed objective's expected weed area newly seen (m²)
     alt_m: float | None = None  # the altitude to fly at there (None: the mission's one altitude)
     route_m: np.ndarray | None = None  # the weed objective's route over the open tiles ((n, 2), in order)
+    candidates: Candidates | None = None  # the candidates and graph this plan was made on, for the next
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """What one step's planning derived from the partition alone, kept for the next step: the
+    candidates of a partition over a field mask (``candidate_positions``), and the graph over the
+    nodes last planned on. A representation changes its leaves only now and then (on field 000
+    the quadtree keeps them from one step to the next 19 times in 20), so the next step takes
+    both from here when its partition and mask, or its nodes, are the same."""
+
+    index_map: np.ndarray
+    centroids_m: np.ndarray
+    field_mask: np.ndarray
+    points_m: np.ndarray
+    leaves: np.ndarray
+    graph: CandidateGraph
+
+    def positions(self, partition: Partition, field_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``candidate_positions(partition, field_mask)`` if it is the one held, else None."""
+        same = (
+            np.array_equal(self.index_map, partition.index_map)
+            and np.array_equal(self.centroids_m, partition.centroids_m)
+            and (field_mask is self.field_mask or np.array_equal(self.field_mask, field_mask))
+        )
+        return (self.points_m, self.leaves) if same else None
+
+
+def candidates_of(
+    partition: Partition, field_mask: np.ndarray, last: Candidates | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``candidate_positions``, taken from ``last`` where it holds them."""
+    held = last.positions(partition, field_mask) if last is not None else None
+    return held if held is not None else candidate_positions(partition, field_mask)
+
+
+def graph_of(nodes: np.ndarray, last: Candidates | None = None) -> CandidateGraph:
+    """``CandidateGraph.build(nodes)``, taken from ``last`` where it was built on these nodes."""
+    if last is not None and np.array_equal(last.graph.nodes_m, nodes):
+        return last.graph
+    return CandidateGraph.build(nodes)
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,13 +253,15 @@ def plan_next(
     coverage: CoverageMask,
     settings: PlannerSettings = PlannerSettings(),
     weed: WeedObjective | None = None,
+    last: Candidates | None = None,
 ) -> Plan:
     """The next waypoint from UAV position ``position_m`` (``(2,)`` field metres).
 
     ``field_mask`` is ``partition.grid.shape`` bool; ``covariance(points_m)`` maps ``(k, 2)``
     field-metre points to their ``(k, k)`` posterior covariance of f and is called once;
     ``noise_var`` is σ_n² in the same units. With ``weed`` the paths are scored by the
-    weed-seeking objective instead of the paper's utility (``weed_plan``). Raises
+    weed-seeking objective instead of the paper's utility (``weed_plan``). ``last`` is the last
+    plan's ``Plan.candidates``: what of it still holds is not computed again. Raises
     ``PlanningError`` when there is no candidate.
     """
     position = np.asarray(position_m, dtype=float).reshape(2)
@@ -226,7 +269,8 @@ def plan_next(
         raise ValueError(f"expected a finite position_m, got {position}")
     if weed is not None and weed.local == "route":  # the route's points are the tiles: no candidates, no graph
         return weed_plan(position, np.zeros((0, 2)), np.zeros((0, settings.horizon), dtype=np.intp), 0, weed)
-    candidates, leaves = candidate_positions(partition, field_mask)
+    all_points, all_leaves = candidates_of(partition, field_mask, last)
+    candidates, leaves = all_points, all_leaves
     if settings.candidate_spacing_m is not None:
         priority = partition.variance[leaves] if partition.variance is not None else partition.areas_m2[leaves]
         keep = thin_candidates(candidates, priority, settings.candidate_spacing_m)
@@ -244,12 +288,13 @@ def plan_next(
         nodes, start = candidates, int(own[0])
     else:
         nodes, start = np.vstack([candidates, position]), n_candidates
-    graph = CandidateGraph.build(nodes)
+    graph = graph_of(nodes, last)
+    held = Candidates(partition.index_map, partition.centroids_m, field_mask, all_points, all_leaves, graph)
     paths = enumerate_paths(graph, start, settings.horizon, max_paths=settings.max_paths)
     # Waypoints after the start; a lone candidate that is the UAV's own leaf is the only target.
     waypoints = paths[:, 1:] if paths.shape[1] > 1 else paths
     if weed is not None:
-        return weed_plan(position, nodes, waypoints, n_candidates, weed)
+        return replace(weed_plan(position, nodes, waypoints, n_candidates, weed), candidates=held)
 
     used, local = np.unique(waypoints, return_inverse=True)
     local = local.reshape(waypoints.shape)
@@ -271,6 +316,7 @@ def plan_next(
         revisit=float(revisit[best]),
         n_candidates=int(n_candidates),
         n_paths=int(paths.shape[0]),
+        candidates=held,
     )
 
 

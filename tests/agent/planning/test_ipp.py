@@ -156,3 +156,34 @@ def test_errors():
         plan_next(np.zeros(2), part, np.ones((16, 16), bool), lambda p: np.eye(2), NOISE_VAR, CoverageMask.empty(GRID))
     with pytest.raises(ValueError, match="horizon"):
         PlannerSettings(horizon=0)
+
+
+def test_the_last_plans_candidates_are_reused_while_they_hold(monkeypatch):
+    """With the last plan's ``candidates`` the plan is the one made from scratch; the graph is
+    the same object while the nodes are, and the candidates are computed again once the
+    partition's leaves change."""
+    import agent.planning.ipp as ipp
+
+    rng = np.random.default_rng(3)
+    mask = np.ones((16, 16), dtype=bool)
+    covariance = _gp_covariance(rng.uniform(0, 16, (6, 2)))
+    coverage = CoverageMask.empty(GRID)
+    mean, var = rng.random((16, 16)), rng.random((16, 16))
+    part = build_quadtree(GRID, mean, var)
+    fresh = plan_next(np.array([3.0, 3.0]), part, mask, covariance, NOISE_VAR, coverage)
+    assert fresh.candidates is not None
+    monkeypatch.setattr(ipp, "candidate_positions", lambda *a: pytest.fail("candidates computed again"))
+    # the same leaves (a new partition object, new means): nothing of the partition is recomputed
+    again = build_quadtree(GRID, mean, var)
+    reused = plan_next(np.array([3.0, 3.0]), again, mask, covariance, NOISE_VAR, coverage, last=fresh.candidates)
+    assert reused.candidates is not None and reused.candidates.graph is fresh.candidates.graph
+    np.testing.assert_array_equal(reused.path_m, fresh.path_m)
+    assert reused.utility == fresh.utility
+    monkeypatch.undo()
+    # other leaves: computed from them, as without ``last``
+    other = _blocks()
+    moved = plan_next(np.array([3.0, 3.0]), other, mask, covariance, NOISE_VAR, coverage, last=fresh.candidates)
+    want = plan_next(np.array([3.0, 3.0]), other, mask, covariance, NOISE_VAR, coverage)
+    assert moved.candidates is not None and moved.candidates.graph is not fresh.candidates.graph
+    np.testing.assert_array_equal(moved.path_m, want.path_m)
+    assert moved.n_candidates == want.n_candidates == 16
