@@ -45,7 +45,7 @@ from agent.mapping.kernel import bucket_size, matern32_np, pad_points, padded_ch
 from agent.mapping.priors import LOG_2PI
 from agent.mapping.units import UnitFrame
 
-__all__ = ["GPInputError", "GPMap", "GPNumericalError", "Hyperparameters", "UnitFrame"]
+__all__ = ["CrossSolve", "GPInputError", "GPMap", "GPNumericalError", "Hyperparameters", "UnitFrame"]
 
 DEFAULT_JITTER = 1e-6
 _MIN_CAPACITY = 32
@@ -295,6 +295,28 @@ def noise_scales(r: np.ndarray | None, k: int) -> np.ndarray:
     if not np.all(np.isfinite(rv) & (rv > 0)):
         raise GPInputError("expected every noise_scale finite and > 0")
     return rv
+
+
+@dataclass(frozen=True, eq=False)
+class CrossSolve:
+    """``V = L⁻¹ K(X, Q)`` ``(n, q)``: a map's first ``n`` observations solved against the points
+    ``Q_unit (q, 2)``, what the posterior covariance at any of them is made of
+    (``GPMap.covariance_of``). ``chain`` is the buffers it was solved against: a later map of
+    the same chain (``add``) extends it by the rows of its new observations in O(k·n·q)
+    (``GPMap.cross_solve``) instead of solving all ``n`` rows again in O(n²·q)."""
+
+    q_unit: np.ndarray
+    v: np.ndarray
+    n: int
+    chain: object
+    hyper: Hyperparameters
+
+    def with_points(self, other: CrossSolve) -> CrossSolve:
+        """These points and ``other``'s (solved against the same map), as one."""
+        if other.chain is not self.chain or other.n != self.n or other.hyper != self.hyper:
+            raise GPInputError("expected two cross solves of the same map")
+        q = np.concatenate([self.q_unit, other.q_unit])
+        return CrossSolve(q, np.concatenate([self.v, other.v], axis=1), self.n, self.chain, self.hyper)
 
 
 class GPMap:
@@ -548,6 +570,42 @@ class GPMap:
         n = self._n
         v = matern32_np(self._buf.x[:n], q, self._hyper.signal_var, self._hyper.lengthscale)
         return _forward_solve(self._buf.l, n, v)
+
+    def extends(self, cross: CrossSolve) -> bool:
+        """Whether ``cross`` was solved against this map or an earlier one of its chain."""
+        return cross.chain is self._buf and cross.n <= self._n and cross.hyper == self._hyper
+
+    def cross_solve(self, Q_unit: np.ndarray, last: CrossSolve | None = None) -> CrossSolve:
+        """``V = L⁻¹ K(X, Q)`` of this map at ``Q_unit (q, 2)``; from ``last`` (the same points,
+        ``extends(last)``) only the rows of the observations added since are solved:
+        ``V₂ = L₂₂⁻¹ (K(X₂, Q) − L₂₁ V₁)``, the block forward substitution."""
+        q = _points("Q_unit", Q_unit)
+        n, buf = self._n, self._buf
+        if last is None or not self.extends(last) or not np.array_equal(last.q_unit, q):
+            return CrossSolve(q, self._solve_cross(q), n, buf, self._hyper)
+        n0 = last.n
+        if n0 == n:
+            return last
+        rows = matern32_np(buf.x[n0:n], q, self._hyper.signal_var, self._hyper.lengthscale)
+        if n0:
+            rows -= buf.l[n0:n, :n0] @ last.v
+        l22 = np.ascontiguousarray(buf.l[n0:n, n0:n])
+        rows = solve_triangular(l22, rows, lower=True, check_finite=False)
+        return CrossSolve(q, np.concatenate([last.v, rows]), n, buf, self._hyper)
+
+    def covariance_of(self, cross: CrossSolve, idx: np.ndarray) -> np.ndarray:
+        """``covariance(cross.q_unit[idx])`` from ``cross`` (solved against this very map)."""
+        if cross.chain is not self._buf or cross.n != self._n or cross.hyper != self._hyper:
+            raise GPInputError(f"expected a cross solve of this map (n = {self._n}), got one of n = {cross.n}")
+        q = cross.q_unit[idx]
+        cov = matern32_np(q, q, self._hyper.signal_var, self._hyper.lengthscale)
+        if self._n > 0:
+            v = cross.v[:, idx]
+            cov -= v.T @ v
+            cov = 0.5 * (cov + cov.T)
+        d = np.diag_indices(q.shape[0])
+        cov[d] = np.maximum(cov[d], 0.0)
+        return cov
 
     def predict(self, Q_unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and variance (>= 0) of the latent f at ``Q_unit (m, 2)``: two ``(m,)``."""

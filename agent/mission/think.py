@@ -20,7 +20,7 @@ from agent.area import MissionArea
 from agent.camera.frame import Footprint, Frame, footprint_side_m
 from agent.camera.segmentation import observations
 from agent.config import ConfigError, GPConfig, MissionConfig
-from agent.mapping.gp import Hyperparameters, UnitFrame
+from agent.mapping.gp import CrossSolve, GPMap, Hyperparameters, UnitFrame
 from agent.mapping.grid import Grid
 from agent.mapping.hyper import fit_map
 from agent.mapping.nuts import NutsWarmState, fit_nuts, subsample_indices
@@ -88,6 +88,7 @@ class MapState:
     voronoi_seeds_px: np.ndarray | None = None  # the last Voronoi build's seeds, to warm-start the next
     weed_route_m: np.ndarray | None = None  # the weed objective's last route, to start the next from
     candidates: Candidates | None = None  # the last plan's candidates and graph, reused while they hold
+    cross: CrossSolve | None = None  # the exact map solved against the last plan's points (PointCovariance)
     # The squared standardised residuals of the observations as they came in (their sum and how
     # many), and both as they were at the last refit: how much the data surprise the current fit.
     surprise: tuple[float, int] = (0.0, 0)
@@ -289,6 +290,42 @@ def adopt_refit(refitted: MapState, current: MapState) -> MapState:
     )
 
 
+POINTS_KEPT = 4  # a cross solve holding this many times the points asked for starts afresh
+
+
+class PointCovariance:
+    """The planner's ``covariance(points_m)`` of the exact map, from the cross solve the last
+    step left (``MapState.cross``): extended by the observations added since, with the points it
+    lacks solved and added (the planner's points change by a few a step), so a step costs
+    O(k·N·q) for the solve instead of O(N²·q). ``cross`` is what the next step starts from.
+    The sparse map's covariance is asked directly."""
+
+    def __init__(self, gp: ScalableGP, unit: UnitFrame, last: CrossSolve | None) -> None:
+        self.gp, self.unit, self.cross = gp, unit, last
+
+    def __call__(self, points_m: np.ndarray) -> np.ndarray:
+        q = self.unit.to_unit(np.asarray(points_m, dtype=float))
+        exact = self.gp.impl
+        if not isinstance(exact, GPMap):
+            return self.gp.covariance(q)
+        last = self.cross
+        if last is None or not exact.extends(last) or last.q_unit.shape[0] > POINTS_KEPT * max(1, q.shape[0]):
+            self.cross = exact.cross_solve(q)
+            return exact.covariance_of(self.cross, np.arange(q.shape[0]))
+        cross = exact.cross_solve(last.q_unit, last)
+        held = {row.tobytes(): i for i, row in enumerate(cross.q_unit)}
+        idx = np.array([held.get(row.tobytes(), -1) for row in q], dtype=np.intp)
+        missing = np.flatnonzero(idx < 0)
+        if missing.size:
+            fresh = np.unique(q[missing], axis=0)
+            base = cross.q_unit.shape[0]
+            cross = cross.with_points(exact.cross_solve(fresh))
+            held.update({row.tobytes(): base + i for i, row in enumerate(fresh)})
+            idx = np.array([held[row.tobytes()] for row in q], dtype=np.intp)
+        self.cross = cross
+        return exact.covariance_of(cross, idx)
+
+
 def representation_settings(area: MissionArea, mission: MissionConfig) -> Any:
     """The settings object of the mission's representation; ``ConfigError`` if its section is bad."""
     rep = mission.representation
@@ -463,8 +500,7 @@ def think(
     gp, unit = state.gp, state.unit
     here = np.asarray(position_m, dtype=float)
 
-    def covariance(points_m: np.ndarray) -> np.ndarray:
-        return gp.covariance(unit.to_unit(points_m))
+    covariance = PointCovariance(gp, unit, state.cross)
 
     here_alt_m = alt_m if alt_m is not None else mission.vehicle.alt_m
     weed = weed_objective(state, area, mission, pending, here_alt_m)
@@ -508,5 +544,6 @@ def think(
         state = replace(state, weed_route_m=decision.route_m)
     if decision.candidates is not None:
         state = replace(state, candidates=decision.candidates)
+    state = replace(state, cross=covariance.cross)
     t3 = time.perf_counter()
     return Thought(state, partition, decision, t1 - t0, t2 - t1, t3 - t2)

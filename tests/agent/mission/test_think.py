@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from agent.camera.frame import Footprint
 from agent.config import ConfigError, parse_mission
 from agent.mapping.gp import Hyperparameters
 from agent.mapping.hyper import fit_map
@@ -113,3 +114,30 @@ def test_a_refit_within_tolerance_keeps_the_factor_and_records_the_refit() -> No
     strict = mission.model_copy(update={"gp": mission.gp.model_copy(update={"refit_tol": 0.0})})
     rebuilt = refit(state, strict)
     assert rebuilt.gp is not state.gp and rebuilt.gp.hyper != state.gp.hyper
+
+
+def test_point_covariance_follows_the_map_step_by_step() -> None:
+    """The planner's covariance, kept from step to step over changing points and growing data,
+    equals the map's covariance solved afresh; it starts afresh after a refit."""
+    from agent.mission.think import PointCovariance, fold_samples
+
+    mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32}})
+    state = state_with_frames(mission, 8)
+    rng = np.random.default_rng(4)
+    pool = rng.uniform(0.0, 24.0, (30, 2))  # the candidates the planner's points come from
+    cross = None
+    for _ in range(12):
+        points = pool[rng.choice(30, size=8, replace=False)]
+        cov = PointCovariance(state.gp, state.unit, cross)
+        got = cov(points)
+        np.testing.assert_allclose(got, state.gp.covariance(state.unit.to_unit(points)), rtol=0, atol=1e-12)
+        cross = cov.cross
+        assert cross is not None and cross.n == state.gp.n
+        assert cross.q_unit.shape[0] <= 30  # the points seen so far, each once
+        xy = rng.uniform(4.0, 20.0, (1, 2))
+        fp = Footprint(float(xy[0, 0]), float(xy[0, 1]), 4.0)
+        state = fold_samples(state, fp, xy, rng.random(1))
+    refitted = replace(state, gp=state.gp.refit(Hyperparameters(0.02, 0.1, 0.003)))
+    cov = PointCovariance(refitted.gp, refitted.unit, cross)
+    np.testing.assert_allclose(cov(pool[:5]), refitted.gp.covariance(refitted.unit.to_unit(pool[:5])), atol=1e-12)
+    assert cov.cross is not None and cov.cross.q_unit.shape[0] == 5
