@@ -7,6 +7,7 @@ so ``grid[0, 0]`` is the south-west cell. Plot them with ``origin="lower"``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -50,12 +51,9 @@ class Grid:
         return (x0, x0 + self.nx * self.cell_m, y0, y0 + self.ny * self.cell_m)
 
     def centers_m(self) -> np.ndarray:
-        """Cell centres, shape ``(ny * nx, 2)`` as ``(x_m, y_m)``, row-major over ``[iy, ix]``."""
-        x0, y0 = self.origin_m
-        xs = x0 + (np.arange(self.nx) + 0.5) * self.cell_m
-        ys = y0 + (np.arange(self.ny) + 0.5) * self.cell_m
-        gx, gy = np.meshgrid(xs, ys)
-        return np.stack([gx.ravel(), gy.ravel()], axis=1)
+        """Cell centres, shape ``(ny * nx, 2)`` as ``(x_m, y_m)``, row-major over ``[iy, ix]``
+        (read-only: computed once per grid, as every step of a mission asks for them)."""
+        return _centers_m(self)
 
     def cell_of(self, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Indices ``(iy, ix)`` of the cells holding points ``xy_m`` (shape ``(n, 2)``), clipped."""
@@ -76,3 +74,14 @@ class Grid:
             slice(max(r0, 0), max(min(r1, self.ny), 0)),
             slice(max(c0, 0), max(min(c1, self.nx), 0)),
         )
+
+
+@lru_cache(maxsize=16)
+def _centers_m(grid: Grid) -> np.ndarray:
+    x0, y0 = grid.origin_m
+    xs = x0 + (np.arange(grid.nx) + 0.5) * grid.cell_m
+    ys = y0 + (np.arange(grid.ny) + 0.5) * grid.cell_m
+    gx, gy = np.meshgrid(xs, ys)
+    out = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    out.flags.writeable = False
+    return out
