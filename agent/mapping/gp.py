@@ -41,7 +41,7 @@ import numpy as np
 from scipy.linalg import blas, solve_triangular
 
 from agent.mapping import threads
-from agent.mapping.kernel import bucket_size, matern32_np, pad_points, padded_cholesky
+from agent.mapping.kernel import matern32_np
 from agent.mapping.priors import LOG_2PI
 from agent.mapping.units import UnitFrame
 
@@ -395,21 +395,25 @@ class GPMap:
         buf = _Buffers(capacity, m, dtype)
         if n == 0:
             return cls(grid, hyper, jitter, base_jitter, buf, 0, np.zeros(m), np.full(m, sf2))
-        x_pad, _, mask = pad_points(x, y, bucket_size(n))
-        r_pad = np.ones(mask.shape[0])
-        r_pad[:n] = r
+        gram = matern32_np(x, x, sf2, ell)
+        diag = np.diag_indices(n)
+        kernel_diag = gram[diag].copy()
         least_noise = sn2 * float(np.min(r))
         for _ in range(_MAX_ESCALATIONS):
-            l_pad = np.asarray(padded_cholesky(x_pad, mask, sf2, ell, sn2 * r_pad + jitter))
-            if _pivots_ok(l_pad[:n, :n], least_noise + jitter, sf2):
-                break
+            gram[diag] = kernel_diag + sn2 * r + jitter
+            try:  # LAPACK on the n × n Gram matrix (the padded jax factor cost 5x as much at n = 1100)
+                lc = np.linalg.cholesky(gram)
+                if _pivots_ok(lc, least_noise + jitter, sf2):
+                    break
+            except np.linalg.LinAlgError:
+                pass
             jitter = _escalate(jitter, sf2)
         else:
             raise GPNumericalError(
                 f"Cholesky of K failed for n = {n} points even with jitter {jitter:.3g} "
                 f"(signal_var {sf2:.3g}, noise_var {sn2:.3g})"
             )
-        lc = np.ascontiguousarray(l_pad[:n, :n])
+        lc = np.ascontiguousarray(lc)
         buf.l[:n, :n] = lc
         buf.x[:n], buf.y[:n], buf.r[:n] = x, y, r
         z = solve_triangular(lc, y, lower=True, check_finite=False)
