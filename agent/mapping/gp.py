@@ -241,8 +241,8 @@ def whitened_grid(
     grid columns at a time, the chunks spread over ``threads.grid_workers()``.
 
     Returns ``Σ_rows (L⁻¹K)²`` per column ``(M,)`` and, with ``z (n,)``, ``(L⁻¹K)ᵀ z`` ``(M,)``
-    (else None): the variance reduction and the mean of a posterior whose factor is ``L``, both
-    summed in float64. ``l_lower`` is C-contiguous lower ``(n, n)``. ``single``: the triangular
+    (else None): the variance reduction and the mean of a posterior whose factor is ``L``, summed
+    in the precision of the solve. ``l_lower`` is C-contiguous lower ``(n, n)``. ``single``: the triangular
     solve runs in float32 (the kernel is formed in float64 and rounded), half the time of the
     float64 solve; for a well-conditioned ``L`` (a noise variance that is not tiny against σf²)
     the mean and variance move by ~1e-4 of their scale (``tests/agent/mapping/test_rebuild.py``).
@@ -252,17 +252,18 @@ def whitened_grid(
     proj = None if z is None else np.empty(m)
     l_solve = l_lower.astype(np.float32) if single else l_lower
 
+    z_solve = None if z is None else z.astype(l_solve.dtype)
+
     def columns(cols: slice) -> None:
         a = matern32_np(x, grid[cols], signal_var, lengthscale)
         if single:
             a = a.astype(np.float32)
         _trsm_rows(l_solve, a)
+        flush_tiny(a)
         out[:, cols] = a
-        flush_tiny(out[:, cols])
-        a64 = a.astype(np.float64, copy=False)
-        sumsq[cols] = np.einsum("ij,ij->j", a64, a64)
-        if proj is not None and z is not None:
-            proj[cols] = a64.T @ z
+        sumsq[cols] = np.einsum("ij,ij->j", a, a)
+        if proj is not None and z_solve is not None:
+            proj[cols] = a.T @ z_solve
 
     threads.parallel_map(columns, [slice(c0, min(m, c0 + _GRID_CHUNK)) for c0 in range(0, m, _GRID_CHUNK)])
     return sumsq, proj
