@@ -40,6 +40,7 @@ from agent.mission.events import (
     Abandon,
     Announce,
     Capture,
+    CatchUp,
     ChargeCompute,
     Charged,
     Command,
@@ -62,7 +63,7 @@ from agent.mission.events import (
 from agent.mission.resume import Resumed
 from agent.mission.settings import StepSettings
 from agent.mission.step import MAP_COMPLETE, MissionState, advance
-from agent.mission.think import MapState, think, timed_refit, update
+from agent.mission.think import MapState, think, timed_adopt_refit, timed_refit, update
 from agent.planning.baselines import WaypointSource, baseline_source
 
 log = logging.getLogger(__name__)
@@ -308,6 +309,8 @@ class MissionDriver:
                 spawn(asyncio.to_thread(fold_and_think, command, self.cfg, self.source))
             case Refit(state=snapshot):
                 spawn(self._refit(snapshot))
+            case CatchUp(refitted=refitted, current=current):
+                spawn(self._catch_up(refitted, current))
             case Goto(target=target):
                 self._leg = spawn(self._goto(target))
             case Abandon(reason=reason, message=message):
@@ -342,6 +345,10 @@ class MissionDriver:
     async def _refit(self, snapshot: MapState) -> RefitReady:
         refitted, seconds = await asyncio.to_thread(timed_refit, snapshot, self.cfg)
         return RefitReady(refitted, seconds)
+
+    async def _catch_up(self, refitted: MapState, current: MapState) -> RefitReady:
+        caught_up, seconds = await asyncio.to_thread(timed_adopt_refit, refitted, current)
+        return RefitReady(caught_up, seconds)
 
     async def _goto(self, target: Target) -> Event:
         async def in_passing(s: VehicleState, lost_s: float | None) -> None:

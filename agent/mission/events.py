@@ -95,7 +95,8 @@ class Computed:
 
 @dataclass(frozen=True, eq=False)
 class RefitReady:
-    """A background refit is done: the hyperparameters refitted on an earlier snapshot."""
+    """A background refit (or a ``CatchUp`` of one) is done: the hyperparameters refitted on an
+    earlier snapshot, and the map under them of the observations up to ``state.gp.n``."""
 
     state: MapState
     seconds: float
@@ -177,6 +178,16 @@ class Refit:
     state: MapState
 
 
+@dataclass(frozen=True, eq=False)
+class CatchUp:
+    """Add to ``refitted`` (a refit off the loop) the observations ``current`` gained since its
+    snapshot, in a worker thread (``think.adopt_refit``); ``RefitReady`` brings it back, and the
+    map takes it once nothing more was observed meanwhile, with no compute on the loop."""
+
+    refitted: MapState
+    current: MapState
+
+
 @dataclass(frozen=True)
 class Goto:
     """Fly to the target, through the commander's geofence and failsafes."""
@@ -230,4 +241,4 @@ class Stop:
     reason: str
 
 
-Command = Capture | Compute | Refit | Goto | ChargeCompute | Record | Abandon | Announce | Stop
+Command = Capture | Compute | Refit | CatchUp | Goto | ChargeCompute | Record | Abandon | Announce | Stop

@@ -33,6 +33,7 @@ from agent.mission.events import (
     Abandon,
     Announce,
     Capture,
+    CatchUp,
     ChargeCompute,
     Charged,
     Command,
@@ -101,6 +102,7 @@ class MissionState:
     charging: bool = False
     refitting: bool = False
     refit_held: RefitReady | None = None  # a refit that came back while a compute was in flight
+    catch_up: RefitReady | None = None  # a refit to bring up to the map in a worker (CatchUp)
     background_s: float = 0.0  # background refit seconds adopted since the last step
     ahead: Computed | None = None  # ... and what that thinking decided
     ahead_usable: bool = False  # the last leg arrived where the ahead thinking assumed
@@ -217,7 +219,13 @@ def _abandon_reason(
 
 
 def _adopt(state: MissionState, refit: RefitReady) -> MissionState:
-    return replace(state, map=adopt_refit(refit.state, state.map), background_s=state.background_s + refit.seconds)
+    """The map after a background refit: taken as it is when it holds every observation of the
+    map (nothing to compute), else sent to a worker to catch up (``CatchUp``) and taken when
+    that comes back; either way its seconds are background compute."""
+    state = replace(state, background_s=state.background_s + refit.seconds)
+    if refit.state.gp.n == state.map.gp.n:
+        return replace(state, map=adopt_refit(refit.state, state.map))
+    return replace(state, catch_up=refit, refitting=True)
 
 
 def _computed(
@@ -348,6 +356,9 @@ def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState
     if state.phase == "charge" and not state.charging:
         state = replace(state, charging=True)
         commands.append(ChargeCompute(state.draft.charge_s))
+    if state.catch_up is not None and state.phase not in ("ending", "done"):
+        commands.append(CatchUp(state.catch_up.state, state.map))
+        state = replace(state, catch_up=None)
     if (
         settings.background_refit
         and not state.refitting

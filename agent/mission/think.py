@@ -326,6 +326,13 @@ class PointCovariance:
         return exact.covariance_of(cross, idx)
 
 
+def timed_adopt_refit(refitted: MapState, current: MapState) -> tuple[MapState, float]:
+    """``adopt_refit`` and the seconds it took (for a worker thread)."""
+    t0 = time.perf_counter()
+    adopted = adopt_refit(refitted, current)
+    return adopted, time.perf_counter() - t0
+
+
 def representation_settings(area: MissionArea, mission: MissionConfig) -> Any:
     """The settings object of the mission's representation; ``ConfigError`` if its section is bad."""
     rep = mission.representation

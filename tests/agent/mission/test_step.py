@@ -19,6 +19,7 @@ from agent.mission.events import (
     Abandon,
     Announce,
     Capture,
+    CatchUp,
     ChargeCompute,
     Charged,
     Command,
@@ -39,7 +40,7 @@ from agent.mission.events import (
 )
 from agent.mission.settings import StepSettings
 from agent.mission.step import IN_PASSING_NOTE, MAP_COMPLETE, MissionState, advance
-from agent.mission.think import MapState, Thought, update
+from agent.mission.think import MapState, Thought, adopt_refit, update
 from sim.world import build_world
 
 MISSION = {
@@ -290,32 +291,46 @@ def test_a_refit_that_comes_back_during_a_compute_is_adopted_after_it() -> None:
     state, cmds = advance(state, RefitReady(refitted, 1.5), 22.1, settings)
     assert state.refit_held is not None and state.map.frames_at_refit == 0
     state, cmds = advance(state, answer(plan, target=Target((20.0, 9.0))), 22.2, settings)
-    assert state.map.frames_at_refit == 2 and state.map.gp.n == 3
+    # the map gained the third frame meanwhile: the refit catches up in a worker, not here
+    assert state.map.frames_at_refit == 0 and state.map.gp.n == 3
+    catch_up = one(cmds, CatchUp)
+    assert catch_up.refitted is refitted and catch_up.current is state.map
     assert one(cmds, ChargeCompute).seconds == pytest.approx(0.6 + 1.5)  # serial charges the refit
+    caught_up = adopt_refit(catch_up.refitted, catch_up.current)
+    assert caught_up.gp.n == 3 and caught_up.gp.hyper == refitted.gp.hyper
+    state, cmds = advance(state, RefitReady(caught_up, 0.05), 22.25, settings)
+    assert state.map.frames_at_refit == 2 and state.map.gp.n == 3 and state.map.gp is caught_up.gp
+    assert state.background_s == pytest.approx(1.5 + 0.05)
+    assert one(cmds, Refit).state is state.map  # refit_every: 1, the next refit is due at once
     # A refit adopted while the vehicle hovers is the next step's to charge and record.
-    state, cmds = advance(state, RefitReady(refitted, 0.7), 22.3, settings)
+    state, cmds = advance(state, RefitReady(caught_up, 0.7), 22.3, settings)
     state, cmds = advance(state, Charged((10.0, 9.0), None), 24.4, settings)
-    assert one(cmds, Record).metrics.refit_s == pytest.approx(1.5) and state.background_s == pytest.approx(0.7)
+    assert one(cmds, Record).metrics.refit_s == pytest.approx(1.5)
+    assert state.background_s == pytest.approx(0.05 + 0.7)
 
 
 # -- every frame exactly once, whatever the order ------------------------------------------------
 
 
-@pytest.mark.parametrize("schedule", ["serial", "overlapped", "lawnmower"])
+@pytest.mark.parametrize("schedule", ["serial", "overlapped", "lawnmower", "background"])
 @pytest.mark.parametrize("seed", range(8))
 def test_random_worlds_lose_no_frame(schedule, seed) -> None:
-    """Commands answered in a random order, the pilot and link failsafes at random moments:
-    frames taken == observations in the map == frames recorded."""
+    """Commands answered in a random order, the pilot and link failsafes at random moments,
+    background refits and their catch-ups coming back whenever: frames taken == observations
+    in the map == frames recorded."""
     overrides: dict[str, object] = {"accounting": "overlapped"} if schedule == "overlapped" else {}
     if schedule == "lawnmower":
         overrides = {"planner": {"kind": "lawnmower"}}
+    if schedule == "background":
+        overrides = {"gp": {"grid_cells": 32, "refit_every": 2, "hyper": {"background": True}}}
     state, settings = setup(**overrides)
     rng = np.random.default_rng(seed)
     now = 10.0
     state, open_cmds = advance(state, Started((5.0, 5.0), now), now, settings)
-    recorded = 0
+    recorded = caught_up = 0
     for _ in range(400):
         recorded += sum(1 for c in open_cmds if isinstance(c, Record) and c.observations is not None)
+        caught_up += sum(1 for c in open_cmds if isinstance(c, CatchUp))
         open_cmds = [c for c in open_cmds if not isinstance(c, (Record, Announce))]
         if state.phase == "done":
             break
@@ -332,6 +347,7 @@ def test_random_worlds_lose_no_frame(schedule, seed) -> None:
     assert state.phase == "done"
     assert state.frames == recorded == state.map.gp.n // settings.cells_per_side**2 and state.frames > 3
     assert state.pending == ()
+    assert (caught_up > 0) == (schedule == "background")
 
 
 def _answer(cmd: Command, rng: np.random.Generator, state: MissionState):
@@ -354,6 +370,8 @@ def _answer(cmd: Command, rng: np.random.Generator, state: MissionState):
             return LegDone(5.0, 10.0, True, arrived, target.xy_m, None if arrived else "resumed after pilot override")
         case Refit(state=snapshot):
             return RefitReady(snapshot, 0.1)
+        case CatchUp(refitted=refitted, current=current):
+            return RefitReady(adopt_refit(refitted, current), 0.01)
     raise AssertionError(f"unexpected command {cmd}")
 
 
