@@ -239,7 +239,9 @@ class GPConfig(_Section):
     by ``refit_growth`` times since the last refit or when the observations since then surprise
     the current fit (their mean squared standardised residual, each clipped at 9, over
     ``refit_surprise``), and keeps the current factor when the new hyperparameters are within
-    ``refit_tol`` (relative) of the old ones."""
+    ``refit_tol`` (relative) of the old ones. ``sparse_update_budget_s``: the exact map goes
+    sparse (inducing points) at the next refit once the median of its last updates takes longer
+    than this, at once past twice it, whatever ``sparse_above`` says (None: by N alone)."""
 
     refit_every: Annotated[int, Field(ge=1)] = 10
     refit_schedule: Literal["every", "adaptive"] = "every"
@@ -249,6 +251,7 @@ class GPConfig(_Section):
     jitter: PositiveFloat = 1e-6
     grid_cells: Literal[32, 64, 128, 256] = 128
     sparse_above: Annotated[int, Field(ge=10)] | None = 1500  # None: always the exact GP
+    sparse_update_budget_s: PositiveFloat | None = None
     hyper: HyperConfig = HyperConfig()
 
 

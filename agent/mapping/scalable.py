@@ -4,8 +4,10 @@
 ``grid_mean``, ``grid_var``, ``predict``, ``covariance``, ``n``, ``X_unit``, ``y``, ``hyper``).
 The representation is chosen whenever the map is rebuilt from scratch, i.e. at ``refit``: exact
 for ``n <= sparse_above``, sparse (inducing points from ``lattice_inducing`` for the new
-lengthscale) above. ``add`` never changes it, except that an exact map past
-``2 · sparse_above`` points switches at once, so cost stays bounded if refits stop.
+lengthscale) above, or sparse by cost: once the exact update the caller measured (``update_s``)
+takes longer than ``update_budget_s``, whatever ``n``. ``add`` never changes it, except that an
+exact map past ``2 · sparse_above`` points, or twice the budget, switches at once, so cost stays
+bounded if refits stop.
 
 Refits off the loop (``rebase``): take ``snapshot = gp`` and fit hyperparameters on
 ``snapshot.X_unit, snapshot.y`` in a worker, then ``refitted = snapshot.refit(hyper)`` there too;
@@ -50,7 +52,9 @@ class GPPosterior(Protocol):
 
 @dataclass(frozen=True)
 class SparsePolicy:
-    """When and how to go sparse. ``sparse_above=None``: always exact.
+    """When and how to go sparse: past ``sparse_above`` observations (None: never by N), or once
+    an exact update takes longer than ``update_budget_s`` (the caller measures it and passes it
+    to ``add`` and ``refit`` as ``update_s``; None: never by cost).
 
     ``grid_shape (ny, nx)`` is the shape of the evaluation grid (row-major ``[iy, ix]``), needed
     to place inducing points on its lattice; ``region (ny, nx)`` bool optionally restricts them
@@ -64,13 +68,18 @@ class SparsePolicy:
     max_inducing: int = 2048
     region: np.ndarray | None = None
     grid_dtype: type = np.float32
+    update_budget_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.update_budget_s is not None and not self.update_budget_s > 0:
+            raise ValueError(f"expected update_budget_s > 0 or None, got {self.update_budget_s!r}")
         if self.sparse_above is not None:
             if int(self.sparse_above) != self.sparse_above or self.sparse_above < 1:
                 raise ValueError(f"expected sparse_above an integer >= 1 or None, got {self.sparse_above!r}")
             if self.grid_shape is None:
                 raise ValueError("expected grid_shape (ny, nx) with sparse_above, got None")
+        if self.update_budget_s is not None and self.grid_shape is None:
+            raise ValueError("expected grid_shape (ny, nx) with update_budget_s, got None")
         if self.grid_dtype not in GRID_DTYPES:
             raise ValueError(f"expected grid_dtype np.float64 or np.float32, got {self.grid_dtype!r}")
         if self.spacing_per_lengthscale <= 0 or self.max_inducing < 1:
@@ -79,8 +88,14 @@ class SparsePolicy:
                 f"{self.spacing_per_lengthscale!r}, {self.max_inducing!r}"
             )
 
-    def wants_sparse(self, n: int) -> bool:
-        return self.sparse_above is not None and n > self.sparse_above
+    def wants_sparse(self, n: int, update_s: float | None = None) -> bool:
+        """Whether a map of ``n`` observations whose exact update takes ``update_s`` is to be sparse."""
+        return (self.sparse_above is not None and n > self.sparse_above) or self.over_budget(update_s)
+
+    def over_budget(self, update_s: float | None, factor: float = 1.0) -> bool:
+        """Whether an exact update of ``update_s`` seconds is over ``factor`` times the budget."""
+        budget = self.update_budget_s
+        return budget is not None and update_s is not None and update_s > factor * budget
 
 
 class ScalableGP:
@@ -116,18 +131,31 @@ class ScalableGP:
         )
 
     # -- updates ------------------------------------------------------------------------------
-    def add(self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None = None) -> ScalableGP:
-        """The map after more observations (see ``GPMap.add``)."""
+    def add(
+        self,
+        X_unit: np.ndarray,
+        y: np.ndarray,
+        noise_scale: np.ndarray | None = None,
+        *,
+        update_s: float | None = None,
+    ) -> ScalableGP:
+        """The map after more observations (see ``GPMap.add``); an exact map past twice
+        ``sparse_above``, or whose updates take ``update_s`` over twice the budget, goes sparse."""
         impl = self._impl.add(X_unit, y, noise_scale)
         p = self._policy
-        if isinstance(impl, GPMap) and p.sparse_above is not None and impl.n > 2 * p.sparse_above:
+        if isinstance(impl, GPMap) and (
+            (p.sparse_above is not None and impl.n > 2 * p.sparse_above) or p.over_budget(update_s, 2.0)
+        ):
             impl = self._sparse_from(impl, impl.hyper)
         return ScalableGP(impl, p)
 
-    def refit(self, hyper: Hyperparameters) -> ScalableGP:
-        """The map of the same observations under ``hyper``, exact or sparse by ``n``."""
+    def refit(self, hyper: Hyperparameters, *, update_s: float | None = None) -> ScalableGP:
+        """The map of the same observations under ``hyper``, exact or sparse by ``n`` and by
+        ``update_s``, the measured seconds of an exact update (``SparsePolicy.wants_sparse``).
+        A sparse map chosen by cost stays sparse."""
         impl, p = self._impl, self._policy
-        if p.wants_sparse(impl.n):
+        by_cost = isinstance(impl, SparseGPMap) and p.update_budget_s is not None
+        if p.wants_sparse(impl.n, update_s) or by_cost:
             return ScalableGP(self._sparse_from(impl, hyper), p)
         if isinstance(impl, GPMap):
             return ScalableGP(impl.refit(hyper), p)
@@ -206,8 +234,10 @@ def make_gp(
     inducing_region: np.ndarray | None = None,
     spacing_per_lengthscale: float = 0.5,
     max_inducing: int = 2048,
+    update_budget_s: float | None = None,
 ) -> ScalableGP:
-    """The prior map on ``grid_unit (M, 2)``, exact up to ``sparse_above`` observations.
+    """The prior map on ``grid_unit (M, 2)``, exact up to ``sparse_above`` observations or
+    until an exact update takes longer than ``update_budget_s`` (``SparsePolicy``).
 
     ``grid_shape (ny, nx)`` is required with ``sparse_above``. ``grid_dtype=np.float32`` halves
     the memory a step reads (errors ~1e-6 in the maps); pass ``np.float64`` for reference runs.
@@ -219,6 +249,7 @@ def make_gp(
         max_inducing=max_inducing,
         region=inducing_region,
         grid_dtype=grid_dtype,
+        update_budget_s=update_budget_s,
     )
     if grid_shape is not None and int(np.prod(grid_shape)) != np.shape(grid_unit)[0]:
         raise GPInputError(f"expected grid_shape to hold {np.shape(grid_unit)[0]} points, got {grid_shape}")

@@ -93,6 +93,8 @@ class MapState:
     # many), and both as they were at the last refit: how much the data surprise the current fit.
     surprise: tuple[float, int] = (0.0, 0)
     surprise_at_refit: tuple[float, int] = (0.0, 0)
+    # The seconds of the last exact map updates (``gp.sparse_update_budget_s`` judges their median).
+    update_s: tuple[float, ...] = ()
 
     @classmethod
     def initial(cls, area: MissionArea, mission: MissionConfig) -> MapState:
@@ -105,6 +107,7 @@ class MapState:
             sparse_above=mission.gp.sparse_above,
             grid_shape=area.grid.shape,
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
+            update_budget_s=mission.gp.sparse_update_budget_s,
         )
         side_m = inspect_footprint_m(mission)
         weed = mission.planner.objective == "weed"
@@ -165,9 +168,26 @@ def fold_samples(
     """Fold one frame's samples (taken over ``footprint``) into the map; see ``update``."""
     n = weed_fraction.shape[0]
     z2 = _standardised_residuals2(state, xy_m, weed_fraction, noise_scale)
-    gp = state.gp.add(state.unit.to_unit(xy_m), weed_fraction, np.full(n, float(noise_scale)))
+    t0 = time.perf_counter()
+    gp = state.gp.add(
+        state.unit.to_unit(xy_m), weed_fraction, np.full(n, float(noise_scale)), update_s=update_median_s(state)
+    )
+    update_s = state.update_s
+    if not state.gp.is_sparse and n:
+        update_s = (*update_s, time.perf_counter() - t0)[-UPDATE_TIMES_KEPT:]
     surprise = (state.surprise[0] + float(z2.sum()), state.surprise[1] + n)
-    return mark_seen(replace(state, gp=gp, surprise=surprise), footprint, finds_weed=finds_weed)
+    return mark_seen(replace(state, gp=gp, surprise=surprise, update_s=update_s), footprint, finds_weed=finds_weed)
+
+
+UPDATE_TIMES_KEPT = 9  # the exact map's last updates whose median the sparse switch judges
+
+
+def update_median_s(state: MapState) -> float | None:
+    """The median seconds of the exact map's last ``UPDATE_TIMES_KEPT`` updates (None before
+    that many): what ``gp.sparse_update_budget_s`` is compared with."""
+    if len(state.update_s) < UPDATE_TIMES_KEPT:
+        return None
+    return float(np.median(state.update_s))
 
 
 def _standardised_residuals2(state: MapState, xy_m: np.ndarray, y: np.ndarray, noise_scale: float) -> np.ndarray:
@@ -269,7 +289,7 @@ def refit(state: MapState, mission: MissionConfig) -> MapState:
     done = replace(state, frames_at_refit=state.frames, nuts_warm=warm, surprise_at_refit=state.surprise)
     if RefitSchedule.from_config(mission.gp).keeps(state.gp.hyper, hyper):
         return done
-    return replace(done, gp=state.gp.refit(hyper))
+    return replace(done, gp=state.gp.refit(hyper, update_s=update_median_s(state)))
 
 
 def timed_refit(state: MapState, mission: MissionConfig) -> tuple[MapState, float]:

@@ -210,3 +210,17 @@ def test_scalable_gp_switches_at_refit_and_rebases(small):
         make_gp(grid, HYPER, sparse_above=10)
     with pytest.raises(GPInputError, match="grid_shape"):
         make_gp(grid, HYPER, sparse_above=10, grid_shape=(10, 10))
+
+
+def test_scalable_gp_goes_sparse_by_the_measured_cost_of_its_updates(small):
+    grid, _, x, y = small
+    gp = make_gp(grid, HYPER, sparse_above=None, grid_shape=(12, 12), update_budget_s=0.01).add(x[:30], y[:30])
+    assert not gp.refit(HYPER, update_s=0.009).is_sparse  # within the budget: exact, whatever n
+    assert not gp.refit(HYPER).is_sparse  # nothing measured
+    by_cost = gp.refit(HYPER, update_s=0.011)
+    assert by_cost.is_sparse and by_cost.n == 30
+    assert by_cost.refit(HYPER, update_s=0.0001).is_sparse  # its own updates are cheap: it stays sparse
+    assert not gp.add(x[30:31], y[30:31], update_s=0.019).is_sparse  # add: only past twice the budget
+    assert gp.add(x[30:31], y[30:31], update_s=0.021).is_sparse
+    with pytest.raises(ValueError, match="update_budget_s > 0"):
+        make_gp(grid, HYPER, grid_shape=(12, 12), update_budget_s=0.0)

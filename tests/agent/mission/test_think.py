@@ -141,3 +141,27 @@ def test_point_covariance_follows_the_map_step_by_step() -> None:
     cov = PointCovariance(refitted.gp, refitted.unit, cross)
     np.testing.assert_allclose(cov(pool[:5]), refitted.gp.covariance(refitted.unit.to_unit(pool[:5])), atol=1e-12)
     assert cov.cross is not None and cov.cross.q_unit.shape[0] == 5
+
+
+def test_a_map_whose_exact_updates_run_over_budget_goes_sparse_and_keeps_its_rmse() -> None:
+    """``gp.sparse_update_budget_s`` below any update's time: the map goes sparse once nine
+    updates are measured (at the next refit, or at once past twice the budget); its map RMSE
+    against the field's truth is within 10 % of the exact map's on the same frames."""
+    from agent.mission.think import UPDATE_TIMES_KEPT
+
+    exact_mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32}})
+    sparse_mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32, "sparse_update_budget_s": 1e-9}})
+    exact, sparse = state_with_frames(exact_mission, 40), state_with_frames(sparse_mission, 40)
+    assert not exact.gp.is_sparse and sparse.gp.is_sparse
+    assert len(sparse.update_s) == UPDATE_TIMES_KEPT and exact.gp.n == sparse.gp.n == 40 * 4  # 2 × 2 a frame
+    hyper, _ = fit_hyperparameters(exact, exact_mission)
+    exact = replace(exact, gp=exact.gp.refit(hyper))
+    sparse = refit(sparse, sparse_mission)
+    assert sparse.gp.is_sparse and sparse.gp.hyper == exact.gp.hyper  # the same fit on the same data
+    world = build_world(exact_mission)
+    iy, ix = world.area.grid.cell_of(world.truth.eval_points_m)
+
+    def rmse(state: MapState) -> float:
+        return float(np.sqrt(np.mean((state.mean_map(world.area)[iy, ix] - world.truth.eval_truth) ** 2)))
+
+    assert rmse(sparse) == pytest.approx(rmse(exact), rel=0.10)
