@@ -533,4 +533,4 @@ class Field:
         patch: np.ndarray = np.ascontiguousarray(window[::-1])  # south-up labels -> north-up image
         if n != out_px:
             patch = cv2.resize(patch, (out_px, out_px), interpolation=cv2.INTER_NEAREST_EXACT)
-        return PALETTE_RGB[patch]
+        return np.take(PALETTE_RGB, patch, axis=0)  # PALETTE_RGB[patch], in a quarter of the time
