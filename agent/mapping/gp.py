@@ -41,7 +41,7 @@ import numpy as np
 from scipy.linalg import blas, solve_triangular
 
 from agent.mapping import threads
-from agent.mapping.kernel import matern32_np
+from agent.mapping.kernel import matern32_f32, matern32_np
 from agent.mapping.priors import LOG_2PI
 from agent.mapping.units import UnitFrame
 
@@ -243,7 +243,7 @@ def whitened_grid(
     Returns ``Σ_rows (L⁻¹K)²`` per column ``(M,)`` and, with ``z (n,)``, ``(L⁻¹K)ᵀ z`` ``(M,)``
     (else None): the variance reduction and the mean of a posterior whose factor is ``L``, summed
     in the precision of the solve. ``l_lower`` is C-contiguous lower ``(n, n)``. ``single``: the triangular
-    solve runs in float32 (the kernel is formed in float64 and rounded), half the time of the
+    solve runs in float32 (the kernel too, ``kernel.matern32_f32``), half the time of the
     float64 solve; for a well-conditioned ``L`` (a noise variance that is not tiny against σf²)
     the mean and variance move by ~1e-4 of their scale (``tests/agent/mapping/test_rebuild.py``).
     """
@@ -255,9 +255,10 @@ def whitened_grid(
     z_solve = None if z is None else z.astype(l_solve.dtype)
 
     def columns(cols: slice) -> None:
-        a = matern32_np(x, grid[cols], signal_var, lengthscale)
         if single:
-            a = a.astype(np.float32)
+            a = matern32_f32(x, grid[cols], signal_var, lengthscale)
+        else:
+            a = matern32_np(x, grid[cols], signal_var, lengthscale)
         _trsm_rows(l_solve, a)
         flush_tiny(a)
         out[:, cols] = a

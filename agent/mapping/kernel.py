@@ -89,6 +89,37 @@ def matern32_np(
     return out
 
 
+def matern32_f32(x1: np.ndarray, x2: np.ndarray, signal_var: float, lengthscale: float) -> np.ndarray:
+    """``matern32_np`` in float32, ``(n, m)``: the distances from the coordinate differences in
+    float32 (errors ~1e-7 of σf²), in row blocks of about 2 MiB like ``matern32_np``; for a
+    float32 solve that rounds the kernel anyway (``gp.whitened_grid``), at 3/4 of its time."""
+    a = np.asarray(x1, dtype=np.float32)
+    b = np.asarray(x2, dtype=np.float32)
+    n, m = a.shape[0], b.shape[0]
+    out = np.empty((n, m), dtype=np.float32)
+    if n == 0 or m == 0:
+        return out
+    rows = max(1, _BLOCK_ELEMENTS // m)
+    tmp = np.empty((min(rows, n), m), dtype=np.float32)
+    c = np.float32(SQRT3 / float(lengthscale))
+    bx, by = b[:, 0], b[:, 1]
+    for i0 in range(0, n, rows):
+        block = out[i0 : i0 + rows]
+        e = tmp[: block.shape[0]]
+        np.subtract(a[i0 : i0 + rows, :1], bx, out=block)
+        block *= block
+        np.subtract(a[i0 : i0 + rows, 1:], by, out=e)
+        e *= e
+        block += e
+        np.sqrt(block, out=block)
+        block *= -c  # −s
+        np.exp(block, out=e)  # exp(−s)
+        block -= 1.0  # −(1 + s)
+        block *= e
+        block *= np.float32(-float(signal_var))
+    return out
+
+
 def bucket_size(n: int, *, minimum: int = MIN_BUCKET) -> int:
     """The padded size for ``n`` points: the smallest ``2^k`` or ``3·2^k`` that is ``>= max(n, minimum)``.
 

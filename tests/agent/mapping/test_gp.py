@@ -9,6 +9,7 @@ from agent.mapping.gp import GPInputError, GPMap, Hyperparameters, UnitFrame
 from agent.mapping.kernel import (
     bucket_size,
     matern32,
+    matern32_f32,
     matern32_np,
     pad_points,
     padded_cholesky,
@@ -64,6 +65,18 @@ def test_kernels_match_the_formula():
         jx = np.asarray(matern32(a, b, HYPER.signal_var, HYPER.lengthscale))
     np.testing.assert_allclose(jx, ref, rtol=1e-13)
     assert ref[0, 0] == pytest.approx(HYPER.signal_var)
+
+
+def test_float32_kernel_matches_the_formula_to_float32_rounding():
+    rng = np.random.default_rng(2)
+    a, b = rng.random((40, 2)), rng.random((20000, 2))  # several row blocks
+    b[0] = a[0]  # r = 0
+    got = matern32_f32(a, b, 1.3, 0.07)
+    assert got.dtype == np.float32 and got.shape == (40, 20000)
+    want = kernel_ref(a[::13], b[::997], Hyperparameters(1.3, 0.07, 1.0))
+    np.testing.assert_allclose(got[::13, ::997], want, rtol=0, atol=1e-6 * 1.3)
+    assert got[0, 0] == pytest.approx(1.3, rel=1e-7)
+    assert matern32_f32(a[:0], b, 1.0, 0.1).shape == (0, 20000)
 
 
 def test_numpy_kernel_blocks_and_out_buffer():
