@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -28,9 +29,14 @@ if TYPE_CHECKING:
     from agent.area import MissionArea
     from agent.autopilot.base import Autopilot
     from agent.autopilot.mavlink import MavlinkOptions
+    from agent.camera.frame import Camera
     from agent.geo import AtHome, GeoFrame
+    from agent.preflight import FlightFigures
+    from sim.world import World
 
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)  # a message stays one line, whatever the terminal
+
+EXIT_INCOMPLETE = 4  # the mission was flown to its end, but the run directory misses what the disk refused
 
 
 def _load(path: str | None) -> MissionConfig:
@@ -49,6 +55,35 @@ def placement(mission: MissionConfig, area: MissionArea) -> GeoFrame | AtHome:
     return AtHome(area.start_m, a.heading_deg)
 
 
+NEIGHBOURHOOD_SLACK_M = 200.0  # beyond the fence, positions are believed up to this far (an RTL climbs, drifts)
+
+
+def mission_options(mission: MissionConfig, area: MissionArea, options: MavlinkOptions | None = None) -> MavlinkOptions:
+    """The MAVLink backend's options for ``mission``: ``options`` (default: the defaults of the
+    waits) with the mission's ids, pin, speed, end action, heartbeat timeout, and the field's
+    neighbourhood (positions farther than the fence plus ``NEIGHBOURHOOD_SLACK_M`` are dropped)."""
+    import math
+
+    from agent.autopilot.mavlink import MavlinkOptions
+    from agent.failsafe import mission_fence
+
+    a = mission.autopilot
+    fence = mission_fence(mission, area)
+    cx, cy = area.start_m
+    reach_m = max(math.dist((cx, cy), v) for v in fence.polygon_xy_m) + fence.margin_m + NEIGHBOURHOOD_SLACK_M
+    return dataclasses.replace(
+        options if options is not None else MavlinkOptions(),
+        system_id=a.system_id,
+        component_id=a.component_id,
+        target_system=a.target_system,
+        target_component=a.target_component,
+        speed_m_s=mission.vehicle.speed_m_s,
+        finish=a.end_action,
+        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
+        neighbourhood_m=(float(cx), float(cy), float(reach_m)),
+    )
+
+
 def mission_autopilot(
     mission: MissionConfig,
     area: MissionArea,
@@ -57,22 +92,15 @@ def mission_autopilot(
     on_status: Callable[[str], None] | None = None,
 ) -> Autopilot:
     """The (unconnected) MAVLink backend the mission's ``autopilot`` section names; ``options``
-    overrides the defaults of the waits (the section's ids, speed, end action and heartbeat
-    timeout always apply). The geofence is the loop's, not the backend's: one check, in one place."""
+    overrides the defaults of the waits (``mission_options``: the section's ids, speed, end
+    action and heartbeat timeout always apply). The geofence is the loop's, not the backend's:
+    one check, in one place."""
     from agent.autopilot.connect_string import open_autopilot
-    from agent.autopilot.mavlink import MavlinkOptions
 
     a = mission.autopilot
     if a.connect is None:
         raise ConfigError(["autopilot.connect: no connection string (give one, or --connect)"])
-    opts = dataclasses.replace(
-        options if options is not None else MavlinkOptions(),
-        system_id=a.system_id,
-        component_id=a.component_id,
-        speed_m_s=mission.vehicle.speed_m_s,
-        finish=a.end_action,
-        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
-    )
+    opts = mission_options(mission, area, options)
     return open_autopilot(
         a.connect,
         placement=placement(mission, area),
@@ -81,6 +109,35 @@ def mission_autopilot(
         options=opts,
         on_status=on_status,
     )
+
+
+def mission_camera(mission: MissionConfig, camera: Camera, autopilot: Autopilot) -> Camera:
+    """The camera ``camera.kind`` names (``simulated``: ``camera``, the simulator's; a real one
+    posed by ``autopilot``'s telemetry), with the mission's segmentation applied at capture
+    (``labels``: none, the frames are folded by their colours). A camera folder that is not
+    there or a model that cannot be loaded is a ``ConfigError``."""
+    from agent.camera.adapters import real_camera
+    from agent.camera.onnx_seg import SegmentationModelError
+    from agent.camera.segmenters import SegmentedCamera, make_segmenter
+
+    c = mission.camera
+    if c.kind == "folder" and c.folder is not None and not c.folder.is_dir():
+        raise ConfigError([f"camera.folder: {c.folder} is not a directory (the camera writes its images there)"])
+    if c.kind == "mavlink" and c.mavlink is not None:
+        from agent.autopilot.endpoint import EndpointError, parse_endpoint
+
+        try:
+            parse_endpoint(c.mavlink.connect)
+        except EndpointError as exc:
+            raise ConfigError([f"camera.mavlink.connect: {exc}"]) from None
+    if c.kind != "simulated":
+        camera = real_camera(c, autopilot)
+    if mission.camera.segmentation == "labels":
+        return camera
+    try:
+        return SegmentedCamera(camera, make_segmenter(mission.camera))
+    except SegmentationModelError as exc:
+        raise ConfigError([f"camera.onnx: {exc}"]) from None
 
 
 def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> MissionConfig:
@@ -111,27 +168,60 @@ def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> Missio
     return mission
 
 
-def cmd_validate(args: argparse.Namespace) -> int:
-    from rich.markup import escape
-
+def preflight(mission: MissionConfig, *, output_dir: Path, create: bool) -> tuple[World, FlightFigures]:
+    """Every check ``run`` makes before take-off (``agent.preflight``): the field, the world, the
+    signing key, every representation block, the fence, the memory and the output directory
+    (``create``: made and written to, else only looked at). ``ConfigError`` names what is wrong."""
+    from agent.preflight import (
+        check_image_field,
+        check_output_dir,
+        check_representations,
+        check_signing_key,
+        flight_figures,
+    )
     from sim.world import build_world, load_field
 
-    mission = _with_connection(_load(args.mission), args)
+    check_signing_key(mission)
+    check_representations(mission)
+    check_image_field(mission)
     field = load_field(mission)
     for warning in field.warnings:  # before the checks that a wrong mask can fail
         console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
     world = build_world(mission, field)
+    figures = flight_figures(mission, world.area, field.labels.shape, field.gsd_m)
+    for warning in figures.warnings:
+        console.print(f"[yellow]warning[/yellow] failsafe: {escape(warning)}")
+    check_output_dir(output_dir, figures.run_dir_bytes, create=create)
+    return world, figures
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    mission = _with_connection(_load(args.mission), args)
+    world, f = preflight(mission, output_dir=mission.output_dir, create=False)
+    from sim.world import simulated_flight
+
+    sim_flight = simulated_flight(mission, world)
+    mission_camera(mission, sim_flight.camera, sim_flight.autopilot)  # the camera's folder, the model
     a = world.area
     console.print(
-        f"[green]ok[/green] {args.mission or 'default mission'}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
+        f"[green]ok[/green] {escape(args.mission or 'default mission')}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
         f"{int(a.field_mask.sum())} of {a.grid.size} grid cells in the field, start at "
         f"({a.start_m[0]:.1f}, {a.start_m[1]:.1f}) m, planner {mission.planner.kind}, "
         f"budget {mission.budget_s:.0f} s ({mission.accounting})"
         + (
-            f", autopilot {mission.autopilot.connect} ({mission.autopilot.backend})"
+            f", autopilot {escape(mission.autopilot.connect)} ({mission.autopilot.backend})"
             if mission.autopilot.connect
             else ""
         )
+    )
+    top_m = max(mission.vehicle.levels_m)
+    console.print(
+        f"  field area {f.field_area_m2:.0f} m² ({f.field_px[0]} x {f.field_px[1]} px); footprint "
+        f"{f.footprint_side_m:.2f} m at {mission.vehicle.inspect_alt_m:g} m "
+        f"({f.window_px} px a side from {top_m:g} m)\n"
+        f"  lawnmower sweep {f.lawnmower_s:.0f} s ({f.lawnmower_frames} frames at {mission.vehicle.speed_m_s:g} m/s) "
+        f"against a budget of {mission.budget_s:.0f} s; the fence admits {f.fence_field_pct:.0f} % of the field\n"
+        f"  memory about {f.memory_bytes / 2**20:.0f} MiB; run directory about {f.run_dir_bytes / 2**20:.1f} MiB"
     )
     return 0
 
@@ -155,23 +245,31 @@ def _summary_table(summary: dict) -> Table:
     table.add_row("RMSE", fmt(summary["rmse"]))
     table.add_row("mean posterior variance", fmt(summary["mean_variance"]))
     table.add_row("wall time", fmt(summary["wall_s"], " s"))
+    t = summary.get("telemetry") or {}
+    if t:
+        table.add_row(
+            "telemetry kept out",
+            f"{t['implausible_dropped']} implausible, {t['foreign_messages']} foreign, "
+            f"{t['mode_flaps_debounced']} mode flaps",
+        )
+    events = summary.get("events") or {}
+    if events:
+        table.add_row("failsafe events", ", ".join(f"{k} x{n}" for k, n in sorted(events.items())))
     return table
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from rich.markup import escape
-
     from agent.journal import Journal, JournalError, read_journal
-    from agent.mission.driver import fly_mission
+    from agent.mission.driver import MissionResult, fly_mission
     from agent.mission.resume import load_run
-    from agent.report import all_flights, summarize, write_outputs
+    from agent.preflight import check_output_dir
+    from agent.report import all_flights, failed_summary, summarize, write_outputs
+    from agent.signals import EndRequest, deferred_signals, ending_on_signals
     from sim.world import (
         AutopilotFlight,
         SimulatedFlight,
         autopilot_flight,
-        build_world,
         field_preview,
-        load_field,
         simulated_flight,
     )
 
@@ -186,20 +284,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     mission = _with_connection(_load(str(run_dir / "mission.yaml") if args.resume and run_dir else args.mission), args)
     if args.output_dir:
         mission = mission.model_copy(update={"output_dir": Path(args.output_dir).resolve()})
-    field = load_field(mission)
-    for warning in field.warnings:  # before the checks that a wrong mask can fail
-        console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
-    world = build_world(mission, field)
+    output_dir = run_dir if run_dir is not None else mission.output_dir
+    world, figures = preflight(mission, output_dir=output_dir, create=False)
     flight: AutopilotFlight | SimulatedFlight
     if mission.autopilot.connect is not None:
 
         def on_status(text: str) -> None:
-            console.print(f"[cyan]autopilot[/cyan] {text}")
+            console.print(f"[cyan]autopilot[/cyan] {escape(text)}")
 
         flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=on_status))
-        console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
+        console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {escape(mission.autopilot.connect)}")
     else:
         flight = simulated_flight(mission, world)
+    camera = mission_camera(mission, flight.camera, flight.autopilot)
+    _camera_ready(camera)
+    check_output_dir(output_dir, figures.run_dir_bytes, create=True)  # made only once the camera is there
     resumed = None
     if run_dir is not None:
         try:
@@ -212,13 +311,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         journal = Journal.reopen(run_dir)
         (run_dir / f"mission-flight{resumed.flight}.yaml").write_text(mission.to_yaml(), encoding="utf-8")
         console.print(
-            f"flight {resumed.flight} of {run_dir}: {resumed.map.frames} frames, "
+            f"flight {resumed.flight} of {escape(str(run_dir))}: {resumed.map.frames} frames, "
             f"{resumed.map.gp.n} observations from earlier flights"
         )
     else:
         journal = Journal.create(mission.output_dir, name=mission.name)
         journal.write_mission(mission.to_yaml())
-    console.print(f"run directory: {journal.path}")
+    console.print(f"run directory: {escape(str(journal.path))}")
     progress = Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
@@ -235,39 +334,137 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress.update(task, completed=min(m.budget_used_s, mission.budget_s), weed=weed)
 
     def on_event(event) -> None:
-        console.print(f"[yellow]{event.kind}[/yellow] at {event.time_s:.0f} s: {event.message}")
+        console.print(f"[yellow]{escape(event.kind)}[/yellow] at {event.time_s:.0f} s: {escape(event.message)}")
+
+    ending = EndRequest()
+
+    async def fly() -> MissionResult:
+        # SIGTERM and SIGINT end the mission as its own end does (agent.signals), not the process
+        with ending_on_signals(ending):
+            return await fly_mission(
+                mission,
+                autopilot=flight.autopilot,
+                camera=camera,
+                area=world.area,
+                truth=world.truth,
+                journal=journal,
+                on_step=on_step,
+                on_event=on_event,
+                resumed=resumed,
+                ending=ending,
+            )
 
     try:
         with progress:
-            result = asyncio.run(
-                fly_mission(
-                    mission,
-                    autopilot=flight.autopilot,
-                    camera=flight.camera,
-                    area=world.area,
-                    truth=world.truth,
-                    journal=journal,
-                    on_step=on_step,
-                    on_event=on_event,
-                    resumed=resumed,
-                )
+            result = asyncio.run(fly())
+    except (AutopilotError, BaseExceptionGroup) as exc:  # the summary is written whatever ended the flight
+        journal.close()
+        try:
+            journal.write_summary(failed_summary(exc, mission.budget_s, read_journal(journal.path)))
+            console.print(f"wrote {escape(str(journal.path / 'summary.json'))} (the flight ended in an error)")
+        except OSError as disk:  # a full disk: the flight's own error still reaches the operator
+            console.print(
+                f"[red]error[/red] {escape(str(journal.path))}: the summary could not be written "
+                f"({escape(disk.strerror or str(disk))})"
             )
+        raise
     finally:
         journal.close()
-    contents = read_journal(journal.path)
-    summary = summarize(result, mission.budget_s, contents)
-    write_outputs(
-        journal,
-        all_flights(result, contents),
-        world.area,
-        summary,
-        background_rgb=field_preview(world.field),
-        footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
-        name=mission.name,
-    )
+        close_camera = getattr(camera, "close", None)
+        if close_camera is not None:
+            close_camera()
+    with deferred_signals(ending):  # the run directory is finished before a signal takes effect
+        contents = read_journal(journal.path)
+        summary = summarize(result, mission.budget_s, contents)
+        lost = journal.lost
+        if lost is not None:
+            summary["journal_lost"] = {"error": lost.error, "lines_kept": lost.lines_kept, "not_written": lost.by_kind}
+        written = True
+        try:
+            write_outputs(
+                journal,
+                all_flights(result, contents),
+                world.area,
+                summary,
+                background_rgb=field_preview(world.field),
+                footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
+                name=mission.name,
+            )
+            _write_georef(journal.path, mission, world.area, flight.autopilot)
+            _export(journal.path)
+        except OSError as exc:
+            written = False
+            console.print(
+                f"[red]error[/red] {escape(str(journal.path))}: the summary, maps and plots could not all be written "
+                f"({escape(exc.strerror or str(exc))}); the summary is printed below"
+            )
     Console().print(_summary_table(summary))
-    console.print(f"wrote {journal.path}")
+    if lost is not None:
+        console.print(f"[red]error[/red] {escape(str(journal.path))}: {escape(lost.describe())}")
+    if lost is not None or not written:
+        return EXIT_INCOMPLETE
+    console.print(f"wrote {escape(str(journal.path))}")
+    code = ending.exit_code
+    if code is not None:
+        console.print(f"ended by {ending.reason}: {escape(result.stop_reason)}; summary written")
+        return code
     return 0
+
+
+def _camera_ready(camera: Camera) -> None:
+    """A real camera is there before anything flies (opened, a first frame, a heartbeat);
+    ``ConfigError`` saying why not."""
+    from agent.camera.frame import FrameError
+
+    ready = getattr(camera, "ready", None)
+    if ready is None:
+        return
+    try:
+        asyncio.run(ready())
+    except FrameError as exc:
+        raise ConfigError([f"camera: {exc}"], source="run") from None
+
+
+def _write_georef(run_dir: Path, mission: MissionConfig, area: MissionArea, autopilot: object) -> None:
+    """``georef.json``: where the run's field lay on Earth (the autopilot's resolved placement over
+    MAVLink, else the mission's origin, else the default home of a simulated run)."""
+    from agent.export.placement import mission_geoframe, write_georef
+    from agent.geo import GeoFrame
+
+    geo = getattr(autopilot, "geo", None)
+    if isinstance(geo, GeoFrame):
+        source = "autopilot.origin" if mission.autopilot.placement == "origin" else "the vehicle's home"
+        write_georef(run_dir, geo, source)
+    else:
+        write_georef(run_dir, *mission_geoframe(mission, area.start_m))
+
+
+def _export(run_dir: Path) -> int:
+    """The run's GIS products; a failure is reported and leaves the run directory as it was."""
+    from rich.markup import escape
+
+    from agent.export.run import ExportError, export_run
+
+    try:
+        done = export_run(run_dir)
+    except (ExportError, ValueError, OSError) as exc:
+        console.print(f"[red]export failed[/red] {escape(str(exc))}")
+        return 2
+    console.print(
+        f"GIS export: {len(done.zones)} treatment zone(s), {sum(z.area_m2 for z in done.zones):.1f} m², "
+        f"EPSG:{done.crs_epsg}, field placed by {done.geo_source}"
+    )
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    run_dir = Path(args.run_dir).resolve()
+    if not (run_dir / "mission.yaml").is_file():
+        raise ConfigError([f"{args.run_dir} is not a run directory (it needs mission.yaml)"], source="export")
+    rc = _export(run_dir)
+    if rc == 0:
+        console.print(f"wrote the GIS products into {run_dir}")
+    return rc
 
 
 def _run_dir(args: argparse.Namespace) -> Path | None:
@@ -384,6 +581,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--flavour", choices=["ardupilot", "px4"], default="ardupilot", help="autopilot conventions (default ardupilot)"
     )
     sim.set_defaults(func=cmd_sim)
+    export = sub.add_parser(
+        "export",
+        help="write a run's GIS products: COG GeoTIFFs of the map, treatment zones (GeoJSON, Shapefile), "
+        "the flight (GeoJSON, KML)",
+    )
+    export.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (mission.yaml, log.jsonl, maps.npz)")
+    export.set_defaults(func=cmd_export)
     from agent.lab.cli import register as register_lab
     from sim.evaluation_cli import register
 
@@ -398,17 +602,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except ConfigError as exc:
-        console.print(f"[red]error[/red] {exc}")
+        console.print(f"[red]error[/red] {escape(str(exc))}")
         return 2
     except AutopilotError as exc:
-        console.print(f"[red]autopilot error[/red] {exc}")
+        console.print(f"[red]autopilot error[/red] {escape(str(exc))}")
         return 3
     except BaseExceptionGroup as group:  # from the mission's task group
         leaves = _leaves(group)
         if not all(isinstance(e, AutopilotError) for e in leaves):
             raise
         for leaf in leaves:
-            console.print(f"[red]autopilot error[/red] {leaf}")
+            console.print(f"[red]autopilot error[/red] {escape(str(leaf))}")
         return 3
     except KeyboardInterrupt:
         console.print("interrupted; the run directory keeps every step logged so far")

@@ -6,9 +6,10 @@ Units at the wire are MAVLink's (degE7, mm, cdeg); here they are degrees and met
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from agent.autopilot.codec import MAVLinkMessage, mavlink2
+from agent.autopilot.debounce import ModeDebounce
 
 
 @dataclass
@@ -30,6 +31,10 @@ class Telemetry:
     home_alt_m: float = math.nan
     landed_state: int | None = None
     battery_pct: float | None = None
+    roll_deg: float | None = None  # ATTITUDE, when the autopilot streams it
+    pitch_deg: float | None = None
+    yaw_deg: float | None = None  # compass: clockwise from north
+    modes: ModeDebounce = field(default_factory=ModeDebounce)  # what HEARTBEATs say, debounced
 
     @property
     def armed(self) -> bool:
@@ -53,15 +58,16 @@ class Telemetry:
     def update(self, msg: MAVLinkMessage) -> None:
         """Fold one message from the autopilot into the snapshot."""
         mtype = msg.get_type()
-        boot_ms = getattr(msg, "time_boot_ms", None)
-        if boot_ms is not None and mtype != "SET_POSITION_TARGET_GLOBAL_INT":
-            self.time_boot_ms = int(boot_ms)
+        if mtype in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):  # the mission clock (others: when each was made)
+            self.time_boot_ms = int(msg.time_boot_ms)
         if mtype == "HEARTBEAT":
             self.autopilot_type = int(msg.autopilot)
-            if self.custom_mode != int(msg.custom_mode):
+            armed_flag = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+            mode, armed = self.modes.heartbeat(int(msg.custom_mode), bool(int(msg.base_mode) & armed_flag))
+            if self.custom_mode != mode:
                 self.mode_changes += 1
-            self.custom_mode = int(msg.custom_mode)
-            self.base_mode = int(msg.base_mode)
+            self.custom_mode = mode
+            self.base_mode = (int(msg.base_mode) & ~armed_flag) | (armed_flag if armed else 0)
             self.heartbeats += 1
         elif mtype == "GLOBAL_POSITION_INT":
             self.lat_deg, self.lon_deg = msg.lat / 1e7, msg.lon / 1e7
@@ -71,6 +77,9 @@ class Telemetry:
         elif mtype == "HOME_POSITION":
             self.home_lat_deg, self.home_lon_deg = msg.latitude / 1e7, msg.longitude / 1e7
             self.home_alt_m = msg.altitude / 1000.0
+        elif mtype == "ATTITUDE":
+            self.roll_deg, self.pitch_deg = math.degrees(msg.roll), math.degrees(msg.pitch)
+            self.yaw_deg = math.degrees(msg.yaw) % 360.0
         elif mtype == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
         elif mtype == "SYS_STATUS":

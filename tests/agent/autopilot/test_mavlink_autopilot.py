@@ -17,7 +17,7 @@ from virtual_clock import run_virtual
 
 from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError
 from agent.autopilot.codec import mavlink2 as m2
-from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
+from agent.autopilot.commands import CommandRefusedError
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
 from agent.geo import AtHome, Geofence, GeoFrame
 from sim.mavlink_vehicle import MavlinkVehicleServer
@@ -49,6 +49,7 @@ async def flight(
     ArduPilot SITL)."""
     sim.setdefault("prearm_s", 0.0)
     sim.setdefault("gps_lock_s", 0.0)
+    sim.setdefault("ekf_gps_s", 0.0)
     statuses: list[str] = []
     if udp:
         port = free_udp_port()
@@ -131,7 +132,7 @@ def test_arming_refused_until_prearm_passes() -> None:
             return statuses, await ap.time_s()
 
     statuses, t = run_virtual(run())
-    refusals = [s for s in statuses if s.startswith("arming refused (PreArm: Need Position Estimate)")]
+    refusals = [s for s in statuses if s.startswith("arming refused (PreArm: Gyros inconsistent)")]
     assert len(refusals) >= 2
     assert t >= 10.0 + 7.0 - 0.5  # armed after 10 s, then climbed 7 m at 1 m/s
 
@@ -143,6 +144,7 @@ def test_takeoff_refused_is_a_typed_error_and_nothing_flies() -> None:
             await ap.connect()
             with pytest.raises(CommandRefusedError) as info:
                 await ap.takeoff(7.0)
+            assert not server.sim.armed  # disarmed at once (ArduCopter itself would wait 10 s)
             await asyncio.sleep(6.0)
             assert server.sim.alt_m == 0.0 and setpoints(server) == 0
             return info.value, server
@@ -183,7 +185,8 @@ def test_pilot_takes_over_then_hands_back() -> None:
             t_switch = asyncio.get_running_loop().time()
             with pytest.raises(PilotOverrideError, match="LOITER"):
                 await goto
-            assert asyncio.get_running_loop().time() - t_switch <= 1.0  # seen at the next 1 Hz heartbeat
+            # believed at the second 1 Hz heartbeat that shows it (one alone may be spoofed: debounced)
+            assert asyncio.get_running_loop().time() - t_switch <= 2.0
             sent = setpoints(server)
             with pytest.raises(PilotOverrideError):
                 await ap.goto(5.0, 5.0, 7.0)
@@ -290,9 +293,10 @@ def test_signed_link() -> None:
 
 def test_unsigned_agent_against_a_signing_autopilot_says_so() -> None:
     async def run() -> None:
-        opts = MavlinkOptions(command_timeout_s=0.1, command_retries=1)
+        opts = MavlinkOptions(command_timeout_s=0.1, command_retries=1, connect_timeout_s=2.0)
         async with flight(options=opts, key=bytes(range(32))) as (_, ap, _):
-            with pytest.raises(CommandTimeoutError, match="signing key"):
+            # its HEARTBEATs are heard, but it never answers an unsigned request
+            with pytest.raises(AutopilotError, match="heard system 1 component 1, but no .*signing key"):
                 await ap.connect()
 
     run_virtual(run())
@@ -336,14 +340,39 @@ def test_the_speed_holds_on_a_long_leg_after_arducopter_resets_it() -> None:
             server.sim.pilot_mode("LOITER")
             await asyncio.sleep(3.0)  # heartbeats show LOITER
             server.sim.pilot_mode("GUIDED")
-            await asyncio.sleep(1.5)  # ... and GUIDED again
+            await asyncio.sleep(2.5)  # ... and GUIDED again (two heartbeats: believed)
             await ap.goto(5.0, 5.0, 7.0)
             server.sim.pilot_mode("LOITER")
             server.sim.pilot_mode("GUIDED")  # too quick for a heartbeat to show: the speed tells
             await ap.goto(45.0, 5.0, 7.0)
             watcher.cancel()
-            assert leg_s == pytest.approx(40.0 / 2.0, abs=0.5)
+            assert leg_s == pytest.approx(21.5, abs=0.5)  # as in ArduCopter SITL: 2 m/s, and S-curve ramps
             return speeds
 
     speeds = run_virtual(run())
-    assert speeds.count(10.0) <= 11 and speeds[-50:].count(10.0) == 0  # 1 s at most, then 2 m/s again
+    # 1.5 s at most (the S-curve's time to pass 2.2 m/s, when no heartbeat showed the reset), then 2 m/s again
+    assert speeds.count(10.0) <= 15 and speeds[-50:].count(10.0) == 0
+
+
+def test_the_attitude_is_reported_in_the_field_frame() -> None:
+    """ATTITUDE is asked for and reported as the camera pose needs it: yaw clockwise from the
+    field's +y axis (a field whose +y points east: a leg east is flown nose along +y)."""
+
+    async def run() -> list[tuple[float | None, float | None, float | None]]:
+        seen = []
+        for heading_deg in (0.0, 90.0):
+            placement = AtHome((5.0, 5.0), heading_deg=heading_deg)
+            async with flight(placement=placement) as (server, ap, _):
+                await ap.connect()
+                await ap.takeoff(7.0)
+                lat, lon = server.sim.geo.field_to_wgs84(10.0, 0.0)  # 10 m east of home
+                x, y = ap.geo.wgs84_to_field(lat, lon)  # type: ignore[union-attr]
+                await ap.goto(float(x), float(y), 7.0)
+                s = await ap.state()
+                seen.append((s.roll_deg, s.pitch_deg, s.yaw_deg))
+        return seen
+
+    (r0, p0, y0), (r1, p1, y1) = run_virtual(run())
+    assert y0 == pytest.approx(90.0, abs=1.0) and y1 == pytest.approx(0.0, abs=1.0)
+    # Still braking as the leg ends: nose up, never steeper than WPNAV_ACCEL's tilt (atan(2.5 / 9.81) = 14.3°)
+    assert r0 is not None and p0 is not None and abs(r0) < 1.0 and 0.0 <= p0 <= 14.4

@@ -34,6 +34,7 @@ async def flight(**sim: Any) -> AsyncIterator[tuple[MavlinkVehicleServer, Mavsdk
     port = free_udp_port()
     sim.setdefault("prearm_s", 0.0)
     sim.setdefault("gps_lock_s", 0.0)
+    sim.setdefault("ekf_gps_s", 0.0)
     statuses: list[str] = []
     async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=20.0, **sim) as server:
         ap = MavsdkAutopilot(
@@ -48,11 +49,14 @@ async def flight(**sim: Any) -> AsyncIterator[tuple[MavlinkVehicleServer, Mavsdk
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 def test_takeoff_gotos_rtl(flavour: str) -> None:
     async def run() -> tuple[list[tuple[float, float, float, str | None]], float, list[tuple[str, int]]]:
-        async with flight(flavour=flavour, prearm_s=4.0) as (server, ap, statuses):
+        async with flight(flavour=flavour) as (server, ap, statuses):
             await ap.connect()
+            # Refusals, whatever the time the connection took on a loaded machine, then arming (two
+            # answers; MAVSDK may re-send a command whose ACK is late, and a re-send takes one):
+            server.sim.refuse(m2.MAV_CMD_COMPONENT_ARM_DISARM, m2.MAV_RESULT_FAILED, "PreArm: Gyros inconsistent", 2)
             t0 = await ap.time_s()
             await ap.takeoff(7.0)
-            assert any(s.startswith("arming refused (PreArm: Need Position Estimate)") for s in statuses)
+            assert any(s.startswith("arming refused (PreArm: Gyros inconsistent)") for s in statuses)
             visited = []
             for x, y in [(15.0, 5.0), (15.0, 15.0)]:
                 await ap.goto(x, y, 7.0)
@@ -76,17 +80,21 @@ def test_takeoff_gotos_rtl(flavour: str) -> None:
         )
     assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen  # the waypoints
     assert ("COMMAND_LONG", m2.MAV_CMD_SET_MESSAGE_INTERVAL) in seen  # the rates we asked for
-    assert 30.0 < flown_s < 80.0
+    # 7 m up, two 10 m S-curve legs, RTL (8 m up, home, 5 s loiter, 15 m down at 0.5 m/s): ~75 s, and
+    # what the wall clock adds at x20 on a loaded machine
+    assert 30.0 < flown_s < 95.0
 
 
 def test_takeoff_refused_is_a_typed_error() -> None:
     async def run() -> CommandRefusedError:
-        async with flight() as (server, ap, _):
+        async with flight() as (server, ap, statuses):
             server.sim.refuse(m2.MAV_CMD_NAV_TAKEOFF, m2.MAV_RESULT_DENIED, "Takeoff: rejected by the test")
             await ap.connect()
             with pytest.raises(CommandRefusedError) as info:
                 await ap.takeoff(7.0)
             assert server.sim.alt_m == 0.0
+            assert not server.sim.armed  # disarmed at once, not left armed on the ground
+            assert any(s.startswith("take-off failed") and "disarmed on the ground" in s for s in statuses)
             return info.value
 
     err = asyncio.run(run())
@@ -115,3 +123,24 @@ def test_a_waypoint_sent_just_after_the_pilot_took_over_leaves_the_pilot_in_char
     assert sent == 1  # it did go out, and was refused
     assert mode == "LOITER"
     assert "LOITER" in message
+
+
+def test_a_start_just_after_boot_flies() -> None:
+    """A vehicle booted 5 s before the agent, as ArduCopter SITL boots: home at 20 s, STABILIZE
+    arming from 23 s, the EKF on GPS at 41.5 s. GUIDED is set while disarmed and arming in it
+    is retried until the position estimate is there; take-off and a leg follow."""
+
+    async def run() -> tuple[list[str], float, str | None]:
+        async with flight(gps_lock_s=20.0, prearm_s=23.0, ekf_gps_s=41.5) as (server, ap, statuses):
+            await asyncio.sleep(5.0 / server.speedup)
+            await ap.connect()
+            await ap.takeoff(7.0)
+            armed_at_s = server.sim.boot_s
+            await ap.goto(10.0, 5.0, 7.0)
+            await ap.return_to_launch()
+            return statuses, armed_at_s, server.sim.mode
+
+    statuses, armed_at_s, mode = asyncio.run(run())
+    refusals = [s for s in statuses if s.startswith("arming refused")]
+    assert any("Need Position Estimate" in s for s in refusals)
+    assert armed_at_s >= 41.5 and "landed and disarmed" in statuses and mode == "RTL"
