@@ -20,7 +20,7 @@ from agent.area import MissionArea
 from agent.camera.frame import Footprint, Frame, footprint_side_m
 from agent.camera.segmentation import observations
 from agent.config import ConfigError, GPConfig, MissionConfig
-from agent.mapping.gp import Hyperparameters, UnitFrame
+from agent.mapping.gp import CrossSolve, GPMap, Hyperparameters, UnitFrame
 from agent.mapping.grid import Grid
 from agent.mapping.hyper import fit_map
 from agent.mapping.nuts import NutsWarmState, fit_nuts, subsample_indices
@@ -31,7 +31,15 @@ from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.mapping.representations.voronoi import build_voronoi
 from agent.mapping.scalable import ScalableGP, make_gp, rebase
 from agent.planning.coverage import CoverageMask
-from agent.planning.ipp import AltitudeLevel, NothingLeftToSee, Plan, PlannerSettings, WeedObjective, plan_next
+from agent.planning.ipp import (
+    AltitudeLevel,
+    Candidates,
+    NothingLeftToSee,
+    Plan,
+    PlannerSettings,
+    WeedObjective,
+    plan_next,
+)
 from agent.planning.weed_gain import GainMap, WeedGainSettings, fine_factor, fine_grid, fitted_pitch_m
 
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
@@ -79,10 +87,14 @@ class MapState:
     surveyed: FineCoverage | None = None  # ... and what any frame has seen (with altitudes above it)
     voronoi_seeds_px: np.ndarray | None = None  # the last Voronoi build's seeds, to warm-start the next
     weed_route_m: np.ndarray | None = None  # the weed objective's last route, to start the next from
+    candidates: Candidates | None = None  # the last plan's candidates and graph, reused while they hold
+    cross: CrossSolve | None = None  # the exact map solved against the last plan's points (PointCovariance)
     # The squared standardised residuals of the observations as they came in (their sum and how
     # many), and both as they were at the last refit: how much the data surprise the current fit.
     surprise: tuple[float, int] = (0.0, 0)
     surprise_at_refit: tuple[float, int] = (0.0, 0)
+    # The seconds of the last exact map updates (``gp.sparse_update_budget_s`` judges their median).
+    update_s: tuple[float, ...] = ()
 
     @classmethod
     def initial(cls, area: MissionArea, mission: MissionConfig) -> MapState:
@@ -95,6 +107,7 @@ class MapState:
             sparse_above=mission.gp.sparse_above,
             grid_shape=area.grid.shape,
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
+            update_budget_s=mission.gp.sparse_update_budget_s,
         )
         side_m = inspect_footprint_m(mission)
         weed = mission.planner.objective == "weed"
@@ -155,9 +168,26 @@ def fold_samples(
     """Fold one frame's samples (taken over ``footprint``) into the map; see ``update``."""
     n = weed_fraction.shape[0]
     z2 = _standardised_residuals2(state, xy_m, weed_fraction, noise_scale)
-    gp = state.gp.add(state.unit.to_unit(xy_m), weed_fraction, np.full(n, float(noise_scale)))
+    t0 = time.perf_counter()
+    gp = state.gp.add(
+        state.unit.to_unit(xy_m), weed_fraction, np.full(n, float(noise_scale)), update_s=update_median_s(state)
+    )
+    update_s = state.update_s
+    if not state.gp.is_sparse and n:
+        update_s = (*update_s, time.perf_counter() - t0)[-UPDATE_TIMES_KEPT:]
     surprise = (state.surprise[0] + float(z2.sum()), state.surprise[1] + n)
-    return mark_seen(replace(state, gp=gp, surprise=surprise), footprint, finds_weed=finds_weed)
+    return mark_seen(replace(state, gp=gp, surprise=surprise, update_s=update_s), footprint, finds_weed=finds_weed)
+
+
+UPDATE_TIMES_KEPT = 9  # the exact map's last updates whose median the sparse switch judges
+
+
+def update_median_s(state: MapState) -> float | None:
+    """The median seconds of the exact map's last ``UPDATE_TIMES_KEPT`` updates (None before
+    that many): what ``gp.sparse_update_budget_s`` is compared with."""
+    if len(state.update_s) < UPDATE_TIMES_KEPT:
+        return None
+    return float(np.median(state.update_s))
 
 
 def _standardised_residuals2(state: MapState, xy_m: np.ndarray, y: np.ndarray, noise_scale: float) -> np.ndarray:
@@ -259,7 +289,7 @@ def refit(state: MapState, mission: MissionConfig) -> MapState:
     done = replace(state, frames_at_refit=state.frames, nuts_warm=warm, surprise_at_refit=state.surprise)
     if RefitSchedule.from_config(mission.gp).keeps(state.gp.hyper, hyper):
         return done
-    return replace(done, gp=state.gp.refit(hyper))
+    return replace(done, gp=state.gp.refit(hyper, update_s=update_median_s(state)))
 
 
 def timed_refit(state: MapState, mission: MissionConfig) -> tuple[MapState, float]:
@@ -278,6 +308,49 @@ def adopt_refit(refitted: MapState, current: MapState) -> MapState:
         nuts_warm=refitted.nuts_warm,
         surprise_at_refit=refitted.surprise_at_refit,
     )
+
+
+POINTS_KEPT = 4  # a cross solve holding this many times the points asked for starts afresh
+
+
+class PointCovariance:
+    """The planner's ``covariance(points_m)`` of the exact map, from the cross solve the last
+    step left (``MapState.cross``): extended by the observations added since, with the points it
+    lacks solved and added (the planner's points change by a few a step), so a step costs
+    O(k·N·q) for the solve instead of O(N²·q). ``cross`` is what the next step starts from.
+    The sparse map's covariance is asked directly."""
+
+    def __init__(self, gp: ScalableGP, unit: UnitFrame, last: CrossSolve | None) -> None:
+        self.gp, self.unit, self.cross = gp, unit, last
+
+    def __call__(self, points_m: np.ndarray) -> np.ndarray:
+        q = self.unit.to_unit(np.asarray(points_m, dtype=float))
+        exact = self.gp.impl
+        if not isinstance(exact, GPMap):
+            return self.gp.covariance(q)
+        last = self.cross
+        if last is None or not exact.extends(last) or last.q_unit.shape[0] > POINTS_KEPT * max(1, q.shape[0]):
+            self.cross = exact.cross_solve(q)
+            return exact.covariance_of(self.cross, np.arange(q.shape[0]))
+        cross = exact.cross_solve(last.q_unit, last)
+        held = {row.tobytes(): i for i, row in enumerate(cross.q_unit)}
+        idx = np.array([held.get(row.tobytes(), -1) for row in q], dtype=np.intp)
+        missing = np.flatnonzero(idx < 0)
+        if missing.size:
+            fresh = np.unique(q[missing], axis=0)
+            base = cross.q_unit.shape[0]
+            cross = cross.with_points(exact.cross_solve(fresh))
+            held.update({row.tobytes(): base + i for i, row in enumerate(fresh)})
+            idx = np.array([held[row.tobytes()] for row in q], dtype=np.intp)
+        self.cross = cross
+        return exact.covariance_of(cross, idx)
+
+
+def timed_adopt_refit(refitted: MapState, current: MapState) -> tuple[MapState, float]:
+    """``adopt_refit`` and the seconds it took (for a worker thread)."""
+    t0 = time.perf_counter()
+    adopted = adopt_refit(refitted, current)
+    return adopted, time.perf_counter() - t0
 
 
 def representation_settings(area: MissionArea, mission: MissionConfig) -> Any:
@@ -454,14 +527,21 @@ def think(
     gp, unit = state.gp, state.unit
     here = np.asarray(position_m, dtype=float)
 
-    def covariance(points_m: np.ndarray) -> np.ndarray:
-        return gp.covariance(unit.to_unit(points_m))
+    covariance = PointCovariance(gp, unit, state.cross)
 
     here_alt_m = alt_m if alt_m is not None else mission.vehicle.alt_m
     weed = weed_objective(state, area, mission, pending, here_alt_m)
     try:
         decision = plan_next(
-            here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings, weed=weed
+            here,
+            partition,
+            area.field_mask,
+            covariance,
+            gp.hyper.noise_var,
+            coverage,
+            settings,
+            weed=weed,
+            last=state.candidates,
         )
     except NothingLeftToSee:
         return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)
@@ -477,9 +557,20 @@ def think(
             cells_per_side=mission.representation.fallback_cells_per_side,
         )
         decision = plan_next(
-            here, partition, area.field_mask, covariance, gp.hyper.noise_var, coverage, settings, weed=weed
+            here,
+            partition,
+            area.field_mask,
+            covariance,
+            gp.hyper.noise_var,
+            coverage,
+            settings,
+            weed=weed,
+            last=decision.candidates or state.candidates,
         )
     if decision.route_m is not None:
         state = replace(state, weed_route_m=decision.route_m)
+    if decision.candidates is not None:
+        state = replace(state, candidates=decision.candidates)
+    state = replace(state, cross=covariance.cross)
     t3 = time.perf_counter()
     return Thought(state, partition, decision, t1 - t0, t2 - t1, t3 - t2)
