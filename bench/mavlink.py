@@ -9,7 +9,9 @@ short flight against the MAVLink simulator at a speed-up, and a whole mission fl
 the ArduCopter SITL binary is (``../shared/sitl/arducopter``), the same short mission
 (``--compare-budget``, 240 s) flown against SITL and against the built-in simulator, each at
 x``--compare-speedup`` (5) from a fresh boot, side by side: frames, weed coverage, budget used,
-median leg time and the peak ground speed in GUIDED. Prints figures only (no assertions).
+median leg time and the peak ground speed in GUIDED; the lawnmower flies the same legs on both
+(``--compare-planner mission`` flies the mission's planner, whose path depends on every frame).
+Prints figures only (no assertions).
 """
 
 from __future__ import annotations
@@ -152,7 +154,9 @@ async def mission(
     }
 
 
-async def compared_flight(target: str, mission_path: str, budget_s: float, speedup: float) -> dict[str, Any]:
+async def compared_flight(
+    target: str, mission_path: str, budget_s: float, speedup: float, planner: str | None
+) -> dict[str, Any]:
     """The mission against ``target`` ("sitl" or "built-in"), from a fresh boot, over TCP (SITL)
     or UDP (the simulator, with its SITL-like defaults): what the side-by-side rows print."""
     m = load_mission(mission_path)
@@ -167,6 +171,7 @@ async def compared_flight(target: str, mission_path: str, budget_s: float, speed
             update={
                 "budget_s": budget_s,
                 "autopilot": m.autopilot.model_copy(update={"connect": connect, "backend": "pymavlink"}),
+                "planner": m.planner.model_copy(update={"kind": planner}) if planner else m.planner,
             }
         )
         world = build_world(m)
@@ -195,6 +200,7 @@ async def compared_flight(target: str, mission_path: str, budget_s: float, speed
                 finally:
                     watcher.cancel()
     legs = [s.travel_s for s in result.steps[1:] if s.travel_s > 0]
+    by_length = [(round(s.distance_m, 1), round(s.travel_s, 2)) for s in result.steps[1:] if s.travel_s > 0]
     return {
         "frames": len(result.steps),
         "weed_pct": result.steps[-1].weed_coverage_pct or 0.0,
@@ -202,6 +208,7 @@ async def compared_flight(target: str, mission_path: str, budget_s: float, speed
         "budget_s": budget_s,
         "leg_s": statistics.median(legs) if legs else math.nan,
         "peak_m_s": max(speeds, default=math.nan),
+        "legs": by_length,
     }
 
 
@@ -220,6 +227,11 @@ def main() -> None:
     parser.add_argument("--compare-budget", type=float, default=240.0, help="SITL vs built-in mission budget, s")
     parser.add_argument("--compare-speedup", type=float, default=5.0)
     parser.add_argument("--compare-mission", default=None, help="the mission for SITL vs built-in (default: --mission)")
+    parser.add_argument(
+        "--compare-planner",
+        default="lawnmower",
+        help="the planner for SITL vs built-in: lawnmower (default) flies the same legs on both; 'mission': its own",
+    )
     args = parser.parse_args()
 
     key = bytes(range(32))
@@ -264,11 +276,20 @@ def main() -> None:
         print(f"SITL vs built-in: skipped, no ArduCopter SITL binary at {sitl_binary()}")
         return
     rows = {
-        target: asyncio.run(compared_flight(target, compare, args.compare_budget, args.compare_speedup))
+        target: asyncio.run(
+            compared_flight(
+                target,
+                compare,
+                args.compare_budget,
+                args.compare_speedup,
+                None if args.compare_planner == "mission" else args.compare_planner,
+            )
+        )
         for target in ("sitl", "built-in")
     }
     print(
-        f"{Path(compare).name}, {args.compare_budget:.0f} s budget, pymavlink, x{args.compare_speedup:g}, fresh boot:"
+        f"{Path(compare).name}, planner {args.compare_planner}, {args.compare_budget:.0f} s budget, pymavlink,"
+        f" x{args.compare_speedup:g}, fresh boot:"
     )
     for target, r in rows.items():
         print(

@@ -130,6 +130,7 @@ class KinematicVehicle:
     _leg: _Leg | None = field(init=False, default=None, repr=False)
     _leg_s: float = field(init=False, default=0.0, repr=False)
     _wait_s: float = field(init=False, default=0.0, repr=False)
+    _pending: tuple[float, float] | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not self.speed_m_s > 0:
@@ -203,28 +204,43 @@ class KinematicVehicle:
         self.distance_m += step_m
 
     def _advance_leg(self, dt_s: float, tx: float, ty: float) -> None:
-        """``dt_s`` seconds along the S-curve to (tx, ty), planning it anew if the target or the
-        speed changed."""
+        """``dt_s`` seconds along the S-curve to (tx, ty). A new target is taken up ``response_s``
+        later (the vehicle flies on along the leg it had meanwhile), then planned from the speed
+        the vehicle has; a new speed is planned with at once."""
         leg = self._leg
-        if leg is None or leg.end != (tx, ty) or leg.v_max != self.speed_m_s:
-            vx, vy = self.velocity_m_s
-            d = math.hypot(tx - self.x_m, ty - self.y_m)
-            v0 = max(0.0, (vx * (tx - self.x_m) + vy * (ty - self.y_m)) / d) if d > 0 else 0.0
-            if (leg is None or leg.end != (tx, ty)) and math.hypot(vx, vy) == 0.0:
-                self._wait_s = self.response_s  # a new target, from rest: the controller takes a moment
-            leg = self._leg = _Leg.plan(
-                (self.x_m, self.y_m), (tx, ty), v0, self.speed_m_s, self.accel_m_s2, self.jerk_m_s3
-            )
-            self._leg_s = 0.0
-        wait = min(dt_s, self._wait_s)
-        self._wait_s -= wait
-        dt_s -= wait
-        if dt_s <= 0.0:
-            return
+        if leg is None or leg.end != (tx, ty):
+            if self._pending != (tx, ty):
+                self._pending, self._wait_s = (tx, ty), self.response_s
+            wait = min(dt_s, self._wait_s)
+            if wait > 0.0:
+                self._wait_s -= wait
+                dt_s -= wait
+                if leg is not None:
+                    self._fly_leg(leg, wait)
+                else:
+                    self.velocity_m_s = (0.0, 0.0)
+                if dt_s <= 0.0:
+                    return
+            leg = self._plan(tx, ty)
+            self._pending = None
+        elif leg.v_max != self.speed_m_s:
+            leg = self._plan(tx, ty)
+        if dt_s > 0.0:
+            self._fly_leg(leg, dt_s)
+
+    def _plan(self, tx: float, ty: float) -> _Leg:
+        vx, vy = self.velocity_m_s
+        d = math.hypot(tx - self.x_m, ty - self.y_m)
+        v0 = max(0.0, (vx * (tx - self.x_m) + vy * (ty - self.y_m)) / d) if d > 0 else 0.0
+        self._leg = _Leg.plan((self.x_m, self.y_m), (tx, ty), v0, self.speed_m_s, self.accel_m_s2, self.jerk_m_s3)
+        self._leg_s = 0.0
+        return self._leg
+
+    def _fly_leg(self, leg: _Leg, dt_s: float) -> None:
         self._leg_s += dt_s
-        x, y = leg.point(self._leg_s) if self._leg_s < leg.duration_s else (tx, ty)
+        x, y = leg.point(self._leg_s) if self._leg_s < leg.duration_s else leg.end
         self.distance_m += math.hypot(x - self.x_m, y - self.y_m)
-        self.velocity_m_s = (0.0, 0.0) if (x, y) == (tx, ty) else ((x - self.x_m) / dt_s, (y - self.y_m) / dt_s)
+        self.velocity_m_s = (0.0, 0.0) if (x, y) == leg.end else ((x - self.x_m) / dt_s, (y - self.y_m) / dt_s)
         self.x_m, self.y_m = x, y
 
     def fly_to(self, x_m: float, y_m: float, alt_m: float) -> float:
@@ -238,5 +254,5 @@ class KinematicVehicle:
     def hold(self, dt_s: float) -> None:
         """Hover in place for ``dt_s`` seconds."""
         self.target = None
-        self.velocity_m_s, self._leg = (0.0, 0.0), None
+        self.velocity_m_s, self._leg, self._pending = (0.0, 0.0), None, None
         self.advance(dt_s)
