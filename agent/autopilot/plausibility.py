@@ -145,17 +145,13 @@ class PlausibilityFilter:
         return None
 
     def position(self, fix: Fix, now_s: float) -> str | None:
-        """Why a position report is implausible, or None (it and its clock become the reference).
-        Latitude and longitude both 0 is an autopilot without a fix yet (ArduPilot before GPS
-        lock): its clock is judged, the position never becomes the reference."""
+        """Why a position report is implausible (or ``"no fix"``), or None (it and its clock
+        become the reference)."""
         lim = self.limits
         if fix.lat_deg == 0.0 and fix.lon_deg == 0.0:
             self.no_fix += 1
             return "no fix"
         why = self._clock_problem(fix.time_boot_ms, now_s)
-        if why is None and fix.lat_deg == 0.0 and fix.lon_deg == 0.0:
-            self._advance_clock(fix.time_boot_ms, now_s)
-            return None
         if why is None and not (
             math.isfinite(fix.lat_deg)
             and math.isfinite(fix.lon_deg)

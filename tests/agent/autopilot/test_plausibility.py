@@ -67,8 +67,9 @@ def test_a_reading_that_repeats_the_clock_does_not_move_the_reference_on() -> No
 
 def test_no_fix_yet_is_not_a_reference_and_a_reference_outside_the_field_is_forgotten() -> None:
     f = PlausibilityFilter()
-    for i in range(20):  # ArduPilot before its GPS lock: lat = lon = 0
-        assert f.position(Fix(i * 100, 0.0, 0.0, 0.0), i * 0.1) is None
+    for i in range(20):  # ArduPilot before its GPS lock: lat = lon = 0, dropped but not implausible
+        assert f.position(Fix(i * 100, 0.0, 0.0, 0.0), i * 0.1) == "no fix"
+    assert f.no_fix == 20 and f.total_rejected == 0 and not f.sustained(2.0)
     assert f.position(fix(2.0), 2.0) is None  # the first fix, thousands of km from (0, 0)
     g = PlausibilityFilter()
     assert g.position(Fix(0, 1.0, 1.0, 0.0), 0.0) is None  # believed before the field was known
