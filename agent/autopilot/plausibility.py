@@ -145,8 +145,9 @@ class PlausibilityFilter:
         return None
 
     def position(self, fix: Fix, now_s: float) -> str | None:
-        """Why a position report is implausible (or ``"no fix"``), or None (it and its clock
-        become the reference)."""
+        """Why a position report is implausible, or None (it and its clock become the reference).
+        Latitude and longitude both 0 is an autopilot without a fix yet (ArduPilot before its
+        EKF has an origin): "no fix", not counted as implausible, never the reference."""
         lim = self.limits
         if fix.lat_deg == 0.0 and fix.lon_deg == 0.0:
             self.no_fix += 1
