@@ -47,6 +47,7 @@ from agent.autopilot.base import (
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
 from agent.autopilot.endpoint import parse_endpoint
+from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
 from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
@@ -108,6 +109,7 @@ class MavsdkAutopilot:
         self._mode_changes = 0  # how many times the heartbeat showed another mode
         self._speed_epoch = -1  # the mode change the speed was last set after
         self.return_profile: ReturnProfile | None = None  # the autopilot's RTL, read at connect
+        self.failsafe_findings: list[FailsafeFinding] | None = None  # its own failsafes, read at connect
         self.battery_pct: float | None = None
         self.time_boot_ms: int | None = None
         self.ground_speed_m_s = 0.0  # horizontal, from GLOBAL_POSITION_INT's velocity
@@ -246,8 +248,12 @@ class MavsdkAutopilot:
         self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
+        param = ParamAsync(system)
         if self.flavour is ARDUCOPTER:
-            self.return_profile = await self._arducopter_return(ParamAsync(system))
+            self.return_profile = await self._arducopter_return(param)
+        values = await read_failsafe_params(lambda name: self._read_param(param, name), self.flavour.name)
+        self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
+        self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
         self._action, self._direct = ActionAsync(system), direct
         await self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw, "heartbeat")
         await self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw, "position")
@@ -358,18 +364,19 @@ class MavsdkAutopilot:
         except AutopilotError as exc:
             log.error("take-off failed and the vehicle could not be made safe: %s", exc)
 
+    async def _read_param(self, param: ParamAsync, name: str) -> float | None:
+        """A parameter's value, or None when the autopilot does not answer for it."""
+        for get in (param.get_param_float, param.get_param_int):  # ArduPilot has both types
+            try:
+                async with asyncio.timeout(self.options.command_timeout_s * self.options.command_retries):
+                    return float(await get(name))
+            except (ParamError, TimeoutError) as exc:
+                log.info("MAVSDK parameter %s: %s", name, exc)
+        return None
+
     async def _arducopter_return(self, param: ParamAsync) -> ReturnProfile:
         """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""
-        values: dict[str, float | None] = {}
-        for name in ARDUCOPTER_RETURN_PARAMS:
-            values[name] = None
-            for get in (param.get_param_float, param.get_param_int):  # ArduPilot has both types
-                try:
-                    async with asyncio.timeout(self.options.command_timeout_s * self.options.command_retries):
-                        values[name] = float(await get(name))
-                    break
-                except (ParamError, TimeoutError) as exc:
-                    log.info("MAVSDK parameter %s: %s", name, exc)
+        values = {name: await self._read_param(param, name) for name in ARDUCOPTER_RETURN_PARAMS}
         profile = arducopter_return(values)
         self._status(describe_return(profile))
         return profile

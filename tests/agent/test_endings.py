@@ -252,3 +252,12 @@ def test_a_link_lost_during_the_return_is_watched_then_given_up_and_the_vehicle_
         sim.step(0.1)
     assert landed_at_home(flown.server)
     assert flown.records[-1]["kind"] == "end"
+
+
+@pytest.mark.udp
+def test_mavsdk_reads_the_autopilot_failsafes_too(tmp_path) -> None:
+    off = {"FS_GCS_ENABLE": 0.0, "MAV_GCS_SYSID": 255.0, "FS_OPTIONS": 0.0, "BATT_FS_LOW_ACT": 2.0,
+           "BATT_FS_CRT_ACT": 1.0, "FENCE_ENABLE": 1.0, "FENCE_ACTION": 1.0}  # fmt: skip
+    data = {**SMALL, "budget_s": 40.0, "failsafe": {"require_autopilot_failsafes": True}}
+    with pytest.raises(AutopilotError, match=r"failsafes for a dead agent are off \(GCS heartbeat loss\)"):
+        asyncio.run(fly_over_mavlink(data, tmp_path, backend="mavsdk", failsafe_params=off))

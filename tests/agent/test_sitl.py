@@ -296,6 +296,9 @@ def check_the_flight(result: MissionResult, watched: Watched, mission: Any, jour
     # no mode change taken for a flap.
     t = result.telemetry
     assert t["implausible_dropped"] == 0 and t.get("mode_flaps_debounced", 0) == 0, t
+    # Its dead-agent failsafes are read and reported: every parameter answered (4.7 names or older).
+    (report,) = [s for s in watched.statuses if s.startswith("failsafes for a dead agent: GCS heartbeat loss")]
+    assert "=?" not in report, report
 
 
 def test_pymavlink_over_tcp_with_a_pilot_and_a_link_cut(sitl: Sitl, tmp_path: Path) -> None:
@@ -307,9 +310,6 @@ def test_pymavlink_over_tcp_with_a_pilot_and_a_link_cut(sitl: Sitl, tmp_path: Pa
     assert "pilot override" in kinds and "control back" in kinds, kinds
     assert watched.pilot_seconds >= 15.0 and watched.sent_while_pilot == []  # not one command while the pilot had it
     assert "link lost" in kinds and "link back" in kinds and watched.dropped_bytes > 0, kinds
-    # Its dead-agent failsafes are read and reported: every parameter answered (4.7 names or older).
-    (report,) = [s for s in watched.statuses if s.startswith("failsafes for a dead agent: GCS heartbeat loss")]
-    assert "=?" not in report, report
 
 
 @needs_mavproxy
