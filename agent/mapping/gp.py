@@ -41,11 +41,11 @@ import numpy as np
 from scipy.linalg import blas, solve_triangular
 
 from agent.mapping import threads
-from agent.mapping.kernel import bucket_size, matern32_np, pad_points, padded_cholesky
+from agent.mapping.kernel import matern32_f32, matern32_np
 from agent.mapping.priors import LOG_2PI
 from agent.mapping.units import UnitFrame
 
-__all__ = ["GPInputError", "GPMap", "GPNumericalError", "Hyperparameters", "UnitFrame"]
+__all__ = ["CrossSolve", "GPInputError", "GPMap", "GPNumericalError", "Hyperparameters", "UnitFrame"]
 
 DEFAULT_JITTER = 1e-6
 _MIN_CAPACITY = 32
@@ -58,6 +58,9 @@ _SOLVE_BLOCK = 256  # rows per block of the forward substitution on the strided 
 _GRID_CHUNK = 2048  # grid columns per chunk when A is formed from scratch
 _PARALLEL_ELEMENTS = 1 << 21  # a grid pass over fewer entries stays in one thread
 GRID_DTYPES = (np.float64, np.float32)
+# A rebuild of a float32 grid state solves in float32 while cond(L) stays below this (errors of
+# ~cond · 6e-8 relative; see ``whitened_grid``), else in float64.
+_SINGLE_SOLVE_COND = 1e3
 
 
 class GPInputError(ValueError):
@@ -153,11 +156,13 @@ def _points(name: str, x: np.ndarray) -> np.ndarray:
 
 
 def _trsm_rows(l_lower: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Overwrite the C-contiguous ``b (n, m)`` with ``L⁻¹ b`` (``L`` C-contiguous lower, (n, n))."""
+    """Overwrite the C-contiguous ``b (n, m)`` with ``L⁻¹ b`` (``L`` C-contiguous lower, (n, n)),
+    in ``b``'s precision (float64 or float32; ``L`` of the same dtype)."""
     if b.size == 0:
         return b
+    trsm = blas.strsm if b.dtype == np.float32 else blas.dtrsm
     # b^T is Fortran-ordered (m, n): solve X · L^T = b^T in place, X = (L⁻¹ b)^T.
-    out = blas.dtrsm(1.0, l_lower.T, b.T, side=1, lower=0, trans_a=0, overwrite_b=1)
+    out = trsm(1.0, l_lower.T, b.T, side=1, lower=0, trans_a=0, overwrite_b=1)
     if not np.shares_memory(out, b):
         b[...] = out.T
     return b
@@ -229,26 +234,37 @@ def whitened_grid(
     lengthscale: float,
     out: np.ndarray,
     z: np.ndarray | None = None,
+    *,
+    single: bool = False,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Fill ``out (n, M)`` with ``L⁻¹ K(x, grid)`` (flushed, in ``out``'s dtype), ``_GRID_CHUNK``
     grid columns at a time, the chunks spread over ``threads.grid_workers()``.
 
-    Returns, from the float64 chunks, ``Σ_rows (L⁻¹K)²`` per column ``(M,)`` and, with ``z (n,)``,
-    ``(L⁻¹K)ᵀ z`` ``(M,)`` (else None): the variance reduction and the mean of a posterior whose
-    factor is ``L``. ``l_lower`` is C-contiguous lower ``(n, n)``.
+    Returns ``Σ_rows (L⁻¹K)²`` per column ``(M,)`` and, with ``z (n,)``, ``(L⁻¹K)ᵀ z`` ``(M,)``
+    (else None): the variance reduction and the mean of a posterior whose factor is ``L``, summed
+    in the precision of the solve. ``l_lower`` is C-contiguous lower ``(n, n)``. ``single``: the triangular
+    solve runs in float32 (the kernel too, ``kernel.matern32_f32``), half the time of the
+    float64 solve; for a well-conditioned ``L`` (a noise variance that is not tiny against σf²)
+    the mean and variance move by ~1e-4 of their scale (``tests/agent/mapping/test_rebuild.py``).
     """
     m = grid.shape[0]
     sumsq = np.empty(m)
     proj = None if z is None else np.empty(m)
+    l_solve = l_lower.astype(np.float32) if single else l_lower
+
+    z_solve = None if z is None else z.astype(l_solve.dtype)
 
     def columns(cols: slice) -> None:
-        a = matern32_np(x, grid[cols], signal_var, lengthscale)
-        _trsm_rows(l_lower, a)
+        if single:
+            a = matern32_f32(x, grid[cols], signal_var, lengthscale)
+        else:
+            a = matern32_np(x, grid[cols], signal_var, lengthscale)
+        _trsm_rows(l_solve, a)
+        flush_tiny(a)
         out[:, cols] = a
-        flush_tiny(out[:, cols])
         sumsq[cols] = np.einsum("ij,ij->j", a, a)
-        if proj is not None:
-            proj[cols] = a.T @ z
+        if proj is not None and z_solve is not None:
+            proj[cols] = a.T @ z_solve
 
     threads.parallel_map(columns, [slice(c0, min(m, c0 + _GRID_CHUNK)) for c0 in range(0, m, _GRID_CHUNK)])
     return sumsq, proj
@@ -258,6 +274,13 @@ def _pivots_ok(l_factor: np.ndarray, diag_var: float, signal_var: float) -> bool
     d = np.diagonal(l_factor)
     least = max(_PIVOT_FRACTION * diag_var, _PIVOT_FLOOR * signal_var)
     return bool(np.all(np.isfinite(l_factor)) and np.all(d * d >= least))
+
+
+def _condition_bound(n: int, signal_var: float, least_diag_var: float, most_diag_var: float) -> float:
+    """An upper bound on the condition number of ``L`` (``L Lᵀ = K``): ``K``'s eigenvalues lie
+    in ``[least, n·σf² + most]`` for diagonal noise plus jitter between ``least`` and ``most``,
+    and ``cond(L) = √cond(K)``."""
+    return math.sqrt((n * signal_var + most_diag_var) / least_diag_var)
 
 
 def _escalate(jitter: float, signal_var: float) -> float:
@@ -274,6 +297,28 @@ def noise_scales(r: np.ndarray | None, k: int) -> np.ndarray:
     if not np.all(np.isfinite(rv) & (rv > 0)):
         raise GPInputError("expected every noise_scale finite and > 0")
     return rv
+
+
+@dataclass(frozen=True, eq=False)
+class CrossSolve:
+    """``V = L⁻¹ K(X, Q)`` ``(n, q)``: a map's first ``n`` observations solved against the points
+    ``Q_unit (q, 2)``, what the posterior covariance at any of them is made of
+    (``GPMap.covariance_of``). ``chain`` is the buffers it was solved against: a later map of
+    the same chain (``add``) extends it by the rows of its new observations in O(k·n·q)
+    (``GPMap.cross_solve``) instead of solving all ``n`` rows again in O(n²·q)."""
+
+    q_unit: np.ndarray
+    v: np.ndarray
+    n: int
+    chain: object
+    hyper: Hyperparameters
+
+    def with_points(self, other: CrossSolve) -> CrossSolve:
+        """These points and ``other``'s (solved against the same map), as one."""
+        if other.chain is not self.chain or other.n != self.n or other.hyper != self.hyper:
+            raise GPInputError("expected two cross solves of the same map")
+        q = np.concatenate([self.q_unit, other.q_unit])
+        return CrossSolve(q, np.concatenate([self.v, other.v], axis=1), self.n, self.chain, self.hyper)
 
 
 class GPMap:
@@ -352,27 +397,33 @@ class GPMap:
         buf = _Buffers(capacity, m, dtype)
         if n == 0:
             return cls(grid, hyper, jitter, base_jitter, buf, 0, np.zeros(m), np.full(m, sf2))
-        x_pad, _, mask = pad_points(x, y, bucket_size(n))
-        r_pad = np.ones(mask.shape[0])
-        r_pad[:n] = r
+        gram = matern32_np(x, x, sf2, ell)
+        diag = np.diag_indices(n)
+        kernel_diag = gram[diag].copy()
         least_noise = sn2 * float(np.min(r))
         for _ in range(_MAX_ESCALATIONS):
-            l_pad = np.asarray(padded_cholesky(x_pad, mask, sf2, ell, sn2 * r_pad + jitter))
-            if _pivots_ok(l_pad[:n, :n], least_noise + jitter, sf2):
-                break
+            gram[diag] = kernel_diag + sn2 * r + jitter
+            try:  # LAPACK on the n × n Gram matrix (the padded jax factor cost 5x as much at n = 1100)
+                lc = np.linalg.cholesky(gram)
+                if _pivots_ok(lc, least_noise + jitter, sf2):
+                    break
+            except np.linalg.LinAlgError:
+                pass
             jitter = _escalate(jitter, sf2)
         else:
             raise GPNumericalError(
                 f"Cholesky of K failed for n = {n} points even with jitter {jitter:.3g} "
                 f"(signal_var {sf2:.3g}, noise_var {sn2:.3g})"
             )
-        lc = np.ascontiguousarray(l_pad[:n, :n])
+        lc = np.ascontiguousarray(lc)
         buf.l[:n, :n] = lc
         buf.x[:n], buf.y[:n], buf.r[:n] = x, y, r
         z = solve_triangular(lc, y, lower=True, check_finite=False)
         buf.z[:n] = z
         buf.n_used = n
-        sumsq, mean = whitened_grid(lc, x, grid, sf2, ell, buf.a[:n], z)
+        cond = _condition_bound(n, sf2, least_noise + jitter, sn2 * float(np.max(r)) + jitter)
+        single = dtype is np.float32 and cond <= _SINGLE_SOLVE_COND
+        sumsq, mean = whitened_grid(lc, x, grid, sf2, ell, buf.a[:n], z, single=single)
         assert mean is not None  # asked for with z
         return cls(grid, hyper, jitter, base_jitter, buf, n, mean, np.maximum(sf2 - sumsq, 0.0))
 
@@ -525,6 +576,42 @@ class GPMap:
         n = self._n
         v = matern32_np(self._buf.x[:n], q, self._hyper.signal_var, self._hyper.lengthscale)
         return _forward_solve(self._buf.l, n, v)
+
+    def extends(self, cross: CrossSolve) -> bool:
+        """Whether ``cross`` was solved against this map or an earlier one of its chain."""
+        return cross.chain is self._buf and cross.n <= self._n and cross.hyper == self._hyper
+
+    def cross_solve(self, Q_unit: np.ndarray, last: CrossSolve | None = None) -> CrossSolve:
+        """``V = L⁻¹ K(X, Q)`` of this map at ``Q_unit (q, 2)``; from ``last`` (the same points,
+        ``extends(last)``) only the rows of the observations added since are solved:
+        ``V₂ = L₂₂⁻¹ (K(X₂, Q) − L₂₁ V₁)``, the block forward substitution."""
+        q = _points("Q_unit", Q_unit)
+        n, buf = self._n, self._buf
+        if last is None or not self.extends(last) or not np.array_equal(last.q_unit, q):
+            return CrossSolve(q, self._solve_cross(q), n, buf, self._hyper)
+        n0 = last.n
+        if n0 == n:
+            return last
+        rows = matern32_np(buf.x[n0:n], q, self._hyper.signal_var, self._hyper.lengthscale)
+        if n0:
+            rows -= buf.l[n0:n, :n0] @ last.v
+        l22 = np.ascontiguousarray(buf.l[n0:n, n0:n])
+        rows = solve_triangular(l22, rows, lower=True, check_finite=False)
+        return CrossSolve(q, np.concatenate([last.v, rows]), n, buf, self._hyper)
+
+    def covariance_of(self, cross: CrossSolve, idx: np.ndarray) -> np.ndarray:
+        """``covariance(cross.q_unit[idx])`` from ``cross`` (solved against this very map)."""
+        if cross.chain is not self._buf or cross.n != self._n or cross.hyper != self._hyper:
+            raise GPInputError(f"expected a cross solve of this map (n = {self._n}), got one of n = {cross.n}")
+        q = cross.q_unit[idx]
+        cov = matern32_np(q, q, self._hyper.signal_var, self._hyper.lengthscale)
+        if self._n > 0:
+            v = cross.v[:, idx]
+            cov -= v.T @ v
+            cov = 0.5 * (cov + cov.T)
+        d = np.diag_indices(q.shape[0])
+        cov[d] = np.maximum(cov[d], 0.0)
+        return cov
 
     def predict(self, Q_unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Posterior mean and variance (>= 0) of the latent f at ``Q_unit (m, 2)``: two ``(m,)``."""
