@@ -60,6 +60,7 @@ TAKEOFF_TIMEOUT_S = 300.0  # the backends' own, shorter timeouts speak first, wi
 LEG_SLACK = 2.0  # a leg may take this many times its straight-line time at cruise speed ...
 LEG_MARGIN_S = 20.0  # ... plus this (vehicle seconds: acceleration, a slow arrival), before the waypoint is re-sent
 COMMAND_RETURN_GRACE_S = 5.0  # a second signal still lets the return command through, this long
+STILL_CLOCK_S = 10.0  # wall clock: a landing watched this long with the vehicle's clock standing still ends
 # Modes in which the autopilot brings the vehicle home by itself (ArduPilot, PX4).
 RETURN_MODES = frozenset({"RTL", "SMART_RTL", "LAND", "AUTO_RTL", "AUTO_LAND"})
 
@@ -483,11 +484,19 @@ class Commander:
     async def _watch_landing(self) -> None:
         """After a refused or interrupted return: watch until the vehicle is on the ground, a
         pilot has it (any mode but the agent's and the autopilot's own return) or the link is
-        given up; nothing is commanded."""
+        given up; nothing is commanded. A vehicle whose clock stands still (a simulator that only
+        moves when commanded) can never land by itself: the watch ends after ``STILL_CLOCK_S``."""
         loop = asyncio.get_running_loop()
         lost_since: float | None = None
+        first = await self.vehicle()
+        still_since = loop.time()
         while True:
             s = await self.vehicle()
+            if s.time_s != first.time_s:
+                still_since = math.inf
+            elif s.link_ok and loop.time() - still_since > STILL_CLOCK_S:
+                await self.event("return not confirmed", "the vehicle's clock stands still: nothing will land it")
+                return
             if not s.link_ok:
                 lost_since = loop.time() if lost_since is None else lost_since
                 if loop.time() - lost_since > self.policy.link_lost_give_up_s:

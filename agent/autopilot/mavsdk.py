@@ -46,6 +46,7 @@ from agent.autopilot.base import (
 )
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
+from agent.autopilot.debounce import ModeDebounce
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
 from agent.autopilot.flavour import (
@@ -106,6 +107,7 @@ class MavsdkAutopilot:
         self.home: tuple[float, float, float] | None = None
         self.armed = self.in_air = False
         self.custom_mode: int | None = None
+        self.modes = ModeDebounce()  # a change the agent did not ask for: believed once two HEARTBEATs show it
         self._mode_changes = 0  # how many times the heartbeat showed another mode
         self._speed_epoch = -1  # the mode change the speed was last set after
         self.return_profile: ReturnProfile | None = None  # the autopilot's RTL, read at connect
@@ -139,9 +141,11 @@ class MavsdkAutopilot:
         fields = json.loads(msg.fields_json)
         if msg.message_name == "HEARTBEAT":
             self._heartbeat_s = time.monotonic()
-            if self.custom_mode != int(fields["custom_mode"]):
+            mode, _ = self.modes.heartbeat(int(fields["custom_mode"]), False)  # debounced (armed: MAVSDK's own)
+            self.guard.mode_flaps = self.modes.flaps
+            if self.custom_mode != mode:
                 self._mode_changes += 1
-            self.custom_mode = int(fields["custom_mode"])
+            self.custom_mode = mode
         elif "time_boot_ms" in fields:
             if self.guard.filter.clock(int(fields["time_boot_ms"]), time.monotonic()) is None:
                 self.time_boot_ms = int(fields["time_boot_ms"])
@@ -319,6 +323,8 @@ class MavsdkAutopilot:
             if arducopter and not self.in_control:
                 raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
             await self._do("takeoff", m2.MAV_CMD_NAV_TAKEOFF, act.takeoff)
+            takeoff_mode = self.flavour.guided_mode if arducopter else "AUTO_TAKEOFF"
+            self.modes.expect(custom_mode=self.flavour.custom_mode(takeoff_mode), armed=False)
             self._status(f"taking off to {alt_m:g} m")
             await self._wait_until(lambda: self.in_control, timeout_s=o.mode_timeout_s, what="takeoff mode")
             await self._wait_until(
@@ -356,6 +362,7 @@ class MavsdkAutopilot:
         try:
             if self.in_air and self.rel_alt_m > self.options.alt_tolerance_m:
                 await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
+                self.modes.expect(custom_mode=self.flavour.custom_mode(self.flavour.land_mode), armed=False)
                 self._status(f"take-off failed ({why}): landing")
             else:
                 await self._do("disarm", m2.MAV_CMD_COMPONENT_ARM_DISARM, act.disarm)
@@ -490,6 +497,7 @@ class MavsdkAutopilot:
             reasons = self._reasons_since(since, f"MAV_RESULT {result}")
             raise CommandRefusedError(m2.MAV_CMD_DO_SET_MODE, result, reasons)
         wanted = self.flavour.custom_mode(name)
+        self.modes.expect(custom_mode=wanted, armed=False)  # asked for and accepted: believed at its first HEARTBEAT
         await self._wait_until(
             lambda: self.custom_mode == wanted, timeout_s=self.options.mode_timeout_s, what=f"mode {name}"
         )
@@ -560,6 +568,8 @@ class MavsdkAutopilot:
             await self._do("return to launch", m2.MAV_CMD_NAV_RETURN_TO_LAUNCH, act.return_to_launch)
         else:
             await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
+        ending = self.flavour.rtl_mode if o.finish == "rtl" else self.flavour.land_mode
+        self.modes.expect(custom_mode=self.flavour.custom_mode(ending), armed=False)
         self._status(f"{o.finish.upper()}: returning and landing")
         landing = {self.flavour.rtl_mode, self.flavour.land_mode, "SMART_RTL"}
         await self._wait_until(lambda: self.mode in landing, timeout_s=o.mode_timeout_s, what="landing mode")

@@ -25,7 +25,7 @@ import time
 from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pytest
 import yaml
@@ -427,3 +427,42 @@ def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
         assert rc == 143 and "ended by SIGTERM" in err and "GCS heartbeat loss: OFF (FS_GCS_ENABLE=0" in err, err
         (summary,) = (tmp_path / "runs").glob("*/summary.json")
         assert json.loads(summary.read_text())["stop_reason"] == "interrupted"
+
+
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+def test_a_40_m_leg_is_flown_at_2_m_s(sitl: Sitl, backend: Literal["pymavlink", "mavsdk"]) -> None:
+    """The leg where ArduCopter's reset to WPNAV_SPEED shows most (7.7 m/s without the agent
+    setting the speed again): the peak ground speed in GUIDED stays at or below 2.2 m/s."""
+    from agent.autopilot.connect_string import open_autopilot
+    from agent.autopilot.mavlink import MavlinkOptions
+    from agent.geo import AtHome
+
+    async def run() -> tuple[list[float], float]:
+        autopilot = open_autopilot(
+            f"tcp:127.0.0.1:{sitl.port}", placement=AtHome((0.0, 0.0)), backend=backend, options=MavlinkOptions()
+        )
+        speeds: list[float] = []
+
+        async def watch() -> None:
+            while True:
+                await asyncio.sleep(0.05)
+                if autopilot.mode == "GUIDED":  # type: ignore[attr-defined]
+                    speeds.append(ground_speed(autopilot))
+
+        try:
+            async with asyncio.timeout(300), task_scope() as tg:
+                await autopilot.connect()
+                await autopilot.takeoff(7.0)
+                watcher = tg.create_task(watch())
+                t0 = await autopilot.time_s()
+                await autopilot.goto(40.0, 0.0, 7.0)
+                leg_s = await autopilot.time_s() - t0
+                watcher.cancel()
+                await autopilot.return_to_launch()
+        finally:
+            await autopilot.close()
+        return speeds, leg_s
+
+    speeds, leg_s = asyncio.run(run())
+    assert len(speeds) > 50 and max(speeds) <= 2.2, max(speeds)
+    assert leg_s == pytest.approx(21.5, abs=1.5)  # 40 m at 2 m/s and the S-curve's ramps
