@@ -102,6 +102,7 @@ class SimSettings:
     psc_jerk_xy_m_s3: float = 5.0  # PSC_JERK_XY: the jerk of GUIDED's moves to a position target
     response_s: float = 0.5  # a GUIDED target starts the vehicle moving this much later
     scurve: bool = True  # False: GUIDED moves at constant speed, as the in-process simulator's vehicle flies
+    attitude: bool = True  # False: no ATTITUDE stream (an autopilot that does not report it)
     climb_m_s: float = 1.0
     rtl_alt_m: float = 15.0  # ArduCopter RTL_ALT default
     rtl_loiter_s: float = 5.0  # ArduCopter RTL_LOIT_TIME default: the hover above home before the descent
@@ -598,7 +599,7 @@ class CopterSim:
             self.vehicle.speed_m_s = self.s.wpnav_speed_m_s
 
     def _set_interval(self, message_id: int, interval_s: float) -> int:
-        if message_id not in _STREAM_IDS:
+        if message_id not in _STREAM_IDS or (message_id == m2.MAVLINK_MSG_ID_ATTITUDE and not self.s.attitude):
             return m2.MAV_RESULT_FAILED
         if interval_s < 0:
             self._intervals.pop(message_id, None)

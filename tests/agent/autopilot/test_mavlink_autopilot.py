@@ -350,8 +350,9 @@ def test_the_speed_holds_on_a_long_leg_after_arducopter_resets_it() -> None:
             return speeds
 
     speeds = run_virtual(run())
-    # 1.5 s at most (the S-curve's time to pass 2.2 m/s, when no heartbeat showed the reset), then 2 m/s again
-    assert speeds.count(10.0) <= 15 and speeds[-50:].count(10.0) == 0
+    # 2 s at most (the 0.5 s response and the S-curve's time to pass 2.2 m/s, when no heartbeat showed
+    # the reset), then 2 m/s again
+    assert speeds.count(10.0) <= 20 and speeds[-50:].count(10.0) == 0
 
 
 def test_the_attitude_is_reported_in_the_field_frame() -> None:

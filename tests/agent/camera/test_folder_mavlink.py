@@ -54,11 +54,16 @@ def test_a_folder_camera_over_mavlink_makes_the_simulated_cameras_map(tmp_path):
     def folder_camera(flight):
         return FolderCamera(folder, FramePlacer(flight.autopilot, fov_deg=33.0), timeout_s=3.0, slack_s=0.0)
 
-    flown = asyncio.run(fly_over_mavlink(MISSION, tmp_path / "folder", during=writer, camera=folder_camera))
+    # The writer renders level, north-up frames (a camera on a gimbal that holds north): the
+    # simulator reports no attitude, so the agent places each frame level and north-up too.
+    flown = asyncio.run(
+        fly_over_mavlink(MISSION, tmp_path / "folder", during=writer, camera=folder_camera, attitude=False)
+    )
     field, area, mission = flown.world.field, flown.world.area, flown.mission
     steps = [r for r in flown.records if r.get("kind") == "step"]
     frames = [r for r in steps if r.get("observations")]
-    assert len(frames) >= 10 and not any(r.get("frame_skipped") for r in steps)
+    skipped = [(r.get("step"), r.get("note"), r.get("frame_skipped")) for r in steps if r.get("frame_skipped")]
+    assert len(frames) >= 10 and not skipped, skipped
     # what the simulated camera sees from each frame's georeferenced footprint: the same samples
     as_simulated = []
     for r in steps:
