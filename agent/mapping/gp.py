@@ -570,6 +570,28 @@ class GPMap:
             self.grid_dtype,
         )
 
+    def predict_refit(self, hyper: Hyperparameters, Q_unit: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """What ``refit(hyper).predict(Q_unit)`` gives, without the grid: O(n³ + n²·q) for the
+        factor under ``hyper`` and the points, not O(n²·M) for the whole grid. None when that
+        factor needs more than the base jitter (``refit`` would escalate it)."""
+        q = _points("Q_unit", Q_unit)
+        n = self._n
+        sf2, ell, sn2 = hyper.signal_var, hyper.lengthscale, hyper.noise_var
+        if n == 0:
+            return np.zeros(q.shape[0]), np.full(q.shape[0], sf2)
+        x, y, r = self._buf.x[:n], self._buf.y[:n], self._buf.r[:n]
+        gram = matern32_np(x, x, sf2, ell)
+        gram[np.diag_indices(n)] += sn2 * r + self._base_jitter
+        try:
+            lc = np.linalg.cholesky(gram)
+        except np.linalg.LinAlgError:
+            return None
+        if not _pivots_ok(lc, sn2 * float(np.min(r)) + self._base_jitter, sf2):
+            return None
+        z = solve_triangular(lc, y, lower=True, check_finite=False)
+        v = solve_triangular(lc, matern32_np(x, q, sf2, ell), lower=True, check_finite=False)
+        return v.T @ z, np.maximum(sf2 - np.einsum("ij,ij->j", v, v), 0.0)
+
     # -- queries ------------------------------------------------------------------------------
     def _solve_cross(self, q: np.ndarray) -> np.ndarray:
         """``V = L⁻¹ K(X, Q)`` (n, m)."""

@@ -212,6 +212,7 @@ def mark_seen(state: MapState, footprint: Footprint, *, finds_weed: bool = True)
 
 
 SURPRISE_MIN_SAMPLES = 16  # the adaptive schedule judges surprise on at least this many samples
+POSTERIOR_CHECK_CELLS = 256  # grid cells the posterior change of a refit is measured on first
 SURPRISE_CLIP = 9.0  # squared standardised residuals count up to 3σ (their mean is then 0.97 under the fit)
 
 
@@ -250,6 +251,24 @@ class RefitSchedule:
         pairs = ((old.signal_var, new.signal_var), (old.lengthscale, new.lengthscale), (old.noise_var, new.noise_var))
         return all(abs(np.log(b / a)) <= np.log1p(self.tol) for a, b in pairs)
 
+    def keeps_posterior(self, gp: ScalableGP, new: Hyperparameters) -> bool:
+        """Whether ``new`` changes the exact map's posterior by less than ``tol`` (of the prior
+        standard deviation, mean and standard deviation alike) on ``POSTERIOR_CHECK_CELLS``
+        cells spread over the grid, measured before the O(N²·M) rebuild would be paid."""
+        impl = gp.impl
+        if self.tol <= 0.0 or not isinstance(impl, GPMap) or impl.n == 0:
+            return False
+        m = impl.grid_unit.shape[0]
+        idx = np.unique(np.linspace(0, m - 1, min(POSTERIOR_CHECK_CELLS, m)).astype(np.intp))
+        after = impl.predict_refit(new, impl.grid_unit[idx])
+        if after is None:
+            return False
+        mean, var = after
+        scale = float(np.sqrt(impl.hyper.signal_var))
+        d_mean = np.max(np.abs(mean - impl.grid_mean[idx]))
+        d_sd = np.max(np.abs(np.sqrt(var) - np.sqrt(impl.grid_var[idx])))
+        return bool(max(d_mean, d_sd) <= self.tol * scale)
+
 
 def fit_hyperparameters(state: MapState, mission: MissionConfig) -> tuple[Hyperparameters, NutsWarmState | None]:
     """The mission's hyperparameter fit on every observation so far, and the chain to continue."""
@@ -287,7 +306,8 @@ def refit(state: MapState, mission: MissionConfig) -> MapState:
     schedule keeps the factor: the new hyperparameters within its tolerance of the old)."""
     hyper, warm = fit_hyperparameters(state, mission)
     done = replace(state, frames_at_refit=state.frames, nuts_warm=warm, surprise_at_refit=state.surprise)
-    if RefitSchedule.from_config(mission.gp).keeps(state.gp.hyper, hyper):
+    schedule = RefitSchedule.from_config(mission.gp)
+    if schedule.keeps(state.gp.hyper, hyper) or schedule.keeps_posterior(state.gp, hyper):
         return done
     return replace(done, gp=state.gp.refit(hyper, update_s=update_median_s(state)))
 

@@ -62,3 +62,17 @@ def test_ill_conditioned_rebuild_stays_in_float64() -> None:
     assert f32.jitter == f64.jitter
     np.testing.assert_allclose(f32.grid_mean, f64.grid_mean, rtol=0, atol=1e-6)
     np.testing.assert_allclose(f32.grid_var, f64.grid_var, rtol=0, atol=1e-6)
+
+
+def test_the_posterior_under_other_hyperparameters_without_the_grid() -> None:
+    """``predict_refit`` is ``refit(hyper).predict`` at the points asked for, without the grid."""
+    grid = _grid(24)
+    x, y = _flown(300)
+    gp = GPMap.create(grid, FITTED, grid_dtype=np.float64).add(x, y)
+    other = Hyperparameters(0.02, 0.1, 0.003)
+    q = grid[::7]
+    got = gp.predict_refit(other, q)
+    assert got is not None
+    want = gp.refit(other).predict(q)
+    np.testing.assert_allclose(got[0], want[0], atol=1e-10)
+    np.testing.assert_allclose(got[1], want[1], atol=1e-10)

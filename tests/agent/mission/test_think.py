@@ -165,3 +165,25 @@ def test_a_map_whose_exact_updates_run_over_budget_goes_sparse_and_keeps_its_rms
         return float(np.sqrt(np.mean((state.mean_map(world.area)[iy, ix] - world.truth.eval_truth) ** 2)))
 
     assert rmse(sparse) == pytest.approx(rmse(exact), rel=0.10)
+
+
+def test_a_refit_that_barely_moves_the_posterior_keeps_the_map() -> None:
+    """The adaptive schedule measures a refit's change of the posterior on a subsample of cells
+    before paying for the rebuild: hyperparameters 20 % off in noise alone, under dense data,
+    move the posterior by far less than 5 % of the prior sd; a lengthscale halved does not."""
+    from agent.mapping.gp import GPMap
+    from agent.mapping.scalable import make_gp
+
+    side = 24
+    c = (np.arange(side) + 0.5) / side
+    grid = np.stack([a.ravel() for a in np.meshgrid(c, c)], axis=1)
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0.0, 1.0, (400, 2))
+    y = 0.1 * np.sin(6 * x[:, 0]) + 0.01 * rng.standard_normal(400)
+    h = Hyperparameters(0.02, 0.2, 1e-4)
+    gp = make_gp(grid, h).add(x, y)
+    assert isinstance(gp.impl, GPMap)
+    adaptive = RefitSchedule(every=10, adaptive=True, tol=0.05)
+    assert adaptive.keeps_posterior(gp, Hyperparameters(0.02, 0.2, 1.2e-4))
+    assert not adaptive.keeps_posterior(gp, Hyperparameters(0.02, 0.1, 1e-4))
+    assert not RefitSchedule(every=10).keeps_posterior(gp, h)  # the paper's schedule always refactors
