@@ -232,7 +232,7 @@ class Geofence:
             x, y = xy[i : i + chunk, 0:1], xy[i : i + chunk, 1:2]
             # Even-odd ray casting towards +x.
             crosses = (a[:, 1] > y) != (b[:, 1] > y)
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # horizontal edges never cross
                 x_at = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
             inside = np.count_nonzero(crosses & (x < x_at), axis=1) % 2 == 1
             t = np.clip(
