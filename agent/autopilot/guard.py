@@ -9,11 +9,7 @@ from typing import Any
 
 from agent.autopilot.codec import MAVLinkMessage
 from agent.autopilot.plausibility import Fix, PlausibilityFilter, PlausibilityLimits
-
-# The messages whose time_boot_ms is the mission clock. Others carry the time each was made, and
-# an autopilot interleaves its streams (ATTITUDE, VFR_HUD, SCALED_PRESSURE, ... through a router
-# that asked for them) a few milliseconds out of order: they neither set nor test the clock.
-CLOCK_SOURCES = frozenset({"GLOBAL_POSITION_INT", "SYSTEM_TIME"})
+from agent.autopilot.telemetry import CLOCK_SOURCES  # the messages that set the clock are the ones it tests
 
 
 class TelemetryGuard:

@@ -11,6 +11,11 @@ from dataclasses import dataclass, field
 from agent.autopilot.codec import MAVLinkMessage, mavlink2
 from agent.autopilot.debounce import ModeDebounce
 
+# The messages whose time_boot_ms is the mission clock. Others carry the time each was made, and
+# an autopilot interleaves its streams (ATTITUDE, VFR_HUD, SCALED_PRESSURE, ... through a router
+# that asked for them) a few milliseconds out of order: they neither set nor test the clock.
+CLOCK_SOURCES = frozenset({"GLOBAL_POSITION_INT", "SYSTEM_TIME"})
+
 
 @dataclass
 class Telemetry:
@@ -58,7 +63,7 @@ class Telemetry:
     def update(self, msg: MAVLinkMessage) -> None:
         """Fold one message from the autopilot into the snapshot."""
         mtype = msg.get_type()
-        if mtype in ("GLOBAL_POSITION_INT", "SYSTEM_TIME"):  # the mission clock (others: when each was made)
+        if mtype in CLOCK_SOURCES:
             self.time_boot_ms = int(msg.time_boot_ms)
         if mtype == "HEARTBEAT":
             self.autopilot_type = int(msg.autopilot)
