@@ -62,7 +62,7 @@ from agent.autopilot.link import MavlinkLink
 from agent.autopilot.pinning import Pin, choose_autopilot, request_answered
 from agent.autopilot.plausibility import PlausibilityLimits
 from agent.autopilot.telemetry import Telemetry
-from agent.autopilot.waits import WaitTimeoutError, check_waypoint, wait_until
+from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import task_scope
 
@@ -407,21 +407,20 @@ class MavlinkAutopilot:
             raise
 
     async def _abandon_takeoff(self, why: AutopilotError) -> None:
-        """A take-off that failed once armed: disarm on the ground, land in the air (not when the
-        pilot has the vehicle, nor without a link); a failure to do so is logged."""
-        if not self.tm.armed or isinstance(why, PilotOverrideError) or not self.link_ok:
-            return
         link, target = self._require_link()
-        try:
-            if self.tm.in_air and self.tm.rel_alt_m > self.options.alt_tolerance_m:
-                await self.set_mode(self.flavour.land_mode)
-                self._status(f"take-off failed ({why}): landing")
-            else:
-                await command_long(link, target, m2.MAV_CMD_COMPONENT_ARM_DISARM, (0,), **self._kw())
-                await self._wait_until(lambda: not self.tm.armed, timeout_s=self.options.mode_timeout_s, what="disarm")
-                self._status(f"take-off failed ({why}): disarmed on the ground")
-        except AutopilotError as exc:
-            log.error("take-off failed and the vehicle could not be made safe: %s", exc)
+
+        async def disarm() -> None:
+            await command_long(link, target, m2.MAV_CMD_COMPONENT_ARM_DISARM, (0,), **self._kw())
+            await self._wait_until(lambda: not self.tm.armed, timeout_s=self.options.mode_timeout_s, what="disarm")
+
+        await abandon_takeoff(
+            why,
+            await self.state(),
+            alt_tolerance_m=self.options.alt_tolerance_m,
+            land=lambda: self.set_mode(self.flavour.land_mode),
+            disarm=disarm,
+            status=self._status,
+        )
 
     def _xy(self) -> tuple[float, float]:
         assert self.geo is not None

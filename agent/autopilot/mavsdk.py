@@ -60,7 +60,7 @@ from agent.autopilot.flavour import (
 from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.mavlink import SPEED_MARGIN, MavlinkOptions
 from agent.autopilot.plausibility import Fix
-from agent.autopilot.waits import WaitTimeoutError, check_waypoint, wait_until
+from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import Background
 
@@ -354,22 +354,24 @@ class MavsdkAutopilot:
             await self._wait_until(lambda: self.armed, timeout_s=o.mode_timeout_s, what="arming")
 
     async def _abandon_takeoff(self, why: AutopilotError) -> None:
-        """A take-off that failed once armed: disarm on the ground, land in the air (not when the
-        pilot has the vehicle); a failure to do so is logged beside the take-off's error."""
-        if not self.armed or isinstance(why, PilotOverrideError) or not self.link_ok:
-            return
         act = self._act()
-        try:
-            if self.in_air and self.rel_alt_m > self.options.alt_tolerance_m:
-                await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
-                self.modes.expect(custom_mode=self.flavour.custom_mode(self.flavour.land_mode), armed=False)
-                self._status(f"take-off failed ({why}): landing")
-            else:
-                await self._do("disarm", m2.MAV_CMD_COMPONENT_ARM_DISARM, act.disarm)
-                await self._wait_until(lambda: not self.armed, timeout_s=self.options.mode_timeout_s, what="disarm")
-                self._status(f"take-off failed ({why}): disarmed on the ground")
-        except AutopilotError as exc:
-            log.error("take-off failed and the vehicle could not be made safe: %s", exc)
+
+        async def land() -> None:
+            await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
+            self.modes.expect(custom_mode=self.flavour.custom_mode(self.flavour.land_mode), armed=False)
+
+        async def disarm() -> None:
+            await self._do("disarm", m2.MAV_CMD_COMPONENT_ARM_DISARM, act.disarm)
+            await self._wait_until(lambda: not self.armed, timeout_s=self.options.mode_timeout_s, what="disarm")
+
+        await abandon_takeoff(
+            why,
+            await self.state(),
+            alt_tolerance_m=self.options.alt_tolerance_m,
+            land=land,
+            disarm=disarm,
+            status=self._status,
+        )
 
     async def _read_param(self, param: ParamAsync, name: str) -> float | None:
         """A parameter's value, or None when the autopilot does not answer for it."""

@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Callable
+import logging
+from collections.abc import Awaitable, Callable
 
-from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError
+from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError, VehicleState
 from agent.geo import Geofence, GeofenceError
+
+log = logging.getLogger(__name__)
 
 POLL_S = 0.25  # longest sleep between two looks at ``done`` when no telemetry wakes the wait
 
@@ -58,3 +61,28 @@ def check_waypoint(fence: Geofence | None, x_m: float, y_m: float, alt_m: float)
         fence.check(x_m, y_m, alt_m)
     except GeofenceError as exc:
         raise OutsideGeofenceError(f"waypoint not sent: {exc}") from exc
+
+
+async def abandon_takeoff(
+    why: AutopilotError,
+    vehicle: VehicleState,
+    *,
+    alt_tolerance_m: float,
+    land: Callable[[], Awaitable[None]],
+    disarm: Callable[[], Awaitable[None]],
+    status: Callable[[str], None],
+) -> None:
+    """A take-off that failed once armed: ``disarm`` on the ground, ``land`` in the air, but not
+    when the pilot has the vehicle nor without a link; a failure to do either is logged beside
+    the take-off's own error, which the caller raises."""
+    if not vehicle.armed or isinstance(why, PilotOverrideError) or not vehicle.link_ok:
+        return
+    try:
+        if vehicle.in_air and vehicle.alt_m > alt_tolerance_m:
+            await land()
+            status(f"take-off failed ({why}): landing")
+        else:
+            await disarm()
+            status(f"take-off failed ({why}): disarmed on the ground")
+    except AutopilotError as exc:
+        log.error("take-off failed and the vehicle could not be made safe: %s", exc)
