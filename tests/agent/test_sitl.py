@@ -139,12 +139,32 @@ def mission_data(connect: str, backend: str, tmp_path: Path, budget_s: float) ->
     }
 
 
-async def pilot(sitl: Sitl, watched: Watched, autopilot: Autopilot, steps_before: int, steps: list[Any]) -> None:
+class Steps:
+    """The mission's steps as they come (``on_step``), and a wait for the n-th."""
+
+    def __init__(self) -> None:
+        self.steps: list[Any] = []
+        self._waiters: list[tuple[int, asyncio.Event]] = []
+
+    def __call__(self, step: Any) -> None:
+        self.steps.append(step)
+        for n, reached in self._waiters:
+            if len(self.steps) >= n:
+                reached.set()
+
+    async def reached(self, n: int) -> None:
+        if len(self.steps) >= n:
+            return
+        reached = asyncio.Event()
+        self._waiters.append((n, reached))
+        await reached.wait()
+
+
+async def pilot(sitl: Sitl, watched: Watched, autopilot: Autopilot, steps_before: int, steps: Steps) -> None:
     """A ground station on SERIAL1: once the agent has flown ``steps_before`` steps, LOITER for 15
     vehicle seconds with the sticks centred (RC override; SITL's throttle is low otherwise, and
     LOITER would land), then GUIDED again."""
-    while len(steps) < steps_before:
-        await asyncio.sleep(0.1)
+    await steps.reached(steps_before)
     gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{sitl.pilot_port}", source_system=255, source_component=190)
     try:
         loiter, guided = ARDUCOPTER.custom_mode("LOITER"), ARDUCOPTER.custom_mode("GUIDED")
@@ -171,9 +191,8 @@ async def pilot(sitl: Sitl, watched: Watched, autopilot: Autopilot, steps_before
         gcs.close()
 
 
-async def cut_the_link(cut: LinkCut, watched: Watched, steps_before: int, steps: list[Any]) -> None:
-    while len(steps) < steps_before:
-        await asyncio.sleep(0.1)
+async def cut_the_link(cut: LinkCut, watched: Watched, steps_before: int, steps: Steps) -> None:
+    await steps.reached(steps_before)
     cut.cut = True
     await asyncio.sleep(6.0)  # wall seconds: twice the agent's 3 s heartbeat timeout
     cut.cut = False
@@ -216,7 +235,7 @@ def fly(
 
             flight.camera.capture = capture_at_rest  # type: ignore[method-assign]
             journal = Journal.create(tmp_path, name="sitl")
-            steps: list[Any] = []
+            steps = Steps()
 
             async def watch() -> None:  # the ground speed while the agent flies the vehicle in GUIDED
                 while True:
@@ -238,7 +257,7 @@ def fly(
                         area=world.area,
                         truth=world.truth,
                         journal=journal,
-                        on_step=steps.append,
+                        on_step=steps,
                     )
                 finally:
                     journal.close()

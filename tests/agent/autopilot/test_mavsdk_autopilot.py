@@ -80,9 +80,9 @@ def test_takeoff_gotos_rtl(flavour: str) -> None:
         )
     assert ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION) in seen  # the waypoints
     assert ("COMMAND_LONG", m2.MAV_CMD_SET_MESSAGE_INTERVAL) in seen  # the rates we asked for
-    # 7 m up, two 10 m S-curve legs, RTL (8 m up, home, 5 s loiter, 15 m down at 0.5 m/s): ~75 s, and
-    # what the wall clock adds at x20 on a loaded machine
-    assert 30.0 < flown_s < 95.0
+    # 7 m up, two 10 m S-curve legs, RTL (8 m up, home, 5 s loiter, 15 m down at 0.5 m/s): ~75 s; the
+    # constant-speed vehicle's 80 s bound grows by the S-curves' ramps and three 0.5 s responses (5 s)
+    assert 30.0 < flown_s < 85.0
 
 
 def test_takeoff_refused_is_a_typed_error() -> None:
