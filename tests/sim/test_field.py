@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -360,8 +361,8 @@ def test_synthetic_crop_rows_follow_heading_and_spacing(heading_deg: float, axis
         ({"size_m": (300.0, 300.0), "gsd_m": 0.0104}, "pixels, more than the .* allowed"),
     ],
 )
-def test_synthetic_parameter_validation(kwargs: dict, pattern: str) -> None:
-    args = {"seed": 0, "size_m": (30.0, 30.0)} | kwargs
+def test_synthetic_parameter_validation(kwargs: dict[str, Any], pattern: str) -> None:
+    args: dict[str, Any] = {"seed": 0, "size_m": (30.0, 30.0)} | kwargs
     with pytest.raises(FieldError, match=pattern):
         Field.synthetic(**args)
 

@@ -203,7 +203,7 @@ def voronoi_labels(
     else:
         iy, ix = np.indices(shape)
         pts = np.stack([ix.ravel() + 0.5, iy.ravel() + 0.5], axis=1)
-        raw = cKDTree(seeds_px).query(pts)[1].reshape(shape)
+        raw = np.asarray(cKDTree(seeds_px).query(pts)[1]).reshape(shape)
     used = np.unique(raw)
     return compact_labels(raw), seeds_px[used]
 
