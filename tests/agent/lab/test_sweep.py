@@ -106,11 +106,12 @@ def test_the_report_draws_every_figure_and_tables_every_method(tiny_sweep, tmp_p
 
 
 def test_a_failing_run_is_recorded_with_its_error_and_the_sweep_goes_on(local_ray, tmp_path):
-    # A full-battery mission cannot be flown within a 0.5 s run timeout; the small one can.
+    # The run's clock starts before its mission is parsed and its field generated (a 30 m field at
+    # 1 cm a pixel: tens of milliseconds), so a 1 ms run timeout has passed before the first step.
     sweep = {
         "name": "timeouts",
         "base": {**BASE, "budget_s": 20.0},
-        "run_timeout_s": 0.5,
+        "run_timeout_s": 0.001,
         "axes": {"budget_s": [2400.0]},
     }
     plan = parse_sweep(sweep, base_dir=Path("."))
@@ -118,7 +119,7 @@ def test_a_failing_run_is_recorded_with_its_error_and_the_sweep_goes_on(local_ra
     assert (outcome.done, outcome.failed) == (0, 1)
     (row,) = read_table(tmp_path / "results.csv")
     assert row["status"] == "failed"
-    assert "still flying after 0.5 s" in row["error"]
+    assert "still flying after 0.001 s" in row["error"]
     folder = tmp_path / "runs" / row["run_id"]
     assert (folder / "mission.yaml").is_file()  # what the run had written is kept
     assert json.loads((folder / "result.json").read_text())["status"] == "failed"
