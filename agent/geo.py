@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -184,15 +186,21 @@ class GeofenceError(ValueError):
     """A commanded point outside the field polygon plus margin, or outside the altitude limits."""
 
 
+Ring = tuple[tuple[float, float], ...]
+
+
 @dataclass(frozen=True)
 class Geofence:
     """The field polygon (field metres, vertices in order, either winding) grown by ``margin_m``,
-    and the altitude band ``[min_alt_m, max_alt_m]`` above home that waypoints may use."""
+    less the no-fly zones ``exclusions_xy_m`` (polygons already grown by their own margin), and
+    the altitude band ``[min_alt_m, max_alt_m]`` above home that waypoints may use. A waypoint is
+    checked as a point; a leg, as the segment between its ends (``segment_violation``)."""
 
-    polygon_xy_m: tuple[tuple[float, float], ...]
+    polygon_xy_m: Ring
     margin_m: float = 5.0
     min_alt_m: float = 2.0
     max_alt_m: float = 30.0
+    exclusions_xy_m: tuple[Ring, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.polygon_xy_m) < 3:
@@ -209,9 +217,12 @@ class Geofence:
             raise ValueError(f"expected margin_m >= 0, got {self.margin_m}")
         if not self.min_alt_m <= self.max_alt_m:
             raise ValueError(f"expected min_alt_m <= max_alt_m, got {self.min_alt_m} > {self.max_alt_m}")
+        for k, ring in enumerate(self.exclusions_xy_m):
+            if len(ring) < 3 or not all(math.isfinite(v) for vertex in ring for v in vertex):
+                raise ValueError(f"expected no-fly zone {k} to have at least 3 finite vertices, got {ring}")
 
     @classmethod
-    def rectangle(cls, width_m: float, height_m: float, **kwargs: float) -> Geofence:
+    def rectangle(cls, width_m: float, height_m: float, **kwargs: Any) -> Geofence:
         """The field rectangle [0, width] x [0, height]."""
         return cls(((0.0, 0.0), (width_m, 0.0), (width_m, height_m), (0.0, height_m)), **kwargs)
 
@@ -242,8 +253,66 @@ class Geofence:
             out[i : i + chunk] = np.where(inside, 0.0, d)
         return out
 
+    @cached_property
+    def _flyable(self) -> Any:
+        """The shapely region a leg may cross: the polygon grown by the margin, less the no-fly zones
+        (grown by a micrometre, so a leg along an edge is inside)."""
+        import shapely
+
+        region = shapely.Polygon(self.polygon_xy_m).buffer(0).buffer(self.margin_m)
+        if self.exclusions_xy_m:
+            region = region.difference(shapely.union_all([shapely.Polygon(r).buffer(0) for r in self.exclusions_xy_m]))
+        region = region.buffer(1e-6)
+        shapely.prepare(region)
+        return region
+
+    def inclusion_polygon_m(self) -> Ring:
+        """The polygon grown by the margin with mitred corners (it holds every point the fence
+        admits, in few vertices): what an autopilot's own fence is given, counter-clockwise."""
+        import shapely
+
+        grown = shapely.Polygon(self.polygon_xy_m).buffer(0).buffer(self.margin_m, join_style="mitre")
+        grown = shapely.geometry.polygon.orient(grown, 1.0)
+        return tuple((float(x), float(y)) for x, y in list(grown.exterior.coords)[:-1])
+
+    def exclusion_containing(self, x_m: float, y_m: float) -> int | None:
+        """The index of the no-fly zone holding the point (its boundary counts as inside), or None."""
+        if not self.exclusions_xy_m:
+            return None
+        import shapely
+
+        for k, ring in enumerate(self.exclusions_xy_m):
+            if shapely.Polygon(ring).buffer(0).intersects(shapely.Point(x_m, y_m)):
+                return k
+        return None
+
     def contains(self, x_m: float, y_m: float, alt_m: float) -> bool:
         return self.violation(x_m, y_m, alt_m) is None
+
+    def segment_violation(self, a_xy_m: tuple[float, float], b_xy_m: tuple[float, float], alt_m: float) -> str | None:
+        """Why the straight leg from ``a_xy_m`` to ``b_xy_m`` at ``alt_m`` leaves the fence or
+        crosses a no-fly zone (None when every point of it is inside). The start may lie outside
+        (a vehicle blown out of the fence flies back in); the end is checked as a waypoint."""
+        why = self.violation(b_xy_m[0], b_xy_m[1], alt_m)
+        if why is not None or tuple(a_xy_m) == tuple(b_xy_m):
+            return why
+        import shapely
+
+        if self.violation(a_xy_m[0], a_xy_m[1], alt_m) is not None:
+            return None
+        leg = shapely.LineString([a_xy_m, b_xy_m])
+        if self._flyable.covers(leg):
+            return None
+        for k, ring in enumerate(self.exclusions_xy_m):
+            if shapely.Polygon(ring).buffer(0).buffer(-1e-6).intersects(leg):
+                return (
+                    f"the leg ({a_xy_m[0]:.2f}, {a_xy_m[1]:.2f}) -> ({b_xy_m[0]:.2f}, {b_xy_m[1]:.2f}) m crosses "
+                    f"no-fly zone {k}"
+                )
+        return (
+            f"the leg ({a_xy_m[0]:.2f}, {a_xy_m[1]:.2f}) -> ({b_xy_m[0]:.2f}, {b_xy_m[1]:.2f}) m leaves the field "
+            f"by more than the margin of {self.margin_m} m"
+        )
 
     def violation(self, x_m: float, y_m: float, alt_m: float) -> str | None:
         """Why the point is outside the fence, or None when it is inside."""
@@ -254,6 +323,9 @@ class Geofence:
         out_m = self.distance_outside_m(x_m, y_m)
         if out_m > self.margin_m:
             return f"waypoint ({x_m:.2f}, {y_m:.2f}) m is {out_m:.2f} m outside the field, margin is {self.margin_m} m"
+        k = self.exclusion_containing(x_m, y_m)
+        if k is not None:
+            return f"waypoint ({x_m:.2f}, {y_m:.2f}) m is inside no-fly zone {k}"
         return None
 
     def check(self, x_m: float, y_m: float, alt_m: float) -> None:

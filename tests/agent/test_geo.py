@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from shapely.geometry import Point, Polygon
 
 from agent.geo import (
     WGS84_A_M,
@@ -220,3 +221,49 @@ def test_many_points_at_once_agree_with_one_at_a_time():
     # (5, 6) is in the notch above the vertex (5, 4): 10/√61 m from the edge (5, 4)-(0, 10)
     assert fence.distance_outside_m(5.0, 6.0) == pytest.approx(10.0 / math.sqrt(61.0))
     assert not fence.contains(5.0, 6.0, 7.0) and fence.contains(5.0, 5.0, 7.0)
+
+
+# ------------------------------------------------------------------ no-fly zones and legs as segments
+
+POND = ((8.0, 8.0), (12.0, 8.0), (12.0, 12.0), (8.0, 12.0))
+
+
+def _square_with_pond(margin_m: float = 1.0) -> Geofence:
+    return Geofence(((0.0, 0.0), (20.0, 0.0), (20.0, 20.0), (0.0, 20.0)), margin_m=margin_m, exclusions_xy_m=(POND,))
+
+
+def test_a_waypoint_inside_a_no_fly_zone_is_refused_and_named() -> None:
+    fence = _square_with_pond()
+    assert fence.violation(10.0, 10.0, 7.0) == "waypoint (10.00, 10.00) m is inside no-fly zone 0"
+    assert fence.violation(12.0, 10.0, 7.0) is not None  # its edge counts as inside
+    assert fence.violation(13.0, 10.0, 7.0) is None
+
+
+def test_a_leg_is_checked_along_its_whole_length() -> None:
+    fence = _square_with_pond()
+    # both ends are fine, the leg between them crosses the pond
+    assert fence.violation(2.0, 10.0, 7.0) is None and fence.violation(18.0, 10.0, 7.0) is None
+    assert "crosses no-fly zone 0" in str(fence.segment_violation((2.0, 10.0), (18.0, 10.0), 7.0))
+    assert fence.segment_violation((2.0, 2.0), (18.0, 2.0), 7.0) is None
+    assert fence.segment_violation((2.0, 8.0), (18.0, 8.0), 7.0) is None  # along the pond's edge
+    # a concave field: both corners inside, the chord across the notch leaves the fence
+    notch = Geofence(((0.0, 0.0), (30.0, 0.0), (30.0, 30.0), (15.0, 5.0), (0.0, 30.0)), margin_m=1.0)
+    assert "leaves the field" in str(notch.segment_violation((3.0, 25.0), (27.0, 25.0), 7.0))
+    assert notch.segment_violation((3.0, 2.0), (27.0, 2.0), 7.0) is None
+
+
+def test_a_leg_from_outside_the_fence_back_in_is_allowed() -> None:
+    fence = _square_with_pond()
+    assert fence.segment_violation((-3.0, 5.0), (2.0, 5.0), 7.0) is None
+    assert fence.segment_violation((2.0, 5.0), (-3.0, 5.0), 7.0) is not None
+
+
+def test_the_uploaded_inclusion_holds_every_point_the_fence_admits() -> None:
+    fence = Geofence(((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (5.0, 4.0), (0.0, 10.0)), margin_m=1.0)
+    ring = fence.inclusion_polygon_m()
+    poly = Polygon(ring)
+    assert poly.exterior.is_ccw and len(ring) == 5
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-2.0, 12.0, size=(2000, 2))
+    admitted = fence.distances_outside_m(pts) <= fence.margin_m
+    assert all(poly.buffer(1e-9).contains(Point(p)) for p in pts[admitted])
