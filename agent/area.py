@@ -1,16 +1,78 @@
 """What the agent knows of the field it maps: its extent, its mask on the planner grid, the start.
 
-In the simulator this comes from the field's label image; over a real vehicle it comes from the
-field polygon in the mission file. The GP and the planner see nothing else of the field.
+The area comes from the mission's ``area:`` (a grower's boundary less its no-fly zones, as
+``AreaGeometry`` in field metres, placed on Earth by its ``GeoFrame``), or from a ``field:``'s
+label image or rectangle (its field mask, no geometry). The GP and the planner see nothing else
+of the field.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 
+from agent.geo import GeoFrame
 from agent.mapping.grid import Grid
+
+
+@dataclass(frozen=True)
+class AreaGeometry:
+    """The area in field metres (shapely polygons): ``outline_m`` the boundary, ``exclusions_m`` the
+    no-fly zones grown by their margins; what is mapped and planned over is ``mapped_m``, the
+    boundary less the zones. ``x_axis`` says how the frame's +x axis was chosen."""
+
+    outline_m: Any
+    exclusions_m: tuple[Any, ...] = ()
+    x_axis: str = ""
+    warnings: tuple[str, ...] = field(default=(), compare=False)
+
+    @cached_property
+    def mapped_m(self) -> Any:
+        import shapely
+
+        if not self.exclusions_m:
+            return self.outline_m
+        return self.outline_m.difference(shapely.union_all(list(self.exclusions_m)))
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        """The boundary's bounding box, which starts at (0, 0)."""
+        _, _, x1, y1 = self.outline_m.bounds
+        return (float(x1), float(y1))
+
+    @property
+    def area_ha(self) -> float:
+        """The mapped area (boundary less no-fly zones), hectares."""
+        return float(self.mapped_m.area) / 10_000.0
+
+    def rings_m(self) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[tuple[float, float], ...], ...]]:
+        """The boundary's outer ring and each zone's outer ring, as vertex tuples (closing vertex dropped)."""
+
+        def ring(poly: Any) -> tuple[tuple[float, float], ...]:
+            return tuple((float(x), float(y)) for x, y in list(poly.exterior.coords)[:-1])
+
+        return ring(self.outline_m), tuple(ring(e) for e in self.exclusions_m)
+
+    def on_grid(self, grid: Grid) -> np.ndarray:
+        """``grid.shape`` bool: the cell centre lies in the mapped area."""
+        import shapely
+
+        centres = grid.centers_m()
+        return shapely.contains_xy(self.mapped_m, centres[:, 0], centres[:, 1]).reshape(grid.shape)
+
+    def touching_grid(self, grid: Grid) -> np.ndarray:
+        """``grid.shape`` bool: the cell holds any of the mapped area (what a mission must see)."""
+        from affine import Affine
+        from rasterio.features import rasterize
+
+        x0, y0 = grid.origin_m
+        # rows of the grid run south to north: a raster transform with a positive y step
+        transform = Affine(grid.cell_m, 0.0, x0, 0.0, grid.cell_m, y0)
+        out = rasterize([(self.mapped_m, 1)], out_shape=grid.shape, transform=transform, all_touched=True, fill=0)
+        return out.astype(bool) | self.on_grid(grid)
 
 
 @dataclass(frozen=True)
@@ -18,7 +80,8 @@ class MissionArea:
     """``field_mask`` is ``grid.shape`` bool: cells whose centre is inside the field.
     ``ground_mask`` (None where not known) marks the cells holding any of the field's ground,
     centre inside or not, on the grid split k × k (the weed objective's raster): what a mission
-    must see to have seen all the field."""
+    must see to have seen all the field. ``geometry``: the boundary and no-fly zones where the
+    mission gave them (``area:``); ``geo``: the area's place on Earth where its boundary fixes it."""
 
     width_m: float
     height_m: float
@@ -26,6 +89,8 @@ class MissionArea:
     field_mask: np.ndarray
     start_m: tuple[float, float]
     ground_mask: np.ndarray | None = None
+    geometry: AreaGeometry | None = None
+    geo: GeoFrame | None = None  # where the area lies on Earth, where its boundary says so
 
     def __post_init__(self) -> None:
         if self.field_mask.shape != self.grid.shape:
@@ -70,3 +135,11 @@ def exclude_around(area: MissionArea, xy_m: tuple[float, float], radius_m: float
         k = area.ground_mask.shape[0] // grid.ny
         ground = area.ground_mask & ~np.repeat(np.repeat(near, k, axis=0), k, axis=1)
     return replace(area, field_mask=mask, ground_mask=ground)
+
+
+def area_preview(area: MissionArea) -> np.ndarray:
+    """A small RGB picture of the area (row 0 south) for a flight with no world under it: the
+    cells to map dark, no-fly ground and the rest grey."""
+    rgb = np.full((*area.grid.shape, 3), 60, dtype=np.uint8)
+    rgb[area.field_mask] = (25, 18, 12)
+    return rgb

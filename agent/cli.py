@@ -49,6 +49,8 @@ def placement(mission: MissionConfig, area: MissionArea) -> GeoFrame | AtHome:
     from agent.geo import AtHome, GeoFrame
 
     a = mission.autopilot
+    if area.geo is not None:  # a boundary in WGS84 is where it is
+        return area.geo
     if a.placement == "origin":
         assert a.origin is not None
         return GeoFrame(a.origin.lat_deg, a.origin.lon_deg, a.origin.alt_m, a.heading_deg)
@@ -111,7 +113,7 @@ def mission_autopilot(
     )
 
 
-def mission_camera(mission: MissionConfig, camera: Camera, autopilot: Autopilot) -> Camera:
+def mission_camera(mission: MissionConfig, camera: Camera | None, autopilot: Autopilot) -> Camera:
     """The camera ``camera.kind`` names (``simulated``: ``camera``, the simulator's; a real one
     posed by ``autopilot``'s telemetry), with the mission's segmentation applied at capture
     (``labels``: none, the frames are folded by their colours). A camera folder that is not
@@ -132,6 +134,10 @@ def mission_camera(mission: MissionConfig, camera: Camera, autopilot: Autopilot)
             raise ConfigError([f"camera.mavlink.connect: {exc}"]) from None
     if c.kind != "simulated":
         camera = real_camera(c, autopilot)
+    if camera is None:
+        from sim.world import no_world_error
+
+        raise no_world_error("camera.kind 'simulated'")
     if mission.camera.segmentation == "labels":
         return camera
     try:
@@ -184,11 +190,22 @@ def preflight(mission: MissionConfig, *, output_dir: Path, create: bool) -> tupl
     check_signing_key(mission)
     check_representations(mission)
     check_image_field(mission)
-    field = load_field(mission)
-    for warning in field.warnings:  # before the checks that a wrong mask can fail
-        console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
-    world = build_world(mission, field)
-    figures = flight_figures(mission, world.area, field.labels.shape, field.gsd_m)
+    if mission.area is None:
+        field = load_field(mission)
+        for warning in field.warnings:  # before the checks that a wrong mask can fail
+            console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
+        world = build_world(mission, field)
+    else:
+        world = build_world(mission)
+        geometry = world.area.geometry
+        for warning in (geometry.warnings if geometry is not None else ()) + (
+            world.field.warnings if world.field is not None else ()
+        ):
+            console.print(f"[yellow]warning[/yellow] {escape(warning)}")
+    if world.field is None:
+        figures = flight_figures(mission, world.area, None, None)
+    else:
+        figures = flight_figures(mission, world.area, world.field.labels.shape, world.field.gsd_m)
     for warning in figures.warnings:
         console.print(f"[yellow]warning[/yellow] failsafe: {escape(warning)}")
     check_output_dir(output_dir, figures.run_dir_bytes, create=create)
@@ -259,6 +276,7 @@ def _summary_table(summary: dict) -> Table:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from agent.area import area_preview
     from agent.journal import Journal, JournalError, read_journal
     from agent.mission.driver import MissionResult, fly_mission
     from agent.mission.resume import load_run
@@ -386,7 +404,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 all_flights(result, contents),
                 world.area,
                 summary,
-                background_rgb=field_preview(world.field),
+                background_rgb=field_preview(world.field) if world.field is not None else area_preview(world.area),
                 footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
                 name=mission.name,
             )
@@ -432,7 +450,9 @@ def _write_georef(run_dir: Path, mission: MissionConfig, area: MissionArea, auto
     from agent.geo import GeoFrame
 
     geo = getattr(autopilot, "geo", None)
-    if isinstance(geo, GeoFrame):
+    if area.geo is not None:
+        write_georef(run_dir, area.geo, "the area's boundary")
+    elif isinstance(geo, GeoFrame):
         source = "autopilot.origin" if mission.autopilot.placement == "origin" else "the vehicle's home"
         write_georef(run_dir, geo, source)
     else:

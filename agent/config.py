@@ -142,6 +142,135 @@ class FieldConfig(_Section):
         return self
 
 
+Latitude = Annotated[float, Field(gt=-90, lt=90)]
+Longitude = Annotated[float, Field(ge=-180, le=180)]
+AREA_FILE_KINDS = ".geojson, .json, .kml, .kmz, .shp, .zip (a zipped Shapefile), .plan (QGroundControl)"
+MAX_AREA_VERTICES = 5000
+
+
+def _inline_ring(v: list[tuple[float, float]] | None) -> list[tuple[float, float]] | None:
+    if v is not None and not 3 <= len(v) <= MAX_AREA_VERTICES:
+        raise ValueError(f"a polygon needs at least 3 (and at most {MAX_AREA_VERTICES}) vertices, got {len(v)}")
+    return v
+
+
+class CircleConfig(_Section):
+    """A round no-fly zone: its centre in WGS84 degrees, its radius in metres."""
+
+    lat_deg: Latitude
+    lon_deg: Longitude
+    radius_m: Annotated[float, Field(gt=0, le=5000)]
+
+
+class ExclusionConfig(_Section):
+    """One no-fly zone inside the area: ``file`` (with ``feature`` where it holds several), inline
+    ``vertices_latlon_deg`` ([lat, lon] pairs), ``vertices_m`` (field metres) or a ``circle``;
+    grown by ``margin_m`` (null: the area's ``exclusion_margin_m``)."""
+
+    file: Path | None = None
+    feature: str | int | None = None
+    vertices_latlon_deg: list[tuple[Latitude, Longitude]] | None = None
+    vertices_m: list[tuple[FieldMetres, FieldMetres]] | None = None
+    circle: CircleConfig | None = None
+    margin_m: Annotated[float, Field(ge=0, le=100)] | None = None
+
+    _rings = field_validator("vertices_latlon_deg", "vertices_m")(_inline_ring)
+
+    @model_validator(mode="after")
+    def _one_source(self) -> ExclusionConfig:
+        given = [k for k in ("file", "vertices_latlon_deg", "vertices_m", "circle") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                "a no-fly zone takes exactly one of 'file', 'vertices_latlon_deg', 'vertices_m' or 'circle', "
+                f"got {given or 'none'}"
+            )
+        if self.feature is not None and self.file is None:
+            raise ValueError("'feature' picks a feature of 'file': give 'file' too")
+        return self
+
+
+class AreaConfig(_Section):
+    """The ground to map: a grower's boundary from ``file`` (GeoJSON, KML, KMZ, Shapefile, a zipped
+    Shapefile or a QGroundControl ``.plan``: its survey polygon, else its inclusion geofence), with
+    ``feature`` (name, id or index) where the file holds several, or inline ``vertices_latlon_deg``
+    ([lat, lon] pairs) or ``vertices_m`` (field metres, placed on Earth by the ``autopilot``
+    section); less the no-fly ``exclusions`` (and a ``.plan``'s own exclusion polygons and
+    circles), each grown by its margin.
+
+    The field frame is a tangent plane at the boundary's centroid with +x along its dominant edge
+    (``heading_deg`` null) or +y at compass bearing ``heading_deg``, shifted so the boundary's
+    bounding box starts at (0, 0). The vehicle takes off at ``takeoff_latlon_deg``, else at
+    ``vehicle.start_m``, else at a ``.plan``'s planned home, else at the area's centre.
+    ``make_valid``: repair a self-intersecting boundary (shapely's ``make_valid``, the largest
+    part kept) instead of refusing it.
+    """
+
+    file: Path | None = None
+    feature: str | int | None = None
+    vertices_latlon_deg: list[tuple[Latitude, Longitude]] | None = None
+    vertices_m: list[tuple[FieldMetres, FieldMetres]] | None = None
+    exclusions: list[ExclusionConfig] = []
+    exclusion_margin_m: Annotated[float, Field(ge=0, le=100)] = 2.0
+    heading_deg: Annotated[float, Field(ge=-360, le=360)] | None = None
+    takeoff_latlon_deg: tuple[Latitude, Longitude] | None = None
+    make_valid: bool = False
+
+    _rings = field_validator("vertices_latlon_deg", "vertices_m")(_inline_ring)
+
+    @field_validator("exclusions")
+    @classmethod
+    def _few_exclusions(cls, v: list[ExclusionConfig]) -> list[ExclusionConfig]:
+        if len(v) > 200:
+            raise ValueError(f"at most 200 no-fly zones, got {len(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _one_source(self) -> AreaConfig:
+        given = [k for k in ("file", "vertices_latlon_deg", "vertices_m") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                "the area takes exactly one of 'file' (" + AREA_FILE_KINDS + "), 'vertices_latlon_deg' or "
+                f"'vertices_m', got {given or 'none'}"
+            )
+        if self.feature is not None and self.file is None:
+            raise ValueError("'feature' picks a feature of 'file': give 'file' too")
+        if self.vertices_m is not None and self.heading_deg is not None:
+            raise ValueError("'vertices_m' are in the mission's own field frame: its heading is autopilot.heading_deg")
+        return self
+
+
+class WorldSyntheticConfig(SyntheticFieldConfig):
+    """The generator under an area: ``size_m`` null is the area's bounding box."""
+
+    size_m: tuple[PositiveFloat, PositiveFloat] | None = None  # type: ignore[assignment]
+
+    @field_validator("size_m")
+    @classmethod
+    def _size_range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:  # type: ignore[override]
+        return None if v is None else SyntheticFieldConfig._size_range(v)
+
+
+class WorldConfig(_Section):
+    """The simulator's ground truth placed under the area: a label ``image`` (with its ``gsd_m``)
+    or the ``synthetic`` generator (null size: the area's bounding box, filled inside its
+    polygon). The world's centre lies at ``centre_m`` in the area's field frame (null: the centre
+    of the area's bounding box), turned counter-clockwise by ``rotation_deg``; where the world has
+    no pixels the ground is bare. Only a mission with a world has ground-truth figures."""
+
+    image: Path | None = None
+    gsd_m: Annotated[float, Field(ge=0.001, le=1.0)] = 0.0104
+    closing_m: Annotated[float, Field(gt=0, le=50)] | None = None
+    synthetic: WorldSyntheticConfig | None = None
+    centre_m: tuple[FieldMetres, FieldMetres] | None = None
+    rotation_deg: Annotated[float, Field(ge=-360, le=360)] = 0.0
+
+    @model_validator(mode="after")
+    def _one_source(self) -> WorldConfig:
+        if (self.image is None) == (self.synthetic is None):
+            raise ValueError("the world takes exactly one of 'image' (a label image) or 'synthetic'")
+        return self
+
+
 class VehicleConfig(_Section):
     """``alt_m`` is the take-off altitude and, unless ``altitudes_m`` lists more, the only one;
     with ``altitudes_m`` the planner picks each waypoint's altitude from that list (``alt_m``
@@ -532,6 +661,8 @@ class MissionConfig(_Section):
     budget_s: Annotated[float, Field(gt=0, le=36_000)] = 2400.0
     accounting: Literal["serial", "overlapped"] = "serial"
     stop_when: StopWhenConfig = StopWhenConfig()
+    area: AreaConfig | None = None
+    world: WorldConfig | None = None
     field: FieldConfig = FieldConfig()
     vehicle: VehicleConfig = VehicleConfig()
     camera: CameraConfig = CameraConfig()
@@ -552,6 +683,23 @@ class MissionConfig(_Section):
                 "must be a file name: 1 to 64 letters, digits, '.', '_' or '-', starting with a letter or digit"
             )
         return v
+
+    @model_validator(mode="after")
+    def _area_or_field(self) -> MissionConfig:
+        if self.area is not None and "field" in self.model_fields_set:
+            raise ValueError(
+                "give the ground to map as 'area:' (a boundary) with the simulator's truth under it as 'world:' "
+                "(image or synthetic, the same keys as 'field:'), or 'field:' alone (its label image or "
+                "rectangle is both), not 'area:' and 'field:'"
+            )
+        if self.world is not None and self.area is None:
+            raise ValueError("'world:' is placed under an 'area:': give the area too (or write the world as 'field:')")
+        return self
+
+    @property
+    def has_world(self) -> bool:
+        """Whether a ground truth lies under the area (a ``field:``, or an ``area:`` with a ``world:``)."""
+        return self.area is None or self.world is not None
 
     @model_validator(mode="after")
     def _altitude_within_failsafe_limits(self) -> MissionConfig:
@@ -612,7 +760,7 @@ class MissionConfig(_Section):
 
     def to_yaml(self) -> str:
         """The mission as resolved: every key, defaults included, paths absolute."""
-        data = self.model_dump(mode="json")
+        data = self.model_dump(mode="json", exclude={"field"} if self.area is not None else None)
         return yaml.safe_dump(data, sort_keys=False)
 
     def identity_hash(self) -> str:
@@ -625,11 +773,15 @@ class MissionConfig(_Section):
         for section, key in LATER_KEYS:
             if data[section][key] == defaults[section][key]:
                 del data[section][key]
+        for key in LATER_TOP_KEYS:
+            if data[key] is None:
+                del data[key]
         text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
 FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot", "export")
+LATER_TOP_KEYS = ("area", "world")
 LATER_KEYS = tuple(
     ("camera", key)
     for key in (
@@ -735,6 +887,15 @@ def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None =
     if mission.field.image is not None:
         image = mission.field.image if mission.field.image.is_absolute() else base / mission.field.image
         updates["field"] = mission.field.model_copy(update={"image": image.resolve()})
+    if mission.world is not None and mission.world.image is not None:
+        updates["world"] = mission.world.model_copy(update={"image": _under(base, mission.world.image)})
+    if mission.area is not None:
+        area = mission.area
+        exclusions = [
+            e if e.file is None else e.model_copy(update={"file": _under(base, e.file)}) for e in area.exclusions
+        ]
+        file = None if area.file is None else _under(base, area.file)
+        updates["area"] = area.model_copy(update={"file": file, "exclusions": exclusions})
     if not mission.output_dir.is_absolute():
         updates["output_dir"] = (Path.cwd() / mission.output_dir).resolve()
     camera: dict[str, Any] = {}
@@ -749,6 +910,10 @@ def parse_mission(data: Any, *, source: str = "mission", base_dir: Path | None =
     if key is not None and not key.is_absolute():
         updates["autopilot"] = mission.autopilot.model_copy(update={"signing_key_file": (base / key).resolve()})
     return mission.model_copy(update=updates)
+
+
+def _under(base: Path, path: Path) -> Path:
+    return (path if path.is_absolute() else base / path).resolve()
 
 
 class _DuplicateKey(yaml.YAMLError):

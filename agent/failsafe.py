@@ -127,11 +127,21 @@ def field_outline_m(area: MissionArea) -> tuple[tuple[float, float], ...]:
 
 
 def mission_fence(mission: MissionConfig, area: MissionArea) -> Geofence:
-    """The mission's geofence: ``failsafe.fence_polygon_m`` (or the field's outline) plus the
-    margin, and the altitude limits."""
+    """The mission's geofence: ``failsafe.fence_polygon_m`` (or the area's boundary, or the
+    field's outline) plus the margin, less the area's no-fly zones, and the altitude limits."""
     f = mission.failsafe
-    polygon = tuple((float(x), float(y)) for x, y in f.fence_polygon_m) if f.fence_polygon_m else field_outline_m(area)
-    return Geofence(polygon, margin_m=f.geofence_margin_m, min_alt_m=f.min_alt_m, max_alt_m=f.max_alt_m)
+    exclusions: tuple[tuple[tuple[float, float], ...], ...] = ()
+    if f.fence_polygon_m:
+        polygon = tuple((float(x), float(y)) for x, y in f.fence_polygon_m)
+    elif area.geometry is not None:
+        polygon, exclusions = area.geometry.rings_m()
+    else:
+        polygon = field_outline_m(area)
+    if area.geometry is not None:
+        exclusions = area.geometry.rings_m()[1]
+    return Geofence(
+        polygon, margin_m=f.geofence_margin_m, min_alt_m=f.min_alt_m, max_alt_m=f.max_alt_m, exclusions_xy_m=exclusions
+    )
 
 
 @dataclass(frozen=True)

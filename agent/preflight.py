@@ -87,27 +87,28 @@ def image_size_px(path: Path) -> tuple[int, int]:
 
 
 def check_image_field(mission: MissionConfig) -> None:
-    """An image field within the caps, from its header: refused before it is read."""
-    f = mission.field
-    if f.image is None:
+    """An image field (or world) within the caps, from its header: refused before it is read."""
+    f = mission.world if mission.world is not None else (mission.field if mission.area is None else None)
+    if f is None or f.image is None:
         return
+    key = "world" if mission.world is not None else "field"
     width_px, height_px = image_size_px(f.image)
     problems = []
     if width_px * height_px > MAX_FIELD_PX:
         problems.append(
-            f"field.image: {width_px} x {height_px} px is more than the {MAX_FIELD_PX} pixels allowed; "
+            f"{key}.image: {width_px} x {height_px} px is more than the {MAX_FIELD_PX} pixels allowed; "
             "downsample the image and raise field.gsd_m to match"
         )
     width_m, height_m = width_px * f.gsd_m, height_px * f.gsd_m
     side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
     if max(width_m, height_m) > MAX_FIELD_SIDE_M:
         problems.append(
-            f"field.gsd_m: {f.gsd_m} m a pixel makes the {width_px} x {height_px} px image "
+            f"{key}.gsd_m: {f.gsd_m} m a pixel makes the {width_px} x {height_px} px image "
             f"{width_m:.0f} x {height_m:.0f} m, over the {MAX_FIELD_SIDE_M:g} m allowed a side: check gsd_m"
         )
     if min(width_m, height_m) < side_m:
         problems.append(
-            f"field.gsd_m: {f.gsd_m} m a pixel makes the {width_px} x {height_px} px image "
+            f"{key}.gsd_m: {f.gsd_m} m a pixel makes the {width_px} x {height_px} px image "
             f"{width_m:.2f} x {height_m:.2f} m, smaller than one camera footprint ({side_m:.2f} m at "
             f"{mission.vehicle.inspect_alt_m} m): check gsd_m"
         )
@@ -221,14 +222,17 @@ def _lawnmower(mission: MissionConfig, area: MissionArea, side_m: float) -> tupl
 
 
 def flight_figures(
-    mission: MissionConfig, area: MissionArea, field_shape_px: tuple[int, int], gsd_m: float
+    mission: MissionConfig, area: MissionArea, field_shape_px: tuple[int, int] | None, gsd_m: float | None
 ) -> FlightFigures:
-    """The figures of a flight of ``mission`` over ``area`` (label image ``field_shape_px`` =
-    (rows, columns) at ``gsd_m``); ``ConfigError`` when the camera window or the memory estimate
-    is over its cap, or the fence leaves out the start or the whole field."""
+    """The figures of a flight of ``mission`` over ``area`` (the world's label image
+    ``field_shape_px`` = (rows, columns) at ``gsd_m``; None without a world); ``ConfigError``
+    when the camera window or the memory estimate is over its cap, or the fence leaves out the
+    start or the whole field."""
     pct = check_fence(mission, area)
     side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
     top_m = footprint_side_m(max(mission.vehicle.levels_m), mission.camera.fov_deg)
+    if field_shape_px is None or gsd_m is None:
+        field_shape_px, gsd_m = (0, 0), top_m
     window_px = math.ceil(top_m / gsd_m)
     if window_px > MAX_WINDOW_PX:
         raise ConfigError(

@@ -10,28 +10,35 @@ metrics still comes from the field.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from agent.area import MissionArea
+from agent.area import AreaGeometry, MissionArea
+from agent.area_source import resolve_area
 from agent.autopilot.base import Autopilot, VehicleState
 from agent.autopilot.inprocess import InProcessAutopilot
 from agent.camera.frame import Frame, FrameError, footprint_side_m
-from agent.config import ConfigError, MissionConfig
+from agent.config import MIN_FIELD_SIDE_M, ConfigError, MissionConfig, SyntheticFieldConfig
 from agent.mapping.grid import Grid
 from agent.metrics import GroundTruth
 from agent.planning.weed_gain import fine_factor, fine_grid
 from sim.camera import SimulatedCamera
 from sim.field import Field, FieldError
+from sim.synthetic import MAX_PIXELS
 from sim.vehicle import KinematicVehicle
 
 
 @dataclass(frozen=True)
 class World:
-    field: Field
+    """What a mission flies over: its ``area`` and, in simulation, the ``field`` (the ground truth
+    under it) and the ``truth`` the metrics use; a real flight's area has neither."""
+
+    field: Field | None
     area: MissionArea
-    truth: GroundTruth
+    truth: GroundTruth | None
 
 
 @dataclass(frozen=True)
@@ -52,23 +59,122 @@ def load_field(mission: MissionConfig) -> Field:
     try:
         if f.image is not None:
             return Field.from_label_image(f.image, f.gsd_m, closing_m=f.closing_m)
-        s = f.synthetic
-        assert s is not None
-        return Field.synthetic(
-            seed=s.seed,
-            size_m=s.size_m,
-            gsd_m=s.gsd_m,
-            regime=s.regime,
-            row_spacing_m=s.row_spacing_m,
-            row_heading_deg=s.row_heading_deg,
-            **s.weed_overrides(),
-        )
+        assert f.synthetic is not None
+        return _synthetic(f.synthetic, f.synthetic.size_m)
     except FieldError as exc:
         raise ConfigError([f"field: {exc}"]) from None
 
 
+def _synthetic(s: SyntheticFieldConfig, size_m: tuple[float, float]) -> Field:
+    return Field.synthetic(
+        seed=s.seed,
+        size_m=size_m,
+        gsd_m=s.gsd_m,
+        regime=s.regime,
+        row_spacing_m=s.row_spacing_m,
+        row_heading_deg=s.row_heading_deg,
+        **s.weed_overrides(),
+    )
+
+
+def mapped_on_pixels(geometry: AreaGeometry, shape_px: tuple[int, int], gsd_m: float) -> np.ndarray:
+    """``shape_px`` bool (row 0 south): the pixel's centre lies in the mapped area."""
+    from affine import Affine
+    from rasterio.features import rasterize
+
+    out = rasterize(
+        [(geometry.mapped_m, 1)], out_shape=shape_px, transform=Affine(gsd_m, 0.0, 0.0, 0.0, gsd_m, 0.0), fill=0
+    )
+    return out.astype(bool)
+
+
+def world_field(mission: MissionConfig, geometry: AreaGeometry) -> Field:
+    """The mission's ``world`` placed under its area: a label image or the generator, its centre
+    at ``world.centre_m`` (the area's bounding-box centre by default) and turned by
+    ``world.rotation_deg``, resampled (nearest label) onto the area's bounding box at the world's
+    own ground sampling; bare ground where the world has no pixels. Its field mask is the mapped
+    area (the boundary less the no-fly zones): the truth counts that ground and no other."""
+    w = mission.world
+    assert w is not None
+    width_m, height_m = geometry.size_m
+    try:
+        if w.image is not None:
+            source = Field.from_label_image(w.image, w.gsd_m, closing_m=w.closing_m)
+        else:
+            assert w.synthetic is not None
+            size = w.synthetic.size_m if w.synthetic.size_m is not None else (width_m, height_m)
+            source = _synthetic(w.synthetic, (max(size[0], MIN_FIELD_SIDE_M), max(size[1], MIN_FIELD_SIDE_M)))
+    except FieldError as exc:
+        raise ConfigError([f"world: {exc}"]) from None
+    gsd = source.gsd_m
+    shape = (max(1, math.ceil(height_m / gsd)), max(1, math.ceil(width_m / gsd)))
+    if shape[0] * shape[1] > MAX_PIXELS:
+        raise ConfigError(
+            [
+                f"world: the area's {width_m:.0f} x {height_m:.0f} m at the world's {gsd:g} m a pixel is "
+                f"{shape[1]} x {shape[0]} px, more than the {MAX_PIXELS} pixels allowed: give a coarser gsd_m"
+            ]
+        )
+    centre = w.centre_m if w.centre_m is not None else (width_m / 2.0, height_m / 2.0)
+    identity = w.rotation_deg % 360.0 == 0.0 and source.labels.shape == shape and centre == (width_m / 2, height_m / 2)
+    if identity:
+        labels = np.array(source.labels)
+    else:
+        # area pixel p (metres (p + 0.5)·gsd) comes from world point R(−θ)(p_m − centre) + the world's centre
+        t = math.radians(w.rotation_deg)
+        rot = np.array([[math.cos(t), math.sin(t)], [-math.sin(t), math.cos(t)]])
+        half_world_px = np.array([source.labels.shape[1], source.labels.shape[0]]) / 2.0
+        offset = rot @ (np.array([0.5, 0.5]) - np.asarray(centre) / gsd) + half_world_px - 0.5
+        m = np.hstack([rot, offset[:, None]]).astype(np.float64)
+        labels = cv2.warpAffine(
+            source.labels,
+            m,
+            (shape[1], shape[0]),
+            flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
+    mask = mapped_on_pixels(geometry, shape, gsd)
+    if not mask.any():
+        raise ConfigError(["area: the mapped area (the boundary less its no-fly zones) covers no pixel of the world"])
+    return Field(labels=labels, field_mask=mask, gsd_m=gsd, name=source.name, warnings=source.warnings)
+
+
+def _area_world(mission: MissionConfig) -> World:
+    resolved = resolve_area(mission)
+    geometry = resolved.geometry
+    grid = Grid.covering(*geometry.size_m, cells=mission.gp.grid_cells)
+    mask = geometry.on_grid(grid)
+    if not mask.any():
+        raise ConfigError([f"area: the mapped area covers no cell centre of the {grid.nx}x{grid.ny} planner grid"])
+    k = fine_factor(grid, footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg))
+    field = world_field(mission, geometry) if mission.world is not None else None
+    fine = fine_grid(grid, k)
+    ground = geometry.touching_grid(fine) if field is None else field.ground_on_grid(fine)
+    ground |= np.repeat(np.repeat(mask, k, axis=0), k, axis=1)
+    probe = MissionArea(*geometry.size_m, grid, mask, (0.0, 0.0))
+    start = resolved.start_m if resolved.start_m is not None else probe.field_centre_m()
+    area = MissionArea(*geometry.size_m, grid, mask, start, ground_mask=ground, geometry=geometry, geo=resolved.geo)
+    return World(field=field, area=area, truth=None if field is None else _truth(mission, field))
+
+
+def _truth(mission: MissionConfig, field: Field) -> GroundTruth:
+    points = field.random_points(mission.metrics.rmse_points, seed=mission.seed)
+    window_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / mission.cells_per_side
+    return GroundTruth(
+        weed_px=field.weed_mask,
+        field_px=field.field_mask,
+        footprint_px=field.footprint_slices,
+        eval_points_m=points,
+        eval_truth=field.truth_fraction(points, window_m),
+    )
+
+
 def build_world(mission: MissionConfig, field: Field | None = None) -> World:
-    """Field, mission area (grid, mask, start) and ground truth for metrics."""
+    """Field, mission area (grid, mask, start) and ground truth for metrics. A mission with an
+    ``area:`` has its world (and its truth) only where it gives a ``world:``."""
+    if mission.area is not None:
+        return _area_world(mission)
     field = field if field is not None else load_field(mission)
     grid = Grid.covering(field.width_m, field.height_m, cells=mission.gp.grid_cells)
     mask = field.mask_on_grid(grid)
@@ -90,16 +196,7 @@ def build_world(mission: MissionConfig, field: Field | None = None) -> World:
     k = fine_factor(grid, footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg))
     ground = field.ground_on_grid(fine_grid(grid, k)) | np.repeat(np.repeat(mask, k, axis=0), k, axis=1)
     area = MissionArea(field.width_m, field.height_m, grid, mask, start, ground_mask=ground)
-    points = field.random_points(mission.metrics.rmse_points, seed=mission.seed)
-    window_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / mission.cells_per_side
-    truth = GroundTruth(
-        weed_px=field.weed_mask,
-        field_px=field.field_mask,
-        footprint_px=field.footprint_slices,
-        eval_points_m=points,
-        eval_truth=field.truth_fraction(points, window_m),
-    )
-    return World(field=field, area=area, truth=truth)
+    return World(field=field, area=area, truth=_truth(mission, field))
 
 
 def camera_resolution_px(mission: MissionConfig, field: Field) -> int | None:
@@ -111,8 +208,19 @@ def camera_resolution_px(mission: MissionConfig, field: Field) -> int | None:
     return max(8, round(footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / field.gsd_m))
 
 
+def no_world_error(what: str) -> ConfigError:
+    return ConfigError(
+        [
+            f"{what} flies over the simulator's ground truth: give the area a 'world:' (a label image or "
+            "synthetic), or fly a real camera (camera.kind) over MAVLink"
+        ]
+    )
+
+
 def simulated_flight(mission: MissionConfig, world: World) -> SimulatedFlight:
     """The in-process kinematic vehicle at the start point, its autopilot and its camera."""
+    if world.field is None:
+        raise no_world_error("the built-in simulator's camera")
     vehicle = KinematicVehicle(
         start_xy_m=world.area.start_m,
         speed_m_s=mission.vehicle.speed_m_s,
@@ -164,11 +272,16 @@ class TelemetryCamera:
 class AutopilotFlight:
     world: World
     autopilot: Autopilot
-    camera: TelemetryCamera
+    camera: TelemetryCamera | None  # None without a world: a real camera flies
 
 
 def autopilot_flight(mission: MissionConfig, world: World, autopilot: Autopilot) -> AutopilotFlight:
-    """The mission's world flown through ``autopilot``, with the telemetry-posed camera."""
+    """The mission's world flown through ``autopilot``, with the telemetry-posed camera over the
+    world (none without a world: the mission's real camera then flies alone)."""
+    if world.field is None:
+        if mission.camera.kind == "simulated":
+            raise no_world_error("camera.kind 'simulated'")
+        return AutopilotFlight(world=world, autopilot=autopilot, camera=None)
     camera = TelemetryCamera(
         world.field, autopilot, fov_deg=mission.camera.fov_deg, resolution_px=camera_resolution_px(mission, world.field)
     )
