@@ -61,12 +61,13 @@ def _rings(region: Polygon | MultiPolygon) -> list[np.ndarray]:
     return out
 
 
-def _reflex_offsets(region: Polygon | MultiPolygon, clearance_m: float) -> np.ndarray:
-    """The region's reflex vertices moved ``clearance_m`` into the free space, ``(m, 2)``."""
-    points = []
+def _reflex_offsets(region: Polygon | MultiPolygon, clearance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The region's reflex vertices moved ``clearance_m`` into the free space, ``(m, 2)``, and
+    the vertices before and after each on its ring, ``(m, 2)`` each."""
+    points, before, after = [], [], []
     for xy in _rings(region):
-        e_in = xy - np.roll(xy, 1, axis=0)
-        e_out = np.roll(xy, -1, axis=0) - xy
+        prev_xy, next_xy = np.roll(xy, 1, axis=0), np.roll(xy, -1, axis=0)
+        e_in, e_out = xy - prev_xy, next_xy - xy
         len_in = np.hypot(e_in[:, 0], e_in[:, 1])
         len_out = np.hypot(e_out[:, 0], e_out[:, 1])
         cross = e_in[:, 0] * e_out[:, 1] - e_in[:, 1] * e_out[:, 0]
@@ -79,13 +80,27 @@ def _reflex_offsets(region: Polygon | MultiPolygon, clearance_m: float) -> np.nd
         bisector[spike] = e_in[spike] / len_in[spike, None]
         norm[spike] = 1.0
         points.append((xy + clearance_m * bisector / norm[:, None])[reflex])
+        before.append(prev_xy[reflex])
+        after.append(next_xy[reflex])
     if not points:
-        return np.zeros((0, 2))
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
     offsets = np.concatenate(points, axis=0)
     # Keep only those that landed in the free space, clear of every other edge too.
     pts = shapely.points(offsets)
     ok = shapely.covers(region, pts) & (shapely.distance(region.boundary, pts) >= 0.5 * clearance_m)
-    return offsets[ok]
+    return offsets[ok], np.concatenate(before)[ok], np.concatenate(after)[ok]
+
+
+def _tangent(q: np.ndarray, v: np.ndarray, before: np.ndarray, after: np.ndarray, tol_m: float) -> np.ndarray:
+    """Whether the line from each ``q`` to its vertex ``v`` leaves the vertex's ring neighbours
+    ``before`` and ``after`` on one side (within ``tol_m``), as every leg of a shortest path that
+    bends at ``v`` does; all arrays broadcast to ``(..., 2)``."""
+    d = v - q
+    norm = np.hypot(d[..., 0], d[..., 1])
+    s1 = d[..., 0] * (before[..., 1] - q[..., 1]) - d[..., 1] * (before[..., 0] - q[..., 0])
+    s2 = d[..., 0] * (after[..., 1] - q[..., 1]) - d[..., 1] * (after[..., 0] - q[..., 0])
+    t = tol_m * norm
+    return ~(((s1 < -t) & (s2 > t)) | ((s1 > t) & (s2 < -t)))
 
 
 class FreeSpace:
@@ -99,10 +114,15 @@ class FreeSpace:
         self.clearance_m = float(clearance_m)
         self._inside = self.region.buffer(EDGE_TOL_M, join_style="mitre")
         shapely.prepare(self._inside)
-        self.vertices_m = _reflex_offsets(self.region, self.clearance_m)
+        self.vertices_m, self._before, self._after = _reflex_offsets(self.region, self.clearance_m)
         m = self.vertices_m.shape[0]
         i, j = np.triu_indices(m, k=1)
-        seen = self._visible_pairs(self.vertices_m[i], self.vertices_m[j])
+        # Only legs tangent at both ends can lie on a shortest path.
+        v, bef, aft = self.vertices_m, self._before, self._after
+        tol = self.clearance_m
+        keep = _tangent(v[j], v[i], bef[i], aft[i], tol) & _tangent(v[i], v[j], bef[j], aft[j], tol)
+        i, j = i[keep], j[keep]
+        seen = self._visible_pairs(v[i], v[j])
         i, j = i[seen], j[seen]
         d = np.hypot(*(self.vertices_m[i] - self.vertices_m[j]).T)
         graph = csr_matrix((d, (i, j)), shape=(m, m))
@@ -124,6 +144,10 @@ class FreeSpace:
             lines = shapely.linestrings(np.stack([a_xy[~same], b_xy[~same]], axis=1))
             out[~same] = shapely.covers(self._inside, lines)
         return out
+
+    def _tangent_to(self, q: np.ndarray) -> np.ndarray:
+        """``(n, m)``: whether a leg from each point ``q`` ``(n, 2)`` to each vertex is tangent there."""
+        return _tangent(q[:, None, :], self.vertices_m[None], self._before[None], self._after[None], self.clearance_m)
 
     def contains(self, xy_m: np.ndarray) -> np.ndarray:
         """Whether each point ``(n, 2)`` (or one point ``(2,)``) lies in the region, edges included."""
@@ -147,7 +171,8 @@ class FreeSpace:
         m = self.vertices_m.shape[0]
         if m == 0:
             return np.full(0, np.inf), np.zeros(0, dtype=int)
-        sees = self._visible_pairs(np.broadcast_to(a, (m, 2)), self.vertices_m)
+        sees = self._tangent_to(a[None])[0]
+        sees[sees] = self._visible_pairs(np.broadcast_to(a, (int(sees.sum()), 2)), self.vertices_m[sees])
         if not sees.any():
             return np.full(m, np.inf), np.zeros(m, dtype=int)
         first = np.flatnonzero(sees)
@@ -178,11 +203,13 @@ class FreeSpace:
         rest = np.flatnonzero(inside & ~direct)
         if rest.size:
             to_vertex, _ = self._from(a)
+            tol = self.clearance_m
             reach = np.flatnonzero(np.isfinite(to_vertex))
             if reach.size:
                 v = self.vertices_m[reach]
-                ends = np.repeat(bs[rest], reach.size, axis=0)
-                sees = self._visible_pairs(ends, np.tile(v, (rest.size, 1))).reshape(rest.size, reach.size)
+                sees = _tangent(bs[rest, None, :], v[None], self._before[reach][None], self._after[reach][None], tol)
+                r, c = np.nonzero(sees)
+                sees[r, c] = self._visible_pairs(bs[rest][r], v[c])
                 tail = np.hypot(bs[rest, None, 0] - v[None, :, 0], bs[rest, None, 1] - v[None, :, 1])
                 out[rest] = np.where(sees, to_vertex[reach][None, :] + tail, np.inf).min(axis=1)
         bad = ~np.isfinite(out)
@@ -212,7 +239,8 @@ class FreeSpace:
             return np.stack([a, b])
         to_vertex, leave_by = self._from(a)
         m = self.vertices_m.shape[0]
-        sees = self._visible_pairs(np.broadcast_to(b, (m, 2)), self.vertices_m) if m else np.zeros(0, dtype=bool)
+        sees = self._tangent_to(b[None])[0] if m else np.zeros(0, dtype=bool)
+        sees[sees] = self._visible_pairs(np.broadcast_to(b, (int(sees.sum()), 2)), self.vertices_m[sees])
         total = np.where(sees, to_vertex + np.hypot(*(self.vertices_m - b).T), np.inf)
         if m == 0 or not np.isfinite(total).any():
             raise NoPathError(

@@ -188,3 +188,19 @@ def test_random_fields_with_a_hole_are_covered_from_inside(seed, side_m, overlap
     wp = boustrophedon_waypoints(region, footprint_side_m=side_m, overlap=overlap, along_deg=along_deg)
     assert _uncovered(region, wp, side_m).is_empty
     assert shapely.contains(region, shapely.points(wp)).all()
+
+
+def test_a_comb_of_many_cells_sweeps_each_tooth_whole_and_orders_them_in_the_free_space_given():
+    comb = shapely.union_all([box(0, 0, 75, 10)] + [box(10 * i, 10, 10 * i + 5, 50) for i in range(8)])
+    over_the_gaps = FreeSpace(box(-5, -5, 80, 55))  # the gaps between the teeth may be flown over
+    start = np.array([0.0, 0.0])
+    inside = boustrophedon_waypoints(comb, footprint_side_m=SIDE_M, start_m=start)
+    across = boustrophedon_waypoints(comb, footprint_side_m=SIDE_M, start_m=start, free=over_the_gaps)
+    for wp in (inside, across):
+        assert _uncovered(comb, wp).is_empty
+        tooth = np.where(wp[:, 1] > 12.0, np.floor(wp[:, 0] / 10.0), -1).astype(int)
+        runs = _runs(tooth)
+        assert sorted(runs) == [str(t) for t in range(-1, 8)]  # the base and each tooth in one run
+    # Each order is the shorter where its transitions were measured.
+    assert over_the_gaps.route_length_m(across) < over_the_gaps.route_length_m(inside)
+    assert FreeSpace(comb).route_length_m(inside) < FreeSpace(comb).route_length_m(across)
