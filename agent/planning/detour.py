@@ -9,6 +9,11 @@ pairs' shortest paths over that visibility graph once, at construction. A query 
 ``b`` is then the straight segment when it lies in the region, and otherwise the shortest of
 ``a → vertex i → … → vertex j → b`` over the vertices that ``a`` and ``b`` see.
 
+A shortest path only bends around a vertex: each leg into or out of a vertex leaves both of the
+vertex's ring neighbours on one side of its line (it is tangent there). Legs that are not are
+left out before their visibility is tested, in the graph and in queries; that keeps a few
+tangent vertices per no-fly zone out of the dozens a circle has.
+
 A segment counts as inside when it lies in the region grown by ``EDGE_TOL_M`` (a leg along an
 edge is inside; ``Geofence`` admits a leg within a micrometre of its no-fly zones). Paths keep
 their inner vertices ``clearance_m`` off the obstacles, so they are a little longer (at most
