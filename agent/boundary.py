@@ -47,7 +47,12 @@ MITRE_LIMIT = 2.0  # a grown no-fly polygon's corners: mitred, bevelled beyond t
 
 
 class BoundaryError(ValueError):
-    """A boundary or no-fly zone refused: one line naming the file (and feature), the fault and what is allowed."""
+    """A boundary or no-fly zone refused: one line naming the file (and feature), the fault and what is allowed.
+
+    Line breaks in what is quoted (a library's message) are folded into spaces."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(" ".join(str(message).split()))
 
 
 @dataclass(frozen=True)
@@ -151,7 +156,8 @@ class PlacedArea:
     at the vertex nearest the bounding box's origin; holes kept); ``exclusions_m`` the no-fly zones
     grown by the margin, in the order given; ``size_m`` the bounding box's (width, height), which
     starts at (0, 0); ``area_ha`` the outline's area; ``x_axis`` how the +x axis was chosen;
-    ``warnings`` what was assumed or is worth a look (a no-fly zone outside the outline)."""
+    ``warnings`` what was assumed or is worth a look (a no-fly zone outside the outline);
+    ``exclusion_names`` says which zone each of ``exclusions_m`` is (for messages)."""
 
     frame: GeoFrame
     outline_m: Polygon
@@ -162,6 +168,7 @@ class PlacedArea:
     outline_lonlat: Polygon
     source: str = "outline"
     warnings: list[str] = field(default_factory=list)
+    exclusion_names: list[str] = field(default_factory=list)
 
 
 # ---- validity -------------------------------------------------------------------------------
@@ -328,6 +335,16 @@ def _text(value: Any) -> str | None:
     return s or None
 
 
+def _radius(path: Path, column: Any, k: int) -> float | None:
+    """Feature ``k``'s ``radius_m`` attribute (metres), None where there is none."""
+    if column is None or _text(column[k]) is None:
+        return None
+    try:
+        return float(column[k])
+    except (TypeError, ValueError) as e:
+        raise BoundaryError(f"{path}: feature #{k}: radius_m {column[k]!r} is not a number of metres") from e
+
+
 def _datasets(path: Path, layer: str | None) -> list[tuple[str, str | None]]:
     """(GDAL path, layer name or None) to read: a ``.zip`` is opened through ``/vsizip/``, each of its
     Shapefiles a layer named by its stem."""
@@ -366,7 +383,12 @@ def _read_layers(path: Path, layer: str | None) -> list[tuple[list[_Feature], li
         if only is not None and only not in names:
             raise BoundaryError(f"{path}: no layer {only!r}; it holds {', '.join(map(repr, names))}")
         for name in [only] if only is not None else names:
-            meta, fids, wkb, values = pyogrio.raw.read(gdal_path, layer=name, force_2d=True, return_fids=True)
+            try:
+                meta, fids, wkb, values = pyogrio.raw.read(gdal_path, layer=name, force_2d=True, return_fids=True)
+            except Exception as e:  # GDAL's errors reading a damaged layer
+                raise BoundaryError(
+                    f"{path}: layer {name!r} cannot be read ({e}); a readable vector file is needed"
+                ) from e
             columns = {str(c): v for c, v in zip(meta["fields"], values)}
             by_lower = {c.lower(): c for c in columns}
             name_col = columns.get("name", columns.get("Name", columns.get(by_lower.get("name", ""))))
@@ -379,7 +401,7 @@ def _read_layers(path: Path, layer: str | None) -> list[tuple[list[_Feature], li
                     name=_text(name_col[k]) if name_col is not None else None,
                     id=_text(id_col[k]) if id_col is not None else None,
                     geometry=None if wkb[k] is None else shapely.from_wkb(wkb[k]),
-                    radius_m=None if radius_col is None or _text(radius_col[k]) is None else float(radius_col[k]),
+                    radius_m=_radius(path, radius_col, k),
                     layer=name,
                 )
                 for k in range(len(fids))
@@ -404,7 +426,10 @@ def _to_wgs84(path: Path, feats: list[_Feature], crs_text: str | None) -> list[s
             f"{path}: a CRS that is not geographic and not declared (no .prj; coordinates reach {xy[k, 0]}, "
             f"{xy[k, 1]}); WGS84 lon/lat or a declared CRS (a .prj beside the .shp) is needed"
         )
-    crs = CRS.from_user_input(crs_text)
+    try:
+        crs = CRS.from_user_input(crs_text)
+    except Exception as e:  # pyproj's CRSError
+        raise BoundaryError(f"{path}: its CRS is not understood ({e}); a CRS PROJ knows is needed") from e
     if crs.equals(WGS84, ignore_axis_order=True):
         return []
     t = Transformer.from_crs(crs, WGS84, always_xy=True)
@@ -501,7 +526,8 @@ def _one_layer(
         return with_kind[0]
     if not with_kind:
         found = ", ".join(_kinds(feats) for feats, _ in layers) or "no layer"
-        raise BoundaryError(f"{path}: no {wanted} features (it holds {found}); polygon features are needed")
+        needed = "polygon features are" if wanted == "polygon" else "polygons, or points with a radius, are"
+        raise BoundaryError(f"{path}: no {wanted} features (it holds {found}); {needed} needed")
     names = ", ".join(repr(feats[0].layer) for feats, _ in with_kind)
     raise BoundaryError(f"{path}: {len(with_kind)} layers hold {wanted} features ({names}); pass layer= to pick one")
 
@@ -704,9 +730,10 @@ def dominant_direction_deg(ring_xy_m: np.ndarray) -> float:
 
     Each edge has a direction modulo 180°. An edge's support is the total length of the edges whose
     direction lies within ``DOMINANT_EDGE_TOLERANCE_DEG`` of its own; the edge of the largest support
-    wins (ties: the longer edge, then the first), and the result is the length-weighted mean direction
-    of the edges within the tolerance of it (a mean of doubled angles, so that 179° and 1° average to
-    0°)."""
+    wins (supports and lengths compared to the millimetre; ties: the longer edge, then the direction
+    nearer east, then the one north of east, so that neither the ring's start nor its winding matters),
+    and the result is the length-weighted mean direction of the edges within the tolerance of it (a mean
+    of doubled angles, so that 179° and 1° average to 0°)."""
     d = np.diff(ring_xy_m, axis=0)
     length = np.hypot(d[:, 0], d[:, 1])
     keep = length > 0
@@ -716,7 +743,11 @@ def dominant_direction_deg(ring_xy_m: np.ndarray) -> float:
     gap = np.minimum(gap, math.pi - gap)
     near = gap <= math.radians(DOMINANT_EDGE_TOLERANCE_DEG) + 1e-12
     support = near @ length
-    best = max(range(len(length)), key=lambda i: (round(float(support[i]), 6), round(float(length[i]), 6), -i))
+    alpha = np.where(theta > math.pi / 2, theta - math.pi, theta)  # (-pi/2, pi/2]
+    best = max(
+        range(len(length)),
+        key=lambda i: (round(float(support[i]), 3), round(float(length[i]), 3), -abs(float(alpha[i])), float(alpha[i])),
+    )
     members = near[best]
     w = length[members]
     doubled = 2.0 * theta[members]
@@ -833,6 +864,7 @@ def place(
         outline_lonlat=outline,
         source=source,
         warnings=warnings,
+        exclusion_names=names,
     )
 
 

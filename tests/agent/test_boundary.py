@@ -212,6 +212,21 @@ def test_dominant_direction_is_the_one_carrying_most_boundary_length() -> None:
     assert 88.0 < bearing < 90.0  # east, pulled a little north by the 1.1° edge
 
 
+@pytest.mark.parametrize("angle_deg", [0.0, 20.0, 45.0])
+def test_a_square_gives_the_same_axis_whatever_its_ring_start_and_winding(angle_deg: float) -> None:
+    """Two directions of equal length: the tie goes to the one nearer east (then the one north of east),
+    not to whichever edge the file happens to list first."""
+    corners = rectangle_lonlat(100.0, 100.0, angle_deg, (8.68, 47.45))
+    axes = set()
+    for k in range(4):
+        ring = corners[k:] + corners[:k]
+        for vertices in (ring, ring[::-1]):
+            placed = place(Polygon(vertices))
+            axes.add(placed.x_axis)
+            assert placed.size_m == pytest.approx((100.0, 100.0), abs=1e-3)
+    assert axes == {f"x along the dominant edge, bearing {90.0 - angle_deg:.1f}°"}
+
+
 def test_a_given_heading_is_geoframes_and_the_box_still_starts_at_zero(tmp_path: Path) -> None:
     placed = place(read_area(geojson(tmp_path)), heading_deg=15.0)
     assert placed.frame.heading_deg == pytest.approx(15.0)
@@ -542,6 +557,7 @@ def test_an_exclusion_outside_the_outline_is_kept_with_a_warning(tmp_path: Path)
     away = Circle(*offset(FIELD[0], -100.0, -100.0), radius_m=10.0, name="barn")
     placed = place(field, [Polygon(POND), away])
     assert len(placed.exclusions_m) == 2
+    assert placed.exclusion_names == ["no-fly zone 0", "no-fly zone 1 (inline circle: barn)"]
     assert placed.warnings == [
         f"{tmp_path / 'field.geojson'}: feature #0 'Hinterfeld' (id 'F-12'): no-fly zone 1 (inline circle: barn) lies "
         "wholly outside the outline (kept)"
