@@ -484,6 +484,10 @@ class FailsafeConfig(_Section):
     # refuse to take off over MAVLink unless the autopilot's own failsafes cover a dead agent
     # (heartbeat loss, battery, fence: agent.autopilot.failsafe_params); false: warn only
     require_autopilot_failsafes: bool = False
+    # over MAVLink, before take-off: give the autopilot the geofence as its own fence (mission
+    # protocol, MAV_MISSION_TYPE_FENCE), read it back and check FENCE_ENABLE/FENCE_TYPE/FENCE_ACTION
+    # (PX4: GF_ACTION); refused, different or not enabled warns, or refuses with the key above
+    upload_fence: bool = False
 
     @field_validator("fence_polygon_m")
     @classmethod

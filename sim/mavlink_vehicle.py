@@ -18,7 +18,14 @@ BATT_CAPACITY mAh drained by the current drawn (28 A armed: a 15 % reserve after
 time_boot_ms runs ``speedup`` times faster than the wall clock. ``INSTANT_BOOT`` is the settings
 for a vehicle ready at boot.
 
-Fault switches for tests: ``drop_link(s)``, ``pilot_mode(name)``, ``refuse(command, ...)`` and
+The fence as ArduCopter holds it: the MAVLink mission protocol with ``MAV_MISSION_TYPE_FENCE``
+(MISSION_COUNT answered with a MISSION_REQUEST for each item, as ArduCopter 4.7 asks, then a
+MISSION_ACK: ERROR for a polygon of fewer than 3 vertices or a vertex count that does not match
+its run, UNSUPPORTED for another command), and its read-back (MISSION_REQUEST_LIST, MISSION_COUNT,
+MISSION_ITEM_INT for each MISSION_REQUEST_INT in MAV_FRAME_GLOBAL); ``fence`` holds what it stores.
+
+Fault switches for tests: ``drop_link(s)``, ``pilot_mode(name)``, ``refuse(command, ...)``,
+``refuse_fence(result)``, ``drop_incoming(type, seq)``, ``corrupt_fence(seq, ...)`` and
 ``MavlinkVehicleServer.send_raw(garbage)``. ``CopterSim`` holds no I/O: ``handle(msg)`` and
 ``step(dt_s)`` drive it, and everything it says goes through ``send``.
 """
@@ -77,12 +84,17 @@ _STREAMS = (
     "ATTITUDE",
 )
 _STREAM_IDS = {getattr(m2, f"MAVLINK_MSG_ID_{n}"): n for n in _STREAMS}
+_MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
+                               "MISSION_REQUEST", "MISSION_ACK"})  # fmt: skip
+_FENCE_VERTICES = (m2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, m2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
 FORCE_MAGIC = 21196  # param2 of COMPONENT_ARM_DISARM that skips checks
 # The failsafes that cover a dead companion computer, set as a careful operator sets them
-# (``agent.autopilot.failsafe_params``); SimSettings.failsafe_params replaces them.
+# (``agent.autopilot.failsafe_params``); SimSettings.failsafe_params replaces them. The fence:
+# FENCE_TYPE 7 (max altitude, circle, polygon) and FENCE_ACTION 1 (RTL) are ArduCopter 4.7 SITL's
+# defaults; FENCE_ENABLE is 0 there, 1 here.
 FAILSAFE_PARAMS = {
     "ardupilot": {"FS_GCS_ENABLE": 1.0, "MAV_GCS_SYSID": 1.0, "FS_OPTIONS": 0.0, "BATT_FS_LOW_ACT": 2.0,
-                  "BATT_FS_CRT_ACT": 1.0, "FENCE_ENABLE": 1.0, "FENCE_ACTION": 1.0},
+                  "BATT_FS_CRT_ACT": 1.0, "FENCE_ENABLE": 1.0, "FENCE_ACTION": 1.0, "FENCE_TYPE": 7.0},
     "px4": {"NAV_DLL_ACT": 2.0, "COM_OBL_RC_ACT": 2.0, "COM_OF_LOSS_T": 1.0, "COM_LOW_BAT_ACT": 3.0, "GF_ACTION": 3.0},
 }  # fmt: skip
 
@@ -165,6 +177,12 @@ class CopterSim:
         self._next_heartbeat_s = 0.0
         self._on_ground_since_s = 0.0
         self._refusals: dict[int, _Refusal] = {}
+        self.fence: list[tuple[int, float, int, int]] = []  # the fence held: (command, param1, lat e7, lon e7)
+        self._fence_upload: list[tuple[int, float, int, int] | None] | None = None
+        self._fence_refusal: int | None = None
+        self._fence_corruptions: dict[int, tuple[int, int]] = {}
+        self._drops: list[list[Any]] = []  # [message type, seq or None, times left]
+        self.mission_seen: list[tuple[str, int]] = []  # (message type, seq or count), the fence protocol's
         self._last_xyz = self.vehicle.position_m
         self._vel = (0.0, 0.0, 0.0)
         self._yaw_rad = 0.0  # the nose: along the last move (ArduCopter's WP_YAW_BEHAVIOR faces the target)
@@ -187,6 +205,18 @@ class CopterSim:
     ) -> None:
         """Answer ``command`` with ``result`` (and a STATUSTEXT ``reason``), ``times`` times or for ever."""
         self._refusals[command] = _Refusal(result, reason, times)
+
+    def refuse_fence(self, result: int | None = m2.MAV_MISSION_NO_SPACE) -> None:
+        """Answer every fence upload's MISSION_COUNT with a MISSION_ACK of ``result`` (None: accept)."""
+        self._fence_refusal = result
+
+    def drop_incoming(self, message_type: str, seq: int | None = None, times: int = 1) -> None:
+        """Lose the next ``times`` fence-protocol messages of ``message_type`` (with ``seq``, if given)."""
+        self._drops.append([message_type, seq, times])
+
+    def corrupt_fence(self, seq: int, dlat_e7: int = 1, dlon_e7: int = 0) -> None:
+        """Store fence item ``seq`` moved by these many 1e-7 degrees (an autopilot that loses precision)."""
+        self._fence_corruptions[seq] = (dlat_e7, dlon_e7)
 
     # ---- state --------------------------------------------------------------------------
     @property
@@ -454,6 +484,8 @@ class CopterSim:
                 self._set_interval(mid, 1.0 / rate if rate > 0 else -1.0)
         elif mtype in ("PARAM_REQUEST_READ", "PARAM_SET", "PARAM_REQUEST_LIST"):
             self._param(msg)
+        elif mtype in _MISSION_MESSAGES and getattr(msg, "mission_type", 0) == m2.MAV_MISSION_TYPE_FENCE:
+            self._fence_message(msg)
 
     def _command(self, msg: MAVLinkMessage) -> int:
         cmd = int(msg.command)
@@ -683,6 +715,85 @@ class CopterSim:
                     name.encode(), float(table[name][0]()), m2.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)
                 )
             )
+
+    # ---- the fence (the mission protocol, MAV_MISSION_TYPE_FENCE) --------------------------
+    def _dropped(self, msg: MAVLinkMessage) -> bool:
+        seq = getattr(msg, "seq", None)
+        for drop in self._drops:
+            if drop[0] == msg.get_type() and drop[1] in (None, seq) and drop[2] > 0:
+                drop[2] -= 1
+                return True
+        return False
+
+    def _fence_message(self, msg: MAVLinkMessage) -> None:
+        mtype = msg.get_type()
+        self.mission_seen.append((mtype, int(getattr(msg, "seq", getattr(msg, "count", 0)))))
+        if self._dropped(msg):
+            return
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        fence = m2.MAV_MISSION_TYPE_FENCE
+
+        def ack(result: int) -> None:
+            self._send(self.mav.mission_ack_encode(*peer, result, fence))
+
+        def request(seq: int) -> None:
+            self._send(self.mav.mission_request_encode(*peer, seq, fence))
+
+        if mtype == "MISSION_COUNT":
+            if self._fence_refusal is not None:
+                self._fence_upload = None
+                ack(self._fence_refusal)
+            elif msg.count == 0:
+                self._fence_upload, self.fence = None, []
+                ack(m2.MAV_MISSION_ACCEPTED)
+            else:
+                self._fence_upload = [None] * int(msg.count)
+                request(0)
+        elif mtype == "MISSION_ITEM_INT":
+            upload = self._fence_upload
+            if upload is None:
+                return
+            expected = upload.index(None)
+            if msg.seq != expected:
+                request(expected)
+                return
+            dlat, dlon = self._fence_corruptions.get(expected, (0, 0))
+            upload[expected] = (int(msg.command), float(msg.param1), int(msg.x) + dlat, int(msg.y) + dlon)
+            if expected + 1 < len(upload):
+                request(expected + 1)
+                return
+            self._fence_upload = None
+            result = self._fence_check(upload)  # type: ignore[arg-type]
+            if result == m2.MAV_MISSION_ACCEPTED:
+                self.fence = list(upload)  # type: ignore[arg-type]
+            ack(result)
+        elif mtype == "MISSION_REQUEST_LIST":
+            self._send(self.mav.mission_count_encode(*peer, len(self.fence), fence))
+        elif mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            if not 0 <= msg.seq < len(self.fence):
+                ack(m2.MAV_MISSION_INVALID_SEQUENCE)
+                return
+            command, param1, lat_e7, lon_e7 = self.fence[msg.seq]
+            self._send(
+                self.mav.mission_item_int_encode(
+                    *peer, msg.seq, m2.MAV_FRAME_GLOBAL, command, 0, 0, param1, 0, 0, 0, lat_e7, lon_e7, 0, fence
+                )
+            )
+
+    @staticmethod
+    def _fence_check(items: list[tuple[int, float, int, int]]) -> int:
+        """ArduCopter's verdict on an uploaded fence: polygons of at least 3 vertices, each vertex
+        count matching its run of items."""
+        at = 0
+        while at < len(items):
+            command, count = items[at][0], int(items[at][1])
+            if command not in _FENCE_VERTICES:
+                return m2.MAV_MISSION_UNSUPPORTED
+            run = items[at : at + count]
+            if count < 3 or len(run) < count or any((c, int(n)) != (command, count) for c, n, _, _ in run):
+                return m2.MAV_MISSION_ERROR
+            at += count
+        return m2.MAV_MISSION_ACCEPTED
 
 
 class MavlinkVehicleServer:

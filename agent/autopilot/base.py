@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
+
+if TYPE_CHECKING:
+    from agent.autopilot.failsafe_params import FailsafeFinding
+    from agent.geo import Geofence
 
 
 class AutopilotError(RuntimeError):
@@ -172,6 +176,13 @@ class Autopilot(Protocol):
 
     async def return_to_launch(self) -> None:
         """Fly back to the launch point and land; returns once landed."""
+        ...
+
+    async def upload_fence(self, fence: Geofence) -> FailsafeFinding:
+        """Give the autopilot ``fence`` as its own (a second line behind the agent's checks), once
+        connected and on the ground: upload it, read it back, check that the autopilot enforces it.
+        Whatever happens is in the finding (``ok`` false: refused, read back different, not
+        enabled); only a backend without an autopilot fence says "not applicable"."""
         ...
 
     async def close(self) -> None:

@@ -13,11 +13,15 @@ companion side brings the vehicle home: the autopilot must notice on its own. Wh
   0) and the geofence action (``GF_ACTION`` not 0).
 
 A parameter the autopilot did not answer for is unknown, and counts as off.
+
+With the agent's fence uploaded to the autopilot (``agent.autopilot.fence_mission``), whether the
+autopilot enforces it: ArduPilot ``FENCE_ENABLE`` 1, ``FENCE_TYPE`` with the polygon bit (4) and
+``FENCE_ACTION`` not 0; PX4 ``GF_ACTION`` not 0 (``judge_fence``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 ARDUPILOT_PARAMS = (
@@ -30,6 +34,9 @@ ARDUPILOT_PARAMS = (
     "FENCE_ACTION",
 )
 PX4_PARAMS = ("NAV_DLL_ACT", "COM_OBL_RC_ACT", "COM_OF_LOSS_T", "COM_LOW_BAT_ACT", "GF_ACTION")
+ARDUPILOT_FENCE_PARAMS = ("FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION")
+PX4_FENCE_PARAMS = ("GF_ACTION",)
+FENCE_TYPE_POLYGON = 4  # ArduPilot FENCE_TYPE bit: the inclusion and exclusion polygons
 ALIASES = {"MAV_GCS_SYSID": ("MAV_GCS_SYSID", "SYSID_MYGCS")}  # ArduPilot 4.7 renamed SYSID_MYGCS
 
 
@@ -92,13 +99,32 @@ def judge_failsafes(
     ]
 
 
+def fence_params_to_read(flavour_name: str) -> tuple[str, ...]:
+    return PX4_FENCE_PARAMS if flavour_name == "PX4" else ARDUPILOT_FENCE_PARAMS
+
+
+def judge_fence(flavour_name: str, values: Mapping[str, float | None]) -> tuple[bool, str]:
+    """Whether the autopilot enforces a polygon fence it holds, and the parameters that say so."""
+    v = values
+    if flavour_name == "PX4":
+        return _set(v, "GF_ACTION"), _show(v, "GF_ACTION")
+    fence_type = v.get("FENCE_TYPE")
+    enabled = (
+        v.get("FENCE_ENABLE") == 1
+        and fence_type is not None
+        and int(fence_type) & FENCE_TYPE_POLYGON != 0
+        and _set(v, "FENCE_ACTION")
+    )
+    return enabled, _show(v, "FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION")
+
+
 async def read_failsafe_params(
-    read: Callable[[str], Awaitable[float | None]], flavour_name: str
+    read: Callable[[str], Awaitable[float | None]], flavour_name: str, names: Sequence[str] | None = None
 ) -> dict[str, float | None]:
-    """The parameters ``judge_failsafes`` needs, each by the first of its names the autopilot
-    answers for (``read``: None when it does not)."""
+    """The parameters ``judge_failsafes`` needs (or ``names``), each by the first of its names the
+    autopilot answers for (``read``: None when it does not)."""
     values: dict[str, float | None] = {}
-    for name in params_to_read(flavour_name):
+    for name in params_to_read(flavour_name) if names is None else names:
         value = None
         for alias in ALIASES.get(name, (name,)):
             value = await read(alias)

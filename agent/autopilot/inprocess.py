@@ -11,6 +11,9 @@ import asyncio
 from typing import Protocol
 
 from agent.autopilot.base import AutopilotError, VehicleState
+from agent.autopilot.failsafe_params import FailsafeFinding
+from agent.autopilot.fence_mission import not_applicable
+from agent.geo import Geofence
 
 
 class SimulatedVehicle(Protocol):
@@ -86,6 +89,10 @@ class InProcessAutopilot:
         self._vehicle.fly_to(x, y, 0.0)
         self._armed = False
         await asyncio.sleep(0)
+
+    async def upload_fence(self, fence: Geofence) -> FailsafeFinding:
+        """No autopilot of its own: the agent's geofence is the only one."""
+        return not_applicable("the in-process simulator has no autopilot fence; the agent's geofence is the only one")
 
     async def close(self) -> None:
         self._connected = False

@@ -49,6 +49,7 @@ from agent.autopilot.commands import (
     silence_hint,
 )
 from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
+from agent.autopilot.fence_mission import Tries, download_fence, fence_finding, fence_items, upload_fence
 from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
@@ -332,6 +333,24 @@ class MavlinkAutopilot:
             return float(msg.param_value)
         log.warning("no PARAM_VALUE for %s after %d tries", name, self.options.command_retries)
         return None
+
+    async def upload_fence(self, fence: Geofence) -> FailsafeFinding:
+        """The agent's fence as the autopilot's own (``fence_mission``): uploaded with the mission
+        protocol, read back and compared, and the autopilot's fence parameters judged."""
+        link, target = self._require_link()
+        assert self.geo is not None
+        o = self.options
+        items = fence_items(fence, self.geo)
+        tries = Tries(o.command_timeout_s, o.command_retries, o.command_deadline_s)
+        finding = await fence_finding(
+            items,
+            upload=lambda: upload_fence(link, target, items, tries),
+            download=lambda: download_fence(link, target, tries),
+            read_param=self.read_param,
+            flavour_name=self.flavour.name,
+        )
+        self._status(f"fence on the autopilot: {finding.describe()}")
+        return finding
 
     async def _arducopter_return(self) -> ReturnProfile:
         """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""

@@ -27,6 +27,7 @@ from typing import Any
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError, ActionResult
+from mavsdk.asyncio.plugins.geofence import FenceType, GeofenceAsync, GeofenceData, GeofenceError, Point, Polygon
 from mavsdk.asyncio.plugins.mavlink_direct import (
     MavlinkDirectAsync,
     MavlinkDirectError,
@@ -49,6 +50,15 @@ from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
 from agent.autopilot.debounce import ModeDebounce
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
+from agent.autopilot.fence_mission import (
+    EXCLUSION,
+    INCLUSION,
+    FenceError,
+    FenceItem,
+    FenceTimeoutError,
+    fence_finding,
+    fence_items,
+)
 from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
@@ -98,6 +108,8 @@ class MavsdkAutopilot:
         self._mavsdk: Mavsdk | None = None
         self._action: ActionAsync | None = None
         self._direct: MavlinkDirectAsync | None = None
+        self._system: Any = None
+        self._param: ParamAsync | None = None
         self._followers = Background()
         self._changed = asyncio.Event()
         self._texts: deque[tuple[float, str]] = deque(maxlen=64)
@@ -252,7 +264,7 @@ class MavsdkAutopilot:
         self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
-        param = ParamAsync(system)
+        self._system, self._param = system, (param := ParamAsync(system))
         if self.flavour is ARDUCOPTER:
             self.return_profile = await self._arducopter_return(param)
         values = await read_failsafe_params(lambda name: self._read_param(param, name), self.flavour.name)
@@ -382,6 +394,53 @@ class MavsdkAutopilot:
             except (ParamError, TimeoutError) as exc:
                 log.info("MAVSDK parameter %s: %s", name, exc)
         return None
+
+    async def upload_fence(self, fence: Geofence) -> FailsafeFinding:
+        """The agent's fence as the autopilot's own, with MAVSDK's geofence plugin (one polygon
+        per inclusion or exclusion), downloaded again and compared, and the autopilot's fence
+        parameters read with the param plugin."""
+        if self._system is None or self._param is None or self.geo is None:
+            raise AutopilotError("not connected: call connect() first")
+        geofence, param, o = GeofenceAsync(self._system), self._param, self.options
+        items = fence_items(fence, self.geo)
+        polygons, at = [], 0
+        while at < len(items):
+            run = items[at : at + items[at].vertex_count]
+            kind = FenceType.INCLUSION if run[0].command == INCLUSION else FenceType.EXCLUSION
+            polygons.append(Polygon([Point(i.lat_e7 / 1e7, i.lon_e7 / 1e7) for i in run], kind))
+            at += len(run)
+        limit_s = o.command_deadline_s
+
+        async def call(what: str, work: Callable[[], Any]) -> Any:
+            try:
+                async with asyncio.timeout(limit_s):
+                    return await work()
+            except GeofenceError as exc:
+                raise FenceError(f"MAVSDK {what}: {exc.result.name}") from exc
+            except TimeoutError:
+                raise FenceTimeoutError(f"MAVSDK {what}: no result within {limit_s:g} s") from None
+
+        async def upload() -> None:
+            await call("upload_geofence", lambda: geofence.upload_geofence(GeofenceData(polygons, [])))
+
+        async def download() -> list[FenceItem]:
+            data = await call("download_geofence", geofence.download_geofence)
+            out: list[FenceItem] = []
+            for p in data.polygons:
+                command = INCLUSION if p.fence_type == FenceType.INCLUSION else EXCLUSION
+                ring = [(q.latitude_deg, q.longitude_deg) for q in p.points]
+                out += [FenceItem(command, len(ring), round(lat * 1e7), round(lon * 1e7)) for lat, lon in ring]
+            return out
+
+        finding = await fence_finding(
+            items,
+            upload=upload,
+            download=download,
+            read_param=lambda name: self._read_param(param, name),
+            flavour_name=self.flavour.name,
+        )
+        self._status(f"fence on the autopilot: {finding.describe()} (MAVSDK)")
+        return finding
 
     async def _arducopter_return(self, param: ParamAsync) -> ReturnProfile:
         """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""

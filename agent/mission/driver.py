@@ -26,7 +26,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from agent.area import MissionArea
-from agent.autopilot.base import Autopilot, ReturnProfile, VehicleState
+from agent.autopilot.base import Autopilot, AutopilotError, ReturnProfile, VehicleState
 from agent.camera.frame import Camera, Frame, FrameError
 from agent.camera.segmentation import validate_frame
 from agent.config import MissionConfig
@@ -328,6 +328,13 @@ class MissionDriver:
         if isinstance(profile, ReturnProfile):  # the autopilot's own return, for the reserve
             self.settings = replace(self.settings, return_profile=profile)
         findings = getattr(self.autopilot, "failsafe_findings", None)
+        if self.cfg.failsafe.upload_fence:  # the agent's geofence as the autopilot's own, a second line
+            async with asyncio.timeout(COMMAND_TIMEOUT_S):
+                fence = await self._unless_ended(self.autopilot.upload_fence(self.commander.fence))
+            await self.commander.event("autopilot fence", fence.describe(), fence_ok=fence.ok)
+            if not fence.ok and self.cfg.failsafe.require_autopilot_failsafes:
+                raise AutopilotError(f"{fence.describe()}: not taking off (failsafe.require_autopilot_failsafes)")
+            findings = [*(findings if isinstance(findings, list) else []), fence]
         if isinstance(findings, list):
             await self.commander.autopilot_failsafes(findings, require=self.cfg.failsafe.require_autopilot_failsafes)
         resuming = self.resumed is not None and self.resumed.unfinished_s is not None
