@@ -485,3 +485,53 @@ def test_a_40_m_leg_is_flown_at_2_m_s(sitl: Sitl, backend: Literal["pymavlink", 
     speeds, leg_s = asyncio.run(run())
     assert len(speeds) > 50 and max(speeds) <= 2.2, max(speeds)
     assert leg_s == pytest.approx(21.5, abs=1.5)  # 40 m at 2 m/s and the S-curve's ramps
+
+
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+def test_the_field_fence_is_uploaded_read_back_equal_and_enabled(
+    tmp_path: Path, backend: Literal["pymavlink", "mavsdk"]
+) -> None:
+    """The agent's fence (the field grown by its margin, one no-fly zone) as ArduCopter's own: no
+    flight, just connect, upload, read back, and the fence parameters. SITL's defaults leave
+    FENCE_ENABLE 0 (FENCE_TYPE 7, FENCE_ACTION 1): it is set at boot, as an operator would."""
+    from agent.autopilot.connect_string import open_autopilot
+    from agent.autopilot.fence_mission import download_fence, fence_items
+    from agent.autopilot.mavlink import MavlinkOptions
+    from agent.geo import AtHome, Geofence
+
+    fence = Geofence.rectangle(30.0, 30.0, margin_m=5.0, exclusions_xy_m=(((20.0, 20.0), (26.0, 20.0), (23.0, 26.0)),))
+    statuses: list[str] = []
+
+    async def run(port: int) -> tuple[Any, list[Any], list[Any]]:
+        autopilot = open_autopilot(
+            f"tcp:127.0.0.1:{port}",
+            placement=AtHome((5.0, 5.0)),
+            backend=backend,
+            options=MavlinkOptions(),
+            on_status=statuses.append,
+        )
+        try:
+            async with asyncio.timeout(120):
+                await autopilot.connect()
+                finding = await autopilot.upload_fence(fence)
+                sent = fence_items(fence, autopilot.geo)  # type: ignore[attr-defined]
+                read: list[Any] = []
+                if isinstance(autopilot, MavlinkAutopilot):  # once more, apart from the finding
+                    assert autopilot.link is not None and autopilot.target is not None
+                    read = await download_fence(autopilot.link, autopilot.target)
+        finally:
+            await autopilot.close()
+        return finding, sent, read
+
+    params = "FENCE_ENABLE 1\nFENCE_TYPE 7\nFENCE_ACTION 1\n"
+    with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl", parameters=params) as running:
+        finding, sent, read = asyncio.run(run(running.port))
+    print("\n".join(statuses))
+    assert len(sent) == 4 + 3
+    assert finding.ok, finding
+    assert finding.detail == (
+        "uploaded 7 items: inclusion of 4 vertices, 1 exclusion, read back equal; "
+        "enabled: FENCE_ENABLE=1, FENCE_TYPE=7, FENCE_ACTION=1"
+    ), finding
+    if backend == "pymavlink":
+        assert read == sent
