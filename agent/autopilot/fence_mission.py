@@ -78,8 +78,7 @@ class FenceItem:
     lon_e7: int
 
     def describe(self) -> str:
-        kind = "inclusion" if self.command == INCLUSION else "exclusion" if self.command == EXCLUSION else "command"
-        kind = kind if kind != "command" else f"command {self.command}"
+        kind = {INCLUSION: "inclusion", EXCLUSION: "exclusion"}.get(self.command, f"command {self.command}")
         return f"{kind} vertex of {self.vertex_count} at ({self.lat_e7 / 1e7:.7f}, {self.lon_e7 / 1e7:.7f})"
 
 

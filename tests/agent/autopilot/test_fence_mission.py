@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from mavlink_harness import FAST, SMALL, fly_in_memory
+from mavlink_harness import FAST, SMALL, fly_in_memory, free_udp_port
 from virtual_clock import run_virtual
 
 from agent.autopilot.base import AutopilotError
@@ -239,3 +239,27 @@ def test_a_mission_with_the_fence_on_the_autopilot_flies_without_a_warning(tmp_p
     (fence,) = flown.journal_events("autopilot fence")
     assert fence["fence_ok"] is True and "read back equal; enabled" in fence["message"]
     assert not flown.journal_events("autopilot failsafe off") and flown.result.steps
+
+
+@pytest.mark.udp
+def test_mavsdk_uploads_the_same_fence_to_the_simulator_and_reads_it_back() -> None:
+    """MAVSDK's geofence plugin (one polygon per inclusion or exclusion) against the simulator over
+    loopback UDP: the same items stored, downloaded again equal, the parameters read."""
+    from agent.autopilot.mavsdk import MavsdkAutopilot
+
+    port = free_udp_port()
+
+    async def run() -> tuple[FailsafeFinding, list[tuple[int, float, int, int]]]:
+        async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=20.0, **INSTANT_BOOT) as server:
+            ap = MavsdkAutopilot(f"udpin:127.0.0.1:{port}", placement=AtHome((0.0, 0.0)), options=FAST)
+            try:
+                async with asyncio.timeout(60):
+                    await ap.connect()
+                    return await ap.upload_fence(FENCE), server.sim.fence
+            finally:
+                await ap.close()
+
+    finding, stored = asyncio.run(run())
+    assert finding.ok, finding
+    assert "read back equal; enabled: FENCE_ENABLE=1, FENCE_TYPE=7, FENCE_ACTION=1" in finding.detail
+    assert stored == [(i.command, float(i.vertex_count), i.lat_e7, i.lon_e7) for i in fence_items(FENCE, GEO)]
