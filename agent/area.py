@@ -37,6 +37,31 @@ class AreaGeometry:
             return self.outline_m
         return self.outline_m.difference(shapely.union_all(list(self.exclusions_m)))
 
+    @cached_property
+    def _flyable_by_margin(self) -> dict[float, Any]:
+        return {}
+
+    def flyable_m(self, margin_m: float) -> Any:
+        """Where the vehicle may fly: the boundary grown by ``margin_m`` less the no-fly zones
+        (their edges included in them), prepared for fast point tests."""
+        import shapely
+
+        region = self._flyable_by_margin.get(margin_m)
+        if region is None:
+            region = self.outline_m.buffer(margin_m)
+            if self.exclusions_m:
+                region = region.difference(shapely.union_all(list(self.exclusions_m)))
+            shapely.prepare(region)
+            self._flyable_by_margin[margin_m] = region
+        return region
+
+    def admits(self, xy_m: np.ndarray, margin_m: float) -> np.ndarray:
+        """``(n,)`` bool: each of the ``(n, 2)`` points may be flown to (``flyable_m``)."""
+        import shapely
+
+        xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
+        return np.asarray(shapely.contains_xy(self.flyable_m(margin_m), xy[:, 0], xy[:, 1]), dtype=bool)
+
     @property
     def size_m(self) -> tuple[float, float]:
         """The boundary's bounding box, which starts at (0, 0)."""

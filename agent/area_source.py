@@ -11,14 +11,12 @@ refusal is a ``ConfigError`` naming the key.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from agent.area import AreaGeometry
-from agent.config import MIN_FIELD_SIDE_M, AreaConfig, ConfigError, ExclusionConfig, MissionConfig
+from agent.config import MIN_FIELD_SIDE_M, AreaConfig, ConfigError, MissionConfig
 from agent.geo import GeoFrame
 
-CIRCLE_SEGMENTS = 32  # a round zone's polygon: circumscribed, so it holds the whole circle
 MIN_MAPPED_M2 = 1.0
 
 
@@ -32,24 +30,6 @@ class ResolvedArea:
     geo: GeoFrame | None
     start_m: tuple[float, float] | None
     warnings: tuple[str, ...] = ()
-
-
-def circle_polygon_m(x_m: float, y_m: float, radius_m: float) -> Any:
-    """A regular polygon around the circle (its edges touch it), so it holds every point of it."""
-    import math
-
-    import shapely
-
-    r = radius_m / math.cos(math.pi / CIRCLE_SEGMENTS)
-    return shapely.Polygon(
-        [
-            (
-                x_m + r * math.cos(2 * math.pi * (k + 0.5) / CIRCLE_SEGMENTS),
-                y_m + r * math.sin(2 * math.pi * (k + 0.5) / CIRCLE_SEGMENTS),
-            )
-            for k in range(CIRCLE_SEGMENTS)
-        ]
-    )
 
 
 def _grown(poly: Any, margin_m: float) -> Any:
@@ -95,77 +75,67 @@ def _vertices_m_area(mission: MissionConfig, a: AreaConfig) -> ResolvedArea:
     )
 
 
-def _exclusion_lonlat(e: ExclusionConfig, key: str, read: Any) -> list[Any]:
-    """The zone as WGS84 polygons (lon, lat) or circles ``(lon, lat, radius_m)``."""
-    from agent.boundary import BoundaryError, polygon_from_lonlat
-
-    try:
-        if e.file is not None:
-            return read(e.file, e.feature)
-        if e.circle is not None:
-            return [(e.circle.lon_deg, e.circle.lat_deg, e.circle.radius_m)]
-        assert e.vertices_latlon_deg is not None
-        return [polygon_from_lonlat([(lon, lat) for lat, lon in e.vertices_latlon_deg])]
-    except BoundaryError as exc:
-        raise ConfigError([f"{key}: {exc}"]) from None
-
-
 def _geo_area(mission: MissionConfig, a: AreaConfig) -> ResolvedArea:
-    import shapely
-
-    from agent.boundary import BoundaryError, place, polygon_from_lonlat, read_plan, read_polygons
+    from agent.boundary import (
+        BoundaryError,
+        Circle,
+        NamedPolygon,
+        place,
+        polygon_from_lonlat,
+        read_area,
+        read_no_fly,
+        read_plan,
+        read_polygons,
+    )
 
     warnings: list[str] = []
     plan_home: tuple[float, float] | None = None
-    plan_zones: list[Any] = []
-
-    def read_file(path: Path, feature: str | int | None, *, make_valid: bool = False) -> list[Any]:
-        if path.suffix.lower() == ".plan":
-            plan = read_plan(path)
-            return [plan.area(feature)]
-        found = read_polygons(path, feature=feature, make_valid=make_valid)
-        return [f.polygon for f in found]
-
+    zones: list[tuple[str, Any, float]] = []  # (key, WGS84 polygon or circle, margin)
     try:
         if a.file is not None:
+            outline: Any = read_area(a.file, feature=a.feature, make_valid=a.make_valid)
             if a.file.suffix.lower() == ".plan":
                 plan = read_plan(a.file, make_valid=a.make_valid)
-                outline = plan.area(a.feature)
                 plan_home = plan.planned_home
-                plan_zones = [*plan.exclusions, *[(c.lon_deg, c.lat_deg, c.radius_m) for c in plan.exclusion_circles]]
-                warnings += plan.warnings
-            else:
-                (outline,) = read_file(a.file, a.feature, make_valid=a.make_valid)
+                zones += [(f"area.file ({a.file.name})", z, a.exclusion_margin_m) for z in plan.no_fly_zones()]
         else:
             assert a.vertices_latlon_deg is not None
-            outline = polygon_from_lonlat([(lon, lat) for lat, lon in a.vertices_latlon_deg], make_valid=a.make_valid)
+            lonlat = [(lon, lat) for lat, lon in a.vertices_latlon_deg]
+            outline = polygon_from_lonlat(lonlat, where="area.vertices_latlon_deg", make_valid=a.make_valid)
     except BoundaryError as exc:
         raise ConfigError([f"area: {exc}"]) from None
-    zones: list[tuple[Any, float]] = [(z, a.exclusion_margin_m) for z in plan_zones]
+    if isinstance(outline, NamedPolygon):
+        warnings += list(outline.warnings)
     for k, e in enumerate(a.exclusions):
+        key = f"area.exclusions.{k}"
         margin = a.exclusion_margin_m if e.margin_m is None else e.margin_m
         if e.vertices_m is not None:
             raise ConfigError(
-                [f"area.exclusions.{k}: vertices_m need a field frame the area fixes; give vertices_latlon_deg"]
+                [f"{key}: vertices_m need a field frame; with the area in WGS84 give vertices_latlon_deg"]
             )
-        zones += [(z, margin) for z in _exclusion_lonlat(e, f"area.exclusions.{k}", lambda p, f: read_file(p, f))]
+        try:
+            found: list[Any]
+            if e.file is not None and e.feature is not None:
+                found = read_polygons(e.file, feature=e.feature)
+            elif e.file is not None:
+                found = read_no_fly(e.file)
+            elif e.circle is not None:
+                found = [Circle(lon_deg=e.circle.lon_deg, lat_deg=e.circle.lat_deg, radius_m=e.circle.radius_m)]
+            else:
+                assert e.vertices_latlon_deg is not None
+                found = [polygon_from_lonlat([(lon, lat) for lat, lon in e.vertices_latlon_deg], where=key)]
+        except BoundaryError as exc:
+            raise ConfigError([f"{key}: {exc}"]) from None
+        zones += [(key, z, margin) for z in found]
     try:
         placed = place(outline, [], heading_deg=a.heading_deg)
+        grown = [
+            place(outline, [z], heading_deg=a.heading_deg, exclusion_margin_m=m).exclusions_m[0] for _, z, m in zones
+        ]
     except BoundaryError as exc:
         raise ConfigError([f"area: {exc}"]) from None
-    frame = placed.frame
-    grown = []
-    for zone, margin in zones:
-        if isinstance(zone, tuple):
-            lon, lat, radius = zone
-            x, y = frame.wgs84_to_field(lat, lon)
-            poly = circle_polygon_m(float(x), float(y), radius)
-        else:
-            lon_lat = list(zone.exterior.coords)[:-1]
-            xs, ys = frame.wgs84_to_field([p[1] for p in lon_lat], [p[0] for p in lon_lat])
-            poly = shapely.Polygon(list(zip(xs.tolist(), ys.tolist())))
-        grown.append(_grown(poly, margin))
     warnings += list(placed.warnings)
+    frame = placed.frame
     start = None
     takeoff = a.takeoff_latlon_deg
     if takeoff is None and mission.vehicle.start_m is None and plan_home is not None:

@@ -179,6 +179,8 @@ class Commander:
         self.speed_m_s = speed_m_s
         self.climb_m_s = climb_m_s
         self._leg_alt_m = alt_m
+        self._free: Any = None  # the free space legs are routed through, built at the first detour
+        self.home_m: tuple[float, float] | None = None  # where the vehicle took off (None: airborne at start)
         self.journal = journal
         self.on_event = on_event
         self.events: list[MissionEvent] = []
@@ -219,6 +221,7 @@ class Commander:
         budget starts (waiting for the autopilot's pre-arm checks is not flight time). A refusal
         raises: nothing has flown, and there is nothing to undo."""
         t_ground = await self.now_s()
+        self.home_m = await self.position()
 
         async def watch() -> None:
             nonlocal t_ground
@@ -254,13 +257,18 @@ class Commander:
         why = self.fence.violation(target_m[0], target_m[1], alt)
         if why is None:
             start = await self.position()
+            via, why = self._detour(start, target_m, alt)
+        if why is None:
             t0 = await self.now_s()
             note = None
             climb_s = abs(alt - self._leg_alt_m) / self.climb_m_s
             try:
-                await self._fly_to(
-                    target_m, alt, LEG_SLACK * (math.dist(start, target_m) / self.speed_m_s + climb_s) + LEG_MARGIN_S
-                )
+                here = start
+                for point in [*via, target_m]:  # around the no-fly zones, each corner a waypoint of its own
+                    await self._fly_to(
+                        point, alt, LEG_SLACK * (math.dist(here, point) / self.speed_m_s + climb_s) + LEG_MARGIN_S
+                    )
+                    here, climb_s = point, 0.0
             except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
                 why = str(exc)
             except (LinkLostError, PilotOverrideError) as exc:
@@ -275,9 +283,28 @@ class Commander:
             if why is None:
                 self._leg_alt_m = alt
                 end = await self.position()
-                return Leg(await self.now_s() - t0, math.dist(start, end), moved=True, arrived=note is None, note=note)
+                flown_m = sum(math.dist(a, b) for a, b in zip([start, *via], [*via, end]))
+                return Leg(await self.now_s() - t0, flown_m, moved=True, arrived=note is None, note=note)
         await self.event("waypoint blocked", f"not sent: {why}", waypoint_m=list(target_m))
         return Leg(0.0, 0.0, moved=False, arrived=False, note="waypoint blocked", blocked=why)
+
+    def _detour(
+        self, start_m: tuple[float, float], target_m: tuple[float, float], alt_m: float
+    ) -> tuple[list[tuple[float, float]], str | None]:
+        """The corners of the shortest way from ``start_m`` to ``target_m`` inside the fence and
+        around its no-fly zones (none when the straight leg is inside), or why there is none."""
+        crossing = self.fence.segment_violation(start_m, target_m, alt_m)
+        if crossing is None:
+            return [], None
+        from agent.planning.detour import FreeSpace, NoPathError
+
+        if self._free is None:
+            self._free = FreeSpace(self.fence.flyable_region())
+        try:
+            path = self._free.path(start_m, target_m)
+        except NoPathError as exc:
+            return [], f"{crossing}, and no way around it: {exc}"
+        return [(float(x), float(y)) for x, y in path[1:-1]], None
 
     async def _fly_to(self, target_m: tuple[float, float], alt_m: float, leg_limit_s: float) -> None:
         """The backend's goto, bounded on the vehicle clock: not there after ``leg_limit_s``
@@ -472,6 +499,7 @@ class Commander:
                 f"mission over ({reason}) while the pilot has the vehicle ({s.mode}): nothing is commanded",
             )
             return
+        await self._clear_of_zones()
         for attempt in range(self.policy.return_retries + 1):
             try:
                 await self.autopilot.return_to_launch()
@@ -490,6 +518,24 @@ class Commander:
                     break
                 await asyncio.sleep(self.policy.return_retry_s)
         await self._watch_landing()
+
+    async def _clear_of_zones(self) -> None:
+        """Before the autopilot's straight return: fly around the no-fly zones to where home is in
+        sight. Anything that stops it (a pilot, a lost link, an error) leaves the return to RTL."""
+        if self.home_m is None or not self.fence.exclusions_xy_m:
+            return
+        here = await self.position()
+        via, why = self._detour(here, self.home_m, self._leg_alt_m)
+        if why is not None or not via:
+            return
+        await self.event("return around no-fly zones", f"{len(via)} corner(s) before the return to launch")
+        try:
+            for point in via:
+                leg_s = math.dist(here, point) / self.speed_m_s
+                await self._fly_to(point, self._leg_alt_m, LEG_SLACK * leg_s + LEG_MARGIN_S)
+                here = point
+        except AutopilotError as exc:
+            await self.event("return around no-fly zones", f"stopped ({exc}): the autopilot returns straight")
 
     async def _watch_landing(self) -> None:
         """After a refused or interrupted return: watch until the vehicle is on the ground, a

@@ -255,15 +255,20 @@ class Geofence:
 
     @cached_property
     def _flyable(self) -> Any:
-        """The shapely region a leg may cross: the polygon grown by the margin, less the no-fly zones
-        (grown by a micrometre, so a leg along an edge is inside)."""
+        """``flyable_region`` grown by a micrometre (a leg along an edge is inside), prepared."""
+        import shapely
+
+        region = self.flyable_region().buffer(1e-6)
+        shapely.prepare(region)
+        return region
+
+    def flyable_region(self) -> Any:
+        """The shapely region the fence admits: the polygon grown by the margin, less the no-fly zones."""
         import shapely
 
         region = shapely.Polygon(self.polygon_xy_m).buffer(0).buffer(self.margin_m)
         if self.exclusions_xy_m:
             region = region.difference(shapely.union_all([shapely.Polygon(r).buffer(0) for r in self.exclusions_xy_m]))
-        region = region.buffer(1e-6)
-        shapely.prepare(region)
         return region
 
     def inclusion_polygon_m(self) -> Ring:

@@ -206,17 +206,19 @@ def check_fence(mission: MissionConfig, area: MissionArea) -> float:
 
 
 def _lawnmower(mission: MissionConfig, area: MissionArea, side_m: float) -> tuple[float, int]:
-    from agent.planning.lawnmower import lawnmower_waypoints
+    from agent.planning.lawnmower import area_lawnmower_waypoints
 
-    waypoints = lawnmower_waypoints(
-        area.grid,
-        area.field_mask,
-        footprint_side_m=side_m,
-        overlap=mission.planner.lawnmower.overlap,
-        start_m=np.asarray(area.start_m),
+    margin_m = mission.failsafe.geofence_margin_m
+    waypoints = area_lawnmower_waypoints(
+        area, footprint_side_m=side_m, overlap=mission.planner.lawnmower.overlap, flyable_margin_m=margin_m
     )
     path = np.vstack([np.asarray(area.start_m)[None, :], waypoints])
-    distance_m = float(np.hypot(*np.diff(path, axis=0).T).sum())
+    if area.geometry is not None:  # each transition around the no-fly zones
+        from agent.planning.detour import FreeSpace
+
+        distance_m = FreeSpace(area.geometry.flyable_m(margin_m)).route_length_m(path)
+    else:
+        distance_m = float(np.hypot(*np.diff(path, axis=0).T).sum())
     frames = len(waypoints)
     return distance_m / mission.vehicle.speed_m_s + frames * mission.planner.weed.frame_s, frames
 

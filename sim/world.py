@@ -155,14 +155,17 @@ def _area_world(mission: MissionConfig) -> World:
     probe = MissionArea(*geometry.size_m, grid, mask, (0.0, 0.0))
     start = resolved.start_m if resolved.start_m is not None else probe.field_centre_m()
     area = MissionArea(*geometry.size_m, grid, mask, start, ground_mask=ground, geometry=geometry, geo=resolved.geo)
-    return World(field=field, area=area, truth=None if field is None else _truth(mission, field))
+    return World(field=field, area=area, truth=None if field is None else _truth(mission, field, mapped_only=True))
 
 
-def _truth(mission: MissionConfig, field: Field) -> GroundTruth:
+def _truth(mission: MissionConfig, field: Field, *, mapped_only: bool = False) -> GroundTruth:
+    """The metrics' truth over ``field``; ``mapped_only``: the weed of the mapped ground alone
+    (an area's world has weed under its no-fly zones and beyond its boundary too)."""
     points = field.random_points(mission.metrics.rmse_points, seed=mission.seed)
     window_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg) / mission.cells_per_side
+    weed = field.weed_mask & field.field_mask if mapped_only else field.weed_mask
     return GroundTruth(
-        weed_px=field.weed_mask,
+        weed_px=weed,
         field_px=field.field_mask,
         footprint_px=field.footprint_slices,
         eval_points_m=points,

@@ -9,6 +9,7 @@ the budget; the driver runs them in a worker thread.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
@@ -481,7 +482,18 @@ def weed_objective(
         local=p.weed.local,
         hop_margin=p.weed.hop_margin,
         route_m=state.weed_route_m,
+        admits=admission(area, mission),
     )
+
+
+def admission(area: MissionArea, mission: MissionConfig) -> Callable[[np.ndarray], np.ndarray] | None:
+    """Which points the planner may propose: outside every no-fly zone and within the fence
+    (None where the area has no geometry: its field mask already says)."""
+    geometry = area.geometry
+    if geometry is None:
+        return None
+    margin_m = mission.failsafe.geofence_margin_m
+    return lambda xy_m: geometry.admits(xy_m, margin_m)
 
 
 @lru_cache(maxsize=8)
@@ -562,6 +574,7 @@ def think(
             settings,
             weed=weed,
             last=state.candidates,
+            admits=admission(area, mission),
         )
     except NothingLeftToSee:
         return Thought(state, partition, None, t1 - t0, t2 - t1, time.perf_counter() - t2)
@@ -586,6 +599,7 @@ def think(
             settings,
             weed=weed,
             last=decision.candidates or state.candidates,
+            admits=admission(area, mission),
         )
     if decision.route_m is not None:
         state = replace(state, weed_route_m=decision.route_m)

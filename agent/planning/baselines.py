@@ -14,7 +14,7 @@ from agent.area import MissionArea
 from agent.camera.frame import Footprint, footprint_side_m
 from agent.config import ConfigError, MissionConfig
 from agent.metrics import GroundTruth
-from agent.planning.lawnmower import lawnmower_waypoints
+from agent.planning.lawnmower import area_lawnmower_waypoints
 from agent.planning.oracle import ORACLE_NEEDS_SIMULATOR, OracleWaypoints
 from agent.planning.random_waypoints import RandomWaypoints
 
@@ -78,12 +78,11 @@ def baseline_source(mission: MissionConfig, area: MissionArea, truth: GroundTrut
     kind = mission.planner.kind
     side_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
     if kind == "lawnmower":
-        route = lawnmower_waypoints(
-            area.grid,
-            area.field_mask,
+        route = area_lawnmower_waypoints(
+            area,
             footprint_side_m=side_m,
             overlap=mission.planner.lawnmower.overlap,
-            start_m=np.asarray(area.start_m),
+            flyable_margin_m=mission.failsafe.geofence_margin_m,
         )
         return WaypointList(route, stop_reason="lawnmower complete")
     if kind == "random":

@@ -41,6 +41,7 @@ from agent.planning.weed_gain import (
     GainMap,
     Pitch,
     WeedGainSettings,
+    admissible_frames,
     in_tile,
     rate,
     snap_to_tiles,
@@ -182,6 +183,8 @@ class WeedObjective:
     # a hop to a tile the route holds is taken when it gains hop_margin times the route's rate
     # (None: never; the route decides)
     hop_margin: float | None = None
+    # which tile centres ``(n, 2)`` may be flown to (outside every no-fly zone); None: all of them
+    admits: Callable[[np.ndarray], np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         if self.local not in ("route", "paths"):
@@ -254,6 +257,7 @@ def plan_next(
     settings: PlannerSettings = PlannerSettings(),
     weed: WeedObjective | None = None,
     last: Candidates | None = None,
+    admits: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> Plan:
     """The next waypoint from UAV position ``position_m`` (``(2,)`` field metres).
 
@@ -271,6 +275,11 @@ def plan_next(
         return weed_plan(position, np.zeros((0, 2)), np.zeros((0, settings.horizon), dtype=np.intp), 0, weed)
     all_points, all_leaves = candidates_of(partition, field_mask, last)
     candidates, leaves = all_points, all_leaves
+    if admits is not None:  # no candidate in a no-fly zone
+        ok = admits(candidates)
+        candidates, leaves = candidates[ok], leaves[ok]
+        if candidates.shape[0] == 0 and weed is None:
+            raise PlanningError("no candidate viewpoint outside the no-fly zones")
     if settings.candidate_spacing_m is not None:
         priority = partition.variance[leaves] if partition.variance is not None else partition.areas_m2[leaves]
         keep = thin_candidates(candidates, priority, settings.candidate_spacing_m)
@@ -338,18 +347,28 @@ def weed_plan(
     side, s = weed.footprint_side_m, weed.settings
     level_climb_s = weed.climb_s(weed.alt_m)  # to the lowest altitude, where the paths fly
     tiles = tile_centres(weed.grid, weed.tile_m)
+    usable = None
+    if weed.admits is not None:  # frames outside the no-fly zones, the fence's ground seen from its edge
+        tiles, usable = admissible_frames(tiles, weed.tile_m, weed.gain, side, weed.admits)
     tile_gain = weed.gain.footprint_gain(tiles, side)
     # The vehicle's own tile has had its frame: what is left there no frame from there can see.
     here = in_tile(tiles, position, weed.tile_m) & (level_climb_s == 0.0)
     open_tiles = (tile_gain > 0) & ~here
+    if usable is not None:
+        open_tiles &= usable
     goals, goal_gain = tiles[open_tiles], tile_gain[open_tiles]
     goal_alt = np.full(goals.shape[0], np.nan if weed.alt_m is None else weed.alt_m)
     climb_s = np.full(goals.shape[0], level_climb_s)
     for level in weed.levels:  # hops to the tiles of the other altitudes
         lt = tile_centres(weed.grid, level.tile_m)
+        level_usable = None
+        if weed.admits is not None:
+            lt, level_usable = admissible_frames(lt, level.tile_m, level.gain, level.footprint_side_m, weed.admits)
         lg = level.gain.footprint_gain(lt, level.footprint_side_m)
         own = in_tile(lt, position, level.tile_m) & (weed.climb_s(level.alt_m) == 0.0)
         keep = (lg > 0) & ~own
+        if level_usable is not None:
+            keep &= level_usable
         goals, goal_gain = np.vstack([goals, lt[keep]]), np.concatenate([goal_gain, lg[keep]])
         goal_alt = np.concatenate([goal_alt, np.full(int(keep.sum()), level.alt_m)])
         climb_s = np.concatenate([climb_s, np.full(int(keep.sum()), weed.climb_s(level.alt_m))])

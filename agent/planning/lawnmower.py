@@ -23,6 +23,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from agent.area import MissionArea
 from agent.mapping.grid import Grid
 
 
@@ -148,3 +149,23 @@ def _order(lanes: list[np.ndarray], start_m: np.ndarray | None) -> np.ndarray:
                 best, best_d = points, d
     assert best is not None
     return best
+
+
+def area_lawnmower_waypoints(
+    area: MissionArea, *, footprint_side_m: float, overlap: float = 0.0, flyable_margin_m: float = 0.0
+) -> np.ndarray:
+    """The lawnmower's frames over the mission area: over its geometry (a boundary less its
+    no-fly zones) a boustrophedon of cells, each swept whole, joined by the shortest transitions
+    inside the fence (``agent.planning.boustrophedon``); over a field mask, ``lawnmower_waypoints``."""
+    start = np.asarray(area.start_m, dtype=float)
+    if area.geometry is None:
+        return lawnmower_waypoints(
+            area.grid, area.field_mask, footprint_side_m=footprint_side_m, overlap=overlap, start_m=start
+        )
+    from agent.planning.boustrophedon import boustrophedon_waypoints
+    from agent.planning.detour import FreeSpace
+
+    free = FreeSpace(area.geometry.flyable_m(flyable_margin_m))
+    return boustrophedon_waypoints(
+        area.geometry.mapped_m, footprint_side_m=footprint_side_m, overlap=overlap, start_m=start, free=free
+    )

@@ -27,6 +27,7 @@ footprints overlap and leave no sliver between them.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -237,3 +238,35 @@ def in_tile(points_m: np.ndarray, centre_m: np.ndarray, pitch_m: Pitch) -> np.nd
     d = np.abs(np.asarray(points_m, dtype=float) - np.asarray(centre_m, dtype=float))
     p = _pitch(pitch_m)
     return (d[..., 0] < p[0] / 2.0) & (d[..., 1] < p[1] / 2.0)
+
+
+def admissible_frames(
+    tiles_m: np.ndarray,
+    pitch_m: Pitch,
+    gain: GainMap,
+    side_m: float,
+    admits: Callable[[np.ndarray], np.ndarray],
+    *,
+    per_side: int = 7,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where each tile's frame may be taken: its centre where ``admits`` it; else, for a tile
+    whose footprint still gains, the admitted point of a ``per_side × per_side`` lattice around
+    the tile (as far out as a footprint that still overlaps the tile) whose footprint gains the
+    most, so the ground beside a no-fly zone is still seen, from outside it. Returns the
+    positions ``(T, 2)`` and whether each tile has one ``(T,)``."""
+    tiles = np.asarray(tiles_m, dtype=float)
+    usable = np.asarray(admits(tiles), dtype=bool)
+    out = tiles.copy()
+    moved = np.flatnonzero(~usable & (gain.footprint_gain(tiles, side_m) > 0))
+    if moved.size:
+        reach = 0.9 * (_pitch(pitch_m) + side_m) / 2.0
+        f = np.linspace(-1.0, 1.0, per_side)
+        offsets = np.stack(np.meshgrid(f * reach[0], f * reach[1]), axis=-1).reshape(-1, 2)
+        lattice = tiles[moved][:, None, :] + offsets[None, :, :]
+        flat = lattice.reshape(-1, 2)
+        ok = np.asarray(admits(flat), dtype=bool).reshape(moved.size, -1)
+        g = np.where(ok, gain.footprint_gain(flat, side_m).reshape(moved.size, -1), -np.inf)
+        best = np.argmax(g, axis=1)
+        out[moved] = lattice[np.arange(moved.size), best]
+        usable[moved] = ok.any(axis=1)
+    return out, usable

@@ -1,0 +1,214 @@
+"""Missions over an area (a boundary less its no-fly zones) with a world placed under it."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import shapely
+from boundary_files import FIELD, POND, PYLON, PYLON_RADIUS_M, write_plan, write_vector
+
+from agent.area_source import resolve_area
+from agent.config import ConfigError, parse_mission
+from agent.mission.driver import MissionResult, fly_mission
+from sim.world import build_world, simulated_flight
+
+OUTLINE_M = [[0.0, 0.0], [40.0, 0.0], [46.0, 24.0], [16.0, 30.0], [0.0, 18.0]]
+POND_M = [[17.0, 9.0], [24.0, 9.0], [24.0, 16.0], [17.0, 16.0]]
+
+
+def mission_data(**planner: Any) -> dict[str, Any]:
+    return {
+        "budget_s": 900.0,
+        "area": {"vertices_m": OUTLINE_M, "exclusions": [{"vertices_m": POND_M, "margin_m": 1.0}]},
+        "world": {"synthetic": {"seed": 2, "n_patches": 5, "patch_radius_m": 2.5}},
+        "vehicle": {"start_m": [4.0, 4.0]},
+        "gp": {"grid_cells": 32},
+        "planner": planner,
+    }
+
+
+def fly(data: dict[str, Any]) -> tuple[Any, MissionResult, list[tuple[float, float]]]:
+    """The mission on the in-process vehicle, and every point it was sent to, in order."""
+    mission = parse_mission(data)
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    sent: list[tuple[float, float]] = [world.area.start_m]
+    fly_to = flight.vehicle.fly_to
+
+    def recorded(x_m: float, y_m: float, alt_m: float) -> float:
+        sent.append((x_m, y_m))
+        return fly_to(x_m, y_m, alt_m)
+
+    flight.vehicle.fly_to = recorded  # type: ignore[method-assign]
+    result = asyncio.run(
+        fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
+    )
+    return world, result, sent
+
+
+def _assert_stays_out(world: Any, result: MissionResult, sent: list[tuple[float, float]]) -> None:
+    geometry = world.area.geometry
+    zone = geometry.exclusions_m[0].buffer(-0.01)
+    fence = geometry.outline_m.buffer(5.0 + 0.01)
+    centres = np.array([(s.x_m, s.y_m) for s in result.steps if s.alt_m is not None])
+    assert len(centres) > 10
+    assert not shapely.contains_xy(geometry.exclusions_m[0], centres[:, 0], centres[:, 1]).any()
+    for a, b in zip(sent, sent[1:]):
+        if a != b:
+            leg = shapely.LineString([a, b])
+            assert not leg.intersects(zone), f"the leg {a} -> {b} crosses the no-fly zone"
+            assert fence.covers(leg), f"the leg {a} -> {b} leaves the fence"
+
+
+@pytest.mark.slow
+def test_the_weed_objective_maps_the_area_around_its_no_fly_zone() -> None:
+    world, result, sent = fly(mission_data())
+    _assert_stays_out(world, result, sent)
+    assert result.stop_reason == "map complete"
+    assert result.steps[-1].weed_coverage_pct == pytest.approx(100.0)
+
+
+@pytest.mark.slow
+def test_the_lawnmower_sees_every_pixel_of_the_area_and_flies_around_the_zone() -> None:
+    world, result, sent = fly(mission_data(kind="lawnmower"))
+    _assert_stays_out(world, result, sent)
+    assert result.stop_reason == "lawnmower complete"
+    assert result.steps[-1].weed_coverage_pct == pytest.approx(100.0)
+    assert result.steps[-1].map_coverage_pct == pytest.approx(100.0)
+
+
+def test_a_leg_across_the_zone_is_flown_around_it() -> None:
+    world, result, sent = fly({**mission_data(kind="lawnmower"), "budget_s": 400.0})
+    _assert_stays_out(world, result, sent)
+    # the lawnmower's cells on either side of the pond are joined by legs that turn at its corners
+    corners = set(map(tuple, np.round(np.asarray(world.area.geometry.exclusions_m[0].exterior.coords), 1)))
+    near_corner = [p for p in sent if any(np.hypot(p[0] - c[0], p[1] - c[1]) < 0.1 for c in corners)]
+    assert near_corner
+
+
+def test_the_world_lies_under_the_area_and_counts_only_the_mapped_ground() -> None:
+    world = build_world(parse_mission(mission_data()))
+    field, geometry = world.field, world.area.geometry
+    assert field is not None and geometry is not None and world.truth is not None
+    rows, cols = field.field_mask.shape
+    assert (cols * field.gsd_m, rows * field.gsd_m) >= geometry.size_m
+    # the truth's ground is the boundary less the grown pond, to within a pixel's area on its edges
+    assert field.field_area_m2 == pytest.approx(geometry.mapped_m.area, rel=0.01)
+
+    def at(x_m: float, y_m: float) -> bool:
+        return bool(field.field_mask[int(y_m / field.gsd_m), int(x_m / field.gsd_m)])
+
+    assert not at(20.5, 12.5)  # in the pond
+    assert not at(16.5, 12.5)  # within its 1 m margin
+    assert at(4.0, 4.0) and not at(45.0, 29.0)  # in the field; beyond its boundary
+
+
+def test_a_rotated_image_world_is_placed_by_its_centre(tmp_path: Path) -> None:
+    import cv2
+
+    from sim.world import world_field
+
+    # a 200 x 100 px label image at 1 m a pixel: crop everywhere, one weed pixel at (150.5, 10.5) m
+    # (image row 0 is north), 50.5 m east and 39.5 m south of the image's centre
+    bgr = np.zeros((100, 200, 3), dtype=np.uint8)
+    bgr[..., 1] = 255
+    bgr[100 - 1 - 10, 150] = (0, 0, 255)
+    cv2.imwrite(str(tmp_path / "probe.png"), bgr)
+    mission = parse_mission(
+        {
+            "area": {"vertices_m": [[0, 0], [200, 0], [200, 200], [0, 200]]},
+            "world": {
+                "image": str(tmp_path / "probe.png"),
+                "gsd_m": 1.0,
+                "centre_m": [100.0, 100.0],
+                "rotation_deg": 90,
+            },
+        }
+    )
+    placed = world_field(mission, resolve_area(mission).geometry)
+    (row,), (col,) = np.nonzero(placed.labels == 2)
+    # turned 90° counter-clockwise about the centre: (50.5, -39.5) -> (39.5, 50.5)
+    assert (col + 0.5, row + 0.5) == pytest.approx((100.0 + 39.5, 100.0 + 50.5), abs=1.0)
+    assert placed.labels[0, 0] == 0 and placed.labels[100, 100] == 1  # bare ground beyond the image
+
+
+def test_the_same_field_as_geojson_kml_and_a_plan_is_one_area(tmp_path: Path) -> None:
+    field, pond = shapely.Polygon(FIELD), shapely.Polygon(POND)
+    geojson = write_vector(tmp_path / "field.geojson", [field, pond], driver="GeoJSON", names=["field", "pond"])
+    kml = write_vector(tmp_path / "field.kml", [field, pond], driver="KML", names=["field", "pond"])
+    plan = write_plan(
+        tmp_path / "field.plan",
+        surveys=[FIELD],
+        fence_polygons=[(POND, False)],
+        fence_circles=[(PYLON, PYLON_RADIUS_M, False)],
+    )
+    pylon = {"circle": {"lat_deg": PYLON[1], "lon_deg": PYLON[0], "radius_m": PYLON_RADIUS_M}}
+    areas = []
+    for path in (geojson, kml):
+        exclusions = [{"file": str(path), "feature": "pond"}, pylon]
+        areas.append(
+            resolve_area(parse_mission({"area": {"file": str(path), "feature": "field", "exclusions": exclusions}}))
+        )
+    areas.append(resolve_area(parse_mission({"area": {"file": str(plan)}})))
+    first = areas[0]
+    for other in areas[1:]:
+        a = np.asarray(first.geometry.outline_m.exterior.coords)
+        b = np.asarray(other.geometry.outline_m.exterior.coords)
+        assert a.shape == b.shape and np.abs(a - b).max() < 0.01
+        assert len(other.geometry.exclusions_m) == 2
+        for za, zb in zip(first.geometry.exclusions_m, other.geometry.exclusions_m):
+            assert za.symmetric_difference(zb).area < 0.05
+        assert other.geo is not None and first.geo is not None
+        assert other.geo.lat_deg == pytest.approx(first.geo.lat_deg, abs=1e-9)
+    assert 1.0 < first.geometry.area_ha < 1.2
+    assert first.geometry.x_axis.startswith("x along the dominant edge")
+
+
+def test_a_mission_over_a_real_boundary_has_no_world_and_no_truth() -> None:
+    lonlat = [[lat, lon] for lon, lat in FIELD]
+    mission = parse_mission({"area": {"vertices_latlon_deg": lonlat}})
+    world = build_world(mission)
+    assert world.field is None and world.truth is None and world.area.geo is not None
+    assert not mission.has_world
+    with pytest.raises(ConfigError, match="give the area a 'world:'"):
+        simulated_flight(mission, world)
+
+
+@pytest.mark.parametrize(
+    ("area", "message"),
+    [
+        (
+            {
+                "vertices_m": [[0, 0], [30, 0], [30, 30], [0, 30]],
+                "exclusions": [{"vertices_m": [[-5, -5], [40, -5], [40, 40], [-5, 40]]}],
+            },
+            "cover the whole area",
+        ),
+        ({"vertices_m": [[0, 0], [30, 30], [30, 0], [0, 30]]}, "not valid"),
+        ({"vertices_m": [[-3, 0], [30, 0], [30, 30]]}, "x, y >= 0"),
+        (
+            {
+                "vertices_m": [[0, 0], [30, 0], [30, 30]],
+                "exclusions": [{"circle": {"lat_deg": 1, "lon_deg": 2, "radius_m": 3}}],
+            },
+            "vertices_m",
+        ),
+        (
+            {"vertices_latlon_deg": [[47.45, 8.68], [47.4509, 8.6813], [47.45, 8.6813], [47.4509, 8.68]]},
+            "self-intersection",
+        ),
+    ],
+)
+def test_an_area_that_cannot_be_flown_is_refused_in_one_line(area: dict[str, Any], message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as e:
+        build_world(parse_mission({"area": area}))
+    assert len(e.value.problems) == 1 and "\n" not in e.value.problems[0]
+
+
+def test_an_area_beside_a_field_is_refused_with_how_to_write_it() -> None:
+    with pytest.raises(ConfigError, match="world:"):
+        parse_mission({"area": {"vertices_m": OUTLINE_M}, "field": {"synthetic": {"seed": 1}}})
