@@ -174,10 +174,13 @@ def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> Missio
     return mission
 
 
-def preflight(mission: MissionConfig, *, output_dir: Path, create: bool) -> tuple[World, FlightFigures]:
-    """Every check ``run`` makes before take-off (``agent.preflight``): the field, the world, the
-    signing key, every representation block, the fence, the memory and the output directory
-    (``create``: made and written to, else only looked at). ``ConfigError`` names what is wrong."""
+def preflight(
+    mission: MissionConfig, *, output_dir: Path, create: bool
+) -> tuple[MissionArea, World | None, FlightFigures]:
+    """Every check ``run`` makes before take-off (``agent.preflight``): the area and the world
+    under it (none for a real flight over an ``area:``), the signing key, every representation
+    block, the fence, the memory and the output directory (``create``: made and written to, else
+    only looked at). ``ConfigError`` names what is wrong."""
     from agent.preflight import (
         check_image_field,
         check_output_dir,
@@ -185,7 +188,7 @@ def preflight(mission: MissionConfig, *, output_dir: Path, create: bool) -> tupl
         check_signing_key,
         flight_figures,
     )
-    from sim.world import build_world, load_field
+    from sim.world import load_field, mission_ground
 
     check_signing_key(mission)
     check_representations(mission)
@@ -194,32 +197,38 @@ def preflight(mission: MissionConfig, *, output_dir: Path, create: bool) -> tupl
         field = load_field(mission)
         for warning in field.warnings:  # before the checks that a wrong mask can fail
             console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
-        world = build_world(mission, field)
+        area, world = mission_ground(mission, field)
     else:
-        world = build_world(mission)
-        geometry = world.area.geometry
+        area, world = mission_ground(mission)
+        geometry = area.geometry
         for warning in (geometry.warnings if geometry is not None else ()) + (
-            world.field.warnings if world.field is not None else ()
+            world.field.warnings if world is not None else ()
         ):
             console.print(f"[yellow]warning[/yellow] {escape(warning)}")
-    if world.field is None:
-        figures = flight_figures(mission, world.area, None, None)
+    if world is None:
+        figures = flight_figures(mission, area, None, None)
     else:
-        figures = flight_figures(mission, world.area, world.field.labels.shape, world.field.gsd_m)
+        figures = flight_figures(mission, area, world.field.labels.shape, world.field.gsd_m)
     for warning in figures.warnings:
         console.print(f"[yellow]warning[/yellow] failsafe: {escape(warning)}")
     check_output_dir(output_dir, figures.run_dir_bytes, create=create)
-    return world, figures
+    return area, world, figures
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
     mission = _with_connection(_load(args.mission), args)
-    world, f = preflight(mission, output_dir=mission.output_dir, create=False)
+    a, world, f = preflight(mission, output_dir=mission.output_dir, create=False)
     from sim.world import simulated_flight
 
-    sim_flight = simulated_flight(mission, world)
-    mission_camera(mission, sim_flight.camera, sim_flight.autopilot)  # the camera's folder, the model
-    a = world.area
+    if world is not None:
+        sim_flight = simulated_flight(mission, world)
+        mission_camera(mission, sim_flight.camera, sim_flight.autopilot)  # the camera's folder, the model
+    else:
+        from agent.autopilot.inprocess import InProcessAutopilot
+        from sim.vehicle import KinematicVehicle
+
+        # the camera is built (its folder, its model), posed by a vehicle that never flies
+        mission_camera(mission, None, InProcessAutopilot(KinematicVehicle(start_xy_m=a.start_m)))
     console.print(
         f"[green]ok[/green] {escape(args.mission or 'default mission')}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
         f"{int(a.field_mask.sum())} of {a.grid.size} grid cells in the field, start at "
@@ -283,13 +292,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from agent.preflight import check_output_dir
     from agent.report import all_flights, failed_summary, summarize, write_outputs
     from agent.signals import EndRequest, deferred_signals, ending_on_signals
-    from sim.world import (
-        AutopilotFlight,
-        SimulatedFlight,
-        autopilot_flight,
-        field_preview,
-        simulated_flight,
-    )
+    from sim.world import autopilot_flight, field_preview, no_world_error, simulated_flight
 
     run_dir = _run_dir(args)
     if args.resume and args.mission:
@@ -303,24 +306,30 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.output_dir:
         mission = mission.model_copy(update={"output_dir": Path(args.output_dir).resolve()})
     output_dir = run_dir if run_dir is not None else mission.output_dir
-    world, figures = preflight(mission, output_dir=output_dir, create=False)
-    flight: AutopilotFlight | SimulatedFlight
+    area, world, figures = preflight(mission, output_dir=output_dir, create=False)
+    autopilot: Autopilot
+    sim_camera: Camera | None = None
     if mission.autopilot.connect is not None:
 
         def on_status(text: str) -> None:
             console.print(f"[cyan]autopilot[/cyan] {escape(text)}")
 
-        flight = autopilot_flight(mission, world, mission_autopilot(mission, world.area, on_status=on_status))
+        autopilot = mission_autopilot(mission, area, on_status=on_status)
+        if world is not None:
+            sim_camera = autopilot_flight(mission, world, autopilot).camera
         console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {escape(mission.autopilot.connect)}")
     else:
+        if world is None:
+            raise no_world_error("the built-in simulator")
         flight = simulated_flight(mission, world)
-    camera = mission_camera(mission, flight.camera, flight.autopilot)
+        autopilot, sim_camera = flight.autopilot, flight.camera
+    camera = mission_camera(mission, sim_camera, autopilot)
     _camera_ready(camera)
     check_output_dir(output_dir, figures.run_dir_bytes, create=True)  # made only once the camera is there
     resumed = None
     if run_dir is not None:
         try:
-            resumed = load_run(run_dir, mission, world.area)
+            resumed = load_run(run_dir, mission, area)
         except JournalError as exc:
             console.print(f"[red]error[/red] {escape(str(exc))}")
             return 2
@@ -361,10 +370,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         with ending_on_signals(ending):
             return await fly_mission(
                 mission,
-                autopilot=flight.autopilot,
+                autopilot=autopilot,
                 camera=camera,
-                area=world.area,
-                truth=world.truth,
+                area=area,
+                truth=world.truth if world is not None else None,
                 journal=journal,
                 on_step=on_step,
                 on_event=on_event,
@@ -402,13 +411,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             write_outputs(
                 journal,
                 all_flights(result, contents),
-                world.area,
+                area,
                 summary,
-                background_rgb=field_preview(world.field) if world.field is not None else area_preview(world.area),
+                background_rgb=field_preview(world.field) if world is not None else area_preview(area),
                 footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
                 name=mission.name,
             )
-            _write_georef(journal.path, mission, world.area, flight.autopilot)
+            _write_georef(journal.path, mission, area, autopilot)
             _export(journal.path)
         except OSError as exc:
             written = False
@@ -516,7 +525,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from agent.autopilot.endpoint import EndpointError, parse_endpoint
     from agent.geo import GeoFrame
     from sim.mavlink_vehicle import serve
-    from sim.world import build_world
+    from sim.world import mission_ground
 
     listen = args.listen or ["udpout:127.0.0.1:14550"]
     try:
@@ -528,12 +537,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
     where = "--home" if args.home else "ArduPilot SITL's default home"
     if args.field:
         mission = _load(args.field)
-        if mission.autopilot.placement == "origin":  # boot at the mission's start point on Earth
+        area, _ = mission_ground(mission)
+        if area.geo is not None:  # boot at the take-off point of the mission's boundary
+            lat, lon = (float(v) for v in area.geo.field_to_wgs84(*area.start_m))
+            alt, where = area.geo.alt_m, f"the take-off point of {args.field}"
+        elif mission.autopilot.placement == "origin":  # boot at the mission's start point on Earth
             o = mission.autopilot.origin
             assert o is not None
-            start = build_world(mission).area.start_m
             geo = GeoFrame(o.lat_deg, o.lon_deg, o.alt_m, mission.autopilot.heading_deg)
-            lat, lon = (float(v) for v in geo.field_to_wgs84(*start))
+            lat, lon = (float(v) for v in geo.field_to_wgs84(*area.start_m))
             alt, where = o.alt_m, f"the start point of {args.field}"
     console.print(
         f"MAVLink simulator ({args.flavour} conventions) on {', '.join(listen)} at x{args.speedup:g}, home "

@@ -800,7 +800,7 @@ LATER_KEYS = tuple(
         "intrinsics",
         "mavlink",
     )
-)
+) + (("failsafe", "upload_fence"),)
 
 
 def _describe(error: dict[str, Any]) -> str:

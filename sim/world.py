@@ -33,12 +33,12 @@ from sim.vehicle import KinematicVehicle
 
 @dataclass(frozen=True)
 class World:
-    """What a mission flies over: its ``area`` and, in simulation, the ``field`` (the ground truth
-    under it) and the ``truth`` the metrics use; a real flight's area has neither."""
+    """What a simulated mission flies over: its ``area``, the ``field`` under it (the ground
+    truth) and the ``truth`` the metrics use."""
 
-    field: Field | None
+    field: Field
     area: MissionArea
-    truth: GroundTruth | None
+    truth: GroundTruth
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,7 @@ def world_field(mission: MissionConfig, geometry: AreaGeometry) -> Field:
     return Field(labels=labels, field_mask=mask, gsd_m=gsd, name=source.name, warnings=source.warnings)
 
 
-def _area_world(mission: MissionConfig) -> World:
+def _area_world(mission: MissionConfig) -> tuple[MissionArea, World | None]:
     resolved = resolve_area(mission)
     geometry = resolved.geometry
     grid = Grid.covering(*geometry.size_m, cells=mission.gp.grid_cells)
@@ -155,7 +155,9 @@ def _area_world(mission: MissionConfig) -> World:
     probe = MissionArea(*geometry.size_m, grid, mask, (0.0, 0.0))
     start = resolved.start_m if resolved.start_m is not None else probe.field_centre_m()
     area = MissionArea(*geometry.size_m, grid, mask, start, ground_mask=ground, geometry=geometry, geo=resolved.geo)
-    return World(field=field, area=area, truth=None if field is None else _truth(mission, field, mapped_only=True))
+    if field is None:
+        return area, None
+    return area, World(field=field, area=area, truth=_truth(mission, field, mapped_only=True))
 
 
 def _truth(mission: MissionConfig, field: Field, *, mapped_only: bool = False) -> GroundTruth:
@@ -173,11 +175,25 @@ def _truth(mission: MissionConfig, field: Field, *, mapped_only: bool = False) -
     )
 
 
-def build_world(mission: MissionConfig, field: Field | None = None) -> World:
-    """Field, mission area (grid, mask, start) and ground truth for metrics. A mission with an
-    ``area:`` has its world (and its truth) only where it gives a ``world:``."""
+def mission_ground(mission: MissionConfig, field: Field | None = None) -> tuple[MissionArea, World | None]:
+    """The mission's area and the world under it: a ``field:`` is both; an ``area:`` has a world
+    only where the mission gives a ``world:`` (a real flight's has none, and no truth)."""
     if mission.area is not None:
         return _area_world(mission)
+    world = _field_world(mission, field)
+    return world.area, world
+
+
+def build_world(mission: MissionConfig, field: Field | None = None) -> World:
+    """Field, mission area (grid, mask, start) and ground truth for metrics; ``ConfigError`` for
+    an area with no world under it."""
+    _, world = mission_ground(mission, field)
+    if world is None:
+        raise no_world_error("the simulator")
+    return world
+
+
+def _field_world(mission: MissionConfig, field: Field | None = None) -> World:
     field = field if field is not None else load_field(mission)
     grid = Grid.covering(field.width_m, field.height_m, cells=mission.gp.grid_cells)
     mask = field.mask_on_grid(grid)
@@ -222,8 +238,6 @@ def no_world_error(what: str) -> ConfigError:
 
 def simulated_flight(mission: MissionConfig, world: World) -> SimulatedFlight:
     """The in-process kinematic vehicle at the start point, its autopilot and its camera."""
-    if world.field is None:
-        raise no_world_error("the built-in simulator's camera")
     vehicle = KinematicVehicle(
         start_xy_m=world.area.start_m,
         speed_m_s=mission.vehicle.speed_m_s,
@@ -275,16 +289,11 @@ class TelemetryCamera:
 class AutopilotFlight:
     world: World
     autopilot: Autopilot
-    camera: TelemetryCamera | None  # None without a world: a real camera flies
+    camera: TelemetryCamera
 
 
 def autopilot_flight(mission: MissionConfig, world: World, autopilot: Autopilot) -> AutopilotFlight:
-    """The mission's world flown through ``autopilot``, with the telemetry-posed camera over the
-    world (none without a world: the mission's real camera then flies alone)."""
-    if world.field is None:
-        if mission.camera.kind == "simulated":
-            raise no_world_error("camera.kind 'simulated'")
-        return AutopilotFlight(world=world, autopilot=autopilot, camera=None)
+    """The mission's world flown through ``autopilot``, with the telemetry-posed camera."""
     camera = TelemetryCamera(
         world.field, autopilot, fov_deg=mission.camera.fov_deg, resolution_px=camera_resolution_px(mission, world.field)
     )

@@ -105,13 +105,13 @@ def test_what_validate_accepts_run_flies_and_its_fence_holds(data: dict) -> None
         data = {**data, "output_dir": str(folder / "runs")}
         try:
             mission = parse_mission(data)
-            world, _ = preflight(mission, output_dir=mission.output_dir, create=False)
+            area, _, _ = preflight(mission, output_dir=mission.output_dir, create=False)
         except ConfigError as exc:
             assert exc.problems and all(p.strip() and "\n" not in p for p in exc.problems)
             event("refused: " + exc.problems[0].split(":")[0][:40])
             return
         event("flown")
-        assert not admitted_outside(mission, world.area, np.random.default_rng(0))
+        assert not admitted_outside(mission, area, np.random.default_rng(0))
         path = folder / "m.yaml"
         path.write_text(yaml.safe_dump(data))
         rc = main(["validate", str(path)])
