@@ -218,6 +218,9 @@ def preflight(
 def cmd_validate(args: argparse.Namespace) -> int:
     mission = _with_connection(_load(args.mission), args)
     a, world, f = preflight(mission, output_dir=mission.output_dir, create=False)
+    import math
+
+    from agent.preflight import straight_return_crossing_pct
     from sim.world import simulated_flight
 
     if world is not None:
@@ -249,7 +252,70 @@ def cmd_validate(args: argparse.Namespace) -> int:
         f"against a budget of {mission.budget_s:.0f} s; the fence admits {f.fence_field_pct:.0f} % of the field\n"
         f"  memory about {f.memory_bytes / 2**20:.0f} MiB; run directory about {f.run_dir_bytes / 2**20:.1f} MiB"
     )
+    batteries = max(1, math.ceil(f.lawnmower_s / mission.budget_s))
+    g = a.geometry
+    if g is not None:
+        console.print(
+            f"  area {g.area_ha:.3f} ha to map ({g.outline_m.area / 10_000:.3f} ha within the boundary, "
+            f"{len(g.exclusions_m)} no-fly zone(s) with their margins); {escape(g.x_axis)}; a full coverage at "
+            f"{mission.vehicle.inspect_alt_m:g} m takes {f.lawnmower_frames} frames and {f.lawnmower_s:.0f} s: "
+            f"{batteries} battery(ies) of {mission.budget_s:.0f} s"
+        )
+        crossing = straight_return_crossing_pct(mission, a)
+        if crossing > 0:
+            console.print(
+                f"[yellow]warning[/yellow] from {crossing:.0f} % of the area a straight return to launch crosses a "
+                "no-fly zone: the agent flies around it before it commands RTL, the autopilot's own failsafe RTL "
+                "does not (raise RTL_ALT / RTL_RETURN_ALT above the obstacle, or take off where home is in sight)"
+            )
+    else:
+        console.print(f"  a full coverage takes {batteries} battery(ies) of {mission.budget_s:.0f} s")
+    if g is not None and args.mission:
+        figure = _plan_figure(mission, a, Path(args.mission))
+        if figure is not None:
+            console.print(f"  plan: {escape(str(figure))}")
     return 0
+
+
+def _plan_figure(mission: MissionConfig, area: MissionArea, mission_path: Path) -> Path | None:
+    """``<mission>-plan.png`` beside the mission: the area, its zones, the fence, the lawnmower;
+    a folder that cannot be written is said, not an error."""
+    import numpy as np
+
+    from agent.failsafe import mission_fence
+    from agent.planning.lawnmower import area_lawnmower_waypoints
+    from agent.plots import plot_area_plan
+
+    g = area.geometry
+    assert g is not None
+    side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
+    margin_m = mission.failsafe.geofence_margin_m
+    lanes = area_lawnmower_waypoints(
+        area, footprint_side_m=side_m, overlap=mission.planner.lawnmower.overlap, flyable_margin_m=margin_m
+    )
+    frames = len(lanes)
+    if len(lanes) > 1:  # the route as flown: each transition around the no-fly zones
+        from agent.planning.detour import FreeSpace, NoPathError
+
+        free = FreeSpace(g.flyable_m(margin_m))
+        legs = [lanes[:1]]
+        for a_m, b_m in zip(lanes[:-1], lanes[1:]):
+            try:
+                legs.append(free.path(a_m, b_m)[1:])
+            except NoPathError:
+                legs.append(b_m[None, :])
+        lanes = np.concatenate(legs)
+    path = mission_path.with_name(f"{mission_path.stem}-plan.png")
+    title = f"{mission.name}: {g.area_ha:.3f} ha to map, {frames} lawnmower frames; {g.x_axis}"
+    try:
+        plot_area_plan(
+            g.outline_m, g.exclusions_m, mission_fence(mission, area).flyable_region(), lanes, area.start_m, path,
+            title=title,
+        )  # fmt: skip
+    except OSError as exc:
+        console.print(f"[yellow]warning[/yellow] the plan's figure could not be written to {path}: {exc.strerror}")
+        return None
+    return path
 
 
 def _summary_table(summary: dict) -> Table:
@@ -344,6 +410,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         journal = Journal.create(mission.output_dir, name=mission.name)
         journal.write_mission(mission.to_yaml())
+        if area.geometry is not None:  # the boundary and the no-fly zones, for the run's GIS products
+            from agent.export.area_record import AreaRecord, write_area_record
+
+            outline, zones = area.geometry.rings_m()
+            write_area_record(journal.path, AreaRecord(outline, zones, area.geometry.x_axis))
     console.print(f"run directory: {escape(str(journal.path))}")
     progress = Progress(
         TextColumn("[bold]{task.description}"),

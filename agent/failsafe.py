@@ -155,6 +155,7 @@ class Leg:
     arrived: bool
     note: str | None = None
     blocked: str | None = None  # the geofence's reason, when the waypoint was not sent
+    via_m: tuple[tuple[float, float], ...] = ()  # the corners flown around no-fly zones on the way
 
 
 class Commander:
@@ -284,7 +285,9 @@ class Commander:
                 self._leg_alt_m = alt
                 end = await self.position()
                 flown_m = sum(math.dist(a, b) for a, b in zip([start, *via], [*via, end]))
-                return Leg(await self.now_s() - t0, flown_m, moved=True, arrived=note is None, note=note)
+                return Leg(
+                    await self.now_s() - t0, flown_m, moved=True, arrived=note is None, note=note, via_m=tuple(via)
+                )
         await self.event("waypoint blocked", f"not sent: {why}", waypoint_m=list(target_m))
         return Leg(0.0, 0.0, moved=False, arrived=False, note="waypoint blocked", blocked=why)
 

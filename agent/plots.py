@@ -88,3 +88,50 @@ def plot_posterior(grid: Grid, mean_map: np.ndarray, var_map: np.ndarray, field_
         fig.colorbar(im, ax=ax, shrink=0.8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_area_plan(
+    outline_m: object,
+    exclusions_m: Sequence[object],
+    flyable_m: object,
+    lanes_m: np.ndarray,
+    start_m: tuple[float, float],
+    path: Path,
+    *,
+    title: str,
+) -> None:
+    """The mission's area before the flight (field metres): the boundary, each no-fly zone grown
+    by its margin, the fence, the take-off point and the lawnmower's frames in their order."""
+    import shapely
+
+    fig, ax = plt.subplots(figsize=(8, 6.5), constrained_layout=True)
+
+    def rings(geom: object) -> list[np.ndarray]:
+        parts = getattr(geom, "geoms", [geom])
+        out = []
+        for p in parts:
+            out.append(np.asarray(p.exterior.coords))
+            out += [np.asarray(i.coords) for i in p.interiors]
+        return out
+
+    for k, ring in enumerate(rings(flyable_m)):
+        ax.plot(ring[:, 0], ring[:, 1], color="tab:orange", lw=1.0, ls="--", label="fence" if k == 0 else None)
+    outline = np.asarray(shapely.get_exterior_ring(outline_m).coords)
+    ax.fill(outline[:, 0], outline[:, 1], color="#d8e8c8", zorder=0)
+    ax.plot(outline[:, 0], outline[:, 1], color="darkgreen", lw=1.6, label="boundary")
+    for k, zone in enumerate(exclusions_m):
+        ring = np.asarray(shapely.get_exterior_ring(zone).coords)
+        ax.fill(
+            ring[:, 0], ring[:, 1], color="tab:red", alpha=0.35, label="no-fly zone (with margin)" if k == 0 else None
+        )
+    if len(lanes_m):
+        ax.plot(lanes_m[:, 0], lanes_m[:, 1], color="tab:blue", lw=0.6, alpha=0.7, label="lawnmower route")
+    ax.plot(*start_m, marker="^", color="black", ms=9, ls="none", label="take-off")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

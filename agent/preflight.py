@@ -321,3 +321,19 @@ def check_output_dir(output_dir: Path, need_bytes: int, *, create: bool = False)
                 f"{need_bytes / 2**20:.1f} MiB ({FREE_SPACE_FACTOR:g} times that asked for)"
             ]
         )
+
+
+def straight_return_crossing_pct(mission: MissionConfig, area: MissionArea) -> float:
+    """The share of the mapped ground (grid cells) from which a straight line home (the
+    autopilot's own RTL) crosses a no-fly zone, %."""
+    if area.geometry is None or not area.geometry.exclusions_m:
+        return 0.0
+    import shapely
+
+    centres = area.grid.centers_m()[area.field_mask.ravel()]
+    if centres.size == 0:
+        return 0.0
+    home = np.broadcast_to(np.asarray(area.start_m, dtype=float), centres.shape)
+    legs = shapely.linestrings(np.stack([centres, home], axis=1))
+    zones = shapely.union_all([z.buffer(-1e-6) for z in area.geometry.exclusions_m])
+    return 100.0 * float(np.count_nonzero(shapely.intersects(legs, zones))) / len(centres)

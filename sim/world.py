@@ -135,6 +135,8 @@ def world_field(mission: MissionConfig, geometry: AreaGeometry) -> Field:
             borderValue=0,
         )
     mask = mapped_on_pixels(geometry, shape, gsd)
+    if w.synthetic is not None:  # the generator fills the area's polygon: bare ground elsewhere
+        labels[~mask] = 0
     if not mask.any():
         raise ConfigError(["area: the mapped area (the boundary less its no-fly zones) covers no pixel of the world"])
     return Field(labels=labels, field_mask=mask, gsd_m=gsd, name=source.name, warnings=source.warnings)

@@ -59,6 +59,14 @@ def footprints(steps: Sequence[dict[str, Any]]) -> list[FrameFootprint]:
 
 
 def path_m(steps: Sequence[dict[str, Any]]) -> np.ndarray:
-    """``(n, 2)`` the positions of the log's steps, in the order flown (every flight)."""
-    xy = [(float(r["x_m"]), float(r["y_m"])) for r in steps if "x_m" in r and "y_m" in r]
+    """``(n, 2)`` the positions of the log's steps, in the order flown (every flight), with the
+    corners each leg turned at around no-fly zones (``via_m``) before its step."""
+    xy: list[tuple[float, float]] = []
+    for r in steps:
+        if "x_m" not in r or "y_m" not in r:
+            continue
+        via = r.get("via_m")
+        if isinstance(via, list):
+            xy += [(float(p[0]), float(p[1])) for p in via if isinstance(p, list) and len(p) == 2]
+        xy.append((float(r["x_m"]), float(r["y_m"])))
     return np.asarray(xy, dtype=float).reshape(-1, 2)

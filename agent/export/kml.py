@@ -56,12 +56,21 @@ def write_kml(
     path_lonlat: LineString | None,
     footprints: Sequence[tuple[Polygon, float, str]],
     zones: Sequence[tuple[Polygon, float, float]],
+    outlines: Sequence[tuple[Polygon, str]] = (),
 ) -> Path:
     """``footprints``: (lon/lat polygon, weed fraction, label); ``zones``: (lon/lat polygon, mean
-    weed fraction, area m²)."""
+    weed fraction, area m²); ``outlines``: (lon/lat polygon, label) of the area's boundary and
+    no-fly zones."""
     kml = ET.Element("kml", xmlns=KML_NS)
     doc = ET.SubElement(kml, "Document")
     ET.SubElement(doc, "name").text = name
+    if outlines:
+        folder = ET.SubElement(doc, "Folder")
+        ET.SubElement(folder, "name").text = "area"
+        for polygon, label in outlines:
+            no_fly = label != "boundary"
+            pm = _placemark(folder, label, label, "ff0000ff" if no_fly else "ff00ff00", "400000ff" if no_fly else None)
+            _polygon(pm, polygon)
     if path_lonlat is not None:
         folder = ET.SubElement(doc, "Folder")
         ET.SubElement(folder, "name").text = "path"

@@ -14,6 +14,9 @@ frame's footprint), and writes beside them:
   Polygon with ``weed_frac``, ``alt_m``, ``time_s``, ``flight``, ``step``), and ``flight.kml``
   of the same with the zones, for Google Earth;
 - ``zones.png``: the zones drawn over the mean map.
+
+A run over an ``area:`` has ``area.json`` (its boundary and no-fly zones in field metres): the
+zones are clipped to the boundary less the zones, and both files of the flight carry them.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import numpy as np
 from shapely.geometry import LineString, Polygon
 
 from agent.config import ConfigError, ExportConfig, load_mission
+from agent.export.area_record import AreaRecordError, read_area_record
 from agent.export.flight import footprints, path_m
 from agent.export.kml import write_kml
 from agent.export.placement import PlacementError, mission_geoframe, read_georef
@@ -120,6 +124,23 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
         buffer_m=cfg.buffer_m,
         min_area_m2=cfg.min_zone_area_m2,
     )
+    try:
+        area = read_area_record(run_dir)
+    except AreaRecordError as exc:
+        raise ExportError(str(exc)) from None
+    outlines_ll: list[tuple[Polygon, str]] = []
+    if area is not None:  # zones only where the grower asked for a map: the boundary less the no-fly zones
+        mapped_utm = _to_crs(area.mapped(), geo, ugrid.crs)
+        clipped = []
+        for z in zones:
+            part = z.polygon.intersection(mapped_utm)
+            for piece in getattr(part, "geoms", [part]):
+                if isinstance(piece, Polygon) and piece.area >= cfg.min_zone_area_m2:
+                    clipped.append(Zone(piece, z.weed_fraction, float(piece.area)))
+        zones = clipped
+        rings = [(area.outline_m, "boundary")] + [(r, f"no-fly zone {k}") for k, r in enumerate(area.exclusions_m)]
+        outlines_utm = [Polygon(field_to_crs(geo, ugrid.crs, np.asarray(r))) for r, _ in rings]
+        outlines_ll = list(zip(to_wgs84(outlines_utm, ugrid.crs), [label for _, label in rings]))
     zone_ll = to_wgs84([z.polygon for z in zones], ugrid.crs)
     zone_attrs = {
         "zone": np.arange(1, len(zones) + 1, dtype=np.int32),
@@ -144,10 +165,11 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
     utm_frames = [Polygon(field_to_crs(geo, ugrid.crs, f.corners_m)) for f in frames]
     frames_ll = to_wgs84(utm_frames, ugrid.crs)
     path_ll = to_wgs84([LineString(field_to_crs(geo, ugrid.crs, flown))], ugrid.crs)[0] if len(flown) > 1 else None
-    geoms = ([path_ll] if path_ll is not None else []) + frames_ll
-    lead = [path_ll] if path_ll is not None else []
+    lead = ([path_ll] if path_ll is not None else []) + [p for p, _ in outlines_ll]
+    lead_kinds = (["path"] if path_ll is not None else []) + [label for _, label in outlines_ll]
+    geoms = lead + frames_ll
     flight_attrs = {
-        "kind": np.array(["path"] * len(lead) + ["footprint"] * len(frames), dtype=object),
+        "kind": np.array(lead_kinds + ["footprint"] * len(frames), dtype=object),
         "weed_frac": np.array([np.nan] * len(lead) + [f.weed_fraction for f in frames], dtype=float),
         "alt_m": np.array([np.nan] * len(lead) + [np.nan if f.alt_m is None else f.alt_m for f in frames], dtype=float),
         "time_s": np.array([np.nan] * len(lead) + [f.time_s for f in frames], dtype=float),
@@ -163,6 +185,7 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
             path_lonlat=path_ll,
             footprints=[(p, f.weed_fraction, f"flight {f.flight} step {f.step}") for p, f in zip(frames_ll, frames)],
             zones=[(p, z.weed_fraction, z.area_m2) for p, z in zip(zone_ll, zones)],
+            outlines=outlines_ll,
         )
     )
     from agent.export.figure import plot_zones
@@ -171,3 +194,10 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
     epsg = ugrid.crs.to_epsg()
     assert epsg is not None
     return Exported(paths, zones, geo, source, int(epsg))
+
+
+def _to_crs(region: object, geo: GeoFrame, crs: object) -> object:
+    """A shapely region in field metres, its every vertex carried into ``crs``."""
+    import shapely
+
+    return shapely.transform(region, lambda xy: field_to_crs(geo, crs, xy))  # type: ignore[arg-type]

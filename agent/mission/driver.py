@@ -157,6 +157,8 @@ def journal_record(record: Record, metrics: StepMetrics, flight: int) -> dict[st
     line: dict[str, Any] = {"kind": "step", "flight": flight, **metrics.as_dict()}
     if record.observations is not None:
         line["observations"] = {"xy_m": record.observations[0], "weed_fraction": record.observations[1]}
+    if record.via_m:
+        line["via_m"] = [list(p) for p in record.via_m]
     if record.footprint is not None:
         fp = record.footprint
         line["footprint"] = {"x_m": fp.center_x_m, "y_m": fp.center_y_m, "side_m": fp.side_m, "alt_m": fp.alt_m}
@@ -473,7 +475,7 @@ class MissionDriver:
         if self.source is not None:
             self.source.source.leg_done(target.xy_m, arrived=leg.arrived, moved=leg.moved)
         here = await self.commander.position()
-        return LegDone(leg.travel_s, leg.distance_m, leg.moved, leg.arrived, here, leg.note, leg.blocked)
+        return LegDone(leg.travel_s, leg.distance_m, leg.moved, leg.arrived, here, leg.note, leg.blocked, leg.via_m)
 
     async def _charge(self, seconds: float) -> Charged:
         async with asyncio.timeout(COMMAND_TIMEOUT_S + seconds):
@@ -486,6 +488,7 @@ class MissionDriver:
         if self.evaluate is not None:
             metrics = self.evaluate(metrics, record.state.mean_map(self.area), record.footprint)
         self.steps.append(metrics)
+        self.trajectory.extend(record.via_m)
         self.trajectory.append((metrics.x_m, metrics.y_m))
         if self.journal is not None:
             await asyncio.to_thread(self.journal.append, journal_record(record, metrics, self.flight))

@@ -122,6 +122,7 @@ class LegDone:
     here_m: tuple[float, float]
     note: str | None = None
     blocked: str | None = None
+    via_m: tuple[tuple[float, float], ...] = ()  # corners flown around no-fly zones on the way
 
 
 @dataclass(frozen=True)
@@ -215,6 +216,7 @@ class Record:
     frame_skipped: bool
     thought: Thought | None
     next_waypoint_m: tuple[float, float] | None
+    via_m: tuple[tuple[float, float], ...] = ()  # the corners the leg to this step turned at
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,7 @@ class Draft:
     end_reason: str | None = None
     charge_s: float = 0.0
     background_s: float = 0.0  # the background refits this step accounts for
+    via_m: tuple[tuple[float, float], ...] = ()  # corners the leg here turned at (around no-fly zones)
 
 
 @dataclass(frozen=True)
@@ -316,7 +317,9 @@ def _leg_done(
         at = target.xy_m if event.arrived else None
         alt = target.alt_m if target.alt_m is not None else state.leg_alt_m
         state = replace(state, at_m=at, leg_alt_m=alt)
-    draft = Draft(now_s, travel_s=event.travel_s, note=event.note, here_m=None if event.moved else event.here_m)
+    draft = Draft(
+        now_s, travel_s=event.travel_s, note=event.note, here_m=None if event.moved else event.here_m, via_m=event.via_m
+    )
     usable = event.arrived and settings.schedule == "overlapped"
     state = replace(state, draft=draft, ahead_usable=usable, ahead=state.ahead if usable else None)
     return replace(state, phase="capture" if event.moved else "decide"), []
@@ -545,6 +548,7 @@ def _step_record(
         frame_skipped=f is None,
         thought=t,
         next_waypoint_m=next_target.xy_m if next_target is not None else None,
+        via_m=draft.via_m,
     )
     background_s = state.background_s - draft.background_s  # refits adopted since: the next step's
     state = replace(state, steps=state.steps + 1, hover_s=(*state.hover_s, hovered_s), background_s=background_s)

@@ -14,7 +14,7 @@ from boundary_files import FIELD, POND, PYLON, PYLON_RADIUS_M, write_plan, write
 from agent.area_source import resolve_area
 from agent.config import ConfigError, parse_mission
 from agent.mission.driver import MissionResult, fly_mission
-from sim.world import build_world, simulated_flight
+from sim.world import build_world, mission_ground, simulated_flight
 
 OUTLINE_M = [[0.0, 0.0], [40.0, 0.0], [46.0, 24.0], [16.0, 30.0], [0.0, 18.0]]
 POND_M = [[17.0, 9.0], [24.0, 9.0], [24.0, 16.0], [17.0, 16.0]]
@@ -171,11 +171,11 @@ def test_the_same_field_as_geojson_kml_and_a_plan_is_one_area(tmp_path: Path) ->
 def test_a_mission_over_a_real_boundary_has_no_world_and_no_truth() -> None:
     lonlat = [[lat, lon] for lon, lat in FIELD]
     mission = parse_mission({"area": {"vertices_latlon_deg": lonlat}})
-    world = build_world(mission)
-    assert world.field is None and world.truth is None and world.area.geo is not None
+    area, world = mission_ground(mission)
+    assert world is None and area.geo is not None and area.geometry is not None
     assert not mission.has_world
     with pytest.raises(ConfigError, match="give the area a 'world:'"):
-        simulated_flight(mission, world)
+        build_world(mission)
 
 
 @pytest.mark.parametrize(
@@ -205,10 +205,50 @@ def test_a_mission_over_a_real_boundary_has_no_world_and_no_truth() -> None:
 )
 def test_an_area_that_cannot_be_flown_is_refused_in_one_line(area: dict[str, Any], message: str) -> None:
     with pytest.raises(ConfigError, match=message) as e:
-        build_world(parse_mission({"area": area}))
+        mission_ground(parse_mission({"area": area}))
     assert len(e.value.problems) == 1 and "\n" not in e.value.problems[0]
 
 
 def test_an_area_beside_a_field_is_refused_with_how_to_write_it() -> None:
     with pytest.raises(ConfigError, match="world:"):
         parse_mission({"area": {"vertices_m": OUTLINE_M}, "field": {"synthetic": {"seed": 1}}})
+
+
+def test_a_run_over_an_area_journals_its_detours_and_exports_within_the_area(tmp_path: Path) -> None:
+    import json
+
+    import pyogrio.raw
+    import yaml
+
+    from agent.cli import main
+    from agent.export.placement import read_georef
+
+    data = {**mission_data(), "output_dir": str(tmp_path / "runs")}
+    path = tmp_path / "m.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["run", str(path), "--quiet"]) == 0
+    (run,) = (tmp_path / "runs").iterdir()
+    area = json.loads((run / "area.json").read_text())
+    zone = shapely.Polygon(area["exclusions_m"][0])
+    outline = shapely.Polygon(area["outline_m"])
+    lines = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    steps = [line for line in lines if line.get("kind") == "step"]
+    flown = [p for s in steps for p in [*s.get("via_m", []), [s["x_m"], s["y_m"]]]]
+    assert any("via_m" in s for s in steps)  # some leg went around the pond
+    for a, b in zip(flown, flown[1:]):
+        if a != b:
+            assert not shapely.LineString([a, b]).intersects(zone.buffer(-0.01)), f"{a} -> {b} crosses the pond"
+    placed = read_georef(run)
+    assert placed is not None
+    geo, _ = placed
+    _, _, geometry, _ = pyogrio.raw.read(run / "treatment_zones.geojson")
+    assert len(geometry) > 0
+    for wkb in geometry:
+        ring = np.asarray(shapely.from_wkb(wkb).exterior.coords)
+        xs, ys = geo.wgs84_to_field(ring[:, 1], ring[:, 0])
+        poly = shapely.Polygon(np.stack([xs, ys], axis=1))
+        # within a centimetre of the mapped area (the zones are clipped in UTM, the area lies on a tangent plane)
+        assert poly.intersection(zone.buffer(-0.01)).area < 1e-6
+        assert poly.difference(outline.buffer(0.01)).area < 1e-6
+    kml = (run / "flight.kml").read_text()
+    assert "<name>boundary</name>" in kml and "<name>no-fly zone 0</name>" in kml
