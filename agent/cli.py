@@ -21,7 +21,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from agent.autopilot.base import AutopilotError
+from agent.autopilot.base import AutopilotError, FieldElsewhereError
 from agent.camera.frame import footprint_side_m
 from agent.config import ConfigError, MissionConfig, load_mission
 
@@ -708,6 +708,9 @@ def main(argv: list[str] | None = None) -> int:
         console.print(f"[red]error[/red] {escape(str(exc))}")
         return 2
     except AutopilotError as exc:
+        if isinstance(exc, FieldElsewhereError):  # the mission's field, not the autopilot, is wrong
+            console.print(f"[red]error[/red] {escape(str(exc))}")
+            return 2
         console.print(f"[red]autopilot error[/red] {escape(str(exc))}")
         return 3
     except BaseExceptionGroup as group:  # from the mission's task group
@@ -716,7 +719,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         for leaf in leaves:
             console.print(f"[red]autopilot error[/red] {escape(str(leaf))}")
-        return 3
+        return 2 if all(isinstance(e, FieldElsewhereError) for e in leaves) else 3
     except KeyboardInterrupt:
         console.print("interrupted; the run directory keeps every step logged so far")
         return 130

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
     from agent.autopilot.failsafe_params import FailsafeFinding
@@ -18,6 +18,26 @@ if TYPE_CHECKING:
 
 class AutopilotError(RuntimeError):
     """A command the vehicle refused or could not complete; the message says why."""
+
+
+class FieldElsewhereError(AutopilotError):
+    """The vehicle's home is far from the field it was given (a boundary or origin of another
+    place): nothing is flown. The mission's input is wrong, not the autopilot."""
+
+
+def check_home_near(geo: Any, home_lat_deg: float, home_lon_deg: float, neighbourhood_m: Any) -> None:
+    """Raise ``FieldElsewhereError`` unless the home lies within the field's neighbourhood
+    (``(x_m, y_m, radius_m)`` in field metres, from the fence; None: not checked)."""
+    if neighbourhood_m is None:
+        return
+    x, y = geo.wgs84_to_field(home_lat_deg, home_lon_deg)
+    cx, cy, reach_m = neighbourhood_m
+    d_m = math.hypot(float(x) - cx, float(y) - cy)
+    if not d_m <= reach_m:
+        raise FieldElsewhereError(
+            f"the vehicle's home ({home_lat_deg:.6f}, {home_lon_deg:.6f}) is {d_m / 1000:.1f} km from the field, "
+            f"expected within {reach_m:.0f} m of it: is the area's boundary (or autopilot.origin) this field's?"
+        )
 
 
 class LinkLostError(AutopilotError):

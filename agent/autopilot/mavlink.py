@@ -34,6 +34,7 @@ from agent.autopilot.base import (
     ReturnProfile,
     TelemetryImplausibleError,
     VehicleState,
+    check_home_near,
     field_yaw_deg,
 )
 from agent.autopilot.codec import MAVLinkMessage
@@ -305,6 +306,8 @@ class MavlinkAutopilot:
         if self.geo is None:
             assert isinstance(self._placement, AtHome)
             self.geo = self._placement.resolve(self.tm.home_lat_deg, self.tm.home_lon_deg, self.tm.home_alt_m)
+        else:  # a field fixed on Earth: the vehicle must be at it
+            check_home_near(self.geo, self.tm.home_lat_deg, self.tm.home_lon_deg, o.neighbourhood_m)
         if o.neighbourhood_m is not None:
             lat, lon = (float(v) for v in self.geo.field_to_wgs84(o.neighbourhood_m[0], o.neighbourhood_m[1]))
             self.guard.filter.set_neighbourhood(lat, lon, o.neighbourhood_m[2])

@@ -43,6 +43,7 @@ from agent.autopilot.base import (
     PilotOverrideError,
     ReturnProfile,
     VehicleState,
+    check_home_near,
     field_yaw_deg,
 )
 from agent.autopilot.codec import mavlink2 as m2
@@ -309,6 +310,8 @@ class MavsdkAutopilot:
         if self.geo is None:
             assert isinstance(self._placement, AtHome)
             self.geo = self._placement.resolve(*self.home)
+        else:  # a field fixed on Earth: the vehicle must be at it
+            check_home_near(self.geo, self.home[0], self.home[1], self.options.neighbourhood_m)
         self._status(f"home {self.home[0]:.7f}, {self.home[1]:.7f}, {self.home[2]:.1f} m AMSL")
 
     def _xy(self) -> tuple[float, float]:

@@ -252,3 +252,72 @@ def test_a_run_over_an_area_journals_its_detours_and_exports_within_the_area(tmp
         assert poly.difference(outline.buffer(0.01)).area < 1e-6
     kml = (run / "flight.kml").read_text()
     assert "<name>boundary</name>" in kml and "<name>no-fly zone 0</name>" in kml
+
+
+# ------------------------------------------------------------------ over MAVLink (the simulator, in memory)
+
+CMAC = (-35.363262, 149.165237)  # the MAVLink simulator's (and SITL's) default home
+
+
+def latlon_mission(**extra: Any) -> dict[str, Any]:
+    """``mission_data``'s field and pond placed on Earth (WGS84 vertices) beside CMAC."""
+    from agent.geo import GeoFrame
+
+    at = GeoFrame(CMAC[0], CMAC[1])
+
+    def latlon(ring: list[list[float]]) -> list[list[float]]:
+        lat, lon = at.enu_to_geodetic(np.array([p[0] for p in ring]), np.array([p[1] for p in ring]))[:2]
+        return [[float(a), float(o)] for a, o in zip(lat, lon)]
+
+    takeoff = latlon([[4.0, 4.0]])[0]
+    return {
+        "budget_s": 600.0,
+        "area": {
+            "vertices_latlon_deg": latlon(OUTLINE_M),
+            "exclusions": [{"vertices_latlon_deg": latlon(POND_M), "margin_m": 1.0}],
+            "takeoff_latlon_deg": takeoff,
+        },
+        "world": {"synthetic": {"seed": 2, "n_patches": 5, "patch_radius_m": 2.5}},
+        "gp": {"grid_cells": 32},
+        **extra,
+    }
+
+
+def test_over_mavlink_the_fence_goes_up_and_the_flight_keeps_out_of_the_zone(tmp_path: Path) -> None:
+    from mavlink_harness import fly_in_memory
+    from virtual_clock import run_virtual
+
+    from agent.geo import GeoFrame
+
+    data = latlon_mission(failsafe={"upload_fence": True, "require_autopilot_failsafes": True})
+    takeoff = data["area"]["takeoff_latlon_deg"]
+    # the vehicle boots at the take-off point: home is there
+    start = GeoFrame(CMAC[0], CMAC[1]).geodetic_to_enu(takeoff[0], takeoff[1])[:2]
+    flown = run_virtual(fly_in_memory(data, tmp_path, start_xy_m=(float(start[0]), float(start[1]))))
+    fence = flown.journal_events("autopilot fence")
+    assert fence and fence[0]["fence_ok"] is True
+    sent = flown.server.sim.fence
+    assert sent is not None and len(sent) >= 4 + 4  # the grown boundary's vertices and the pond's
+    geometry = flown.world.area.geometry
+    assert geometry is not None
+    zone = geometry.exclusions_m[0]
+    steps = [r for r in flown.records if r["kind"] == "step"]
+    path = [p for s in steps for p in [*s.get("via_m", []), [s["x_m"], s["y_m"]]]]
+    assert len(path) > 10
+    frames = np.array([[s["x_m"], s["y_m"]] for s in steps if "footprint" in s])
+    assert not shapely.contains_xy(zone, frames[:, 0], frames[:, 1]).any()
+    for a, b in zip(path, path[1:]):
+        if a != b:
+            assert not shapely.LineString([a, b]).intersects(zone.buffer(-0.05)), f"{a} -> {b} crosses the pond"
+
+
+def test_over_mavlink_a_boundary_far_from_the_vehicle_is_refused_before_take_off(tmp_path: Path) -> None:
+    from mavlink_harness import fly_in_memory
+    from virtual_clock import run_virtual
+
+    from agent.autopilot.base import FieldElsewhereError
+
+    data = latlon_mission()
+    with pytest.raises(FieldElsewhereError, match="km from the field") as e:
+        run_virtual(fly_in_memory(data, tmp_path, home_lat_deg=47.45, home_lon_deg=8.68))
+    assert "\n" not in str(e.value)
