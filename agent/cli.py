@@ -332,9 +332,16 @@ def _summary_table(summary: dict) -> Table:
     )
     table.add_row("compute charged", fmt(summary["compute_share_of_budget_pct"], " % of budget"))
     table.add_row("distance flown", fmt(summary["distance_m"], " m"))
-    table.add_row("weed coverage", fmt(summary["weed_coverage_pct"], " %"))
-    table.add_row("map coverage", fmt(summary["map_coverage_pct"], " %"))
-    table.add_row("RMSE", fmt(summary["rmse"]))
+    if "weed_coverage_pct" in summary:  # figures against the simulator's ground truth
+        table.add_row("weed coverage", fmt(summary["weed_coverage_pct"], " %"))
+        table.add_row("map coverage", fmt(summary["map_coverage_pct"], " %"))
+        table.add_row("RMSE", fmt(summary["rmse"]))
+    if "area_seen_pct" in summary:
+        table.add_row(
+            "area seen",
+            f"{summary['area_seen_pct']:.1f} % of {summary['area_m2']:.0f} m²; the map expects "
+            f"{summary['expected_weed_m2']:.1f} m² of weed",
+        )
     table.add_row("mean posterior variance", fmt(summary["mean_variance"]))
     table.add_row("wall time", fmt(summary["wall_s"], " s"))
     t = summary.get("telemetry") or {}
@@ -473,7 +480,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             close_camera()
     with deferred_signals(ending):  # the run directory is finished before a signal takes effect
         contents = read_journal(journal.path)
-        summary = summarize(result, mission.budget_s, contents)
+        summary = summarize(result, mission.budget_s, contents, area=area)
         lost = journal.lost
         if lost is not None:
             summary["journal_lost"] = {"error": lost.error, "lines_kept": lost.lines_kept, "not_written": lost.by_kind}

@@ -116,10 +116,26 @@ def all_flights(result: MissionResult, contents: JournalContents) -> MissionResu
     return replace(result, steps=steps, trajectory_m=trajectory)
 
 
-def summarize(result: MissionResult, budget_s: float, contents: JournalContents | None = None) -> dict[str, Any]:
+TRUTH_KEYS = ("weed_coverage_pct", "map_coverage_pct", "rmse", "at_time_s", "time_to_weed_coverage_s")
+
+
+def summarize(
+    result: MissionResult,
+    budget_s: float,
+    contents: JournalContents | None = None,
+    *,
+    area: MissionArea | None = None,
+) -> dict[str, Any]:
     """The summary of the flight just flown; with the run's log, ``flights`` has every flight's
-    figures and ``observations`` counts them all."""
+    figures and ``observations`` counts them all. With ``area``: the figures that need no
+    ground truth (``area_figures``). A flight with no truth (a real one) has no truth's figure:
+    its keys are left out, never filled with a number made up."""
     out = _summarize(result, budget_s)
+    if result.steps and all(s.weed_coverage_pct is None and s.rmse is None for s in result.steps):
+        for key in TRUTH_KEYS:
+            out.pop(key, None)
+    if area is not None:
+        out.update(area_figures(result, area))
     if contents is not None:
         figures = flight_figures(contents)
         out["flight"] = figures[-1]["flight"] if figures else 1
@@ -164,6 +180,21 @@ def _summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
             "lengthscale": result.state.gp.hyper.lengthscale,
             "noise_var": result.state.gp.hyper.noise_var,
         },
+    }
+
+
+def area_figures(result: MissionResult, area: MissionArea) -> dict[str, Any]:
+    """What the map says of the area, no ground truth needed: its size, the share the frames
+    have seen, the weed area the posterior mean expects there, and the mean posterior variance."""
+    mask = area.field_mask
+    cell_m2 = area.grid.cell_m**2
+    mean = np.clip(result.state.mean_map(area), 0.0, 1.0)
+    seen = result.state.coverage.seen
+    return {
+        "area_m2": float(mask.sum()) * cell_m2,
+        "area_seen_pct": 100.0 * float(np.count_nonzero(seen & mask)) / max(1, int(mask.sum())),
+        "expected_weed_m2": float(mean[mask].sum()) * cell_m2,
+        "area_mean_variance": float(np.asarray(result.state.var_map(area))[mask].mean()),
     }
 
 
