@@ -244,10 +244,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
         )
     )
     top_m = max(mission.vehicle.levels_m)
+    pixels = (
+        f"({f.field_px[0]} x {f.field_px[1]} px)" if world is not None else "(no world under it: a real flight's area)"
+    )
+    window = f" ({f.window_px} px a side from {top_m:g} m)" if world is not None else ""
     console.print(
-        f"  field area {f.field_area_m2:.0f} m² ({f.field_px[0]} x {f.field_px[1]} px); footprint "
-        f"{f.footprint_side_m:.2f} m at {mission.vehicle.inspect_alt_m:g} m "
-        f"({f.window_px} px a side from {top_m:g} m)\n"
+        f"  field area {f.field_area_m2:.0f} m² {pixels}; footprint "
+        f"{f.footprint_side_m:.2f} m at {mission.vehicle.inspect_alt_m:g} m{window}\n"
         f"  lawnmower sweep {f.lawnmower_s:.0f} s ({f.lawnmower_frames} frames at {mission.vehicle.speed_m_s:g} m/s) "
         f"against a budget of {mission.budget_s:.0f} s; the fence admits {f.fence_field_pct:.0f} % of the field\n"
         f"  memory about {f.memory_bytes / 2**20:.0f} MiB; run directory about {f.run_dir_bytes / 2**20:.1f} MiB"

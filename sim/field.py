@@ -117,7 +117,7 @@ def _spectral_spacing_px(box: np.ndarray) -> float | None:
         return None
     iy, ix = np.unravel_index(np.argmax(np.where(allowed, power, 0.0)), power.shape)
     ring = allowed & (np.abs(freq - freq[iy, ix]) <= 1.5 / (max(img.shape) * max(sx, sy)))
-    if not power[iy, ix] > ROW_PROMINENCE * float(np.median(power[ring])):
+    if not ring.any() or not power[iy, ix] > ROW_PROMINENCE * float(np.median(power[ring])):  # none: no rows
         return None
     # the autocorrelation along the peak's direction, in quarter pooled pixels
     acf = np.fft.fftshift(np.fft.irfft2(power, s=img.shape))

@@ -70,11 +70,18 @@ def _breakdown(per_method: dict[str, list[dict[str, Any]]]) -> dict[str, dict[st
 
 def _field_background(sweep_dir: Path, run_id: str) -> tuple[np.ndarray, tuple[float, float, float, float]] | None:
     from agent.config import ConfigError, parse_mission
-    from sim.world import field_preview, load_field
+    from sim.world import field_preview, load_field, mission_ground
 
     path = sweep_dir / "runs" / run_id / "mission.yaml"
     try:
-        field = load_field(parse_mission(yaml.safe_load(path.read_text(encoding="utf-8")), source=str(path)))
+        mission = parse_mission(yaml.safe_load(path.read_text(encoding="utf-8")), source=str(path))
+        if mission.area is not None:  # the world placed under the area
+            _, world = mission_ground(mission)
+            if world is None:
+                return None
+            field = world.field
+        else:
+            field = load_field(mission)
     except (OSError, ConfigError):
         return None
     return field_preview(field, max_px=TRAJECTORY_BACKGROUND_PX), (0.0, field.width_m, 0.0, field.height_m)

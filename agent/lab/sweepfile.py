@@ -41,7 +41,7 @@ from agent.config import (
 )
 
 MAX_RUNS = 100_000
-PATH_KEYS = (("field", "image"), ("autopilot", "signing_key_file"))
+PATH_KEYS = (("field", "image"), ("world", "image"), ("area", "file"), ("autopilot", "signing_key_file"))
 # Axes whose values are repetitions of one experiment (pooled into mean ± std), not conditions.
 REPLICATE_KEYS = ("seed", "vehicle.start_m", "field.synthetic.seed")
 IPP_ONLY_PLANNER_KEYS = (
@@ -168,6 +168,11 @@ def _absolute_paths(data: dict[str, Any], base_dir: Path) -> dict[str, Any]:
         node = out.get(section)
         if isinstance(node, dict) and isinstance(node.get(key), str) and not Path(node[key]).is_absolute():
             node[key] = str((base_dir / node[key]).resolve())
+    area = out.get("area")
+    zones = area.get("exclusions") if isinstance(area, dict) else None
+    for zone in zones if isinstance(zones, list) else []:  # each no-fly zone's own file
+        if isinstance(zone, dict) and isinstance(zone.get("file"), str) and not Path(zone["file"]).is_absolute():
+            zone["file"] = str((base_dir / zone["file"]).resolve())
     return out
 
 
@@ -299,7 +304,7 @@ def _with_starts(
     out = []
     for combo in combos:
         mission = _mission(base, combo, base_dir)
-        key = json.dumps(mission.field.model_dump(mode="json"), sort_keys=True)
+        key = _ground_key(mission)
         if key not in cache:
             cache[key] = _random_starts(mission, starts, source)
         for xy in cache[key]:
@@ -307,7 +312,41 @@ def _with_starts(
     return out
 
 
+def _ground_key(mission: MissionConfig) -> str:
+    """What a run's start points are drawn over: its field, or its area (with the world under it)."""
+    ground = mission.field if mission.area is None else {"area": mission.area, "world": mission.world}
+    return json.dumps(
+        ground.model_dump(mode="json") if not isinstance(ground, dict) else
+        {k: None if v is None else v.model_dump(mode="json") for k, v in ground.items()},
+        sort_keys=True,
+    )  # fmt: skip
+
+
+def _area_starts(mission: MissionConfig, starts: StartsConfig, source: str) -> np.ndarray:
+    """Start points drawn uniformly over the area's mapped ground (the boundary less its zones)."""
+    import shapely
+
+    from agent.area_source import resolve_area
+
+    try:
+        mapped = resolve_area(mission).geometry.mapped_m
+    except ConfigError as exc:
+        raise ConfigError([f"starts: {p}" for p in exc.problems], source=source) from None
+    rng = np.random.default_rng(starts.seed)
+    x0, y0, x1, y1 = mapped.bounds
+    found: list[np.ndarray] = []
+    need = starts.random
+    while need > 0:
+        batch = rng.uniform((x0, y0), (x1, y1), size=(4 * need + 16, 2))
+        batch = batch[shapely.contains_xy(mapped, batch[:, 0], batch[:, 1])][:need]
+        found.append(batch)
+        need -= len(batch)
+    return np.concatenate(found)
+
+
 def _random_starts(mission: MissionConfig, starts: StartsConfig, source: str) -> np.ndarray:
+    if mission.area is not None:
+        return _area_starts(mission, starts, source)
     s = mission.field.synthetic
     if mission.field.image is None and s is not None:  # a synthetic field is field everywhere
         rng = np.random.default_rng(starts.seed)
@@ -377,13 +416,13 @@ def _runs(
 def method_label(mission: MissionConfig, combo: dict[str, Any]) -> str:
     """What a run compares: the planner (with its representation for the IPP) and the value of
     every other axis that is neither a replicate (seed, start point) nor a condition of the
-    field (the field itself, the budget: see ``field_labels``)."""
+    field (the field, area or world itself, the budget: see ``field_labels``)."""
     kind = mission.planner.kind
     parts = [f"{kind}/{mission.representation.kind}" if kind == "ipp" else kind]
     for key in sorted(combo):
         if (
             key in REPLICATE_KEYS
-            or key.split(".")[0] == "field"
+            or key.split(".")[0] in ("field", "area", "world")
             or key in ("planner.kind", "representation.kind", "budget_s")
         ):
             continue
@@ -398,6 +437,8 @@ def _compact(value: Any) -> str:
 
 
 def _field_family(mission: MissionConfig) -> dict[str, Any]:
+    if mission.area is not None:
+        return {"area": json.loads(_ground_key(mission))}
     data = mission.field.model_dump(mode="json")
     if isinstance(data.get("synthetic"), dict):
         data["synthetic"].pop("seed", None)
@@ -420,7 +461,9 @@ def field_labels(missions: list[MissionConfig]) -> list[str]:
         if several:
             family += f"@{m.budget_s:g}"
         if family not in names:
-            if m.field.image is not None:
+            if m.area is not None:
+                label = _area_label(m)
+            elif m.field.image is not None:
                 label = Path(m.field.image).stem
             else:
                 s = m.field.synthetic
@@ -435,13 +478,62 @@ def field_labels(missions: list[MissionConfig]) -> list[str]:
     return out
 
 
-def _check_fields(runs: list[PlannedRun], source: str) -> None:
-    """Image fields are read once each: every run's start must lie in its field."""
-    from sim.world import build_world, load_field
+def _area_label(mission: MissionConfig) -> str:
+    a, w = mission.area, mission.world
+    assert a is not None
+    where = Path(a.file).stem if a.file is not None else "inline area"
+    if a.heading_deg is not None:
+        where += f", heading {a.heading_deg:g}°"
+    if w is None:
+        return f"{where} (no world)"
+    under = (
+        Path(w.image).stem if w.image is not None else f"synthetic {(w.synthetic and w.synthetic.regime) or 'default'}"
+    )
+    return f"{where} over {under}"
+
+
+def _check_areas(runs: list[PlannedRun], source: str) -> list[str]:
+    """Each area is resolved once: its start points must lie in its mapped ground; a run needs a
+    world under its area (a sweep flies the simulator)."""
+    import shapely
+
+    from agent.area_source import resolve_area
 
     problems: list[str] = []
+    mapped: dict[str, Any] = {}
+    for r in runs:
+        m = r.mission
+        if m.area is None:
+            continue
+        if m.world is None:
+            problems.append(
+                f"run {r.run_id} ({r.method}): its area has no 'world:' under it; a sweep flies the simulator"
+            )
+            continue
+        key = _ground_key(m)
+        if key not in mapped:
+            try:
+                mapped[key] = resolve_area(m).geometry.mapped_m
+            except ConfigError as exc:
+                problems += [f"area {r.field_label}: {p}" for p in exc.problems]
+                mapped[key] = None
+        region, start = mapped[key], r.start_m
+        if region is not None and start is not None and not region.covers(shapely.Point(start)):
+            problems.append(
+                f"run {r.run_id} ({r.method}, {r.field_label}): vehicle.start_m {list(start)} is outside the area"
+            )
+    return problems
+
+
+def _check_fields(runs: list[PlannedRun], source: str) -> None:
+    """Image fields are read once each: every run's start must lie in its field (or area)."""
+    from sim.world import build_world, load_field
+
+    problems: list[str] = _check_areas(runs, source)
     fields: dict[str, Any] = {}
     for r in runs:
+        if r.mission.area is not None:
+            continue
         s = r.mission.field.synthetic
         if r.mission.field.image is None and s is not None:  # field everywhere in its rectangle
             start = r.start_m

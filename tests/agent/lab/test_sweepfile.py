@@ -197,3 +197,56 @@ def test_every_example_sweep_plans(path):
     plan = load_sweep(path)
     assert plan.name == path.stem and len(plan.runs) >= 20
     assert len({r.run_id for r in plan.runs}) == len(plan.runs)
+
+
+AREA_BASE = {
+    "budget_s": 60.0,
+    "area": {"vertices_m": [[0, 0], [40, 0], [46, 24], [16, 30], [0, 18]]},
+    "world": {"synthetic": {"seed": 2}},
+    "gp": {"grid_cells": 32},
+}
+POND = {"vertices_m": [[17, 9], [24, 9], [24, 16], [17, 16]]}
+
+
+def test_an_area_axis_draws_starts_in_each_area_and_labels_it_as_the_field(tmp_path):
+    import shapely
+
+    plan = parse_sweep(
+        {
+            "base": AREA_BASE,
+            "axes": {
+                "planner.kind": ["ipp", "lawnmower"],
+                "area.exclusions": [[], [POND]],
+            },
+            "starts": {"random": 3, "seed": 0},
+        },
+        base_dir=tmp_path,
+    )
+    assert len(plan.runs) == 2 * 2 * 3
+    assert {r.method for r in plan.runs} == {"ipp/quadtree", "lawnmower"}  # the area is the field, not the method
+    assert len({r.field_label for r in plan.runs}) == 2
+    pond = shapely.Polygon(POND["vertices_m"]).buffer(2.0)  # grown by the default margin
+    outline = shapely.Polygon(AREA_BASE["area"]["vertices_m"])
+    for r in plan.runs:
+        start = shapely.Point(r.start_m)
+        assert outline.covers(start)
+        if r.mission.area is not None and r.mission.area.exclusions:
+            assert not pond.contains(start)
+
+
+def test_a_sweep_over_an_area_with_no_world_is_refused(tmp_path):
+    base = {k: v for k, v in AREA_BASE.items() if k != "world"}
+    found = problems({"base": base, "axes": {"planner.kind": ["lawnmower"]}}, tmp_path)
+    assert any("no 'world:' under it" in p for p in found)
+
+
+def test_an_area_run_flies_in_a_sweep_worker():
+    from agent.lab.run import fly_run
+
+    plan = parse_sweep({"base": {**AREA_BASE, "area": {**AREA_BASE["area"], "exclusions": [POND]}},
+                        "axes": {"planner.kind": ["lawnmower"]}}, base_dir=Path("."))  # fmt: skip
+    (run,) = plan.runs
+    outcome = fly_run(run.mission.to_yaml(), 300.0)
+    assert outcome["status"] == "ok", outcome["error"]
+    figures = outcome["figures"]
+    assert figures["steps"] > 5 and figures["weed_coverage_pct"] > 0  # measured against the world under the area
