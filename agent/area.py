@@ -55,6 +55,31 @@ class AreaGeometry:
             self._flyable_by_margin[margin_m] = region
         return region
 
+    @cached_property
+    def _free_by_margin(self) -> dict[float, Any]:
+        return {}
+
+    def legs_m(self, a_xy_m: tuple[float, float], b_xy_m: tuple[float, float], margin_m: float) -> list[float]:
+        """The lengths of the legs the vehicle flies from ``a_xy_m`` to ``b_xy_m``: one, straight,
+        where nothing is in the way; else one per stretch of the shortest way around the no-fly
+        zones inside the fence (``flyable_m``; each corner is a stop). Straight where no way is."""
+        import math
+
+        from agent.planning.detour import FreeSpace, NoPathError
+
+        free = self._free_by_margin.get(margin_m)
+        if free is None:
+            free = FreeSpace(self.flyable_m(margin_m))
+            self._free_by_margin[margin_m] = free
+        a, b = np.asarray(a_xy_m, dtype=float), np.asarray(b_xy_m, dtype=float)
+        try:
+            if free.visible(a, b):
+                return [math.dist(a_xy_m, b_xy_m)]
+            path = free.path(a, b)
+        except NoPathError:
+            return [math.dist(a_xy_m, b_xy_m)]
+        return [float(v) for v in np.hypot(*np.diff(path, axis=0).T)]
+
     def admits(self, xy_m: np.ndarray, margin_m: float) -> np.ndarray:
         """``(n,)`` bool: each of the ``(n, 2)`` points may be flown to (``flyable_m``)."""
         import shapely

@@ -90,11 +90,12 @@ _FENCE_VERTICES = (m2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, m2.MAV_CMD_NAV
 FORCE_MAGIC = 21196  # param2 of COMPONENT_ARM_DISARM that skips checks
 # The failsafes that cover a dead companion computer, set as a careful operator sets them
 # (``agent.autopilot.failsafe_params``); SimSettings.failsafe_params replaces them. The fence:
-# FENCE_TYPE 7 (max altitude, circle, polygon) and FENCE_ACTION 1 (RTL) are ArduCopter 4.7 SITL's
-# defaults; FENCE_ENABLE is 0 there, 1 here.
+# FENCE_TYPE 7 (max altitude, circle, polygon), FENCE_ACTION 1 (RTL) and FENCE_MARGIN 2 m are
+# ArduCopter 4.7 SITL's defaults; FENCE_ENABLE is 0 there, 1 here.
 FAILSAFE_PARAMS = {
     "ardupilot": {"FS_GCS_ENABLE": 1.0, "MAV_GCS_SYSID": 1.0, "FS_OPTIONS": 0.0, "BATT_FS_LOW_ACT": 2.0,
-                  "BATT_FS_CRT_ACT": 1.0, "FENCE_ENABLE": 1.0, "FENCE_ACTION": 1.0, "FENCE_TYPE": 7.0},
+                  "BATT_FS_CRT_ACT": 1.0, "FENCE_ENABLE": 1.0, "FENCE_ACTION": 1.0, "FENCE_TYPE": 7.0,
+                  "FENCE_MARGIN": 2.0},
     "px4": {"NAV_DLL_ACT": 2.0, "COM_OBL_RC_ACT": 2.0, "COM_OF_LOSS_T": 1.0, "COM_LOW_BAT_ACT": 3.0, "GF_ACTION": 3.0},
 }  # fmt: skip
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 
@@ -91,11 +92,36 @@ def polygon_items(command: int, ring_m: Ring, geo: GeoFrame) -> list[FenceItem]:
     return out
 
 
-def fence_items(fence: Geofence, geo: GeoFrame) -> list[FenceItem]:
+KEEP_OUT_SLACK_M = 0.5  # beyond the autopilot's own fence margin: the agent's paths may touch its zones' edges
+FENCE_MARGIN_PARAM = "FENCE_MARGIN"  # ArduPilot: how far from a fence its avoidance stops the vehicle
+
+
+def keep_out_m(fence_margin_m: float | None) -> float:
+    """How far the autopilot's fence must lie beyond the agent's, so that its avoidance (which
+    stops the vehicle ``FENCE_MARGIN`` short of a fence) never stops it short of a waypoint
+    the agent's own fence admits: the margin plus a little (0 where the autopilot has none)."""
+    if fence_margin_m is None or not math.isfinite(fence_margin_m) or fence_margin_m <= 0:
+        return 0.0
+    return float(fence_margin_m) + KEEP_OUT_SLACK_M
+
+
+def fence_items(fence: Geofence, geo: GeoFrame, *, keep_out_m: float = 0.0) -> list[FenceItem]:
     """The autopilot's fence for ``fence``: the inclusion polygon (grown by the margin, mitred,
-    counter-clockwise) and then each no-fly zone, converted with ``geo``."""
-    items = polygon_items(INCLUSION, fence.inclusion_polygon_m(), geo)
+    counter-clockwise) and then each no-fly zone, converted with ``geo``. ``keep_out_m`` lies the
+    autopilot's fence that far beyond the agent's: the inclusion grown by it, each zone shrunk
+    by it (a zone too thin to shrink is given as it is)."""
+    import shapely
+
+    inclusion = fence.inclusion_polygon_m()
+    if keep_out_m > 0:
+        grown = shapely.geometry.polygon.orient(shapely.Polygon(inclusion).buffer(keep_out_m, join_style="mitre"), 1.0)
+        inclusion = tuple((float(x), float(y)) for x, y in list(grown.exterior.coords)[:-1])
+    items = polygon_items(INCLUSION, inclusion, geo)
     for ring in fence.exclusions_xy_m:
+        if keep_out_m > 0:
+            core = shapely.Polygon(ring).buffer(0).buffer(-keep_out_m, join_style="mitre")
+            if isinstance(core, shapely.Polygon) and not core.is_empty and core.area > 0.01:
+                ring = tuple((float(x), float(y)) for x, y in list(core.exterior.coords)[:-1])
         items += polygon_items(EXCLUSION, ring, geo)
     return items
 

@@ -50,7 +50,15 @@ from agent.autopilot.commands import (
     silence_hint,
 )
 from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
-from agent.autopilot.fence_mission import Tries, download_fence, fence_finding, fence_items, upload_fence
+from agent.autopilot.fence_mission import (
+    FENCE_MARGIN_PARAM,
+    Tries,
+    download_fence,
+    fence_finding,
+    fence_items,
+    keep_out_m,
+    upload_fence,
+)
 from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
@@ -343,7 +351,8 @@ class MavlinkAutopilot:
         link, target = self._require_link()
         assert self.geo is not None
         o = self.options
-        items = fence_items(fence, self.geo)
+        margin = await self.read_param(FENCE_MARGIN_PARAM) if self.flavour is ARDUCOPTER else None
+        items = fence_items(fence, self.geo, keep_out_m=keep_out_m(margin))
         tries = Tries(o.command_timeout_s, o.command_retries, o.command_deadline_s)
         finding = await fence_finding(
             items,

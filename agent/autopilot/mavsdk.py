@@ -53,12 +53,14 @@ from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
 from agent.autopilot.fence_mission import (
     EXCLUSION,
+    FENCE_MARGIN_PARAM,
     INCLUSION,
     FenceError,
     FenceItem,
     FenceTimeoutError,
     fence_finding,
     fence_items,
+    keep_out_m,
 )
 from agent.autopilot.flavour import (
     ARDUCOPTER,
@@ -405,7 +407,8 @@ class MavsdkAutopilot:
         if self._system is None or self._param is None or self.geo is None:
             raise AutopilotError("not connected: call connect() first")
         geofence, param, o = GeofenceAsync(self._system), self._param, self.options
-        items = fence_items(fence, self.geo)
+        margin = await self._read_param(param, FENCE_MARGIN_PARAM) if self.flavour is ARDUCOPTER else None
+        items = fence_items(fence, self.geo, keep_out_m=keep_out_m(margin))
         polygons, at = [], 0
         while at < len(items):
             run = items[at : at + items[at].vertex_count]

@@ -6,6 +6,7 @@ machine itself (``agent.mission.step``) never sees ``MissionConfig``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -56,6 +57,7 @@ class StepSettings:
     link_lost_give_up_s: float
     on_pilot_override: Literal["resume", "end"]
     return_profile: ReturnProfile = ReturnProfile()
+    fence_margin_m: float = 5.0  # how far beyond the area's boundary legs may go (around its no-fly zones)
 
     @classmethod
     def from_config(
@@ -88,7 +90,16 @@ class StepSettings:
             mean_variance_below=mission.stop_when.mean_variance_below,
             link_lost_give_up_s=policy.link_lost_give_up_s,
             on_pilot_override=policy.on_pilot_override,
+            fence_margin_m=mission.failsafe.geofence_margin_m,
         )
+
+    def legs_m(self, a_xy_m: tuple[float, float], b_xy_m: tuple[float, float]) -> list[float]:
+        """The lengths of the legs flown from ``a_xy_m`` to ``b_xy_m``: around the area's no-fly
+        zones where it has them (``AreaGeometry.legs_m``), else the straight one."""
+        g = self.area.geometry
+        if g is None:
+            return [math.dist(a_xy_m, b_xy_m)]
+        return g.legs_m(a_xy_m, b_xy_m, self.fence_margin_m)
 
     def samples_per_side(self, footprint: Footprint) -> int:
         """Samples per side of a frame: ``cells_per_side`` at the lowest altitude, and as many

@@ -439,13 +439,15 @@ def _stop_reason(
     here = state.at_m or event.here_m
     # Flying there must still leave the time to think there once more (the longest hover of the
     # last refit_every steps: a refit may come next), return to the start and land.
+    # Around no-fly zones each corner is a leg of its own (a stop), and the return flies them
+    # before the autopilot's straight RTL from the last.
     p = settings.return_profile  # the autopilot's acceleration and jerk limits shape the leg too
-    leg_s = travel_time_s(math.dist(here, target.xy_m), settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3)
-    home_s = settings.return_profile.time_s(
-        math.dist(target.xy_m, settings.area.start_m),
-        settings.top_alt_m,
-        speed_m_s=settings.speed_m_s,
-        climb_m_s=settings.climb_m_s,
+    legs = settings.legs_m(here, target.xy_m)
+    leg_s = sum(travel_time_s(d, settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3) for d in legs)
+    home = settings.legs_m(target.xy_m, settings.area.start_m)
+    home_s = sum(travel_time_s(d, settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3) for d in home[:-1])
+    home_s += settings.return_profile.time_s(
+        home[-1], settings.top_alt_m, speed_m_s=settings.speed_m_s, climb_m_s=settings.climb_m_s
     )
     hover_s = max(state.hover_s[-settings.refit.every :], default=0.0)
     if leg_s + hover_s + home_s > left_s:

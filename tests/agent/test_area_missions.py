@@ -9,15 +9,13 @@ from typing import Any
 import numpy as np
 import pytest
 import shapely
+from area_fields import CMAC, OUTLINE_M, POND_M, latlon_area
 from boundary_files import FIELD, POND, PYLON, PYLON_RADIUS_M, write_plan, write_vector
 
 from agent.area_source import resolve_area
 from agent.config import ConfigError, parse_mission
 from agent.mission.driver import MissionResult, fly_mission
 from sim.world import build_world, mission_ground, simulated_flight
-
-OUTLINE_M = [[0.0, 0.0], [40.0, 0.0], [46.0, 24.0], [16.0, 30.0], [0.0, 18.0]]
-POND_M = [[17.0, 9.0], [24.0, 9.0], [24.0, 16.0], [17.0, 16.0]]
 
 
 def mission_data(**planner: Any) -> dict[str, Any]:
@@ -256,27 +254,12 @@ def test_a_run_over_an_area_journals_its_detours_and_exports_within_the_area(tmp
 
 # ------------------------------------------------------------------ over MAVLink (the simulator, in memory)
 
-CMAC = (-35.363262, 149.165237)  # the MAVLink simulator's (and SITL's) default home
-
 
 def latlon_mission(**extra: Any) -> dict[str, Any]:
     """``mission_data``'s field and pond placed on Earth (WGS84 vertices) beside CMAC."""
-    from agent.geo import GeoFrame
-
-    at = GeoFrame(CMAC[0], CMAC[1])
-
-    def latlon(ring: list[list[float]]) -> list[list[float]]:
-        lat, lon = at.enu_to_geodetic(np.array([p[0] for p in ring]), np.array([p[1] for p in ring]))[:2]
-        return [[float(a), float(o)] for a, o in zip(lat, lon)]
-
-    takeoff = latlon([[4.0, 4.0]])[0]
     return {
         "budget_s": 600.0,
-        "area": {
-            "vertices_latlon_deg": latlon(OUTLINE_M),
-            "exclusions": [{"vertices_latlon_deg": latlon(POND_M), "margin_m": 1.0}],
-            "takeoff_latlon_deg": takeoff,
-        },
+        "area": latlon_area(),
         "world": {"synthetic": {"seed": 2, "n_patches": 5, "patch_radius_m": 2.5}},
         "gp": {"grid_cells": 32},
         **extra,

@@ -118,6 +118,7 @@ class Watched:
     pilot_seconds: float = 0.0
     pilot_log: list[str] = field(default_factory=list)
     dropped_bytes: int = 0
+    positions_m: list[tuple[float, float]] = field(default_factory=list)  # sampled at 20 Hz in GUIDED
 
 
 def ground_speed(autopilot: Autopilot) -> float:
@@ -208,6 +209,7 @@ def fly(
     start_after_s: float = 0.0,
     pilot_and_cut: bool = False,
     budget_s: float = 90.0,
+    extra: dict[str, Any] | None = None,
 ) -> tuple[MissionResult, Watched, Any, Journal]:
     watched = Watched()
 
@@ -223,7 +225,11 @@ def fly(
                 port = random.randrange(20000, 30000)
                 stack.enter_context(mavproxy_route(sitl.port, port, cwd=tmp_path / "mavproxy"))
                 connect = f"udpin:127.0.0.1:{port}"
-            mission = parse_mission(mission_data(connect, backend, tmp_path, budget_s))
+            data = mission_data(connect, backend, tmp_path, budget_s)
+            if extra is not None:  # e.g. an area (and the world under it) instead of the field
+                data = {k: v for k, v in data.items() if k not in extra.get("drop", ())}
+                data.update({k: v for k, v in extra.items() if k != "drop"})
+            mission = parse_mission(data)
             world = build_world(mission)
             autopilot = mission_autopilot(mission, world.area, on_status=watched.statuses.append)
             flight = autopilot_flight(mission, world, autopilot)
@@ -242,6 +248,9 @@ def fly(
                     await asyncio.sleep(0.05)
                     if autopilot.mode == "GUIDED":  # type: ignore[attr-defined]
                         watched.guided_speeds.append(ground_speed(autopilot))
+                        s = await autopilot.state()
+                        if s.in_air:
+                            watched.positions_m.append((s.x_m, s.y_m))
 
             async with asyncio.timeout(600), task_scope() as tg:
                 helpers = [tg.create_task(watch())]
@@ -495,7 +504,7 @@ def test_the_field_fence_is_uploaded_read_back_equal_and_enabled(
     flight, just connect, upload, read back, and the fence parameters. SITL's defaults leave
     FENCE_ENABLE 0 (FENCE_TYPE 7, FENCE_ACTION 1): it is set at boot, as an operator would."""
     from agent.autopilot.connect_string import open_autopilot
-    from agent.autopilot.fence_mission import download_fence, fence_items
+    from agent.autopilot.fence_mission import download_fence, fence_items, keep_out_m
     from agent.autopilot.mavlink import MavlinkOptions
     from agent.geo import AtHome, Geofence
 
@@ -514,7 +523,8 @@ def test_the_field_fence_is_uploaded_read_back_equal_and_enabled(
             async with asyncio.timeout(120):
                 await autopilot.connect()
                 finding = await autopilot.upload_fence(fence)
-                sent = fence_items(fence, autopilot.geo)  # type: ignore[attr-defined]
+                # SITL's FENCE_MARGIN (2 m): its fence lies that far (and a little) beyond the agent's
+                sent = fence_items(fence, autopilot.geo, keep_out_m=keep_out_m(2.0))  # type: ignore[attr-defined]
                 read: list[Any] = []
                 if isinstance(autopilot, MavlinkAutopilot):  # once more, apart from the finding
                     assert autopilot.link is not None and autopilot.target is not None
@@ -535,3 +545,51 @@ def test_the_field_fence_is_uploaded_read_back_equal_and_enabled(
     ), finding
     if backend == "pymavlink":
         assert read == sent
+
+
+def test_an_area_with_a_no_fly_zone_is_flown_around_it_with_the_fence_on_the_autopilot(tmp_path: Path) -> None:
+    """The field and its pond as WGS84 vertices beside SITL's home, the world under it, the
+    lawnmower flying it: the fence uploaded to ArduCopter and read back equal, FENCE_ENABLE
+    reported, every frame and leg (its corners journaled) out of the pond, and so is every
+    position ArduCopter reported."""
+    import shapely
+    from area_fields import latlon_area
+
+    extra = {
+        "drop": ("field",),
+        # a long pond across the field near the take-off: the lawnmower's cells either side of it are joined around it
+        # a margin beyond ArduCopter's FENCE_MARGIN (2 m): its fence's avoidance never stops the
+        # vehicle short of the agent's corners around the pond
+        "area": latlon_area(pond_m=[[10.0, 4.5], [45.0, 4.5], [45.0, 5.5], [10.0, 5.5]], pond_margin_m=3.0),
+        "world": {"synthetic": {"seed": 3, "n_patches": 20, "patch_radius_m": 1.5}},
+        "failsafe": {"upload_fence": True, "require_autopilot_failsafes": False},
+        "planner": {"kind": "lawnmower"},
+    }
+    params = "FENCE_ENABLE 1\nFENCE_TYPE 7\nFENCE_ACTION 1\n"
+    with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl", parameters=params) as running:
+        result, watched, mission, journal = fly(
+            running, tmp_path, backend="pymavlink", route="tcp", budget_s=120.0, extra=extra
+        )
+    check_the_flight(result, watched, mission, journal)
+    contents = read_journal(journal.path)
+    (fence,) = [e for e in contents.records if e.get("kind") == "event" and e.get("event") == "autopilot fence"]
+    assert fence["fence_ok"] is True and "read back equal" in fence["message"] and "FENCE_ENABLE=1" in fence["message"]
+    area = build_world(mission).area
+    assert area.geometry is not None
+    pond = area.geometry.exclusions_m[0]
+    frames = [(r["x_m"], r["y_m"]) for r in contents.steps if "observations" in r]
+    assert not any(pond.covers(shapely.Point(p)) for p in frames)
+    path = [tuple(p) for r in contents.steps for p in [*r.get("via_m", []), [r["x_m"], r["y_m"]]]]
+    for a, b in zip(path, path[1:]):
+        if a != b:  # arrival within the autopilot's tolerance: 10 cm inside the pond's margin is still out of it
+            assert not shapely.LineString([a, b]).intersects(pond.buffer(-0.1)), f"{a} -> {b} crosses the pond"
+    # where ArduCopter actually flew, its telemetry sampled at 20 Hz: out of the pond's margin (to the
+    # leg's arrival tolerance) and inside the fence
+    fence = area.geometry.outline_m.buffer(mission.failsafe.geofence_margin_m)
+    assert len(watched.positions_m) > 200
+    inside = [p for p in watched.positions_m if pond.buffer(-0.3).covers(shapely.Point(p))]
+    assert not inside, inside[:5]
+    assert all(fence.covers(shapely.Point(p)) for p in watched.positions_m)
+    around = sum(1 for r in contents.steps if r.get("via_m"))
+    print(f"{len(frames)} frames, {around} legs around the pond, {len(watched.positions_m)} positions sampled")
+    assert around >= 1

@@ -28,6 +28,7 @@ from agent.autopilot.fence_mission import (
     compare_items,
     describe_items,
     fence_items,
+    keep_out_m,
     upload_fence,
 )
 from agent.autopilot.inprocess import InProcessAutopilot
@@ -39,6 +40,14 @@ from sim.vehicle import KinematicVehicle
 GEO = GeoFrame(-35.363262, 149.165237, 584.0)
 TRIANGLE = ((5.0, 5.0), (10.0, 5.0), (7.0, 9.0))
 SQUARE = ((20.0, 10.0), (24.0, 10.0), (24.0, 14.0), (20.0, 14.0))
+SIM_KEEP_OUT_M = keep_out_m(2.0)  # the simulator's FENCE_MARGIN, as ArduCopter's default, plus the slack
+
+
+def as_stored(items: list[FenceItem]) -> list[tuple[int, float, int, int]]:
+    """Items as the simulator stores them: (command, param1, lat e7, lon e7)."""
+    return [(i.command, float(i.vertex_count), i.lat_e7, i.lon_e7) for i in items]
+
+
 FENCE = Geofence.rectangle(30.0, 20.0, margin_m=5.0, exclusions_xy_m=(TRIANGLE, SQUARE))
 ARDUPILOT = FAILSAFE_PARAMS["ardupilot"]
 
@@ -126,7 +135,10 @@ def test_upload_and_read_back_against_the_simulator_are_equal() -> None:
         "uploaded 11 items: inclusion of 4 vertices, 2 exclusions, read back equal; "
         "enabled: FENCE_ENABLE=1, FENCE_TYPE=7, FENCE_ACTION=1"
     )
-    assert server.sim.fence == [(i.command, float(i.vertex_count), i.lat_e7, i.lon_e7) for i in fence_items(FENCE, GEO)]
+    assert server.sim.fence == [
+        (i.command, float(i.vertex_count), i.lat_e7, i.lon_e7)
+        for i in fence_items(FENCE, GEO, keep_out_m=SIM_KEEP_OUT_M)
+    ]
     seen = [t for t, _ in server.sim.mission_seen]
     assert seen == ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * 11 + ["MISSION_REQUEST_LIST"] + [
         "MISSION_REQUEST_INT"
@@ -262,4 +274,32 @@ def test_mavsdk_uploads_the_same_fence_to_the_simulator_and_reads_it_back() -> N
     finding, stored = asyncio.run(run())
     assert finding.ok, finding
     assert "read back equal; enabled: FENCE_ENABLE=1, FENCE_TYPE=7, FENCE_ACTION=1" in finding.detail
-    assert stored == [(i.command, float(i.vertex_count), i.lat_e7, i.lon_e7) for i in fence_items(FENCE, GEO)]
+    assert stored == [
+        (i.command, float(i.vertex_count), i.lat_e7, i.lon_e7)
+        for i in fence_items(FENCE, GEO, keep_out_m=SIM_KEEP_OUT_M)
+    ]
+
+
+def test_the_autopilots_fence_lies_beyond_the_agents_by_its_own_margin() -> None:
+    """ArduCopter's avoidance stops the vehicle FENCE_MARGIN short of a fence: its fence is the
+    agent's grown by that much (and a little), each zone shrunk by it, so the agent's waypoints at
+    its zones' edges stay reachable."""
+    import shapely
+
+    assert keep_out_m(None) == 0.0 and keep_out_m(0.0) == 0.0 and keep_out_m(2.0) == 2.5
+    plain, kept = fence_items(FENCE, GEO), fence_items(FENCE, GEO, keep_out_m=2.5)
+    assert [(i.command, i.vertex_count) for i in plain] == [(i.command, i.vertex_count) for i in kept]
+
+    def rings(items: list[FenceItem]) -> list[Any]:
+        out, at = [], 0
+        while at < len(items):
+            run = items[at : at + items[at].vertex_count]
+            xs, ys = GEO.wgs84_to_field([i.lat_e7 / 1e7 for i in run], [i.lon_e7 / 1e7 for i in run])
+            out.append(shapely.Polygon(list(zip(xs, ys))))
+            at += len(run)
+        return out
+
+    (inc_plain, *zones_plain), (inc_kept, *zones_kept) = rings(plain), rings(kept)
+    assert inc_kept.contains(inc_plain.buffer(2.4))
+    for zp, zk in zip(zones_plain, zones_kept):
+        assert zp.buffer(-2.4).contains(zk) or zk.equals_exact(zp, 0.02)  # shrunk, or too thin to shrink
