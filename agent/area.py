@@ -59,18 +59,25 @@ class AreaGeometry:
     def _free_by_margin(self) -> dict[float, Any]:
         return {}
 
+    def free_space(self, margin_m: float) -> Any:
+        """The ``FreeSpace`` (``agent.planning.detour``) of ``flyable_m``: shortest ways around the zones."""
+        from agent.planning.detour import FreeSpace
+
+        free = self._free_by_margin.get(margin_m)
+        if free is None:
+            free = FreeSpace(self.flyable_m(margin_m))
+            self._free_by_margin[margin_m] = free
+        return free
+
     def legs_m(self, a_xy_m: tuple[float, float], b_xy_m: tuple[float, float], margin_m: float) -> list[float]:
         """The lengths of the legs the vehicle flies from ``a_xy_m`` to ``b_xy_m``: one, straight,
         where nothing is in the way; else one per stretch of the shortest way around the no-fly
         zones inside the fence (``flyable_m``; each corner is a stop). Straight where no way is."""
         import math
 
-        from agent.planning.detour import FreeSpace, NoPathError
+        from agent.planning.detour import NoPathError
 
-        free = self._free_by_margin.get(margin_m)
-        if free is None:
-            free = FreeSpace(self.flyable_m(margin_m))
-            self._free_by_margin[margin_m] = free
+        free = self.free_space(margin_m)
         a, b = np.asarray(a_xy_m, dtype=float), np.asarray(b_xy_m, dtype=float)
         try:
             if free.visible(a, b):

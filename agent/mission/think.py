@@ -483,7 +483,18 @@ def weed_objective(
         hop_margin=p.weed.hop_margin,
         route_m=state.weed_route_m,
         admits=admission(area, mission),
+        lengths_m=flown_lengths(area, mission),
     )
+
+
+def flown_lengths(area: MissionArea, mission: MissionConfig) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+    """The flown length from a point to each of several, around the area's no-fly zones (None
+    where the area has no geometry: straight)."""
+    geometry = area.geometry
+    if geometry is None or not geometry.exclusions_m:
+        return None
+    free = geometry.free_space(mission.failsafe.geofence_margin_m)
+    return lambda a_m, bs_m: np.asarray(free.lengths_m(a_m, bs_m, unreachable=np.inf), dtype=float)
 
 
 def admission(area: MissionArea, mission: MissionConfig) -> Callable[[np.ndarray], np.ndarray] | None:

@@ -185,6 +185,9 @@ class WeedObjective:
     hop_margin: float | None = None
     # which tile centres ``(n, 2)`` may be flown to (outside every no-fly zone); None: all of them
     admits: Callable[[np.ndarray], np.ndarray] | None = None
+    # the flown length from a point to each of ``(n, 2)`` points (around no-fly zones, inf where
+    # none); None: straight
+    lengths_m: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         if self.local not in ("route", "paths"):
@@ -375,6 +378,9 @@ def weed_plan(
     if goals.shape[0] == 0:
         raise NothingLeftToSee("nothing left to see: every field cell has been seen")
     hop_m = np.hypot(*(goals - position).T)
+    if weed.lengths_m is not None and goals.shape[0]:  # a hop around a no-fly zone is longer
+        around = weed.lengths_m(position, goals)
+        hop_m = np.where(np.isfinite(around), np.maximum(around, hop_m), hop_m)
     hop_rate = rate(goal_gain, hop_m + climb_s * weed.speed_m_s, 1, weed.speed_m_s, s.frame_s)
     if weed.local == "route":
         return _route_plan(
