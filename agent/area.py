@@ -38,21 +38,23 @@ class AreaGeometry:
         return self.outline_m.difference(shapely.union_all(list(self.exclusions_m)))
 
     @cached_property
-    def _flyable_by_margin(self) -> dict[float, Any]:
+    def _flyable_by_margin(self) -> dict[tuple[float, float], Any]:
         return {}
 
-    def flyable_m(self, margin_m: float) -> Any:
+    def flyable_m(self, margin_m: float, clearance_m: float = 0.0) -> Any:
         """Where the vehicle may fly: the boundary grown by ``margin_m`` less the no-fly zones
-        (their edges included in them), prepared for fast point tests."""
+        (their edges included in them) grown by ``clearance_m``, prepared for fast point tests."""
         import shapely
 
-        region = self._flyable_by_margin.get(margin_m)
+        key = (margin_m, clearance_m)
+        region = self._flyable_by_margin.get(key)
         if region is None:
             region = self.outline_m.buffer(margin_m)
             if self.exclusions_m:
-                region = region.difference(shapely.union_all(list(self.exclusions_m)))
+                zones = shapely.union_all(list(self.exclusions_m))
+                region = region.difference(zones.buffer(clearance_m) if clearance_m > 0 else zones)
             shapely.prepare(region)
-            self._flyable_by_margin[margin_m] = region
+            self._flyable_by_margin[key] = region
         return region
 
     @cached_property
@@ -87,12 +89,14 @@ class AreaGeometry:
             return [math.dist(a_xy_m, b_xy_m)]
         return [float(v) for v in np.hypot(*np.diff(path, axis=0).T)]
 
-    def admits(self, xy_m: np.ndarray, margin_m: float) -> np.ndarray:
-        """``(n,)`` bool: each of the ``(n, 2)`` points may be flown to (``flyable_m``)."""
+    def admits(self, xy_m: np.ndarray, margin_m: float, clearance_m: float = 0.0) -> np.ndarray:
+        """``(n,)`` bool: each of the ``(n, 2)`` points may be flown to and is ``clearance_m``
+        or more from every no-fly zone (``flyable_m``)."""
         import shapely
 
         xy = np.asarray(xy_m, dtype=float).reshape(-1, 2)
-        return np.asarray(shapely.contains_xy(self.flyable_m(margin_m), xy[:, 0], xy[:, 1]), dtype=bool)
+        region = self.flyable_m(margin_m, clearance_m)
+        return np.asarray(shapely.contains_xy(region, xy[:, 0], xy[:, 1]), dtype=bool)
 
     @property
     def size_m(self) -> tuple[float, float]:

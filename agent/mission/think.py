@@ -497,14 +497,18 @@ def flown_lengths(area: MissionArea, mission: MissionConfig) -> Callable[[np.nda
     return lambda a_m, bs_m: np.asarray(free.lengths_m(a_m, bs_m, unreachable=np.inf), dtype=float)
 
 
+WAYPOINT_CLEARANCE_M = 0.5  # a frame's waypoint this far from any no-fly zone: the backends' arrival tolerance
+
+
 def admission(area: MissionArea, mission: MissionConfig) -> Callable[[np.ndarray], np.ndarray] | None:
-    """Which points the planner may propose: outside every no-fly zone and within the fence
-    (None where the area has no geometry: its field mask already says)."""
+    """Which points the planner may propose: ``WAYPOINT_CLEARANCE_M`` or more from every no-fly
+    zone, so that a vehicle arriving within its tolerance is still outside it, and within the
+    fence (None where the area has no geometry: its field mask already says)."""
     geometry = area.geometry
     if geometry is None:
         return None
     margin_m = mission.failsafe.geofence_margin_m
-    return lambda xy_m: geometry.admits(xy_m, margin_m)
+    return lambda xy_m: geometry.admits(xy_m, margin_m, WAYPOINT_CLEARANCE_M)
 
 
 @lru_cache(maxsize=8)

@@ -240,6 +240,9 @@ def in_tile(points_m: np.ndarray, centre_m: np.ndarray, pitch_m: Pitch) -> np.nd
     return (d[..., 0] < p[0] / 2.0) & (d[..., 1] < p[1] / 2.0)
 
 
+AXIS_STEP_M = 0.05  # how finely a barred tile's frame is slid along its row or column
+
+
 def admissible_frames(
     tiles_m: np.ndarray,
     pitch_m: Pitch,
@@ -250,23 +253,52 @@ def admissible_frames(
     per_side: int = 7,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where each tile's frame may be taken: its centre where ``admits`` it; else, for a tile
-    whose footprint still gains, the admitted point of a ``per_side × per_side`` lattice around
-    the tile (as far out as a footprint that still overlaps the tile) whose footprint gains the
-    most, so the ground beside a no-fly zone is still seen, from outside it. Returns the
-    positions ``(T, 2)`` and whether each tile has one ``(T,)``."""
+    whose footprint still gains, the admitted point nearest its centre slid along its row or
+    along its column (the footprint then keeps the tile's extent across the slide, so it meets
+    its neighbours' with no sliver between), the shorter slide of the two; failing both,
+    the admitted point of a ``per_side × per_side`` lattice around the tile (as far out as a
+    footprint that still overlaps it) that gains the most. So the ground beside a no-fly zone is
+    still seen, from outside it. Returns the positions ``(T, 2)`` and whether each tile has one."""
     tiles = np.asarray(tiles_m, dtype=float)
     usable = np.asarray(admits(tiles), dtype=bool)
     out = tiles.copy()
     moved = np.flatnonzero(~usable & (gain.footprint_gain(tiles, side_m) > 0))
-    if moved.size:
-        reach = 0.9 * (_pitch(pitch_m) + side_m) / 2.0
+    if not moved.size:
+        return out, usable
+    reach = 0.9 * (_pitch(pitch_m) + side_m) / 2.0
+    centres = tiles[moved]
+    # slid along each axis: the admitted point nearest the centre on the row and on the column
+    best_pos = np.full((moved.size, 2), np.nan)
+    best_gain = np.full(moved.size, -np.inf)
+    best_shift = np.full(moved.size, np.inf)
+    for axis in (0, 1):
+        n = int(np.ceil(reach[axis] / AXIS_STEP_M))
+        shifts = np.arange(-n, n + 1) * AXIS_STEP_M
+        shifts = shifts[np.argsort(np.abs(shifts), kind="stable")]  # nearest first
+        line = np.repeat(centres[:, None, :], shifts.size, axis=1)
+        line[:, :, axis] += shifts[None, :]
+        ok = np.asarray(admits(line.reshape(-1, 2)), dtype=bool).reshape(moved.size, -1)
+        first = np.argmax(ok, axis=1)
+        found = ok[np.arange(moved.size), first]
+        pos = line[np.arange(moved.size), first]
+        g = np.where(found, gain.footprint_gain(pos, side_m), -np.inf)
+        shift = np.abs(shifts[first])
+        # the shorter slide (out across the nearest edge of the zone: the other axis's extent kept
+        # where the neighbours' frames meet it), the more gaining one when both are as short
+        better = (g > 0) & ((shift < best_shift) | ((shift == best_shift) & (g > best_gain)))
+        best_pos[better], best_gain[better], best_shift[better] = pos[better], g[better], shift[better]
+    slid = np.isfinite(best_gain)
+    out[moved[slid]] = best_pos[slid]
+    usable[moved[slid]] = True
+    rest = moved[~slid]
+    if rest.size:  # neither slide is admitted (or gains): the best admitted point around the tile
         f = np.linspace(-1.0, 1.0, per_side)
         offsets = np.stack(np.meshgrid(f * reach[0], f * reach[1]), axis=-1).reshape(-1, 2)
-        lattice = tiles[moved][:, None, :] + offsets[None, :, :]
+        lattice = tiles[rest][:, None, :] + offsets[None, :, :]
         flat = lattice.reshape(-1, 2)
-        ok = np.asarray(admits(flat), dtype=bool).reshape(moved.size, -1)
-        g = np.where(ok, gain.footprint_gain(flat, side_m).reshape(moved.size, -1), -np.inf)
+        ok = np.asarray(admits(flat), dtype=bool).reshape(rest.size, -1)
+        g = np.where(ok, gain.footprint_gain(flat, side_m).reshape(rest.size, -1), -np.inf)
         best = np.argmax(g, axis=1)
-        out[moved] = lattice[np.arange(moved.size), best]
-        usable[moved] = ok.any(axis=1)
+        out[rest] = lattice[np.arange(rest.size), best]
+        usable[rest] = ok.any(axis=1)
     return out, usable

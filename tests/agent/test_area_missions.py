@@ -304,3 +304,39 @@ def test_over_mavlink_a_boundary_far_from_the_vehicle_is_refused_before_take_off
     with pytest.raises(FieldElsewhereError, match="km from the field") as e:
         run_virtual(fly_in_memory(data, tmp_path, home_lat_deg=47.45, home_lon_deg=8.68))
     assert "\n" not in str(e.value)
+
+
+# ------------------------------------------------------------------ the example farm field
+
+FARM = Path(__file__).resolve().parents[2] / "examples" / "missions"
+
+
+def _unseen_m2(world: Any, result: MissionResult) -> float:
+    """The mapped ground no frame covered, m² (every frame's north-up footprint)."""
+    side = 2 * 7.0 * np.tan(np.radians(33.0 / 2))
+    frames = [(s.x_m, s.y_m) for s in result.steps if s.alt_m is not None]
+    covered = shapely.union_all(
+        [shapely.box(x - side / 2, y - side / 2, x + side / 2, y + side / 2) for x, y in frames]
+    )
+    return float(world.area.geometry.mapped_m.difference(covered).area)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("example", "planner"), [("farm_geojson", "ipp"), ("farm_plan", "lawnmower")])
+def test_the_example_farm_is_mapped_whole_around_its_pond_and_pylon(example: str, planner: str) -> None:
+    import yaml
+
+    from agent.config import load_mission
+
+    data = yaml.safe_load(load_mission(FARM / f"{example}.yaml").to_yaml())
+    data["planner"]["kind"] = planner
+    world, result, sent = fly(data)
+    _assert_stays_out(world, result, sent)
+    for zone in world.area.geometry.exclusions_m[1:]:  # the pylon too
+        frames = np.array([(s.x_m, s.y_m) for s in result.steps if s.alt_m is not None])
+        assert not shapely.contains_xy(zone, frames[:, 0], frames[:, 1]).any()
+    assert result.steps[-1].weed_coverage_pct == pytest.approx(100.0)
+    if planner == "lawnmower":
+        assert result.stop_reason == "lawnmower complete" and _unseen_m2(world, result) == pytest.approx(0.0, abs=1e-6)
+    else:  # the weed objective ends by itself; what it leaves unseen is slivers of a few centimetres
+        assert result.stop_reason == "map complete" and _unseen_m2(world, result) < 0.5
