@@ -306,6 +306,18 @@ class _Resender:
         return True
 
 
+async def _answer(inbox: _Inbox, r: _Resender, link: MavlinkLink, target: Target, what: str) -> MAVLinkMessage:
+    """The autopilot's next message, the last send repeated on each silence as ``r`` allows;
+    ``FenceTimeoutError`` once it allows no more."""
+    while True:
+        wait_s = r.wait_s()
+        msg = await inbox.get(wait_s)
+        if msg is not None:
+            return msg
+        if not r.again(wait_s):
+            raise _gave_up(link, target, what, r)
+
+
 def _gave_up(link: MavlinkLink, target: Target, what: str, r: _Resender) -> FenceTimeoutError:
     return FenceTimeoutError(
         f"{what}: no answer from system {target.system_id} after {r.attempt + 1} tries in {r.waited_s:.3g} s"
@@ -333,12 +345,7 @@ async def upload_fence(link: MavlinkLink, target: Target, items: Sequence[FenceI
     try:
         r.start(lambda: mav.mission_count_encode(target.system_id, target.component_id, len(items), FENCE))
         while True:
-            wait_s = r.wait_s()
-            msg = await inbox.get(wait_s)
-            if msg is None:
-                if not r.again(wait_s):
-                    raise _gave_up(link, target, what, r)
-                continue
+            msg = await _answer(inbox, r, link, target, what)
             kind = msg.get_type()
             if kind == "MISSION_ACK":
                 if msg.type != m2.MAV_MISSION_ACCEPTED:
@@ -367,12 +374,7 @@ async def download_fence(link: MavlinkLink, target: Target, tries: Tries = Tries
     ) -> MAVLinkMessage:
         r.start(make)
         while True:
-            wait_s = r.wait_s()
-            msg = await inbox.get(wait_s)
-            if msg is None:
-                if not r.again(wait_s):
-                    raise _gave_up(link, target, what, r)
-                continue
+            msg = await _answer(inbox, r, link, target, what)
             if msg.get_type() == "MISSION_ACK" and msg.type != m2.MAV_MISSION_ACCEPTED:
                 raise FenceRefusedError(what, int(msg.type))
             if wanted(msg):

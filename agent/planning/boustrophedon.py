@@ -41,6 +41,7 @@ from shapely.geometry import LineString, MultiPolygon, Point, Polygon
 from shapely.ops import nearest_points
 
 from agent.planning.detour import FreeSpace, polygonal
+from agent.planning.lawnmower import frame_offsets
 
 INSET_M = 0.01  # [m] how far inside the region a waypoint that had to move is put
 SLIVER_M = 1e-5  # [m] an uncovered sliver thinner than twice this is rounding, not a gap
@@ -76,15 +77,6 @@ def _axis(region: Polygon | MultiPolygon, along_deg: float | None) -> np.ndarray
     if axis[0] < -1e-12 or (abs(axis[0]) <= 1e-12 and axis[1] < 0):
         axis = -axis
     return axis
-
-
-def _frame_offsets(lo: float, hi: float, step: float) -> np.ndarray:
-    """Frame positions from ``lo + step/2`` to ``hi − step/2`` at most ``step`` apart."""
-    length = hi - lo
-    if length <= step:
-        return np.array([(lo + hi) / 2.0])
-    n = int(np.ceil((length - step) / step - 1e-9)) + 1
-    return np.linspace(lo + step / 2.0, hi - step / 2.0, n)
 
 
 def _lane_segments(lane_frame: Polygon | MultiPolygon, lane: int, v_lo: float, v_hi: float) -> list[_Segment]:
@@ -339,7 +331,7 @@ def boustrophedon_waypoints(
     for k in range(n_lanes):
         segs = _lane_segments(lane_frame, k, float(edges[k]), float(edges[k + 1]))
         for s in segs:
-            for u in _frame_offsets(s.lo, s.hi, step):
+            for u in frame_offsets(s.lo, s.hi, step):
                 c = _into_region(u * along + lane_v[k] * across, inside, area, across, reach)
                 if c is not None:
                     s.frames.append(c)

@@ -43,7 +43,7 @@ def _long_axis(points_m: np.ndarray) -> np.ndarray:
     return axis
 
 
-def _frame_offsets(u0: float, u1: float, step: float) -> np.ndarray:
+def frame_offsets(u0: float, u1: float, step: float) -> np.ndarray:
     """Frame positions from ``u0 + step/2`` to ``u1 − step/2`` at most ``step`` apart."""
     length = u1 - u0
     if length <= step:
@@ -99,7 +99,7 @@ def lawnmower_waypoints(
         band = np.abs(v - lv) <= half_band
         if not band.any():
             continue
-        offsets = _frame_offsets(u[band].min() - pad, u[band].max() + pad, step)
+        offsets = frame_offsets(u[band].min() - pad, u[band].max() + pad, step)
         points = origin + offsets[:, None] * along + lv * across
         points = _into_mask(grid, mask, points, cells_m[band], step / 2.0)
         if points.shape[0]:
