@@ -11,6 +11,7 @@ import argparse
 import asyncio
 import dataclasses
 import logging
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -599,7 +600,22 @@ def _home(text: str) -> tuple[float, float, float]:
         ) from None
     if not (-90 < lat < 90 and -180 <= lon <= 180):
         raise argparse.ArgumentTypeError(f"latitude must be in (-90, 90) and longitude in [-180, 180], got {text!r}")
+    if not -500.0 <= alt <= 9000.0:  # NaN fails this too
+        raise argparse.ArgumentTypeError(f"altitude must be a finite number in [-500, 9000] m AMSL, got {text!r}")
     return lat, lon, alt
+
+
+MAX_SPEEDUP = 100.0  # a vehicle clock this many times the wall clock (SITL itself is run at up to 10)
+
+
+def _speedup(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value <= MAX_SPEEDUP:  # NaN fails this too
+        raise argparse.ArgumentTypeError(f"expected a number in (0, {MAX_SPEEDUP:g}], got {text!r}")
+    return value
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
@@ -640,6 +656,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         )
     except KeyboardInterrupt:
         console.print("simulator stopped")
+    except OSError as exc:  # a port in use, a host that does not resolve
+        raise ConfigError([f"--listen {', '.join(listen)}: cannot open it ({exc.strerror or exc})"], source="sim") from None
     return 0
 
 
@@ -683,7 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="URL",
         help="endpoint to serve, repeatable (default udpout:127.0.0.1:14550, where the agent listens)",
     )
-    sim.add_argument("--speedup", type=float, default=1.0, help="vehicle clock / wall clock (default 1)")
+    sim.add_argument("--speedup", type=_speedup, default=1.0, help="vehicle clock / wall clock, (0, 100] (default 1)")
     sim.add_argument("--home", type=_home, metavar="LAT,LON,ALT", help="home position (default ArduPilot SITL's)")
     sim.add_argument(
         "--field",

@@ -97,17 +97,36 @@ def xmp_attitude(xmp: str) -> tuple[float, float, float] | None:
     return roll, pitch, yaw
 
 
+MAX_IMAGE_PX = 100_000_000  # a camera frame's pixels (a 61 Mpx sensor is among the largest made)
+
+
+class ImageTooLargeError(FrameError):
+    """An image file larger than any camera's frame (a decompression bomb, or not a frame)."""
+
+
 def read_image_file(path: Path) -> ImageFile:
-    """The file's RGB pixels and EXIF GPS and time; ``FrameError`` for a file that is not an image."""
+    """The file's RGB pixels and EXIF GPS and time; ``FrameError`` for a file that is not an
+    image, ``ImageTooLargeError`` for one whose header declares more than ``MAX_IMAGE_PX`` pixels
+    (refused before it is decoded)."""
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(path) as im:
+            width_px, height_px = im.size
+            if width_px * height_px > MAX_IMAGE_PX:
+                raise ImageTooLargeError(
+                    f"the image {path.name} is {width_px} x {height_px} px, more than the {MAX_IMAGE_PX} pixels "
+                    "a camera frame may have: too large"
+                )
             im.load()  # a PNG's eXIf chunk may follow its pixels
             exif = im.getexif()
             rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
             raw_xmp = im.info.get("xmp") or im.info.get("XML:com.adobe.xmp")
-    except (OSError, UnidentifiedImageError) as exc:
+    except Image.DecompressionBombError as exc:  # what the header did not say: the decoder found out
+        raise ImageTooLargeError(f"the image {path.name} is too large to decode: {exc}") from None
+    except (OSError, UnidentifiedImageError, ValueError) as exc:  # ValueError: e.g. a mode PIL cannot convert
+        if isinstance(exc, FrameError):
+            raise
         raise FrameError(f"cannot read the image {path}: {exc}") from None
     gps = dict(exif.get_ifd(GPS_IFD))
     lat = lon = alt = None

@@ -19,7 +19,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from agent.camera.exif import read_image_file
+from agent.camera.exif import ImageTooLargeError, read_image_file
 from agent.camera.frame import Frame, FrameError
 from agent.camera.placing import FramePlacer
 
@@ -104,6 +104,9 @@ class FolderCamera:
         self._used.add(path.name)
         try:
             image = await asyncio.to_thread(read_image_file, path)
+        except ImageTooLargeError as exc:  # never a frame, however long one waits: this capture's gap
+            self.gaps += 1
+            raise FrameError(f"{exc} (the file is left out)") from None
         except FrameError:  # cut short: still being written after a pause; looked at again next time
             self._used.discard(path.name)
             self._sizes.pop(path.name, None)

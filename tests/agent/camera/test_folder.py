@@ -188,3 +188,59 @@ def test_a_file_still_being_written_is_read_once_complete(tmp_path):
         return frame
 
     assert (asyncio.run(main()).image == _image(4)).all()
+
+
+def _huge_png(path, side_px: int = 20_000):
+    """A real PNG of ``side_px`` squared black 1-bit pixels: a few tens of kB on disk, 400 Mpx decoded."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    row = b"\x00" + b"\x00" * ((side_px + 7) // 8)
+    compressor = zlib.compressobj(9)
+    data = b"".join(compressor.compress(row) for _ in range(side_px)) + compressor.flush()
+    header = struct.pack(">IIBBBBB", side_px, side_px, 1, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", data) + chunk(b"IEND", b""))
+    return path
+
+
+def test_a_decompression_bomb_is_refused_unread_and_leaves_a_gap_not_a_crash(tmp_path):
+    from agent.camera.exif import ImageTooLargeError
+
+    bomb = _huge_png(tmp_path / "IMG_0000.png")
+    assert bomb.stat().st_size < 200_000
+    with pytest.raises(ImageTooLargeError, match="IMG_0000.png is too large.*400000000 pixels"):
+        read_image_file(bomb)
+    bomb.unlink()
+    from PIL import Image
+
+    big = _huge_png(tmp_path / "big.png", side_px=10_500)  # under PIL's own limit, over a camera's
+    with pytest.warns(Image.DecompressionBombWarning), pytest.raises(ImageTooLargeError, match="10500 x 10500 px"):
+        read_image_file(big)
+    big.unlink()
+
+    async def main():
+        autopilot = await _airborne()
+        camera = FolderCamera(tmp_path, FramePlacer(autopilot, fov_deg=33.0, geo=lambda: GEO), timeout_s=2.0)
+
+        async def writer(name: str, bombed: bool) -> None:
+            await asyncio.sleep(0.1)
+            if bombed:
+                _huge_png(tmp_path / name)
+            else:
+                write_png(tmp_path / name, _image(3))
+
+        task = asyncio.create_task(writer("IMG_0001.png", bombed=True))
+        with pytest.raises(FrameError, match="too large") as gap:
+            await camera.capture()
+        await task
+        task = asyncio.create_task(writer("IMG_0002.png", bombed=False))
+        frame = await camera.capture()  # the next image is a frame again: the bomb is not looked at twice
+        await task
+        return gap.value, frame, camera
+
+    gap, frame, camera = asyncio.run(main())
+    assert "IMG_0001.png" in str(gap) and "left out" in str(gap)
+    assert (frame.image == _image(3)).all() and camera.frames_captured == 1 and camera.gaps == 1
