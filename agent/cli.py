@@ -657,7 +657,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         console.print("simulator stopped")
     except OSError as exc:  # a port in use, a host that does not resolve
-        raise ConfigError([f"--listen {', '.join(listen)}: cannot open it ({exc.strerror or exc})"], source="sim") from None
+        raise ConfigError(
+            [f"--listen {', '.join(listen)}: cannot open it ({exc.strerror or exc})"], source="sim"
+        ) from None
     return 0
 
 

@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from agent.config import ConfigError
+from agent.outdir import output_directory
 from sim.field import FieldError
 
 
@@ -27,7 +28,7 @@ def _field_path(text: str) -> Path:
 def cmd_represent(args: argparse.Namespace) -> int:
     from sim.fidelity import run_fidelity
 
-    out = Path(args.out) if args.out else Path("runs") / f"represent-{Path(args.field).stem}"
+    out = output_directory(args.out, "--out") if args.out else Path("runs") / f"represent-{Path(args.field).stem}"
     try:
         table = run_fidelity(_field_path(args.field), args.gsd_m, out, trials=args.trials, seed=args.seed)
     except FieldError as exc:

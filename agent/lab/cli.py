@@ -18,6 +18,7 @@ from rich.table import Table
 
 from agent.config import ConfigError
 from agent.lab.sweepfile import SweepPlan
+from agent.outdir import output_directory
 
 console = Console(stderr=True)
 
@@ -42,7 +43,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.max_parallel is not None and args.max_parallel < 1:
         raise ConfigError([f"--max-parallel: expected a whole number >= 1, got {args.max_parallel}"], source="sweep")
     plan = load_sweep(args.sweep)
-    out_dir = Path(args.out) if args.out else Path("sweeps") / plan.name
+    out_dir = output_directory(args.out, "--out") if args.out else Path("sweeps") / plan.name
     if args.plan:
         Console().print(_plan_table(plan, out_dir))
         left = sum(1 for r in plan.runs if finished(out_dir, r) is None)
@@ -85,7 +86,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     sweep_dir = Path(args.sweep_dir)
     if not (sweep_dir / "results.csv").is_file():
         raise ConfigError([f"no results.csv in {sweep_dir}: is it a sweep directory?"], source="report")
-    written = write_report(sweep_dir, Path(args.out) if args.out else sweep_dir / "report")
+    written = write_report(sweep_dir, output_directory(args.out, "--out") if args.out else sweep_dir / "report")
     for path in written:
         console.print(f"wrote {path}")
     return 0

@@ -61,7 +61,7 @@ class StartsConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     random: Annotated[int, Field(ge=1, le=10_000)]
-    seed: int = 0
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0  # numpy's seed range
 
 
 class SweepFile(BaseModel):
@@ -209,6 +209,7 @@ def parse_sweep(data: Any, *, source: str = "sweep", base_dir: Path, default_nam
     """Validate and expand parsed sweep YAML. Raises ``ConfigError`` before any run is made."""
     sweep = validate_mapping(SweepFile, data, source=source, what="a sweep file", describe=_describe)
     base = _base_mission(sweep.base, base_dir, source)
+    _check_size(sweep, source)
     dims, keys = _dimensions(sweep, base, base_dir, source)
     combos = [dict(itertools.chain.from_iterable(d.items() for d in combo)) for combo in itertools.product(*dims)]
     if sweep.starts is not None:
@@ -220,6 +221,31 @@ def parse_sweep(data: Any, *, source: str = "sweep", base_dir: Path, default_nam
     runs = _runs(combos, base, keys, name, source, base_dir)
     _check_fields(runs, source)
     return SweepPlan(name=name, source=source, runs=runs, axis_keys=keys, run_timeout_s=sweep.run_timeout_s)
+
+
+NO_RUN_KEYS = ("output_dir", "name")  # a mission key that changes where or how a run is filed, not the run
+
+
+def _check_size(sweep: SweepFile, source: str) -> None:
+    """The run count from the axes' lengths alone, refused over ``MAX_RUNS`` before any value is
+    checked or any combination built; an axis that cannot change a run refused too."""
+    problems = [
+        f"axis '{key}': it cannot change a run (the sweep files each run under its own id); leave it out"
+        for group in [sweep.axes, *sweep.zip]
+        for key in group
+        if key in NO_RUN_KEYS
+    ]
+    count = 1
+    for values in sweep.axes.values():
+        count *= max(1, len(values))
+    for group in sweep.zip:
+        count *= max(1, min((len(v) for v in group.values()), default=1))
+    if sweep.starts is not None:
+        count *= sweep.starts.random
+    if count > MAX_RUNS:
+        problems.append(f"the sweep expands to {count} runs; at most {MAX_RUNS} are allowed")
+    if problems:
+        raise ConfigError(problems, source=source)
 
 
 def _base_mission(base: str | dict[str, Any] | None, base_dir: Path, source: str) -> dict[str, Any]:

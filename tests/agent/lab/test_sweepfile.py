@@ -250,3 +250,28 @@ def test_an_area_run_flies_in_a_sweep_worker():
     assert outcome["status"] == "ok", outcome["error"]
     figures = outcome["figures"]
     assert figures["steps"] > 5 and figures["weed_coverage_pct"] > 0  # measured against the world under the area
+
+
+def test_a_sweep_of_a_hundred_million_runs_is_refused_before_it_is_built(tmp_path):
+    axes = {
+        "seed": list(range(100)),
+        "budget_s": [100.0 + i for i in range(100)],
+        "vehicle.speed_m_s": [1.0 + i / 100 for i in range(100)],
+        "gp.jitter": [1e-6 * (i + 1) for i in range(100)],
+    }
+    # refused from the axes' lengths, before a value is checked (the 10^8 combinations would fill memory)
+    found = problems({"base": BASE, "axes": axes}, tmp_path)
+    assert found == ["the sweep expands to 100000000 runs; at most 100000 are allowed"]
+
+
+@pytest.mark.parametrize(
+    ("sweep", "needle"),
+    [
+        ({"axes": {"output_dir": ["a", "b"]}}, "axis 'output_dir': it cannot change a run"),
+        ({"axes": {"name": ["a", "b"]}}, "axis 'name': it cannot change a run"),
+        ({"starts": {"random": 2, "seed": -1}}, "starts.seed: -1 is not allowed"),
+    ],
+)
+def test_an_axis_or_start_seed_that_cannot_make_runs_is_refused(sweep, needle, tmp_path):
+    found = problems({"base": BASE, **sweep}, tmp_path)
+    assert any(needle in p for p in found), found
