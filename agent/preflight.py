@@ -65,23 +65,24 @@ class FlightFigures:
     warnings: tuple[str, ...] = ()
 
 
-def image_size_px(path: Path) -> tuple[int, int]:
+def image_size_px(path: Path, *, key: str = "field", source: str = "mission") -> tuple[int, int]:
     """(width, height) of an image from its header (nothing decoded); ``ConfigError`` when it is
     missing or not an image."""
     from PIL import Image, UnidentifiedImageError
 
     if not path.is_file():
-        raise ConfigError([f"field.image: label image {path}: no such file"])
+        raise ConfigError([f"{key}.image: label image {path}: no such file"], source=source)
     try:
         with Image.open(path) as img:
             width, height = img.size
     except Image.DecompressionBombError:
         raise ConfigError(
-            [f"field.image: label image {path} has more than the {MAX_FIELD_PX} pixels allowed; downsample it"]
+            [f"{key}.image: label image {path} has more than the {MAX_FIELD_PX} pixels allowed; downsample it"],
+            source=source,
         ) from None
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise ConfigError(
-            [f"field.image: label image {path}: not a readable image (expected an RGB PNG): {exc}"]
+            [f"{key}.image: label image {path}: not a readable image (expected an RGB PNG): {exc}"], source=source
         ) from None
     return int(width), int(height)
 
@@ -92,28 +93,37 @@ def check_image_field(mission: MissionConfig) -> None:
     if f is None or f.image is None:
         return
     key = "world" if mission.world is not None else "field"
-    width_px, height_px = image_size_px(f.image)
+    check_label_image(f.image, f.gsd_m, key=key, alt_m=mission.vehicle.inspect_alt_m, fov_deg=mission.camera.fov_deg)
+
+
+def check_label_image(
+    path: Path, gsd_m: float, *, key: str, alt_m: float, fov_deg: float, source: str = "mission"
+) -> None:
+    """A label image within the caps, from its header alone: at most ``MAX_FIELD_PX`` pixels, each
+    side between one camera footprint (from ``alt_m`` with ``fov_deg``) and ``MAX_FIELD_SIDE_M``
+    at ``gsd_m``; ``ConfigError`` naming ``key`` (``field``, ``world``, a command's argument)."""
+    width_px, height_px = image_size_px(path, key=key, source=source)
     problems = []
     if width_px * height_px > MAX_FIELD_PX:
         problems.append(
             f"{key}.image: {width_px} x {height_px} px is more than the {MAX_FIELD_PX} pixels allowed; "
-            "downsample the image and raise field.gsd_m to match"
+            "downsample the image and raise its gsd_m to match"
         )
-    width_m, height_m = width_px * f.gsd_m, height_px * f.gsd_m
-    side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
+    width_m, height_m = width_px * gsd_m, height_px * gsd_m
+    side_m = footprint_side_m(alt_m, fov_deg)
     if max(width_m, height_m) > MAX_FIELD_SIDE_M:
         problems.append(
-            f"{key}.gsd_m: {f.gsd_m} m a pixel makes the {width_px} x {height_px} px image "
+            f"{key}.gsd_m: {gsd_m} m a pixel makes the {width_px} x {height_px} px image "
             f"{width_m:.0f} x {height_m:.0f} m, over the {MAX_FIELD_SIDE_M:g} m allowed a side: check gsd_m"
         )
     if min(width_m, height_m) < side_m:
         problems.append(
-            f"{key}.gsd_m: {f.gsd_m} m a pixel makes the {width_px} x {height_px} px image "
+            f"{key}.gsd_m: {gsd_m} m a pixel makes the {width_px} x {height_px} px image "
             f"{width_m:.2f} x {height_m:.2f} m, smaller than one camera footprint ({side_m:.2f} m at "
-            f"{mission.vehicle.inspect_alt_m} m): check gsd_m"
+            f"{alt_m:g} m): check gsd_m"
         )
     if problems:
-        raise ConfigError(problems)
+        raise ConfigError(problems, source=source)
 
 
 def check_signing_key(mission: MissionConfig) -> None:
