@@ -86,7 +86,13 @@ def cmd_report(args: argparse.Namespace) -> int:
     sweep_dir = Path(args.sweep_dir)
     if not (sweep_dir / "results.csv").is_file():
         raise ConfigError([f"no results.csv in {sweep_dir}: is it a sweep directory?"], source="report")
-    written = write_report(sweep_dir, output_directory(args.out, "--out") if args.out else sweep_dir / "report")
+    from agent.journal import JournalError
+    from agent.lab.results import ResultsError
+
+    try:
+        written = write_report(sweep_dir, output_directory(args.out, "--out") if args.out else sweep_dir / "report")
+    except (ResultsError, JournalError) as exc:
+        raise ConfigError([str(exc)], source="report") from None
     for path in written:
         console.print(f"wrote {path}")
     return 0

@@ -119,8 +119,11 @@ def _table(per_method: dict[str, list[dict[str, Any]]], budget_s: float) -> list
 def write_report(sweep_dir: Path, out_dir: Path) -> list[Path]:
     """Write the figures (PNG and SVG) and ``report.md`` of the sweep in ``sweep_dir``."""
     rows = read_table(sweep_dir / "results.csv")
-    out_dir.mkdir(parents=True, exist_ok=True)
     logs = _Logs(sweep_dir)
+    for row in rows:  # every run's log read (and refused if damaged) before anything is written
+        if row.get("status") == "ok":
+            logs.steps(str(row["run_id"]))
+    out_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     failed = [r for r in rows if r.get("status") != "ok"]
     md = [

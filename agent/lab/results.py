@@ -125,7 +125,65 @@ def _value(column: str, text: str) -> Any:
     return text
 
 
+MAX_TABLE_BYTES = 200_000_000  # a results.csv: about 2 kB a run, and at most MAX_RUNS runs
+STATUSES = ("ok", "failed")
+
+
+class ResultsError(ValueError):
+    """A ``results.csv`` that is not one a sweep wrote: the message names the file, the line and
+    the column, and what was expected."""
+
+
+def _figure_column(column: str) -> bool:
+    """A column the table's figures fill with numbers (not an axis, which may hold anything)."""
+    return (
+        column in ("start_x_m", "start_y_m", "wall_s", "steps", "observations", "distance_m", "rmse", "mean_variance")
+        or column.startswith(("budget_", "weed_coverage_pct", "map_coverage_pct", "rmse_at_", "step_compute_"))
+        or column.endswith(("_total_s", "_pct"))
+        or (column.startswith("t") and column.endswith("_s") and column[1:-2].isdigit())
+    )
+
+
 def read_table(path: Path) -> list[dict[str, Any]]:
-    """The rows of a ``results.csv``, numbers and lists parsed back, empty cells as None."""
-    with open(path, newline="", encoding="utf-8") as f:
-        return [{k: _value(k, v) for k, v in row.items()} for row in csv.DictReader(f)]
+    """The rows of a ``results.csv``, numbers and lists parsed back, empty cells as None;
+    ``ResultsError`` for a table a sweep could not have written (too large, a missing column, a
+    row with more cells than columns, a figure that is not a finite number, a status other than
+    ok or failed, a cell that is not the JSON it starts as)."""
+    size = path.stat().st_size
+    if size > MAX_TABLE_BYTES:
+        raise ResultsError(f"{path}: {size} bytes, more than the {MAX_TABLE_BYTES} a sweep's table can hold")
+    rows: list[dict[str, Any]] = []
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            missing = [c for c in FIXED if c not in (reader.fieldnames or [])]
+            if missing:
+                raise ResultsError(f"{path}: no column {', '.join(missing)}; a sweep's table has {', '.join(FIXED)}")
+            for row in reader:
+                line = reader.line_num
+                if None in row:
+                    raise ResultsError(
+                        f"{path}, line {line}: more cells than the {len(reader.fieldnames or [])} columns"
+                    )
+                rows.append({k: _checked(path, line, k, v) for k, v in row.items()})
+    except UnicodeDecodeError as exc:
+        raise ResultsError(f"{path}: not UTF-8 text ({exc.reason})") from None
+    except csv.Error as exc:
+        raise ResultsError(f"{path}: not a CSV table ({exc})") from None
+    return rows
+
+
+def _checked(path: Path, line: int, column: str, text: str | None) -> Any:
+    where = f"{path}, line {line}, column {column}"
+    if text is None:
+        raise ResultsError(f"{where}: the row ends before it")
+    try:
+        value = _value(column, text)
+    except json.JSONDecodeError as exc:
+        raise ResultsError(f"{where}: {text[:40]!r} is not the JSON it starts as ({exc.msg})") from None
+    if column == "status" and value not in STATUSES:
+        raise ResultsError(f"{where}: {text[:40]!r}, expected one of {', '.join(STATUSES)}")
+    if value is not None and _figure_column(column):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ResultsError(f"{where}: {text[:40]!r} is not a finite number")
+    return value

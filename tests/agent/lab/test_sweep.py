@@ -162,3 +162,53 @@ def test_ctrl_c_stops_the_sweep_cleanly_and_the_rerun_flies_only_what_was_left(l
     assert 1 <= done_before < 6
     resumed = run_sweep(plan, out)
     assert (resumed.done, resumed.skipped, resumed.failed) == (6 - done_before, done_before, 0)
+
+
+def _damaged(out: Path, tmp_path: Path, damage: str) -> Path:
+    """A copy of the tiny sweep's directory with one thing damaged."""
+    import csv
+
+    copy = tmp_path / "sweep"
+    shutil.copytree(out, copy)
+    table = copy / "results.csv"
+    with open(table, newline="", encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    header = rows[0]
+    if damage == "a missing column":
+        col = header.index("status")
+        rows = [r[:col] + r[col + 1 :] for r in rows]
+    elif damage == "an extra cell":
+        rows[2] = rows[2] + ["surplus"]
+    elif damage == "a t80 that is not a number":
+        rows[1][header.index("t80_s")] = "soon"
+    elif damage == "a status of neither ok nor failed":
+        rows[1][header.index("status")] = "maybe"
+    elif damage == "a damaged run log":
+        log = copy / "runs" / rows[1][0] / "log.jsonl"
+        records = log.read_text(encoding="utf-8").splitlines()
+        records[2] = records[2][: len(records[2]) // 2]
+        log.write_text("\n".join(records) + "\n", encoding="utf-8")
+    with open(table, "w", newline="", encoding="utf-8") as f:
+        csv.writer(f).writerows(rows)
+    return copy
+
+
+@pytest.mark.parametrize(
+    ("damage", "needle"),
+    [
+        ("a missing column", "no column status"),
+        ("an extra cell", "line 3: more cells than the"),
+        ("a t80 that is not a number", "column t80_s: 'soon' is not a finite number"),
+        ("a status of neither ok nor failed", "column status: 'maybe', expected one of ok, failed"),
+        ("a damaged run log", "is not a JSON record"),
+    ],
+)
+def test_a_damaged_sweep_directory_is_refused_by_report_in_one_line(tiny_sweep, tmp_path, capsys, damage, needle):
+    from agent.cli import main
+
+    _, out, _, _ = tiny_sweep
+    sweep_dir = _damaged(out, tmp_path, damage)
+    assert main(["report", str(sweep_dir), "--out", str(tmp_path / "report")]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert needle in err and "Traceback" not in err, err
+    assert not (tmp_path / "report").exists()  # nothing written
