@@ -186,6 +186,7 @@ def preflight(
         check_image_field,
         check_output_dir,
         check_representations,
+        check_segmentation,
         check_signing_key,
         flight_figures,
     )
@@ -193,6 +194,7 @@ def preflight(
 
     check_signing_key(mission)
     check_representations(mission)
+    check_segmentation(mission)
     check_image_field(mission)
     if mission.area is None:
         field = load_field(mission)

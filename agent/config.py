@@ -392,6 +392,9 @@ class CameraConfig(_Section):
     device: int | str | None = None
     folder: Path | None = None
     capture_timeout_s: Annotated[float, Field(ge=0.1, le=9.0)] = 5.0
+    # captures in a row that give no frame (the camera silent, its files unreadable, the model
+    # failing) before the mission ends and the vehicle comes home ("camera failed")
+    max_failed_frames: Annotated[int, Field(ge=1, le=1000)] = 10
     max_tilt_deg: Annotated[float, Field(ge=0, le=45)] = 15.0
     intrinsics: IntrinsicsConfig | None = None
     mavlink: MavlinkCameraConfig | None = None
@@ -799,6 +802,7 @@ LATER_KEYS = tuple(
         "max_tilt_deg",
         "intrinsics",
         "mavlink",
+        "max_failed_frames",
     )
 ) + (("failsafe", "upload_fence"),)
 

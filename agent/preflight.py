@@ -347,3 +347,37 @@ def straight_return_crossing_pct(mission: MissionConfig, area: MissionArea) -> f
     legs = shapely.linestrings(np.stack([centres, home], axis=1))
     zones = shapely.union_all([z.buffer(-1e-6) for z in area.geometry.exclusions_m])
     return 100.0 * float(np.count_nonzero(shapely.intersects(legs, zones))) / len(centres)
+
+
+PROBE_SIDE_PX = 399  # the paper's frame (4.15 m at 1.04 cm a pixel) where the mission gives no size
+
+
+def check_segmentation(mission: MissionConfig) -> None:
+    """The segmentation runs on a frame of the size the camera gives (``camera.intrinsics``, or
+    ``camera.resolution_px``, or the paper's 399 px) before anything flies: a model that loads
+    but cannot give a weed mask for it (a ``weed_class`` it does not have, an output of the wrong
+    shape) is a ``ConfigError`` naming the key, not an abort at the first frame."""
+    c = mission.camera
+    if c.segmentation == "labels":
+        return
+    from agent.camera.frame import FrameError
+    from agent.camera.onnx_seg import SegmentationModelError
+    from agent.camera.segmenters import make_segmenter
+
+    if c.intrinsics is not None:
+        height_px, width_px = c.intrinsics.height_px, c.intrinsics.width_px
+    else:
+        height_px = width_px = c.resolution_px if c.resolution_px is not None else PROBE_SIDE_PX
+    key = "camera.onnx" if c.segmentation == "onnx" else "camera.exg"
+    try:
+        segmenter = make_segmenter(c)
+        gsd_m = footprint_side_m(mission.vehicle.inspect_alt_m, c.fov_deg) / width_px
+        mask = segmenter.weed_mask(np.zeros((height_px, width_px, 3), dtype=np.uint8), gsd_m)
+    except (SegmentationModelError, FrameError) as exc:
+        raise ConfigError([f"{key}: {exc} (run on a {width_px} x {height_px} px frame before the flight)"]) from None
+    except Exception as exc:  # the runtime's own error for a model that loads but does not run
+        raise ConfigError(
+            [f"{key}: the model fails on a {width_px} x {height_px} px frame: {type(exc).__name__}: {exc}"]
+        ) from None
+    if np.shape(mask) != (height_px, width_px):
+        raise ConfigError([f"{key}: gives a mask of shape {np.shape(mask)} for a {width_px} x {height_px} px frame"])

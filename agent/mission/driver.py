@@ -452,6 +452,9 @@ class MissionDriver:
         except (FrameError, TimeoutError) as exc:
             log.warning("frame skipped: %s", exc)
             frame, why = None, str(exc) or type(exc).__name__
+        except Exception as exc:  # a camera's or a model's own failure: this frame's gap, not the flight's end
+            log.warning("frame skipped: %s: %s", type(exc).__name__, exc)
+            frame, why = None, f"camera error ({type(exc).__name__}: {exc})"
         if frame is not None and self.source is not None:
             self.source.observed(frame)
         return FrameTaken(frame, await self.commander.position(), in_passing=in_passing, why=why)

@@ -58,6 +58,7 @@ class StepSettings:
     on_pilot_override: Literal["resume", "end"]
     return_profile: ReturnProfile = ReturnProfile()
     fence_margin_m: float = 5.0  # how far beyond the area's boundary legs may go (around its no-fly zones)
+    max_failed_frames: int = 10  # captures in a row with no frame that end the mission (the camera failed)
 
     @classmethod
     def from_config(
@@ -91,6 +92,7 @@ class StepSettings:
             link_lost_give_up_s=policy.link_lost_give_up_s,
             on_pilot_override=policy.on_pilot_override,
             fence_margin_m=mission.failsafe.geofence_margin_m,
+            max_failed_frames=mission.camera.max_failed_frames,
         )
 
     def legs_m(self, a_xy_m: tuple[float, float], b_xy_m: tuple[float, float]) -> list[float]:

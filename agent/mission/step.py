@@ -62,6 +62,7 @@ Phase = Literal["ready", "capture", "decide", "charge", "fly", "ending", "done"]
 MAP_COMPLETE = "map complete"  # the planner found no field cell left unseen
 MAP_CERTAIN = "map certain"  # the mean posterior variance reached stop_when.mean_variance_below
 NO_ADMISSIBLE_WAYPOINT = "no admissible waypoint"
+CAMERA_FAILED = "camera failed"  # camera.max_failed_frames captures in a row gave no frame
 IN_PASSING_NOTE = "observed while not in control"
 
 
@@ -113,6 +114,7 @@ class MissionState:
     last_frame_m: tuple[float, float] | None = None
     steps: int = 0
     frames: int = 0  # frames the camera handed over
+    frames_failed: int = 0  # captures in a row the camera gave no frame for (a frame resets it)
     distance_m: float = 0.0
     hover_s: tuple[float, ...] = ()  # the vehicle seconds each recorded step hovered
     partition: Partition | None = None
@@ -172,6 +174,8 @@ def _frame_taken(state: MissionState, event: FrameTaken, settings: StepSettings)
             in_passing=event.in_passing,
         )
         state = replace(state, pending=(*state.pending, frame), frames=state.frames + 1, last_frame_m=fp.center_m)
+    if not event.in_passing:
+        state = replace(state, frames_failed=0 if event.frame is not None else state.frames_failed + 1)
     if not event.in_passing and state.phase == "capture":
         note = state.draft.note
         if event.frame is None and event.why:  # the gap in the map, and why: in the step's log line
@@ -436,6 +440,8 @@ def _stop_reason(
     left_s = settings.left_s(state.t0_s, now_s)
     if left_s <= 0:
         return "budget"
+    if state.frames_failed >= settings.max_failed_frames:
+        return CAMERA_FAILED
     here = state.at_m or event.here_m
     # Flying there must still leave the time to think there once more (the longest hover of the
     # last refit_every steps: a refit may come next), return to the start and land.

@@ -102,3 +102,51 @@ def test_mission_file_errors_for_the_segmentation(tmp_path, capsys):
         assert main(["validate", str(path)]) == 2
         err = " ".join(capsys.readouterr().err.split())
         assert needle in err and "Traceback" not in err, err
+
+
+def test_validate_runs_the_model_on_a_frame_and_refuses_a_class_it_does_not_have(tmp_path, capsys):
+    red_over_green(tmp_path / "m.onnx")  # two classes
+    path = tmp_path / "mission.yaml"
+    camera = {"segmentation": "onnx", "onnx": {"model": "m.onnx", "weed_class": 5}, "resolution_px": 64}
+    path.write_text(yaml.safe_dump({**MISSION, "camera": camera}))
+    assert main(["validate", str(path)]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "camera.onnx: weed_class 5 is not one of the model's 2 classes (run on a 64 x 64 px frame" in err, err
+    assert main(["run", str(path), "--output-dir", str(tmp_path / "runs"), "--quiet"]) == 2
+    assert not (tmp_path / "runs").exists()  # refused before anything was made or flown
+
+
+def test_a_model_that_fails_in_flight_leaves_gaps_and_the_mission_comes_home(tmp_path):
+    """A model that fails on every frame (one validate could not catch: it runs on the probe, not
+    on these frames) is each frame's gap; after camera.max_failed_frames in a row the mission ends
+    ("camera failed"), lands, and writes its summary."""
+    import asyncio
+    import json
+
+    from agent.camera.onnx_seg import OnnxSegmenter
+    from agent.camera.segmenters import SegmentedCamera
+    from agent.config import parse_mission
+    from agent.journal import Journal
+    from agent.mission.driver import fly_mission
+    from agent.report import summarize
+    from sim.world import build_world, simulated_flight
+
+    mission = parse_mission({**MISSION, "camera": {"max_failed_frames": 4}})
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    seg = OnnxSegmenter(red_over_green(tmp_path / "m.onnx"), weed_class=5)  # fails at each frame
+    camera = SegmentedCamera(flight.camera, seg)
+    journal = Journal.create(tmp_path, name="onnx")
+    try:
+        result = asyncio.run(
+            fly_mission(mission, autopilot=flight.autopilot, camera=camera, area=world.area, journal=journal)
+        )
+    finally:
+        journal.close()
+    assert result.stop_reason == "camera failed"
+    lines = [json.loads(x) for x in (journal.path / "log.jsonl").read_text().splitlines()]
+    gaps = [r for r in lines if r.get("kind") == "step" and r.get("frame_skipped")]
+    assert len(gaps) == 4 and all("weed_class 5 is not one of the model's 2 classes" in r["note"] for r in gaps)
+    summary = summarize(result, mission.budget_s)
+    assert summary["stop_reason"] == "camera failed" and summary["budget_used_s"] < mission.budget_s
+    assert flight.vehicle.alt_m == 0.0  # home and landed
