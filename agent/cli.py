@@ -25,6 +25,7 @@ from rich.table import Table
 from agent.autopilot.base import AutopilotError, FieldElsewhereError
 from agent.camera.frame import footprint_side_m
 from agent.config import ConfigError, MissionConfig, load_mission
+from agent.outdir import refuse_links
 
 if TYPE_CHECKING:
     from agent.area import MissionArea
@@ -574,6 +575,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir).resolve()
     if not (run_dir / "mission.yaml").is_file():
         raise ConfigError([f"{args.run_dir} is not a run directory (it needs mission.yaml)"], source="export")
+    refuse_links(run_dir, source="export")
     rc = _export(run_dir)
     if rc == 0:
         console.print(f"wrote the GIS products into {run_dir}")
@@ -590,6 +592,7 @@ def _run_dir(args: argparse.Namespace) -> Path | None:
     run_dir = Path(given).resolve()
     if not (run_dir / "log.jsonl").is_file() or not (run_dir / "mission.yaml").is_file():
         raise ConfigError([f"{given} is not a run directory (it needs mission.yaml and log.jsonl)"], source="run")
+    refuse_links(run_dir, source="run")
     return run_dir
 
 
