@@ -9,6 +9,10 @@ its number.
 A write that fails (a full disk, a quota, an I/O error) cuts the log back to its last complete
 line, and the journal stops writing: the records it could not keep are counted (``lost``), so
 the mission can end safely and say what the run directory is missing.
+
+Every line is checked as it is read back (``agent.journal_records``: each record's keys, types
+and ranges, and the hash chain that makes a changed digit show), streamed a line at a time, and
+a log over ``MAX_LOG_BYTES`` is refused before it is read.
 """
 
 from __future__ import annotations
@@ -23,7 +27,10 @@ from typing import Any
 
 import numpy as np
 
-SCHEMA_VERSION = 2  # 1: no header line
+from agent.journal_records import RecordError, chained_line, check_record, unchain
+
+SCHEMA_VERSION = 3  # 1: no header line; 2: a header; 3: every line chained (agent.journal_records)
+MAX_LOG_BYTES = 64_000_000  # a log of about a hundred batteries; larger is not one an agent wrote
 
 
 def _plain(value: Any) -> Any:
@@ -83,9 +90,12 @@ class Journal:
         if not exist_ok:
             path.mkdir(parents=True, exist_ok=False)
         self.path = path
-        self._fd: int | None = os.open(path / "log.jsonl", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        self._fd: int | None = os.open(
+            path / "log.jsonl", os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644
+        )
         self._lines = _count_lines(path / "log.jsonl")
         self.lost: LostRecords | None = None  # set by the first write that fails
+        self._chain: str | None = None  # the last line's chain, where this log chains its lines
 
     @classmethod
     def reopen(cls, path: Path) -> Journal:
@@ -93,19 +103,24 @@ class Journal:
         log = path / "log.jsonl"
         if not log.is_file():
             raise JournalError(f"{path} is not a run directory: it has no log.jsonl")
-        data = log.read_bytes()
-        if data and not data.endswith(b"\n"):  # a line cut short: set aside, so the next line starts clean
-            keep = data.rfind(b"\n") + 1
+        contents = read_journal(log)  # every line checked: a damaged one before the last is refused
+        if contents.torn_at is not None:  # the line read_journal left out is set aside, whatever its ending
+            with open(log, "rb") as f:
+                f.seek(contents.torn_at)
+                rest = f.read()
             with open(path / "log.jsonl.torn", "ab") as torn:
-                torn.write(data[keep:] + b"\n")
+                torn.write(rest if rest.endswith(b"\n") else rest + b"\n")
             with open(log, "r+b") as f:
-                f.truncate(keep)
-        return cls(path, exist_ok=True)
+                f.truncate(contents.torn_at)
+        journal = cls(path, exist_ok=True)
+        journal._chain = contents.last_chain
+        return journal
 
     def begin_flight(self, flight: int, *, mission_hash: str) -> None:
         """The header line (on an empty log) and the line that starts flight number ``flight``."""
         assert self._fd is not None
         if os.fstat(self._fd).st_size == 0 and self.lost is None:
+            self._chain = ""  # a new log chains every line from its header on
             header = {
                 "kind": "header",
                 "schema": SCHEMA_VERSION,
@@ -139,7 +154,11 @@ class Journal:
         if self.lost is not None:
             self._left_out(kind)
             return
-        data = memoryview((json.dumps(_plain(record), allow_nan=False) + "\n").encode("utf-8"))
+        text = json.dumps(_plain(record), allow_nan=False)
+        chain = None
+        if self._chain is not None:
+            text, chain = chained_line(self._chain, text)
+        data = memoryview((text + "\n").encode("utf-8"))
         end = os.lseek(self._fd, 0, os.SEEK_END)
         try:
             while data:
@@ -155,6 +174,8 @@ class Journal:
             self._left_out(kind)
             return
         self._lines += 1
+        if chain is not None:
+            self._chain = chain
 
     def _left_out(self, kind: str) -> None:
         assert self.lost is not None
@@ -187,12 +208,15 @@ def _count_lines(path: Path) -> int:
 @dataclass(frozen=True)
 class JournalContents:
     """A log read back: its header (None before schema 2), its records (the header's included),
-    whether its last line was cut short (a crash mid-write: that line is left out) and how many
-    flights it holds."""
+    whether its last line was cut short (a crash mid-write: that line is left out, and
+    ``torn_at`` is where it starts in the file), the chain of its last line kept (None where the
+    log does not chain its lines) and how many flights it holds."""
 
     header: dict[str, Any] | None
     records: list[dict[str, Any]]
     torn: bool
+    torn_at: int | None = None
+    last_chain: str | None = None
 
     @property
     def flights(self) -> int:
@@ -205,36 +229,57 @@ class JournalContents:
 
 
 def read_journal(path: Path) -> JournalContents:
-    """Read a ``log.jsonl`` (or the run directory holding it). A last line cut short is left out
-    and reported (``torn``); a bad line before the last, or a schema newer than this agent
-    reads, is a ``JournalError``."""
+    """Read a ``log.jsonl`` (or the run directory holding it), a line at a time, each checked
+    (``agent.journal_records``). A last line that is not JSON (cut short by a crash mid-write)
+    is left out and reported (``torn``); any other bad line (not JSON before the last, a record
+    no agent writes, a broken chain: a changed digit), a schema newer than this agent reads, or a
+    log over ``MAX_LOG_BYTES`` is a ``JournalError`` naming the file and the line."""
     if path.is_dir():
         path = path / "log.jsonl"
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise JournalError(f"cannot read {path}: {exc}") from None
+        size = path.stat().st_size
+        if size > MAX_LOG_BYTES:
+            raise JournalError(f"{path} is {size} bytes, more than the {MAX_LOG_BYTES} a journal may hold: not read")
+        f = open(path, "rb")  # noqa: SIM115 (closed below, after the lines are read)
+    except OSError as exc:
+        raise JournalError(f"cannot read {path}: {exc.strerror or exc}") from None
     records: list[dict[str, Any]] = []
-    torn = False
-    for i, line in enumerate(lines):
-        try:
-            record = json.loads(line)
-            if not isinstance(record, dict):
-                raise json.JSONDecodeError("not an object", line, 0)
-        except json.JSONDecodeError as exc:
-            if i == len(lines) - 1:
-                torn = True
-                break
-            raise JournalError(f"{path} line {i + 1} is not a JSON record ({exc.msg}): the log is damaged") from None
-        records.append(record)
+    torn_at = None
+    schema, chain = 1, None
+    with f:
+        offset, pending = 0, None
+        for number, raw in enumerate(f, start=1):
+            if pending is not None:  # the line before was not JSON, and it was not the last
+                raise JournalError(f"{path} line {number - 1} is not a JSON record ({pending}): the log is damaged")
+            start, offset = offset, offset + len(raw)
+            try:
+                line = raw.decode("utf-8").rstrip("\n")
+                record = json.loads(line)
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                pending, torn_at = getattr(exc, "msg", None) or str(exc), start
+                continue
+            if number == 1 and isinstance(record, dict) and record.get("kind") == "header":
+                value = record.get("schema")
+                schema = value if isinstance(value, int) and not isinstance(value, bool) else 0
+                if schema > SCHEMA_VERSION:
+                    raise JournalError(
+                        f"{path} was written with journal schema {value} (weedmap-agent "
+                        f"{record.get('agent_version', '?')}); this weedmap-agent ({agent_version()}) reads "
+                        f"schema {SCHEMA_VERSION} and older"
+                    )
+                chain = "" if schema >= 3 else None
+            elif number == 1:
+                schema = 1
+            try:
+                check_record(record, schema)
+                if chain is not None:
+                    chain = unchain(chain, line)
+            except RecordError as exc:
+                raise JournalError(f"{path} line {number}: {exc}") from None
+            records.append({k: v for k, v in record.items() if k != "chain"})
     header = records[0] if records and records[0].get("kind") == "header" else None
-    if header is not None and int(header.get("schema", 0)) > SCHEMA_VERSION:
-        raise JournalError(
-            f"{path} was written with journal schema {header['schema']} (weedmap-agent "
-            f"{header.get('agent_version', '?')}); this weedmap-agent ({agent_version()}) reads schema "
-            f"{SCHEMA_VERSION} and older"
-        )
-    return JournalContents(header, records, torn)
+    torn = torn_at is not None
+    return JournalContents(header, records, torn, torn_at, chain)
 
 
 def read_log(path: Path) -> list[dict[str, Any]]:

@@ -9,11 +9,14 @@ from agent.journal import Journal, read_log
 
 def test_lines_are_on_disk_as_soon_as_they_are_appended(tmp_path):
     j = Journal.create(tmp_path, name="t")
-    j.append({"step": 0, "xy": np.array([1.5, 2.0]), "n": np.int64(3)})
-    j.append({"step": 1, "bad": float("nan"), "inf": np.float64(math.inf)})
+    j.append({"kind": "note", "step": 0, "xy": np.array([1.5, 2.0]), "n": np.int64(3)})
+    j.append({"kind": "note", "step": 1, "bad": float("nan"), "inf": np.float64(math.inf)})
     # Read while the journal is still open: nothing waits in a buffer.
     records = read_log(j.path / "log.jsonl")
-    assert records == [{"step": 0, "xy": [1.5, 2.0], "n": 3}, {"step": 1, "bad": None, "inf": None}]
+    assert records == [
+        {"kind": "note", "step": 0, "xy": [1.5, 2.0], "n": 3},
+        {"kind": "note", "step": 1, "bad": None, "inf": None},
+    ]
     j.close()
 
 
@@ -27,11 +30,11 @@ def test_run_directories_are_never_reused(tmp_path):
 
 def test_a_torn_last_line_is_skipped(tmp_path):
     j = Journal.create(tmp_path, name="t")
-    j.append({"step": 0})
+    j.append({"kind": "note", "step": 0})
     j.close()
     with open(j.path / "log.jsonl", "a") as f:
         f.write('{"step": 1, "trunc')
-    assert read_log(j.path / "log.jsonl") == [{"step": 0}]
+    assert read_log(j.path / "log.jsonl") == [{"kind": "note", "step": 0}]
 
 
 def test_summary_is_written_whole(tmp_path):
@@ -49,11 +52,11 @@ def test_a_full_disk_keeps_the_last_complete_line_and_counts_what_was_lost(tmp_p
         j.begin_flight(1, mission_hash="h")
         n = 0
         while j.lost is None:  # each record is 1 KiB: the 64 KiB disk refuses one within 64 of them
-            j.append({"kind": "step", "n": n, "pad": "x" * 1000})
+            j.append({"kind": "note", "n": n, "pad": "x" * 1000})
             n += 1
             assert n < 1000
         j.append({"kind": "event", "event": "disk full"})
-        j.append({"kind": "end"})
+        j.append({"kind": "end", "flight": 1})
         lost = j.lost
         j.close()
         data = (j.path / "log.jsonl").read_bytes()
@@ -63,7 +66,7 @@ def test_a_full_disk_keeps_the_last_complete_line_and_counts_what_was_lost(tmp_p
         kept = [r["n"] for r in records[2:]]
         assert kept == list(range(len(kept))) and len(kept) == n - 1  # every step up to the one refused
         assert lost.disk_full and lost.lines_kept == len(records)
-        assert lost.by_kind == {"step": 1, "event": 1, "end": 1} and lost.records == 3
+        assert lost.by_kind == {"note": 1, "event": 1, "end": 1} and lost.records == 3
         assert "No space left on device" in lost.describe() and "3 record(s)" in lost.describe()
 
 
@@ -73,7 +76,7 @@ def test_a_write_cut_short_by_an_error_is_taken_back(tmp_path, monkeypatch):
     import os
 
     j = Journal.create(tmp_path, name="t")
-    j.append({"kind": "step", "n": 0})
+    j.append({"kind": "note", "n": 0})
     real_write = os.write
 
     def half_then_eio(fd, data):
@@ -81,10 +84,10 @@ def test_a_write_cut_short_by_an_error_is_taken_back(tmp_path, monkeypatch):
         raise OSError(errno.EIO, "Input/output error")
 
     monkeypatch.setattr(os, "write", half_then_eio)
-    j.append({"kind": "step", "n": 1})
+    j.append({"kind": "note", "n": 1})
     monkeypatch.undo()
-    j.append({"kind": "step", "n": 2})
+    j.append({"kind": "note", "n": 2})
     j.close()
-    assert read_log(j.path / "log.jsonl") == [{"kind": "step", "n": 0}]
+    assert read_log(j.path / "log.jsonl") == [{"kind": "note", "n": 0}]
     assert (j.path / "log.jsonl").read_bytes().endswith(b"\n")
-    assert not j.lost.disk_full and j.lost.by_kind == {"step": 2} and j.lost.lines_kept == 1
+    assert not j.lost.disk_full and j.lost.by_kind == {"note": 2} and j.lost.lines_kept == 1

@@ -183,6 +183,13 @@ def _damaged(out: Path, tmp_path: Path, damage: str) -> Path:
         rows[1][header.index("t80_s")] = "soon"
     elif damage == "a status of neither ok nor failed":
         rows[1][header.index("status")] = "maybe"
+    elif damage == "a changed digit in a run log":
+        log = copy / "runs" / rows[1][0] / "log.jsonl"
+        records = log.read_text(encoding="utf-8").splitlines()
+        k = next(i for i, r in enumerate(records) if '"budget_used_s": ' in r)
+        at = records[k].index('"budget_used_s": ') + len('"budget_used_s": ')
+        records[k] = records[k][:at] + str((int(records[k][at]) + 1) % 10) + records[k][at + 1 :]
+        log.write_text("\n".join(records) + "\n", encoding="utf-8")
     elif damage == "a damaged run log":
         log = copy / "runs" / rows[1][0] / "log.jsonl"
         records = log.read_text(encoding="utf-8").splitlines()
@@ -201,6 +208,7 @@ def _damaged(out: Path, tmp_path: Path, damage: str) -> Path:
         ("a t80 that is not a number", "column t80_s: 'soon' is not a finite number"),
         ("a status of neither ok nor failed", "column status: 'maybe', expected one of ok, failed"),
         ("a damaged run log", "is not a JSON record"),
+        ("a changed digit in a run log", "was changed"),
     ],
 )
 def test_a_damaged_sweep_directory_is_refused_by_report_in_one_line(tiny_sweep, tmp_path, capsys, damage, needle):

@@ -167,13 +167,15 @@ def test_damaged_and_newer_journals_are_refused_with_reasons(tmp_path) -> None:
     mission = parse_mission(SMALL)
     area = build_world(mission).area
     header = {"kind": "header", "schema": 2, "mission_hash": mission.identity_hash(), "agent_version": "0"}
-    newer = _journal(tmp_path / "a", [json.dumps({**header, "schema": 3})])
-    with pytest.raises(JournalError, match="schema 3"):
+    newer = _journal(tmp_path / "a", [json.dumps({**header, "schema": 4})])
+    with pytest.raises(JournalError, match="schema 4"):
         load_run(newer, mission, area)
     damaged = _journal(tmp_path / "b", [json.dumps(header), "{not json", json.dumps({"kind": "flight", "flight": 1})])
     with pytest.raises(JournalError, match="line 2 .*damaged"):
         load_run(damaged, mission, area)
-    old = _journal(tmp_path / "c", [json.dumps({"kind": "step", "step": 0})])
+    old = _journal(
+        tmp_path / "c", [json.dumps({"kind": "step", "step": 0, "x_m": 1.0, "y_m": 2.0, "budget_used_s": 3.0})]
+    )
     with pytest.raises(JournalError, match="no header line"):
         load_run(old, mission, area)
     torn = _journal(tmp_path / "d", [json.dumps(header), json.dumps({"kind": "flight", "flight": 1}), '{"kind": "st'])
