@@ -21,6 +21,8 @@ zones are clipped to the boundary less the zones, and both files of the flight c
 
 from __future__ import annotations
 
+import math
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,6 +52,11 @@ OUTPUTS = (
 )
 
 
+MAX_MAPS_BYTES = 200_000_000
+MAX_GRID_CELLS = 4096  # gp.grid_cells is at most 256
+MAX_CELL_M = 100.0  # a 2000 m field on the coarsest grid is 62.5 m a cell
+
+
 class ExportError(ValueError):
     """A run directory that cannot be exported; the message says what is missing or wrong."""
 
@@ -69,19 +76,29 @@ def _maps(run_dir: Path) -> tuple[Grid, np.ndarray, np.ndarray, np.ndarray]:
     path = run_dir / "maps.npz"
     if not path.is_file():
         raise ExportError(f"{run_dir} has no maps.npz: the run did not finish (fly it on with --resume RUN_DIR)")
+    if path.stat().st_size > MAX_MAPS_BYTES:
+        raise ExportError(f"{path}: more than {MAX_MAPS_BYTES} bytes, larger than any run's maps")
     try:
-        with np.load(path) as npz:
+        with np.load(path, allow_pickle=False) as npz:
             mean = np.asarray(npz["posterior_mean"], dtype=float)
             var = np.asarray(npz["posterior_variance"], dtype=float)
             mask = np.asarray(npz["field_mask"], dtype=bool)
-            origin = tuple(float(v) for v in npz["grid_origin_m"])
-            cell_m = float(npz["grid_cell_m"])
+            origin = tuple(float(v) for v in np.asarray(npz["grid_origin_m"], dtype=float).reshape(-1))
+            cell_m = float(np.asarray(npz["grid_cell_m"], dtype=float).reshape(-1)[0])
     except KeyError as exc:
         raise ExportError(f"{path} lacks {exc}: written by an agent without GIS export; fly the run again") from None
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, IndexError, zipfile.BadZipFile) as exc:  # truncated, not an npz
         raise ExportError(f"{path} cannot be read: {exc}") from None
     if not (mean.shape == var.shape == mask.shape and mean.ndim == 2 and mask.any()):
         raise ExportError(f"{path}: expected mean, variance and field mask on one grid, got {mean.shape}, {mask.shape}")
+    if max(mean.shape) > MAX_GRID_CELLS:
+        raise ExportError(f"{path}: a grid of {mean.shape} cells, more than the {MAX_GRID_CELLS} a side a run uses")
+    if len(origin) != 2 or not all(math.isfinite(v) and abs(v) <= 1e6 for v in origin):
+        raise ExportError(f"{path}: grid_origin_m {origin} is not two finite field-metre coordinates")
+    if not (math.isfinite(cell_m) and 1e-3 <= cell_m <= MAX_CELL_M):
+        raise ExportError(f"{path}: grid_cell_m {cell_m} is not a cell side in [0.001, {MAX_CELL_M:g}] m")
+    if not (np.isfinite(mean[mask]).all() and np.isfinite(var[mask]).all() and (var[mask] >= 0).all()):
+        raise ExportError(f"{path}: the map holds a value that is not a finite number (or a negative variance)")
     return Grid((origin[0], origin[1]), cell_m, (mean.shape[0], mean.shape[1])), mean, var, mask
 
 
