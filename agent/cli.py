@@ -229,13 +229,24 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     if world is not None:
         sim_flight = simulated_flight(mission, world)
-        mission_camera(mission, sim_flight.camera, sim_flight.autopilot)  # the camera's folder, the model
+        camera = mission_camera(mission, sim_flight.camera, sim_flight.autopilot)  # the camera's folder, the model
     else:
         from agent.autopilot.inprocess import InProcessAutopilot
         from sim.vehicle import KinematicVehicle
 
         # the camera is built (its folder, its model), posed by a vehicle that never flies
-        mission_camera(mission, None, InProcessAutopilot(KinematicVehicle(start_xy_m=a.start_m)))
+        camera = mission_camera(mission, None, InProcessAutopilot(KinematicVehicle(start_xy_m=a.start_m)))
+    if mission.camera.kind != "simulated":  # a real camera is probed as run will: said, not refused, at a desk
+        try:
+            _camera_ready(camera)
+        except ConfigError as exc:
+            console.print(
+                f"[yellow]warning[/yellow] {escape(exc.problems[0])}: run refuses to fly until the camera answers"
+            )
+        finally:
+            close = getattr(camera, "close", None)
+            if close is not None:
+                close()
     console.print(
         f"[green]ok[/green] {escape(args.mission or 'default mission')}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
         f"{int(a.field_mask.sum())} of {a.grid.size} grid cells in the field, start at "

@@ -180,3 +180,35 @@ def test_the_sim_commands_numbers_are_refused_or_physical(text: str) -> None:
         assert all(np.isfinite(v) for v in numbers)
         if parse is _speedup:
             assert 0 < value <= 100  # type: ignore[operator]
+
+
+@FUZZ
+@given(
+    shape=st.tuples(st.integers(0, 6), st.integers(0, 6)),
+    fill=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.just(0.1)),
+    cell=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.just(0.5)),
+    origin=st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=3),
+    cut=st.one_of(st.none(), st.integers(0, 400)),
+)
+def test_a_run_directorys_maps_are_refused_or_read(shape, fill, cell, origin, cut, tmp_path_factory) -> None:
+    from agent.export.run import ExportError, _maps
+
+    run_dir = tmp_path_factory.mktemp("fuzz-maps")
+    np.savez_compressed(
+        run_dir / "maps.npz",
+        posterior_mean=np.full(shape, fill),
+        posterior_variance=np.full(shape, 0.01),
+        field_mask=np.ones(shape, dtype=bool),
+        grid_origin_m=np.asarray(origin, dtype=float),
+        grid_cell_m=np.float64(cell),
+    )
+    if cut is not None:
+        data = (run_dir / "maps.npz").read_bytes()
+        (run_dir / "maps.npz").write_bytes(data[: min(cut, len(data))])
+    try:
+        grid, mean, var, mask = _maps(run_dir)
+    except ExportError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert mean.shape == grid.shape and mask.any() and np.isfinite(mean[mask]).all()
+    assert 1e-3 <= grid.cell_m <= 100.0

@@ -177,3 +177,21 @@ def test_ready_waits_for_the_first_frame(tmp_path):
             camera.close()
 
     asyncio.run(run())
+
+
+def test_validate_probes_the_camera_and_says_when_it_does_not_answer(tmp_path, capsys):
+    mission = {
+        "budget_s": 30.0,
+        "field": {"synthetic": {"size_m": [20.0, 20.0]}},
+        "gp": {"grid_cells": 32},
+        "camera": {"kind": "opencv", "device": str(tmp_path / "no-camera.avi"), "capture_timeout_s": 1.0},
+    }
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(mission))
+    assert main(["validate", str(path)]) == 0
+    err = " ".join(capsys.readouterr().err.split())
+    assert "warning camera: camera.device" in err and "run refuses to fly until the camera answers" in err, err
+    video = _video(tmp_path / "v.avi", 10)  # a camera that answers: no warning
+    path.write_text(yaml.safe_dump({**mission, "camera": {**mission["camera"], "device": str(video)}}))
+    assert main(["validate", str(path)]) == 0
+    assert "warning camera" not in " ".join(capsys.readouterr().err.split())
