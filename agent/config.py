@@ -236,6 +236,11 @@ class AreaConfig(_Section):
             raise ValueError("'feature' picks a feature of 'file': give 'file' too")
         if self.vertices_m is not None and self.heading_deg is not None:
             raise ValueError("'vertices_m' are in the mission's own field frame: its heading is autopilot.heading_deg")
+        if self.vertices_m is not None and self.takeoff_latlon_deg is not None:
+            raise ValueError(
+                "'takeoff_latlon_deg' needs the area in WGS84 (file or vertices_latlon_deg); with vertices_m give "
+                "vehicle.start_m"
+            )
         return self
 
 

@@ -207,6 +207,11 @@ def test_an_area_that_cannot_be_flown_is_refused_in_one_line(area: dict[str, Any
     assert len(e.value.problems) == 1 and "\n" not in e.value.problems[0]
 
 
+def test_a_takeoff_in_wgs84_over_an_area_in_field_metres_is_refused() -> None:
+    with pytest.raises(ConfigError, match="'takeoff_latlon_deg' needs the area in WGS84"):
+        parse_mission({"area": {"vertices_m": OUTLINE_M, "takeoff_latlon_deg": [47.45, 8.68]}})
+
+
 def test_an_area_beside_a_field_is_refused_with_how_to_write_it() -> None:
     with pytest.raises(ConfigError, match="world:"):
         parse_mission({"area": {"vertices_m": OUTLINE_M}, "field": {"synthetic": {"seed": 1}}})
