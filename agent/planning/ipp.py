@@ -523,6 +523,11 @@ def _route_plan(
     if route.shape[0]:
         head = route[:horizon]
         head_m = float(path_length_m(np.vstack([position, head])[None])[0])
+        if weed.lengths_m is not None:  # each leg of the head around the no-fly zones
+            legs = np.vstack([position, head])
+            around = [float(weed.lengths_m(a, b[None, :])[0]) for a, b in zip(legs[:-1], legs[1:])]
+            if all(np.isfinite(around)):
+                head_m = max(head_m, float(sum(around)))
         route_rate = float(
             rate(
                 np.sum(w[order][:horizon]),
