@@ -10,7 +10,7 @@ refusal is a ``ConfigError`` naming the key.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from agent.area import AreaGeometry
@@ -22,14 +22,13 @@ MIN_MAPPED_M2 = 1.0
 
 @dataclass(frozen=True)
 class ResolvedArea:
-    """The area in the field frame, its place on Earth (None: the ``autopilot`` section places
-    it), the take-off point it names (None: ``vehicle.start_m`` or the area's centre) and what
-    a user should know about it."""
+    """The area in the field frame (what a user should know of it in ``geometry.warnings``), its
+    place on Earth (None: the ``autopilot`` section places it) and the take-off point it names
+    (None: ``vehicle.start_m`` or the area's centre)."""
 
     geometry: AreaGeometry
     geo: GeoFrame | None
     start_m: tuple[float, float] | None
-    warnings: tuple[str, ...] = ()
 
 
 def _grown(poly: Any, margin_m: float) -> Any:
@@ -179,12 +178,7 @@ def _checked(
                 raise ConfigError(
                     [f"area: the take-off point ({start[0]:.1f}, {start[1]:.1f}) m is in no-fly zone {k}"]
                 )
-    return ResolvedArea(
-        geometry=AreaGeometry(geometry.outline_m, geometry.exclusions_m, geometry.x_axis, tuple(warnings)),
-        geo=geo,
-        start_m=start,
-        warnings=tuple(warnings),
-    )
+    return ResolvedArea(replace(geometry, warnings=tuple(warnings)), geo, start)
 
 
 def resolve_area(mission: MissionConfig) -> ResolvedArea:

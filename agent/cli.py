@@ -222,8 +222,6 @@ def preflight(
 def cmd_validate(args: argparse.Namespace) -> int:
     mission = _with_connection(_load(args.mission), args)
     a, world, f = preflight(mission, output_dir=mission.output_dir, create=False)
-    import math
-
     from agent.preflight import straight_return_crossing_pct
     from sim.world import simulated_flight
 
@@ -313,9 +311,9 @@ def _plan_figure(mission: MissionConfig, area: MissionArea, mission_path: Path) 
     )
     frames = len(lanes)
     if len(lanes) > 1:  # the route as flown: each transition around the no-fly zones
-        from agent.planning.detour import FreeSpace, NoPathError
+        from agent.planning.detour import NoPathError
 
-        free = FreeSpace(g.flyable_m(margin_m))
+        free = g.free_space(margin_m)
         legs = [lanes[:1]]
         for a_m, b_m in zip(lanes[:-1], lanes[1:]):
             try:

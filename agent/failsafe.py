@@ -130,15 +130,11 @@ def mission_fence(mission: MissionConfig, area: MissionArea) -> Geofence:
     """The mission's geofence: ``failsafe.fence_polygon_m`` (or the area's boundary, or the
     field's outline) plus the margin, less the area's no-fly zones, and the altitude limits."""
     f = mission.failsafe
-    exclusions: tuple[tuple[tuple[float, float], ...], ...] = ()
+    outline, exclusions = area.geometry.rings_m() if area.geometry is not None else (None, ())
     if f.fence_polygon_m:
         polygon = tuple((float(x), float(y)) for x, y in f.fence_polygon_m)
-    elif area.geometry is not None:
-        polygon, exclusions = area.geometry.rings_m()
     else:
-        polygon = field_outline_m(area)
-    if area.geometry is not None:
-        exclusions = area.geometry.rings_m()[1]
+        polygon = outline if outline is not None else field_outline_m(area)
     return Geofence(
         polygon, margin_m=f.geofence_margin_m, min_alt_m=f.min_alt_m, max_alt_m=f.max_alt_m, exclusions_xy_m=exclusions
     )
@@ -263,13 +259,8 @@ class Commander:
             t0 = await self.now_s()
             note = None
             climb_s = abs(alt - self._leg_alt_m) / self.climb_m_s
-            try:
-                here = start
-                for point in [*via, target_m]:  # around the no-fly zones, each corner a waypoint of its own
-                    await self._fly_to(
-                        point, alt, LEG_SLACK * (math.dist(here, point) / self.speed_m_s + climb_s) + LEG_MARGIN_S
-                    )
-                    here, climb_s = point, 0.0
+            try:  # around the no-fly zones, each corner a waypoint of its own
+                await self._fly_through(start, [*via, target_m], alt, climb_s)
             except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
                 why = str(exc)
             except (LinkLostError, PilotOverrideError) as exc:
@@ -308,6 +299,18 @@ class Commander:
         except NoPathError as exc:
             return [], f"{crossing}, and no way around it: {exc}"
         return [(float(x), float(y)) for x, y in path[1:-1]], None
+
+    async def _fly_through(
+        self, start_m: tuple[float, float], points: list[tuple[float, float]], alt_m: float, climb_s: float = 0.0
+    ) -> None:
+        """Each of ``points`` in turn at ``alt_m``, each leg bounded by its own length (and, the
+        first, by ``climb_s``)."""
+        here = start_m
+        for point in points:
+            await self._fly_to(
+                point, alt_m, LEG_SLACK * (math.dist(here, point) / self.speed_m_s + climb_s) + LEG_MARGIN_S
+            )
+            here, climb_s = point, 0.0
 
     async def _fly_to(self, target_m: tuple[float, float], alt_m: float, leg_limit_s: float) -> None:
         """The backend's goto, bounded on the vehicle clock: not there after ``leg_limit_s``
@@ -533,10 +536,7 @@ class Commander:
             return
         await self.event("return around no-fly zones", f"{len(via)} corner(s) before the return to launch")
         try:
-            for point in via:
-                leg_s = math.dist(here, point) / self.speed_m_s
-                await self._fly_to(point, self._leg_alt_m, LEG_SLACK * leg_s + LEG_MARGIN_S)
-                here = point
+            await self._fly_through(here, via, self._leg_alt_m)
         except AutopilotError as exc:
             await self.event("return around no-fly zones", f"stopped ({exc}): the autopilot returns straight")
 

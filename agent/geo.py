@@ -254,6 +254,13 @@ class Geofence:
         return out
 
     @cached_property
+    def _zones(self) -> tuple[Any, ...]:
+        """The no-fly zones as shapely polygons (made valid), built once."""
+        import shapely
+
+        return tuple(shapely.Polygon(r).buffer(0) for r in self.exclusions_xy_m)
+
+    @cached_property
     def _flyable(self) -> Any:
         """``flyable_region`` grown by a micrometre (a leg along an edge is inside), prepared."""
         import shapely
@@ -267,8 +274,8 @@ class Geofence:
         import shapely
 
         region = shapely.Polygon(self.polygon_xy_m).buffer(0).buffer(self.margin_m)
-        if self.exclusions_xy_m:
-            region = region.difference(shapely.union_all([shapely.Polygon(r).buffer(0) for r in self.exclusions_xy_m]))
+        if self._zones:
+            region = region.difference(shapely.union_all(list(self._zones)))
         return region
 
     def inclusion_polygon_m(self) -> Ring:
@@ -286,10 +293,8 @@ class Geofence:
             return None
         import shapely
 
-        for k, ring in enumerate(self.exclusions_xy_m):
-            if shapely.Polygon(ring).buffer(0).intersects(shapely.Point(x_m, y_m)):
-                return k
-        return None
+        point = shapely.Point(x_m, y_m)
+        return next((k for k, zone in enumerate(self._zones) if zone.intersects(point)), None)
 
     def contains(self, x_m: float, y_m: float, alt_m: float) -> bool:
         return self.violation(x_m, y_m, alt_m) is None
@@ -308,8 +313,8 @@ class Geofence:
         leg = shapely.LineString([a_xy_m, b_xy_m])
         if self._flyable.covers(leg):
             return None
-        for k, ring in enumerate(self.exclusions_xy_m):
-            if shapely.Polygon(ring).buffer(0).buffer(-1e-6).intersects(leg):
+        for k, zone in enumerate(self._zones):
+            if zone.buffer(-1e-6).intersects(leg):
                 return (
                     f"the leg ({a_xy_m[0]:.2f}, {a_xy_m[1]:.2f}) -> ({b_xy_m[0]:.2f}, {b_xy_m[1]:.2f}) m crosses "
                     f"no-fly zone {k}"

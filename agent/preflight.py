@@ -224,9 +224,7 @@ def _lawnmower(mission: MissionConfig, area: MissionArea, side_m: float) -> tupl
     )
     path = np.vstack([np.asarray(area.start_m)[None, :], waypoints])
     if area.geometry is not None:  # each transition around the no-fly zones
-        from agent.planning.detour import FreeSpace
-
-        distance_m = FreeSpace(area.geometry.flyable_m(margin_m)).route_length_m(path)
+        distance_m = area.geometry.free_space(margin_m).route_length_m(path)
     else:
         distance_m = float(np.hypot(*np.diff(path, axis=0).T).sum())
     frames = len(waypoints)

@@ -163,9 +163,8 @@ def area_lawnmower_waypoints(
             area.grid, area.field_mask, footprint_side_m=footprint_side_m, overlap=overlap, start_m=start
         )
     from agent.planning.boustrophedon import boustrophedon_waypoints
-    from agent.planning.detour import FreeSpace
 
-    free = FreeSpace(area.geometry.flyable_m(flyable_margin_m))
+    free = area.geometry.free_space(flyable_margin_m)
     return boustrophedon_waypoints(
         area.geometry.mapped_m, footprint_side_m=footprint_side_m, overlap=overlap, start_m=start, free=free
     )
