@@ -142,10 +142,14 @@ def mission_camera(mission: MissionConfig, camera: Camera | None, autopilot: Aut
         raise no_world_error("camera.kind 'simulated'")
     if mission.camera.segmentation == "labels":
         return camera
+    from agent.preflight import check_segmentation
+
     try:
-        return SegmentedCamera(camera, make_segmenter(mission.camera))
+        segmenter = make_segmenter(mission.camera)
     except SegmentationModelError as exc:
         raise ConfigError([f"camera.onnx: {exc}"]) from None
+    check_segmentation(mission, segmenter)  # the one model the flight runs, on a frame of the camera's size
+    return SegmentedCamera(camera, segmenter)
 
 
 def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> MissionConfig:
@@ -187,7 +191,6 @@ def preflight(
         check_image_field,
         check_output_dir,
         check_representations,
-        check_segmentation,
         check_signing_key,
         flight_figures,
     )
@@ -195,7 +198,6 @@ def preflight(
 
     check_signing_key(mission)
     check_representations(mission)
-    check_segmentation(mission)
     check_image_field(mission)
     if mission.area is None:
         field = load_field(mission)

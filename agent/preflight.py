@@ -21,7 +21,7 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from agent.area import MissionArea
 from agent.camera.frame import footprint_side_m
 from agent.config import MAX_FIELD_SIDE_M, ConfigError, MissionConfig
 from agent.failsafe import mission_fence
+
+if TYPE_CHECKING:
+    from agent.camera.segmenters import Segmenter
 
 MAX_FIELD_PX = 64_000_000  # a label image's pixels (WeedMap's field 000 is 35 M)
 MAX_WINDOW_PX = 4096  # the side of the label window under one frame, pixels
@@ -350,17 +353,15 @@ def straight_return_crossing_pct(mission: MissionConfig, area: MissionArea) -> f
 PROBE_SIDE_PX = 399  # the paper's frame (4.15 m at 1.04 cm a pixel) where the mission gives no size
 
 
-def check_segmentation(mission: MissionConfig) -> None:
-    """The segmentation runs on a frame of the size the camera gives (``camera.intrinsics``, or
-    ``camera.resolution_px``, or the paper's 399 px) before anything flies: a model that loads
-    but cannot give a weed mask for it (a ``weed_class`` it does not have, an output of the wrong
-    shape) is a ``ConfigError`` naming the key, not an abort at the first frame."""
+def check_segmentation(mission: MissionConfig, segmenter: Segmenter) -> None:
+    """``segmenter`` (the mission's, as the flight will run it) on a frame of the size the camera
+    gives (``camera.intrinsics``, or ``camera.resolution_px``, or the paper's 399 px) before
+    anything flies: a model that loads but cannot give a weed mask for it (a ``weed_class`` it
+    does not have, an output of the wrong shape) is a ``ConfigError`` naming the key, not an abort
+    at the first frame."""
     c = mission.camera
-    if c.segmentation == "labels":
-        return
     from agent.camera.frame import FrameError
     from agent.camera.onnx_seg import SegmentationModelError
-    from agent.camera.segmenters import make_segmenter
 
     if c.intrinsics is not None:
         height_px, width_px = c.intrinsics.height_px, c.intrinsics.width_px
@@ -368,7 +369,6 @@ def check_segmentation(mission: MissionConfig) -> None:
         height_px = width_px = c.resolution_px if c.resolution_px is not None else PROBE_SIDE_PX
     key = "camera.onnx" if c.segmentation == "onnx" else "camera.exg"
     try:
-        segmenter = make_segmenter(c)
         gsd_m = footprint_side_m(mission.vehicle.inspect_alt_m, c.fov_deg) / width_px
         mask = segmenter.weed_mask(np.zeros((height_px, width_px, 3), dtype=np.uint8), gsd_m)
     except (SegmentationModelError, FrameError) as exc:
