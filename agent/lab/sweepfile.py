@@ -338,14 +338,17 @@ def _with_starts(
     return out
 
 
+def _ground(mission: MissionConfig) -> dict[str, Any]:
+    """What a run flies over, as data: its field, or its area with the world under it."""
+    if mission.area is None:
+        return mission.field.model_dump(mode="json")
+    world = None if mission.world is None else mission.world.model_dump(mode="json")
+    return {"area": mission.area.model_dump(mode="json"), "world": world}
+
+
 def _ground_key(mission: MissionConfig) -> str:
-    """What a run's start points are drawn over: its field, or its area (with the world under it)."""
-    ground = mission.field if mission.area is None else {"area": mission.area, "world": mission.world}
-    return json.dumps(
-        ground.model_dump(mode="json") if not isinstance(ground, dict) else
-        {k: None if v is None else v.model_dump(mode="json") for k, v in ground.items()},
-        sort_keys=True,
-    )  # fmt: skip
+    """What a run's start points are drawn over (``_ground``), as one string."""
+    return json.dumps(_ground(mission), sort_keys=True)
 
 
 def _area_starts(mission: MissionConfig, starts: StartsConfig, source: str) -> np.ndarray:
@@ -463,9 +466,9 @@ def _compact(value: Any) -> str:
 
 
 def _field_family(mission: MissionConfig) -> dict[str, Any]:
+    data = _ground(mission)
     if mission.area is not None:
-        return {"area": json.loads(_ground_key(mission))}
-    data = mission.field.model_dump(mode="json")
+        return {"area": data}
     if isinstance(data.get("synthetic"), dict):
         data["synthetic"].pop("seed", None)
     return data
