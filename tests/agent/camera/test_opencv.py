@@ -3,6 +3,7 @@ camera delivers), a device that blocks, and one that is not there."""
 
 import asyncio
 import threading
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -143,22 +144,27 @@ def test_mission_file_needs_the_device_and_the_folder(tmp_path, capsys):
 
 
 def test_the_real_field_example_validates(capsys):
-    from pathlib import Path
 
     example = Path(__file__).resolve().parents[3] / "examples" / "missions" / "real_field.yaml"
     assert main(["validate", str(example)]) == 0
     assert "autopilot serial:/dev/ttyAMA0:921600" in " ".join(capsys.readouterr().err.split())
 
 
-def test_a_missing_camera_stops_the_run_before_anything_flies(tmp_path, capsys):
+def _camera_mission(tmp_path, device) -> tuple[dict, Path]:
+    """A small mission flown with the OpenCV camera ``device``, and its file."""
     mission = {
         "budget_s": 30.0,
         "field": {"synthetic": {"size_m": [20.0, 20.0]}},
         "gp": {"grid_cells": 32},
-        "camera": {"kind": "opencv", "device": str(tmp_path / "no-camera.avi"), "capture_timeout_s": 1.0},
+        "camera": {"kind": "opencv", "device": str(device), "capture_timeout_s": 1.0},
     }
     path = tmp_path / "mission.yaml"
     path.write_text(yaml.safe_dump(mission))
+    return mission, path
+
+
+def test_a_missing_camera_stops_the_run_before_anything_flies(tmp_path, capsys):
+    _, path = _camera_mission(tmp_path, tmp_path / "no-camera.avi")
     assert main(["run", str(path), "--output-dir", str(tmp_path / "runs"), "--quiet"]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert "camera: camera.device" in err and "cannot be opened" in err and "Traceback" not in err
@@ -180,14 +186,7 @@ def test_ready_waits_for_the_first_frame(tmp_path):
 
 
 def test_validate_probes_the_camera_and_says_when_it_does_not_answer(tmp_path, capsys):
-    mission = {
-        "budget_s": 30.0,
-        "field": {"synthetic": {"size_m": [20.0, 20.0]}},
-        "gp": {"grid_cells": 32},
-        "camera": {"kind": "opencv", "device": str(tmp_path / "no-camera.avi"), "capture_timeout_s": 1.0},
-    }
-    path = tmp_path / "mission.yaml"
-    path.write_text(yaml.safe_dump(mission))
+    mission, path = _camera_mission(tmp_path, tmp_path / "no-camera.avi")
     assert main(["validate", str(path)]) == 0
     err = " ".join(capsys.readouterr().err.split())
     assert "warning camera: camera.device" in err and "run refuses to fly until the camera answers" in err, err
