@@ -92,7 +92,10 @@ def main() -> int:
         before, after = saved[name], flown[name]
         d = deviation(before, after)
         worst = max(worst, d)
-        print(f"{name}: steps {len(before)} before, {len(after)} after; largest deviation over the common prefix {d:.3f} m")
+        print(
+            f"{name}: steps {len(before)} before, {len(after)} after; "
+            f"largest deviation over the common prefix {d:.3f} m"
+        )
     return 0 if worst < 1.0 else 1
 
 
