@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.extras import require
 from agent.geo import GeoFrame
 from agent.mapping.grid import Grid
 
@@ -126,6 +127,7 @@ class AreaGeometry:
 
     def touching_grid(self, grid: Grid) -> np.ndarray:
         """``grid.shape`` bool: the cell holds any of the mapped area (what a mission must see)."""
+        require("rasterio", "a mission area (area:)")
         from affine import Affine
         from rasterio.features import rasterize
 

@@ -15,6 +15,7 @@ from typing import Any
 
 from agent.area import AreaGeometry
 from agent.config import MIN_FIELD_SIDE_M, AreaConfig, ConfigError, MissionConfig
+from agent.extras import require
 from agent.geo import GeoFrame
 
 MIN_MAPPED_M2 = 1.0
@@ -186,6 +187,7 @@ def resolve_area(mission: MissionConfig) -> ResolvedArea:
     a = mission.area
     if a is None:
         raise ValueError("the mission has no 'area:' (its field is its area)")
+    require("rasterio", "a mission area (area:)")
     if a.vertices_m is not None:
         return _vertices_m_area(mission, a)
     return _geo_area(mission, a)

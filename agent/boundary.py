@@ -36,6 +36,7 @@ from shapely.geometry import Point, Polygon
 from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
+from agent.extras import require
 from agent.geo import GeoFrame
 
 WGS84 = CRS.from_epsg(4326)
@@ -367,6 +368,7 @@ def _datasets(path: Path, layer: str | None) -> list[tuple[str, str | None]]:
 
 def _read_layers(path: Path, layer: str | None) -> list[tuple[list[_Feature], list[str]]]:
     """Every layer (or the one named) of the file: its features in WGS84 and what was assumed reading it."""
+    require("pyogrio", f"reading a boundary file ({path.name})")
     import pyogrio
     import pyogrio.raw
 

@@ -25,6 +25,7 @@ from rich.table import Table
 from agent.autopilot.base import AutopilotError, FieldElsewhereError
 from agent.camera.frame import footprint_side_m
 from agent.config import ConfigError, MissionConfig, load_mission
+from agent.extras import MissingExtraError, missing, require
 from agent.outdir import refuse_links
 
 if TYPE_CHECKING:
@@ -514,7 +515,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 name=mission.name,
             )
             _write_georef(journal.path, mission, area, autopilot)
-            _export(journal.path)
+            _export(journal.path, after_flight=True)
         except OSError as exc:
             written = False
             console.print(
@@ -564,10 +565,22 @@ def _write_georef(run_dir: Path, mission: MissionConfig, area: MissionArea, auto
         write_georef(run_dir, *mission_geoframe(mission, area.start_m))
 
 
-def _export(run_dir: Path) -> int:
-    """The run's GIS products; a failure is reported and leaves the run directory as it was."""
+def _export(run_dir: Path, *, after_flight: bool = False) -> int:
+    """The run's GIS products; a failure is reported and leaves the run directory as it was. After a
+    flight, an install without the ``gis`` extra skips them with a line saying how to get them."""
     from rich.markup import escape
 
+    absent = missing("gis")
+    if absent and after_flight:
+        console.print(
+            escape(
+                f"GIS export skipped: {', '.join(absent)} not installed (pip install 'weedmap-agent[gis]', "
+                f"then weedmap-agent export {run_dir})"
+            )
+        )
+        return 0
+    for module in absent:
+        require(module, "the GIS export")
     from agent.export.run import ExportError, export_run
 
     try:
@@ -750,7 +763,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ConfigError as exc:
+    except (ConfigError, MissingExtraError) as exc:
         console.print(f"[red]error[/red] {escape(str(exc))}")
         return 2
     except AutopilotError as exc:

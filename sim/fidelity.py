@@ -62,6 +62,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.extras import require
 from agent.mapping.gp import GPMap, UnitFrame
 from agent.mapping.grid import Grid
 from agent.mapping.hyper import fit_map
@@ -206,8 +207,11 @@ def image_metrics(
     the same with the images' own range (1); ``hamming``: pHash (``phash_size``² bits) Hamming
     distance of the 8-bit images (× 255, rounded); ``mse``: mean squared error × 255².
     """
-    import imagehash
     from PIL import Image
+
+    require("imagehash", "the fidelity check")
+    require("skimage", "the fidelity check")
+    import imagehash
     from skimage.metrics import structural_similarity
 
     ref = np.asarray(reference, dtype=float)

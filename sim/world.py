@@ -22,6 +22,7 @@ from agent.autopilot.base import Autopilot, VehicleState
 from agent.autopilot.inprocess import InProcessAutopilot
 from agent.camera.frame import Frame, FrameError, footprint_side_m
 from agent.config import MIN_FIELD_SIDE_M, ConfigError, MissionConfig, SyntheticFieldConfig
+from agent.extras import require
 from agent.mapping.grid import Grid
 from agent.metrics import GroundTruth
 from agent.planning.weed_gain import fine_factor, fine_grid
@@ -79,6 +80,7 @@ def _synthetic(s: SyntheticFieldConfig, size_m: tuple[float, float]) -> Field:
 
 def mapped_on_pixels(geometry: AreaGeometry, shape_px: tuple[int, int], gsd_m: float) -> np.ndarray:
     """``shape_px`` bool (row 0 south): the pixel's centre lies in the mapped area."""
+    require("rasterio", "a simulated world under a mission area")
     from affine import Affine
     from rasterio.features import rasterize
 

@@ -18,6 +18,7 @@ from typing import Literal
 from agent.autopilot.base import Autopilot, AutopilotError
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
+from agent.extras import require
 from agent.geo import AtHome, Geofence, GeoFrame
 
 Backend = Literal["pymavlink", "mavsdk"]
@@ -61,6 +62,7 @@ def open_autopilot(
     if backend == "pymavlink":
         return MavlinkAutopilot(url, placement=placement, fence=fence, options=opts, on_status=on_status)
     if backend == "mavsdk":
+        require("mavsdk", "autopilot.backend: mavsdk")
         from agent.autopilot.mavsdk import MavsdkAutopilot  # the native library loads only when asked for
 
         return MavsdkAutopilot(url, placement=placement, fence=fence, options=opts, on_status=on_status)

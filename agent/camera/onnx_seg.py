@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from agent.camera.frame import FrameError
+from agent.extras import require
 
 
 class SegmentationModelError(ValueError):
@@ -36,6 +37,7 @@ class OnnxSegmenter:
     _input_hw: tuple[int | None, int | None] = field(default=(None, None), init=False, repr=False)
 
     def __post_init__(self) -> None:
+        require("onnxruntime", "an ONNX segmentation model")
         import onnxruntime as ort
 
         path = Path(self.model_path)

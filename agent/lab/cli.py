@@ -17,6 +17,7 @@ from rich.progress import (
 from rich.table import Table
 
 from agent.config import ConfigError
+from agent.extras import require
 from agent.lab.sweepfile import SweepPlan
 from agent.outdir import output_directory
 
@@ -49,6 +50,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         left = sum(1 for r in plan.runs if finished(out_dir, r) is None)
         console.print(f"{len(plan.runs)} runs, {len(plan.runs) - left} finished in {out_dir}, {left} to fly")
         return 0
+    require("ray", "a sweep")
     progress = Progress(
         TextColumn("[bold]sweep {task.description}"),
         BarColumn(),

@@ -30,6 +30,7 @@ from typing import Any
 
 import yaml
 
+from agent.extras import require
 from agent.lab.results import make_row, write_table
 from agent.lab.run import ONE_THREAD_ENV, fly_run
 from agent.lab.sweepfile import PlannedRun, SweepPlan
@@ -124,6 +125,7 @@ def write_run(out_dir: Path, run: PlannedRun, outcome: dict[str, Any]) -> dict[s
 
 def _start_ray(address: str | None, max_parallel: int | None) -> bool:
     """Start or join Ray; True when this call started it (and so must shut it down)."""
+    require("ray", "a sweep")
     import ray
 
     if ray.is_initialized():
@@ -159,6 +161,7 @@ def run_sweep(
     on_progress: Callable[[SweepProgress], None] | None = None,
 ) -> SweepOutcome:
     """Fly every run of ``plan`` not yet finished in ``out_dir``; see the module docstring."""
+    require("ray", "a sweep")
     import ray
     from ray.exceptions import GetTimeoutError, RayError
 
