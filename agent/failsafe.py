@@ -32,7 +32,7 @@ import logging
 import math
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from scipy.spatial import ConvexHull
@@ -48,9 +48,11 @@ from agent.autopilot.base import (
     VehicleState,
 )
 from agent.autopilot.failsafe_params import FailsafeFinding
-from agent.config import FailsafeConfig, MissionConfig
+from agent.config import MissionConfig
 from agent.geo import Geofence
 from agent.journal import Journal
+from agent.mission.policy import FailsafePolicy
+from agent.stop_reason import StopReason
 from agent.tasks import task_scope
 
 log = logging.getLogger(__name__)
@@ -69,38 +71,10 @@ Passing = Callable[[VehicleState, float | None], Awaitable[None]]
 """What sees the vehicle while someone else flies it: its state, and the seconds without a link."""
 
 
-@dataclass(frozen=True)
-class FailsafePolicy:
-    """What the loop does when a failsafe acts. Times are wall-clock seconds."""
-
-    link_lost_give_up_s: float = 30.0
-    on_pilot_override: Literal["resume", "end"] = "resume"
-    battery_reserve_pct: float = 15.0
-    poll_s: float = 0.05  # how often a wait looks at the telemetry
-    implausible_hold_s: float = 10.0  # implausible telemetry: hold this long for it to clear, then return
-    return_retries: int = 3  # a refused return (or landing) command is sent again this often while in control
-    return_retry_s: float = 2.0
-
-    def __post_init__(self) -> None:
-        if not self.link_lost_give_up_s > 0 or not self.poll_s > 0:
-            raise ValueError(f"expected link_lost_give_up_s > 0 and poll_s > 0, got {self}")
-        if self.on_pilot_override not in ("resume", "end"):
-            raise ValueError(f"expected on_pilot_override 'resume' or 'end', got {self.on_pilot_override!r}")
-        if not 0.0 <= self.battery_reserve_pct < 100.0:
-            raise ValueError(f"expected battery_reserve_pct in [0, 100), got {self.battery_reserve_pct}")
-
-    @classmethod
-    def from_config(cls, cfg: FailsafeConfig) -> FailsafePolicy:
-        return cls(cfg.link_lost_give_up_s, cfg.on_pilot_override, cfg.battery_reserve_pct)
-
-    def battery_low(self, s: VehicleState) -> bool:
-        return s.battery_remaining_pct is not None and s.battery_remaining_pct <= self.battery_reserve_pct
-
-
 class MissionOver(Exception):
     """A failsafe ended the mission; ``reason`` becomes the mission's stop reason."""
 
-    def __init__(self, reason: str, message: str) -> None:
+    def __init__(self, reason: StopReason, message: str) -> None:
         super().__init__(f"{reason}: {message}")
         self.reason = reason
         self.message = message
@@ -172,20 +146,14 @@ class Commander:
         self.autopilot = autopilot
         self.fence = fence
         self.policy = policy
-        self.alt_m = alt_m  # the take-off altitude, and the waypoints' until one says otherwise
+        self.alt_m = alt_m  # the take-off altitude
         self.speed_m_s = speed_m_s
         self.climb_m_s = climb_m_s
-        self._leg_alt_m = alt_m
         self._free: Any = None  # the free space legs are routed through, built at the first detour
         self.home_m: tuple[float, float] | None = None  # where the vehicle took off (None: airborne at start)
         self.journal = journal
         self.on_event = on_event
         self.events: list[MissionEvent] = []
-
-    @property
-    def leg_alt_m(self) -> float:
-        """The altitude of the last waypoint sent (the take-off altitude before the first)."""
-        return self._leg_alt_m
 
     async def vehicle(self) -> VehicleState:
         async with asyncio.timeout(COMMAND_TIMEOUT_S):
@@ -242,23 +210,24 @@ class Commander:
         self,
         target_m: tuple[float, float],
         *,
-        alt_m: float | None = None,
+        alt_m: float,
         in_passing: Passing | None = None,
     ) -> Leg:
-        """Command one waypoint (at ``alt_m`` above home, None: the last one flown), the only place
+        """Command one waypoint (at ``alt_m`` above home: the mission machine's), the only place
         waypoints are sent from: the geofence check just before sending, then the flight, riding
         out a lost link or a pilot in charge until the agent may fly again. ``in_passing`` sees
         the vehicle meanwhile, with the seconds the link has been lost (None while it is up):
         whether to give up is the mission's decision, made by cancelling this call."""
-        alt = self._leg_alt_m if alt_m is None else float(alt_m)
+        alt = float(alt_m)
         why = self.fence.violation(target_m[0], target_m[1], alt)
         if why is None:
-            start = await self.position()
+            here = await self.vehicle()
+            start = here.xy_m
             via, why = self._detour(start, target_m, alt)
         if why is None:
             t0 = await self.now_s()
             note = None
-            climb_s = abs(alt - self._leg_alt_m) / self.climb_m_s
+            climb_s = abs(alt - here.alt_m) / self.climb_m_s
             try:  # around the no-fly zones, each corner a waypoint of its own
                 await self._fly_through(start, [*via, target_m], alt, climb_s)
             except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
@@ -271,9 +240,8 @@ class Commander:
                 note = "resumed after implausible telemetry"
             except AutopilotError as exc:
                 await self.event("autopilot error", str(exc))
-                raise MissionOver("autopilot error", str(exc)) from exc
+                raise MissionOver(StopReason.AUTOPILOT_ERROR, str(exc)) from exc
             if why is None:
-                self._leg_alt_m = alt
                 end = await self.position()
                 flown_m = sum(math.dist(a, b) for a, b in zip([start, *via], [*via, end]))
                 return Leg(
@@ -394,14 +362,14 @@ class Commander:
         since = loop.time()
         hold_s = self.policy.implausible_hold_s
         await self.event("telemetry implausible", f"{cause}: holding (nothing is commanded) for up to {hold_s:g} s")
-        while loop.time() - since <= hold_s:
+        while not self.policy.telemetry_given_up(loop.time() - since):
             if (await self.vehicle()).telemetry_ok:
                 await self.event("telemetry plausible", f"believable again after {loop.time() - since:.1f} s")
                 return
             await asyncio.sleep(self.policy.poll_s)
         message = f"telemetry still implausible after {hold_s:g} s of hold: returning to launch"
         await self.event("telemetry given up", message)
-        raise MissionOver("telemetry implausible", message)
+        raise MissionOver(StopReason.TELEMETRY_IMPLAUSIBLE, message)
 
     async def autopilot_failsafes(self, findings: list[FailsafeFinding], *, require: bool) -> None:
         """Journal the autopilot's own failsafes for a dead agent that are off; with ``require``,
@@ -443,19 +411,7 @@ class Commander:
         what = "resumes when it comes back" if self.policy.on_pilot_override == "resume" else "ends"
         await self.event("pilot override", f"{why}: nothing is commanded; the mission {what}", mode=mode)
 
-    async def battery_reserve_reached(self) -> bool:
-        """True (and journaled) when the battery is at or below the reserve."""
-        s = await self.vehicle()
-        if not self.policy.battery_low(s):
-            return False
-        await self.event(
-            "battery reserve",
-            f"battery at {s.battery_remaining_pct:.0f} %, reserve "
-            f"{self.policy.battery_reserve_pct:g} %: returning to launch",
-        )
-        return True
-
-    async def finish(self, reason: str, *, timeout_s: float, skip: asyncio.Event | None = None) -> None:
+    async def finish(self, reason: StopReason, *, timeout_s: float, skip: asyncio.Event | None = None) -> None:
         """Return to launch (or land), but only while the agent may command the vehicle, and wait
         (at most ``timeout_s``) until it has landed, a pilot has it or ``skip`` is set. A refused
         return is journaled and sent again while the agent has the vehicle; whatever the
@@ -467,7 +423,7 @@ class Commander:
         except TimeoutError:
             await self.event("return not confirmed", f"not landed after {timeout_s:.0f} s: the agent stops waiting")
 
-    async def _finish(self, reason: str, skip: asyncio.Event | None) -> None:
+    async def _finish(self, reason: StopReason, skip: asyncio.Event | None) -> None:
         async with task_scope() as tg:
             returning = tg.create_task(self._return(reason))
             if skip is None:
@@ -491,7 +447,7 @@ class Commander:
                     f"a second signal: the vehicle is in {s.mode} at {s.alt_m:.1f} m; the autopilot flies the rest",
                 )
 
-    async def _return(self, reason: str) -> None:
+    async def _return(self, reason: StopReason) -> None:
         s = await self.vehicle()
         if not s.link_ok:
             await self.event(
@@ -530,13 +486,14 @@ class Commander:
         sight. Anything that stops it (a pilot, a lost link, an error) leaves the return to RTL."""
         if self.home_m is None or not self.fence.exclusions_xy_m:
             return
-        here = await self.position()
-        via, why = self._detour(here, self.home_m, self._leg_alt_m)
+        s = await self.vehicle()  # around the zones at the altitude the vehicle flies at
+        here = s.xy_m
+        via, why = self._detour(here, self.home_m, s.alt_m)
         if why is not None or not via:
             return
         await self.event("return around no-fly zones", f"{len(via)} corner(s) before the return to launch")
         try:
-            await self._fly_through(here, via, self._leg_alt_m)
+            await self._fly_through(here, via, s.alt_m)
         except AutopilotError as exc:
             await self.event("return around no-fly zones", f"stopped ({exc}): the autopilot returns straight")
 

@@ -29,8 +29,12 @@ from agent.area import MissionArea
 from agent.autopilot.base import Autopilot, AutopilotError, ReturnProfile, VehicleState
 from agent.camera.frame import Camera, Frame, FrameError
 from agent.camera.segmentation import validate_frame
+from agent.compute.map_state import MapState, update
+from agent.compute.refit import timed_adopt_refit, timed_refit
+from agent.compute.settings import ComputeSettings
+from agent.compute.think import think
 from agent.config import MissionConfig
-from agent.failsafe import Commander, FailsafePolicy, MissionEvent, MissionOver, mission_fence
+from agent.failsafe import Commander, MissionEvent, MissionOver, mission_fence
 from agent.geo import Geofence
 from agent.journal import Journal
 from agent.mapping.nuts import precompile_nuts
@@ -61,19 +65,19 @@ from agent.mission.events import (
     Stop,
     Target,
 )
+from agent.mission.policy import FailsafePolicy
 from agent.mission.resume import Resumed
-from agent.mission.settings import StepSettings
-from agent.mission.step import MAP_COMPLETE, MissionState, advance
-from agent.mission.think import MapState, think, timed_adopt_refit, timed_refit, update
+from agent.mission.settings import FlightSettings
+from agent.mission.step import MissionState, advance
 from agent.planning.baselines import WaypointSource, baseline_source
 from agent.signals import INTERRUPT_WAIT_S, EndRequest
+from agent.stop_reason import StopReason
 from agent.tasks import task_scope
 
 log = logging.getLogger(__name__)
 
 CAPTURE_TIMEOUT_S = 10.0
 COMMAND_TIMEOUT_S = 120.0
-INTERRUPTED = "interrupted"  # the stop reason of a mission ended by a signal (agent.signals)
 
 T = TypeVar("T")
 
@@ -91,7 +95,7 @@ class MissionResult:
 
     steps: list[StepMetrics]
     trajectory_m: np.ndarray
-    stop_reason: str
+    stop_reason: StopReason
     state: MapState
     partition: Partition | None
     budget_used_s: float
@@ -114,7 +118,7 @@ class _Source:
             self.pending_s += time.perf_counter() - t0
 
 
-def fold_and_think(cmd: Compute, mission: MissionConfig, source: _Source | None) -> Computed:
+def fold_and_think(cmd: Compute, settings: ComputeSettings, source: _Source | None) -> Computed:
     """Carry out a ``Compute``: fold its frames into the map, then think (or ask the baseline's
     source) unless it only folds. Pure but for the source's state and the timings."""
     t0 = time.perf_counter()
@@ -130,7 +134,7 @@ def fold_and_think(cmd: Compute, mission: MissionConfig, source: _Source | None)
         return Computed("fold", state, tuple(folded), gp_s)
     assert cmd.here_m is not None
     if source is not None:
-        thought = think(state, cmd.area, mission, position_m=cmd.here_m, plan=False, refit_here=cmd.refit_here)
+        thought = think(state, cmd.area, settings, position_m=cmd.here_m, plan=False, refit=cmd.refit)
         p0 = time.perf_counter()
         waypoint = source.source.next_waypoint(cmd.here_m)
         if source.source.charges_compute:
@@ -141,15 +145,15 @@ def fold_and_think(cmd: Compute, mission: MissionConfig, source: _Source | None)
     thought = think(
         state,
         cmd.area,
-        mission,
+        settings,
         position_m=cmd.here_m,
         alt_m=cmd.alt_m,
         pending=cmd.pending,
-        refit_here=cmd.refit_here,
+        refit=cmd.refit,
     )
     p = thought.plan
     target = None if p is None else Target((float(p.waypoint_m[0]), float(p.waypoint_m[1])), p.alt_m)
-    return Computed(cmd.kind, thought.state, tuple(folded), gp_s, thought, target, MAP_COMPLETE)
+    return Computed(cmd.kind, thought.state, tuple(folded), gp_s, thought, target, StopReason.MAP_COMPLETE)
 
 
 def journal_record(record: Record, metrics: StepMetrics, flight: int) -> dict[str, Any]:
@@ -214,12 +218,13 @@ class MissionDriver:
         self.area = area
         self.journal = journal
         self.on_step = on_step
-        policy = failsafe if failsafe is not None else FailsafePolicy.from_config(mission.failsafe)
-        self.settings = StepSettings.from_config(mission, area, policy)
+        self.flight_settings = FlightSettings.from_mission(mission, area, failsafe)
+        self.settings = self.flight_settings.step
+        self.compute = self.flight_settings.compute
         self.commander = Commander(
             autopilot,
             fence=fence if fence is not None else mission_fence(mission, area),
-            policy=policy,
+            policy=self.flight_settings.policy,
             alt_m=mission.vehicle.alt_m,
             speed_m_s=mission.vehicle.speed_m_s,
             climb_m_s=mission.vehicle.climb_m_s,
@@ -247,12 +252,12 @@ class MissionDriver:
         wall0 = time.perf_counter()
         r = self.resumed
         if r is None:
-            state = MissionState.initial(MapState.initial(self.area, self.cfg), self.settings)
+            state = MissionState.initial(MapState.initial(self.area, self.compute), self.settings)
         else:
             state = replace(MissionState.initial(r.map, self.settings), steps=r.steps)
         if self.journal is not None:
             self.journal.begin_flight(self.flight, mission_hash=self.cfg.identity_hash())
-        reason, now_s, flying = "error", 0.0, False
+        reason, now_s, flying = StopReason.ERROR, 0.0, False
         try:
             try:
                 await self._unless_ended(self.commander.connect())
@@ -261,11 +266,11 @@ class MissionDriver:
                 flying = True
                 try:
                     state = await self._fly(state)
-                    reason = state.reason or "error"
+                    reason = state.reason or StopReason.ERROR
                 finally:
                     await self._finish(reason)
             except _Ended:
-                reason = INTERRUPTED
+                reason = StopReason.INTERRUPTED
                 if flying or (await self.commander.vehicle()).in_air:  # cut short in the take-off
                     self._t0_s = await self.commander.now_s()
                     await self.commander.event("interrupted", f"{self._ending_reason()} during take-off: ending")
@@ -360,8 +365,8 @@ class MissionDriver:
                 )
             )
 
-    async def _finish(self, reason: str) -> None:
-        interrupted = reason == INTERRUPTED
+    async def _finish(self, reason: StopReason) -> None:
+        interrupted = reason is StopReason.INTERRUPTED
         timeout_s = INTERRUPT_WAIT_S if interrupted else COMMAND_TIMEOUT_S + self.cfg.budget_s
         skip = self.ending.second if self.ending is not None else None
         await self.commander.finish(reason, timeout_s=timeout_s, skip=skip)
@@ -411,7 +416,7 @@ class MissionDriver:
         how = "returning to launch" if self.cfg.autopilot.end_action == "rtl" else "landing"
         message = f"{self._ending_reason()}: the mission ends, {how}"
         await self.commander.event("interrupted", message, signal=ending.reason)
-        return Ended(INTERRUPTED, message)
+        return Ended(StopReason.INTERRUPTED, message)
 
     async def _execute(
         self, command: Command, spawn: Callable[[Awaitable[Event]], asyncio.Task[None]], state: MissionState
@@ -420,13 +425,13 @@ class MissionDriver:
             case Capture(in_passing=in_passing):
                 spawn(self._capture(in_passing))
             case Compute():
-                spawn(asyncio.to_thread(fold_and_think, command, self.cfg, self.source))
+                spawn(asyncio.to_thread(fold_and_think, command, self.compute, self.source))
             case Refit(state=snapshot):
                 spawn(self._refit(snapshot))
             case CatchUp(refitted=refitted, current=current):
                 spawn(self._catch_up(refitted, current))
-            case Goto(target=target):
-                self._leg = spawn(self._goto(target))
+            case Goto(target=target, alt_m=alt_m):
+                self._leg = spawn(self._goto(target, alt_m))
             case Abandon(reason=reason, message=message):
                 if self._leg is not None:
                     self._leg.cancel()
@@ -460,19 +465,19 @@ class MissionDriver:
         return FrameTaken(frame, await self.commander.position(), in_passing=in_passing, why=why)
 
     async def _refit(self, snapshot: MapState) -> RefitReady:
-        refitted, seconds = await asyncio.to_thread(timed_refit, snapshot, self.cfg)
+        refitted, seconds = await asyncio.to_thread(timed_refit, snapshot, self.compute)
         return RefitReady(refitted, seconds)
 
     async def _catch_up(self, refitted: MapState, current: MapState) -> RefitReady:
         caught_up, seconds = await asyncio.to_thread(timed_adopt_refit, refitted, current)
         return RefitReady(caught_up, seconds)
 
-    async def _goto(self, target: Target) -> Event:
+    async def _goto(self, target: Target, alt_m: float) -> Event:
         async def in_passing(s: VehicleState, lost_s: float | None) -> None:
             self._events.put_nowait(Passing(s, lost_s))
 
         try:
-            leg = await self.commander.goto(target.xy_m, alt_m=target.alt_m, in_passing=in_passing)
+            leg = await self.commander.goto(target.xy_m, alt_m=alt_m, in_passing=in_passing)
         except MissionOver as over:
             return Ended(over.reason, over.message)
         if self.source is not None:
@@ -506,7 +511,7 @@ class MissionDriver:
         if lost is None or self._journal_lost:
             return
         self._journal_lost = True
-        reason = "disk full" if lost.disk_full else "journal error"
+        reason = StopReason.DISK_FULL if lost.disk_full else StopReason.JOURNAL_ERROR
         await self.commander.event(reason, f"{lost.describe()}; the mission ends")
         if self._leg is not None:  # as an abandoned mission: the leg in flight gives way to the ending
             self._leg.cancel()

@@ -15,8 +15,10 @@ import numpy as np
 from agent.area import MissionArea
 from agent.autopilot.base import VehicleState
 from agent.camera.frame import Footprint, Frame
+from agent.compute.map_state import MapState
+from agent.compute.think import Thought
 from agent.metrics import StepMetrics
-from agent.mission.think import MapState, Thought
+from agent.stop_reason import StopReason
 
 ComputeKind = Literal["fold", "plan", "ahead"]
 """``fold``: fold frames into the map, nothing more; ``plan``: fold, then think from where the
@@ -90,7 +92,7 @@ class Computed:
     gp_s: float  # folding the frames
     thought: Thought | None = None
     target: Target | None = None
-    end_reason: str | None = None
+    end_reason: StopReason | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,7 +142,7 @@ class Ended:
     """The leg in flight ended the mission: the machine abandoned it (``Abandon``), or the
     autopilot failed it (an autopilot error)."""
 
-    reason: str
+    reason: StopReason
     message: str
 
 
@@ -160,7 +162,8 @@ class Capture:
 @dataclass(frozen=True, eq=False)
 class Compute:
     """Fold ``frames`` into ``state`` and, unless ``kind`` is ``fold``, think over ``area`` from
-    ``here_m`` at ``alt_m`` with ``pending`` counted as seen; in a worker thread."""
+    ``here_m`` at ``alt_m`` with ``pending`` counted as seen, refitting first when ``refit``
+    (the machine found one due); in a worker thread."""
 
     kind: ComputeKind
     state: MapState
@@ -169,7 +172,7 @@ class Compute:
     here_m: tuple[float, float] | None = None
     alt_m: float | None = None
     pending: Footprint | None = None
-    refit_here: bool = True
+    refit: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,7 +185,7 @@ class Refit:
 @dataclass(frozen=True, eq=False)
 class CatchUp:
     """Add to ``refitted`` (a refit off the loop) the observations ``current`` gained since its
-    snapshot, in a worker thread (``think.adopt_refit``); ``RefitReady`` brings it back, and the
+    snapshot, in a worker thread (``agent.compute.refit.adopt_refit``); ``RefitReady`` brings it back, and the
     map takes it once nothing more was observed meanwhile, with no compute on the loop."""
 
     refitted: MapState
@@ -191,9 +194,11 @@ class CatchUp:
 
 @dataclass(frozen=True)
 class Goto:
-    """Fly to the target, through the commander's geofence and failsafes."""
+    """Fly to the target at ``alt_m`` (the target's, else the altitude the vehicle flies at:
+    the machine's ``MissionState.leg_alt_m``), through the commander's geofence and failsafes."""
 
     target: Target
+    alt_m: float
 
 
 @dataclass(frozen=True)
@@ -224,7 +229,7 @@ class Abandon:
     """End the mission during the leg in flight: stop riding it out, command nothing more
     (``Ended`` comes back)."""
 
-    reason: str
+    reason: StopReason
     message: str
 
 
@@ -240,7 +245,7 @@ class Announce:
 class Stop:
     """The mission is over: return home (when the agent may command) and land."""
 
-    reason: str
+    reason: StopReason
 
 
 Command = Capture | Compute | Refit | CatchUp | Goto | ChargeCompute | Record | Abandon | Announce | Stop

@@ -13,12 +13,12 @@ import numpy as np
 
 from agent.area import MissionArea
 from agent.camera.frame import Footprint
+from agent.compute.map_state import MapState, mark_seen
 from agent.config import MissionConfig
 from agent.journal import JournalContents, JournalError, read_journal
 from agent.mapping.gp import Hyperparameters
 from agent.metrics import StepMetrics
-from agent.mission.settings import StepSettings
-from agent.mission.think import MapState, mark_seen
+from agent.mission.settings import FlightSettings
 
 STEP_FIELDS = tuple(StepMetrics.__dataclass_fields__)
 
@@ -74,8 +74,9 @@ def rebuild_map(
 ) -> tuple[MapState, tuple[Footprint, ...]]:
     """The map of every observation in ``records`` (the journal's step lines), under the last
     hyperparameters they were taken with, and the footprints in the order they were seen."""
-    settings = StepSettings.from_config(mission, area)
-    state = MapState.initial(area, mission)
+    flight = FlightSettings.from_mission(mission, area)
+    settings = flight.step
+    state = MapState.initial(area, flight.compute)
     xy, weed, noise, footprints = [], [], [], []
     hyper = None
     for r in records:

@@ -27,6 +27,9 @@ from typing import Literal
 
 from agent.area import MissionArea, exclude_around
 from agent.autopilot.base import VehicleState, travel_time_s
+from agent.compute.map_state import MapState
+from agent.compute.refit import adopt_refit
+from agent.compute.think import Thought
 from agent.mapping.representations.base import Partition
 from agent.metrics import StepMetrics, mean_variance
 from agent.mission.events import (
@@ -54,15 +57,12 @@ from agent.mission.events import (
     Stop,
     Target,
 )
+from agent.mission.policy import before_leg, while_passing
 from agent.mission.settings import StepSettings
-from agent.mission.think import MapState, Thought, adopt_refit
+from agent.stop_reason import StopReason
 
 Phase = Literal["ready", "capture", "decide", "charge", "fly", "ending", "done"]
 
-MAP_COMPLETE = "map complete"  # the planner found no field cell left unseen
-MAP_CERTAIN = "map certain"  # the mean posterior variance reached stop_when.mean_variance_below
-NO_ADMISSIBLE_WAYPOINT = "no admissible waypoint"
-CAMERA_FAILED = "camera failed"  # camera.max_failed_frames captures in a row gave no frame
 IN_PASSING_NOTE = "observed while not in control"
 
 
@@ -80,7 +80,7 @@ class Draft:
     gp_s: float = 0.0  # folding this step's frames
     thought: Thought | None = None
     target: Target | None = None
-    end_reason: str | None = None
+    end_reason: StopReason | None = None
     charge_s: float = 0.0
     background_s: float = 0.0  # the background refits this step accounts for
     via_m: tuple[tuple[float, float], ...] = ()  # corners the leg here turned at (around no-fly zones)
@@ -118,7 +118,7 @@ class MissionState:
     distance_m: float = 0.0
     hover_s: tuple[float, ...] = ()  # the vehicle seconds each recorded step hovered
     partition: Partition | None = None
-    reason: str | None = None
+    reason: StopReason | None = None
 
     @classmethod
     def initial(cls, map_state: MapState, settings: StepSettings) -> MissionState:
@@ -190,10 +190,10 @@ def _passing(
 ) -> tuple[MissionState, list[Command]]:
     """Someone else flies: the failsafe policy's decision, or a frame whenever the vehicle has
     moved a footprint since the last one."""
-    why = _abandon_reason(state, s, lost_s, now_s, settings)
+    why = while_passing(settings.policy, s, lost_s, settings.left_s(state.t0_s, now_s))
     if why is not None:
         reason, message = why
-        announce = [Announce("link given up", message)] if reason == "link lost" else []
+        announce = [Announce("link given up", message)] if reason is StopReason.LINK_LOST else []
         return replace(state, phase="ending", reason=reason, target=None), [*announce, Abandon(reason, message)]
     if state.capturing or not s.in_air or not s.link_ok:
         return state, []
@@ -201,29 +201,6 @@ def _passing(
     if last is not None and math.dist(last, s.xy_m) < settings.footprint_m:
         return state, []
     return replace(state, capturing=True), [Capture(in_passing=True)]
-
-
-def _abandon_reason(
-    state: MissionState, s: VehicleState, lost_s: float | None, now_s: float, settings: StepSettings
-) -> tuple[str, str] | None:
-    """Why the policy ends the mission while someone else flies, or None to ride it out."""
-    if lost_s is not None:
-        if lost_s > settings.link_lost_give_up_s:
-            message = (
-                f"no heartbeat for {lost_s:.0f} s: the agent gives up; the autopilot's own failsafe governs the vehicle"
-            )
-            return "link lost", message
-        return None
-    if s.in_control:
-        return None
-    if settings.on_pilot_override == "end":
-        return "pilot override", f"the pilot has the vehicle ({s.mode})"
-    if settings.left_s(state.t0_s, now_s) <= 0:
-        return "budget", "the budget ran out while the pilot had the vehicle"
-    pct = s.battery_remaining_pct
-    if pct is not None and pct <= settings.battery_reserve_pct:
-        return "battery reserve", f"battery at {pct:.0f} % while the pilot had the vehicle"
-    return None
 
 
 def _adopt(state: MissionState, refit: RefitReady) -> MissionState:
@@ -279,15 +256,15 @@ def _charged(
     target = draft.target
     commands: list[Command] = []
     if target is None:
-        reason: str | None = draft.end_reason or MAP_COMPLETE
+        reason: StopReason | None = draft.end_reason or StopReason.MAP_COMPLETE
     else:
         reason = _stop_reason(state, event, now_s, target, settings)
-        if reason == "battery reserve":
+        if reason is StopReason.BATTERY_RESERVE:
             commands.append(
                 Announce(
                     "battery reserve",
                     f"battery at {event.battery_pct:.0f} %, reserve "
-                    f"{settings.battery_reserve_pct:g} %: returning to launch",
+                    f"{settings.policy.battery_reserve_pct:g} %: returning to launch",
                 )
             )
     state, record = _step_record(state, now_s, settings, None if reason else target)
@@ -295,7 +272,7 @@ def _charged(
     if reason is not None:
         return replace(state, phase="ending", reason=reason), commands
     assert target is not None
-    commands.append(Goto(target))
+    commands.append(Goto(target, target.alt_m if target.alt_m is not None else state.leg_alt_m))
     state = replace(
         state,
         phase="fly",
@@ -315,7 +292,7 @@ def _leg_done(
     if event.blocked is not None:
         area = exclude_around(state.area_planned, target.xy_m, settings.footprint_m)
         if area is None:
-            return replace(state, phase="ending", reason=NO_ADMISSIBLE_WAYPOINT), []
+            return replace(state, phase="ending", reason=StopReason.NO_ADMISSIBLE_WAYPOINT), []
         state = replace(state, area_planned=area)
     if event.moved:
         at = target.xy_m if event.arrived else None
@@ -324,7 +301,9 @@ def _leg_done(
     draft = Draft(
         now_s, travel_s=event.travel_s, note=event.note, here_m=None if event.moved else event.here_m, via_m=event.via_m
     )
-    usable = event.arrived and settings.schedule == "overlapped"
+    # The thinking ahead is usable once the leg arrived where it assumed, if it was begun.
+    begun = state.ahead is not None or state.computing == "ahead"
+    usable = event.arrived and settings.schedule == "overlapped" and begun
     state = replace(state, draft=draft, ahead_usable=usable, ahead=state.ahead if usable else None)
     return replace(state, phase="capture" if event.moved else "decide"), []
 
@@ -362,7 +341,7 @@ def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState
             commands.append(cmd)
         else:
             state = replace(state, phase="done")
-            commands.append(Stop(state.reason or "error"))
+            commands.append(Stop(state.reason or StopReason.ERROR))
     if state.phase == "charge" and not state.charging:
         state = replace(state, charging=True)
         commands.append(ChargeCompute(state.draft.charge_s))
@@ -374,17 +353,26 @@ def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState
         and not state.refitting
         and state.refit_held is None
         and state.phase not in ("ending", "done")
-        and settings.refit.due(state.map)
+        and _refit_due(state, settings)
     ):
         state = replace(state, refitting=True)
         commands.append(Refit(state.map))
     return state, commands
 
 
+def _refit_due(state: MissionState, settings: StepSettings) -> bool:
+    """Whether the hyperparameters are to be refitted on the map as it is now (the one place
+    the schedule is asked)."""
+    return settings.refit.due(state.map)
+
+
 def _compute(
     state: MissionState, kind: Literal["fold", "plan", "ahead"], settings: StepSettings
 ) -> tuple[MissionState, Compute]:
-    refit_here = not settings.background_refit
+    """The compute the state calls for. Refitting on the loop, frames still pending are folded
+    first (a ``fold``), so that whether a refit is due is judged on the map that holds them."""
+    if kind != "fold" and state.pending and not settings.background_refit:
+        kind = "fold"
     if kind == "fold":
         cmd = Compute("fold", state.map, state.pending, state.area_planned)
     elif kind == "plan":
@@ -397,7 +385,7 @@ def _compute(
             state.area_planned,
             here_m=here,
             alt_m=state.leg_alt_m,
-            refit_here=refit_here,
+            refit=not settings.background_refit and _refit_due(state, settings),
         )
     else:
         target = state.target
@@ -411,7 +399,7 @@ def _compute(
             here_m=target.xy_m,
             alt_m=alt,
             pending=settings.footprint_at(target.xy_m, alt),
-            refit_here=refit_here,
+            refit=not settings.background_refit and _refit_due(state, settings),
         )
     return replace(state, computing=kind, n_computing=len(state.pending)), cmd
 
@@ -435,13 +423,9 @@ def _take_ahead(state: MissionState, ahead: Computed) -> MissionState:
 
 def _stop_reason(
     state: MissionState, event: Charged, now_s: float, target: Target, settings: StepSettings
-) -> str | None:
-    """Why the mission must end before flying to ``target``, or None to fly on."""
-    left_s = settings.left_s(state.t0_s, now_s)
-    if left_s <= 0:
-        return "budget"
-    if state.frames_failed >= settings.max_failed_frames:
-        return CAMERA_FAILED
+) -> StopReason | None:
+    """Why the mission must end before flying to ``target``, or None to fly on (the policy's
+    ``before_leg``, with what flying there and back would take)."""
     here = state.at_m or event.here_m
     # Flying there must still leave the time to think there once more (the longest hover of the
     # last refit_every steps: a refit may come next), return to the start and land.
@@ -456,14 +440,16 @@ def _stop_reason(
         home[-1], settings.top_alt_m, speed_m_s=settings.speed_m_s, climb_m_s=settings.climb_m_s
     )
     hover_s = max(state.hover_s[-settings.refit.every :], default=0.0)
-    if leg_s + hover_s + home_s > left_s:
-        return "return reserve"
-    if event.battery_pct is not None and event.battery_pct <= settings.battery_reserve_pct:
-        return "battery reserve"
-    threshold = settings.mean_variance_below
-    if threshold is not None and _mean_variance(state.map, settings) <= threshold:
-        return MAP_CERTAIN
-    return None
+    return before_leg(
+        settings.policy,
+        left_s=settings.left_s(state.t0_s, now_s),
+        frames_failed=state.frames_failed,
+        max_failed_frames=settings.max_failed_frames,
+        needed_s=leg_s + hover_s + home_s,
+        battery_pct=event.battery_pct,
+        mean_variance_below=settings.mean_variance_below,
+        mean_variance=lambda: _mean_variance(state.map, settings),
+    )
 
 
 # -- records --------------------------------------------------------------------------------------

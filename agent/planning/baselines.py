@@ -17,6 +17,7 @@ from agent.metrics import GroundTruth
 from agent.planning.lawnmower import area_lawnmower_waypoints
 from agent.planning.oracle import ORACLE_NEEDS_SIMULATOR, OracleWaypoints
 from agent.planning.random_waypoints import RandomWaypoints
+from agent.stop_reason import StopReason
 
 
 class WaypointSource(Protocol):
@@ -29,7 +30,7 @@ class WaypointSource(Protocol):
     budget like the other stages (False for a route computed before take-off).
     """
 
-    stop_reason: str
+    stop_reason: StopReason
     charges_compute: bool
 
     def observed(self, footprint: Footprint) -> None: ...
@@ -45,7 +46,7 @@ class WaypointList:
 
     charges_compute = False
 
-    def __init__(self, waypoints_m: np.ndarray, *, stop_reason: str) -> None:
+    def __init__(self, waypoints_m: np.ndarray, *, stop_reason: StopReason) -> None:
         self.waypoints_m = np.asarray(waypoints_m, dtype=float).reshape(-1, 2)
         self.stop_reason = stop_reason
         self._k = 0
@@ -84,7 +85,7 @@ def baseline_source(mission: MissionConfig, area: MissionArea, truth: GroundTrut
             overlap=mission.planner.lawnmower.overlap,
             flyable_margin_m=mission.failsafe.geofence_margin_m,
         )
-        return WaypointList(route, stop_reason="lawnmower complete")
+        return WaypointList(route, stop_reason=StopReason.LAWNMOWER_COMPLETE)
     if kind == "random":
         return RandomWaypoints(area.grid, area.field_mask, seed=mission.seed)
     if kind == "oracle":

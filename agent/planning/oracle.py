@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from agent.camera.frame import Footprint
+from agent.stop_reason import StopReason
 
 if TYPE_CHECKING:
     from agent.metrics import GroundTruth
@@ -78,7 +79,7 @@ class OracleWaypoints:
     ``stride_cells`` None: a quarter of the footprint.
     """
 
-    stop_reason = "oracle complete"
+    stop_reason = StopReason.ORACLE_COMPLETE
     charges_compute = True
 
     def __init__(

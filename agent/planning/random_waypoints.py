@@ -13,13 +13,14 @@ import numpy as np
 
 from agent.camera.frame import Footprint
 from agent.mapping.grid import Grid
+from agent.stop_reason import StopReason
 
 
 class RandomWaypoints:
     """Uniform random field cells; ``next_waypoint`` holds its draw until ``leg_done`` says the
     leg arrived (or was blocked)."""
 
-    stop_reason = "random complete"  # only when every cell has been blocked
+    stop_reason = StopReason.RANDOM_COMPLETE  # only when every cell has been blocked
     charges_compute = True
 
     def __init__(self, grid: Grid, field_mask: np.ndarray, *, seed: int) -> None:

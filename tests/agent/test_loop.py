@@ -141,7 +141,7 @@ def test_a_mission_ends_once_the_map_is_certain_enough():
 
     from agent.config import parse_mission
     from agent.mission.driver import fly_mission
-    from agent.mission.step import MAP_CERTAIN
+    from agent.stop_reason import StopReason
     from sim.world import build_world, simulated_flight
 
     data = {
@@ -159,7 +159,7 @@ def test_a_mission_ends_once_the_map_is_certain_enough():
             fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
         )
     certain = runs[0.01]
-    assert certain.stop_reason == MAP_CERTAIN
+    assert certain.stop_reason is StopReason.MAP_CERTAIN
     assert certain.steps[-1].mean_variance <= 0.01 < certain.steps[-2].mean_variance
-    assert runs[None].stop_reason != MAP_CERTAIN and runs[None].steps[-1].mean_variance < 0.01
+    assert runs[None].stop_reason is not StopReason.MAP_CERTAIN and runs[None].steps[-1].mean_variance < 0.01
     assert certain.budget_used_s < runs[None].budget_used_s

@@ -14,6 +14,9 @@ import pytest
 
 from agent.autopilot.base import VehicleState
 from agent.camera.frame import Footprint, Frame
+from agent.compute.map_state import MapState, update
+from agent.compute.refit import adopt_refit
+from agent.compute.think import Thought
 from agent.config import parse_mission
 from agent.mission.events import (
     Abandon,
@@ -38,9 +41,9 @@ from agent.mission.events import (
     Stop,
     Target,
 )
-from agent.mission.settings import StepSettings
-from agent.mission.step import IN_PASSING_NOTE, MAP_COMPLETE, MissionState, advance
-from agent.mission.think import MapState, Thought, adopt_refit, update
+from agent.mission.settings import FlightSettings
+from agent.mission.step import IN_PASSING_NOTE, MissionState, advance
+from agent.stop_reason import StopReason
 from sim.world import build_world
 
 MISSION = {
@@ -56,8 +59,8 @@ MISSION = {
 def setup(**overrides):
     mission = parse_mission({**MISSION, **overrides})
     world = build_world(mission)
-    settings = StepSettings.from_config(mission, world.area)
-    return MissionState.initial(MapState.initial(world.area, mission), settings), settings
+    flight = FlightSettings.from_mission(mission, world.area)
+    return MissionState.initial(MapState.initial(world.area, flight.compute), flight.step), flight.step
 
 
 def frame(x: float, y: float, *, alt_m: float = 7.0) -> Frame:
@@ -80,7 +83,7 @@ def answer(cmd: Compute, *, target: Target | None, think_s: float = 0.5, gp_s: f
     if cmd.kind == "fold":
         return Computed("fold", state, folded, gp_s)
     thought = Thought(state, None, None, refit_s=0.0, representation_s=think_s / 2, planning_s=think_s / 2)
-    return Computed(cmd.kind, state, folded, gp_s, thought, target, MAP_COMPLETE)
+    return Computed(cmd.kind, state, folded, gp_s, thought, target, StopReason.MAP_COMPLETE)
 
 
 def kinds(commands: list[Command]) -> list[str]:
@@ -105,14 +108,25 @@ def start(state, settings, *, t0_s: float = 10.0):
 FIRST_TARGET = Target((15.0, 15.0))
 
 
-def first_step(state, settings, target=FIRST_TARGET):
-    """Started → frame → plan → charge → record and fly; returns the state in flight and the
-    commands the charge gave."""
-    state = start(state, settings)
-    state, cmds = advance(state, FrameTaken(frame(5.0, 5.0), (5.0, 5.0)), 17.0, settings)
+def fold_then_plan(state, settings, taken: FrameTaken, now_s: float, *, target, think_s: float = 0.5):
+    """A frame taken while refits run on the loop: it is folded first (``fold``), then the plan
+    thinks on the map that holds it; returns the state and the plan's and its answer's commands."""
+    state, cmds = advance(state, taken, now_s, settings)
+    folding = one(cmds, Compute)
+    assert folding.kind == "fold" and len(folding.frames) == 1
+    state, cmds = advance(state, answer(folding, target=None), now_s, settings)
     plan = one(cmds, Compute)
-    assert plan.kind == "plan" and len(plan.frames) == 1 and plan.here_m == (5.0, 5.0)
-    state, cmds = advance(state, answer(plan, target=target), 17.0, settings)
+    assert plan.kind == "plan" and plan.frames == () and plan.state is state.map
+    state, more = advance(state, answer(plan, target=target, think_s=think_s, gp_s=0.0), now_s, settings)
+    return state, plan, more
+
+
+def first_step(state, settings, target=FIRST_TARGET):
+    """Started → frame → fold → plan → charge → record and fly; returns the state in flight and
+    the commands the charge gave."""
+    state = start(state, settings)
+    state, plan, cmds = fold_then_plan(state, settings, FrameTaken(frame(5.0, 5.0), (5.0, 5.0)), 17.0, target=target)
+    assert plan.here_m == (5.0, 5.0)
     assert kinds(cmds) == ["ChargeCompute"]
     assert one(cmds, ChargeCompute).seconds == pytest.approx(0.1 + 0.5)
     state, cmds = advance(state, Charged((5.0, 5.0), 90.0), 17.6, settings)
@@ -133,13 +147,12 @@ def test_serial_step_by_step() -> None:
     assert state.phase == "fly"
     state, cmds = advance(state, LegDone(7.1, 14.1, True, True, (15.0, 15.0)), 24.7, settings)
     assert kinds(cmds) == ["Capture"] and state.at_m == (15.0, 15.0)
-    state, cmds = advance(state, FrameTaken(frame(15.0, 15.0), (15.02, 14.99)), 24.7, settings)
-    plan = one(cmds, Compute)
+    taken = FrameTaken(frame(15.0, 15.0), (15.02, 14.99))
+    state, plan, cmds = fold_then_plan(state, settings, taken, 24.7, target=None)
     assert plan.here_m == (15.0, 15.0)  # from the waypoint arrived at, not telemetry's noise
-    state, cmds = advance(state, answer(plan, target=None), 24.7, settings)
     state, cmds = advance(state, Charged((15.0, 15.0), 88.0), 25.3, settings)
     assert kinds(cmds) == ["Record", "Stop"]
-    assert one(cmds, Stop).reason == MAP_COMPLETE and one(cmds, Record).metrics.travel_s == 7.1
+    assert one(cmds, Stop).reason is StopReason.MAP_COMPLETE and one(cmds, Record).metrics.travel_s == 7.1
     assert state.phase == "done" and state.map.gp.n == 2
     assert advance(state, Charged((0.0, 0.0), 1.0), 30.0, settings) == (state, [])
 
@@ -157,8 +170,8 @@ def test_serial_step_by_step() -> None:
 def test_what_ends_a_mission_before_a_leg(now_s, battery_pct, overrides, reason) -> None:
     state, settings = setup(**overrides)
     state = start(state, settings)
-    state, cmds = advance(state, FrameTaken(frame(5.0, 5.0), (5.0, 5.0)), 17.0, settings)
-    state, cmds = advance(state, answer(one(cmds, Compute), target=Target((25.0, 25.0))), 17.0, settings)
+    taken = FrameTaken(frame(5.0, 5.0), (5.0, 5.0))
+    state, _, cmds = fold_then_plan(state, settings, taken, 17.0, target=Target((25.0, 25.0)))
     state, cmds = advance(state, Charged((5.0, 5.0), battery_pct), now_s, settings)
     if reason is None:
         assert kinds(cmds) == ["Record", "Goto"]
@@ -242,10 +255,9 @@ def test_overlapped_with_the_pilot_in_charge_loses_no_frame() -> None:
         state, LegDone(30.0, 17.0, True, False, (20.0, 20.0), "resumed after pilot override"), 40.0, settings
     )
     assert kinds(cmds) == ["Capture"] and state.at_m is None
-    state, cmds = advance(state, FrameTaken(frame(20.0, 20.0), (20.0, 20.0)), 40.0, settings)
-    plan = one(cmds, Compute)  # the ahead plan started from the wrong place: think again
-    assert plan.kind == "plan" and plan.here_m == (20.0, 20.0)
-    state, cmds = advance(state, answer(plan, target=Target((5.0, 25.0))), 40.5, settings)
+    taken = FrameTaken(frame(20.0, 20.0), (20.0, 20.0))
+    state, plan, cmds = fold_then_plan(state, settings, taken, 40.0, target=Target((5.0, 25.0)))
+    assert plan.here_m == (20.0, 20.0)  # the ahead plan started from the wrong place: think again
     state, cmds = advance(state, Charged((20.0, 20.0), 80.0), 41.0, settings)
     assert one(cmds, Record).note == "resumed after pilot override"
     assert state.map.gp.n == state.frames == 3 == state.steps
@@ -256,7 +268,7 @@ def test_a_failsafe_ending_folds_and_records_what_is_pending() -> None:
     state, cmds = first_step(state, settings)
     ahead = one(cmds, Compute)
     state, cmds = advance(state, Passing(AIR), 19.0, settings)
-    state, cmds = advance(state, Ended("link lost", "no heartbeat for 31 s"), 50.0, settings)
+    state, cmds = advance(state, Ended(StopReason.LINK_LOST, "no heartbeat for 31 s"), 50.0, settings)
     assert cmds == []  # a frame is on its way, and a compute is in flight
     state, cmds = advance(state, FrameTaken(frame(20.0, 20.0), (20.0, 20.0), in_passing=True), 50.1, settings)
     assert cmds == []
@@ -276,7 +288,7 @@ def test_a_refit_that_comes_back_during_a_compute_is_adopted_after_it() -> None:
     for i in range(2):  # two frames: a refit is due once the second is in the map
         state, cmds = advance(state, FrameTaken(frame(5.0 + i, 5.0), (5.0, 5.0)), 17.0, settings)
         plan = one(cmds, Compute)
-        assert not plan.refit_here
+        assert not plan.refit and len(plan.frames) == 1  # refits are the background's: fold and think at once
         state, cmds = advance(state, answer(plan, target=Target((9.0 + i, 9.0))), 17.0, settings)
         given += cmds
         state, cmds = advance(state, Charged((5.0, 5.0), None), 17.5, settings)
@@ -363,7 +375,7 @@ def _answer(cmd: Command, rng: np.random.Generator, state: MissionState):
         case Goto(target=target):
             r = rng.random()
             if r < 0.02 and state.steps > 5:  # a failsafe ends it, once it has flown a while
-                return Ended("link lost", "given up")
+                return Ended(StopReason.LINK_LOST, "given up")
             if r < 0.1:
                 return LegDone(0.0, 0.0, False, False, (5.0, 5.0), "waypoint blocked", "fence")
             arrived = r > 0.35
@@ -409,7 +421,7 @@ def test_a_leg_abandoned_while_thinking_ahead_ends_once_the_compute_is_back() ->
     ahead = one(cmds, Compute)
     state, cmds = advance(state, Passing(AIR), 19.0, settings)
     assert kinds(cmds) == ["Abandon"] and state.phase == "ending"
-    state, cmds = advance(state, Ended("pilot override", one(cmds, Abandon).message), 19.0, settings)
+    state, cmds = advance(state, Ended(StopReason.PILOT_OVERRIDE, one(cmds, Abandon).message), 19.0, settings)
     state, cmds = advance(state, LegDone(3.0, 6.0, True, False, (9.0, 9.0)), 19.1, settings)  # cut short as it ended
     assert cmds == [] and state.distance_m == 6.0
     state, cmds = advance(state, answer(ahead, target=Target((1.0, 1.0))), 19.2, settings)
@@ -421,3 +433,38 @@ def test_no_frame_in_passing_without_a_link() -> None:
     state, _ = first_step(state, settings)
     state, cmds = advance(state, Passing(replace(AIR, link_ok=False), 2.0), 19.0, settings)
     assert cmds == []
+
+
+# -- one home for each decision -------------------------------------------------------------------
+
+
+def test_the_machine_alone_decides_a_refit_on_the_map_that_holds_the_frames() -> None:
+    """Refits on the loop: the machine folds the step's frame first and asks the schedule on the
+    map that holds it; the plan carries the decision (``Compute.refit``), never the frames."""
+    state, settings = setup(gp={"grid_cells": 32, "refit_every": 2})
+    state = start(state, settings)
+    decided = []
+    for i in range(3):
+        taken = FrameTaken(frame(5.0 + i, 5.0), (5.0, 5.0))
+        state, plan, cmds = fold_then_plan(state, settings, taken, 17.0 + i, target=Target((9.0 + i, 9.0)))
+        decided.append(plan.refit)
+        assert plan.refit == settings.refit.due(plan.state)
+        refitted = replace(state.map, frames_at_refit=state.map.frames) if plan.refit else state.map
+        state = replace(state, map=refitted)  # what the worker's refit leaves behind
+        state, cmds = advance(state, Charged((5.0, 5.0), None), 17.5 + i, settings)
+        state, cmds = advance(state, LegDone(2.0, 4.0, True, True, (9.0 + i, 9.0)), 20.0 + i, settings)
+        assert not any(isinstance(c, Refit) for c in cmds)  # no background refit
+    assert decided == [False, True, False]  # due once two frames are in the map
+
+
+def test_the_leg_altitude_is_the_machines() -> None:
+    """``Goto`` carries the altitude to fly at: the target's, else the one the last leg flew."""
+    state, settings = setup(vehicle={"alt_m": 7.0, "altitudes_m": [7.0, 14.0]})
+    state, cmds = first_step(state, settings, target=Target((15.0, 15.0), 14.0))
+    assert one(cmds, Goto).alt_m == 14.0
+    state, cmds = advance(state, LegDone(7.1, 14.1, True, True, (15.0, 15.0)), 24.7, settings)
+    assert state.leg_alt_m == 14.0
+    taken = FrameTaken(frame(15.0, 15.0, alt_m=14.0), (15.0, 15.0))
+    state, _, cmds = fold_then_plan(state, settings, taken, 24.7, target=Target((20.0, 20.0)))
+    state, cmds = advance(state, Charged((15.0, 15.0), 90.0), 25.3, settings)
+    assert one(cmds, Goto).alt_m == 14.0  # no altitude in the target: where the vehicle flies

@@ -8,7 +8,6 @@ from agent.camera.frame import Footprint
 from agent.config import parse_mission
 from agent.mapping.grid import Grid
 from agent.mission.driver import fly_mission
-from agent.mission.step import MAP_COMPLETE
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import ROUTE_MAX_TILES, AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
 from agent.planning.weed_gain import (
@@ -21,6 +20,7 @@ from agent.planning.weed_gain import (
     tile_centres,
     tile_index,
 )
+from agent.stop_reason import StopReason
 from sim.world import build_world, simulated_flight
 
 GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))
@@ -116,7 +116,7 @@ def test_a_sparse_field_is_mapped_whole_and_the_mission_ends_itself():
     result = asyncio.run(
         fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
     )
-    assert result.stop_reason == MAP_COMPLETE
+    assert result.stop_reason is StopReason.MAP_COMPLETE
     assert result.steps[-1].map_coverage_pct >= 99.5
     assert result.steps[-1].weed_coverage_pct >= 99.5
     assert result.budget_used_s < 600.0
@@ -222,7 +222,7 @@ def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_lo
     for i in high:
         if i > 0:
             assert result.steps[i].weed_coverage_pct == result.steps[i - 1].weed_coverage_pct
-    assert result.stop_reason == MAP_COMPLETE
+    assert result.stop_reason is StopReason.MAP_COMPLETE
     assert result.steps[-1].weed_coverage_pct >= 99.5
 
 

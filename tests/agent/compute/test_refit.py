@@ -1,4 +1,5 @@
-"""The pure step compute: the hyperparameter fit the mission file asks for."""
+"""The refit: the hyperparameter fit the mission's settings ask for, the schedules, and the
+factor kept or rebuilt."""
 
 from __future__ import annotations
 
@@ -9,12 +10,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agent.camera.frame import Footprint
-from agent.config import ConfigError, parse_mission
+from agent.compute.map_state import UPDATE_TIMES_KEPT, MapState, update
+from agent.compute.refit import fit_hyperparameters, refit
+from agent.compute.schedule import RefitSchedule
+from agent.compute.settings import ComputeSettings
+from agent.config import ConfigError, MissionConfig, parse_mission
 from agent.mapping.gp import Hyperparameters
 from agent.mapping.hyper import fit_map
 from agent.mapping.nuts import fit_nuts, subsample_indices
-from agent.mission.think import MapState, RefitSchedule, fit_hyperparameters, refit, update
+from agent.mission.settings import compute_settings
 from sim.camera import SimulatedCamera
 from sim.world import build_world
 
@@ -26,10 +30,14 @@ def _fixed_pose(x_m: float, y_m: float) -> Callable[[], tuple[float, float, floa
     return lambda: (x_m, y_m, 7.0, 0.0)
 
 
-def state_with_frames(mission, n_frames: int) -> MapState:
+def settings_of(mission: MissionConfig) -> ComputeSettings:
+    return compute_settings(mission, build_world(mission).area)
+
+
+def state_with_frames(mission: MissionConfig, n_frames: int) -> MapState:
     """A map state with ``n_frames`` frames of the simulated camera at random points of the field."""
     world = build_world(mission)
-    state = MapState.initial(world.area, mission)
+    state = MapState.initial(world.area, compute_settings(mission, world.area))
     rng = np.random.default_rng(0)
     for x, y in rng.uniform(4.0, 20.0, size=(n_frames, 2)):
         camera = SimulatedCamera(world.field, _fixed_pose(float(x), float(y)))
@@ -43,7 +51,7 @@ def test_nuts_max_points_fits_an_even_subsample() -> None:
         {"field": FIELD, "gp": {"grid_cells": 32, "hyper": {"method": "nuts", "nuts": {**NUTS, "max_points": 12}}}}
     )
     state = state_with_frames(mission, 30)
-    hyper, warm = fit_hyperparameters(state, mission)
+    hyper, warm = fit_hyperparameters(state, settings_of(mission))
     idx = subsample_indices(state.gp.n, 12)
     alone = fit_nuts(
         np.asarray(state.gp.X_unit)[idx],
@@ -62,7 +70,7 @@ def test_the_map_fit_sees_at_most_max_points_observations() -> None:
     mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32, "hyper": {"max_points": 40}}})
     state = state_with_frames(mission, 15)  # 60 samples, 2 x 2 a frame
     assert state.gp.n == 60
-    hyper, _ = fit_hyperparameters(state, mission)
+    hyper, _ = fit_hyperparameters(state, settings_of(mission))
     idx = subsample_indices(60, 40)
     X, y, r = np.asarray(state.gp.X_unit), np.asarray(state.gp.y), np.asarray(state.gp.noise_scale)
     alone = fit_map(X[idx], y[idx], init=state.gp.hyper, max_iter=100, jitter=mission.gp.jitter, noise_scale=r[idx])
@@ -109,54 +117,25 @@ def test_a_refit_within_tolerance_keeps_the_factor_and_records_the_refit() -> No
     mission = parse_mission({**data, "camera": {"cells_per_side": 1}})
     state = state_with_frames(mission, 12)
     assert state.surprise[1] == 12 and state.surprise[0] > 0
-    kept = refit(state, mission)
+    kept = refit(state, settings_of(mission))
     assert kept.gp is state.gp and kept.frames_at_refit == 12 and kept.surprise_at_refit == state.surprise
     strict = mission.model_copy(update={"gp": mission.gp.model_copy(update={"refit_tol": 0.0})})
-    rebuilt = refit(state, strict)
+    rebuilt = refit(state, settings_of(strict))
     assert rebuilt.gp is not state.gp and rebuilt.gp.hyper != state.gp.hyper
-
-
-def test_point_covariance_follows_the_map_step_by_step() -> None:
-    """The planner's covariance, kept from step to step over changing points and growing data,
-    equals the map's covariance solved afresh; it starts afresh after a refit."""
-    from agent.mission.think import PointCovariance, fold_samples
-
-    mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32}})
-    state = state_with_frames(mission, 8)
-    rng = np.random.default_rng(4)
-    pool = rng.uniform(0.0, 24.0, (30, 2))  # the candidates the planner's points come from
-    cross = None
-    for _ in range(12):
-        points = pool[rng.choice(30, size=8, replace=False)]
-        cov = PointCovariance(state.gp, state.unit, cross)
-        got = cov(points)
-        np.testing.assert_allclose(got, state.gp.covariance(state.unit.to_unit(points)), rtol=0, atol=1e-12)
-        cross = cov.cross
-        assert cross is not None and cross.n == state.gp.n
-        assert cross.q_unit.shape[0] <= 30  # the points seen so far, each once
-        xy = rng.uniform(4.0, 20.0, (1, 2))
-        fp = Footprint(float(xy[0, 0]), float(xy[0, 1]), 4.0)
-        state = fold_samples(state, fp, xy, rng.random(1))
-    refitted = replace(state, gp=state.gp.refit(Hyperparameters(0.02, 0.1, 0.003)))
-    cov = PointCovariance(refitted.gp, refitted.unit, cross)
-    np.testing.assert_allclose(cov(pool[:5]), refitted.gp.covariance(refitted.unit.to_unit(pool[:5])), atol=1e-12)
-    assert cov.cross is not None and cov.cross.q_unit.shape[0] == 5
 
 
 def test_a_map_whose_exact_updates_run_over_budget_goes_sparse_and_keeps_its_rmse() -> None:
     """``gp.sparse_update_budget_s`` below any update's time: the map goes sparse once nine
     updates are measured (at the next refit, or at once past twice the budget); its map RMSE
     against the field's truth is within 10 % of the exact map's on the same frames."""
-    from agent.mission.think import UPDATE_TIMES_KEPT
-
     exact_mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32}})
     sparse_mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 32, "sparse_update_budget_s": 1e-9}})
     exact, sparse = state_with_frames(exact_mission, 40), state_with_frames(sparse_mission, 40)
     assert not exact.gp.is_sparse and sparse.gp.is_sparse
     assert len(sparse.update_s) == UPDATE_TIMES_KEPT and exact.gp.n == sparse.gp.n == 40 * 4  # 2 × 2 a frame
-    hyper, _ = fit_hyperparameters(exact, exact_mission)
+    hyper, _ = fit_hyperparameters(exact, settings_of(exact_mission))
     exact = replace(exact, gp=exact.gp.refit(hyper))
-    sparse = refit(sparse, sparse_mission)
+    sparse = refit(sparse, settings_of(sparse_mission))
     assert sparse.gp.is_sparse and sparse.gp.hyper == exact.gp.hyper  # the same fit on the same data
     world = build_world(exact_mission)
     iy, ix = world.area.grid.cell_of(world.truth.eval_points_m)

@@ -1,0 +1,67 @@
+"""When the hyperparameters are refitted: every so many frames, or adaptively (when the data
+surprise the current fit), and whether a new fit changes the map enough to refactor it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from agent.mapping.gp import GPMap, Hyperparameters
+from agent.mapping.scalable import ScalableGP
+
+if TYPE_CHECKING:
+    from agent.compute.map_state import MapState
+
+SURPRISE_MIN_SAMPLES = 16  # the adaptive schedule judges surprise on at least this many samples
+POSTERIOR_CHECK_CELLS = 256  # grid cells the posterior change of a refit is measured on first
+
+
+@dataclass(frozen=True)
+class RefitSchedule:
+    """When the hyperparameters are refitted (``gp.refit_schedule``; see ``GPConfig``)."""
+
+    every: int = 10
+    adaptive: bool = False
+    growth: float = 1.5
+    surprise: float = 2.5
+    tol: float = 0.0
+
+    def due(self, state: MapState) -> bool:
+        """Whether to refit now (there must be data, and ``every`` frames since the last refit)."""
+        if state.gp.n < 2 or state.frames - state.frames_at_refit < self.every:
+            return False
+        if not self.adaptive or state.frames_at_refit == 0:
+            return True
+        if state.frames >= self.growth * state.frames_at_refit:
+            return True
+        total, count = state.surprise[0] - state.surprise_at_refit[0], state.surprise[1] - state.surprise_at_refit[1]
+        if count < SURPRISE_MIN_SAMPLES:
+            return False
+        return total / count > self.surprise  # residuals wider than the fit allows
+
+    def keeps(self, old: Hyperparameters, new: Hyperparameters) -> bool:
+        """Whether ``new`` is close enough to ``old`` to keep the current factor (``tol``)."""
+        if self.tol <= 0.0:
+            return False
+        pairs = ((old.signal_var, new.signal_var), (old.lengthscale, new.lengthscale), (old.noise_var, new.noise_var))
+        return all(abs(np.log(b / a)) <= np.log1p(self.tol) for a, b in pairs)
+
+    def keeps_posterior(self, gp: ScalableGP, new: Hyperparameters) -> bool:
+        """Whether ``new`` changes the exact map's posterior by less than ``tol`` (of the prior
+        standard deviation, mean and standard deviation alike) on ``POSTERIOR_CHECK_CELLS``
+        cells spread over the grid, measured before the O(N²·M) rebuild would be paid."""
+        impl = gp.impl
+        if self.tol <= 0.0 or not isinstance(impl, GPMap) or impl.n == 0:
+            return False
+        m = impl.grid_unit.shape[0]
+        idx = np.unique(np.linspace(0, m - 1, min(POSTERIOR_CHECK_CELLS, m)).astype(np.intp))
+        after = impl.predict_refit(new, impl.grid_unit[idx])
+        if after is None:
+            return False
+        mean, var = after
+        scale = float(np.sqrt(impl.hyper.signal_var))
+        d_mean = np.max(np.abs(mean - impl.grid_mean[idx]))
+        d_sd = np.max(np.abs(np.sqrt(var) - np.sqrt(impl.grid_var[idx])))
+        return bool(max(d_mean, d_sd) <= self.tol * scale)
