@@ -42,7 +42,6 @@ from agent.autopilot.base import (
     Autopilot,
     AutopilotError,
     LinkLostError,
-    OutsideGeofenceError,
     PilotOverrideError,
     TelemetryImplausibleError,
     VehicleState,
@@ -230,8 +229,6 @@ class Commander:
             climb_s = abs(alt - here.alt_m) / self.climb_m_s
             try:  # around the no-fly zones, each corner a waypoint of its own
                 await self._fly_through(start, [*via, target_m], alt, climb_s)
-            except OutsideGeofenceError as exc:  # a backend with a fence of its own refused it
-                why = str(exc)
             except (LinkLostError, PilotOverrideError) as exc:
                 await self._ride_out(exc, in_passing)
                 note = "resumed after link loss" if isinstance(exc, LinkLostError) else "resumed after pilot override"

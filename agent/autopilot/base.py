@@ -60,10 +60,6 @@ class TelemetryImplausibleError(AutopilotError):
     command in progress; ``VehicleState.telemetry_ok`` says when the stream is believable again."""
 
 
-class OutsideGeofenceError(AutopilotError):
-    """A waypoint outside the field polygon plus margin, or outside the altitude limits: not sent."""
-
-
 @dataclass(frozen=True)
 class ReturnProfile:
     """How the autopilot returns to launch and lands, for the return reserve: climb to

@@ -18,7 +18,7 @@ from typing import Literal
 from agent.autopilot.base import Autopilot, AutopilotError
 from agent.autopilot.endpoint import parse_endpoint
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
-from agent.geo import AtHome, Geofence, GeoFrame
+from agent.geo import AtHome, GeoFrame
 
 Backend = Literal["pymavlink", "mavsdk"]
 
@@ -48,7 +48,6 @@ def open_autopilot(
     *,
     placement: GeoFrame | AtHome,
     backend: Backend = "pymavlink",
-    fence: Geofence | None = None,
     signing_key_file: str | Path | None = None,
     options: MavlinkOptions | None = None,
     on_status: Callable[[str], None] | None = None,
@@ -59,9 +58,9 @@ def open_autopilot(
     if signing_key_file is not None:
         opts = dataclasses.replace(opts, signing_key=read_signing_key(signing_key_file))
     if backend == "pymavlink":
-        return MavlinkAutopilot(url, placement=placement, fence=fence, options=opts, on_status=on_status)
+        return MavlinkAutopilot(url, placement=placement, options=opts, on_status=on_status)
     if backend == "mavsdk":
         from agent.autopilot.mavsdk import MavsdkAutopilot  # the native library loads only when asked for
 
-        return MavsdkAutopilot(url, placement=placement, fence=fence, options=opts, on_status=on_status)
+        return MavsdkAutopilot(url, placement=placement, options=opts, on_status=on_status)
     raise AutopilotError(f"unknown autopilot backend {backend!r}: expected 'pymavlink' or 'mavsdk'")

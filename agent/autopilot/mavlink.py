@@ -72,7 +72,7 @@ from agent.autopilot.link import MavlinkLink
 from agent.autopilot.pinning import Pin, choose_autopilot, request_answered
 from agent.autopilot.plausibility import PlausibilityLimits
 from agent.autopilot.telemetry import Telemetry
-from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, check_waypoint, wait_until
+from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import task_scope
 
@@ -139,14 +139,13 @@ class MavlinkAutopilot:
         *,
         link: MavlinkLink | None = None,
         placement: GeoFrame | AtHome,
-        fence: Geofence | None = None,
         options: MavlinkOptions = MavlinkOptions(),
         on_status: Callable[[str], None] | None = None,
     ) -> None:
         if (url is None) == (link is None):
             raise ValueError("expected a connection string or a link, not both or neither")
         self.url = url if url is not None else link.describe()  # type: ignore[union-attr]
-        self.options, self.fence = options, fence
+        self.options = options
         self._given_link = link
         self._placement = placement
         self._on_status = on_status
@@ -494,7 +493,6 @@ class MavlinkAutopilot:
     async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
         link, target = self._require_link()
         assert self.geo is not None
-        check_waypoint(self.fence, x_m, y_m, alt_m)
         if not self.link_ok:
             raise LinkLostError(f"goto ({x_m:.1f}, {y_m:.1f}): no heartbeat from the autopilot; nothing sent")
         self._check_control("goto")()

@@ -73,7 +73,7 @@ from agent.autopilot.flavour import (
 from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.mavlink import SPEED_MARGIN, MavlinkOptions
 from agent.autopilot.plausibility import Fix
-from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, check_waypoint, wait_until
+from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import Background
 
@@ -96,13 +96,12 @@ class MavsdkAutopilot:
         url: str,
         *,
         placement: GeoFrame | AtHome,
-        fence: Geofence | None = None,
         options: MavlinkOptions = MavlinkOptions(),
         on_status: Callable[[str], None] | None = None,
     ) -> None:
         if options.signing_key is not None:
             raise AutopilotError("MAVLink 2 signing is not available through MAVSDK here: use the pymavlink backend")
-        self.url, self.options, self.fence = url, options, fence
+        self.url, self.options = url, options
         self._endpoint = parse_endpoint(url)
         self._placement = placement
         self._on_status = on_status
@@ -468,7 +467,6 @@ class MavsdkAutopilot:
         o = self.options
         self._act()  # connected?
         assert self.geo is not None and self.home is not None
-        check_waypoint(self.fence, x_m, y_m, alt_m)
         if not self.link_ok:
             raise LinkLostError(f"goto ({x_m:.1f}, {y_m:.1f}): no heartbeat from the autopilot; nothing sent")
         self._check_control("goto")

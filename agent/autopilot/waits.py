@@ -1,5 +1,6 @@
 """What both MAVLink backends do the same way: wait on telemetry with a deadline and a link
-watchdog, and refuse a waypoint outside their fence before anything is sent."""
+watchdog, and abandon a failed take-off. (The geofence is checked in one place, before a
+waypoint reaches a backend: ``agent.failsafe.Commander.goto``.)"""
 
 from __future__ import annotations
 
@@ -8,8 +9,7 @@ import contextlib
 import logging
 from collections.abc import Awaitable, Callable
 
-from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError, VehicleState
-from agent.geo import Geofence, GeofenceError
+from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -51,16 +51,6 @@ async def wait_until(
 
 class WaitTimeoutError(AutopilotError):
     """A wait for the vehicle ran out of time (its message says what it waited for)."""
-
-
-def check_waypoint(fence: Geofence | None, x_m: float, y_m: float, alt_m: float) -> None:
-    """``OutsideGeofenceError`` (nothing sent) if the waypoint is outside ``fence``."""
-    if fence is None:
-        return
-    try:
-        fence.check(x_m, y_m, alt_m)
-    except GeofenceError as exc:
-        raise OutsideGeofenceError(f"waypoint not sent: {exc}") from exc
 
 
 async def abandon_takeoff(

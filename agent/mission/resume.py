@@ -70,11 +70,10 @@ def footprint_of(record: dict[str, Any]) -> Footprint | None:
 
 
 def rebuild_map(
-    records: list[dict[str, Any]], area: MissionArea, mission: MissionConfig
+    records: list[dict[str, Any]], area: MissionArea, flight: FlightSettings
 ) -> tuple[MapState, tuple[Footprint, ...]]:
     """The map of every observation in ``records`` (the journal's step lines), under the last
     hyperparameters they were taken with, and the footprints in the order they were seen."""
-    flight = FlightSettings.from_mission(mission, area)
     settings = flight.step
     state = MapState.initial(area, flight.compute)
     xy, weed, noise, footprints = [], [], [], []
@@ -103,8 +102,11 @@ def rebuild_map(
     return state, tuple(footprints)
 
 
-def load_run(run_dir: Path, mission: MissionConfig, area: MissionArea) -> Resumed:
-    """The earlier flights of ``run_dir``, checked to be this mission's (``JournalError`` if not)."""
+def load_run(
+    run_dir: Path, mission: MissionConfig, area: MissionArea, settings: FlightSettings | None = None
+) -> Resumed:
+    """The earlier flights of ``run_dir``, checked to be this mission's (``JournalError`` if not);
+    the map rebuilt under ``settings`` (default: the mission's, ``FlightSettings.from_mission``)."""
     contents = read_journal(run_dir)
     header = contents.header
     if header is None:
@@ -118,7 +120,8 @@ def load_run(run_dir: Path, mission: MissionConfig, area: MissionArea) -> Resume
             f"this mission's is {mission.identity_hash()}): only the budget, output_dir and autopilot "
             "may change between flights of one mission"
         )
-    state, footprints = rebuild_map(contents.records, area, mission)
+    flight = settings if settings is not None else FlightSettings.from_mission(mission, area)
+    state, footprints = rebuild_map(contents.records, area, flight)
     return Resumed(state, footprints, contents)
 
 

@@ -15,11 +15,11 @@ import pytest
 from pymavlink import mavutil
 from virtual_clock import run_virtual
 
-from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError
+from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
-from agent.geo import AtHome, Geofence, GeoFrame
+from agent.geo import AtHome, GeoFrame
 from sim.mavlink_vehicle import MavlinkVehicleServer
 
 SPEEDUP = 20.0
@@ -38,7 +38,6 @@ async def flight(
     *,
     options: MavlinkOptions = FAST,
     placement: GeoFrame | AtHome = AtHome((5.0, 5.0)),
-    fence: Geofence | None = None,
     extra_listen: tuple[str, ...] = (),
     key: bytes | None = None,
     udp: bool = False,
@@ -57,11 +56,11 @@ async def flight(
             [f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, signing_key=key, **sim
         )
         ap = MavlinkAutopilot(
-            f"udpin:127.0.0.1:{port}", placement=placement, fence=fence, options=options, on_status=statuses.append
+            f"udpin:127.0.0.1:{port}", placement=placement, options=options, on_status=statuses.append
         )
     else:
         server, link = MavlinkVehicleServer.in_memory(agent_signing_key=options.signing_key, signing_key=key, **sim)
-        ap = MavlinkAutopilot(link=link, placement=placement, fence=fence, options=options, on_status=statuses.append)
+        ap = MavlinkAutopilot(link=link, placement=placement, options=options, on_status=statuses.append)
     async with server:
         try:
             yield server, ap, statuses
@@ -221,23 +220,6 @@ def test_link_loss_raises_and_the_flight_resumes() -> None:
                 await asyncio.sleep(0.05)
             await ap.goto(25.0, 5.0, 7.0)  # the autopilot kept flying to the last target meanwhile
             assert (await ap.state()).x_m == pytest.approx(25.0, abs=0.5)
-
-    run_virtual(run())
-
-
-def test_geofence_blocks_a_waypoint_before_it_is_sent() -> None:
-    async def run() -> None:
-        fence = Geofence.rectangle(20.0, 20.0, margin_m=2.0, min_alt_m=3.0, max_alt_m=10.0)
-        async with flight(fence=fence) as (server, ap, _):
-            await ap.connect()
-            await ap.takeoff(7.0)
-            before = setpoints(server)
-            with pytest.raises(OutsideGeofenceError, match="outside the field"):
-                await ap.goto(30.0, 5.0, 7.0)
-            with pytest.raises(OutsideGeofenceError, match="altitude"):
-                await ap.goto(10.0, 10.0, 25.0)
-            assert setpoints(server) == before
-            await ap.goto(21.0, 5.0, 7.0)  # inside the margin
 
     run_virtual(run())
 

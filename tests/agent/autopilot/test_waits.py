@@ -6,9 +6,8 @@ import asyncio
 
 import pytest
 
-from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError
-from agent.autopilot.waits import check_waypoint, wait_until
-from agent.geo import Geofence
+from agent.autopilot.base import AutopilotError, LinkLostError, PilotOverrideError
+from agent.autopilot.waits import wait_until
 
 
 def wait(done, changed, **kw):
@@ -53,13 +52,3 @@ def test_link_loss_and_check_raise_at_once() -> None:
 
     with pytest.raises(PilotOverrideError, match="left GUIDED"):
         asyncio.run(wait(lambda: False, asyncio.Event(), check=pilot))
-
-
-def test_waypoint_fence_check() -> None:
-    fence = Geofence(((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), margin_m=1.0, min_alt_m=2.0, max_alt_m=20.0)
-    check_waypoint(fence, 5.0, 5.0, 7.0)
-    check_waypoint(None, 500.0, 500.0, 7.0)
-    with pytest.raises(OutsideGeofenceError, match="waypoint not sent"):
-        check_waypoint(fence, 15.0, 5.0, 7.0)
-    with pytest.raises(OutsideGeofenceError, match="waypoint not sent"):
-        check_waypoint(fence, 5.0, 5.0, 30.0)

@@ -15,6 +15,7 @@ from agent.camera.folder import FolderCamera
 from agent.camera.placing import FramePlacer
 from agent.camera.segmentation import observations
 from agent.mission.resume import rebuild_map
+from agent.mission.settings import FlightSettings
 from sim.camera import SimulatedCamera
 
 MISSION = {
@@ -79,7 +80,9 @@ def test_a_folder_camera_over_mavlink_makes_the_simulated_cameras_map(tmp_path):
         as_simulated.append(r)
     # so the map the folder camera made is the one the simulated camera's frames make
     folder_map = flown.result.state.mean_map(area)[area.field_mask]
-    simulated_map = rebuild_map(as_simulated, area, mission)[0].mean_map(area)[area.field_mask]
+    simulated_map = rebuild_map(as_simulated, area, FlightSettings.from_mission(mission, area))[0].mean_map(area)[
+        area.field_mask
+    ]
     diff = np.abs(folder_map - simulated_map)
     print(
         f"\nfolder camera over MAVLink: {len(frames)} frames, map |diff| mean {diff.mean():.5f}, max {diff.max():.5f}"

@@ -22,6 +22,7 @@ from agent.config import parse_mission
 from agent.journal import Journal, JournalError, read_journal
 from agent.mission.driver import fly_mission
 from agent.mission.resume import load_run, rebuild_map
+from agent.mission.settings import FlightSettings
 from sim.world import build_world, simulated_flight
 
 SMALL = {
@@ -60,7 +61,7 @@ def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides
     finally:
         journal.close()
     contents = read_journal(journal.path)
-    rebuilt, footprints = rebuild_map(contents.records, world.area, mission)
+    rebuilt, footprints = rebuild_map(contents.records, world.area, FlightSettings.from_mission(mission, world.area))
     live = result.state
     assert rebuilt.gp.n == live.gp.n == observations(contents.steps) and rebuilt.frames == live.frames
     assert len(footprints) == live.frames
