@@ -34,6 +34,7 @@ from agent.mission.events import (
     Goto,
     LegDone,
     Passing,
+    PendingFrame,
     Record,
     Refit,
     RefitReady,
@@ -468,3 +469,26 @@ def test_the_leg_altitude_is_the_machines() -> None:
     state, _, cmds = fold_then_plan(state, settings, taken, 24.7, target=Target((20.0, 20.0)))
     state, cmds = advance(state, Charged((15.0, 15.0), 90.0), 25.3, settings)
     assert one(cmds, Goto).alt_m == 14.0  # no altitude in the target: where the vehicle flies
+
+
+def test_overlapped_folds_a_pending_frame_before_thinking_ahead_and_replans_if_the_leg_wins() -> None:
+    """A frame still pending as the leg starts is folded before the thinking ahead (a refit may
+    come due with it); a leg that arrives before that thinking began plans afresh, never waits."""
+    state, settings = setup(accounting="overlapped")
+    state = start(state, settings)
+    state, _, cmds = fold_then_plan(state, settings, FrameTaken(frame(5.0, 5.0), (5.0, 5.0)), 17.0, target=FIRST_TARGET)
+    late = PendingFrame(
+        frame(6.0, 6.0), (6.0, 6.0), cells_per_side=1, noise_scale=1.0, finds_weed=True, in_passing=True
+    )
+    state = replace(state, pending=(late,), frames=state.frames + 1)  # a frame in passing that came in late
+    state, cmds = advance(state, Charged((5.0, 5.0), 90.0), 17.6, settings)
+    assert kinds(cmds) == ["Record", "Goto", "Compute"]
+    folding = one(cmds, Compute)
+    assert folding.kind == "fold" and folding.frames == (late,)
+    state, cmds = advance(state, LegDone(7.0, 14.1, True, True, (15.0, 15.0)), 24.6, settings)
+    assert not state.ahead_usable and kinds(cmds) == ["Capture"]  # the thinking ahead never began
+    state, cmds = advance(state, answer(folding, target=None), 24.6, settings)
+    assert kinds(cmds) == ["Record"]  # the late frame, a step of its own
+    state, plan, cmds = fold_then_plan(state, settings, FrameTaken(frame(15.0, 15.0), (15.0, 15.0)), 24.6, target=None)
+    assert plan.here_m == (15.0, 15.0) and kinds(cmds) == ["ChargeCompute"]
+    assert state.map.gp.n == 3 == state.frames
