@@ -15,6 +15,7 @@ from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult
 from agent.mission.resume import earlier_steps
 from agent.plots import plot_metrics, plot_posterior, plot_trajectory
+from agent.stop_reason import StopReason
 
 CHECKPOINTS_S = (60, 120, 300, 600, 1200, 2400)
 COVERAGE_LEVELS_PCT = (50, 80, 95)
@@ -91,7 +92,7 @@ def failed_summary(error: BaseException, budget_s: float, contents: JournalConte
     figures = flight_figures(contents)
     events = [r for r in contents.records if r.get("kind") == "event"]
     return {
-        "stop_reason": "error",
+        "stop_reason": StopReason.ERROR,
         "error": str(error),
         "budget_s": budget_s,
         "flight": figures[-1]["flight"] if figures else 1,
