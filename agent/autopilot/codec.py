@@ -31,7 +31,9 @@ def signing_timestamp_now() -> int:
 class LinkCounters:
     """What crossed the link. ``bad_data`` counts BAD_DATA pieces (bad prefix, CRC, length);
     ``truncated`` counts datagrams that ended inside a frame; ``signature_rejects`` counts frames
-    dropped for a missing or wrong signature; ``signed_seen`` counts signed frames received."""
+    dropped for a missing or wrong signature; ``signed_seen`` counts signed frames received;
+    ``unknown`` counts frames of message ids the dialect does not know (PX4's EVENT,
+    CURRENT_EVENT_SEQUENCE, ...), which are attributed to their sender and otherwise ignored."""
 
     bytes_in: int = 0
     bytes_out: int = 0
@@ -41,6 +43,18 @@ class LinkCounters:
     truncated: int = 0
     signature_rejects: int = 0
     signed_seen: int = 0
+    unknown: int = 0
+
+
+def unknown_header(frame: bytes | bytearray) -> mavlink2.MAVLink_header:
+    """The header of a frame whose message id the dialect does not know (pymavlink leaves it
+    empty, as if system 0 component 0 had sent it): read from the frame's own bytes."""
+    if frame[0] == mavlink2.PROTOCOL_MARKER_V2:
+        mlen, incompat, compat, seq, src_system, src_component = frame[1:7]
+        msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+        return mavlink2.MAVLink_header(msg_id, incompat, compat, mlen, seq, src_system, src_component)
+    mlen, seq, src_system, src_component, msg_id = frame[1:6]
+    return mavlink2.MAVLink_header(msg_id, 0, 0, mlen, seq, src_system, src_component)
 
 
 class MavlinkCodec:
@@ -127,6 +141,11 @@ class MavlinkCodec:
                 else:
                     self.counters.bad_data += 1
                 continue
+            if isinstance(msg, mavlink2.MAVLink_unknown):
+                self.counters.unknown += 1
+                if self._signing_key is not None:  # its signature cannot be checked without its CRC extra
+                    continue
+                msg._header = unknown_header(msg.data)
             if msg.get_header().incompat_flags & mavlink2.MAVLINK_IFLAG_SIGNED:
                 self.counters.signed_seen += 1
             out.append(msg)

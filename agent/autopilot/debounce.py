@@ -5,6 +5,8 @@ switch shows in every HEARTBEAT from then on (the agent believes it one HEARTBEA
 and the autopilot ignores the agent's position targets outside its mode meanwhile), while a
 spoofed HEARTBEAT between the autopilot's own is never repeated and is dropped as a flap. A
 change the agent commanded and the autopilot accepted (``expect``) is believed at once.
+``latest`` is the last HEARTBEAT as it came: a command that would change the mode by itself is
+sent only while that, too, shows the agent's mode.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ class ModeDebounce:
 
     believed: ModeWord | None = None
     flaps: int = 0
+    latest: ModeWord | None = None  # what the last HEARTBEAT showed, believed or not
     _candidate: ModeWord | None = None
     _expected: set[ModeWord] = field(default_factory=set)
 
@@ -35,6 +38,7 @@ class ModeDebounce:
     def heartbeat(self, custom_mode: int, armed: bool) -> ModeWord:
         """Fold one HEARTBEAT in; returns what is believed now."""
         word = (custom_mode, armed)
+        self.latest = word
         if self.believed is None or word == self.believed:
             if self._candidate is not None and self._candidate != word:
                 self.flaps += 1  # shown once, then not again

@@ -8,10 +8,12 @@ tables so that both sides speak the same conventions.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+import struct
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from agent.autopilot.base import ReturnProfile
+from agent.autopilot.base import PilotOverrideError, ReturnProfile, travel_time_s
 from agent.autopilot.codec import mavlink2
 
 
@@ -118,6 +120,46 @@ PX4 = Flavour(
 )
 
 
+def reposition_flags(flavour: Flavour, latest_custom_mode: int | None) -> int:
+    """MAV_CMD_DO_REPOSITION's param2 for a waypoint, or ``PilotOverrideError`` when none may go.
+
+    ArduPilot flies a reposition in GUIDED with the flags at 0 and refuses it in any other mode:
+    0, so a waypoint never changes the mode. PX4 (commander, since 2023) answers flags 0 with
+    MAV_RESULT_UNSUPPORTED and accepts only the change-mode bit, which would put a vehicle the
+    pilot just switched to Position back into Hold; so the bit goes only while the latest
+    HEARTBEAT, debounced or not, still shows one of the agent's own modes."""
+    if flavour is not PX4:
+        return 0
+    if latest_custom_mode is None or flavour.mode_name(latest_custom_mode) not in flavour.agent_modes:
+        shown = "nothing" if latest_custom_mode is None else flavour.mode_name(latest_custom_mode)
+        raise PilotOverrideError(
+            f"goto: the latest HEARTBEAT shows {shown}, not {'/'.join(sorted(flavour.agent_modes))}: "
+            "nothing sent (a reposition would switch the mode back)"
+        )
+    return int(mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+
+
+_INT_TYPES = {  # MAV_PARAM_TYPE -> struct format of the integer in PARAM_VALUE.param_value's four bytes
+    mavlink2.MAV_PARAM_TYPE_UINT8: "<B",
+    mavlink2.MAV_PARAM_TYPE_INT8: "<b",
+    mavlink2.MAV_PARAM_TYPE_UINT16: "<H",
+    mavlink2.MAV_PARAM_TYPE_INT16: "<h",
+    mavlink2.MAV_PARAM_TYPE_UINT32: "<I",
+    mavlink2.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
+def param_value(flavour: Flavour, value: float, param_type: int) -> float:
+    """A PARAM_VALUE's number. PX4 encodes bytewise (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE):
+    an integer parameter's bits sit in the float field as they are (COM_LOW_BAT_ACT 3 arrives as
+    4.2e-45), to be read back by ``param_type``. ArduPilot casts (C_CAST): the float is the value."""
+    fmt = _INT_TYPES.get(param_type)
+    if flavour is not PX4 or fmt is None:
+        return float(value)
+    raw = struct.pack("<f", value)
+    return float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
+
+
 def flavour_of(autopilot_type: int) -> Flavour:
     """The conventions for HEARTBEAT.autopilot; ArduPilot's for anything but PX4."""
     return PX4 if autopilot_type == mavlink2.MAV_AUTOPILOT_PX4 else ARDUCOPTER
@@ -156,10 +198,132 @@ def arducopter_return(params: dict[str, float | None]) -> ReturnProfile:
     )
 
 
+PX4_RETURN_PARAMS = (
+    "RTL_RETURN_ALT",
+    "RTL_DESCEND_ALT",
+    "RTL_CONE_ANG",
+    "RTL_MIN_DIST",
+    "RTL_LAND_DELAY",
+    "MPC_XY_CRUISE",
+    "MPC_ACC_HOR",
+    "MPC_JERK_AUTO",
+    "MPC_Z_V_AUTO_UP",
+    "MPC_Z_V_AUTO_DN",
+    "MPC_LAND_SPEED",
+    "MPC_LAND_ALT1",
+    "MPC_LAND_ALT2",
+    "COM_DISARM_LAND",
+)
+# From the end of the descent to disarmed, besides COM_DISARM_LAND: PX4's land detector (ground
+# contact, maybe landed, landed) on SIH took 9-10 s of vehicle time; and each of the return's
+# phases (climb, return, descent, landing) starts only once the one before is within its
+# acceptance, about 1 s each.
+PX4_LAND_DETECT_S = 10.0
+PX4_PHASE_S = 1.0
+
+
+@dataclass(frozen=True)
+class Px4Return(ReturnProfile):
+    """PX4's RTL (navigator, RTL_TYPE 0, a multicopter), as its parameters say: climb at
+    MPC_Z_V_AUTO_UP to the return altitude, fly home at MPC_XY_CRUISE (MPC_ACC_HOR, MPC_JERK_AUTO),
+    descend at MPC_Z_V_AUTO_DN to RTL_DESCEND_ALT, hover RTL_LAND_DELAY, land (MPC_Z_V_AUTO_DN
+    above MPC_LAND_ALT1, MPC_LAND_SPEED below MPC_LAND_ALT2, in between a linear blend), detect
+    the landing and disarm after COM_DISARM_LAND. The return altitude is RTL_RETURN_ALT limited by
+    the cone of RTL_CONE_ANG over home: d / tan(angle) at d metres from home, at least
+    RTL_DESCEND_ALT, and never below the altitude the return starts at; within RTL_MIN_DIST of home
+    it returns at the altitude it is at. Climbs and the return are S-curves (MPC_ACC_HOR,
+    MPC_JERK_AUTO). ``rtl_alt_m`` is
+    RTL_RETURN_ALT; ``loiter_s`` RTL_LAND_DELAY; ``land_speed_m_s`` MPC_LAND_SPEED."""
+
+    descend_alt_m: float = 10.0
+    cone_deg: float = 45.0
+    min_dist_m: float = 10.0
+    climb_speed_m_s: float = 3.0
+    descend_speed_m_s: float = 1.5
+    land_alt1_m: float = 10.0
+    land_alt2_m: float = 5.0
+
+    def return_alt_m(self, distance_m: float, alt_m: float) -> float:
+        """The altitude PX4's RTL flies home at, starting at ``alt_m`` ``distance_m`` from home."""
+        top = self.rtl_alt_m if self.rtl_alt_m is not None else alt_m
+        if distance_m < self.min_dist_m:
+            return alt_m
+        if 0.0 < self.cone_deg < 90.0:
+            cone_m = distance_m / math.tan(math.radians(self.cone_deg))
+            top = min(top, max(self.descend_alt_m, cone_m))
+        return max(alt_m, top)
+
+    def _descent_s(self, from_m: float, to_m: float) -> float:
+        """From ``from_m`` down to ``to_m`` at PX4's landing speeds for each altitude."""
+        fast, slow = self.descend_speed_m_s, self.land_speed_m_s or self.descend_speed_m_s
+        hi, lo = max(self.land_alt1_m, self.land_alt2_m), min(self.land_alt1_m, self.land_alt2_m)
+
+        def span_s(a: float, b: float, speed: Callable[[float], float], blend: bool) -> float:
+            a, b = min(a, from_m), max(b, to_m)
+            if a <= b:
+                return 0.0
+            if not blend or abs(fast - slow) < 1e-9 or hi <= lo:
+                return (a - b) / speed(a)
+            # speed linear in altitude between lo (slow) and hi (fast): the integral of dh / v(h)
+            k = (fast - slow) / (hi - lo)
+            return math.log(speed(a) / speed(b)) / k
+
+        def blend(h: float) -> float:
+            return slow + (fast - slow) * (h - lo) / (hi - lo) if hi > lo else slow
+
+        return (
+            span_s(math.inf, hi, lambda _h: fast, False)
+            + span_s(hi, lo, blend, True)
+            + span_s(lo, 0.0, lambda _h: slow, False)
+        )
+
+    def time_s(self, distance_m: float, alt_m: float, *, speed_m_s: float, climb_m_s: float) -> float:
+        top_m = self.return_alt_m(distance_m, alt_m)
+        climb_s = travel_time_s(top_m - alt_m, self.climb_speed_m_s or climb_m_s, self.accel_m_s2, self.jerk_m_s3)
+        back_s = travel_time_s(distance_m, self.speed_m_s or speed_m_s, self.accel_m_s2, self.jerk_m_s3)
+        low_m = min(top_m, self.descend_alt_m)
+        down_s = self._descent_s(top_m, low_m) + self._descent_s(low_m, 0.0)
+        phases_s = PX4_PHASE_S * (4 if top_m > alt_m else 3)
+        return climb_s + back_s + down_s + self.loiter_s + phases_s + self.settle_s
+
+
+def px4_return(params: dict[str, float | None]) -> Px4Return:
+    """PX4's RTL from its parameters (``PX4_RETURN_PARAMS``, SI units); a parameter not given
+    (None) keeps PX4's default."""
+
+    def get(name: str, default: float) -> float:
+        value = params.get(name)
+        return default if value is None else float(value)
+
+    return Px4Return(
+        rtl_alt_m=get("RTL_RETURN_ALT", 30.0),
+        speed_m_s=get("MPC_XY_CRUISE", 5.0),
+        accel_m_s2=get("MPC_ACC_HOR", 3.0),
+        jerk_m_s3=get("MPC_JERK_AUTO", 4.0),
+        loiter_s=max(0.0, get("RTL_LAND_DELAY", 0.0)),  # < 0: PX4 hovers until told (reported)
+        land_speed_m_s=get("MPC_LAND_SPEED", 0.7),
+        settle_s=PX4_LAND_DETECT_S + get("COM_DISARM_LAND", 2.0),
+        descend_alt_m=get("RTL_DESCEND_ALT", 10.0),
+        cone_deg=get("RTL_CONE_ANG", 45.0),
+        min_dist_m=get("RTL_MIN_DIST", 10.0),
+        climb_speed_m_s=get("MPC_Z_V_AUTO_UP", 3.0),
+        descend_speed_m_s=get("MPC_Z_V_AUTO_DN", 1.5),
+        land_alt1_m=get("MPC_LAND_ALT1", 10.0),
+        land_alt2_m=get("MPC_LAND_ALT2", 5.0),
+    )
+
+
 def describe_return(profile: ReturnProfile) -> str:
     def num(v: float | None, unit: str) -> str:
         return "?" if v is None else f"{v:g} {unit}"
 
+    if isinstance(profile, Px4Return):
+        return (
+            f"RTL: at up to {num(profile.rtl_alt_m, 'm')} (cone {profile.cone_deg:g}°, at least "
+            f"{profile.descend_alt_m:g} m), {num(profile.speed_m_s, 'm/s')}, climb {profile.climb_speed_m_s:g} m/s, "
+            f"descend {profile.descend_speed_m_s:g} m/s, loiter {profile.loiter_s:g} s, "
+            f"land {num(profile.land_speed_m_s, 'm/s')}"
+        )
     return (
         f"RTL: at {num(profile.rtl_alt_m, 'm')}, {num(profile.speed_m_s, 'm/s')}, "
         f"loiter {profile.loiter_s:g} s, land {num(profile.land_speed_m_s, 'm/s')}"

@@ -62,10 +62,14 @@ from agent.autopilot.fence_mission import (
 from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
+    PX4_RETURN_PARAMS,
     Flavour,
     arducopter_return,
     describe_return,
     flavour_of,
+    param_value,
+    px4_return,
+    reposition_flags,
 )
 from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.link import MavlinkLink
@@ -311,6 +315,8 @@ class MavlinkAutopilot:
                 asker.cancel()
         if self.flavour is ARDUCOPTER:
             self.return_profile = await self._arducopter_return()
+        else:
+            self.return_profile = await self._px4_return()
         if self.geo is None:
             assert isinstance(self._placement, AtHome)
             self.geo = self._placement.resolve(self.tm.home_lat_deg, self.tm.home_lon_deg, self.tm.home_alt_m)
@@ -341,7 +347,7 @@ class MavlinkAutopilot:
                 msg = await link.wait_for(is_it, timeout_s=wait_s * 2.0**attempt)
             except TimeoutError:
                 continue
-            return float(msg.param_value)
+            return param_value(self.flavour, msg.param_value, int(msg.param_type))
         log.warning("no PARAM_VALUE for %s after %d tries", name, self.options.command_retries)
         return None
 
@@ -367,6 +373,12 @@ class MavlinkAutopilot:
     async def _arducopter_return(self) -> ReturnProfile:
         """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""
         profile = arducopter_return({name: await self.read_param(name) for name in ARDUCOPTER_RETURN_PARAMS})
+        self._status(describe_return(profile))
+        return profile
+
+    async def _px4_return(self) -> ReturnProfile:
+        """PX4's RTL as its parameters say (``flavour.px4_return``)."""
+        profile = px4_return({name: await self.read_param(name) for name in PX4_RETURN_PARAMS})
         self._status(describe_return(profile))
         return profile
 
@@ -503,12 +515,14 @@ class MavlinkAutopilot:
             self._send_setpoint(lat, lon, alt_m)
             await self._hold_speed()
         else:
+            latest = self.tm.modes.latest
+            flags = reposition_flags(self.flavour, None if latest is None else latest[0])
             await command_int(
                 link,
                 target,
                 m2.MAV_CMD_DO_REPOSITION,
                 frame=m2.MAV_FRAME_GLOBAL_INT,
-                params=(-1, 0, 0, math.nan),  # flags 0: never a mode change (the pilot may have switched)
+                params=(-1, flags, 0, math.nan),
                 x=round(lat * 1e7),
                 y=round(lon * 1e7),
                 z=self.tm.home_alt_m + alt_m,

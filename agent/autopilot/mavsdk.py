@@ -66,9 +66,12 @@ from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
     PX4,
+    PX4_RETURN_PARAMS,
     Flavour,
     arducopter_return,
     describe_return,
+    px4_return,
+    reposition_flags,
 )
 from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.mavlink import SPEED_MARGIN, MavlinkOptions
@@ -270,6 +273,10 @@ class MavsdkAutopilot:
         self._system, self._param = system, (param := ParamAsync(system))
         if self.flavour is ARDUCOPTER:
             self.return_profile = await self._arducopter_return(param)
+        else:
+            values = {name: await self._read_param(param, name) for name in PX4_RETURN_PARAMS}
+            self.return_profile = px4_return(values)
+            self._status(describe_return(self.return_profile))
         values = await read_failsafe_params(lambda name: self._read_param(param, name), self.flavour.name)
         self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
         self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
@@ -571,13 +578,15 @@ class MavsdkAutopilot:
 
     async def _reposition(self, lat_deg: float, lon_deg: float, amsl_m: float) -> None:
         """MAV_CMD_DO_REPOSITION without the change-mode flag; a refusal is a ``CommandRefusedError``."""
+        flags = reposition_flags(self.flavour, self.modes.latest[0] if self.modes.latest is not None else None)
         fields = {
-            "frame": m2.MAV_FRAME_GLOBAL,
+            # PX4 takes COMMAND_INT only in MAV_FRAME_GLOBAL_INT (MAV_RESULT 9 otherwise); both are AMSL
+            "frame": m2.MAV_FRAME_GLOBAL_INT if self.flavour is PX4 else m2.MAV_FRAME_GLOBAL,
             "command": m2.MAV_CMD_DO_REPOSITION,
             "current": 0,
             "autocontinue": 0,
             "param1": -1.0,  # ground speed: keep the one set at takeoff
-            "param2": 0.0,  # MAV_DO_REPOSITION_FLAGS: no mode change
+            "param2": float(flags),  # MAV_DO_REPOSITION_FLAGS (``flavour.reposition_flags``)
             "param3": 0.0,
             "param4": 0.0,
             "x": round(lat_deg * 1e7),
