@@ -18,6 +18,12 @@ BATT_CAPACITY mAh drained by the current drawn (28 A armed: a 15 % reserve after
 time_boot_ms runs ``speedup`` times faster than the wall clock. ``INSTANT_BOOT`` is the settings
 for a vehicle ready at boot.
 
+As PX4 (``flavour="px4"``), as PX4 SITL SIH (main of 2026-03) answers, each checked against it:
+a COMMAND_INT in any frame but MAV_FRAME_GLOBAL_INT is answered with MAV_RESULT 9 (unsupported
+frame); MAV_CMD_DO_REPOSITION without the change-mode bit is answered UNSUPPORTED and flown all
+the same in Hold, with it ACCEPTED (entering Hold); integer parameters (the failsafe actions) are
+sent bytewise in PARAM_VALUE as MAV_PARAM_TYPE_INT32.
+
 The fence as ArduCopter holds it: the MAVLink mission protocol with ``MAV_MISSION_TYPE_FENCE``
 (MISSION_COUNT answered with a MISSION_REQUEST for each item, as ArduCopter 4.7 asks, then a
 MISSION_ACK: ERROR for a polygon of fewer than 3 vertices or a vertex count that does not match
@@ -34,6 +40,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -87,6 +94,8 @@ _STREAM_IDS = {getattr(m2, f"MAVLINK_MSG_ID_{n}"): n for n in _STREAMS}
 _MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                                "MISSION_REQUEST", "MISSION_ACK"})  # fmt: skip
 _FENCE_VERTICES = (m2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, m2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+PX4_UNSUPPORTED_MAV_FRAME = 9  # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, newer than the dialect
+PX4_INT_PARAMS = frozenset({"NAV_DLL_ACT", "COM_OBL_RC_ACT", "COM_LOW_BAT_ACT", "GF_ACTION"})  # INT32 on PX4
 FORCE_MAGIC = 21196  # param2 of COMPONENT_ARM_DISARM that skips checks
 # The failsafes that cover a dead companion computer, set as a careful operator sets them
 # (``agent.autopilot.failsafe_params``); SimSettings.failsafe_params replaces them. The fence:
@@ -506,6 +515,8 @@ class CopterSim:
         else:
             lat, lon, alt, frame = msg.x / 1e7, msg.y / 1e7, float(msg.z), int(msg.frame)
             p += [lat, lon, alt]
+            if self.flavour is PX4 and frame != m2.MAV_FRAME_GLOBAL_INT:
+                return PX4_UNSUPPORTED_MAV_FRAME  # PX4: "frame invalid for command"
         if cmd == m2.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm(p[0] == 1.0, p[1] == FORCE_MAGIC)
         if cmd == m2.MAV_CMD_DO_SET_MODE:
@@ -600,14 +611,17 @@ class CopterSim:
         if not (self.armed and self.in_air and self.position_ok):
             return m2.MAV_RESULT_FAILED
         if self.behaviour() != "guided" and not change_mode:
-            return m2.MAV_RESULT_DENIED
+            return m2.MAV_RESULT_UNSUPPORTED if self.flavour is PX4 else m2.MAV_RESULT_DENIED
+        # PX4's commander answers a reposition without the change-mode bit UNSUPPORTED, and its
+        # navigator flies it all the same when the vehicle is in Hold
+        result = m2.MAV_RESULT_UNSUPPORTED if self.flavour is PX4 and not change_mode else m2.MAV_RESULT_ACCEPTED
         if self.mode != self.flavour.guided_mode:
             self._enter_mode(self.flavour.guided_mode)  # PX4 flies repositions in Hold, ends a takeoff too
         self._enter_position_control()
         target = self._local(lat, lon, alt, frame)
         self.setpoints.append(target)
         self.vehicle.set_target(*target)
-        return m2.MAV_RESULT_ACCEPTED
+        return result
 
     def _position_target(self, msg: MAVLinkMessage) -> None:
         pos_ignored = (
@@ -671,6 +685,23 @@ class CopterSim:
                 "RTL_RETURN_ALT": (lambda: self.s.rtl_alt_m, lambda v: set_rtl(v, 1.0)),
                 "MIS_TAKEOFF_ALT": (lambda: self.px4_takeoff_alt_m, lambda v: setattr(self, "px4_takeoff_alt_m", v)),
                 "MPC_XY_CRUISE": (lambda: self.vehicle.speed_m_s, lambda v: set_speed(v, 1.0)),
+                # its RTL as the simulator flies it (``flavour.px4_return`` reads these): straight
+                # up to RTL_RETURN_ALT, home, straight down at the climb rate, no cone
+                **{
+                    name: (lambda value=value: value(), lambda v: None)
+                    for name, value in {
+                        "RTL_DESCEND_ALT": lambda: self.s.rtl_alt_m,
+                        "RTL_CONE_ANG": lambda: 0.0,
+                        "RTL_MIN_DIST": lambda: 0.0,
+                        "RTL_LAND_DELAY": lambda: 0.0,
+                        "MPC_Z_V_AUTO_UP": lambda: self.s.climb_m_s,
+                        "MPC_Z_V_AUTO_DN": lambda: self.s.climb_m_s,
+                        "MPC_LAND_SPEED": lambda: self.s.climb_m_s,
+                        "MPC_LAND_ALT1": lambda: 0.0,
+                        "MPC_LAND_ALT2": lambda: 0.0,
+                        "COM_DISARM_LAND": lambda: 0.0,
+                    }.items()
+                },
             }
         return {
             "RTL_ALT": (lambda: self.s.rtl_alt_m * 100, lambda v: set_rtl(v, 0.01)),
@@ -711,11 +742,11 @@ class CopterSim:
             if mtype == "PARAM_SET" and wanted:
                 table[pid][1](float(msg.param_value))
         for name in wanted:
-            self._send(
-                self.mav.param_value_encode(
-                    name.encode(), float(table[name][0]()), m2.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)
-                )
-            )
+            value, param_type = float(table[name][0]()), m2.MAV_PARAM_TYPE_REAL32
+            if self.flavour is PX4 and name in PX4_INT_PARAMS:  # bytewise: the integer's bits in the float
+                value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+                param_type = m2.MAV_PARAM_TYPE_INT32
+            self._send(self.mav.param_value_encode(name.encode(), value, param_type, len(names), names.index(name)))
 
     # ---- the fence (the mission protocol, MAV_MISSION_TYPE_FENCE) --------------------------
     def _dropped(self, msg: MAVLinkMessage) -> bool:

@@ -34,6 +34,12 @@ class Flavour:
     land_mode: str
     loiter_mode: str
     px4_mode_encoding: bool = False
+    arrival_alt_m: float = 0.0
+    """The least vertical tolerance of a waypoint's arrival (PX4 holds an AMSL reposition 0.3-0.4 m
+    above it, as the home's relative altitude reads it; its own NAV_MC_ALT_RAD is 0.8 m)."""
+    rest_from_positions: bool = False
+    """Whether "at rest" is judged by how far the positions moved over the last second rather than
+    the reported velocity (PX4 SIH reports 0.2-0.5 m/s in a steady hover)."""
 
     def mode_name(self, custom_mode: int) -> str:
         for name, value in self.modes.items():
@@ -117,6 +123,8 @@ PX4 = Flavour(
     land_mode="AUTO_LAND",
     loiter_mode="POSCTL",
     px4_mode_encoding=True,
+    arrival_alt_m=0.8,
+    rest_from_positions=True,
 )
 
 
@@ -203,6 +211,7 @@ PX4_RETURN_PARAMS = (
     "RTL_DESCEND_ALT",
     "RTL_CONE_ANG",
     "RTL_MIN_DIST",
+    "NAV_ACC_RAD",
     "RTL_LAND_DELAY",
     "MPC_XY_CRUISE",
     "MPC_ACC_HOR",
@@ -220,6 +229,10 @@ PX4_RETURN_PARAMS = (
 # acceptance, about 1 s each.
 PX4_LAND_DETECT_S = 10.0
 PX4_PHASE_S = 1.0
+# Where the return starts is known to the arrival tolerance and PX4's own position estimate: near
+# RTL_MIN_DIST the reserve takes the climb to RTL_RETURN_ALT (from 9.9 m away by the agent's
+# reckoning, PX4 SIH climbed from 7 m to 30 m).
+PX4_DISTANCE_MARGIN_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -229,15 +242,17 @@ class Px4Return(ReturnProfile):
     descend at MPC_Z_V_AUTO_DN to RTL_DESCEND_ALT, hover RTL_LAND_DELAY, land (MPC_Z_V_AUTO_DN
     above MPC_LAND_ALT1, MPC_LAND_SPEED below MPC_LAND_ALT2, in between a linear blend), detect
     the landing and disarm after COM_DISARM_LAND. The return altitude is RTL_RETURN_ALT limited by
-    the cone of RTL_CONE_ANG over home: d / tan(angle) at d metres from home, at least
-    RTL_DESCEND_ALT, and never below the altitude the return starts at; within RTL_MIN_DIST of home
-    it returns at the altitude it is at. Climbs and the return are S-curves (MPC_ACC_HOR,
+    the cone of RTL_CONE_ANG over home within RTL_MIN_DIST of it (d / tan(angle) at d metres from
+    home, at least twice NAV_ACC_RAD; twice d within NAV_ACC_RAD), and never below the altitude
+    the return starts at: beyond RTL_MIN_DIST it is RTL_RETURN_ALT (PX4 SIH from 10.7 m away
+    climbed from 7 m to 30 m, from 6.2 m away it stayed at 7 m). Climbs and the return are S-curves (MPC_ACC_HOR,
     MPC_JERK_AUTO). ``rtl_alt_m`` is
     RTL_RETURN_ALT; ``loiter_s`` RTL_LAND_DELAY; ``land_speed_m_s`` MPC_LAND_SPEED."""
 
     descend_alt_m: float = 10.0
     cone_deg: float = 45.0
     min_dist_m: float = 10.0
+    acceptance_m: float = 2.0
     climb_speed_m_s: float = 3.0
     descend_speed_m_s: float = 1.5
     land_alt1_m: float = 10.0
@@ -246,11 +261,12 @@ class Px4Return(ReturnProfile):
     def return_alt_m(self, distance_m: float, alt_m: float) -> float:
         """The altitude PX4's RTL flies home at, starting at ``alt_m`` ``distance_m`` from home."""
         top = self.rtl_alt_m if self.rtl_alt_m is not None else alt_m
-        if distance_m < self.min_dist_m:
-            return alt_m
-        if 0.0 < self.cone_deg < 90.0:
-            cone_m = distance_m / math.tan(math.radians(self.cone_deg))
-            top = min(top, max(self.descend_alt_m, cone_m))
+        if 0.0 < self.cone_deg < 90.0 and distance_m + PX4_DISTANCE_MARGIN_M <= self.min_dist_m:
+            if distance_m <= self.acceptance_m:
+                top = min(top, 2.0 * distance_m)
+            else:
+                cone_m = distance_m / math.tan(math.radians(self.cone_deg))
+                top = min(top, max(2.0 * self.acceptance_m, cone_m))
         return max(alt_m, top)
 
     def _descent_s(self, from_m: float, to_m: float) -> float:
@@ -306,6 +322,7 @@ def px4_return(params: dict[str, float | None]) -> Px4Return:
         descend_alt_m=get("RTL_DESCEND_ALT", 10.0),
         cone_deg=get("RTL_CONE_ANG", 45.0),
         min_dist_m=get("RTL_MIN_DIST", 10.0),
+        acceptance_m=get("NAV_ACC_RAD", 2.0),
         climb_speed_m_s=get("MPC_Z_V_AUTO_UP", 3.0),
         descend_speed_m_s=get("MPC_Z_V_AUTO_DN", 1.5),
         land_alt1_m=get("MPC_LAND_ALT1", 10.0),

@@ -21,6 +21,7 @@ class TelemetryGuard:
         self.foreign: Counter[str] = Counter()  # by message type, from any other system or component
         self.foreign_systems: set[tuple[int, int]] = set()
         self.mode_flaps = 0  # set by the backend from its debounced modes
+        self.clock_sources = CLOCK_SOURCES  # the messages that set the clock are the ones it tests
 
     def foreign_message(self, msg: MAVLinkMessage) -> None:
         self.foreign[msg.get_type()] += 1
@@ -32,7 +33,7 @@ class TelemetryGuard:
         if mtype == "GLOBAL_POSITION_INT":
             fix = Fix(int(msg.time_boot_ms), msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0)
             return self.filter.position(fix, now_s) is None
-        if mtype in CLOCK_SOURCES:
+        if mtype in self.clock_sources:
             return self.filter.clock(int(msg.time_boot_ms), now_s) is None
         return True
 

@@ -75,7 +75,7 @@ from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.pinning import Pin, choose_autopilot, request_answered
 from agent.autopilot.plausibility import PlausibilityLimits
-from agent.autopilot.telemetry import Telemetry
+from agent.autopilot.telemetry import PX4_CLOCK_SOURCES, Telemetry
 from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import task_scope
@@ -286,6 +286,8 @@ class MavlinkAutopilot:
             ) from None
         self.target = Target(hb.get_srcSystem(), hb.get_srcComponent())
         self.flavour = flavour_of(int(hb.autopilot))
+        if self.flavour is not ARDUCOPTER:
+            self.tm.clock_sources = self.guard.clock_sources = PX4_CLOCK_SOURCES
         self.tm.update(hb)
         self._status(f"found {self.flavour.name} system {self.target.system_id} in {self.mode} on {self.url}")
         await request_stream(link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw())
@@ -530,7 +532,10 @@ class MavlinkAutopilot:
             )
         loop = asyncio.get_running_loop()
         last_sent = loop.time()
-        tol_m, alt_tol_m = self.options.arrival_tolerance_m, self.options.alt_tolerance_m
+        tol_m, alt_tol_m = (
+            self.options.arrival_tolerance_m,
+            max(self.options.alt_tolerance_m, self.flavour.arrival_alt_m),
+        )
 
         def arrived() -> bool:
             x, y = self._xy()
@@ -576,13 +581,19 @@ class MavlinkAutopilot:
         o = self.options
         try:
             await self._wait_until(
-                lambda: self.tm.ground_speed_m_s <= o.settle_speed_m_s,
+                lambda: self.rest_speed_m_s <= o.settle_speed_m_s,
                 timeout_s=o.settle_timeout_s,
                 what="settling at the waypoint",
                 check=check,
             )
         except WaitTimeoutError as exc:  # still moving: the frame is taken anyway, and the log says so
-            log.warning("%s (%.2f m/s)", exc, self.tm.ground_speed_m_s)
+            log.warning("%s (%.2f m/s)", exc, self.rest_speed_m_s)
+
+    @property
+    def rest_speed_m_s(self) -> float:
+        """The ground speed "at rest" is judged by (``Flavour.rest_from_positions``)."""
+        moved = self.tm.track.speed_m_s() if self.flavour.rest_from_positions else None
+        return self.tm.ground_speed_m_s if moved is None else moved
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and self.tm.has_position else (math.nan, math.nan)

@@ -76,6 +76,7 @@ from agent.autopilot.flavour import (
 from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.mavlink import SPEED_MARGIN, MavlinkOptions
 from agent.autopilot.plausibility import Fix
+from agent.autopilot.telemetry import Track
 from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, check_waypoint, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import Background
@@ -133,6 +134,7 @@ class MavsdkAutopilot:
         self.battery_pct: float | None = None
         self.time_boot_ms: int | None = None
         self.ground_speed_m_s = 0.0  # horizontal, from GLOBAL_POSITION_INT's velocity
+        self.track = Track()  # the last second of positions
         self.roll_deg: float | None = None  # the attitude, yaw clockwise from north
         self.pitch_deg: float | None = None
         self.yaw_deg: float | None = None
@@ -176,6 +178,8 @@ class MavsdkAutopilot:
             if self.guard.filter.position(fix, time.monotonic()) is not None:
                 return
         self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
+        if self.time_boot_ms is not None:
+            self.track.add(self.time_boot_ms, self.lat_deg, self.lon_deg)
         self.positions += 1
 
     def _on_attitude(self, a: Any) -> None:
@@ -486,9 +490,8 @@ class MavsdkAutopilot:
 
         def arrived() -> bool:
             x, y = self._xy()
-            return (
-                math.hypot(x - x_m, y - y_m) <= o.arrival_tolerance_m
-                and abs(self.rel_alt_m - alt_m) <= o.alt_tolerance_m
+            return math.hypot(x - x_m, y - y_m) <= o.arrival_tolerance_m and abs(self.rel_alt_m - alt_m) <= max(
+                o.alt_tolerance_m, self.flavour.arrival_alt_m
             )
 
         reset_seen = False
@@ -521,13 +524,13 @@ class MavsdkAutopilot:
         o = self.options
         try:
             await self._wait_until(
-                lambda: self.ground_speed_m_s <= o.settle_speed_m_s,
+                lambda: self.rest_speed_m_s <= o.settle_speed_m_s,
                 timeout_s=o.settle_timeout_s,
                 what="settling at the waypoint",
                 check=lambda: self._check_control("goto"),
             )
         except WaitTimeoutError as exc:  # still moving: the frame is taken anyway, and the log says so
-            log.warning("%s (%.2f m/s)", exc, self.ground_speed_m_s)
+            log.warning("%s (%.2f m/s)", exc, self.rest_speed_m_s)
 
     async def _send_direct(self, what: str, message_name: str, fields: dict[str, Any]) -> tuple[int, float]:
         """Send a command message through the mavlink_direct plugin; its COMMAND_ACK's result and
@@ -608,6 +611,12 @@ class MavsdkAutopilot:
                 f"goto: refused, the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})"
             )
         raise CommandRefusedError(m2.MAV_CMD_DO_REPOSITION, result, self._reasons_since(since, f"MAV_RESULT {result}"))
+
+    @property
+    def rest_speed_m_s(self) -> float:
+        """The ground speed "at rest" is judged by (``Flavour.rest_from_positions``)."""
+        moved = self.track.speed_m_s() if self.flavour.rest_from_positions else None
+        return self.ground_speed_m_s if moved is None else moved
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and math.isfinite(self.lat_deg) else (math.nan, math.nan)

@@ -6,6 +6,7 @@ Units at the wire are MAVLink's (degE7, mm, cdeg); here they are degrees and met
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 from agent.autopilot.codec import MAVLinkMessage, mavlink2
@@ -15,6 +16,41 @@ from agent.autopilot.debounce import ModeDebounce
 # an autopilot interleaves its streams (ATTITUDE, VFR_HUD, SCALED_PRESSURE, ... through a router
 # that asked for them) a few milliseconds out of order: they neither set nor test the clock.
 CLOCK_SOURCES = frozenset({"GLOBAL_POSITION_INT", "SYSTEM_TIME"})
+# PX4 stamps GLOBAL_POSITION_INT with the time of its estimate and SYSTEM_TIME with the time it is
+# sent, a few milliseconds later: read as one clock, a position after a SYSTEM_TIME runs backwards.
+# Its mission clock is the positions' alone.
+PX4_CLOCK_SOURCES = frozenset({"GLOBAL_POSITION_INT"})
+
+
+M_PER_DEG = 111_195.0  # metres per degree of latitude (and of longitude at the equator)
+
+
+@dataclass
+class Track:
+    """The last few positions (autopilot ms, degrees), for the speed they show: how far the vehicle
+    moved over the last ``window_ms`` of its clock. PX4 SIH's velocity estimate reads 0.2-0.5 m/s
+    in a steady hover (the positions move a few centimetres): "at rest" is judged by this there."""
+
+    window_ms: int = 1000
+    points: deque[tuple[int, float, float]] = field(default_factory=lambda: deque(maxlen=200))
+
+    def add(self, time_boot_ms: int, lat_deg: float, lon_deg: float) -> None:
+        if self.points and time_boot_ms <= self.points[-1][0]:
+            return
+        self.points.append((time_boot_ms, lat_deg, lon_deg))
+        while len(self.points) > 2 and self.points[1][0] <= time_boot_ms - self.window_ms:
+            self.points.popleft()
+
+    def speed_m_s(self) -> float | None:
+        """The horizontal speed over the window, or None before a full window of positions."""
+        if len(self.points) < 2:
+            return None
+        (t0, lat0, lon0), (t1, lat1, lon1) = self.points[0], self.points[-1]
+        if t1 - t0 < self.window_ms:
+            return None
+        north = (lat1 - lat0) * M_PER_DEG
+        east = (lon1 - lon0) * M_PER_DEG * math.cos(math.radians(lat1))
+        return math.hypot(north, east) / ((t1 - t0) / 1000.0)
 
 
 @dataclass
@@ -40,6 +76,8 @@ class Telemetry:
     pitch_deg: float | None = None
     yaw_deg: float | None = None  # compass: clockwise from north
     modes: ModeDebounce = field(default_factory=ModeDebounce)  # what HEARTBEATs say, debounced
+    track: Track = field(default_factory=Track)  # the last second of positions
+    clock_sources: frozenset[str] = CLOCK_SOURCES  # the messages whose time_boot_ms is the clock
 
     @property
     def armed(self) -> bool:
@@ -63,7 +101,7 @@ class Telemetry:
     def update(self, msg: MAVLinkMessage) -> None:
         """Fold one message from the autopilot into the snapshot."""
         mtype = msg.get_type()
-        if mtype in CLOCK_SOURCES:
+        if mtype in self.clock_sources:
             self.time_boot_ms = int(msg.time_boot_ms)
         if mtype == "HEARTBEAT":
             self.autopilot_type = int(msg.autopilot)
@@ -78,6 +116,7 @@ class Telemetry:
             self.lat_deg, self.lon_deg = msg.lat / 1e7, msg.lon / 1e7
             self.alt_amsl_m, self.rel_alt_m = msg.alt / 1000.0, msg.relative_alt / 1000.0
             self.ground_speed_m_s = math.hypot(msg.vx, msg.vy) / 100.0
+            self.track.add(int(msg.time_boot_ms), self.lat_deg, self.lon_deg)
             self.positions += 1
         elif mtype == "HOME_POSITION":
             self.home_lat_deg, self.home_lon_deg = msg.latitude / 1e7, msg.longitude / 1e7

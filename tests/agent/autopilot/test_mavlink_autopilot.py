@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import socket
 from collections.abc import AsyncIterator
 from typing import Any
@@ -17,7 +18,8 @@ from virtual_clock import run_virtual
 
 from agent.autopilot.base import AutopilotError, LinkLostError, OutsideGeofenceError, PilotOverrideError
 from agent.autopilot.codec import mavlink2 as m2
-from agent.autopilot.commands import CommandRefusedError
+from agent.autopilot.commands import CommandRefusedError, command_int
+from agent.autopilot.flavour import PX4
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
 from agent.geo import AtHome, Geofence, GeoFrame
 from sim.mavlink_vehicle import MavlinkVehicleServer
@@ -377,3 +379,59 @@ def test_the_attitude_is_reported_in_the_field_frame() -> None:
     assert y0 == pytest.approx(90.0, abs=1.0) and y1 == pytest.approx(0.0, abs=1.0)
     # Still braking as the leg ends: nose up, never steeper than WPNAV_ACCEL's tilt (atan(2.5 / 9.81) = 14.3°)
     assert r0 is not None and p0 is not None and abs(r0) < 1.0 and 0.0 <= p0 <= 14.4
+
+
+def repositions(server: MavlinkVehicleServer) -> int:
+    return sum(1 for t, c in server.sim.commands_seen if (t, c) == ("COMMAND_INT", m2.MAV_CMD_DO_REPOSITION))
+
+
+def test_px4_a_waypoint_goes_with_the_change_mode_bit_and_never_after_a_heartbeat_shows_the_pilot() -> None:
+    """As PX4 answers: a reposition without the change-mode bit is UNSUPPORTED (flown in Hold all
+    the same), with it ACCEPTED; the agent sends the bit, so only while PX4's latest HEARTBEAT
+    still shows Hold: once one HEARTBEAT shows Position, nothing more is sent, before the
+    debounce believes the switch."""
+
+    async def run() -> None:
+        async with flight(flavour="px4") as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            await ap.goto(10.0, 5.0, 7.0)
+            assert repositions(server) == 1 and ap.mode == "AUTO_LOITER"
+            server.sim.pilot_mode("POSCTL")
+            while ap.tm.modes.latest is None or ap.tm.modes.latest[0] != PX4.custom_mode("POSCTL"):
+                await asyncio.sleep(0.05)  # one HEARTBEAT shows it: not yet believed
+            assert ap.in_control
+            with pytest.raises(PilotOverrideError, match="latest HEARTBEAT shows POSCTL.*nothing sent"):
+                await ap.goto(5.0, 5.0, 7.0)
+            assert repositions(server) == 1 and server.sim.mode == "POSCTL"
+            server.sim.pilot_mode("AUTO_LOITER")
+            while not (await ap.state()).in_control or ap.tm.modes.latest[0] != PX4.custom_mode("AUTO_LOITER"):
+                await asyncio.sleep(0.05)
+            await ap.goto(5.0, 5.0, 7.0)
+            assert repositions(server) == 2
+
+    run_virtual(run())
+
+
+def test_the_px4_simulator_answers_frames_and_flags_as_px4_does() -> None:
+    async def run() -> list[int]:
+        async with flight(flavour="px4") as (server, ap, _):
+            await ap.connect()
+            await ap.takeoff(7.0)
+            assert ap.link is not None and ap.target is not None
+            lat, lon = (round(float(v) * 1e7) for v in ap.geo.field_to_wgs84(8.0, 5.0))  # type: ignore[union-attr]
+            results = []
+            for frame, flags in ((m2.MAV_FRAME_GLOBAL, 1), (m2.MAV_FRAME_GLOBAL_INT, 0), (m2.MAV_FRAME_GLOBAL_INT, 1)):
+                try:
+                    await command_int(
+                        ap.link, ap.target, m2.MAV_CMD_DO_REPOSITION, frame=frame,
+                        params=(-1, flags, 0, math.nan), x=lat, y=lon, z=ap.tm.home_alt_m + 7.0,
+                    )  # fmt: skip
+                    results.append(m2.MAV_RESULT_ACCEPTED)
+                except CommandRefusedError as exc:
+                    results.append(exc.result)
+            # the integer failsafe parameters arrive bytewise and are read as integers
+            assert await ap.read_param("GF_ACTION") == 3.0
+            return results
+
+    assert run_virtual(run()) == [9, m2.MAV_RESULT_UNSUPPORTED, m2.MAV_RESULT_ACCEPTED]

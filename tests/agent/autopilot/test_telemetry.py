@@ -1,0 +1,37 @@
+"""Telemetry folded in one message at a time: the speed the positions show, and a frame of a
+message id the dialect does not know attributed to its sender (PX4's EVENT and its kin)."""
+
+from __future__ import annotations
+
+import pytest
+
+from agent.autopilot.codec import MavlinkCodec
+from agent.autopilot.codec import mavlink2 as m2
+from agent.autopilot.telemetry import M_PER_DEG, Track
+
+
+def test_the_track_gives_the_speed_over_its_last_second() -> None:
+    track = Track()
+    assert track.speed_m_s() is None
+    for ms in range(0, 1001, 100):  # 1 m north in one second
+        track.add(ms, 47.0 + (ms / 1000.0) / M_PER_DEG, 8.5)
+    assert track.speed_m_s() == pytest.approx(1.0, rel=1e-3)
+    for ms in range(1100, 2201, 100):  # then still
+        track.add(ms, 47.0 + 1.0 / M_PER_DEG, 8.5)
+    assert track.speed_m_s() == pytest.approx(0.0, abs=1e-6)
+    track.add(2200, 48.0, 8.5)  # a repeated clock is not a new point
+    assert track.speed_m_s() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_an_unknown_message_id_is_attributed_to_its_sender_and_counted() -> None:
+    px4 = m2.MAVLink(None, srcSystem=7, srcComponent=1)
+    frame = bytearray(px4.heartbeat_encode(2, 12, 0, 0, 0).pack(px4))
+    frame[7:10] = (411).to_bytes(3, "little")  # CURRENT_EVENT_SEQUENCE, not in the dialect
+    agent = MavlinkCodec(system_id=1, component_id=191)
+    (msg,) = agent.feed(bytes(frame))
+    assert msg.get_type() == "UNKNOWN_411"
+    assert (msg.get_srcSystem(), msg.get_srcComponent()) == (7, 1)
+    assert agent.counters.unknown == 1
+    # with a key its signature cannot be checked: it is dropped
+    signed = MavlinkCodec(system_id=1, component_id=191, signing_key=bytes(32))
+    assert signed.feed(bytes(frame)) == [] and signed.counters.unknown == 1
