@@ -11,6 +11,8 @@ the ArduCopter SITL binary is (``../shared/sitl/arducopter``), the same short mi
 x``--compare-speedup`` (5) from a fresh boot, side by side: frames, weed coverage, budget used,
 median leg time and the peak ground speed in GUIDED; the lawnmower flies the same legs on both
 (``--compare-planner mission`` flies the mission's planner, whose path depends on every frame).
+Where the PX4 SITL binary is (``../shared/px4/bin/px4``), PX4 SIH flies it too (a fresh boot,
+default parameters, its onboard UDP link; the peak speed is in Hold, where the agent flies it).
 Prints figures only (no assertions).
 """
 
@@ -41,7 +43,8 @@ from agent.config import load_mission  # noqa: E402
 from agent.geo import AtHome  # noqa: E402
 from agent.mission.driver import fly_mission  # noqa: E402
 from sim.mavlink_vehicle import INSTANT_BOOT, MavlinkVehicleServer  # noqa: E402
-from sim.sitl import arducopter_sitl, sitl_binary  # noqa: E402  # noqa: E402
+from sim.px4 import px4_binary, px4_sitl  # noqa: E402
+from sim.sitl import arducopter_sitl, sitl_binary  # noqa: E402
 from sim.world import autopilot_flight, build_world  # noqa: E402
 
 
@@ -164,6 +167,9 @@ async def compared_flight(
         if target == "sitl":
             sitl = stack.enter_context(arducopter_sitl(speedup=speedup))
             connect = f"tcp:127.0.0.1:{sitl.port}"
+        elif target == "px4":
+            px4 = stack.enter_context(px4_sitl(speedup=speedup))
+            connect = f"udpin:127.0.0.1:{px4.offboard_port}"
         else:
             port = free_udp_port()
             connect = f"udpin:127.0.0.1:{port}"
@@ -183,11 +189,11 @@ async def compared_flight(
         async def watch() -> None:
             while True:
                 await asyncio.sleep(0.05)
-                if autopilot.mode == "GUIDED":
+                if autopilot.mode in ("GUIDED", "AUTO_LOITER") and autopilot.tm.in_air:
                     speeds.append(autopilot.tm.ground_speed_m_s)
 
         async with contextlib.AsyncExitStack() as astack:
-            if target != "sitl":
+            if target == "built-in":
                 await astack.enter_async_context(
                     MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=speedup, rtl_alt_m=m.vehicle.alt_m)
                 )
@@ -272,8 +278,9 @@ def main() -> None:
     compare = args.compare_mission or (args.mission if args.mission != "none" else None)
     if compare is None:
         return
-    if not sitl_binary().is_file():
-        print(f"SITL vs built-in: skipped, no ArduCopter SITL binary at {sitl_binary()}")
+    targets = [t for t, binary in (("sitl", sitl_binary()), ("px4", px4_binary())) if binary.is_file()]
+    if not targets:
+        print(f"SITL vs built-in: skipped, no ArduCopter SITL at {sitl_binary()} nor PX4 SITL at {px4_binary()}")
         return
     rows = {
         target: asyncio.run(
@@ -285,7 +292,7 @@ def main() -> None:
                 None if args.compare_planner == "mission" else args.compare_planner,
             )
         )
-        for target in ("sitl", "built-in")
+        for target in (*targets, "built-in")
     }
     print(
         f"{Path(compare).name}, planner {args.compare_planner}, {args.compare_budget:.0f} s budget, pymavlink,"
@@ -295,10 +302,13 @@ def main() -> None:
         print(
             f"  {target:9s}: {r['frames']:3.0f} frames, weed coverage {r['weed_pct']:5.1f} %,"
             f" budget used {r['budget_used_s']:.1f} of {r['budget_s']:.0f} s, median leg {r['leg_s']:.2f} s,"
-            f" peak GUIDED speed {r['peak_m_s']:.2f} m/s"
+            f" peak speed in the agent's mode {r['peak_m_s']:.2f} m/s"
         )
-    a, b = rows["built-in"], rows["sitl"]
-    print(f"  built-in / SITL: frames {a['frames'] / b['frames']:.3f}, median leg time {a['leg_s'] / b['leg_s']:.3f}")
+    if "sitl" in rows:
+        a, b = rows["built-in"], rows["sitl"]
+        print(
+            f"  built-in / SITL: frames {a['frames'] / b['frames']:.3f}, median leg time {a['leg_s'] / b['leg_s']:.3f}"
+        )
 
 
 if __name__ == "__main__":

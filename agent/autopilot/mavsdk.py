@@ -275,15 +275,6 @@ class MavsdkAutopilot:
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
         self._system, self._param = system, (param := ParamAsync(system))
-        if self.flavour is ARDUCOPTER:
-            self.return_profile = await self._arducopter_return(param)
-        else:
-            values = {name: await self._read_param(param, name) for name in PX4_RETURN_PARAMS}
-            self.return_profile = px4_return(values)
-            self._status(describe_return(self.return_profile))
-        values = await read_failsafe_params(lambda name: self._read_param(param, name), self.flavour.name)
-        self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
-        self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
         self._action, self._direct = ActionAsync(system), direct
         await self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw, "heartbeat")
         await self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw, "position")
@@ -314,6 +305,16 @@ class MavsdkAutopilot:
             lambda: self.custom_mode is not None, timeout_s=o.connect_timeout_s, what="first heartbeat"
         )
         self._status(f"found {self.flavour.name} system {self._sysid} in {self.mode} on {self.url} (MAVSDK)")
+        # the parameters once the heartbeat is followed: the link watchdog runs while they are read
+        if self.flavour is ARDUCOPTER:
+            self.return_profile = await self._arducopter_return(param)
+        else:
+            values = {name: await self._read_param(param, name) for name in PX4_RETURN_PARAMS}
+            self.return_profile = px4_return(values)
+            self._status(describe_return(self.return_profile))
+        values = await read_failsafe_params(lambda name: self._read_param(param, name), self.flavour.name)
+        self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
+        self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
         await self._wait_until(
             lambda: self.home is not None and math.isfinite(self.lat_deg),
             timeout_s=o.ready_timeout_s,

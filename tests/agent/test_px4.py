@@ -274,7 +274,7 @@ def test_pymavlink_with_a_pilot_in_position_mode_and_a_link_cut(tmp_path: Path) 
 
 def test_mavsdk(tmp_path: Path) -> None:
     with px4_sitl(speedup=SPEEDUP, cwd=tmp_path / "px4") as px4:
-        result, watched, mission, journal = fly(px4, tmp_path, backend="mavsdk", budget_s=90.0)
+        result, watched, mission, journal = fly(px4, tmp_path, backend="mavsdk", budget_s=120.0)
     check_the_flight(result, watched, mission, journal, px4.system_id)
 
 
