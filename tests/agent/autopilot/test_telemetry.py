@@ -35,3 +35,25 @@ def test_an_unknown_message_id_is_attributed_to_its_sender_and_counted() -> None
     # with a key its signature cannot be checked: it is dropped
     signed = MavlinkCodec(system_id=1, component_id=191, signing_key=bytes(32))
     assert signed.feed(bytes(frame)) == [] and signed.counters.unknown == 1
+
+
+def test_px4s_clock_is_its_positions_alone_so_a_system_time_ahead_of_them_drops_nothing() -> None:
+    from agent.autopilot.guard import TelemetryGuard
+    from agent.autopilot.telemetry import PX4_CLOCK_SOURCES, Telemetry
+
+    mav = m2.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def gpi(ms: int) -> object:
+        return mav.global_position_int_encode(ms, 473977430, 85455930, 496000, 7000, 0, 0, 0, 0)
+
+    # PX4: SYSTEM_TIME is stamped when it is sent, a position with its estimate's time, a little earlier
+    stream = [gpi(1000), mav.system_time_encode(0, 1012), gpi(1008), gpi(1104)]
+    for sources, dropped in ((None, 1), (PX4_CLOCK_SOURCES, 0)):
+        guard, tm = TelemetryGuard(), Telemetry()
+        if sources is not None:
+            guard.clock_sources = tm.clock_sources = sources
+        for i, msg in enumerate(stream):
+            if guard.admit(msg, now_s=i * 0.1):  # type: ignore[arg-type]
+                tm.update(msg)  # type: ignore[arg-type]
+        assert guard.filter.rejected.get("clock backwards", 0) == dropped
+        assert tm.time_boot_ms == 1104
