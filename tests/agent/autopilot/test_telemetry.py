@@ -3,6 +3,8 @@ message id the dialect does not know attributed to its sender (PX4's EVENT and i
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 
 from agent.autopilot.codec import MavlinkCodec
@@ -43,7 +45,7 @@ def test_px4s_clock_is_its_positions_alone_so_a_system_time_ahead_of_them_drops_
 
     mav = m2.MAVLink(None, srcSystem=1, srcComponent=1)
 
-    def gpi(ms: int) -> object:
+    def gpi(ms: int) -> Any:
         return mav.global_position_int_encode(ms, 473977430, 85455930, 496000, 7000, 0, 0, 0, 0)
 
     # PX4: SYSTEM_TIME is stamped when it is sent, a position with its estimate's time, a little earlier
@@ -53,7 +55,7 @@ def test_px4s_clock_is_its_positions_alone_so_a_system_time_ahead_of_them_drops_
         if sources is not None:
             guard.clock_sources = tm.clock_sources = sources
         for i, msg in enumerate(stream):
-            if guard.admit(msg, now_s=i * 0.1):  # type: ignore[arg-type]
-                tm.update(msg)  # type: ignore[arg-type]
+            if guard.admit(msg, now_s=i * 0.1):
+                tm.update(msg)
         assert guard.filter.rejected.get("clock backwards", 0) == dropped
         assert tm.time_boot_ms == 1104
