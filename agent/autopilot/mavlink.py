@@ -9,7 +9,10 @@ the relative altitude; MAV_CMD_DO_CHANGE_SPEED; each waypoint as SET_POSITION_TA
 within a tolerance; RTL or LAND at the end.
 
 PX4: arm in its current mode, MAV_CMD_NAV_TAKEOFF (AMSL altitude), each waypoint as
-MAV_CMD_DO_REPOSITION in COMMAND_INT (it flies them in Hold), RTL or LAND by command.
+MAV_CMD_DO_REPOSITION in COMMAND_INT (MAV_FRAME_GLOBAL_INT) with the change-mode bit, sent only
+while its latest HEARTBEAT shows Hold (it flies them there), RTL or LAND by command; its RTL
+read from its parameters for the reserve, its integer parameters decoded bytewise, its clock
+from GLOBAL_POSITION_INT alone.
 
 Manners: every wait has a timeout; a heartbeat gap longer than ``heartbeat_timeout_s`` raises
 ``LinkLostError`` from whatever was waiting; leaving the agent's mode raises

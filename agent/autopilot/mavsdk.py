@@ -4,11 +4,13 @@
 Meant for PX4 users, and it flies ArduPilot too. Waypoints go as MAV_CMD_DO_REPOSITION in a
 COMMAND_INT through the mavlink_direct plugin rather than ``action.goto_location``: that one sets
 MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, so a waypoint sent just after the pilot switched to LOITER
-would put the vehicle back in GUIDED and fight the pilot. Ours sends the flags as 0, and the
-autopilot refuses it outside GUIDED (ArduPilot) or Hold (PX4). Its altitude is AMSL
-(MAV_FRAME_GLOBAL), like ``goto_location``'s: the mission's relative altitude plus the home
-altitude. Telemetry rates are asked for explicitly (``set_rate_*``): ArduPilot streams nothing
-to a new peer otherwise and positions stay NaN. The raw HEARTBEAT and GLOBAL_POSITION_INT (through
+would put the vehicle back in GUIDED and fight the pilot. Ours sends the flags as 0 to
+ArduPilot, which refuses it outside GUIDED; PX4 refuses flags 0 (UNSUPPORTED) and takes only the
+change-mode bit, so that goes only while PX4's latest HEARTBEAT shows Hold
+(``flavour.reposition_flags``), in MAV_FRAME_GLOBAL_INT, the only frame PX4 takes a COMMAND_INT
+in. Its altitude is AMSL (MAV_FRAME_GLOBAL to ArduPilot, like ``goto_location``'s): the mission's
+relative altitude plus the home altitude. Telemetry rates are asked for explicitly
+(``set_rate_*``): ArduPilot streams nothing to a new peer otherwise and positions stay NaN. The raw HEARTBEAT and GLOBAL_POSITION_INT (through
 the mavlink_direct plugin) give the same mode names, link watchdog and ``time_boot_ms`` clock as
 the pymavlink backend.
 """
@@ -581,7 +583,7 @@ class MavsdkAutopilot:
         )
 
     async def _reposition(self, lat_deg: float, lon_deg: float, amsl_m: float) -> None:
-        """MAV_CMD_DO_REPOSITION without the change-mode flag; a refusal is a ``CommandRefusedError``."""
+        """MAV_CMD_DO_REPOSITION (flags per ``flavour.reposition_flags``); a refusal is a ``CommandRefusedError``."""
         flags = reposition_flags(self.flavour, self.modes.latest[0] if self.modes.latest is not None else None)
         fields = {
             # PX4 takes COMMAND_INT only in MAV_FRAME_GLOBAL_INT (MAV_RESULT 9 otherwise); both are AMSL

@@ -374,3 +374,67 @@ def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
         assert rc == 143 and "ended by SIGTERM" in err and "data link loss: OFF (NAV_DLL_ACT=0)" in err, err
         (summary,) = (tmp_path / "runs").glob("*/summary.json")
         assert json.loads(summary.read_text())["stop_reason"] == "interrupted"
+
+
+def test_an_agent_killed_mid_flight_is_resumed_on_the_vehicle_still_in_the_air_and_its_run_exported(
+    tmp_path: Path,
+) -> None:
+    """A native abort of the MAVSDK library ends the agent's process as ``kill -9`` does: no
+    summary. PX4 holds the vehicle in Hold; ``run --resume RUN_DIR`` (MAVSDK again) takes it over
+    in the air with the budget the flight had left, flies on from the journaled frames, returns,
+    lands and writes the summary; ``export`` then writes the run's GIS products."""
+    mission = tmp_path / "mission.yaml"
+    data = {
+        "name": "px4-resume",
+        "seed": 3,
+        "budget_s": 150.0,
+        "field": {"synthetic": {"seed": 3, "size_m": [30.0, 30.0], "n_patches": 30, "patch_radius_m": 1.5}},
+        "gp": {"grid_cells": 64},
+        "autopilot": {"backend": "mavsdk"},
+    }
+    mission.write_text(yaml.safe_dump(data))
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "300"}
+    with px4_sitl(speedup=SPEEDUP, cwd=tmp_path / "px4") as px4:
+        connect = ["--connect", f"udpin:127.0.0.1:{px4.offboard_port}"]
+        first = subprocess.Popen(
+            [sys.executable, "-m", "agent.cli", "run", str(mission), *connect, "--output-dir", str(tmp_path / "runs"),
+             "--quiet"],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        )  # fmt: skip
+        try:
+            deadline = time.monotonic() + 120.0
+            steps = 0
+            while steps < 5:
+                assert time.monotonic() < deadline and first.poll() is None, "the first flight never got 5 frames"
+                time.sleep(0.5)
+                logs = list((tmp_path / "runs").glob("*/log.jsonl"))
+                steps = sum(1 for r in read_journal(logs[0]).records if r.get("kind") == "step") if logs else 0
+            first.send_signal(signal.SIGKILL)
+            first.wait()
+        finally:
+            if first.poll() is None:
+                first.kill()
+                first.wait()
+        (run_dir,) = (tmp_path / "runs").iterdir()
+        assert not (run_dir / "summary.json").exists()
+        refused = subprocess.run(
+            [sys.executable, "-m", "agent.cli", "export", str(run_dir)], cwd=ROOT, capture_output=True, env=env
+        )
+        assert "did not finish" in refused.stdout.decode() + refused.stderr.decode()
+        resumed = subprocess.run(
+            [sys.executable, "-m", "agent.cli", "run", "--resume", str(run_dir), *connect, "--quiet"],
+            cwd=ROOT, capture_output=True, env=env, timeout=240,
+        )  # fmt: skip
+    err = resumed.stderr.decode() + resumed.stdout.decode()
+    assert resumed.returncode == 0, err[-3000:]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] in ("budget", "return reserve", "map complete"), summary
+    contents = read_journal(run_dir / "log.jsonl")
+    frames = [r for r in contents.steps if "observations" in r]
+    assert len(frames) >= steps + 2, (len(frames), steps)  # the first flight's frames and the resumed ones
+    assert "landed and disarmed" in err, err[-3000:]
+    exported = subprocess.run(
+        [sys.executable, "-m", "agent.cli", "export", str(run_dir)], cwd=ROOT, capture_output=True, env=env
+    )
+    assert exported.returncode == 0, exported.stderr.decode()[-2000:]
+    assert (run_dir / "treatment_zones.geojson").exists() and (run_dir / "weed_mean.tif").exists()
