@@ -10,8 +10,8 @@ change-mode bit, so that goes only while PX4's latest HEARTBEAT shows Hold
 (``flavour.reposition_flags``), in MAV_FRAME_GLOBAL_INT, the only frame PX4 takes a COMMAND_INT
 in. Its altitude is AMSL (MAV_FRAME_GLOBAL to ArduPilot, like ``goto_location``'s): the mission's
 relative altitude plus the home altitude. Telemetry rates are asked for explicitly
-(``set_rate_*``): ArduPilot streams nothing to a new peer otherwise and positions stay NaN. The raw HEARTBEAT and GLOBAL_POSITION_INT (through
-the mavlink_direct plugin) give the same mode names, link watchdog and ``time_boot_ms`` clock as
+(``set_rate_*``): ArduPilot streams nothing to a new peer otherwise and positions stay NaN. The
+raw HEARTBEAT and GLOBAL_POSITION_INT (through the mavlink_direct plugin) give the same mode names, link watchdog and ``time_boot_ms`` clock as
 the pymavlink backend.
 """
 
