@@ -11,8 +11,8 @@ change-mode bit, so that goes only while PX4's latest HEARTBEAT shows Hold
 in. Its altitude is AMSL (MAV_FRAME_GLOBAL to ArduPilot, like ``goto_location``'s): the mission's
 relative altitude plus the home altitude. Telemetry rates are asked for explicitly
 (``set_rate_*``): ArduPilot streams nothing to a new peer otherwise and positions stay NaN. The
-raw HEARTBEAT and GLOBAL_POSITION_INT (through the mavlink_direct plugin) give the same mode names, link watchdog and ``time_boot_ms`` clock as
-the pymavlink backend.
+raw HEARTBEAT and GLOBAL_POSITION_INT (through the mavlink_direct plugin) give the same mode
+names, link watchdog and ``time_boot_ms`` clock as the pymavlink backend.
 """
 
 from __future__ import annotations
