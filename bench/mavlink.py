@@ -232,6 +232,9 @@ def main() -> None:
     parser.add_argument("--accounting", choices=["serial", "overlapped"], help="override the mission's accounting")
     parser.add_argument("--compare-budget", type=float, default=240.0, help="SITL vs built-in mission budget, s")
     parser.add_argument("--compare-speedup", type=float, default=5.0)
+    parser.add_argument(
+        "--compare-with", nargs="+", choices=["sitl", "px4"], default=["sitl", "px4"], help="the firmware to fly"
+    )
     parser.add_argument("--compare-mission", default=None, help="the mission for SITL vs built-in (default: --mission)")
     parser.add_argument(
         "--compare-planner",
@@ -278,7 +281,8 @@ def main() -> None:
     compare = args.compare_mission or (args.mission if args.mission != "none" else None)
     if compare is None:
         return
-    targets = [t for t, binary in (("sitl", sitl_binary()), ("px4", px4_binary())) if binary.is_file()]
+    found = [t for t, binary in (("sitl", sitl_binary()), ("px4", px4_binary())) if binary.is_file()]
+    targets = [t for t in found if t in args.compare_with]
     if not targets:
         print(f"SITL vs built-in: skipped, no ArduCopter SITL at {sitl_binary()} nor PX4 SITL at {px4_binary()}")
         return

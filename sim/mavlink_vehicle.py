@@ -535,7 +535,10 @@ class CopterSim:
         if cmd == m2.MAV_CMD_NAV_LAND:
             return self._set_mode(self.flavour.land_mode)
         if cmd == m2.MAV_CMD_DO_REPOSITION:
-            return self._reposition(lat, lon, alt, frame, int(p[1]) & m2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+            result = self._reposition(lat, lon, alt, frame, int(p[1]) & m2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+            if self.flavour is PX4 and p[0] > 0 and result in (m2.MAV_RESULT_ACCEPTED, m2.MAV_RESULT_UNSUPPORTED):
+                self.vehicle.speed_m_s = p[0]  # PX4 flies a reposition at its ground speed (param1)
+            return result
         if cmd == m2.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(int(p[0]), p[1] / 1e6 if p[1] > 0 else p[1])
         if cmd == m2.MAV_CMD_REQUEST_MESSAGE:

@@ -527,7 +527,7 @@ class MavlinkAutopilot:
                 target,
                 m2.MAV_CMD_DO_REPOSITION,
                 frame=m2.MAV_FRAME_GLOBAL_INT,
-                params=(-1, flags, 0, math.nan),
+                params=(self.options.speed_m_s, flags, 0, math.nan),  # PX4 resets its speed with a mode change
                 x=round(lat * 1e7),
                 y=round(lon * 1e7),
                 z=self.tm.home_alt_m + alt_m,

@@ -591,7 +591,9 @@ class MavsdkAutopilot:
             "command": m2.MAV_CMD_DO_REPOSITION,
             "current": 0,
             "autocontinue": 0,
-            "param1": -1.0,  # ground speed: keep the one set at takeoff
+            # ground speed: ArduPilot keeps the one set at takeoff (-1); PX4 resets it to MPC_XY_CRUISE
+            # when a reposition switches its mode (5 m/s after the take-off), so each one carries it
+            "param1": self.options.speed_m_s if self.flavour is PX4 else -1.0,
             "param2": float(flags),  # MAV_DO_REPOSITION_FLAGS (``flavour.reposition_flags``)
             "param3": 0.0,
             "param4": 0.0,
