@@ -47,7 +47,7 @@ from typing import Any
 
 from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
-from agent.autopilot.flavour import ARDUCOPTER, PX4
+from agent.autopilot.flavour import ARDUCOPTER, PX4, Px4Return, px4_return
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.transport import MemoryTransport, open_transport
 from agent.geo import GeoFrame
@@ -175,6 +175,8 @@ class CopterSim:
         self.home_set = False
         self.rtl_phase = ""
         self.px4_takeoff_alt_m = 2.5  # PX4's MIS_TAKEOFF_ALT default
+        self.px4_cruise_m_s = 5.0  # PX4's MPC_XY_CRUISE default: the speed of its return
+        self._touchdown_s: float | None = None  # PX4: when the descent reached the ground (its land detector)
         self.position_control = False  # ArduCopter GUIDED: flying a position target (the speed was reset)
         self._loiter_until_s = 0.0
         self.battery_used_mah = 0.0
@@ -313,11 +315,19 @@ class CopterSim:
         landing = b == "land" or (b == "rtl" and self.rtl_phase == "descend")
         arducopter = self.flavour is ARDUCOPTER
         v.climb_m_s = self.s.land_speed_m_s if landing and arducopter else self.s.climb_m_s
+        if landing and not arducopter:  # PX4's landing speed by altitude (MPC_LAND_ALT1/2)
+            v.climb_m_s = self.px4_return.landing_speed_m_s(v.alt_m)
         v.advance(dt_s)
         if self.flavour is PX4 and self.mode == "AUTO_TAKEOFF" and v.at_target:
             self.mode = "AUTO_LOITER"
-        if self.armed and b in ("land", "rtl") and v.alt_m <= 0.0 and v.at_target and self.rtl_phase in ("", "descend"):
-            self._disarm("Land complete")
+        down = self.armed and b in ("land", "rtl") and v.alt_m <= 0.0 and v.at_target
+        if down and self.rtl_phase in ("", "descend"):
+            if arducopter:
+                self._disarm("Land complete")
+            elif self._touchdown_s is None:
+                self._touchdown_s = self.boot_s
+            elif self.boot_s - self._touchdown_s >= self.px4_return.settle_s:  # its land detector, COM_DISARM_LAND
+                self._disarm("Disarmed by landing")
         if self.armed and not self.in_air:
             if self.boot_s - self._on_ground_since_s >= self.s.disarm_delay_s:
                 self._disarm("Disarming: not flying")
@@ -331,6 +341,8 @@ class CopterSim:
             self.rtl_phase = "return"
             if self.flavour is ARDUCOPTER:  # RTL flies its S-curve home with WPNAV_ACCEL and WPNAV_JERK
                 v.accel_m_s2, v.jerk_m_s3 = self.s.wpnav_accel_m_s2, self.s.wpnav_jerk_m_s3
+            else:  # PX4: home at MPC_XY_CRUISE, not the speed the mission set
+                v.speed_m_s = self.px4_return.speed_m_s or v.speed_m_s
             v.set_target(hx, hy, v.alt_m)
         elif self.rtl_phase == "return" and v.at_target:
             self.rtl_phase = "loiter"
@@ -348,7 +360,13 @@ class CopterSim:
         else:
             v.accel_m_s2, v.jerk_m_s3, v.response_s = None, None, 0.0
 
+    @property
+    def px4_return(self) -> Px4Return:
+        """PX4's return as the parameters this vehicle answers say, and as it flies it."""
+        return px4_return({name: get() for name, (get, _) in self._params().items()})
+
     def _disarm(self, why: str) -> None:
+        self._touchdown_s = None
         self.armed = False
         self.vehicle.target = None
         self.rtl_phase = ""
@@ -370,7 +388,11 @@ class CopterSim:
             self.rtl_phase = "climb"
             if self.flavour is ARDUCOPTER:  # RTL_SPEED 0: WPNAV_SPEED
                 v.speed_m_s = self.s.wpnav_speed_m_s
-            v.set_target(v.x_m, v.y_m, max(v.alt_m, self.s.rtl_alt_m))
+            if self.flavour is ARDUCOPTER:
+                v.set_target(v.x_m, v.y_m, max(v.alt_m, self.s.rtl_alt_m))
+            else:  # PX4: RTL_RETURN_ALT, or its cone near home (``flavour.Px4Return``)
+                d_m = math.hypot(v.x_m - self.s.start_xy_m[0], v.y_m - self.s.start_xy_m[1])
+                v.set_target(v.x_m, v.y_m, self.px4_return.return_alt_m(d_m, v.alt_m))
 
     # ---- telemetry ----------------------------------------------------------------------
     def _stream(self) -> None:
@@ -680,32 +702,29 @@ class CopterSim:
         def set_rtl(v: float, scale: float) -> None:
             self.s.rtl_alt_m = v * scale
 
-        def set_speed(v: float, scale: float) -> None:
-            self.vehicle.speed_m_s = v * scale
-
         if self.flavour is PX4:
             return {
                 "RTL_RETURN_ALT": (lambda: self.s.rtl_alt_m, lambda v: set_rtl(v, 1.0)),
                 "MIS_TAKEOFF_ALT": (lambda: self.px4_takeoff_alt_m, lambda v: setattr(self, "px4_takeoff_alt_m", v)),
-                "MPC_XY_CRUISE": (lambda: self.vehicle.speed_m_s, lambda v: set_speed(v, 1.0)),
-                # its RTL as the simulator flies it (``flavour.px4_return`` reads these): straight
-                # up to RTL_RETURN_ALT, home, straight down at the climb rate, no cone
+                "MPC_XY_CRUISE": (lambda: self.px4_cruise_m_s, lambda v: setattr(self, "px4_cruise_m_s", v)),
+                # its RTL (``flavour.Px4Return``), flown as these say: PX4 SIH's defaults, with the
+                # climb and the descent at the simulator's climb rate, the last metres at land_speed_m_s
                 **{
                     name: (lambda value=value: value(), lambda v: None)
                     for name, value in {
-                        "RTL_DESCEND_ALT": lambda: self.s.rtl_alt_m,
-                        "RTL_CONE_ANG": lambda: 0.0,
-                        "RTL_MIN_DIST": lambda: 0.0,
+                        "RTL_DESCEND_ALT": lambda: 10.0,
+                        "RTL_CONE_ANG": lambda: 45.0,
+                        "RTL_MIN_DIST": lambda: 10.0,
                         "NAV_ACC_RAD": lambda: 2.0,
                         "MPC_ACC_HOR": lambda: 3.0,
                         "MPC_JERK_AUTO": lambda: 4.0,
                         "RTL_LAND_DELAY": lambda: 0.0,
                         "MPC_Z_V_AUTO_UP": lambda: self.s.climb_m_s,
                         "MPC_Z_V_AUTO_DN": lambda: self.s.climb_m_s,
-                        "MPC_LAND_SPEED": lambda: self.s.climb_m_s,
-                        "MPC_LAND_ALT1": lambda: 0.0,
-                        "MPC_LAND_ALT2": lambda: 0.0,
-                        "COM_DISARM_LAND": lambda: 0.0,
+                        "MPC_LAND_SPEED": lambda: min(self.s.land_speed_m_s, self.s.climb_m_s),
+                        "MPC_LAND_ALT1": lambda: 10.0,
+                        "MPC_LAND_ALT2": lambda: 5.0,
+                        "COM_DISARM_LAND": lambda: 2.0,
                     }.items()
                 },
             }

@@ -269,6 +269,17 @@ class Px4Return(ReturnProfile):
                 top = min(top, max(2.0 * self.acceptance_m, cone_m))
         return max(alt_m, top)
 
+    def landing_speed_m_s(self, alt_m: float) -> float:
+        """PX4's descent speed at ``alt_m`` above home: MPC_Z_V_AUTO_DN above MPC_LAND_ALT1,
+        MPC_LAND_SPEED below MPC_LAND_ALT2, a linear blend between."""
+        fast, slow = self.descend_speed_m_s, self.land_speed_m_s or self.descend_speed_m_s
+        hi, lo = max(self.land_alt1_m, self.land_alt2_m), min(self.land_alt1_m, self.land_alt2_m)
+        if alt_m >= hi:
+            return fast
+        if alt_m <= lo or hi <= lo:
+            return slow
+        return slow + (fast - slow) * (alt_m - lo) / (hi - lo)
+
     def _descent_s(self, from_m: float, to_m: float) -> float:
         """From ``from_m`` down to ``to_m`` at PX4's landing speeds for each altitude."""
         fast, slow = self.descend_speed_m_s, self.land_speed_m_s or self.descend_speed_m_s

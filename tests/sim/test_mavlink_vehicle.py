@@ -293,8 +293,39 @@ def test_px4_flavour_modes_takeoff_and_reposition() -> None:
     h.run(5.1)
     assert h.sim.vehicle.position_m == pytest.approx((-6.0, 8.0, 7.0), abs=0.02)
     assert h.command(m2.MAV_CMD_DO_SET_MODE, *PX4.set_mode_params("AUTO_LAND")) == m2.MAV_RESULT_ACCEPTED
-    h.run(7.2)
-    assert not h.sim.armed and h.sim.alt_m == 0.0
+    h.run(14.0)  # 7 m down, the last 5 m at the landing speed
+    assert h.sim.armed and h.sim.alt_m == 0.0  # on the ground: PX4's land detector, then COM_DISARM_LAND
+    h.run(12.1)
+    assert not h.sim.armed
+
+
+@pytest.mark.parametrize(
+    ("east_m", "north_m", "px4_s"),
+    # PX4 SIH, default parameters, from 7 m: RTL commanded to disarmed (vehicle seconds)
+    [(25.0, 25.0, 59.4), (6.2, 0.0, 21.8), (10.7, 0.0, 51.4)],
+)
+def test_px4_returns_as_px4_sih_did_and_within_the_reserve(east_m: float, north_m: float, px4_s: float) -> None:
+    """With PX4's descent speed (MPC_Z_V_AUTO_DN 1.5 m/s, here also the climb) and MPC_LAND_SPEED
+    0.7 m/s: the cone near home, RTL_RETURN_ALT 30 m beyond RTL_MIN_DIST, home at MPC_XY_CRUISE,
+    the landing speeds, the land detector; within 2 s of PX4 SIH, and never longer than the
+    reserve the agent keeps for it from the parameters the simulator answers."""
+    h = Harness(flavour="px4", climb_m_s=1.5, land_speed_m_s=0.7, rtl_alt_m=30.0, **INSTANT_BOOT)
+    h.run(0.1)
+    h.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    h.command(m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, 584.0 + 7.0)
+    h.run(6.0)
+    h.sim.vehicle.set_target(east_m, north_m, 7.0)
+    h.run(60.0)
+    assert h.sim.vehicle.position_m == pytest.approx((east_m, north_m, 7.0), abs=0.01)
+    assert h.command(m2.MAV_CMD_NAV_RETURN_TO_LAUNCH) == m2.MAV_RESULT_ACCEPTED
+    t0 = h.sim.boot_s
+    while h.sim.armed and h.sim.boot_s - t0 < 200.0:
+        h.run(0.05)
+    flown_s = h.sim.boot_s - t0
+    assert h.sim.vehicle.position_m == pytest.approx((0.0, 0.0, 0.0), abs=0.01)
+    assert flown_s == pytest.approx(px4_s, abs=2.0)
+    reserve_s = h.sim.px4_return.time_s(math.hypot(east_m, north_m), 7.0, speed_m_s=2.0, climb_m_s=1.5)
+    assert flown_s <= reserve_s
 
 
 def test_parameters() -> None:

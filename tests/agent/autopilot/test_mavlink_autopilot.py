@@ -27,6 +27,8 @@ from sim.mavlink_vehicle import MavlinkVehicleServer
 SPEEDUP = 20.0
 FAST = MavlinkOptions(arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=30.0)
 SETPOINT = "SET_POSITION_TARGET_GLOBAL_INT"
+PX4_WAITS = MavlinkOptions(arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=120.0)
+# (PX4's return: the climb to RTL_RETURN_ALT, the landing speeds, its land detector: about a minute)
 
 
 def free_udp_port() -> int:
@@ -261,7 +263,7 @@ def test_field_placed_by_origin_and_heading() -> None:
 
 def test_px4_conventions() -> None:
     async def run() -> list[tuple[str, int]]:
-        async with flight(flavour="px4") as (server, ap, statuses):
+        async with flight(flavour="px4", options=PX4_WAITS) as (server, ap, statuses):
             await ap.connect()
             assert ap.flavour.name == "PX4"
             await ap.takeoff(7.0)
@@ -392,7 +394,7 @@ def test_px4_a_waypoint_goes_with_the_change_mode_bit_and_never_after_a_heartbea
     debounce believes the switch."""
 
     async def run() -> None:
-        async with flight(flavour="px4") as (server, ap, _):
+        async with flight(flavour="px4", options=PX4_WAITS) as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
             await ap.goto(10.0, 5.0, 7.0)
@@ -415,7 +417,7 @@ def test_px4_a_waypoint_goes_with_the_change_mode_bit_and_never_after_a_heartbea
 
 def test_the_px4_simulator_answers_frames_and_flags_as_px4_does() -> None:
     async def run() -> list[int]:
-        async with flight(flavour="px4") as (server, ap, _):
+        async with flight(flavour="px4", options=PX4_WAITS) as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
             assert ap.link is not None and ap.target is not None
