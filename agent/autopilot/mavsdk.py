@@ -173,6 +173,8 @@ class MavsdkAutopilot:
                 self.time_boot_ms = int(fields["time_boot_ms"])
                 if msg.message_name == "GLOBAL_POSITION_INT":
                     self.ground_speed_m_s = math.hypot(float(fields["vx"]), float(fields["vy"])) / 100.0
+                    if int(fields["lat"]) != 0 or int(fields["lon"]) != 0:  # the position with its own time
+                        self.track.add(self.time_boot_ms, int(fields["lat"]) / 1e7, int(fields["lon"]) / 1e7)
 
     def _on_position(self, p: Any) -> None:
         if self.time_boot_ms is not None:  # judged against the autopilot's clock once it is known
@@ -180,8 +182,6 @@ class MavsdkAutopilot:
             if self.guard.filter.position(fix, time.monotonic()) is not None:
                 return
         self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
-        if self.time_boot_ms is not None:
-            self.track.add(self.time_boot_ms, self.lat_deg, self.lon_deg)
         self.positions += 1
 
     def _on_attitude(self, a: Any) -> None:
