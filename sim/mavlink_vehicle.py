@@ -18,6 +18,12 @@ BATT_CAPACITY mAh drained by the current drawn (28 A armed: a 15 % reserve after
 time_boot_ms runs ``speedup`` times faster than the wall clock. ``INSTANT_BOOT`` is the settings
 for a vehicle ready at boot.
 
+As PX4 (``flavour="px4"``), as PX4 SITL SIH (main of 2026-03) answers, each checked against it:
+a COMMAND_INT in any frame but MAV_FRAME_GLOBAL_INT is answered with MAV_RESULT 9 (unsupported
+frame); MAV_CMD_DO_REPOSITION without the change-mode bit is answered UNSUPPORTED and flown all
+the same in Hold, with it ACCEPTED (entering Hold); integer parameters (the failsafe actions) are
+sent bytewise in PARAM_VALUE as MAV_PARAM_TYPE_INT32.
+
 The fence as ArduCopter holds it: the MAVLink mission protocol with ``MAV_MISSION_TYPE_FENCE``
 (MISSION_COUNT answered with a MISSION_REQUEST for each item, as ArduCopter 4.7 asks, then a
 MISSION_ACK: ERROR for a polygon of fewer than 3 vertices or a vertex count that does not match
@@ -34,13 +40,14 @@ from __future__ import annotations
 
 import asyncio
 import math
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage, mavlink2
 from agent.autopilot.endpoint import parse_endpoint
-from agent.autopilot.flavour import ARDUCOPTER, PX4
+from agent.autopilot.flavour import ARDUCOPTER, PX4, Px4Return, px4_return
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.transport import MemoryTransport, open_transport
 from agent.geo import GeoFrame
@@ -87,6 +94,8 @@ _STREAM_IDS = {getattr(m2, f"MAVLINK_MSG_ID_{n}"): n for n in _STREAMS}
 _MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                                "MISSION_REQUEST", "MISSION_ACK"})  # fmt: skip
 _FENCE_VERTICES = (m2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, m2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+PX4_UNSUPPORTED_MAV_FRAME = 9  # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME, newer than the dialect
+PX4_INT_PARAMS = frozenset({"NAV_DLL_ACT", "COM_OBL_RC_ACT", "COM_LOW_BAT_ACT", "GF_ACTION"})  # INT32 on PX4
 FORCE_MAGIC = 21196  # param2 of COMPONENT_ARM_DISARM that skips checks
 # The failsafes that cover a dead companion computer, set as a careful operator sets them
 # (``agent.autopilot.failsafe_params``); SimSettings.failsafe_params replaces them. The fence:
@@ -166,6 +175,8 @@ class CopterSim:
         self.home_set = False
         self.rtl_phase = ""
         self.px4_takeoff_alt_m = 2.5  # PX4's MIS_TAKEOFF_ALT default
+        self.px4_cruise_m_s = 5.0  # PX4's MPC_XY_CRUISE default: the speed of its return
+        self._touchdown_s: float | None = None  # PX4: when the descent reached the ground (its land detector)
         self.position_control = False  # ArduCopter GUIDED: flying a position target (the speed was reset)
         self._loiter_until_s = 0.0
         self.battery_used_mah = 0.0
@@ -304,11 +315,19 @@ class CopterSim:
         landing = b == "land" or (b == "rtl" and self.rtl_phase == "descend")
         arducopter = self.flavour is ARDUCOPTER
         v.climb_m_s = self.s.land_speed_m_s if landing and arducopter else self.s.climb_m_s
+        if landing and not arducopter:  # PX4's landing speed by altitude (MPC_LAND_ALT1/2)
+            v.climb_m_s = self.px4_return.landing_speed_m_s(v.alt_m)
         v.advance(dt_s)
         if self.flavour is PX4 and self.mode == "AUTO_TAKEOFF" and v.at_target:
             self.mode = "AUTO_LOITER"
-        if self.armed and b in ("land", "rtl") and v.alt_m <= 0.0 and v.at_target and self.rtl_phase in ("", "descend"):
-            self._disarm("Land complete")
+        down = self.armed and b in ("land", "rtl") and v.alt_m <= 0.0 and v.at_target
+        if down and self.rtl_phase in ("", "descend"):
+            if arducopter:
+                self._disarm("Land complete")
+            elif self._touchdown_s is None:
+                self._touchdown_s = self.boot_s
+            elif self.boot_s - self._touchdown_s >= self.px4_return.settle_s:  # its land detector, COM_DISARM_LAND
+                self._disarm("Disarmed by landing")
         if self.armed and not self.in_air:
             if self.boot_s - self._on_ground_since_s >= self.s.disarm_delay_s:
                 self._disarm("Disarming: not flying")
@@ -322,6 +341,8 @@ class CopterSim:
             self.rtl_phase = "return"
             if self.flavour is ARDUCOPTER:  # RTL flies its S-curve home with WPNAV_ACCEL and WPNAV_JERK
                 v.accel_m_s2, v.jerk_m_s3 = self.s.wpnav_accel_m_s2, self.s.wpnav_jerk_m_s3
+            else:  # PX4: home at MPC_XY_CRUISE, not the speed the mission set
+                v.speed_m_s = self.px4_return.speed_m_s or v.speed_m_s
             v.set_target(hx, hy, v.alt_m)
         elif self.rtl_phase == "return" and v.at_target:
             self.rtl_phase = "loiter"
@@ -339,7 +360,13 @@ class CopterSim:
         else:
             v.accel_m_s2, v.jerk_m_s3, v.response_s = None, None, 0.0
 
+    @property
+    def px4_return(self) -> Px4Return:
+        """PX4's return as the parameters this vehicle answers say, and as it flies it."""
+        return px4_return({name: get() for name, (get, _) in self._params().items()})
+
     def _disarm(self, why: str) -> None:
+        self._touchdown_s = None
         self.armed = False
         self.vehicle.target = None
         self.rtl_phase = ""
@@ -361,7 +388,11 @@ class CopterSim:
             self.rtl_phase = "climb"
             if self.flavour is ARDUCOPTER:  # RTL_SPEED 0: WPNAV_SPEED
                 v.speed_m_s = self.s.wpnav_speed_m_s
-            v.set_target(v.x_m, v.y_m, max(v.alt_m, self.s.rtl_alt_m))
+            if self.flavour is ARDUCOPTER:
+                v.set_target(v.x_m, v.y_m, max(v.alt_m, self.s.rtl_alt_m))
+            else:  # PX4: RTL_RETURN_ALT, or its cone near home (``flavour.Px4Return``)
+                d_m = math.hypot(v.x_m - self.s.start_xy_m[0], v.y_m - self.s.start_xy_m[1])
+                v.set_target(v.x_m, v.y_m, self.px4_return.return_alt_m(d_m, v.alt_m))
 
     # ---- telemetry ----------------------------------------------------------------------
     def _stream(self) -> None:
@@ -506,6 +537,8 @@ class CopterSim:
         else:
             lat, lon, alt, frame = msg.x / 1e7, msg.y / 1e7, float(msg.z), int(msg.frame)
             p += [lat, lon, alt]
+            if self.flavour is PX4 and frame != m2.MAV_FRAME_GLOBAL_INT:
+                return PX4_UNSUPPORTED_MAV_FRAME  # PX4: "frame invalid for command"
         if cmd == m2.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm(p[0] == 1.0, p[1] == FORCE_MAGIC)
         if cmd == m2.MAV_CMD_DO_SET_MODE:
@@ -524,7 +557,10 @@ class CopterSim:
         if cmd == m2.MAV_CMD_NAV_LAND:
             return self._set_mode(self.flavour.land_mode)
         if cmd == m2.MAV_CMD_DO_REPOSITION:
-            return self._reposition(lat, lon, alt, frame, int(p[1]) & m2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+            result = self._reposition(lat, lon, alt, frame, int(p[1]) & m2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)
+            if self.flavour is PX4 and p[0] > 0 and result in (m2.MAV_RESULT_ACCEPTED, m2.MAV_RESULT_UNSUPPORTED):
+                self.vehicle.speed_m_s = p[0]  # PX4 flies a reposition at its ground speed (param1)
+            return result
         if cmd == m2.MAV_CMD_SET_MESSAGE_INTERVAL:
             return self._set_interval(int(p[0]), p[1] / 1e6 if p[1] > 0 else p[1])
         if cmd == m2.MAV_CMD_REQUEST_MESSAGE:
@@ -600,14 +636,17 @@ class CopterSim:
         if not (self.armed and self.in_air and self.position_ok):
             return m2.MAV_RESULT_FAILED
         if self.behaviour() != "guided" and not change_mode:
-            return m2.MAV_RESULT_DENIED
+            return m2.MAV_RESULT_UNSUPPORTED if self.flavour is PX4 else m2.MAV_RESULT_DENIED
+        # PX4's commander answers a reposition without the change-mode bit UNSUPPORTED, and its
+        # navigator flies it all the same when the vehicle is in Hold
+        result = m2.MAV_RESULT_UNSUPPORTED if self.flavour is PX4 and not change_mode else m2.MAV_RESULT_ACCEPTED
         if self.mode != self.flavour.guided_mode:
             self._enter_mode(self.flavour.guided_mode)  # PX4 flies repositions in Hold, ends a takeoff too
         self._enter_position_control()
         target = self._local(lat, lon, alt, frame)
         self.setpoints.append(target)
         self.vehicle.set_target(*target)
-        return m2.MAV_RESULT_ACCEPTED
+        return result
 
     def _position_target(self, msg: MAVLinkMessage) -> None:
         pos_ignored = (
@@ -663,14 +702,31 @@ class CopterSim:
         def set_rtl(v: float, scale: float) -> None:
             self.s.rtl_alt_m = v * scale
 
-        def set_speed(v: float, scale: float) -> None:
-            self.vehicle.speed_m_s = v * scale
-
         if self.flavour is PX4:
             return {
                 "RTL_RETURN_ALT": (lambda: self.s.rtl_alt_m, lambda v: set_rtl(v, 1.0)),
                 "MIS_TAKEOFF_ALT": (lambda: self.px4_takeoff_alt_m, lambda v: setattr(self, "px4_takeoff_alt_m", v)),
-                "MPC_XY_CRUISE": (lambda: self.vehicle.speed_m_s, lambda v: set_speed(v, 1.0)),
+                "MPC_XY_CRUISE": (lambda: self.px4_cruise_m_s, lambda v: setattr(self, "px4_cruise_m_s", v)),
+                # its RTL (``flavour.Px4Return``), flown as these say: PX4 SIH's defaults, with the
+                # climb and the descent at the simulator's climb rate, the last metres at land_speed_m_s
+                **{
+                    name: (lambda value=value: value(), lambda v: None)
+                    for name, value in {
+                        "RTL_DESCEND_ALT": lambda: 10.0,
+                        "RTL_CONE_ANG": lambda: 45.0,
+                        "RTL_MIN_DIST": lambda: 10.0,
+                        "NAV_ACC_RAD": lambda: 2.0,
+                        "MPC_ACC_HOR": lambda: 3.0,
+                        "MPC_JERK_AUTO": lambda: 4.0,
+                        "RTL_LAND_DELAY": lambda: 0.0,
+                        "MPC_Z_V_AUTO_UP": lambda: self.s.climb_m_s,
+                        "MPC_Z_V_AUTO_DN": lambda: self.s.climb_m_s,
+                        "MPC_LAND_SPEED": lambda: min(self.s.land_speed_m_s, self.s.climb_m_s),
+                        "MPC_LAND_ALT1": lambda: 10.0,
+                        "MPC_LAND_ALT2": lambda: 5.0,
+                        "COM_DISARM_LAND": lambda: 2.0,
+                    }.items()
+                },
             }
         return {
             "RTL_ALT": (lambda: self.s.rtl_alt_m * 100, lambda v: set_rtl(v, 0.01)),
@@ -711,11 +767,11 @@ class CopterSim:
             if mtype == "PARAM_SET" and wanted:
                 table[pid][1](float(msg.param_value))
         for name in wanted:
-            self._send(
-                self.mav.param_value_encode(
-                    name.encode(), float(table[name][0]()), m2.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)
-                )
-            )
+            value, param_type = float(table[name][0]()), m2.MAV_PARAM_TYPE_REAL32
+            if self.flavour is PX4 and name in PX4_INT_PARAMS:  # bytewise: the integer's bits in the float
+                value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+                param_type = m2.MAV_PARAM_TYPE_INT32
+            self._send(self.mav.param_value_encode(name.encode(), value, param_type, len(names), names.index(name)))
 
     # ---- the fence (the mission protocol, MAV_MISSION_TYPE_FENCE) --------------------------
     def _dropped(self, msg: MAVLinkMessage) -> bool:
