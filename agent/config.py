@@ -445,13 +445,12 @@ class NutsConfig(_Section):
     each gradient costs O(N³), and the hyperparameters change little past a few hundred points."""
 
     num_warmup: Annotated[int, Field(ge=1, le=10_000)] = 200
-    num_samples: Annotated[int, Field(ge=1, le=10_000)] = 100
-    warm_warmup: Annotated[int, Field(ge=0, le=10_000)] = 10
+    num_samples: Annotated[int, Field(ge=1, le=10_000)] = 8
+    warm_warmup: Annotated[int, Field(ge=0, le=10_000)] = 0
     summary: Literal["mean", "median"] = "mean"
     max_tree_depth: Annotated[int, Field(ge=1, le=12)] = 8
-    max_points: Annotated[int, Field(ge=10, le=100_000)] | None = (
-        None  # None: every observation; else an even subsample
-    )
+    # None: every observation; else a subset spread over the ground seen (farthest points)
+    max_points: Annotated[int, Field(ge=10, le=100_000)] | None = 150
 
 
 class HyperConfig(_Section):

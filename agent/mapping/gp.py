@@ -557,7 +557,10 @@ class GPMap:
         return GPMap(self._grid, hyp, self._jitter, self._base_jitter, target, n + k, mean, var)
 
     def refit(self, hyper: Hyperparameters) -> GPMap:
-        """The posterior of the same observations under ``hyper``: a full refactor (base jitter)."""
+        """The posterior of the same observations under ``hyper``: a full refactor (base jitter),
+        or this map itself where ``hyper`` is its own and its factor has the base jitter."""
+        if hyper == self._hyper and self._jitter == self._base_jitter:
+            return self
         n = self._n
         return GPMap._factorised(
             self._grid,

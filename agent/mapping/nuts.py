@@ -36,7 +36,7 @@ import itertools
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, Literal
 
@@ -53,10 +53,19 @@ from agent.mapping.objective import LogDensity
 from agent.mapping.precision import in_float64
 from agent.mapping.priors import LOG_BOUNDS, PRIOR_SIGMA, in_bounds
 
-__all__ = ["NutsDiagnostics", "NutsFit", "NutsWarmState", "fit_nuts", "precompile_nuts", "subsample_indices"]
+__all__ = [
+    "NutsDiagnostics",
+    "NutsFit",
+    "NutsWarmState",
+    "fit_nuts",
+    "precompile_nuts",
+    "spread_indices",
+    "subsample_indices",
+]
 
 Summary = Literal["mean", "median"]
 Potential = Literal["numpy", "jax"]
+Subset = Literal["time", "spread"]
 _LO, _HI = np.array(LOG_BOUNDS).T  # float64 numpy arrays, traced as constants
 _TARGET_ACCEPT = 0.8
 _START_INSET = 0.1  # prior standard deviations between a cold start and the box's walls
@@ -75,6 +84,11 @@ class NutsWarmState:
     inverse_mass_matrix: np.ndarray
     key_data: np.ndarray
     refits: int  # how many runs this chain has done
+    # the samples the estimate pools (this run's and recent runs'), with the observations each
+    # run saw, and the estimate that run returned (held while the pool's summary stays close)
+    pool: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    pool_n: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    hyper: Hyperparameters | None = None
 
 
 @dataclass(frozen=True)
@@ -93,6 +107,8 @@ class NutsDiagnostics:
     ess: np.ndarray  # (3,) effective sample size of each log-parameter
     wall_s: float
     samples: np.ndarray
+    pooled: int = 0  # samples the estimate summarised (this run's and recent warm runs')
+    held: bool = False  # the previous estimate returned: the pooled summary moved less than hold_tol
 
 
 @dataclass(frozen=True)
@@ -245,6 +261,25 @@ def subsample_indices(n: int, max_points: int | None) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, n - 1, max_points)).astype(int))
 
 
+def spread_indices(X_unit: np.ndarray, max_points: int | None) -> np.ndarray:
+    """Indices of at most ``max_points`` observations spread over the ground they cover:
+    farthest-point sampling from the first, sorted (O(n · max_points))."""
+    x = np.asarray(X_unit, dtype=np.float64).reshape(-1, 2)
+    n = x.shape[0]
+    if max_points is None or n <= max_points:
+        return np.arange(n)
+    if max_points < 1:
+        raise ValueError(f"expected max_points >= 1 or None, got {max_points}")
+    chosen = np.empty(max_points, dtype=np.intp)
+    chosen[0] = 0
+    d2 = np.sum((x - x[0]) ** 2, axis=1)
+    for k in range(1, max_points):
+        i = int(np.argmax(d2))
+        chosen[k] = i
+        np.minimum(d2, np.sum((x - x[i]) ** 2, axis=1), out=d2)
+    return np.sort(chosen)
+
+
 def _default_inverse_mass(n: int) -> np.ndarray:
     """Prior covariance shrunk like a posterior of ``n`` points: a start for the mass matrix."""
     return np.diag(PRIOR_SIGMA**2 / max(1.0, math.sqrt(n)))
@@ -271,16 +306,20 @@ def fit_nuts(
     y: np.ndarray,
     *,
     num_warmup: int = 200,
-    num_samples: int = 100,
-    warm_warmup: int = 10,
+    num_samples: int = 8,
+    warm_warmup: int = 0,
     summary: Summary = "mean",
     warm: NutsWarmState | None = None,
     seed: int = 0,
     jitter: float = DEFAULT_JITTER,
     max_tree_depth: int = 8,
-    max_points: int | None = None,
+    max_points: int | None = 150,
     potential: Potential = "numpy",
     noise_scale: np.ndarray | None = None,
+    subset: Subset = "spread",
+    pool_lag: float = 0.2,
+    pool_max: int = 200,
+    hold_tol: float = 0.05,
 ) -> NutsFit:
     """Sample the hyperparameter posterior with NUTS and summarise it.
 
@@ -309,7 +348,15 @@ def fit_nuts(
     t_start = time.perf_counter()
     x, yv = _validated(X_unit, y)
     r = noise_scales(noise_scale, x.shape[0])
-    idx = subsample_indices(x.shape[0], max_points)
+    if subset not in ("time", "spread"):
+        raise ValueError(f"expected subset 'time' or 'spread', got {subset!r}")
+    if not (0.0 <= pool_lag < 1.0) or not (0.0 <= hold_tol) or int(pool_max) != pool_max or pool_max < 1:
+        raise ValueError(
+            f"expected 0 <= pool_lag < 1, hold_tol >= 0 and pool_max an integer >= 1, got "
+            f"{pool_lag!r}, {hold_tol!r}, {pool_max!r}"
+        )
+    n_seen = x.shape[0]
+    idx = subsample_indices(n_seen, max_points) if subset == "time" else spread_indices(x, max_points)
     x, yv, r = x[idx], yv[idx], r[idx]
     n = x.shape[0]
 
@@ -353,19 +400,31 @@ def fit_nuts(
     inv_mass_new = np.asarray(inv_mass_new)
 
     finite = bool(np.all(np.isfinite(samples)) and math.isfinite(step_size) and step_size > 0)
+    pool, pool_n, held = samples, np.full(samples.shape[0], n_seen, dtype=np.intp), False
     if finite:
-        values = np.exp(samples)
+        if warm is not None and pool_lag > 0.0:
+            # recent warm runs' samples join this run's: those of runs that saw at least
+            # (1 − pool_lag) of the observations seen now, the newest pool_max in all
+            recent = warm.pool_n >= (1.0 - pool_lag) * n_seen
+            pool = np.concatenate([warm.pool[recent], samples])[-int(pool_max) :]
+            pool_n = np.concatenate([warm.pool_n[recent], pool_n])[-int(pool_max) :]
+        values = np.exp(pool)
         est = values.mean(axis=0) if summary == "mean" else np.median(values, axis=0)
         hyper = Hyperparameters(*map(float, est))
+        if warm is not None and warm.hyper is not None and hold_tol > 0.0:
+            step = np.abs(hyper.log_array() - warm.hyper.log_array())
+            if bool(np.all(step <= math.log1p(hold_tol))):
+                hyper, held = warm.hyper, True
     else:
         map_fit = map_fit or fit_map_result(x, yv, jitter=jitter, noise_scale=r)
         hyper, step_size = map_fit.hyper, 0.5 * step0
         samples, z_last, inv_mass_new = np.zeros((0, 3)), map_fit.hyper.log_array(), inv_mass
+        pool, pool_n = np.zeros((0, 3)), np.zeros(0, dtype=np.intp)
     if not adapt and finite:
         # between runs: nudge the step size towards the target acceptance, and move the mass
-        # matrix halfway to the covariance of these samples
+        # matrix halfway to the covariance of the pooled samples
         step_size *= float(np.clip(math.exp(accept_mean - _TARGET_ACCEPT), 0.5, 1.5))
-        inv_mass_new = _next_inverse_mass(inv_mass, samples)
+        inv_mass_new = _next_inverse_mass(inv_mass, pool)
     ess = np.asarray(effective_sample_size(samples[None])) if samples.shape[0] >= 4 else np.zeros(3)
     diagnostics = NutsDiagnostics(
         warm=warm is not None,
@@ -380,6 +439,8 @@ def fit_nuts(
         ess=ess,
         wall_s=time.perf_counter() - t_start,
         samples=samples,
+        pooled=int(pool.shape[0]),
+        held=held,
     )
     state = NutsWarmState(
         z=np.asarray(z_last, dtype=np.float64),
@@ -387,6 +448,9 @@ def fit_nuts(
         inverse_mass_matrix=inv_mass_new,
         key_data=np.asarray(jax.random.key_data(key_out)),
         refits=(warm.refits + 1) if warm is not None else 1,
+        pool=pool,
+        pool_n=pool_n,
+        hyper=hyper,
     )
     return NutsFit(hyper=hyper, warm_state=state, diagnostics=diagnostics)
 
@@ -394,8 +458,8 @@ def fit_nuts(
 def precompile_nuts(
     *,
     num_warmup: int = 200,
-    num_samples: int = 100,
-    warm_warmup: int = 10,
+    num_samples: int = 8,
+    warm_warmup: int = 0,
     max_tree_depth: int = 8,
 ) -> float:
     """Compile the cold and warm chains of these settings now (e.g. before take-off).
