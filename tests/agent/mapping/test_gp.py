@@ -138,6 +138,7 @@ def test_refit_matches_reference_with_new_hyperparameters(data):
     assert_matches(gp, x, y)  # the old map is untouched
     grown = refit.add(x[:3] + 0.01, y[:3])  # and the refit map keeps growing correctly
     assert_matches(grown, np.vstack([x, x[:3] + 0.01]), np.concatenate([y, y[:3]]), h=new)
+    assert refit.refit(new) is refit  # under its own hyperparameters the factor is kept
 
 
 def test_per_observation_noise_in_adds_refits_and_fallbacks(data):

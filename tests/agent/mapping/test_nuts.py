@@ -17,14 +17,17 @@ from agent.mapping.nuts import (
     _register,
     fit_nuts,
     precompile_nuts,
+    spread_indices,
     subsample_indices,
 )
 from agent.mapping.objective import LogDensity
 from agent.mapping.precision import in_float64
 from agent.mapping.priors import LOG_BOUNDS, PRIOR_MU
 
-# one set of chain settings for the whole module, so it compiles once for cold and once for warm
-SETTINGS = dict(num_warmup=40, num_samples=60, warm_warmup=5, max_tree_depth=5)
+# one set of chain settings for the whole module, so it compiles once for cold and once for warm;
+# the chain's own mechanics are tested on all the points, each run's samples alone, no hold
+CHAIN = dict(num_warmup=40, num_samples=60, warm_warmup=5, max_tree_depth=5)
+SETTINGS = dict(**CHAIN, max_points=None, pool_lag=0.0, hold_tol=0.0)
 TRUTH = Hyperparameters(signal_var=0.5, lengthscale=0.08, noise_var=0.02)
 JITTER = 1e-6
 
@@ -128,7 +131,7 @@ def test_no_data_samples_the_prior():
 
 def test_precompile_leaves_nothing_to_compile(data):
     x, y = data
-    precompile_nuts(**SETTINGS)
+    precompile_nuts(**CHAIN)
     compiled = _numpy_chain._cache_size()
     cold = fit_nuts(x[:30], y[:30], **SETTINGS)
     fit_nuts(x[:40], y[:40], warm=cold.warm_state, **SETTINGS)
@@ -147,3 +150,62 @@ def test_subsampling_and_argument_checks(data):
         fit_nuts(x[:5], y[:5], num_samples=0)
     with pytest.raises(ValueError, match="potential"):
         fit_nuts(x[:5], y[:5], potential="torch")
+    with pytest.raises(ValueError, match="subset"):
+        fit_nuts(x[:5], y[:5], subset="random")
+    with pytest.raises(ValueError, match="pool_lag"):
+        fit_nuts(x[:5], y[:5], pool_lag=1.0)
+
+
+def test_spread_subset_covers_the_ground_an_even_subsample_misses():
+    """900 observations crowded on one strip and 100 over the rest: 60 farthest points reach
+    every observation closer than 60 evenly spaced in time do, and keep the first one."""
+    rng = np.random.default_rng(2)
+    crowded = np.column_stack([rng.uniform(0.0, 1.0, 900), rng.uniform(0.0, 0.05, 900)])
+    x = np.vstack([crowded, rng.random((100, 2))])
+    spread, even = spread_indices(x, 60), subsample_indices(len(x), 60)
+    assert len(spread) == 60 and spread[0] == 0 and np.all(np.diff(spread) > 0)
+
+    def reach(idx: np.ndarray) -> float:  # the farthest any observation is from the subset
+        return float(np.max(np.min(np.linalg.norm(x[:, None] - x[idx][None], axis=2), axis=1)))
+
+    assert reach(spread) < 0.5 * reach(even)
+    np.testing.assert_array_equal(spread_indices(x[:50], 60), np.arange(50))
+    np.testing.assert_array_equal(spread_indices(x, None), np.arange(len(x)))
+
+
+def test_warm_runs_pool_recent_samples_and_hold_a_close_estimate(data, cold):
+    """A warm run's estimate summarises its samples and those of the runs that saw at least
+    (1 − pool_lag) of its observations; within hold_tol of the last estimate, it is returned."""
+    x, y = data
+    chain = dict(**CHAIN, max_points=None)
+    warm = fit_nuts(x[:205], y[:205], warm=cold.warm_state, pool_lag=0.2, hold_tol=0.0, **chain)
+    d = warm.diagnostics
+    assert d.pooled == 120 and not d.held  # 60 of the cold run's at N = 200 >= 0.8 x 205, 60 own
+    pool = np.concatenate([cold.diagnostics.samples, d.samples])
+    np.testing.assert_allclose(warm.hyper.log_array(), np.log(np.exp(pool).mean(axis=0)), rtol=1e-12)
+    np.testing.assert_array_equal(warm.warm_state.pool_n, [200] * 60 + [205] * 60)
+    capped = fit_nuts(x[:205], y[:205], warm=cold.warm_state, pool_lag=0.2, pool_max=90, **chain)
+    assert capped.diagnostics.pooled == 90
+    # the cold run's samples are too old for a run on 210 points with pool_lag 0.02
+    fresh = fit_nuts(x, y, warm=cold.warm_state, pool_lag=0.02, hold_tol=0.0, **chain)
+    assert fresh.diagnostics.pooled == 60
+    held = fit_nuts(x, y, warm=warm.warm_state, pool_lag=0.2, hold_tol=10.0, **chain)
+    assert held.diagnostics.held and held.hyper == warm.hyper
+    assert held.warm_state.hyper == warm.hyper and held.warm_state.refits == 3
+    moved = fit_nuts(x, y, warm=warm.warm_state, pool_lag=0.2, hold_tol=1e-9, **chain)
+    assert not moved.diagnostics.held and moved.hyper != warm.hyper
+
+
+def test_the_defaults_fit_a_bounded_spread_subset_with_short_pooled_warm_runs(data):
+    """What ``gp.hyper.method: nuts`` flies: 150 farthest points, 8 samples a warm run and no
+    burn-in, the estimate over the samples of the runs that saw at least 80 % of the points."""
+    x, y = data
+    first = fit_nuts(x[:200], y[:200], seed=1)
+    assert first.diagnostics.n_points == 150 and first.diagnostics.num_samples == 8
+    second = fit_nuts(x, y, warm=first.warm_state)
+    d = second.diagnostics
+    assert d.warm and d.num_warmup == 0 and d.n_points == 150 and d.pooled == 16
+    assert np.all(np.isfinite(second.hyper.log_array()))
+    if not d.held:
+        pool = np.concatenate([first.diagnostics.samples, d.samples])
+        np.testing.assert_allclose(second.hyper.log_array(), np.log(np.exp(pool).mean(axis=0)), rtol=1e-12)
