@@ -440,9 +440,12 @@ class CameraConfig(_Section):
 
 class NutsConfig(_Section):
     """NUTS refits: a cold chain adapts over ``num_warmup`` steps; later refits continue the last
-    chain (its step size and mass matrix) after ``warm_warmup`` steps; ``summary`` of the samples.
-    ``max_points`` caps the observations the sampler sees (an even subsample along the flight):
-    each gradient costs O(N³), and the hyperparameters change little past a few hundred points."""
+    chain (its step size and mass matrix) after ``warm_warmup`` steps and draw ``num_samples``;
+    ``summary`` of the samples (a warm refit's: its own and those of the recent refits, and the
+    last estimate is kept while the new one is within 5 % of it, ``agent.mapping.nuts``).
+    ``max_points`` caps the observations the sampler sees (farthest points over the ground seen):
+    each gradient costs O(N³). The defaults fly NUTS every 10 frames in the loop for less of the
+    budget than MAP refits (docs/performance.md)."""
 
     num_warmup: Annotated[int, Field(ge=1, le=10_000)] = 200
     num_samples: Annotated[int, Field(ge=1, le=10_000)] = 8

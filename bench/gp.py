@@ -50,7 +50,7 @@ from agent.config import load_mission  # noqa: E402
 from agent.mapping.gp import GPMap, Hyperparameters  # noqa: E402
 from agent.mapping.hyper import fit_map_result, log_density_log_params  # noqa: E402
 from agent.mapping.kernel import bucket_size, matern32, matern32_np, pad_points  # noqa: E402
-from agent.mapping.nuts import fit_nuts  # noqa: E402
+from agent.mapping.nuts import fit_nuts, precompile_nuts  # noqa: E402
 from agent.mapping.objective import LogDensity  # noqa: E402
 from agent.mapping.precision import float64  # noqa: E402
 from agent.mapping.sparse import SparseGPMap, lattice_inducing  # noqa: E402
@@ -135,7 +135,15 @@ def main() -> None:
     parser.add_argument(
         "--no-mission", action="store_true", help="skip the full weedmap000 mission and its NUTS-vs-MAP map RMSE"
     )
+    parser.add_argument(
+        "--nuts-loop",
+        action="store_true",
+        help="only replay NUTS refits every 10 observations along the paper mission (--full: the former settings too)",
+    )
     args = parser.parse_args()
+    if args.nuts_loop:
+        nuts_loop(args.full)
+        return
 
     n_max = max(args.sizes) + 40
     rng = np.random.default_rng(0)
@@ -244,6 +252,69 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
         print(note)
 
 
+LOOP_CONFIGS: dict[str, dict[str, Any]] = {  # name: fit_nuts settings; the defaults are the in-loop ones
+    "the defaults: 150 spread, 8 samples, pooled, held": {},
+    "no hold (hold_tol 0)": dict(hold_tol=0.0),
+    "no pool, no hold": dict(pool_lag=0.0, hold_tol=0.0),
+    "150 even in time": dict(subset="time"),
+    "250 spread, 10 samples": dict(max_points=250, num_samples=10),
+}
+LOOP_FULL = {
+    "before: 500 even in time, 10 + 100 warm, no pool/hold": dict(
+        subset="time", max_points=500, num_samples=100, warm_warmup=10, pool_lag=0.0, hold_tol=0.0
+    )
+}
+
+
+def nuts_loop(full: bool) -> None:
+    """Fly the paper's mission (MAP refits), then replay NUTS refits every 10 of its observations
+    (every 10 frames: one sample a frame) with each of ``LOOP_CONFIGS``, warm from the last, and
+    print the sampler's seconds, the refits whose estimate was held, and the map under the last
+    estimate against MAP's on all the observations."""
+    mission = load_mission(ROOT / "examples" / "missions" / "paper.yaml")
+    world = build_world(mission)
+    flight = simulated_flight(mission, world)
+    with compute_threads():
+        result = asyncio.run(
+            fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
+        )
+        state, area, truth = result.state, world.area, world.truth
+        x, y, r = (np.asarray(a) for a in (state.gp.X_unit, state.gp.y, state.gp.noise_scale))
+
+        def map_rmse(hyper: Hyperparameters) -> float:
+            mean_map = np.asarray(state.gp.refit(hyper).grid_mean).reshape(area.grid.shape)
+            return rmse(sample_grid(area.grid, mean_map, truth.eval_points_m), truth.eval_truth)
+
+        best = fit_map_result(x, y, noise_scale=r).hyper
+        print(
+            f"\n# NUTS refits every 10 of the paper mission's {len(y)} observations, warm from the last; "
+            f"MAP on all of them: σf² {best.signal_var:.4f}, ℓ {best.lengthscale:.4f}, "
+            f"σn² {best.noise_var:.5f}, map RMSE {map_rmse(best):.5f}"
+        )
+        print(
+            "| settings | refits | sampler total [s] | median a refit [ms] | potential evals a refit | held "
+            "| σf² | ℓ | σn² | map RMSE |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for name, cfg in {**LOOP_CONFIGS, **(LOOP_FULL if full else {})}.items():
+            chain = {k: cfg[k] for k in ("num_samples", "warm_warmup") if k in cfg}
+            precompile_nuts(**chain)
+            warm, times, evals, held = None, [], [], 0
+            for n in range(10, len(y) + 1, 10):
+                t0 = time.perf_counter()
+                fit = fit_nuts(x[:n], y[:n], noise_scale=r[:n], warm=warm, seed=n, **cfg)
+                times.append(time.perf_counter() - t0)
+                warm, held = fit.warm_state, held + fit.diagnostics.held
+                evals.append(fit.diagnostics.num_gradient_evals)
+            h = fit.hyper
+            print(
+                f"| {name} | {len(times)} | {sum(times):.1f} | {1e3 * statistics.median(times):.0f} | "
+                f"{statistics.median(evals):.0f} | {held} | {h.signal_var:.4f} | {h.lengthscale:.4f} | "
+                f"{h.noise_var:.5f} | {map_rmse(h):.5f} |",
+                flush=True,
+            )
+
+
 def mission_rmse() -> None:
     """Fly the full weedmap000 mission (MAP refits, the default), then fit the hyperparameters
     on all its observations with MAP and with NUTS, and print the map RMSE under each."""
@@ -260,17 +331,15 @@ def mission_rmse() -> None:
         x, y = np.asarray(state.gp.X_unit), np.asarray(state.gp.y)
         nuts = mission.gp.hyper.nuts
         settings: dict[str, Any] = dict(
-            num_warmup=nuts.num_warmup,
-            num_samples=nuts.num_samples,
-            summary=nuts.summary,
-            max_tree_depth=nuts.max_tree_depth,
-            seed=mission.seed,
+            num_warmup=nuts.num_warmup, num_samples=100, summary=nuts.summary, max_tree_depth=nuts.max_tree_depth
         )
         fits = {
             "MAP (Newton, cold)": lambda: fit_map_result(x, y).hyper,
-            f"NUTS {nuts.num_warmup}+{nuts.num_samples}, all {len(y)} points": lambda: fit_nuts(x, y, **settings).hyper,
-            f"NUTS {nuts.num_warmup}+{nuts.num_samples}, max_points=500": lambda: (
-                fit_nuts(x, y, max_points=500, **settings).hyper
+            f"NUTS {nuts.num_warmup}+100, all {len(y)} points": lambda: (
+                fit_nuts(x, y, max_points=None, seed=mission.seed, **settings).hyper
+            ),
+            "NUTS 200+100, 500 even in time": lambda: (
+                fit_nuts(x, y, max_points=500, subset="time", seed=mission.seed, **settings).hyper
             ),
         }
         print(

@@ -26,8 +26,23 @@ What makes it cheap, each measured (``bench/gp.py``):
   N grows.
 - The chain runs in float64 (``precision.float64``, entered by ``fit_nuts``).
 - One chain, dense mass matrix (three correlated parameters), ``max_tree_depth`` capped.
-- ``max_points``: above it, the fit uses an evenly spaced subset of the observations (in the
-  order they were taken). Off by default; it bounds the cost at thousands of points.
+- **A bounded, well-spread subset**: above ``max_points`` (150 by default) the fit sees that
+  many observations chosen by farthest-point sampling over the ground they cover
+  (``spread_indices``; ``subset="time"``: evenly spaced in the order they were taken). Each
+  gradient costs O(N³); on the paper's mission the spread 150 give the hyperparameters of MAP
+  on all the observations (within 10 %), where 150 even in time halve the lengthscale.
+- **Short warm runs, pooled**: a warm refit draws ``num_samples`` (8) samples with no burn-in
+  (the chain is already in the posterior of 10 fewer points), and its estimate summarises those
+  and the samples of the recent warm runs that saw at least ``1 − pool_lag`` (80 %) of the
+  observations seen now, the newest ``pool_max`` (200): one long chain tracking a posterior
+  that narrows slowly, instead of a fresh 100 samples every refit.
+- **The estimate held**: when the pooled summary is within ``hold_tol`` (5 %, each parameter)
+  of the last refit's estimate, that estimate is returned unchanged, and ``GPMap.refit`` under
+  its own hyperparameters keeps its factor: no O(N²·M) rebuild of the grid posterior for a
+  move smaller than the sampler's own resolution. ``NutsDiagnostics.held`` says so.
+
+With all of these, NUTS every 10 frames in the loop on the paper's mission charges less of the
+budget than MAP refits do (docs/performance.md, "Whole missions with NUTS").
 """
 
 from __future__ import annotations
@@ -329,8 +344,12 @@ def fit_nuts(
     inverse mass matrix and adapts step size and mass matrix over ``num_warmup`` steps (PRNG
     from ``seed``). Warm: continues ``warm`` (its last sample, tuning and PRNG stream) with
     ``warm_warmup`` burn-in steps and no adaptation. Then ``num_samples`` samples; ``summary``
-    picks their mean or median. Compiles once per (warm-up, samples, adapt, depth) combination
-    (a few seconds); later calls with the same settings reuse it. Never NaN: if the chain fails
+    picks their mean or median (warm: over the pooled samples, ``pool_lag``/``pool_max``; the
+    last estimate is returned where the new one is within ``hold_tol`` of it in each
+    parameter). ``max_points`` caps the observations the sampler sees: ``subset="spread"``
+    farthest points, ``"time"`` evenly spaced in their order. Compiles once per (warm-up,
+    samples, adapt, depth) combination (a few seconds); later calls with the same settings
+    reuse it. Never NaN: if the chain fails
     the estimate falls back to the MAP estimate.
     """
     if summary not in ("mean", "median"):
