@@ -443,7 +443,7 @@ class NutsConfig(_Section):
     chain (its step size and mass matrix) after ``warm_warmup`` steps and draw ``num_samples``;
     ``summary`` of the samples (a warm refit's: its own and those of the recent refits, and the
     last estimate is kept while the new one is within 5 % of it, ``agent.mapping.nuts``).
-    ``max_points`` caps the observations the sampler sees (farthest points over the ground seen):
+    ``max_points`` caps the observations the sampler sees (an even subsample along the flight):
     each gradient costs O(N³). The defaults fly NUTS every 10 frames in the loop for less of the
     budget than MAP refits (docs/performance.md)."""
 
@@ -452,7 +452,7 @@ class NutsConfig(_Section):
     warm_warmup: Annotated[int, Field(ge=0, le=10_000)] = 0
     summary: Literal["mean", "median"] = "mean"
     max_tree_depth: Annotated[int, Field(ge=1, le=12)] = 8
-    # None: every observation; else a subset spread over the ground seen (farthest points)
+    # None: every observation; else an even subsample along the flight
     max_points: Annotated[int, Field(ge=10, le=100_000)] | None = 150
 
 

@@ -253,11 +253,11 @@ def table(args, x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> None:
 
 
 LOOP_CONFIGS: dict[str, dict[str, Any]] = {  # name: fit_nuts settings; the defaults are the in-loop ones
-    "the defaults: 150 spread, 8 samples, pooled, held": {},
+    "the defaults: 150 even in time, 8 samples, pooled, held": {},
     "no hold (hold_tol 0)": dict(hold_tol=0.0),
     "no pool, no hold": dict(pool_lag=0.0, hold_tol=0.0),
-    "150 even in time": dict(subset="time"),
-    "250 spread, 10 samples": dict(max_points=250, num_samples=10),
+    "150 spread (farthest points)": dict(subset="spread"),
+    "250 spread, 10 samples": dict(subset="spread", max_points=250, num_samples=10),
 }
 LOOP_FULL = {
     "before: 500 even in time, 10 + 100 warm, no pool/hold": dict(

@@ -26,11 +26,14 @@ What makes it cheap, each measured (``bench/gp.py``):
   N grows.
 - The chain runs in float64 (``precision.float64``, entered by ``fit_nuts``).
 - One chain, dense mass matrix (three correlated parameters), ``max_tree_depth`` capped.
-- **A bounded, well-spread subset**: above ``max_points`` (150 by default) the fit sees that
-  many observations chosen by farthest-point sampling over the ground they cover
-  (``spread_indices``; ``subset="time"``: evenly spaced in the order they were taken). Each
-  gradient costs O(N³); on the paper's mission the spread 150 give the hyperparameters of MAP
-  on all the observations (within 10 %), where 150 even in time halve the lengthscale.
+- **A bounded subset**: above ``max_points`` (150 by default) the fit sees that many
+  observations, evenly spaced in the order they were taken (``subsample_indices``), each
+  gradient costing O(N³). ``subset="spread"`` picks them by farthest-point sampling over the
+  ground seen instead (``spread_indices``): on the paper's mission that reproduces the
+  hyperparameters of MAP on all the observations (ℓ ≈ 0.17), while the flight's own order
+  keeps pairs of nearby observations from the path's turns and revisits, settles on a shorter
+  lengthscale (ℓ ≈ 0.07-0.09) and gives a map with about half the RMSE (bench/gp.py
+  ``--nuts-loop``).
 - **Short warm runs, pooled**: a warm refit draws ``num_samples`` (8) samples with no burn-in
   (the chain is already in the posterior of 10 fewer points), and its estimate summarises those
   and the samples of the recent warm runs that saw at least ``1 − pool_lag`` (80 %) of the
@@ -331,7 +334,7 @@ def fit_nuts(
     max_points: int | None = 150,
     potential: Potential = "numpy",
     noise_scale: np.ndarray | None = None,
-    subset: Subset = "spread",
+    subset: Subset = "time",
     pool_lag: float = 0.2,
     pool_max: int = 200,
     hold_tol: float = 0.05,

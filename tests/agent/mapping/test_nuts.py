@@ -196,8 +196,8 @@ def test_warm_runs_pool_recent_samples_and_hold_a_close_estimate(data, cold):
     assert not moved.diagnostics.held and moved.hyper != warm.hyper
 
 
-def test_the_defaults_fit_a_bounded_spread_subset_with_short_pooled_warm_runs(data):
-    """What ``gp.hyper.method: nuts`` flies: 150 farthest points, 8 samples a warm run and no
+def test_the_defaults_fit_a_bounded_subset_with_short_pooled_warm_runs(data):
+    """What ``gp.hyper.method: nuts`` flies: 150 points even in time, 8 samples a warm run and no
     burn-in, the estimate over the samples of the runs that saw at least 80 % of the points."""
     x, y = data
     first = fit_nuts(x[:200], y[:200], seed=1)
@@ -206,6 +206,10 @@ def test_the_defaults_fit_a_bounded_spread_subset_with_short_pooled_warm_runs(da
     d = second.diagnostics
     assert d.warm and d.num_warmup == 0 and d.n_points == 150 and d.pooled == 16
     assert np.all(np.isfinite(second.hyper.log_array()))
-    if not d.held:
-        pool = np.concatenate([first.diagnostics.samples, d.samples])
-        np.testing.assert_allclose(second.hyper.log_array(), np.log(np.exp(pool).mean(axis=0)), rtol=1e-12)
+    pool = np.concatenate([first.diagnostics.samples, d.samples])
+    pooled = np.log(np.exp(pool).mean(axis=0))
+    if d.held:  # the pooled mean within 5 % of the first estimate in each parameter
+        assert second.hyper == first.hyper
+        assert np.all(np.abs(pooled - first.hyper.log_array()) <= np.log1p(0.05))
+    else:
+        np.testing.assert_allclose(second.hyper.log_array(), pooled, rtol=1e-12)

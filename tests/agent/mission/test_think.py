@@ -13,7 +13,7 @@ from agent.camera.frame import Footprint
 from agent.config import ConfigError, parse_mission
 from agent.mapping.gp import Hyperparameters
 from agent.mapping.hyper import fit_map
-from agent.mapping.nuts import fit_nuts, spread_indices, subsample_indices
+from agent.mapping.nuts import fit_nuts, subsample_indices
 from agent.mission.think import MapState, RefitSchedule, fit_hyperparameters, refit, update
 from sim.camera import SimulatedCamera
 from sim.world import build_world
@@ -38,13 +38,13 @@ def state_with_frames(mission, n_frames: int) -> MapState:
     return state
 
 
-def test_nuts_max_points_fits_a_spread_subset() -> None:
+def test_nuts_max_points_fits_an_even_subsample() -> None:
     mission = parse_mission(
         {"field": FIELD, "gp": {"grid_cells": 32, "hyper": {"method": "nuts", "nuts": {**NUTS, "max_points": 12}}}}
     )
     state = state_with_frames(mission, 30)
     hyper, warm = fit_hyperparameters(state, mission)
-    idx = spread_indices(np.asarray(state.gp.X_unit), 12)
+    idx = subsample_indices(state.gp.n, 12)
     alone = fit_nuts(
         np.asarray(state.gp.X_unit)[idx],
         np.asarray(state.gp.y)[idx],
