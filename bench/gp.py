@@ -1,12 +1,14 @@
 """GP benchmark: hyperparameter refits (NUTS, MAP), one incremental update, the grid posterior.
 
     python bench/gp.py [--quick | --full] [--sizes 100 500 1000 2000] [--cells 128]
+    python bench/gp.py --nuts-loop [--full]
 
 At each N (observations drawn from the paper's GP model with known hyperparameters, at random
 points of the unit square) it prints the median wall time of:
 
 - NUTS refit, cold (Laplace start + ``num_warmup`` adaptation + samples) and warm (continuing
-  the chain of the refit at N − 10), with ``fit_nuts``'s defaults; the compile time of each
+  the chain of the refit at N − 10), with ``fit_nuts``'s defaults (the in-loop settings: at
+  most 150 observations, 8 samples a warm run, pooled and held); the compile time of each
   configuration is printed once, separately;
 - MAP refit, cold (from the prior median) and warm (from the estimate at N − 10), Newton;
 - one incremental update (``add`` of one point, grid mean and variance included) on a
@@ -25,6 +27,12 @@ N = 2000 only with ``--full`` (minutes) and at N >= 1000 not with ``--quick``; N
 Then (unless ``--no-mission``) it flies the full 2400 s weedmap000 mission with MAP refits, fits
 the hyperparameters on all its observations with MAP and with NUTS (all points, and 500), and
 prints the final map RMSE under each. No assertions: figures only.
+
+``--nuts-loop`` flies the paper's mission (MAP refits) and replays NUTS refits every 10 of its
+observations (the paper's schedule, one sample a frame), warm from the last, with the in-loop
+defaults and their ablations (``LOOP_CONFIGS``; ``--full`` adds the former settings, minutes):
+the sampler's seconds, evaluations a refit, refits whose estimate was held, the last estimate
+and the map RMSE under it against MAP's on all the observations.
 """
 
 from __future__ import annotations
