@@ -169,7 +169,7 @@ def main() -> None:
             print(
                 f"  step compute at 450-550 observations: median {np.median(near) * 1e3:.1f} ms, "
                 f"p95 {np.percentile(near, 95) * 1e3:.1f} ms over {len(near)} steps; without a refit: "
-                f"p95 {np.percentile(plain, 95) * 1e3:.1f} ms over {len(plain)} steps"
+                + (f"p95 {np.percentile(plain, 95) * 1e3:.1f} ms over {len(plain)} steps" if plain else "no such step")
             )
             for key in ("gp_s", "representation_s", "planning_s"):
                 values = [getattr(s, key) - (s.refit_s if key == "gp_s" else 0.0) for s in around]
