@@ -452,8 +452,16 @@ class NutsConfig(_Section):
     warm_warmup: Annotated[int, Field(ge=0, le=10_000)] = 0
     summary: Literal["mean", "median"] = "mean"
     max_tree_depth: Annotated[int, Field(ge=1, le=12)] = 8
-    # None: every observation; else an even subsample along the flight
+    # None: every observation; else a subsample: ``subset`` time (evenly along the flight) or
+    # spread (farthest points)
     max_points: Annotated[int, Field(ge=10, le=100_000)] | None = 150
+    subset: Literal["time", "spread"] = "time"
+    # a warm refit pools the samples of the recent refits that saw at least (1 - pool_lag) of the
+    # observations, at most pool_max of them; the last estimate is kept while the new one is
+    # within hold_tol (relative) of it in every hyperparameter
+    pool_lag: Annotated[float, Field(ge=0, le=1)] = 0.2
+    pool_max: Annotated[int, Field(ge=1, le=100_000)] = 200
+    hold_tol: Annotated[float, Field(ge=0, le=1)] = 0.05
 
 
 class HyperConfig(_Section):
@@ -790,11 +798,24 @@ class MissionConfig(_Section):
         for key in LATER_TOP_KEYS:
             if data[key] is None:
                 del data[key]
+        hyper = data["gp"]["hyper"]
+        if hyper["method"] != "nuts":  # the sampler's settings play no part in a MAP mission
+            hyper["nuts"] = dict(FIRST_NUTS_DEFAULTS)
         text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
 FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot", "export")
+# the sampler's settings as the first journals hashed them: a mission that does not sample hashes
+# these whatever gp.hyper.nuts says, so its run directories continue across changes of the sampler
+FIRST_NUTS_DEFAULTS = {
+    "num_warmup": 200,
+    "num_samples": 100,
+    "warm_warmup": 10,
+    "summary": "mean",
+    "max_tree_depth": 8,
+    "max_points": None,
+}
 LATER_TOP_KEYS = ("area", "world")
 LATER_KEYS = tuple(
     ("camera", key)

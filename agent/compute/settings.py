@@ -17,11 +17,15 @@ class NutsFit:
     """The NUTS sampler's numbers (``gp.hyper.nuts``)."""
 
     num_warmup: int = 200
-    num_samples: int = 100
-    warm_warmup: int = 10
+    num_samples: int = 8
+    warm_warmup: int = 0
     summary: Literal["mean", "median"] = "mean"
     max_tree_depth: int = 8
-    max_points: int | None = None
+    max_points: int | None = 150
+    subset: Literal["time", "spread"] = "time"
+    pool_lag: float = 0.2
+    pool_max: int = 200
+    hold_tol: float = 0.05
 
 
 @dataclass(frozen=True)

@@ -189,3 +189,16 @@ def test_a_boolean_is_not_a_number(data, key):
 
 def test_booleans_where_booleans_belong_are_kept():
     assert parse_mission({"gp": {"hyper": {"background": True}}}).gp.hyper.background is True
+
+
+def test_a_missions_identity_is_what_its_run_directories_were_journaled_under():
+    # the default mission's hash as the first journals wrote it: a run directory of it continues
+    assert parse_mission({}).identity_hash() == "d51a9bc32f31995d"
+    # a MAP mission does not depend on the sampler's settings; a sampling one does
+    assert parse_mission({"gp": {"hyper": {"nuts": {"num_samples": 50}}}}).identity_hash() == "d51a9bc32f31995d"
+    nuts = parse_mission({"gp": {"hyper": {"method": "nuts"}}}).identity_hash()
+    assert nuts != parse_mission({"gp": {"hyper": {"method": "nuts", "nuts": {"num_samples": 50}}}}).identity_hash()
+    # a flight's own keys do not make it another mission
+    assert parse_mission({"budget_s": 60.0, "autopilot": {"connect": "udpin:0.0.0.0:14550"}}).identity_hash() == (
+        "d51a9bc32f31995d"
+    )
