@@ -56,7 +56,7 @@ from agent.tasks import task_scope
 
 log = logging.getLogger(__name__)
 
-COMMAND_TIMEOUT_S = 120.0  # wall clock, for a reply from the backend
+COMMAND_TIMEOUT_S = 120.0  # wall clock, for a reply from the backend (and over a leg's own limit)
 TAKEOFF_TIMEOUT_S = 300.0  # the backends' own, shorter timeouts speak first, with their reasons
 LEG_SLACK = 2.0  # a leg may take this many times its straight-line time at cruise speed ...
 LEG_MARGIN_S = 20.0  # ... plus this (vehicle seconds: acceleration, a slow arrival), before the waypoint is re-sent
@@ -278,26 +278,27 @@ class Commander:
             here, climb_s = point, 0.0
 
     async def _fly_to(self, target_m: tuple[float, float], alt_m: float, leg_limit_s: float) -> None:
-        """The backend's goto, bounded on the vehicle clock: not there after ``leg_limit_s``
+        """The backend's goto, the leg's one bound given here: not there after ``leg_limit_s``
         vehicle seconds (a target the autopilot dropped), the waypoint is sent once more, then
-        it is an ``AutopilotError``. The backend's own errors pass through."""
+        it is an ``AutopilotError``; the backend's goto itself gives up (a ``WaitTimeoutError``)
+        after ``COMMAND_TIMEOUT_S`` more wall-clock seconds, for a vehicle clock that stands
+        still. The backend's own errors pass through."""
         wall_limit_s = COMMAND_TIMEOUT_S + leg_limit_s
         implausible = False
         for attempt in range(2):
             t0 = await self.now_s()
             async with task_scope() as tg:
-                flying = tg.create_task(self.autopilot.goto(target_m[0], target_m[1], alt_m))
+                flying = tg.create_task(self.autopilot.goto(target_m[0], target_m[1], alt_m, limit_s=wall_limit_s))
                 try:
-                    async with asyncio.timeout(wall_limit_s):
-                        while not flying.done():
-                            await asyncio.wait({flying}, timeout=self.policy.poll_s)
-                            if flying.done():
-                                break
-                            if not (await self.vehicle()).telemetry_ok:  # whatever the backend's waits do
-                                implausible = True
-                                break
-                            if await self.now_s() - t0 > leg_limit_s:
-                                break
+                    while not flying.done():
+                        await asyncio.wait({flying}, timeout=self.policy.poll_s)
+                        if flying.done():
+                            break
+                        if not (await self.vehicle()).telemetry_ok:  # whatever the backend's waits do
+                            implausible = True
+                            break
+                        if await self.now_s() - t0 > leg_limit_s:
+                            break
                 finally:
                     arrived = flying.done()
                     if not arrived:

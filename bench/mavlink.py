@@ -99,6 +99,9 @@ async def round_trips(n: int) -> list[float]:
             await link.close()
 
 
+LEG_S = 120.0  # the bound on each goto (wall-clock s), as the Commander gives one in a mission
+
+
 async def flight(legs: int, speedup: float) -> tuple[float, float]:
     """Takeoff, ``legs`` random 5-20 m gotos in a 40 m field, RTL: (vehicle seconds, wall seconds)."""
     port = free_udp_port()
@@ -113,7 +116,7 @@ async def flight(legs: int, speedup: float) -> tuple[float, float]:
             await ap.takeoff(7.0)
             for _ in range(legs):
                 x, y = rng.uniform(0.0, 40.0, 2)
-                await ap.goto(float(x), float(y), 7.0)
+                await ap.goto(float(x), float(y), 7.0, limit_s=LEG_S)
             await ap.return_to_launch()
             return await ap.time_s() - t0, time.perf_counter() - w0
         finally:

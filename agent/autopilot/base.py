@@ -170,8 +170,9 @@ class Autopilot(Protocol):
         """Arm and climb to ``alt_m`` above home; returns once at altitude."""
         ...
 
-    async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
-        """Fly to a point; returns on arrival."""
+    async def goto(self, x_m: float, y_m: float, alt_m: float, *, limit_s: float) -> None:
+        """Fly to a point; returns on arrival. Not there after ``limit_s`` wall-clock seconds (the
+        caller's bound on the leg: ``failsafe.Commander``'s), an ``AutopilotError``."""
         ...
 
     async def state(self) -> VehicleState:

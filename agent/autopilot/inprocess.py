@@ -54,7 +54,8 @@ class InProcessAutopilot:
         self._vehicle.fly_to(self._vehicle.x_m, self._vehicle.y_m, alt_m)
         await asyncio.sleep(0)
 
-    async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
+    async def goto(self, x_m: float, y_m: float, alt_m: float, *, limit_s: float) -> None:
+        """Arrives at once, well within any ``limit_s``."""
         self._require_connected()
         if not self._armed:
             raise AutopilotError("goto refused: vehicle is not armed and airborne")

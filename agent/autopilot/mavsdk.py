@@ -12,7 +12,8 @@ in. Its altitude is AMSL (MAV_FRAME_GLOBAL to ArduPilot, like ``goto_location``'
 relative altitude plus the home altitude. Telemetry rates are asked for explicitly
 (``set_rate_*``): ArduPilot streams nothing to a new peer otherwise and positions stay NaN. The
 raw HEARTBEAT and GLOBAL_POSITION_INT (through the mavlink_direct plugin) give the same mode
-names, link watchdog and ``time_boot_ms`` clock as the pymavlink backend.
+names, link watchdog and ``time_boot_ms`` clock as the pymavlink backend. What both backends do
+the same way is ``vehicle_link.VehicleLink``'s; this module gives MAVSDK's transport and commands.
 """
 
 from __future__ import annotations
@@ -39,20 +40,11 @@ from mavsdk.asyncio.plugins.mavlink_direct import (
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import StatusTextType, TelemetryAsync
 
-from agent.autopilot.base import (
-    AutopilotError,
-    LinkLostError,
-    PilotOverrideError,
-    ReturnProfile,
-    VehicleState,
-    check_home_near,
-    field_yaw_deg,
-)
+from agent.autopilot.base import AutopilotError, PilotOverrideError
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError, CommandTimeoutError
-from agent.autopilot.debounce import ModeDebounce
 from agent.autopilot.endpoint import parse_endpoint
-from agent.autopilot.failsafe_params import FailsafeFinding, judge_failsafes, read_failsafe_params
+from agent.autopilot.failsafe_params import FailsafeFinding
 from agent.autopilot.fence_mission import (
     EXCLUSION,
     FENCE_MARGIN_PARAM,
@@ -64,22 +56,9 @@ from agent.autopilot.fence_mission import (
     fence_items,
     keep_out_m,
 )
-from agent.autopilot.flavour import (
-    ARDUCOPTER,
-    ARDUCOPTER_RETURN_PARAMS,
-    PX4,
-    PX4_RETURN_PARAMS,
-    Flavour,
-    arducopter_return,
-    describe_return,
-    px4_return,
-    reposition_flags,
-)
-from agent.autopilot.guard import TelemetryGuard
-from agent.autopilot.mavlink import SPEED_MARGIN, MavlinkOptions
+from agent.autopilot.flavour import ARDUCOPTER, PX4, reposition_flags
 from agent.autopilot.plausibility import Fix
-from agent.autopilot.telemetry import Track
-from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, wait_until
+from agent.autopilot.vehicle_link import MavlinkOptions, VehicleLink
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import Background
 
@@ -94,7 +73,7 @@ _RESULTS = {  # MAVSDK's action results as the MAV_RESULT the autopilot most lik
 }
 
 
-class MavsdkAutopilot:
+class MavsdkAutopilot(VehicleLink):
     """``Autopilot`` over MAVSDK; ``url`` in our connection-string form (``udpin:0.0.0.0:14540``)."""
 
     def __init__(
@@ -107,47 +86,19 @@ class MavsdkAutopilot:
     ) -> None:
         if options.signing_key is not None:
             raise AutopilotError("MAVLink 2 signing is not available through MAVSDK here: use the pymavlink backend")
-        self.url, self.options = url, options
+        super().__init__(url, placement=placement, options=options, on_status=on_status)
         self._endpoint = parse_endpoint(url)
-        self._placement = placement
-        self._on_status = on_status
-        self.geo: GeoFrame | None = placement if isinstance(placement, GeoFrame) else None
-        self.flavour: Flavour = ARDUCOPTER
         self._mavsdk: Mavsdk | None = None
         self._action: ActionAsync | None = None
         self._direct: MavlinkDirectAsync | None = None
         self._system: Any = None
         self._param: ParamAsync | None = None
         self._followers = Background()
-        self._changed = asyncio.Event()
-        self._texts: deque[tuple[float, str]] = deque(maxlen=64)
+        self._texts: deque[tuple[float, str]] = deque(maxlen=64)  # the autopilot's reasons (monotonic s)
         self._sysid = 0
-        self.lat_deg = self.lon_deg = self.rel_alt_m = math.nan
-        self.positions = 0
-        self.home: tuple[float, float, float] | None = None
-        self.armed = self.in_air = False
-        self.custom_mode: int | None = None
-        self.modes = ModeDebounce()  # a change the agent did not ask for: believed once two HEARTBEATs show it
-        self._mode_changes = 0  # how many times the heartbeat showed another mode
-        self._speed_epoch = -1  # the mode change the speed was last set after
-        self.return_profile: ReturnProfile | None = None  # the autopilot's RTL, read at connect
-        self.failsafe_findings: list[FailsafeFinding] | None = None  # its own failsafes, read at connect
-        self.battery_pct: float | None = None
-        self.time_boot_ms: int | None = None
-        self.ground_speed_m_s = 0.0  # horizontal, from GLOBAL_POSITION_INT's velocity
-        self.track = Track()  # the last second of positions
-        self.roll_deg: float | None = None  # the attitude, yaw clockwise from north
-        self.pitch_deg: float | None = None
-        self.yaw_deg: float | None = None
         self._heartbeat_s = -math.inf
-        self.guard = TelemetryGuard(options.plausibility)  # positions and clock checked before they are believed
 
-    # ---- plumbing -----------------------------------------------------------------------
-    def _status(self, text: str) -> None:
-        log.info("%s", text)
-        if self._on_status is not None:
-            self._on_status(text)
-
+    # ---- the transport ------------------------------------------------------------------
     async def _follow(self, stream: AsyncIterator[Any], apply: Callable[[Any], None], name: str) -> None:
         async def run() -> None:
             async for item in stream:
@@ -159,36 +110,39 @@ class MavsdkAutopilot:
     def _on_raw(self, msg: Any) -> None:
         if msg.system_id != self._sysid or msg.component_id != m2.MAV_COMP_ID_AUTOPILOT1:
             return
-        fields = json.loads(msg.fields_json)
+        fields, tm = json.loads(msg.fields_json), self.tm
         if msg.message_name == "HEARTBEAT":
             self._heartbeat_s = time.monotonic()
-            mode, _ = self.modes.heartbeat(int(fields["custom_mode"]), False)  # debounced (armed: MAVSDK's own)
-            self.guard.mode_flaps = self.modes.flaps
-            if self.custom_mode != mode:
-                self._mode_changes += 1
-            self.custom_mode = mode
+            tm.heartbeat(int(fields["custom_mode"]), False)  # debounced (armed: MAVSDK's own)
         elif "time_boot_ms" in fields:
             if self.guard.filter.clock(int(fields["time_boot_ms"]), time.monotonic()) is None:
-                self.time_boot_ms = int(fields["time_boot_ms"])
+                tm.time_boot_ms = int(fields["time_boot_ms"])
                 if msg.message_name == "GLOBAL_POSITION_INT":
-                    self.ground_speed_m_s = math.hypot(float(fields["vx"]), float(fields["vy"])) / 100.0
+                    tm.ground_speed_m_s = math.hypot(float(fields["vx"]), float(fields["vy"])) / 100.0
                     if int(fields["lat"]) != 0 or int(fields["lon"]) != 0:  # the position with its own time
-                        self.track.add(self.time_boot_ms, int(fields["lat"]) / 1e7, int(fields["lon"]) / 1e7)
+                        tm.track.add(tm.time_boot_ms, int(fields["lat"]) / 1e7, int(fields["lon"]) / 1e7)
 
     def _on_position(self, p: Any) -> None:
-        if self.time_boot_ms is not None:  # judged against the autopilot's clock once it is known
-            fix = Fix(self.time_boot_ms, p.latitude_deg, p.longitude_deg, p.relative_altitude_m)
+        tm = self.tm
+        if tm.time_boot_ms is not None:  # judged against the autopilot's clock once it is known
+            fix = Fix(tm.time_boot_ms, p.latitude_deg, p.longitude_deg, p.relative_altitude_m)
             if self.guard.filter.position(fix, time.monotonic()) is not None:
                 return
-        self.lat_deg, self.lon_deg, self.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
-        self.positions += 1
+        tm.lat_deg, tm.lon_deg, tm.rel_alt_m = p.latitude_deg, p.longitude_deg, p.relative_altitude_m
+        tm.alt_amsl_m = p.absolute_altitude_m
+        tm.positions += 1
 
     def _on_attitude(self, a: Any) -> None:
-        self.roll_deg, self.pitch_deg, self.yaw_deg = float(a.roll_deg), float(a.pitch_deg), float(a.yaw_deg) % 360.0
+        self.tm.roll_deg, self.tm.pitch_deg = float(a.roll_deg), float(a.pitch_deg)
+        self.tm.yaw_deg = float(a.yaw_deg) % 360.0
 
     def _on_home(self, h: Any) -> None:
         if math.isfinite(h.latitude_deg):
-            self.home = (h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
+            tm = self.tm
+            tm.home_lat_deg, tm.home_lon_deg, tm.home_alt_m = h.latitude_deg, h.longitude_deg, h.absolute_altitude_m
+
+    def _on_battery(self, b: Any) -> None:
+        self.tm.battery_pct = b.remaining_percent if math.isfinite(b.remaining_percent) else None
 
     def _on_text(self, t: Any) -> None:
         if t.type.value >= StatusTextType.WARNING.value:  # a reason, not an "EKF3 origin set"
@@ -199,17 +153,8 @@ class MavsdkAutopilot:
     def link_ok(self) -> bool:
         return time.monotonic() - self._heartbeat_s <= self.options.heartbeat_timeout_s
 
-    @property
-    def telemetry_counts(self) -> dict[str, object]:
-        return self.guard.counts()
-
-    @property
-    def mode(self) -> str | None:
-        return None if self.custom_mode is None else self.flavour.mode_name(self.custom_mode)
-
-    @property
-    def in_control(self) -> bool:
-        return self.mode in self.flavour.agent_modes
+    def _clock_s(self) -> float | None:
+        return time.monotonic()
 
     def _act(self) -> ActionAsync:
         if self._action is None:
@@ -232,29 +177,6 @@ class MavsdkAutopilot:
         """The autopilot's STATUSTEXTs since ``since`` (monotonic s), or ``[fallback]``."""
         return [text for t, text in self._texts if t >= since] or [fallback]
 
-    async def _wait_until(
-        self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None
-    ) -> None:
-        await wait_until(
-            done,
-            self._changed,
-            timeout_s=timeout_s,
-            what=what,
-            link_ok=lambda: self.link_ok,
-            heartbeat_timeout_s=self.options.heartbeat_timeout_s,
-            check=check,
-            describe=lambda: f"mode {self.mode}, armed {self.armed}",
-        )
-
-    def _check_control(self, what: str) -> None:
-        if not self.in_control:
-            raise PilotOverrideError(
-                f"{what}: the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})"
-            )
-        if not self.armed:
-            raise AutopilotError(f"{what}: the vehicle disarmed")
-
-    # ---- protocol -----------------------------------------------------------------------
     async def connect(self) -> None:
         o = self.options
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
@@ -275,19 +197,15 @@ class MavsdkAutopilot:
         self._heartbeat_s = time.monotonic()  # MAVSDK found it by its heartbeat
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
-        self._system, self._param = system, (param := ParamAsync(system))
+        self._system, self._param = system, ParamAsync(system)
         self._action, self._direct = ActionAsync(system), direct
         await self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw, "heartbeat")
         await self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw, "position")
         await self._follow(tel.subscribe_position(), self._on_position, "telemetry position")
         await self._follow(tel.subscribe_home(), self._on_home, "home")
-        await self._follow(tel.subscribe_armed(), lambda a: setattr(self, "armed", bool(a)), "armed")
-        await self._follow(tel.subscribe_in_air(), lambda a: setattr(self, "in_air", bool(a)), "in air")
-        await self._follow(
-            tel.subscribe_battery(),
-            lambda b: setattr(self, "battery_pct", b.remaining_percent if math.isfinite(b.remaining_percent) else None),
-            "battery",
-        )
+        await self._follow(tel.subscribe_armed(), lambda a: self.tm.set_armed(bool(a)), "armed")
+        await self._follow(tel.subscribe_in_air(), lambda a: self.tm.set_in_air(bool(a)), "in air")
+        await self._follow(tel.subscribe_battery(), self._on_battery, "battery")
         await self._follow(tel.subscribe_status_text(), self._on_text, "status text")
         await self._follow(tel.subscribe_attitude_euler(), self._on_attitude, "attitude")
         await tel.set_rate_position(o.telemetry_hz)
@@ -303,108 +221,16 @@ class MavsdkAutopilot:
             except Exception as exc:  # a rate the autopilot refuses is not fatal; the position rate is
                 log.warning("MAVSDK %s: %s", getattr(set_rate, "__name__", "set_rate"), exc)
         await self._wait_until(
-            lambda: self.custom_mode is not None, timeout_s=o.connect_timeout_s, what="first heartbeat"
+            lambda: self.tm.custom_mode is not None, timeout_s=o.connect_timeout_s, what="first heartbeat"
         )
         self._status(f"found {self.flavour.name} system {self._sysid} in {self.mode} on {self.url} (MAVSDK)")
-        # the parameters once the heartbeat is followed: the link watchdog runs while they are read
-        if self.flavour is ARDUCOPTER:
-            self.return_profile = await self._arducopter_return(param)
-        else:
-            values = {name: await self._read_param(param, name) for name in PX4_RETURN_PARAMS}
-            self.return_profile = px4_return(values)
-            self._status(describe_return(self.return_profile))
-        values = await read_failsafe_params(lambda name: self._read_param(param, name), self.flavour.name)
-        self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
-        self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
-        await self._wait_until(
-            lambda: self.home is not None and math.isfinite(self.lat_deg),
-            timeout_s=o.ready_timeout_s,
-            what="waiting for home and position",
-        )
-        assert self.home is not None
-        if self.geo is None:
-            assert isinstance(self._placement, AtHome)
-            self.geo = self._placement.resolve(*self.home)
-        else:  # a field fixed on Earth: the vehicle must be at it
-            check_home_near(self.geo, self.home[0], self.home[1], self.options.neighbourhood_m)
-        self._status(f"home {self.home[0]:.7f}, {self.home[1]:.7f}, {self.home[2]:.1f} m AMSL")
+        await self._ready()  # the parameters once the heartbeat is followed: the watchdog runs meanwhile
 
-    def _xy(self) -> tuple[float, float]:
-        assert self.geo is not None
-        x, y = self.geo.wgs84_to_field(self.lat_deg, self.lon_deg)
-        return float(x), float(y)
-
-    async def takeoff(self, alt_m: float) -> None:
-        """ArduCopter: GUIDED while disarmed (no mode checks then), arm in it (refused until the EKF
-        has a position, which arming in STABILIZE would not wait for), NAV_TAKEOFF. Any failure
-        once armed disarms the vehicle on the ground, or lands it, before the error is raised."""
-        act, o = self._act(), self.options
-        if not alt_m > 0:
-            raise AutopilotError(f"takeoff altitude must be > 0 m, got {alt_m}")
-        if self.armed and self.in_air:
-            await self.goto(*self._xy(), alt_m)
-            return
-        arducopter = self.flavour is ARDUCOPTER
-        if arducopter and self.mode != self.flavour.guided_mode:
-            await self._set_mode(self.flavour.guided_mode)
-        await act.set_takeoff_altitude(alt_m)
-        await self._arm()
-        try:
-            if arducopter and not self.in_control:
-                raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
-            await self._do("takeoff", m2.MAV_CMD_NAV_TAKEOFF, act.takeoff)
-            takeoff_mode = self.flavour.guided_mode if arducopter else "AUTO_TAKEOFF"
-            self.modes.expect(custom_mode=self.flavour.custom_mode(takeoff_mode), armed=False)
-            self._status(f"taking off to {alt_m:g} m")
-            await self._wait_until(lambda: self.in_control, timeout_s=o.mode_timeout_s, what="takeoff mode")
-            await self._wait_until(
-                lambda: self.rel_alt_m >= alt_m - o.alt_tolerance_m,
-                timeout_s=o.flight_timeout_s,
-                what="takeoff",
-                check=lambda: self._check_control("takeoff"),
-            )
-            await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
-        except AutopilotError as exc:
-            await self._abandon_takeoff(exc)
-            raise
-
-    async def _arm(self) -> None:
-        act, o = self._act(), self.options
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + o.arm_timeout_s
-        while not self.armed:
-            try:
-                await self._do("arm", m2.MAV_CMD_COMPONENT_ARM_DISARM, act.arm)
-            except CommandRefusedError as exc:
-                if loop.time() + o.arm_retry_s > deadline:
-                    raise AutopilotError(f"arming still refused after {o.arm_timeout_s:g} s: {exc}") from exc
-                self._status(f"arming refused ({'; '.join(exc.reasons)}); retrying in {o.arm_retry_s:g} s")
-                await asyncio.sleep(o.arm_retry_s)
-                continue
-            await self._wait_until(lambda: self.armed, timeout_s=o.mode_timeout_s, what="arming")
-
-    async def _abandon_takeoff(self, why: AutopilotError) -> None:
-        act = self._act()
-
-        async def land() -> None:
-            await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
-            self.modes.expect(custom_mode=self.flavour.custom_mode(self.flavour.land_mode), armed=False)
-
-        async def disarm() -> None:
-            await self._do("disarm", m2.MAV_CMD_COMPONENT_ARM_DISARM, act.disarm)
-            await self._wait_until(lambda: not self.armed, timeout_s=self.options.mode_timeout_s, what="disarm")
-
-        await abandon_takeoff(
-            why,
-            await self.state(),
-            alt_tolerance_m=self.options.alt_tolerance_m,
-            land=land,
-            disarm=disarm,
-            status=self._status,
-        )
-
-    async def _read_param(self, param: ParamAsync, name: str) -> float | None:
+    async def read_param(self, name: str) -> float | None:
         """A parameter's value, or None when the autopilot does not answer for it."""
+        if self._param is None:
+            raise AutopilotError("not connected: call connect() first")
+        param = self._param
         for get in (param.get_param_float, param.get_param_int):  # ArduPilot has both types
             try:
                 async with asyncio.timeout(self.options.command_timeout_s * self.options.command_retries):
@@ -419,8 +245,8 @@ class MavsdkAutopilot:
         parameters read with the param plugin."""
         if self._system is None or self._param is None or self.geo is None:
             raise AutopilotError("not connected: call connect() first")
-        geofence, param, o = GeofenceAsync(self._system), self._param, self.options
-        margin = await self._read_param(param, FENCE_MARGIN_PARAM) if self.flavour is ARDUCOPTER else None
+        geofence, o = GeofenceAsync(self._system), self.options
+        margin = await self.read_param(FENCE_MARGIN_PARAM) if self.flavour is ARDUCOPTER else None
         items = fence_items(fence, self.geo, keep_out_m=keep_out_m(margin))
         polygons, at = [], 0
         while at < len(items):
@@ -455,83 +281,11 @@ class MavsdkAutopilot:
             items,
             upload=upload,
             download=download,
-            read_param=lambda name: self._read_param(param, name),
+            read_param=self.read_param,
             flavour_name=self.flavour.name,
         )
         self._status(f"fence on the autopilot: {finding.describe()} (MAVSDK)")
         return finding
-
-    async def _arducopter_return(self, param: ParamAsync) -> ReturnProfile:
-        """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""
-        values = {name: await self._read_param(param, name) for name in ARDUCOPTER_RETURN_PARAMS}
-        profile = arducopter_return(values)
-        self._status(describe_return(profile))
-        return profile
-
-    async def _hold_speed(self) -> None:
-        """ArduCopter resets the speed to WPNAV_SPEED when GUIDED starts flying to a position (the
-        first waypoint after take-off or after a mode change): set it again then."""
-        if self.flavour is not ARDUCOPTER or self._speed_epoch == self._mode_changes:
-            return
-        act, o = self._act(), self.options
-        await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(o.speed_m_s))
-        self._speed_epoch = self._mode_changes
-
-    async def goto(self, x_m: float, y_m: float, alt_m: float) -> None:
-        o = self.options
-        self._act()  # connected?
-        assert self.geo is not None and self.home is not None
-        if not self.link_ok:
-            raise LinkLostError(f"goto ({x_m:.1f}, {y_m:.1f}): no heartbeat from the autopilot; nothing sent")
-        self._check_control("goto")
-        lat, lon = (float(v) for v in self.geo.field_to_wgs84(x_m, y_m))
-        amsl_m = self.home[2] + alt_m
-        await self._reposition(lat, lon, amsl_m)
-        await self._hold_speed()
-
-        def arrived() -> bool:
-            x, y = self._xy()
-            return math.hypot(x - x_m, y - y_m) <= o.arrival_tolerance_m and abs(self.rel_alt_m - alt_m) <= max(
-                o.alt_tolerance_m, self.flavour.arrival_alt_m
-            )
-
-        reset_seen = False
-        resent_s = -math.inf
-
-        def check() -> None:
-            nonlocal reset_seen
-            self._check_control("goto")
-            fast = self.ground_speed_m_s > SPEED_MARGIN * o.speed_m_s
-            if self.flavour is ARDUCOPTER and fast and time.monotonic() - resent_s >= 1.0:
-                reset_seen = True  # the autopilot reset its speed without a mode change we saw
-
-        while True:
-            await self._wait_until(
-                lambda: arrived() or reset_seen,
-                timeout_s=o.flight_timeout_s,
-                what=f"goto ({x_m:.1f}, {y_m:.1f}, {alt_m:.1f})",
-                check=check,
-            )
-            if not reset_seen:
-                break
-            log.warning("ground speed %.1f m/s over %.1f m/s: speed sent again", self.ground_speed_m_s, o.speed_m_s)
-            reset_seen, resent_s = False, time.monotonic()
-            await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: self._act().set_current_speed(o.speed_m_s))
-        await self._settle()
-
-    async def _settle(self) -> None:
-        """Wait (a bounded while) until the vehicle has slowed to ``settle_speed_m_s``, so the frame
-        taken next is taken at rest; a lost link or the pilot still ends the wait at once."""
-        o = self.options
-        try:
-            await self._wait_until(
-                lambda: self.rest_speed_m_s <= o.settle_speed_m_s,
-                timeout_s=o.settle_timeout_s,
-                what="settling at the waypoint",
-                check=lambda: self._check_control("goto"),
-            )
-        except WaitTimeoutError as exc:  # still moving: the frame is taken anyway, and the log says so
-            log.warning("%s (%.2f m/s)", exc, self.rest_speed_m_s)
 
     async def _send_direct(self, what: str, message_name: str, fields: dict[str, Any]) -> tuple[int, float]:
         """Send a command message through the mavlink_direct plugin; its COMMAND_ACK's result and
@@ -564,8 +318,9 @@ class MavsdkAutopilot:
             raise AutopilotError(f"{what}: MAVSDK could not send {message_name}: {exc.result.name}") from exc
         return int(json.loads(ack.fields_json).get("result", m2.MAV_RESULT_FAILED)), since
 
-    async def _set_mode(self, name: str) -> None:
-        """MAV_CMD_DO_SET_MODE (COMMAND_LONG through mavlink_direct), confirmed by the HEARTBEAT."""
+    # ---- the commands -------------------------------------------------------------------
+    async def _command_mode(self, name: str) -> None:
+        """MAV_CMD_DO_SET_MODE (COMMAND_LONG through mavlink_direct)."""
         p1, p2, p3 = self.flavour.set_mode_params(name)
         fields = {"command": m2.MAV_CMD_DO_SET_MODE, "confirmation": 0, "param1": p1, "param2": p2, "param3": p3}
         fields |= {"param4": 0.0, "param5": 0.0, "param6": 0.0, "param7": 0.0}
@@ -574,15 +329,46 @@ class MavsdkAutopilot:
             await asyncio.sleep(0.05)
             reasons = self._reasons_since(since, f"MAV_RESULT {result}")
             raise CommandRefusedError(m2.MAV_CMD_DO_SET_MODE, result, reasons)
-        wanted = self.flavour.custom_mode(name)
-        self.modes.expect(custom_mode=wanted, armed=False)  # asked for and accepted: believed at its first HEARTBEAT
-        await self._wait_until(
-            lambda: self.custom_mode == wanted, timeout_s=self.options.mode_timeout_s, what=f"mode {name}"
-        )
+
+    async def _command_arm(self) -> None:
+        await self._do("arm", m2.MAV_CMD_COMPONENT_ARM_DISARM, self._act().arm)
+
+    async def _command_disarm(self) -> None:
+        await self._do("disarm", m2.MAV_CMD_COMPONENT_ARM_DISARM, self._act().disarm)
+
+    async def _command_takeoff(self, alt_m: float) -> None:
+        act = self._act()
+        await act.set_takeoff_altitude(alt_m)
+        await self._do("takeoff", m2.MAV_CMD_NAV_TAKEOFF, act.takeoff)
+
+    async def _command_land(self) -> None:
+        await self._do("land", m2.MAV_CMD_NAV_LAND, self._act().land)
+        self.tm.modes.expect(custom_mode=self.flavour.custom_mode(self.flavour.land_mode))
+
+    async def _command_finish(self) -> None:
+        act = self._act()
+        if self.options.finish == "rtl":
+            await self._do("return to launch", m2.MAV_CMD_NAV_RETURN_TO_LAUNCH, act.return_to_launch)
+            ending = self.flavour.rtl_mode
+        else:
+            await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
+            ending = self.flavour.land_mode
+        self.tm.modes.expect(custom_mode=self.flavour.custom_mode(ending))
+
+    async def _command_speed(self) -> None:
+        act, speed_m_s = self._act(), self.options.speed_m_s
+        await self._do("set speed", m2.MAV_CMD_DO_CHANGE_SPEED, lambda: act.set_current_speed(speed_m_s))
+
+    async def _command_goto(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        self._act()  # connected?
+        await self._reposition(lat_deg, lon_deg, self.tm.home_alt_m + alt_m)
+
+    def _goto_tick(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """A reposition is acknowledged: nothing to repeat."""
 
     async def _reposition(self, lat_deg: float, lon_deg: float, amsl_m: float) -> None:
         """MAV_CMD_DO_REPOSITION (flags per ``flavour.reposition_flags``); a refusal is a ``CommandRefusedError``."""
-        flags = reposition_flags(self.flavour, self.modes.latest[0] if self.modes.latest is not None else None)
+        flags = reposition_flags(self.flavour, self.tm.modes.latest[0] if self.tm.modes.latest is not None else None)
         fields = {
             # PX4 takes COMMAND_INT only in MAV_FRAME_GLOBAL_INT (MAV_RESULT 9 otherwise); both are AMSL
             "frame": m2.MAV_FRAME_GLOBAL_INT if self.flavour is PX4 else m2.MAV_FRAME_GLOBAL,
@@ -614,68 +400,6 @@ class MavsdkAutopilot:
                 f"goto: refused, the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})"
             )
         raise CommandRefusedError(m2.MAV_CMD_DO_REPOSITION, result, self._reasons_since(since, f"MAV_RESULT {result}"))
-
-    @property
-    def rest_speed_m_s(self) -> float:
-        """The ground speed "at rest" is judged by (``Flavour.rest_from_positions``)."""
-        moved = self.track.speed_m_s() if self.flavour.rest_from_positions else None
-        return self.ground_speed_m_s if moved is None else moved
-
-    async def state(self) -> VehicleState:
-        x, y = self._xy() if self.geo is not None and math.isfinite(self.lat_deg) else (math.nan, math.nan)
-        return VehicleState(
-            x_m=x,
-            y_m=y,
-            alt_m=self.rel_alt_m,
-            time_s=await self.time_s(),
-            armed=self.armed,
-            in_air=self.in_air,
-            battery_remaining_pct=self.battery_pct,
-            mode=self.mode,
-            link_ok=self.link_ok,
-            in_control=self.in_control,
-            telemetry_ok=not self.guard.sustained(time.monotonic()),
-            roll_deg=self.roll_deg,
-            pitch_deg=self.pitch_deg,
-            yaw_deg=field_yaw_deg(self.yaw_deg, self.geo.heading_deg if self.geo is not None else 0.0),
-        )
-
-    async def time_s(self) -> float:
-        return 0.0 if self.time_boot_ms is None else self.time_boot_ms / 1000.0
-
-    async def charge_compute(self, compute_s: float) -> None:
-        """Real time: the vehicle hovered while we computed, and its clock already shows it."""
-        if compute_s < 0:
-            raise ValueError(f"expected compute_s >= 0, got {compute_s}")
-
-    async def return_to_launch(self) -> None:
-        act, o = self._act(), self.options
-        if not self.armed:
-            return
-        if o.finish == "rtl":
-            await self._do("return to launch", m2.MAV_CMD_NAV_RETURN_TO_LAUNCH, act.return_to_launch)
-        else:
-            await self._do("land", m2.MAV_CMD_NAV_LAND, act.land)
-        ending = self.flavour.rtl_mode if o.finish == "rtl" else self.flavour.land_mode
-        self.modes.expect(custom_mode=self.flavour.custom_mode(ending), armed=False)
-        self._status(f"{o.finish.upper()}: returning and landing")
-        landing = {self.flavour.rtl_mode, self.flavour.land_mode, "SMART_RTL"}
-        await self._wait_until(lambda: self.mode in landing, timeout_s=o.mode_timeout_s, what="landing mode")
-
-        def check() -> None:
-            if self.mode not in landing and self.armed:
-                raise PilotOverrideError(f"return to launch: the vehicle left {o.finish.upper()} (now {self.mode})")
-
-        await self._wait_until(
-            lambda: not self.armed and not self.in_air,
-            timeout_s=o.flight_timeout_s,
-            what="return to launch",
-            check=check,
-        )
-        seen = self.positions  # one more position report, so that state() shows the touchdown
-        with contextlib.suppress(AutopilotError):
-            await self._wait_until(lambda: self.positions > seen, timeout_s=o.mode_timeout_s, what="final position")
-        self._status("landed and disarmed")
 
     async def close(self) -> None:
         try:

@@ -89,7 +89,7 @@ class Telemetry:
 
     @property
     def has_position(self) -> bool:
-        return self.positions > 0
+        return self.positions > 0 and math.isfinite(self.lat_deg)
 
     @property
     def in_air(self) -> bool:
@@ -97,6 +97,25 @@ class Telemetry:
         if self.landed_state not in (None, mavlink2.MAV_LANDED_STATE_UNDEFINED):
             return self.landed_state != mavlink2.MAV_LANDED_STATE_ON_GROUND
         return self.armed and self.rel_alt_m > 0.3
+
+    def heartbeat(self, custom_mode: int, armed: bool) -> bool:
+        """Fold one HEARTBEAT's mode in, debounced (``ModeDebounce``); returns the arming state
+        believed (a backend that learns arming elsewhere passes False and sets ``armed``)."""
+        mode, believed_armed = self.modes.heartbeat(custom_mode, armed)
+        if self.custom_mode != mode:
+            self.mode_changes += 1
+        self.custom_mode = mode
+        self.heartbeats += 1
+        return believed_armed
+
+    def set_armed(self, armed: bool) -> None:
+        """The arming state as a backend's own telemetry reports it (MAVSDK's)."""
+        flag = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+        self.base_mode = (self.base_mode & ~flag) | (flag if armed else 0)
+
+    def set_in_air(self, in_air: bool) -> None:
+        """Landed or not, as a backend's own telemetry reports it (MAVSDK's)."""
+        self.landed_state = mavlink2.MAV_LANDED_STATE_IN_AIR if in_air else mavlink2.MAV_LANDED_STATE_ON_GROUND
 
     def update(self, msg: MAVLinkMessage) -> None:
         """Fold one message from the autopilot into the snapshot."""
@@ -106,12 +125,8 @@ class Telemetry:
         if mtype == "HEARTBEAT":
             self.autopilot_type = int(msg.autopilot)
             armed_flag = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-            mode, armed = self.modes.heartbeat(int(msg.custom_mode), bool(int(msg.base_mode) & armed_flag))
-            if self.custom_mode != mode:
-                self.mode_changes += 1
-            self.custom_mode = mode
+            armed = self.heartbeat(int(msg.custom_mode), bool(int(msg.base_mode) & armed_flag))
             self.base_mode = (int(msg.base_mode) & ~armed_flag) | (armed_flag if armed else 0)
-            self.heartbeats += 1
         elif mtype == "GLOBAL_POSITION_INT":
             self.lat_deg, self.lon_deg = msg.lat / 1e7, msg.lon / 1e7
             self.alt_amsl_m, self.rel_alt_m = msg.alt / 1000.0, msg.relative_alt / 1000.0

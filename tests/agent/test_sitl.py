@@ -35,7 +35,7 @@ from agent.autopilot.base import Autopilot
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.flavour import ARDUCOPTER
 from agent.autopilot.mavlink import MavlinkAutopilot
-from agent.autopilot.mavsdk import MavsdkAutopilot
+from agent.autopilot.vehicle_link import VehicleLink
 from agent.cli import mission_autopilot
 from agent.config import parse_mission
 from agent.journal import Journal, read_journal
@@ -45,6 +45,7 @@ from sim.sitl import Sitl, arducopter_sitl, mavproxy_binary, mavproxy_route, sit
 from sim.world import autopilot_flight, build_world
 
 SPEEDUP = 5
+LEG_S = 120.0  # the bound on a goto flown without the Commander
 ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = [
@@ -122,10 +123,8 @@ class Watched:
 
 
 def ground_speed(autopilot: Autopilot) -> float:
-    if isinstance(autopilot, MavlinkAutopilot):
-        return autopilot.tm.ground_speed_m_s
-    assert isinstance(autopilot, MavsdkAutopilot)
-    return autopilot.ground_speed_m_s
+    assert isinstance(autopilot, VehicleLink)  # either backend: one telemetry model
+    return autopilot.tm.ground_speed_m_s
 
 
 def mission_data(connect: str, backend: str, tmp_path: Path, budget_s: float) -> dict[str, Any]:
@@ -483,7 +482,7 @@ def test_a_40_m_leg_is_flown_at_2_m_s(sitl: Sitl, backend: Literal["pymavlink", 
                 await autopilot.takeoff(7.0)
                 watcher = tg.create_task(watch())
                 t0 = await autopilot.time_s()
-                await autopilot.goto(40.0, 0.0, 7.0)
+                await autopilot.goto(40.0, 0.0, 7.0, limit_s=LEG_S)
                 leg_s = await autopilot.time_s() - t0
                 watcher.cancel()
                 await autopilot.return_to_launch()

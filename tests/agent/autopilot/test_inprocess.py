@@ -18,7 +18,7 @@ def test_takeoff_goto_rtl_on_the_simulated_clock():
         await ap.connect()
         await ap.takeoff(7.0)
         assert await ap.time_s() == pytest.approx(7.0)
-        await ap.goto(5.0, 25.0, 7.0)
+        await ap.goto(5.0, 25.0, 7.0, limit_s=60.0)
         s = await ap.state()
         assert (s.x_m, s.y_m, s.alt_m) == (5.0, 25.0, 7.0) and s.armed and s.in_air
         assert s.time_s == pytest.approx(17.0)
@@ -40,7 +40,7 @@ def test_commands_are_refused_before_connect_and_takeoff():
             await ap.takeoff(7.0)
         await ap.connect()
         with pytest.raises(AutopilotError, match="not armed"):
-            await ap.goto(1.0, 1.0, 7.0)
+            await ap.goto(1.0, 1.0, 7.0, limit_s=60.0)
         with pytest.raises(AutopilotError, match="> 0"):
             await ap.takeoff(0.0)
 

@@ -21,12 +21,14 @@ from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import CommandRefusedError, command_int
 from agent.autopilot.flavour import PX4
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
+from agent.autopilot.waits import WaitTimeoutError
 from agent.geo import AtHome, GeoFrame
 from sim.mavlink_vehicle import MavlinkVehicleServer
 
 SPEEDUP = 20.0
 FAST = MavlinkOptions(arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=30.0)
 SETPOINT = "SET_POSITION_TARGET_GLOBAL_INT"
+LEG_S = 120.0  # the bound on each goto, which the Commander gives in a mission
 PX4_WAITS = MavlinkOptions(arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=120.0)
 # (PX4's return: the climb to RTL_RETURN_ALT, the landing speeds, its land detector: about a minute)
 
@@ -101,7 +103,7 @@ def test_takeoff_gotos_rtl_with_a_ground_station_watching() -> None:
                 await ap.takeoff(7.0)
                 visited = []
                 for x, y in [(15.0, 5.0), (15.0, 15.0), (5.0, 15.0)]:
-                    await ap.goto(x, y, 7.0)
+                    await ap.goto(x, y, 7.0, limit_s=LEG_S)
                     s = await ap.state()
                     assert s.in_control and s.link_ok and s.armed and s.in_air and s.mode == "GUIDED"
                     visited.append((s.x_m, s.y_m, s.alt_m))
@@ -167,7 +169,7 @@ def test_garbage_and_truncated_bytes_are_counted_and_ignored() -> None:
                 server.send_raw(b"\x00\x01garbage\xff" * 3)
                 server.send_raw(hb[:7])  # a datagram ending inside a frame
                 server.send_raw(bytes(range(256)))
-            await ap.goto(12.0, 5.0, 7.0)
+            await ap.goto(12.0, 5.0, 7.0, limit_s=LEG_S)
             s = await ap.state()
             c = ap.link.codec.counters  # type: ignore[union-attr]
             return c.bad_data, c.truncated, (s.x_m, s.y_m)
@@ -182,7 +184,7 @@ def test_pilot_takes_over_then_hands_back() -> None:
         async with flight() as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
-            goto = asyncio.create_task(ap.goto(45.0, 5.0, 7.0))  # 20 s of flight
+            goto = asyncio.create_task(ap.goto(45.0, 5.0, 7.0, limit_s=LEG_S))  # 20 s of flight
             await asyncio.sleep(4.0)
             server.sim.pilot_mode("LOITER")
             t_switch = asyncio.get_running_loop().time()
@@ -192,7 +194,7 @@ def test_pilot_takes_over_then_hands_back() -> None:
             assert asyncio.get_running_loop().time() - t_switch <= 2.0
             sent = setpoints(server)
             with pytest.raises(PilotOverrideError):
-                await ap.goto(5.0, 5.0, 7.0)
+                await ap.goto(5.0, 5.0, 7.0, limit_s=LEG_S)
             await asyncio.sleep(6.0)
             assert setpoints(server) == sent  # nothing was sent while the pilot had it
             s = await ap.state()
@@ -200,7 +202,7 @@ def test_pilot_takes_over_then_hands_back() -> None:
             server.sim.pilot_mode("GUIDED")
             while not (await ap.state()).in_control:
                 await asyncio.sleep(0.02)
-            await ap.goto(5.0, 5.0, 7.0)
+            await ap.goto(5.0, 5.0, 7.0, limit_s=LEG_S)
             assert setpoints(server) > sent
 
     run_virtual(run())
@@ -212,17 +214,17 @@ def test_link_loss_raises_and_the_flight_resumes() -> None:
         async with flight(options=opts) as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
-            goto = asyncio.create_task(ap.goto(25.0, 5.0, 7.0))
+            goto = asyncio.create_task(ap.goto(25.0, 5.0, 7.0, limit_s=LEG_S))
             await asyncio.sleep(2.0)
             server.sim.drop_link(40.0)
             with pytest.raises(LinkLostError):
                 await goto
             assert not (await ap.state()).link_ok
             with pytest.raises(LinkLostError, match="nothing sent"):
-                await ap.goto(5.0, 5.0, 7.0)
+                await ap.goto(5.0, 5.0, 7.0, limit_s=LEG_S)
             while not (await ap.state()).link_ok:
                 await asyncio.sleep(0.05)
-            await ap.goto(25.0, 5.0, 7.0)  # the autopilot kept flying to the last target meanwhile
+            await ap.goto(25.0, 5.0, 7.0, limit_s=LEG_S)  # the autopilot kept flying to the last target meanwhile
             assert (await ap.state()).x_m == pytest.approx(25.0, abs=0.5)
 
     run_virtual(run())
@@ -236,7 +238,7 @@ def test_field_placed_by_origin_and_heading() -> None:
         async with flight(placement=geo) as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
-            await ap.goto(0.0, 10.0, 7.0)
+            await ap.goto(0.0, 10.0, 7.0, limit_s=LEG_S)
             return server.sim.vehicle.x_m, server.sim.vehicle.y_m  # simulator: east/north of home
 
     east, north = run_virtual(run())
@@ -249,7 +251,7 @@ def test_px4_conventions() -> None:
             await ap.connect()
             assert ap.flavour.name == "PX4"
             await ap.takeoff(7.0)
-            await ap.goto(15.0, 5.0, 7.0)
+            await ap.goto(15.0, 5.0, 7.0, limit_s=LEG_S)
             s = await ap.state()
             assert s.mode == "AUTO_LOITER" and s.in_control
             assert (s.x_m, s.y_m) == pytest.approx((15.0, 5.0), abs=0.5)
@@ -271,7 +273,7 @@ def test_signed_link() -> None:
         async with flight(options=opts, key=key) as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
-            await ap.goto(8.0, 5.0, 7.0)
+            await ap.goto(8.0, 5.0, 7.0, limit_s=LEG_S)
             assert ap.link.codec.counters.signature_rejects == 0  # type: ignore[union-attr]
 
     run_virtual(run())
@@ -321,16 +323,16 @@ def test_the_speed_holds_on_a_long_leg_after_arducopter_resets_it() -> None:
 
             watcher = asyncio.create_task(watch())
             t0 = asyncio.get_running_loop().time()
-            await ap.goto(45.0, 5.0, 7.0)
+            await ap.goto(45.0, 5.0, 7.0, limit_s=LEG_S)
             leg_s = asyncio.get_running_loop().time() - t0
             server.sim.pilot_mode("LOITER")
             await asyncio.sleep(3.0)  # heartbeats show LOITER
             server.sim.pilot_mode("GUIDED")
             await asyncio.sleep(2.5)  # ... and GUIDED again (two heartbeats: believed)
-            await ap.goto(5.0, 5.0, 7.0)
+            await ap.goto(5.0, 5.0, 7.0, limit_s=LEG_S)
             server.sim.pilot_mode("LOITER")
             server.sim.pilot_mode("GUIDED")  # too quick for a heartbeat to show: the speed tells
-            await ap.goto(45.0, 5.0, 7.0)
+            await ap.goto(45.0, 5.0, 7.0, limit_s=LEG_S)
             watcher.cancel()
             assert leg_s == pytest.approx(21.5, abs=0.5)  # as in ArduCopter SITL: 2 m/s, and S-curve ramps
             return speeds
@@ -354,7 +356,7 @@ def test_the_attitude_is_reported_in_the_field_frame() -> None:
                 await ap.takeoff(7.0)
                 lat, lon = server.sim.geo.field_to_wgs84(10.0, 0.0)  # 10 m east of home
                 x, y = ap.geo.wgs84_to_field(lat, lon)  # type: ignore[union-attr]
-                await ap.goto(float(x), float(y), 7.0)
+                await ap.goto(float(x), float(y), 7.0, limit_s=LEG_S)
                 s = await ap.state()
                 seen.append((s.roll_deg, s.pitch_deg, s.yaw_deg))
         return seen
@@ -379,19 +381,19 @@ def test_px4_a_waypoint_goes_with_the_change_mode_bit_and_never_after_a_heartbea
         async with flight(flavour="px4", options=PX4_WAITS) as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
-            await ap.goto(10.0, 5.0, 7.0)
+            await ap.goto(10.0, 5.0, 7.0, limit_s=LEG_S)
             assert repositions(server) == 1 and ap.mode == "AUTO_LOITER"
             server.sim.pilot_mode("POSCTL")
             while ap.tm.modes.latest is None or ap.tm.modes.latest[0] != PX4.custom_mode("POSCTL"):
                 await asyncio.sleep(0.05)  # one HEARTBEAT shows it: not yet believed
             assert ap.in_control
             with pytest.raises(PilotOverrideError, match="latest HEARTBEAT shows POSCTL.*nothing sent"):
-                await ap.goto(5.0, 5.0, 7.0)
+                await ap.goto(5.0, 5.0, 7.0, limit_s=LEG_S)
             assert repositions(server) == 1 and server.sim.mode == "POSCTL"
             server.sim.pilot_mode("AUTO_LOITER")
             while not (await ap.state()).in_control or ap.tm.modes.latest[0] != PX4.custom_mode("AUTO_LOITER"):
                 await asyncio.sleep(0.05)
-            await ap.goto(5.0, 5.0, 7.0)
+            await ap.goto(5.0, 5.0, 7.0, limit_s=LEG_S)
             assert repositions(server) == 2
 
     run_virtual(run())
@@ -419,3 +421,32 @@ def test_the_px4_simulator_answers_frames_and_flags_as_px4_does() -> None:
             return results
 
     assert run_virtual(run()) == [9, m2.MAV_RESULT_UNSUPPORTED, m2.MAV_RESULT_ACCEPTED]
+
+
+def test_a_goto_is_bounded_by_its_callers_limit_and_the_takeoff_by_its_own() -> None:
+    """The Commander owns a leg's bound: a goto not there within its ``limit_s`` raises
+    ``WaitTimeoutError`` then, whatever ``flight_timeout_s`` says; the take-off keeps
+    ``flight_timeout_s``."""
+
+    async def bounded_goto() -> tuple[float, float]:
+        async with flight() as (_, ap, _):  # flight_timeout_s 30 s
+            await ap.connect()
+            await ap.takeoff(7.0)
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            with pytest.raises(WaitTimeoutError, match=r"goto \(45.0, 5.0, 7.0\): not done after 4 s"):
+                await ap.goto(45.0, 5.0, 7.0, limit_s=4.0)  # 20 s of flight at 2 m/s
+            bounded_s = loop.time() - t0
+            await ap.goto(45.0, 5.0, 7.0, limit_s=LEG_S)  # the autopilot flew on to it meanwhile
+            return bounded_s, (await ap.state()).x_m
+
+    async def bounded_takeoff() -> None:
+        async with flight(options=MavlinkOptions(arm_retry_s=0.1, flight_timeout_s=3.0)) as (_, ap, _):
+            await ap.connect()
+            with pytest.raises(WaitTimeoutError, match="takeoff: not done after 3 s"):
+                await ap.takeoff(7.0)  # 7 s of climb at 1 m/s
+
+    bounded_s, x_m = run_virtual(bounded_goto())
+    assert 4.0 <= bounded_s < 4.5  # virtual seconds: the caller's limit
+    assert x_m == pytest.approx(45.0, abs=0.6)
+    run_virtual(bounded_takeoff())

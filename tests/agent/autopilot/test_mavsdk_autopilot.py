@@ -21,6 +21,7 @@ from sim.mavlink_vehicle import MavlinkVehicleServer
 pytestmark = pytest.mark.udp  # the MAVSDK backend over real loopback sockets
 
 FAST = MavlinkOptions(arm_retry_s=0.1, connect_timeout_s=5.0, ready_timeout_s=10.0, flight_timeout_s=30.0)
+LEG_S = 30.0  # the bound on each goto, which the Commander gives in a mission
 
 
 def free_udp_port() -> int:
@@ -59,7 +60,7 @@ def test_takeoff_gotos_rtl(flavour: str) -> None:
             assert any(s.startswith("arming refused (PreArm: Gyros inconsistent)") for s in statuses)
             visited = []
             for x, y in [(15.0, 5.0), (15.0, 15.0)]:
-                await ap.goto(x, y, 7.0)
+                await ap.goto(x, y, 7.0, limit_s=LEG_S)
                 s = await ap.state()
                 assert s.in_control and s.link_ok and s.armed and s.in_air
                 visited.append((s.x_m, s.y_m, s.alt_m, s.mode))
@@ -110,11 +111,11 @@ def test_a_waypoint_sent_just_after_the_pilot_took_over_leaves_the_pilot_in_char
         async with flight() as (server, ap, _):
             await ap.connect()
             await ap.takeoff(7.0)
-            await ap.goto(10.0, 5.0, 7.0)
+            await ap.goto(10.0, 5.0, 7.0, limit_s=LEG_S)
             server.sim.pilot_mode("LOITER")
             before = sum(1 for _, c in server.sim.commands_seen if c == m2.MAV_CMD_DO_REPOSITION)
             with pytest.raises(PilotOverrideError) as info:
-                await ap.goto(15.0, 5.0, 7.0)  # no await in between: the agent still believes GUIDED
+                await ap.goto(15.0, 5.0, 7.0, limit_s=LEG_S)  # no await in between: the agent still believes GUIDED
             sent = sum(1 for _, c in server.sim.commands_seen if c == m2.MAV_CMD_DO_REPOSITION) - before
             await asyncio.sleep(0.2)  # a few vehicle seconds: nothing takes the vehicle back
             return server.sim.mode, str(info.value), sent
@@ -136,7 +137,7 @@ def test_a_start_just_after_boot_flies() -> None:
             await ap.connect()
             await ap.takeoff(7.0)
             armed_at_s = server.sim.boot_s
-            await ap.goto(10.0, 5.0, 7.0)
+            await ap.goto(10.0, 5.0, 7.0, limit_s=LEG_S)
             await ap.return_to_launch()
             return statuses, armed_at_s, server.sim.mode
 
