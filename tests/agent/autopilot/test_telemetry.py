@@ -9,7 +9,7 @@ import pytest
 
 from agent.autopilot.codec import MavlinkCodec
 from agent.autopilot.codec import mavlink2 as m2
-from agent.autopilot.telemetry import M_PER_DEG, Track
+from agent.autopilot.telemetry import M_PER_DEG, Telemetry, Track
 
 
 def test_the_track_gives_the_speed_over_its_last_second() -> None:
@@ -59,3 +59,28 @@ def test_px4s_clock_is_its_positions_alone_so_a_system_time_ahead_of_them_drops_
                 tm.update(msg)
         assert guard.filter.rejected.get("clock backwards", 0) == dropped
         assert tm.time_boot_ms == 1104
+
+
+def test_one_model_fed_by_messages_or_by_a_backends_own_streams() -> None:
+    """The pymavlink backend folds HEARTBEATs in whole; MAVSDK folds in the mode alone (debounced
+    the same way) and sets arming and landed state from its own streams: the same answers."""
+    ap = m2.MAVLink(None, srcSystem=1, srcComponent=1)
+    guided, loiter = 4, 5
+    by_message, by_streams = Telemetry(), Telemetry()
+    for tm in (by_message, by_streams):
+        assert not tm.has_position and not tm.armed and not tm.in_air
+    by_message.update(ap.heartbeat_encode(2, 3, m2.MAV_MODE_FLAG_SAFETY_ARMED, guided, 4))
+    by_streams.heartbeat(guided, False)
+    by_streams.set_armed(True)
+    by_message.update(ap.extended_sys_state_encode(0, m2.MAV_LANDED_STATE_IN_AIR))
+    by_streams.set_in_air(True)
+    for tm in (by_message, by_streams):
+        tm.heartbeat(loiter, tm.armed)  # a pilot's switch: believed at its second HEARTBEAT
+        assert tm.custom_mode == guided
+        tm.heartbeat(loiter, tm.armed)
+        assert (tm.custom_mode, tm.mode_changes, tm.armed, tm.in_air) == (loiter, 2, True, True)
+    by_streams.set_armed(False)
+    by_streams.set_in_air(False)
+    assert not by_streams.armed and not by_streams.in_air
+    by_streams.positions += 1  # a position report before the fix: NaN degrees are no position
+    assert not by_streams.has_position
