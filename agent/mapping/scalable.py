@@ -106,17 +106,21 @@ class ScalableGP:
     def __init__(self, impl: GPMap | SparseGPMap, policy: SparsePolicy) -> None:
         self._impl, self._policy = impl, policy
 
-    def _sparse_from(self, impl: GPMap | SparseGPMap, hyper: Hyperparameters) -> SparseGPMap:
+    def _inducing(self, hyper: Hyperparameters) -> np.ndarray:
+        """The inducing points for ``hyper``'s lengthscale on the grid's lattice."""
         p = self._policy
         assert p.grid_shape is not None  # checked by SparsePolicy
-        z = lattice_inducing(
-            impl.grid_unit,
+        return lattice_inducing(
+            self._impl.grid_unit,
             p.grid_shape,
             hyper.lengthscale,
             spacing_per_lengthscale=p.spacing_per_lengthscale,
             max_points=p.max_inducing,
             region=p.region,
         )
+
+    def _sparse_from(self, impl: GPMap | SparseGPMap, hyper: Hyperparameters) -> SparseGPMap:
+        z = self._inducing(hyper)
         if isinstance(impl, SparseGPMap):
             return impl.refit(hyper, inducing_unit=z)
         return SparseGPMap.fit(
@@ -126,7 +130,7 @@ class ScalableGP:
             impl.X_unit,
             impl.y,
             jitter=impl.jitter,
-            grid_dtype=p.grid_dtype,
+            grid_dtype=self._policy.grid_dtype,
             noise_scale=impl.noise_scale,
         )
 
@@ -161,6 +165,30 @@ class ScalableGP:
             return ScalableGP(impl.refit(hyper), p)
         exact = GPMap.create(impl.grid_unit, hyper, jitter=impl.jitter, grid_dtype=p.grid_dtype)
         return ScalableGP(exact.add(impl.X_unit, impl.y, impl.noise_scale) if impl.n else exact, p)
+
+    def fitted(
+        self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None, hyper: Hyperparameters
+    ) -> ScalableGP:
+        """The map of ``X_unit (n, 2)``, ``y (n,)`` alone (in place of this one's observations)
+        under ``hyper``, in the form ``refit`` gives a map of ``n`` observations by ``n``:
+        exact up to ``sparse_above``; sparse above, factorised once from the observations
+        (O(n·m² + m·M)) without building the exact map of them first."""
+        impl, p = self._impl, self._policy
+        n = np.shape(y)[0]
+        if p.wants_sparse(n):
+            sparse = SparseGPMap.fit(
+                impl.grid_unit,
+                hyper,
+                self._inducing(hyper),
+                X_unit,
+                y,
+                jitter=impl.jitter,
+                grid_dtype=p.grid_dtype,
+                noise_scale=noise_scale,
+            )
+            return ScalableGP(sparse, p)
+        exact = GPMap.create(impl.grid_unit, hyper, jitter=impl.jitter, grid_dtype=p.grid_dtype)
+        return ScalableGP(exact.add(X_unit, y, noise_scale) if n else exact, p)
 
     # -- state and queries (delegated) --------------------------------------------------------
     @property

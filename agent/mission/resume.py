@@ -94,11 +94,18 @@ def rebuild_map(
         noise.append(np.full(weed[-1].shape[0], settings.noise_scale(fp)))
         footprints.append(fp)
         state = mark_seen(state, fp, finds_weed=fp.finds_weed(settings.detect_alt_m))
-    if hyper is not None:
-        state = replace(state, gp=state.gp.refit(hyper))
     if xy:
-        gp = state.gp.add(state.unit.to_unit(np.concatenate(xy)), np.concatenate(weed), np.concatenate(noise))
+        # One factorisation of every observation, in the form a refit of them takes (sparse past
+        # gp.sparse_above): O(what the sparse map holds), never the exact map of them all first.
+        gp = state.gp.fitted(
+            state.unit.to_unit(np.concatenate(xy)),
+            np.concatenate(weed),
+            np.concatenate(noise),
+            state.gp.hyper if hyper is None else hyper,
+        )
         state = replace(state, gp=gp, frames_at_refit=state.frames)
+    elif hyper is not None:
+        state = replace(state, gp=state.gp.refit(hyper))
     return state, tuple(footprints)
 
 

@@ -224,3 +224,25 @@ def test_scalable_gp_goes_sparse_by_the_measured_cost_of_its_updates(small):
     assert gp.add(x[30:31], y[30:31], update_s=0.021).is_sparse
     with pytest.raises(ValueError, match="update_budget_s > 0"):
         make_gp(grid, HYPER, grid_shape=(12, 12), update_budget_s=0.0)
+
+
+def test_a_map_fitted_at_once_takes_the_form_a_refit_gives_it(small):
+    """``fitted`` (how ``--continue`` loads the earlier flights' map): exact up to
+    ``sparse_above``; sparse above it, the same posterior as the exact map of those points would
+    have refitted (or switched) to, without that exact map being built."""
+    grid, _, x, y = small
+    r = np.linspace(1.0, 2.0, x.shape[0])
+    prior = make_gp(grid, Hyperparameters.prior_median(), sparse_above=30, grid_shape=(12, 12), grid_dtype=np.float64)
+    for n in (20, 45, 60):  # below sparse_above; between it and twice it; past twice it
+        loaded = prior.fitted(x[:n], y[:n], r[:n], HYPER)
+        via_exact = make_gp(grid, HYPER, sparse_above=30, grid_shape=(12, 12), grid_dtype=np.float64)
+        via_exact = via_exact.add(x[:n], y[:n], r[:n]).refit(HYPER)
+        assert loaded.is_sparse == via_exact.is_sparse == (n > 30) and loaded.n == n
+        assert loaded.hyper == HYPER
+        np.testing.assert_array_equal(loaded.X_unit, x[:n])
+        np.testing.assert_array_equal(loaded.noise_scale, r[:n])
+        np.testing.assert_allclose(loaded.grid_mean, via_exact.grid_mean, atol=1e-9)
+        np.testing.assert_allclose(loaded.grid_var, via_exact.grid_var, atol=1e-9)
+        if loaded.is_sparse:
+            np.testing.assert_array_equal(loaded.impl.inducing_unit, via_exact.impl.inducing_unit)
+    assert not prior.fitted(x[:0], y[:0], None, HYPER).is_sparse and prior.fitted(x[:0], y[:0], None, HYPER).n == 0

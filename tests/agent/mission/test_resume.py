@@ -47,7 +47,15 @@ def observations(records: list[dict]) -> int:
     return sum(len(r["observations"]["weed_fraction"]) for r in records if "observations" in r)
 
 
-@pytest.mark.parametrize("overrides", [{}, {"accounting": "overlapped"}, {"planner": {"kind": "lawnmower"}}])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"accounting": "overlapped"},
+        {"planner": {"kind": "lawnmower"}},
+        {"gp": {"grid_cells": 32, "refit_every": 3, "sparse_above": 10}},  # sparse in flight, loaded sparse
+    ],
+)
 def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides) -> None:
     mission = parse_mission({**SMALL, **overrides})
     world = build_world(mission)
@@ -65,6 +73,7 @@ def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides
     assert rebuilt.gp.n == live.gp.n == observations(contents.steps) and rebuilt.frames == live.frames
     assert len(footprints) == live.frames
     assert rebuilt.gp.hyper == live.gp.hyper
+    assert rebuilt.gp.is_sparse == live.gp.is_sparse == ("sparse_above" in overrides.get("gp", {}))
     np.testing.assert_allclose(rebuilt.mean_map(world.area), live.mean_map(world.area), atol=1e-6)
     np.testing.assert_allclose(rebuilt.var_map(world.area), live.var_map(world.area), atol=1e-6)
     assert np.array_equal(rebuilt.coverage.seen, live.coverage.seen)
