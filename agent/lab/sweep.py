@@ -228,11 +228,10 @@ def run_sweep(
                     )
     except KeyboardInterrupt:
         interrupted = True
-        # Ask the runs in flight to stop: on a cluster (or a Ray this call did not start) they would
-        # outlive the sweep; a local Ray of its own stops with it anyway.
-        for ref in in_flight:
-            with contextlib.suppress(RayError):
-                ray.cancel(ref)
+        if not started:  # a cluster's tasks outlive this driver: ask them to stop (a local Ray stops with it)
+            for ref in in_flight:
+                with contextlib.suppress(RayError):
+                    ray.cancel(ref)
         in_flight.clear()
     finally:
         save_table()

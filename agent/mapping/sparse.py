@@ -49,6 +49,7 @@ __all__ = ["SparseGPMap", "lattice_inducing"]
 
 _INDUCING_JITTER = 1e-6  # relative to σf², on the diagonal of K(Z, Z)
 _GRID_CHUNK = 2048
+_OBS_CHUNK = 1024  # observations whitened at once in a refit: O(m · this) memory, not O(m · n)
 _MIN_CAPACITY = 64
 
 
@@ -259,16 +260,21 @@ class SparseGPMap:
         if n == 0:
             s_r, u = np.eye(m), np.zeros(m)
         else:
-            sigma = basis.sigma(r)
-            a = basis.whiten(x, sigma)  # (m, n)
-            b = a @ a.T
-            b[np.diag_indices(m)] += 1.0  # B = I + A Aᵀ: eigenvalues >= 1, always factorisable
+            # B = I + A Aᵀ and u = A (y/σ), summed over blocks of observations: the whitened
+            # A (m, n) and its kernel's temporaries are never held for all n at once.
+            b, u = np.zeros((m, m)), np.zeros(m)
+            for i0 in range(0, n, _OBS_CHUNK):
+                i1 = min(n, i0 + _OBS_CHUNK)
+                sigma = basis.sigma(r[i0:i1])
+                a = basis.whiten(x[i0:i1], sigma)  # (m, k)
+                b += a @ a.T
+                u += a @ (y[i0:i1] / sigma)
+            b[np.diag_indices(m)] += 1.0  # eigenvalues >= 1, always factorisable
             lb, info = lapack.dpotrf(b, lower=1, clean=1)
             s_r, info_inv = lapack.dpotri(lb, lower=1)
             if info != 0 or info_inv != 0:
                 raise GPNumericalError(f"factorising I + A Aᵀ failed (m = {m}, n = {n})")
             s_r = np.tril(s_r) + np.tril(s_r, -1).T
-            u = a @ (y / sigma)
         c = s_r @ u
         mean, var = np.empty(grid.shape[0]), np.empty(grid.shape[0])
         for c0 in range(0, grid.shape[0], _GRID_CHUNK):

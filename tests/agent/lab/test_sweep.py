@@ -31,6 +31,7 @@ def local_ray():
     from agent.lab.run import ONE_THREAD_ENV
 
     ray.init(
+        address="local",  # a Ray of its own, never a cluster another test (or `ray start`) left running
         num_cpus=2,
         include_dashboard=False,
         log_to_driver=False,
