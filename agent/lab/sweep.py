@@ -10,8 +10,9 @@ one thread, so N tasks use N cores. The sweep directory holds::
 
 A run's directory is named by the hash of its resolved mission. A rerun of the same sweep skips
 the runs whose ``result.json`` says ``ok`` and flies the failed and the missing ones. Ctrl-C
-stops the sweep cleanly: the runs in flight are dropped (a local Ray stops with the sweep; on a
-cluster they are asked to stop), and what finished is kept.
+stops the sweep cleanly: the runs in flight are dropped (a Ray this sweep started or joined
+ends its tasks when the sweep leaves it; in a Ray the caller started they are asked to stop), and
+what finished is kept.
 """
 
 from __future__ import annotations
@@ -228,7 +229,7 @@ def run_sweep(
                     )
     except KeyboardInterrupt:
         interrupted = True
-        if not started:  # a cluster's tasks outlive this driver: ask them to stop (a local Ray stops with it)
+        if not started:  # the caller's Ray outlives this sweep: ask its tasks to stop (ours ends them at shutdown)
             for ref in in_flight:
                 with contextlib.suppress(RayError):
                     ray.cancel(ref)
