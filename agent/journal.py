@@ -20,6 +20,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import threading
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -96,6 +97,9 @@ class Journal:
         self._lines = _count_lines(path / "log.jsonl")
         self.lost: LostRecords | None = None  # set by the first write that fails
         self._chain: str | None = None  # the last line's chain, where this log chains its lines
+        # steps are written from worker threads, events from the loop: one line at a time, so each
+        # line's chain follows the line written before it
+        self._lock = threading.Lock()
 
     @classmethod
     def reopen(cls, path: Path) -> Journal:
@@ -147,7 +151,11 @@ class Journal:
     def append(self, record: dict[str, Any]) -> None:
         """One line of ``log.jsonl``, written and synced to disk. A write that fails cuts the log
         back to its last complete line; that record and every later one are counted in ``lost``
-        instead of written."""
+        instead of written. Safe to call from several threads: the lines go in one at a time."""
+        with self._lock:
+            self._append(record)
+
+    def _append(self, record: dict[str, Any]) -> None:
         if self._fd is None:
             raise ValueError(f"{self.path}: the journal is closed")
         kind = str(record.get("kind", "record"))
@@ -195,9 +203,10 @@ class Journal:
         np.savez_compressed(self.path / f"{name}.npz", **named)
 
     def close(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
+        with self._lock:
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
 
 
 def _count_lines(path: Path) -> int:

@@ -91,3 +91,31 @@ def test_a_write_cut_short_by_an_error_is_taken_back(tmp_path, monkeypatch):
     assert read_log(j.path / "log.jsonl") == [{"kind": "note", "n": 0}]
     assert (j.path / "log.jsonl").read_bytes().endswith(b"\n")
     assert not j.lost.disk_full and j.lost.by_kind == {"note": 2} and j.lost.lines_kept == 1
+
+
+def test_lines_written_from_several_threads_keep_their_chain(tmp_path):
+    # a mission writes its steps from worker threads and its events from the loop at the same time
+    import threading
+
+    from agent.journal import read_journal
+
+    j = Journal.create(tmp_path, name="t")
+    j.begin_flight(1, mission_hash="0" * 16)
+    start = threading.Barrier(8)
+
+    def writer(k: int) -> None:
+        start.wait()
+        for i in range(40):
+            j.append({"kind": "event", "event": f"w{k}", "time_s": float(i), "message": "x" * (k + 1)})
+
+    threads = [threading.Thread(target=writer, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    j.close()
+    contents = read_journal(j.path)  # refuses a line whose chain does not follow the line before it
+    events = [r for r in contents.records if r.get("kind") == "event"]
+    assert len(events) == 8 * 40
+    for k in range(8):  # each writer's lines in its own order
+        assert [r["time_s"] for r in events if r["event"] == f"w{k}"] == [float(i) for i in range(40)]
