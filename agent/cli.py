@@ -1,19 +1,17 @@
 """``weedmap-agent``: fly a mission, check a mission file, run the MAVLink simulator.
 
-This is the composition root: it reads the mission, builds the world it flies in (the built-in
-simulator unless a MAVLink autopilot is named with ``--connect`` or ``autopilot.connect``), runs
-the loop and writes the run directory.
+The command line over the composition root (``agent.app``): it reads the arguments, has the app
+build and fly the mission (the built-in simulator unless a MAVLink autopilot is named with
+``--connect`` or ``autopilot.connect``), shows the progress and the summary.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import logging
 import math
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -29,12 +27,6 @@ from agent.outdir import refuse_links
 
 if TYPE_CHECKING:
     from agent.area import MissionArea
-    from agent.autopilot.base import Autopilot
-    from agent.autopilot.mavlink import MavlinkOptions
-    from agent.camera.frame import Camera
-    from agent.geo import AtHome, GeoFrame
-    from agent.preflight import FlightFigures
-    from sim.world import World
 
 console = Console(stderr=True, soft_wrap=True)  # a message stays one line, whatever the terminal
 
@@ -45,208 +37,28 @@ def _load(path: str | None) -> MissionConfig:
     return load_mission(Path(path) if path else None)
 
 
-def placement(mission: MissionConfig, area: MissionArea) -> GeoFrame | AtHome:
-    """Where the mission's field is on Earth: at the vehicle's home (the start point is home) or
-    with field (0, 0) at ``autopilot.origin``."""
-    from agent.geo import AtHome, GeoFrame
-
-    a = mission.autopilot
-    if area.geo is not None:  # a boundary in WGS84 is where it is
-        return area.geo
-    if a.placement == "origin":
-        assert a.origin is not None
-        return GeoFrame(a.origin.lat_deg, a.origin.lon_deg, a.origin.alt_m, a.heading_deg)
-    return AtHome(area.start_m, a.heading_deg)
-
-
-NEIGHBOURHOOD_SLACK_M = 200.0  # beyond the fence, positions are believed up to this far (an RTL climbs, drifts)
-
-
-def mission_options(mission: MissionConfig, area: MissionArea, options: MavlinkOptions | None = None) -> MavlinkOptions:
-    """The MAVLink backend's options for ``mission``: ``options`` (default: the defaults of the
-    waits) with the mission's ids, pin, speed, end action, heartbeat timeout, and the field's
-    neighbourhood (positions farther than the fence plus ``NEIGHBOURHOOD_SLACK_M`` are dropped)."""
-    import math
-
-    from agent.autopilot.mavlink import MavlinkOptions
-    from agent.failsafe import mission_fence
-
-    a = mission.autopilot
-    fence = mission_fence(mission, area)
-    cx, cy = area.start_m
-    reach_m = max(math.dist((cx, cy), v) for v in fence.polygon_xy_m) + fence.margin_m + NEIGHBOURHOOD_SLACK_M
-    return dataclasses.replace(
-        options if options is not None else MavlinkOptions(),
-        system_id=a.system_id,
-        component_id=a.component_id,
-        target_system=a.target_system,
-        target_component=a.target_component,
-        speed_m_s=mission.vehicle.speed_m_s,
-        finish=a.end_action,
-        heartbeat_timeout_s=mission.failsafe.heartbeat_timeout_s,
-        neighbourhood_m=(float(cx), float(cy), float(reach_m)),
-    )
-
-
-def mission_autopilot(
-    mission: MissionConfig,
-    area: MissionArea,
-    *,
-    options: MavlinkOptions | None = None,
-    on_status: Callable[[str], None] | None = None,
-) -> Autopilot:
-    """The (unconnected) MAVLink backend the mission's ``autopilot`` section names; ``options``
-    overrides the defaults of the waits (``mission_options``: the section's ids, speed, end
-    action and heartbeat timeout always apply). The geofence is the loop's, not the backend's:
-    one check, in one place."""
-    from agent.autopilot.connect_string import open_autopilot
-
-    a = mission.autopilot
-    if a.connect is None:
-        raise ConfigError(["autopilot.connect: no connection string (give one, or --connect)"])
-    opts = mission_options(mission, area, options)
-    return open_autopilot(
-        a.connect,
-        placement=placement(mission, area),
-        backend=a.backend,
-        signing_key_file=a.signing_key_file,
-        options=opts,
-        on_status=on_status,
-    )
-
-
-def mission_camera(mission: MissionConfig, camera: Camera | None, autopilot: Autopilot) -> Camera:
-    """The camera ``camera.kind`` names (``simulated``: ``camera``, the simulator's; a real one
-    posed by ``autopilot``'s telemetry), with the mission's segmentation applied at capture
-    (``labels``: none, the frames are folded by their colours). A camera folder that is not
-    there or a model that cannot be loaded is a ``ConfigError``."""
-    from agent.camera.adapters import real_camera
-    from agent.camera.onnx_seg import SegmentationModelError
-    from agent.camera.segmenters import SegmentedCamera, make_segmenter
-
-    c = mission.camera
-    if c.kind == "folder" and c.folder is not None and not c.folder.is_dir():
-        raise ConfigError([f"camera.folder: {c.folder} is not a directory (the camera writes its images there)"])
-    if c.kind == "mavlink" and c.mavlink is not None:
-        from agent.autopilot.endpoint import EndpointError, parse_endpoint
-
-        try:
-            parse_endpoint(c.mavlink.connect)
-        except EndpointError as exc:
-            raise ConfigError([f"camera.mavlink.connect: {exc}"]) from None
-    if c.kind != "simulated":
-        camera = real_camera(c, autopilot)
-    if camera is None:
-        from sim.world import no_world_error
-
-        raise no_world_error("camera.kind 'simulated'")
-    if mission.camera.segmentation == "labels":
-        return camera
-    from agent.preflight import check_segmentation
-
-    try:
-        segmenter = make_segmenter(mission.camera)
-    except SegmentationModelError as exc:
-        raise ConfigError([f"camera.onnx: {exc}"]) from None
-    check_segmentation(mission, segmenter)  # the one model the flight runs, on a frame of the camera's size
-    return SegmentedCamera(camera, segmenter)
-
-
-def _with_connection(mission: MissionConfig, args: argparse.Namespace) -> MissionConfig:
-    """The mission with ``--connect`` / ``--backend`` folded into its ``autopilot`` section.
-
-    Refused (``ConfigError``) before anything connects: a bad connection string, and the oracle
-    baseline over MAVLink (it needs the simulator's ground truth)."""
-    from agent.autopilot.endpoint import EndpointError, parse_endpoint
-    from agent.planning.oracle import ORACLE_NEEDS_SIMULATOR
-
-    update = {}
-    if getattr(args, "connect", None):
-        update["connect"] = args.connect
-    if getattr(args, "backend", None):
-        update["backend"] = args.backend
-    if update:
-        mission = mission.model_copy(update={"autopilot": mission.autopilot.model_copy(update=update)})
-    if mission.autopilot.connect is not None:
-        problems = []
-        try:
-            parse_endpoint(mission.autopilot.connect)
-        except EndpointError as exc:
-            problems.append(f"autopilot.connect: {exc}")
-        if mission.planner.kind == "oracle":
-            problems.append(ORACLE_NEEDS_SIMULATOR)
-        if problems:
-            raise ConfigError(problems)
-    return mission
-
-
-def preflight(
-    mission: MissionConfig, *, output_dir: Path, create: bool
-) -> tuple[MissionArea, World | None, FlightFigures]:
-    """Every check ``run`` makes before take-off (``agent.preflight``): the area and the world
-    under it (none for a real flight over an ``area:``), the signing key, every representation
-    block, the fence, the memory and the output directory (``create``: made and written to, else
-    only looked at). ``ConfigError`` names what is wrong."""
-    from agent.preflight import (
-        check_image_field,
-        check_output_dir,
-        check_representations,
-        check_signing_key,
-        flight_figures,
-    )
-    from sim.world import load_field, mission_ground
-
-    check_signing_key(mission)
-    check_representations(mission)
-    check_image_field(mission)
-    if mission.area is None:
-        field = load_field(mission)
-        for warning in field.warnings:  # before the checks that a wrong mask can fail
-            console.print(f"[yellow]warning[/yellow] field: {escape(warning)}")
-        area, world = mission_ground(mission, field)
-    else:
-        area, world = mission_ground(mission)
-        geometry = area.geometry
-        for warning in (geometry.warnings if geometry is not None else ()) + (
-            world.field.warnings if world is not None else ()
-        ):
-            console.print(f"[yellow]warning[/yellow] {escape(warning)}")
-    if world is None:
-        figures = flight_figures(mission, area, None, None)
-    else:
-        figures = flight_figures(mission, area, world.field.labels.shape, world.field.gsd_m)
-    for warning in figures.warnings:
-        console.print(f"[yellow]warning[/yellow] failsafe: {escape(warning)}")
-    check_output_dir(output_dir, figures.run_dir_bytes, create=create)
-    return area, world, figures
+def _warn(text: str) -> None:
+    console.print(f"[yellow]warning[/yellow] {escape(text)}")
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    mission = _with_connection(_load(args.mission), args)
-    a, world, f = preflight(mission, output_dir=mission.output_dir, create=False)
+    from agent.app.autopilot import with_connection
+    from agent.app.camera import camera_ready
+    from agent.app.flight import desk_flight
+    from agent.app.ground import preflight
     from agent.preflight import straight_return_crossing_pct
-    from sim.world import simulated_flight
 
-    if world is not None:
-        sim_flight = simulated_flight(mission, world)
-        camera = mission_camera(mission, sim_flight.camera, sim_flight.autopilot)  # the camera's folder, the model
-    else:
-        from agent.autopilot.inprocess import InProcessAutopilot
-        from sim.vehicle import KinematicVehicle
-
-        # the camera is built (its folder, its model), posed by a vehicle that never flies
-        camera = mission_camera(mission, None, InProcessAutopilot(KinematicVehicle(start_xy_m=a.start_m)))
+    mission = with_connection(_load(args.mission), connect=args.connect, backend=args.backend)
+    ground = preflight(mission, output_dir=mission.output_dir, create=False, warn=_warn)
+    a, world, f = ground.area, ground.world, ground.figures
+    camera = desk_flight(mission, area=a, world=world).camera  # the camera's folder, the model
     if mission.camera.kind != "simulated":  # a real camera is probed as run will: said, not refused, at a desk
         try:
-            _camera_ready(camera)
+            camera_ready(camera)
         except ConfigError as exc:
-            console.print(
-                f"[yellow]warning[/yellow] {escape(exc.problems[0])}: run refuses to fly until the camera answers"
-            )
+            _warn(f"{exc.problems[0]}: run refuses to fly until the camera answers")
         finally:
-            close = getattr(camera, "close", None)
-            if close is not None:
-                close()
+            camera.close()
     console.print(
         f"[green]ok[/green] {escape(args.mission or 'default mission')}: field {a.width_m:.1f} x {a.height_m:.1f} m, "
         f"{int(a.field_mask.sum())} of {a.grid.size} grid cells in the field, start at "
@@ -376,157 +188,73 @@ def _summary_table(summary: dict) -> Table:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from agent.area import area_preview
-    from agent.journal import Journal, JournalError, read_journal
-    from agent.mission.driver import MissionResult, fly_mission
-    from agent.mission.resume import load_run
-    from agent.preflight import check_output_dir
-    from agent.report import all_flights, failed_summary, summarize, write_outputs
+    from agent.app.run import Say, load_run_mission, open_run, write_failed, write_run
+    from agent.journal import JournalError
     from agent.signals import EndRequest, deferred_signals, ending_on_signals
-    from sim.world import autopilot_flight, field_preview, no_world_error, simulated_flight
 
     run_dir = _run_dir(args)
-    if args.resume and args.mission:
-        raise ConfigError(
-            [
-                "--resume flies the mission of RUN_DIR (its mission.yaml); to fly another mission file "
-                "as the next flight, use MISSION.yaml --continue RUN_DIR"
-            ]
-        )
-    mission = _with_connection(_load(str(run_dir / "mission.yaml") if args.resume and run_dir else args.mission), args)
-    if args.output_dir:
-        mission = mission.model_copy(update={"output_dir": Path(args.output_dir).resolve()})
-    output_dir = run_dir if run_dir is not None else mission.output_dir
-    area, world, figures = preflight(mission, output_dir=output_dir, create=False)
-    autopilot: Autopilot
-    sim_camera: Camera | None = None
-    if mission.autopilot.connect is not None:
-
-        def on_status(text: str) -> None:
-            console.print(f"[cyan]autopilot[/cyan] {escape(text)}")
-
-        autopilot = mission_autopilot(mission, area, on_status=on_status)
-        if world is not None:
-            sim_camera = autopilot_flight(mission, world, autopilot).camera
-        console.print(f"flying over MAVLink ({mission.autopilot.backend}) on {escape(mission.autopilot.connect)}")
-    else:
-        if world is None:
-            raise no_world_error("the built-in simulator")
-        flight = simulated_flight(mission, world)
-        autopilot, sim_camera = flight.autopilot, flight.camera
-    camera = mission_camera(mission, sim_camera, autopilot)
-    _camera_ready(camera)
-    check_output_dir(output_dir, figures.run_dir_bytes, create=True)  # made only once the camera is there
-    resumed = None
-    if run_dir is not None:
-        try:
-            resumed = load_run(run_dir, mission, area)
-        except JournalError as exc:
-            console.print(f"[red]error[/red] {escape(str(exc))}")
-            return 2
-        if resumed.journal.torn:
-            console.print("[yellow]warning[/yellow] the log's last line was cut short (a crash mid-write): left out")
-        journal = Journal.reopen(run_dir)
-        (run_dir / f"mission-flight{resumed.flight}.yaml").write_text(mission.to_yaml(), encoding="utf-8")
-        console.print(
-            f"flight {resumed.flight} of {escape(str(run_dir))}: {resumed.map.frames} frames, "
-            f"{resumed.map.gp.n} observations from earlier flights"
-        )
-    else:
-        journal = Journal.create(mission.output_dir, name=mission.name)
-        journal.write_mission(mission.to_yaml())
-        if area.geometry is not None:  # the boundary and the no-fly zones, for the run's GIS products
-            from agent.export.area_record import AreaRecord, write_area_record
-
-            outline, zones = area.geometry.rings_m()
-            write_area_record(journal.path, AreaRecord(outline, zones, area.geometry.x_axis))
-    console.print(f"run directory: {escape(str(journal.path))}")
-    progress = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
-        TextColumn("weed {task.fields[weed]}"),
-        TimeElapsedColumn(),
-        console=console,
-        disable=args.quiet,
+    mission = load_run_mission(
+        args.mission,
+        run_dir=run_dir,
+        resume=bool(args.resume),
+        connect=args.connect,
+        backend=args.backend,
+        output_dir=args.output_dir,
     )
-    task = progress.add_task("budget", total=mission.budget_s, weed="-")
-
-    def on_step(m) -> None:
-        weed = "-" if m.weed_coverage_pct is None else f"{m.weed_coverage_pct:5.1f} %"
-        progress.update(task, completed=min(m.budget_used_s, mission.budget_s), weed=weed)
+    say = Say(
+        info=lambda text: console.print(escape(text)),
+        warn=_warn,
+        autopilot=lambda text: console.print(f"[cyan]autopilot[/cyan] {escape(text)}"),
+    )
+    try:
+        run = open_run(mission, run_dir=run_dir, say=say)
+    except JournalError as exc:
+        console.print(f"[red]error[/red] {escape(str(exc))}")
+        return 2
+    progress, on_step = _progress(mission.budget_s, quiet=args.quiet)
 
     def on_event(event) -> None:
         console.print(f"[yellow]{escape(event.kind)}[/yellow] at {event.time_s:.0f} s: {escape(event.message)}")
 
     ending = EndRequest()
 
-    async def fly() -> MissionResult:
-        # SIGTERM and SIGINT end the mission as its own end does (agent.signals), not the process
-        with ending_on_signals(ending):
-            return await fly_mission(
-                mission,
-                autopilot=autopilot,
-                camera=camera,
-                area=area,
-                truth=world.truth if world is not None else None,
-                journal=journal,
-                on_step=on_step,
-                on_event=on_event,
-                resumed=resumed,
-                ending=ending,
+    async def fly():
+        with ending_on_signals(ending):  # SIGTERM and SIGINT end the mission as its own end does (agent.signals)
+            return await run.flight.fly(
+                journal=run.journal, on_step=on_step, on_event=on_event, resumed=run.resumed, ending=ending
             )
 
     try:
         with progress:
             result = asyncio.run(fly())
     except (AutopilotError, BaseExceptionGroup) as exc:  # the summary is written whatever ended the flight
-        journal.close()
         try:
-            journal.write_summary(failed_summary(exc, mission.budget_s, read_journal(journal.path)))
-            console.print(f"wrote {escape(str(journal.path / 'summary.json'))} (the flight ended in an error)")
+            write_failed(run, exc)
+            console.print(f"wrote {escape(str(run.journal.path / 'summary.json'))} (the flight ended in an error)")
         except OSError as disk:  # a full disk: the flight's own error still reaches the operator
             console.print(
-                f"[red]error[/red] {escape(str(journal.path))}: the summary could not be written "
+                f"[red]error[/red] {escape(str(run.journal.path))}: the summary could not be written "
                 f"({escape(disk.strerror or str(disk))})"
             )
         raise
     finally:
-        journal.close()
-        close_camera = getattr(camera, "close", None)
-        if close_camera is not None:
-            close_camera()
+        run.journal.close()
+        run.flight.camera.close()
     with deferred_signals(ending):  # the run directory is finished before a signal takes effect
-        contents = read_journal(journal.path)
-        summary = summarize(result, mission.budget_s, contents, area=area)
-        lost = journal.lost
-        if lost is not None:
-            summary["journal_lost"] = {"error": lost.error, "lines_kept": lost.lines_kept, "not_written": lost.by_kind}
-        written = True
-        try:
-            write_outputs(
-                journal,
-                all_flights(result, contents),
-                area,
-                summary,
-                background_rgb=field_preview(world.field) if world is not None else area_preview(area),
-                footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
-                name=mission.name,
-            )
-            _write_georef(journal.path, mission, area, autopilot)
-            _export(journal.path)
-        except OSError as exc:
-            written = False
+        written = write_run(run, result)
+        if written.error is None:
+            _export(run.journal.path)
+        else:
             console.print(
-                f"[red]error[/red] {escape(str(journal.path))}: the summary, maps and plots could not all be written "
-                f"({escape(exc.strerror or str(exc))}); the summary is printed below"
+                f"[red]error[/red] {escape(str(run.journal.path))}: the summary, maps and plots could not all be "
+                f"written ({escape(written.error.strerror or str(written.error))}); the summary is printed below"
             )
-    Console().print(_summary_table(summary))
-    if lost is not None:
-        console.print(f"[red]error[/red] {escape(str(journal.path))}: {escape(lost.describe())}")
-    if lost is not None or not written:
+    Console().print(_summary_table(written.summary))
+    if written.lost is not None:
+        console.print(f"[red]error[/red] {escape(str(run.journal.path))}: {escape(written.lost.describe())}")
+    if written.lost is not None or written.error is not None:
         return EXIT_INCOMPLETE
-    console.print(f"wrote {escape(str(journal.path))}")
+    console.print(f"wrote {escape(str(run.journal.path))}")
     code = ending.exit_code
     if code is not None:
         console.print(f"ended by {ending.reason}: {escape(result.stop_reason)}; summary written")
@@ -534,34 +262,24 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _camera_ready(camera: Camera) -> None:
-    """A real camera is there before anything flies (opened, a first frame, a heartbeat);
-    ``ConfigError`` saying why not."""
-    from agent.camera.frame import FrameError
+def _progress(budget_s: float, *, quiet: bool):
+    """The budget's progress bar and the step callback that moves it."""
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:.0f}/{task.total:.0f} s"),
+        TextColumn("weed {task.fields[weed]}"),
+        TimeElapsedColumn(),
+        console=console,
+        disable=quiet,
+    )
+    task = progress.add_task("budget", total=budget_s, weed="-")
 
-    ready = getattr(camera, "ready", None)
-    if ready is None:
-        return
-    try:
-        asyncio.run(ready())
-    except FrameError as exc:
-        raise ConfigError([f"camera: {exc}"], source="run") from None
+    def on_step(m) -> None:
+        weed = "-" if m.weed_coverage_pct is None else f"{m.weed_coverage_pct:5.1f} %"
+        progress.update(task, completed=min(m.budget_used_s, budget_s), weed=weed)
 
-
-def _write_georef(run_dir: Path, mission: MissionConfig, area: MissionArea, autopilot: object) -> None:
-    """``georef.json``: where the run's field lay on Earth (the autopilot's resolved placement over
-    MAVLink, else the mission's origin, else the default home of a simulated run)."""
-    from agent.export.placement import mission_geoframe, write_georef
-    from agent.geo import GeoFrame
-
-    geo = getattr(autopilot, "geo", None)
-    if area.geo is not None:
-        write_georef(run_dir, area.geo, "the area's boundary")
-    elif isinstance(geo, GeoFrame):
-        source = "autopilot.origin" if mission.autopilot.placement == "origin" else "the vehicle's home"
-        write_georef(run_dir, geo, source)
-    else:
-        write_georef(run_dir, *mission_geoframe(mission, area.start_m))
+    return progress, on_step
 
 
 def _export(run_dir: Path) -> int:
@@ -635,10 +353,8 @@ def _speedup(text: str) -> float:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    from agent.app.simulator import serve, simulator_home
     from agent.autopilot.endpoint import EndpointError, parse_endpoint
-    from agent.geo import GeoFrame
-    from sim.mavlink_vehicle import serve
-    from sim.world import mission_ground
 
     listen = args.listen or ["udpout:127.0.0.1:14550"]
     try:
@@ -646,23 +362,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
             parse_endpoint(url)
     except EndpointError as exc:
         raise ConfigError([f"--listen: {exc}"]) from None
-    lat, lon, alt = args.home if args.home else (-35.363262, 149.165237, 584.0)  # ArduPilot SITL's CMAC
-    where = "--home" if args.home else "ArduPilot SITL's default home"
-    if args.field:
-        mission = _load(args.field)
-        area, _ = mission_ground(mission)
-        if area.geo is not None:  # boot at the take-off point of the mission's boundary
-            lat, lon = (float(v) for v in area.geo.field_to_wgs84(*area.start_m))
-            alt, where = area.geo.alt_m, f"the take-off point of {args.field}"
-        elif mission.autopilot.placement == "origin":  # boot at the mission's start point on Earth
-            o = mission.autopilot.origin
-            assert o is not None
-            geo = GeoFrame(o.lat_deg, o.lon_deg, o.alt_m, mission.autopilot.heading_deg)
-            lat, lon = (float(v) for v in geo.field_to_wgs84(*area.start_m))
-            alt, where = o.alt_m, f"the start point of {args.field}"
+    (lat, lon, alt), where = simulator_home(args.home, args.field)
     console.print(
         f"MAVLink simulator ({args.flavour} conventions) on {', '.join(listen)} at x{args.speedup:g}, home "
-        f"{lat:.7f}, {lon:.7f}, {alt:.1f} m AMSL ({where}); Ctrl-C to stop"
+        f"{lat:.7f}, {lon:.7f}, {alt:.1f} m AMSL ({escape(where)}); Ctrl-C to stop"
     )
     try:
         asyncio.run(
@@ -737,8 +440,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     export.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (mission.yaml, log.jsonl, maps.npz)")
     export.set_defaults(func=cmd_export)
+    from agent.app.simulator import register
     from agent.lab.cli import register as register_lab
-    from sim.evaluation_cli import register
 
     register(sub)
     register_lab(sub)

@@ -46,6 +46,7 @@ T = TypeVar("T")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agent.app import build_flight  # noqa: E402
 from agent.config import load_mission  # noqa: E402
 from agent.mapping.gp import GPMap, Hyperparameters  # noqa: E402
 from agent.mapping.hyper import fit_map_result, log_density_log_params  # noqa: E402
@@ -55,9 +56,7 @@ from agent.mapping.objective import LogDensity  # noqa: E402
 from agent.mapping.precision import float64  # noqa: E402
 from agent.mapping.sparse import SparseGPMap, lattice_inducing  # noqa: E402
 from agent.mapping.threads import compute_threads  # noqa: E402
-from agent.metrics import rmse, sample_grid  # noqa: E402
-from agent.mission.driver import fly_mission  # noqa: E402
-from sim.world import build_world, simulated_flight  # noqa: E402
+from sim.truth import rmse, sample_grid  # noqa: E402
 
 TRUTH = Hyperparameters(signal_var=0.1, lengthscale=0.05, noise_var=0.01)
 
@@ -248,13 +247,12 @@ def mission_rmse() -> None:
     """Fly the full weedmap000 mission (MAP refits, the default), then fit the hyperparameters
     on all its observations with MAP and with NUTS, and print the map RMSE under each."""
     mission = load_mission(ROOT / "examples" / "missions" / "paper.yaml")
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
+    flight = build_flight(mission)
+    world = flight.world
+    assert world is not None
     t0 = time.perf_counter()
     with compute_threads():
-        result = asyncio.run(
-            fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
-        )
+        result = asyncio.run(flight.fly())
         wall = time.perf_counter() - t0
         state, area, truth = result.state, world.area, world.truth
         x, y = np.asarray(state.gp.X_unit), np.asarray(state.gp.y)

@@ -31,18 +31,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from agent.app import build_flight  # noqa: E402
+from agent.app.ground import build_world  # noqa: E402
 from agent.autopilot.codec import MavlinkCodec  # noqa: E402
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.commands import Target, command_long  # noqa: E402
 from agent.autopilot.link import MavlinkLink  # noqa: E402
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions  # noqa: E402
-from agent.cli import mission_autopilot  # noqa: E402
 from agent.config import load_mission  # noqa: E402
 from agent.geo import AtHome  # noqa: E402
-from agent.mission.driver import fly_mission  # noqa: E402
 from sim.mavlink_vehicle import INSTANT_BOOT, MavlinkVehicleServer  # noqa: E402
 from sim.sitl import arducopter_sitl, sitl_binary  # noqa: E402  # noqa: E402
-from sim.world import autopilot_flight, build_world  # noqa: E402
 
 
 def telemetry_frames(n: int, key: bytes | None) -> list[bytes]:
@@ -133,11 +132,9 @@ async def mission(
     )
     world = build_world(m)
     async with MavlinkVehicleServer(f"udpout:127.0.0.1:{port}", speedup=speedup, rtl_alt_m=m.vehicle.alt_m):
-        flight = autopilot_flight(m, world, mission_autopilot(m, world.area, options=MavlinkOptions(arm_retry_s=0.2)))
+        flight = build_flight(m, world=world, options=MavlinkOptions(arm_retry_s=0.2))
         w0 = time.perf_counter()
-        result = await fly_mission(
-            m, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth
-        )
+        result = await flight.fly()
         wall_s = time.perf_counter() - w0
     steps = result.steps
     compute_s = sum(s.gp_s + s.representation_s + s.planning_s for s in steps)
@@ -174,10 +171,9 @@ async def compared_flight(
                 "planner": m.planner.model_copy(update={"kind": planner}) if planner else m.planner,
             }
         )
-        world = build_world(m)
-        autopilot = mission_autopilot(m, world.area)
+        flight = build_flight(m)
+        autopilot = flight.autopilot
         assert isinstance(autopilot, MavlinkAutopilot)
-        flight = autopilot_flight(m, world, autopilot)
         speeds: list[float] = []
 
         async def watch() -> None:
@@ -194,9 +190,7 @@ async def compared_flight(
             async with asyncio.TaskGroup() as tg:
                 watcher = tg.create_task(watch())
                 try:
-                    result = await fly_mission(
-                        m, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth
-                    )
+                    result = await flight.fly()
                 finally:
                     watcher.cancel()
     legs = [s.travel_s for s in result.steps[1:] if s.travel_s > 0]

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.app import build_flight
+from agent.app.ground import build_world
 from agent.config import load_mission, parse_mission
-from agent.mission.driver import fly_mission
 from agent.report import CHECKPOINTS_S, COVERAGE_LEVELS_PCT, summarize
-from sim.world import build_world, simulated_flight
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = {  # name: (mission file, budget in s: None for --budget-s, overrides)
@@ -88,17 +88,9 @@ def fly_once(
     mission = mission.model_copy(update={"budget_s": budget_s, "accounting": accounting})
     mission = with_hyper(mission, hyper)
     world = world or build_world(mission)
-    flight = simulated_flight(mission, world)
+    flight = build_flight(mission, world=world)
     t0 = time.perf_counter()
-    result = asyncio.run(
-        fly_mission(
-            mission,
-            autopilot=flight.autopilot,
-            camera=flight.camera,
-            area=world.area,
-            truth=world.truth,
-        )
-    )
+    result = asyncio.run(flight.fly())
     return time.perf_counter() - t0, result, summarize(result, budget_s), world
 
 

@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import agent.mission.driver as driver
+from agent.app import build_flight
 from agent.config import load_mission, parse_mission
-from sim.world import build_world, simulated_flight
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,8 +51,7 @@ def main() -> None:
     if args.refit_schedule:
         data["gp"]["refit_schedule"] = args.refit_schedule
     mission = parse_mission(data, source="profile overrides")
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
+    flight = build_flight(mission)
 
     workers: list[cProfile.Profile] = []
     lock = threading.Lock()
@@ -61,11 +60,7 @@ def main() -> None:
     loop_profile = cProfile.Profile()
     t0 = time.perf_counter()
     loop_profile.enable()
-    result = asyncio.run(
-        driver.fly_mission(
-            mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth
-        )
-    )
+    result = asyncio.run(flight.fly())
     loop_profile.disable()
     wall_s = time.perf_counter() - t0
     stats = pstats.Stats(loop_profile)

@@ -51,6 +51,12 @@ class SimulatedCamera:
     def fov_deg(self) -> float:
         return self._fov_deg
 
+    async def ready(self) -> None:
+        """Always there."""
+
+    def close(self) -> None:
+        """Nothing to let go of."""
+
     def _side_m(self, alt_m: float) -> float:
         if not (math.isfinite(alt_m) and alt_m > 0.0):
             raise FrameError(f"cannot capture at alt_m={alt_m!r}: the camera needs alt_m > 0")

@@ -1,11 +1,11 @@
-"""The built-in simulated world of a mission: the field, the vehicle, the camera, the ground truth.
+"""The built-in simulated world of a mission: the field, its ground truth, the cameras over it.
 
-``build_world`` turns a validated mission into everything the loop needs to fly it on the
-in-process simulator, and checks what only the field can tell (the start inside the field).
-``autopilot_flight`` flies the same world through any ``Autopilot`` (the MAVLink simulator,
-ArduPilot or PX4 SITL): the camera is still the simulated orthomosaic camera over the field, posed
-by the autopilot's latest telemetry (already in the field frame), and the ground truth for the
-metrics still comes from the field.
+``build_world`` turns a validated mission into the world it flies over (the field, the mission
+area on it, the truth the metrics use), and checks what only the field can tell (the start
+inside the field). A world is flown through any ``Autopilot`` (the in-process vehicle, the
+MAVLink simulator, ArduPilot or PX4 SITL): the camera is the simulated orthomosaic camera over
+the field, posed by the vehicle itself or by the autopilot's latest telemetry
+(``TelemetryCamera``). The composition root (``agent.app``) puts these together.
 """
 
 from __future__ import annotations
@@ -19,16 +19,14 @@ import numpy as np
 from agent.area import AreaGeometry, MissionArea
 from agent.area_source import resolve_area
 from agent.autopilot.base import Autopilot, VehicleState
-from agent.autopilot.inprocess import InProcessAutopilot
 from agent.camera.frame import Frame, FrameError, footprint_side_m
 from agent.config import MIN_FIELD_SIDE_M, ConfigError, MissionConfig, SyntheticFieldConfig
 from agent.mapping.grid import Grid
-from agent.metrics import GroundTruth
 from agent.planning.weed_gain import fine_factor, fine_grid
 from sim.camera import SimulatedCamera
 from sim.field import Field, FieldError
 from sim.synthetic import MAX_PIXELS
-from sim.vehicle import KinematicVehicle
+from sim.truth import GroundTruth
 
 
 @dataclass(frozen=True)
@@ -39,14 +37,6 @@ class World:
     field: Field
     area: MissionArea
     truth: GroundTruth
-
-
-@dataclass(frozen=True)
-class SimulatedFlight:
-    world: World
-    vehicle: KinematicVehicle
-    autopilot: InProcessAutopilot
-    camera: SimulatedCamera
 
 
 def load_field(mission: MissionConfig) -> Field:
@@ -238,22 +228,6 @@ def no_world_error(what: str) -> ConfigError:
     )
 
 
-def simulated_flight(mission: MissionConfig, world: World) -> SimulatedFlight:
-    """The in-process kinematic vehicle at the start point, its autopilot and its camera."""
-    vehicle = KinematicVehicle(
-        start_xy_m=world.area.start_m,
-        speed_m_s=mission.vehicle.speed_m_s,
-        climb_m_s=mission.vehicle.climb_m_s,
-    )
-    camera = SimulatedCamera(
-        world.field,
-        lambda: (vehicle.x_m, vehicle.y_m, vehicle.alt_m, vehicle.time_s),
-        fov_deg=mission.camera.fov_deg,
-        resolution_px=camera_resolution_px(mission, world.field),
-    )
-    return SimulatedFlight(world=world, vehicle=vehicle, autopilot=InProcessAutopilot(vehicle), camera=camera)
-
-
 class TelemetryCamera:
     """The simulated camera over ``field``, posed at each capture by ``autopilot.state()``.
 
@@ -277,6 +251,12 @@ class TelemetryCamera:
     def fov_deg(self) -> float:
         return self._camera.fov_deg
 
+    async def ready(self) -> None:
+        """Always there (its pose is asked for at each capture)."""
+
+    def close(self) -> None:
+        """Nothing to let go of."""
+
     async def capture(self) -> Frame:
         state = await self._autopilot.state()
         if not state.link_ok:
@@ -285,21 +265,6 @@ class TelemetryCamera:
         frame = await self._camera.capture()
         self.frames_captured += 1
         return frame
-
-
-@dataclass(frozen=True)
-class AutopilotFlight:
-    world: World
-    autopilot: Autopilot
-    camera: TelemetryCamera
-
-
-def autopilot_flight(mission: MissionConfig, world: World, autopilot: Autopilot) -> AutopilotFlight:
-    """The mission's world flown through ``autopilot``, with the telemetry-posed camera."""
-    camera = TelemetryCamera(
-        world.field, autopilot, fov_deg=mission.camera.fov_deg, resolution_px=camera_resolution_px(mission, world.field)
-    )
-    return AutopilotFlight(world=world, autopilot=autopilot, camera=camera)
 
 
 def field_preview(field: Field, *, max_px: int = 900) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
     from agent.autopilot.failsafe_params import FailsafeFinding
-    from agent.geo import Geofence
+    from agent.geo import Geofence, GeoFrame
 
 
 class AutopilotError(RuntimeError):
@@ -207,4 +207,27 @@ class Autopilot(Protocol):
 
     async def close(self) -> None:
         """Release the link. Safe to call more than once."""
+        ...
+
+    # What a backend may know of the autopilot beyond the commands: None (or empty) where it
+    # does not (the in-process simulator has no autopilot of its own).
+
+    @property
+    def return_profile(self) -> ReturnProfile | None:
+        """The autopilot's own return to launch (read at connect), for the battery reserve."""
+        ...
+
+    @property
+    def failsafe_findings(self) -> list[FailsafeFinding] | None:
+        """The autopilot's own failsafes for a dead agent, judged at connect."""
+        ...
+
+    @property
+    def telemetry_counts(self) -> dict[str, object]:
+        """What was kept out of the telemetry (implausible, foreign, mode flaps)."""
+        ...
+
+    @property
+    def geo(self) -> GeoFrame | None:
+        """Where the field frame lies on Earth, once resolved (at connect for a vehicle's home)."""
         ...

@@ -10,10 +10,10 @@ from __future__ import annotations
 import asyncio
 from typing import Protocol
 
-from agent.autopilot.base import AutopilotError, VehicleState
+from agent.autopilot.base import AutopilotError, ReturnProfile, VehicleState
 from agent.autopilot.failsafe_params import FailsafeFinding
 from agent.autopilot.fence_mission import not_applicable
-from agent.geo import Geofence
+from agent.geo import Geofence, GeoFrame
 
 
 class SimulatedVehicle(Protocol):
@@ -31,7 +31,14 @@ class SimulatedVehicle(Protocol):
 
 
 class InProcessAutopilot:
-    """Commands a ``SimulatedVehicle`` directly. Launch point is where the vehicle starts."""
+    """Commands a ``SimulatedVehicle`` directly. Launch point is where the vehicle starts.
+
+    It has no autopilot of its own: no return profile (the loop's model of the return), no
+    failsafes, nothing kept out of its telemetry, no place on Earth."""
+
+    return_profile: ReturnProfile | None = None
+    failsafe_findings: list[FailsafeFinding] | None = None
+    geo: GeoFrame | None = None
 
     def __init__(self, vehicle: SimulatedVehicle) -> None:
         self._vehicle = vehicle
@@ -96,3 +103,7 @@ class InProcessAutopilot:
 
     async def close(self) -> None:
         self._connected = False
+
+    @property
+    def telemetry_counts(self) -> dict[str, object]:
+        return {}

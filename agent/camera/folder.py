@@ -78,6 +78,9 @@ class FolderCamera:
         """``FrameError`` unless the folder is there to be watched."""
         await asyncio.to_thread(self._scan)
 
+    def close(self) -> None:
+        """Nothing to let go of: the folder is only read."""
+
     async def capture(self) -> Frame:
         began = await self.placer.sample()
         try:

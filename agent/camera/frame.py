@@ -66,9 +66,16 @@ class Frame:
 
 
 class Camera(Protocol):
-    """A downward-looking camera. ``capture`` returns the frame at the vehicle's present pose."""
+    """A downward-looking camera. ``capture`` returns the frame at the vehicle's present pose;
+    ``ready`` returns once the camera can take one (a device opened, a first frame, a
+    heartbeat), ``FrameError`` saying why not, at once for a camera that is always there;
+    ``close`` lets go of the device, and is safe to call more than once."""
 
     async def capture(self) -> Frame: ...
+
+    async def ready(self) -> None: ...
+
+    def close(self) -> None: ...
 
 
 def footprint_side_m(alt_m: float, fov_deg: float) -> float:

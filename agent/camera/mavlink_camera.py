@@ -94,6 +94,9 @@ class MavlinkCamera:
             await self._link.close()
             self._link = None
 
+    def close(self) -> None:
+        """Nothing to let go of outside the event loop: the flight's link is closed by ``aclose``."""
+
     async def ready(self) -> None:
         """Wait for the camera's HEARTBEAT (``FrameError`` without one within ``timeout_s``),
         then let go of the link: the flight opens its own."""

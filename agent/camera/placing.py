@@ -41,7 +41,7 @@ class FramePlacer:
         self.fov_deg = fov_deg
         self.intrinsics = intrinsics
         self.max_tilt_deg = max_tilt_deg
-        self.geo = geo if geo is not None else (lambda: getattr(autopilot, "geo", None))
+        self.geo = geo if geo is not None else (lambda: autopilot.geo)
         self.clock = clock
         self.history = PoseHistory()
 

@@ -83,11 +83,7 @@ class SegmentedCamera:
         return await asyncio.to_thread(segment, frame, self.segmenter)
 
     async def ready(self) -> None:
-        ready = getattr(self.camera, "ready", None)
-        if ready is not None:
-            await ready()
+        await self.camera.ready()
 
     def close(self) -> None:
-        close = getattr(self.camera, "close", None)
-        if close is not None:
-            close()
+        self.camera.close()

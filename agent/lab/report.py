@@ -69,8 +69,8 @@ def _breakdown(per_method: dict[str, list[dict[str, Any]]]) -> dict[str, dict[st
 
 
 def _field_background(sweep_dir: Path, run_id: str) -> tuple[np.ndarray, tuple[float, float, float, float]] | None:
+    from agent.app.ground import field_preview, load_field, mission_ground
     from agent.config import ConfigError, parse_mission
-    from sim.world import field_preview, load_field, mission_ground
 
     path = sweep_dir / "runs" / run_id / "mission.yaml"
     try:

@@ -44,9 +44,8 @@ def fly_run(mission_yaml: str, timeout_s: float) -> dict[str, Any]:
     """Fly the mission in ``mission_yaml`` on the built-in simulator within ``timeout_s`` of
     wall time. Returns ``{"status": "ok" | "failed", "error", "files", "figures", "wall_s",
     "host"}``; ``files`` maps each run file's name to its bytes."""
-    from agent.mission.driver import fly_mission
+    from agent.app import build_flight
     from agent.report import summarize
-    from sim.world import build_world, simulated_flight
 
     wall0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="weedmap-run-") as tmp:
@@ -57,20 +56,12 @@ def fly_run(mission_yaml: str, timeout_s: float) -> dict[str, Any]:
             mission = parse_mission(yaml.safe_load(mission_yaml), source="run")
             journal = Journal(folder)
             journal.write_mission(mission_yaml)
-            world = build_world(mission)
-            flight = simulated_flight(mission, world)
+            flight = build_flight(mission)
 
             async def fly() -> Any:
                 try:
                     async with asyncio.timeout(timeout_s - (time.perf_counter() - wall0)):
-                        return await fly_mission(
-                            mission,
-                            autopilot=flight.autopilot,
-                            camera=flight.camera,
-                            area=world.area,
-                            truth=world.truth,
-                            journal=journal,
-                        )
+                        return await flight.fly(journal=journal)
                 except TimeoutError:
                     raise RunTimeout(f"the run was still flying after {timeout_s:g} s of wall time") from None
 

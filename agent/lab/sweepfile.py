@@ -381,7 +381,7 @@ def _random_starts(mission: MissionConfig, starts: StartsConfig, source: str) ->
         rng = np.random.default_rng(starts.seed)
         w, h = s.size_m
         return rng.uniform((0.0, 0.0), (w, h), size=(starts.random, 2))
-    from sim.world import load_field
+    from agent.app.ground import load_field
 
     try:
         field = load_field(mission)
@@ -556,7 +556,7 @@ def _check_areas(runs: list[PlannedRun], source: str) -> list[str]:
 
 def _check_fields(runs: list[PlannedRun], source: str) -> None:
     """Image fields are read once each: every run's start must lie in its field (or area)."""
-    from sim.world import build_world, load_field
+    from agent.app.ground import build_world, load_field
 
     problems: list[str] = _check_areas(runs, source)
     fields: dict[str, Any] = {}

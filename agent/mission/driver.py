@@ -26,7 +26,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from agent.area import MissionArea
-from agent.autopilot.base import Autopilot, AutopilotError, ReturnProfile, VehicleState
+from agent.autopilot.base import Autopilot, AutopilotError, VehicleState
 from agent.camera.frame import Camera, Frame, FrameError
 from agent.camera.segmentation import validate_frame
 from agent.config import MissionConfig
@@ -36,7 +36,7 @@ from agent.journal import Journal
 from agent.mapping.nuts import precompile_nuts
 from agent.mapping.representations.base import Partition
 from agent.mapping.threads import compute_threads
-from agent.metrics import GroundTruth, StepMetrics, TruthEvaluator
+from agent.metrics import Evaluator, StepMetrics
 from agent.mission.events import (
     Abandon,
     Announce,
@@ -80,9 +80,6 @@ T = TypeVar("T")
 
 class _Ended(Exception):
     """An end request came before the mission flew its first leg."""
-
-
-Evaluate = Callable[[StepMetrics, np.ndarray, Any], StepMetrics]
 
 
 @dataclass(frozen=True)
@@ -198,7 +195,8 @@ class MissionDriver:
         autopilot: Autopilot,
         camera: Camera,
         area: MissionArea,
-        truth: GroundTruth | None = None,
+        evaluator: Evaluator | None = None,
+        waypoints: WaypointSource | None = None,
         journal: Journal | None = None,
         on_step: Callable[[StepMetrics], None] | None = None,
         fence: Geofence | None = None,
@@ -226,12 +224,13 @@ class MissionDriver:
             journal=journal,
             on_event=on_event,
         )
-        self.evaluate = None
-        if truth is not None:
-            self.evaluate = TruthEvaluator(truth, area.grid, detect_alt_m=mission.detect_alt_m)
+        self.evaluator = evaluator
+        if evaluator is not None:
             for footprint in resumed.footprints if resumed is not None else ():
-                self.evaluate.seen(footprint)
-        self.source = _Source(baseline_source(mission, area, truth)) if self.settings.schedule == "baseline" else None
+                evaluator.seen(footprint)
+        self.source = None
+        if self.settings.schedule == "baseline":
+            self.source = _Source(waypoints if waypoints is not None else baseline_source(mission, area))
         self.resumed = resumed
         self.flight = resumed.flight if resumed is not None else 1
         self.steps: list[StepMetrics] = []
@@ -300,8 +299,7 @@ class MissionDriver:
 
     def telemetry_counts(self) -> dict[str, Any]:
         """What the backend kept out of the telemetry (implausible, foreign, flaps), if it says."""
-        counts = getattr(self.autopilot, "telemetry_counts", None)
-        return dict(counts) if isinstance(counts, dict) else {}
+        return dict(self.autopilot.telemetry_counts)
 
     def _ending_reason(self) -> str:
         e = self.ending
@@ -326,18 +324,18 @@ class MissionDriver:
     async def _before_take_off(self) -> None:
         """On the ground, connected: the autopilot's own return for the reserve, its failsafes,
         a vehicle already in the air, the sampler compiled before the budget starts."""
-        profile = getattr(self.autopilot, "return_profile", None)
-        if isinstance(profile, ReturnProfile):  # the autopilot's own return, for the reserve
+        profile = self.autopilot.return_profile
+        if profile is not None:  # the autopilot's own return, for the reserve
             self.settings = replace(self.settings, return_profile=profile)
-        findings = getattr(self.autopilot, "failsafe_findings", None)
+        findings = self.autopilot.failsafe_findings
         if self.cfg.failsafe.upload_fence:  # the agent's geofence as the autopilot's own, a second line
             async with asyncio.timeout(COMMAND_TIMEOUT_S):
                 fence = await self._unless_ended(self.autopilot.upload_fence(self.commander.fence))
             await self.commander.event("autopilot fence", fence.describe(), fence_ok=fence.ok)
             if not fence.ok and self.cfg.failsafe.require_autopilot_failsafes:
                 raise AutopilotError(f"{fence.describe()}: not taking off (failsafe.require_autopilot_failsafes)")
-            findings = [*(findings if isinstance(findings, list) else []), fence]
-        if isinstance(findings, list):
+            findings = [*(findings if findings is not None else []), fence]
+        if findings is not None:
             await self.commander.autopilot_failsafes(findings, require=self.cfg.failsafe.require_autopilot_failsafes)
         resuming = self.resumed is not None and self.resumed.unfinished_s is not None
         await self.commander.refuse_airborne(resuming=resuming)
@@ -488,8 +486,8 @@ class MissionDriver:
 
     async def _record(self, record: Record) -> None:
         metrics = record.metrics
-        if self.evaluate is not None:
-            metrics = self.evaluate(metrics, record.state.mean_map(self.area), record.footprint)
+        if self.evaluator is not None:
+            metrics = self.evaluator.evaluate(metrics, record.state.mean_map(self.area), record.footprint)
         self.steps.append(metrics)
         self.trajectory.extend(record.via_m)
         self.trajectory.append((metrics.x_m, metrics.y_m))
@@ -519,7 +517,8 @@ async def fly_mission(
     autopilot: Autopilot,
     camera: Camera,
     area: MissionArea,
-    truth: GroundTruth | None = None,
+    evaluator: Evaluator | None = None,
+    waypoints: WaypointSource | None = None,
     journal: Journal | None = None,
     on_step: Callable[[StepMetrics], None] | None = None,
     fence: Geofence | None = None,
@@ -529,7 +528,10 @@ async def fly_mission(
     ending: EndRequest | None = None,
 ) -> MissionResult:
     """Fly one mission and return its result; each step and failsafe event is journaled as it
-    happens. ``fence`` and ``failsafe`` default to the mission file's own; ``resumed`` continues
+    happens. ``evaluator`` fills the figures against a simulated world's truth (None: a real
+    flight's, without them); ``waypoints`` is a baseline's source that needs the truth (the
+    oracle; None: the mission's own baseline). ``fence`` and ``failsafe`` default to the mission
+    file's own; ``resumed`` continues
     the map (and the journal's flights) of earlier flights; ``ending`` (set by a signal) ends the
     mission early, with the return and the summary as any end has. The map's compute runs under
     ``compute_threads`` (BLAS in one thread, grid passes over the cores)."""
@@ -539,7 +541,8 @@ async def fly_mission(
             autopilot=autopilot,
             camera=camera,
             area=area,
-            truth=truth,
+            evaluator=evaluator,
+            waypoints=waypoints,
             journal=journal,
             on_step=on_step,
             fence=fence,

@@ -1,4 +1,5 @@
-"""The baselines' waypoint sources: the lawnmower's route, random field cells, the oracle.
+"""The baselines' waypoint sources: the lawnmower's route, random field cells (the oracle, which
+knows the ground truth, is the simulator's: ``sim.oracle``, given by the composition root).
 
 A baseline flies where its source says, a frame at each waypoint; the GP is updated (and
 refitted) on every frame for the map's figures, but nothing is planned on it.
@@ -13,9 +14,7 @@ import numpy as np
 from agent.area import MissionArea
 from agent.camera.frame import Footprint, footprint_side_m
 from agent.config import ConfigError, MissionConfig
-from agent.metrics import GroundTruth
 from agent.planning.lawnmower import area_lawnmower_waypoints
-from agent.planning.oracle import ORACLE_NEEDS_SIMULATOR, OracleWaypoints
 from agent.planning.random_waypoints import RandomWaypoints
 
 
@@ -64,17 +63,22 @@ class WaypointList:
 
 
 BASELINES = ("lawnmower", "random", "oracle")
+ORACLE_NEEDS_SIMULATOR = (
+    "planner.kind: 'oracle' needs the simulator's ground truth and cannot fly a MAVLink autopilot "
+    "(autopilot.connect or --connect is set); use 'ipp', 'lawnmower' or 'random' there"
+)
 ORACLE_NEEDS_TRUTH = (
     "planner.kind: 'oracle' flies to the weed it knows from the simulator's ground truth, "
-    "and this mission has none (truth=None)"
+    "and this mission has none (no world under its area)"
 )
 
 
-def baseline_source(mission: MissionConfig, area: MissionArea, truth: GroundTruth | None) -> WaypointSource:
-    """The waypoint source of the mission's baseline planner (``planner.kind`` in ``BASELINES``).
+def baseline_source(mission: MissionConfig, area: MissionArea) -> WaypointSource:
+    """The waypoint source of the mission's baseline planner (``planner.kind`` in ``BASELINES``)
+    that needs no ground truth.
 
-    The oracle needs the simulator's ground truth: without it (or with ``autopilot.connect``
-    set) it is a ``ConfigError``."""
+    The oracle does: the composition root gives it (``sim.oracle``) to a mission flown over the
+    simulator's world; asked for here it is a ``ConfigError``."""
     kind = mission.planner.kind
     side_m = footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg)
     if kind == "lawnmower":
@@ -88,15 +92,5 @@ def baseline_source(mission: MissionConfig, area: MissionArea, truth: GroundTrut
     if kind == "random":
         return RandomWaypoints(area.grid, area.field_mask, seed=mission.seed)
     if kind == "oracle":
-        if mission.autopilot.connect is not None:
-            raise ConfigError([ORACLE_NEEDS_SIMULATOR])
-        if truth is None:
-            raise ConfigError([ORACLE_NEEDS_TRUTH])
-        return OracleWaypoints(
-            truth,
-            gsd_m=area.width_m / truth.weed_px.shape[1],
-            footprint_side_m=side_m,
-            speed_m_s=mission.vehicle.speed_m_s,
-            allowed=area.contains,
-        )
+        raise ConfigError([ORACLE_NEEDS_SIMULATOR if mission.autopilot.connect is not None else ORACLE_NEEDS_TRUTH])
     raise ValueError(f"planner.kind {kind!r} is not a baseline (one of {', '.join(BASELINES)})")

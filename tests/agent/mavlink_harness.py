@@ -1,8 +1,9 @@
 """Missions flown against the MAVLink simulator, for the mission and failsafe tests, with a hook
 to act on the simulator while the mission flies: in memory on a virtual clock
 (``fly_in_memory`` under ``run_virtual``), or over real loopback UDP with the CLI's own
-composition (``mission_autopilot`` + ``autopilot_flight``) and the vehicle clock 20x the wall
-clock (``fly_over_mavlink``), for the socket layer and the MAVSDK backend."""
+composition (``agent.app.build_flight`` of a mission that names the simulator's endpoint) and
+the vehicle clock 20x the wall clock (``fly_over_mavlink``), for the socket layer and the MAVSDK
+backend. Both fly through ``flights.fly_async``."""
 
 from __future__ import annotations
 
@@ -13,17 +14,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent.autopilot.base import Autopilot
+from flights import fly_async
+
+from agent.app import Flight, build_flight
+from agent.app.autopilot import mission_options, placement
 from agent.autopilot.mavlink import MavlinkAutopilot, MavlinkOptions
 from agent.camera.frame import Camera
-from agent.cli import mission_autopilot, mission_options, placement
 from agent.config import MissionConfig, parse_mission
 from agent.failsafe import MissionEvent
 from agent.journal import Journal, read_log
 from agent.metrics import StepMetrics
-from agent.mission.driver import MissionResult, fly_mission
+from agent.mission.driver import MissionResult
 from sim.mavlink_vehicle import INSTANT_BOOT, MavlinkVehicleServer
-from sim.world import AutopilotFlight, World, autopilot_flight, build_world
+from sim.world import TelemetryCamera, World, build_world
 
 SPEEDUP = 20.0
 # Short waits for a simulator that is ready at once; tight arrival so that frames are taken
@@ -63,7 +66,7 @@ class Flown:
     mission: MissionConfig
     world: World
     server: MavlinkVehicleServer
-    flight: AutopilotFlight
+    flight: Flight
     result: MissionResult
     records: list[dict[str, Any]]
     statuses: list[str]
@@ -74,13 +77,18 @@ class Flown:
         """Samples written to the journal."""
         return sum(len(r["observations"]["weed_fraction"]) for r in self.records if "observations" in r)
 
+    @property
+    def frames_captured(self) -> int:
+        """Frames the flight's simulated camera (posed by the telemetry) returned."""
+        camera = self.flight.camera
+        assert isinstance(camera, TelemetryCamera), "flown with another camera"
+        return camera.frames_captured
+
     def journal_events(self, kind: str) -> list[dict[str, Any]]:
         return [r for r in self.records if r["kind"] == "event" and r["event"] == kind]
 
 
-Hook = Callable[
-    [MavlinkVehicleServer, AutopilotFlight, list[StepMetrics], list[MissionEvent]], Coroutine[Any, Any, None]
-]
+Hook = Callable[[MavlinkVehicleServer, Flight, list[StepMetrics], list[MissionEvent]], Coroutine[Any, Any, None]]
 
 
 async def fly_over_mavlink(
@@ -90,10 +98,10 @@ async def fly_over_mavlink(
     backend: str = "pymavlink",
     options: MavlinkOptions = FAST,
     during: Hook | None = None,
-    setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None = None,
+    setup: Callable[[MavlinkVehicleServer, Flight], None] | None = None,
     extra_listen: tuple[str, ...] = (),
     during_settle_s: float = 0.0,
-    camera: Callable[[AutopilotFlight], Camera] | None = None,
+    camera: Callable[[Flight], Camera] | None = None,
     **sim: Any,
 ) -> Flown:
     """Fly ``data`` (a mission mapping) over loopback UDP, the vehicle clock ``SPEEDUP`` times
@@ -114,8 +122,8 @@ async def fly_over_mavlink(
     async with MavlinkVehicleServer(
         [f"udpout:127.0.0.1:{port}", *extra_listen], speedup=SPEEDUP, **_sim_settings(mission, sim)
     ) as server:
-        autopilot = mission_autopilot(mission, world.area, options=options, on_status=statuses.append)
-        return await _fly(mission, world, server, autopilot, statuses, tmp_path, during, setup, during_settle_s, camera)
+        flight = build_flight(mission, world=world, options=options, on_status=statuses.append)
+        return await _fly(flight, server, statuses, tmp_path, during, setup, during_settle_s, camera)
 
 
 async def fly_in_memory(
@@ -124,7 +132,7 @@ async def fly_in_memory(
     *,
     options: MavlinkOptions = FAST,
     during: Hook | None = None,
-    setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None = None,
+    setup: Callable[[MavlinkVehicleServer, Flight], None] | None = None,
     **sim: Any,
 ) -> Flown:
     """``fly_over_mavlink`` with no sockets: the pymavlink backend and the simulator on one
@@ -143,7 +151,9 @@ async def fly_in_memory(
         link=link, placement=placement(mission, world.area), options=opts, on_status=statuses.append
     )
     async with server:
-        return await _fly(mission, world, server, autopilot, statuses, tmp_path, during, setup, 0.0)
+        return await _fly(
+            build_flight(mission, world=world, autopilot=autopilot), server, statuses, tmp_path, during, setup, 0.0
+        )
 
 
 def _sim_settings(mission: MissionConfig, sim: dict[str, Any]) -> dict[str, Any]:
@@ -151,33 +161,25 @@ def _sim_settings(mission: MissionConfig, sim: dict[str, Any]) -> dict[str, Any]
 
 
 async def _fly(
-    mission: MissionConfig,
-    world: World,
+    flight: Flight,
     server: MavlinkVehicleServer,
-    autopilot: Autopilot,
     statuses: list[str],
     tmp_path: Path,
     during: Hook | None,
-    setup: Callable[[MavlinkVehicleServer, AutopilotFlight], None] | None,
+    setup: Callable[[MavlinkVehicleServer, Flight], None] | None,
     during_settle_s: float,
-    camera: Callable[[AutopilotFlight], Camera] | None = None,
+    camera: Callable[[Flight], Camera] | None = None,
 ) -> Flown:
     steps: list[StepMetrics] = []
     events: list[MissionEvent] = []
-    flight = autopilot_flight(mission, world, autopilot)
+    mission, world = flight.mission, flight.world
+    assert world is not None
     if setup is not None:
         setup(server, flight)
+    if camera is not None:
+        flight.camera = camera(flight)
     journal = Journal.create(tmp_path, name=mission.name)
-    mission_run = fly_mission(
-        mission,
-        autopilot=flight.autopilot,
-        camera=flight.camera if camera is None else camera(flight),
-        area=world.area,
-        truth=world.truth,
-        journal=journal,
-        on_step=steps.append,
-        on_event=events.append,
-    )
+    mission_run = fly_async(flight, journal=journal, on_step=steps.append, on_event=events.append)
     try:
         try:
             async with asyncio.TaskGroup() as tg:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import asyncio
 from pathlib import Path
 from typing import Any
 
+import flights
 import numpy as np
 import pytest
 import shapely
@@ -14,8 +14,8 @@ from boundary_files import FIELD, POND, PYLON, PYLON_RADIUS_M, write_plan, write
 
 from agent.area_source import resolve_area
 from agent.config import ConfigError, parse_mission
-from agent.mission.driver import MissionResult, fly_mission
-from sim.world import build_world, mission_ground, simulated_flight
+from agent.mission.driver import MissionResult
+from sim.world import build_world, mission_ground
 
 
 def mission_data(**planner: Any) -> dict[str, Any]:
@@ -31,21 +31,19 @@ def mission_data(**planner: Any) -> dict[str, Any]:
 
 def fly(data: dict[str, Any]) -> tuple[Any, MissionResult, list[tuple[float, float]]]:
     """The mission on the in-process vehicle, and every point it was sent to, in order."""
-    mission = parse_mission(data)
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    sent: list[tuple[float, float]] = [world.area.start_m]
-    fly_to = flight.vehicle.fly_to
+    flight = flights.flight(data)
+    vehicle = flight.vehicle
+    assert vehicle is not None
+    sent: list[tuple[float, float]] = [flight.area.start_m]
+    fly_to = vehicle.fly_to
 
     def recorded(x_m: float, y_m: float, alt_m: float) -> float:
         sent.append((x_m, y_m))
         return fly_to(x_m, y_m, alt_m)
 
-    flight.vehicle.fly_to = recorded  # type: ignore[method-assign]
-    result = asyncio.run(
-        fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
-    )
-    return world, result, sent
+    vehicle.fly_to = recorded  # type: ignore[method-assign]
+    flown = flights.fly(flight)
+    return flown.world, flown.result, sent
 
 
 def _assert_stays_out(world: Any, result: MissionResult, sent: list[tuple[float, float]]) -> None:

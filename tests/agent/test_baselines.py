@@ -1,18 +1,18 @@
 """The baselines beside the lawnmower: the oracle (it knows the ground truth) and random waypoints."""
 
-import asyncio
 import itertools
+from dataclasses import replace
 from pathlib import Path
 
+import flights
 import numpy as np
 import pytest
 import yaml
 
+from agent.app import build_flight
 from agent.cli import main
 from agent.config import ConfigError, parse_mission
-from agent.mission.driver import MissionDriver, fly_mission
 from agent.report import time_to_reach
-from sim.world import build_world, simulated_flight
 
 
 def field(seed: int) -> dict:
@@ -25,19 +25,8 @@ def field(seed: int) -> dict:
 
 
 def fly(data: dict):
-    mission = parse_mission(data)
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    result = asyncio.run(
-        fly_mission(
-            mission,
-            autopilot=flight.autopilot,
-            camera=flight.camera,
-            area=world.area,
-            truth=world.truth,
-        )
-    )
-    return mission, world, result
+    flown = flights.fly(data)
+    return flown.mission, flown.world, flown.result
 
 
 def t80(result) -> float | None:
@@ -104,10 +93,12 @@ def test_the_oracle_ends_when_nothing_is_left_unseen():
 
 def test_the_oracle_needs_the_ground_truth():
     mission = parse_mission({**field(1), "planner": {"kind": "oracle"}})
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    with pytest.raises(ConfigError, match="planner.kind.*ground truth"):
-        MissionDriver(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=None)
+    flight = flights.flight(mission)
+    assert flight.waypoints is not None  # the world's truth gives the oracle its waypoints
+    with pytest.raises(ConfigError, match="planner.kind.*ground truth"):  # the mission's area alone: no world
+        build_flight(mission, area=flight.area, autopilot=flight.autopilot, camera=flight.camera)
+    with pytest.raises(ConfigError, match="planner.kind.*ground truth"):  # a flight without the oracle's source
+        flights.fly(replace(flight, waypoints=None, evaluator=None))
 
 
 def write(tmp_path: Path, data: dict) -> Path:

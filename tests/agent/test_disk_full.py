@@ -1,19 +1,17 @@
 """Disks: the output directory checked before take-off, and a disk that fills mid-mission (a real
 tmpfs, filled to ENOSPC between two steps) ends the mission with the vehicle home."""
 
-import asyncio
 from pathlib import Path
 
+import flights
 import numpy as np
 import pytest
 import yaml
 from tiny_disk import fill, tiny_disk
 
-from agent.config import ConfigError, parse_mission
+from agent.config import ConfigError
 from agent.journal import Journal, read_journal
-from agent.mission.driver import fly_mission
 from agent.preflight import check_output_dir
-from sim.world import build_world, simulated_flight
 
 SMALL = {
     "name": "disk",
@@ -25,9 +23,8 @@ SMALL = {
 
 
 def test_a_disk_that_fills_mid_mission_ends_it_with_the_vehicle_home(tmp_path):
-    mission = parse_mission(SMALL)
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
+    flight = flights.flight(SMALL)
+    world = flight.world
     with tiny_disk(tmp_path / "disk", 4096) as disk:
         journal = Journal.create(disk, name="disk")
         steps = []
@@ -37,17 +34,7 @@ def test_a_disk_that_fills_mid_mission_ends_it_with_the_vehicle_home(tmp_path):
             if len(steps) == 3:
                 fill(disk)
 
-        result = asyncio.run(
-            fly_mission(
-                mission,
-                autopilot=flight.autopilot,
-                camera=flight.camera,
-                area=world.area,
-                truth=world.truth,
-                journal=journal,
-                on_step=on_step,
-            )
-        )
+        result = flights.fly(flight, journal=journal, on_step=on_step).result
         journal.close()
         lost = journal.lost
         contents = read_journal(journal.path)

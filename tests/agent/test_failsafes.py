@@ -44,7 +44,7 @@ def landed_at_start(flown) -> bool:
 
 def assert_nothing_lost(flown) -> None:
     """Every frame the camera took is in the journal and in the GP."""
-    n_frames = flown.flight.camera.frames_captured
+    n_frames = flown.frames_captured
     assert n_frames > 0
     assert flown.observations == n_frames * flown.mission.cells_per_side**2 == flown.result.state.gp.n
     assert sum(1 for r in flown.records if "observations" in r) == n_frames
@@ -70,7 +70,7 @@ def test_link_dropped_for_5_s_mid_mission(tmp_path) -> None:
     # On the autopilot's clock (silent while the link is down): the 20 s drop, to within its 1 Hz heartbeat.
     assert back.time_s - flown.events[kinds.index("link lost")].time_s == pytest.approx(20.0, abs=1.0)
     assert_nothing_lost(flown)
-    assert flown.flight.camera.frames_captured > drop["frames"] + 3  # it flew on afterwards
+    assert flown.frames_captured > drop["frames"] + 3  # it flew on afterwards
     assert flown.result.stop_reason in ("budget", "return reserve", "map complete")
     assert flown.records[i_back + 1].get("note") == "resumed after link loss"
     assert landed_at_start(flown)

@@ -1,14 +1,11 @@
 """End-to-end missions on the built-in simulator (small field, short budget)."""
 
-import asyncio
-
+import flights
 import numpy as np
 import pytest
 
 from agent.config import parse_mission
-from agent.journal import SCHEMA_VERSION, Journal, read_journal
-from agent.mission.driver import fly_mission
-from sim.world import build_world, simulated_flight
+from agent.journal import SCHEMA_VERSION, read_journal
 
 SMALL = {
     "name": "e2e",
@@ -20,23 +17,8 @@ SMALL = {
 
 
 def fly(data: dict, tmp_path=None):
-    mission = parse_mission(data)
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    journal = Journal.create(tmp_path, name="e2e") if tmp_path is not None else None
-    result = asyncio.run(
-        fly_mission(
-            mission,
-            autopilot=flight.autopilot,
-            camera=flight.camera,
-            area=world.area,
-            truth=world.truth,
-            journal=journal,
-        )
-    )
-    if journal is not None:
-        journal.close()
-    return mission, world, flight, result, journal
+    flown = flights.fly(data, journal_dir=tmp_path)
+    return flown.mission, flown.world, flown.flight, flown.result, flown.journal
 
 
 @pytest.fixture(scope="module")
@@ -137,12 +119,7 @@ def test_nuts_refits_fly_a_mission():
 
 
 def test_a_mission_ends_once_the_map_is_certain_enough():
-    import asyncio
-
-    from agent.config import parse_mission
-    from agent.mission.driver import fly_mission
     from agent.mission.step import MAP_CERTAIN
-    from sim.world import build_world, simulated_flight
 
     data = {
         "budget_s": 600.0,
@@ -152,12 +129,7 @@ def test_a_mission_ends_once_the_map_is_certain_enough():
     }
     runs = {}
     for threshold in (None, 0.01):
-        mission = parse_mission({**data, "stop_when": {"mean_variance_below": threshold}})
-        world = build_world(mission)
-        flight = simulated_flight(mission, world)
-        runs[threshold] = asyncio.run(
-            fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
-        )
+        runs[threshold] = flights.fly({**data, "stop_when": {"mean_variance_below": threshold}}).result
     certain = runs[0.01]
     assert certain.stop_reason == MAP_CERTAIN
     assert certain.steps[-1].mean_variance <= 0.01 < certain.steps[-2].mean_variance

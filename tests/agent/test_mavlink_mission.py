@@ -23,6 +23,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import flights
 import numpy as np
 import pytest
 import yaml
@@ -34,8 +35,7 @@ from agent.autopilot.codec import mavlink2 as m2
 from agent.cli import main
 from agent.config import parse_mission
 from agent.journal import read_log
-from agent.mission.driver import fly_mission
-from sim.world import build_world, simulated_flight
+from sim.world import build_world
 
 # Over MAVLink a frame is taken where telemetry puts the vehicle on arrival (within the 5 cm
 # arrival tolerance, varying run to run), in-process exactly at the waypoint. The maps differ by
@@ -49,12 +49,7 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="module")
 def in_process():
     """The reference: the same mission on the in-process simulator (this also warms JAX up)."""
-    mission = parse_mission(SMALL)
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    return asyncio.run(
-        fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
-    )
+    return flights.fly(SMALL).result
 
 
 def check_against_reference(flown, reference) -> None:
@@ -75,7 +70,7 @@ def check_against_reference(flown, reference) -> None:
     )
     # Every frame is in the journal; coverage only grows; the path stays in the field.
     per_frame = flown.mission.cells_per_side**2
-    assert flown.observations == per_frame * flown.flight.camera.frames_captured == result.state.gp.n
+    assert flown.observations == per_frame * flown.frames_captured == result.state.gp.n
     w = [s.weed_coverage_pct for s in result.steps]
     assert all(b >= a for a, b in zip(w, w[1:]))
     assert flown.world.area.contains(result.trajectory_m).all()

@@ -19,7 +19,8 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon
 
-from agent.cli import main, preflight
+from agent.app.ground import preflight
+from agent.cli import main
 from agent.config import ConfigError, parse_mission
 from agent.failsafe import mission_fence
 
@@ -105,7 +106,7 @@ def test_what_validate_accepts_run_flies_and_its_fence_holds(data: dict) -> None
         data = {**data, "output_dir": str(folder / "runs")}
         try:
             mission = parse_mission(data)
-            area, _, _ = preflight(mission, output_dir=mission.output_dir, create=False)
+            area = preflight(mission, output_dir=mission.output_dir, create=False).area
         except ConfigError as exc:
             assert exc.problems and all(p.strip() and "\n" not in p for p in exc.problems)
             event("refused: " + exc.problems[0].split(":")[0][:40])

@@ -1,13 +1,10 @@
 """A short mission with each representation, end to end on the built-in simulator."""
 
-import asyncio
-
+import flights
 import pytest
 
 from agent.config import ConfigError, parse_mission
 from agent.mapping.representations.registry import NAMES
-from agent.mission.driver import fly_mission
-from sim.world import build_world, simulated_flight
 
 SHORT = {
     "seed": 5,
@@ -21,17 +18,8 @@ SHORT = {
 @pytest.mark.parametrize("kind", NAMES)
 def test_mission_with_each_representation(kind):
     mission = parse_mission({**SHORT, "representation": {**SHORT["representation"], "kind": kind}})
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    result = asyncio.run(
-        fly_mission(
-            mission,
-            autopilot=flight.autopilot,
-            camera=flight.camera,
-            area=world.area,
-            truth=world.truth,
-        )
-    )
+    flown = flights.fly(mission)
+    world, result = flown.world, flown.result
     steps = result.steps
     assert len(steps) > SHORT["representation"]["fallback_samples"] + 2
     assert result.budget_used_s <= mission.budget_s + 2.0
@@ -44,7 +32,6 @@ def test_mission_with_each_representation(kind):
 
 def test_bad_representation_settings_are_a_config_error():
     mission = parse_mission({**SHORT, "representation": {"kind": "voronoi", "voronoi": {"n_cels": 10}}})
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
+    flight = flights.flight(mission)
     with pytest.raises(ConfigError, match="n_cels"):
-        asyncio.run(fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area))
+        flights.fly(flight)

@@ -29,20 +29,21 @@ from typing import Any, Literal
 
 import pytest
 import yaml
+from flights import fly_async
 from pymavlink import mavutil
 
+from agent.app import build_flight
 from agent.autopilot.base import Autopilot
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.flavour import ARDUCOPTER
 from agent.autopilot.mavlink import MavlinkAutopilot
 from agent.autopilot.mavsdk import MavsdkAutopilot
-from agent.cli import mission_autopilot
 from agent.config import parse_mission
 from agent.journal import Journal, read_journal
-from agent.mission.driver import MissionResult, fly_mission
+from agent.mission.driver import MissionResult
 from agent.tasks import task_scope
 from sim.sitl import Sitl, arducopter_sitl, mavproxy_binary, mavproxy_route, sitl_binary
-from sim.world import autopilot_flight, build_world
+from sim.world import build_world
 
 SPEEDUP = 5
 ROOT = Path(__file__).resolve().parents[2]
@@ -230,9 +231,8 @@ def fly(
                 data = {k: v for k, v in data.items() if k not in extra.get("drop", ())}
                 data.update({k: v for k, v in extra.items() if k != "drop"})
             mission = parse_mission(data)
-            world = build_world(mission)
-            autopilot = mission_autopilot(mission, world.area, on_status=watched.statuses.append)
-            flight = autopilot_flight(mission, world, autopilot)
+            flight = build_flight(mission, on_status=watched.statuses.append)
+            autopilot = flight.autopilot
             camera_capture = flight.camera.capture
 
             async def capture_at_rest():  # the ground speed the autopilot reports as each frame is taken
@@ -259,15 +259,7 @@ def fly(
                     helpers.append(tg.create_task(cut_the_link(cut, watched, 10, steps)))
                     _record_sends_while_the_pilot_has_it(autopilot, watched)
                 try:
-                    result = await fly_mission(
-                        mission,
-                        autopilot=flight.autopilot,
-                        camera=flight.camera,
-                        area=world.area,
-                        truth=world.truth,
-                        journal=journal,
-                        on_step=steps,
-                    )
+                    result = await fly_async(flight, journal=journal, on_step=steps)
                 finally:
                     journal.close()
                     for h in helpers:
@@ -524,7 +516,8 @@ def test_the_field_fence_is_uploaded_read_back_equal_and_enabled(
                 await autopilot.connect()
                 finding = await autopilot.upload_fence(fence)
                 # SITL's FENCE_MARGIN (2 m): its fence lies that far (and a little) beyond the agent's
-                sent = fence_items(fence, autopilot.geo, keep_out_m=keep_out_m(2.0))  # type: ignore[attr-defined]
+                assert autopilot.geo is not None  # resolved at connect
+                sent = fence_items(fence, autopilot.geo, keep_out_m=keep_out_m(2.0))
                 read: list[Any] = []
                 if isinstance(autopilot, MavlinkAutopilot):  # once more, apart from the finding
                     assert autopilot.link is not None and autopilot.target is not None

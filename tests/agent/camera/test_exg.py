@@ -88,5 +88,11 @@ def test_the_segmented_camera_masks_each_frame():
         async def capture(self) -> Frame:
             return Frame(r.image, Footprint(5.0, 5.0, r.image.shape[0] * GSD_M, 7.0), 1.0)
 
+        async def ready(self) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
     frame = asyncio.run(SegmentedCamera(Still(), ExgSegmenter(row_spacing_m=0.5)).capture())
     assert frame.weed_mask is not None and abs(frame.weed_mask.mean() - r.weed_fraction) <= 0.02

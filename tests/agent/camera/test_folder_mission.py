@@ -6,20 +6,17 @@ import asyncio
 import json
 import time
 
+import flights
 import numpy as np
 import yaml
 from image_files import write_png
 
 from agent.camera.folder import FolderCamera
-from agent.camera.frame import Camera
 from agent.camera.placing import FramePlacer
 from agent.cli import main
-from agent.config import parse_mission
 from agent.geo import GeoFrame
 from agent.journal import Journal, read_journal
-from agent.mission.driver import fly_mission
 from sim.camera import SimulatedCamera
-from sim.world import build_world, simulated_flight
 
 GEO = GeoFrame(48.1, 11.5, 520.0, 0.0)
 MISSION = {
@@ -49,16 +46,14 @@ async def _writer(folder, field, vehicle, *, frames: int | None, period_s: float
 
 
 def _fly(tmp_path, *, folder_frames: int | None | str, timeout_s: float = 2.0):
-    mission = parse_mission(MISSION)
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
+    flight = flights.flight(MISSION)
+    world = flight.world
     journal = Journal.create(tmp_path / "run", name="folder")
-    camera: Camera = flight.camera
     folder = tmp_path / "images"
     folder.mkdir()
     if folder_frames != "simulated":
         placer = FramePlacer(flight.autopilot, fov_deg=33.0, geo=lambda: GEO)
-        camera = FolderCamera(folder, placer, timeout_s=timeout_s, slack_s=0.0)
+        flight.camera = FolderCamera(folder, placer, timeout_s=timeout_s, slack_s=0.0)
 
     async def main():
         writer = None
@@ -66,9 +61,7 @@ def _fly(tmp_path, *, folder_frames: int | None | str, timeout_s: float = 2.0):
             frames = folder_frames if isinstance(folder_frames, int) else None
             writer = asyncio.create_task(_writer(folder, world.field, flight.vehicle, frames=frames))
         try:
-            return await fly_mission(
-                mission, autopilot=flight.autopilot, camera=camera, area=world.area, truth=world.truth, journal=journal
-            )
+            return await flights.fly_async(flight, journal=journal)
         finally:
             if writer is not None:
                 writer.cancel()

@@ -120,29 +120,21 @@ def test_a_model_that_fails_in_flight_leaves_gaps_and_the_mission_comes_home(tmp
     """A model that fails on every frame (one validate could not catch: it runs on the probe, not
     on these frames) is each frame's gap; after camera.max_failed_frames in a row the mission ends
     ("camera failed"), lands, and writes its summary."""
-    import asyncio
     import json
+    from dataclasses import replace
+
+    import flights
 
     from agent.camera.onnx_seg import OnnxSegmenter
     from agent.camera.segmenters import SegmentedCamera
     from agent.config import parse_mission
-    from agent.journal import Journal
-    from agent.mission.driver import fly_mission
     from agent.report import summarize
-    from sim.world import build_world, simulated_flight
 
     mission = parse_mission({**MISSION, "camera": {"max_failed_frames": 4}})
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
+    flight = flights.flight(mission)
     seg = OnnxSegmenter(red_over_green(tmp_path / "m.onnx"), weed_class=5)  # fails at each frame
-    camera = SegmentedCamera(flight.camera, seg)
-    journal = Journal.create(tmp_path, name="onnx")
-    try:
-        result = asyncio.run(
-            fly_mission(mission, autopilot=flight.autopilot, camera=camera, area=world.area, journal=journal)
-        )
-    finally:
-        journal.close()
+    flown = flights.fly(replace(flight, camera=SegmentedCamera(flight.camera, seg)), journal_dir=tmp_path)
+    result, journal = flown.result, flown.journal
     assert result.stop_reason == "camera failed"
     lines = [json.loads(x) for x in (journal.path / "log.jsonl").read_text().splitlines()]
     gaps = [r for r in lines if r.get("kind") == "step" and r.get("frame_skipped")]

@@ -4,7 +4,6 @@ killed with SIGKILL; journals of another mission, a newer schema or a damaged lo
 
 from __future__ import annotations
 
-import asyncio
 import json
 import os
 import signal
@@ -13,16 +12,16 @@ import sys
 import time
 from pathlib import Path
 
+import flights
 import numpy as np
 import pytest
 import yaml
 
 from agent.cli import main
 from agent.config import parse_mission
-from agent.journal import Journal, JournalError, read_journal
-from agent.mission.driver import fly_mission
+from agent.journal import JournalError, read_journal
 from agent.mission.resume import load_run, rebuild_map
-from sim.world import build_world, simulated_flight
+from sim.world import build_world
 
 SMALL = {
     "name": "resume",
@@ -50,15 +49,9 @@ def observations(records: list[dict]) -> int:
 @pytest.mark.parametrize("overrides", [{}, {"accounting": "overlapped"}, {"planner": {"kind": "lawnmower"}}])
 def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides) -> None:
     mission = parse_mission({**SMALL, **overrides})
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    journal = Journal.create(tmp_path, name="run")
-    try:
-        result = asyncio.run(
-            fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, journal=journal)
-        )
-    finally:
-        journal.close()
+    flown = flights.fly(mission, journal_dir=tmp_path)
+    world, result, journal = flown.world, flown.result, flown.journal
+    assert journal is not None
     contents = read_journal(journal.path)
     rebuilt, footprints = rebuild_map(contents.records, world.area, mission)
     live = result.state

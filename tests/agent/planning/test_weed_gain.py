@@ -1,13 +1,12 @@
-import asyncio
 from dataclasses import replace
 
+import flights
 import numpy as np
 import pytest
 
 from agent.camera.frame import Footprint
 from agent.config import parse_mission
 from agent.mapping.grid import Grid
-from agent.mission.driver import fly_mission
 from agent.mission.step import MAP_COMPLETE
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import ROUTE_MAX_TILES, AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
@@ -21,7 +20,6 @@ from agent.planning.weed_gain import (
     tile_centres,
     tile_index,
 )
-from sim.world import build_world, simulated_flight
 
 GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))
 SETTINGS = WeedGainSettings(kappa=0.0, floor=0.0, frame_s=1.0)
@@ -111,11 +109,7 @@ def test_a_sparse_field_is_mapped_whole_and_the_mission_ends_itself():
             "planner": {"objective": "weed"},
         }
     )
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    result = asyncio.run(
-        fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, truth=world.truth)
-    )
+    result = flights.fly(mission).result
     assert result.stop_reason == MAP_COMPLETE
     assert result.steps[-1].map_coverage_pct >= 99.5
     assert result.steps[-1].weed_coverage_pct >= 99.5
@@ -201,19 +195,8 @@ def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_lo
             "planner": {"weed": {"survey_weight": 3.0}},
         }
     )
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
     altitudes = []
-    result = asyncio.run(
-        fly_mission(
-            mission,
-            autopilot=flight.autopilot,
-            camera=flight.camera,
-            area=world.area,
-            truth=world.truth,
-            on_step=lambda s: altitudes.append(s.alt_m),
-        )
-    )
+    result = flights.fly(mission, on_step=lambda s: altitudes.append(s.alt_m)).result
     assert {7.0, 21.0} <= set(altitudes)
     high = [i for i, s in enumerate(result.steps) if s.alt_m == 21.0]
     scales = result.state.gp.noise_scale

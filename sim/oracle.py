@@ -1,5 +1,6 @@
 """The oracle baseline: it knows the ground truth and flies greedily to the most unseen weed per
-travel second. Simulator only; an optimistic reference for the time to reach a weed coverage.
+travel second. Simulator only (the composition root gives it to a mission flown over a world);
+an optimistic reference for the time to reach a weed coverage.
 
 The truth's pixels are binned into square cells of ``cell_px`` pixels (about a sixteenth of the
 footprint's side), and the oracle keeps, per cell, the number of weed and of field pixels that no
@@ -29,20 +30,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
-from agent.camera.frame import Footprint
+from agent.area import MissionArea
+from agent.camera.frame import Footprint, footprint_side_m
+from agent.config import MissionConfig
+from sim.truth import GroundTruth
 
-if TYPE_CHECKING:
-    from agent.metrics import GroundTruth
-
-ORACLE_NEEDS_SIMULATOR = (
-    "planner.kind: 'oracle' needs the simulator's ground truth and cannot fly a MAVLink autopilot "
-    "(autopilot.connect or --connect is set); use 'ipp', 'lawnmower' or 'random' there"
-)
 FRAME_S = 1.0  # seconds added to every leg's travel time: a frame is never free
 CELLS_PER_FOOTPRINT = 16
 
@@ -208,3 +204,15 @@ class OracleWaypoints:
     @property
     def unseen_field_px(self) -> int:
         return int(self._unseen_field.sum())
+
+
+def oracle_waypoints(mission: MissionConfig, area: MissionArea, truth: GroundTruth) -> OracleWaypoints:
+    """The oracle of ``mission`` (``planner.kind: oracle``) over ``area`` and its world's ``truth``:
+    frames at the mission's altitude and speed, candidates inside the area."""
+    return OracleWaypoints(
+        truth,
+        gsd_m=area.width_m / truth.weed_px.shape[1],
+        footprint_side_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
+        speed_m_s=mission.vehicle.speed_m_s,
+        allowed=area.contains,
+    )

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from agent.camera.frame import Footprint
-from agent.metrics import CoverageTally, GroundTruth
-from agent.planning.oracle import OracleWaypoints
 from sim.field import Field
+from sim.oracle import OracleWaypoints
+from sim.truth import CoverageTally, GroundTruth
 
 GSD_M = 0.1
 SIDE_M = 4.0  # 40 px footprints: cells of 2 px, windows of 16 cells (3.2 m)

@@ -1,0 +1,165 @@
+"""The ``run`` command's flight with its run directory: the mission's checks, the flight built,
+the journal opened (a new run, or the next flight of one, ``--resume`` / ``--continue``), and
+afterwards the summary, maps, plots and georeference written.
+
+What the command says while it does this goes to ``Say``'s three voices; the text is plain (the
+command line marks it up).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agent.app.autopilot import with_connection
+from agent.app.camera import camera_ready
+from agent.app.flight import Flight, build_flight
+from agent.app.ground import field_preview, preflight
+from agent.area import area_preview
+from agent.camera.frame import footprint_side_m
+from agent.config import ConfigError, MissionConfig, load_mission
+from agent.export.area_record import AreaRecord, write_area_record
+from agent.export.placement import mission_geoframe, write_georef
+from agent.geo import GeoFrame
+from agent.journal import Journal, LostRecords, read_journal
+from agent.mission.driver import MissionResult
+from agent.mission.resume import Resumed, load_run
+from agent.preflight import check_output_dir
+from agent.report import all_flights, failed_summary, summarize, write_outputs
+
+
+@dataclass(frozen=True)
+class Say:
+    """Where the run's messages go: ``info`` (what it does), ``warn`` (what it only says),
+    ``autopilot`` (the MAVLink backend's progress)."""
+
+    info: Callable[[str], None] = lambda _: None
+    warn: Callable[[str], None] = lambda _: None
+    autopilot: Callable[[str], None] = lambda _: None
+
+
+def load_run_mission(
+    mission_path: str | None,
+    *,
+    run_dir: Path | None = None,
+    resume: bool = False,
+    connect: str | None = None,
+    backend: str | None = None,
+    output_dir: str | None = None,
+) -> MissionConfig:
+    """The mission a ``run`` flies: ``mission_path`` (None: the default mission), or with
+    ``resume`` the mission of ``run_dir``; ``connect`` / ``backend`` and ``output_dir`` override
+    the file's."""
+    if resume and mission_path:
+        raise ConfigError(
+            [
+                "--resume flies the mission of RUN_DIR (its mission.yaml); to fly another mission file "
+                "as the next flight, use MISSION.yaml --continue RUN_DIR"
+            ]
+        )
+    path = str(run_dir / "mission.yaml") if resume and run_dir is not None else mission_path
+    mission = with_connection(load_mission(Path(path) if path else None), connect=connect, backend=backend)
+    if output_dir:
+        mission = mission.model_copy(update={"output_dir": Path(output_dir).resolve()})
+    return mission
+
+
+@dataclass
+class Run:
+    """A flight with its run directory: ``journal`` open, ``resumed`` the earlier flights'
+    map (None: a new run)."""
+
+    flight: Flight
+    journal: Journal
+    resumed: Resumed | None
+
+
+def open_run(mission: MissionConfig, *, run_dir: Path | None = None, say: Say = Say()) -> Run:
+    """Check ``mission``, build its flight, make sure its camera answers, and open its run
+    directory: ``run_dir``'s next flight (``JournalError`` for a log that cannot be read), else a
+    new one under ``output_dir``. ``ConfigError`` for what must not fly."""
+    output_dir = run_dir if run_dir is not None else mission.output_dir
+    ground = preflight(mission, output_dir=output_dir, create=False, warn=say.warn)
+    flight = build_flight(mission, area=ground.area, world=ground.world, on_status=say.autopilot)
+    if mission.autopilot.connect is not None:
+        say.info(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
+    camera_ready(flight.camera)
+    check_output_dir(output_dir, ground.figures.run_dir_bytes, create=True)  # made only once the camera is there
+    area = flight.area
+    resumed = None
+    if run_dir is not None:
+        resumed = load_run(run_dir, mission, area)
+        if resumed.journal.torn:
+            say.warn("the log's last line was cut short (a crash mid-write): left out")
+        journal = Journal.reopen(run_dir)
+        (run_dir / f"mission-flight{resumed.flight}.yaml").write_text(mission.to_yaml(), encoding="utf-8")
+        say.info(
+            f"flight {resumed.flight} of {run_dir}: {resumed.map.frames} frames, "
+            f"{resumed.map.gp.n} observations from earlier flights"
+        )
+    else:
+        journal = Journal.create(mission.output_dir, name=mission.name)
+        journal.write_mission(mission.to_yaml())
+        if area.geometry is not None:  # the boundary and the no-fly zones, for the run's GIS products
+            outline, zones = area.geometry.rings_m()
+            write_area_record(journal.path, AreaRecord(outline, zones, area.geometry.x_axis))
+    say.info(f"run directory: {journal.path}")
+    return Run(flight, journal, resumed)
+
+
+def write_failed(run: Run, error: BaseException) -> None:
+    """The summary of a flight that ended in ``error`` (the journal closed first); ``OSError``
+    for a disk that refuses it."""
+    run.journal.close()
+    contents = read_journal(run.journal.path)
+    run.journal.write_summary(failed_summary(error, run.flight.mission.budget_s, contents))
+
+
+@dataclass(frozen=True)
+class Written:
+    """The flight's summary, what the journal lost (None: nothing), and the ``OSError`` that kept
+    the summary, maps or plots from the disk (None: all written)."""
+
+    summary: dict[str, Any]
+    lost: LostRecords | None
+    error: OSError | None
+
+
+def write_run(run: Run, result: MissionResult) -> Written:
+    """The run directory's summary, maps, plots and georeference for ``result``."""
+    flight, journal = run.flight, run.journal
+    mission, area, world = flight.mission, flight.area, flight.world
+    contents = read_journal(journal.path)
+    summary = summarize(result, mission.budget_s, contents, area=area)
+    lost = journal.lost
+    if lost is not None:
+        summary["journal_lost"] = {"error": lost.error, "lines_kept": lost.lines_kept, "not_written": lost.by_kind}
+    try:
+        write_outputs(
+            journal,
+            all_flights(result, contents),
+            area,
+            summary,
+            background_rgb=field_preview(world.field) if world is not None else area_preview(area),
+            footprint_m=footprint_side_m(mission.vehicle.alt_m, mission.camera.fov_deg),
+            name=mission.name,
+        )
+        _write_georef(journal.path, flight)
+    except OSError as exc:
+        return Written(summary, lost, exc)
+    return Written(summary, lost, None)
+
+
+def _write_georef(run_dir: Path, flight: Flight) -> None:
+    """``georef.json``: where the run's field lay on Earth (the autopilot's resolved placement over
+    MAVLink, else the mission's origin, else the default home of a simulated run)."""
+    mission, area, geo = flight.mission, flight.area, flight.autopilot.geo
+    if area.geo is not None:
+        write_georef(run_dir, area.geo, "the area's boundary")
+    elif isinstance(geo, GeoFrame):
+        source = "autopilot.origin" if mission.autopilot.placement == "origin" else "the vehicle's home"
+        write_georef(run_dir, geo, source)
+    else:
+        write_georef(run_dir, *mission_geoframe(mission, area.start_m))

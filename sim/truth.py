@@ -1,0 +1,114 @@
+"""The simulator's ground truth and the figures measured against it: weed and map coverage of the
+frames so far, the RMSE of the posterior mean on fixed random points.
+
+Coverage is counted at the ground truth's own resolution (pixels), so it is exact. Only a
+simulated world has a truth: the composition root (``agent.app``) gives a mission flown over one
+a ``TruthEvaluator`` (an ``agent.metrics.Evaluator``); a real flight records the figures that need
+none (variance, distance, time).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from agent.camera.frame import Footprint
+from agent.mapping.grid import Grid
+from agent.metrics import StepMetrics
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What the metrics need of a simulated field.
+
+    ``weed_px`` and ``field_px`` are bool masks at the truth's resolution; ``footprint_px`` maps a
+    footprint to the ``(rows, cols)`` slices it covers there. ``eval_points_m`` are the fixed random
+    points of the RMSE and ``eval_truth`` the true weed fraction at each of them.
+    """
+
+    weed_px: np.ndarray
+    field_px: np.ndarray
+    footprint_px: Callable[[Footprint], tuple[slice, slice]]
+    eval_points_m: np.ndarray
+    eval_truth: np.ndarray
+
+
+class CoverageTally:
+    """Which truth pixels some footprint has seen, with running counts of weed and field pixels.
+
+    Map coverage counts every frame. Weed coverage counts a weed pixel only once a frame from at
+    or below ``detect_alt_m`` has seen it (a footprint of unknown altitude counts as such): a
+    frame from higher up informs the map, but at its coarser ground sample distance finds no
+    weed. ``detect_alt_m`` None: every frame finds weed."""
+
+    def __init__(self, truth: GroundTruth, *, detect_alt_m: float | None = None) -> None:
+        self._truth = truth
+        self._detect_alt_m = detect_alt_m
+        self._seen = np.zeros(truth.weed_px.shape, dtype=bool)
+        self._found = np.zeros(truth.weed_px.shape, dtype=bool)  # seen from detection altitude
+        self._weed_total = int(np.count_nonzero(truth.weed_px))
+        self._field_total = int(np.count_nonzero(truth.field_px))
+        self._weed_seen = 0
+        self._field_seen = 0
+
+    def add(self, footprint: Footprint) -> None:
+        rows, cols = self._truth.footprint_px(footprint)
+        fresh = ~self._seen[rows, cols]
+        self._field_seen += int(np.count_nonzero(fresh & self._truth.field_px[rows, cols]))
+        self._seen[rows, cols] = True
+        if footprint.finds_weed(self._detect_alt_m):
+            new = ~self._found[rows, cols]
+            self._weed_seen += int(np.count_nonzero(new & self._truth.weed_px[rows, cols]))
+            self._found[rows, cols] = True
+
+    @property
+    def weed_coverage_pct(self) -> float:
+        return 100.0 * self._weed_seen / self._weed_total if self._weed_total else 100.0
+
+    @property
+    def map_coverage_pct(self) -> float:
+        return 100.0 * self._field_seen / self._field_total if self._field_total else 100.0
+
+
+def sample_grid(grid: Grid, values: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of a grid map (``grid.shape``) at ``(n, 2)`` points in field metres."""
+    x0, y0 = grid.origin_m
+    cols = (points_m[:, 0] - x0) / grid.cell_m - 0.5
+    rows = (points_m[:, 1] - y0) / grid.cell_m - 0.5
+    return map_coordinates(np.asarray(values, float), [rows, cols], order=1, mode="nearest")
+
+
+def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """Root-mean-square error between two arrays of the same shape."""
+    if estimate.shape != truth.shape:
+        raise ValueError(f"expected matching shapes, got {estimate.shape} and {truth.shape}")
+    return float(np.sqrt(np.mean((np.asarray(estimate) - np.asarray(truth)) ** 2)))
+
+
+class TruthEvaluator:
+    """The ground-truth figures of each step (simulation only): weed and map coverage of the
+    frames so far and the RMSE of the posterior mean, filled into the step's metrics."""
+
+    def __init__(self, truth: GroundTruth, grid: Grid, *, detect_alt_m: float | None = None) -> None:
+        self._truth = truth
+        self._grid = grid
+        self._tally = CoverageTally(truth, detect_alt_m=detect_alt_m)
+
+    def seen(self, footprint: Footprint) -> None:
+        """Count a footprint an earlier flight saw."""
+        self._tally.add(footprint)
+
+    def evaluate(self, metrics: StepMetrics, mean_map: np.ndarray, footprint: Footprint | None) -> StepMetrics:
+        """``metrics`` with the truth's figures after the frame over ``footprint`` (None: no frame)."""
+        if footprint is not None:
+            self._tally.add(footprint)
+        estimate = sample_grid(self._grid, mean_map, self._truth.eval_points_m)
+        return replace(
+            metrics,
+            weed_coverage_pct=self._tally.weed_coverage_pct,
+            map_coverage_pct=self._tally.map_coverage_pct,
+            rmse=rmse(estimate, self._truth.eval_truth),
+        )

@@ -1,0 +1,63 @@
+"""The ground truth's figures: coverage counted once per pixel, the map sampled at points, RMSE."""
+
+import numpy as np
+import pytest
+
+from agent.camera.frame import Footprint
+from agent.mapping.grid import Grid
+from sim.truth import CoverageTally, GroundTruth, rmse, sample_grid
+
+
+def truth_10x10() -> GroundTruth:
+    weed = np.zeros((10, 10), dtype=bool)
+    weed[0:2, 0:2] = True  # 4 weed pixels in the south-west corner
+    weed[8, 8] = True
+    field = np.ones((10, 10), dtype=bool)
+    field[:, 9] = False
+
+    def footprint_px(fp: Footprint) -> tuple[slice, slice]:  # 1 m pixels
+        x0, x1, y0, y1 = fp.bounds_m
+        return slice(max(int(y0), 0), max(int(y1), 0)), slice(max(int(x0), 0), max(int(x1), 0))
+
+    return GroundTruth(weed, field, footprint_px, np.zeros((1, 2)), np.zeros(1))
+
+
+def test_coverage_counts_each_pixel_once():
+    tally = CoverageTally(truth_10x10())
+    assert tally.weed_coverage_pct == 0.0 and tally.map_coverage_pct == 0.0
+    tally.add(Footprint(1.0, 1.0, 2.0))  # pixels [0:2, 0:2]
+    assert tally.weed_coverage_pct == pytest.approx(80.0)
+    assert tally.map_coverage_pct == pytest.approx(100 * 4 / 90)
+    tally.add(Footprint(1.0, 1.0, 2.0))  # the same again: nothing new
+    assert tally.weed_coverage_pct == pytest.approx(80.0)
+    tally.add(Footprint(9.0, 9.0, 2.0))  # pixels [8:10, 8:10]; column 9 is outside the field
+    assert tally.weed_coverage_pct == pytest.approx(100.0)
+    assert tally.map_coverage_pct == pytest.approx(100 * 6 / 90)
+
+
+def test_a_weed_pixel_seen_only_from_above_detection_altitude_does_not_count():
+    tally = CoverageTally(truth_10x10(), detect_alt_m=7.0)
+    high = Footprint(1.0, 1.0, 2.0, alt_m=21.0)
+    assert not high.finds_weed(7.0) and high.finds_weed(None) and Footprint(0, 0, 1).finds_weed(7.0)
+    tally.add(high)  # pixels [0:2, 0:2]: 4 of the 5 weed pixels, seen from 21 m
+    assert tally.weed_coverage_pct == 0.0
+    assert tally.map_coverage_pct == pytest.approx(100 * 4 / 90)  # it did inform the map
+    tally.add(Footprint(1.0, 1.0, 2.0, alt_m=7.0))  # the same ground from 7 m finds them
+    assert tally.weed_coverage_pct == pytest.approx(80.0)
+    assert tally.map_coverage_pct == pytest.approx(100 * 4 / 90)
+    tally.add(Footprint(9.0, 9.0, 2.0))  # a footprint of unknown altitude counts as detection
+    assert tally.weed_coverage_pct == pytest.approx(100.0)
+
+
+def test_sample_grid_is_exact_at_centres_and_bilinear_between():
+    grid = Grid(origin_m=(0.0, 0.0), cell_m=2.0, shape=(2, 2))
+    values = np.array([[0.0, 1.0], [2.0, 3.0]])  # [iy, ix]
+    centres = grid.centers_m()
+    assert np.allclose(sample_grid(grid, values, centres), values.ravel())
+    assert sample_grid(grid, values, np.array([[2.0, 2.0]]))[0] == pytest.approx(1.5)
+
+
+def test_rmse():
+    assert rmse(np.array([0.0, 2.0]), np.array([0.0, 0.0])) == pytest.approx(np.sqrt(2.0))
+    with pytest.raises(ValueError):
+        rmse(np.zeros(2), np.zeros(3))
