@@ -21,11 +21,11 @@ from agent.autopilot.inprocess import InProcessAutopilot
 from agent.autopilot.mavlink import MavlinkOptions
 from agent.camera.frame import Camera
 from agent.config import ConfigError, MissionConfig
-from agent.failsafe import FailsafePolicy, MissionEvent
-from agent.geo import Geofence
+from agent.failsafe import MissionEvent
 from agent.journal import Journal
+from agent.mapping.threads import compute_threads
 from agent.metrics import Evaluator, StepMetrics
-from agent.mission.driver import MissionResult, fly_mission
+from agent.mission.driver import MissionDriver, MissionResult
 from agent.mission.resume import Resumed
 from agent.planning.baselines import ORACLE_NEEDS_SIMULATOR, ORACLE_NEEDS_TRUTH, WaypointSource
 from agent.signals import EndRequest
@@ -60,27 +60,26 @@ class Flight:
         on_event: Callable[[MissionEvent], None] | None = None,
         resumed: Resumed | None = None,
         ending: EndRequest | None = None,
-        fence: Geofence | None = None,
-        failsafe: FailsafePolicy | None = None,
     ) -> MissionResult:
-        """Fly the mission (``agent.mission.driver.fly_mission``): each step and failsafe event
-        journaled and heard as it happens; ``resumed`` continues earlier flights' map; ``ending``
-        (set by a signal) ends it early; ``fence`` and ``failsafe`` default to the mission's own."""
-        return await fly_mission(
-            self.mission,
-            autopilot=self.autopilot,
-            camera=self.camera,
-            area=self.area,
-            evaluator=self.evaluator,
-            waypoints=self.waypoints,
-            journal=journal,
-            on_step=on_step,
-            fence=fence,
-            failsafe=failsafe,
-            on_event=on_event,
-            resumed=resumed,
-            ending=ending,
-        )
+        """Fly the mission once and return its result: each step and failsafe event journaled
+        and heard as it happens; ``resumed`` continues the map (and the journal's flights) of
+        earlier flights; ``ending`` (set by a signal) ends it early, with the return and the
+        summary as any end has. The map's compute runs under ``compute_threads`` (BLAS in one
+        thread, grid passes over the cores)."""
+        with compute_threads():
+            return await MissionDriver(
+                self.mission,
+                autopilot=self.autopilot,
+                camera=self.camera,
+                area=self.area,
+                evaluator=self.evaluator,
+                waypoints=self.waypoints,
+                journal=journal,
+                on_step=on_step,
+                on_event=on_event,
+                resumed=resumed,
+                ending=ending,
+            ).run()
 
 
 def build_flight(

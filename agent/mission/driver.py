@@ -35,7 +35,6 @@ from agent.geo import Geofence
 from agent.journal import Journal
 from agent.mapping.nuts import precompile_nuts
 from agent.mapping.representations.base import Partition
-from agent.mapping.threads import compute_threads
 from agent.metrics import Evaluator, StepMetrics
 from agent.mission.events import (
     Abandon,
@@ -186,7 +185,14 @@ def journal_record(record: Record, metrics: StepMetrics, flight: int) -> dict[st
 
 
 class MissionDriver:
-    """Runs one mission: the machine's commands carried out, their outcomes fed back."""
+    """Runs one mission: the machine's commands carried out, their outcomes fed back.
+
+    Built by the composition root (``agent.app.Flight.fly``). ``evaluator`` fills each step's
+    figures against a simulated world's truth (None: a real flight's, without them);
+    ``waypoints`` is a baseline's source that needs the truth (the oracle; None: the mission's
+    own baseline). ``fence`` and ``failsafe`` default to the mission file's own; ``resumed``
+    continues the map (and the journal's flights) of earlier flights; ``ending`` (set by a
+    signal) ends the mission early, with the return and the summary as any end has."""
 
     def __init__(
         self,
@@ -509,45 +515,3 @@ class MissionDriver:
         if self._leg is not None:  # as an abandoned mission: the leg in flight gives way to the ending
             self._leg.cancel()
         self._events.put_nowait(Ended(reason, lost.describe()))
-
-
-async def fly_mission(
-    mission: MissionConfig,
-    *,
-    autopilot: Autopilot,
-    camera: Camera,
-    area: MissionArea,
-    evaluator: Evaluator | None = None,
-    waypoints: WaypointSource | None = None,
-    journal: Journal | None = None,
-    on_step: Callable[[StepMetrics], None] | None = None,
-    fence: Geofence | None = None,
-    failsafe: FailsafePolicy | None = None,
-    on_event: Callable[[MissionEvent], None] | None = None,
-    resumed: Resumed | None = None,
-    ending: EndRequest | None = None,
-) -> MissionResult:
-    """Fly one mission and return its result; each step and failsafe event is journaled as it
-    happens. ``evaluator`` fills the figures against a simulated world's truth (None: a real
-    flight's, without them); ``waypoints`` is a baseline's source that needs the truth (the
-    oracle; None: the mission's own baseline). ``fence`` and ``failsafe`` default to the mission
-    file's own; ``resumed`` continues
-    the map (and the journal's flights) of earlier flights; ``ending`` (set by a signal) ends the
-    mission early, with the return and the summary as any end has. The map's compute runs under
-    ``compute_threads`` (BLAS in one thread, grid passes over the cores)."""
-    with compute_threads():
-        return await MissionDriver(
-            mission,
-            autopilot=autopilot,
-            camera=camera,
-            area=area,
-            evaluator=evaluator,
-            waypoints=waypoints,
-            journal=journal,
-            on_step=on_step,
-            fence=fence,
-            failsafe=failsafe,
-            on_event=on_event,
-            resumed=resumed,
-            ending=ending,
-        ).run()
