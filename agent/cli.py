@@ -188,9 +188,9 @@ def _summary_table(summary: dict) -> Table:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from agent.app.run import Say, load_run_mission, open_run, write_failed, write_run
+    from agent.app.run import Say, fly_run, load_run_mission, open_run, write_run
     from agent.journal import JournalError
-    from agent.signals import EndRequest, deferred_signals, ending_on_signals
+    from agent.signals import deferred_signals
 
     run_dir = _run_dir(args)
     mission = load_run_mission(
@@ -204,6 +204,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     say = Say(
         info=lambda text: console.print(escape(text)),
         warn=_warn,
+        error=lambda text: console.print(f"[red]error[/red] {escape(text)}"),
         autopilot=lambda text: console.print(f"[cyan]autopilot[/cyan] {escape(text)}"),
     )
     try:
@@ -216,30 +217,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     def on_event(event) -> None:
         console.print(f"[yellow]{escape(event.kind)}[/yellow] at {event.time_s:.0f} s: {escape(event.message)}")
 
-    ending = EndRequest()
-
-    async def fly():
-        with ending_on_signals(ending):  # SIGTERM and SIGINT end the mission as its own end does (agent.signals)
-            return await run.flight.fly(
-                journal=run.journal, on_step=on_step, on_event=on_event, resumed=run.resumed, ending=ending
-            )
-
-    try:
-        with progress:
-            result = asyncio.run(fly())
-    except (AutopilotError, BaseExceptionGroup) as exc:  # the summary is written whatever ended the flight
-        try:
-            write_failed(run, exc)
-            console.print(f"wrote {escape(str(run.journal.path / 'summary.json'))} (the flight ended in an error)")
-        except OSError as disk:  # a full disk: the flight's own error still reaches the operator
-            console.print(
-                f"[red]error[/red] {escape(str(run.journal.path))}: the summary could not be written "
-                f"({escape(disk.strerror or str(disk))})"
-            )
-        raise
-    finally:
-        run.journal.close()
-        run.flight.camera.close()
+    with progress:
+        result = fly_run(run, on_step=on_step, on_event=on_event, say=say)
+    ending = run.ending
     with deferred_signals(ending):  # the run directory is finished before a signal takes effect
         written = write_run(run, result)
         if written.error is None:

@@ -8,8 +8,9 @@ command line marks it up).
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,25 +19,31 @@ from agent.app.camera import camera_ready
 from agent.app.flight import Flight, build_flight
 from agent.app.ground import field_preview, preflight
 from agent.area import area_preview
+from agent.autopilot.base import AutopilotError
 from agent.camera.frame import footprint_side_m
 from agent.config import ConfigError, MissionConfig, load_mission
 from agent.export.area_record import AreaRecord, write_area_record
 from agent.export.placement import mission_geoframe, write_georef
+from agent.failsafe import MissionEvent
 from agent.geo import GeoFrame
 from agent.journal import Journal, LostRecords, read_journal
+from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult
 from agent.mission.resume import Resumed, load_run
 from agent.preflight import check_output_dir
 from agent.report import all_flights, failed_summary, summarize, write_outputs
+from agent.signals import EndRequest, ending_on_signals
 
 
 @dataclass(frozen=True)
 class Say:
     """Where the run's messages go: ``info`` (what it does), ``warn`` (what it only says),
-    ``autopilot`` (the MAVLink backend's progress)."""
+    ``error`` (what went wrong but does not end it), ``autopilot`` (the MAVLink backend's
+    progress)."""
 
     info: Callable[[str], None] = lambda _: None
     warn: Callable[[str], None] = lambda _: None
+    error: Callable[[str], None] = lambda _: None
     autopilot: Callable[[str], None] = lambda _: None
 
 
@@ -69,11 +76,12 @@ def load_run_mission(
 @dataclass
 class Run:
     """A flight with its run directory: ``journal`` open, ``resumed`` the earlier flights'
-    map (None: a new run)."""
+    map (None: a new run), ``ending`` set by a signal that ends the mission early."""
 
     flight: Flight
     journal: Journal
     resumed: Resumed | None
+    ending: EndRequest = field(default_factory=EndRequest)
 
 
 def open_run(mission: MissionConfig, *, run_dir: Path | None = None, say: Say = Say()) -> Run:
@@ -109,12 +117,37 @@ def open_run(mission: MissionConfig, *, run_dir: Path | None = None, say: Say = 
     return Run(flight, journal, resumed)
 
 
-def write_failed(run: Run, error: BaseException) -> None:
-    """The summary of a flight that ended in ``error`` (the journal closed first); ``OSError``
-    for a disk that refuses it."""
-    run.journal.close()
-    contents = read_journal(run.journal.path)
-    run.journal.write_summary(failed_summary(error, run.flight.mission.budget_s, contents))
+def fly_run(
+    run: Run,
+    *,
+    on_step: Callable[[StepMetrics], None] | None = None,
+    on_event: Callable[[MissionEvent], None] | None = None,
+    say: Say = Say(),
+) -> MissionResult:
+    """Fly ``run`` on its own event loop, SIGTERM and SIGINT ending the mission as its own end
+    does (``agent.signals``: ``run.ending``); the journal and the camera are closed after it. A
+    flight that ends in an autopilot's error has its summary written before the error is raised."""
+
+    async def fly() -> MissionResult:
+        with ending_on_signals(run.ending):
+            return await run.flight.fly(
+                journal=run.journal, on_step=on_step, on_event=on_event, resumed=run.resumed, ending=run.ending
+            )
+
+    journal = run.journal
+    try:
+        return asyncio.run(fly())
+    except (AutopilotError, BaseExceptionGroup) as exc:  # the summary is written whatever ended the flight
+        try:
+            journal.close()
+            journal.write_summary(failed_summary(exc, run.flight.mission.budget_s, read_journal(journal.path)))
+            say.info(f"wrote {journal.path / 'summary.json'} (the flight ended in an error)")
+        except OSError as disk:  # a full disk: the flight's own error still reaches the operator
+            say.error(f"{journal.path}: the summary could not be written ({disk.strerror or disk})")
+        raise
+    finally:
+        journal.close()
+        run.flight.camera.close()
 
 
 @dataclass(frozen=True)
