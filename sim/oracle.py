@@ -37,6 +37,7 @@ import numpy as np
 from agent.area import MissionArea
 from agent.camera.frame import Footprint, footprint_side_m
 from agent.config import MissionConfig
+from agent.stop_reason import StopReason
 from sim.truth import GroundTruth
 
 FRAME_S = 1.0  # seconds added to every leg's travel time: a frame is never free
@@ -74,7 +75,7 @@ class OracleWaypoints:
     ``stride_cells`` None: a quarter of the footprint.
     """
 
-    stop_reason = "oracle complete"
+    stop_reason = StopReason.ORACLE_COMPLETE
     charges_compute = True
 
     def __init__(

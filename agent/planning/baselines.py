@@ -16,6 +16,7 @@ from agent.camera.frame import Footprint, footprint_side_m
 from agent.config import ConfigError, MissionConfig
 from agent.planning.lawnmower import area_lawnmower_waypoints
 from agent.planning.random_waypoints import RandomWaypoints
+from agent.stop_reason import StopReason
 
 
 class WaypointSource(Protocol):
@@ -28,7 +29,7 @@ class WaypointSource(Protocol):
     budget like the other stages (False for a route computed before take-off).
     """
 
-    stop_reason: str
+    stop_reason: StopReason
     charges_compute: bool
 
     def observed(self, footprint: Footprint) -> None: ...
@@ -44,7 +45,7 @@ class WaypointList:
 
     charges_compute = False
 
-    def __init__(self, waypoints_m: np.ndarray, *, stop_reason: str) -> None:
+    def __init__(self, waypoints_m: np.ndarray, *, stop_reason: StopReason) -> None:
         self.waypoints_m = np.asarray(waypoints_m, dtype=float).reshape(-1, 2)
         self.stop_reason = stop_reason
         self._k = 0
@@ -88,7 +89,7 @@ def baseline_source(mission: MissionConfig, area: MissionArea) -> WaypointSource
             overlap=mission.planner.lawnmower.overlap,
             flyable_margin_m=mission.failsafe.geofence_margin_m,
         )
-        return WaypointList(route, stop_reason="lawnmower complete")
+        return WaypointList(route, stop_reason=StopReason.LAWNMOWER_COMPLETE)
     if kind == "random":
         return RandomWaypoints(area.grid, area.field_mask, seed=mission.seed)
     if kind == "oracle":

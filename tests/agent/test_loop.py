@@ -119,7 +119,7 @@ def test_nuts_refits_fly_a_mission():
 
 
 def test_a_mission_ends_once_the_map_is_certain_enough():
-    from agent.mission.step import MAP_CERTAIN
+    from agent.stop_reason import StopReason
 
     data = {
         "budget_s": 600.0,
@@ -131,7 +131,7 @@ def test_a_mission_ends_once_the_map_is_certain_enough():
     for threshold in (None, 0.01):
         runs[threshold] = flights.fly({**data, "stop_when": {"mean_variance_below": threshold}}).result
     certain = runs[0.01]
-    assert certain.stop_reason == MAP_CERTAIN
+    assert certain.stop_reason is StopReason.MAP_CERTAIN
     assert certain.steps[-1].mean_variance <= 0.01 < certain.steps[-2].mean_variance
-    assert runs[None].stop_reason != MAP_CERTAIN and runs[None].steps[-1].mean_variance < 0.01
+    assert runs[None].stop_reason is not StopReason.MAP_CERTAIN and runs[None].steps[-1].mean_variance < 0.01
     assert certain.budget_used_s < runs[None].budget_used_s

@@ -21,6 +21,7 @@ from agent.cli import main
 from agent.config import parse_mission
 from agent.journal import JournalError, read_journal
 from agent.mission.resume import load_run, rebuild_map
+from agent.mission.settings import FlightSettings
 from sim.world import build_world
 
 SMALL = {
@@ -53,7 +54,7 @@ def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides
     world, result, journal = flown.world, flown.result, flown.journal
     assert journal is not None
     contents = read_journal(journal.path)
-    rebuilt, footprints = rebuild_map(contents.records, world.area, mission)
+    rebuilt, footprints = rebuild_map(contents.records, world.area, FlightSettings.from_mission(mission, world.area))
     live = result.state
     assert rebuilt.gp.n == live.gp.n == observations(contents.steps) and rebuilt.frames == live.frames
     assert len(footprints) == live.frames

@@ -7,7 +7,6 @@ import pytest
 from agent.camera.frame import Footprint
 from agent.config import parse_mission
 from agent.mapping.grid import Grid
-from agent.mission.step import MAP_COMPLETE
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import ROUTE_MAX_TILES, AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
 from agent.planning.weed_gain import (
@@ -20,6 +19,7 @@ from agent.planning.weed_gain import (
     tile_centres,
     tile_index,
 )
+from agent.stop_reason import StopReason
 
 GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))
 SETTINGS = WeedGainSettings(kappa=0.0, floor=0.0, frame_s=1.0)
@@ -110,7 +110,7 @@ def test_a_sparse_field_is_mapped_whole_and_the_mission_ends_itself():
         }
     )
     result = flights.fly(mission).result
-    assert result.stop_reason == MAP_COMPLETE
+    assert result.stop_reason is StopReason.MAP_COMPLETE
     assert result.steps[-1].map_coverage_pct >= 99.5
     assert result.steps[-1].weed_coverage_pct >= 99.5
     assert result.budget_used_s < 600.0
@@ -205,7 +205,7 @@ def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_lo
     for i in high:
         if i > 0:
             assert result.steps[i].weed_coverage_pct == result.steps[i - 1].weed_coverage_pct
-    assert result.stop_reason == MAP_COMPLETE
+    assert result.stop_reason is StopReason.MAP_COMPLETE
     assert result.steps[-1].weed_coverage_pct >= 99.5
 
 
