@@ -23,6 +23,7 @@ from agent.app.ground import preflight
 from agent.cli import main
 from agent.config import ConfigError, parse_mission
 from agent.failsafe import mission_fence
+from agent.stop_reason import StopReason
 
 odd = st.sampled_from([math.inf, -math.inf, math.nan, -1.0, 0.0, 1e9, True])
 
@@ -123,7 +124,15 @@ def test_what_validate_accepts_run_flies_and_its_fence_holds(data: dict) -> None
         summary = yaml.safe_load((run / "summary.json").read_text())
         descent_s = max(mission.vehicle.levels_m) / mission.vehicle.climb_m_s
         assert summary["budget_used_s"] <= mission.budget_s + descent_s + 1.0
-        assert summary["stop_reason"] in ("budget", "return reserve", "map complete", "planner stopped")
+        # a baseline's route may end before the budget does: which comes first depends on the compute
+        # time serial accounting charges, and so on the machine
+        assert summary["stop_reason"] in (
+            StopReason.BUDGET,
+            StopReason.RETURN_RESERVE,
+            StopReason.MAP_COMPLETE,
+            StopReason.LAWNMOWER_COMPLETE,
+            StopReason.RANDOM_COMPLETE,
+        )
 
 
 @settings(max_examples=200, deadline=None, derandomize=True)
