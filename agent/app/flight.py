@@ -27,6 +27,7 @@ from agent.mapping.threads import compute_threads
 from agent.metrics import Evaluator, StepMetrics
 from agent.mission.driver import MissionDriver, MissionResult
 from agent.mission.resume import Resumed
+from agent.mission.settings import FlightSettings
 from agent.planning.baselines import ORACLE_NEEDS_SIMULATOR, ORACLE_NEEDS_TRUTH, WaypointSource
 from agent.signals import EndRequest
 from sim.camera import SimulatedCamera
@@ -40,11 +41,12 @@ from sim.world import TelemetryCamera, World, camera_resolution_px, mission_grou
 class Flight:
     """What one mission flies with: ``autopilot`` and ``camera`` over ``area``; in simulation the
     ``world`` under it, the ``evaluator`` of the truth's figures and, for the oracle baseline, its
-    ``waypoints``; ``vehicle`` is the in-process simulator's kinematic vehicle (None over MAVLink).
-    ``fly`` flies it once."""
+    ``waypoints``; ``vehicle`` is the in-process simulator's kinematic vehicle (None over MAVLink);
+    ``settings`` the mission's frozen settings over the area. ``fly`` flies it once."""
 
     mission: MissionConfig
     area: MissionArea
+    settings: FlightSettings
     autopilot: Autopilot
     camera: Camera
     world: World | None = None
@@ -79,6 +81,7 @@ class Flight:
                 on_event=on_event,
                 resumed=resumed,
                 ending=ending,
+                settings=self.settings,
             ).run()
 
 
@@ -100,11 +103,13 @@ def build_flight(
     ``autopilot.connect`` (with ``options`` over the defaults of its waits and ``on_status``
     hearing its progress), else the in-process kinematic vehicle at the start point, which needs a
     world. ``camera`` replaces the one ``camera.kind`` names. ``ConfigError`` for what cannot fly:
-    the simulator or its camera with no world, the oracle without the simulator's truth."""
+    the simulator or its camera with no world, the oracle without the simulator's truth, a bad
+    representation section."""
     if world is not None:
         area = world.area
     elif area is None:
         area, world = mission_ground(mission)
+    settings = FlightSettings.from_mission(mission, area)
     vehicle = None
     sim_camera: Camera | None = None
     if autopilot is None and mission.autopilot.connect is None:
@@ -143,7 +148,7 @@ def build_flight(
     evaluator = None
     if world is not None:
         evaluator = TruthEvaluator(world.truth, area.grid, detect_alt_m=mission.detect_alt_m)
-    return Flight(mission, area, autopilot, camera, world, vehicle, evaluator, waypoints)
+    return Flight(mission, area, settings, autopilot, camera, world, vehicle, evaluator, waypoints)
 
 
 def desk_flight(mission: MissionConfig, *, area: MissionArea, world: World | None) -> Flight:

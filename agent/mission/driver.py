@@ -194,7 +194,8 @@ class MissionDriver:
     Built by the composition root (``agent.app.Flight.fly``). ``evaluator`` fills each step's
     figures against a simulated world's truth (None: a real flight's, without them);
     ``waypoints`` is a baseline's source that needs the truth (the oracle; None: the mission's
-    own baseline). ``fence`` and ``failsafe`` default to the mission file's own; ``resumed``
+    own baseline). ``settings`` are the flight's, frozen once (None: made here from the mission,
+    with ``failsafe`` as its policy); ``fence`` defaults to the mission file's own; ``resumed``
     continues the map (and the journal's flights) of earlier flights; ``ending`` (set by a
     signal) ends the mission early, with the return and the summary as any end has."""
 
@@ -214,6 +215,7 @@ class MissionDriver:
         on_event: Callable[[MissionEvent], None] | None = None,
         resumed: Resumed | None = None,
         ending: EndRequest | None = None,
+        settings: FlightSettings | None = None,
     ) -> None:
         self.cfg = mission
         self.ending = ending
@@ -222,7 +224,9 @@ class MissionDriver:
         self.area = area
         self.journal = journal
         self.on_step = on_step
-        self.flight_settings = FlightSettings.from_mission(mission, area, failsafe)
+        self.flight_settings = (
+            settings if settings is not None else FlightSettings.from_mission(mission, area, failsafe)
+        )
         self.settings = self.flight_settings.step
         self.compute = self.flight_settings.compute
         self.commander = Commander(

@@ -32,6 +32,5 @@ def test_mission_with_each_representation(kind):
 
 def test_bad_representation_settings_are_a_config_error():
     mission = parse_mission({**SHORT, "representation": {"kind": "voronoi", "voronoi": {"n_cels": 10}}})
-    flight = flights.flight(mission)
-    with pytest.raises(ConfigError, match="n_cels"):
-        flights.fly(flight)
+    with pytest.raises(ConfigError, match="n_cels"):  # the flight's settings, frozen once as it is built
+        flights.flight(mission)
