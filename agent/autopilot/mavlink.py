@@ -9,7 +9,10 @@ the relative altitude; MAV_CMD_DO_CHANGE_SPEED; each waypoint as SET_POSITION_TA
 within a tolerance; RTL or LAND at the end.
 
 PX4: arm in its current mode, MAV_CMD_NAV_TAKEOFF (AMSL altitude), each waypoint as
-MAV_CMD_DO_REPOSITION in COMMAND_INT (it flies them in Hold), RTL or LAND by command.
+MAV_CMD_DO_REPOSITION in COMMAND_INT (MAV_FRAME_GLOBAL_INT) with the change-mode bit, sent only
+while its latest HEARTBEAT shows Hold (it flies them there), RTL or LAND by command; its RTL
+read from its parameters for the reserve, its integer parameters decoded bytewise, its clock
+from GLOBAL_POSITION_INT alone.
 
 Manners: every wait has a timeout; a heartbeat gap longer than ``heartbeat_timeout_s`` raises
 ``LinkLostError`` from whatever was waiting; leaving the agent's mode raises
@@ -62,16 +65,20 @@ from agent.autopilot.fence_mission import (
 from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
+    PX4_RETURN_PARAMS,
     Flavour,
     arducopter_return,
     describe_return,
     flavour_of,
+    param_value,
+    px4_return,
+    reposition_flags,
 )
 from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.link import MavlinkLink
 from agent.autopilot.pinning import Pin, choose_autopilot, request_answered
 from agent.autopilot.plausibility import PlausibilityLimits
-from agent.autopilot.telemetry import Telemetry
+from agent.autopilot.telemetry import PX4_CLOCK_SOURCES, Telemetry
 from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import task_scope
@@ -281,6 +288,8 @@ class MavlinkAutopilot:
             ) from None
         self.target = Target(hb.get_srcSystem(), hb.get_srcComponent())
         self.flavour = flavour_of(int(hb.autopilot))
+        if self.flavour is not ARDUCOPTER:
+            self.tm.clock_sources = self.guard.clock_sources = PX4_CLOCK_SOURCES
         self.tm.update(hb)
         self._status(f"found {self.flavour.name} system {self.target.system_id} in {self.mode} on {self.url}")
         await request_stream(link, self.target, m2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, o.telemetry_hz, **self._kw())
@@ -310,6 +319,8 @@ class MavlinkAutopilot:
                 asker.cancel()
         if self.flavour is ARDUCOPTER:
             self.return_profile = await self._arducopter_return()
+        else:
+            self.return_profile = await self._px4_return()
         if self.geo is None:
             assert isinstance(self._placement, AtHome)
             self.geo = self._placement.resolve(self.tm.home_lat_deg, self.tm.home_lon_deg, self.tm.home_alt_m)
@@ -340,7 +351,7 @@ class MavlinkAutopilot:
                 msg = await link.wait_for(is_it, timeout_s=wait_s * 2.0**attempt)
             except TimeoutError:
                 continue
-            return float(msg.param_value)
+            return param_value(self.flavour, msg.param_value, int(msg.param_type))
         log.warning("no PARAM_VALUE for %s after %d tries", name, self.options.command_retries)
         return None
 
@@ -366,6 +377,12 @@ class MavlinkAutopilot:
     async def _arducopter_return(self) -> ReturnProfile:
         """ArduCopter's RTL as its parameters say (``flavour.arducopter_return``)."""
         profile = arducopter_return({name: await self.read_param(name) for name in ARDUCOPTER_RETURN_PARAMS})
+        self._status(describe_return(profile))
+        return profile
+
+    async def _px4_return(self) -> ReturnProfile:
+        """PX4's RTL as its parameters say (``flavour.px4_return``)."""
+        profile = px4_return({name: await self.read_param(name) for name in PX4_RETURN_PARAMS})
         self._status(describe_return(profile))
         return profile
 
@@ -501,12 +518,14 @@ class MavlinkAutopilot:
             self._send_setpoint(lat, lon, alt_m)
             await self._hold_speed()
         else:
+            latest = self.tm.modes.latest
+            flags = reposition_flags(self.flavour, None if latest is None else latest[0])
             await command_int(
                 link,
                 target,
                 m2.MAV_CMD_DO_REPOSITION,
                 frame=m2.MAV_FRAME_GLOBAL_INT,
-                params=(-1, 0, 0, math.nan),  # flags 0: never a mode change (the pilot may have switched)
+                params=(self.options.speed_m_s, flags, 0, math.nan),  # PX4 resets its speed with a mode change
                 x=round(lat * 1e7),
                 y=round(lon * 1e7),
                 z=self.tm.home_alt_m + alt_m,
@@ -514,7 +533,10 @@ class MavlinkAutopilot:
             )
         loop = asyncio.get_running_loop()
         last_sent = loop.time()
-        tol_m, alt_tol_m = self.options.arrival_tolerance_m, self.options.alt_tolerance_m
+        tol_m, alt_tol_m = (
+            self.options.arrival_tolerance_m,
+            max(self.options.alt_tolerance_m, self.flavour.arrival_alt_m),
+        )
 
         def arrived() -> bool:
             x, y = self._xy()
@@ -560,13 +582,19 @@ class MavlinkAutopilot:
         o = self.options
         try:
             await self._wait_until(
-                lambda: self.tm.ground_speed_m_s <= o.settle_speed_m_s,
+                lambda: self.rest_speed_m_s <= o.settle_speed_m_s,
                 timeout_s=o.settle_timeout_s,
                 what="settling at the waypoint",
                 check=check,
             )
         except WaitTimeoutError as exc:  # still moving: the frame is taken anyway, and the log says so
-            log.warning("%s (%.2f m/s)", exc, self.tm.ground_speed_m_s)
+            log.warning("%s (%.2f m/s)", exc, self.rest_speed_m_s)
+
+    @property
+    def rest_speed_m_s(self) -> float:
+        """The ground speed "at rest" is judged by (``Flavour.rest_from_positions``)."""
+        moved = self.tm.track.speed_m_s() if self.flavour.rest_from_positions else None
+        return self.tm.ground_speed_m_s if moved is None else moved
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and self.tm.has_position else (math.nan, math.nan)

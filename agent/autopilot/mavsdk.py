@@ -4,13 +4,15 @@
 Meant for PX4 users, and it flies ArduPilot too. Waypoints go as MAV_CMD_DO_REPOSITION in a
 COMMAND_INT through the mavlink_direct plugin rather than ``action.goto_location``: that one sets
 MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, so a waypoint sent just after the pilot switched to LOITER
-would put the vehicle back in GUIDED and fight the pilot. Ours sends the flags as 0, and the
-autopilot refuses it outside GUIDED (ArduPilot) or Hold (PX4). Its altitude is AMSL
-(MAV_FRAME_GLOBAL), like ``goto_location``'s: the mission's relative altitude plus the home
-altitude. Telemetry rates are asked for explicitly (``set_rate_*``): ArduPilot streams nothing
-to a new peer otherwise and positions stay NaN. The raw HEARTBEAT and GLOBAL_POSITION_INT (through
-the mavlink_direct plugin) give the same mode names, link watchdog and ``time_boot_ms`` clock as
-the pymavlink backend.
+would put the vehicle back in GUIDED and fight the pilot. Ours sends the flags as 0 to
+ArduPilot, which refuses it outside GUIDED; PX4 refuses flags 0 (UNSUPPORTED) and takes only the
+change-mode bit, so that goes only while PX4's latest HEARTBEAT shows Hold
+(``flavour.reposition_flags``), in MAV_FRAME_GLOBAL_INT, the only frame PX4 takes a COMMAND_INT
+in. Its altitude is AMSL (MAV_FRAME_GLOBAL to ArduPilot, like ``goto_location``'s): the mission's
+relative altitude plus the home altitude. Telemetry rates are asked for explicitly
+(``set_rate_*``): ArduPilot streams nothing to a new peer otherwise and positions stay NaN. The
+raw HEARTBEAT and GLOBAL_POSITION_INT (through the mavlink_direct plugin) give the same mode
+names, link watchdog and ``time_boot_ms`` clock as the pymavlink backend.
 """
 
 from __future__ import annotations
@@ -66,13 +68,17 @@ from agent.autopilot.flavour import (
     ARDUCOPTER,
     ARDUCOPTER_RETURN_PARAMS,
     PX4,
+    PX4_RETURN_PARAMS,
     Flavour,
     arducopter_return,
     describe_return,
+    px4_return,
+    reposition_flags,
 )
 from agent.autopilot.guard import TelemetryGuard
 from agent.autopilot.mavlink import SPEED_MARGIN, MavlinkOptions
 from agent.autopilot.plausibility import Fix
+from agent.autopilot.telemetry import Track
 from agent.autopilot.waits import WaitTimeoutError, abandon_takeoff, wait_until
 from agent.geo import AtHome, Geofence, GeoFrame
 from agent.tasks import Background
@@ -129,6 +135,7 @@ class MavsdkAutopilot:
         self.battery_pct: float | None = None
         self.time_boot_ms: int | None = None
         self.ground_speed_m_s = 0.0  # horizontal, from GLOBAL_POSITION_INT's velocity
+        self.track = Track()  # the last second of positions
         self.roll_deg: float | None = None  # the attitude, yaw clockwise from north
         self.pitch_deg: float | None = None
         self.yaw_deg: float | None = None
@@ -165,6 +172,8 @@ class MavsdkAutopilot:
                 self.time_boot_ms = int(fields["time_boot_ms"])
                 if msg.message_name == "GLOBAL_POSITION_INT":
                     self.ground_speed_m_s = math.hypot(float(fields["vx"]), float(fields["vy"])) / 100.0
+                    if int(fields["lat"]) != 0 or int(fields["lon"]) != 0:  # the position with its own time
+                        self.track.add(self.time_boot_ms, int(fields["lat"]) / 1e7, int(fields["lon"]) / 1e7)
 
     def _on_position(self, p: Any) -> None:
         if self.time_boot_ms is not None:  # judged against the autopilot's clock once it is known
@@ -267,11 +276,6 @@ class MavsdkAutopilot:
         self.flavour = PX4 if (await system.autopilot_type()).name == "PX4" else ARDUCOPTER
         tel, direct = TelemetryAsync(system), MavlinkDirectAsync(system)
         self._system, self._param = system, (param := ParamAsync(system))
-        if self.flavour is ARDUCOPTER:
-            self.return_profile = await self._arducopter_return(param)
-        values = await read_failsafe_params(lambda name: self._read_param(param, name), self.flavour.name)
-        self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
-        self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
         self._action, self._direct = ActionAsync(system), direct
         await self._follow(direct.subscribe_message("HEARTBEAT"), self._on_raw, "heartbeat")
         await self._follow(direct.subscribe_message("GLOBAL_POSITION_INT"), self._on_raw, "position")
@@ -302,6 +306,16 @@ class MavsdkAutopilot:
             lambda: self.custom_mode is not None, timeout_s=o.connect_timeout_s, what="first heartbeat"
         )
         self._status(f"found {self.flavour.name} system {self._sysid} in {self.mode} on {self.url} (MAVSDK)")
+        # the parameters once the heartbeat is followed: the link watchdog runs while they are read
+        if self.flavour is ARDUCOPTER:
+            self.return_profile = await self._arducopter_return(param)
+        else:
+            values = {name: await self._read_param(param, name) for name in PX4_RETURN_PARAMS}
+            self.return_profile = px4_return(values)
+            self._status(describe_return(self.return_profile))
+        values = await read_failsafe_params(lambda name: self._read_param(param, name), self.flavour.name)
+        self.failsafe_findings = judge_failsafes(self.flavour.name, values, agent_system_id=o.system_id)
+        self._status("failsafes for a dead agent: " + "; ".join(f.describe() for f in self.failsafe_findings))
         await self._wait_until(
             lambda: self.home is not None and math.isfinite(self.lat_deg),
             timeout_s=o.ready_timeout_s,
@@ -477,9 +491,8 @@ class MavsdkAutopilot:
 
         def arrived() -> bool:
             x, y = self._xy()
-            return (
-                math.hypot(x - x_m, y - y_m) <= o.arrival_tolerance_m
-                and abs(self.rel_alt_m - alt_m) <= o.alt_tolerance_m
+            return math.hypot(x - x_m, y - y_m) <= o.arrival_tolerance_m and abs(self.rel_alt_m - alt_m) <= max(
+                o.alt_tolerance_m, self.flavour.arrival_alt_m
             )
 
         reset_seen = False
@@ -512,13 +525,13 @@ class MavsdkAutopilot:
         o = self.options
         try:
             await self._wait_until(
-                lambda: self.ground_speed_m_s <= o.settle_speed_m_s,
+                lambda: self.rest_speed_m_s <= o.settle_speed_m_s,
                 timeout_s=o.settle_timeout_s,
                 what="settling at the waypoint",
                 check=lambda: self._check_control("goto"),
             )
         except WaitTimeoutError as exc:  # still moving: the frame is taken anyway, and the log says so
-            log.warning("%s (%.2f m/s)", exc, self.ground_speed_m_s)
+            log.warning("%s (%.2f m/s)", exc, self.rest_speed_m_s)
 
     async def _send_direct(self, what: str, message_name: str, fields: dict[str, Any]) -> tuple[int, float]:
         """Send a command message through the mavlink_direct plugin; its COMMAND_ACK's result and
@@ -568,14 +581,18 @@ class MavsdkAutopilot:
         )
 
     async def _reposition(self, lat_deg: float, lon_deg: float, amsl_m: float) -> None:
-        """MAV_CMD_DO_REPOSITION without the change-mode flag; a refusal is a ``CommandRefusedError``."""
+        """MAV_CMD_DO_REPOSITION (flags per ``flavour.reposition_flags``); a refusal is a ``CommandRefusedError``."""
+        flags = reposition_flags(self.flavour, self.modes.latest[0] if self.modes.latest is not None else None)
         fields = {
-            "frame": m2.MAV_FRAME_GLOBAL,
+            # PX4 takes COMMAND_INT only in MAV_FRAME_GLOBAL_INT (MAV_RESULT 9 otherwise); both are AMSL
+            "frame": m2.MAV_FRAME_GLOBAL_INT if self.flavour is PX4 else m2.MAV_FRAME_GLOBAL,
             "command": m2.MAV_CMD_DO_REPOSITION,
             "current": 0,
             "autocontinue": 0,
-            "param1": -1.0,  # ground speed: keep the one set at takeoff
-            "param2": 0.0,  # MAV_DO_REPOSITION_FLAGS: no mode change
+            # ground speed: ArduPilot keeps the one set at takeoff (-1); PX4 resets it to MPC_XY_CRUISE
+            # when a reposition switches its mode (5 m/s after the take-off), so each one carries it
+            "param1": self.options.speed_m_s if self.flavour is PX4 else -1.0,
+            "param2": float(flags),  # MAV_DO_REPOSITION_FLAGS (``flavour.reposition_flags``)
             "param3": 0.0,
             "param4": 0.0,
             "x": round(lat_deg * 1e7),
@@ -597,6 +614,12 @@ class MavsdkAutopilot:
                 f"goto: refused, the vehicle left {'/'.join(sorted(self.flavour.agent_modes))} (now {self.mode})"
             )
         raise CommandRefusedError(m2.MAV_CMD_DO_REPOSITION, result, self._reasons_since(since, f"MAV_RESULT {result}"))
+
+    @property
+    def rest_speed_m_s(self) -> float:
+        """The ground speed "at rest" is judged by (``Flavour.rest_from_positions``)."""
+        moved = self.track.speed_m_s() if self.flavour.rest_from_positions else None
+        return self.ground_speed_m_s if moved is None else moved
 
     async def state(self) -> VehicleState:
         x, y = self._xy() if self.geo is not None and math.isfinite(self.lat_deg) else (math.nan, math.nan)

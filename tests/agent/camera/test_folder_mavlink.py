@@ -39,7 +39,7 @@ def test_a_folder_camera_over_mavlink_makes_the_simulated_cameras_map(tmp_path):
         n = 0
         while True:
             s = await autopilot.state()
-            geo = getattr(autopilot, "geo", None)
+            geo = autopilot.geo
             if s.in_air and s.alt_m > 1.0 and geo is not None:
                 pose = (s.x_m, s.y_m, s.alt_m, s.time_s)
                 exposed = time.time()
