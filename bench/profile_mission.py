@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 import agent.mission.driver as driver
+from agent.app import build_flight
 from agent.config import load_mission, parse_mission
-from sim.world import build_world, simulated_flight
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -94,8 +94,7 @@ def main() -> None:
     if args.refit_schedule:
         data["gp"]["refit_schedule"] = args.refit_schedule
     mission = parse_mission(data, source="profile overrides")
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
+    flight = build_flight(mission)
 
     workers: list[cProfile.Profile] = []
     lock = threading.Lock()
@@ -108,23 +107,14 @@ def main() -> None:
     if args.continue_dir is not None:
         from agent.mission.resume import load_run
 
-        resumed = load_run(args.continue_dir, mission, world.area)
+        resumed = load_run(args.continue_dir, mission, flight.area)
         load_s = time.perf_counter() - t0
         peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
         print(
             f"flight {resumed.flight} of {args.continue_dir}: the earlier flights' map ({resumed.map.gp.n} "
             f"observations, {resumed.map.gp!r}) loaded in {load_s:.2f} s; peak resident memory so far {peak_mb:.0f} MB"
         )
-    result = asyncio.run(
-        driver.fly_mission(
-            mission,
-            autopilot=flight.autopilot,
-            camera=flight.camera,
-            area=world.area,
-            truth=world.truth,
-            resumed=resumed,
-        )
-    )
+    result = asyncio.run(flight.fly(resumed=resumed))
     loop_profile.disable()
     wall_s = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3

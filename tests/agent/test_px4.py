@@ -29,20 +29,20 @@ from typing import Any
 
 import pytest
 import yaml
+from flights import fly_async
 from pymavlink import mavutil
 from test_sitl import Steps, Watched, ground_speed, mission_data
 
+from agent.app import build_flight
 from agent.autopilot.base import Autopilot
 from agent.autopilot.codec import mavlink2 as m2
 from agent.autopilot.flavour import PX4
 from agent.autopilot.mavlink import MavlinkAutopilot
-from agent.cli import mission_autopilot
 from agent.config import parse_mission
 from agent.journal import Journal, read_journal
-from agent.mission.driver import MissionResult, fly_mission
+from agent.mission.driver import MissionResult
 from agent.tasks import task_scope
 from sim.px4 import Px4, px4_binary, px4_sitl
-from sim.world import autopilot_flight, build_world
 
 SPEEDUP = 5
 ROOT = Path(__file__).resolve().parents[2]
@@ -175,9 +175,8 @@ def fly(
                 cut = await stack.enter_async_context(UdpLinkCut(px4, agent_port).serving())
                 connect = f"udpin:127.0.0.1:{agent_port}"
             mission = parse_mission(mission_data(connect, backend, tmp_path, budget_s))
-            world = build_world(mission)
-            autopilot = mission_autopilot(mission, world.area, on_status=watched.statuses.append)
-            flight = autopilot_flight(mission, world, autopilot)
+            flight = build_flight(mission, on_status=watched.statuses.append)
+            autopilot = flight.autopilot
             camera_capture = flight.camera.capture
 
             async def capture_at_rest():  # the speed "at rest" is judged by as each frame is taken
@@ -207,15 +206,7 @@ def fly(
                     helpers.append(tg.create_task(cut_the_link(cut, watched, 5, steps)))
                     _record_sends_while_the_pilot_has_it(autopilot, watched, switched)
                 try:
-                    result = await fly_mission(
-                        mission,
-                        autopilot=flight.autopilot,
-                        camera=flight.camera,
-                        area=world.area,
-                        truth=world.truth,
-                        journal=journal,
-                        on_step=steps,
-                    )
+                    result = await fly_async(flight, journal=journal, on_step=steps)
                 finally:
                     journal.close()
                     for h in helpers:
