@@ -167,6 +167,17 @@ def _summary_table(summary: dict) -> Table:
         table.add_row("weed coverage", fmt(summary["weed_coverage_pct"], " %"))
         table.add_row("map coverage", fmt(summary["map_coverage_pct"], " %"))
         table.add_row("RMSE", fmt(summary["rmse"]))
+    if summary.get("cell_rmse") is not None:
+        table.add_row("RMSE on the grid's cells", f"{summary['cell_rmse']:.4f}")
+    if summary.get("zone_recall_pct") is not None:
+        truth = ""
+        if summary.get("oracle_zone_recall_pct") is not None:
+            truth = (
+                f" (the truth's own zones: {summary['oracle_zone_recall_pct']:.1f} % of the weed, "
+                f"{summary['oracle_sprayed_pct']:.1f} % sprayed)"
+            )
+        zones = f"{summary['zone_recall_pct']:.1f} % of the weed, {summary['sprayed_pct']:.1f} % of the field sprayed"
+        table.add_row("treatment zones", zones + truth)
     if "area_seen_pct" in summary:
         table.add_row(
             "area seen",

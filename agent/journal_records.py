@@ -96,9 +96,9 @@ def _step(record: dict[str, Any], schema: int) -> None:
     for key in ("distance_m", "travel_s", "gp_s", "representation_s", "planning_s", "charged_compute_s", "refit_s"):
         _number(record, key, low=0.0, high=1e9, optional=True)
     _integer(record, "n_observations", low=0, optional=True)
-    for key in ("weed_coverage_pct", "map_coverage_pct"):
+    for key in ("weed_coverage_pct", "map_coverage_pct", "zone_recall_pct", "sprayed_pct"):
         _number(record, key, low=0.0, high=100.0, optional=True)
-    for key in ("rmse", "mean_variance"):
+    for key in ("rmse", "cell_rmse", "mean_variance"):
         _number(record, key, low=0.0, high=1e6, optional=True)
     _number(record, "alt_m", low=0.0, high=1e4, optional=True)
     obs = record.get("observations")

@@ -42,6 +42,12 @@ class StepMetrics:
     travel_s: float
     alt_m: float | None = None  # the altitude of this step's frame (None: no frame, or not known)
     refit_s: float = 0.0  # the part of gp_s spent refitting hyperparameters at this step
+    # the common yardstick (sim.prescription), None without a truth: the RMSE over the posterior
+    # grid's field cells, and the share of the weed inside the map's treatment zones and of the
+    # field they spray
+    cell_rmse: float | None = None
+    zone_recall_pct: float | None = None
+    sprayed_pct: float | None = None
 
     def as_dict(self) -> dict[str, float | int | None]:
         return asdict(self)
@@ -55,5 +61,9 @@ class Evaluator(Protocol):
     footprint (None: no frame) and returns the metrics with its figures filled in."""
 
     def seen(self, footprint: Footprint) -> None: ...
+
+    def figures(self) -> dict[str, float]:
+        """The run's figures that do not change from step to step (for the summary)."""
+        ...
 
     def evaluate(self, metrics: StepMetrics, mean_map: np.ndarray, footprint: Footprint | None) -> StepMetrics: ...

@@ -116,7 +116,32 @@ def all_flights(result: MissionResult, contents: JournalContents) -> MissionResu
     return replace(result, steps=steps, trajectory_m=trajectory)
 
 
-TRUTH_KEYS = ("weed_coverage_pct", "map_coverage_pct", "rmse", "at_time_s", "time_to_weed_coverage_s")
+TRUTH_KEYS = (
+    "weed_coverage_pct",
+    "map_coverage_pct",
+    "rmse",
+    "cell_rmse",
+    "zone_recall_pct",
+    "sprayed_pct",
+    "at_time_s",
+    "time_to_weed_coverage_s",
+    "time_to_prescription_s",
+)
+# a prescription is good once its zones hold this share of the weed, spraying at most this many
+# times the area the truth's own zones spray
+GOOD_RECALL_PCT = 95.0
+GOOD_SPRAY_RATIO = 1.2
+
+
+def time_to_prescription(steps: Sequence[StepMetrics], oracle_sprayed_pct: float) -> float | None:
+    """The first mission time at which the map's zones hold ``GOOD_RECALL_PCT`` of the weed while
+    spraying at most ``GOOD_SPRAY_RATIO`` times the truth's own zones; ``None`` if they never did."""
+    for s in steps:
+        if s.zone_recall_pct is None or s.sprayed_pct is None:
+            continue
+        if s.zone_recall_pct >= GOOD_RECALL_PCT and s.sprayed_pct <= GOOD_SPRAY_RATIO * oracle_sprayed_pct:
+            return s.budget_used_s
+    return None
 
 
 def summarize(
@@ -125,12 +150,20 @@ def summarize(
     contents: JournalContents | None = None,
     *,
     area: MissionArea | None = None,
+    truth_figures: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     """The summary of the flight just flown; with the run's log, ``flights`` has every flight's
     figures and ``observations`` counts them all. With ``area``: the figures that need no
-    ground truth (``area_figures``). A flight with no truth (a real one) has no truth's figure:
-    its keys are left out, never filled with a number made up."""
+    ground truth (``area_figures``). ``truth_figures``: the evaluator's figures of the run as a
+    whole (the truth's own prescription), which also give ``time_to_prescription_s``. A flight
+    with no truth (a real one) has no truth's figure: its keys are left out, never filled with a
+    number made up."""
     out = _summarize(result, budget_s)
+    if truth_figures:
+        out.update(truth_figures)
+        oracle = truth_figures.get("oracle_sprayed_pct")
+        if oracle is not None:
+            out["time_to_prescription_s"] = time_to_prescription(result.steps, oracle)
     if result.steps and all(s.weed_coverage_pct is None and s.rmse is None for s in result.steps):
         for key in TRUTH_KEYS:
             out.pop(key, None)
@@ -159,6 +192,9 @@ def _summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
         "weed_coverage_pct": last.weed_coverage_pct if last else None,
         "map_coverage_pct": last.map_coverage_pct if last else None,
         "rmse": last.rmse if last else None,
+        "cell_rmse": last.cell_rmse if last else None,
+        "zone_recall_pct": last.zone_recall_pct if last else None,
+        "sprayed_pct": last.sprayed_pct if last else None,
         "mean_variance": last.mean_variance if last else None,
         "wall_s": result.wall_s,
         "events": dict(Counter(e.kind for e in result.events)),  # what the failsafes did, by kind
@@ -169,6 +205,9 @@ def _summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
                 "weed_coverage_pct": value_at(steps, "weed_coverage_pct", t),
                 "map_coverage_pct": value_at(steps, "map_coverage_pct", t),
                 "rmse": value_at(steps, "rmse", t),
+                "cell_rmse": value_at(steps, "cell_rmse", t),
+                "zone_recall_pct": value_at(steps, "zone_recall_pct", t),
+                "sprayed_pct": value_at(steps, "sprayed_pct", t),
             }
             for t in CHECKPOINTS_S
         },

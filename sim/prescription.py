@@ -31,6 +31,18 @@ BLOCKS_PER_CELL = 4  # the scoring raster's blocks along a cell's side
 
 
 @dataclass(frozen=True)
+class ZoneRule:
+    """How treatment zones are drawn from a map (the mission's ``export`` section)."""
+
+    treat_above: float = 0.05
+    buffer_m: float = 0.5
+    min_area_m2: float = 1.0
+
+
+EXPORT_ZONES = ZoneRule()  # the export section's defaults
+
+
+@dataclass(frozen=True)
 class Prescription:
     """A set of treatment zones scored against the truth."""
 
@@ -74,7 +86,7 @@ class Yardstick:
         col_cell = _index((np.arange(cols) + 0.5) * gsd_m - ox, grid.cell_m, grid.nx)
         row_cell = _index((np.arange(rows) + 0.5) * gsd_m - oy, grid.cell_m, grid.ny)
         weed_in = _cell_sum(weed, row_cell, col_cell, grid.shape)
-        all_in = _cell_sum(np.ones(weed.shape, dtype=bool), row_cell, col_cell, grid.shape)
+        all_in = np.outer(_counts(row_cell, grid.ny), _counts(col_cell, grid.nx)).astype(float)
         with np.errstate(invalid="ignore", divide="ignore"):
             truth = np.where(all_in > 0, weed_in / np.maximum(all_in, 1.0), 0.0)
         block_px = max(1, round(grid.cell_m / BLOCKS_PER_CELL / gsd_m))
@@ -151,26 +163,34 @@ def _index(coord_m: np.ndarray, cell_m: float, n: int) -> np.ndarray:
 
 
 def _runs_sum(values: np.ndarray, index: np.ndarray, n: int, axis: int) -> np.ndarray:
-    """Sum ``values`` along ``axis`` into ``n`` bins; ``index`` (non-decreasing where >= 0, -1 left out)."""
+    """Sum ``values`` along ``axis`` into ``n`` bins; ``index`` non-decreasing where >= 0 (one run of
+    pixels per bin, -1 before and after the grid left out)."""
     keep = np.flatnonzero(index >= 0)
     shape = list(values.shape)
     shape[axis] = n
     out = np.zeros(shape)
     if keep.size == 0:
         return out
-    kept = np.take(values, keep, axis=axis)
-    idx = index[keep]
+    lo, hi = int(keep[0]), int(keep[-1]) + 1
+    idx = index[lo:hi]
+    kept = values[lo:hi] if axis == 0 else values[:, lo:hi]
     starts = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
-    sums = np.add.reduceat(kept, starts, axis=axis)
-    target: list[slice | np.ndarray] = [slice(None)] * values.ndim
-    target[axis] = idx[starts]
-    out[tuple(target)] = sums
+    sums = np.add.reduceat(kept, starts, axis=axis, dtype=np.int64)
+    if axis == 0:
+        out[idx[starts]] = sums
+    else:
+        out[:, idx[starts]] = sums
     return out
+
+
+def _counts(index: np.ndarray, n: int) -> np.ndarray:
+    """How many pixels fall in each of ``n`` bins (``index`` -1: none)."""
+    return np.bincount(index[index >= 0], minlength=n)[:n]
 
 
 def _cell_sum(mask: np.ndarray, row_cell: np.ndarray, col_cell: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Pixel counts of ``mask`` in each grid cell (pixels assigned by their centre)."""
-    by_col = _runs_sum(mask.astype(np.int32), col_cell, shape[1], axis=1)
+    by_col = _runs_sum(mask.view(np.uint8), col_cell, shape[1], axis=1)
     return _runs_sum(by_col, row_cell, shape[0], axis=0)
 
 
@@ -179,6 +199,7 @@ def _block_sum(mask: np.ndarray, block_px: int) -> np.ndarray:
     rows, cols = mask.shape
     pr = -rows % block_px
     pc = -cols % block_px
-    padded = np.pad(mask.astype(np.int32), ((0, pr), (0, pc)))
+    padded = np.pad(np.asarray(mask, dtype=bool).view(np.uint8), ((0, pr), (0, pc)))
     r, c = padded.shape
-    return padded.reshape(r // block_px, block_px, c // block_px, block_px).sum(axis=(1, 3)).astype(float)
+    by_col = padded.reshape(r, c // block_px, block_px).sum(axis=2, dtype=np.int32)
+    return by_col.reshape(r // block_px, block_px, c // block_px).sum(axis=1, dtype=np.int64).astype(float)

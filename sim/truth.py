@@ -18,6 +18,7 @@ from scipy.ndimage import map_coordinates
 from agent.camera.frame import Footprint
 from agent.mapping.grid import Grid
 from agent.metrics import StepMetrics
+from sim.prescription import EXPORT_ZONES, Prescription, Yardstick, ZoneRule
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,7 @@ class GroundTruth:
     footprint_px: Callable[[Footprint], tuple[slice, slice]]
     eval_points_m: np.ndarray
     eval_truth: np.ndarray
+    gsd_m: float | None = None  # the pixels' side; None: no yardstick (cell RMSE, prescription) kept
 
 
 class CoverageTally:
@@ -90,12 +92,50 @@ def rmse(estimate: np.ndarray, truth: np.ndarray) -> float:
 
 class TruthEvaluator:
     """The ground-truth figures of each step (simulation only): weed and map coverage of the
-    frames so far and the RMSE of the posterior mean, filled into the step's metrics."""
+    frames so far, the RMSE of the posterior mean on the fixed random points (``rmse``: the truth
+    there is the weed share of a sample's window, which depends on the samples a frame gives),
+    and, where the truth knows its pixel size and ``cells`` are given, the common yardstick of
+    ``sim.prescription``: the RMSE over the grid's cells (``cell_rmse``) and the prescription the
+    map's treatment zones make (``zone_recall_pct``, ``sprayed_pct``; redrawn only when the cells
+    above the threshold change). ``figures`` has the truth's own prescription on that grid."""
 
-    def __init__(self, truth: GroundTruth, grid: Grid, *, detect_alt_m: float | None = None) -> None:
+    def __init__(
+        self,
+        truth: GroundTruth,
+        grid: Grid,
+        *,
+        detect_alt_m: float | None = None,
+        cells: np.ndarray | None = None,
+        zones: ZoneRule = EXPORT_ZONES,
+    ) -> None:
         self._truth = truth
         self._grid = grid
         self._tally = CoverageTally(truth, detect_alt_m=detect_alt_m)
+        self._zones = zones
+        self._yardstick = None
+        if truth.gsd_m is not None and cells is not None:
+            self._yardstick = Yardstick.build(truth.weed_px, truth.field_px, truth.gsd_m, grid, cells)
+        self._above: np.ndarray | None = None
+        self._prescription: Prescription | None = None
+
+    def figures(self) -> dict[str, float]:
+        """The run's figures that do not change from step to step: the truth's own prescription."""
+        if self._yardstick is None:
+            return {}
+        z = self._zones
+        oracle = self._yardstick.oracle(treat_above=z.treat_above, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2)
+        return {"oracle_zone_recall_pct": oracle.recall_pct, "oracle_sprayed_pct": oracle.sprayed_pct}
+
+    def _prescribe(self, mean_map: np.ndarray) -> Prescription:
+        assert self._yardstick is not None
+        above = np.asarray(mean_map) > self._zones.treat_above
+        if self._prescription is None or self._above is None or not np.array_equal(above, self._above):
+            z = self._zones
+            self._prescription = self._yardstick.prescription(
+                mean_map, treat_above=z.treat_above, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2
+            )
+            self._above = above
+        return self._prescription
 
     def seen(self, footprint: Footprint) -> None:
         """Count a footprint an earlier flight saw."""
@@ -106,9 +146,18 @@ class TruthEvaluator:
         if footprint is not None:
             self._tally.add(footprint)
         estimate = sample_grid(self._grid, mean_map, self._truth.eval_points_m)
-        return replace(
+        out = replace(
             metrics,
             weed_coverage_pct=self._tally.weed_coverage_pct,
             map_coverage_pct=self._tally.map_coverage_pct,
             rmse=rmse(estimate, self._truth.eval_truth),
+        )
+        if self._yardstick is None:
+            return out
+        zones = self._prescribe(mean_map)
+        return replace(
+            out,
+            cell_rmse=self._yardstick.rmse(mean_map),
+            zone_recall_pct=zones.recall_pct,
+            sprayed_pct=zones.sprayed_pct,
         )

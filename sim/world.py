@@ -166,6 +166,7 @@ def _truth(mission: MissionConfig, field: Field, *, mapped_only: bool = False) -
         footprint_px=field.footprint_slices,
         eval_points_m=points,
         eval_truth=field.truth_fraction(points, window_m),
+        gsd_m=field.gsd_m,
     )
 
 

@@ -31,6 +31,7 @@ from agent.planning.baselines import ORACLE_NEEDS_SIMULATOR, ORACLE_NEEDS_TRUTH,
 from agent.signals import EndRequest
 from sim.camera import SimulatedCamera
 from sim.oracle import oracle_waypoints
+from sim.prescription import ZoneRule
 from sim.truth import TruthEvaluator
 from sim.vehicle import KinematicVehicle
 from sim.world import TelemetryCamera, World, camera_resolution_px, mission_ground, no_world_error
@@ -142,7 +143,14 @@ def build_flight(
         waypoints = oracle_waypoints(mission, area, world.truth)
     evaluator = None
     if world is not None:
-        evaluator = TruthEvaluator(world.truth, area.grid, detect_alt_m=mission.detect_alt_m)
+        ex = mission.export
+        evaluator = TruthEvaluator(
+            world.truth,
+            area.grid,
+            detect_alt_m=mission.detect_alt_m,
+            cells=area.field_mask,
+            zones=ZoneRule(treat_above=ex.treat_above, buffer_m=ex.buffer_m, min_area_m2=ex.min_zone_area_m2),
+        )
     return Flight(mission, area, autopilot, camera, world, vehicle, evaluator, waypoints)
 
 

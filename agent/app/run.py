@@ -132,7 +132,8 @@ def write_run(run: Run, result: MissionResult) -> Written:
     flight, journal = run.flight, run.journal
     mission, area, world = flight.mission, flight.area, flight.world
     contents = read_journal(journal.path)
-    summary = summarize(result, mission.budget_s, contents, area=area)
+    truth_figures = flight.evaluator.figures() if flight.evaluator is not None else None
+    summary = summarize(result, mission.budget_s, contents, area=area, truth_figures=truth_figures)
     lost = journal.lost
     if lost is not None:
         summary["journal_lost"] = {"error": lost.error, "lines_kept": lost.lines_kept, "not_written": lost.by_kind}

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-CURVES = ("weed_coverage_pct", "map_coverage_pct", "rmse", "mean_variance")
+CURVES = ("weed_coverage_pct", "map_coverage_pct", "cell_rmse", "zone_recall_pct", "sprayed_pct", "mean_variance")
 POOLED = "all fields"
 
 

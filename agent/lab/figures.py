@@ -15,7 +15,9 @@ from matplotlib.collections import LineCollection
 LABELS = {
     "weed_coverage_pct": "weed coverage (%)",
     "map_coverage_pct": "map coverage (%)",
-    "rmse": "RMSE (weed fraction)",
+    "cell_rmse": "RMSE on the grid's cells (weed fraction)",
+    "zone_recall_pct": "weed inside a treatment zone (%)",
+    "sprayed_pct": "field sprayed (%)",
     "mean_variance": "mean posterior variance",
 }
 LOG_SCALE = ("mean_variance",)  # spans orders of magnitude within a mission
@@ -38,9 +40,9 @@ def plot_curves(
     title: str,
     stem: Path,
 ) -> list[Path]:
-    """``curves[metric][method] = (mean, std, n_runs)``: a 2 × 2 panel, one line per method
+    """``curves[metric][method] = (mean, std, n_runs)``: a 2 × 3 panel, one line per method
     with its ± std band."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7.5), constrained_layout=True)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7.5), constrained_layout=True)
     for ax, metric in zip(axes.ravel(), LABELS):
         for i, (method, (mean, std, n)) in enumerate(curves.get(metric, {}).items()):
             colour = f"C{i % 10}"

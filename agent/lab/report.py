@@ -95,7 +95,17 @@ def _table(per_method: dict[str, list[dict[str, Any]]], budget_s: float) -> list
     refs = [(name, m) for name, m in (("lawnmower", lawnmower), ("oracle", oracle)) if m is not None]
     head += [f"t80 ÷ {name}" for name, _ in refs]
     head += [f"weed % at {t} s" for t in times]
-    head += ["final weed %", "final map %", "final RMSE", "compute % of budget", "budget left (s)"]
+    head += [
+        "final weed %",
+        "final map %",
+        "final RMSE (cells)",
+        "weed in zones %",
+        "sprayed %",
+        "truth's zones sprayed %",
+        "good zones at (s)",
+        "compute % of budget",
+        "budget left (s)",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for method, rows in per_method.items():
         cells = [method, str(len(rows))]
@@ -107,7 +117,11 @@ def _table(per_method: dict[str, list[dict[str, Any]]], budget_s: float) -> list
             for k, spec in (
                 ("weed_coverage_pct", ".1f"),
                 ("map_coverage_pct", ".1f"),
-                ("rmse", ".4f"),
+                ("cell_rmse", ".4f"),
+                ("zone_recall_pct", ".1f"),
+                ("sprayed_pct", ".1f"),
+                ("oracle_sprayed_pct", ".1f"),
+                ("time_to_prescription_s", ".0f"),
                 ("compute_share_of_budget_pct", ".1f"),
                 ("budget_left_s", ".0f"),
             )
@@ -132,7 +146,10 @@ def write_report(sweep_dir: Path, out_dir: Path) -> list[Path]:
         (
             f"{len(rows) - len(failed)} runs finished, {len(failed)} failed. Times are mission seconds; "
             "each cell is mean ± std over the runs (start points, seeds); `(k/n)` says how many runs "
-            "reached a level when not all did; ratios are paired run by run (same field, start, seed)."
+            "reached a level when not all did; ratios are paired run by run (same field, start, seed). "
+            "RMSE (cells) is every planner's map against each grid cell's weed share; the zones are the "
+            "treatment zones the final map gives (export's threshold and buffer); good zones at: the first "
+            "time they held 95 % of the weed while spraying at most 1.2 times the truth's own zones."
         ),
         "",
     ]

@@ -44,12 +44,23 @@ def run_figures(steps: Sequence[StepMetrics], summary: dict[str, Any]) -> dict[s
             "compute_share_of_budget_pct",
         )
     }
+    for key in (
+        "cell_rmse",
+        "zone_recall_pct",
+        "sprayed_pct",
+        "oracle_zone_recall_pct",
+        "oracle_sprayed_pct",
+        "time_to_prescription_s",
+    ):
+        out[key] = summary.get(key)
     for level in COVERAGE_LEVELS_PCT:
         out[f"t{level}_s"] = time_to_reach(steps, "weed_coverage_pct", level)
     for t in CHECKPOINTS_S:
         out[f"weed_coverage_pct_at_{t}s"] = value_at(steps, "weed_coverage_pct", t)
         out[f"map_coverage_pct_at_{t}s"] = value_at(steps, "map_coverage_pct", t)
         out[f"rmse_at_{t}s"] = value_at(steps, "rmse", t)
+        for key in ("cell_rmse", "zone_recall_pct", "sprayed_pct"):
+            out[f"{key}_at_{t}s"] = value_at(steps, key, t)
     stages = stage_times(steps)
     for key in STAGES:
         out[f"{key.removesuffix('_s')}_total_s"] = stages[key]["total"]
@@ -134,11 +145,33 @@ class ResultsError(ValueError):
     the column, and what was expected."""
 
 
+NUMBER_COLUMNS = (
+    "start_x_m",
+    "start_y_m",
+    "wall_s",
+    "steps",
+    "observations",
+    "distance_m",
+    "rmse",
+    "cell_rmse",
+    "mean_variance",
+)
+NUMBER_PREFIXES = (
+    "budget_",
+    "weed_coverage_pct",
+    "map_coverage_pct",
+    "rmse_at_",
+    "cell_rmse_at_",
+    "step_compute_",
+    "time_to_",
+)
+
+
 def _figure_column(column: str) -> bool:
     """A column the table's figures fill with numbers (not an axis, which may hold anything)."""
     return (
-        column in ("start_x_m", "start_y_m", "wall_s", "steps", "observations", "distance_m", "rmse", "mean_variance")
-        or column.startswith(("budget_", "weed_coverage_pct", "map_coverage_pct", "rmse_at_", "step_compute_"))
+        column in NUMBER_COLUMNS
+        or column.startswith(NUMBER_PREFIXES)
         or column.endswith(("_total_s", "_pct"))
         or (column.startswith("t") and column.endswith("_s") and column[1:-2].isdigit())
     )

@@ -67,7 +67,8 @@ def fly_run(mission_yaml: str, timeout_s: float) -> dict[str, Any]:
 
             with compute_threads(cores=1):
                 result = asyncio.run(fly())
-            summary = summarize(result, mission.budget_s)
+            truth_figures = flight.evaluator.figures() if flight.evaluator is not None else None
+            summary = summarize(result, mission.budget_s, truth_figures=truth_figures)
             journal.write_summary(summary)
             figures = run_figures(result.steps, summary)
         except (ConfigError, RunTimeout) as exc:

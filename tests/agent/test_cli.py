@@ -37,6 +37,13 @@ def test_run_writes_the_run_directory(tmp_path, capsys):
     lines = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
     assert summary["steps"] == sum(1 for r in lines if r["kind"] == "step")
     assert summary["budget_used_s"] <= 62.0
+    # the common yardstick and the prescription, final and over time, beside the truth's own zones
+    assert 0.0 <= summary["cell_rmse"] < 1.0
+    assert 0.0 <= summary["zone_recall_pct"] <= 100.0 and 0.0 <= summary["sprayed_pct"] <= 100.0
+    assert summary["oracle_zone_recall_pct"] > 50.0 and 0.0 < summary["oracle_sprayed_pct"] < 100.0
+    assert set(summary["at_time_s"]["60"]) >= {"cell_rmse", "zone_recall_pct", "sprayed_pct"}
+    steps = [r for r in lines if r["kind"] == "step"]
+    assert steps[-1]["cell_rmse"] == summary["cell_rmse"] and steps[-1]["sprayed_pct"] == summary["sprayed_pct"]
     resolved = yaml.safe_load((run / "mission.yaml").read_text())
     assert resolved["vehicle"]["alt_m"] == 7.0 and resolved["budget_s"] == 60.0
     assert "mission summary" in capsys.readouterr().out

@@ -5,7 +5,9 @@ import pytest
 
 from agent.camera.frame import Footprint
 from agent.mapping.grid import Grid
-from sim.truth import CoverageTally, GroundTruth, rmse, sample_grid
+from agent.metrics import StepMetrics
+from sim.prescription import ZoneRule
+from sim.truth import CoverageTally, GroundTruth, TruthEvaluator, rmse, sample_grid
 
 
 def truth_10x10() -> GroundTruth:
@@ -61,3 +63,36 @@ def test_rmse():
     assert rmse(np.array([0.0, 2.0]), np.array([0.0, 0.0])) == pytest.approx(np.sqrt(2.0))
     with pytest.raises(ValueError):
         rmse(np.zeros(2), np.zeros(3))
+
+
+def _metrics() -> StepMetrics:
+    return StepMetrics(0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, None, None, None, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def test_the_evaluator_scores_the_map_on_the_grids_cells_and_its_zones():
+    base = truth_10x10()
+    truth = GroundTruth(base.weed_px, base.field_px, base.footprint_px, base.eval_points_m, base.eval_truth, gsd_m=1.0)
+    grid = Grid((0.0, 0.0), 2.0, (5, 5))
+    cells = np.ones((5, 5), dtype=bool)
+    evaluator = TruthEvaluator(
+        truth, grid, cells=cells, zones=ZoneRule(treat_above=0.05, buffer_m=0.0, min_area_m2=0.0)
+    )
+    oracle = evaluator.figures()
+    # the truth's cells: (0, 0) all weed, (4, 4) a quarter: both above 5 %, so its zones hold all the weed
+    # and spray their field pixels (4, and 2 of (4, 4)'s, column 9 being outside the field)
+    assert oracle == {"oracle_zone_recall_pct": pytest.approx(100.0), "oracle_sprayed_pct": pytest.approx(600 / 90)}
+    flat = evaluator.evaluate(_metrics(), np.zeros((5, 5)), None)
+    assert flat.cell_rmse == pytest.approx(np.sqrt((1.0 + 0.25**2) / 25))
+    assert flat.zone_recall_pct == 0.0 and flat.sprayed_pct == 0.0
+    mean = np.zeros((5, 5))
+    mean[0, 0] = 1.0
+    found = evaluator.evaluate(_metrics(), mean, None)
+    assert found.zone_recall_pct == pytest.approx(80.0) and found.sprayed_pct == pytest.approx(400 / 90)
+    assert found.cell_rmse == pytest.approx(0.25 / 5)
+
+
+def test_without_a_pixel_size_the_evaluator_keeps_to_the_window_figures():
+    evaluator = TruthEvaluator(truth_10x10(), Grid((0.0, 0.0), 2.0, (5, 5)), cells=np.ones((5, 5), dtype=bool))
+    m = evaluator.evaluate(_metrics(), np.zeros((5, 5)), None)
+    assert m.rmse is not None and m.cell_rmse is None and m.zone_recall_pct is None
+    assert evaluator.figures() == {}

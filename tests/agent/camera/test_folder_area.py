@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 from agent.config import parse_mission
+from agent.report import TRUTH_KEYS
 from sim.world import mission_ground
 
 EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
@@ -93,7 +94,7 @@ def test_a_real_camera_over_a_boundary_flies_with_no_truth_in_its_summary(tmp_pa
     assert asyncio.run(fly()) == 0
     (run,) = (tmp_path / "runs").iterdir()
     summary = json.loads((run / "summary.json").read_text())
-    for key in ("weed_coverage_pct", "map_coverage_pct", "rmse", "at_time_s", "time_to_weed_coverage_s"):
+    for key in TRUTH_KEYS + ("oracle_zone_recall_pct", "oracle_sprayed_pct"):
         assert key not in summary
     assert summary["area_seen_pct"] > 0 and summary["expected_weed_m2"] >= 0
     assert summary["observations"] > 8
