@@ -45,8 +45,8 @@ async def _writer(folder, field, vehicle, *, frames: int | None, period_s: float
         await asyncio.sleep(period_s)
 
 
-def _fly(tmp_path, *, folder_frames: int | None | str, timeout_s: float = 2.0):
-    flight = flights.flight(MISSION)
+def _fly(tmp_path, *, folder_frames: int | None | str, timeout_s: float = 2.0, mission=MISSION):
+    flight = flights.flight(mission)
     world = flight.world
     journal = Journal.create(tmp_path / "run", name="folder")
     folder = tmp_path / "images"
@@ -84,7 +84,10 @@ def test_the_folder_camera_makes_the_simulated_cameras_map(tmp_path):
 
 
 def test_a_stalled_folder_leaves_journaled_gaps_not_a_hang(tmp_path):
-    result, _, log = _fly(tmp_path, folder_frames=4, timeout_s=0.2)
+    # gaps without end: how many fit in the budget depends on the machine, so the camera is never
+    # given up here (a run of camera.max_failed_frames gaps ends the mission: test_onnx_seg)
+    patient = {**MISSION, "camera": {"max_failed_frames": 1000}}
+    result, _, log = _fly(tmp_path, folder_frames=4, timeout_s=0.2, mission=patient)
     skipped = [r for r in log.steps if r.get("frame_skipped")]
     seen = [r for r in log.steps if r.get("observations")]
     assert 1 <= len(seen) <= 4 and len(skipped) >= 1
