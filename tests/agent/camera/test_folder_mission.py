@@ -6,20 +6,17 @@ import asyncio
 import json
 import time
 
+import flights
 import numpy as np
 import yaml
 from image_files import write_png
 
 from agent.camera.folder import FolderCamera
-from agent.camera.frame import Camera
 from agent.camera.placing import FramePlacer
 from agent.cli import main
-from agent.config import parse_mission
 from agent.geo import GeoFrame
 from agent.journal import Journal, read_journal
-from agent.mission.driver import fly_mission
 from sim.camera import SimulatedCamera
-from sim.world import build_world, simulated_flight
 
 GEO = GeoFrame(48.1, 11.5, 520.0, 0.0)
 MISSION = {
@@ -48,17 +45,15 @@ async def _writer(folder, field, vehicle, *, frames: int | None, period_s: float
         await asyncio.sleep(period_s)
 
 
-def _fly(tmp_path, *, folder_frames: int | None | str, timeout_s: float = 2.0):
-    mission = parse_mission(MISSION)
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
+def _fly(tmp_path, *, folder_frames: int | None | str, timeout_s: float = 2.0, mission=MISSION):
+    flight = flights.flight(mission)
+    world = flight.world
     journal = Journal.create(tmp_path / "run", name="folder")
-    camera: Camera = flight.camera
     folder = tmp_path / "images"
     folder.mkdir()
     if folder_frames != "simulated":
         placer = FramePlacer(flight.autopilot, fov_deg=33.0, geo=lambda: GEO)
-        camera = FolderCamera(folder, placer, timeout_s=timeout_s, slack_s=0.0)
+        flight.camera = FolderCamera(folder, placer, timeout_s=timeout_s, slack_s=0.0)
 
     async def main():
         writer = None
@@ -66,9 +61,7 @@ def _fly(tmp_path, *, folder_frames: int | None | str, timeout_s: float = 2.0):
             frames = folder_frames if isinstance(folder_frames, int) else None
             writer = asyncio.create_task(_writer(folder, world.field, flight.vehicle, frames=frames))
         try:
-            return await fly_mission(
-                mission, autopilot=flight.autopilot, camera=camera, area=world.area, truth=world.truth, journal=journal
-            )
+            return await flights.fly_async(flight, journal=journal)
         finally:
             if writer is not None:
                 writer.cancel()
@@ -91,7 +84,10 @@ def test_the_folder_camera_makes_the_simulated_cameras_map(tmp_path):
 
 
 def test_a_stalled_folder_leaves_journaled_gaps_not_a_hang(tmp_path):
-    result, _, log = _fly(tmp_path, folder_frames=4, timeout_s=0.2)
+    # gaps without end: how many fit in the budget depends on the machine, so the camera is never
+    # given up here (a run of camera.max_failed_frames gaps ends the mission: test_onnx_seg)
+    patient = {**MISSION, "camera": {"max_failed_frames": 1000}}
+    result, _, log = _fly(tmp_path, folder_frames=4, timeout_s=0.2, mission=patient)
     skipped = [r for r in log.steps if r.get("frame_skipped")]
     seen = [r for r in log.steps if r.get("observations")]
     assert 1 <= len(seen) <= 4 and len(skipped) >= 1

@@ -4,7 +4,6 @@ killed with SIGKILL; journals of another mission, a newer schema or a damaged lo
 
 from __future__ import annotations
 
-import asyncio
 import json
 import os
 import signal
@@ -13,17 +12,17 @@ import sys
 import time
 from pathlib import Path
 
+import flights
 import numpy as np
 import pytest
 import yaml
 
 from agent.cli import main
 from agent.config import parse_mission
-from agent.journal import Journal, JournalError, read_journal
-from agent.mission.driver import fly_mission
+from agent.journal import JournalError, read_journal
 from agent.mission.resume import load_run, rebuild_map
 from agent.mission.settings import FlightSettings
-from sim.world import build_world, simulated_flight
+from sim.world import build_world
 
 SMALL = {
     "name": "resume",
@@ -48,24 +47,27 @@ def observations(records: list[dict]) -> int:
     return sum(len(r["observations"]["weed_fraction"]) for r in records if "observations" in r)
 
 
-@pytest.mark.parametrize("overrides", [{}, {"accounting": "overlapped"}, {"planner": {"kind": "lawnmower"}}])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {},
+        {"accounting": "overlapped"},
+        {"planner": {"kind": "lawnmower"}},
+        {"gp": {"grid_cells": 32, "refit_every": 3, "sparse_above": 10}},  # sparse in flight, loaded sparse
+    ],
+)
 def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides) -> None:
     mission = parse_mission({**SMALL, **overrides})
-    world = build_world(mission)
-    flight = simulated_flight(mission, world)
-    journal = Journal.create(tmp_path, name="run")
-    try:
-        result = asyncio.run(
-            fly_mission(mission, autopilot=flight.autopilot, camera=flight.camera, area=world.area, journal=journal)
-        )
-    finally:
-        journal.close()
+    flown = flights.fly(mission, journal_dir=tmp_path)
+    world, result, journal = flown.world, flown.result, flown.journal
+    assert journal is not None
     contents = read_journal(journal.path)
     rebuilt, footprints = rebuild_map(contents.records, world.area, FlightSettings.from_mission(mission, world.area))
     live = result.state
     assert rebuilt.gp.n == live.gp.n == observations(contents.steps) and rebuilt.frames == live.frames
     assert len(footprints) == live.frames
     assert rebuilt.gp.hyper == live.gp.hyper
+    assert rebuilt.gp.is_sparse == live.gp.is_sparse == ("sparse_above" in overrides.get("gp", {}))
     np.testing.assert_allclose(rebuilt.mean_map(world.area), live.mean_map(world.area), atol=1e-6)
     np.testing.assert_allclose(rebuilt.var_map(world.area), live.var_map(world.area), atol=1e-6)
     assert np.array_equal(rebuilt.coverage.seen, live.coverage.seen)
