@@ -187,6 +187,7 @@ class CopterSim:
         self._intervals: dict[int, float] = {}
         self._due: dict[int, float] = {}
         self._next_heartbeat_s = 0.0
+        self.peer_heartbeat_types: set[int] = set()  # the MAV_TYPEs of the heartbeats heard
         self._on_ground_since_s = 0.0
         self._refusals: dict[int, _Refusal] = {}
         self.fence: list[tuple[int, float, int, int]] = []  # the fence held: (command, param1, lat e7, lon e7)
@@ -493,7 +494,9 @@ class CopterSim:
         if not self.link_up:
             return
         mtype = msg.get_type()
-        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
+        if mtype == "HEARTBEAT":
+            self.peer_heartbeat_types.add(int(msg.type))
+        elif mtype in ("COMMAND_LONG", "COMMAND_INT"):
             self.commands_seen.append((mtype, int(msg.command)))
             result = self._command(msg)
             self._send(

@@ -40,6 +40,11 @@ class Flavour:
     rest_from_positions: bool = False
     """Whether "at rest" is judged by how far the positions moved over the last second rather than
     the reported velocity (PX4 SIH reports 0.2-0.5 m/s in a steady hover)."""
+    heartbeat_type: int = mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
+    """The MAV_TYPE of the agent's own HEARTBEAT. PX4's data link loss failsafe (``NAV_DLL_ACT``)
+    watches ground-station heartbeats only (an onboard controller's loss is a warning), so on PX4
+    the agent's are a ground station's: a dead agent is a lost link and PX4 acts on it.
+    ArduPilot's GCS failsafe watches the heartbeats of ``MAV_GCS_SYSID``, whatever their type."""
 
     def mode_name(self, custom_mode: int) -> str:
         for name, value in self.modes.items():
@@ -125,6 +130,7 @@ PX4 = Flavour(
     px4_mode_encoding=True,
     arrival_alt_m=0.8,
     rest_from_positions=True,
+    heartbeat_type=mavlink2.MAV_TYPE_GCS,
 )
 
 

@@ -59,6 +59,9 @@ class MavlinkLink:
         self._listeners: list[Listener] = []
         self._background = Background()
         self._closed = False
+        # what our HEARTBEAT says we are: an onboard controller, or where the autopilot's
+        # failsafe for a dead agent wants one, a ground station (``Flavour.heartbeat_type``)
+        self.heartbeat_type = mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
 
     # ---- construction -------------------------------------------------------------------
     @classmethod
@@ -148,10 +151,10 @@ class MavlinkLink:
         return float("inf") if hb is None else self.clock() - hb.received_s
 
     def send_heartbeat(self) -> None:
-        """Our HEARTBEAT as an onboard controller (MAVLink 2: the wire version is the dialect's)."""
+        """Our HEARTBEAT, of ``heartbeat_type`` (MAVLink 2: the wire version is the dialect's)."""
         self.send(
             self.mav.heartbeat_encode(
-                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
+                self.heartbeat_type, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
             )
         )
 

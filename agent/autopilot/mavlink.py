@@ -174,6 +174,7 @@ class MavlinkAutopilot(VehicleLink):
             ) from None
         self.target = Target(hb.get_srcSystem(), hb.get_srcComponent())
         self.flavour = flavour_of(int(hb.autopilot))
+        link.heartbeat_type = self.flavour.heartbeat_type
         if self.flavour is not ARDUCOPTER:
             self.tm.clock_sources = self.guard.clock_sources = PX4_CLOCK_SOURCES
         self.tm.update(hb)

@@ -107,6 +107,34 @@ class MavsdkAutopilot(VehicleLink):
 
         await self._followers.start(run(), name=f"MAVSDK {name}")
 
+    async def _heartbeats(self, direct: MavlinkDirectAsync, mav_type: int) -> None:
+        """Our HEARTBEAT of ``mav_type`` at 1 Hz through mavlink_direct (MAVSDK sends its own as a
+        companion computer): PX4 counts a ground station's towards its data link loss failsafe."""
+        fields = json.dumps(
+            {
+                "type": mav_type,
+                "autopilot": m2.MAV_AUTOPILOT_INVALID,
+                "base_mode": 0,
+                "custom_mode": 0,
+                "system_status": m2.MAV_STATE_ACTIVE,
+                "mavlink_version": 3,
+            }
+        )
+        message = MavlinkMessage(
+            message_name="HEARTBEAT",
+            system_id=self.options.system_id,
+            component_id=self.options.component_id,
+            target_system_id=0,
+            target_component_id=0,
+            fields_json=fields,
+        )
+        while True:
+            try:
+                await direct.send_message(message)
+            except MavlinkDirectError as exc:  # a link down now: the next one goes when it is back
+                log.debug("MAVSDK heartbeat: %s", exc.result.name)
+            await asyncio.sleep(1.0)
+
     def _on_raw(self, msg: Any) -> None:
         if msg.system_id != self._sysid or msg.component_id != m2.MAV_COMP_ID_AUTOPILOT1:
             return
@@ -224,6 +252,8 @@ class MavsdkAutopilot(VehicleLink):
             lambda: self.tm.custom_mode is not None, timeout_s=o.connect_timeout_s, what="first heartbeat"
         )
         self._status(f"found {self.flavour.name} system {self._sysid} in {self.mode} on {self.url} (MAVSDK)")
+        if self.flavour.heartbeat_type != m2.MAV_TYPE_ONBOARD_CONTROLLER:  # beside MAVSDK's own heartbeat
+            await self._followers.start(self._heartbeats(direct, self.flavour.heartbeat_type), name="MAVSDK heartbeat")
         await self._ready()  # the parameters once the heartbeat is followed: the watchdog runs meanwhile
 
     async def read_param(self, name: str) -> float | None:

@@ -20,6 +20,7 @@ import math
 import os
 import random
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -270,19 +271,27 @@ def test_mavsdk(tmp_path: Path) -> None:
 
 
 def _set_params(gcs: Any, params: dict[str, int]) -> None:
-    """PARAM_SET over PX4's ground-station link, each confirmed by its PARAM_VALUE. (PX4 answers
-    the first address it heard on that link: one connection does this and the watching.)"""
+    """PARAM_SET over PX4's ground-station link, each confirmed by its PARAM_VALUE holding the
+    value. PX4 carries an integer parameter's bytes in the message's float (as it reads them back
+    in ``flavour.param_value``). (PX4 answers the first address it heard on that link: one
+    connection does this and the watching.)"""
     deadline = time.monotonic() + 30.0
     for name, value in params.items():
+        as_float = struct.unpack("<f", struct.pack("<i", value))[0]
         while True:
-            assert time.monotonic() < deadline, f"PX4 never confirmed {name}"
-            gcs.param_set_send(name, value, parm_type=m2.MAV_PARAM_TYPE_INT32)
+            assert time.monotonic() < deadline, f"PX4 never confirmed {name} = {value}"
+            gcs.param_set_send(name, as_float, parm_type=m2.MAV_PARAM_TYPE_INT32)
             msg = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
             if msg is not None and msg.param_id == name:
-                break
+                if struct.unpack("<i", struct.pack("<f", msg.param_value))[0] == value:
+                    break
 
 
-@pytest.mark.parametrize(("sig", "params"), [(signal.SIGTERM, {})], ids=["sigterm-agent-return"])
+@pytest.mark.parametrize(
+    ("sig", "params"),
+    [(signal.SIGKILL, {"NAV_DLL_ACT": 2}), (signal.SIGTERM, {})],
+    ids=["kill-9-px4-return", "sigterm-agent-return"],
+)
 def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
     tmp_path: Path, sig: signal.Signals, params: dict[str, int]
 ) -> None:

@@ -245,6 +245,22 @@ def test_field_placed_by_origin_and_heading() -> None:
     assert (east, north) == pytest.approx((10.0, 0.0), abs=0.5)
 
 
+def test_on_px4_the_agents_heartbeat_is_a_ground_stations() -> None:
+    """PX4's data link loss failsafe watches ground-station heartbeats: there the agent's are one's,
+    so a dead agent is a lost link. ArduPilot hears an onboard controller."""
+
+    async def run(flavour: str) -> set[int]:
+        options = PX4_WAITS if flavour == "px4" else FAST
+        async with flight(flavour=flavour, options=options) as (server, ap, _):
+            await ap.connect()
+            server.sim.peer_heartbeat_types.clear()
+            await asyncio.sleep(2.5)  # two heartbeats of the agent's at 1 Hz
+            return set(server.sim.peer_heartbeat_types)
+
+    assert run_virtual(run("px4")) == {m2.MAV_TYPE_GCS}
+    assert run_virtual(run("ardupilot")) == {m2.MAV_TYPE_ONBOARD_CONTROLLER}
+
+
 def test_px4_conventions() -> None:
     async def run() -> list[tuple[str, int]]:
         async with flight(flavour="px4", options=PX4_WAITS) as (server, ap, statuses):
