@@ -22,16 +22,21 @@ SMALL = {
 }
 
 
+PAGE_BYTES = 4096  # tmpfs pages: a file's last page takes bytes after the disk is full
+
+
 def test_a_disk_that_fills_mid_mission_ends_it_with_the_vehicle_home(tmp_path):
     flight = flights.flight(SMALL)
     world = flight.world
     with tiny_disk(tmp_path / "disk", 4096) as disk:
         journal = Journal.create(disk, name="disk")
         steps = []
+        log_at_fill: list[int] = []
 
         def on_step(m):
             steps.append(m)
             if len(steps) == 3:
+                log_at_fill.append((journal.path / "log.jsonl").stat().st_size)
                 fill(disk)
 
         result = flights.fly(flight, journal=journal, on_step=on_step).result
@@ -44,11 +49,14 @@ def test_a_disk_that_fills_mid_mission_ends_it_with_the_vehicle_home(tmp_path):
     # the mission's safe ending flown: back over the start and landed
     assert flight.vehicle.alt_m == 0.0
     assert np.allclose(result.trajectory_m[-1], world.area.start_m)
-    # the log: every line complete, the three steps before the disk filled, nothing torn
+    # the log: every line complete, nothing torn, the three steps before the disk filled and those
+    # that still fitted in the page the log had begun (the file system's last free bytes)
     assert raw.endswith(b"\n") and not contents.torn
-    assert len(contents.steps) == 3 and len(result.steps) > 3
+    kept = len(contents.steps)
+    assert 3 <= kept < len(result.steps)
+    assert len(raw) <= -(-log_at_fill[0] // PAGE_BYTES) * PAGE_BYTES
     assert lost is not None and lost.disk_full and lost.lines_kept == len(contents.records)
-    assert lost.by_kind["step"] == len(result.steps) - 3 and lost.by_kind["end"] == 1 and lost.by_kind["event"] == 1
+    assert lost.by_kind["step"] == len(result.steps) - kept and lost.by_kind["end"] == 1 and lost.by_kind["event"] == 1
 
 
 def test_the_output_directory_is_checked_before_take_off(tmp_path):
@@ -123,9 +131,12 @@ def test_run_on_a_disk_that_fills_prints_the_summary_says_what_was_lost_and_exit
 
     record = MissionDriver._record
 
+    log_at_fill: list[int] = []
+
     async def record_then_fill(self, command):
         await record(self, command)
         if len(self.steps) == 3:
+            log_at_fill.append((self.journal.path / "log.jsonl").stat().st_size)
             fill(disk)
 
     monkeypatch.setattr(MissionDriver, "_record", record_then_fill)
@@ -142,7 +153,8 @@ def test_run_on_a_disk_that_fills_prints_the_summary_says_what_was_lost_and_exit
     assert "disk full" in out  # the summary table, printed though it could not be written
     assert "log.jsonl could not be written (No space left on device)" in err and "were not written" in err
     assert "Traceback" not in err
-    assert raw.endswith(b"\n") and not contents.torn and len(contents.steps) == 3
+    assert raw.endswith(b"\n") and not contents.torn and len(contents.steps) >= 3
+    assert len(raw) <= -(-log_at_fill[0] // PAGE_BYTES) * PAGE_BYTES  # only what fitted in the log's last page
     assert not has_summary  # and no half of one
 
 
@@ -156,9 +168,12 @@ def test_a_refused_return_on_a_full_disk_is_said_with_what_was_lost(tmp_path, mo
 
     record = MissionDriver._record
 
+    log_at_fill: list[int] = []
+
     async def record_then_fill(self, command):
         await record(self, command)
         if len(self.steps) == 3:
+            log_at_fill.append((self.journal.path / "log.jsonl").stat().st_size)
             fill(disk)
 
     async def return_refused(self):
@@ -172,9 +187,11 @@ def test_a_refused_return_on_a_full_disk_is_said_with_what_was_lost(tmp_path, mo
         rc = main(["run", str(mission), "--quiet", "--output-dir", str(disk / "runs")])
         (run,) = (disk / "runs").iterdir()
         contents = read_journal(run)
+        log_size = (run / "log.jsonl").stat().st_size
     err = capsys.readouterr().err
     assert rc == EXIT_INCOMPLETE, err
     assert "disk full at" in err and "return refused by the autopilot" in err and "Traceback" not in err
-    assert len(contents.steps) == 3 and not contents.torn
+    assert len(contents.steps) >= 3 and not contents.torn
+    assert log_size <= -(-log_at_fill[0] // PAGE_BYTES) * PAGE_BYTES  # only what fitted in the log's last page
     (lost,) = [line for line in err.splitlines() if line.startswith("error") and "were not written" in line]
     assert "1 end" in lost and " event" in lost
