@@ -309,6 +309,19 @@ def cmd_export(args: argparse.Namespace) -> int:
     if not (run_dir / "mission.yaml").is_file():
         raise ConfigError([f"{args.run_dir} is not a run directory (it needs mission.yaml)"], source="export")
     refuse_links(run_dir, source="export")
+    if not (run_dir / "maps.npz").exists() and (run_dir / "log.jsonl").is_file():
+        from agent.app.run import rebuild_maps
+        from agent.journal import JournalError
+
+        for module in missing("gis"):  # before the map is rebuilt for nothing
+            require(module, "the GIS export")
+        try:
+            frames = rebuild_maps(run_dir)
+        except JournalError as exc:
+            raise ConfigError([f"export: {exc}"], source="export") from None
+        console.print(
+            f"{escape(str(run_dir))} did not finish (no maps.npz): its map rebuilt from log.jsonl ({frames} frames)"
+        )
     rc = _export(run_dir)
     if rc == 0:
         console.print(f"wrote the GIS products into {run_dir}")

@@ -5,11 +5,13 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from agent.area import MissionArea
+from agent.compute.map_state import MapState
 from agent.journal import Journal, JournalContents
 from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult
@@ -238,6 +240,22 @@ def area_figures(result: MissionResult, area: MissionArea) -> dict[str, Any]:
     }
 
 
+def save_maps(run_dir: Path, state: MapState, area: MissionArea, trajectory_m: np.ndarray) -> Path:
+    """``maps.npz``: the posterior mean and variance on the planner's grid, the field mask, the
+    path flown and the grid's place (what ``export`` reads)."""
+    path = run_dir / "maps.npz"
+    np.savez_compressed(
+        path,
+        posterior_mean=state.mean_map(area),
+        posterior_variance=state.var_map(area),
+        field_mask=area.field_mask,
+        trajectory_m=np.asarray(trajectory_m, dtype=float).reshape(-1, 2),
+        grid_origin_m=np.asarray(area.grid.origin_m, dtype=float),
+        grid_cell_m=np.asarray(area.grid.cell_m, dtype=float),
+    )
+    return path
+
+
 def write_outputs(
     journal: Journal,
     result: MissionResult,
@@ -251,15 +269,7 @@ def write_outputs(
     """``summary.json``, the final maps (``maps.npz``) and the PNG plots of a run."""
     journal.write_summary(summary)
     mean, var = result.state.mean_map(area), result.state.var_map(area)
-    journal.save_arrays(
-        "maps",
-        posterior_mean=mean,
-        posterior_variance=var,
-        field_mask=area.field_mask,
-        trajectory_m=result.trajectory_m,
-        grid_origin_m=np.asarray(area.grid.origin_m, dtype=float),
-        grid_cell_m=np.asarray(area.grid.cell_m, dtype=float),
-    )
+    save_maps(journal.path, result.state, area, result.trajectory_m)
     plot_metrics({name: result.steps}, journal.path / "metrics.png")
     extent = (0.0, area.width_m, 0.0, area.height_m)
     plot_trajectory(

@@ -63,6 +63,7 @@ class Flight:
         on_event: Callable[[MissionEvent], None] | None = None,
         resumed: Resumed | None = None,
         ending: EndRequest | None = None,
+        on_connected: Callable[[], None] | None = None,
     ) -> MissionResult:
         """Fly the mission once and return its result: each step and failsafe event journaled
         and heard as it happens; ``resumed`` continues the map (and the journal's flights) of
@@ -83,6 +84,7 @@ class Flight:
                 resumed=resumed,
                 ending=ending,
                 settings=self.settings,
+                on_connected=on_connected,
             ).run()
 
 

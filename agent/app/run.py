@@ -9,15 +9,18 @@ command line marks it up).
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agent.app.autopilot import with_connection
 from agent.app.camera import camera_ready
 from agent.app.flight import Flight, build_flight
-from agent.app.ground import field_preview, preflight
+from agent.app.ground import field_preview, mission_ground, preflight
 from agent.area import area_preview
 from agent.autopilot.base import AutopilotError
 from agent.camera.frame import footprint_side_m
@@ -30,9 +33,12 @@ from agent.journal import Journal, LostRecords, read_journal
 from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult
 from agent.mission.resume import Resumed, load_run
+from agent.mission.settings import FlightSettings
 from agent.preflight import check_output_dir
-from agent.report import all_flights, failed_summary, summarize, write_outputs
+from agent.report import all_flights, failed_summary, save_maps, summarize, write_outputs
 from agent.signals import EndRequest, ending_on_signals
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -131,7 +137,13 @@ def fly_run(
     async def fly() -> MissionResult:
         with ending_on_signals(run.ending):
             return await run.flight.fly(
-                journal=run.journal, on_step=on_step, on_event=on_event, resumed=run.resumed, ending=run.ending
+                journal=run.journal,
+                on_step=on_step,
+                on_event=on_event,
+                resumed=run.resumed,
+                ending=run.ending,
+                # where the field lies, on disk once the autopilot placed it: a run that dies in flight keeps it
+                on_connected=lambda: _georef_at_connect(run),
             )
 
     journal = run.journal
@@ -184,6 +196,28 @@ def write_run(run: Run, result: MissionResult) -> Written:
     except OSError as exc:
         return Written(summary, lost, exc)
     return Written(summary, lost, None)
+
+
+def _georef_at_connect(run: Run) -> None:
+    """``georef.json`` as soon as the autopilot has placed the field, so a run that dies in flight
+    (a crash, ``kill -9``) still says where its map lies; a disk that refuses it is said, not fatal."""
+    try:
+        _write_georef(run.journal.path, run.flight)
+    except OSError as exc:
+        log.warning("%s: georef.json not written at connect (%s); it is written at the end", run.journal.path, exc)
+
+
+def rebuild_maps(run_dir: Path) -> int:
+    """``maps.npz`` of a run that did not finish (its process died: no summary, no maps), rebuilt
+    from its log as ``--resume`` rebuilds it: every journaled frame under the last hyperparameters.
+    Returns the frames. ``ConfigError`` / ``JournalError`` for a run directory that cannot be read."""
+    mission = load_mission(run_dir / "mission.yaml")
+    area, _ = mission_ground(mission)
+    settings = FlightSettings.from_mission(mission, area)
+    resumed = load_run(run_dir, mission, area, settings)
+    path = [(float(r["x_m"]), float(r["y_m"])) for r in resumed.journal.steps]
+    save_maps(run_dir, resumed.map, area, np.asarray(path, dtype=float).reshape(-1, 2))
+    return len(resumed.footprints)
 
 
 def _write_georef(run_dir: Path, flight: Flight) -> None:

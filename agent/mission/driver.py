@@ -216,8 +216,10 @@ class MissionDriver:
         resumed: Resumed | None = None,
         ending: EndRequest | None = None,
         settings: FlightSettings | None = None,
+        on_connected: Callable[[], None] | None = None,
     ) -> None:
         self.cfg = mission
+        self.on_connected = on_connected
         self.ending = ending
         self.autopilot = autopilot
         self.camera = camera
@@ -270,6 +272,8 @@ class MissionDriver:
         try:
             try:
                 await self._unless_ended(self.commander.connect())
+                if self.on_connected is not None:  # the autopilot's placement known: said before anything flies
+                    self.on_connected()
                 await self._before_take_off()
                 self._t0_s = await self._unless_ended(self.commander.take_off())
                 flying = True

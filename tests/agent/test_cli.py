@@ -90,3 +90,28 @@ def test_image_with_no_labelled_pixels(tmp_path, capsys):
     assert main(["validate", str(write(tmp_path, {"field": {"image": str(img), "gsd_m": 0.01}}))]) == 2
     err = capsys.readouterr().err
     assert "black.png" in err and "label" in err.lower()
+
+
+def test_export_of_a_run_that_died_rebuilds_its_map_from_the_log(tmp_path, capsys):
+    # a run whose process died in flight has its log (and, placed at connect, georef.json), no
+    # summary and no maps: export rebuilds the map from the log, as --resume would, and writes
+    import numpy as np
+
+    mission = write(tmp_path, SMALL)
+    assert main(["run", str(mission), "--output-dir", str(tmp_path / "runs"), "--quiet"]) == 0
+    (run,) = (tmp_path / "runs").iterdir()
+    assert (run / "georef.json").is_file()
+    finished = dict(np.load(run / "maps.npz"))
+    for name in ("maps.npz", "summary.json", "weed_mean.tif", "treatment_zones.geojson"):
+        (run / name).unlink()
+    capsys.readouterr()
+    assert main(["export", str(run)]) == 0
+    out = capsys.readouterr()
+    said = out.out + out.err
+    frames = sum(1 for line in (run / "log.jsonl").read_text().splitlines() if '"observations"' in line)
+    assert f"its map rebuilt from log.jsonl ({frames} frames)" in said.replace("\n", " ")
+    rebuilt = dict(np.load(run / "maps.npz"))
+    assert set(rebuilt) == set(finished)
+    np.testing.assert_allclose(rebuilt["posterior_mean"], finished["posterior_mean"], atol=1e-6)
+    np.testing.assert_allclose(rebuilt["posterior_variance"], finished["posterior_variance"], atol=1e-6)
+    assert (run / "weed_mean.tif").is_file() and (run / "treatment_zones.geojson").is_file()

@@ -382,7 +382,8 @@ def test_an_agent_killed_mid_flight_is_resumed_on_the_vehicle_still_in_the_air_a
     """A native abort of the MAVSDK library ends the agent's process as ``kill -9`` does: no
     summary. PX4 holds the vehicle in Hold; ``run --resume RUN_DIR`` (MAVSDK again) takes it over
     in the air with the budget the flight had left, flies on from the journaled frames, returns,
-    lands and writes the summary; ``export`` then writes the run's GIS products."""
+    lands and writes the summary. ``export`` writes the GIS products of the dead run (its map
+    rebuilt from the log, placed where the agent found the vehicle) and of the finished one."""
     mission = tmp_path / "mission.yaml"
     data = {
         "name": "px4-resume",
@@ -417,10 +418,14 @@ def test_an_agent_killed_mid_flight_is_resumed_on_the_vehicle_still_in_the_air_a
                 first.wait()
         (run_dir,) = (tmp_path / "runs").iterdir()
         assert not (run_dir / "summary.json").exists()
-        refused = subprocess.run(
+        # what the dead run left is a product already: placed at connect, its map rebuilt from its log
+        assert json.loads((run_dir / "georef.json").read_text())["source"] == "the vehicle's home"
+        early = subprocess.run(
             [sys.executable, "-m", "agent.cli", "export", str(run_dir)], cwd=ROOT, capture_output=True, env=env
         )
-        assert "did not finish" in refused.stdout.decode() + refused.stderr.decode()
+        said = early.stdout.decode() + early.stderr.decode()
+        assert early.returncode == 0 and "did not finish" in said and "rebuilt from log.jsonl" in said, said[-2000:]
+        assert (run_dir / "treatment_zones.geojson").exists() and (run_dir / "maps.npz").exists()
         resumed = subprocess.run(
             [sys.executable, "-m", "agent.cli", "run", "--resume", str(run_dir), *connect, "--quiet"],
             cwd=ROOT, capture_output=True, env=env, timeout=240,
