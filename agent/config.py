@@ -17,6 +17,7 @@ from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -30,6 +31,16 @@ from pydantic import (
 PositiveFloat = Annotated[float, Field(gt=0)]
 Seed = Annotated[int, Field(ge=0, le=2**32 - 1)]  # numpy's seed range
 FieldMetres = Annotated[float, Field(ge=-10_000, le=10_000)]  # a coordinate in the field frame
+MIN_MARGIN_M = 0.001  # a margin grows a polygon: none, or at least a millimetre (geometry cannot grow by less)
+
+
+def _margin(value: float) -> float:
+    if 0 < value < MIN_MARGIN_M:
+        raise ValueError(f"expected 0 (no margin) or at least {MIN_MARGIN_M} m, got {value!r}")
+    return value
+
+
+MarginM = Annotated[float, Field(ge=0, le=100), AfterValidator(_margin)]  # a polygon's growth, metres
 
 MAX_FIELD_SIDE_M = 2000.0  # a field's longer side, image or synthetic
 MIN_FIELD_SIDE_M = 10.0  # ... and its shorter side
@@ -172,7 +183,7 @@ class ExclusionConfig(_Section):
     vertices_latlon_deg: list[tuple[Latitude, Longitude]] | None = None
     vertices_m: list[tuple[FieldMetres, FieldMetres]] | None = None
     circle: CircleConfig | None = None
-    margin_m: Annotated[float, Field(ge=0, le=100)] | None = None
+    margin_m: MarginM | None = None
 
     _rings = field_validator("vertices_latlon_deg", "vertices_m")(_inline_ring)
 
@@ -210,7 +221,7 @@ class AreaConfig(_Section):
     vertices_latlon_deg: list[tuple[Latitude, Longitude]] | None = None
     vertices_m: list[tuple[FieldMetres, FieldMetres]] | None = None
     exclusions: list[ExclusionConfig] = []
-    exclusion_margin_m: Annotated[float, Field(ge=0, le=100)] = 2.0
+    exclusion_margin_m: MarginM = 2.0
     heading_deg: Annotated[float, Field(ge=-360, le=360)] | None = None
     takeoff_latlon_deg: tuple[Latitude, Longitude] | None = None
     make_valid: bool = False
@@ -624,7 +635,7 @@ class FailsafeConfig(_Section):
     link_lost_give_up_s: Annotated[float, Field(ge=0.1, le=600)] = 30.0
     on_pilot_override: Literal["resume", "end"] = "resume"
     battery_reserve_pct: Annotated[float, Field(ge=0, lt=100)] = 15.0
-    geofence_margin_m: Annotated[float, Field(ge=0, le=100)] = 5.0
+    geofence_margin_m: MarginM = 5.0
     min_alt_m: Annotated[float, Field(ge=0, le=MAX_ALT_M)] = 2.0
     max_alt_m: Annotated[float, Field(gt=0, le=MAX_ALT_M)] = 30.0
     fence_polygon_m: list[tuple[FieldMetres, FieldMetres]] | None = None

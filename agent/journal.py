@@ -285,6 +285,11 @@ def read_journal(path: Path) -> JournalContents:
                     chain = unchain(chain, line)
             except RecordError as exc:
                 raise JournalError(f"{path} line {number}: {exc}") from None
+            if chain is None and isinstance(record, dict) and "chain" in record:
+                raise JournalError(
+                    f"{path} line {number}: a chained line with no schema-3 header before it: the log's first "
+                    "lines are missing or changed"
+                )
             records.append({k: v for k, v in record.items() if k != "chain"})
     header = records[0] if records and records[0].get("kind") == "header" else None
     torn = torn_at is not None

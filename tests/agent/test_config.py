@@ -202,3 +202,12 @@ def test_a_missions_identity_is_what_its_run_directories_were_journaled_under():
     assert parse_mission({"budget_s": 60.0, "autopilot": {"connect": "udpin:0.0.0.0:14550"}}).identity_hash() == (
         "d51a9bc32f31995d"
     )
+
+
+def test_a_margin_is_none_or_at_least_a_millimetre():
+    # geometry cannot grow a polygon by a denormal distance (it comes back empty): refused, not flown
+    for key in ({"failsafe": {"geofence_margin_m": 2.2e-313}}, {"failsafe": {"geofence_margin_m": 1e-4}}):
+        with pytest.raises(ConfigError, match="expected 0 \\(no margin\\) or at least 0.001 m"):
+            parse_mission(key)
+    assert parse_mission({"failsafe": {"geofence_margin_m": 0.0}}).failsafe.geofence_margin_m == 0.0
+    assert parse_mission({"failsafe": {"geofence_margin_m": 0.001}}).failsafe.geofence_margin_m == 0.001

@@ -127,3 +127,12 @@ def test_a_journal_too_large_is_refused_before_it_is_read(run, capsys) -> None:
     assert main(["run", "--resume", str(run_dir), "--quiet"]) == 2
     err = " ".join(capsys.readouterr().err.split())
     assert "200000000 bytes, more than the 64000000 a journal may hold" in err and "Traceback" not in err, err
+
+
+def test_a_log_whose_header_was_cut_away_is_refused(run, capsys) -> None:
+    # without its header the chained lines could not be checked: never read as a log of no schema
+    run_dir, _ = run
+    lines = _lines(run_dir)
+    _write(run_dir, lines[1:])
+    assert main(["export", str(run_dir)]) == 2
+    assert "line 1: a chained line with no schema-3 header before it" in " ".join(capsys.readouterr().err.split())
