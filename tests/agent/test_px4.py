@@ -99,12 +99,19 @@ class UdpLinkCut:
 
 
 async def pilot(
-    px4: Px4, watched: Watched, autopilot: Autopilot, steps_before: int, steps: Steps, switched: asyncio.Event
+    px4: Px4,
+    watched: Watched,
+    autopilot: Autopilot,
+    steps_before: int,
+    steps: Steps,
+    switched: asyncio.Event,
+    *,
+    gives_back: bool = True,
 ) -> None:
     """A ground station with a joystick on PX4's GCS link: its sticks centred (MANUAL_CONTROL at
     20 Hz, from the start: PX4 takes Position mode only with a manual control source, and a source
     that stops is an RC loss); once the agent has flown ``steps_before`` steps and the vehicle is
-    moving (mid-leg), Position mode for 15 vehicle seconds, then Hold again."""
+    moving (mid-leg), Position mode for 15 vehicle seconds, then (``gives_back``) Hold again."""
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{px4.gcs_port}", source_system=255, source_component=190)
     sysid = px4.system_id
     t0: float | None = None
@@ -123,7 +130,7 @@ async def pilot(
                 gcs.mav.command_long_send(sysid, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0)  # POSCTL
                 t0 = time.monotonic()
                 switched.set()
-            elif t0 is not None and not switched_back and time.monotonic() - t0 >= 15.0 / SPEEDUP:
+            elif gives_back and t0 is not None and not switched_back and time.monotonic() - t0 >= 15.0 / SPEEDUP:
                 gcs.mav.command_long_send(sysid, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)  # AUTO_LOITER
                 watched.pilot_seconds = (time.monotonic() - t0) * SPEEDUP
                 switched_back = True
@@ -164,8 +171,17 @@ def _record_sends_while_the_pilot_has_it(autopilot: Autopilot, watched: Watched,
 
 
 def fly(
-    px4: Px4, tmp_path: Path, *, backend: str, pilot_and_cut: bool = False, budget_s: float = 120.0
+    px4: Px4,
+    tmp_path: Path,
+    *,
+    backend: str,
+    pilot_and_cut: bool = False,
+    budget_s: float = 120.0,
+    pilot_keeps_it: bool = False,
 ) -> tuple[MissionResult, Watched, Any, Journal]:
+    """The mission flown on ``px4``; ``pilot_and_cut``: a pilot in Position mode for 15 s mid-leg
+    and a 6 s link cut; ``pilot_keeps_it``: a pilot who takes it mid-leg and keeps it, with
+    ``failsafe.on_pilot_override: end``."""
     watched = Watched()
 
     async def run() -> tuple[MissionResult, Journal, Any]:
@@ -175,7 +191,10 @@ def fly(
                 agent_port = random.randrange(20000, 30000)
                 cut = await stack.enter_async_context(UdpLinkCut(px4, agent_port).serving())
                 connect = f"udpin:127.0.0.1:{agent_port}"
-            mission = parse_mission(mission_data(connect, backend, tmp_path, budget_s))
+            data = mission_data(connect, backend, tmp_path, budget_s)
+            if pilot_keeps_it:
+                data["failsafe"] = {"on_pilot_override": "end"}
+            mission = parse_mission(data)
             flight = build_flight(mission, on_status=watched.statuses.append)
             autopilot = flight.autopilot
             camera_capture = flight.camera.capture
@@ -205,6 +224,10 @@ def fly(
                     switched = asyncio.Event()
                     helpers.append(tg.create_task(pilot(px4, watched, autopilot, 2, steps, switched)))
                     helpers.append(tg.create_task(cut_the_link(cut, watched, 5, steps)))
+                    _record_sends_while_the_pilot_has_it(autopilot, watched, switched)
+                elif pilot_keeps_it:
+                    switched = asyncio.Event()
+                    helpers.append(tg.create_task(pilot(px4, watched, autopilot, 2, steps, switched, gives_back=False)))
                     _record_sends_while_the_pilot_has_it(autopilot, watched, switched)
                 try:
                     result = await fly_async(flight, journal=journal, on_step=steps)
@@ -262,6 +285,22 @@ def test_pymavlink_with_a_pilot_in_position_mode_and_a_link_cut(tmp_path: Path) 
     modes = [line.split()[-1] for line in watched.pilot_log if line.startswith("mode ")]
     assert modes and set(modes) == {"POSCTL"}, watched.pilot_log
     assert "link lost" in kinds and "link back" in kinds and watched.dropped_bytes > 0, kinds
+
+
+def test_a_pilot_who_keeps_it_ends_the_mission_with_no_command_sent(tmp_path: Path) -> None:
+    """``failsafe.on_pilot_override: end`` (pymavlink): the pilot switches to Position mode mid-leg and
+    keeps it; the mission ends there, its summary says so, and from the pilot's switch on the agent
+    sent nothing (no return, no mode): the vehicle stays in the pilot's Position mode."""
+    with px4_sitl(speedup=SPEEDUP, cwd=tmp_path / "px4") as px4:
+        result, watched, _, journal = fly(px4, tmp_path, backend="pymavlink", pilot_keeps_it=True, budget_s=120.0)
+    kinds = [e.kind for e in result.events]
+    assert result.stop_reason == "pilot override", (result.stop_reason, kinds, watched.statuses[-10:])
+    assert "pilot override" in kinds and "control back" not in kinds, kinds
+    assert watched.sent_while_pilot == [], watched.sent_while_pilot
+    # PX4's modes from the switch to the flight's end, as the pilot's ground station saw them
+    modes = [line.split()[-1] for line in watched.pilot_log if line.startswith("mode ")]
+    assert modes and set(modes) == {"POSCTL"}, watched.pilot_log
+    assert read_journal(journal.path).records[-1]["stop_reason"] == "pilot override"
 
 
 def test_mavsdk(tmp_path: Path) -> None:
