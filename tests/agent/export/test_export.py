@@ -255,9 +255,17 @@ def test_export_refuses_what_is_not_a_finished_run(tmp_path, run_dir, capsys):
     for name in ("mission.yaml", "log.jsonl"):
         (unfinished / name).write_bytes((run_dir / name).read_bytes())
     with pytest.raises(ExportError, match="no maps.npz"):
-        export_run(unfinished)
-    assert main(["export", str(unfinished)]) == 2
-    assert "no maps.npz" in " ".join(capsys.readouterr().err.split())
+        export_run(unfinished)  # the files alone: a run that did not finish has no map to export
+    # the command rebuilds the map of a run that died from its log, as --resume would, and exports it
+    assert main(["export", str(unfinished)]) == 0
+    said = " ".join(capsys.readouterr().err.split())
+    assert "did not finish (no maps.npz): its map rebuilt from log.jsonl" in said
+    assert (unfinished / "maps.npz").is_file()
+    nothing = tmp_path / "nothing"  # neither maps nor a log: refused, saying what is missing
+    nothing.mkdir()
+    (nothing / "mission.yaml").write_bytes((run_dir / "mission.yaml").read_bytes())
+    assert main(["export", str(nothing)]) == 2
+    assert "log.jsonl: No such file or directory" in " ".join(capsys.readouterr().err.split())
     (unfinished / "maps.npz").write_bytes((run_dir / "maps.npz").read_bytes())
     (unfinished / "georef.json").write_text('{"lat_deg": "north"}')
     with pytest.raises(ExportError, match="expected lat_deg, lon_deg"):
