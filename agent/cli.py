@@ -274,6 +274,12 @@ def _progress(budget_s: float, *, quiet: bool):
     return progress, on_step
 
 
+def _require_gis() -> None:
+    """``MissingExtraError`` naming the ``gis`` extra when a library of it is not installed."""
+    for module in missing("gis"):
+        require(module, "the GIS export")
+
+
 def _export(run_dir: Path, *, after_flight: bool = False) -> int:
     """The run's GIS products; a failure is reported and leaves the run directory as it was. After a
     flight, an install without the ``gis`` extra skips them with a line saying how to get them."""
@@ -288,8 +294,7 @@ def _export(run_dir: Path, *, after_flight: bool = False) -> int:
             )
         )
         return 0
-    for module in absent:
-        require(module, "the GIS export")
+    _require_gis()
     from agent.export.run import ExportError, export_run
 
     try:
@@ -313,8 +318,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         from agent.app.run import rebuild_maps
         from agent.journal import JournalError
 
-        for module in missing("gis"):  # before the map is rebuilt for nothing
-            require(module, "the GIS export")
+        _require_gis()  # before the map is rebuilt for nothing
         try:
             frames = rebuild_maps(run_dir)
         except JournalError as exc:
