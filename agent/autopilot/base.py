@@ -66,7 +66,9 @@ class ReturnProfile:
     ``rtl_alt_m`` (None: stay at the altitude), fly home at up to ``speed_m_s`` (None: the
     mission's) with acceleration and jerk limits (``accel_m_s2``, ``jerk_m_s3``; None: none),
     hover ``loiter_s``, descend at ``land_speed_m_s`` (None: the climb rate), and ``settle_s`` to
-    touch down and disarm. The default is the built-in vehicle's straight return."""
+    touch down and disarm; ``phases_s`` is the autopilot's own time between the phases (taking
+    the return, stopping before the hover, starting the descent). The default is the built-in
+    vehicle's straight return."""
 
     rtl_alt_m: float | None = None
     speed_m_s: float | None = None
@@ -75,13 +77,14 @@ class ReturnProfile:
     loiter_s: float = 0.0
     land_speed_m_s: float | None = None
     settle_s: float = 0.0
+    phases_s: float = 0.0
 
     def time_s(self, distance_m: float, alt_m: float, *, speed_m_s: float, climb_m_s: float) -> float:
         """Seconds from ``alt_m`` at ``distance_m`` from home to disarmed on the ground."""
         top_m = max(alt_m, self.rtl_alt_m if self.rtl_alt_m is not None else alt_m)
         back_s = travel_time_s(distance_m, self.speed_m_s or speed_m_s, self.accel_m_s2, self.jerk_m_s3)
         land_s = top_m / (self.land_speed_m_s or climb_m_s)
-        return (top_m - alt_m) / climb_m_s + back_s + self.loiter_s + land_s + self.settle_s
+        return (top_m - alt_m) / climb_m_s + back_s + self.loiter_s + land_s + self.settle_s + self.phases_s
 
 
 def scurve_ramp(v_m_s: float, a_max: float | None = None, j_max: float | None = None) -> tuple[float, float]:

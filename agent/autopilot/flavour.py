@@ -188,7 +188,12 @@ ARDUCOPTER_RETURN_PARAMS = (
     "RTL_LOIT_TIME",
     "LAND_SPEED",
 )
-ARDUCOPTER_SETTLE_S = 3.0  # touchdown detected and motors disarmed after the descent
+# Measured on ArduCopter SITL (RTL from 13 m at 7 m, RTL_ALT 7 m, 10 m/s, loiter 5 s, land
+# 0.5 m/s): the return began 1.5 s after the agent's decision (its climb stage runs even at
+# RTL_ALT), the hover began 0.6 s after the vehicle stopped, the descent 0.4 s late, and the motors
+# disarmed 3.3-3.9 s after touchdown (the land detector, then the HEARTBEAT that shows it).
+ARDUCOPTER_SETTLE_S = 4.0  # touchdown detected and motors disarmed after the descent
+ARDUCOPTER_PHASES_S = 3.0  # taking the return, stopping before the hover, starting the descent
 
 
 def arducopter_return(params: dict[str, float | None]) -> ReturnProfile:
@@ -209,6 +214,7 @@ def arducopter_return(params: dict[str, float | None]) -> ReturnProfile:
         loiter_s=(params.get("RTL_LOIT_TIME") or 0.0) / 1000.0,
         land_speed_m_s=cm("LAND_SPEED"),
         settle_s=ARDUCOPTER_SETTLE_S,
+        phases_s=ARDUCOPTER_PHASES_S,
     )
 
 

@@ -232,7 +232,7 @@ def test_waypoint_altitudes_are_sent_and_fenced_over_mavlink(tmp_path) -> None:
     takes off to 14 m and, with survey frames worth nothing, the planner sends it down to 7 m."""
     data = {
         **SMALL,
-        "budget_s": 60.0,
+        "budget_s": 70.0,
         "vehicle": {"alt_m": 14.0, "altitudes_m": [7.0, 14.0]},
         "planner": {"weed": {"survey_weight": 0.0}},
     }
