@@ -62,11 +62,15 @@ def check_against_reference(flown, reference) -> None:
     same_frames = ref.steps[n - 1]
     assert abs(result.steps[n - 1].weed_coverage_pct - same_frames.weed_coverage_pct) <= TOLERANCE_PCT
     assert abs(result.steps[n - 1].map_coverage_pct - same_frames.map_coverage_pct) <= TOLERANCE_PCT
-    assert len(result.steps) >= 0.5 * len(ref.steps)  # the vehicle-clock cost of compute stays moderate
+    # The vehicle-clock cost of compute stays moderate: at least half the frames the in-process
+    # run took in as much of its budget (the simulator's RTL reserve is its own, larger one).
+    used_s = result.steps[-1].budget_used_s
+    in_as_much = len([s for s in ref.steps if s.budget_used_s <= used_s])
+    assert len(result.steps) >= 0.5 * in_as_much
     print(
         f"\nweed coverage over MAVLink {result.steps[-1].weed_coverage_pct:.1f} % after {len(result.steps)} frames; "
         f"in-process {same_frames.weed_coverage_pct:.1f} % after as many, {ref.steps[-1].weed_coverage_pct:.1f} % "
-        f"after all its {len(ref.steps)}"
+        f"after all its {len(ref.steps)}, {in_as_much} in {used_s:.0f} s"
     )
     # Every frame is in the journal; coverage only grows; the path stays in the field.
     per_frame = flown.mission.cells_per_side**2
