@@ -499,7 +499,11 @@ class GPConfig(_Section):
     ``refit_surprise``), and keeps the current factor when the new hyperparameters are within
     ``refit_tol`` (relative) of the old ones. ``sparse_update_budget_s``: the exact map goes
     sparse (inducing points) at the next refit once the median of its last updates takes longer
-    than this, at once past twice it, whatever ``sparse_above`` says (None: by N alone)."""
+    than this, at once past twice it, whatever ``sparse_above`` says (None: by N alone).
+    ``sparse_refit_growth``: once the map is sparse, a refit is due only when the frames have
+    also grown by this factor since the last refit (a sparse refactorisation costs
+    O(n·m² + m²·M), so refits every ``refit_every`` frames made a battery's cost grow with the
+    batteries before it; 1: the schedule alone)."""
 
     refit_every: Annotated[int, Field(ge=1, le=100_000)] = 10
     refit_schedule: Literal["every", "adaptive"] = "every"
@@ -510,6 +514,7 @@ class GPConfig(_Section):
     grid_cells: Literal[32, 64, 128, 256] = 128
     sparse_above: Annotated[int, Field(ge=10, le=100_000)] | None = 1500  # None: always the exact GP
     sparse_update_budget_s: Annotated[float, Field(gt=0, le=10)] | None = None
+    sparse_refit_growth: Annotated[float, Field(ge=1.0, le=100)] = 1.5
     hyper: HyperConfig = HyperConfig()
 
 
@@ -843,7 +848,7 @@ LATER_KEYS = tuple(
         "mavlink",
         "max_failed_frames",
     )
-) + (("failsafe", "upload_fence"),)
+) + (("failsafe", "upload_fence"), ("gp", "sparse_refit_growth"))
 
 
 def _describe(error: dict[str, Any]) -> str:

@@ -20,18 +20,23 @@ POSTERIOR_CHECK_CELLS = 256  # grid cells the posterior change of a refit is mea
 
 @dataclass(frozen=True)
 class RefitSchedule:
-    """When the hyperparameters are refitted (``gp.refit_schedule``; see ``GPConfig``)."""
+    """When the hyperparameters are refitted (``gp.refit_schedule``; see ``GPConfig``). Once the
+    map is sparse, a refit is due only when the frames have also grown by ``sparse_growth``
+    times since the last one (``gp.sparse_refit_growth``; 1: as for the exact map)."""
 
     every: int = 10
     adaptive: bool = False
     growth: float = 1.5
     surprise: float = 2.5
     tol: float = 0.0
+    sparse_growth: float = 1.0
 
     def due(self, state: MapState) -> bool:
         """Whether to refit now (there must be data, and ``every`` frames since the last refit)."""
         if state.gp.n < 2 or state.frames - state.frames_at_refit < self.every:
             return False
+        if state.gp.is_sparse and state.frames < self.sparse_growth * state.frames_at_refit:
+            return False  # a sparse map's refactorisation costs O(n·m² + m²·M): only as the data grow
         if not self.adaptive or state.frames_at_refit == 0:
             return True
         if state.frames >= self.growth * state.frames_at_refit:

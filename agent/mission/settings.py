@@ -167,7 +167,7 @@ def refit_schedule(gp: GPConfig) -> RefitSchedule:
     """The refit schedule of the mission file's ``gp`` section (``tol`` only when adaptive)."""
     adaptive = gp.refit_schedule == "adaptive"
     tol = gp.refit_tol if adaptive else 0.0
-    return RefitSchedule(gp.refit_every, adaptive, gp.refit_growth, gp.refit_surprise, tol)
+    return RefitSchedule(gp.refit_every, adaptive, gp.refit_growth, gp.refit_surprise, tol, gp.sparse_refit_growth)
 
 
 def compute_settings(mission: MissionConfig, area: MissionArea) -> ComputeSettings:

@@ -166,3 +166,26 @@ def test_a_refit_that_barely_moves_the_posterior_keeps_the_map() -> None:
     assert adaptive.keeps_posterior(gp, Hyperparameters(0.02, 0.2, 1.2e-4))
     assert not adaptive.keeps_posterior(gp, Hyperparameters(0.02, 0.1, 1e-4))
     assert not RefitSchedule(every=10).keeps_posterior(gp, h)  # the paper's schedule always refactors
+
+
+def test_a_sparse_map_is_refitted_only_as_its_frames_grow() -> None:
+    """``gp.sparse_refit_growth``: once the map is sparse, a refit is due when ``refit_every``
+    frames have passed and the frames have grown by the factor since the last refit; the exact
+    map keeps the plain schedule, and a growth of 1 is the plain schedule for the sparse map too."""
+    base = {"field": FIELD, "camera": {"cells_per_side": 1}}
+    mission = parse_mission({**base, "gp": {"grid_cells": 32, "sparse_above": 10}})
+    assert mission.gp.sparse_refit_growth == 1.5
+    sparse = state_with_frames(mission, 30)  # 30 samples, past twice sparse_above: sparse at once
+    exact = state_with_frames(parse_mission({**base, "gp": {"grid_cells": 32}}), 30)
+    assert sparse.gp.is_sparse and not exact.gp.is_sparse
+    schedule = settings_of(mission).refit
+    assert schedule.sparse_growth == 1.5
+    at = lambda state, frames, refit: replace(state, frames=frames, frames_at_refit=refit)  # noqa: E731
+    assert not schedule.due(at(sparse, 29, 20))  # 9 frames on: not yet, sparse or not
+    assert not schedule.due(at(sparse, 40, 30)) and schedule.due(at(exact, 40, 30))
+    assert schedule.due(at(sparse, 45, 30))  # grown 1.5 x
+    assert RefitSchedule(every=10, sparse_growth=1.0).due(at(sparse, 40, 30))
+    plain = parse_mission({**base, "gp": {"grid_cells": 32, "sparse_above": 10, "sparse_refit_growth": 1.0}})
+    assert settings_of(plain).refit.due(at(sparse, 40, 30))
+    with pytest.raises(ConfigError, match="sparse_refit_growth"):
+        parse_mission({**base, "gp": {"sparse_refit_growth": 0.5}})
