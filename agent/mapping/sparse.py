@@ -31,6 +31,7 @@ import numpy as np
 from scipy.linalg import blas, lapack, solve_triangular
 
 from agent.mapping.gp import (
+    _SINGLE_SOLVE_COND,
     DEFAULT_JITTER,
     GRID_DTYPES,
     GPInputError,
@@ -99,6 +100,17 @@ def lattice_inducing(
     return z
 
 
+def _solves_single(l_lower: np.ndarray, dtype: type) -> bool:
+    """Whether a float32 grid state may solve against the lower factor ``l_lower`` in float32:
+    while its condition number (LAPACK's estimate, O(m²)) stays below ``_SINGLE_SOLVE_COND``
+    (errors of ~cond · 6e-8 relative). ``L Lᵀ = K(Z, Z) + ε`` at a spacing of ℓ/4 to ℓ/2 has
+    cond(L) ~ 10 to 50, and ``B = I + A Aᵀ`` about the same."""
+    if dtype is not np.float32:
+        return False
+    rcond, info = lapack.dtrcon(l_lower, norm="1", uplo="L")
+    return info == 0 and rcond > 0 and 1.0 / rcond <= _SINGLE_SOLVE_COND
+
+
 class _Rows:
     """Append-only storage of a chain of sparse maps: points, and ``H`` rows since the refit."""
 
@@ -151,7 +163,8 @@ class _Basis:
         self.lu = np.ascontiguousarray(lu)
         self.jitter = jitter
         self.w: np.ndarray = np.empty((m, big_m), dtype=dtype)
-        sumsq, _ = whitened_grid(self.lu, z, grid, sf2, ell, self.w)
+        single = _solves_single(self.lu, dtype)
+        sumsq, _ = whitened_grid(self.lu, z, grid, sf2, ell, self.w, single=single)
         self.resid = np.maximum(sf2 - sumsq, 0.0)
 
     def sigma(self, r: np.ndarray) -> np.ndarray:
@@ -277,15 +290,21 @@ class SparseGPMap:
             s_r = np.tril(s_r) + np.tril(s_r, -1).T
         c = s_r @ u
         mean, var = np.empty(grid.shape[0]), np.empty(grid.shape[0])
+        # Σ_rows (Lb⁻¹ W)², O(m²·M): in float32 for a float32 W while Lb is well conditioned
+        # (B's eigenvalues are >= 1), 1.8x faster than in float64 (m = 1849, M = 16,384).
+        lb_solve = lb
+        if lb is not None and _solves_single(lb, dtype):
+            lb_solve = lb.astype(np.float32)
         for c0 in range(0, grid.shape[0], _GRID_CHUNK):
             c1 = min(grid.shape[0], c0 + _GRID_CHUNK)
             w = np.asarray(basis.w[:, c0:c1], dtype=np.float64)
             mean[c0:c1] = w.T @ c
-            if lb is None:
+            if lb_solve is None:
                 var[c0:c1] = basis.resid[c0:c1] + np.einsum("ij,ij->j", w, w)
             else:
-                v = solve_triangular(lb, w, lower=True, check_finite=False)
-                var[c0:c1] = basis.resid[c0:c1] + np.einsum("ij,ij->j", v, v)
+                w_solve = w if lb_solve.dtype == np.float64 else basis.w[:, c0:c1]
+                v = solve_triangular(lb_solve, w_solve, lower=True, check_finite=False)
+                var[c0:c1] = basis.resid[c0:c1] + np.einsum("ij,ij->j", v, v, dtype=np.float64)
         return cls(basis, jitter, rows, n, s_r, u, c, mean, np.maximum(var, 0.0), dtype)
 
     # -- state --------------------------------------------------------------------------------

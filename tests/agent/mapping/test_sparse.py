@@ -246,3 +246,35 @@ def test_a_map_fitted_at_once_takes_the_form_a_refit_gives_it(small):
         if loaded.is_sparse:
             np.testing.assert_array_equal(loaded.impl.inducing_unit, via_exact.impl.inducing_unit)
     assert not prior.fitted(x[:0], y[:0], None, HYPER).is_sparse and prior.fitted(x[:0], y[:0], None, HYPER).n == 0
+
+
+def test_a_float32_map_solves_in_float32_and_keeps_the_exact_maps_rmse():
+    """A float32 sparse map factorises with float32 solves while its factors are well
+    conditioned (``Lu``: cond ~ 44 at ½ℓ spacing; ``Lb``: ~ 25): its grid mean and variance
+    stay within 1e-5 of σf and σf² of the float64 map's, and its RMSE against the field's truth
+    on the whole grid within 2 % of the exact map's (N = 400, 48 × 48 grid, 576 inducing points)."""
+    from agent.mapping import sparse as sparse_module
+
+    h = Hyperparameters(signal_var=0.3, lengthscale=0.08, noise_var=0.02)
+    grid = grid_points(48)
+    rng = np.random.default_rng(3)
+    x = rng.random((400, 2))
+    pts = np.vstack([x, grid])
+    k = matern32_np(pts, pts, h.signal_var, h.lengthscale) + 1e-8 * np.eye(len(pts))
+    f = np.linalg.cholesky(k) @ rng.standard_normal(len(pts))
+    y, truth = f[:400] + np.sqrt(h.noise_var) * rng.standard_normal(400), f[400:]
+    z = lattice_inducing(grid, (48, 48), h.lengthscale)
+    f32 = SparseGPMap.fit(grid, h, z, x, y, grid_dtype=np.float32)
+    f64 = SparseGPMap.fit(grid, h, z, x, y, grid_dtype=np.float64)
+    basis = f32._basis
+    assert sparse_module._solves_single(basis.lu, np.float32)
+    assert not sparse_module._solves_single(basis.lu, np.float64)
+    sd = np.sqrt(h.signal_var)
+    np.testing.assert_allclose(f32.grid_mean, f64.grid_mean, atol=1e-5 * sd)
+    np.testing.assert_allclose(f32.grid_var, f64.grid_var, atol=1e-5 * h.signal_var)
+    exact = GPMap.create(grid, h, grid_dtype=np.float64).add(x, y)
+
+    def rmse(mean: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((mean - truth) ** 2)))
+
+    assert rmse(f32.grid_mean) <= 1.02 * rmse(exact.grid_mean)
