@@ -111,29 +111,37 @@ def _solves_single(l_lower: np.ndarray, dtype: type) -> bool:
     return info == 0 and rcond > 0 and 1.0 / rcond <= _SINGLE_SOLVE_COND
 
 
+def _h_rows(m: int, needed: int = 0) -> int:
+    """Rows of ``H`` a chain keeps room for: the low-rank rows are folded into ``S_r`` past
+    ``m // 16`` (see ``SparseGPMap.add``), so ``m // 16`` and a margin, or ``needed`` if more
+    (a first add of many points at once)."""
+    return max(m // 16 + _MIN_CAPACITY, needed)
+
+
 class _Rows:
     """Append-only storage of a chain of sparse maps: points, and ``H`` rows since the refit."""
 
     __slots__ = ("x", "y", "r", "h", "n0", "n_used", "_lock")
 
-    def __init__(self, capacity: int, m: int, n0: int) -> None:
+    def __init__(self, capacity: int, m: int, n0: int, h_rows: int | None = None) -> None:
         self.x = np.zeros((capacity, 2))
         self.y = np.zeros(capacity)
         self.r = np.ones(capacity)
-        self.h = np.zeros((max(capacity - n0, 1), m))  # row i − n0 holds H of point i >= n0
+        # row i − n0 holds H of point i >= n0: at most _h_rows(m) of them before a fold
+        self.h = np.zeros((max(1, _h_rows(m) if h_rows is None else h_rows), m))
         self.n0 = n0
         self.n_used = 0
         self._lock = threading.Lock()
 
     def claim(self, n: int, k: int) -> bool:
         with self._lock:
-            if self.n_used == n and n + k <= self.x.shape[0]:
+            if self.n_used == n and n + k <= self.x.shape[0] and n - self.n0 + k <= self.h.shape[0]:
                 self.n_used = n + k
                 return True
             return False
 
-    def copy_rows(self, n: int, capacity: int) -> _Rows:
-        new = _Rows(capacity, self.h.shape[1], self.n0)
+    def copy_rows(self, n: int, capacity: int, h_rows: int) -> _Rows:
+        new = _Rows(capacity, self.h.shape[1], self.n0, max(h_rows, n - self.n0))
         new.x[:n], new.y[:n], new.r[:n] = self.x[:n], self.y[:n], self.r[:n]
         new.h[: n - self.n0] = self.h[: n - self.n0]
         new.n_used = n
@@ -153,7 +161,7 @@ class _Basis:
         for _ in range(12):
             k = kuu.copy()
             k[np.diag_indices(m)] += eps
-            lu, info = lapack.dpotrf(k, lower=1, clean=1)
+            lu, info = lapack.dpotrf(k.T, lower=1, clean=1, overwrite_a=1)  # symmetric: k.T is k, in Fortran order
             if info == 0 and np.all(np.diagonal(lu) > 0):
                 break
             eps *= 10.0
@@ -283,11 +291,12 @@ class SparseGPMap:
                 b += a @ a.T
                 u += a @ (y[i0:i1] / sigma)
             b[np.diag_indices(m)] += 1.0  # eigenvalues >= 1, always factorisable
-            lb, info = lapack.dpotrf(b, lower=1, clean=1)
-            s_r, info_inv = lapack.dpotri(lb, lower=1)
+            lb, info = lapack.dpotrf(b.T, lower=1, clean=1, overwrite_a=1)  # in B's place (symmetric)
+            del b
+            s_r, info_inv = lapack.dpotri(lb, lower=1)  # the lower half; the upper is lb's zeros
             if info != 0 or info_inv != 0:
                 raise GPNumericalError(f"factorising I + A Aᵀ failed (m = {m}, n = {n})")
-            s_r = np.tril(s_r) + np.tril(s_r, -1).T
+            s_r += np.tril(s_r, -1).T
         c = s_r @ u
         mean, var = np.empty(grid.shape[0]), np.empty(grid.shape[0])
         # Σ_rows (Lb⁻¹ W)², O(m²·M): in float32 for a float32 W while Lb is well conditioned
@@ -406,7 +415,7 @@ class SparseGPMap:
         var = np.maximum(self._var - np.einsum("ij,ij->j", hw, hw), 0.0)
         target = rows
         if not rows.claim(n, k):
-            target = rows.copy_rows(n, max(2 * rows.x.shape[0], n + k))
+            target = rows.copy_rows(n, max(2 * rows.x.shape[0], n + k), _h_rows(m, n - rows.n0 + k))
             target.n_used = n + k
         target.x[n : n + k], target.y[n : n + k], target.r[n : n + k] = x_new, y_new, r_new
         target.h[n - target.n0 : n - target.n0 + k] = h
