@@ -157,6 +157,28 @@ def test_branching_and_float32_storage(small):
     np.testing.assert_allclose(f32.grid_var, np.diag(ref_cov), atol=1e-5)
 
 
+def test_many_points_at_once_and_after_fit_within_the_rows_kept():
+    """A chain keeps room for the ``H`` rows of m/16 points and a margin (they are folded into
+    ``S_r`` past m/16): a first add of more points than that, and adds after it, still give the
+    VFE posterior."""
+    h = Hyperparameters(signal_var=0.3, lengthscale=0.1, noise_var=0.02)
+    grid = grid_points(24)
+    z = lattice_inducing(grid, (24, 24), h.lengthscale)
+    x, y = sample_gp(h, 260, seed=4)
+    empty = SparseGPMap.create(grid, h, z, grid_dtype=np.float64)
+    rows_kept = empty._rows.h.shape[0]
+    assert rows_kept < 200
+    big = empty.add(x[:200], y[:200])  # more rows than kept: a chain of its own
+    np.testing.assert_allclose(big.grid_mean, vfe_ref(x[:200], y[:200], z, grid, h)[0], atol=1e-9)
+    gp = big
+    for i in range(200, 260, 4):
+        gp = gp.add(x[i : i + 4], y[i : i + 4])
+    mean, cov = vfe_ref(x, y, z, grid, h)
+    np.testing.assert_allclose(gp.grid_mean, mean, atol=1e-9)
+    np.testing.assert_allclose(gp.grid_var, np.diag(cov), atol=1e-9)
+    assert empty.add(x[:3], y[:3])._rows is empty._rows  # a few points: the same rows
+
+
 def test_sparse_map_matches_the_exact_gp_at_moderate_n():
     """N = 400 from a known GP, 48 × 48 grid, inducing spacing ½ℓ (576 points).
 
