@@ -157,6 +157,28 @@ def test_branching_and_float32_storage(small):
     np.testing.assert_allclose(f32.grid_var, np.diag(ref_cov), atol=1e-5)
 
 
+def test_many_points_at_once_and_after_fit_within_the_rows_kept():
+    """A chain keeps room for the ``H`` rows of m/16 points and a margin (they are folded into
+    ``S_r`` past m/16): a first add of more points than that, and adds after it, still give the
+    VFE posterior."""
+    h = Hyperparameters(signal_var=0.3, lengthscale=0.1, noise_var=0.02)
+    grid = grid_points(24)
+    z = lattice_inducing(grid, (24, 24), h.lengthscale)
+    x, y = sample_gp(h, 260, seed=4)
+    empty = SparseGPMap.create(grid, h, z, grid_dtype=np.float64)
+    rows_kept = empty._rows.h.shape[0]
+    assert rows_kept < 200
+    big = empty.add(x[:200], y[:200])  # more rows than kept: a chain of its own
+    np.testing.assert_allclose(big.grid_mean, vfe_ref(x[:200], y[:200], z, grid, h)[0], atol=1e-9)
+    gp = big
+    for i in range(200, 260, 4):
+        gp = gp.add(x[i : i + 4], y[i : i + 4])
+    mean, cov = vfe_ref(x, y, z, grid, h)
+    np.testing.assert_allclose(gp.grid_mean, mean, atol=1e-9)
+    np.testing.assert_allclose(gp.grid_var, np.diag(cov), atol=1e-9)
+    assert empty.add(x[:3], y[:3])._rows is empty._rows  # a few points: the same rows
+
+
 def test_sparse_map_matches_the_exact_gp_at_moderate_n():
     """N = 400 from a known GP, 48 × 48 grid, inducing spacing ½ℓ (576 points).
 
@@ -246,3 +268,35 @@ def test_a_map_fitted_at_once_takes_the_form_a_refit_gives_it(small):
         if loaded.is_sparse:
             np.testing.assert_array_equal(loaded.impl.inducing_unit, via_exact.impl.inducing_unit)
     assert not prior.fitted(x[:0], y[:0], None, HYPER).is_sparse and prior.fitted(x[:0], y[:0], None, HYPER).n == 0
+
+
+def test_a_float32_map_solves_in_float32_and_keeps_the_exact_maps_rmse():
+    """A float32 sparse map factorises with float32 solves while its factors are well
+    conditioned (``Lu``: cond ~ 44 at ½ℓ spacing; ``Lb``: ~ 25): its grid mean and variance
+    stay within 1e-5 of σf and σf² of the float64 map's, and its RMSE against the field's truth
+    on the whole grid within 2 % of the exact map's (N = 400, 48 × 48 grid, 576 inducing points)."""
+    from agent.mapping import sparse as sparse_module
+
+    h = Hyperparameters(signal_var=0.3, lengthscale=0.08, noise_var=0.02)
+    grid = grid_points(48)
+    rng = np.random.default_rng(3)
+    x = rng.random((400, 2))
+    pts = np.vstack([x, grid])
+    k = matern32_np(pts, pts, h.signal_var, h.lengthscale) + 1e-8 * np.eye(len(pts))
+    f = np.linalg.cholesky(k) @ rng.standard_normal(len(pts))
+    y, truth = f[:400] + np.sqrt(h.noise_var) * rng.standard_normal(400), f[400:]
+    z = lattice_inducing(grid, (48, 48), h.lengthscale)
+    f32 = SparseGPMap.fit(grid, h, z, x, y, grid_dtype=np.float32)
+    f64 = SparseGPMap.fit(grid, h, z, x, y, grid_dtype=np.float64)
+    basis = f32._basis
+    assert sparse_module._solves_single(basis.lu, np.float32)
+    assert not sparse_module._solves_single(basis.lu, np.float64)
+    sd = np.sqrt(h.signal_var)
+    np.testing.assert_allclose(f32.grid_mean, f64.grid_mean, atol=1e-5 * sd)
+    np.testing.assert_allclose(f32.grid_var, f64.grid_var, atol=1e-5 * h.signal_var)
+    exact = GPMap.create(grid, h, grid_dtype=np.float64).add(x, y)
+
+    def rmse(mean: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((mean - truth) ** 2)))
+
+    assert rmse(f32.grid_mean) <= 1.02 * rmse(exact.grid_mean)
