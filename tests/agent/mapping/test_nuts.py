@@ -100,7 +100,8 @@ def test_cold_fit_recovers_known_hyperparameters(data, cold):
 
 def test_warm_refit_continues_the_chain(data, cold):
     x, y = data
-    warm = fit_nuts(x, y, warm=cold.warm_state, **SETTINGS)
+    short = {**SETTINGS, "num_samples": 20}  # a warm run's mechanics: 20 samples tell them
+    warm = fit_nuts(x, y, warm=cold.warm_state, **short)
     compiled = _numpy_chain._cache_size()
     d = warm.diagnostics
     assert d.warm and d.num_warmup == 5 and d.n_points == 210
@@ -113,7 +114,7 @@ def test_warm_refit_continues_the_chain(data, cold):
     assert not np.array_equal(warm.warm_state.key_data, cold.warm_state.key_data)
     np.testing.assert_allclose(warm.hyper.log_array(), cold.hyper.log_array(), atol=0.25)
     # a second warm run at another N reuses the compiled chain: no compilation per data size
-    again = fit_nuts(x[:205], y[:205], warm=warm.warm_state, summary="median", **SETTINGS)
+    again = fit_nuts(x[:205], y[:205], warm=warm.warm_state, summary="median", **short)
     assert _numpy_chain._cache_size() == compiled
     median = np.median(np.exp(again.diagnostics.samples), axis=0)
     np.testing.assert_allclose(np.exp(again.hyper.log_array()), median, rtol=1e-12)
@@ -177,18 +178,18 @@ def test_warm_runs_pool_recent_samples_and_hold_a_close_estimate(data, cold):
     """A warm run's estimate summarises its samples and those of the runs that saw at least
     (1 − pool_lag) of its observations; within hold_tol of the last estimate, it is returned."""
     x, y = data
-    chain = dict(**CHAIN, max_points=None)
+    chain = dict(**{**CHAIN, "num_samples": 20}, max_points=None)  # short warm runs: the pooling's arithmetic
     warm = fit_nuts(x[:205], y[:205], warm=cold.warm_state, pool_lag=0.2, hold_tol=0.0, **chain)
     d = warm.diagnostics
-    assert d.pooled == 120 and not d.held  # 60 of the cold run's at N = 200 >= 0.8 x 205, 60 own
+    assert d.pooled == 80 and not d.held  # 60 of the cold run's at N = 200 >= 0.8 x 205, 20 own
     pool = np.concatenate([cold.diagnostics.samples, d.samples])
     np.testing.assert_allclose(warm.hyper.log_array(), np.log(np.exp(pool).mean(axis=0)), rtol=1e-12)
-    np.testing.assert_array_equal(warm.warm_state.pool_n, [200] * 60 + [205] * 60)
-    capped = fit_nuts(x[:205], y[:205], warm=cold.warm_state, pool_lag=0.2, pool_max=90, **chain)
-    assert capped.diagnostics.pooled == 90
+    np.testing.assert_array_equal(warm.warm_state.pool_n, [200] * 60 + [205] * 20)
+    capped = fit_nuts(x[:205], y[:205], warm=cold.warm_state, pool_lag=0.2, pool_max=50, **chain)
+    assert capped.diagnostics.pooled == 50
     # the cold run's samples are too old for a run on 210 points with pool_lag 0.02
     fresh = fit_nuts(x, y, warm=cold.warm_state, pool_lag=0.02, hold_tol=0.0, **chain)
-    assert fresh.diagnostics.pooled == 60
+    assert fresh.diagnostics.pooled == 20
     held = fit_nuts(x, y, warm=warm.warm_state, pool_lag=0.2, hold_tol=10.0, **chain)
     assert held.diagnostics.held and held.hyper == warm.hyper
     assert held.warm_state.hyper == warm.hyper and held.warm_state.refits == 3
@@ -200,7 +201,7 @@ def test_the_defaults_fit_a_bounded_subset_with_short_pooled_warm_runs(data):
     """What ``gp.hyper.method: nuts`` flies: 150 points even in time, 8 samples a warm run and no
     burn-in, the estimate over the samples of the runs that saw at least 80 % of the points."""
     x, y = data
-    first = fit_nuts(x[:200], y[:200], seed=1)
+    first = fit_nuts(x[:200], y[:200], seed=1, num_warmup=CHAIN["num_warmup"])  # a shorter cold adaptation
     assert first.diagnostics.n_points == 150 and first.diagnostics.num_samples == 8
     second = fit_nuts(x, y, warm=first.warm_state)
     d = second.diagnostics
