@@ -34,6 +34,7 @@ from agent.mapping.grid import Grid
 from agent.mapping.representations.base import Partition
 from agent.planning.coverage import CoverageMask
 from agent.planning.graph import CandidateGraph
+from agent.planning.legs import along_legs
 from agent.planning.paths import enumerate_paths
 from agent.planning.route import improve, nearest_first
 from agent.planning.utility import mutual_information, path_length_m, revisit_fraction
@@ -441,12 +442,17 @@ def _best_of(
     n_candidates: int,
     n_paths: int,
     route_m: np.ndarray | None = None,
+    via_m: np.ndarray | None = None,
 ) -> Plan:
     """The plan of the best hop when it gains more per second than the local step (``local_m``,
-    the vehicle followed by its waypoints), else of the local step."""
+    the vehicle followed by its waypoints), else of the local step. ``via_m`` (``(G, 2)``, NaN
+    where none) is where a hop flown as a leg (``agent.planning.legs``) goes first; its goal's
+    gain is then the leg's."""
     best = int(np.argmax(hop_rate)) if hop_rate.size else -1
     if best >= 0 and hop_rate[best] > local_rate:
         path_m = np.stack([position, goals[best]])
+        if via_m is not None and np.isfinite(via_m[best]).all() and not np.allclose(via_m[best], goals[best]):
+            path_m = np.stack([position, via_m[best], goals[best]])
         alt = None if np.isnan(goal_alt[best]) else float(goal_alt[best])
         utility, g = float(hop_rate[best]), float(goal_gain[best])
     else:
@@ -513,6 +519,25 @@ def _route_plan(
     routed[chosen] = True
     margin = weed.hop_margin
     hop_rate = np.where(routed, -np.inf if margin is None else hop_rate / margin, hop_rate)
+    via_m = None
+    beyond = np.flatnonzero(~routed[:n_low])
+    if beyond.size and weed.lengths_m is None:  # a hop beyond the route, flown as a leg over the tiles between
+        leg = along_legs(position, goals[beyond], tile_gain, open_tiles, weed.grid, weed.tile_m)
+        leg_rate = rate(
+            leg.gain,
+            hop_m[beyond] + level_climb_s * weed.speed_m_s,
+            np.maximum(leg.n_tiles, 1),
+            weed.speed_m_s,
+            s.frame_s,
+        )
+        better = (leg_rate > hop_rate[beyond]) & (leg.first >= 0)
+        chosen_legs = beyond[better]
+        via_m = np.full(goals.shape, np.nan)
+        via_m[chosen_legs] = tiles[leg.first[better]]
+        hop_rate = hop_rate.copy()
+        hop_rate[chosen_legs] = leg_rate[better]
+        goal_gain = goal_gain.copy()
+        goal_gain[chosen_legs] = leg.gain[better]
     pts, w = tiles[in_route], tile_gain[in_route]
     was = last_at[chosen]
     start = np.flatnonzero(was >= 0)[np.argsort(was[was >= 0], kind="stable")]  # the last route's order
@@ -551,4 +576,5 @@ def _route_plan(
         n_candidates=int(route.shape[0]),
         n_paths=int(route.shape[0] + goals.shape[0]),
         route_m=route,
+        via_m=via_m,
     )

@@ -1,0 +1,50 @@
+import numpy as np
+import pytest
+
+from agent.mapping.grid import Grid
+from agent.planning.ipp import ROUTE_MAX_TILES, WeedObjective, weed_plan
+from agent.planning.legs import along_legs
+from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, tile_centres
+
+GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))  # 5 x 5 tiles of 4 m
+
+
+def test_a_leg_counts_each_open_tile_it_crosses_once_and_starts_at_the_first():
+    tiles = tile_centres(GRID, 4.0)
+    gain = np.arange(tiles.shape[0], dtype=float)
+    is_open = np.ones(tiles.shape[0], bool)
+    is_open[1] = False  # the tile east of the start has been seen
+    start = np.array([2.0, 2.0])  # tile 0
+    goals = np.array([[18.0, 2.0], [2.0, 18.0], [18.0, 18.0]])
+    leg = along_legs(start, goals, gain, is_open, GRID, 4.0)
+    assert leg.gain.tolist() == [2 + 3 + 4, 5 + 10 + 15 + 20, 6 + 12 + 18 + 24]  # tile 0 is open too
+    assert leg.gain[0] == pytest.approx(9.0)
+    assert leg.n_tiles.tolist() == [4, 5, 5]
+    assert leg.first.tolist() == [0, 0, 0]
+    is_open[0] = False  # the vehicle's own tile is not a goal
+    leg = along_legs(start, goals, gain, is_open, GRID, 4.0)
+    assert leg.first.tolist() == [2, 5, 6] and leg.n_tiles.tolist() == [3, 4, 4]
+    assert along_legs(start, np.zeros((0, 2)), gain, is_open, GRID, 4.0).gain.shape == (0,)
+    with pytest.raises(ValueError, match="one shape"):
+        along_legs(start, goals, gain, is_open[:3], GRID, 4.0)
+
+
+def test_a_far_rich_stretch_beyond_the_route_is_reached_as_a_leg_that_frames_the_way_there():
+    """A strip of 200 tiles: the route holds the 192 nearest, the weed lies in the last few.
+    A hop straight there gains less per second than the route's first tiles; flown as a leg that
+    frames every tile on the way it gains more, and the vehicle goes to the first of them."""
+    grid = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(4, 800))
+    mean = np.zeros(grid.shape)
+    mean[:, 772:] = 1.0  # 16 m² of weed in each of the last 7 tiles
+    settings = WeedGainSettings(kappa=0.0, floor=0.01, frame_s=1.0)
+    g = GainMap.build(grid, mean, np.zeros(grid.shape), np.ones(grid.shape, bool), settings)
+    weed = WeedObjective(gain=g, footprint_side_m=4.0, speed_m_s=2.0, settings=settings, grid=grid, tile_m=4.0)
+    here = np.array([2.0, 2.0])
+    plan = weed_plan(here, np.zeros((0, 2)), np.zeros((0, 4), dtype=int), 0, weed)
+    assert plan.route_m.shape == (ROUTE_MAX_TILES, 2)
+    assert np.allclose(plan.path_m, [here, (6.0, 2.0), plan.path_m[-1]])
+    assert plan.path_m[-1][0] > 4.0 * ROUTE_MAX_TILES  # the goal lies beyond the route's tiles
+    n = int(plan.path_m[-1][0] // 4.0)  # tiles 1 .. n framed on the way
+    gain = 7 * 16.0 * 1.01 + (n - 7) * 0.16
+    assert plan.gain_m2 == pytest.approx(gain)
+    assert plan.utility == pytest.approx(rate(gain, plan.path_m[-1][0] - 2.0, n, 2.0, 1.0))
