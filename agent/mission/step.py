@@ -117,6 +117,8 @@ class MissionState:
     frames_failed: int = 0  # captures in a row the camera gave no frame for (a frame resets it)
     distance_m: float = 0.0
     hover_s: tuple[float, ...] = ()  # the vehicle seconds each recorded step hovered
+    leg_priced_s: float = 0.0  # what the leg in flight was priced at (_leg_s)
+    leg_over_s: tuple[float, ...] = ()  # how much longer than priced each arrived leg took (>= 0)
     partition: Partition | None = None
     reason: StopReason | None = None
 
@@ -272,11 +274,15 @@ def _charged(
     if reason is not None:
         return replace(state, phase="ending", reason=reason), commands
     assert target is not None
-    commands.append(Goto(target, target.alt_m if target.alt_m is not None else state.leg_alt_m))
+    alt_m = target.alt_m if target.alt_m is not None else state.leg_alt_m
+    commands.append(Goto(target, alt_m))
+    here = state.at_m or event.here_m
+    priced_s = _leg_s(here, target, settings) + abs(alt_m - state.leg_alt_m) / settings.climb_m_s
     state = replace(
         state,
         phase="fly",
         target=target,
+        leg_priced_s=priced_s,
         ahead=None,
         ahead_usable=False,
     )
@@ -289,6 +295,9 @@ def _leg_done(
     target = state.target
     assert target is not None, "a leg ended that was never flown"
     state = replace(state, distance_m=state.distance_m + event.distance_m, target=None)
+    if event.arrived:  # the autopilot's own way of flying a leg (its approach, its settling)
+        over_s = max(0.0, event.travel_s - state.leg_priced_s)
+        state = replace(state, leg_over_s=(*state.leg_over_s, over_s))
     if event.blocked is not None:
         area = exclude_around(state.area_planned, target.xy_m, settings.footprint_m)
         if area is None:
@@ -421,6 +430,14 @@ def _take_ahead(state: MissionState, ahead: Computed) -> MissionState:
     return replace(state, draft=draft, phase="charge", ahead=None, partition=partition)
 
 
+def _leg_s(here_m: tuple[float, float], target: Target, settings: StepSettings) -> float:
+    """The vehicle seconds the leg from ``here_m`` to ``target`` takes at the mission's speed
+    with the autopilot's acceleration and jerk limits, corner by corner."""
+    p = settings.return_profile
+    legs = settings.legs_m(here_m, target.xy_m)
+    return sum(travel_time_s(d, settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3) for d in legs)
+
+
 def _stop_reason(
     state: MissionState, event: Charged, now_s: float, target: Target, settings: StepSettings
 ) -> StopReason | None:
@@ -428,12 +445,12 @@ def _stop_reason(
     ``before_leg``, with what flying there and back would take)."""
     here = state.at_m or event.here_m
     # Flying there must still leave the time to think there once more (the longest hover of the
-    # last refit_every steps: a refit may come next), return to the start and land.
+    # last refit_every steps: a refit may come next), return to the start and land. The leg is
+    # priced as the longest overrun of the last refit_every legs says the autopilot flies one.
     # Around no-fly zones each corner is a leg of its own (a stop), and the return flies them
     # before the autopilot's straight RTL from the last.
     p = settings.return_profile  # the autopilot's acceleration and jerk limits shape the leg too
-    legs = settings.legs_m(here, target.xy_m)
-    leg_s = sum(travel_time_s(d, settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3) for d in legs)
+    leg_s = _leg_s(here, target, settings) + max(state.leg_over_s[-settings.refit.every :], default=0.0)
     home = settings.legs_m(target.xy_m, settings.area.start_m)
     home_s = sum(travel_time_s(d, settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3) for d in home[:-1])
     home_s += settings.return_profile.time_s(

@@ -492,3 +492,27 @@ def test_overlapped_folds_a_pending_frame_before_thinking_ahead_and_replans_if_t
     state, plan, cmds = fold_then_plan(state, settings, FrameTaken(frame(15.0, 15.0), (15.0, 15.0)), 24.6, target=None)
     assert plan.here_m == (15.0, 15.0) and kinds(cmds) == ["ChargeCompute"]
     assert state.map.gp.n == 3 == state.frames
+
+
+def test_a_leg_flown_slower_than_priced_is_reserved_for_the_next_one() -> None:
+    """An autopilot that flies legs slower than the mission's speed and limits say (its approach,
+    its settling) makes the next leg cost as much more: the last turn-back moves by the overrun."""
+    priced_s = np.hypot(10.0, 10.0) / 2.0  # 5,5 -> 15,15 at 2 m/s
+
+    def decide(travel_s: float, now_s: float) -> str:
+        state, settings = setup()
+        state, _ = first_step(state, settings)
+        state, _ = advance(state, LegDone(travel_s, 14.1, True, True, (15.0, 15.0)), 24.7, settings)
+        taken = FrameTaken(frame(15.0, 15.0), (15.0, 15.0))
+        state, _, _ = fold_then_plan(state, settings, taken, 24.7, target=Target((25.0, 25.0)))
+        state, cmds = advance(state, Charged((15.0, 15.0), 90.0), now_s, settings)
+        return "fly" if "Goto" in kinds(cmds) else one(cmds, Stop).reason
+
+    lo, hi = 30.0, 310.0  # the latest moment the leg is still flown when legs take what they are priced at
+    for _ in range(40):
+        mid = (lo + hi) / 2.0
+        lo, hi = (mid, hi) if decide(priced_s, mid) == "fly" else (lo, mid)
+    assert decide(priced_s, lo) == "fly" and decide(priced_s, lo + 0.01) == "return reserve"
+    assert decide(priced_s + 10.0, lo) == "return reserve" and decide(priced_s + 10.0, lo - 9.9) == "return reserve"
+    assert decide(priced_s + 10.0, lo - 10.01) == "fly"
+    assert decide(priced_s - 3.0, lo) == "fly"  # a leg faster than priced reserves nothing less
