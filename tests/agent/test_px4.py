@@ -350,7 +350,8 @@ def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
     home: tuple[float, float] | None = None
     last: tuple[float, float, float] | None = None
     modes: list[int] = []
-    killed = landed = False
+    killed = disarmed = landed = False
+    landed_state: int | None = None  # EXTENDED_SYS_STATE's: PX4's land detector
     err = ""
     with px4_sitl(speedup=SPEEDUP, cwd=tmp_path / "px4") as px4:
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{px4.gcs_port}", source_system=254, source_component=190)
@@ -375,8 +376,13 @@ def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
                         mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
                     )
                     said = time.monotonic()
-                msg = gcs.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT"], blocking=True, timeout=0.5)
+                kinds = ["HEARTBEAT", "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE"]
+                msg = gcs.recv_match(type=kinds, blocking=True, timeout=0.5)
                 if msg is None or msg.get_srcSystem() != px4.system_id or msg.get_srcComponent() != 1:
+                    continue
+                if msg.get_type() == "EXTENDED_SYS_STATE":
+                    landed_state = int(msg.landed_state)
+                    landed = disarmed and landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND
                     continue
                 if msg.get_type() == "GLOBAL_POSITION_INT":
                     if msg.lat != 0:
@@ -386,7 +392,7 @@ def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
                 armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                 if killed:
                     modes.append(int(msg.custom_mode))
-                    landed = not armed
+                    disarmed = not armed
                 elif armed and last is not None and last[2] > 6.0:
                     logs = list((tmp_path / "runs").glob("*/log.jsonl"))
                     steps = sum(1 for r in read_journal(logs[0]).records if r.get("kind") == "step") if logs else 0
@@ -405,7 +411,10 @@ def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
     assert home is not None and last is not None
     north_m = (last[0] - home[0]) * 111_195.0
     east_m = (last[1] - home[1]) * 111_195.0 * math.cos(math.radians(home[0]))
-    assert math.hypot(north_m, east_m) < 2.0 and last[2] < 1.0, (north_m, east_m, last)  # landed at home
+    # Landed at home: disarmed on the ground by PX4's land detector, within 2 m of where it took
+    # off (SIH's altitude estimate on the ground reads up to 1.5 m off, so it is no test of it).
+    assert landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND, landed_state
+    assert math.hypot(north_m, east_m) < 2.0, (north_m, east_m, last)
     if sig == signal.SIGKILL:  # nothing of the agent ran: no summary, PX4's own Return
         assert rc == -signal.SIGKILL and "data link loss: on (NAV_DLL_ACT=2)" in err, err[-2000:]
         assert not list((tmp_path / "runs").glob("*/summary.json"))
