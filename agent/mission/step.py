@@ -117,7 +117,7 @@ class MissionState:
     frames_failed: int = 0  # captures in a row the camera gave no frame for (a frame resets it)
     distance_m: float = 0.0
     hover_s: tuple[float, ...] = ()  # the vehicle seconds each recorded step hovered
-    leg_priced_s: float = 0.0  # what the leg in flight was priced at (_leg_s)
+    leg_priced_s: float = 0.0  # what the leg in flight was priced at (its corners and its climb)
     leg_over_s: tuple[float, ...] = ()  # how much longer than priced each arrived leg took (>= 0)
     partition: Partition | None = None
     reason: StopReason | None = None
@@ -257,10 +257,12 @@ def _charged(
     state = replace(state, charging=False, draft=draft)
     target = draft.target
     commands: list[Command] = []
+    leg_s = 0.0
     if target is None:
         reason: StopReason | None = draft.end_reason or StopReason.MAP_COMPLETE
     else:
-        reason = _stop_reason(state, event, now_s, target, settings)
+        leg_s = _corners_s(settings.legs_m(state.at_m or event.here_m, target.xy_m), settings)
+        reason = _stop_reason(state, event, now_s, target, leg_s, settings)
         if reason is StopReason.BATTERY_RESERVE:
             commands.append(
                 Announce(
@@ -276,8 +278,7 @@ def _charged(
     assert target is not None
     alt_m = target.alt_m if target.alt_m is not None else state.leg_alt_m
     commands.append(Goto(target, alt_m))
-    here = state.at_m or event.here_m
-    priced_s = _leg_s(here, target, settings) + abs(alt_m - state.leg_alt_m) / settings.climb_m_s
+    priced_s = leg_s + abs(alt_m - state.leg_alt_m) / settings.climb_m_s
     state = replace(
         state,
         phase="fly",
@@ -430,29 +431,26 @@ def _take_ahead(state: MissionState, ahead: Computed) -> MissionState:
     return replace(state, draft=draft, phase="charge", ahead=None, partition=partition)
 
 
-def _leg_s(here_m: tuple[float, float], target: Target, settings: StepSettings) -> float:
-    """The vehicle seconds the leg from ``here_m`` to ``target`` takes at the mission's speed
-    with the autopilot's acceleration and jerk limits, corner by corner."""
+def _corners_s(legs_m: list[float], settings: StepSettings) -> float:
+    """The vehicle seconds legs of ``legs_m``, each from rest to rest, take at the mission's
+    speed with the autopilot's acceleration and jerk limits (they shape a leg as the return)."""
     p = settings.return_profile
-    legs = settings.legs_m(here_m, target.xy_m)
-    return sum(travel_time_s(d, settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3) for d in legs)
+    return sum(travel_time_s(d, settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3) for d in legs_m)
 
 
 def _stop_reason(
-    state: MissionState, event: Charged, now_s: float, target: Target, settings: StepSettings
+    state: MissionState, event: Charged, now_s: float, target: Target, leg_s: float, settings: StepSettings
 ) -> StopReason | None:
-    """Why the mission must end before flying to ``target``, or None to fly on (the policy's
-    ``before_leg``, with what flying there and back would take)."""
-    here = state.at_m or event.here_m
+    """Why the mission must end before flying to ``target`` (a leg priced ``leg_s``), or None to
+    fly on (the policy's ``before_leg``, with what flying there and back would take)."""
     # Flying there must still leave the time to think there once more (the longest hover of the
     # last refit_every steps: a refit may come next), return to the start and land. The leg is
     # priced as the longest overrun of the last refit_every legs says the autopilot flies one.
     # Around no-fly zones each corner is a leg of its own (a stop), and the return flies them
     # before the autopilot's straight RTL from the last.
-    p = settings.return_profile  # the autopilot's acceleration and jerk limits shape the leg too
-    leg_s = _leg_s(here, target, settings) + max(state.leg_over_s[-settings.refit.every :], default=0.0)
+    leg_s += max(state.leg_over_s[-settings.refit.every :], default=0.0)
     home = settings.legs_m(target.xy_m, settings.area.start_m)
-    home_s = sum(travel_time_s(d, settings.speed_m_s, p.accel_m_s2, p.jerk_m_s3) for d in home[:-1])
+    home_s = _corners_s(home[:-1], settings)
     home_s += settings.return_profile.time_s(
         home[-1], settings.top_alt_m, speed_m_s=settings.speed_m_s, climb_m_s=settings.climb_m_s
     )
