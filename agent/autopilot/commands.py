@@ -7,6 +7,8 @@ waits twice as long as the one before; an ACK to any of the sends answers the co
 time from the first send is the next round-trip sample. ``MAV_RESULT_IN_PROGRESS`` extends the
 wait. Any other result but ``ACCEPTED`` raises ``CommandRefusedError`` carrying the result and
 the autopilot's own words (the STATUSTEXTs it sent while handling the command, e.g. ``PreArm: Need Position Estimate``).
+Given ``link_ok``, a wait that outlasts the autopilot's heartbeat is a ``LinkLostError``, not a
+retry into silence: whether the command was carried out is not known, and nothing more is sent.
 """
 
 from __future__ import annotations
@@ -17,13 +19,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from agent.autopilot.base import AutopilotError
+from agent.autopilot.base import AutopilotError, LinkLostError
 from agent.autopilot.codec import MAVLinkMessage, mavlink2
 from agent.autopilot.link import MavlinkLink
 
 log = logging.getLogger(__name__)
 
 REASON_GRACE_S = 0.05  # status texts trailing a refusal are still its reason
+LINK_POLL_S = 0.25  # longest wait for an ACK between two looks at the link, given ``link_ok``
 
 
 def command_name(command: int) -> str:
@@ -85,6 +88,7 @@ async def _command(
     retries: int,
     in_progress_timeout_s: float,
     deadline_s: float | None,
+    link_ok: Callable[[], bool] | None = None,
 ) -> MAVLinkMessage:
     if timeout_s <= 0 or retries < 0 or (deadline_s is not None and deadline_s <= 0):
         raise ValueError(
@@ -118,10 +122,8 @@ async def _command(
             attempts += 1
             waited_s += wait_s
             while True:
-                try:
-                    async with asyncio.timeout(wait_s):
-                        ack = await acks.get()
-                except TimeoutError:
+                ack = await _next_ack(acks, wait_s, command, link_ok)
+                if ack is None:
                     break
                 if not sampled:  # the first answer times the round trip
                     link.round_trip.sample(link.clock() - sent_s)
@@ -148,6 +150,29 @@ async def _command(
     )
 
 
+async def _next_ack(
+    acks: asyncio.Queue[MAVLinkMessage], wait_s: float, command: int, link_ok: Callable[[], bool] | None
+) -> MAVLinkMessage | None:
+    """The next ACK within ``wait_s``, or None; ``LinkLostError`` once ``link_ok`` says the
+    autopilot's heartbeat has stopped."""
+    loop = asyncio.get_running_loop()
+    end_s = loop.time() + wait_s
+    while True:
+        if link_ok is not None and not link_ok():
+            raise LinkLostError(
+                f"{command_name(command)}: no heartbeat from the autopilot while waiting for its COMMAND_ACK;"
+                " nothing more sent"
+            )
+        left_s = end_s - loop.time()
+        if left_s <= 0:
+            return None
+        try:
+            async with asyncio.timeout(left_s if link_ok is None else min(left_s, LINK_POLL_S)):
+                return await acks.get()
+        except TimeoutError:
+            continue
+
+
 async def command_long(
     link: MavlinkLink,
     target: Target,
@@ -158,6 +183,7 @@ async def command_long(
     retries: int = 3,
     in_progress_timeout_s: float = 10.0,
     deadline_s: float | None = None,
+    link_ok: Callable[[], bool] | None = None,
 ) -> MAVLinkMessage:
     """Send COMMAND_LONG (up to 7 params, the rest 0) and return its accepting COMMAND_ACK."""
     if len(params) > 7:
@@ -176,6 +202,7 @@ async def command_long(
         retries=retries,
         in_progress_timeout_s=in_progress_timeout_s,
         deadline_s=deadline_s,
+        link_ok=link_ok,
     )
 
 
@@ -193,6 +220,7 @@ async def command_int(
     retries: int = 3,
     in_progress_timeout_s: float = 10.0,
     deadline_s: float | None = None,
+    link_ok: Callable[[], bool] | None = None,
 ) -> MAVLinkMessage:
     """Send COMMAND_INT (params 1-4, x/y as degE7 integers, z) and return its accepting COMMAND_ACK."""
     if len(params) > 4:
@@ -213,6 +241,7 @@ async def command_int(
         retries=retries,
         in_progress_timeout_s=in_progress_timeout_s,
         deadline_s=deadline_s,
+        link_ok=link_ok,
     )
 
 

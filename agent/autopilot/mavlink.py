@@ -280,7 +280,10 @@ class MavlinkAutopilot(VehicleLink):
         self.tm.modes.expect(custom_mode=self.flavour.custom_mode(ending))
 
     async def _command_speed(self) -> None:
-        await self._command_long(m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1))
+        """In flight, on a leg: a link lost while it waits for its ACK is a ``LinkLostError``."""
+        link, target = self._require_link()
+        params = (1, self.options.speed_m_s, -1)
+        await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, params, link_ok=lambda: self.link_ok, **self._kw())
 
     async def _command_goto(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         """ArduCopter: a position target (no ACK: repeated by ``_goto_tick``); PX4:
@@ -300,6 +303,7 @@ class MavlinkAutopilot(VehicleLink):
             x=round(lat_deg * 1e7),
             y=round(lon_deg * 1e7),
             z=self.tm.home_alt_m + alt_m,
+            link_ok=lambda: self.link_ok,  # a link lost before the ACK: ridden out, then sent again
             **self._kw(),
         )
 

@@ -84,6 +84,7 @@ class Draft:
     charge_s: float = 0.0
     background_s: float = 0.0  # the background refits this step accounts for
     via_m: tuple[tuple[float, float], ...] = ()  # corners the leg here turned at (around no-fly zones)
+    recorded: bool = False  # its step is in the log
 
 
 @dataclass(frozen=True)
@@ -156,7 +157,7 @@ def advance(
                 state, commands = _passing(state, s, lost_s, now_s, settings)
         case Ended(reason=reason):
             state = replace(state, phase="ending", reason=state.reason or reason, target=None)
-    state, more = _progress(state, settings)
+    state, more = _progress(state, now_s, settings)
     return state, commands + more
 
 
@@ -255,6 +256,8 @@ def _charged(
 ) -> tuple[MissionState, list[Command]]:
     draft = replace(state.draft, here_m=state.draft.here_m or event.here_m)
     state = replace(state, charging=False, draft=draft)
+    if state.phase == "ending":  # the mission ended while this step was charged: no leg, its reason kept
+        return state, []
     target = draft.target
     commands: list[Command] = []
     leg_s = 0.0
@@ -321,7 +324,7 @@ def _leg_done(
 # -- what comes next -----------------------------------------------------------------------------
 
 
-def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState, list[Command]]:
+def _progress(state: MissionState, now_s: float, settings: StepSettings) -> tuple[MissionState, list[Command]]:
     """The commands the state calls for now that nothing in flight blocks them."""
     commands: list[Command] = []
     phase = state.phase
@@ -350,6 +353,11 @@ def _progress(state: MissionState, settings: StepSettings) -> tuple[MissionState
             state, cmd = _compute(state, "fold", settings)
             commands.append(cmd)
         else:
+            draft = state.draft
+            if draft.frame is not None and not draft.recorded:  # the step the ending cut short
+                state = replace(state, draft=replace(draft, here_m=draft.here_m or draft.frame.here_m))
+                state, record = _step_record(state, now_s, settings, None)
+                commands.append(record)
             state = replace(state, phase="done")
             commands.append(Stop(state.reason or StopReason.ERROR))
     if state.phase == "charge" and not state.charging:
@@ -560,5 +568,11 @@ def _step_record(
         via_m=draft.via_m,
     )
     background_s = state.background_s - draft.background_s  # refits adopted since: the next step's
-    state = replace(state, steps=state.steps + 1, hover_s=(*state.hover_s, hovered_s), background_s=background_s)
+    state = replace(
+        state,
+        draft=replace(draft, recorded=True),
+        steps=state.steps + 1,
+        hover_s=(*state.hover_s, hovered_s),
+        background_s=background_s,
+    )
     return state, record

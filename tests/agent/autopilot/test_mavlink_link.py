@@ -7,6 +7,7 @@ import asyncio
 import pytest
 from virtual_clock import run_virtual
 
+from agent.autopilot.base import LinkLostError
 from agent.autopilot.codec import MavlinkCodec, mavlink2
 from agent.autopilot.commands import (
     CommandRefusedError,
@@ -374,6 +375,27 @@ def test_a_total_deadline_bounds_the_retries() -> None:
 
     elapsed_s, sent = run_virtual(run())
     assert elapsed_s == pytest.approx(5.0) and sent == 3  # at 0, 1 and 3 s; the wait from 3 s cut to 2 s
+
+
+def test_a_link_lost_while_waiting_for_an_ack_is_a_lost_link_not_more_retries() -> None:
+    """Nothing answers, and ``link_ok`` says the link is lost 5.5 s after the first send: a
+    ``LinkLostError`` then, with no send after it, where without ``link_ok`` the same command is
+    retried into the silence until it times out."""
+
+    async def run(watch: bool) -> tuple[type[Exception], float, int]:
+        router = SlowRouter(0.0, ack=False)
+        link = router.attach()
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        link_ok = (lambda: loop.time() - t0 < 5.5) if watch else None
+        with pytest.raises((LinkLostError, CommandTimeoutError)) as info:
+            await command_long(link, Target(1), 22, timeout_s=1.0, retries=3, link_ok=link_ok)
+        return type(info.value), loop.time() - t0, router.sent
+
+    kind, elapsed_s, sent = run_virtual(run(True))
+    assert kind is LinkLostError and 5.5 <= elapsed_s <= 5.75 and sent == 3  # sent at 0, 1 and 3 s; not at 7 s
+    kind, elapsed_s, sent = run_virtual(run(False))
+    assert kind is CommandTimeoutError and elapsed_s == pytest.approx(15.0) and sent == 4
 
 
 def test_a_stream_request_succeeds_when_the_stream_arrives() -> None:

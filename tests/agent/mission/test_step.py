@@ -29,6 +29,7 @@ from agent.mission.events import (
     Compute,
     Computed,
     Ended,
+    Event,
     FoldedFrame,
     FrameTaken,
     Goto,
@@ -282,6 +283,33 @@ def test_a_failsafe_ending_folds_and_records_what_is_pending() -> None:
 # -- background refits ---------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("accounting", ["serial", "overlapped"])
+def test_an_end_request_while_a_step_is_charged_flies_no_leg_and_keeps_its_reason(accounting) -> None:
+    state, settings = setup(accounting=accounting)
+    state = start(state, settings)
+    taken = FrameTaken(frame(5.0, 5.0), (5.0, 5.0))
+    state, _, cmds = fold_then_plan(state, settings, taken, 17.0, target=FIRST_TARGET)
+    assert kinds(cmds) == ["ChargeCompute"]
+    state, cmds = advance(state, Ended(StopReason.INTERRUPTED, "SIGTERM"), 17.2, settings)
+    assert cmds == []  # the charge is still being waited out
+    state, cmds = advance(state, Charged((5.0, 5.0), 90.0), 17.6, settings)
+    assert kinds(cmds) == ["Record", "Stop"] and one(cmds, Stop).reason is StopReason.INTERRUPTED
+    assert one(cmds, Record).observations is not None and one(cmds, Record).next_waypoint_m is None
+    assert state.phase == "done" and state.steps == 1
+
+
+def test_an_end_request_while_a_step_is_planned_records_its_frame() -> None:
+    state, settings = setup()
+    state = start(state, settings)
+    state, cmds = advance(state, FrameTaken(frame(5.0, 5.0), (5.0, 5.0)), 17.0, settings)
+    folding = one(cmds, Compute)
+    state, cmds = advance(state, Ended(StopReason.INTERRUPTED, "SIGINT"), 17.1, settings)
+    assert cmds == []
+    state, cmds = advance(state, answer(folding, target=None), 17.3, settings)
+    assert kinds(cmds) == ["Record", "Stop"] and one(cmds, Stop).reason is StopReason.INTERRUPTED
+    assert one(cmds, Record).observations is not None and state.map.gp.n == 1
+
+
 def test_a_refit_that_comes_back_during_a_compute_is_adopted_after_it() -> None:
     state, settings = setup(gp={"grid_cells": 32, "refit_every": 1, "hyper": {"background": True}})
     state = start(state, settings)
@@ -327,10 +355,12 @@ def test_a_refit_that_comes_back_during_a_compute_is_adopted_after_it() -> None:
 
 @pytest.mark.parametrize("schedule", ["serial", "overlapped", "lawnmower", "background"])
 @pytest.mark.parametrize("seed", range(8))
-def test_random_worlds_lose_no_frame(schedule, seed) -> None:
+@pytest.mark.parametrize("interrupt", [False, True])
+def test_random_worlds_lose_no_frame(schedule, seed, interrupt) -> None:
     """Commands answered in a random order, the pilot and link failsafes at random moments,
-    background refits and their catch-ups coming back whenever: frames taken == observations
-    in the map == frames recorded."""
+    background refits and their catch-ups coming back whenever, an end request (a signal) at a
+    random moment: frames taken == observations in the map == frames recorded, and no leg is
+    flown once the end is asked for."""
     overrides: dict[str, object] = {"accounting": "overlapped"} if schedule == "overlapped" else {}
     if schedule == "lawnmower":
         overrides = {"planner": {"kind": "lawnmower"}}
@@ -341,6 +371,7 @@ def test_random_worlds_lose_no_frame(schedule, seed) -> None:
     now = 10.0
     state, open_cmds = advance(state, Started((5.0, 5.0), now), now, settings)
     recorded = caught_up = 0
+    interrupted = False
     for _ in range(400):
         recorded += sum(1 for c in open_cmds if isinstance(c, Record) and c.observations is not None)
         caught_up += sum(1 for c in open_cmds if isinstance(c, CatchUp))
@@ -348,7 +379,11 @@ def test_random_worlds_lose_no_frame(schedule, seed) -> None:
         if state.phase == "done":
             break
         flying = any(isinstance(c, Goto) for c in open_cmds)
-        if flying and rng.random() < 0.3:  # someone else flies: frames in passing
+        event: Event
+        if interrupt and not interrupted and state.frames > 4 and rng.random() < 0.1:
+            interrupted = True  # the process is asked to end, whatever is in flight
+            event = Ended(StopReason.INTERRUPTED, "SIGTERM")
+        elif flying and rng.random() < 0.3:  # someone else flies: frames in passing
             xy = tuple(rng.uniform(0.0, 30.0, 2))
             event = Passing(replace(AIR, x_m=xy[0], y_m=xy[1]))
         else:
@@ -357,10 +392,13 @@ def test_random_worlds_lose_no_frame(schedule, seed) -> None:
             event = _answer(cmd, rng, state)
         state, new = advance(state, event, now, settings)
         open_cmds += new
+        assert not (interrupted and any(isinstance(c, Goto) for c in new)), "a leg flown after the end request"
     assert state.phase == "done"
+    if interrupted:
+        assert state.reason is StopReason.INTERRUPTED
     assert state.frames == recorded == state.map.gp.n // settings.cells_per_side**2 and state.frames > 3
     assert state.pending == ()
-    assert (caught_up > 0) == (schedule == "background")
+    assert (caught_up > 0) == (schedule == "background") or interrupted
 
 
 def _answer(cmd: Command, rng: np.random.Generator, state: MissionState):
