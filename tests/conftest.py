@@ -1,7 +1,8 @@
-"""The suite on two workers (``-n 2 --dist loadgroup``, see ``pyproject.toml``): the flights
-against the real autopilots (SITL, PX4) run one after another on one worker, started first, as
-they wait on the autopilot's clock more than they compute; the Ray sweeps share a worker too,
-one Ray at a time. Everything else is spread over both workers."""
+"""The suite on two workers (``-n 2 --dist loadgroup``, see ``pyproject.toml``): the Ray sweeps
+run one after another on one worker, one Ray at a time, and so do the flights against the real
+autopilots (SITL, PX4), started first, where they run with the rest (the README runs them apart,
+in one process: at five times the wall clock they need the cores to themselves). Everything else
+is spread over both workers."""
 
 from __future__ import annotations
 
