@@ -503,7 +503,13 @@ class GPConfig(_Section):
     ``sparse_refit_growth``: once the map is sparse, a refit is due only when the frames have
     also grown by this factor since the last refit (a sparse refactorisation costs
     O(n·m² + m²·M), so refits every ``refit_every`` frames made a battery's cost grow with the
-    batteries before it; 1: the schedule alone)."""
+    batteries before it; 1: the schedule alone). ``sparse_by_cost``: at a refit, the exact map
+    also goes sparse once a sparse map would cost less per frame, by the operation counts of a
+    step's update and of the refits amortised over their schedules (the exact map refactorised
+    every ``refit_every`` frames, the sparse one as its frames grow by ``sparse_refit_growth``);
+    off by default, so the paper's field keeps the exact map up to ``sparse_above``.
+    ``sparse_spacing_per_lengthscale``: the sparse map's inducing points lie on the grid's
+    lattice at most this many lengthscales apart (the stride rounds down to whole cells)."""
 
     refit_every: Annotated[int, Field(ge=1, le=100_000)] = 10
     refit_schedule: Literal["every", "adaptive"] = "every"
@@ -515,6 +521,8 @@ class GPConfig(_Section):
     sparse_above: Annotated[int, Field(ge=10, le=100_000)] | None = 1500  # None: always the exact GP
     sparse_update_budget_s: Annotated[float, Field(gt=0, le=10)] | None = None
     sparse_refit_growth: Annotated[float, Field(ge=1.0, le=100)] = 1.5
+    sparse_by_cost: bool = False
+    sparse_spacing_per_lengthscale: Annotated[float, Field(gt=0.05, le=2.0)] = 0.5
     hyper: HyperConfig = HyperConfig()
 
 
@@ -848,7 +856,12 @@ LATER_KEYS = tuple(
         "mavlink",
         "max_failed_frames",
     )
-) + (("failsafe", "upload_fence"), ("gp", "sparse_refit_growth"))
+) + (
+    ("failsafe", "upload_fence"),
+    ("gp", "sparse_refit_growth"),
+    ("gp", "sparse_by_cost"),
+    ("gp", "sparse_spacing_per_lengthscale"),
+)
 
 
 def _describe(error: dict[str, Any]) -> str:

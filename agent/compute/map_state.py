@@ -82,6 +82,7 @@ class MapState:
             grid_shape=area.grid.shape,
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
             update_budget_s=g.sparse_update_budget_s,
+            spacing_per_lengthscale=g.sparse_spacing_per_lengthscale,
         )
         side_m = settings.footprint_m
         weed = settings.weed is not None

@@ -45,13 +45,18 @@ def fit_hyperparameters(state: MapState, settings: ComputeSettings) -> tuple[Hyp
 
 def refit(state: MapState, settings: ComputeSettings) -> MapState:
     """Re-estimate the hyperparameters on all observations and refactor the GP (unless the
-    schedule keeps the factor: the new hyperparameters within its tolerance of the old)."""
+    schedule keeps the factor: the new hyperparameters within its tolerance of the old); with
+    ``gp.sparse_by_cost``, sparse once that is the cheaper map (``RefitSchedule.sparse_cheaper``)
+    and from then on."""
     hyper, warm = fit_hyperparameters(state, settings)
     done = replace(state, frames_at_refit=state.frames, nuts_warm=warm, surprise_at_refit=state.surprise)
-    schedule = settings.refit
-    if schedule.keeps(state.gp.hyper, hyper) or schedule.keeps_posterior(state.gp, hyper):
+    schedule, gp = settings.refit, state.gp
+    if schedule.keeps(gp.hyper, hyper) or schedule.keeps_posterior(gp, hyper):
         return done
-    return replace(done, gp=state.gp.refit(hyper, update_s=update_median_s(state)))
+    sparse = settings.gp.sparse_by_cost and (
+        gp.is_sparse or schedule.sparse_cheaper(gp.n, state.frames, gp.inducing_count(hyper))
+    )
+    return replace(done, gp=gp.refit(hyper, update_s=update_median_s(state), sparse=sparse))
 
 
 def timed_refit(state: MapState, settings: ComputeSettings) -> tuple[MapState, float]:

@@ -46,6 +46,24 @@ class RefitSchedule:
             return False
         return total / count > self.surprise  # residuals wider than the fit allows
 
+    def sparse_cheaper(self, n: int, frames: int, inducing: int) -> bool:
+        """Whether a sparse map of ``inducing`` points costs less per frame than the exact map
+        of ``n`` observations after ``frames`` frames, by the terms that grow with the grid's M
+        cells (a step's update and the refits' refactorisations, amortised per frame):
+
+            exact:  k·n + n² / every                            (refactorised every ``every`` frames)
+            sparse: k·m + m² / max(every, (sparse_growth − 1)·frames)   (only as the frames grow)
+
+        with ``k = n / frames`` observations a frame and ``m = inducing``. Deterministic: it
+        follows the operation counts, not the clock."""
+        if n < 1 or frames < 1 or inducing < 1:
+            return False
+        k = n / frames
+        exact = k * n + n * n / self.every
+        interval = max(float(self.every), (self.sparse_growth - 1.0) * frames)
+        sparse = k * inducing + inducing * inducing / interval
+        return exact > sparse
+
     def keeps(self, old: Hyperparameters, new: Hyperparameters) -> bool:
         """Whether ``new`` is close enough to ``old`` to keep the current factor (``tol``)."""
         if self.tol <= 0.0:

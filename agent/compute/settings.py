@@ -46,6 +46,8 @@ class GPSettings:
     jitter: float = 1e-6
     sparse_above: int | None = 1500
     sparse_update_budget_s: float | None = None
+    sparse_by_cost: bool = False
+    sparse_spacing_per_lengthscale: float = 0.5
 
 
 @dataclass(frozen=True)

@@ -153,13 +153,23 @@ class ScalableGP:
             impl = self._sparse_from(impl, impl.hyper)
         return ScalableGP(impl, p)
 
-    def refit(self, hyper: Hyperparameters, *, update_s: float | None = None) -> ScalableGP:
+    def inducing_count(self, hyper: Hyperparameters) -> int:
+        """How many inducing points a sparse map under ``hyper`` would have (its lattice for
+        ``hyper``'s lengthscale); 0 without ``grid_shape`` (no sparse map can be built)."""
+        if self._policy.grid_shape is None:
+            return 0
+        return int(self._inducing(hyper).shape[0])
+
+    def refit(self, hyper: Hyperparameters, *, update_s: float | None = None, sparse: bool = False) -> ScalableGP:
         """The map of the same observations under ``hyper``, exact or sparse by ``n`` and by
-        ``update_s``, the measured seconds of an exact update (``SparsePolicy.wants_sparse``).
-        A sparse map chosen by cost stays sparse."""
+        ``update_s``, the measured seconds of an exact update (``SparsePolicy.wants_sparse``),
+        or sparse because the caller asks (``sparse``, e.g. the cheaper of the two by their
+        cost model). A sparse map chosen by cost stays sparse."""
         impl, p = self._impl, self._policy
         by_cost = isinstance(impl, SparseGPMap) and p.update_budget_s is not None
-        if p.wants_sparse(impl.n, update_s) or by_cost:
+        if sparse and p.grid_shape is None:
+            raise ValueError("expected grid_shape (ny, nx) in the policy to refit sparse, got None")
+        if sparse or p.wants_sparse(impl.n, update_s) or by_cost:
             return ScalableGP(self._sparse_from(impl, hyper), p)
         if isinstance(impl, GPMap):
             return ScalableGP(impl.refit(hyper), p)

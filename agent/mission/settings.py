@@ -190,7 +190,13 @@ def compute_settings(mission: MissionConfig, area: MissionArea) -> ComputeSettin
             max_points=h.max_points,
             nuts=NutsFit(**h.nuts.model_dump()),  # the same names
         ),
-        gp=GPSettings(jitter=g.jitter, sparse_above=g.sparse_above, sparse_update_budget_s=g.sparse_update_budget_s),
+        gp=GPSettings(
+            jitter=g.jitter,
+            sparse_above=g.sparse_above,
+            sparse_update_budget_s=g.sparse_update_budget_s,
+            sparse_by_cost=g.sparse_by_cost,
+            sparse_spacing_per_lengthscale=g.sparse_spacing_per_lengthscale,
+        ),
         representation=RepresentationChoice(
             kind=rep.kind,
             settings=representation_settings(mission, area, footprint_m),

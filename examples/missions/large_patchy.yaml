@@ -7,3 +7,9 @@ field:
     seed: 1
     size_m: [200.0, 200.0]
     regime: patchy
+gp:
+  # past a few hundred observations the exact map's refits every 10 frames cost more than a
+  # sparse map refitted as its frames grow: go sparse then, on a lattice dense enough (0.4 ℓ)
+  # to keep the exact map's RMSE (docs/performance.md, "A farm, battery after battery")
+  sparse_by_cost: true
+  sparse_spacing_per_lengthscale: 0.4

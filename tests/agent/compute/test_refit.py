@@ -189,3 +189,48 @@ def test_a_sparse_map_is_refitted_only_as_its_frames_grow() -> None:
     assert settings_of(plain).refit.due(at(sparse, 40, 30))
     with pytest.raises(ConfigError, match="sparse_refit_growth"):
         parse_mission({**base, "gp": {"sparse_refit_growth": 0.5}})
+
+
+def test_the_cost_model_picks_the_sparse_map_once_the_exact_refits_cost_more() -> None:
+    """``RefitSchedule.sparse_cheaper`` by its operation counts (per frame, in units of M):
+    exact k·n + n²/every, sparse k·m + m²/max(every, (growth − 1)·frames)."""
+    schedule = RefitSchedule(every=10, sparse_growth=1.5)
+    # 4 a frame: 400 observations cost 1,600 + 16,000; 1,024 inducing points 4,096 + 1,024²/50
+    assert not schedule.sparse_cheaper(400, 100, 1024)
+    # 600 cost 2,400 + 36,000 against 4,096 + 1,024²/75 = 18,077
+    assert schedule.sparse_cheaper(600, 150, 1024)
+    # refitted every 10 frames alike, the sparse map is cheaper only past n = m
+    plain = RefitSchedule(every=10, sparse_growth=1.0)
+    assert not plain.sparse_cheaper(1000, 250, 1024) and plain.sparse_cheaper(1100, 275, 1024)
+    assert not schedule.sparse_cheaper(0, 0, 1024) and not schedule.sparse_cheaper(600, 150, 0)
+
+
+def test_a_refit_goes_sparse_by_cost_only_when_asked_and_stays_sparse() -> None:
+    """``gp.sparse_by_cost``: far below ``sparse_above``, a refit whose sparse map is the cheaper
+    one by the cost model builds it, and the next refit keeps it sparse; without the key the
+    same refit stays exact."""
+    data = {"field": FIELD, "camera": {"cells_per_side": 2}}
+    by_cost = parse_mission({**data, "gp": {"grid_cells": 32, "sparse_by_cost": True}})
+    state = state_with_frames(by_cost, 80)  # 320 samples
+    settings = settings_of(by_cost)
+    hyper, _ = fit_hyperparameters(state, settings)
+    m = state.gp.inducing_count(hyper)
+    assert by_cost.gp.sparse_above is not None and state.gp.n == 320 < by_cost.gp.sparse_above and 0 < m
+    assert settings.refit.sparse_cheaper(state.gp.n, state.frames, m)
+    sparse = refit(state, settings)
+    assert sparse.gp.is_sparse and sparse.gp.hyper == hyper
+    assert refit(replace(sparse, frames=200), settings).gp.is_sparse  # no way back to exact
+    exact = refit(state, settings_of(parse_mission({**data, "gp": {"grid_cells": 32}})))
+    assert not exact.gp.is_sparse and exact.gp.hyper == hyper
+
+
+def test_the_sparse_lattice_spacing_is_a_mission_key() -> None:
+    """``gp.sparse_spacing_per_lengthscale``: a denser lattice holds more inducing points."""
+    counts = []
+    for spacing in (0.5, 0.25):
+        mission = parse_mission({"field": FIELD, "gp": {"grid_cells": 64, "sparse_spacing_per_lengthscale": spacing}})
+        state = MapState.initial(build_world(mission).area, settings_of(mission))
+        counts.append(state.gp.inducing_count(Hyperparameters(0.02, 0.2, 0.003)))
+    assert 0 < counts[0] < counts[1]
+    with pytest.raises(ConfigError, match="sparse_spacing_per_lengthscale"):
+        parse_mission({"gp": {"sparse_spacing_per_lengthscale": 0.0}})
