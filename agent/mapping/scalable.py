@@ -177,16 +177,25 @@ class ScalableGP:
         return ScalableGP(exact.add(impl.X_unit, impl.y, impl.noise_scale) if impl.n else exact, p)
 
     def fitted(
-        self, X_unit: np.ndarray, y: np.ndarray, noise_scale: np.ndarray | None, hyper: Hyperparameters
+        self,
+        X_unit: np.ndarray,
+        y: np.ndarray,
+        noise_scale: np.ndarray | None,
+        hyper: Hyperparameters,
+        *,
+        sparse: bool = False,
     ) -> ScalableGP:
         """The map of ``X_unit (n, 2)``, ``y (n,)`` alone (in place of this one's observations)
         under ``hyper``, in the form ``refit`` gives a map of ``n`` observations by ``n``:
-        exact up to ``sparse_above``; sparse above, factorised once from the observations
-        (O(n·m² + m·M)) without building the exact map of them first."""
+        exact up to ``sparse_above`` (unless ``sparse``, as ``refit``'s); sparse above,
+        factorised once from the observations (O(n·m² + m·M)) without building the exact map
+        of them first."""
         impl, p = self._impl, self._policy
         n = np.shape(y)[0]
-        if p.wants_sparse(n):
-            sparse = SparseGPMap.fit(
+        if sparse and p.grid_shape is None:
+            raise ValueError("expected grid_shape (ny, nx) in the policy to fit sparse, got None")
+        if sparse or p.wants_sparse(n):
+            sparse_map = SparseGPMap.fit(
                 impl.grid_unit,
                 hyper,
                 self._inducing(hyper),
@@ -196,7 +205,7 @@ class ScalableGP:
                 grid_dtype=p.grid_dtype,
                 noise_scale=noise_scale,
             )
-            return ScalableGP(sparse, p)
+            return ScalableGP(sparse_map, p)
         exact = GPMap.create(impl.grid_unit, hyper, jitter=impl.jitter, grid_dtype=p.grid_dtype)
         return ScalableGP(exact.add(X_unit, y, noise_scale) if n else exact, p)
 

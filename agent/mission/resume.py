@@ -96,12 +96,15 @@ def rebuild_map(
         state = mark_seen(state, fp, finds_weed=fp.finds_weed(settings.detect_alt_m))
     if xy:
         # One factorisation of every observation, in the form a refit of them takes (sparse past
-        # gp.sparse_above): O(what the sparse map holds), never the exact map of them all first.
+        # gp.sparse_above, or by cost): O(what the sparse map holds), never the exact map of them all first.
+        load_hyper = state.gp.hyper if hyper is None else hyper
+        weed_all = np.concatenate(weed)
+        compute = flight.compute
+        sparse = compute.gp.sparse_by_cost and compute.refit.sparse_cheaper(
+            weed_all.shape[0], state.frames, state.gp.inducing_count(load_hyper)
+        )
         gp = state.gp.fitted(
-            state.unit.to_unit(np.concatenate(xy)),
-            np.concatenate(weed),
-            np.concatenate(noise),
-            state.gp.hyper if hyper is None else hyper,
+            state.unit.to_unit(np.concatenate(xy)), weed_all, np.concatenate(noise), load_hyper, sparse=sparse
         )
         state = replace(state, gp=gp, frames_at_refit=state.frames)
     elif hyper is not None:

@@ -54,6 +54,7 @@ def observations(records: list[dict]) -> int:
         {"accounting": "overlapped"},
         {"planner": {"kind": "lawnmower"}},
         {"gp": {"grid_cells": 32, "refit_every": 3, "sparse_above": 10}},  # sparse in flight, loaded sparse
+        {"gp": {"grid_cells": 32, "refit_every": 3, "sparse_by_cost": True, "sparse_spacing_per_lengthscale": 1.0}},
     ],
 )
 def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides) -> None:
@@ -67,7 +68,8 @@ def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides
     assert rebuilt.gp.n == live.gp.n == observations(contents.steps) and rebuilt.frames == live.frames
     assert len(footprints) == live.frames
     assert rebuilt.gp.hyper == live.gp.hyper
-    assert rebuilt.gp.is_sparse == live.gp.is_sparse == ("sparse_above" in overrides.get("gp", {}))
+    gp_keys = overrides.get("gp", {})
+    assert rebuilt.gp.is_sparse == live.gp.is_sparse == ("sparse_above" in gp_keys or "sparse_by_cost" in gp_keys)
     np.testing.assert_allclose(rebuilt.mean_map(world.area), live.mean_map(world.area), atol=1e-6)
     np.testing.assert_allclose(rebuilt.var_map(world.area), live.var_map(world.area), atol=1e-6)
     assert np.array_equal(rebuilt.coverage.seen, live.coverage.seen)
