@@ -232,6 +232,15 @@ def test_scalable_gp_switches_at_refit_and_rebases(small):
         make_gp(grid, HYPER, sparse_above=10)
     with pytest.raises(GPInputError, match="grid_shape"):
         make_gp(grid, HYPER, sparse_above=10, grid_shape=(10, 10))
+    # asked for (the caller's cost model), a refit or a fit below sparse_above is sparse too
+    asked = small_gp.refit(HYPER, sparse=True)
+    assert asked.is_sparse and asked.n == small_gp.n
+    assert asked.impl.inducing_unit.shape[0] == small_gp.inducing_count(HYPER) > 0
+    assert small_gp.fitted(x, y, None, HYPER, sparse=True).is_sparse
+    no_lattice = make_gp(grid, HYPER).add(x, y)
+    assert no_lattice.inducing_count(HYPER) == 0
+    with pytest.raises(ValueError, match="grid_shape"):
+        no_lattice.refit(HYPER, sparse=True)
 
 
 def test_scalable_gp_goes_sparse_by_the_measured_cost_of_its_updates(small):
