@@ -23,6 +23,7 @@ from agent.mapping.representations.registry import build_representation
 from agent.mapping.representations.sparse_grid import build_sparse_grid
 from agent.mapping.representations.voronoi import build_voronoi
 from agent.planning.ipp import AltitudeLevel, Candidates, NothingLeftToSee, Plan, WeedObjective, plan_next
+from agent.planning.survey import survey_share
 from agent.planning.weed_gain import GainMap, fitted_pitch_m
 
 MIN_STEP_FRACTION = 0.5  # of the candidate spacing: a shorter step counts as no move
@@ -61,14 +62,18 @@ def weed_objective(
     settings: ComputeSettings,
     pending: Footprint | None,
     alt_m: float | None = None,
+    left_s: float | None = None,
 ) -> WeedObjective | None:
     """The weed-seeking objective's inputs when the mission plans with it, else None: the gain
     map on the fine coverage raster (``pending`` counted as seen), the footprint and the tiles,
-    at each altitude the mission may fly (the vehicle at ``alt_m``, None: the take-off altitude).
+    at each altitude the mission may fly (the vehicle at ``alt_m``, None: the take-off altitude;
+    ``left_s`` the budget seconds left, None: not known).
 
     A frame from detection altitude gains the weed it is expected to find; one from higher up
     finds none, so it gains what the map does not know yet, ``A·(κ·σ + β)`` on ground no frame
-    has seen: the survey that tells the inspection where to look."""
+    has seen: the survey that tells the inspection where to look. It is weighed by
+    ``survey_weight`` times ``survey_share`` of the unseen ground and of what the budget left can
+    still frame from the lowest altitude: no survey where the battery can see the ground anyway."""
     w = settings.weed
     if w is None or state.fine is None:
         return None
@@ -92,7 +97,11 @@ def weed_objective(
         survey_gain = None
         if state.surveyed is not None:
             surveyed = state.surveyed if pending is None else state.surveyed.mark(pending)
-            sw = w.survey_weight
+            unseen = _unseen_ground(ground, fine.mask.seen | surveyed.mask.seen, k)
+            unseen_m2 = float(unseen) * fine.mask.grid.cell_m**2
+            sw = w.survey_weight * survey_share(
+                unseen_m2, left_s, side(settings.inspect_alt_m), settings.speed_m_s, gain_settings.frame_s
+            )
             survey = replace(gain_settings, kappa=sw * gain_settings.kappa, floor=sw * gain_settings.floor)
             survey_gain = GainMap.from_blocks(
                 fine.mask.grid, k, np.zeros_like(mean), var, ground, fine.mask.seen | surveyed.mask.seen, survey
@@ -127,6 +136,15 @@ def weed_objective(
         admits=admission(area, settings.fence_margin_m),
         lengths_m=flown_lengths(area, settings.fence_margin_m),
     )
+
+
+def _unseen_ground(ground: np.ndarray, seen: np.ndarray, factor: int) -> int:
+    """How many fine cells of ``ground`` (given on the fine raster or ``factor`` times coarser)
+    ``seen`` does not hold."""
+    g = np.asarray(ground, bool)
+    if g.shape != seen.shape:
+        g = np.repeat(np.repeat(g, factor, axis=0), factor, axis=1)
+    return int(np.count_nonzero(g & ~seen))
 
 
 def flown_lengths(area: MissionArea, fence_margin_m: float) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
@@ -173,6 +191,7 @@ def think(
     pending: Footprint | None = None,
     plan: bool = True,
     refit: bool = False,
+    left_s: float | None = None,
 ) -> Thought:
     """Refit (when ``refit``: the mission machine found one due), build the representation and
     plan from ``position_m``.
@@ -180,7 +199,7 @@ def think(
     ``alt_m`` is the vehicle's altitude there (None: the take-off altitude). ``pending`` is a
     footprint the vehicle is about to see (overlapped accounting plans the next
     leg while flying this one); the planner treats it as covered. ``plan=False`` (the lawnmower)
-    only refits.
+    only refits. ``left_s``: the budget seconds left (what weighs a survey, None: not known).
     """
     t0 = time.perf_counter()
     if refit:
@@ -203,7 +222,7 @@ def think(
     covariance = PointCovariance(gp, unit, state.cross)
 
     here_alt_m = alt_m if alt_m is not None else settings.takeoff_alt_m
-    weed = weed_objective(state, area, settings, pending, here_alt_m)
+    weed = weed_objective(state, area, settings, pending, here_alt_m, left_s)
     admits = admission(area, settings.fence_margin_m)
 
     def plan_over(partition: Partition, last: Candidates | None) -> Plan:

@@ -146,6 +146,7 @@ def fold_and_think(cmd: Compute, settings: ComputeSettings, source: _Source | No
         alt_m=cmd.alt_m,
         pending=cmd.pending,
         refit=cmd.refit,
+        left_s=cmd.left_s,
     )
     p = thought.plan
     target = None if p is None else Target((float(p.waypoint_m[0]), float(p.waypoint_m[1])), p.alt_m)

@@ -173,6 +173,7 @@ class Compute:
     alt_m: float | None = None
     pending: Footprint | None = None
     refit: bool = False
+    left_s: float | None = None  # the budget seconds left when it was asked for
 
 
 @dataclass(frozen=True, eq=False)

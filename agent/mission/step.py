@@ -404,6 +404,7 @@ def _compute(
             here_m=here,
             alt_m=state.leg_alt_m,
             refit=not settings.background_refit and _refit_due(state, settings),
+            left_s=settings.left_s(state.t0_s, state.draft.t0_s),
         )
     else:
         target = state.target
@@ -418,6 +419,7 @@ def _compute(
             alt_m=alt,
             pending=settings.footprint_at(target.xy_m, alt),
             refit=not settings.background_refit and _refit_due(state, settings),
+            left_s=settings.left_s(state.t0_s, state.draft.t0_s),
         )
     return replace(state, computing=kind, n_computing=len(state.pending)), cmd
 

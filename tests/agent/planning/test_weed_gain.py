@@ -183,13 +183,13 @@ def test_from_above_the_tile_below_is_a_goal_and_a_seen_field_is_still_complete(
 
 
 def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_low():
-    """A mission with altitudes [7, 21]: frames from 21 m go into the GP with their noise scale
-    (3 under the default linear model), move the vehicle's altitude, never count towards weed
-    coverage, and the mission still maps every weed pixel from 7 m and ends itself."""
+    """A mission with altitudes [7, 21] over more ground than its battery frames from 7 m: frames
+    from 21 m go into the GP with their noise scale (3 under the default linear model), move the
+    vehicle's altitude and never count towards weed coverage."""
     mission = parse_mission(
         {
-            "budget_s": 900.0,
-            "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "patchy"}},
+            "budget_s": 240.0,
+            "field": {"synthetic": {"seed": 3, "size_m": [60.0, 60.0], "regime": "patchy"}},
             "gp": {"grid_cells": 32},
             "vehicle": {"alt_m": 7.0, "altitudes_m": [7.0, 21.0]},
             "planner": {"weed": {"survey_weight": 3.0}},
@@ -205,6 +205,25 @@ def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_lo
     for i in high:
         if i > 0:
             assert result.steps[i].weed_coverage_pct == result.steps[i - 1].weed_coverage_pct
+    assert result.steps[-1].weed_coverage_pct > 0.0
+
+
+def test_with_altitudes_offered_a_field_the_battery_frames_from_low_is_never_surveyed():
+    """[7, 21] over a 30 x 24 m field and 900 s, which 7 m frames cover a few times over: a survey
+    would only delay the frames that find weed, so the vehicle never climbs, even with the
+    survey weighed 3 times, and the mission maps every weed pixel from 7 m and ends itself."""
+    mission = parse_mission(
+        {
+            "budget_s": 900.0,
+            "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "patchy"}},
+            "gp": {"grid_cells": 32},
+            "vehicle": {"alt_m": 7.0, "altitudes_m": [7.0, 21.0]},
+            "planner": {"weed": {"survey_weight": 3.0}},
+        }
+    )
+    altitudes = []
+    result = flights.fly(mission, on_step=lambda s: altitudes.append(s.alt_m)).result
+    assert set(altitudes) == {7.0}
     assert result.stop_reason is StopReason.MAP_COMPLETE
     assert result.steps[-1].weed_coverage_pct >= 99.5
 
