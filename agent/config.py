@@ -558,8 +558,9 @@ class WeedObjectiveConfig(_Section):
     kappa: Annotated[float, Field(ge=0, le=100)] = 0.1
     floor: Annotated[float, Field(ge=0, le=100)] = 0.01
     frame_s: Annotated[float, Field(gt=0, le=600)] = 0.5
-    # a frame from above detection altitude gains survey_weight·A·(κ·σ + β) on ground no frame
-    # has seen (it finds no weed, it tells the inspection where to look)
+    # a frame from above detection altitude gains survey_weight·s·A·(κ·σ + β) on ground no frame
+    # has seen (it finds no weed, it tells the inspection where to look); s, the share of the
+    # unseen ground the budget left cannot frame from the lowest altitude, is 0 where it can
     survey_weight: Annotated[float, Field(ge=0, le=100)] = 1.0
     # neighbouring frames overlap by at least this much: twice how far from its waypoint a frame
     # may be taken, so no sliver is left between frames
