@@ -102,13 +102,15 @@ def weed_objective(
             sw = w.survey_weight * survey_share(
                 unseen_m2, left_s, side(settings.inspect_alt_m), settings.speed_m_s, gain_settings.frame_s
             )
-            survey = replace(gain_settings, kappa=sw * gain_settings.kappa, floor=sw * gain_settings.floor)
-            survey_gain = GainMap.from_blocks(
-                fine.mask.grid, k, np.zeros_like(mean), var, ground, fine.mask.seen | surveyed.mask.seen, survey
-            )
+            if sw > 0.0:
+                survey = replace(gain_settings, kappa=sw * gain_settings.kappa, floor=sw * gain_settings.floor)
+                survey_gain = GainMap.from_blocks(
+                    fine.mask.grid, k, np.zeros_like(mean), var, ground, fine.mask.seen | surveyed.mask.seen, survey
+                )
         for alt in levels_m[1:]:
             level_gain = gain if alt <= settings.detect_alt_m else survey_gain
-            assert level_gain is not None  # a survey altitude has its raster (MapState.initial)
+            if level_gain is None:  # no survey can pay here: the altitude is not offered
+                continue
             levels.append(
                 AltitudeLevel(
                     alt_m=alt,
