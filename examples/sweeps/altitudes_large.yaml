@@ -1,6 +1,7 @@
 # Survey-then-inspect on 4 ha fields (200 x 200 m) that one battery of 1200 s cannot cover: the
 # weed-seeking IPP at 7 m only and with 21 m survey frames, against the lawnmower, 5 generator
 # seeds of each regime (start at the field's centre).
+#   weedmap-agent sweep examples/sweeps/altitudes_large.yaml --max-parallel 2
 name: altitudes_large
 base:
   budget_s: 1200
