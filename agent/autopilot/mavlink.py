@@ -247,9 +247,11 @@ class MavlinkAutopilot(VehicleLink):
         return finding
 
     # ---- the commands -------------------------------------------------------------------
-    async def _command_long(self, command: int, params: tuple[float, ...]) -> None:
+    async def _command_long(self, command: int, params: tuple[float, ...], *, watch_link: bool = False) -> None:
+        """``watch_link``: in flight, a link lost while it waits for its ACK is a ``LinkLostError``."""
         link, target = self._require_link()
-        await command_long(link, target, command, params, **self._kw())
+        link_ok = (lambda: self.link_ok) if watch_link else None
+        await command_long(link, target, command, params, link_ok=link_ok, **self._kw())
 
     async def _command_mode(self, name: str) -> None:
         await self._command_long(m2.MAV_CMD_DO_SET_MODE, self.flavour.set_mode_params(name))
@@ -280,10 +282,7 @@ class MavlinkAutopilot(VehicleLink):
         self.tm.modes.expect(custom_mode=self.flavour.custom_mode(ending))
 
     async def _command_speed(self) -> None:
-        """In flight, on a leg: a link lost while it waits for its ACK is a ``LinkLostError``."""
-        link, target = self._require_link()
-        params = (1, self.options.speed_m_s, -1)
-        await command_long(link, target, m2.MAV_CMD_DO_CHANGE_SPEED, params, link_ok=lambda: self.link_ok, **self._kw())
+        await self._command_long(m2.MAV_CMD_DO_CHANGE_SPEED, (1, self.options.speed_m_s, -1), watch_link=True)
 
     async def _command_goto(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         """ArduCopter: a position target (no ACK: repeated by ``_goto_tick``); PX4:

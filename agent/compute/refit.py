@@ -53,10 +53,18 @@ def refit(state: MapState, settings: ComputeSettings) -> MapState:
     schedule, gp = settings.refit, state.gp
     if schedule.keeps(gp.hyper, hyper) or schedule.keeps_posterior(gp, hyper):
         return done
-    sparse = settings.gp.sparse_by_cost and (
-        gp.is_sparse or schedule.sparse_cheaper(gp.n, state.frames, gp.inducing_count(hyper))
-    )
+    sparse = sparse_by_cost(state, gp.n, hyper, settings)
     return replace(done, gp=gp.refit(hyper, update_s=update_median_s(state), sparse=sparse))
+
+
+def sparse_by_cost(state: MapState, n: int, hyper: Hyperparameters, settings: ComputeSettings) -> bool:
+    """Whether ``gp.sparse_by_cost`` asks for the map of ``n`` observations after ``state``'s
+    frames to be sparse under ``hyper``: once it is sparse, or where the sparse map is the
+    cheaper (``RefitSchedule.sparse_cheaper``)."""
+    gp = state.gp
+    return settings.gp.sparse_by_cost and (
+        gp.is_sparse or settings.refit.sparse_cheaper(n, state.frames, gp.inducing_count(hyper))
+    )
 
 
 def timed_refit(state: MapState, settings: ComputeSettings) -> tuple[MapState, float]:

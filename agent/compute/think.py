@@ -143,10 +143,12 @@ def weed_objective(
 def _unseen_ground(ground: np.ndarray, seen: np.ndarray, factor: int) -> int:
     """How many fine cells of ``ground`` (given on the fine raster or ``factor`` times coarser)
     ``seen`` does not hold."""
-    g = np.asarray(ground, bool)
-    if g.shape != seen.shape:
-        g = np.repeat(np.repeat(g, factor, axis=0), factor, axis=1)
-    return int(np.count_nonzero(g & ~seen))
+    g, open_fine = np.asarray(ground, bool), ~np.asarray(seen, bool)
+    if g.shape == open_fine.shape:
+        return int(np.count_nonzero(g & open_fine))
+    cy, cx = g.shape  # the open fine cells of each coarse cell, counted where it is ground
+    per_cell = open_fine.reshape(cy, factor, cx, factor).sum(axis=(1, 3))
+    return int(per_cell[g].sum())
 
 
 def flown_lengths(area: MissionArea, fence_margin_m: float) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:

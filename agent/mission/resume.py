@@ -14,6 +14,7 @@ import numpy as np
 from agent.area import MissionArea
 from agent.camera.frame import Footprint
 from agent.compute.map_state import MapState, mark_seen
+from agent.compute.refit import sparse_by_cost
 from agent.config import MissionConfig
 from agent.journal import JournalContents, JournalError, read_journal
 from agent.mapping.gp import Hyperparameters
@@ -99,10 +100,7 @@ def rebuild_map(
         # gp.sparse_above, or by cost): O(what the sparse map holds), never the exact map of them all first.
         load_hyper = state.gp.hyper if hyper is None else hyper
         weed_all = np.concatenate(weed)
-        compute = flight.compute
-        sparse = compute.gp.sparse_by_cost and compute.refit.sparse_cheaper(
-            weed_all.shape[0], state.frames, state.gp.inducing_count(load_hyper)
-        )
+        sparse = sparse_by_cost(state, weed_all.shape[0], load_hyper, flight.compute)
         gp = state.gp.fitted(
             state.unit.to_unit(np.concatenate(xy)), weed_all, np.concatenate(noise), load_hyper, sparse=sparse
         )

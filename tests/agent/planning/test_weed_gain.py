@@ -182,19 +182,24 @@ def test_from_above_the_tile_below_is_a_goal_and_a_seen_field_is_still_complete(
         weed_plan(np.array([2.0, 2.0]), nodes, np.array([[1]]), 2, seen)
 
 
-def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_low():
-    """A mission with altitudes [7, 21] over more ground than its battery frames from 7 m: frames
-    from 21 m go into the GP with their noise scale (3 under the default linear model), move the
-    vehicle's altitude and never count towards weed coverage."""
-    mission = parse_mission(
+def altitudes_mission(budget_s: float, size_m: list[float]):
+    """[7, 21] m offered over a patchy field of ``size_m``, the survey weighed 3 times."""
+    return parse_mission(
         {
-            "budget_s": 240.0,
-            "field": {"synthetic": {"seed": 3, "size_m": [60.0, 60.0], "regime": "patchy"}},
+            "budget_s": budget_s,
+            "field": {"synthetic": {"seed": 3, "size_m": size_m, "regime": "patchy"}},
             "gp": {"grid_cells": 32},
             "vehicle": {"alt_m": 7.0, "altitudes_m": [7.0, 21.0]},
             "planner": {"weed": {"survey_weight": 3.0}},
         }
     )
+
+
+def test_survey_then_inspect_mission_flies_both_altitudes_and_finds_weed_only_low():
+    """A mission with altitudes [7, 21] over more ground than its battery frames from 7 m: frames
+    from 21 m go into the GP with their noise scale (3 under the default linear model), move the
+    vehicle's altitude and never count towards weed coverage."""
+    mission = altitudes_mission(240.0, [60.0, 60.0])
     altitudes = []
     result = flights.fly(mission, on_step=lambda s: altitudes.append(s.alt_m)).result
     assert {7.0, 21.0} <= set(altitudes)
@@ -212,15 +217,7 @@ def test_with_altitudes_offered_a_field_the_battery_frames_from_low_is_never_sur
     """[7, 21] over a 30 x 24 m field and 900 s, which 7 m frames cover a few times over: a survey
     would only delay the frames that find weed, so the vehicle never climbs, even with the
     survey weighed 3 times, and the mission maps every weed pixel from 7 m and ends itself."""
-    mission = parse_mission(
-        {
-            "budget_s": 900.0,
-            "field": {"synthetic": {"seed": 3, "size_m": [30.0, 24.0], "regime": "patchy"}},
-            "gp": {"grid_cells": 32},
-            "vehicle": {"alt_m": 7.0, "altitudes_m": [7.0, 21.0]},
-            "planner": {"weed": {"survey_weight": 3.0}},
-        }
-    )
+    mission = altitudes_mission(900.0, [30.0, 24.0])
     altitudes = []
     result = flights.fly(mission, on_step=lambda s: altitudes.append(s.alt_m)).result
     assert set(altitudes) == {7.0}
