@@ -20,10 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.mapping.grid import Grid
-from agent.planning.weed_gain import Pitch, tile_index
+from agent.planning.weed_gain import Pitch, tile_counts
 
 SAMPLES_PER_TILE = 2  # the segment is read this many times per tile side, so no tile it crosses is skipped
 MAX_SAMPLES = 512  # ... and at most this many times per leg
+GOALS_PER_BLOCK = 256  # legs read per block of samples (a block's arrays stay in the CPU's cache)
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,7 +42,13 @@ def along_legs(
 ) -> Legs:
     """The legs from ``start_m`` (``(2,)``) to each of ``goals_m`` (``(G, 2)``) over the tiles of
     ``pitch_m`` on ``grid``: ``tile_gain`` and ``is_open`` are per tile (``(T,)``, in the order of
-    ``tile_centres``); a tile counts once per leg, however many samples fall in it."""
+    ``tile_centres``); a tile counts once per leg, however many samples fall in it.
+
+    Each leg is read at the same ``k`` evenly spaced points (enough for the longest leg), each
+    point's tile looked up in a table of the tiles ringed by one tile of "beyond" on every side,
+    so that a point off the tiles needs no test of its own. Along a straight line a point's
+    column and row never go back (the rounded products and sums are monotonic in the sample), so
+    a tile is entered where the looked-up tile changes, and is never entered twice."""
     start = np.asarray(start_m, dtype=float).reshape(2)
     goals = np.asarray(goals_m, dtype=float).reshape(-1, 2)
     gain_t, open_t = np.asarray(tile_gain, dtype=float), np.asarray(is_open, dtype=bool)
@@ -50,19 +57,67 @@ def along_legs(
     n = goals.shape[0]
     if n == 0:
         return Legs(np.zeros(0), np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp))
-    side = float(np.min(np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))))
+    nx, ny = tile_counts(grid, pitch_m)
+    pitch = np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))
+    if gain_t.shape != (nx * ny,):
+        raise ValueError(f"expected tile_gain and is_open of shape {(nx * ny,)} (the tiles), got {gain_t.shape}")
+    side = float(np.min(pitch))
     longest = float(np.max(np.hypot(*(goals - start).T)))
     k = int(np.clip(np.ceil(longest / side * SAMPLES_PER_TILE), 1, MAX_SAMPLES)) + 1
     s = np.linspace(0.0, 1.0, k)
-    points = start + s[None, :, None] * (goals - start)[:, None, :]  # (G, k, 2)
-    idx = tile_index(points, grid, pitch_m)
-    idx[:, -1] = tile_index(goals, grid, pitch_m)  # the goal's own tile, whatever the rounding
-    fresh = np.ones(idx.shape, dtype=bool)
-    fresh[:, 1:] = idx[:, 1:] != idx[:, :-1]  # a straight line enters a tile once
-    safe = np.where(idx >= 0, idx, 0)
-    take = fresh & (idx >= 0) & open_t[safe]
-    gain = np.where(take, gain_t[safe], 0.0).sum(axis=1)
-    count = take.sum(axis=1)
-    at = np.argmax(take, axis=1)
-    first = np.where(take[np.arange(n), at], idx[np.arange(n), at], -1)
-    return Legs(gain=gain, n_tiles=count.astype(np.intp), first=first.astype(np.intp))
+    # the tiles ringed by one tile of "beyond" (never open, gaining 0): padded index (row + 1)·(nx + 2) + col + 1
+    open_pad = np.zeros((ny + 2, nx + 2), dtype=bool)
+    open_pad[1:-1, 1:-1] = open_t.reshape(ny, nx)
+    gain_pad = np.zeros((ny + 2, nx + 2))
+    gain_pad[1:-1, 1:-1] = np.where(open_t, gain_t, 0.0).reshape(ny, nx)
+    open_flat, gain_flat = open_pad.ravel(), gain_pad.ravel()
+    origin = np.asarray(grid.origin_m, dtype=float)
+    delta = goals - start
+    goal_tile = _padded_tile(goals[:, 0], goals[:, 1], origin, pitch, nx, ny)  # the goal's own, whatever the rounding
+    gain, count, first = np.empty(n), np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
+    for b0 in range(0, n, GOALS_PER_BLOCK):
+        b = slice(b0, min(n, b0 + GOALS_PER_BLOCK))
+        # the samples start + s·(goal − start), axis by axis, as ``tile_index`` reads them
+        xs = np.multiply.outer(delta[b, 0], s)
+        xs += start[0]
+        ys = np.multiply.outer(delta[b, 1], s)
+        ys += start[1]
+        idx = _padded_tile(xs, ys, origin, pitch, nx, ny)
+        idx[:, -1] = goal_tile[b]
+        fresh = np.empty(idx.shape, dtype=bool)
+        fresh[:, 0] = True
+        np.not_equal(idx[:, 1:], idx[:, :-1], out=fresh[:, 1:])  # a straight line enters a tile once
+        take = open_flat[idx]
+        take &= fresh
+        gain[b] = np.where(take, gain_flat[idx], 0.0).sum(axis=1)
+        count[b] = take.sum(axis=1)
+        at = np.argmax(take, axis=1)
+        rows = np.arange(idx.shape[0])
+        first[b] = np.where(take[rows, at], idx[rows, at], -1)
+    # back from the padded index to the tile's
+    row, col = np.divmod(first, nx + 2)
+    first = np.where(first >= 0, (row - 1) * nx + (col - 1), -1)
+    return Legs(gain=gain, n_tiles=count, first=first.astype(np.intp))
+
+
+def _padded_tile(
+    x_m: np.ndarray, y_m: np.ndarray, origin_m: np.ndarray, pitch_m: np.ndarray, nx: int, ny: int
+) -> np.ndarray:
+    """The padded index of the tile holding each point (``x_m``, ``y_m`` of one shape): column
+    and row as ``tile_index`` finds them, clipped to the ring of "beyond" around the tiles."""
+    col = _axis_cell(x_m, float(origin_m[0]), float(pitch_m[0]), nx)
+    row = _axis_cell(y_m, float(origin_m[1]), float(pitch_m[1]), ny)
+    row += 1
+    row *= nx + 2
+    row += col
+    row += 1
+    return row
+
+
+def _axis_cell(v_m: np.ndarray, origin_m: float, pitch_m: float, n: int) -> np.ndarray:
+    """``floor((v − origin) / pitch)`` clipped to ``[−1, n]``, as int32 (a new array)."""
+    u = np.subtract(v_m, origin_m)
+    u /= pitch_m
+    np.floor(u, out=u)
+    np.clip(u, -1.0, float(n), out=u)
+    return u.astype(np.int32)

@@ -66,17 +66,34 @@ def _best_move(
 ) -> tuple[float, str, int, int]:
     """The best single move of the route ``pts`` (in order; ``dist`` their pairwise distances):
     ``(ΔC, kind, i, j)`` with kind ``"reverse"`` (positions i..j reversed, i < j) or
-    ``"earlier"`` (the point at i put before position j, j < i).
+    ``"earlier"`` (the point at i put before position j, j < i)."""
+    n = pts.shape[0]
+    legs = np.empty((n + 1, n))
+    legs[0] = np.hypot(*(pts - start).T)
+    legs[1:] = dist
+    return _best_move_of(legs, w, speed, frame_s, _Scratch(n))
+
+
+class _Scratch:
+    """Three ``(n, n)`` tables a route's moves are scored in, allocated once per ``improve``."""
+
+    def __init__(self, n: int) -> None:
+        self.rev, self.early, self.tmp = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+
+
+def _best_move_of(
+    legs: np.ndarray, w: np.ndarray, speed: float, frame_s: float, scratch: _Scratch
+) -> tuple[float, str, int, int]:
+    """``_best_move`` of the route whose legs are ``legs`` (``(n + 1, n)``: row 0 the distances
+    from the vehicle to each point, row ``1 + i`` those from the point at position ``i``).
 
     Both tables are sums of a few outer products of per-position terms, so each costs about ten
-    passes over an ``(n, n)`` array."""
-    n = pts.shape[0]
+    passes over an ``(n, n)`` array, written into ``scratch``."""
+    n = legs.shape[1]
     inv_v = 1.0 / speed
-    from_start = np.hypot(*(pts - start).T)
+    from_start = legs[0]
     # pv[i, j] = |r_{i−1} − r_j| (r_{−1} the vehicle): the leg into position i from a point j
-    pv = np.empty((n, n))
-    pv[0] = from_start
-    pv[1:] = dist[:-1]
+    pv, dist = legs[:-1], legs[1:]
     e = np.empty(n)  # e_k: the leg into position k
     e[0] = from_start[0]
     e[1:] = dist[np.arange(1, n), np.arange(n - 1)]
@@ -88,6 +105,7 @@ def _best_move(
     e_next = np.r_[e[1:], 0.0]  # e_{k+1} (0 past the end)
     lower = _lower_inf(n)  # +inf where a move is not one (j ≤ i, resp. q ≤ p)
     ones = np.ones(n)
+    tmp = scratch.tmp
 
     # reverse i..j (i < j): the leg into i now comes from r_{i−1} to r_j, the leg out of the
     # segment from r_i to r_{j+1} (b), and every later arrival shifts by the change of length:
@@ -95,11 +113,15 @@ def _best_move(
     # with W(i..j) = cw[j+1] − cw[i], WT(i..j) = cws[j+1] − cws[i]; the terms in i or j alone
     # are outer products, summed in one matrix product.
     a_j, b_i = cw[1:], cw[:-1]
-    d_rev = pv * np.subtract.outer(-b_i * inv_v, -(a_j + after) * inv_v)
-    d_rev[:, :-1] += dist[:, 1:] * (after[:-1] * inv_v)[None, :]  # |r_i − r_{j+1}| · W(j+1..) / v
+    d_rev = scratch.rev
+    np.subtract.outer(-b_i * inv_v, -(a_j + after) * inv_v, out=d_rev)
+    d_rev *= pv
+    np.multiply(dist[:, 1:], (after[:-1] * inv_v)[None, :], out=tmp[:, :-1])  # |r_i − r_{j+1}| · W(j+1..) / v
+    d_rev[:, :-1] += tmp[:, :-1]
     u = np.stack([s_prev, -b_i, -e * inv_v, ones, 2.0 * cws[:-1] - (s_prev + frame_s) * b_i], axis=1)
     v = np.stack([a_j, s, after, (frame_s + s) * a_j - 2.0 * cws[1:] - e_next * inv_v * after, ones])
-    d_rev += u @ v
+    np.matmul(u, v, out=tmp)
+    d_rev += tmp
     d_rev += lower
 
     # the point at position q (columns) put before position p (rows), p < q:
@@ -112,13 +134,17 @@ def _best_move(
         skip[1:-1] = dist[np.arange(n - 2), np.arange(2, n)] - e[1:-1] - e[2:]
     tail = np.r_[after[:-1], 0.0]  # W(q+1..), 0 for the last point
     x_q = cw[:-1] + tail
-    m_v = np.subtract.outer(-cw[:-1] * inv_v, -x_q * inv_v)
-    d_early = (pv + dist) * m_v
-    d_early += pv * (w * inv_v)[None, :]
+    d_early = scratch.early
+    np.add(pv, dist, out=d_early)
+    np.subtract.outer(-cw[:-1] * inv_v, -x_q * inv_v, out=tmp)  # M / v
+    d_early *= tmp
+    np.multiply(pv, (w * inv_v)[None, :], out=tmp)
+    d_early += tmp
     late = frame_s - e * inv_v
     u = np.stack([late, -late * cw[:-1], s_prev, ones], axis=1)
     v = np.stack([x_q, ones, w, w * (frame_s - s) + (skip * inv_v - frame_s) * tail])
-    d_early += u @ v
+    np.matmul(u, v, out=tmp)
+    d_early += tmp
     d_early += lower
 
     k_rev = int(np.argmin(d_rev))
@@ -160,16 +186,26 @@ def improve(
     if order.size < 2:
         return order
     start = np.asarray(start_m, dtype=float).reshape(2)
-    dist_all = np.hypot(*(pts_all[:, None, :] - pts_all[None, :, :]).transpose(2, 0, 1))
+    # the legs in route order (row 0 from the vehicle, row 1 + i from position i), kept in
+    # route order as the moves permute the points: a move's rows and columns move with it
+    pts = pts_all[order]
+    legs = np.empty((order.size + 1, order.size))
+    legs[0] = np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1])
+    np.hypot(np.subtract.outer(pts[:, 0], pts[:, 0]), np.subtract.outer(pts[:, 1], pts[:, 1]), out=legs[1:])
+    scratch = _Scratch(order.size)
     for _ in range(max_moves):
         pts, w = pts_all[order], w_all[order]
         cost = abs(weighted_latency(start, pts, w, speed_m_s, frame_s))
-        delta, kind, a, b = _best_move(start, pts, dist_all[np.ix_(order, order)], w, speed_m_s, frame_s)
+        delta, kind, a, b = _best_move_of(legs, w, speed_m_s, frame_s, scratch)
         if not delta < -tol * max(cost, 1e-12):
             break
         if kind == "reverse":
             order[a : b + 1] = order[a : b + 1][::-1].copy()
+            legs[:, a : b + 1] = legs[:, a : b + 1][:, ::-1].copy()
+            legs[a + 1 : b + 2] = legs[a + 1 : b + 2][::-1].copy()
         else:  # the point at a goes before position b (b < a)
             node = order[a]
             order = np.concatenate([order[:b], [node], order[b:a], order[a + 1 :]])
+            legs[:, b : a + 1] = np.roll(legs[:, b : a + 1], 1, axis=1)
+            legs[b + 1 : a + 2] = np.roll(legs[b + 1 : a + 2], 1, axis=0)
     return order

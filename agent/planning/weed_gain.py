@@ -200,15 +200,17 @@ def tile_centres(grid: Grid, pitch_m: Pitch) -> np.ndarray:
     """``(T, 2)`` centres of the tiles of ``pitch_m`` that cover the grid, from its south-west
     corner: the only places the weed objective takes frames, so that footprints (a little larger
     than a tile) overlap their neighbours and leave no sliver between them."""
-    px, py = p = _pitch(pitch_m)
+    px, py = _pitch(pitch_m)
     ox, oy = grid.origin_m
-    nx, ny = _tile_counts(grid, p)
+    nx, ny = tile_counts(grid, pitch_m)
     gx, gy = np.meshgrid(ox + (np.arange(nx) + 0.5) * px, oy + (np.arange(ny) + 0.5) * py)
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
-def _tile_counts(grid: Grid, pitch: np.ndarray) -> tuple[int, int]:
-    """Tiles of ``pitch`` along x and y that cover the grid."""
+def tile_counts(grid: Grid, pitch_m: Pitch) -> tuple[int, int]:
+    """Tiles of ``pitch_m`` along x and y that cover the grid (``tile_centres`` holds ``nx · ny``,
+    row by row from the south)."""
+    pitch = _pitch(pitch_m)
     return int(np.ceil(grid.nx * grid.cell_m / pitch[0] - 1e-9)), int(np.ceil(grid.ny * grid.cell_m / pitch[1] - 1e-9))
 
 
@@ -227,7 +229,7 @@ def tile_index(points_m: np.ndarray, grid: Grid, pitch_m: Pitch) -> np.ndarray:
     """``(...)`` index into ``tile_centres`` of the tile holding each point ``(..., 2)``, −1 for a
     point beyond the tiles."""
     p = _pitch(pitch_m)
-    nx, ny = _tile_counts(grid, p)
+    nx, ny = tile_counts(grid, pitch_m)
     cr = _tile_col_row(points_m, grid, p).astype(np.intp)
     inside = (cr[..., 0] >= 0) & (cr[..., 0] < nx) & (cr[..., 1] >= 0) & (cr[..., 1] < ny)
     return np.where(inside, cr[..., 1] * nx + cr[..., 0], -1)

@@ -3,8 +3,8 @@ import pytest
 
 from agent.mapping.grid import Grid
 from agent.planning.ipp import ROUTE_MAX_TILES, WeedObjective, weed_plan
-from agent.planning.legs import along_legs
-from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, tile_centres
+from agent.planning.legs import MAX_SAMPLES, SAMPLES_PER_TILE, along_legs
+from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, tile_centres, tile_index
 
 GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))  # 5 x 5 tiles of 4 m
 
@@ -48,3 +48,43 @@ def test_a_far_rich_stretch_beyond_the_route_is_reached_as_a_leg_that_frames_the
     gain = 7 * 16.0 * 1.01 + (n - 7) * 0.16
     assert plan.gain_m2 == pytest.approx(gain)
     assert plan.utility == pytest.approx(rate(gain, plan.path_m[-1][0] - 2.0, n, 2.0, 1.0))
+
+
+def _legs_by_samples(start, goals, tile_gain, is_open, grid, pitch_m):
+    """The legs read the plain way: every sample's tile by ``tile_index``, a tile counted where
+    the sampled tile changes (the reference ``along_legs`` must equal, to the bit)."""
+    side = float(np.min(np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))))
+    longest = float(np.max(np.hypot(*(goals - start).T)))
+    k = int(np.clip(np.ceil(longest / side * SAMPLES_PER_TILE), 1, MAX_SAMPLES)) + 1
+    s = np.linspace(0.0, 1.0, k)
+    idx = tile_index(start + s[None, :, None] * (goals - start)[:, None, :], grid, pitch_m)
+    idx[:, -1] = tile_index(goals, grid, pitch_m)
+    fresh = np.ones(idx.shape, dtype=bool)
+    fresh[:, 1:] = idx[:, 1:] != idx[:, :-1]
+    safe = np.where(idx >= 0, idx, 0)
+    take = fresh & (idx >= 0) & is_open[safe]
+    rows = np.arange(goals.shape[0])
+    at = np.argmax(take, axis=1)
+    first = np.where(take[rows, at], idx[rows, at], -1)
+    return np.where(take, tile_gain[safe], 0.0).sum(axis=1), take.sum(axis=1), first
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_legs_equal_the_tiles_read_sample_by_sample_on_random_fields(seed):
+    rng = np.random.default_rng(seed)
+    cell = rng.uniform(0.3, 2.0)
+    grid = Grid(origin_m=tuple(rng.uniform(-50, 50, 2)), cell_m=cell, shape=tuple(rng.integers(5, 80, 2)))
+    pitch = tuple(rng.uniform(1.0, 6.0, 2)) if seed % 2 else float(rng.uniform(1.0, 6.0))
+    tiles = tile_centres(grid, pitch)
+    gain = rng.uniform(0.0, 3.0, tiles.shape[0])
+    is_open = rng.random(tiles.shape[0]) < 0.7
+    low = np.asarray(grid.origin_m) - 10.0
+    high = low + np.array([grid.nx, grid.ny]) * cell + 20.0
+    start = rng.uniform(low, high)  # on the tiles or off them
+    n = int(rng.integers(1, 600))  # more goals than one block
+    goals = tiles[rng.integers(0, tiles.shape[0], n)] if seed % 3 else rng.uniform(low, high, (n, 2))
+    leg = along_legs(start, goals, gain, is_open, grid, pitch)
+    gain_ref, count_ref, first_ref = _legs_by_samples(start, goals, gain, is_open, grid, pitch)
+    assert np.array_equal(leg.gain, gain_ref)
+    assert np.array_equal(leg.n_tiles, count_ref)
+    assert np.array_equal(leg.first, first_ref)
