@@ -123,7 +123,8 @@ class GainMap:
             open_fine = open_fine & np.asarray(ground, bool)
         g = np.empty((cy, k, cx, k))
         np.multiply(block[:, None, :, None], open_fine.reshape(cy, k, cx, k), out=g)
-        table = np.zeros((grid.ny + 1, grid.nx + 1))
+        table = np.empty((grid.ny + 1, grid.nx + 1))
+        table[0], table[1:, 0] = 0.0, 0.0  # the rest is written below
         np.cumsum(g.reshape(grid.shape), axis=1, out=table[1:, 1:])
         for i in range(1, grid.ny + 1):  # row by row: contiguous adds, 2-3x faster than cumsum down columns
             np.add(table[i - 1, 1:], table[i, 1:], out=table[i, 1:])

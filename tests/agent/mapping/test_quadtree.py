@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from agent.mapping.grid import Grid
-from agent.mapping.representations.quadtree import QuadtreeSettings, build_quadtree
+from agent.mapping.representations.quadtree import QuadtreeSettings, _block_reduce, build_quadtree
 
 
 def _grid(n: int, cell_m: float = 0.5) -> Grid:
@@ -148,3 +148,12 @@ def test_without_a_variance_map_only_the_mean_is_tested():
     part = build_quadtree(grid, mean, None)
     assert part.n_leaves == 4 and part.variance is None
     np.testing.assert_array_equal(part.render(), mean)
+
+
+@pytest.mark.parametrize("factor", [2, 4, 8, 16, 3])
+def test_block_reduce_equals_the_reduction_over_each_block(factor):
+    rng = np.random.default_rng(factor)
+    a = rng.standard_normal((factor * 8, factor * 8))
+    blocks = a.reshape(8, factor, 8, factor)
+    assert np.array_equal(_block_reduce(a, factor, "max"), blocks.max(axis=(1, 3)))
+    assert np.array_equal(_block_reduce(a, factor, "min"), blocks.min(axis=(1, 3)))
