@@ -75,10 +75,13 @@ def _best_move(
 
 
 class _Scratch:
-    """Three ``(n, n)`` tables a route's moves are scored in, allocated once per ``improve``."""
+    """The ``(n, n)`` tables a route's moves are scored in, and their factors, allocated once per
+    ``improve``."""
 
     def __init__(self, n: int) -> None:
         self.rev, self.early, self.tmp = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+        self.u_rev, self.v_rev = np.empty((n, 5)), np.empty((5, n))  # the factors of the two matrix products
+        self.u_early, self.v_early = np.empty((n, 4)), np.empty((4, n))
 
 
 def _best_move_of(
@@ -96,15 +99,17 @@ def _best_move_of(
     pv, dist = legs[:-1], legs[1:]
     e = np.empty(n)  # e_k: the leg into position k
     e[0] = from_start[0]
-    e[1:] = dist[np.arange(1, n), np.arange(n - 1)]
+    e[1:] = np.diagonal(dist, -1)
     s = np.cumsum(e * inv_v + frame_s)  # T_k
-    s_prev = np.r_[0.0, s[:-1]]
-    cw = np.r_[0.0, np.cumsum(w)]
-    cws = np.r_[0.0, np.cumsum(w * s)]
+    s_prev = _shifted(s)
+    cw = np.zeros(n + 1)
+    np.cumsum(w, out=cw[1:])
+    cws = np.zeros(n + 1)
+    np.cumsum(w * s, out=cws[1:])
     after = cw[n] - cw[1:]  # W(k+1 .. n−1)
-    e_next = np.r_[e[1:], 0.0]  # e_{k+1} (0 past the end)
+    e_next = np.zeros(n)  # e_{k+1} (0 past the end)
+    e_next[:-1] = e[1:]
     lower = _lower_inf(n)  # +inf where a move is not one (j ≤ i, resp. q ≤ p)
-    ones = np.ones(n)
     tmp = scratch.tmp
 
     # reverse i..j (i < j): the leg into i now comes from r_{i−1} to r_j, the leg out of the
@@ -118,8 +123,9 @@ def _best_move_of(
     d_rev *= pv
     np.multiply(dist[:, 1:], (after[:-1] * inv_v)[None, :], out=tmp[:, :-1])  # |r_i − r_{j+1}| · W(j+1..) / v
     d_rev[:, :-1] += tmp[:, :-1]
-    u = np.stack([s_prev, -b_i, -e * inv_v, ones, 2.0 * cws[:-1] - (s_prev + frame_s) * b_i], axis=1)
-    v = np.stack([a_j, s, after, (frame_s + s) * a_j - 2.0 * cws[1:] - e_next * inv_v * after, ones])
+    u, v = scratch.u_rev, scratch.v_rev
+    _fill(u.T, s_prev, -b_i, -e * inv_v, 1.0, 2.0 * cws[:-1] - (s_prev + frame_s) * b_i)
+    _fill(v, a_j, s, after, (frame_s + s) * a_j - 2.0 * cws[1:] - e_next * inv_v * after, 1.0)
     np.matmul(u, v, out=tmp)
     d_rev += tmp
     d_rev += lower
@@ -131,8 +137,9 @@ def _best_move_of(
     #   ΔC = (pv + |r_q − r_p|)·M/v + w_q·pv/v + (t_f − e_p/v)·M + w_q·T_{p−1} + (terms in q alone)
     skip = np.zeros(n)  # |r_{q−1} − r_{q+1}| − e_q − e_{q+1}: closing the gap q leaves
     if n > 2:
-        skip[1:-1] = dist[np.arange(n - 2), np.arange(2, n)] - e[1:-1] - e[2:]
-    tail = np.r_[after[:-1], 0.0]  # W(q+1..), 0 for the last point
+        skip[1:-1] = np.diagonal(dist, 2) - e[1:-1] - e[2:]
+    tail = np.zeros(n)  # W(q+1..), 0 for the last point
+    tail[:-1] = after[:-1]
     x_q = cw[:-1] + tail
     d_early = scratch.early
     np.add(pv, dist, out=d_early)
@@ -141,8 +148,9 @@ def _best_move_of(
     np.multiply(pv, (w * inv_v)[None, :], out=tmp)
     d_early += tmp
     late = frame_s - e * inv_v
-    u = np.stack([late, -late * cw[:-1], s_prev, ones], axis=1)
-    v = np.stack([x_q, ones, w, w * (frame_s - s) + (skip * inv_v - frame_s) * tail])
+    u, v = scratch.u_early, scratch.v_early
+    _fill(u.T, late, -late * cw[:-1], s_prev, 1.0)
+    _fill(v, x_q, 1.0, w, w * (frame_s - s) + (skip * inv_v - frame_s) * tail)
     np.matmul(u, v, out=tmp)
     d_early += tmp
     d_early += lower
@@ -154,6 +162,20 @@ def _best_move_of(
         return best_rev, "reverse", k_rev // n, k_rev % n
     p0, q0 = divmod(k_early, n)
     return best_early, "earlier", q0, p0
+
+
+def _fill(rows: np.ndarray, *values: np.ndarray | float) -> None:
+    """Row ``k`` of ``rows`` set to ``values[k]`` (an array or a constant)."""
+    for row, value in zip(rows, values, strict=True):
+        row[...] = value
+
+
+def _shifted(x: np.ndarray) -> np.ndarray:
+    """``x`` one place later, 0 first: ``[0, x₀, …, x_{n−2}]``."""
+    out = np.empty_like(x)
+    out[0] = 0.0
+    out[1:] = x[:-1]
+    return out
 
 
 @lru_cache(maxsize=8)
