@@ -32,10 +32,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.mapping import threads
 from agent.mapping.grid import Grid
 
 FINE_CELLS_PER_FOOTPRINT = 24  # the weed objective's coverage raster: cells per footprint side
 MAX_FINE_FACTOR = 6  # ... at most this many per planner cell and axis
+GAIN_BAND_CELLS = 1 << 16  # the gain table is summed along its rows in bands of about this many cells
 
 
 def fine_factor(grid: Grid, footprint_side_m: float) -> int:
@@ -121,11 +123,19 @@ class GainMap:
             block = np.where(np.asarray(ground, bool), block, 0.0)
         else:
             open_fine = open_fine & np.asarray(ground, bool)
-        g = np.empty((cy, k, cx, k))
-        np.multiply(block[:, None, :, None], open_fine.reshape(cy, k, cx, k), out=g)
+        open_blocks = open_fine.reshape(cy, k, cx, k)
         table = np.empty((grid.ny + 1, grid.nx + 1))
         table[0], table[1:, 0] = 0.0, 0.0  # the rest is written below
-        np.cumsum(g.reshape(grid.shape), axis=1, out=table[1:, 1:])
+
+        def along_rows(coarse: slice) -> None:  # g on these coarse rows' fine rows, summed along each
+            rows = coarse.stop - coarse.start
+            g = np.empty((rows, k, cx, k))
+            np.multiply(block[coarse, None, :, None], open_blocks[coarse], out=g)
+            np.cumsum(g.reshape(rows * k, grid.nx), axis=1, out=table[1 + coarse.start * k : 1 + coarse.stop * k, 1:])
+
+        # by bands of rows (each band's g stays in the cache), over the grid workers
+        bands = np.linspace(0, cy, max(1, min(cy, -(-grid.ny * grid.nx // GAIN_BAND_CELLS))) + 1).astype(int)
+        threads.parallel_map(along_rows, [slice(int(a), int(b)) for a, b in zip(bands[:-1], bands[1:]) if b > a])
         for i in range(1, grid.ny + 1):  # row by row: contiguous adds, 2-3x faster than cumsum down columns
             np.add(table[i - 1, 1:], table[i, 1:], out=table[i, 1:])
         return cls(grid=grid, table=table)

@@ -6,6 +6,7 @@ import pytest
 
 from agent.camera.frame import Footprint
 from agent.config import parse_mission
+from agent.mapping import threads
 from agent.mapping.grid import Grid
 from agent.planning.coverage import CoverageMask
 from agent.planning.ipp import ROUTE_MAX_TILES, AltitudeLevel, NothingLeftToSee, WeedObjective, weed_plan
@@ -324,3 +325,28 @@ def test_with_a_hop_margin_a_rich_tile_the_route_leaves_for_later_is_taken_now()
     assert np.array_equal(kept.waypoint_m, routed.waypoint_m)
     with pytest.raises(ValueError, match="hop_margin"):
         replace(weed, hop_margin=0.5)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_gain_table_is_the_same_to_the_bit_summed_in_bands_over_two_threads_or_in_one(seed):
+    rng = np.random.default_rng(seed)
+    k, cy, cx = int(rng.integers(1, 7)), int(rng.integers(1, 120)), int(rng.integers(1, 120))
+    fine = Grid((0.0, 0.0), 0.3, (cy * k, cx * k))
+    mean, var = rng.normal(0.0, 0.1, (cy, cx)), rng.uniform(0.0, 0.01, (cy, cx))
+    seen = rng.random(fine.shape) < 0.4
+    ground = rng.random((cy, cx)) < 0.9 if seed % 2 else rng.random(fine.shape) < 0.9
+    settings = WeedGainSettings()
+    one = GainMap.from_blocks(fine, k, mean, var, ground, seen, settings).table
+    with threads.compute_threads(2):
+        two = GainMap.from_blocks(fine, k, mean, var, ground, seen, settings).table
+    assert np.array_equal(one, two)
+    # the plain sums, row by row along x then down the columns, as the table is formed
+    g = np.where(~seen & (np.kron(ground, np.ones((k, k))) > 0 if ground.shape == (cy, cx) else ground), 1.0, 0.0)
+    g *= np.kron(
+        (np.maximum(mean, 0.0) + settings.kappa * np.sqrt(var) + settings.floor) * fine.cell_m**2, np.ones((k, k))
+    )
+    ref = np.zeros((fine.ny + 1, fine.nx + 1))
+    ref[1:, 1:] = np.cumsum(g, axis=1)
+    for i in range(1, fine.ny + 1):
+        ref[i, 1:] += ref[i - 1, 1:]
+    assert np.array_equal(one, ref)
