@@ -19,12 +19,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.mapping import threads
 from agent.mapping.grid import Grid
 from agent.planning.weed_gain import Pitch, tile_counts
 
 SAMPLES_PER_TILE = 2  # the segment is read this many times per tile side, so no tile it crosses is skipped
 MAX_SAMPLES = 512  # ... and at most this many times per leg
-GOALS_PER_BLOCK = 256  # legs read per block of samples (a block's arrays stay in the CPU's cache)
+GOALS_PER_BLOCK = 256  # legs read per block of samples (in the CPU's cache), the blocks over the grid workers
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,8 +76,8 @@ def along_legs(
     delta = goals - start
     goal_tile = _padded_tile(goals[:, 0], goals[:, 1], origin, pitch, nx, ny)  # the goal's own, whatever the rounding
     gain, count, first = np.empty(n), np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
-    for b0 in range(0, n, GOALS_PER_BLOCK):
-        b = slice(b0, min(n, b0 + GOALS_PER_BLOCK))
+
+    def read(b: slice) -> None:  # the legs of goals b
         # the samples start + s·(goal − start), axis by axis, as ``tile_index`` reads them
         xs = np.multiply.outer(delta[b, 0], s)
         xs += start[0]
@@ -94,6 +95,8 @@ def along_legs(
         at = np.argmax(take, axis=1)
         rows = np.arange(idx.shape[0])
         first[b] = np.where(take[rows, at], idx[rows, at], -1)
+
+    threads.parallel_map(read, [slice(b0, min(n, b0 + GOALS_PER_BLOCK)) for b0 in range(0, n, GOALS_PER_BLOCK)])
     # back from the padded index to the tile's
     row, col = np.divmod(first, nx + 2)
     first = np.where(first >= 0, (row - 1) * nx + (col - 1), -1)

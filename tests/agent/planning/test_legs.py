@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from agent.mapping import threads
 from agent.mapping.grid import Grid
 from agent.planning.ipp import ROUTE_MAX_TILES, WeedObjective, weed_plan
 from agent.planning.legs import MAX_SAMPLES, SAMPLES_PER_TILE, along_legs
@@ -88,3 +89,7 @@ def test_legs_equal_the_tiles_read_sample_by_sample_on_random_fields(seed):
     assert np.array_equal(leg.gain, gain_ref)
     assert np.array_equal(leg.n_tiles, count_ref)
     assert np.array_equal(leg.first, first_ref)
+    with threads.compute_threads(2):  # the blocks of legs over two threads: the same legs
+        two = along_legs(start, goals, gain, is_open, grid, pitch)
+    assert np.array_equal(two.gain, leg.gain) and np.array_equal(two.n_tiles, leg.n_tiles)
+    assert np.array_equal(two.first, leg.first)
