@@ -9,7 +9,7 @@ holds, field by field (the numpy arrays each one reaches), beside the process's 
 
     python bench/profile_mission.py [--mission examples/missions/paper.yaml] [--budget-s 600]
                                     [--refit-schedule every|adaptive] [--top 25]
-                                    [--continue RUN_DIR]
+                                    [--continue RUN_DIR] [--timer wall|cpu]
 """
 
 from __future__ import annotations
@@ -35,9 +35,11 @@ from agent.config import load_mission, parse_mission
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def profiled(fn: Callable[..., Any], profiles: list[cProfile.Profile], lock: threading.Lock) -> Callable[..., Any]:
+def profiled(
+    fn: Callable[..., Any], profiles: list[cProfile.Profile], lock: threading.Lock, timer: Callable[[], float]
+) -> Callable[..., Any]:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        profile = cProfile.Profile()
+        profile = cProfile.Profile(timer)
         try:
             return profile.runcall(fn, *args, **kwargs)
         finally:
@@ -86,6 +88,13 @@ def main() -> None:
     parser.add_argument("--refit-schedule", choices=["every", "adaptive"])
     parser.add_argument("--top", type=int, default=25)
     parser.add_argument("--continue", dest="continue_dir", type=Path, help="profile the next flight of RUN_DIR")
+    parser.add_argument(
+        "--timer",
+        choices=["wall", "cpu"],
+        default="wall",
+        help="what the profile counts: the wall clock, or each thread's CPU time (on a shared machine the "
+        "others' load then inflates the counts far less; BLAS's and the grid workers' own threads are not counted)",
+    )
     args = parser.parse_args()
     if args.continue_dir is not None:
         args.mission = args.continue_dir / "mission.yaml"
@@ -98,9 +107,10 @@ def main() -> None:
 
     workers: list[cProfile.Profile] = []
     lock = threading.Lock()
-    driver.fold_and_think = profiled(driver.fold_and_think, workers, lock)
-    driver.timed_refit = profiled(driver.timed_refit, workers, lock)
-    loop_profile = cProfile.Profile()
+    timer = time.perf_counter if args.timer == "wall" else time.thread_time
+    driver.fold_and_think = profiled(driver.fold_and_think, workers, lock, timer)
+    driver.timed_refit = profiled(driver.timed_refit, workers, lock, timer)
+    loop_profile = cProfile.Profile(timer)
     t0 = time.perf_counter()
     loop_profile.enable()
     resumed = None
