@@ -216,8 +216,12 @@ def improve(
     np.hypot(np.subtract.outer(pts[:, 0], pts[:, 0]), np.subtract.outer(pts[:, 1], pts[:, 1]), out=legs[1:])
     scratch = _Scratch(order.size)
     for _ in range(max_moves):
-        pts, w = pts_all[order], w_all[order]
-        cost = abs(weighted_latency(start, pts, w, speed_m_s, frame_s))
+        w = w_all[order]
+        # ``weighted_latency`` of the route, its legs read from the table: |r_k − r_{k−1}|, the vehicle first
+        legs_in = np.empty(order.size)
+        legs_in[0] = legs[0, 0]
+        legs_in[1:] = np.diagonal(legs[1:], -1)
+        cost = abs(float(np.dot(w, np.cumsum(legs_in / speed_m_s + frame_s))))
         delta, kind, a, b = _best_move_of(legs, w, speed_m_s, frame_s, scratch)
         if not delta < -tol * max(cost, 1e-12):
             break

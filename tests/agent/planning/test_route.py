@@ -67,3 +67,35 @@ def test_nearest_first_keeps_the_given_order_and_chains_the_rest_from_its_end():
 def test_improve_refuses_an_order_that_is_not_a_permutation():
     with pytest.raises(ValueError, match="permutation"):
         improve(np.zeros(2), np.zeros((3, 2)), np.ones(3), np.array([0, 0, 1]), SPEED, FRAME)
+
+
+def _improve_recomputed(start, pts_all, w_all, order, max_moves, tol=1e-9):
+    """``improve`` with the distances recomputed from the points in route order at every move
+    (what its table, kept in route order and permuted with each move, must equal)."""
+    order = order.copy()
+    for _ in range(max_moves):
+        pts, w = pts_all[order], w_all[order]
+        cost = abs(weighted_latency(start, pts, w, SPEED, FRAME))
+        dist = np.hypot(*(pts[:, None] - pts[None]).transpose(2, 0, 1))
+        delta, kind, a, b = route._best_move(start, pts, dist, w, SPEED, FRAME)
+        if not delta < -tol * max(cost, 1e-12):
+            break
+        if kind == "reverse":
+            order[a : b + 1] = order[a : b + 1][::-1].copy()
+        else:
+            order = np.concatenate([order[:b], [order[a]], order[b:a], order[a + 1 :]])
+    return order
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_improve_makes_the_moves_of_distances_recomputed_at_every_move(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 200))
+    pts, w = rng.uniform(0, 80, (n, 2)), rng.uniform(0, 1, n) ** 3
+    if seed % 3 == 0:
+        pts = np.round(pts / 4.0) * 4.0  # points on a lattice: equal legs, ties between moves
+    start = pts[0].copy() if seed % 4 == 0 else rng.uniform(0, 80, 2)
+    order = rng.permutation(n)
+    moves = int(rng.integers(1, 60))
+    expected = _improve_recomputed(start, pts, w, order, moves)
+    assert np.array_equal(improve(start, pts, w, order, SPEED, FRAME, max_moves=moves), expected)
