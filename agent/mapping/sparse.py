@@ -30,6 +30,7 @@ import threading
 import numpy as np
 from scipy.linalg import blas, lapack, solve_triangular
 
+from agent.mapping import threads
 from agent.mapping.gp import (
     _SINGLE_SOLVE_COND,
     DEFAULT_JITTER,
@@ -304,16 +305,21 @@ class SparseGPMap:
         lb_solve = lb
         if lb is not None and _solves_single(lb, dtype):
             lb_solve = lb.astype(np.float32)
-        for c0 in range(0, grid.shape[0], _GRID_CHUNK):
-            c1 = min(grid.shape[0], c0 + _GRID_CHUNK)
-            w = np.asarray(basis.w[:, c0:c1], dtype=np.float64)
-            mean[c0:c1] = w.T @ c
+
+        def grid_columns(cols: slice) -> None:  # the posterior on these grid cells
+            w = np.asarray(basis.w[:, cols], dtype=np.float64)
+            mean[cols] = w.T @ c
             if lb_solve is None:
-                var[c0:c1] = basis.resid[c0:c1] + np.einsum("ij,ij->j", w, w)
+                var[cols] = basis.resid[cols] + np.einsum("ij,ij->j", w, w)
             else:
-                w_solve = w if lb_solve.dtype == np.float64 else basis.w[:, c0:c1]
+                w_solve = w if lb_solve.dtype == np.float64 else basis.w[:, cols]
                 v = solve_triangular(lb_solve, w_solve, lower=True, check_finite=False)
-                var[c0:c1] = basis.resid[c0:c1] + np.einsum("ij,ij->j", v, v, dtype=np.float64)
+                var[cols] = basis.resid[cols] + np.einsum("ij,ij->j", v, v, dtype=np.float64)
+
+        big_m = grid.shape[0]  # the chunks over the grid workers, as the basis's
+        threads.parallel_map(
+            grid_columns, [slice(c0, min(big_m, c0 + _GRID_CHUNK)) for c0 in range(0, big_m, _GRID_CHUNK)]
+        )
         return cls(basis, jitter, rows, n, s_r, u, c, mean, np.maximum(var, 0.0), dtype)
 
     # -- state --------------------------------------------------------------------------------

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from agent.mapping import threads
 from agent.mapping.gp import GPInputError, GPMap, Hyperparameters
 from agent.mapping.kernel import matern32_np
 from agent.mapping.scalable import ScalableGP, make_gp, rebase
@@ -309,3 +310,16 @@ def test_a_float32_map_solves_in_float32_and_keeps_the_exact_maps_rmse():
         return float(np.sqrt(np.mean((mean - truth) ** 2)))
 
     assert rmse(f32.grid_mean) <= 1.02 * rmse(exact.grid_mean)
+
+
+@pytest.mark.parametrize("grid_dtype", [np.float32, np.float64])
+def test_a_factorisation_over_two_grid_workers_is_the_one_in_one_thread(grid_dtype):
+    grid = grid_points(96)  # 9,216 cells: five chunks of the grid pass
+    z = lattice_inducing(grid, (96, 96), 0.08, spacing_per_lengthscale=0.5)
+    x, y = sample_gp(HYPER, 300, seed=4)
+    with threads.compute_threads(1):  # BLAS in one thread in both, as in a mission
+        one = SparseGPMap.fit(grid, HYPER, z, x, y, grid_dtype=grid_dtype)
+    with threads.compute_threads(2):
+        two = SparseGPMap.fit(grid, HYPER, z, x, y, grid_dtype=grid_dtype)
+    assert np.array_equal(one.grid_mean, two.grid_mean)
+    assert np.array_equal(one.grid_var, two.grid_var)
