@@ -303,8 +303,8 @@ def _export(run_dir: Path, *, after_flight: bool = False) -> int:
         console.print(f"[red]export failed[/red] {escape(str(exc))}")
         return 2
     console.print(
-        f"GIS export: {len(done.zones)} treatment zone(s), {sum(z.area_m2 for z in done.zones):.1f} m², "
-        f"EPSG:{done.crs_epsg}, field placed by {done.geo_source}"
+        f"GIS export: {len(done.zones)} treatment zone(s) above a weed fraction of {done.treat_above:.3g}, "
+        f"{sum(z.area_m2 for z in done.zones):.1f} m², EPSG:{done.crs_epsg}, field placed by {done.geo_source}"
     )
     return 0
 

@@ -692,9 +692,11 @@ class ExportConfig(_Section):
     """The GIS products of a run (``weedmap-agent export``): treatment zones are the ground whose
     mapped weed fraction is above ``treat_above``, grown by ``buffer_m`` and kept inside the field,
     zones under ``min_zone_area_m2`` dropped; ``pixel_m`` is the GeoTIFFs' pixel (null: the map's
-    grid cell)."""
+    grid cell). ``treat_share`` (null: off) lowers the threshold, never above ``treat_above``, to
+    the largest whose zones hold that share of the weed the map holds (``agent.export.threshold``)."""
 
     treat_above: Annotated[float, Field(ge=0, lt=1)] = 0.05
+    treat_share: Annotated[float, Field(gt=0, le=1)] | None = None
     buffer_m: Annotated[float, Field(ge=0, le=50)] = 0.5
     min_zone_area_m2: Annotated[float, Field(ge=0, le=100_000)] = 1.0
     pixel_m: Annotated[float, Field(ge=0.01, le=100)] | None = None

@@ -14,7 +14,8 @@ square dilation), kept inside the field's cells, pieces under ``min_area_m2`` dr
 on a scoring raster of blocks of whole truth pixels (about a quarter of a cell, never below one
 pixel), and scored: ``recall_pct`` is the share of the weed pixels inside a zone, ``sprayed_pct`` the
 zones' field area as a share of the field's. The oracle prescription is the same drawing from the
-truth's own cell fractions: what a perfect map of that grid would spray.
+truth's own cell fractions: what a perfect map of that grid would spray. With ``treat_share`` the
+threshold follows each map (``ZoneRule.threshold``), the truth's own included.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from agent.export.threshold import treatment_threshold
 from agent.mapping.grid import Grid
 
 BLOCKS_PER_CELL = 4  # the scoring raster's blocks along a cell's side
@@ -37,6 +39,11 @@ class ZoneRule:
     treat_above: float = 0.05
     buffer_m: float = 0.5
     min_area_m2: float = 1.0
+    treat_share: float | None = None  # see agent.export.threshold
+
+    def threshold(self, cell_fractions: np.ndarray) -> float:
+        """The weed fraction the zones of a map with these field cells are drawn above."""
+        return treatment_threshold(cell_fractions, treat_above=self.treat_above, treat_share=self.treat_share)
 
 
 EXPORT_ZONES = ZoneRule()  # the export section's defaults

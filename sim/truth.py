@@ -122,17 +122,20 @@ class TruthEvaluator:
         """The run's figures that do not change from step to step: the truth's own prescription."""
         if self._yardstick is None:
             return {}
-        z = self._zones
-        oracle = self._yardstick.oracle(treat_above=z.treat_above, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2)
+        z, y = self._zones, self._yardstick
+        threshold = z.threshold(y.cell_truth[y.cells])
+        oracle = y.oracle(treat_above=threshold, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2)
         return {"oracle_zone_recall_pct": oracle.recall_pct, "oracle_sprayed_pct": oracle.sprayed_pct}
 
     def _prescribe(self, mean_map: np.ndarray) -> Prescription:
         assert self._yardstick is not None
-        above = np.asarray(mean_map) > self._zones.treat_above
+        z = self._zones
+        mean_map = np.asarray(mean_map)
+        threshold = z.threshold(mean_map[self._yardstick.cells])
+        above = mean_map > threshold
         if self._prescription is None or self._above is None or not np.array_equal(above, self._above):
-            z = self._zones
             self._prescription = self._yardstick.prescription(
-                mean_map, treat_above=z.treat_above, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2
+                mean_map, treat_above=threshold, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2
             )
             self._above = above
         return self._prescription

@@ -156,7 +156,12 @@ def build_flight(
             area.grid,
             detect_alt_m=mission.detect_alt_m,
             cells=area.field_mask,
-            zones=ZoneRule(treat_above=ex.treat_above, buffer_m=ex.buffer_m, min_area_m2=ex.min_zone_area_m2),
+            zones=ZoneRule(
+                treat_above=ex.treat_above,
+                buffer_m=ex.buffer_m,
+                min_area_m2=ex.min_zone_area_m2,
+                treat_share=ex.treat_share,
+            ),
         )
     return Flight(mission, area, settings, autopilot, camera, world, vehicle, evaluator, waypoints)
 

@@ -35,6 +35,7 @@ from agent.export.flight import footprints, path_m
 from agent.export.kml import write_kml
 from agent.export.placement import PlacementError, mission_geoframe, read_georef
 from agent.export.raster import field_to_crs, utm_grid, write_cog
+from agent.export.threshold import treatment_threshold
 from agent.export.vectors import WGS84, to_wgs84, write_layer
 from agent.export.zones import Zone, treatment_zones
 from agent.geo import GeoFrame
@@ -70,6 +71,7 @@ class Exported:
     geo: GeoFrame
     geo_source: str
     crs_epsg: int
+    treat_above: float  # the weed fraction the zones were drawn above (``agent.export.threshold``)
 
 
 def _maps(run_dir: Path) -> tuple[Grid, np.ndarray, np.ndarray, np.ndarray]:
@@ -134,10 +136,13 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
         write_cog(run_dir / "weed_mean.tif", mean_px, ugrid, description="posterior mean weed fraction"),
         write_cog(run_dir / "weed_std.tif", std_px, ugrid, description="posterior std of the weed fraction"),
     ]
+    threshold = treatment_threshold(
+        np.clip(mean[mask], 0.0, 1.0), treat_above=cfg.treat_above, treat_share=cfg.treat_share
+    )
     zones = treatment_zones(
         np.where(ugrid.valid, mean_px, 0.0),
         ugrid,
-        treat_above=cfg.treat_above,
+        treat_above=threshold,
         buffer_m=cfg.buffer_m,
         min_area_m2=cfg.min_zone_area_m2,
     )
@@ -207,10 +212,10 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
     )
     from agent.export.figure import plot_zones
 
-    paths.append(plot_zones(run_dir / "zones.png", mean_px, ugrid, zones, treat_above=cfg.treat_above))
+    paths.append(plot_zones(run_dir / "zones.png", mean_px, ugrid, zones, treat_above=threshold))
     epsg = ugrid.crs.to_epsg()
     assert epsg is not None
-    return Exported(paths, zones, geo, source, int(epsg))
+    return Exported(paths, zones, geo, source, int(epsg), threshold)
 
 
 def _to_crs(region: object, geo: GeoFrame, crs: object) -> object:

@@ -172,6 +172,19 @@ def test_unbuffered_zones_are_the_raster_pixels_above_the_threshold(run_dir, tmp
     assert sum(z.area_m2 for z in buffered.zones) > total_m2
 
 
+def test_a_treat_share_lowers_the_threshold_until_the_zones_hold_that_share_of_the_mapped_weed(run_dir):
+    _, mean, _, mask = _maps(run_dir)
+    cells = np.clip(mean[mask], 0.0, 1.0)
+    plain = export_run(run_dir, ExportConfig(buffer_m=0.0, min_zone_area_m2=0.0))
+    held = cells[cells > plain.treat_above].sum() / cells.sum()
+    assert plain.treat_above == 0.05 and held < 0.99  # the fixture's map has weed below the threshold
+    shared = export_run(run_dir, ExportConfig(buffer_m=0.0, min_zone_area_m2=0.0, treat_share=0.99))
+    assert shared.treat_above < 0.05
+    assert cells[cells > shared.treat_above].sum() >= 0.99 * cells.sum()
+    assert sum(z.area_m2 for z in shared.zones) > sum(z.area_m2 for z in plain.zones)
+    export_run(run_dir)  # the mission's own zones back for the other tests
+
+
 def test_a_finer_pixel_is_the_same_map_on_more_pixels(run_dir):
     with rasterio.open(run_dir / "weed_mean.tif") as src:
         coarse, coarse_px = src.read(1), src.res[0]
@@ -241,7 +254,7 @@ def test_export_command_on_a_finished_run(run_dir, capsys):
     (run_dir / "weed_mean.tif").unlink()
     assert main(["export", str(run_dir)]) == 0
     err = " ".join(capsys.readouterr().err.split())
-    assert "treatment zone" in err and "EPSG:32631" in err
+    assert "treatment zone(s) above a weed fraction of 0.05" in err and "EPSG:32631" in err
     with rasterio.open(run_dir / "weed_mean.tif") as src:
         assert src.crs.to_epsg() == 32631
 
@@ -291,6 +304,8 @@ def test_a_simulated_run_at_home_is_placed_at_the_default_home(tmp_path):
         ({"buffer_m": -1}, "export.buffer_m"),
         ({"min_zone_area_m2": -3}, "export.min_zone_area_m2"),
         ({"pixel_m": 0}, "export.pixel_m"),
+        ({"treat_share": 0}, "export.treat_share"),
+        ({"treat_share": 1.5}, "export.treat_share"),
         ({"sprayer": "x"}, "unknown key 'sprayer' in 'export'"),
     ],
 )
