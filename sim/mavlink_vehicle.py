@@ -190,6 +190,7 @@ class CopterSim:
         self.peer_heartbeat_types: set[int] = set()  # the MAV_TYPEs of the heartbeats heard
         self._on_ground_since_s = 0.0
         self._refusals: dict[int, _Refusal] = {}
+        self._late: dict[int, int] = {}  # commands that come after the disarm timer, times left
         self.fence: list[tuple[int, float, int, int]] = []  # the fence held: (command, param1, lat e7, lon e7)
         self._fence_upload: list[tuple[int, float, int, int] | None] | None = None
         self._fence_refusal: int | None = None
@@ -218,6 +219,12 @@ class CopterSim:
     ) -> None:
         """Answer ``command`` with ``result`` (and a STATUSTEXT ``reason``), ``times`` times or for ever."""
         self._refusals[command] = _Refusal(result, reason, times)
+
+    def arrive_late(self, command: int, times: int = 1) -> None:
+        """The next ``times`` ``command``s arrive after the timer that disarms a vehicle armed on the
+        ground (``disarm_delay_s``) has run out, as from an agent slower than the autopilot: a
+        vehicle armed on the ground disarms before it handles them."""
+        self._late[command] = self._late.get(command, 0) + times
 
     def refuse_fence(self, result: int | None = m2.MAV_MISSION_NO_SPACE) -> None:
         """Answer every fence upload's MISSION_COUNT with a MISSION_ACK of ``result`` (None: accept)."""
@@ -524,6 +531,10 @@ class CopterSim:
 
     def _command(self, msg: MAVLinkMessage) -> int:
         cmd = int(msg.command)
+        if self._late.get(cmd, 0) > 0:
+            self._late[cmd] -= 1
+            if self.armed and not self.in_air:
+                self._disarm("Disarming: not flying")
         refusal = self._refusals.get(cmd)
         if refusal is not None:
             if refusal.times is not None:

@@ -291,7 +291,22 @@ class VehicleLink(ABC):
         try:
             if arducopter and not self.in_control:
                 raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
-            await self._command_takeoff(alt_m)
+            try:
+                await self._command_takeoff(alt_m)
+            except CommandRefusedError as exc:
+                if not await self._disarmed_on_the_ground():
+                    raise
+                # the autopilot's own timer disarmed it before the command came (ArduCopter: 10 s
+                # armed on the ground): arm again, once, and send it again
+                self._status(
+                    f"takeoff refused ({'; '.join(exc.reasons) or exc.result_name}) with the vehicle disarmed on "
+                    "the ground; arming again"
+                )
+                await self._arm()
+                if arducopter and not self.in_control:
+                    left = f"takeoff: the vehicle left GUIDED while arming (now {self.mode})"
+                    raise PilotOverrideError(left) from exc
+                await self._command_takeoff(alt_m)
             if not arducopter:  # PX4 enters its takeoff mode on the command
                 self.tm.modes.expect(custom_mode=self.flavour.custom_mode("AUTO_TAKEOFF"))
             self._status(f"taking off to {alt_m:g} m")
@@ -306,6 +321,16 @@ class VehicleLink(ABC):
         except AutopilotError as exc:
             await self._abandon_takeoff(exc)
             raise
+
+    async def _disarmed_on_the_ground(self) -> bool:
+        """Whether the vehicle is (or within a HEARTBEAT's wait turns out to be) disarmed on the ground."""
+        if self.tm.in_air:
+            return False
+        try:
+            await self._wait_until(lambda: not self.tm.armed, timeout_s=self.options.mode_timeout_s, what="disarmed")
+        except WaitTimeoutError:
+            return False
+        return not self.tm.in_air
 
     async def _abandon_takeoff(self, why: AutopilotError) -> None:
         async def disarm() -> None:

@@ -159,6 +159,38 @@ def test_takeoff_refused_is_a_typed_error_and_nothing_flies() -> None:
     assert "Takeoff: rejected by the test" in str(err)
 
 
+def arms(server: MavlinkVehicleServer) -> int:
+    return sum(1 for t, c in server.sim.commands_seen if t == "COMMAND_LONG" and c == m2.MAV_CMD_COMPONENT_ARM_DISARM)
+
+
+def test_a_takeoff_that_comes_after_the_autopilot_disarmed_itself_arms_again_once() -> None:
+    async def run() -> tuple[list[str], MavlinkVehicleServer, float]:
+        async with flight() as (server, ap, statuses):
+            await ap.connect()
+            server.sim.arrive_late(m2.MAV_CMD_NAV_TAKEOFF)
+            await ap.takeoff(7.0)
+            return statuses, server, (await ap.state()).alt_m
+
+    statuses, server, alt_m = run_virtual(run())
+    assert alt_m >= 7.0 - 0.5
+    assert arms(server) == 2
+    assert any(s.startswith("takeoff refused") and s.endswith("disarmed on the ground; arming again") for s in statuses)
+
+
+def test_a_takeoff_refused_twice_with_the_vehicle_disarmed_is_a_typed_error_and_nothing_flies() -> None:
+    async def run() -> tuple[MavlinkVehicleServer, list[str]]:
+        async with flight() as (server, ap, statuses):
+            await ap.connect()
+            server.sim.arrive_late(m2.MAV_CMD_NAV_TAKEOFF, times=2)
+            with pytest.raises(CommandRefusedError):
+                await ap.takeoff(7.0)
+            assert not server.sim.armed and server.sim.alt_m == 0.0
+            return server, statuses
+
+    server, statuses = run_virtual(run())
+    assert sum("arming again" in s for s in statuses) == 1 and setpoints(server) == 0
+
+
 def test_garbage_and_truncated_bytes_are_counted_and_ignored() -> None:
     async def run() -> tuple[int, int, tuple[float, float]]:
         async with flight() as (server, ap, _):
