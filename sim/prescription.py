@@ -14,8 +14,9 @@ square dilation), kept inside the field's cells, pieces under ``min_area_m2`` dr
 on a scoring raster of blocks of whole truth pixels (about a quarter of a cell, never below one
 pixel), and scored: ``recall_pct`` is the share of the weed pixels inside a zone, ``sprayed_pct`` the
 zones' field area as a share of the field's. The oracle prescription is the same drawing from the
-truth's own cell fractions: what a perfect map of that grid would spray. With ``treat_share`` the
-threshold follows each map (``ZoneRule.threshold``), the truth's own included.
+truth's own cell fractions at ``treat_above``: what a perfect map of that grid would spray. With
+``treat_share`` a map's zones are drawn at the threshold that map gives (``ZoneRule.threshold``);
+the oracle's stay at ``treat_above``, the agronomic reference.
 """
 
 from __future__ import annotations

@@ -122,9 +122,8 @@ class TruthEvaluator:
         """The run's figures that do not change from step to step: the truth's own prescription."""
         if self._yardstick is None:
             return {}
-        z, y = self._zones, self._yardstick
-        threshold = z.threshold(y.cell_truth[y.cells])
-        oracle = y.oracle(treat_above=threshold, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2)
+        z = self._zones  # the truth's zones at treat_above: what a perfect map sprays at the agronomic threshold
+        oracle = self._yardstick.oracle(treat_above=z.treat_above, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2)
         return {"oracle_zone_recall_pct": oracle.recall_pct, "oracle_sprayed_pct": oracle.sprayed_pct}
 
     def _prescribe(self, mean_map: np.ndarray) -> Prescription:

@@ -91,19 +91,18 @@ def test_the_evaluator_scores_the_map_on_the_grids_cells_and_its_zones():
     assert found.cell_rmse == pytest.approx(0.25 / 5)
 
 
-def test_with_a_treat_share_the_zones_follow_each_maps_threshold_the_truths_own_too():
+def test_with_a_treat_share_the_zones_follow_each_maps_threshold_and_the_truths_stay_at_treat_above():
     base = truth_10x10()
     truth = GroundTruth(base.weed_px, base.field_px, base.footprint_px, base.eval_points_m, base.eval_truth, gsd_m=1.0)
     grid = Grid((0.0, 0.0), 2.0, (5, 5))
     cells = np.ones((5, 5), dtype=bool)
     rule = ZoneRule(treat_above=0.5, buffer_m=0.0, min_area_m2=0.0, treat_share=0.9)
     evaluator = TruthEvaluator(truth, grid, cells=cells, zones=rule)
-    # the truth's cells: (0, 0) all weed (0.8 of it), (4, 4) a quarter: at 0.5 only (0, 0) is above,
-    # and to hold 0.9 of the weed the threshold drops below 0.25
-    assert evaluator.figures()["oracle_zone_recall_pct"] == pytest.approx(100.0)
+    # the truth's cells: (0, 0) all weed (0.8 of it), (4, 4) a quarter: at 0.5 only (0, 0) is above
+    assert evaluator.figures()["oracle_zone_recall_pct"] == pytest.approx(80.0)
     mean = np.zeros((5, 5))
     mean[0, 0], mean[4, 4] = 0.8, 0.2
-    found = evaluator.evaluate(_metrics(), mean, None)
+    found = evaluator.evaluate(_metrics(), mean, None)  # 0.9 of the map's weed: the threshold drops below 0.2
     assert found.zone_recall_pct == pytest.approx(100.0)
     plain = TruthEvaluator(truth, grid, cells=cells, zones=ZoneRule(treat_above=0.5, buffer_m=0.0, min_area_m2=0.0))
     assert plain.evaluate(_metrics(), mean, None).zone_recall_pct == pytest.approx(80.0)
