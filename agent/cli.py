@@ -22,12 +22,13 @@ from rich.table import Table
 
 from agent.autopilot.base import AutopilotError, FieldElsewhereError
 from agent.camera.frame import footprint_side_m
-from agent.config import ConfigError, MissionConfig, load_mission
+from agent.config import MAX_MEMORY_MB, ConfigError, MissionConfig, load_mission
 from agent.extras import MissingExtraError, missing, require
 from agent.outdir import refuse_links
 
 if TYPE_CHECKING:
     from agent.area import MissionArea
+    from agent.preflight import FlightFigures
 
 console = Console(stderr=True, soft_wrap=True)  # a message stays one line, whatever the terminal
 
@@ -47,10 +48,22 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from agent.app.camera import camera_ready
     from agent.app.flight import desk_flight
     from agent.app.ground import preflight
-    from agent.preflight import straight_return_crossing_pct
+    from agent.app.run import with_memory_cap
+    from agent.journal import JournalError, read_journal
+    from agent.mission.resume import earlier_flights
+    from agent.preflight import EarlierFlights, straight_return_crossing_pct
 
-    mission = with_connection(_load(args.mission), connect=args.connect, backend=args.backend)
-    ground = preflight(mission, output_dir=mission.output_dir, create=False, warn=_warn)
+    mission = with_memory_cap(
+        with_connection(_load(args.mission), connect=args.connect, backend=args.backend), args.max_memory
+    )
+    earlier = EarlierFlights()
+    if args.continue_dir is not None:
+        run_dir = _given_run_dir(args.continue_dir, source="validate")
+        try:
+            earlier = earlier_flights(read_journal(run_dir))
+        except JournalError as exc:
+            raise ConfigError([f"--continue: {exc}"], source="validate") from None
+    ground = preflight(mission, output_dir=mission.output_dir, create=False, warn=_warn, earlier=earlier)
     a, world, f = ground.area, ground.world, ground.figures
     camera = desk_flight(mission, area=a, world=world).camera  # the camera's folder, the model
     if mission.camera.kind != "simulated":  # a real camera is probed as run will: said, not refused, at a desk
@@ -81,7 +94,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         f"{f.footprint_side_m:.2f} m at {mission.vehicle.inspect_alt_m:g} m{window}\n"
         f"  lawnmower sweep {f.lawnmower_s:.0f} s ({f.lawnmower_frames} frames at {mission.vehicle.speed_m_s:g} m/s) "
         f"against a budget of {mission.budget_s:.0f} s; the fence admits {f.fence_field_pct:.0f} % of the field\n"
-        f"  memory about {f.memory_bytes / 2**20:.0f} MiB; run directory about {f.run_dir_bytes / 2**20:.1f} MiB"
+        f"  memory about {_memory(f, earlier.observations)}; run directory about {f.run_dir_bytes / 2**20:.1f} MiB"
     )
     batteries = max(1, math.ceil(f.lawnmower_s / mission.budget_s))
     g = a.geometry
@@ -106,6 +119,20 @@ def cmd_validate(args: argparse.Namespace) -> int:
         if figure is not None:
             console.print(f"  plan: {escape(str(figure))}")
     return 0
+
+
+def _memory(f: FlightFigures, earlier_n: int) -> str:
+    """The memory estimate as ``validate`` says it: the whole, the map's peak, the cap."""
+    text = f"{f.memory_bytes / 1e6:,.0f} MB"
+    p = f.map_peak
+    if p is not None:
+        form = f"{p.inducing:,} inducing points" if p.inducing else "exact"
+        loaded = f", {earlier_n:,} of them from earlier flights" if earlier_n else ""
+        sparse = "" if p.sparse_from is None or p.inducing else f", sparse from {p.sparse_from:,}"
+        text += f" (the map {p.bytes / 1e6:,.0f} MB at its {p.phase}, {p.n:,} observations{loaded}, {form}{sparse})"
+    if f.max_memory_bytes is not None:
+        text += f", within the cap of {f.max_memory_bytes / 1e6:,.0f} MB"
+    return text
 
 
 def _plan_figure(mission: MissionConfig, area: MissionArea, mission_path: Path) -> Path | None:
@@ -184,6 +211,18 @@ def _summary_table(summary: dict) -> Table:
             f"{summary['area_seen_pct']:.1f} % of {summary['area_m2']:.0f} m²; the map expects "
             f"{summary['expected_weed_m2']:.1f} m² of weed",
         )
+    form = summary.get("map")
+    if form is not None and form.get("form") == "sparse":
+        spacing = f"{form['spacing_per_lengthscale']:.2f} ℓ apart"
+        if form["spacing_per_lengthscale"] > form["asked_spacing_per_lengthscale"] + 1e-9:
+            spacing += (
+                f", coarser than the {form['asked_spacing_per_lengthscale']:g} ℓ asked "
+                f"(at most {form['max_inducing']:,} points)"
+            )
+        since = ""
+        if form.get("sparse_reason") is not None:
+            since = f", since {form['sparse_at_observations']:,} observations ({form['sparse_reason']})"
+        table.add_row("map", f"sparse: {form['inducing_points']:,} inducing points {spacing}{since}")
     table.add_row("mean posterior variance", fmt(summary["mean_variance"]))
     table.add_row("wall time", fmt(summary["wall_s"], " s"))
     t = summary.get("telemetry") or {}
@@ -200,9 +239,12 @@ def _summary_table(summary: dict) -> Table:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from agent.app.heap import return_freed_memory
     from agent.app.run import Say, fly_run, load_run_mission, open_run, write_run
     from agent.journal import JournalError
     from agent.signals import deferred_signals
+
+    return_freed_memory()  # resident memory follows what the map holds (agent.app.heap)
 
     run_dir = _run_dir(args)
     mission = load_run_mission(
@@ -212,6 +254,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         connect=args.connect,
         backend=args.backend,
         output_dir=args.output_dir,
+        max_memory_mb=args.max_memory,
     )
     say = Say(
         info=lambda text: console.print(escape(text)),
@@ -339,11 +382,26 @@ def _run_dir(args: argparse.Namespace) -> Path | None:
     given = args.resume or args.continue_dir
     if given is None:
         return None
+    return _given_run_dir(given, source="run")
+
+
+def _given_run_dir(given: str, *, source: str) -> Path:
     run_dir = Path(given).resolve()
     if not (run_dir / "log.jsonl").is_file() or not (run_dir / "mission.yaml").is_file():
-        raise ConfigError([f"{given} is not a run directory (it needs mission.yaml and log.jsonl)"], source="run")
-    refuse_links(run_dir, source="run")
+        raise ConfigError([f"{given} is not a run directory (it needs mission.yaml and log.jsonl)"], source=source)
+    refuse_links(run_dir, source=source)
     return run_dir
+
+
+def _megabytes(text: str) -> float:
+    """A ``--max-memory`` value: MB (10⁶ bytes), a number in (0, ``MAX_MEMORY_MB``]."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value <= MAX_MEMORY_MB:  # NaN fails this too
+        raise argparse.ArgumentTypeError(f"expected megabytes, a number in (0, {MAX_MEMORY_MB:g}], got {text!r}")
+    return value
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -428,11 +486,25 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="RUN_DIR",
         help="fly the mission as the next flight of RUN_DIR (the next battery), on the map its flights made",
     )
+    run.add_argument(
+        "--max-memory",
+        type=_megabytes,
+        metavar="MB",
+        help="the memory to keep to, MB: the map goes sparse sooner, on a coarser lattice if need be "
+        "(overrides gp.max_memory_mb)",
+    )
     run.set_defaults(func=cmd_run)
     val = sub.add_parser("validate", help="check a mission file without flying")
     val.add_argument("mission", help="mission YAML file")
     val.add_argument("--connect", metavar="URL", help="check this connection string too (overrides autopilot.connect)")
     val.add_argument("--backend", choices=["pymavlink", "mavsdk"], help="MAVLink backend (overrides autopilot.backend)")
+    val.add_argument(
+        "--continue",
+        dest="continue_dir",
+        metavar="RUN_DIR",
+        help="check the mission as the next flight of RUN_DIR: the memory estimate counts the map its flights made",
+    )
+    val.add_argument("--max-memory", type=_megabytes, metavar="MB", help="check this cap (overrides gp.max_memory_mb)")
     val.set_defaults(func=cmd_validate)
     sim = sub.add_parser(
         "sim", help="run the MAVLink simulator (the kinematic vehicle behind a MAVLink endpoint) until Ctrl-C"

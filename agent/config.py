@@ -45,6 +45,7 @@ MarginM = Annotated[float, Field(ge=0, le=100), AfterValidator(_margin)]  # a po
 MAX_FIELD_SIDE_M = 2000.0  # a field's longer side, image or synthetic
 MIN_FIELD_SIDE_M = 10.0  # ... and its shorter side
 MAX_ALT_M = 120.0  # the usual legal ceiling above ground
+MAX_MEMORY_MB = 1_000_000.0  # gp.max_memory_mb: a terabyte
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"  # a mission name is part of a file name
 MAX_MISSION_FILE_BYTES = 1_000_000  # a mission file is a few KB; larger is not a mission
 MAX_YAML_NODES = 100_000  # a mission file's nodes with every alias expanded (a few hundred in practice)
@@ -509,7 +510,11 @@ class GPConfig(_Section):
     every ``refit_every`` frames, the sparse one as its frames grow by ``sparse_refit_growth``);
     off by default, so the paper's field keeps the exact map up to ``sparse_above``.
     ``sparse_spacing_per_lengthscale``: the sparse map's inducing points lie on the grid's
-    lattice at most this many lengthscales apart (the stride rounds down to whole cells)."""
+    lattice at most this many lengthscales apart (the stride rounds down to whole cells).
+    ``max_memory_mb``: the memory the agent keeps to, MB (10⁶ bytes; None: no cap; ``run
+    --max-memory`` overrides it): the map goes sparse sooner (once its exact map's next refit
+    would pass what the rest of the process leaves) on a lattice coarse enough to fit; not part
+    of the mission's identity, so each battery may have its own."""
 
     refit_every: Annotated[int, Field(ge=1, le=100_000)] = 10
     refit_schedule: Literal["every", "adaptive"] = "every"
@@ -523,6 +528,7 @@ class GPConfig(_Section):
     sparse_refit_growth: Annotated[float, Field(ge=1.0, le=100)] = 1.5
     sparse_by_cost: bool = False
     sparse_spacing_per_lengthscale: Annotated[float, Field(gt=0.05, le=2.0)] = 0.5
+    max_memory_mb: Annotated[float, Field(gt=0, le=MAX_MEMORY_MB)] | None = None
     hyper: HyperConfig = HyperConfig()
 
 
@@ -816,6 +822,8 @@ class MissionConfig(_Section):
         Keys younger than the journal's schema are left out while at their defaults, so a run
         journaled before them flies on."""
         data = self.model_dump(mode="json", exclude=set(FLIGHT_KEYS))
+        for section, key in FLIGHT_SECTION_KEYS:
+            del data[section][key]
         defaults = type(self)().model_dump(mode="json")
         for section, key in LATER_KEYS:
             if data[section][key] == defaults[section][key]:
@@ -831,6 +839,7 @@ class MissionConfig(_Section):
 
 
 FLIGHT_KEYS = ("budget_s", "output_dir", "autopilot", "export")
+FLIGHT_SECTION_KEYS = (("gp", "max_memory_mb"),)  # the companion computer's memory, not the mission's
 # the sampler's settings as the first journals hashed them: a mission that does not sample hashes
 # these whatever gp.hyper.nuts says, so its run directories continue across changes of the sampler
 FIRST_NUTS_DEFAULTS = {

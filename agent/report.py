@@ -217,6 +217,7 @@ def _summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
         "time_to_weed_coverage_s": {
             str(level): time_to_reach(steps, "weed_coverage_pct", level) for level in COVERAGE_LEVELS_PCT
         },
+        "map": result.state.gp.form(),  # exact, or sparse: its inducing points, when and why it went sparse
         "hyperparameters": {
             "signal_var": result.state.gp.hyper.signal_var,
             "lengthscale": result.state.gp.hyper.lengthscale,

@@ -9,7 +9,9 @@ peak resident memory of its process (``wait4``'s ``ru_maxrss``), and its frames;
 figure's ratio to the first flight's, and the whole job's wall time.
 
     python bench/farm.py [--field 4ha|16ha ...] [--batteries 6] [--battery-s 1200]
-                         [--work DIR] [--json FILE]
+                         [--work DIR] [--json FILE] [--max-memory MB]
+
+``--max-memory MB`` flies every battery with ``weedmap-agent run --max-memory MB``.
 """
 
 from __future__ import annotations
@@ -47,8 +49,11 @@ def fly(args: list[str], log: Path) -> tuple[float, int, int]:
     return wall, usage.ru_maxrss * 1024, proc.returncode  # ru_maxrss: KiB on Linux
 
 
-def farm(field: str, batteries: int, battery_s: float, work: Path) -> list[dict[str, Any]]:
-    """Fly ``batteries`` flights of ``battery_s`` on ``field``; one dict of figures a flight."""
+def farm(
+    field: str, batteries: int, battery_s: float, work: Path, max_memory_mb: float | None = None
+) -> list[dict[str, Any]]:
+    """Fly ``batteries`` flights of ``battery_s`` on ``field`` (each within ``max_memory_mb``,
+    None: no cap); one dict of figures a flight."""
     data = yaml.safe_load(BASE.read_text())
     side = FIELDS_M[field]
     data["name"] = f"farm_{field}"
@@ -67,6 +72,8 @@ def farm(field: str, batteries: int, battery_s: float, work: Path) -> list[dict[
             cli = ["run", str(mission), "--output-dir", str(out), "--quiet"]
         else:
             cli = ["run", str(mission), "--continue", str(run_dir), "--quiet"]
+        if max_memory_mb is not None:
+            cli += ["--max-memory", f"{max_memory_mb:g}"]
         wall, peak, rc = fly(cli, log)
         if rc != 0:
             raise SystemExit(f"{field} flight {flight}: weedmap-agent exited {rc}; see {log}")
@@ -87,14 +94,24 @@ def farm(field: str, batteries: int, battery_s: float, work: Path) -> list[dict[
             "rmse": summary.get("rmse"),
             "map_coverage_pct": summary.get("map_coverage_pct"),
             "weed_coverage_pct": summary.get("weed_coverage_pct"),
+            "map": summary.get("map"),
+            "estimate_mb": (summary.get("memory_estimate_bytes") or 0) / 1e6,
         }
         rows.append(row)
         print(
             f"  {field} flight {flight}: {row['wall_s']:.1f} s, {row['observations']} observations, "
-            f"{row['frames']} frames, {row['compute_pct']:.1f} %, {row['peak_rss_mb']:.0f} MB",
+            f"{row['frames']} frames, {row['compute_pct']:.1f} %, {row['peak_rss_mb']:.0f} MB "
+            f"(estimate {row['estimate_mb']:.0f} MB), map {_form(row['map'])}",
             flush=True,
         )
     return rows
+
+
+def _form(form: dict[str, Any] | None) -> str:
+    """The map's form as a table cell: exact, or sparse with its inducing points and spacing."""
+    if not form or form.get("form") != "sparse":
+        return "exact"
+    return f"sparse, m = {form['inducing_points']:,} at {form['spacing_per_lengthscale']:.2f} ℓ"
 
 
 def table(field: str, battery_s: float, rows: list[dict[str, Any]]) -> str:
@@ -108,16 +125,16 @@ def table(field: str, battery_s: float, rows: list[dict[str, Any]]) -> str:
         f"whole job {sum(r['wall_s'] for r in rows):.0f} s of wall time",
         "",
         "| flight | observations in the map | wall time | step median / p95 | compute share | "
-        "peak resident memory | frames this flight | RMSE / map coverage |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "peak resident memory (estimate) | frames this flight | RMSE / map coverage | map |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         quality = "–" if r["rmse"] is None else f"{r['rmse']:.4f} / {r['map_coverage_pct']:.1f} %"
         lines.append(
             f"| {r['flight']} | {r['observations']:,} | {r['wall_s']:.1f} s ({ratio(r, 'wall_s')}) | "
             f"{r['step_median_ms']:.1f} / {r['step_p95_ms']:.0f} ms | {r['compute_pct']:.1f} % | "
-            f"{r['peak_rss_mb']:,.0f} MB ({ratio(r, 'peak_rss_mb')}) | {r['frames']} ({ratio(r, 'frames')}) | "
-            f"{quality} |"
+            f"{r['peak_rss_mb']:,.0f} MB ({ratio(r, 'peak_rss_mb')}; {r['estimate_mb']:,.0f} MB) | "
+            f"{r['frames']} ({ratio(r, 'frames')}) | {quality} | {_form(r['map'])} |"
         )
     return "\n".join(lines)
 
@@ -129,15 +146,18 @@ def main() -> None:
     parser.add_argument("--battery-s", type=float, default=1200.0, help="each flight's budget_s (default 1200)")
     parser.add_argument("--work", type=Path, help="keep the missions and run directories here (default: a temp dir)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--max-memory", type=float, metavar="MB", help="fly every battery within this cap (MB)")
     args = parser.parse_args()
     if args.batteries < 1 or not args.battery_s > 0:
         parser.error("--batteries must be >= 1 and --battery-s > 0")
+    if args.max_memory is not None and not args.max_memory > 0:
+        parser.error("--max-memory must be > 0 (MB)")
     print(f"# machine: {machine()}", flush=True)
     results: dict[str, list[dict[str, Any]]] = {}
     with tempfile.TemporaryDirectory(prefix="weedmap-farm-") as tmp:
         work = args.work or Path(tmp)
         for field in args.field or ["4ha"]:
-            results[field] = farm(field, args.batteries, args.battery_s, work)
+            results[field] = farm(field, args.batteries, args.battery_s, work, args.max_memory)
     print(f"# load after: {os.getloadavg()[0]:.1f}")
     for field, rows in results.items():
         print()

@@ -29,6 +29,7 @@ from agent.mission.driver import MissionDriver, MissionResult
 from agent.mission.resume import Resumed
 from agent.mission.settings import FlightSettings
 from agent.planning.baselines import ORACLE_NEEDS_SIMULATOR, ORACLE_NEEDS_TRUTH, WaypointSource
+from agent.preflight import map_budget_bytes
 from agent.signals import EndRequest
 from sim.camera import SimulatedCamera
 from sim.oracle import oracle_waypoints
@@ -112,7 +113,9 @@ def build_flight(
         area = world.area
     elif area is None:
         area, world = mission_ground(mission)
-    settings = FlightSettings.from_mission(mission, area)
+    shape_px, gsd_m = (world.field.labels.shape, world.field.gsd_m) if world is not None else (None, None)
+    budget = map_budget_bytes(mission, area, shape_px, gsd_m)  # None without gp.max_memory_mb
+    settings = FlightSettings.from_mission(mission, area, map_budget_bytes=budget)
     vehicle = None
     sim_camera: Camera | None = None
     if autopilot is None and mission.autopilot.connect is None:

@@ -14,6 +14,7 @@ from pathlib import Path
 from agent.area import MissionArea
 from agent.config import MissionConfig
 from agent.preflight import (
+    EarlierFlights,
     FlightFigures,
     check_image_field,
     check_output_dir,
@@ -45,12 +46,18 @@ class Ground:
 
 
 def preflight(
-    mission: MissionConfig, *, output_dir: Path, create: bool, warn: Callable[[str], None] = lambda _: None
+    mission: MissionConfig,
+    *,
+    output_dir: Path,
+    create: bool,
+    warn: Callable[[str], None] = lambda _: None,
+    earlier: EarlierFlights | None = None,
 ) -> Ground:
     """Every check ``run`` makes before take-off (``agent.preflight``): the area and the world
     under it (none for a real flight over an ``area:``), the signing key, every representation
-    block, the fence, the memory and the output directory (``create``: made and written to, else
-    only looked at). ``ConfigError`` names what is wrong; ``warn`` hears what is only said."""
+    block, the fence, the memory (with the map of the ``earlier`` flights a ``--continue``
+    loads) and the output directory (``create``: made and written to, else only looked at).
+    ``ConfigError`` names what is wrong; ``warn`` hears what is only said."""
     check_signing_key(mission)
     check_representations(mission)
     check_image_field(mission)
@@ -66,10 +73,11 @@ def preflight(
             world.field.warnings if world is not None else ()
         ):
             warn(warning)
+    earlier = earlier if earlier is not None else EarlierFlights()
     if world is None:
-        figures = flight_figures(mission, area, None, None)
+        figures = flight_figures(mission, area, None, None, earlier=earlier)
     else:
-        figures = flight_figures(mission, area, world.field.labels.shape, world.field.gsd_m)
+        figures = flight_figures(mission, area, world.field.labels.shape, world.field.gsd_m, earlier=earlier)
     for warning in figures.warnings:
         warn(f"failsafe: {warning}")
     check_output_dir(output_dir, figures.run_dir_bytes, create=create)

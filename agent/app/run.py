@@ -32,9 +32,9 @@ from agent.geo import GeoFrame
 from agent.journal import Journal, LostRecords, read_journal
 from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult
-from agent.mission.resume import Resumed, load_run
+from agent.mission.resume import Resumed, earlier_flights, load_run
 from agent.mission.settings import FlightSettings
-from agent.preflight import check_output_dir
+from agent.preflight import EarlierFlights, FlightFigures, check_output_dir
 from agent.report import all_flights, failed_summary, save_maps, summarize, write_outputs
 from agent.signals import EndRequest, ending_on_signals
 
@@ -61,10 +61,11 @@ def load_run_mission(
     connect: str | None = None,
     backend: str | None = None,
     output_dir: str | None = None,
+    max_memory_mb: float | None = None,
 ) -> MissionConfig:
     """The mission a ``run`` flies: ``mission_path`` (None: the default mission), or with
-    ``resume`` the mission of ``run_dir``; ``connect`` / ``backend`` and ``output_dir`` override
-    the file's."""
+    ``resume`` the mission of ``run_dir``; ``connect`` / ``backend``, ``output_dir`` and
+    ``max_memory_mb`` (``gp.max_memory_mb``) override the file's."""
     if resume and mission_path:
         raise ConfigError(
             [
@@ -76,7 +77,14 @@ def load_run_mission(
     mission = with_connection(load_mission(Path(path) if path else None), connect=connect, backend=backend)
     if output_dir:
         mission = mission.model_copy(update={"output_dir": Path(output_dir).resolve()})
-    return mission
+    return with_memory_cap(mission, max_memory_mb)
+
+
+def with_memory_cap(mission: MissionConfig, max_memory_mb: float | None) -> MissionConfig:
+    """``mission`` with ``gp.max_memory_mb`` set to ``max_memory_mb`` (None: the file's)."""
+    if max_memory_mb is None:
+        return mission
+    return mission.model_copy(update={"gp": mission.gp.model_copy(update={"max_memory_mb": float(max_memory_mb)})})
 
 
 @dataclass
@@ -88,6 +96,7 @@ class Run:
     journal: Journal
     resumed: Resumed | None
     ending: EndRequest = field(default_factory=EndRequest)
+    figures: FlightFigures | None = None  # what the checks before take-off found (the memory estimate)
 
 
 def open_run(mission: MissionConfig, *, run_dir: Path | None = None, say: Say = Say()) -> Run:
@@ -95,7 +104,8 @@ def open_run(mission: MissionConfig, *, run_dir: Path | None = None, say: Say = 
     directory: ``run_dir``'s next flight (``JournalError`` for a log that cannot be read), else a
     new one under ``output_dir``. ``ConfigError`` for what must not fly."""
     output_dir = run_dir if run_dir is not None else mission.output_dir
-    ground = preflight(mission, output_dir=output_dir, create=False, warn=say.warn)
+    earlier = EarlierFlights() if run_dir is None else earlier_flights(read_journal(run_dir))
+    ground = preflight(mission, output_dir=output_dir, create=False, warn=say.warn, earlier=earlier)
     flight = build_flight(mission, area=ground.area, world=ground.world, on_status=say.autopilot)
     if mission.autopilot.connect is not None:
         say.info(f"flying over MAVLink ({mission.autopilot.backend}) on {mission.autopilot.connect}")
@@ -104,7 +114,7 @@ def open_run(mission: MissionConfig, *, run_dir: Path | None = None, say: Say = 
     area = flight.area
     resumed = None
     if run_dir is not None:
-        resumed = load_run(run_dir, mission, area)
+        resumed = load_run(run_dir, mission, area, flight.settings)
         if resumed.journal.torn:
             say.warn("the log's last line was cut short (a crash mid-write): left out")
         journal = Journal.reopen(run_dir)
@@ -120,7 +130,7 @@ def open_run(mission: MissionConfig, *, run_dir: Path | None = None, say: Say = 
             outline, zones = area.geometry.rings_m()
             write_area_record(journal.path, AreaRecord(outline, zones, area.geometry.x_axis))
     say.info(f"run directory: {journal.path}")
-    return Run(flight, journal, resumed)
+    return Run(flight, journal, resumed, figures=ground.figures)
 
 
 def fly_run(
@@ -179,6 +189,9 @@ def write_run(run: Run, result: MissionResult) -> Written:
     contents = read_journal(journal.path)
     truth_figures = flight.evaluator.figures() if flight.evaluator is not None else None
     summary = summarize(result, mission.budget_s, contents, area=area, truth_figures=truth_figures)
+    if run.figures is not None:  # the estimate before take-off, beside what the flight then did
+        summary["memory_estimate_bytes"] = run.figures.memory_bytes
+        summary["max_memory_bytes"] = run.figures.max_memory_bytes
     lost = journal.lost
     if lost is not None:
         summary["journal_lost"] = {"error": lost.error, "lines_kept": lost.lines_kept, "not_written": lost.by_kind}

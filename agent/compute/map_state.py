@@ -12,6 +12,7 @@ from scipy.ndimage import binary_dilation
 from agent.area import MissionArea
 from agent.camera.frame import Footprint, Frame
 from agent.camera.segmentation import observations
+from agent.compute.map_memory import MAX_INDUCING, map_limits
 from agent.compute.settings import ComputeSettings
 from agent.mapping.gp import CrossSolve, Hyperparameters, UnitFrame
 from agent.mapping.grid import Grid
@@ -23,6 +24,8 @@ from agent.planning.weed_gain import fine_factor, fine_grid
 
 INDUCING_MARGIN_CELLS = 3  # the sparse GP's inducing points reach this far past the field edge
 UPDATE_TIMES_KEPT = 9  # the exact map's last updates whose median the sparse switch judges
+GRID_DTYPE = np.float32  # the map's large matrix (N × M exact, m × M sparse)
+GRID_BYTES = np.dtype(GRID_DTYPE).itemsize
 SURPRISE_CLIP = 9.0  # squared standardised residuals count up to 3σ (their mean is then 0.97 under the fit)
 
 
@@ -74,6 +77,9 @@ class MapState:
         unit = UnitFrame.for_extent(area.width_m, area.height_m)
         grid_unit = unit.to_unit(area.grid.centers_m())
         g = settings.gp
+        limits = None
+        if g.max_map_bytes is not None:
+            limits = map_limits(g.max_map_bytes, cells=area.grid.size, grid_bytes=GRID_BYTES)
         gp = make_gp(
             grid_unit,
             Hyperparameters.prior_median(),
@@ -83,6 +89,10 @@ class MapState:
             inducing_region=binary_dilation(area.field_mask, iterations=INDUCING_MARGIN_CELLS),
             update_budget_s=g.sparse_update_budget_s,
             spacing_per_lengthscale=g.sparse_spacing_per_lengthscale,
+            max_inducing=MAX_INDUCING if limits is None else max(1, limits.max_inducing),
+            max_exact_n=None if limits is None else limits.max_exact_n,
+            lookahead_n=g.refit_lookahead_n,
+            grid_dtype=GRID_DTYPE,
         )
         side_m = settings.footprint_m
         weed = settings.weed is not None

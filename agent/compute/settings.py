@@ -41,13 +41,17 @@ class HyperFit:
 
 @dataclass(frozen=True)
 class GPSettings:
-    """The map's GP: its jitter, and when it turns sparse (``gp``)."""
+    """The map's GP: its jitter, and when it turns sparse (``gp``). ``max_map_bytes``: the
+    memory the map may take (``gp.max_memory_mb`` less the rest of the process; None: no cap),
+    ``refit_lookahead_n`` the observations a refit interval adds at most (``agent.compute.map_memory``)."""
 
     jitter: float = 1e-6
     sparse_above: int | None = 1500
     sparse_update_budget_s: float | None = None
     sparse_by_cost: bool = False
     sparse_spacing_per_lengthscale: float = 0.5
+    max_map_bytes: int | None = None
+    refit_lookahead_n: int = 0
 
 
 @dataclass(frozen=True)

@@ -5,9 +5,11 @@
 The representation is chosen whenever the map is rebuilt from scratch, i.e. at ``refit``: exact
 for ``n <= sparse_above``, sparse (inducing points from ``lattice_inducing`` for the new
 lengthscale) above, or sparse by cost: once the exact update the caller measured (``update_s``)
-takes longer than ``update_budget_s``, whatever ``n``. ``add`` never changes it, except that an
-exact map past ``2 · sparse_above`` points, or twice the budget, switches at once, so cost stays
-bounded if refits stop.
+takes longer than ``update_budget_s``, whatever ``n``, or past ``max_exact_n`` (the most
+observations whose exact map and its next refit fit a memory budget, ``lookahead_n`` being what a
+refit interval adds). ``add`` never changes it, except that an exact map past ``2 · sparse_above``
+points, past ``max_exact_n``, or twice the budget, switches at once, so cost and memory stay
+bounded if refits stop. A map that went sparse says when and why (``ScalableGP.sparse_note``).
 
 Refits off the loop (``rebase``): take ``snapshot = gp`` and fit hyperparameters on
 ``snapshot.X_unit, snapshot.y`` in a worker, then ``refitted = snapshot.refit(hyper)`` there too;
@@ -19,14 +21,14 @@ snapshot. Maps are immutable and their buffers append-only, so this is safe acro
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from agent.mapping.gp import DEFAULT_JITTER, GRID_DTYPES, GPInputError, GPMap, Hyperparameters
 from agent.mapping.sparse import SparseGPMap, lattice_inducing
 
-__all__ = ["GPPosterior", "ScalableGP", "SparsePolicy", "make_gp", "rebase"]
+__all__ = ["GPPosterior", "ScalableGP", "SparseNote", "SparsePolicy", "make_gp", "rebase"]
 
 
 class GPPosterior(Protocol):
@@ -59,7 +61,9 @@ class SparsePolicy:
     ``grid_shape (ny, nx)`` is the shape of the evaluation grid (row-major ``[iy, ix]``), needed
     to place inducing points on its lattice; ``region (ny, nx)`` bool optionally restricts them
     (e.g. to the field mask, dilated by a few lengthscales). ``grid_dtype`` is the storage type of
-    the large ``N × M`` (exact) or ``m × M`` (sparse) matrix.
+    the large ``N × M`` (exact) or ``m × M`` (sparse) matrix. ``max_exact_n`` (None: no bound)
+    keeps a map of more than ``max_exact_n − lookahead_n`` observations sparse at a refit, and
+    switches an exact map past ``max_exact_n`` at once (a memory budget: ``agent.compute.map_memory``).
     """
 
     sparse_above: int | None = None
@@ -69,8 +73,17 @@ class SparsePolicy:
     region: np.ndarray | None = None
     grid_dtype: type = np.float32
     update_budget_s: float | None = None
+    max_exact_n: int | None = None
+    lookahead_n: int = 0
 
     def __post_init__(self) -> None:
+        if self.max_exact_n is not None:
+            if self.max_exact_n < 0 or self.lookahead_n < 0:
+                raise ValueError(
+                    f"expected max_exact_n and lookahead_n >= 0, got {self.max_exact_n!r}, {self.lookahead_n!r}"
+                )
+            if self.grid_shape is None:
+                raise ValueError("expected grid_shape (ny, nx) with max_exact_n, got None")
         if self.update_budget_s is not None and not self.update_budget_s > 0:
             raise ValueError(f"expected update_budget_s > 0 or None, got {self.update_budget_s!r}")
         if self.sparse_above is not None:
@@ -90,7 +103,23 @@ class SparsePolicy:
 
     def wants_sparse(self, n: int, update_s: float | None = None) -> bool:
         """Whether a map of ``n`` observations whose exact update takes ``update_s`` is to be sparse."""
-        return (self.sparse_above is not None and n > self.sparse_above) or self.over_budget(update_s)
+        return self.sparse_reason(n, update_s) is not None
+
+    def sparse_reason(self, n: int, update_s: float | None = None) -> str | None:
+        """Why a map of ``n`` observations (exact updates of ``update_s``) is to be sparse at a
+        refit: ``size`` (past ``sparse_above``), ``memory`` (its exact map and the next refit's
+        would pass ``max_exact_n``), ``update time`` (over the budget); None: it may be exact."""
+        if self.sparse_above is not None and n > self.sparse_above:
+            return "size"
+        if self.over_memory(n + self.lookahead_n):
+            return "memory"
+        if self.over_budget(update_s):
+            return "update time"
+        return None
+
+    def over_memory(self, n: int) -> bool:
+        """Whether an exact map of ``n`` observations is past ``max_exact_n``."""
+        return self.max_exact_n is not None and n > self.max_exact_n
 
     def over_budget(self, update_s: float | None, factor: float = 1.0) -> bool:
         """Whether an exact update of ``update_s`` seconds is over ``factor`` times the budget."""
@@ -98,13 +127,32 @@ class SparsePolicy:
         return budget is not None and update_s is not None and update_s > factor * budget
 
 
+@dataclass(frozen=True)
+class SparseNote:
+    """When and why a map went sparse: at ``n`` observations, for ``reason`` (``size``,
+    ``memory``, ``update time``, or the caller's, e.g. ``cost``)."""
+
+    reason: str
+    n: int
+
+
 class ScalableGP:
     """An immutable GP map that is exact or sparse by its size; see the module docstring."""
 
-    __slots__ = ("_impl", "_policy")
+    __slots__ = ("_impl", "_note", "_policy")
 
-    def __init__(self, impl: GPMap | SparseGPMap, policy: SparsePolicy) -> None:
+    def __init__(self, impl: GPMap | SparseGPMap, policy: SparsePolicy, note: SparseNote | None = None) -> None:
         self._impl, self._policy = impl, policy
+        self._note = note if isinstance(impl, SparseGPMap) else None
+
+    def _went(self, impl: GPMap | SparseGPMap, reason: str | None, n: int) -> SparseNote | None:
+        """The note of a map ``impl`` made from this one: this one's while it stays sparse, a
+        new one (``reason`` at ``n``) where it goes sparse."""
+        if not isinstance(impl, SparseGPMap):
+            return None
+        if self._note is not None and self.is_sparse:
+            return self._note
+        return SparseNote(reason or "asked", n)
 
     def _inducing(self, hyper: Hyperparameters) -> np.ndarray:
         """The inducing points for ``hyper``'s lengthscale on the grid's lattice."""
@@ -147,11 +195,17 @@ class ScalableGP:
         ``sparse_above``, or whose updates take ``update_s`` over twice the budget, goes sparse."""
         impl = self._impl.add(X_unit, y, noise_scale)
         p = self._policy
-        if isinstance(impl, GPMap) and (
-            (p.sparse_above is not None and impl.n > 2 * p.sparse_above) or p.over_budget(update_s, 2.0)
-        ):
-            impl = self._sparse_from(impl, impl.hyper)
-        return ScalableGP(impl, p)
+        reason = None
+        if isinstance(impl, GPMap):
+            if p.sparse_above is not None and impl.n > 2 * p.sparse_above:
+                reason = "size"
+            elif p.over_memory(impl.n):
+                reason = "memory"
+            elif p.over_budget(update_s, 2.0):
+                reason = "update time"
+            if reason is not None:
+                impl = self._sparse_from(impl, impl.hyper)
+        return ScalableGP(impl, p, self._went(impl, reason, impl.n))
 
     def inducing_count(self, hyper: Hyperparameters) -> int:
         """How many inducing points a sparse map under ``hyper`` would have (its lattice for
@@ -160,17 +214,21 @@ class ScalableGP:
             return 0
         return int(self._inducing(hyper).shape[0])
 
-    def refit(self, hyper: Hyperparameters, *, update_s: float | None = None, sparse: bool = False) -> ScalableGP:
+    def refit(
+        self, hyper: Hyperparameters, *, update_s: float | None = None, sparse: bool = False, why: str = "cost"
+    ) -> ScalableGP:
         """The map of the same observations under ``hyper``, exact or sparse by ``n`` and by
         ``update_s``, the measured seconds of an exact update (``SparsePolicy.wants_sparse``),
-        or sparse because the caller asks (``sparse``, e.g. the cheaper of the two by their
-        cost model). A sparse map chosen by cost stays sparse."""
+        or sparse because the caller asks (``sparse``, for the reason ``why``, e.g. the cheaper
+        of the two by their cost model). A sparse map chosen by cost stays sparse."""
         impl, p = self._impl, self._policy
         by_cost = isinstance(impl, SparseGPMap) and p.update_budget_s is not None
         if sparse and p.grid_shape is None:
             raise ValueError("expected grid_shape (ny, nx) in the policy to refit sparse, got None")
-        if sparse or p.wants_sparse(impl.n, update_s) or by_cost:
-            return ScalableGP(self._sparse_from(impl, hyper), p)
+        reason = p.sparse_reason(impl.n, update_s) or (why if sparse else None)
+        if reason is not None or by_cost:
+            refitted = self._sparse_from(impl, hyper)
+            return ScalableGP(refitted, p, self._went(refitted, reason, impl.n))
         if isinstance(impl, GPMap):
             return ScalableGP(impl.refit(hyper), p)
         exact = GPMap.create(impl.grid_unit, hyper, jitter=impl.jitter, grid_dtype=p.grid_dtype)
@@ -184,17 +242,19 @@ class ScalableGP:
         hyper: Hyperparameters,
         *,
         sparse: bool = False,
+        why: str = "cost",
     ) -> ScalableGP:
         """The map of ``X_unit (n, 2)``, ``y (n,)`` alone (in place of this one's observations)
         under ``hyper``, in the form ``refit`` gives a map of ``n`` observations by ``n``:
-        exact up to ``sparse_above`` (unless ``sparse``, as ``refit``'s); sparse above,
-        factorised once from the observations (O(n·m² + m·M)) without building the exact map
-        of them first."""
+        exact up to ``sparse_above`` and ``max_exact_n`` (unless ``sparse``, for ``why``, as
+        ``refit``'s); sparse above, factorised once from the observations (O(n·m² + m·M))
+        without building the exact map of them first."""
         impl, p = self._impl, self._policy
         n = np.shape(y)[0]
         if sparse and p.grid_shape is None:
             raise ValueError("expected grid_shape (ny, nx) in the policy to fit sparse, got None")
-        if sparse or p.wants_sparse(n):
+        reason = p.sparse_reason(n) or (why if sparse else None)
+        if reason is not None:
             sparse_map = SparseGPMap.fit(
                 impl.grid_unit,
                 hyper,
@@ -205,7 +265,7 @@ class ScalableGP:
                 grid_dtype=p.grid_dtype,
                 noise_scale=noise_scale,
             )
-            return ScalableGP(sparse_map, p)
+            return ScalableGP(sparse_map, p, SparseNote(reason, n))
         exact = GPMap.create(impl.grid_unit, hyper, jitter=impl.jitter, grid_dtype=p.grid_dtype)
         return ScalableGP(exact.add(X_unit, y, noise_scale) if n else exact, p)
 
@@ -222,6 +282,33 @@ class ScalableGP:
     @property
     def policy(self) -> SparsePolicy:
         return self._policy
+
+    @property
+    def sparse_note(self) -> SparseNote | None:
+        """When and why the map went sparse (None while it is exact)."""
+        return self._note
+
+    def form(self) -> dict[str, Any]:
+        """The map's form for a summary: exact, or sparse with its inducing points, their
+        spacing in lengthscales (and the policy's, coarser where ``max_inducing`` capped the
+        lattice), and when and why it went sparse."""
+        impl = self._impl
+        if not isinstance(impl, SparseGPMap):
+            return {"form": "exact", "observations": impl.n}
+        z = impl.inducing_unit
+        steps = [np.diff(np.unique(z[:, k])) for k in (0, 1)]
+        spacing = min((float(d.min()) for d in steps if d.size), default=float("nan"))
+        note = self._note
+        return {
+            "form": "sparse",
+            "observations": impl.n,
+            "inducing_points": int(z.shape[0]),
+            "spacing_per_lengthscale": spacing / impl.hyper.lengthscale,
+            "asked_spacing_per_lengthscale": self._policy.spacing_per_lengthscale,
+            "max_inducing": self._policy.max_inducing,
+            "sparse_reason": None if note is None else note.reason,
+            "sparse_at_observations": None if note is None else note.n,
+        }
 
     @property
     def n(self) -> int:
@@ -282,6 +369,8 @@ def make_gp(
     spacing_per_lengthscale: float = 0.5,
     max_inducing: int = 2048,
     update_budget_s: float | None = None,
+    max_exact_n: int | None = None,
+    lookahead_n: int = 0,
 ) -> ScalableGP:
     """The prior map on ``grid_unit (M, 2)``, exact up to ``sparse_above`` observations or
     until an exact update takes longer than ``update_budget_s`` (``SparsePolicy``).
@@ -297,6 +386,8 @@ def make_gp(
         region=inducing_region,
         grid_dtype=grid_dtype,
         update_budget_s=update_budget_s,
+        max_exact_n=max_exact_n,
+        lookahead_n=lookahead_n,
     )
     if grid_shape is not None and int(np.prod(grid_shape)) != np.shape(grid_unit)[0]:
         raise GPInputError(f"expected grid_shape to hold {np.shape(grid_unit)[0]} points, got {grid_shape}")

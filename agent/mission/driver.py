@@ -39,6 +39,7 @@ from agent.geo import Geofence
 from agent.journal import Journal
 from agent.mapping.nuts import precompile_nuts
 from agent.mapping.representations.base import Partition
+from agent.mapping.scalable import SparseNote
 from agent.metrics import Evaluator, StepMetrics
 from agent.mission.events import (
     Abandon,
@@ -257,6 +258,7 @@ class MissionDriver:
         self._t0_s = 0.0
         self._leg: asyncio.Task[None] | None = None
         self._journal_lost = False
+        self._sparse_note: SparseNote | None = None  # the map's, as the journal last said it
 
     # -- the mission ---------------------------------------------------------------------------
 
@@ -511,8 +513,14 @@ class MissionDriver:
         self.steps.append(metrics)
         self.trajectory.extend(record.via_m)
         self.trajectory.append((metrics.x_m, metrics.y_m))
+        note = record.state.gp.sparse_note
+        went_sparse = note is not None and note != self._sparse_note
+        self._sparse_note = note
         if self.journal is not None:
-            await asyncio.to_thread(self.journal.append, journal_record(record, metrics, self.flight))
+            line = journal_record(record, metrics, self.flight)
+            if went_sparse:  # when and why the map went sparse (or was loaded sparse), once
+                line["map"] = record.state.gp.form()
+            await asyncio.to_thread(self.journal.append, line)
             await self._check_journal()
         if self.on_step is not None:
             self.on_step(metrics)

@@ -20,6 +20,7 @@ from agent.journal import JournalContents, JournalError, read_journal
 from agent.mapping.gp import Hyperparameters
 from agent.metrics import StepMetrics
 from agent.mission.settings import FlightSettings
+from agent.preflight import EarlierFlights
 
 STEP_FIELDS = tuple(StepMetrics.__dataclass_fields__)
 
@@ -131,6 +132,21 @@ def load_run(
     flight = settings if settings is not None else FlightSettings.from_mission(mission, area)
     state, footprints = rebuild_map(contents.records, area, flight)
     return Resumed(state, footprints, contents)
+
+
+def earlier_flights(contents: JournalContents) -> EarlierFlights:
+    """What the journal's flights leave in the map a ``--continue`` loads: its observations,
+    its frames and the last lengthscale (``agent.preflight``'s memory estimate counts them)."""
+    n = frames = 0
+    ell = None
+    for r in contents.steps:
+        if r.get("hyper") is not None:
+            ell = float(r["hyper"]["lengthscale"])
+        obs = r.get("observations")
+        if obs is not None:
+            n += len(obs["weed_fraction"])
+            frames += 1
+    return EarlierFlights(observations=n, frames=frames, lengthscale=ell)
 
 
 def earlier_steps(contents: JournalContents) -> list[tuple[int, StepMetrics]]:

@@ -123,13 +123,19 @@ class FlightSettings:
 
     @classmethod
     def from_mission(
-        cls, mission: MissionConfig, area: MissionArea, failsafe: FailsafePolicy | None = None
+        cls,
+        mission: MissionConfig,
+        area: MissionArea,
+        failsafe: FailsafePolicy | None = None,
+        *,
+        map_budget_bytes: int | None = None,
     ) -> FlightSettings:
         """The settings of ``mission`` over ``area``, once per flight; ``failsafe`` (default: the
-        mission file's) is the policy the machine applies. ``ConfigError`` if the
-        representation's section is bad."""
+        mission file's) is the policy the machine applies; ``map_budget_bytes`` the memory the
+        map may take (``agent.preflight.map_budget_bytes`` of ``gp.max_memory_mb``; None: no
+        cap). ``ConfigError`` if the representation's section is bad."""
         policy = failsafe if failsafe is not None else failsafe_policy(mission.failsafe)
-        compute = compute_settings(mission, area)
+        compute = compute_settings(mission, area, map_budget_bytes=map_budget_bytes)
         v, n = mission.vehicle, mission.camera.noise_model
         schedule: Schedule = "baseline" if mission.planner.kind in BASELINES else mission.accounting
         step = StepSettings(
@@ -170,7 +176,19 @@ def refit_schedule(gp: GPConfig) -> RefitSchedule:
     return RefitSchedule(gp.refit_every, adaptive, gp.refit_growth, gp.refit_surprise, tol, gp.sparse_refit_growth)
 
 
-def compute_settings(mission: MissionConfig, area: MissionArea) -> ComputeSettings:
+def samples_per_frame_max(mission: MissionConfig) -> int:
+    """The most samples one frame adds to the map: ``cells_per_side`` a side from the lowest
+    altitude, as many more a side as the highest footprint is wider (``StepSettings.samples_per_side``)."""
+    v = mission.vehicle
+    per_side = mission.cells_per_side
+    if len(v.levels_m) > 1:
+        per_side *= max(1, round(max(v.levels_m) / v.inspect_alt_m))
+    return per_side * per_side
+
+
+def compute_settings(
+    mission: MissionConfig, area: MissionArea, *, map_budget_bytes: int | None = None
+) -> ComputeSettings:
     """The compute's settings of ``mission`` over ``area`` (``FlightSettings.from_mission``'s)."""
     v, p, g = mission.vehicle, mission.planner, mission.gp
     h = g.hyper
@@ -196,6 +214,8 @@ def compute_settings(mission: MissionConfig, area: MissionArea) -> ComputeSettin
             sparse_update_budget_s=g.sparse_update_budget_s,
             sparse_by_cost=g.sparse_by_cost,
             sparse_spacing_per_lengthscale=g.sparse_spacing_per_lengthscale,
+            max_map_bytes=map_budget_bytes,
+            refit_lookahead_n=samples_per_frame_max(mission) * g.refit_every,
         ),
         representation=RepresentationChoice(
             kind=rep.kind,

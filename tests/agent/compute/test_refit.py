@@ -34,10 +34,11 @@ def settings_of(mission: MissionConfig) -> ComputeSettings:
     return compute_settings(mission, build_world(mission).area)
 
 
-def state_with_frames(mission: MissionConfig, n_frames: int) -> MapState:
-    """A map state with ``n_frames`` frames of the simulated camera at random points of the field."""
+def state_with_frames(mission: MissionConfig, n_frames: int, settings: ComputeSettings | None = None) -> MapState:
+    """A map state with ``n_frames`` frames of the simulated camera at random points of the field
+    (under ``settings``, default the mission's)."""
     world = build_world(mission)
-    state = MapState.initial(world.area, compute_settings(mission, world.area))
+    state = MapState.initial(world.area, settings if settings is not None else compute_settings(mission, world.area))
     rng = np.random.default_rng(0)
     for x, y in rng.uniform(4.0, 20.0, size=(n_frames, 2)):
         camera = SimulatedCamera(world.field, _fixed_pose(float(x), float(y)))
@@ -234,3 +235,26 @@ def test_the_sparse_lattice_spacing_is_a_mission_key() -> None:
     assert 0 < counts[0] < counts[1]
     with pytest.raises(ConfigError, match="sparse_spacing_per_lengthscale"):
         parse_mission({"gp": {"sparse_spacing_per_lengthscale": 0.0}})
+
+
+def test_a_memory_budget_sends_a_refit_sparse_and_keeps_it_there() -> None:
+    """With ``gp.max_memory_mb`` (here the map's budget itself), a refit whose exact map's next
+    refit would not fit goes sparse, far below ``sparse_above``, says why, and stays sparse; on
+    a lattice no larger than the budget allows. Without a budget the same refit stays exact."""
+    from agent.compute.map_memory import map_limits
+    from agent.mapping.memory import exact_refit_bytes
+
+    mission = parse_mission({"field": FIELD, "camera": {"cells_per_side": 2}, "gp": {"grid_cells": 32}})
+    world = build_world(mission)
+    cells = world.area.grid.size
+    budget = exact_refit_bytes(130, cells, 4)  # 120 samples fit, their next refit's 160 do not
+    settings = compute_settings(mission, world.area, map_budget_bytes=budget)
+    capped = state_with_frames(mission, 30, settings)  # 120 samples
+    assert not capped.gp.is_sparse  # they fit
+    sparse = refit(capped, settings)
+    note = sparse.gp.sparse_note
+    assert sparse.gp.is_sparse and note is not None and note.reason == "memory" and note.n == 120
+    limits = map_limits(budget, cells=cells, grid_bytes=4)
+    assert sparse.gp.form()["inducing_points"] <= limits.max_inducing
+    assert refit(replace(sparse, frames=200), settings).gp.sparse_note == note
+    assert not refit(state_with_frames(mission, 30), settings_of(mission)).gp.is_sparse

@@ -186,3 +186,24 @@ def test_damaged_and_newer_journals_are_refused_with_reasons(tmp_path) -> None:
     torn = _journal(tmp_path / "d", [json.dumps(header), json.dumps({"kind": "flight", "flight": 1}), '{"kind": "st'])
     resumed = load_run(torn, mission, area)
     assert resumed.journal.torn and resumed.flight == 2 and resumed.map.gp.n == 0
+
+
+def test_a_memory_budget_loads_the_journal_sparse(tmp_path) -> None:
+    """A flight flown exact, continued under a budget its exact map's next refit would pass, is
+    loaded sparse (once, from the observations) and says it went sparse for memory there."""
+    from agent.mapping.memory import exact_refit_bytes
+
+    mission = parse_mission(SMALL)
+    flown = flights.fly(mission, journal_dir=tmp_path)
+    assert flown.journal is not None and not flown.result.state.gp.is_sparse
+    contents = read_journal(flown.journal.path)
+    n = observations(contents.steps)
+    area = flown.world.area
+    budget = exact_refit_bytes(n, area.grid.size, 4)  # the map fits, its next refit does not
+    capped = FlightSettings.from_mission(mission, area, map_budget_bytes=budget)
+    rebuilt, _ = rebuild_map(contents.records, area, capped)
+    note = rebuilt.gp.sparse_note
+    assert rebuilt.gp.is_sparse and rebuilt.gp.n == n and note is not None and note.reason == "memory"
+    assert note.n == n
+    free, _ = rebuild_map(contents.records, area, FlightSettings.from_mission(mission, area))
+    assert not free.gp.is_sparse
