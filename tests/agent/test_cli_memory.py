@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -17,7 +18,7 @@ from agent.mapping.memory import sparse_refit_bytes
 from agent.preflight import COARSEST_SPACING_PER_LENGTHSCALE, inducing_points, memory_floor_bytes
 from sim.world import build_world
 
-SMALL = {
+SMALL: dict[str, Any] = {
     "name": "cli_memory",
     "budget_s": 60.0,
     "field": {"synthetic": {"seed": 2, "size_m": [30.0, 20.0], "n_patches": 3}},
