@@ -50,8 +50,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from agent.app.ground import preflight
     from agent.app.run import with_memory_cap
     from agent.journal import JournalError, read_journal
+    from agent.memory_estimate import EarlierFlights
     from agent.mission.resume import earlier_flights
-    from agent.preflight import EarlierFlights, straight_return_crossing_pct
+    from agent.preflight import straight_return_crossing_pct
 
     mission = with_memory_cap(
         with_connection(_load(args.mission), connect=args.connect, backend=args.backend), args.max_memory

@@ -24,12 +24,12 @@ from agent.config import ConfigError, MissionConfig
 from agent.failsafe import MissionEvent
 from agent.journal import Journal
 from agent.mapping.threads import compute_threads
+from agent.memory_estimate import map_budget_bytes
 from agent.metrics import Evaluator, StepMetrics
 from agent.mission.driver import MissionDriver, MissionResult
 from agent.mission.resume import Resumed
 from agent.mission.settings import FlightSettings
 from agent.planning.baselines import ORACLE_NEEDS_SIMULATOR, ORACLE_NEEDS_TRUTH, WaypointSource
-from agent.preflight import map_budget_bytes
 from agent.signals import EndRequest
 from sim.camera import SimulatedCamera
 from sim.oracle import oracle_waypoints

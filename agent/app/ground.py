@@ -13,8 +13,8 @@ from pathlib import Path
 
 from agent.area import MissionArea
 from agent.config import MissionConfig
+from agent.memory_estimate import EarlierFlights
 from agent.preflight import (
-    EarlierFlights,
     FlightFigures,
     check_image_field,
     check_output_dir,

@@ -30,11 +30,12 @@ from agent.export.placement import mission_geoframe, write_georef
 from agent.failsafe import MissionEvent
 from agent.geo import GeoFrame
 from agent.journal import Journal, LostRecords, read_journal
+from agent.memory_estimate import EarlierFlights
 from agent.metrics import StepMetrics
 from agent.mission.driver import MissionResult
 from agent.mission.resume import Resumed, earlier_flights, load_run
 from agent.mission.settings import FlightSettings
-from agent.preflight import EarlierFlights, FlightFigures, check_output_dir
+from agent.preflight import FlightFigures, check_output_dir
 from agent.report import all_flights, failed_summary, save_maps, summarize, write_outputs
 from agent.signals import EndRequest, ending_on_signals
 

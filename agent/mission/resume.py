@@ -18,9 +18,9 @@ from agent.compute.refit import sparse_by_cost
 from agent.config import MissionConfig
 from agent.journal import JournalContents, JournalError, read_journal
 from agent.mapping.gp import Hyperparameters
+from agent.memory_estimate import EarlierFlights
 from agent.metrics import StepMetrics
 from agent.mission.settings import FlightSettings
-from agent.preflight import EarlierFlights
 
 STEP_FIELDS = tuple(StepMetrics.__dataclass_fields__)
 

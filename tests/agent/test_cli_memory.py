@@ -15,7 +15,7 @@ from agent.cli import main
 from agent.compute.map_memory import ROWS_FOR, map_limits
 from agent.config import parse_mission
 from agent.mapping.memory import sparse_refit_bytes
-from agent.preflight import COARSEST_SPACING_PER_LENGTHSCALE, inducing_points, memory_floor_bytes
+from agent.memory_estimate import COARSEST_SPACING_PER_LENGTHSCALE, inducing_points, memory_floor_bytes
 from sim.world import build_world
 
 SMALL: dict[str, Any] = {

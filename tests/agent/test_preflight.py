@@ -8,7 +8,8 @@ import pytest
 from agent.compute.map_memory import map_limits
 from agent.config import ConfigError, MissionConfig, parse_mission
 from agent.mapping.memory import exact_refit_bytes
-from agent.preflight import EarlierFlights, flight_figures, map_budget_bytes, memory_floor_bytes
+from agent.memory_estimate import EarlierFlights, map_budget_bytes, memory_floor_bytes
+from agent.preflight import flight_figures
 from sim.world import World, build_world
 
 MISSION = {
