@@ -211,3 +211,9 @@ def test_a_margin_is_none_or_at_least_a_millimetre():
             parse_mission(key)
     assert parse_mission({"failsafe": {"geofence_margin_m": 0.0}}).failsafe.geofence_margin_m == 0.0
     assert parse_mission({"failsafe": {"geofence_margin_m": 0.001}}).failsafe.geofence_margin_m == 0.001
+
+
+def test_the_memory_cap_is_no_part_of_the_missions_identity() -> None:
+    """``gp.max_memory_mb`` is the companion computer's: each battery of one mission may have its own."""
+    assert parse_mission({"gp": {"max_memory_mb": 900}}).identity_hash() == parse_mission({}).identity_hash()
+    assert parse_mission({"gp": {"grid_cells": 64}}).identity_hash() != parse_mission({}).identity_hash()

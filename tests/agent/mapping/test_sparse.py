@@ -257,6 +257,27 @@ def test_scalable_gp_goes_sparse_by_the_measured_cost_of_its_updates(small):
         make_gp(grid, HYPER, grid_shape=(12, 12), update_budget_s=0.0)
 
 
+def test_scalable_gp_keeps_within_max_exact_n_and_says_why(small):
+    """``max_exact_n`` (a memory budget's): a refit whose next refit (``lookahead_n`` on) would
+    pass it goes sparse, an ``add`` past it goes sparse at once, a load (``fitted``) alike; each
+    says it went sparse for memory, at how many observations, and stays so."""
+    grid, _, x, y = small
+    gp = make_gp(grid, HYPER, sparse_above=None, grid_shape=(12, 12), max_exact_n=40, lookahead_n=10)
+    assert not gp.add(x[:30], y[:30]).refit(HYPER).is_sparse  # 30 + 10 fit
+    refitted = gp.add(x[:31], y[:31]).refit(HYPER)
+    assert refitted.is_sparse and refitted.sparse_note is not None
+    assert (refitted.sparse_note.reason, refitted.sparse_note.n) == ("memory", 31)
+    assert refitted.add(x[31:], y[31:]).sparse_note == refitted.sparse_note  # carried on
+    assert not gp.add(x[:40], y[:40]).is_sparse and gp.add(x[:41], y[:41]).sparse_note.reason == "memory"
+    loaded = gp.fitted(x[:35], y[:35], None, HYPER)
+    assert loaded.is_sparse and loaded.sparse_note is not None and loaded.sparse_note.n == 35
+    form = loaded.form()
+    assert form["form"] == "sparse" and form["sparse_reason"] == "memory" and form["inducing_points"] > 0
+    assert gp.form() == {"form": "exact", "observations": 0}
+    with pytest.raises(ValueError, match="grid_shape"):
+        make_gp(grid, HYPER, max_exact_n=40)
+
+
 def test_a_map_fitted_at_once_takes_the_form_a_refit_gives_it(small):
     """``fitted`` (how ``--continue`` loads the earlier flights' map): exact up to
     ``sparse_above``; sparse above it, the same posterior as the exact map of those points would
