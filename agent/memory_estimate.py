@@ -22,6 +22,9 @@ BASE_MEMORY_BYTES = 200 * 2**20
 FIELD_BYTES_PER_PX = 16
 # the coarsest inducing lattice a memory cap may push the sparse map to, in lengthscales
 COARSEST_SPACING_PER_LENGTHSCALE = 1.0
+# the share of a cap kept back for what the estimate does not count (Python's objects, the fit's
+# buffers): continued 4 ha flights peaked up to 7 % over it (docs/performance.md)
+CAP_HEADROOM = 0.05
 
 
 @dataclass(frozen=True)
@@ -63,11 +66,12 @@ def map_budget_bytes(
     mission: MissionConfig, area: MissionArea, field_shape_px: tuple[int, int] | None, gsd_m: float | None
 ) -> int | None:
     """The memory the map may take under ``gp.max_memory_mb``: the cap less what the rest of the
-    process holds (``memory_floor_bytes``); None without a cap."""
+    process holds (``memory_floor_bytes``) and less ``CAP_HEADROOM`` of the cap; None without a
+    cap."""
     cap = cap_bytes(mission)
     if cap is None:
         return None
-    return cap - memory_floor_bytes(mission, area, field_shape_px, gsd_m)
+    return int(cap * (1.0 - CAP_HEADROOM)) - memory_floor_bytes(mission, area, field_shape_px, gsd_m)
 
 
 def cap_bytes(mission: MissionConfig) -> int | None:

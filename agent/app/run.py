@@ -120,9 +120,13 @@ def open_run(mission: MissionConfig, *, run_dir: Path | None = None, say: Say = 
             say.warn("the log's last line was cut short (a crash mid-write): left out")
         journal = Journal.reopen(run_dir)
         (run_dir / f"mission-flight{resumed.flight}.yaml").write_text(mission.to_yaml(), encoding="utf-8")
+        form = resumed.map.gp.form()
+        loaded = ""
+        if form["form"] == "sparse":
+            loaded = f", loaded sparse on {form['inducing_points']:,} inducing points ({form['sparse_reason']})"
         say.info(
             f"flight {resumed.flight} of {run_dir}: {resumed.map.frames} frames, "
-            f"{resumed.map.gp.n} observations from earlier flights"
+            f"{resumed.map.gp.n} observations from earlier flights{loaded}"
         )
     else:
         journal = Journal.create(mission.output_dir, name=mission.name)

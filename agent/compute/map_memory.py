@@ -2,7 +2,7 @@
 reach by the rules the agent applies (``agent.mapping.memory`` counts the bytes).
 
 A budget of ``B`` bytes for the map (the mission's ``gp.max_memory_mb`` less what the rest of the
-process holds, ``agent.preflight``) becomes two limits on ``SparsePolicy``:
+process holds, ``agent.memory_estimate``) becomes two limits on ``SparsePolicy``:
 
 - ``max_inducing``: the most inducing points whose sparse refit (the old map beside the new one's
   factorisation) fits ``B``; the lattice is made coarser until it holds no more;

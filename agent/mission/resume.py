@@ -136,7 +136,7 @@ def load_run(
 
 def earlier_flights(contents: JournalContents) -> EarlierFlights:
     """What the journal's flights leave in the map a ``--continue`` loads: its observations,
-    its frames and the last lengthscale (``agent.preflight``'s memory estimate counts them)."""
+    its frames and the last lengthscale (``agent.memory_estimate`` counts them)."""
     n = frames = 0
     ell = None
     for r in contents.steps:

@@ -132,7 +132,7 @@ class FlightSettings:
     ) -> FlightSettings:
         """The settings of ``mission`` over ``area``, once per flight; ``failsafe`` (default: the
         mission file's) is the policy the machine applies; ``map_budget_bytes`` the memory the
-        map may take (``agent.preflight.map_budget_bytes`` of ``gp.max_memory_mb``; None: no
+        map may take (``agent.memory_estimate.map_budget_bytes`` of ``gp.max_memory_mb``; None: no
         cap). ``ConfigError`` if the representation's section is bad."""
         policy = failsafe if failsafe is not None else failsafe_policy(mission.failsafe)
         compute = compute_settings(mission, area, map_budget_bytes=map_budget_bytes)

@@ -15,7 +15,7 @@ from agent.cli import main
 from agent.compute.map_memory import ROWS_FOR, map_limits
 from agent.config import parse_mission
 from agent.mapping.memory import sparse_refit_bytes
-from agent.memory_estimate import COARSEST_SPACING_PER_LENGTHSCALE, inducing_points, memory_floor_bytes
+from agent.memory_estimate import CAP_HEADROOM, COARSEST_SPACING_PER_LENGTHSCALE, inducing_points, memory_floor_bytes
 from sim.world import build_world
 
 SMALL: dict[str, Any] = {
@@ -90,7 +90,7 @@ def test_a_capped_run_goes_sparse_for_memory_and_says_so(tmp_path, capsys) -> No
     area = build_world(m).area
     coarsest = inducing_points(m, area, 0.05, COARSEST_SPACING_PER_LENGTHSCALE, 2048)
     map_mb = sparse_refit_bytes(coarsest, coarsest, ROWS_FOR, area.grid.size, 4) / 1e6
-    cap = floor_mb(data) + map_mb + 0.1
+    cap = (floor_mb(data) + map_mb + 0.1) / (1.0 - CAP_HEADROOM)
     limits = map_limits(int((map_mb + 0.1) * 1e6), cells=area.grid.size, grid_bytes=4)
     mission = write(tmp_path, data)
     runs = tmp_path / "runs"
@@ -108,5 +108,6 @@ def test_a_capped_run_goes_sparse_for_memory_and_says_so(tmp_path, capsys) -> No
     assert len(noted) == 1 and noted[0]["map"]["sparse_reason"] == "memory"
     assert "│ map" in capsys.readouterr().out  # the summary's row: sparse, since when and why
     assert main(["run", str(mission), "--continue", str(run), "--quiet", "--max-memory", f"{cap:.3f}"]) == 0
+    assert "inducing points (memory)" in said(capsys)  # the load, sparse for memory
     again = json.loads((run / "summary.json").read_text())["map"]
     assert again["form"] == "sparse" and again["sparse_reason"] == "memory"

@@ -8,7 +8,7 @@ import pytest
 from agent.compute.map_memory import map_limits
 from agent.config import ConfigError, MissionConfig, parse_mission
 from agent.mapping.memory import exact_refit_bytes
-from agent.memory_estimate import EarlierFlights, map_budget_bytes, memory_floor_bytes
+from agent.memory_estimate import CAP_HEADROOM, EarlierFlights, map_budget_bytes, memory_floor_bytes
 from agent.preflight import flight_figures
 from sim.world import World, build_world
 
@@ -52,7 +52,7 @@ def test_a_cap_below_the_estimate_sets_the_maps_limits_and_keeps_to_it() -> None
     capped = figures(capped_mission, world)
     assert capped.memory_bytes <= cap_mb * 1e6 and capped.max_memory_bytes == int(cap_mb * 1e6)
     budget = map_budget_bytes(capped_mission, world.area, world.field.labels.shape, world.field.gsd_m)
-    assert budget == int(cap_mb * 1e6) - floor
+    assert budget == int(int(cap_mb * 1e6) * (1 - CAP_HEADROOM)) - floor
     assert map_limits(budget, cells=world.area.grid.size, grid_bytes=4).max_exact_n < 1500
 
 
