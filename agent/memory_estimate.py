@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from agent.area import MissionArea
 from agent.camera.frame import footprint_side_m
-from agent.compute.map_memory import MapLimits, MapPeak, map_limits, map_peak_bytes
+from agent.compute.map_memory import ROWS_FOR, MapLimits, MapPeak, map_limits, map_peak_bytes
 from agent.config import ConfigError, MissionConfig
 
 BASE_MEMORY_BYTES = 200 * 2**20
@@ -158,12 +158,13 @@ def check_memory_cap(
         return
     cap = mission.gp.max_memory_mb
     assert cap is not None
-    need = floor + sparse_refit_bytes(coarsest, coarsest, earlier.observations, area.grid.size, GRID_BYTES)
+    need = floor + sparse_refit_bytes(coarsest, coarsest, ROWS_FOR, area.grid.size, GRID_BYTES)  # as map_limits
     raise ConfigError(
         [
             f"gp.max_memory_mb: {cap:g} MB cannot hold this mission: the rest of the process needs about "
             f"{floor / 1e6:.0f} MB and the map, even sparse on the coarsest lattice ({coarsest} inducing points "
             f"{spacing:g} lengthscale(s) apart, {area.grid.size} grid cells), about {(need - floor) / 1e6:.0f} MB "
-            f"at a refit: the estimate is {need / 1e6:.0f} MB; raise the cap (--max-memory) or lower gp.grid_cells"
+            f"at a refit, {need / 1e6:.0f} MB in all, and the cap keeps {CAP_HEADROOM:.0%} of itself back: raise "
+            f"it to at least {math.ceil(need / (1.0 - CAP_HEADROOM) / 1e6)} MB (--max-memory) or lower gp.grid_cells"
         ]
     )
