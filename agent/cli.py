@@ -214,8 +214,9 @@ def _summary_table(summary: dict) -> Table:
         )
     form = summary.get("map")
     if form is not None and form.get("form") == "sparse":
-        spacing = f"{form['spacing_per_lengthscale']:.2f} ℓ apart"
-        if form["spacing_per_lengthscale"] > form["asked_spacing_per_lengthscale"] + 1e-9:
+        apart = form["spacing_per_lengthscale"]
+        spacing = "" if apart is None else f"{apart:.2f} ℓ apart"
+        if apart is not None and apart > form["asked_spacing_per_lengthscale"] + 1e-9:
             spacing += (
                 f", coarser than the {form['asked_spacing_per_lengthscale']:g} ℓ asked "
                 f"(at most {form['max_inducing']:,} points)"

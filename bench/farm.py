@@ -111,7 +111,8 @@ def _form(form: dict[str, Any] | None) -> str:
     """The map's form as a table cell: exact, or sparse with its inducing points and spacing."""
     if not form or form.get("form") != "sparse":
         return "exact"
-    return f"sparse, m = {form['inducing_points']:,} at {form['spacing_per_lengthscale']:.2f} ℓ"
+    apart = form["spacing_per_lengthscale"]
+    return f"sparse, m = {form['inducing_points']:,}" + ("" if apart is None else f" at {apart:.2f} ℓ")
 
 
 def table(field: str, battery_s: float, rows: list[dict[str, Any]]) -> str:

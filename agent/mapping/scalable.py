@@ -297,13 +297,13 @@ class ScalableGP:
             return {"form": "exact", "observations": impl.n}
         z = impl.inducing_unit
         steps = [np.diff(np.unique(z[:, k])) for k in (0, 1)]
-        spacing = min((float(d.min()) for d in steps if d.size), default=float("nan"))
+        spacing = min((float(d.min()) for d in steps if d.size), default=None)  # None: one point
         note = self._note
         return {
             "form": "sparse",
             "observations": impl.n,
             "inducing_points": int(z.shape[0]),
-            "spacing_per_lengthscale": spacing / impl.hyper.lengthscale,
+            "spacing_per_lengthscale": None if spacing is None else spacing / impl.hyper.lengthscale,
             "asked_spacing_per_lengthscale": self._policy.spacing_per_lengthscale,
             "max_inducing": self._policy.max_inducing,
             "sparse_reason": None if note is None else note.reason,
