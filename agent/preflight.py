@@ -8,7 +8,8 @@ so a mission ``validate`` accepts is one ``run`` starts:
   each side between one camera footprint and ``MAX_FIELD_SIDE_M`` metres;
 - the fence: the start point inside it, and some of the field inside it;
 - the camera's window (the label pixels under one frame, at the highest altitude) at most
-  ``MAX_WINDOW_PX`` a side, and the mission's memory estimate at most ``MAX_MEMORY_BYTES``;
+  ``MAX_WINDOW_PX`` a side, and the mission's memory estimate at most ``MAX_MEMORY_BYTES`` and
+  within ``gp.max_memory_mb`` (the map as sparse as the coarsest lattice allows);
 - the signing key file readable; every ``representation.<kind>`` block, in use or not;
 - the output directory writable, with room for the run directory's estimate.
 """
@@ -27,8 +28,17 @@ import numpy as np
 
 from agent.area import MissionArea
 from agent.camera.frame import footprint_side_m
+from agent.compute.map_memory import MapPeak
 from agent.config import MAX_FIELD_SIDE_M, ConfigError, MissionConfig
 from agent.failsafe import mission_fence
+from agent.memory_estimate import (
+    EarlierFlights,
+    cap_bytes,
+    check_memory_cap,
+    map_budget_bytes,
+    map_memory,
+    memory_floor_bytes,
+)
 
 if TYPE_CHECKING:
     from agent.camera.segmenters import Segmenter
@@ -36,11 +46,6 @@ if TYPE_CHECKING:
 MAX_FIELD_PX = 64_000_000  # a label image's pixels (WeedMap's field 000 is 35 M)
 MAX_WINDOW_PX = 4096  # the side of the label window under one frame, pixels
 MAX_MEMORY_BYTES = 8 * 2**30  # the mission's estimated peak memory
-# the estimate: the interpreter and its libraries, and per label pixel the labels, masks, weed
-# raster, its summed-area table, the preview and the decoding (field 000, 35 M px: a short
-# flight peaks at 704 MiB resident, the estimate says 799 MiB)
-BASE_MEMORY_BYTES = 200 * 2**20
-FIELD_BYTES_PER_PX = 16
 MAX_KEY_FILE_BYTES = 4096  # a signing key is 32 bytes, 64 hex digits or a passphrase
 # bytes the run directory takes: each log line (a frame's samples, the plan), and the plots and maps
 LOG_LINE_BYTES = 2048  # field 000 with 2 x 2 samples a frame: 1.3 kB a line
@@ -54,7 +59,8 @@ class FlightFigures:
     """What a mission will fly, resolved: the field (area of its mask, m²; its label image, px),
     the footprint side at the lowest altitude (m), the expected time of a lawnmower sweep of the
     field at that altitude (s: its flight at cruise speed plus ``planner.weed.frame_s`` a frame),
-    the estimated peak memory and run-directory size (bytes), and warnings."""
+    the estimated peak memory and run-directory size (bytes), what the map takes of it at its
+    peak (``map_peak``), the cap (``gp.max_memory_mb`` in bytes, None: none), and warnings."""
 
     field_area_m2: float
     field_px: tuple[int, int]
@@ -65,6 +71,8 @@ class FlightFigures:
     memory_bytes: int
     run_dir_bytes: int
     fence_field_pct: float
+    map_peak: MapPeak | None = None
+    max_memory_bytes: int | None = None
     warnings: tuple[str, ...] = ()
 
 
@@ -235,17 +243,24 @@ def _lawnmower(mission: MissionConfig, area: MissionArea, side_m: float) -> tupl
 
 
 def flight_figures(
-    mission: MissionConfig, area: MissionArea, field_shape_px: tuple[int, int] | None, gsd_m: float | None
+    mission: MissionConfig,
+    area: MissionArea,
+    field_shape_px: tuple[int, int] | None,
+    gsd_m: float | None,
+    *,
+    earlier: EarlierFlights | None = None,
 ) -> FlightFigures:
     """The figures of a flight of ``mission`` over ``area`` (the world's label image
-    ``field_shape_px`` = (rows, columns) at ``gsd_m``; None without a world); ``ConfigError``
-    when the camera window or the memory estimate is over its cap, or the fence leaves out the
-    start or the whole field."""
+    ``field_shape_px`` = (rows, columns) at ``gsd_m``; None without a world), after the
+    ``earlier`` flights of a run it continues; ``ConfigError`` when the camera window or the
+    memory estimate is over its cap (``MAX_MEMORY_BYTES``, ``gp.max_memory_mb``), or the fence
+    leaves out the start or the whole field."""
+    earlier = earlier if earlier is not None else EarlierFlights()
     pct = check_fence(mission, area)
     side_m = footprint_side_m(mission.vehicle.inspect_alt_m, mission.camera.fov_deg)
     top_m = footprint_side_m(max(mission.vehicle.levels_m), mission.camera.fov_deg)
     if field_shape_px is None or gsd_m is None:
-        field_shape_px, gsd_m = (0, 0), top_m
+        field_shape_px, gsd_m = None, top_m
     window_px = math.ceil(top_m / gsd_m)
     if window_px > MAX_WINDOW_PX:
         raise ConfigError(
@@ -255,18 +270,14 @@ def flight_figures(
                 "narrow the camera, fly lower or coarsen the field's gsd_m"
             ]
         )
-    rows, cols = field_shape_px
-    shown_px = min(window_px, max(rows, cols)) ** 2
+    rows, cols = field_shape_px if field_shape_px is not None else (0, 0)
     cells = mission.cells_per_side**2
-    exact_n = mission.gp.sparse_above if mission.gp.sparse_above is not None else 10_000
-    memory = (
-        BASE_MEMORY_BYTES
-        + rows * cols * FIELD_BYTES_PER_PX
-        + shown_px * 24  # a frame: its labels window and its float weed fraction
-        + area.grid.size * 8 * 64  # maps on the grid, the weed objective's finer raster
-        + exact_n**2 * 8 * 3  # the exact GP's factor and its working copies
-        + mission.metrics.rmse_points * 64
-    )
+    min_step_s = mission.planner.weed.frame_s + side_m / 2.0 / mission.vehicle.speed_m_s
+    steps = math.ceil(mission.budget_s / min_step_s) + 1
+    floor = memory_floor_bytes(mission, area, field_shape_px, gsd_m if field_shape_px is not None else None)
+    budget = map_budget_bytes(mission, area, field_shape_px, gsd_m if field_shape_px is not None else None)
+    peak, limits = map_memory(mission, area, steps, budget_bytes=budget, earlier=earlier)
+    memory = floor + peak.bytes
     if memory > MAX_MEMORY_BYTES:
         raise ConfigError(
             [
@@ -274,9 +285,10 @@ def flight_figures(
                 f"{MAX_MEMORY_BYTES / 2**30:.0f} GiB allowed: coarsen field.gsd_m or fly a smaller field"
             ]
         )
+    cap = cap_bytes(mission)
+    if limits is not None and cap is not None and (peak.sparse_from is not None or memory > cap):
+        check_memory_cap(mission, area, floor, limits, earlier)
     lawnmower_s, frames = _lawnmower(mission, area, side_m)
-    min_step_s = mission.planner.weed.frame_s + side_m / 2.0 / mission.vehicle.speed_m_s
-    steps = math.ceil(mission.budget_s / min_step_s) + 1
     run_dir = steps * (LOG_LINE_BYTES + cells * LOG_SAMPLE_BYTES) + OUTPUTS_BYTES
     warnings = []
     if pct < 100.0:
@@ -292,6 +304,8 @@ def flight_figures(
         memory_bytes=int(memory),
         run_dir_bytes=int(run_dir),
         fence_field_pct=pct,
+        map_peak=peak,
+        max_memory_bytes=cap,
         warnings=tuple(warnings),
     )
 

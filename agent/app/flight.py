@@ -24,6 +24,7 @@ from agent.config import ConfigError, MissionConfig
 from agent.failsafe import MissionEvent
 from agent.journal import Journal
 from agent.mapping.threads import compute_threads
+from agent.memory_estimate import map_budget_bytes
 from agent.metrics import Evaluator, StepMetrics
 from agent.mission.driver import MissionDriver, MissionResult
 from agent.mission.resume import Resumed
@@ -112,7 +113,9 @@ def build_flight(
         area = world.area
     elif area is None:
         area, world = mission_ground(mission)
-    settings = FlightSettings.from_mission(mission, area)
+    shape_px, gsd_m = (world.field.labels.shape, world.field.gsd_m) if world is not None else (None, None)
+    budget = map_budget_bytes(mission, area, shape_px, gsd_m)  # None without gp.max_memory_mb
+    settings = FlightSettings.from_mission(mission, area, map_budget_bytes=budget)
     vehicle = None
     sim_camera: Camera | None = None
     if autopilot is None and mission.autopilot.connect is None:
