@@ -395,15 +395,20 @@ def _given_run_dir(given: str, *, source: str) -> Path:
     return run_dir
 
 
-def _megabytes(text: str) -> float:
-    """A ``--max-memory`` value: MB (10⁶ bytes), a number in (0, ``MAX_MEMORY_MB``]."""
+def _in_range(text: str, upper: float, what: str) -> float:
+    """``text`` as a number in (0, ``upper``], or the argument's error naming ``what`` it is."""
     try:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not 0.0 < value <= MAX_MEMORY_MB:  # NaN fails this too
-        raise argparse.ArgumentTypeError(f"expected megabytes, a number in (0, {MAX_MEMORY_MB:g}], got {text!r}")
+    if not 0.0 < value <= upper:  # NaN fails this too
+        raise argparse.ArgumentTypeError(f"expected {what} in (0, {upper:g}], got {text!r}")
     return value
+
+
+def _megabytes(text: str) -> float:
+    """A ``--max-memory`` value: MB (10⁶ bytes), a number in (0, ``MAX_MEMORY_MB``]."""
+    return _in_range(text, MAX_MEMORY_MB, "megabytes, a number")
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -424,13 +429,7 @@ MAX_SPEEDUP = 100.0  # a vehicle clock this many times the wall clock (SITL itse
 
 
 def _speedup(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 < value <= MAX_SPEEDUP:  # NaN fails this too
-        raise argparse.ArgumentTypeError(f"expected a number in (0, {MAX_SPEEDUP:g}], got {text!r}")
-    return value
+    return _in_range(text, MAX_SPEEDUP, "a number")
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
