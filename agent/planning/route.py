@@ -33,7 +33,21 @@ def arrival_s(start_m: np.ndarray, points_m: np.ndarray, speed_m_s: float, frame
     each earlier point's frame included."""
     pts = np.asarray(points_m, dtype=float).reshape(-1, 2)
     prev = np.vstack([np.asarray(start_m, dtype=float).reshape(1, 2), pts[:-1]])
-    return np.cumsum(np.hypot(*(pts - prev).T) / speed_m_s + frame_s)
+    return _arrivals(np.hypot(*(pts - prev).T), speed_m_s, frame_s)
+
+
+def _arrivals(legs_in_m: np.ndarray, speed_m_s: float, frame_s: float) -> np.ndarray:
+    """The arrival times of a route whose leg into each point is ``legs_in_m``."""
+    return np.cumsum(legs_in_m / speed_m_s + frame_s)
+
+
+def _legs_in(legs: np.ndarray) -> np.ndarray:
+    """The leg into each position of a route from its legs table (``_best_move_of``'s ``legs``):
+    from the vehicle into position 0, from position ``k − 1`` into ``k``."""
+    out = np.empty(legs.shape[1])
+    out[0] = legs[0, 0]
+    out[1:] = np.diagonal(legs[1:], -1)
+    return out
 
 
 def weighted_latency(
@@ -94,12 +108,9 @@ def _best_move_of(
     passes over an ``(n, n)`` array, written into ``scratch``."""
     n = legs.shape[1]
     inv_v = 1.0 / speed
-    from_start = legs[0]
     # pv[i, j] = |r_{i−1} − r_j| (r_{−1} the vehicle): the leg into position i from a point j
     pv, dist = legs[:-1], legs[1:]
-    e = np.empty(n)  # e_k: the leg into position k
-    e[0] = from_start[0]
-    e[1:] = np.diagonal(dist, -1)
+    e = _legs_in(legs)  # e_k: the leg into position k
     s = np.cumsum(e * inv_v + frame_s)  # T_k
     s_prev = _shifted(s)
     cw = np.zeros(n + 1)
@@ -217,11 +228,8 @@ def improve(
     scratch = _Scratch(order.size)
     for _ in range(max_moves):
         w = w_all[order]
-        # ``weighted_latency`` of the route, its legs read from the table: |r_k − r_{k−1}|, the vehicle first
-        legs_in = np.empty(order.size)
-        legs_in[0] = legs[0, 0]
-        legs_in[1:] = np.diagonal(legs[1:], -1)
-        cost = abs(float(np.dot(w, np.cumsum(legs_in / speed_m_s + frame_s))))
+        # ``weighted_latency`` of the route, its legs read from the table
+        cost = abs(float(np.dot(w, _arrivals(_legs_in(legs), speed_m_s, frame_s))))
         delta, kind, a, b = _best_move_of(legs, w, speed_m_s, frame_s, scratch)
         if not delta < -tol * max(cost, 1e-12):
             break
