@@ -289,10 +289,8 @@ class VehicleLink(ABC):
             await self.set_mode(self.flavour.guided_mode)  # while disarmed: ArduCopter skips its mode checks
         await self._arm()
         try:
-            if arducopter and not self.in_control:
-                raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
             try:
-                await self._command_takeoff(alt_m)
+                await self._send_takeoff(alt_m)
             except CommandRefusedError as exc:
                 if not await self._disarmed_on_the_ground():
                     raise
@@ -303,10 +301,7 @@ class VehicleLink(ABC):
                     "the ground; arming again"
                 )
                 await self._arm()
-                if arducopter and not self.in_control:
-                    left = f"takeoff: the vehicle left GUIDED while arming (now {self.mode})"
-                    raise PilotOverrideError(left) from exc
-                await self._command_takeoff(alt_m)
+                await self._send_takeoff(alt_m)
             if not arducopter:  # PX4 enters its takeoff mode on the command
                 self.tm.modes.expect(custom_mode=self.flavour.custom_mode("AUTO_TAKEOFF"))
             self._status(f"taking off to {alt_m:g} m")
@@ -321,6 +316,12 @@ class VehicleLink(ABC):
         except AutopilotError as exc:
             await self._abandon_takeoff(exc)
             raise
+
+    async def _send_takeoff(self, alt_m: float) -> None:
+        """NAV_TAKEOFF, once armed; ArduCopter must still be in GUIDED (a pilot may have taken it)."""
+        if self.flavour is ARDUCOPTER and not self.in_control:
+            raise PilotOverrideError(f"takeoff: the vehicle left GUIDED while arming (now {self.mode})")
+        await self._command_takeoff(alt_m)
 
     async def _disarmed_on_the_ground(self) -> bool:
         """Whether the vehicle is (or within a HEARTBEAT's wait turns out to be) disarmed on the ground."""
