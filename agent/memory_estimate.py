@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from agent.area import MissionArea
 from agent.camera.frame import footprint_side_m
-from agent.compute.map_memory import ROWS_FOR, MapLimits, MapPeak, map_limits, map_peak_bytes
+from agent.compute.map_memory import MAX_INDUCING, ROWS_FOR, MapLimits, MapPeak, map_limits, map_peak_bytes
 from agent.config import ConfigError, MissionConfig
 
 BASE_MEMORY_BYTES = 200 * 2**20
@@ -125,7 +125,7 @@ def map_memory(
     ell = Hyperparameters.prior_median().lengthscale
     if earlier.lengthscale is not None:
         ell = min(ell, earlier.lengthscale)
-    cap = 2048 if limits is None else max(1, limits.max_inducing)
+    cap = MAX_INDUCING if limits is None else max(1, limits.max_inducing)
     peak = map_peak_bytes(
         n0=earlier.observations,
         frames0=earlier.frames,
@@ -153,7 +153,7 @@ def check_memory_cap(
 
     ell = earlier.lengthscale if earlier.lengthscale is not None else Hyperparameters.prior_median().lengthscale
     spacing = max(COARSEST_SPACING_PER_LENGTHSCALE, mission.gp.sparse_spacing_per_lengthscale)
-    coarsest = inducing_points(mission, area, ell, spacing, 2048)
+    coarsest = inducing_points(mission, area, ell, spacing, MAX_INDUCING)
     if limits.max_inducing >= coarsest:
         return
     cap = mission.gp.max_memory_mb

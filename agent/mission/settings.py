@@ -95,7 +95,7 @@ class StepSettings:
         that every sample stands for about as much ground whatever the altitude."""
         if footprint.alt_m is None or not self.several_levels:
             return self.cells_per_side
-        return self.cells_per_side * max(1, round(footprint.alt_m / self.inspect_alt_m))
+        return samples_per_side(self.cells_per_side, footprint.alt_m, self.inspect_alt_m)
 
     def noise_scale(self, footprint: Footprint) -> float:
         """The factor on the noise variance of a frame's samples (1 with one altitude)."""
@@ -176,13 +176,18 @@ def refit_schedule(gp: GPConfig) -> RefitSchedule:
     return RefitSchedule(gp.refit_every, adaptive, gp.refit_growth, gp.refit_surprise, tol, gp.sparse_refit_growth)
 
 
+def samples_per_side(cells_per_side: int, alt_m: float, inspect_alt_m: float) -> int:
+    """Samples per side of a frame from ``alt_m``: ``cells_per_side`` from ``inspect_alt_m``, as
+    many more a side as the footprint is wider (``StepSettings.samples_per_side``)."""
+    return cells_per_side * max(1, round(alt_m / inspect_alt_m))
+
+
 def samples_per_frame_max(mission: MissionConfig) -> int:
-    """The most samples one frame adds to the map: ``cells_per_side`` a side from the lowest
-    altitude, as many more a side as the highest footprint is wider (``StepSettings.samples_per_side``)."""
+    """The most samples one frame adds to the map: those of a frame from the highest altitude."""
     v = mission.vehicle
     per_side = mission.cells_per_side
     if len(v.levels_m) > 1:
-        per_side *= max(1, round(max(v.levels_m) / v.inspect_alt_m))
+        per_side = samples_per_side(per_side, max(v.levels_m), v.inspect_alt_m)
     return per_side * per_side
 
 
