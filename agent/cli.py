@@ -12,6 +12,7 @@ import asyncio
 import logging
 import math
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -44,6 +45,8 @@ def _warn(text: str) -> None:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
+    loaded = _load(args.mission)  # a file refused before the mapping stack is imported
+
     from agent.app.autopilot import with_connection
     from agent.app.camera import camera_ready
     from agent.app.flight import desk_flight
@@ -54,9 +57,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from agent.mission.resume import earlier_flights
     from agent.preflight import straight_return_crossing_pct
 
-    mission = with_memory_cap(
-        with_connection(_load(args.mission), connect=args.connect, backend=args.backend), args.max_memory
-    )
+    mission = with_memory_cap(with_connection(loaded, connect=args.connect, backend=args.backend), args.max_memory)
     earlier = EarlierFlights()
     if args.continue_dir is not None:
         run_dir = _given_run_dir(args.continue_dir, source="validate")
@@ -177,6 +178,14 @@ def _plan_figure(mission: MissionConfig, area: MissionArea, mission_path: Path) 
     return path
 
 
+def _flapped(shown: list[str]) -> str:
+    """`` (LOITER x7)``: the modes that flapped, by name, or nothing."""
+    if not shown:
+        return ""
+    counts = Counter(shown)
+    return " (" + ", ".join(f"{mode} x{n}" for mode, n in sorted(counts.items())) + ")"
+
+
 def _summary_table(summary: dict) -> Table:
     table = Table(title="mission summary", show_header=False)
     fmt = lambda v, unit="": "n/a" if v is None else f"{v:.2f}{unit}"  # noqa: E731
@@ -232,7 +241,7 @@ def _summary_table(summary: dict) -> Table:
         table.add_row(
             "telemetry kept out",
             f"{t['implausible_dropped']} implausible, {t['foreign_messages']} foreign, "
-            f"{t['mode_flaps_debounced']} mode flaps",
+            f"{t['mode_flaps_debounced']} mode flaps{_flapped(t.get('mode_flaps_shown') or [])}",
         )
     events = summary.get("events") or {}
     if events:
@@ -242,13 +251,17 @@ def _summary_table(summary: dict) -> Table:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from agent.app.heap import return_freed_memory
-    from agent.app.run import Say, fly_run, load_run_mission, open_run, write_run
-    from agent.journal import JournalError
-    from agent.signals import deferred_signals
 
     return_freed_memory()  # resident memory follows what the map holds (agent.app.heap)
 
     run_dir = _run_dir(args)
+    if not args.resume:
+        _load(args.mission)  # a file refused before the mapping stack is imported
+
+    from agent.app.run import Say, fly_run, load_run_mission, open_run, write_run
+    from agent.journal import JournalError
+    from agent.signals import deferred_signals
+
     mission = load_run_mission(
         args.mission,
         run_dir=run_dir,

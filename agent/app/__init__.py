@@ -7,6 +7,21 @@ line, the lab, the benchmarks and the tests all assemble their flights here, and
 the only part of ``agent`` that imports the simulator (``sim``).
 """
 
-from agent.app.flight import Flight, build_flight
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from agent.app.flight import Flight, build_flight
 
 __all__ = ["Flight", "build_flight"]
+
+
+def __getattr__(name: str) -> Any:
+    """``Flight`` and ``build_flight`` on first use: the command line's parser and a mission it
+    refuses never pay for the mapping stack's imports (jax among them)."""
+    if name in __all__:
+        from agent.app import flight
+
+        return getattr(flight, name)
+    raise AttributeError(f"module 'agent.app' has no attribute {name!r}")

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from agent.config import load_mission
 from agent.geo import GeoFrame
 from sim.evaluation_cli import register as register_evaluation
-from sim.mavlink_vehicle import serve
-from sim.world import mission_ground
+
+if TYPE_CHECKING:
+    from sim.mavlink_vehicle import serve
 
 __all__ = ["SITL_HOME", "register", "serve", "simulator_home"]
 
@@ -24,6 +26,8 @@ def simulator_home(
     """Where the simulated vehicle boots, ``(lat_deg, lon_deg, alt_m)``, and why there: the
     take-off point of ``field``'s boundary or its start point on Earth (a mission placed by
     origin), else ``home``, else ArduPilot SITL's default home."""
+    from sim.world import mission_ground
+
     lat, lon, alt = home if home else SITL_HOME
     where = "--home" if home else "ArduPilot SITL's default home"
     if field:
@@ -39,6 +43,15 @@ def simulator_home(
             lat, lon = (float(v) for v in geo.field_to_wgs84(*area.start_m))
             alt, where = o.alt_m, f"the start point of {field}"
     return (lat, lon, alt), where
+
+
+def __getattr__(name: str) -> Any:
+    """``serve`` on first use: building the command line's parser imports no simulator."""
+    if name == "serve":
+        from sim.mavlink_vehicle import serve
+
+        return serve
+    raise AttributeError(f"module 'agent.app.simulator' has no attribute {name!r}")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -14,15 +14,18 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 ModeWord = tuple[int, bool]  # (custom_mode, armed)
+FLAPS_KEPT = 8
 
 
 @dataclass
 class ModeDebounce:
     """``believed`` is the (custom_mode, armed) the agent acts on; ``flaps`` counts the changes
-    that one HEARTBEAT showed and the next did not confirm."""
+    that one HEARTBEAT showed and the next did not confirm (the first ``FLAPS_KEPT`` of them in
+    ``flapped``)."""
 
     believed: ModeWord | None = None
     flaps: int = 0
+    flapped: list[ModeWord] = field(default_factory=list)  # the words shown once and dropped
     latest: ModeWord | None = None  # what the last HEARTBEAT showed, believed or not
     _candidate: ModeWord | None = None
     _expected: set[ModeWord] = field(default_factory=set)
@@ -41,13 +44,18 @@ class ModeDebounce:
         self.latest = word
         if self.believed is None or word == self.believed:
             if self._candidate is not None and self._candidate != word:
-                self.flaps += 1  # shown once, then not again
+                self._flap(self._candidate)  # shown once, then not again
             self.believed, self._candidate = word, None
         elif word in self._expected or word == self._candidate:
             self.believed, self._candidate = word, None
             self._expected.clear()
         else:
             if self._candidate is not None:
-                self.flaps += 1
+                self._flap(self._candidate)
             self._candidate = word
         return self.believed
+
+    def _flap(self, word: ModeWord) -> None:
+        self.flaps += 1
+        if len(self.flapped) < FLAPS_KEPT:
+            self.flapped.append(word)

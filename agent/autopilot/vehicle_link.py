@@ -182,9 +182,13 @@ class VehicleLink(ABC):
 
     @property
     def telemetry_counts(self) -> dict[str, object]:
-        """What was kept out of the telemetry (``TelemetryGuard.counts``)."""
+        """What was kept out of the telemetry (``TelemetryGuard.counts``), and the modes that
+        flapped (shown in one HEARTBEAT, not the next), by name."""
         self.guard.mode_flaps = self.tm.modes.flaps
-        return self.guard.counts()
+        shown = [
+            f"{self.flavour.mode_name(mode)}{'' if armed else ' (disarmed)'}" for mode, armed in self.tm.modes.flapped
+        ]
+        return {**self.guard.counts(), "mode_flaps_shown": shown}
 
     async def _wait_until(
         self, done: Callable[[], bool], *, timeout_s: float, what: str, check: Callable[[], None] | None = None

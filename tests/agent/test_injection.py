@@ -12,10 +12,12 @@ from typing import Any
 
 import pytest
 from mavlink_harness import SMALL, Flown, fly_in_memory, wait_until
+from rich.console import Console
 from virtual_clock import run_virtual
 
 from agent.autopilot.codec import MavlinkCodec, MAVLinkMessage
 from agent.autopilot.codec import mavlink2 as m2
+from agent.cli import _summary_table
 from agent.report import summarize
 from sim.mavlink_vehicle import MavlinkVehicleServer
 
@@ -123,7 +125,10 @@ def test_injected_traffic_is_dropped_counted_and_the_mission_flies_as_the_clean_
     t = summary["telemetry"]
     assert t["implausible_dropped"] == 5, t
     assert set(t["implausible_by_reason"]) == {"clock jump", "off the Earth", "position jump", "clock backwards"}
-    assert t["mode_flaps_debounced"] == 7
+    assert t["mode_flaps_debounced"] == 7 and t["mode_flaps_shown"] == ["LOITER"] * 7
+    console = Console(width=200, record=True)
+    console.print(_summary_table(summary))
+    assert "5 implausible, 7 foreign, 7 mode flaps (LOITER x7)" in console.export_text()
     assert t["foreign_heartbeats"] == 7 and t["foreign_systems"] == ["7/1"]  # 7 in flight, 1 before connect
     assert summary["events"].get("return refused") == 1
     assert "pilot override" not in summary["events"] and "telemetry implausible" not in summary["events"]

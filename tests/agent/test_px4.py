@@ -268,7 +268,7 @@ def check_the_flight(
     # a ground station's HEARTBEATs, forwarded by PX4 from its other link, are foreign; PX4's never
     own = [f for f in t["foreign_systems"] if int(f.split("/")[0]) == px4_system_id]
     assert not own and (t["foreign_messages"] == 0 or t["foreign_systems"]), t
-    assert t.get("mode_flaps_debounced", 0) == 0, t
+    assert t.get("mode_flaps_debounced", 0) == 0, f"{t}"  # a str: shown whole, mode_flaps_shown too
     # Its dead-agent failsafes read and reported, integers as integers.
     (report,) = [s for s in watched.statuses if s.startswith("failsafes for a dead agent: data link loss")]
     assert "=?" not in report and "COM_LOW_BAT_ACT=3" in report and "GF_ACTION=2" in report, report

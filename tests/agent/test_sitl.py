@@ -314,7 +314,7 @@ def check_the_flight(result: MissionResult, watched: Watched, mission: Any, jour
     # The real autopilot's telemetry is believed as it comes: no position or clock reading dropped,
     # no mode change taken for a flap.
     t = result.telemetry
-    assert t["implausible_dropped"] == 0 and t.get("mode_flaps_debounced", 0) == 0, t
+    assert t["implausible_dropped"] == 0 and t.get("mode_flaps_debounced", 0) == 0, f"{t}"  # shown whole
     # Its dead-agent failsafes are read and reported: every parameter answered (4.7 names or older).
     (report,) = [s for s in watched.statuses if s.startswith("failsafes for a dead agent: GCS heartbeat loss")]
     assert "=?" not in report, report

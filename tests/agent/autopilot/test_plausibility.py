@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from agent.autopilot.debounce import ModeDebounce
+from agent.autopilot.debounce import FLAPS_KEPT, ModeDebounce
 from agent.autopilot.failsafe_params import judge_failsafes, missing
 from agent.autopilot.plausibility import Fix, PlausibilityFilter, PlausibilityLimits, ground_distance_m
 
@@ -110,7 +110,7 @@ def test_a_lone_heartbeat_claiming_another_mode_is_a_flap_and_a_pilots_switch_is
     for _ in range(7):  # a spoofed LOITER between the autopilot's own GUIDED heartbeats
         assert d.heartbeat(LOITER, True) == (GUIDED, True)
         assert d.heartbeat(GUIDED, True) == (GUIDED, True)
-    assert d.flaps == 7
+    assert d.flaps == 7 and d.flapped == [(LOITER, True)] * 7  # the words dropped, for the summary
     assert d.heartbeat(LOITER, True) == (GUIDED, True)  # the pilot's switch: the next one confirms it
     assert d.heartbeat(LOITER, True) == (LOITER, True)
     assert d.flaps == 7
@@ -118,6 +118,10 @@ def test_a_lone_heartbeat_claiming_another_mode_is_a_flap_and_a_pilots_switch_is
     assert d.heartbeat(RTL, True) == (RTL, True)
     assert d.heartbeat(RTL, False) == (RTL, True)  # touchdown, confirmed by the next one
     assert d.heartbeat(RTL, False) == (RTL, False)
+    for _ in range(20):  # the first few flaps are kept by name, all are counted
+        d.heartbeat(GUIDED, False)
+        d.heartbeat(RTL, False)
+    assert d.flaps == 27 and len(d.flapped) == FLAPS_KEPT
 
 
 def test_the_failsafes_for_a_dead_agent_are_judged_from_the_parameters() -> None:

@@ -86,10 +86,12 @@ def test_numpy_objective_equals_jax_autodiff(small):
     x, y = small
     xp, yp, mask = pad_points(x, y, 32)
     density = LogDensity(x, y, jitter=JITTER)
+    value_and_grad = jax.jit(jax.value_and_grad(log_density_log_params))  # one compile, not op by op
+    hessian = jax.jit(jax.hessian(log_density_log_params))
     for theta in (np.log([0.6, 0.09, 0.04]), np.log([2.0, 0.03, 0.2]), np.log([0.05, 0.2, 0.005])):
         t = jnp.asarray(theta)
-        value, grad = jax.value_and_grad(log_density_log_params)(t, xp, yp, mask, JITTER)
-        hess = jax.hessian(log_density_log_params)(t, xp, yp, mask, JITTER)
+        value, grad = value_and_grad(t, xp, yp, mask, JITTER)
+        hess = hessian(t, xp, yp, mask, JITTER)
         nvalue, ngrad, nhess = density.evaluate(theta, hessian=True)
         assert nvalue == pytest.approx(float(value), rel=1e-11)
         np.testing.assert_allclose(ngrad, np.asarray(grad), rtol=1e-8, atol=1e-9)
@@ -113,10 +115,12 @@ def test_per_observation_noise_matches_scipy_and_jax_autodiff(small):
     r_pad = np.ones(32)
     r_pad[: len(y)] = r
     density = LogDensity(x, y, jitter=JITTER, noise_scale=r)
+    value_and_grad = jax.jit(jax.value_and_grad(log_density_log_params))
+    hessian = jax.jit(jax.hessian(log_density_log_params))
     for theta in (np.log([0.6, 0.09, 0.04]), np.log([2.0, 0.03, 0.2])):
         t = jnp.asarray(theta)
-        value, grad = jax.value_and_grad(log_density_log_params)(t, xp, yp, mask, JITTER, r_pad)
-        hess = jax.hessian(log_density_log_params)(t, xp, yp, mask, JITTER, r_pad)
+        value, grad = value_and_grad(t, xp, yp, mask, JITTER, r_pad)
+        hess = hessian(t, xp, yp, mask, JITTER, r_pad)
         nvalue, ngrad, nhess = density.evaluate(theta, hessian=True)
         assert nvalue == pytest.approx(float(value), rel=1e-11)
         np.testing.assert_allclose(ngrad, np.asarray(grad), rtol=1e-8, atol=1e-9)
