@@ -4,6 +4,12 @@ would. The binary is ``../shared/sitl/arducopter`` beside the checkout, or ``$AR
 
     with arducopter_sitl(speedup=5) as sitl:
         connect = f"tcp:127.0.0.1:{sitl.port}"       # SERIAL0; sitl.pilot_port is SERIAL1
+
+``settle_speedup`` boots it faster than it will fly: ArduCopter waits for a client on SERIAL0
+before it boots, and its GPS and EKF then take 20 to 40 s of vehicle time to pass the pre-arm
+checks; with ``settle_speedup=20`` a probe on SERIAL0 waits for them at 20 times the wall clock,
+sets ``SIM_SPEEDUP`` to ``speedup`` and hangs up, and the flight's client meets a vehicle ready to
+arm (about 2 s of wall time instead of 5.6 at 5 times).
 """
 
 from __future__ import annotations
@@ -18,6 +24,8 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from pymavlink import mavutil
 
 SITL_DIR = Path(__file__).resolve().parents[2] / "shared" / "sitl"
 PARAMETER_FILES = ("copter.parm", "rtl7m.parm")  # ArduPilot's copter defaults; RTL_ALT at the mission's 7 m
@@ -50,12 +58,60 @@ class Sitl:
         return 5762 + 10 * self.instance
 
 
+SETTLE_TIMEOUT_S = 60.0  # wall seconds for a settling boot to pass its pre-arm checks
+
+
+class SitlSettleError(RuntimeError):
+    """ArduCopter SITL did not pass its pre-arm checks, or take its flight speed-up, in time."""
+
+
+def _settled(port: int, speedup: float, timeout_s: float = SETTLE_TIMEOUT_S) -> None:
+    """On SERIAL0 (TCP ``port``): boot ArduCopter, wait until SYS_STATUS says its pre-arm checks
+    pass, set ``SIM_SPEEDUP`` to ``speedup`` (read back), and hang up."""
+    deadline = time.monotonic() + timeout_s
+    while True:  # SITL opens its port a moment after it starts
+        try:
+            link = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=254, autoreconnect=False)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise SitlSettleError(f"SITL's SERIAL0 (TCP {port}) did not open in {timeout_s:g} s") from None
+            time.sleep(0.05)
+    try:
+        if link.wait_heartbeat(timeout=max(0.1, deadline - time.monotonic())) is None:
+            raise SitlSettleError(f"no HEARTBEAT from SITL on TCP {port} in {timeout_s:g} s")
+        link.mav.request_data_stream_send(link.target_system, link.target_component, 0, 4, 1)
+        prearm = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        while True:
+            msg = link.recv_match(type="SYS_STATUS", blocking=True, timeout=1.0)
+            if msg is not None and msg.onboard_control_sensors_health & prearm:
+                break
+            if time.monotonic() > deadline:
+                raise SitlSettleError(f"SITL's pre-arm checks did not pass in {timeout_s:g} s")
+        real32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        while True:
+            link.mav.param_set_send(link.target_system, link.target_component, b"SIM_SPEEDUP", speedup, real32)
+            msg = link.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+            if msg is not None and msg.param_id == "SIM_SPEEDUP" and abs(msg.param_value - speedup) < 1e-6:
+                return
+            if time.monotonic() > deadline:
+                raise SitlSettleError(f"SITL did not take SIM_SPEEDUP {speedup:g} in {timeout_s:g} s")
+    finally:
+        link.close()
+
+
 @contextlib.contextmanager
 def arducopter_sitl(
-    *, speedup: float = 5.0, cwd: Path | None = None, instance: int | None = None, parameters: str = ""
+    *,
+    speedup: float = 5.0,
+    cwd: Path | None = None,
+    instance: int | None = None,
+    parameters: str = "",
+    settle_speedup: float | None = None,
 ) -> Iterator[Sitl]:
     """ArduCopter SITL (quad ``+`` frame, default parameters, home at CMAC) until the block ends;
-    ``parameters`` (``NAME VALUE`` lines) are set on top of the defaults from boot."""
+    ``parameters`` (``NAME VALUE`` lines) are set on top of the defaults from boot; with
+    ``settle_speedup``, booted at that speed-up until ready to arm, then flying at ``speedup``."""
     binary = sitl_binary()
     if not binary.is_file():
         raise FileNotFoundError(f"no ArduCopter SITL binary at {binary} (set $ARDUPILOT_SITL)")
@@ -68,7 +124,8 @@ def arducopter_sitl(
             (where / "extra.parm").write_text(parameters)
             files.append(str(where / "extra.parm"))
         defaults = ",".join(files)
-        args = ["--model", "+", "--speedup", f"{speedup:g}", "--defaults", defaults, f"-I{instance}", "--wipe"]
+        boot_speedup = speedup if settle_speedup is None else settle_speedup
+        args = ["--model", "+", "--speedup", f"{boot_speedup:g}", "--defaults", defaults, f"-I{instance}", "--wipe"]
         process = subprocess.Popen(
             [str(binary), *args],
             cwd=where,
@@ -77,7 +134,10 @@ def arducopter_sitl(
             stderr=subprocess.DEVNULL,
         )
         try:
-            yield Sitl(process, instance, where, speedup)
+            sitl = Sitl(process, instance, where, speedup)
+            if settle_speedup is not None:
+                _settled(sitl.port, speedup)
+            yield sitl
         finally:
             process.kill()
             process.wait()

@@ -46,6 +46,7 @@ from sim.sitl import Sitl, arducopter_sitl, mavproxy_binary, mavproxy_route, sit
 from sim.world import build_world
 
 SPEEDUP = 5
+SETTLE_SPEEDUP = 20  # a boot to the pre-arm checks' pass: about 2 s of wall time instead of 5.6
 LEG_S = 120.0  # the bound on a goto flown without the Commander
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -58,7 +59,16 @@ needs_mavproxy = pytest.mark.skipif(mavproxy_binary() is None, reason="no mavpro
 
 @pytest.fixture
 def sitl(tmp_path: Path) -> Iterator[Sitl]:
-    """ArduCopter SITL on a random instance, in a directory of its own, stopped at the end."""
+    """ArduCopter SITL on a random instance, in a directory of its own, stopped at the end: booted
+    at SETTLE_SPEEDUP until ready to arm (the agent's own wait for the GPS and the EKF is flown by
+    ``test_mavsdk_over_tcp_started_5_s_after_boot``, on a vehicle that boots as the agent connects)."""
+    with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl", settle_speedup=SETTLE_SPEEDUP) as running:
+        yield running
+
+
+@pytest.fixture
+def booting_sitl(tmp_path: Path) -> Iterator[Sitl]:
+    """ArduCopter SITL as ``sitl``, but left to boot at ``SPEEDUP`` once the agent connects."""
     with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl") as running:
         yield running
 
@@ -337,11 +347,11 @@ def test_pymavlink_through_mavproxy_over_udp(sitl: Sitl, tmp_path: Path) -> None
     check_the_flight(result, watched, mission, journal)
 
 
-def test_mavsdk_over_tcp_started_5_s_after_boot(sitl: Sitl, tmp_path: Path) -> None:
+def test_mavsdk_over_tcp_started_5_s_after_boot(booting_sitl: Sitl, tmp_path: Path) -> None:
     """5 s after the process starts (25 s of vehicle time at x5: home is there, the EKF not yet on
     GPS) MAVSDK connects; the agent sets GUIDED, arms when ArduCopter allows it, and flies."""
     result, watched, mission, journal = fly(
-        sitl, tmp_path, backend="mavsdk", route="tcp", start_after_s=5.0, budget_s=90.0
+        booting_sitl, tmp_path, backend="mavsdk", route="tcp", start_after_s=5.0, budget_s=90.0
     )
     check_the_flight(result, watched, mission, journal)
 
@@ -380,7 +390,9 @@ def test_killed_or_terminated_mid_mission_the_vehicle_lands_at_home(
     last: tuple[float, float, float] | None = None
     modes: list[int] = []
     killed = landed = False
-    with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl", parameters=params) as sitl:
+    with arducopter_sitl(
+        speedup=SPEEDUP, cwd=tmp_path / "sitl", parameters=params, settle_speedup=SETTLE_SPEEDUP
+    ) as sitl:
         agent = subprocess.Popen(  # its TCP link retries until SITL's SERIAL0 is open
             [sys.executable, "-m", "agent.cli", "run", str(mission), "--connect", f"tcp:127.0.0.1:{sitl.port}",
              "--output-dir", str(tmp_path / "runs"), "--quiet"],
@@ -558,7 +570,9 @@ def test_an_area_with_a_no_fly_zone_is_flown_around_it_with_the_fence_on_the_aut
         "planner": {"kind": "lawnmower"},
     }
     params = "FENCE_ENABLE 1\nFENCE_TYPE 7\nFENCE_ACTION 1\n"
-    with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl", parameters=params) as running:
+    with arducopter_sitl(
+        speedup=SPEEDUP, cwd=tmp_path / "sitl", parameters=params, settle_speedup=SETTLE_SPEEDUP
+    ) as running:
         result, watched, mission, journal = fly(
             running, tmp_path, backend="pymavlink", route="tcp", budget_s=120.0, extra=extra
         )
