@@ -6,10 +6,11 @@ would. The binary is ``../shared/sitl/arducopter`` beside the checkout, or ``$AR
         connect = f"tcp:127.0.0.1:{sitl.port}"       # SERIAL0; sitl.pilot_port is SERIAL1
 
 ``settle_speedup`` boots it faster than it will fly: ArduCopter waits for a client on SERIAL0
-before it boots, and its GPS and EKF then take 20 to 40 s of vehicle time to pass the pre-arm
-checks; with ``settle_speedup=20`` a probe on SERIAL0 waits for them at 20 times the wall clock,
-sets ``SIM_SPEEDUP`` to ``speedup`` and hangs up, and the flight's client meets a vehicle ready to
-arm (about 2 s of wall time instead of 5.6 at 5 times).
+before it boots (``boot`` starts that at once, at the flight's speed-up), and its GPS and EKF
+then take 20 to 40 s of vehicle time to pass the pre-arm checks; with ``settle_speedup=20`` a
+probe on SERIAL0 waits for them at 20 times the wall clock, sets ``SIM_SPEEDUP`` to ``speedup``
+and hangs up, and the flight's client meets a vehicle ready to arm (about 2 s of wall time
+instead of 5.6 at 5 times).
 """
 
 from __future__ import annotations
@@ -65,10 +66,8 @@ class SitlSettleError(RuntimeError):
     """ArduCopter SITL did not pass its pre-arm checks, or take its flight speed-up, in time."""
 
 
-def _settled(port: int, speedup: float, timeout_s: float = SETTLE_TIMEOUT_S) -> None:
-    """On SERIAL0 (TCP ``port``): boot ArduCopter, wait until SYS_STATUS says its pre-arm checks
-    pass, set ``SIM_SPEEDUP`` to ``speedup`` (read back), and hang up."""
-    deadline = time.monotonic() + timeout_s
+def _probe(port: int, deadline: float, timeout_s: float) -> mavutil.mavfile:
+    """A client on SERIAL0 (TCP ``port``), once ArduCopter's first HEARTBEAT came: it boots."""
     while True:  # SITL opens its port a moment after it starts
         try:
             link = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=254, autoreconnect=False)
@@ -77,9 +76,23 @@ def _settled(port: int, speedup: float, timeout_s: float = SETTLE_TIMEOUT_S) -> 
             if time.monotonic() > deadline:
                 raise SitlSettleError(f"SITL's SERIAL0 (TCP {port}) did not open in {timeout_s:g} s") from None
             time.sleep(0.05)
+    if link.wait_heartbeat(timeout=max(0.1, deadline - time.monotonic())) is None:
+        link.close()
+        raise SitlSettleError(f"no HEARTBEAT from SITL on TCP {port} in {timeout_s:g} s")
+    return link
+
+
+def _booting(port: int, timeout_s: float = SETTLE_TIMEOUT_S) -> None:
+    """Start ArduCopter's boot (a client on SERIAL0 until its first HEARTBEAT) and hang up."""
+    _probe(port, time.monotonic() + timeout_s, timeout_s).close()
+
+
+def _settled(port: int, speedup: float, timeout_s: float = SETTLE_TIMEOUT_S) -> None:
+    """On SERIAL0 (TCP ``port``): boot ArduCopter, wait until SYS_STATUS says its pre-arm checks
+    pass, set ``SIM_SPEEDUP`` to ``speedup`` (read back), and hang up."""
+    deadline = time.monotonic() + timeout_s
+    link = _probe(port, deadline, timeout_s)
     try:
-        if link.wait_heartbeat(timeout=max(0.1, deadline - time.monotonic())) is None:
-            raise SitlSettleError(f"no HEARTBEAT from SITL on TCP {port} in {timeout_s:g} s")
         link.mav.request_data_stream_send(link.target_system, link.target_component, 0, 4, 1)
         prearm = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
         while True:
@@ -108,10 +121,13 @@ def arducopter_sitl(
     instance: int | None = None,
     parameters: str = "",
     settle_speedup: float | None = None,
+    boot: bool = False,
 ) -> Iterator[Sitl]:
     """ArduCopter SITL (quad ``+`` frame, default parameters, home at CMAC) until the block ends;
     ``parameters`` (``NAME VALUE`` lines) are set on top of the defaults from boot; with
-    ``settle_speedup``, booted at that speed-up until ready to arm, then flying at ``speedup``."""
+    ``settle_speedup``, booted at that speed-up until ready to arm, then flying at ``speedup``;
+    with ``boot``, booting from the start (as a vehicle powered on before the agent connects),
+    where without it ArduCopter waits for its first client on SERIAL0 to boot."""
     binary = sitl_binary()
     if not binary.is_file():
         raise FileNotFoundError(f"no ArduCopter SITL binary at {binary} (set $ARDUPILOT_SITL)")
@@ -137,6 +153,8 @@ def arducopter_sitl(
             sitl = Sitl(process, instance, where, speedup)
             if settle_speedup is not None:
                 _settled(sitl.port, speedup)
+            elif boot:
+                _booting(sitl.port)
             yield sitl
         finally:
             process.kill()

@@ -61,15 +61,16 @@ needs_mavproxy = pytest.mark.skipif(mavproxy_binary() is None, reason="no mavpro
 def sitl(tmp_path: Path) -> Iterator[Sitl]:
     """ArduCopter SITL on a random instance, in a directory of its own, stopped at the end: booted
     at SETTLE_SPEEDUP until ready to arm (the agent's own wait for the GPS and the EKF is flown by
-    ``test_mavsdk_over_tcp_started_5_s_after_boot``, on a vehicle that boots as the agent connects)."""
+    ``test_mavsdk_over_tcp_started_1_s_into_the_boot``, on a vehicle booting)."""
     with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl", settle_speedup=SETTLE_SPEEDUP) as running:
         yield running
 
 
 @pytest.fixture
 def booting_sitl(tmp_path: Path) -> Iterator[Sitl]:
-    """ArduCopter SITL as ``sitl``, but left to boot at ``SPEEDUP`` once the agent connects."""
-    with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl") as running:
+    """ArduCopter SITL as ``sitl``, but booting at ``SPEEDUP`` from the start, as a vehicle powered
+    on before the agent connects (ArduCopter waits for a client on SERIAL0 to boot: a probe)."""
+    with arducopter_sitl(speedup=SPEEDUP, cwd=tmp_path / "sitl", boot=True) as running:
         yield running
 
 
@@ -347,13 +348,15 @@ def test_pymavlink_through_mavproxy_over_udp(sitl: Sitl, tmp_path: Path) -> None
     check_the_flight(result, watched, mission, journal)
 
 
-def test_mavsdk_over_tcp_started_5_s_after_boot(booting_sitl: Sitl, tmp_path: Path) -> None:
-    """5 s after the process starts (25 s of vehicle time at x5: home is there, the EKF not yet on
-    GPS) MAVSDK connects; the agent sets GUIDED, arms when ArduCopter allows it, and flies."""
+def test_mavsdk_over_tcp_started_1_s_into_the_boot(booting_sitl: Sitl, tmp_path: Path) -> None:
+    """1 s into the boot (5 s of vehicle time at x5; the pre-arm checks pass at about 22 s) MAVSDK
+    connects; the agent sets GUIDED, is refused arming while the EKF has no position, arms when
+    ArduCopter allows it, and flies."""
     result, watched, mission, journal = fly(
-        booting_sitl, tmp_path, backend="mavsdk", route="tcp", start_after_s=5.0, budget_s=90.0
+        booting_sitl, tmp_path, backend="mavsdk", route="tcp", start_after_s=1.0, budget_s=90.0
     )
     check_the_flight(result, watched, mission, journal)
+    assert any(s.startswith("arming refused") for s in watched.statuses), watched.statuses
 
 
 @needs_mavproxy
