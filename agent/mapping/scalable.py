@@ -283,6 +283,11 @@ class ScalableGP:
     def policy(self) -> SparsePolicy:
         return self._policy
 
+    def noted(self, note: SparseNote) -> ScalableGP:
+        """This map, saying it went sparse as ``note`` says (a map loaded from a journal keeps
+        the note of the flight where it went sparse); the same map while it is exact."""
+        return ScalableGP(self._impl, self._policy, note) if self.is_sparse else self
+
     @property
     def sparse_note(self) -> SparseNote | None:
         """When and why the map went sparse (None while it is exact)."""

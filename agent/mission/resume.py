@@ -18,6 +18,7 @@ from agent.compute.refit import sparse_by_cost
 from agent.config import MissionConfig
 from agent.journal import JournalContents, JournalError, read_journal
 from agent.mapping.gp import Hyperparameters
+from agent.mapping.scalable import SparseNote
 from agent.memory_estimate import EarlierFlights
 from agent.metrics import StepMetrics
 from agent.mission.settings import FlightSettings
@@ -71,6 +72,16 @@ def footprint_of(record: dict[str, Any]) -> Footprint | None:
     )
 
 
+def _sparse_note(form: Any) -> SparseNote | None:
+    """The note of a step's ``map`` (``ScalableGP.form``, journaled where the map went sparse)."""
+    if not isinstance(form, dict) or form.get("form") != "sparse":
+        return None
+    reason, n = form.get("sparse_reason"), form.get("sparse_at_observations")
+    if not isinstance(reason, str) or not isinstance(n, int) or isinstance(n, bool):
+        return None
+    return SparseNote(reason, n)
+
+
 def rebuild_map(
     records: list[dict[str, Any]], area: MissionArea, flight: FlightSettings
 ) -> tuple[MapState, tuple[Footprint, ...]]:
@@ -80,11 +91,13 @@ def rebuild_map(
     state = MapState.initial(area, flight.compute)
     xy, weed, noise, footprints = [], [], [], []
     hyper = None
+    went: SparseNote | None = None  # when and why the flights' map went sparse, as they journaled it
     for r in records:
         if r.get("kind") != "step":
             continue
         if r.get("hyper") is not None:
             hyper = Hyperparameters(**r["hyper"])
+        went = _sparse_note(r.get("map")) or went
         obs = r.get("observations")
         if obs is None:
             continue
@@ -105,6 +118,8 @@ def rebuild_map(
         gp = state.gp.fitted(
             state.unit.to_unit(np.concatenate(xy)), weed_all, np.concatenate(noise), load_hyper, sparse=sparse
         )
+        if went is not None:  # loaded sparse: it went sparse where and why the flights said, not here
+            gp = gp.noted(went)
         state = replace(state, gp=gp, frames_at_refit=state.frames)
     elif hyper is not None:
         state = replace(state, gp=state.gp.refit(hyper))

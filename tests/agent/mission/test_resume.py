@@ -55,6 +55,16 @@ def observations(records: list[dict]) -> int:
         {"planner": {"kind": "lawnmower"}},
         {"gp": {"grid_cells": 32, "refit_every": 3, "sparse_above": 10}},  # sparse in flight, loaded sparse
         {"gp": {"grid_cells": 32, "refit_every": 3, "sparse_by_cost": True, "sparse_spacing_per_lengthscale": 1.0}},
+        # sparse by cost early, loaded past sparse_above: still sparse by cost, since then
+        {
+            "gp": {
+                "grid_cells": 32,
+                "refit_every": 3,
+                "sparse_by_cost": True,
+                "sparse_spacing_per_lengthscale": 1.0,
+                "sparse_above": 80,  # it goes sparse by cost at 72 of its 92 observations
+            }
+        },
     ],
 )
 def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides) -> None:
@@ -70,6 +80,10 @@ def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides
     assert rebuilt.gp.hyper == live.gp.hyper
     gp_keys = overrides.get("gp", {})
     assert rebuilt.gp.is_sparse == live.gp.is_sparse == ("sparse_above" in gp_keys or "sparse_by_cost" in gp_keys)
+    assert rebuilt.gp.sparse_note == live.gp.sparse_note  # when and why it went sparse, as flown
+    if "sparse_by_cost" in gp_keys:
+        assert live.gp.sparse_note is not None and live.gp.sparse_note.reason == "cost"
+        assert "sparse_above" not in gp_keys or live.gp.n > gp_keys["sparse_above"]  # loaded past it
     np.testing.assert_allclose(rebuilt.mean_map(world.area), live.mean_map(world.area), atol=1e-6)
     np.testing.assert_allclose(rebuilt.var_map(world.area), live.var_map(world.area), atol=1e-6)
     assert np.array_equal(rebuilt.coverage.seen, live.coverage.seen)
