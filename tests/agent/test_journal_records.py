@@ -5,6 +5,7 @@ log too large is refused before it is read."""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -20,14 +21,27 @@ MISSION: dict[str, Any] = {
 }
 
 
+def _mission_file(folder: Path) -> Path:
+    path = folder / "m.yaml"
+    path.write_text(yaml.safe_dump({**MISSION, "output_dir": str(folder / "runs")}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One finished run directory, flown once for the module's tests (each damages a copy)."""
+    folder = tmp_path_factory.mktemp("flown")
+    assert main(["run", str(_mission_file(folder)), "--quiet"]) == 0
+    (run_dir,) = (folder / "runs").iterdir()
+    return run_dir
+
+
 @pytest.fixture
-def run(tmp_path: Path) -> tuple[Path, Path]:
-    """A finished run directory and its mission file."""
-    path = tmp_path / "m.yaml"
-    path.write_text(yaml.safe_dump({**MISSION, "output_dir": str(tmp_path / "runs")}))
-    assert main(["run", str(path), "--quiet"]) == 0
-    (run_dir,) = (tmp_path / "runs").iterdir()
-    return run_dir, path
+def run(flown: Path, tmp_path: Path) -> tuple[Path, Path]:
+    """A finished run directory of this test's own (a copy of ``flown``) and its mission file."""
+    run_dir = tmp_path / "runs" / flown.name
+    shutil.copytree(flown, run_dir)
+    return run_dir, _mission_file(tmp_path)
 
 
 def _lines(run_dir: Path) -> list[str]:
