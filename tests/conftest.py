@@ -1,6 +1,5 @@
 """The suite on two workers (``-n 2 --dist loadgroup``, see ``pyproject.toml``): the Ray sweeps
-run one after another on one worker, one Ray at a time, the NUTS tests on one worker (their
-shared chain sampled and their kernels compiled once), and so do the flights against the real
+run one after another on one worker, one Ray at a time, and so do the flights against the real
 autopilots (SITL, PX4), started first, where they run with the rest (the README runs them apart,
 in one process: at five times the wall clock they need the cores to themselves). Everything else
 is spread over both workers."""
@@ -12,8 +11,6 @@ import pytest
 GROUPS = {
     "autopilot": lambda item: item.get_closest_marker("sitl") or item.get_closest_marker("px4"),
     "ray": lambda item: item.path.name in ("test_sweep.py", "test_sweep_cluster.py"),
-    # one worker: the module's cold chain is sampled once, and its NUTS kernels compiled once
-    "nuts": lambda item: item.path.name == "test_nuts.py",
 }
 
 

@@ -274,6 +274,16 @@ def check_the_flight(
     assert "=?" not in report and "COM_LOW_BAT_ACT=3" in report and "GF_ACTION=2" in report, report
 
 
+def modes_from_the_switch(pilot_log: list[str]) -> list[str]:
+    """The modes the pilot's ground station saw from PX4's first HEARTBEAT in Position mode on.
+    PX4 acknowledges the switch before its HEARTBEATs show it: the one or two sent meanwhile
+    still show Hold, the mode the pilot switched from (and nothing else)."""
+    modes = [line.split()[-1] for line in pilot_log if line.startswith("mode ")]
+    first = modes.index("POSCTL") if "POSCTL" in modes else len(modes)
+    assert set(modes[:first]) <= {"AUTO_LOITER"} and first <= 2, pilot_log
+    return modes[first:]
+
+
 def test_pymavlink_with_a_pilot_in_position_mode_and_a_link_cut(tmp_path: Path) -> None:
     with px4_sitl(speedup=SPEEDUP, cwd=tmp_path / "px4") as px4:
         result, watched, mission, journal = fly(px4, tmp_path, backend="pymavlink", pilot_and_cut=True, budget_s=150.0)
@@ -282,7 +292,7 @@ def test_pymavlink_with_a_pilot_in_position_mode_and_a_link_cut(tmp_path: Path) 
     assert "pilot override" in kinds and "control back" in kinds, kinds
     assert watched.pilot_seconds >= 15.0 and watched.sent_while_pilot == [], watched.sent_while_pilot
     # the vehicle stayed in Position mode until the pilot switched back: nothing put it in Hold
-    modes = [line.split()[-1] for line in watched.pilot_log if line.startswith("mode ")]
+    modes = modes_from_the_switch(watched.pilot_log)
     assert modes and set(modes) == {"POSCTL"}, watched.pilot_log
     assert "link lost" in kinds and "link back" in kinds and watched.dropped_bytes > 0, kinds
 
@@ -298,7 +308,7 @@ def test_a_pilot_who_keeps_it_ends_the_mission_with_no_command_sent(tmp_path: Pa
     assert "pilot override" in kinds and "control back" not in kinds, kinds
     assert watched.sent_while_pilot == [], watched.sent_while_pilot
     # PX4's modes from the switch to the flight's end, as the pilot's ground station saw them
-    modes = [line.split()[-1] for line in watched.pilot_log if line.startswith("mode ")]
+    modes = modes_from_the_switch(watched.pilot_log)
     assert modes and set(modes) == {"POSCTL"}, watched.pilot_log
     assert read_journal(journal.path).records[-1]["stop_reason"] == "pilot override"
 
