@@ -255,8 +255,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     return_freed_memory()  # resident memory follows what the map holds (agent.app.heap)
 
     run_dir = _run_dir(args)
-    if not args.resume:
-        _load(args.mission)  # a file refused before the mapping stack is imported
+    # the file read (and a bad one refused) before the mapping stack is imported
+    loaded = None if args.resume else _load(args.mission)
 
     from agent.app.run import Say, fly_run, load_run_mission, open_run, write_run
     from agent.journal import JournalError
@@ -270,6 +270,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         backend=args.backend,
         output_dir=args.output_dir,
         max_memory_mb=args.max_memory,
+        loaded=loaded,
     )
     say = Say(
         info=lambda text: console.print(escape(text)),

@@ -63,10 +63,12 @@ def load_run_mission(
     backend: str | None = None,
     output_dir: str | None = None,
     max_memory_mb: float | None = None,
+    loaded: MissionConfig | None = None,
 ) -> MissionConfig:
-    """The mission a ``run`` flies: ``mission_path`` (None: the default mission), or with
-    ``resume`` the mission of ``run_dir``; ``connect`` / ``backend``, ``output_dir`` and
-    ``max_memory_mb`` (``gp.max_memory_mb``) override the file's."""
+    """The mission a ``run`` flies: ``mission_path`` (None: the default mission; ``loaded``: that
+    file as already read, not read again), or with ``resume`` the mission of ``run_dir``;
+    ``connect`` / ``backend``, ``output_dir`` and ``max_memory_mb`` (``gp.max_memory_mb``)
+    override the file's."""
     if resume and mission_path:
         raise ConfigError(
             [
@@ -75,7 +77,9 @@ def load_run_mission(
             ]
         )
     path = str(run_dir / "mission.yaml") if resume and run_dir is not None else mission_path
-    mission = with_connection(load_mission(Path(path) if path else None), connect=connect, backend=backend)
+    if resume or loaded is None:
+        loaded = load_mission(Path(path) if path else None)
+    mission = with_connection(loaded, connect=connect, backend=backend)
     if output_dir:
         mission = mission.model_copy(update={"output_dir": Path(output_dir).resolve()})
     return with_memory_cap(mission, max_memory_mb)
