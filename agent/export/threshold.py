@@ -15,7 +15,8 @@ import numpy as np
 
 def treatment_threshold(cell_fractions: np.ndarray, *, treat_above: float, treat_share: float | None) -> float:
     """The threshold zones are drawn above, for a map whose field cells hold ``cell_fractions``
-    (weed fractions, any shape, clipped to [0, 1]; non-finite values count as no weed).
+    (weed fractions, any shape, clipped to [0, 1]; non-finite and subnormal values count as no
+    weed).
 
     ``treat_share`` None: ``treat_above``. Else the largest ``t <= treat_above`` for which the
     cells above ``t`` hold at least ``treat_share`` of the cells' summed weed fraction; a map with
@@ -28,6 +29,7 @@ def treatment_threshold(cell_fractions: np.ndarray, *, treat_above: float, treat
         raise ValueError(f"expected treat_share in (0, 1], got {treat_share}")
     values = np.asarray(cell_fractions, dtype=float).ravel()
     values = np.clip(np.where(np.isfinite(values), values, 0.0), 0.0, 1.0)
+    values[values < np.finfo(float).tiny] = 0.0  # subnormal fractions: no weed (a share of them underflows)
     total = float(values.sum())
     if total <= 0.0:
         return treat_above

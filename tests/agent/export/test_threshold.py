@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -29,6 +29,7 @@ def test_a_map_with_no_weed_keeps_treat_above():
 
 
 @given(cells=fractions, share=st.floats(0.01, 1.0), above=st.floats(0.0, 0.99))
+@example(cells=np.array([5e-324]), share=0.5, above=0.5)  # a subnormal fraction: half of it underflows to 0
 @settings(max_examples=200, deadline=None)
 def test_the_zones_hold_the_share_and_no_higher_threshold_would(cells, share, above):
     t = treatment_threshold(cells, treat_above=above, treat_share=share)
