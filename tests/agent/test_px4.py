@@ -217,6 +217,8 @@ def fly(
                     if s.mode == "AUTO_RTL" and s.time_s - last_s >= 1.0:  # PX4's return, for the log
                         watched.pilot_log.append(f"RTL {s.time_s:.1f} s: ({s.x_m:.1f}, {s.y_m:.1f}) at {s.alt_m:.1f} m")
                         last_s = s.time_s
+                    if s.mode in ("AUTO_RTL", "AUTO_LAND") and s.alt_m <= 0.3 and watched.touchdown_s is None:
+                        watched.touchdown_s = s.time_s
 
             async with asyncio.timeout(400), task_scope() as tg:
                 helpers = [tg.create_task(watch())]
@@ -255,8 +257,13 @@ def check_the_flight(
     assert len(frames) >= 5, (result.stop_reason, result.budget_used_s, events, watched.statuses[-15:])
     assert samples == result.state.gp.n == len(frames) * mission.cells_per_side**2
     assert "landed and disarmed" in watched.statuses and any(s.startswith("found PX4") for s in watched.statuses)
-    # The reserve is PX4's own RTL, read from its parameters: the budget holds to touchdown.
-    assert result.budget_used_s <= mission.budget_s + 2.0, result.budget_used_s
+    # The reserve is PX4's own RTL, read from its parameters: the budget holds to touchdown. The
+    # budget's end is the disarm, after PX4's land detector, which on SIH takes 9-10 s of vehicle
+    # time and on a busy machine has taken 21 s (the estimated altitude wandering at the ground).
+    assert watched.touchdown_s is not None, watched.pilot_log[-5:]
+    t0_s = result.steps[0].time_s - result.steps[0].budget_used_s
+    to_touchdown_s = watched.touchdown_s - t0_s
+    assert to_touchdown_s <= mission.budget_s + 2.0, (to_touchdown_s, result.budget_used_s, watched.pilot_log[-5:])
     (rtl,) = [s for s in watched.statuses if s.startswith("RTL: at up to 30 m (cone 45°")]
     assert len(watched.guided_speeds) > 50 and max(watched.guided_speeds) <= 2.2, max(watched.guided_speeds)
     assert len(watched.capture_speeds) == len(frames) and max(watched.capture_speeds) <= 0.3, max(
