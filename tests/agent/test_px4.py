@@ -275,7 +275,12 @@ def check_the_flight(
     # a ground station's HEARTBEATs, forwarded by PX4 from its other link, are foreign; PX4's never
     own = [f for f in t["foreign_systems"] if int(f.split("/")[0]) == px4_system_id]
     assert not own and (t["foreign_messages"] == 0 or t["foreign_systems"]), t
-    assert t.get("mode_flaps_debounced", 0) == 0, f"{t}"  # a str: shown whole, mode_flaps_shown too
+    # No mode shown for a single HEARTBEAT while armed. At its disarm PX4 restores a mode a user
+    # chose (UserModeIntention::onDisarm) and may leave it again at once: once, in the flight where
+    # the pilot had chosen Position mode, one HEARTBEAT after the disarm showed "POSCTL (disarmed)".
+    flapped = t.get("mode_flaps_shown", [])
+    assert t.get("mode_flaps_debounced", 0) == len(flapped), f"{t}"  # a str: shown whole
+    assert all(w.endswith("(disarmed)") for w in flapped), f"{t}"
     # Its dead-agent failsafes read and reported, integers as integers.
     (report,) = [s for s in watched.statuses if s.startswith("failsafes for a dead agent: data link loss")]
     assert "=?" not in report and "COM_LOW_BAT_ACT=3" in report and "GF_ACTION=2" in report, report
