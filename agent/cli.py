@@ -25,6 +25,7 @@ from agent.autopilot.base import AutopilotError, FieldElsewhereError
 from agent.camera.frame import footprint_side_m
 from agent.config import MAX_MEMORY_MB, ConfigError, MissionConfig, load_mission
 from agent.extras import MissingExtraError, missing, require
+from agent.metrics import GOOD_RECALL_PCT, GOOD_SPRAY_RATIO
 from agent.outdir import refuse_links
 
 if TYPE_CHECKING:
@@ -178,6 +179,19 @@ def _plan_figure(mission: MissionConfig, area: MissionArea, mission_path: Path) 
     return path
 
 
+def _good_zones_out_of_reach(summary: dict) -> str | None:
+    """What the summary says where no map's zones can be good on the field: a perfect map's
+    zones spray more than a good prescription may to hold its share of the weed."""
+    best, oracle = summary.get("perfect_map_good_sprayed_pct"), summary.get("oracle_sprayed_pct")
+    if best is None or oracle is None or best <= GOOD_SPRAY_RATIO * oracle:
+        return None
+    return (
+        f"out of reach on this field: a perfect map's zones spray {best:.1f} % to hold {GOOD_RECALL_PCT:.0f} % "
+        f"of the weed, and a good prescription sprays at most {GOOD_SPRAY_RATIO:g} x the truth's "
+        f"{oracle:.1f} %"
+    )
+
+
 def _flapped(shown: list[str]) -> str:
     """`` (LOITER x7)``: the modes that flapped, by name, or nothing."""
     if not shown:
@@ -215,6 +229,9 @@ def _summary_table(summary: dict) -> Table:
             )
         zones = f"{summary['zone_recall_pct']:.1f} % of the weed, {summary['sprayed_pct']:.1f} % of the field sprayed"
         table.add_row("treatment zones", zones + truth)
+        out_of_reach = _good_zones_out_of_reach(summary)
+        if out_of_reach:
+            table.add_row("good zones", out_of_reach)
     if "area_seen_pct" in summary:
         table.add_row(
             "area seen",

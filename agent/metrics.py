@@ -14,6 +14,11 @@ import numpy as np
 
 from agent.camera.frame import Footprint
 
+# a prescription is good once its zones hold this share of the weed, spraying at most this many
+# times the area the truth's own zones spray
+GOOD_RECALL_PCT = 95.0
+GOOD_SPRAY_RATIO = 1.2
+
 
 def mean_variance(var_map: np.ndarray, field_mask: np.ndarray) -> float:
     """Mean posterior variance over the field cells."""

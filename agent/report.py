@@ -13,7 +13,7 @@ import numpy as np
 from agent.area import MissionArea
 from agent.compute.map_state import MapState
 from agent.journal import Journal, JournalContents
-from agent.metrics import StepMetrics
+from agent.metrics import GOOD_RECALL_PCT, GOOD_SPRAY_RATIO, StepMetrics
 from agent.mission.driver import MissionResult
 from agent.mission.resume import earlier_steps
 from agent.plots import plot_metrics, plot_posterior, plot_trajectory
@@ -130,10 +130,6 @@ TRUTH_KEYS = (
     "time_to_weed_coverage_s",
     "time_to_prescription_s",
 )
-# a prescription is good once its zones hold this share of the weed, spraying at most this many
-# times the area the truth's own zones spray
-GOOD_RECALL_PCT = 95.0
-GOOD_SPRAY_RATIO = 1.2
 
 
 def time_to_prescription(steps: Sequence[StepMetrics], oracle_sprayed_pct: float) -> float | None:

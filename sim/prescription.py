@@ -163,6 +163,32 @@ class Yardstick:
         """The zones the truth's own cell shares give: a perfect map's prescription on this grid."""
         return self.prescription(self.cell_truth, treat_above=treat_above, buffer_m=buffer_m, min_area_m2=min_area_m2)
 
+    def oracle_holding(
+        self, recall_pct: float, *, treat_above: float, buffer_m: float, min_area_m2: float
+    ) -> Prescription:
+        """The least a perfect map of this grid sprays to hold ``recall_pct`` of the weed, drawn as
+        ``export`` draws: the truth's own cell shares at the highest threshold (at most
+        ``treat_above``) whose zones, buffer included, hold that share (found by bisection over
+        the cells' values: a lower threshold's zones contain a higher one's). Where even these
+        spray more than a good prescription may, no map's zones are good."""
+        values = np.unique(self.cell_truth[self.cells])
+        candidates = np.concatenate([[0.0], np.nextafter(values[values > 0.0], -np.inf)])
+        candidates = np.unique(np.clip(candidates, 0.0, treat_above))
+
+        def drawn(t: float) -> Prescription:
+            return self.prescription(self.cell_truth, treat_above=t, buffer_m=buffer_m, min_area_m2=min_area_m2)
+
+        lo, hi = 0, candidates.size - 1  # the answer's index: the last candidate that holds the share
+        if drawn(float(candidates[lo])).recall_pct < recall_pct:
+            return drawn(float(candidates[lo]))  # not even every cell with weed holds it
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            if drawn(float(candidates[mid])).recall_pct >= recall_pct:
+                lo = mid
+            else:
+                hi = mid - 1
+        return drawn(float(candidates[lo]))
+
 
 def _index(coord_m: np.ndarray, cell_m: float, n: int) -> np.ndarray:
     """The cell of each coordinate along one axis, -1 outside ``[0, n)``."""

@@ -17,7 +17,7 @@ from scipy.ndimage import map_coordinates
 
 from agent.camera.frame import Footprint
 from agent.mapping.grid import Grid
-from agent.metrics import StepMetrics
+from agent.metrics import GOOD_RECALL_PCT, StepMetrics
 from sim.prescription import EXPORT_ZONES, Prescription, Yardstick, ZoneRule
 
 
@@ -119,12 +119,24 @@ class TruthEvaluator:
         self._prescription: Prescription | None = None
 
     def figures(self) -> dict[str, float]:
-        """The run's figures that do not change from step to step: the truth's own prescription."""
+        """The run's figures that do not change from step to step: the truth's own prescription,
+        and the least area a perfect map's zones spray to hold ``GOOD_RECALL_PCT`` of the weed
+        (a good prescription is possible only where that is at most ``GOOD_SPRAY_RATIO`` times
+        the truth's own zones)."""
         if self._yardstick is None:
             return {}
         z = self._zones  # the truth's zones at treat_above: what a perfect map sprays at the agronomic threshold
         oracle = self._yardstick.oracle(treat_above=z.treat_above, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2)
-        return {"oracle_zone_recall_pct": oracle.recall_pct, "oracle_sprayed_pct": oracle.sprayed_pct}
+        # the least a perfect map sprays to hold a good prescription's share of the weed
+        best = self._yardstick.oracle_holding(
+            GOOD_RECALL_PCT, treat_above=z.treat_above, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2
+        )
+        return {
+            "oracle_zone_recall_pct": oracle.recall_pct,
+            "oracle_sprayed_pct": oracle.sprayed_pct,
+            "perfect_map_good_recall_pct": best.recall_pct,
+            "perfect_map_good_sprayed_pct": best.sprayed_pct,
+        }
 
     def _prescribe(self, mean_map: np.ndarray) -> Prescription:
         assert self._yardstick is not None

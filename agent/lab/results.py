@@ -50,6 +50,8 @@ def run_figures(steps: Sequence[StepMetrics], summary: dict[str, Any]) -> dict[s
         "sprayed_pct",
         "oracle_zone_recall_pct",
         "oracle_sprayed_pct",
+        "perfect_map_good_recall_pct",
+        "perfect_map_good_sprayed_pct",
         "time_to_prescription_s",
     ):
         out[key] = summary.get(key)

@@ -41,6 +41,8 @@ def test_run_writes_the_run_directory(tmp_path, capsys):
     assert 0.0 <= summary["cell_rmse"] < 1.0
     assert 0.0 <= summary["zone_recall_pct"] <= 100.0 and 0.0 <= summary["sprayed_pct"] <= 100.0
     assert summary["oracle_zone_recall_pct"] > 50.0 and 0.0 < summary["oracle_sprayed_pct"] < 100.0
+    # the least a perfect map sprays to hold 95 % of the weed
+    assert summary["perfect_map_good_recall_pct"] >= 95.0 and 0.0 < summary["perfect_map_good_sprayed_pct"] <= 100.0
     assert set(summary["at_time_s"]["60"]) >= {"cell_rmse", "zone_recall_pct", "sprayed_pct"}
     steps = [r for r in lines if r["kind"] == "step"]
     assert steps[-1]["cell_rmse"] == summary["cell_rmse"] and steps[-1]["sprayed_pct"] == summary["sprayed_pct"]
@@ -115,3 +117,16 @@ def test_export_of_a_run_that_died_rebuilds_its_map_from_the_log(tmp_path, capsy
     np.testing.assert_allclose(rebuilt["posterior_mean"], finished["posterior_mean"], atol=1e-6)
     np.testing.assert_allclose(rebuilt["posterior_variance"], finished["posterior_variance"], atol=1e-6)
     assert (run / "weed_mean.tif").is_file() and (run / "treatment_zones.geojson").is_file()
+
+
+def test_the_summary_says_where_no_map_can_draw_good_zones():
+    from agent.cli import _good_zones_out_of_reach
+
+    within = {"perfect_map_good_sprayed_pct": 23.0, "oracle_sprayed_pct": 19.4}
+    assert _good_zones_out_of_reach(within) is None
+    beyond = {"perfect_map_good_sprayed_pct": 4.2, "oracle_sprayed_pct": 0.8}
+    assert _good_zones_out_of_reach(beyond) == (
+        "out of reach on this field: a perfect map's zones spray 4.2 % to hold 95 % of the weed, "
+        "and a good prescription sprays at most 1.2 x the truth's 0.8 %"
+    )
+    assert _good_zones_out_of_reach({"oracle_sprayed_pct": 0.8}) is None  # a real flight: no truth

@@ -67,6 +67,27 @@ def test_zones_score_recall_and_sprayed_share() -> None:
     assert nothing.recall_pct == 0.0 and nothing.sprayed_pct == 0.0
 
 
+def test_the_least_a_perfect_map_sprays_to_hold_a_share_of_the_weed() -> None:
+    weed = np.zeros((400, 400), bool)
+    weed[0:100, 0:100] = True  # all of cell (0, 0)
+    weed[250:260, 350:360] = True  # a speck in cell (2, 3): 1 % of it, 0.99 % of the weed
+    y = Yardstick.build(weed, np.ones_like(weed), 0.01, Grid((0.0, 0.0), 1.0, (4, 4)), np.ones((4, 4), bool))
+    # 95 %: cell (0, 0) alone holds it, at treat_above
+    held = y.oracle_holding(95.0, treat_above=0.05, buffer_m=0.0, min_area_m2=0.0)
+    assert held == y.oracle(treat_above=0.05, buffer_m=0.0, min_area_m2=0.0)
+    # 99.5 %: the threshold falls just under the speck's cell, which is sprayed whole
+    all_of_it = y.oracle_holding(99.5, treat_above=0.05, buffer_m=0.0, min_area_m2=0.0)
+    assert all_of_it.recall_pct == pytest.approx(100.0) and all_of_it.sprayed_pct == pytest.approx(200.0 / 16)
+    # with a buffer, the zones are the ones export draws at that threshold
+    buffered = y.oracle_holding(99.5, treat_above=0.05, buffer_m=0.5, min_area_m2=0.0)
+    assert buffered == y.oracle(treat_above=0.0099, buffer_m=0.5, min_area_m2=0.0)
+    # no weed: nothing to hold, nothing sprayed
+    none = Yardstick.build(
+        np.zeros_like(weed), np.ones_like(weed), 0.01, Grid((0.0, 0.0), 1.0, (4, 4)), np.ones((4, 4), bool)
+    )
+    assert none.oracle_holding(95.0, treat_above=0.05, buffer_m=0.5, min_area_m2=0.0).sprayed_pct == 0.0
+
+
 def _squares(mask: np.ndarray, cell_m: float) -> shapely.Geometry:
     rows, cols = np.nonzero(mask)
     return shapely.union_all(

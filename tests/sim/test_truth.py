@@ -80,7 +80,13 @@ def test_the_evaluator_scores_the_map_on_the_grids_cells_and_its_zones():
     oracle = evaluator.figures()
     # the truth's cells: (0, 0) all weed, (4, 4) a quarter: both above 5 %, so its zones hold all the weed
     # and spray their field pixels (4, and 2 of (4, 4)'s, column 9 being outside the field)
-    assert oracle == {"oracle_zone_recall_pct": pytest.approx(100.0), "oracle_sprayed_pct": pytest.approx(600 / 90)}
+    # a perfect map holds 95 % only with both cells: it sprays what the truth's zones spray
+    assert oracle == {
+        "oracle_zone_recall_pct": pytest.approx(100.0),
+        "oracle_sprayed_pct": pytest.approx(600 / 90),
+        "perfect_map_good_recall_pct": pytest.approx(100.0),
+        "perfect_map_good_sprayed_pct": pytest.approx(600 / 90),
+    }
     flat = evaluator.evaluate(_metrics(), np.zeros((5, 5)), None)
     assert flat.cell_rmse == pytest.approx(np.sqrt((1.0 + 0.25**2) / 25))
     assert flat.zone_recall_pct == 0.0 and flat.sprayed_pct == 0.0
