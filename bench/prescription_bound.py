@@ -28,6 +28,7 @@ def figures(mission) -> tuple[float, float, float, float]:
     """The truth's zones (weed %, sprayed %) and a perfect map's good zones (weed %, sprayed %)."""
     world = build_world(mission)
     t, area = world.truth, world.area
+    assert t.gsd_m is not None  # a simulated field: its labels' ground sample distance
     ys = Yardstick.build(t.weed_px, t.field_px, t.gsd_m, area.grid, area.field_mask)
     z = EXPORT_ZONES
     oracle = ys.oracle(treat_above=z.treat_above, buffer_m=z.buffer_m, min_area_m2=z.min_area_m2)

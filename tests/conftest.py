@@ -15,11 +15,15 @@ GROUPS = {
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    first: list[pytest.Item] = []
-    rest: list[pytest.Item] = []
-    for item in items:
+    # the longest first, so that the short tests fill both workers' ends: the flights (one
+    # worker's whole share where they run with the rest), the Ray sweeps (one unit of about 80 s),
+    # then the tests marked slow, then the rest in their order
+    order = {"autopilot": 0, "ray": 1}
+    ranked: list[tuple[int, int, pytest.Item]] = []
+    for i, item in enumerate(items):
         group = next((name for name, belongs in GROUPS.items() if belongs(item)), None)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
-        (first if group == "autopilot" else rest).append(item)
-    items[:] = first + rest  # the longest group first: it is one worker's whole share
+        rank = order[group] if group is not None else (2 if item.get_closest_marker("slow") else 3)
+        ranked.append((rank, i, item))
+    items[:] = [item for _, _, item in sorted(ranked, key=lambda r: (r[0], r[1]))]

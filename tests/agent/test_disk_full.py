@@ -158,6 +158,7 @@ def test_run_on_a_disk_that_fills_prints_the_summary_says_what_was_lost_and_exit
     assert not has_summary  # and no half of one
 
 
+@pytest.mark.slow
 def test_a_refused_return_on_a_full_disk_is_said_with_what_was_lost(tmp_path, monkeypatch, capsys):
     # The disk fills after the third step and the autopilot refuses the return: every event is
     # printed, the journal's loss is counted (the refusals among it), exit 4, no traceback.

@@ -155,6 +155,7 @@ def test_a_second_signal_skips_the_wait_once_the_return_is_commanded(tmp_path) -
     assert "the vehicle is in RTL at" in skipped["message"]
 
 
+@pytest.mark.slow
 @pytest.mark.udp
 def test_after_kill_9_a_rerun_is_refused_unless_it_resumes_with_the_budget_left(tmp_path) -> None:
     mission, port = write_mission(tmp_path, budget_s=300.0), free_udp_port()

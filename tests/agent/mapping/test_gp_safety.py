@@ -100,6 +100,7 @@ def test_duplicate_and_near_duplicate_locations(offset):
 
 
 # -- a weed-free field ------------------------------------------------------------------------
+@pytest.mark.slow
 def test_all_zero_observations_stay_finite_with_bounded_information():
     """200 zeros: the model's optimum is σf², σn² → 0; the box stops them at e⁻⁵ and e⁻⁶.
 

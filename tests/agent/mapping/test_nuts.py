@@ -24,6 +24,8 @@ from agent.mapping.objective import LogDensity
 from agent.mapping.precision import in_float64
 from agent.mapping.priors import LOG_BOUNDS, PRIOR_MU
 
+pytestmark = pytest.mark.slow  # each jax compile of the sampler takes seconds
+
 # one set of chain settings for the whole module, so it compiles once for cold and once for warm;
 # the chain's own mechanics are tested on all the points, each run's samples alone, no hold
 CHAIN = dict(num_warmup=40, num_samples=60, warm_warmup=5, max_tree_depth=5)

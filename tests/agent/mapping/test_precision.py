@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -102,6 +103,7 @@ def _run_both() -> tuple[dict[str, Any], dict[str, Any]]:
     return results[0], results[1]
 
 
+@pytest.mark.slow
 def test_import_leaves_x64_off_and_results_match_global_x64() -> None:
     scoped, global_x64 = _run_both()
     assert scoped["x64_after_import"] is False
