@@ -493,7 +493,7 @@ def test_a_40_m_leg_is_flown_at_2_m_s(sitl: Sitl, backend: Literal["pymavlink", 
                 await autopilot.goto(40.0, 0.0, 7.0, limit_s=LEG_S)
                 leg_s = await autopilot.time_s() - t0
                 watcher.cancel()
-                await autopilot.return_to_launch()
+                # left in the air: the fixture stops SITL (every mission flight lands its vehicle)
         finally:
             await autopilot.close()
         return speeds, leg_s
