@@ -46,6 +46,8 @@ from agent.tasks import task_scope
 from sim.px4 import Px4, px4_binary, px4_sitl
 
 SPEEDUP = 5
+TOUCHDOWN_BELOW_M = 3.0  # the return's altitude (PX4's estimate) under which it may be at rest
+TOUCHDOWN_STILL_M = 0.2  # ... and fell less than this in the second before: at the ground
 ROOT = Path(__file__).resolve().parents[2]
 POSCTL, HOLD = PX4.custom_mode("POSCTL"), PX4.custom_mode("AUTO_LOITER")
 
@@ -207,6 +209,8 @@ def fly(
             journal = Journal.create(tmp_path, name="px4")
             steps = Steps()
 
+            descent: list[tuple[float, float]] = []  # (vehicle time, altitude) in the return
+
             async def watch() -> None:  # the ground speed while the agent flies the vehicle in Hold
                 last_s = -1.0
                 while True:
@@ -217,8 +221,9 @@ def fly(
                     if s.mode == "AUTO_RTL" and s.time_s - last_s >= 1.0:  # PX4's return, for the log
                         watched.pilot_log.append(f"RTL {s.time_s:.1f} s: ({s.x_m:.1f}, {s.y_m:.1f}) at {s.alt_m:.1f} m")
                         last_s = s.time_s
-                    if s.mode in ("AUTO_RTL", "AUTO_LAND") and s.alt_m <= 0.3 and watched.touchdown_s is None:
-                        watched.touchdown_s = s.time_s
+                    if s.mode in ("AUTO_RTL", "AUTO_LAND") and watched.touchdown_s is None:
+                        descent.append((s.time_s, s.alt_m))
+                        watched.touchdown_s = touchdown_s(descent)
 
             async with asyncio.timeout(400), task_scope() as tg:
                 helpers = [tg.create_task(watch())]
@@ -243,6 +248,19 @@ def fly(
     return result, watched, mission, journal
 
 
+def touchdown_s(descent: list[tuple[float, float]]) -> float | None:
+    """The vehicle time the return came to rest at the ground: the first sample under
+    ``TOUCHDOWN_BELOW_M`` whose altitude is within ``TOUCHDOWN_STILL_M`` of the one a second
+    before (the landing descends at 0.7 m/s, so this is at most 0.7 s after the touchdown,
+    the stricter way). Not an altitude of 0: PX4's estimate of it at the
+    ground has read 1.3 to 1.5 m, and wandered 0.2 to 2.3 m while its land detector took 21 s."""
+    t_s, alt_m = descent[-1]
+    if alt_m > TOUCHDOWN_BELOW_M or t_s - descent[0][0] < 1.0:
+        return None
+    before = next(a for t, a in reversed(descent) if t <= t_s - 1.0)
+    return t_s if before - alt_m < TOUCHDOWN_STILL_M else None
+
+
 def check_the_flight(
     result: MissionResult, watched: Watched, mission: Any, journal: Journal, px4_system_id: int
 ) -> None:
@@ -263,6 +281,8 @@ def check_the_flight(
     assert watched.touchdown_s is not None, watched.pilot_log[-5:]
     t0_s = result.steps[0].time_s - result.steps[0].budget_used_s
     to_touchdown_s = watched.touchdown_s - t0_s
+    used_s = result.budget_used_s
+    print(f"budget {mission.budget_s:.0f} s: touchdown at {to_touchdown_s:.1f} s, disarmed at {used_s:.1f} s")
     assert to_touchdown_s <= mission.budget_s + 2.0, (to_touchdown_s, result.budget_used_s, watched.pilot_log[-5:])
     (rtl,) = [s for s in watched.statuses if s.startswith("RTL: at up to 30 m (cone 45°")]
     assert len(watched.guided_speeds) > 50 and max(watched.guided_speeds) <= 2.2, max(watched.guided_speeds)
