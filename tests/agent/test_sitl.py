@@ -132,7 +132,7 @@ class Watched:
     pilot_log: list[str] = field(default_factory=list)
     dropped_bytes: int = 0
     positions_m: list[tuple[float, float]] = field(default_factory=list)  # sampled at 20 Hz in GUIDED
-    touchdown_s: float | None = None  # vehicle time: the return first down at the ground
+    touchdown_s: float | None = None  # vehicle time: the return at rest at the ground (PX4)
 
 
 def ground_speed(autopilot: Autopilot) -> float:
