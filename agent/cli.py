@@ -25,7 +25,7 @@ from agent.autopilot.base import AutopilotError, FieldElsewhereError
 from agent.camera.frame import footprint_side_m
 from agent.config import MAX_MEMORY_MB, ConfigError, MissionConfig, load_mission
 from agent.extras import MissingExtraError, missing, require
-from agent.metrics import GOOD_RECALL_PCT, GOOD_SPRAY_RATIO
+from agent.metrics import GOOD_RECALL_PCT, GOOD_SPRAY_RATIO, is_good_prescription
 from agent.outdir import refuse_links
 
 if TYPE_CHECKING:
@@ -182,8 +182,9 @@ def _plan_figure(mission: MissionConfig, area: MissionArea, mission_path: Path) 
 def _good_zones_out_of_reach(summary: dict) -> str | None:
     """What the summary says where no map's zones can be good on the field: a perfect map's
     zones spray more than a good prescription may to hold its share of the weed."""
-    best, oracle = summary.get("perfect_map_good_sprayed_pct"), summary.get("oracle_sprayed_pct")
-    if best is None or oracle is None or best <= GOOD_SPRAY_RATIO * oracle:
+    recall, best = summary.get("perfect_map_good_recall_pct"), summary.get("perfect_map_good_sprayed_pct")
+    oracle = summary.get("oracle_sprayed_pct")
+    if recall is None or best is None or oracle is None or is_good_prescription(recall, best, oracle):
         return None
     return (
         f"out of reach on this field: a perfect map's zones spray {best:.1f} % to hold {GOOD_RECALL_PCT:.0f} % "

@@ -20,6 +20,12 @@ GOOD_RECALL_PCT = 95.0
 GOOD_SPRAY_RATIO = 1.2
 
 
+def is_good_prescription(recall_pct: float, sprayed_pct: float, oracle_sprayed_pct: float) -> bool:
+    """Whether zones holding ``recall_pct`` of the weed and spraying ``sprayed_pct`` of the field
+    are a good prescription, against the truth's own zones' ``oracle_sprayed_pct``."""
+    return recall_pct >= GOOD_RECALL_PCT and sprayed_pct <= GOOD_SPRAY_RATIO * oracle_sprayed_pct
+
+
 def mean_variance(var_map: np.ndarray, field_mask: np.ndarray) -> float:
     """Mean posterior variance over the field cells."""
     return float(np.mean(var_map[field_mask]))

@@ -13,7 +13,7 @@ import numpy as np
 from agent.area import MissionArea
 from agent.compute.map_state import MapState
 from agent.journal import Journal, JournalContents
-from agent.metrics import GOOD_RECALL_PCT, GOOD_SPRAY_RATIO, StepMetrics
+from agent.metrics import StepMetrics, is_good_prescription
 from agent.mission.driver import MissionResult
 from agent.mission.resume import earlier_steps
 from agent.plots import plot_metrics, plot_posterior, plot_trajectory
@@ -133,12 +133,12 @@ TRUTH_KEYS = (
 
 
 def time_to_prescription(steps: Sequence[StepMetrics], oracle_sprayed_pct: float) -> float | None:
-    """The first mission time at which the map's zones hold ``GOOD_RECALL_PCT`` of the weed while
-    spraying at most ``GOOD_SPRAY_RATIO`` times the truth's own zones; ``None`` if they never did."""
+    """The first mission time at which the map's zones are a good prescription
+    (``is_good_prescription``); ``None`` if they never were."""
     for s in steps:
         if s.zone_recall_pct is None or s.sprayed_pct is None:
             continue
-        if s.zone_recall_pct >= GOOD_RECALL_PCT and s.sprayed_pct <= GOOD_SPRAY_RATIO * oracle_sprayed_pct:
+        if is_good_prescription(s.zone_recall_pct, s.sprayed_pct, oracle_sprayed_pct):
             return s.budget_used_s
     return None
 

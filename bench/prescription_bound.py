@@ -17,7 +17,7 @@ import numpy as np
 
 from agent.app.ground import build_world
 from agent.config import load_mission, parse_mission
-from agent.metrics import GOOD_RECALL_PCT, GOOD_SPRAY_RATIO
+from agent.metrics import GOOD_RECALL_PCT, GOOD_SPRAY_RATIO, is_good_prescription
 from sim.prescription import EXPORT_ZONES, Yardstick
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +59,7 @@ def main() -> None:
     print("| --- | --- | --- | --- | --- | --- |")
     for name, values in rows.items():
         a = np.array(values)
-        possible = int(np.sum((a[:, 2] >= GOOD_RECALL_PCT) & (a[:, 3] <= GOOD_SPRAY_RATIO * a[:, 1])))
+        possible = sum(is_good_prescription(r[2], r[3], r[1]) for r in values)
         print(
             f"| {name} | {len(a)} | {ms(a[:, 0])} / {ms(a[:, 1])} | {ms(GOOD_SPRAY_RATIO * a[:, 1])} | "
             f"{ms(a[:, 2])} / {ms(a[:, 3])} | {possible} of {len(a)} |"

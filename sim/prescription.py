@@ -175,19 +175,21 @@ class Yardstick:
         candidates = np.concatenate([[0.0], np.nextafter(values[values > 0.0], -np.inf)])
         candidates = np.unique(np.clip(candidates, 0.0, treat_above))
 
-        def drawn(t: float) -> Prescription:
-            return self.prescription(self.cell_truth, treat_above=t, buffer_m=buffer_m, min_area_m2=min_area_m2)
+        def drawn(i: int) -> Prescription:
+            return self.oracle(treat_above=float(candidates[i]), buffer_m=buffer_m, min_area_m2=min_area_m2)
 
+        best = drawn(0)  # every cell with weed: if even these do not hold the share, nothing does
         lo, hi = 0, candidates.size - 1  # the answer's index: the last candidate that holds the share
-        if drawn(float(candidates[lo])).recall_pct < recall_pct:
-            return drawn(float(candidates[lo]))  # not even every cell with weed holds it
+        if best.recall_pct < recall_pct:
+            return best
         while lo < hi:
             mid = (lo + hi + 1) // 2
-            if drawn(float(candidates[mid])).recall_pct >= recall_pct:
-                lo = mid
+            at_mid = drawn(mid)
+            if at_mid.recall_pct >= recall_pct:
+                lo, best = mid, at_mid
             else:
                 hi = mid - 1
-        return drawn(float(candidates[lo]))
+        return best
 
 
 def _index(coord_m: np.ndarray, cell_m: float, n: int) -> np.ndarray:

@@ -19,11 +19,10 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     # worker's whole share where they run with the rest), the Ray sweeps (one unit of about 80 s),
     # then the tests marked slow, then the rest in their order
     order = {"autopilot": 0, "ray": 1}
-    ranked: list[tuple[int, int, pytest.Item]] = []
-    for i, item in enumerate(items):
+    rank: dict[int, int] = {}
+    for item in items:
         group = next((name for name, belongs in GROUPS.items() if belongs(item)), None)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
-        rank = order[group] if group is not None else (2 if item.get_closest_marker("slow") else 3)
-        ranked.append((rank, i, item))
-    items[:] = [item for _, _, item in sorted(ranked, key=lambda r: (r[0], r[1]))]
+        rank[id(item)] = order[group] if group is not None else (2 if item.get_closest_marker("slow") else 3)
+    items.sort(key=lambda item: rank[id(item)])  # stable: each rank keeps its order

@@ -122,9 +122,9 @@ def test_export_of_a_run_that_died_rebuilds_its_map_from_the_log(tmp_path, capsy
 def test_the_summary_says_where_no_map_can_draw_good_zones():
     from agent.cli import _good_zones_out_of_reach
 
-    within = {"perfect_map_good_sprayed_pct": 23.0, "oracle_sprayed_pct": 19.4}
+    within = {"perfect_map_good_recall_pct": 99.5, "perfect_map_good_sprayed_pct": 23.0, "oracle_sprayed_pct": 19.4}
     assert _good_zones_out_of_reach(within) is None
-    beyond = {"perfect_map_good_sprayed_pct": 4.2, "oracle_sprayed_pct": 0.8}
+    beyond = {"perfect_map_good_recall_pct": 95.4, "perfect_map_good_sprayed_pct": 4.2, "oracle_sprayed_pct": 0.8}
     assert _good_zones_out_of_reach(beyond) == (
         "out of reach on this field: a perfect map's zones spray 4.2 % to hold 95 % of the weed, "
         "and a good prescription sprays at most 1.2 x the truth's 0.8 %"
