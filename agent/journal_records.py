@@ -20,6 +20,8 @@ CHAIN_HEX = 16
 MAX_COORD_M = 1e6  # a field-metre coordinate: farther than any field
 MAX_SAMPLES = 100_000  # samples of one frame (a 256 x 256 split is 65 536)
 HYPER_KEYS = ("signal_var", "lengthscale", "noise_var")
+MAX_BLOCK_CELLS = 1_000_000  # a frame's block of grid cells (a 256-cell grid has 65 536)
+MAX_CELL_AREA_M2 = 1e6
 
 
 class RecordError(ValueError):
@@ -85,6 +87,33 @@ def _pairs(value: Any, key: str, *, limit: int) -> int:
     return len(value)
 
 
+def _areas(value: Any, key: str, n: int) -> list[float]:
+    if not isinstance(value, list) or len(value) != n:
+        raise RecordError(f"'{key}' is not a list of {n} areas")
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= MAX_CELL_AREA_M2):
+            raise RecordError(f"'{key}' holds {v!r}, expected an area in [0, {MAX_CELL_AREA_M2:g}] m²")
+    return value
+
+
+def _cells(cells: Any) -> None:
+    if not isinstance(cells, dict):
+        raise RecordError("'cells' is not a mapping of row, col, cols, weed_m2 and seen_m2")
+    for key in ("row", "col"):
+        _integer(cells, key, low=0)
+    _integer(cells, "cols", low=1)
+    seen = cells.get("seen_m2")
+    n = len(seen) if isinstance(seen, list) else -1
+    if n < 1 or n > MAX_BLOCK_CELLS or n % cells["cols"]:
+        raise RecordError(
+            f"'cells.seen_m2' is not a list of whole rows of {cells['cols']} areas (at most {MAX_BLOCK_CELLS})"
+        )
+    seen_m2 = _areas(seen, "cells.seen_m2", n)
+    weed_m2 = _areas(cells.get("weed_m2"), "cells.weed_m2", n)
+    if any(w > s + 1e-5 for w, s in zip(weed_m2, seen_m2)):
+        raise RecordError("'cells.weed_m2' holds more weed than 'cells.seen_m2' holds ground in a cell")
+
+
 def _step(record: dict[str, Any], schema: int) -> None:
     if schema >= 2:
         _integer(record, "flight", low=1)
@@ -114,6 +143,10 @@ def _step(record: dict[str, Any], schema: int) -> None:
                 raise RecordError(f"'observations.weed_fraction' holds {w!r}, expected a fraction in [0, 1]")
         if record.get("footprint") is None:
             raise RecordError("it has observations but no 'footprint'")
+    if record.get("cells") is not None:
+        _cells(record["cells"])
+        if obs is None:
+            raise RecordError("it has 'cells' but no observations")
     fp = record.get("footprint")
     if fp is not None:
         if not isinstance(fp, dict):

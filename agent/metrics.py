@@ -68,8 +68,9 @@ class Evaluator(Protocol):
     """Fills a step's figures from what the agent does not know (a simulated world's truth).
 
     ``seen`` hears a footprint an earlier flight of the run saw (a resumed mission);
-    ``evaluate`` is given each step's metrics, the posterior mean map and the step's frame
-    footprint (None: no frame) and returns the metrics with its figures filled in."""
+    ``evaluate`` is given each step's metrics, the posterior mean map, the step's frame
+    footprint (None: no frame) and the map the treatment zones are drawn from (None: the mean
+    map) and returns the metrics with its figures filled in."""
 
     def seen(self, footprint: Footprint) -> None: ...
 
@@ -77,4 +78,10 @@ class Evaluator(Protocol):
         """The run's figures that do not change from step to step (for the summary)."""
         ...
 
-    def evaluate(self, metrics: StepMetrics, mean_map: np.ndarray, footprint: Footprint | None) -> StepMetrics: ...
+    def evaluate(
+        self,
+        metrics: StepMetrics,
+        mean_map: np.ndarray,
+        footprint: Footprint | None,
+        zones_map: np.ndarray | None = None,
+    ) -> StepMetrics: ...

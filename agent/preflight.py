@@ -50,6 +50,7 @@ MAX_KEY_FILE_BYTES = 4096  # a signing key is 32 bytes, 64 hex digits or a passp
 # bytes the run directory takes: each log line (a frame's samples, the plan), and the plots and maps
 LOG_LINE_BYTES = 2048  # field 000 with 2 x 2 samples a frame: 1.3 kB a line
 LOG_SAMPLE_BYTES = 64
+LOG_CELL_BYTES = 24  # a grid cell a frame saw: its weed and ground in m², 6 decimals each
 OUTPUTS_BYTES = 4 * 2**20  # field 000: 0.6 MB of plots and maps
 FREE_SPACE_FACTOR = 2.0  # room asked for beyond the estimate
 
@@ -289,7 +290,8 @@ def flight_figures(
     if limits is not None and cap is not None and (peak.sparse_from is not None or memory > cap):
         check_memory_cap(mission, area, floor, limits, earlier)
     lawnmower_s, frames = _lawnmower(mission, area, side_m)
-    run_dir = steps * (LOG_LINE_BYTES + cells * LOG_SAMPLE_BYTES) + OUTPUTS_BYTES
+    grid_cells = (math.ceil(side_m / area.grid.cell_m) + 1) ** 2  # the block of grid cells a frame touches
+    run_dir = steps * (LOG_LINE_BYTES + cells * LOG_SAMPLE_BYTES + grid_cells * LOG_CELL_BYTES) + OUTPUTS_BYTES
     warnings = []
     if pct < 100.0:
         warnings.append(f"the fence admits {pct:.0f} % of the field's cells: waypoints over the rest will be blocked")

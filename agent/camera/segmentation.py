@@ -55,6 +55,12 @@ def weed_mask(image: np.ndarray) -> np.ndarray:
     return (img[..., 0] & ~(img[..., 1] | img[..., 2])) >= 128
 
 
+def frame_weed_mask(frame: Frame) -> np.ndarray:
+    """``H × W`` bool: the frame's weed pixels (its segmentation, else the red label class)."""
+    validate_frame(frame)
+    return weed_mask(frame.image) if frame.weed_mask is None else frame.weed_mask
+
+
 def observations(frame: Frame, cells_per_side: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Weed-fraction samples from one frame.
 
@@ -72,7 +78,7 @@ def observations(frame: Frame, cells_per_side: int = 1) -> tuple[np.ndarray, np.
     h_px, w_px = frame.image.shape[:2]
     if k < 1 or k > min(h_px, w_px):
         raise ValueError(f"expected cells_per_side in [1, {min(h_px, w_px)}] for a {h_px} x {w_px} frame, got {k}")
-    mask = weed_mask(frame.image) if frame.weed_mask is None else frame.weed_mask
+    mask = frame_weed_mask(frame)
     row_edges = np.round(np.linspace(0, h_px, k + 1)).astype(np.int64)
     col_edges = np.round(np.linspace(0, w_px, k + 1)).astype(np.int64)
     if k == 1:  # the paper's model: one count over the whole frame

@@ -1,5 +1,6 @@
-"""What the agent has learnt so far (``MapState``: the GP and the ground seen), and how a frame
-is folded into it (``update``, ``fold_samples``, ``mark_seen``)."""
+"""What the agent has learnt so far (``MapState``: the GP, the ground seen and the weed the frames
+saw there), and how a frame is folded into it (``update``, ``fold_samples``, ``fold_cells``,
+``mark_seen``)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from agent.area import MissionArea
 from agent.camera.frame import Footprint, Frame
 from agent.camera.segmentation import observations
 from agent.compute.map_memory import MAX_INDUCING, map_limits
+from agent.compute.seen_shares import CellBlock, SeenShares, frame_cells
 from agent.compute.settings import ComputeSettings
 from agent.mapping.gp import CrossSolve, Hyperparameters, UnitFrame
 from agent.mapping.grid import Grid
@@ -71,6 +73,7 @@ class MapState:
     surprise_at_refit: tuple[float, int] = (0.0, 0)
     # The seconds of the last exact map updates (``gp.sparse_update_budget_s`` judges their median).
     update_s: tuple[float, ...] = ()
+    shares: SeenShares | None = None  # the weed the frames from detection altitude saw, per grid cell
 
     @classmethod
     def initial(cls, area: MissionArea, settings: ComputeSettings) -> MapState:
@@ -103,6 +106,7 @@ class MapState:
             unit=unit,
             fine=FineCoverage.empty(area.grid, side_m) if weed else None,
             surveyed=FineCoverage.empty(area.grid, side_m) if weed and surveys else None,
+            shares=SeenShares.empty(area.grid),
         )
 
     def mean_map(self, area: MissionArea) -> np.ndarray:
@@ -110,6 +114,12 @@ class MapState:
 
     def var_map(self, area: MissionArea) -> np.ndarray:
         return np.asarray(self.gp.grid_var).reshape(area.grid.shape)
+
+    def zones_map(self, area: MissionArea) -> np.ndarray:
+        """The weed fraction the treatment zones are drawn from: the frames' own weed share where
+        they looked, the GP's mean elsewhere (``SeenShares.zones_map``)."""
+        mean = self.mean_map(area)
+        return mean if self.shares is None else self.shares.zones_map(mean)
 
 
 def update(
@@ -119,12 +129,22 @@ def update(
     cells_per_side: int,
     noise_scale: float = 1.0,
     finds_weed: bool = True,
-) -> tuple[MapState, np.ndarray, np.ndarray]:
+) -> tuple[MapState, np.ndarray, np.ndarray, CellBlock | None]:
     """Fold one frame into the map: its samples with noise variance ``σn² · noise_scale``; its
-    footprint counts as seen by the weed objective only if the frame ``finds_weed`` (taken from
-    detection altitude). Returns the new state and the samples taken from the frame."""
+    footprint counts as seen by the weed objective, and its pixels' weed as what was seen of each
+    cell, only if the frame ``finds_weed`` (taken from detection altitude). Returns the new state,
+    the samples taken from the frame and its block of cells (None: none folded)."""
     xy_m, weed = observations(frame, cells_per_side)
-    return fold_samples(state, frame.footprint, xy_m, weed, noise_scale=noise_scale, finds_weed=finds_weed), xy_m, weed
+    state = fold_samples(state, frame.footprint, xy_m, weed, noise_scale=noise_scale, finds_weed=finds_weed)
+    block = frame_cells(frame, state.coverage.grid) if finds_weed and state.shares is not None else None
+    return fold_cells(state, block), xy_m, weed, block
+
+
+def fold_cells(state: MapState, block: CellBlock | None) -> MapState:
+    """The map with one frame's weed per cell added to what the frames saw (None: as it is)."""
+    if block is None or state.shares is None:
+        return state
+    return replace(state, shares=state.shares.add(block))
 
 
 def fold_samples(

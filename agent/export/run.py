@@ -6,14 +6,16 @@ frame's footprint), and writes beside them:
 
 - ``weed_mean.tif``, ``weed_std.tif``: Cloud-Optimised GeoTIFFs in the field's UTM zone, the
   posterior mean weed fraction (clipped to [0, 1]) and its standard deviation, nodata outside
-  the field;
+  the field; ``weed_zones.tif``, the weed fraction the treatment zones are drawn from: the
+  frames' own weed share of each cell where they looked, the posterior mean elsewhere
+  (``agent.compute.seen_shares``);
 - ``treatment_zones.geojson`` (WGS84) and ``treatment_zones.shp`` (with ``.shx``, ``.dbf``,
   ``.prj``, ``.cpg``; WGS84, as sprayer terminals import them): one polygon per zone with
-  ``zone``, ``weed_frac`` (its mean weed fraction) and ``area_m2``;
+  ``zone``, ``weed_frac`` (its mean weed fraction in ``weed_zones.tif``) and ``area_m2``;
 - ``flight.geojson`` (WGS84): the path flown (a LineString) and each frame's footprint (a
   Polygon with ``weed_frac``, ``alt_m``, ``time_s``, ``flight``, ``step``), and ``flight.kml``
   of the same with the zones, for Google Earth;
-- ``zones.png``: the zones drawn over the mean map.
+- ``zones.png``: the zones drawn over the map they were drawn from.
 
 A run over an ``area:`` has ``area.json`` (its boundary and no-fly zones in field metres): the
 zones are clipped to the boundary less the zones, and both files of the flight carry them.
@@ -45,6 +47,7 @@ from agent.mapping.grid import Grid
 OUTPUTS = (
     "weed_mean.tif",
     "weed_std.tif",
+    "weed_zones.tif",
     "treatment_zones.geojson",
     "treatment_zones.shp",
     "flight.geojson",
@@ -53,6 +56,7 @@ OUTPUTS = (
 )
 
 
+ZONES_MAP_DESCRIPTION = "weed fraction the treatment zones are drawn from: seen share where frames looked, else mean"
 MAX_MAPS_BYTES = 200_000_000
 MAX_GRID_CELLS = 4096  # gp.grid_cells is at most 256
 MAX_CELL_M = 100.0  # a 2000 m field on the coarsest grid is 62.5 m a cell
@@ -74,7 +78,9 @@ class Exported:
     treat_above: float  # the weed fraction the zones were drawn above (``agent.export.threshold``)
 
 
-def _maps(run_dir: Path) -> tuple[Grid, np.ndarray, np.ndarray, np.ndarray]:
+def _maps(run_dir: Path) -> tuple[Grid, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The grid, the posterior mean and variance, the field mask, and the map the zones are drawn
+    from (the frames' own weed share where they looked; a run that kept none: the mean)."""
     path = run_dir / "maps.npz"
     if not path.is_file():
         raise ExportError(f"{run_dir} has no maps.npz: the run did not finish (fly it on with --resume RUN_DIR)")
@@ -87,21 +93,26 @@ def _maps(run_dir: Path) -> tuple[Grid, np.ndarray, np.ndarray, np.ndarray]:
             mask = np.asarray(npz["field_mask"], dtype=bool)
             origin = tuple(float(v) for v in np.asarray(npz["grid_origin_m"], dtype=float).reshape(-1))
             cell_m = float(np.asarray(npz["grid_cell_m"], dtype=float).reshape(-1)[0])
+            zones_mean = np.asarray(npz["zones_mean"], dtype=float) if "zones_mean" in npz.files else mean
     except KeyError as exc:
         raise ExportError(f"{path} lacks {exc}: written by an agent without GIS export; fly the run again") from None
     except (OSError, ValueError, EOFError, IndexError, zipfile.BadZipFile) as exc:  # truncated, not an npz
         raise ExportError(f"{path} cannot be read: {exc}") from None
-    if not (mean.shape == var.shape == mask.shape and mean.ndim == 2 and mask.any()):
-        raise ExportError(f"{path}: expected mean, variance and field mask on one grid, got {mean.shape}, {mask.shape}")
+    if not (mean.shape == var.shape == mask.shape == zones_mean.shape and mean.ndim == 2 and mask.any()):
+        raise ExportError(
+            f"{path}: expected mean, variance, zones map and field mask on one grid, got {mean.shape}, "
+            f"{var.shape}, {zones_mean.shape}, {mask.shape}"
+        )
     if max(mean.shape) > MAX_GRID_CELLS:
         raise ExportError(f"{path}: a grid of {mean.shape} cells, more than the {MAX_GRID_CELLS} a side a run uses")
     if len(origin) != 2 or not all(math.isfinite(v) and abs(v) <= 1e6 for v in origin):
         raise ExportError(f"{path}: grid_origin_m {origin} is not two finite field-metre coordinates")
     if not (math.isfinite(cell_m) and 1e-3 <= cell_m <= MAX_CELL_M):
         raise ExportError(f"{path}: grid_cell_m {cell_m} is not a cell side in [0.001, {MAX_CELL_M:g}] m")
-    if not (np.isfinite(mean[mask]).all() and np.isfinite(var[mask]).all() and (var[mask] >= 0).all()):
+    finite = np.isfinite(mean[mask]).all() and np.isfinite(var[mask]).all() and np.isfinite(zones_mean[mask]).all()
+    if not (finite and (var[mask] >= 0).all()):
         raise ExportError(f"{path}: the map holds a value that is not a finite number (or a negative variance)")
-    return Grid((origin[0], origin[1]), cell_m, (mean.shape[0], mean.shape[1])), mean, var, mask
+    return Grid((origin[0], origin[1]), cell_m, (mean.shape[0], mean.shape[1])), mean, var, mask, zones_mean
 
 
 def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
@@ -116,7 +127,7 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
     except (ConfigError, JournalError) as exc:
         raise ExportError(f"{run_dir}: {exc}") from None
     cfg = settings if settings is not None else mission.export
-    grid, mean, var, mask = _maps(run_dir)
+    grid, mean, var, mask, zones_mean = _maps(run_dir)
     steps = contents.steps
     try:
         placed = read_georef(run_dir)
@@ -137,10 +148,12 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
         write_cog(run_dir / "weed_std.tif", std_px, ugrid, description="posterior std of the weed fraction"),
     ]
     threshold = treatment_threshold(
-        np.clip(mean[mask], 0.0, 1.0), treat_above=cfg.treat_above, treat_share=cfg.treat_share
+        np.clip(zones_mean[mask], 0.0, 1.0), treat_above=cfg.treat_above, treat_share=cfg.treat_share
     )
+    zones_px = ugrid.sample(np.clip(zones_mean, 0.0, 1.0))
+    paths.append(write_cog(run_dir / "weed_zones.tif", zones_px, ugrid, description=ZONES_MAP_DESCRIPTION))
     zones = treatment_zones(
-        np.where(ugrid.valid, mean_px, 0.0),
+        np.where(ugrid.valid, zones_px, 0.0),
         ugrid,
         treat_above=threshold,
         buffer_m=cfg.buffer_m,
@@ -212,7 +225,7 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
     )
     from agent.export.figure import plot_zones
 
-    paths.append(plot_zones(run_dir / "zones.png", mean_px, ugrid, zones, treat_above=threshold))
+    paths.append(plot_zones(run_dir / "zones.png", zones_px, ugrid, zones, treat_above=threshold))
     epsg = ugrid.crs.to_epsg()
     assert epsg is not None
     return Exported(paths, zones, geo, source, int(epsg), threshold)

@@ -31,6 +31,7 @@ from agent.camera.frame import Camera, Frame, FrameError
 from agent.camera.segmentation import validate_frame
 from agent.compute.map_state import MapState, update
 from agent.compute.refit import timed_adopt_refit, timed_refit
+from agent.compute.seen_shares import cells_record
 from agent.compute.settings import ComputeSettings
 from agent.compute.think import think
 from agent.config import MissionConfig
@@ -122,10 +123,10 @@ def fold_and_think(cmd: Compute, settings: ComputeSettings, source: _Source | No
     state = cmd.state
     folded = []
     for f in cmd.frames:
-        state, xy_m, weed = update(
+        state, xy_m, weed, cells = update(
             state, f.frame, cells_per_side=f.cells_per_side, noise_scale=f.noise_scale, finds_weed=f.finds_weed
         )
-        folded.append(FoldedFrame(f.frame.footprint, f.here_m, xy_m, weed, f.in_passing))
+        folded.append(FoldedFrame(f.frame.footprint, f.here_m, xy_m, weed, f.in_passing, cells))
     gp_s = time.perf_counter() - t0
     if cmd.kind == "fold":
         return Computed("fold", state, tuple(folded), gp_s)
@@ -159,6 +160,8 @@ def journal_record(record: Record, metrics: StepMetrics, flight: int) -> dict[st
     line: dict[str, Any] = {"kind": "step", "flight": flight, **metrics.as_dict()}
     if record.observations is not None:
         line["observations"] = {"xy_m": record.observations[0], "weed_fraction": record.observations[1]}
+    if record.cells is not None:
+        line["cells"] = cells_record(record.cells)
     if record.via_m:
         line["via_m"] = [list(p) for p in record.via_m]
     if record.footprint is not None:
@@ -509,7 +512,10 @@ class MissionDriver:
     async def _record(self, record: Record) -> None:
         metrics = record.metrics
         if self.evaluator is not None:
-            metrics = self.evaluator.evaluate(metrics, record.state.mean_map(self.area), record.footprint)
+            state = record.state
+            metrics = self.evaluator.evaluate(
+                metrics, state.mean_map(self.area), record.footprint, state.zones_map(self.area)
+            )
         self.steps.append(metrics)
         self.trajectory.extend(record.via_m)
         self.trajectory.append((metrics.x_m, metrics.y_m))

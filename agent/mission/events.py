@@ -16,6 +16,7 @@ from agent.area import MissionArea
 from agent.autopilot.base import VehicleState
 from agent.camera.frame import Footprint, Frame
 from agent.compute.map_state import MapState
+from agent.compute.seen_shares import CellBlock
 from agent.compute.think import Thought
 from agent.metrics import StepMetrics
 from agent.stop_reason import StopReason
@@ -42,13 +43,14 @@ class PendingFrame:
 
 @dataclass(frozen=True, eq=False)
 class FoldedFrame:
-    """A frame as the map took it in: its footprint and its samples."""
+    """A frame as the map took it in: its footprint, its samples and its weed per grid cell."""
 
     footprint: Footprint
     here_m: tuple[float, float]
     xy_m: np.ndarray
     weed_fraction: np.ndarray
     in_passing: bool
+    cells: CellBlock | None = None
 
 
 @dataclass(frozen=True)
@@ -223,6 +225,7 @@ class Record:
     thought: Thought | None
     next_waypoint_m: tuple[float, float] | None
     via_m: tuple[tuple[float, float], ...] = ()  # the corners the leg to this step turned at
+    cells: CellBlock | None = None  # the frame's weed per grid cell, as the map took it
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,9 @@ import numpy as np
 
 from agent.area import MissionArea
 from agent.camera.frame import Footprint
-from agent.compute.map_state import MapState, mark_seen
+from agent.compute.map_state import MapState, fold_cells, mark_seen
 from agent.compute.refit import sparse_by_cost
+from agent.compute.seen_shares import CellBlock, cells_from_record
 from agent.config import MissionConfig
 from agent.journal import JournalContents, JournalError, read_journal
 from agent.mapping.gp import Hyperparameters
@@ -82,6 +83,20 @@ def _sparse_note(form: Any) -> SparseNote | None:
     return SparseNote(reason, n)
 
 
+def _block(record: dict[str, Any], area: MissionArea) -> CellBlock:
+    """A step's block of cells, on this mission's grid (``JournalError`` where it does not fit)."""
+    try:
+        block = cells_from_record(record["cells"])
+    except ValueError as exc:
+        raise JournalError(f"step {record.get('step')}: its cells do not hold together ({exc})") from None
+    if not block.fits(area.grid):
+        raise JournalError(
+            f"step {record.get('step')}: its cells reach past the mission's {area.grid.ny} x {area.grid.nx} grid: "
+            "the journal is of another mission"
+        )
+    return block
+
+
 def rebuild_map(
     records: list[dict[str, Any]], area: MissionArea, flight: FlightSettings
 ) -> tuple[MapState, tuple[Footprint, ...]]:
@@ -109,6 +124,8 @@ def rebuild_map(
         noise.append(np.full(weed[-1].shape[0], settings.noise_scale(fp)))
         footprints.append(fp)
         state = mark_seen(state, fp, finds_weed=fp.finds_weed(settings.detect_alt_m))
+        if r.get("cells") is not None:
+            state = fold_cells(state, _block(r, area))
     if xy:
         # One factorisation of every observation, in the form a refit of them takes (sparse past
         # gp.sparse_above, or by cost): O(what the sparse map holds), never the exact map of them all first.

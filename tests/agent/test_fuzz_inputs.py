@@ -206,7 +206,7 @@ def test_a_run_directorys_maps_are_refused_or_read(shape, fill, cell, origin, cu
         data = (run_dir / "maps.npz").read_bytes()
         (run_dir / "maps.npz").write_bytes(data[: min(cut, len(data))])
     try:
-        grid, mean, var, mask = _maps(run_dir)
+        grid, mean, var, mask, _ = _maps(run_dir)
     except ExportError as exc:
         assert "\n" not in str(exc)
         return

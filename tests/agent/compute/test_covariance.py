@@ -32,7 +32,7 @@ def state_with_frames(mission: MissionConfig, n_frames: int) -> MapState:
     for x, y in rng.uniform(4.0, 20.0, size=(n_frames, 2)):
         camera = SimulatedCamera(world.field, _fixed_pose(float(x), float(y)))
         frame = asyncio.run(camera.capture())
-        state, _, _ = update(state, frame, cells_per_side=mission.cells_per_side)
+        state, _, _, _ = update(state, frame, cells_per_side=mission.cells_per_side)
     return state
 
 

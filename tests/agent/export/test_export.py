@@ -51,7 +51,7 @@ def _geo() -> GeoFrame:
 def _maps(run_dir: Path):
     npz = np.load(run_dir / "maps.npz")
     grid = Grid(tuple(npz["grid_origin_m"]), float(npz["grid_cell_m"]), npz["posterior_mean"].shape)
-    return grid, npz["posterior_mean"], npz["posterior_variance"], npz["field_mask"]
+    return grid, npz["posterior_mean"], npz["posterior_variance"], npz["field_mask"], npz["zones_mean"]
 
 
 def _to_utm(geo: GeoFrame, xy_m: np.ndarray) -> np.ndarray:
@@ -81,6 +81,7 @@ def test_the_run_writes_every_product_and_its_place(run_dir):
     for name in (
         "weed_mean.tif",
         "weed_std.tif",
+        "weed_zones.tif",
         "treatment_zones.geojson",
         "treatment_zones.shp",
         "treatment_zones.shx",
@@ -98,9 +99,9 @@ def test_the_run_writes_every_product_and_its_place(run_dir):
     assert geo == _geo() and source == "autopilot.origin"
 
 
-@pytest.mark.parametrize("name", ["weed_mean.tif", "weed_std.tif"])
+@pytest.mark.parametrize("name", ["weed_mean.tif", "weed_std.tif", "weed_zones.tif"])
 def test_rasters_are_cogs_in_utm_over_the_field(run_dir, name):
-    grid, mean, var, mask = _maps(run_dir)
+    grid, mean, var, mask, zones_mean = _maps(run_dir)
     geo = _geo()
     with rasterio.open(run_dir / name) as src:
         assert src.tags(ns="IMAGE_STRUCTURE").get("LAYOUT") == "COG"
@@ -129,7 +130,11 @@ def test_rasters_are_cogs_in_utm_over_the_field(run_dir, name):
     edge_px = 2 * (band.shape[0] + band.shape[1])
     assert abs(int(valid.sum()) - int(mask.sum())) < edge_px
     # each valid pixel holds the value of the field cell under its centre
-    truth = np.clip(mean, 0.0, 1.0) if name == "weed_mean.tif" else np.sqrt(np.maximum(var, 0.0))
+    truth = {
+        "weed_mean.tif": np.clip(mean, 0.0, 1.0),
+        "weed_std.tif": np.sqrt(np.maximum(var, 0.0)),
+        "weed_zones.tif": np.clip(zones_mean, 0.0, 1.0),
+    }[name]
     rr, cc = np.nonzero(valid)
     pick = np.linspace(0, len(rr) - 1, 25).astype(int)
     e, n = rasterio.transform.xy(transform, rr[pick], cc[pick])
@@ -138,7 +143,7 @@ def test_rasters_are_cogs_in_utm_over_the_field(run_dir, name):
     iy, ix = grid.cell_of(np.stack([fx, fy], axis=1))
     assert mask[iy, ix].all()
     np.testing.assert_allclose(band[rr[pick], cc[pick]], truth[iy, ix], rtol=1e-6, atol=1e-7)
-    if name == "weed_mean.tif":
+    if name != "weed_std.tif":
         assert band[valid].min() >= 0.0 and band[valid].max() <= 1.0
 
 
@@ -158,7 +163,7 @@ def test_zones_read_back_with_their_area_and_fraction(run_dir):
 def test_unbuffered_zones_are_the_raster_pixels_above_the_threshold(run_dir, tmp_path):
     threshold = 0.05
     done = export_run(run_dir, ExportConfig(treat_above=threshold, buffer_m=0.0, min_zone_area_m2=0.0))
-    with rasterio.open(run_dir / "weed_mean.tif") as src:
+    with rasterio.open(run_dir / "weed_zones.tif") as src:
         band, px = src.read(1), src.res[0]
     above = (band != NODATA) & (band > threshold)
     _, geoms, fields = _read(run_dir / "treatment_zones.shp")
@@ -173,8 +178,8 @@ def test_unbuffered_zones_are_the_raster_pixels_above_the_threshold(run_dir, tmp
 
 
 def test_a_treat_share_lowers_the_threshold_until_the_zones_hold_that_share_of_the_mapped_weed(run_dir):
-    _, mean, _, mask = _maps(run_dir)
-    cells = np.clip(mean[mask], 0.0, 1.0)
+    _, _, _, mask, zones_mean = _maps(run_dir)
+    cells = np.clip(zones_mean[mask], 0.0, 1.0)
     plain = export_run(run_dir, ExportConfig(buffer_m=0.0, min_zone_area_m2=0.0))
     held = cells[cells > plain.treat_above].sum() / cells.sum()
     assert plain.treat_above == 0.05 and held < 0.99  # the fixture's map has weed below the threshold
@@ -195,7 +200,7 @@ def test_a_finer_pixel_is_the_same_map_on_more_pixels(run_dir):
     # the same ground: field area within the pixels the edge cuts, the same weed values
     area_fine, area_coarse = (fine != NODATA).sum() * 0.04, (coarse != NODATA).sum() * coarse_px**2
     assert area_fine == pytest.approx(area_coarse, rel=0.1)
-    _, mean, _, mask = _maps(run_dir)
+    _, mean, _, mask, _ = _maps(run_dir)
     cells = np.clip(mean[mask], 0.0, 1.0).astype(np.float32)
     assert np.isin(fine[fine != NODATA], cells).all()  # each pixel a field cell's value, none made up
     assert bounds.right - bounds.left < coarse.shape[1] * coarse_px + 0.2

@@ -74,8 +74,8 @@ def frame(x: float, y: float, *, alt_m: float = 7.0) -> Frame:
 def fold(cmd: Compute) -> tuple:
     state, folded = cmd.state, []
     for f in cmd.frames:
-        state, xy, weed = update(state, f.frame, cells_per_side=f.cells_per_side, finds_weed=f.finds_weed)
-        folded.append(FoldedFrame(f.frame.footprint, f.here_m, xy, weed, f.in_passing))
+        state, xy, weed, cells = update(state, f.frame, cells_per_side=f.cells_per_side, finds_weed=f.finds_weed)
+        folded.append(FoldedFrame(f.frame.footprint, f.here_m, xy, weed, f.in_passing, cells))
     return state, tuple(folded)
 
 
