@@ -21,7 +21,7 @@ MAX_COORD_M = 1e6  # a field-metre coordinate: farther than any field
 MAX_SAMPLES = 100_000  # samples of one frame (a 256 x 256 split is 65 536)
 HYPER_KEYS = ("signal_var", "lengthscale", "noise_var")
 MAX_BLOCK_CELLS = 1_000_000  # a frame's block of grid cells (a 256-cell grid has 65 536)
-MAX_CELL_AREA_M2 = 1e6
+MAX_CELL_PX = 2**40  # a frame's pixels on one cell's ground
 
 
 class RecordError(ValueError):
@@ -87,31 +87,32 @@ def _pairs(value: Any, key: str, *, limit: int) -> int:
     return len(value)
 
 
-def _areas(value: Any, key: str, n: int) -> list[float]:
+def _counts(value: Any, key: str, n: int) -> list[int]:
     if not isinstance(value, list) or len(value) != n:
-        raise RecordError(f"'{key}' is not a list of {n} areas")
+        raise RecordError(f"'{key}' is not a list of {n} pixel counts")
     for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= MAX_CELL_AREA_M2):
-            raise RecordError(f"'{key}' holds {v!r}, expected an area in [0, {MAX_CELL_AREA_M2:g}] m²")
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_CELL_PX:
+            raise RecordError(f"'{key}' holds {v!r}, expected a pixel count in [0, {MAX_CELL_PX}]")
     return value
 
 
 def _cells(cells: Any) -> None:
     if not isinstance(cells, dict):
-        raise RecordError("'cells' is not a mapping of row, col, cols, weed_m2 and seen_m2")
+        raise RecordError("'cells' is not a mapping of row, col, cols, px_m2, weed_px and seen_px")
     for key in ("row", "col"):
         _integer(cells, key, low=0)
     _integer(cells, "cols", low=1)
-    seen = cells.get("seen_m2")
+    _number(cells, "px_m2", low=1e-12, high=1e4)
+    seen = cells.get("seen_px")
     n = len(seen) if isinstance(seen, list) else -1
     if n < 1 or n > MAX_BLOCK_CELLS or n % cells["cols"]:
         raise RecordError(
-            f"'cells.seen_m2' is not a list of whole rows of {cells['cols']} areas (at most {MAX_BLOCK_CELLS})"
+            f"'cells.seen_px' is not a list of whole rows of {cells['cols']} counts (at most {MAX_BLOCK_CELLS})"
         )
-    seen_m2 = _areas(seen, "cells.seen_m2", n)
-    weed_m2 = _areas(cells.get("weed_m2"), "cells.weed_m2", n)
-    if any(w > s + 1e-5 for w, s in zip(weed_m2, seen_m2)):
-        raise RecordError("'cells.weed_m2' holds more weed than 'cells.seen_m2' holds ground in a cell")
+    seen_px = _counts(seen, "cells.seen_px", n)
+    weed_px = _counts(cells.get("weed_px"), "cells.weed_px", n)
+    if any(w > s for w, s in zip(weed_px, seen_px)):
+        raise RecordError("'cells.weed_px' counts more weed pixels than 'cells.seen_px' counts pixels in a cell")
 
 
 def _step(record: dict[str, Any], schema: int) -> None:

@@ -242,17 +242,18 @@ def save_maps(run_dir: Path, state: MapState, area: MissionArea, trajectory_m: n
     zones are drawn from and the frames' weed and ground per cell under it, the field mask, the
     path flown and the grid's place (what ``export`` reads)."""
     path = run_dir / "maps.npz"
-    np.savez_compressed(
-        path,
-        posterior_mean=state.mean_map(area),
-        posterior_variance=state.var_map(area),
-        zones_mean=state.zones_map(area),
-        **({} if state.shares is None else {"seen_weed_m2": state.shares.weed_m2, "seen_m2": state.shares.seen_m2}),
-        field_mask=area.field_mask,
-        trajectory_m=np.asarray(trajectory_m, dtype=float).reshape(-1, 2),
-        grid_origin_m=np.asarray(area.grid.origin_m, dtype=float),
-        grid_cell_m=np.asarray(area.grid.cell_m, dtype=float),
-    )
+    arrays: dict[str, np.ndarray] = {
+        "posterior_mean": state.mean_map(area),
+        "posterior_variance": state.var_map(area),
+        "zones_mean": state.zones_map(area),
+        "field_mask": area.field_mask,
+        "trajectory_m": np.asarray(trajectory_m, dtype=float).reshape(-1, 2),
+        "grid_origin_m": np.asarray(area.grid.origin_m, dtype=float),
+        "grid_cell_m": np.asarray(area.grid.cell_m, dtype=float),
+    }
+    if state.shares is not None:
+        arrays |= {"seen_weed_m2": state.shares.weed_m2, "seen_m2": state.shares.seen_m2}
+    np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
     return path
 
 

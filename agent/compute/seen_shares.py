@@ -5,14 +5,15 @@ frame has looked, the share of a cell's ground that its pixels show as weed is t
 of that cell there is, and the treatment zones are drawn from it (``SeenShares.zones_map``):
 each cell's seen share over the part of the cell the frames have covered, the GP's mean over the
 rest. ``frame_cells`` bins one frame's pixels into the grid's cells (``CellBlock``: the weed and
-the ground, in square metres, of the block of cells the frame touches); ``SeenShares`` adds the
-blocks up over the mission.
+the ground, in pixels, of the block of cells the frame touches); ``SeenShares`` adds the blocks
+up over the mission, in square metres (frames from other heights have other pixels).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -26,26 +27,40 @@ GEOREF_POINTS = 40_000  # a georeferenced frame's pixels are binned on a lattice
 @dataclass(frozen=True, eq=False)
 class CellBlock:
     """One frame's ground in the block of grid cells ``[row : row + rows, col : col + cols]``:
-    ``weed_m2`` the ground its pixels show as weed, ``seen_m2`` all the ground they show (both
-    ``(rows, cols)``; a cell the frame only partly covers has less than a cell's area)."""
+    ``weed_px`` the pixels that show weed, ``seen_px`` all the pixels on each cell's ground (both
+    ``(rows, cols)`` integers; a cell the frame only partly covers has fewer), each pixel standing
+    for ``px_m2`` of ground."""
 
     row: int
     col: int
-    weed_m2: np.ndarray
-    seen_m2: np.ndarray
+    weed_px: np.ndarray
+    seen_px: np.ndarray
+    px_m2: float
 
     def __post_init__(self) -> None:
-        w, s = np.asarray(self.weed_m2), np.asarray(self.seen_m2)
+        w, s = np.asarray(self.weed_px), np.asarray(self.seen_px)
         if w.ndim != 2 or w.shape != s.shape:
-            raise ValueError(f"expected weed_m2 and seen_m2 of one 2-D shape, got {w.shape} and {s.shape}")
+            raise ValueError(f"expected weed_px and seen_px of one 2-D shape, got {w.shape} and {s.shape}")
+        if w.dtype.kind not in "iu" or s.dtype.kind not in "iu":
+            raise ValueError(f"expected pixel counts as integers, got {w.dtype} and {s.dtype}")
         if self.row < 0 or self.col < 0:
             raise ValueError(f"expected a block at row, col >= 0, got ({self.row}, {self.col})")
-        if not (np.isfinite(w).all() and np.isfinite(s).all()) or (w < 0).any() or (w > s * (1 + 1e-9) + 1e-12).any():
-            raise ValueError("expected finite areas with 0 <= weed_m2 <= seen_m2 in every cell")
+        if (w < 0).any() or (w > s).any():
+            raise ValueError("expected 0 <= weed_px <= seen_px in every cell")
+        if not (math.isfinite(self.px_m2) and self.px_m2 > 0):
+            raise ValueError(f"expected a pixel's ground px_m2 > 0, got {self.px_m2}")
 
     @property
     def shape(self) -> tuple[int, int]:
-        return (int(self.seen_m2.shape[0]), int(self.seen_m2.shape[1]))
+        return (int(self.seen_px.shape[0]), int(self.seen_px.shape[1]))
+
+    @property
+    def weed_m2(self) -> np.ndarray:
+        return self.weed_px * self.px_m2
+
+    @property
+    def seen_m2(self) -> np.ndarray:
+        return self.seen_px * self.px_m2
 
     def fits(self, grid: Grid) -> bool:
         rows, cols = self.shape
@@ -82,14 +97,13 @@ def frame_cells(frame: Frame, grid: Grid) -> CellBlock | None:
     weed_px = np.add.reduceat(np.add.reduceat(inside.astype(np.int64), row_starts, axis=0), col_starts, axis=1)
     row_px = np.diff(np.r_[row_starts, rows.size])
     col_px = np.diff(np.r_[col_starts, cols.size])
-    px_m2 = (side / w_px) * (side / h_px)
     r0, c0 = int(row_ids.min()), int(col_ids.min())
     shape = (int(row_ids.max()) - r0 + 1, int(col_ids.max()) - c0 + 1)
-    weed = np.zeros(shape)
-    seen = np.zeros(shape)
-    weed[np.ix_(row_ids - r0, col_ids - c0)] = weed_px * px_m2
-    seen[np.ix_(row_ids - r0, col_ids - c0)] = np.outer(row_px, col_px) * px_m2
-    return CellBlock(r0, c0, weed, seen)
+    weed = np.zeros(shape, dtype=np.int64)
+    seen = np.zeros(shape, dtype=np.int64)
+    weed[np.ix_(row_ids - r0, col_ids - c0)] = weed_px
+    seen[np.ix_(row_ids - r0, col_ids - c0)] = np.outer(row_px, col_px)
+    return CellBlock(r0, c0, weed, seen, (side / w_px) * (side / h_px))
 
 
 def _georef_cells(frame: Frame, mask: np.ndarray, grid: Grid) -> CellBlock | None:
@@ -118,10 +132,10 @@ def _georef_cells(frame: Frame, mask: np.ndarray, grid: Grid) -> CellBlock | Non
     r0, c0 = int(iy.min()), int(ix.min())
     shape = (int(iy.max()) - r0 + 1, int(ix.max()) - c0 + 1)
     flat = (iy - r0) * shape[1] + (ix - c0)
-    point_m2 = area_m2 / xy.shape[0]
-    seen = np.bincount(flat, minlength=shape[0] * shape[1]).reshape(shape) * point_m2
-    weed_m2 = np.bincount(flat, weights=weed.astype(float), minlength=shape[0] * shape[1]).reshape(shape) * point_m2
-    return CellBlock(r0, c0, np.minimum(weed_m2, seen), seen)
+    n = shape[0] * shape[1]
+    seen = np.bincount(flat, minlength=n).reshape(shape)
+    weed_px = np.bincount(flat[weed], minlength=n).reshape(shape)
+    return CellBlock(r0, c0, weed_px, seen, area_m2 / xy.shape[0])
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,21 +182,22 @@ class SeenShares:
 
 
 def cells_record(block: CellBlock) -> dict[str, object]:
-    """A block as the journal keeps it: its first cell, its width, and its areas row by row (mm² kept)."""
+    """A block as the journal keeps it: its first cell, its width, a pixel's ground, and its
+    pixel counts row by row."""
     return {
         "row": block.row,
         "col": block.col,
         "cols": block.shape[1],
-        "weed_m2": [round(float(v), 6) for v in block.weed_m2.ravel()],
-        "seen_m2": [round(float(v), 6) for v in block.seen_m2.ravel()],
+        "px_m2": block.px_m2,
+        "weed_px": block.weed_px.ravel().tolist(),
+        "seen_px": block.seen_px.ravel().tolist(),
     }
 
 
-def cells_from_record(record: dict[str, object]) -> CellBlock:
-    """The block of a journal's ``cells`` (checked by ``agent.journal_records``); ``ValueError`` for one
-    that does not hold together."""
-    cols = int(record["cols"])  # type: ignore[call-overload]
-    weed = np.asarray(record["weed_m2"], dtype=float).reshape(-1, cols)
-    seen = np.asarray(record["seen_m2"], dtype=float).reshape(-1, cols)
-    # rounding to mm² may leave a full-weed cell's weed a hair over its ground
-    return CellBlock(int(record["row"]), int(record["col"]), np.minimum(weed, seen), seen)  # type: ignore[call-overload]
+def cells_from_record(record: dict[str, Any]) -> CellBlock:
+    """The block of a journal's ``cells`` (checked by ``agent.journal_records``); ``ValueError``
+    for one that does not hold together."""
+    cols = int(record["cols"])
+    weed = np.asarray(record["weed_px"], dtype=np.int64).reshape(-1, cols)
+    seen = np.asarray(record["seen_px"], dtype=np.int64).reshape(-1, cols)
+    return CellBlock(int(record["row"]), int(record["col"]), weed, seen, float(record["px_m2"]))

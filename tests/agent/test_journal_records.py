@@ -95,6 +95,17 @@ def test_a_changed_digit_is_named_by_its_line(run, capsys, where: str, command: 
         (lambda r: r | {"weed_coverage_pct": "lots"}, "'weed_coverage_pct' is 'lots'"),
         (lambda r: r | {"footprint": {**r["footprint"], "side_m": 1e300}}, "'side_m' is 1e+300"),
         (lambda r: r | {"observations": {"xy_m": [[0.0, 0.0]], "weed_fraction": [0.1, 0.2]}}, "one per xy_m"),
+        (
+            lambda r: r | {"cells": {**r["cells"], "weed_px": [v + 1 for v in r["cells"]["seen_px"]]}},
+            "'cells.weed_px' counts more weed pixels than 'cells.seen_px' counts pixels",
+        ),
+        (
+            lambda r: r | {"cells": {**r["cells"], "cols": len(r["cells"]["seen_px"]) + 1}},
+            "'cells.seen_px' is not a list of whole rows",
+        ),
+        (lambda r: r | {"cells": {**r["cells"], "row": -1}}, "'row' is -1, expected an integer >= 0"),
+        (lambda r: r | {"cells": {**r["cells"], "px_m2": 0.0}}, "'px_m2' is 0.0, expected a number in"),
+        (lambda r: r | {"cells": {**r["cells"], "seen_px": [0.5] * len(r["cells"]["seen_px"])}}, "a pixel count"),
     ],
 )
 def test_a_step_no_agent_writes_is_refused_naming_its_line_and_key(run, capsys, change, needle) -> None:

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import flights
 import numpy as np
@@ -89,6 +90,11 @@ def test_the_map_rebuilt_from_the_journal_is_the_mission_map(tmp_path, overrides
     assert np.array_equal(rebuilt.coverage.seen, live.coverage.seen)
     if live.fine is not None:
         assert rebuilt.fine is not None and np.array_equal(rebuilt.fine.mask.seen, live.fine.mask.seen)
+    # the weed the frames saw per cell, journaled pixel by pixel: the zones' map as it was
+    assert live.shares is not None and rebuilt.shares is not None and live.shares.seen_m2.sum() > 0
+    assert np.array_equal(rebuilt.shares.seen_m2, live.shares.seen_m2)
+    assert np.array_equal(rebuilt.shares.weed_m2, live.shares.weed_m2)
+    np.testing.assert_allclose(rebuilt.zones_map(world.area), live.zones_map(world.area), atol=1e-6)  # the mean's
 
 
 def test_three_flights_continue_one_map(tmp_path, capsys) -> None:
@@ -200,6 +206,23 @@ def test_damaged_and_newer_journals_are_refused_with_reasons(tmp_path) -> None:
     torn = _journal(tmp_path / "d", [json.dumps(header), json.dumps({"kind": "flight", "flight": 1}), '{"kind": "st'])
     resumed = load_run(torn, mission, area)
     assert resumed.journal.torn and resumed.flight == 2 and resumed.map.gp.n == 0
+
+
+def test_cells_past_the_missions_grid_are_refused() -> None:
+    mission = parse_mission(SMALL)
+    area = build_world(mission).area
+    step: dict[str, Any] = {
+        "kind": "step",
+        "step": 0,
+        "observations": {"xy_m": [[5.0, 5.0]], "weed_fraction": [0.1]},
+        "footprint": {"x_m": 5.0, "y_m": 5.0, "side_m": 4.15},
+        "cells": {"row": 31, "col": 0, "cols": 2, "px_m2": 1e-4, "weed_px": [0] * 4, "seen_px": [100] * 4},
+    }
+    with pytest.raises(JournalError, match="step 0: its cells reach past the mission's 32 x 32 grid"):
+        rebuild_map([step], area, FlightSettings.from_mission(mission, area))
+    bad = {**step, "cells": {**step["cells"], "row": 0, "weed_px": [101] * 4}}
+    with pytest.raises(JournalError, match="step 0: its cells do not hold together"):
+        rebuild_map([bad], area, FlightSettings.from_mission(mission, area))
 
 
 def test_a_memory_budget_loads_the_journal_sparse(tmp_path) -> None:
