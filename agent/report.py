@@ -252,7 +252,11 @@ def save_maps(run_dir: Path, state: MapState, area: MissionArea, trajectory_m: n
         "grid_cell_m": np.asarray(area.grid.cell_m, dtype=float),
     }
     if state.shares is not None:
-        arrays |= {"seen_weed_m2": state.shares.weed_m2, "seen_m2": state.shares.seen_m2}
+        arrays |= {
+            "seen_weed_m2": state.shares.weed_m2,
+            "seen_m2": state.shares.seen_m2,
+            "seen_cover": state.shares.cover,
+        }
     np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
     return path
 

@@ -136,15 +136,17 @@ def update(
     the samples taken from the frame and its block of cells (None: none folded)."""
     xy_m, weed = observations(frame, cells_per_side)
     state = fold_samples(state, frame.footprint, xy_m, weed, noise_scale=noise_scale, finds_weed=finds_weed)
-    block = frame_cells(frame, state.coverage.grid) if finds_weed and state.shares is not None else None
-    return fold_cells(state, block), xy_m, weed, block
+    shares = state.shares
+    block = frame_cells(frame, shares.grid, shares.covered) if finds_weed and shares is not None else None
+    return fold_cells(state, block, frame.footprint), xy_m, weed, block
 
 
-def fold_cells(state: MapState, block: CellBlock | None) -> MapState:
-    """The map with one frame's weed per cell added to what the frames saw (None: as it is)."""
+def fold_cells(state: MapState, block: CellBlock | None, footprint: Footprint) -> MapState:
+    """The map with one frame's weed per cell (seen over ``footprint``) added to what the frames
+    saw (None: as it is)."""
     if block is None or state.shares is None:
         return state
-    return replace(state, shares=state.shares.add(block))
+    return replace(state, shares=state.shares.add(block, footprint))
 
 
 def fold_samples(

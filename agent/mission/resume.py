@@ -125,7 +125,7 @@ def rebuild_map(
         footprints.append(fp)
         state = mark_seen(state, fp, finds_weed=fp.finds_weed(settings.detect_alt_m))
         if r.get("cells") is not None:
-            state = fold_cells(state, _block(r, area))
+            state = fold_cells(state, _block(r, area), fp)
     if xy:
         # One factorisation of every observation, in the form a refit of them takes (sparse past
         # gp.sparse_above, or by cost): O(what the sparse map holds), never the exact map of them all first.

@@ -53,12 +53,33 @@ def test_a_frame_on_the_cells_edges_holds_each_cells_own_weed_share() -> None:
 
 def test_a_frame_across_cells_counts_the_part_of_each_it_shows() -> None:
     field = _field(2)
-    frame = _frame(field, 1225, 610, 415)  # a 4.15 m frame off the cells' edges
+    frame = _frame(field, 1225, 610, 415)  # 12.25 .. 16.40 m east, 6.10 .. 10.25 m north
     block = frame_cells(frame, GRID)
     assert block is not None
-    assert block.seen_m2.sum() == pytest.approx(4.15**2)
-    assert block.weed_m2.sum() == pytest.approx(field[610:1025, 1225:1640].sum() * GSD_M**2)
+    # it covers the 1/8 m sub-cells whose centre it holds: 12.25 .. 16.375 m east, 6.125 .. 10.25 m north
+    assert block.seen_m2.sum() == pytest.approx(4.125**2, rel=1e-3)  # to a row of pixels
+    assert block.weed_m2.sum() == pytest.approx(field[612:1025, 1225:1637].sum() * GSD_M**2, rel=0.02)
     assert block.shape == (9, 9) and (block.seen_m2 < 0.25 - 1e-9).sum() == 32  # the ring of part cells
+    inner = (slice(1, 8), slice(1, 8))
+    np.testing.assert_allclose(block.weed_m2[inner] / 0.25, _cell_truth(field)[13:20, 25:32], atol=1e-12)
+
+
+def test_ground_a_frame_before_covered_is_not_counted_again() -> None:
+    field = _field(5)
+    grid_shares = SeenShares.empty(GRID)
+    first = _frame(field, 300, 450, 400)
+    block = frame_cells(first, GRID, grid_shares.covered)
+    assert block is not None
+    shares = grid_shares.add(block, first.footprint)
+    again = frame_cells(first, GRID, shares.covered)
+    assert again is not None and again.seen_px.sum() == 0  # nothing new
+    shifted = _frame(field, 500, 450, 400)  # half of it new
+    more = frame_cells(shifted, GRID, shares.covered)
+    assert more is not None and more.seen_m2.sum() == pytest.approx(2.0 * 4.0)
+    shares = shares.add(more, shifted.footprint)
+    covered = shares.cover > 0
+    assert covered.sum() == 8 * 12 and np.all(shares.cover[covered] == 1.0)
+    np.testing.assert_allclose(shares.share[covered], _cell_truth(field)[covered], atol=1e-12)
 
 
 def test_a_frame_half_off_the_grid_counts_only_the_ground_on_it() -> None:
@@ -96,24 +117,76 @@ def test_a_block_with_more_weed_than_ground_is_refused() -> None:
     with pytest.raises(ValueError, match="as integers"):
         CellBlock(0, 0, np.full((2, 2), 0.3), np.full((2, 2), 2.0), 1e-4)
     with pytest.raises(ValueError, match="does not fit"):
-        SeenShares.empty(GRID).add(CellBlock(39, 39, np.zeros((2, 2), int), np.zeros((2, 2), int), 1e-4))
+        SeenShares.empty(GRID).add(
+            CellBlock(39, 39, np.zeros((2, 2), int), np.zeros((2, 2), int), 1e-4), Footprint(19.9, 19.9, 1.0)
+        )
 
 
 @settings(max_examples=40, deadline=None)
-@given(
-    cover=st.floats(0.0, 3.0),
-    share=st.floats(0.0, 1.0),
-    mean=st.floats(-0.2, 1.2),
-)
+@given(quarters=st.integers(0, 4), share=st.floats(0.0, 1.0), mean=st.floats(-0.2, 1.2), frames=st.integers(1, 3))
 def test_the_zones_map_is_the_seen_share_over_the_covered_part_and_the_mean_over_the_rest(
-    cover: float, share: float, mean: float
+    quarters: int, share: float, mean: float, frames: int
 ) -> None:
+    """``frames`` frames over the same west ``quarters``/4 of a cell: that part counts once."""
     grid = Grid((0.0, 0.0), 0.5, (2, 2))
-    seen = np.full((1, 1), round(cover * 2500))  # 1 cm pixels: 2500 to a cell
+    width_m = quarters * 0.125
+    seen = np.full((1, 1), quarters * 625)  # 1 cm pixels: 2500 to a cell
     weed = np.round(seen * share).astype(np.int64)
-    shares = SeenShares.empty(grid).add(CellBlock(1, 0, weed, seen, 1e-4))
+    footprint = Footprint(width_m / 2, 0.75, max(width_m, 1e-3))  # the cell at row 1, col 0
+    footprint = Footprint(width_m / 2, 0.75, 0.5) if quarters == 4 else footprint
+    shares = SeenShares.empty(grid)
+    for _ in range(frames):
+        shares = shares.add(CellBlock(1, 0, weed, seen, 1e-4), _strip(width_m))
     zones = shares.zones_map(np.full(grid.shape, mean))
-    c = min(seen[0, 0] / 2500, 1.0)
+    c = quarters / 4
     s = weed[0, 0] / seen[0, 0] if seen[0, 0] else 0.0
+    assert shares.cover[1, 0] == pytest.approx(c)
     assert zones[1, 0] == pytest.approx(c * s + (1 - c) * mean, abs=1e-12)
     assert zones[0, 0] == zones[0, 1] == zones[1, 1] == pytest.approx(mean)  # no frame looked there
+    del footprint
+
+
+def _strip(width_m: float) -> Footprint:
+    """A georeferenced footprint over x in [0, width_m], y in [0.5, 1.0] (cell row 1, col 0)."""
+    w = max(width_m, 1e-6)
+    return Footprint(w / 2, 0.75, 0.5, corners_m=((0.0, 1.0), (w, 1.0), (w, 0.5), (0.0, 0.5)))
+
+
+def test_two_frames_over_the_same_ground_count_it_once_and_two_halves_make_a_whole() -> None:
+    grid = Grid((0.0, 0.0), 1.0, (1, 1))
+    block = CellBlock(0, 0, np.zeros((1, 1), int), np.full((1, 1), 5000), 1e-4)
+    west = Footprint(0.25, 0.5, 0.5)  # a 0.5 m square over the cell's west half, centred on its row
+    west = Footprint(0.25, 0.5, 1.0, corners_m=((0.0, 1.0), (0.5, 1.0), (0.5, 0.0), (0.0, 0.0)))
+    east = Footprint(0.75, 0.5, 1.0, corners_m=((0.5, 1.0), (1.0, 1.0), (1.0, 0.0), (0.5, 0.0)))
+    twice = SeenShares.empty(grid).add(block, west).add(block, west)
+    assert twice.cover[0, 0] == pytest.approx(0.5)
+    assert twice.add(block, east).cover[0, 0] == pytest.approx(1.0)
+    square = SeenShares.empty(grid).add(block, Footprint(0.5, 0.5, 0.5))  # the middle quarter's sub-cells
+    assert square.cover[0, 0] == pytest.approx(4 / 16)
+
+
+def test_a_flown_mission_sees_each_covered_cells_own_weed_share() -> None:
+    """The simulated camera's frames, binned into the map's cells over a whole mission: where the
+    frames covered a cell, the zones' map holds the truth's weed share of it."""
+    import flights
+
+    from sim.prescription import Yardstick
+
+    flown = flights.fly(
+        {
+            "name": "seen",
+            "seed": 2,
+            "budget_s": 60.0,
+            "field": {"synthetic": {"seed": 2, "size_m": [20.0, 20.0], "n_patches": 3}},
+            "gp": {"grid_cells": 32},
+        }
+    )
+    area, truth, state = flown.world.area, flown.world.truth, flown.result.state
+    assert truth.gsd_m is not None and state.shares is not None
+    cells = Yardstick.build(truth.weed_px, truth.field_px, truth.gsd_m, area.grid, area.field_mask).cell_truth
+    full = (state.shares.cover >= 1.0) & area.field_mask
+    assert full.sum() >= 50 and cells[full].max() > 0.05  # weed among them
+    seen = state.zones_map(area)[full]
+    # the frames' pixels are the truth's, resampled: each cell's share to within a pixel's row or so
+    assert np.abs(seen - cells[full]).max() < 0.025
+    assert np.abs(state.mean_map(area)[full] - cells[full]).mean() > 2 * np.abs(seen - cells[full]).mean()
