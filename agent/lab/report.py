@@ -150,7 +150,8 @@ def write_report(sweep_dir: Path, out_dir: Path) -> list[Path]:
             "each cell is mean ± std over the runs (start points, seeds); `(k/n)` says how many runs "
             "reached a level when not all did; ratios are paired run by run (same field, start, seed). "
             "RMSE (cells) is every planner's map against each grid cell's weed share; the zones are the "
-            "treatment zones the final map gives (export's threshold and buffer); good zones at: the first "
+            "treatment zones the final map gives (export's threshold and buffer, drawn from the frames' own "
+            "weed share where they looked and the map's mean elsewhere); good zones at: the first "
             "time they held 95 % of the weed while spraying at most 1.2 times the truth's own zones."
         ),
         "",
