@@ -133,8 +133,9 @@ class Yardstick:
         zone = above[r, c] & inside
         if buffer_m > 0 and zone.any():
             reach = round(buffer_m / self.block_m)
-            if reach > 0:
-                zone = ndimage.binary_dilation(zone, structure=np.ones((2 * reach + 1, 2 * reach + 1), dtype=bool))
+            if reach > 0:  # the square dilation: a running maximum along the rows, then the columns
+                grown = ndimage.maximum_filter1d(zone.view(np.uint8), 2 * reach + 1, axis=1, mode="constant", cval=0)
+                zone = ndimage.maximum_filter1d(grown, 2 * reach + 1, axis=0, mode="constant", cval=0).astype(bool)
         zone &= self.cells[r, c] & inside
         if min_area_m2 > 0 and zone.any():
             labels, n = ndimage.label(zone)
