@@ -699,9 +699,13 @@ class ExportConfig(_Section):
     mapped weed fraction is above ``treat_above``, grown by ``buffer_m`` and kept inside the field,
     zones under ``min_zone_area_m2`` dropped; ``pixel_m`` is the GeoTIFFs' pixel (null: the map's
     grid cell). ``treat_share`` (null: off) lowers the threshold, never above ``treat_above``, to
-    the largest whose zones hold that share of the weed the map holds (``agent.export.threshold``)."""
+    the largest whose zones hold that share of the weed the map holds (``agent.export.threshold``).
+    ``zones_from``: ``frames`` draws the zones from the frames' own weed share of each cell where
+    they looked and the GP's mean elsewhere (``agent.compute.seen_shares``); ``map`` from the
+    GP's mean alone (for a segmentation not to be trusted cell by cell)."""
 
     treat_above: Annotated[float, Field(ge=0, lt=1)] = 0.05
+    zones_from: Literal["frames", "map"] = "frames"
     treat_share: Annotated[float, Field(gt=0, le=1)] | None = None
     buffer_m: Annotated[float, Field(ge=0, le=50)] = 0.5
     min_zone_area_m2: Annotated[float, Field(ge=0, le=100_000)] = 1.0

@@ -41,6 +41,7 @@ class ZoneRule:
     buffer_m: float = 0.5
     min_area_m2: float = 1.0
     treat_share: float | None = None  # see agent.export.threshold
+    from_frames: bool = True  # the zones of the frames' own shares where they looked (export.zones_from)
 
     def threshold(self, cell_fractions: np.ndarray) -> float:
         """The weed fraction the zones of a map with these field cells are drawn above."""

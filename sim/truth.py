@@ -164,7 +164,7 @@ class TruthEvaluator:
     ) -> StepMetrics:
         """``metrics`` with the truth's figures after the frame over ``footprint`` (None: no
         frame): the RMSEs of ``mean_map``, the prescription of the zones ``zones_map`` draws
-        (None: ``mean_map``'s)."""
+        (None, or zones not drawn from the frames: ``mean_map``'s)."""
         if footprint is not None:
             self._tally.add(footprint)
         estimate = sample_grid(self._grid, mean_map, self._truth.eval_points_m)
@@ -176,7 +176,7 @@ class TruthEvaluator:
         )
         if self._yardstick is None:
             return out
-        zones = self._prescribe(mean_map if zones_map is None else zones_map)
+        zones = self._prescribe(mean_map if zones_map is None or not self._zones.from_frames else zones_map)
         return replace(
             out,
             cell_rmse=self._yardstick.rmse(mean_map),

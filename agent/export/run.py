@@ -8,7 +8,7 @@ frame's footprint), and writes beside them:
   posterior mean weed fraction (clipped to [0, 1]) and its standard deviation, nodata outside
   the field; ``weed_zones.tif``, the weed fraction the treatment zones are drawn from: the
   frames' own weed share of each cell where they looked, the posterior mean elsewhere
-  (``agent.compute.seen_shares``);
+  (``agent.compute.seen_shares``; ``export.zones_from: map``: the posterior mean);
 - ``treatment_zones.geojson`` (WGS84) and ``treatment_zones.shp`` (with ``.shx``, ``.dbf``,
   ``.prj``, ``.cpg``; WGS84, as sprayer terminals import them): one polygon per zone with
   ``zone``, ``weed_frac`` (its mean weed fraction in ``weed_zones.tif``) and ``area_m2``;
@@ -147,6 +147,8 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
         write_cog(run_dir / "weed_mean.tif", mean_px, ugrid, description="posterior mean weed fraction"),
         write_cog(run_dir / "weed_std.tif", std_px, ugrid, description="posterior std of the weed fraction"),
     ]
+    if cfg.zones_from == "map":
+        zones_mean = mean
     threshold = treatment_threshold(
         np.clip(zones_mean[mask], 0.0, 1.0), treat_above=cfg.treat_above, treat_share=cfg.treat_share
     )

@@ -114,6 +114,21 @@ def test_with_a_treat_share_the_zones_follow_each_maps_threshold_and_the_truths_
     assert plain.evaluate(_metrics(), mean, None).zone_recall_pct == pytest.approx(80.0)
 
 
+def test_the_zones_come_from_the_zones_map_unless_the_rule_draws_them_from_the_map_alone():
+    base = truth_10x10()
+    truth = GroundTruth(base.weed_px, base.field_px, base.footprint_px, base.eval_points_m, base.eval_truth, gsd_m=1.0)
+    grid = Grid((0.0, 0.0), 2.0, (5, 5))
+    cells = np.ones((5, 5), dtype=bool)
+    mean, seen = np.zeros((5, 5)), np.zeros((5, 5))
+    seen[0, 0] = 1.0  # the frames saw the weed of (0, 0); the mean holds none
+    for from_frames, recall in ((True, 80.0), (False, 0.0)):
+        rule = ZoneRule(treat_above=0.05, buffer_m=0.0, min_area_m2=0.0, from_frames=from_frames)
+        evaluator = TruthEvaluator(truth, grid, cells=cells, zones=rule)
+        m = evaluator.evaluate(_metrics(), mean, None, seen)
+        assert m.zone_recall_pct == pytest.approx(recall)
+        assert m.cell_rmse == pytest.approx(np.sqrt((1.0 + 0.25**2) / 25))  # the mean's, either way
+
+
 def test_without_a_pixel_size_the_evaluator_keeps_to_the_window_figures():
     evaluator = TruthEvaluator(truth_10x10(), Grid((0.0, 0.0), 2.0, (5, 5)), cells=np.ones((5, 5), dtype=bool))
     m = evaluator.evaluate(_metrics(), np.zeros((5, 5)), None)

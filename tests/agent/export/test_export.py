@@ -190,6 +190,18 @@ def test_a_treat_share_lowers_the_threshold_until_the_zones_hold_that_share_of_t
     export_run(run_dir)  # the mission's own zones back for the other tests
 
 
+def test_zones_from_the_map_alone_are_the_means(run_dir):
+    _, mean, _, mask, zones_mean = _maps(run_dir)
+    assert not np.allclose(mean[mask], zones_mean[mask])  # the frames saw what the mean smooths
+    from_map = export_run(run_dir, ExportConfig(zones_from="map"))
+    with rasterio.open(run_dir / "weed_zones.tif") as src:
+        zones_band = src.read(1)
+    with rasterio.open(run_dir / "weed_mean.tif") as src:
+        assert np.array_equal(zones_band, src.read(1))
+    from_frames = export_run(run_dir)  # the mission's own zones back for the other tests
+    assert [z.area_m2 for z in from_map.zones] != [z.area_m2 for z in from_frames.zones]
+
+
 def test_a_finer_pixel_is_the_same_map_on_more_pixels(run_dir):
     with rasterio.open(run_dir / "weed_mean.tif") as src:
         coarse, coarse_px = src.read(1), src.res[0]
