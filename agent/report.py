@@ -224,10 +224,11 @@ def _summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
 
 def area_figures(result: MissionResult, area: MissionArea) -> dict[str, Any]:
     """What the map says of the area, no ground truth needed: its size, the share the frames
-    have seen, the weed area the posterior mean expects there, and the mean posterior variance."""
+    have seen, the weed area there (what the frames saw where they looked, the posterior mean
+    elsewhere: the map the zones are drawn from), and the mean posterior variance."""
     mask = area.field_mask
     cell_m2 = area.grid.cell_m**2
-    mean = np.clip(result.state.mean_map(area), 0.0, 1.0)
+    mean = np.clip(result.state.zones_map(area), 0.0, 1.0)
     seen = result.state.coverage.seen
     return {
         "area_m2": float(mask.sum()) * cell_m2,
