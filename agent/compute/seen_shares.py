@@ -108,20 +108,29 @@ def frame_cells(frame: Frame, grid: Grid, covered: np.ndarray | None = None) -> 
     rows, sub_r = _axis(y_max, -side / h_px, h_px, oy, step, grid.ny * SUBCELLS, y_min, y_max)
     if cols.size == 0 or rows.size == 0:
         return None
-    keep = np.ones((rows.size, cols.size), dtype=bool) if covered is None else ~covered[np.ix_(sub_r, sub_c)]
-    weed = mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1] & keep  # the kept pixels are contiguous runs
-    row_starts, row_ids = _groups(sub_r // SUBCELLS)
-    col_starts, col_ids = _groups(sub_c // SUBCELLS)
+    # the pixels summed per sub-cell (the kept pixels are contiguous runs), the covered sub-cells
+    # dropped, then the sub-cells summed per cell
+    window = mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1].view(np.uint8)
+    sr_starts, sr_ids = _groups(sub_r)
+    sc_starts, sc_ids = _groups(sub_c)
+    weed_sub = np.add.reduceat(np.add.reduceat(window, sr_starts, axis=0, dtype=np.int64), sc_starts, axis=1)
+    seen_sub = np.outer(np.diff(np.r_[sr_starts, rows.size]), np.diff(np.r_[sc_starts, cols.size]))
+    if covered is not None:
+        new = ~covered[np.ix_(sr_ids, sc_ids)]
+        weed_sub *= new
+        seen_sub *= new
+    row_starts, row_ids = _groups(sr_ids // SUBCELLS)
+    col_starts, col_ids = _groups(sc_ids // SUBCELLS)
 
-    def per_cell(px: np.ndarray) -> np.ndarray:
-        return np.add.reduceat(np.add.reduceat(px.astype(np.int64), row_starts, axis=0), col_starts, axis=1)
+    def per_cell(sub: np.ndarray) -> np.ndarray:
+        return np.add.reduceat(np.add.reduceat(sub, row_starts, axis=0), col_starts, axis=1)
 
     r0, c0 = int(row_ids.min()), int(col_ids.min())
     shape = (int(row_ids.max()) - r0 + 1, int(col_ids.max()) - c0 + 1)
     weed_px = np.zeros(shape, dtype=np.int64)
     seen_px = np.zeros(shape, dtype=np.int64)
-    weed_px[np.ix_(row_ids - r0, col_ids - c0)] = per_cell(weed)
-    seen_px[np.ix_(row_ids - r0, col_ids - c0)] = per_cell(keep)
+    weed_px[np.ix_(row_ids - r0, col_ids - c0)] = per_cell(weed_sub)
+    seen_px[np.ix_(row_ids - r0, col_ids - c0)] = per_cell(seen_sub)
     return CellBlock(r0, c0, weed_px, seen_px, (side / w_px) * (side / h_px))
 
 
