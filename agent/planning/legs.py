@@ -45,11 +45,14 @@ def along_legs(
     ``pitch_m`` on ``grid``: ``tile_gain`` and ``is_open`` are per tile (``(T,)``, in the order of
     ``tile_centres``); a tile counts once per leg, however many samples fall in it.
 
-    Each leg is read at the same ``k`` evenly spaced points (enough for the longest leg), each
-    point's tile looked up in a table of the tiles ringed by one tile of "beyond" on every side,
-    so that a point off the tiles needs no test of its own. Along a straight line a point's
-    column and row never go back (the rounded products and sums are monotonic in the sample), so
-    a tile is entered where the looked-up tile changes, and is never entered twice."""
+    Each leg is read at the same ``k`` evenly spaced points ``s`` in [0, 1] (enough for the
+    longest leg; the last one is the goal), the point's column and row being ``floor(a + s·b)``
+    axis by axis, with ``a`` the start's position in tiles from the grid's corner and ``b`` the
+    leg's extent in tiles; a point off the tiles falls in a ring of "beyond" (never open, gaining
+    0) around them. Along a straight line a point's column and row never go back (the rounded
+    products and sums are monotonic in ``s``), so a tile is entered where the looked-up tile
+    changes, and is never entered twice. Where the start and every goal lie on the tiles (so does
+    every leg) no point needs the ring, nor a floor or a clip (a truncation is the floor there)."""
     start = np.asarray(start_m, dtype=float).reshape(2)
     goals = np.asarray(goals_m, dtype=float).reshape(-1, 2)
     gain_t, open_t = np.asarray(tile_gain, dtype=float), np.asarray(is_open, dtype=bool)
@@ -62,65 +65,56 @@ def along_legs(
     pitch = np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))
     if gain_t.shape != (nx * ny,):
         raise ValueError(f"expected tile_gain and is_open of shape {(nx * ny,)} (the tiles), got {gain_t.shape}")
-    side = float(np.min(pitch))
-    longest = float(np.max(np.hypot(*(goals - start).T)))
-    k = int(np.clip(np.ceil(longest / side * SAMPLES_PER_TILE), 1, MAX_SAMPLES)) + 1
-    s = np.linspace(0.0, 1.0, k)
-    # the tiles ringed by one tile of "beyond" (never open, gaining 0): padded index (row + 1)·(nx + 2) + col + 1
-    open_pad = np.zeros((ny + 2, nx + 2), dtype=bool)
-    open_pad[1:-1, 1:-1] = open_t.reshape(ny, nx)
-    gain_pad = np.zeros((ny + 2, nx + 2))
-    gain_pad[1:-1, 1:-1] = np.where(open_t, gain_t, 0.0).reshape(ny, nx)
-    open_flat, gain_flat = open_pad.ravel(), gain_pad.ravel()
     origin = np.asarray(grid.origin_m, dtype=float)
-    delta = goals - start
-    goal_tile = _padded_tile(goals[:, 0], goals[:, 1], origin, pitch, nx, ny)  # the goal's own, whatever the rounding
+    a = (start - origin) / pitch  # the start in tiles from the corner
+    b = (goals - start) / pitch  # (G, 2): each leg in tiles
+    goal_at = np.floor(a + b)  # the goal's own column and row, however the samples round
+    on_tiles = bool(0.0 <= a[0] < nx and 0.0 <= a[1] < ny and np.all(goal_at >= 0) and np.all(goal_at < (nx, ny)))
+    if on_tiles:  # the plain tiles: index row·nx + col
+        width, open_flat, gain_flat = nx, open_t, np.where(open_t, gain_t, 0.0)
+        goal_tile = (goal_at[:, 1] * nx + goal_at[:, 0]).astype(np.intp)
+    else:  # the tiles ringed by "beyond": padded index (row + 1)·(nx + 2) + col + 1
+        width = nx + 2
+        open_pad = np.zeros((ny + 2, nx + 2), dtype=bool)
+        open_pad[1:-1, 1:-1] = open_t.reshape(ny, nx)
+        gain_pad = np.zeros((ny + 2, nx + 2))
+        gain_pad[1:-1, 1:-1] = np.where(open_t, gain_t, 0.0).reshape(ny, nx)
+        open_flat, gain_flat = open_pad.ravel(), gain_pad.ravel()
+        c = np.clip(goal_at, -1.0, (nx, ny)) + 1.0
+        goal_tile = (c[:, 1] * width + c[:, 0]).astype(np.intp)
+    longest = float(np.max(np.hypot(*(goals - start).T)))
+    k = int(np.clip(np.ceil(longest / float(np.min(pitch)) * SAMPLES_PER_TILE), 1, MAX_SAMPLES)) + 1
+    s = np.linspace(0.0, 1.0, k)
     gain, count, first = np.empty(n), np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
 
-    def read(b: slice) -> None:  # the legs of goals b
-        # the samples start + s·(goal − start), axis by axis, as ``tile_index`` reads them
-        xs = np.multiply.outer(delta[b, 0], s)
-        xs += start[0]
-        ys = np.multiply.outer(delta[b, 1], s)
-        ys += start[1]
-        idx = _padded_tile(xs, ys, origin, pitch, nx, ny)
-        idx[:, -1] = goal_tile[b]
+    def axis(a_i: float, b_i: np.ndarray, n_i: int) -> np.ndarray:  # the samples' columns (or rows)
+        u = np.multiply.outer(b_i, s)
+        u += a_i
+        if on_tiles:  # u >= 0 on the tiles: truncation is the floor
+            return u.astype(np.int32)
+        np.floor(u, out=u)
+        np.clip(u, -1.0, float(n_i), out=u)
+        u += 1.0
+        return u.astype(np.int32)
+
+    def read(g: slice) -> None:  # the legs of goals g
+        idx = axis(a[1], b[g, 1], ny)
+        idx *= width
+        idx += axis(a[0], b[g, 0], nx)
+        idx[:, -1] = goal_tile[g]
         fresh = np.empty(idx.shape, dtype=bool)
         fresh[:, 0] = True
         np.not_equal(idx[:, 1:], idx[:, :-1], out=fresh[:, 1:])  # a straight line enters a tile once
         take = open_flat[idx]
         take &= fresh
-        gain[b] = np.where(take, gain_flat[idx], 0.0).sum(axis=1)
-        count[b] = take.sum(axis=1)
+        gain[g] = np.where(take, gain_flat[idx], 0.0).sum(axis=1)
+        count[g] = take.sum(axis=1)
         at = np.argmax(take, axis=1)
         rows = np.arange(idx.shape[0])
-        first[b] = np.where(take[rows, at], idx[rows, at], -1)
+        first[g] = np.where(take[rows, at], idx[rows, at], -1)
 
     threads.parallel_map(read, [slice(b0, min(n, b0 + GOALS_PER_BLOCK)) for b0 in range(0, n, GOALS_PER_BLOCK)])
-    # back from the padded index to the tile's
-    row, col = np.divmod(first, nx + 2)
-    first = np.where(first >= 0, (row - 1) * nx + (col - 1), -1)
+    if not on_tiles:  # back from the padded index to the tile's
+        row, col = np.divmod(first, width)
+        first = np.where(first >= 0, (row - 1) * nx + (col - 1), -1)
     return Legs(gain=gain, n_tiles=count, first=first.astype(np.intp))
-
-
-def _padded_tile(
-    x_m: np.ndarray, y_m: np.ndarray, origin_m: np.ndarray, pitch_m: np.ndarray, nx: int, ny: int
-) -> np.ndarray:
-    """The padded index of the tile holding each point (``x_m``, ``y_m`` of one shape): column
-    and row as ``tile_index`` finds them, clipped to the ring of "beyond" around the tiles."""
-    col = _axis_cell(x_m, float(origin_m[0]), float(pitch_m[0]), nx)
-    row = _axis_cell(y_m, float(origin_m[1]), float(pitch_m[1]), ny)
-    row += 1
-    row *= nx + 2
-    row += col
-    row += 1
-    return row
-
-
-def _axis_cell(v_m: np.ndarray, origin_m: float, pitch_m: float, n: int) -> np.ndarray:
-    """``floor((v − origin) / pitch)`` clipped to ``[−1, n]``, as int32 (a new array)."""
-    u = np.subtract(v_m, origin_m)
-    u /= pitch_m
-    np.floor(u, out=u)
-    np.clip(u, -1.0, float(n), out=u)
-    return u.astype(np.int32)

@@ -5,7 +5,7 @@ from agent.mapping import threads
 from agent.mapping.grid import Grid
 from agent.planning.ipp import ROUTE_MAX_TILES, WeedObjective, weed_plan
 from agent.planning.legs import MAX_SAMPLES, SAMPLES_PER_TILE, along_legs
-from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, tile_centres, tile_index
+from agent.planning.weed_gain import GainMap, WeedGainSettings, rate, tile_centres, tile_counts
 
 GRID = Grid(origin_m=(0.0, 0.0), cell_m=1.0, shape=(20, 20))  # 5 x 5 tiles of 4 m
 
@@ -52,14 +52,21 @@ def test_a_far_rich_stretch_beyond_the_route_is_reached_as_a_leg_that_frames_the
 
 
 def _legs_by_samples(start, goals, tile_gain, is_open, grid, pitch_m):
-    """The legs read the plain way: every sample's tile by ``tile_index``, a tile counted where
+    """The legs read the plain way: every sample's column and row ``floor(a + s·b)`` (``a`` the
+    start, ``b`` the leg, in tiles from the grid's corner), -1 off the tiles, a tile counted where
     the sampled tile changes (the reference ``along_legs`` must equal, to the bit)."""
-    side = float(np.min(np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))))
+    pitch = np.broadcast_to(np.asarray(pitch_m, dtype=float), (2,))
+    side = float(np.min(pitch))
     longest = float(np.max(np.hypot(*(goals - start).T)))
     k = int(np.clip(np.ceil(longest / side * SAMPLES_PER_TILE), 1, MAX_SAMPLES)) + 1
     s = np.linspace(0.0, 1.0, k)
-    idx = tile_index(start + s[None, :, None] * (goals - start)[:, None, :], grid, pitch_m)
-    idx[:, -1] = tile_index(goals, grid, pitch_m)
+    nx, ny = tile_counts(grid, pitch_m)
+    a = (start - np.asarray(grid.origin_m)) / pitch
+    b = (goals - start) / pitch
+    cr = np.floor(a + s[None, :, None] * b[:, None, :])
+    cr[:, -1] = np.floor(a + b)
+    inside = (cr[..., 0] >= 0) & (cr[..., 0] < nx) & (cr[..., 1] >= 0) & (cr[..., 1] < ny)
+    idx = np.where(inside, cr[..., 1] * nx + cr[..., 0], -1).astype(np.intp)
     fresh = np.ones(idx.shape, dtype=bool)
     fresh[:, 1:] = idx[:, 1:] != idx[:, :-1]
     safe = np.where(idx >= 0, idx, 0)
