@@ -9,7 +9,7 @@ holds, field by field (the numpy arrays each one reaches), beside the process's 
 
     python bench/profile_mission.py [--mission examples/missions/paper.yaml] [--budget-s 600]
                                     [--refit-schedule every|adaptive] [--top 25]
-                                    [--continue RUN_DIR] [--timer wall|cpu]
+                                    [--continue RUN_DIR] [--timer wall|cpu] [--dump FILE]
 """
 
 from __future__ import annotations
@@ -95,6 +95,7 @@ def main() -> None:
         help="what the profile counts: the wall clock, or each thread's CPU time (on a shared machine the "
         "others' load then inflates the counts far less; BLAS's and the grid workers' own threads are not counted)",
     )
+    parser.add_argument("--dump", type=Path, help="also write the merged profile here, for pstats or snakeviz")
     args = parser.parse_args()
     if args.continue_dir is not None:
         args.mission = args.continue_dir / "mission.yaml"
@@ -152,6 +153,8 @@ def main() -> None:
         f"{args.mission.name}, {args.budget_s:.0f} s budget: {len(result.steps)} steps in {wall_s:.1f} s wall; "
         f"worker compute {worker_s:.1f} s ({100 * worker_s / wall_s:.0f} % of the wall time)"
     )
+    if args.dump is not None:
+        stats.dump_stats(args.dump)
     stats.sort_stats("tottime").print_stats(args.top)
     stats.sort_stats("cumulative").print_stats(args.top)
 

@@ -105,9 +105,11 @@ def along_legs(
         fresh = np.empty(idx.shape, dtype=bool)
         fresh[:, 0] = True
         np.not_equal(idx[:, 1:], idx[:, :-1], out=fresh[:, 1:])  # a straight line enters a tile once
-        take = open_flat[idx]
+        take = np.take(open_flat, idx)
         take &= fresh
-        gain[g] = np.where(take, gain_flat[idx], 0.0).sum(axis=1)
+        value = np.take(gain_flat, idx)  # 0 where not open
+        value *= take
+        gain[g] = value.sum(axis=1)
         count[g] = take.sum(axis=1)
         at = np.argmax(take, axis=1)
         rows = np.arange(idx.shape[0])
