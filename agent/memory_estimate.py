@@ -23,8 +23,9 @@ FIELD_BYTES_PER_PX = 16
 # the coarsest inducing lattice a memory cap may push the sparse map to, in lengthscales
 COARSEST_SPACING_PER_LENGTHSCALE = 1.0
 # the share of a cap kept back for what the estimate does not count (Python's objects, the fit's
-# buffers): continued 4 ha flights peaked up to 7 % over it (docs/performance.md)
-CAP_HEADROOM = 0.05
+# buffers, the heap's fragments): continued 4 ha and 16 ha flights peaked up to 10 % over it, and
+# with 5 % kept back a continued 4 ha flight passed a 1,030 MB cap by 27 MB (docs/performance.md)
+CAP_HEADROOM = 0.12
 
 
 @dataclass(frozen=True)
