@@ -5,8 +5,10 @@ next battery), on the 4 ha patchy field (200 x 200 m) and on a 16 ha one (400 x 
 Prints one table per field, one row per flight: the observations in the map after it, its wall
 time (the whole process: start, loading the earlier flights, the flight, the outputs), its step
 compute median and p95, the share of the battery charged to compute (serial accounting), the
-peak resident memory of its process (``wait4``'s ``ru_maxrss``), and its frames; with each
-figure's ratio to the first flight's, and the whole job's wall time.
+peak resident memory of its process (``wait4``'s ``ru_maxrss``), its frames, and the distance it
+flew (with the metres flown a frame: where later flights must cross seen ground to reach unseen
+ground, they fly further a frame and take fewer); with each figure's ratio to the first flight's,
+and the whole job's wall time.
 
     python bench/farm.py [--field 4ha|16ha ...] [--batteries 6] [--battery-s 1200]
                          [--work DIR] [--json FILE] [--max-memory MB]
@@ -91,6 +93,7 @@ def farm(
             "compute_pct": summary["compute_share_of_budget_pct"],
             "peak_rss_mb": peak / 1e6,
             "frames": summary["flights"][-1]["frames"],
+            "distance_m": summary["flights"][-1]["distance_m"],
             "rmse": summary.get("rmse"),
             "map_coverage_pct": summary.get("map_coverage_pct"),
             "weed_coverage_pct": summary.get("weed_coverage_pct"),
@@ -126,16 +129,19 @@ def table(field: str, battery_s: float, rows: list[dict[str, Any]]) -> str:
         f"whole job {sum(r['wall_s'] for r in rows):.0f} s of wall time",
         "",
         "| flight | observations in the map | wall time | step median / p95 | compute share | "
-        "peak resident memory (estimate) | frames this flight | RMSE / map coverage | map |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "peak resident memory (estimate) | frames this flight | distance flown (a frame) | "
+        "RMSE / map coverage | map |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         quality = "–" if r["rmse"] is None else f"{r['rmse']:.4f} / {r['map_coverage_pct']:.1f} %"
+        per_frame = f"{r['distance_m'] / r['frames']:.2f} m" if r["frames"] else "–"
         lines.append(
             f"| {r['flight']} | {r['observations']:,} | {r['wall_s']:.1f} s ({ratio(r, 'wall_s')}) | "
             f"{r['step_median_ms']:.1f} / {r['step_p95_ms']:.0f} ms | {r['compute_pct']:.1f} % | "
             f"{r['peak_rss_mb']:,.0f} MB ({ratio(r, 'peak_rss_mb')}; {r['estimate_mb']:,.0f} MB) | "
-            f"{r['frames']} ({ratio(r, 'frames')}) | {quality} | {_form(r['map'])} |"
+            f"{r['frames']} ({ratio(r, 'frames')}) | {r['distance_m']:,.0f} m ({per_frame}) | "
+            f"{quality} | {_form(r['map'])} |"
         )
     return "\n".join(lines)
 
