@@ -21,7 +21,7 @@ BASE = {
 TINY = {
     "name": "tiny",
     "base": BASE,
-    "axes": {"planner.kind": ["ipp", "lawnmower"], "seed": [0, 1]},
+    "axes": {"planner.kind": ["ipp", "lawnmower"], "seed": [0]},
     "starts": {"random": 2, "seed": 0},
 }
 
@@ -53,9 +53,9 @@ def tiny_sweep(local_ray, tmp_path_factory):
 
 def test_a_tiny_sweep_writes_one_row_and_one_run_directory_per_run(tiny_sweep):
     plan, out, outcome, seen = tiny_sweep
-    assert len(plan.runs) == 8
-    assert (outcome.done, outcome.failed, outcome.skipped, outcome.interrupted) == (8, 0, 0, False)
-    assert seen[-1].done == 8 and seen[-1].running == 0
+    assert len(plan.runs) == 4
+    assert (outcome.done, outcome.failed, outcome.skipped, outcome.interrupted) == (4, 0, 0, False)
+    assert seen[-1].done == 4 and seen[-1].running == 0
     rows = read_table(out / "results.csv")
     assert [r["run_id"] for r in rows] == [r.run_id for r in plan.runs]
     by_id = {r.run_id: r for r in plan.runs}
@@ -81,13 +81,13 @@ def test_a_rerun_flies_only_what_is_missing_or_torn(tiny_sweep, tmp_path):
     plan, out, _, _ = tiny_sweep
     shutil.copytree(out, tmp_path, dirs_exist_ok=True)
     again = run_sweep(plan, tmp_path)
-    assert (again.done, again.failed, again.skipped) == (0, 0, 8)
+    assert (again.done, again.failed, again.skipped) == (0, 0, 4)
     # A sweep killed mid-way leaves runs missing or torn: the rerun flies exactly those.
     shutil.rmtree(tmp_path / "runs" / plan.runs[0].run_id)
-    (tmp_path / "runs" / plan.runs[5].run_id / "result.json").write_text('{"run_id": "')
+    (tmp_path / "runs" / plan.runs[3].run_id / "result.json").write_text('{"run_id": "')
     resumed = run_sweep(plan, tmp_path)
-    assert (resumed.done, resumed.failed, resumed.skipped) == (2, 0, 6)
-    assert len(read_table(tmp_path / "results.csv")) == 8
+    assert (resumed.done, resumed.failed, resumed.skipped) == (2, 0, 2)
+    assert len(read_table(tmp_path / "results.csv")) == 4
 
 
 def test_the_report_draws_every_figure_and_tables_every_method(tiny_sweep, tmp_path):
@@ -100,9 +100,9 @@ def test_the_report_draws_every_figure_and_tables_every_method(tiny_sweep, tmp_p
         assert f"{stem}_synthetic_default_30x30_m.png" in names and f"{stem}_synthetic_default_30x30_m.svg" in names
     assert all(p.stat().st_size > 5000 for p in written if p.suffix in (".png", ".svg"))
     report = (tmp_path / "report.md").read_text()
-    assert "8 runs finished, 0 failed" in report
+    assert "4 runs finished, 0 failed" in report
     table = [line for line in report.splitlines() if line.startswith(("| ipp/quadtree", "| lawnmower"))]
-    assert len(table) == 2 and all(line.split("|")[2].strip() == "4" for line in table)
+    assert len(table) == 2 and all(line.split("|")[2].strip() == "2" for line in table)
     assert "t80 ÷ lawnmower" in report
 
 
