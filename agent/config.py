@@ -711,6 +711,11 @@ class ExportConfig(_Section):
     min_zone_area_m2: Annotated[float, Field(ge=0, le=100_000)] = 1.0
     pixel_m: Annotated[float, Field(ge=0.01, le=100)] | None = None
 
+    @property
+    def zones_from_frames(self) -> bool:
+        """Whether the zones are drawn from the frames' own weed shares where they looked."""
+        return self.zones_from == "frames"
+
 
 class MissionConfig(_Section):
     """A whole mission. ``source_dir`` is where relative paths were resolved from."""

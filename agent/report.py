@@ -150,10 +150,12 @@ def summarize(
     *,
     area: MissionArea | None = None,
     truth_figures: dict[str, float] | None = None,
+    zones_from_frames: bool = True,
 ) -> dict[str, Any]:
     """The summary of the flight just flown; with the run's log, ``flights`` has every flight's
     figures and ``observations`` counts them all. With ``area``: the figures that need no
-    ground truth (``area_figures``). ``truth_figures``: the evaluator's figures of the run as a
+    ground truth (``area_figures``, its weed area in the map the zones are drawn from:
+    ``zones_from_frames``, ``export.zones_from``). ``truth_figures``: the evaluator's figures of the run as a
     whole (the truth's own prescription), which also give ``time_to_prescription_s``. A flight
     with no truth (a real one) has no truth's figure: its keys are left out, never filled with a
     number made up."""
@@ -167,7 +169,7 @@ def summarize(
         for key in TRUTH_KEYS:
             out.pop(key, None)
     if area is not None:
-        out.update(area_figures(result, area))
+        out.update(area_figures(result, area, zones_from_frames=zones_from_frames))
     if contents is not None:
         figures = flight_figures(contents)
         out["flight"] = figures[-1]["flight"] if figures else 1
@@ -222,13 +224,15 @@ def _summarize(result: MissionResult, budget_s: float) -> dict[str, Any]:
     }
 
 
-def area_figures(result: MissionResult, area: MissionArea) -> dict[str, Any]:
+def area_figures(result: MissionResult, area: MissionArea, *, zones_from_frames: bool = True) -> dict[str, Any]:
     """What the map says of the area, no ground truth needed: its size, the share the frames
-    have seen, the weed area there (what the frames saw where they looked, the posterior mean
-    elsewhere: the map the zones are drawn from), and the mean posterior variance."""
+    have seen, the weed area there (in the map the zones are drawn from: what the frames saw
+    where they looked and the posterior mean elsewhere, or with ``zones_from_frames`` False the
+    posterior mean alone), and the mean posterior variance."""
     mask = area.field_mask
     cell_m2 = area.grid.cell_m**2
-    mean = np.clip(result.state.zones_map(area), 0.0, 1.0)
+    state = result.state
+    mean = np.clip(state.zones_map(area) if zones_from_frames else state.mean_map(area), 0.0, 1.0)
     seen = result.state.coverage.seen
     return {
         "area_m2": float(mask.sum()) * cell_m2,

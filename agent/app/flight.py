@@ -164,7 +164,7 @@ def build_flight(
                 buffer_m=ex.buffer_m,
                 min_area_m2=ex.min_zone_area_m2,
                 treat_share=ex.treat_share,
-                from_frames=ex.zones_from == "frames",
+                from_frames=ex.zones_from_frames,
             ),
         )
     return Flight(mission, area, settings, autopilot, camera, world, vehicle, evaluator, waypoints)

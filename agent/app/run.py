@@ -197,7 +197,14 @@ def write_run(run: Run, result: MissionResult) -> Written:
     mission, area, world = flight.mission, flight.area, flight.world
     contents = read_journal(journal.path)
     truth_figures = flight.evaluator.figures() if flight.evaluator is not None else None
-    summary = summarize(result, mission.budget_s, contents, area=area, truth_figures=truth_figures)
+    summary = summarize(
+        result,
+        mission.budget_s,
+        contents,
+        area=area,
+        truth_figures=truth_figures,
+        zones_from_frames=mission.export.zones_from_frames,
+    )
     if run.figures is not None:  # the estimate before take-off, beside what the flight then did
         summary["memory_estimate_bytes"] = run.figures.memory_bytes
         summary["max_memory_bytes"] = run.figures.max_memory_bytes

@@ -147,7 +147,7 @@ def export_run(run_dir: Path, settings: ExportConfig | None = None) -> Exported:
         write_cog(run_dir / "weed_mean.tif", mean_px, ugrid, description="posterior mean weed fraction"),
         write_cog(run_dir / "weed_std.tif", std_px, ugrid, description="posterior std of the weed fraction"),
     ]
-    if cfg.zones_from == "map":
+    if not cfg.zones_from_frames:
         zones_mean = mean
     threshold = treatment_threshold(
         np.clip(zones_mean[mask], 0.0, 1.0), treat_above=cfg.treat_above, treat_share=cfg.treat_share

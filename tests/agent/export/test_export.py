@@ -202,6 +202,25 @@ def test_zones_from_the_map_alone_are_the_means(run_dir):
     assert [z.area_m2 for z in from_map.zones] != [z.area_m2 for z in from_frames.zones]
 
 
+def _expected_weed_m2(run_dir: Path, key: str) -> float:
+    grid, *_ = _maps(run_dir)
+    npz = np.load(run_dir / "maps.npz")
+    mask = npz["field_mask"]
+    return float(np.clip(npz[key], 0.0, 1.0)[mask].sum()) * grid.cell_m**2
+
+
+def test_the_summarys_weed_area_is_read_from_the_map_the_zones_are_drawn_from(run_dir, tmp_path):
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["expected_weed_m2"] == pytest.approx(_expected_weed_m2(run_dir, "zones_mean"))
+    mission = tmp_path / "mission.yaml"
+    mission.write_text(yaml.safe_dump({**MISSION, "export": {"zones_from": "map"}}))
+    assert main(["run", str(mission), "--output-dir", str(tmp_path / "runs"), "--quiet"]) == 0
+    (from_map,) = (tmp_path / "runs").iterdir()
+    summary = json.loads((from_map / "summary.json").read_text())
+    assert summary["expected_weed_m2"] == pytest.approx(_expected_weed_m2(from_map, "posterior_mean"))
+    assert summary["expected_weed_m2"] != pytest.approx(_expected_weed_m2(from_map, "zones_mean"))
+
+
 def test_a_finer_pixel_is_the_same_map_on_more_pixels(run_dir):
     with rasterio.open(run_dir / "weed_mean.tif") as src:
         coarse, coarse_px = src.read(1), src.res[0]
